@@ -1,0 +1,5 @@
+import sys
+
+from distrecon.cli import main
+
+sys.exit(main())

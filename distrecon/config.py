@@ -1,0 +1,642 @@
+"""World files: TOML loaded and validated once into frozen dataclasses.
+
+A world file describes one experiment: the arena, the robots and their patrols, the radios
+(R_c), the safety barrier (R_s, gamma), the reconnection method and its schedule, the control
+rate, the duration and the seed. Everything downstream takes the `World` dataclass; nothing
+re-reads TOML. Every problem is reported as one `WorldError` naming the file, the key and what
+was expected. Unknown keys are errors, so a typo never passes silently.
+
+Units: metres, seconds, radians, m/s, rad/s, Hz.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from distrecon.policies import Policy, PolicyError
+
+DYNAMICS = ("single_integrator", "unicycle")
+CLASS_K = ("linear", "cubic")
+WINDOW_MODES = ("periodic", "cyclic")
+PHI_KINDS = ("paper", "logistic")
+SPEED_BOUNDS = ("polygon", "box")
+AUX_MODES = ("channel", "direct")
+
+
+class WorldError(ValueError):
+    """A world file that cannot be used. `str()` is the one message shown to the user."""
+
+    def __init__(self, source: str, key: str, expected: str, got: Any = None, *, has_got: bool = True):
+        self.source, self.key, self.expected = source, key, expected
+        where = f"{source}: {key}" if key else source
+        msg = f"{where}: expected {expected}"
+        if has_got:
+            msg += f", got {got!r}"
+        super().__init__(msg)
+
+
+# --------------------------------------------------------------------------------------------
+# The dataclasses
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A static disc obstacle: centre (m) and radius (m)."""
+
+    center: tuple[float, float]
+    radius: float
+
+
+@dataclass(frozen=True)
+class Arena:
+    """Axis-aligned arena [x_min, x_max] x [y_min, y_max] (m) with disc obstacles."""
+
+    x: tuple[float, float]
+    y: tuple[float, float]
+    obstacles: tuple[Obstacle, ...] = ()
+
+    @property
+    def diagonal(self) -> float:
+        """D, the arena diagonal (m): the largest possible separation of two robots."""
+        return math.hypot(self.x[1] - self.x[0], self.y[1] - self.y[0])
+
+
+@dataclass(frozen=True)
+class Robot:
+    """One robot of the team.
+
+    start: (x m, y m, yaw rad). speed_limit: a_i, bound on ||u_i|| of its control point (m/s).
+    patrol_speed: saturation of the nominal patrol (m/s). waypoints: patrol route (m), visited
+    in a cycle; one waypoint means "stay there".
+    """
+
+    id: str
+    start: tuple[float, float, float]
+    dynamics: str
+    speed_limit: float
+    patrol_speed: float
+    waypoints: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
+class Safety:
+    """Inter-robot safety barrier h_s = ||x_i - x_j||^2 - R_s^2 with class-K term."""
+
+    radius: float  # R_s, centre to centre, m
+    gamma: float  # class-K gain (linear: 1/s; cubic: 1/(s m^4))
+    class_k: str = "linear"
+
+
+@dataclass(frozen=True)
+class Unicycle:
+    """Near-identity projection and wheel limits shared by every unicycle of the world."""
+
+    projection: float  # l, m: the control point is l ahead of the axle
+    track_width: float  # b, m: distance between the two driven wheels
+    wheel_speed_limit: float  # m/s at the rim of each driven wheel
+
+
+@dataclass(frozen=True)
+class Control:
+    """Coordinator tick and QP options."""
+
+    rate: float  # Hz
+    speed_bound: str = "polygon"  # ||u_i|| <= a_i as an inscribed polygon, or a box
+    polygon_sides: int = 12
+    slack_weight: float = 1.0e4  # linear penalty per unit of slack (row units: m^2/s)
+    dense_max_robots: int = 12  # PIQP dense up to this many robots, sparse beyond
+    mu_cap: float = 1.0e4  # mu(t) never exceeds this (the blow-up near Tp is capped)
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate
+
+
+@dataclass(frozen=True)
+class Phi:
+    """Temporal term phi(s) of the spatio-temporal weight, s = t - t_k (window start).
+
+    paper:    phi(s) = gain * s / (s_max - s) + offset
+    logistic: phi(s) = gain * sigma(steepness * (s - midpoint)) / (1 - s / s_max) + offset
+              (a logistic ramp that blows up at s_max; sigma is the logistic function)
+    s_max = t_max_trigger - t_k.
+    """
+
+    kind: str = "paper"
+    gain: float = 0.4
+    offset: float = 1.0
+    steepness: float = 2.0  # 1/s, logistic only
+    midpoint: float | None = None  # s after the window start, logistic only; default s_max / 2
+
+
+@dataclass(frozen=True)
+class Window:
+    """Reconnection windows.
+
+    periodic: window k is [start + kT, start + (k+1)T).
+    cyclic:   a new cycle begins as soon as every required edge of the current one is done
+              (connected and held); each cycle's deadline is its start + T.
+    t_max_trigger: latest trigger time after the window start (s); None derives it as
+              T - Tp_max so that a trigger at the latest still reconnects inside the window.
+    """
+
+    mode: str
+    length: float  # T, s
+    start: float = 0.0  # t0, s
+    t_max_trigger: float | None = None
+
+
+@dataclass(frozen=True)
+class Hold:
+    """What happens after an edge reconnects: the hold CBF keeps the pair within
+    R_c - margin for `dwell` seconds (the data exchange), then the edge is done."""
+
+    dwell: float = 1.0  # s
+    margin: float = 0.05  # m
+
+
+@dataclass(frozen=True)
+class Reconnection:
+    policy: Policy
+    c: float
+    rho: float
+    alpha: float
+    m: int
+    union_graph: tuple[tuple[str, str], ...]
+    window: Window
+    phi: Phi
+    hold: Hold
+    accept_infeasible: bool = False
+
+
+@dataclass(frozen=True)
+class Patrol:
+    """Nominal patrol controller: u_nom = sat(gain * (waypoint - p), patrol_speed)."""
+
+    gain: float = 1.0  # 1/s
+    arrive_radius: float = 0.15  # m: the next waypoint is taken inside this radius
+
+
+@dataclass(frozen=True)
+class Runtime:
+    """Options of the distributed runtime (processes over Zenoh)."""
+
+    cmd_timeout: float = 0.5  # s: a world stops a robot whose last valid command is older
+    state_timeout: float = 0.5  # s: the coordinator treats an older state as unknown
+    aux: str = "channel"
+
+
+@dataclass(frozen=True)
+class World:
+    """A validated world file. `robots` keeps the file's order; arrays are indexed by it."""
+
+    name: str
+    source: str
+    arena: Arena
+    robots: tuple[Robot, ...]
+    comm_range: float  # R_c, m
+    safety: Safety
+    control: Control
+    reconnection: Reconnection
+    patrol: Patrol
+    duration: float  # s
+    seed: int
+    unicycle: Unicycle | None = None
+    runtime: Runtime = field(default_factory=Runtime)
+    engine: str = "kinematic"
+
+    @property
+    def n(self) -> int:
+        return len(self.robots)
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        return tuple(r.id for r in self.robots)
+
+    def index(self, robot_id: str) -> int:
+        return self.ids.index(robot_id)
+
+    @property
+    def union_edges(self) -> tuple[tuple[int, int], ...]:
+        """E_u as index pairs (i < j), in file order."""
+        out = []
+        for a, b in self.reconnection.union_graph:
+            i, j = self.index(a), self.index(b)
+            out.append((min(i, j), max(i, j)))
+        return tuple(out)
+
+    @property
+    def projection(self) -> float:
+        """l of the control points (0 for a team of single integrators), m."""
+        has_unicycle = any(r.dynamics == "unicycle" for r in self.robots)
+        return self.unicycle.projection if has_unicycle and self.unicycle else 0.0
+
+    @property
+    def safe_radius_ctrl(self) -> float:
+        """R_s for the control points, R_s + 2 l: keeps the robot centres R_s apart (m)."""
+        return self.safety.radius + 2.0 * self.projection
+
+    @property
+    def comm_radius_ctrl(self) -> float:
+        """R_c for the control points, R_c - 2 l: control points within it put the robot
+        centres within R_c (m). The reconnection rows target it."""
+        return self.comm_range - 2.0 * self.projection
+
+    @property
+    def hold_radius_ctrl(self) -> float:
+        """The radius the hold CBF keeps a connected pair within (control points, m)."""
+        return self.comm_radius_ctrl - self.reconnection.hold.margin
+
+    def with_overrides(self, *, policy: Policy | None = None, duration: float | None = None,
+                       seed: int | None = None) -> "World":
+        """A copy with CLI overrides applied (already validated by the caller)."""
+        from dataclasses import replace
+
+        w = self
+        if policy is not None:
+            w = replace(w, reconnection=replace(w.reconnection, policy=policy))
+        if duration is not None:
+            if not (math.isfinite(duration) and duration > 0):
+                raise WorldError("--duration", "", "a positive number of seconds", duration)
+            w = replace(w, duration=float(duration))
+        if seed is not None:
+            w = replace(w, seed=int(seed))
+        return w
+
+
+# --------------------------------------------------------------------------------------------
+# Reading tables with errors that name the file and the key
+
+
+class _Table:
+    """A TOML table being read: every key read is marked, and `close()` rejects the rest."""
+
+    def __init__(self, source: str, path: str, data: Any):
+        self.source, self.path = source, path
+        if not isinstance(data, dict):
+            raise WorldError(source, path or "(top level)", "a table", data)
+        self.data = data
+        self.seen: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def fail(self, name: str, expected: str, got: Any = None, *, has_got: bool = True):
+        raise WorldError(self.source, self.key(name), expected, got, has_got=has_got)
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = ..., ) -> Any:
+        self.seen.add(name)
+        if name not in self.data:
+            if default is ...:
+                self.fail(name, "this required key", has_got=False)
+            return default
+        return self.data[name]
+
+    def table(self, name: str, required: bool = False) -> "_Table":
+        value = self.raw(name, ... if required else {})
+        return _Table(self.source, self.key(name), value)
+
+    def number(self, name: str, default: Any = ..., *, low: float | None = None,
+               high: float | None = None, low_open: bool = False, high_open: bool = False,
+               what: str | None = None) -> float:
+        value = self.raw(name, default)
+        if value is None and default is None:
+            return None  # type: ignore[return-value]
+        return self.check_number(name, value, low, high, low_open, high_open, what)
+
+    def check_number(self, name, value, low=None, high=None, low_open=False, high_open=False,
+                     what=None) -> float:
+        expected = what or _range_text(low, high, low_open, high_open)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(name, expected, value)
+        value = float(value)
+        if not math.isfinite(value):
+            self.fail(name, expected, value)
+        if low is not None and (value < low or (low_open and value == low)):
+            self.fail(name, expected, value)
+        if high is not None and (value > high or (high_open and value == high)):
+            self.fail(name, expected, value)
+        return value
+
+    def integer(self, name: str, default: Any = ..., *, low: int | None = None,
+                what: str | None = None) -> int:
+        value = self.raw(name, default)
+        expected = what or ("an integer" + (f" >= {low}" if low is not None else ""))
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(name, expected, value)
+        if low is not None and value < low:
+            self.fail(name, expected, value)
+        return int(value)
+
+    def string(self, name: str, default: Any = ..., *, choices: tuple[str, ...] | None = None) -> str:
+        value = self.raw(name, default)
+        expected = f"one of {', '.join(repr(c) for c in choices)}" if choices else "a string"
+        if not isinstance(value, str) or (choices and value not in choices):
+            self.fail(name, expected, value)
+        return value
+
+    def boolean(self, name: str, default: Any = ...) -> bool:
+        value = self.raw(name, default)
+        if not isinstance(value, bool):
+            self.fail(name, "true or false", value)
+        return value
+
+    def point(self, name: str, value: Any, dim: int = 2) -> tuple[float, ...]:
+        expected = f"a list of {dim} finite numbers"
+        if not isinstance(value, list) or len(value) != dim:
+            self.fail(name, expected, value)
+        return tuple(self.check_number(name, v, what=expected) for v in value)
+
+    def close(self) -> None:
+        unknown = sorted(set(self.data) - self.seen)
+        if unknown:
+            known = ", ".join(sorted(self.seen)) or "none"
+            raise WorldError(self.source, self.key(unknown[0]),
+                             f"no such key (known keys here: {known})", has_got=False)
+
+
+def _range_text(low, high, low_open, high_open) -> str:
+    if low is None and high is None:
+        return "a finite number"
+    if high is None:
+        return f"a number {'>' if low_open else '>='} {low:g}"
+    if low is None:
+        return f"a number {'<' if high_open else '<='} {high:g}"
+    lb = "(" if low_open else "["
+    rb = ")" if high_open else "]"
+    return f"a number in {lb}{low:g}, {high:g}{rb}"
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+
+
+def load_world(path: str | Path) -> World:
+    """Read and validate a world file. Raises `WorldError` with one clear message."""
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise WorldError(source, "", "an existing world file (no such file)", has_got=False) from None
+    except OSError as exc:
+        raise WorldError(source, "", f"a readable file ({exc.strerror})", has_got=False) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise WorldError(source, "", f"valid TOML ({exc})", has_got=False) from None
+    return parse_world(data, source=source, default_name=path.stem)
+
+
+def parse_world(data: dict, *, source: str = "<world>", default_name: str = "world") -> World:
+    """Validate a world already parsed from TOML (a dict)."""
+    top = _Table(source, "", data)
+    name = top.string("name", default_name)
+    duration = top.number("duration", low=0.0, low_open=True)
+    seed = top.integer("seed", 0, low=0)
+    engine = top.string("engine", "kinematic", choices=("kinematic", "pybullet"))
+
+    arena = _arena(top.table("arena", required=True))
+    comm = top.table("communication", required=True)
+    comm_range = comm.number("range", low=0.0, low_open=True)
+    comm.close()
+
+    safety = _safety(top.table("safety", required=True))
+    if safety.radius >= comm_range:
+        raise WorldError(source, "safety.radius", f"R_s < R_c = {comm_range:g} m", safety.radius)
+    control = _control(top.table("control", required=True))
+    patrol = _patrol(top.table("patrol"))
+    runtime = _runtime(top.table("runtime"))
+
+    robots_raw = top.raw("robots")
+    if not isinstance(robots_raw, list) or not robots_raw:
+        raise WorldError(source, "robots", "a non-empty array of [[robots]] tables", robots_raw)
+    robots = tuple(_robot(_Table(source, f"robots[{k}]", r)) for k, r in enumerate(robots_raw))
+    ids = [r.id for r in robots]
+    for k, rid in enumerate(ids):
+        if ids.index(rid) != k:
+            raise WorldError(source, f"robots[{k}].id", "a unique robot id", rid)
+
+    unicycle = None
+    if top.has("unicycle") or any(r.dynamics == "unicycle" for r in robots):
+        if not top.has("unicycle"):
+            raise WorldError(source, "unicycle", "a [unicycle] table (some robots are unicycles)",
+                             has_got=False)
+        unicycle = _unicycle(top.table("unicycle"))
+
+    reconnection = _reconnection(top.table("reconnection", required=True), ids)
+    top.close()
+
+    world = World(name=name, source=source, arena=arena, robots=robots, comm_range=comm_range,
+                  safety=safety, control=control, reconnection=reconnection, patrol=patrol,
+                  duration=duration, seed=seed, unicycle=unicycle, runtime=runtime, engine=engine)
+    _check_geometry(world)
+    return world
+
+
+def _arena(t: _Table) -> Arena:
+    x = t.point("x", t.raw("x"))
+    y = t.point("y", t.raw("y"))
+    if not x[0] < x[1]:
+        t.fail("x", "[x_min, x_max] with x_min < x_max", list(x))
+    if not y[0] < y[1]:
+        t.fail("y", "[y_min, y_max] with y_min < y_max", list(y))
+    obstacles = []
+    raw = t.raw("obstacles", [])
+    if not isinstance(raw, list):
+        t.fail("obstacles", "an array of {center = [x, y], radius = r} tables", raw)
+    for k, o in enumerate(raw):
+        ot = _Table(t.source, t.key(f"obstacles[{k}]"), o)
+        center = ot.point("center", ot.raw("center"))
+        radius = ot.number("radius", low=0.0, low_open=True)
+        ot.close()
+        obstacles.append(Obstacle(center=center, radius=radius))  # type: ignore[arg-type]
+    t.close()
+    return Arena(x=x, y=y, obstacles=tuple(obstacles))  # type: ignore[arg-type]
+
+
+def _safety(t: _Table) -> Safety:
+    s = Safety(radius=t.number("radius", low=0.0, low_open=True),
+               gamma=t.number("gamma", low=0.0, low_open=True),
+               class_k=t.string("class_k", "linear", choices=CLASS_K))
+    t.close()
+    return s
+
+
+def _control(t: _Table) -> Control:
+    c = Control(rate=t.number("rate", low=0.0, low_open=True, high=10000.0),
+                speed_bound=t.string("speed_bound", "polygon", choices=SPEED_BOUNDS),
+                polygon_sides=t.integer("polygon_sides", 12, low=4),
+                slack_weight=t.number("slack_weight", 1.0e4, low=0.0, low_open=True),
+                dense_max_robots=t.integer("dense_max_robots", 12, low=0),
+                mu_cap=t.number("mu_cap", 1.0e4, low=2.0))
+    t.close()
+    return c
+
+
+def _patrol(t: _Table) -> Patrol:
+    p = Patrol(gain=t.number("gain", 1.0, low=0.0, low_open=True),
+               arrive_radius=t.number("arrive_radius", 0.15, low=0.0, low_open=True))
+    t.close()
+    return p
+
+
+def _runtime(t: _Table) -> Runtime:
+    r = Runtime(cmd_timeout=t.number("cmd_timeout", 0.5, low=0.0, low_open=True),
+                state_timeout=t.number("state_timeout", 0.5, low=0.0, low_open=True),
+                aux=t.string("aux", "channel", choices=AUX_MODES))
+    t.close()
+    return r
+
+
+def _unicycle(t: _Table) -> Unicycle:
+    u = Unicycle(projection=t.number("projection", low=0.0, low_open=True),
+                 track_width=t.number("track_width", low=0.0, low_open=True),
+                 wheel_speed_limit=t.number("wheel_speed_limit", low=0.0, low_open=True))
+    t.close()
+    return u
+
+
+def _robot(t: _Table) -> Robot:
+    rid = t.string("id")
+    if not rid or not all(ch.isalnum() or ch in "_-" for ch in rid):
+        t.fail("id", "a non-empty id of letters, digits, '_' or '-' (it becomes part of a key)", rid)
+    start = t.point("start", t.raw("start"), 3)
+    dynamics = t.string("dynamics", choices=DYNAMICS)
+    speed_limit = t.number("speed_limit", low=0.0, low_open=True)
+    patrol_speed = t.number("patrol_speed", speed_limit, low=0.0, high=speed_limit,
+                            what=f"a number in [0, speed_limit = {speed_limit:g}]")
+    raw = t.raw("waypoints", None)
+    if raw is None:
+        waypoints = (start[:2],)
+    else:
+        if not isinstance(raw, list) or not raw:
+            t.fail("waypoints", "a non-empty list of [x, y] points", raw)
+        waypoints = tuple(t.point("waypoints", p) for p in raw)
+    t.close()
+    return Robot(id=rid, start=start, dynamics=dynamics, speed_limit=speed_limit,  # type: ignore[arg-type]
+                 patrol_speed=patrol_speed, waypoints=waypoints)  # type: ignore[arg-type]
+
+
+def _reconnection(t: _Table, ids: list[str]) -> Reconnection:
+    raw_policy = t.string("policy", "adaptive_ptcbf")
+    try:
+        policy = Policy.parse(raw_policy)
+    except PolicyError as exc:
+        t.fail("policy", str(exc), raw_policy)
+    c = t.number("c", low=0.0, low_open=True)
+    rho = t.number("rho", low=0.0, high=1.0, low_open=True, high_open=True)
+    alpha = t.number("alpha", low=0.0, low_open=True)
+    m = t.integer("m", 2, low=2, what="a positive even integer")
+    if m % 2:
+        t.fail("m", "a positive even integer", m)
+    raw_edges = t.raw("union_graph")
+    if not isinstance(raw_edges, list) or not raw_edges:
+        t.fail("union_graph", "a non-empty list of [id, id] pairs", raw_edges)
+    edges: list[tuple[str, str]] = []
+    seen: set[frozenset] = set()
+    for e in raw_edges:
+        if (not isinstance(e, list) or len(e) != 2 or not all(isinstance(x, str) for x in e)):
+            t.fail("union_graph", "pairs of robot ids such as [\"r1\", \"r2\"]", e)
+        a, b = e
+        for x in (a, b):
+            if x not in ids:
+                t.fail("union_graph", f"robot ids from [[robots]] ({', '.join(ids)})", x)
+        if a == b:
+            t.fail("union_graph", "an edge between two different robots", e)
+        if frozenset(e) in seen:
+            t.fail("union_graph", "each edge once", e)
+        seen.add(frozenset(e))
+        edges.append((a, b))
+    window = _window(t.table("window", required=True))
+    phi = _phi(t.table("phi"))
+    hold = _hold(t.table("hold"))
+    accept = t.boolean("accept_infeasible", False)
+    t.close()
+    return Reconnection(policy=policy, c=c, rho=rho, alpha=alpha, m=m, union_graph=tuple(edges),
+                        window=window, phi=phi, hold=hold, accept_infeasible=accept)
+
+
+def _window(t: _Table) -> Window:
+    mode = t.string("mode", choices=WINDOW_MODES)
+    length = t.number("length", low=0.0, low_open=True)
+    start = t.number("start", 0.0, low=0.0)
+    tmax = t.number("t_max_trigger", None, low=0.0, low_open=True, high=length, high_open=True,
+                    what=f"seconds after the window start in (0, length = {length:g})")
+    t.close()
+    return Window(mode=mode, length=length, start=start, t_max_trigger=tmax)
+
+
+def _phi(t: _Table) -> Phi:
+    kind = t.string("kind", "paper", choices=PHI_KINDS)
+    p = Phi(kind=kind, gain=t.number("gain", 0.4, low=0.0, low_open=True),
+            offset=t.number("offset", 1.0),
+            steepness=t.number("steepness", 2.0, low=0.0, low_open=True),
+            midpoint=t.number("midpoint", None, low=0.0))
+    t.close()
+    return p
+
+
+def _hold(t: _Table) -> Hold:
+    h = Hold(dwell=t.number("dwell", 1.0, low=0.0), margin=t.number("margin", 0.05, low=0.0))
+    t.close()
+    return h
+
+
+def wall_margin(w: World) -> float:
+    """How far (m) the control points are kept from the arena walls: R_s / 2 + l, so that the
+    robot centre stays R_s / 2 (half the safety distance) inside."""
+    return w.safety.radius / 2 + w.projection
+
+
+def _check_geometry(w: World) -> None:
+    """Checks that need the whole world: starts inside the arena and apart, radii consistent."""
+    src = w.source
+    l = w.projection
+    r_safe = w.safe_radius_ctrl
+    if w.hold_radius_ctrl <= r_safe:
+        raise WorldError(src, "communication.range",
+                         f"R_c - 2 l - hold margin > R_s + 2 l (the control points' radii; l = {l:g} m)",
+                         w.comm_range)
+    wall = wall_margin(w)
+    for k, r in enumerate(w.robots):
+        # the QP keeps the control point `wall` inside the arena: it must start there
+        x, y = r.start[0] + l * math.cos(r.start[2]), r.start[1] + l * math.sin(r.start[2])
+        if not (w.arena.x[0] + wall <= x <= w.arena.x[1] - wall
+                and w.arena.y[0] + wall <= y <= w.arena.y[1] - wall):
+            raise WorldError(src, f"robots[{k}].start",
+                             f"a position at least {wall:g} m inside the arena", list(r.start))
+        for o in w.arena.obstacles:
+            if math.hypot(x - o.center[0], y - o.center[1]) < o.radius + wall:
+                raise WorldError(src, f"robots[{k}].start",
+                                 f"a position clear of the obstacle at {list(o.center)}", list(r.start))
+        for q, p in enumerate(r.waypoints):
+            if not (w.arena.x[0] <= p[0] <= w.arena.x[1] and w.arena.y[0] <= p[1] <= w.arena.y[1]):
+                raise WorldError(src, f"robots[{k}].waypoints[{q}]", "a point inside the arena", list(p))
+    for i in range(w.n):
+        for j in range(i + 1, w.n):
+            a, b = w.robots[i].start, w.robots[j].start
+            # the control points must start safe too: check them, not only the centres
+            pa = (a[0] + l * math.cos(a[2]), a[1] + l * math.sin(a[2]))
+            pb = (b[0] + l * math.cos(b[2]), b[1] + l * math.sin(b[2]))
+            if math.dist(pa, pb) < r_safe or math.dist(a[:2], b[:2]) < w.safety.radius:
+                raise WorldError(src, f"robots[{j}].start",
+                                 f"a start at least R_s = {w.safety.radius:g} m from {w.robots[i].id}"
+                                 + (f" (control points {r_safe:g} m)" if l else ""), list(b))
+    if w.control.mu_cap <= 1.0 + w.reconnection.alpha:
+        raise WorldError(src, "control.mu_cap", f"a cap above mu(0) = 1 + alpha = "
+                         f"{1 + w.reconnection.alpha:g}", w.control.mu_cap)
+    if w.control.speed_bound == "polygon" and w.control.polygon_sides % 2:
+        raise WorldError(src, "control.polygon_sides", "an even number of sides (>= 4)",
+                         w.control.polygon_sides)
+    if w.safety.class_k == "linear" and w.safety.gamma * w.control.dt > 1.0:
+        raise WorldError(src, "safety.gamma",
+                         f"gamma * dt <= 1 so the safety barrier stays invariant between ticks "
+                         f"(dt = {w.control.dt:g} s)", w.safety.gamma)

@@ -1,0 +1,47 @@
+"""The kinematic world engine: robots integrated exactly from their velocity commands.
+
+Commands per robot (N, 2): single integrators take (v_x, v_y) in the world frame (m/s);
+unicycles take (v m/s, omega rad/s) and move along the exact arc over the step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from distrecon.config import World
+
+
+class KinematicWorld:
+    """Poses (N, 3) [x m, y m, yaw rad] and last applied velocities; `step` advances dt."""
+
+    def __init__(self, world: World):
+        self.world = world
+        self.poses = np.array([r.start for r in world.robots], dtype=float).reshape(-1, 3)
+        self.unicycle = np.array([r.dynamics == "unicycle" for r in world.robots])
+        self.velocities = np.zeros((world.n, 3))  # world-frame (vx, vy, yaw rate)
+
+    def step(self, commands: np.ndarray, dt: float) -> None:
+        """Apply commands (N, 2) for dt seconds."""
+        cmd = np.asarray(commands, dtype=float).reshape(self.world.n, 2)
+        if not np.all(np.isfinite(cmd)):
+            raise ValueError("non-finite velocity command")
+        x, y, th = self.poses.T.copy()
+        si = ~self.unicycle
+        vel = np.zeros((self.world.n, 3))
+        vel[si, 0], vel[si, 1] = cmd[si, 0], cmd[si, 1]
+        x[si] += cmd[si, 0] * dt
+        y[si] += cmd[si, 1] * dt
+        uni = self.unicycle
+        v, w = cmd[uni, 0], cmd[uni, 1]
+        th0 = th[uni]
+        th1 = th0 + w * dt
+        straight = np.abs(w) < 1e-9
+        safe_w = np.where(straight, 1.0, w)
+        dx = np.where(straight, v * dt * np.cos(th0), v / safe_w * (np.sin(th1) - np.sin(th0)))
+        dy = np.where(straight, v * dt * np.sin(th0), -v / safe_w * (np.cos(th1) - np.cos(th0)))
+        x[uni] += dx
+        y[uni] += dy
+        th[uni] = np.arctan2(np.sin(th1), np.cos(th1))
+        vel[uni, 0], vel[uni, 1], vel[uni, 2] = v * np.cos(th1), v * np.sin(th1), w
+        self.poses = np.stack([x, y, th], axis=1)
+        self.velocities = vel

@@ -1,0 +1,223 @@
+"""Metrics of a run, computed from its trace alone (never from in-process state).
+
+Ground truth comes from the world's RobotState messages: whether an edge was realised (robot
+centres within R_c), the minimum pair distance, the distance to the patrol target. The
+coordinator's CoordStatus messages say what it decided: windows, triggers, Tp, slack, the
+commanded u against u_nom, QP times. A window is satisfied only if every required edge was
+within R_c at a state stamp inside [window start, deadline]; `within_tp` compares that
+ground-truth time with the trigger time plus the law's deadline.
+
+Times are simulation seconds (the stamps); null where an event did not happen.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from distrecon import keys
+from distrecon.trace import Trace
+
+SLACK_TOL = 1e-6  # row units; matches controller.SLACK_TOL
+SAFETY_TOL = 1e-6  # m: min pair distance may fall this far below R_s (solver tolerance)
+
+
+class Series:
+    """The trace as arrays: state stamps (T,), centres (T, N, 2) with sample-and-hold,
+    targets (T, N, 2) (NaN before a robot's first nominal), and the status records."""
+
+    def __init__(self, trace: Trace):
+        world = trace.world
+        ids = world.ids
+        index = {rid: k for k, rid in enumerate(ids)}
+        states: dict[float, dict[int, list]] = defaultdict(dict)
+        nominals: list[tuple[float, int, list]] = []
+        self.status: list[dict] = []
+        for topic, msg in trace.records():
+            kind, robot = keys.kind(topic)
+            if kind == "state" and robot in index:
+                states[msg["header"]["stamp"]][index[robot]] = msg["pose"]
+            elif kind == "nominal" and robot in index:
+                nominals.append((msg["header"]["stamp"], index[robot], msg["target"]))
+            elif kind == "status":
+                self.status.append(msg)
+        self.stamps = np.array(sorted(states), dtype=float)
+        n = world.n
+        poses = np.full((len(self.stamps), n, 3), np.nan)
+        last = np.full((n, 3), np.nan)
+        for k, stamp in enumerate(self.stamps):
+            for i, pose in states[stamp].items():
+                last[i] = pose
+            poses[k] = last
+        self.poses = poses
+        self.centres = poses[:, :, :2]
+        targets = np.full((len(self.stamps), n, 2), np.nan)
+        nominals.sort(key=lambda r: r[0])
+        cur = np.full((n, 2), np.nan)
+        j = 0
+        for k, stamp in enumerate(self.stamps):
+            while j < len(nominals) and nominals[j][0] <= stamp + 1e-9:
+                cur[nominals[j][1]] = nominals[j][2]
+                j += 1
+            targets[k] = cur
+        self.targets = targets
+        self.status.sort(key=lambda m: m["header"]["stamp"])
+
+
+def compute_metrics(trace: Trace) -> dict:
+    """The metrics dict written to metrics.json (see the README for every key)."""
+    world = trace.world
+    s = Series(trace)
+    ids = world.ids
+    n = world.n
+    dt = world.control.dt
+    run_end = float(s.stamps[-1]) if len(s.stamps) else 0.0
+    R_c, R_s = world.comm_range, world.safety.radius
+
+    # --- ground truth per state stamp ---------------------------------------------------------
+    edges = world.union_edges
+    valid = ~np.isnan(s.centres).any(axis=(1, 2)) if len(s.stamps) else np.zeros(0, bool)
+    if edges and len(s.stamps):
+        e = np.array(edges)
+        gap = np.linalg.norm(s.centres[:, e[:, 0]] - s.centres[:, e[:, 1]], axis=2)  # (T, E)
+        in_range = (gap <= R_c) & valid[:, None]
+    else:
+        in_range = np.zeros((len(s.stamps), len(edges)), bool)
+    min_pair = math.inf
+    comm_pairs: list[np.ndarray] = []
+    for k in range(len(s.stamps)):
+        if not valid[k] or n < 2:
+            comm_pairs.append(np.zeros((0, 2), np.int64))
+            continue
+        tree = cKDTree(s.centres[k])
+        dist, _ = tree.query(s.centres[k], k=2)
+        min_pair = min(min_pair, float(dist[:, 1].min()))
+        comm_pairs.append(tree.query_pairs(R_c, output_type="ndarray"))
+
+    # --- windows and the coordinator's decisions ----------------------------------------------
+    windows: dict[int, dict] = {}
+    triggers: dict[tuple[int, tuple[str, str]], dict] = {}
+    slack_used: dict[tuple[int, tuple[str, str]], float] = defaultdict(float)
+    current = None
+    for msg in s.status:
+        for ev in msg["events"]:
+            if ev.get("kind") == "window_start":
+                windows[ev["window"]] = {"start": ev["t"], "t_max_trigger": ev["t_max_trigger"],
+                                         "deadline": ev["deadline"]}
+                current = ev["window"]
+            elif ev.get("kind") == "trigger":
+                triggers[(ev["window"], tuple(ev["edge"]))] = ev
+        if current is None and msg.get("window"):
+            current = msg["window"]["index"]
+        if current is not None:
+            for rec in msg["edges"]:
+                if rec["slack"] > SLACK_TOL:
+                    key = (current, tuple(rec["edge"]))
+                    slack_used[key] = max(slack_used[key], rec["slack"])
+    order = sorted(windows)
+    cyclic = world.reconnection.window.mode == "cyclic"
+    for pos, k in enumerate(order):
+        # periodic windows end at their deadline; a cycle ends when the next one starts
+        nxt = windows[order[pos + 1]]["start"] if pos + 1 < len(order) else run_end
+        windows[k]["end"] = nxt if cyclic else windows[k]["deadline"]
+
+    out_windows = []
+    for k in order:
+        w = windows[k]
+        start, deadline = w["start"], w["deadline"]
+        complete = deadline <= run_end + 0.5 * dt
+        mask = (s.stamps >= start - 1e-9) & (s.stamps <= min(deadline, w["end"]) + 1e-9)
+        edge_out = []
+        for q, (i, j) in enumerate(edges):
+            name = (ids[i], ids[j])
+            trig = triggers.get((k, name))
+            triggered_at = trig["t"] if trig else None
+            contact = mask & in_range[:, q]
+            if cyclic:
+                # a cycle's contact is new once the pair was apart in it, or at/after its trigger
+                apart = np.cumsum(mask & ~in_range[:, q]) > 0
+                after = s.stamps >= (triggered_at if trig else math.inf) - 1e-9
+                contact &= apart | after
+            hits = np.flatnonzero(contact)
+            connected_at = float(s.stamps[hits[0]]) if len(hits) else None
+            tp = trig["tp"] if trig else None
+            if trig is None or (connected_at is None and triggered_at + tp > run_end + 1e-9):
+                within = None  # never triggered, or the run ended before its deadline
+            else:
+                within = connected_at is not None and connected_at >= triggered_at - 1e-9 \
+                    and connected_at <= triggered_at + tp + 1e-9
+                if connected_at is not None and connected_at < triggered_at - 1e-9:
+                    within = None  # realised before its trigger
+            edge_out.append({
+                "edge": list(name), "triggered_at": triggered_at,
+                "h_at_trigger": trig["h"] if trig else None, "tp": tp,
+                "connected_at": connected_at,
+                "reconnection_time": (connected_at - triggered_at) if (trig and connected_at is not None
+                                                                      and connected_at >= triggered_at) else None,
+                "within_tp": within,
+                "slack_used": slack_used.get((k, name), 0.0) > 0.0,
+                "max_slack": slack_used.get((k, name), 0.0),
+            })
+        all_realised = all(e["connected_at"] is not None for e in edge_out)
+        satisfied = True if all_realised else (False if complete else None)
+        union_ok = None
+        if complete or all_realised:
+            idx = np.flatnonzero(mask)
+            union_ok = _union_connected(n, [comm_pairs[t] for t in idx])
+        out_windows.append({"index": k, "start": start, "end": w["end"], "deadline": deadline,
+                            "t_max_trigger": w["t_max_trigger"], "complete": bool(complete),
+                            "satisfied": satisfied, "union_graph_connected": union_ok, "edges": edge_out})
+
+    judged = [w for w in out_windows if w["satisfied"] is not None]
+    joint = all(w["union_graph_connected"] for w in judged) if judged else None
+
+    # --- task and control ---------------------------------------------------------------------
+    deviation = [float(np.mean(np.linalg.norm(np.array(m["u_nom"]) - np.array(m["u"]), axis=1)))
+                 for m in s.status if len(m["u"]) == n]
+    dist_target = []
+    for k in range(len(s.stamps)):
+        d = np.linalg.norm(s.centres[k] - s.targets[k], axis=1)
+        if np.isfinite(d).any():
+            dist_target.append(float(np.nanmean(d)))
+    solve_ms = [m["qp"]["solve_ms"] for m in s.status if m["qp"].get("solve_ms", 0) > 0]
+    return {
+        "world": world.name,
+        "policy": str(trace.policy),
+        "n_robots": n,
+        "duration_s": run_end,
+        "windows": out_windows,
+        "windows_satisfied": sum(1 for w in out_windows if w["satisfied"]),
+        "windows_judged": len(judged),
+        "joint_connectivity_ok": joint,
+        "min_pair_distance": None if min_pair == math.inf else min_pair,
+        "safety_radius": R_s,
+        "safety_ok": None if min_pair == math.inf else bool(min_pair >= R_s - SAFETY_TOL),
+        "mean_control_deviation": float(np.mean(deviation)) if deviation else None,
+        "mean_distance_to_target": float(np.mean(dist_target)) if dist_target else None,
+        "qp": {
+            "solves": len(s.status),
+            "p50_ms": float(np.percentile(solve_ms, 50)) if solve_ms else None,
+            "p99_ms": float(np.percentile(solve_ms, 99)) if solve_ms else None,
+            "fallbacks": sum(1 for m in s.status if m["qp"].get("fallback")),
+            "slack_ticks": sum(1 for m in s.status if m["qp"].get("slack_total", 0.0) > SLACK_TOL),
+        },
+        "rejected_messages": dict(getattr(trace, "rejected", {}) or {}),
+    }
+
+
+def _union_connected(n: int, pair_sets: list[np.ndarray]) -> bool:
+    """Is the union over time of these communication graphs connected? (Definition 2)"""
+    if n <= 1:
+        return True
+    pairs = np.concatenate([p for p in pair_sets if len(p)]) if any(len(p) for p in pair_sets) \
+        else np.zeros((0, 2), np.int64)
+    if len(pairs) == 0:
+        return False
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    count, _ = connected_components(graph, directed=False)
+    return count == 1

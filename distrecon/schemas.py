@@ -1,0 +1,197 @@
+"""Message schemas: the only place that encodes and decodes what crosses a process boundary.
+
+Every message is a msgpack map with `schema` ("distrecon.<Name>/<major>") and a `header`
+{robot, seq, stamp}: the sender's robot id (or a role such as "coordinator"), a per-publisher
+sequence number and the stamp in seconds (simulation time in lockstep, the sender's clock in
+realtime). SI units, world frame, yaw in rad.
+
+    RobotState/1   pose [x, y, yaw], twist [vx, vy, yaw rate]           world -> all
+    Nominal/1      u [ux, uy] control-point velocity, target [x, y]     agent -> coordinator
+    Command/1      mode, v: (vx, vy) for single integrators,             coordinator -> world
+                   (v, omega) for unicycles; tick
+    CoordStatus/1  the tick's decisions: u_nom, u, QP stats, edges, events
+    TraceMeta/1    the first record of a trace: the world file and the run's overrides
+
+`Decoder.decode` rejects a wrong schema or major version, wrong types, non-finite numbers,
+unknown robot ids and oversized payloads by raising `Rejected(reason)`; the caller counts the
+reason and carries on (see `Decoder.counts`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import Counter
+from typing import Any, Callable
+
+import msgpack
+
+log = logging.getLogger(__name__)
+
+MAX_PAYLOAD = 4 * 1024 * 1024  # bytes; a CoordStatus for 1000 robots is ~100 kB
+ROLES = ("coordinator", "world", "recorder", "channel", "up", "runner")
+
+ROBOT_STATE = "distrecon.RobotState/1"
+NOMINAL = "distrecon.Nominal/1"
+COMMAND = "distrecon.Command/1"
+COORD_STATUS = "distrecon.CoordStatus/1"
+TRACE_META = "distrecon.TraceMeta/1"
+
+
+class Rejected(ValueError):
+    """A message that a decoder refused. `reason` is a short label for counting."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def header(robot: str, seq: int, stamp: float) -> dict:
+    return {"robot": robot, "seq": int(seq), "stamp": float(stamp)}
+
+
+def _floats(values, n: int | None = None) -> list[float]:
+    out = [float(v) for v in values]
+    if n is not None and len(out) != n:
+        raise ValueError(f"expected {n} numbers, got {len(out)}")
+    return out
+
+
+def robot_state(robot: str, seq: int, stamp: float, pose, twist) -> dict:
+    return {"schema": ROBOT_STATE, "header": header(robot, seq, stamp),
+            "pose": _floats(pose, 3), "twist": _floats(twist, 3)}
+
+
+def nominal(robot: str, seq: int, stamp: float, u, target) -> dict:
+    return {"schema": NOMINAL, "header": header(robot, seq, stamp),
+            "u": _floats(u, 2), "target": _floats(target, 2)}
+
+
+def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int) -> dict:
+    return {"schema": COMMAND, "header": header(robot, seq, stamp), "mode": mode,
+            "v": _floats(v, 2), "tick": int(tick)}
+
+
+def _finite_or_none(x: float):
+    return float(x) if math.isfinite(x) else None
+
+
+def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, step, ids) -> dict:
+    """The coordinator's record of one tick. `step` is a controller.ControlStep, `window` a
+    scheduler.WindowInfo or None, ids the robot ids in world order (edges are named by id)."""
+
+    def pair(e):
+        return [ids[e[0]], ids[e[1]]]
+
+    events = []
+    for ev in step.events:
+        ev = dict(ev)
+        if "edge" in ev:
+            ev["edge"] = pair(ev["edge"])
+        events.append({k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in ev.items()})
+    return {
+        "schema": COORD_STATUS, "header": header("coordinator", seq, stamp), "tick": int(tick),
+        "policy": policy,
+        "window": None if window is None else {"index": window.index, "start": window.start,
+                                               "t_max_trigger": window.t_max_trigger,
+                                               "deadline": window.deadline},
+        "u_nom": [_floats(r) for r in u_nom], "u": [_floats(r) for r in step.u],
+        "qp": {"status": step.status, "fallback": bool(step.fallback), "solve_ms": float(step.solve_ms),
+               "assemble_ms": float(step.assemble_ms), "rows": dict(step.rows),
+               "slack_total": float(step.slack_total), "backend": step.backend},
+        "edges": [{"edge": pair(e.edge), "state": e.state, "h": float(e.h),
+                   "weight": _finite_or_none(e.weight), "slack": float(e.slack)} for e in step.edges],
+        "hold_edges": [pair(e) for e in step.hold_edges],
+        "events": events,
+    }
+
+
+def encode(msg: dict) -> bytes:
+    return msgpack.packb(msg, use_bin_type=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Validation
+
+
+def _is_num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _vec(n: int) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, list) and len(v) == n and all(_is_num(x) for x in v)
+
+
+def _matrix(width: int) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, list) and all(_vec(width)(row) for row in v)
+
+
+_FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
+    ROBOT_STATE: {"pose": _vec(3), "twist": _vec(3)},
+    NOMINAL: {"u": _vec(2), "target": _vec(2)},
+    COMMAND: {"mode": lambda v: v in ("single_integrator", "unicycle"), "v": _vec(2),
+              "tick": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0},
+    COORD_STATUS: {"tick": lambda v: isinstance(v, int) and v >= 0, "policy": lambda v: isinstance(v, str),
+                   "u_nom": _matrix(2), "u": _matrix(2), "qp": lambda v: isinstance(v, dict),
+                   "edges": lambda v: isinstance(v, list), "events": lambda v: isinstance(v, list),
+                   "window": lambda v: v is None or isinstance(v, dict)},
+    TRACE_META: {"world_text": lambda v: isinstance(v, str), "world_source": lambda v: isinstance(v, str),
+                 "overrides": lambda v: isinstance(v, dict)},
+}
+
+
+class Decoder:
+    """Decodes and validates messages for one world's robots, counting rejections by reason."""
+
+    def __init__(self, robot_ids, *, max_payload: int = MAX_PAYLOAD, log_every: float = 5.0):
+        self.robot_ids = frozenset(robot_ids)
+        self.max_payload = max_payload
+        self.counts: Counter[str] = Counter()
+        self._log_every = log_every
+        self._last_log = -math.inf
+
+    def decode(self, raw: bytes, expect: str | None = None) -> dict:
+        """Decode raw bytes into a validated message dict; raises Rejected."""
+        if len(raw) > self.max_payload:
+            raise Rejected("oversized", f"{len(raw)} bytes > {self.max_payload}")
+        try:
+            msg = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+        except Exception as exc:  # msgpack raises several unrelated types for garbage input
+            raise Rejected("malformed", type(exc).__name__) from None
+        return self.check(msg, expect)
+
+    def check(self, msg: Any, expect: str | None = None) -> dict:
+        if not isinstance(msg, dict):
+            raise Rejected("malformed", "not a map")
+        schema = msg.get("schema")
+        if not isinstance(schema, str):
+            raise Rejected("wrong_schema", "no schema name")
+        name, _, major = schema.partition("/")
+        if schema not in _FIELDS:
+            known = {s.partition("/")[0] for s in _FIELDS}
+            raise Rejected("wrong_version" if name in known else "wrong_schema", schema)
+        if expect is not None and schema != expect:
+            raise Rejected("wrong_schema", f"{schema}, expected {expect}")
+        hdr = msg.get("header")
+        if not (isinstance(hdr, dict) and isinstance(hdr.get("robot"), str)
+                and isinstance(hdr.get("seq"), int) and not isinstance(hdr.get("seq"), bool)
+                and _is_num(hdr.get("stamp"))):
+            raise Rejected("bad_header", repr(hdr)[:80])
+        if schema != TRACE_META and hdr["robot"] not in self.robot_ids and hdr["robot"] not in ROLES:
+            raise Rejected("unknown_robot", hdr["robot"])
+        for key, ok in _FIELDS[schema].items():
+            if key not in msg:
+                raise Rejected("missing_field", f"{schema}.{key}")
+            if not ok(msg[key]):
+                raise Rejected("bad_field", f"{schema}.{key}")
+        return msg
+
+    def reject(self, exc: Rejected, source: str = "") -> None:
+        """Count a rejection and log it, at most once every `log_every` seconds."""
+        self.counts[exc.reason] += 1
+        now = time.monotonic()
+        if now - self._last_log >= self._log_every:
+            self._last_log = now
+            log.warning("rejected message%s: %s (rejections so far: %s)",
+                        f" on {source}" if source else "", exc, dict(self.counts))
