@@ -1,0 +1,81 @@
+"""World files: every shipped world loads; bad files give one clear message and exit code 2."""
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from distrecon.cli import main
+from distrecon.config import WorldError, load_world, parse_world
+
+WORLDS = sorted((Path(__file__).parent.parent / "worlds").glob("*.toml"))
+PATROL5 = Path(__file__).parent.parent / "worlds" / "patrol5.toml"
+
+
+@pytest.mark.parametrize("path", WORLDS, ids=lambda p: p.stem)
+def test_every_shipped_world_loads_and_validates(path, capsys):
+    world = load_world(path)
+    assert world.n >= 1 and world.union_edges
+    assert main(["validate", str(path)]) == 0
+    assert "prescribed-time guarantee: holds" in capsys.readouterr().out
+
+
+def patched(**changes):
+    data = tomllib.loads(PATROL5.read_text())
+    for path, value in changes.items():
+        node = data
+        keys = path.split(".")
+        for k in keys[:-1]:
+            node = node[int(k)] if k.isdigit() else node[k]
+        if value is None:
+            del node[keys[-1]]
+        else:
+            node[keys[-1]] = value
+    return data
+
+
+@pytest.mark.parametrize("changes,key,expected", [
+    ({"reconnection.rho": 1.5}, "reconnection.rho", "in (0, 1)"),
+    ({"reconnection.m": 3}, "reconnection.m", "even"),
+    ({"reconnection.policy": "ptcbf:-2"}, "reconnection.policy", "Tp > 0"),
+    ({"reconnection.union_graph": [["r1", "r9"]]}, "reconnection.union_graph", "robot ids"),
+    ({"communication.rnage": 2.5}, "communication.rnage", "no such key"),
+    ({"communication.range": "far"}, "communication.range", "a number"),
+    ({"safety.radius": 3.0}, "safety.radius", "R_s < R_c"),
+    ({"control.rate": None}, "control.rate", "required"),
+    ({"robots.1.dynamics": "legs"}, "robots[1].dynamics", "single_integrator"),
+    ({"robots.1.id": "r1"}, "robots[1].id", "unique"),
+    ({"robots.2.start": [0.1, 0.0, 0.0]}, "robots[2].start", "R_s"),
+    ({"robots.0.start": [9.0, 0.0, 0.0]}, "robots[0].start", "inside the arena"),
+    ({"reconnection.window.mode": "weekly"}, "reconnection.window.mode", "periodic"),
+    ({"safety.gamma": 50.0}, "safety.gamma", "gamma * dt <= 1"),
+])
+def test_bad_values_name_the_key(changes, key, expected):
+    with pytest.raises(WorldError) as info:
+        parse_world(patched(**changes), source="bad.toml")
+    msg = str(info.value)
+    assert msg.startswith(f"bad.toml: {key}: ") and expected in msg, msg
+
+
+def test_cli_bad_world_exits_2_with_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(PATROL5.read_text().replace("\nrho = 0.9\n", "\nrho = 0.9\nrhoo = 0.9\n"))
+    out = subprocess.run([sys.executable, "-m", "distrecon", "validate", str(bad)], capture_output=True, text=True)
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and "reconnection.rhoo" in out.stderr
+    assert "Traceback" not in out.stderr
+    missing = subprocess.run([sys.executable, "-m", "distrecon", "run", str(tmp_path / "nope.toml")],
+                             capture_output=True, text=True)
+    assert missing.returncode == 2 and "no such file" in missing.stderr
+    garbage = tmp_path / "garbage.toml"
+    garbage.write_text("this is = = not toml")
+    out = subprocess.run([sys.executable, "-m", "distrecon", "validate", str(garbage)], capture_output=True, text=True)
+    assert out.returncode == 2 and "valid TOML" in out.stderr
+
+
+def test_cli_rejects_a_bad_policy_flag():
+    with pytest.raises(SystemExit) as info:
+        main(["run", str(PATROL5), "--policy", "ptcbf"])
+    assert info.value.code == 2
