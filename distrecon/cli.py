@@ -64,6 +64,94 @@ def cmd_run(args) -> int:
     return EXIT_OK
 
 
+def _bus(args):
+    from distrecon.session import ZenohBus, options_from_args
+
+    return ZenohBus(options_from_args(args), args.run)
+
+
+def _clock(args):
+    from distrecon.world_node import Clock
+
+    return Clock(args.clock)
+
+
+def cmd_world(args) -> int:
+    from distrecon import keys, world_node
+
+    world, _ = _load(args)
+    require = None if not args.no_wait else []
+    if require is None:
+        require = ["coordinator"] + [keys.agent_name(r) for r in world.ids] + list(args.require or [])
+    with _bus(args) as bus:
+        return world_node.main(world, bus, _clock(args), require)
+
+
+def cmd_agent(args) -> int:
+    from distrecon import agent_node
+
+    world, _ = _load(args)
+    if args.robot not in world.ids:
+        raise UsageError(f"{args.world}: no robot {args.robot!r} (robots: {', '.join(world.ids)})")
+    with _bus(args) as bus:
+        return agent_node.main(world, bus, args.robot)
+
+
+def cmd_coordinator(args) -> int:
+    from distrecon import coordinator_node
+
+    world, _ = _load(args)
+    with _bus(args) as bus:
+        return coordinator_node.main(world, bus, _clock(args), world.reconnection.policy)
+
+
+def cmd_recorder(args) -> int:
+    from distrecon import recorder_node
+
+    world, text = _load(args)
+    with _bus(args) as bus:
+        return recorder_node.main(world, bus, args.out, text, args.clock)
+
+
+def cmd_router(args) -> int:
+    import signal
+    import threading
+
+    from distrecon.session import SessionOptions, ZenohBus
+
+    listen = tuple(args.listen or ["tcp/127.0.0.1:7447"])
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: stop.set())
+    with ZenohBus(SessionOptions(mode="router", listen=listen, config_file=args.zenoh_config), "router"):
+        log.info("zenoh router listening on %s; Ctrl-C to stop", ", ".join(listen))
+        stop.wait()
+    return EXIT_OK
+
+
+def cmd_up(args) -> int:
+    from distrecon.up import Up
+
+    world, _ = _load(args)
+    out = Path(args.out or f"runs/{world.name}-{str(world.reconnection.policy).replace(':', '_')}-{args.clock}")
+    overrides = []
+    if args.policy is not None:
+        overrides += ["--policy", str(args.policy)]
+    if args.duration is not None:
+        overrides += ["--duration", repr(args.duration)]
+    if args.seed is not None:
+        overrides += ["--seed", str(args.seed)]
+    up = Up(world, args.world, out, args.clock, overrides, progress=not args.quiet and sys.stderr.isatty())
+    return up.run()
+
+
+def _overrides(p, policy: bool = True) -> None:
+    if policy:
+        p.add_argument("--policy", type=_policy, help="adaptive_ptcbf, ptcbf:<Tp>, ftcbf, mccst or nominal")
+    p.add_argument("--duration", type=float, help="seconds of simulation time")
+    p.add_argument("--seed", type=int, help="seed (default from the world file)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="distrecon", description=__doc__.split("\n")[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -71,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="check a world file and print what it promises")
     p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--policy", type=_policy, help="check this policy instead of the world's")
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("run", help="simulate a world in one process (kinematic robots)")
@@ -82,6 +171,57 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="also print metrics.json")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
+
+    from distrecon.session import add_arguments as session_flags
+
+    clock = dict(choices=("lockstep", "realtime"), default="lockstep",
+                 help="lockstep: simulation time, reproducible; realtime: wall clock (default lockstep)")
+
+    p = sub.add_parser("up", help="start every process of a run over Zenoh, watch it, report")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--out", help="run directory (default runs/<world>-<policy>-<clock>)")
+    p.add_argument("--clock", **clock)
+    _overrides(p)
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("world", help="the world process: simulate the robots, publish states, obey commands")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--clock", **clock)
+    p.add_argument("--require", action="append", metavar="NAME",
+                   help="also wait for this process before starting (e.g. recorder)")
+    p.add_argument("--no-wait", action="store_true", help="start without waiting for the other processes")
+    _overrides(p)
+    session_flags(p)
+    p.set_defaults(func=cmd_world)
+
+    p = sub.add_parser("agent", help="one robot's agent: its nominal patrol control")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--robot", required=True, help="robot id")
+    _overrides(p)
+    session_flags(p)
+    p.set_defaults(func=cmd_agent)
+
+    p = sub.add_parser("coordinator", help="the scheduler and the joint QP; publishes commands")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--clock", **clock)
+    _overrides(p)
+    session_flags(p)
+    p.set_defaults(func=cmd_coordinator)
+
+    p = sub.add_parser("recorder", help="record every message of a run into DIR/trace.msgpack")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep", help="noted in the trace")
+    _overrides(p)
+    session_flags(p)
+    p.set_defaults(func=cmd_recorder)
+
+    p = sub.add_parser("router", help="a Zenoh router for multi-host setups (zenohd is not needed)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="endpoint to listen on (default tcp/127.0.0.1:7447; repeatable)")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh config file, used as is")
+    p.set_defaults(func=cmd_router)
     return parser
 
 

@@ -474,7 +474,9 @@ def _control(t: _Table) -> Control:
     c = Control(rate=t.number("rate", low=0.0, low_open=True, high=10000.0),
                 speed_bound=t.string("speed_bound", "polygon", choices=SPEED_BOUNDS),
                 polygon_sides=t.integer("polygon_sides", 12, low=4),
-                slack_weight=t.number("slack_weight", 1.0e4, low=0.0, low_open=True),
+                # the slack is an exact penalty only while W exceeds the rows' multipliers; these
+                # are O(1) for the worlds' speeds, and W = 0.1 already lets slack in needlessly
+                slack_weight=t.number("slack_weight", 1.0e4, low=100.0),
                 dense_max_robots=t.integer("dense_max_robots", 12, low=0),
                 mu_cap=t.number("mu_cap", 1.0e4, low=2.0))
     t.close()
@@ -618,8 +620,16 @@ def _check_geometry(w: World) -> None:
                 raise WorldError(src, f"robots[{k}].start",
                                  f"a position clear of the obstacle at {list(o.center)}", list(r.start))
         for q, p in enumerate(r.waypoints):
-            if not (w.arena.x[0] <= p[0] <= w.arena.x[1] and w.arena.y[0] <= p[1] <= w.arena.y[1]):
-                raise WorldError(src, f"robots[{k}].waypoints[{q}]", "a point inside the arena", list(p))
+            # a waypoint the QP keeps the robot away from would stall the patrol there
+            reach = max(0.0, wall - w.patrol.arrive_radius)
+            if not (w.arena.x[0] + reach <= p[0] <= w.arena.x[1] - reach
+                    and w.arena.y[0] + reach <= p[1] <= w.arena.y[1] - reach):
+                raise WorldError(src, f"robots[{k}].waypoints[{q}]",
+                                 f"a point the robot can reach, at least {reach:g} m inside the arena", list(p))
+            for o in w.arena.obstacles:
+                if math.hypot(p[0] - o.center[0], p[1] - o.center[1]) < o.radius + wall - w.patrol.arrive_radius:
+                    raise WorldError(src, f"robots[{k}].waypoints[{q}]",
+                                     f"a point the robot can reach, clear of the obstacle at {list(o.center)}", list(p))
     for i in range(w.n):
         for j in range(i + 1, w.n):
             a, b = w.robots[i].start, w.robots[j].start
@@ -640,3 +650,16 @@ def _check_geometry(w: World) -> None:
         raise WorldError(src, "safety.gamma",
                          f"gamma * dt <= 1 so the safety barrier stays invariant between ticks "
                          f"(dt = {w.control.dt:g} s)", w.safety.gamma)
+    if w.safety.class_k == "cubic":
+        # a tick keeps h_s >= 0 only if gamma h^2 dt <= 1 wherever a row can bind, i.e. up to
+        # the cull distance of the fastest pair
+        from distrecon.barriers import cull_distance
+
+        vmax = max(r.speed_limit for r in w.robots)
+        d_b = cull_distance(2.0 * vmax, r_safe, w.safety.gamma, "cubic")
+        h_b = d_b**2 - r_safe**2
+        if w.safety.gamma * h_b**2 * w.control.dt > 1.0:
+            raise WorldError(src, "safety.gamma",
+                             f"gamma * h^2 * dt <= 1 up to the binding distance {d_b:.3g} m (h = {h_b:.3g} m^2) "
+                             f"so the cubic safety barrier stays invariant between ticks (dt = {w.control.dt:g} s)",
+                             w.safety.gamma)

@@ -38,13 +38,16 @@ SLACK_TOL = 1e-6  # row units (m^2/s): slack above this counts as used
 @dataclass
 class EdgeReport:
     """A union-graph edge at this tick: its life-cycle state, h_c of the control points (m^2),
-    the weight w_ij, and the slack its row needed (row units, 0 if it had no row)."""
+    the weight w_ij, and the slack its reconnection row (slack) or hold row (hold_slack)
+    needed (row units, 0 if it had no such row). Only reconnection slack voids the
+    prescribed-time guarantee."""
 
     edge: tuple[int, int]
     state: str
     h: float
     weight: float
     slack: float = 0.0
+    hold_slack: float = 0.0
 
 
 @dataclass
@@ -131,10 +134,27 @@ class Controller:
         self.last_failure = None  # the last QPProblem the solver failed on, for replay
 
     # ---------------------------------------------------------------------------------------
-    def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray) -> ControlStep:
+    def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None) -> ControlStep:
         """One control tick at time t (s). poses: (N, 3) [x m, y m, yaw rad] (or (N, 2) for a
-        team of single integrators); u_nom: (N, 2) nominal control-point velocities, m/s."""
+        team of single integrators); u_nom: (N, 2) nominal control-point velocities, m/s.
+
+        stale_age: (N,) seconds since each robot's state was last heard of, > 0 for robots whose
+        state has gone stale. A stale robot is kept in the QP at its last known position with
+        its safety radius grown by how far it could have moved (speed bound x age), its own
+        velocity fixed at zero (it is not being controlled), and no reconnection or hold rows;
+        its edges neither trigger nor connect. The growth is capped at the current separation
+        from each live robot: one already inside the grown disc is asked not to come closer
+        (rather than to leave it faster than it can, which would make the QP infeasible and stop
+        the whole team). Pairs of two stale robots get no row: neither can act.
+        """
         poses, u_nom = self._check_inputs(t, poses, u_nom)
+        growth = np.zeros(self.n)
+        if stale_age is not None:
+            stale_age = np.asarray(stale_age, dtype=float).reshape(self.n)
+            if not np.all(np.isfinite(stale_age)) or np.any(stale_age < 0):
+                raise ValueError("stale_age must be finite and >= 0")
+            growth = np.where(stale_age > 0, self.vmax * stale_age, 0.0)
+        stale = growth > 0
         t0 = time.perf_counter()
         p = unicycle.control_points(poses, self.l_robot)
         centres = poses[:, :2]
@@ -145,10 +165,11 @@ class Controller:
         h = barriers.comm_h(p, pairs, self.world.comm_radius_ctrl)
         hdot_nom = barriers.comm_h_dot(p, u_nom, pairs)
         gap = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
-        events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range)
+        live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
+        events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live)
 
-        rows = [self._safety_rows(p), self._obstacle_rows(p)]
-        reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE] if self.policy.schedules else []
+        rows = [self._safety_rows(p, growth), self._obstacle_rows(p)]
+        reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
         if reconnect:
             idx = np.array(reconnect)
             tau = np.array([sched.edges[k].tau for k in reconnect])
@@ -158,8 +179,9 @@ class Controller:
                                  slacked=True, tag=idx))
         if self.policy.kind == "mccst":
             hold_pairs, hold_tags = self._mccst_tree(p, u_nom), None
+            hold_pairs = hold_pairs[~(stale[hold_pairs[:, 0]] | stale[hold_pairs[:, 1]])]
         elif self.policy.schedules:
-            held = [k for k, e in enumerate(sched.edges) if e.state == CONNECTED]
+            held = [k for k, e in enumerate(sched.edges) if e.state == CONNECTED and live[k]]
             hold_pairs, hold_tags = pairs[held].reshape(-1, 2), np.array(held, dtype=np.int64)
         else:
             hold_pairs, hold_tags = np.zeros((0, 2), np.int64), None
@@ -170,6 +192,7 @@ class Controller:
                                  barriers.class_k(h_hold, s.gamma, s.class_k), slacked=True, tag=hold_tags))
         rows.extend(self._speed_rows(poses))
         x_l, x_u = self._variable_bounds(p)
+        x_l[stale], x_u[stale] = 0.0, 0.0
         problem = build_qp(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
         assemble_ms = (time.perf_counter() - t0) * 1e3
 
@@ -211,13 +234,25 @@ class Controller:
                 raise ValueError(f"{name} is not finite for robot(s) {who}")
         return poses, u_nom
 
-    def _safety_rows(self, p: np.ndarray) -> Rows:
-        """h_s rows for every pair closer than the exact cull distance (DESIGN.md section 3)."""
+    def _safety_rows(self, p: np.ndarray, growth: np.ndarray) -> Rows:
+        """h_s rows for every pair closer than the exact cull distance (DESIGN.md section 3).
+        growth: (N,) m added to the safety radius of stale robots."""
         if self.n < 2:
             return cbf_rows("safety", np.zeros((0, 2)), (np.zeros((0, 2)), np.zeros((0, 2))), np.zeros(0))
-        pairs = cKDTree(p).query_pairs(self.cull_pairs, output_type="ndarray").astype(np.int64).reshape(-1, 2)
         s = self.world.safety
-        decay = barriers.class_k(barriers.safety_h(p, pairs, self.r_safe), s.gamma, s.class_k)
+        cull = self.cull_pairs
+        if growth.any():
+            cull = barriers.cull_distance(2.0 * float(self.vmax.max()), self.r_safe + 2.0 * float(growth.max()),
+                                          s.gamma, s.class_k)
+        pairs = cKDTree(p).query_pairs(cull, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+        radius = np.full(len(pairs), self.r_safe)
+        if growth.any():
+            grown = growth[pairs[:, 0]] + growth[pairs[:, 1]]
+            both = (growth[pairs[:, 0]] > 0) & (growth[pairs[:, 1]] > 0)
+            pairs, grown, radius = pairs[~both], grown[~both], radius[~both]
+            sep = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
+            radius = np.maximum(radius, np.minimum(radius + grown, sep))
+        decay = barriers.class_k(barriers.safety_h(p, pairs, radius), s.gamma, s.class_k)
         return cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), decay)
 
     def _obstacle_rows(self, p: np.ndarray) -> Rows:
@@ -283,13 +318,11 @@ class Controller:
         counts: dict[str, int] = {}
         for kind in problem.row_kind:
             counts[kind] = counts.get(kind, 0) + 1
-        edge_slack = np.zeros(len(self.scheduler.edges))
+        edge_slack = {"reconnect": np.zeros(len(self.scheduler.edges)), "hold": np.zeros(len(self.scheduler.edges))}
         if slack is not None:
-            for kind in ("reconnect", "hold"):
-                rows = [k for k, rk in enumerate(problem.row_kind) if rk == kind]
-                for k in rows:
-                    if problem.row_tag[k] >= 0:
-                        edge_slack[problem.row_tag[k]] = slack[k]
+            for k, kind in enumerate(problem.row_kind):
+                if kind in edge_slack and problem.row_tag[k] >= 0:
+                    edge_slack[kind][problem.row_tag[k]] = slack[k]
         slack_total = float(slack.sum()) if slack is not None else 0.0
         if slack_total > SLACK_TOL:
             self.slack_ticks += 1
@@ -299,8 +332,8 @@ class Controller:
             commands = np.where(self.is_unicycle[:, None], uni, u)
         else:
             commands = u.copy()
-        edges = [EdgeReport(e.edge, e.state, float(h[k]), float(e.weight), float(edge_slack[k]))
-                 for k, e in enumerate(self.scheduler.edges)]
+        edges = [EdgeReport(e.edge, e.state, float(h[k]), float(e.weight), float(edge_slack["reconnect"][k]),
+                            float(edge_slack["hold"][k])) for k, e in enumerate(self.scheduler.edges)]
         return ControlStep(t=float(t), u=u, commands=commands, status=status, fallback=fallback,
                            solve_ms=solve_ms, assemble_ms=assemble_ms, edges=edges, events=events,
                            rows=counts, hold_edges=[tuple(map(int, e)) for e in hold_pairs],

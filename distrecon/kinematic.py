@@ -1,7 +1,8 @@
 """The kinematic world engine: robots integrated exactly from their velocity commands.
 
 Commands per robot (N, 2): single integrators take (v_x, v_y) in the world frame (m/s);
-unicycles take (v m/s, omega rad/s) and move along the exact arc over the step.
+unicycles take (v m/s, omega rad/s) and move along the exact arc over each step. The engine
+holds the command each robot is executing: `apply` changes one, `advance` integrates all.
 """
 
 from __future__ import annotations
@@ -12,19 +13,34 @@ from distrecon.config import World
 
 
 class KinematicWorld:
-    """Poses (N, 3) [x m, y m, yaw rad] and last applied velocities; `step` advances dt."""
+    """Poses (N, 3) [x m, y m, yaw rad], the commands being executed (N, 2) and the
+    world-frame velocities (N, 3) [vx, vy, yaw rate] they produce."""
 
     def __init__(self, world: World):
         self.world = world
         self.poses = np.array([r.start for r in world.robots], dtype=float).reshape(-1, 3)
         self.unicycle = np.array([r.dynamics == "unicycle" for r in world.robots])
-        self.velocities = np.zeros((world.n, 3))  # world-frame (vx, vy, yaw rate)
+        self.commands = np.zeros((world.n, 2))
+        self.velocities = np.zeros((world.n, 3))
+
+    def apply(self, i: int, command) -> None:
+        """Robot i executes `command` (2,) from now on."""
+        cmd = np.asarray(command, dtype=float).reshape(2)
+        if not np.all(np.isfinite(cmd)):
+            raise ValueError("non-finite velocity command")
+        self.commands[i] = cmd
 
     def step(self, commands: np.ndarray, dt: float) -> None:
-        """Apply commands (N, 2) for dt seconds."""
+        """Apply commands (N, 2) to every robot, then advance dt seconds."""
         cmd = np.asarray(commands, dtype=float).reshape(self.world.n, 2)
         if not np.all(np.isfinite(cmd)):
             raise ValueError("non-finite velocity command")
+        self.commands = cmd.copy()
+        self.advance(dt)
+
+    def advance(self, dt: float) -> None:
+        """Integrate every robot over dt seconds with the commands it is executing."""
+        cmd = self.commands
         x, y, th = self.poses.T.copy()
         si = ~self.unicycle
         vel = np.zeros((self.world.n, 3))

@@ -70,7 +70,7 @@ class ReconnectionLaw:
     def mu(self, s, tp):
         """mu(s) of eq. 14 with the blow-up capped at mu_cap (dimensionless)."""
         s = np.asarray(s, dtype=float)
-        tp = np.asarray(tp, dtype=float)
+        tp = np.maximum(np.asarray(tp, dtype=float), 1e-9)  # Tp = 0 (h = 0 at the trigger) is not a deadline
         # (Tp / (Tp - s))^m + alpha <= mu_cap  <=>  Tp - s >= Tp (mu_cap - alpha)^(-1/m)
         gap_min = tp * (self.mu_cap - self.alpha) ** (-1.0 / self.m)
         gap = np.maximum(tp - s, gap_min)

@@ -4,8 +4,13 @@ Ground truth comes from the world's RobotState messages: whether an edge was rea
 centres within R_c), the minimum pair distance, the distance to the patrol target. The
 coordinator's CoordStatus messages say what it decided: windows, triggers, Tp, slack, the
 commanded u against u_nom, QP times. A window is satisfied only if every required edge was
-within R_c at a state stamp inside [window start, deadline]; `within_tp` compares that
-ground-truth time with the trigger time plus the law's deadline.
+within R_c at a state stamp inside [window start, deadline) (half-open, as the paper's windows;
+a cycle also ends where the next one starts); `within_tp` compares that ground-truth time with
+the trigger time plus the law's deadline.
+
+The control deviation is measured on the QP's control-point velocities (before the wheel
+guard-clip, which the wheel rows make a no-op up to solver tolerance), the distance to target
+from the robot centre to its waypoint (the patrol steers the control point, l ahead).
 
 Times are simulation seconds (the stamps); null where an event did not happen.
 """
@@ -38,6 +43,8 @@ class Series:
         states: dict[float, dict[int, list]] = defaultdict(dict)
         nominals: list[tuple[float, int, list]] = []
         self.status: list[dict] = []
+        self.nodes: dict[str, dict] = {}  # the last counters each process reported
+        self.ended = False
         for topic, msg in trace.records():
             kind, robot = keys.kind(topic)
             if kind == "state" and robot in index:
@@ -46,6 +53,10 @@ class Series:
                 nominals.append((msg["header"]["stamp"], index[robot], msg["target"]))
             elif kind == "status":
                 self.status.append(msg)
+            elif kind == "node_status":
+                self.nodes[msg["node"]] = msg["counters"]
+            elif kind == "end":
+                self.ended = True
         self.stamps = np.array(sorted(states), dtype=float)
         n = world.n
         poses = np.full((len(self.stamps), n, 3), np.nan)
@@ -102,7 +113,8 @@ def compute_metrics(trace: Trace) -> dict:
     # --- windows and the coordinator's decisions ----------------------------------------------
     windows: dict[int, dict] = {}
     triggers: dict[tuple[int, tuple[str, str]], dict] = {}
-    slack_used: dict[tuple[int, tuple[str, str]], float] = defaultdict(float)
+    slack_used: dict[tuple[int, tuple[str, str]], float] = defaultdict(float)  # reconnection rows
+    hold_slack: dict[tuple[int, tuple[str, str]], float] = defaultdict(float)
     current = None
     for msg in s.status:
         for ev in msg["events"]:
@@ -116,9 +128,11 @@ def compute_metrics(trace: Trace) -> dict:
             current = msg["window"]["index"]
         if current is not None:
             for rec in msg["edges"]:
+                key = (current, tuple(rec["edge"]))
                 if rec["slack"] > SLACK_TOL:
-                    key = (current, tuple(rec["edge"]))
                     slack_used[key] = max(slack_used[key], rec["slack"])
+                if rec.get("hold_slack", 0.0) > SLACK_TOL:
+                    hold_slack[key] = max(hold_slack[key], rec["hold_slack"])
     order = sorted(windows)
     cyclic = world.reconnection.window.mode == "cyclic"
     for pos, k in enumerate(order):
@@ -127,48 +141,34 @@ def compute_metrics(trace: Trace) -> dict:
         windows[k]["end"] = nxt if cyclic else windows[k]["deadline"]
 
     out_windows = []
-    for k in order:
+    for pos, k in enumerate(order):
         w = windows[k]
         start, deadline = w["start"], w["deadline"]
         complete = deadline <= run_end + 0.5 * dt
-        mask = (s.stamps >= start - 1e-9) & (s.stamps <= min(deadline, w["end"]) + 1e-9)
+        last = pos == len(order) - 1
+        # contacts are looked for over the whole window (a cycle may run past its deadline),
+        # and count for `satisfied` before the deadline only
+        in_window = (s.stamps >= start - 1e-9) & ((s.stamps < w["end"] - 1e-9) | (cyclic and last))
+        before_deadline = in_window & (s.stamps < deadline - 1e-9)
         edge_out = []
         for q, (i, j) in enumerate(edges):
             name = (ids[i], ids[j])
             trig = triggers.get((k, name))
-            triggered_at = trig["t"] if trig else None
-            contact = mask & in_range[:, q]
-            if cyclic:
+            contact = in_window & in_range[:, q]
+            if cyclic and pos > 0:
                 # a cycle's contact is new once the pair was apart in it, or at/after its trigger
-                apart = np.cumsum(mask & ~in_range[:, q]) > 0
-                after = s.stamps >= (triggered_at if trig else math.inf) - 1e-9
+                apart = np.cumsum(in_window & ~in_range[:, q]) > 0
+                after = s.stamps >= (trig["t"] if trig else math.inf) - 1e-9
                 contact &= apart | after
             hits = np.flatnonzero(contact)
             connected_at = float(s.stamps[hits[0]]) if len(hits) else None
-            tp = trig["tp"] if trig else None
-            if trig is None or (connected_at is None and triggered_at + tp > run_end + 1e-9):
-                within = None  # never triggered, or the run ended before its deadline
-            else:
-                within = connected_at is not None and connected_at >= triggered_at - 1e-9 \
-                    and connected_at <= triggered_at + tp + 1e-9
-                if connected_at is not None and connected_at < triggered_at - 1e-9:
-                    within = None  # realised before its trigger
-            edge_out.append({
-                "edge": list(name), "triggered_at": triggered_at,
-                "h_at_trigger": trig["h"] if trig else None, "tp": tp,
-                "connected_at": connected_at,
-                "reconnection_time": (connected_at - triggered_at) if (trig and connected_at is not None
-                                                                      and connected_at >= triggered_at) else None,
-                "within_tp": within,
-                "slack_used": slack_used.get((k, name), 0.0) > 0.0,
-                "max_slack": slack_used.get((k, name), 0.0),
-            })
-        all_realised = all(e["connected_at"] is not None for e in edge_out)
-        satisfied = True if all_realised else (False if complete else None)
+            edge_out.append(_edge_record(name, trig, connected_at, run_end, slack_used.get((k, name), 0.0),
+                                         hold_slack.get((k, name), 0.0)))
+        realised = [e["connected_at"] is not None and e["connected_at"] < deadline - 1e-9 for e in edge_out]
+        satisfied = True if all(realised) else (False if complete else None)
         union_ok = None
-        if complete or all_realised:
-            idx = np.flatnonzero(mask)
-            union_ok = _union_connected(n, [comm_pairs[t] for t in idx])
+        if satisfied is not None:
+            union_ok = _union_connected(n, [comm_pairs[t] for t in np.flatnonzero(before_deadline)])
         out_windows.append({"index": k, "start": start, "end": w["end"], "deadline": deadline,
                             "t_max_trigger": w["t_max_trigger"], "complete": bool(complete),
                             "satisfied": satisfied, "union_graph_connected": union_ok, "edges": edge_out})
@@ -207,6 +207,31 @@ def compute_metrics(trace: Trace) -> dict:
             "slack_ticks": sum(1 for m in s.status if m["qp"].get("slack_total", 0.0) > SLACK_TOL),
         },
         "rejected_messages": dict(getattr(trace, "rejected", {}) or {}),
+        "nodes": s.nodes,
+        "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
+        "missing_nominal_ticks": sum(1 for m in s.status if m.get("missing_nominal")),
+    }
+
+
+def _edge_record(name, trig, connected_at, run_end, slack, hold_slack) -> dict:
+    """One edge of one window. within_tp: the ground-truth contact came no later than the
+    trigger plus the law's deadline; None if never triggered, realised before its trigger, or
+    the run ended before the deadline without a contact."""
+    tau = trig["t"] if trig else None
+    tp = trig["tp"] if trig else None
+    if trig is None or (connected_at is not None and connected_at < tau - 1e-9):
+        within = None
+    elif connected_at is None:
+        within = None if tau + tp > run_end + 1e-9 else False
+    else:
+        within = connected_at <= tau + tp + 1e-9
+    return {
+        "edge": list(name), "triggered_at": tau, "h_at_trigger": trig["h"] if trig else None, "tp": tp,
+        "connected_at": connected_at,
+        "reconnection_time": connected_at - tau if (trig and connected_at is not None and connected_at >= tau) else None,
+        "within_tp": within,
+        "slack_used": slack > 0.0, "max_slack": slack,
+        "hold_slack_used": hold_slack > 0.0,
     }
 
 

@@ -25,7 +25,7 @@ import numpy as np
 import piqp
 import scipy.sparse as sp
 
-SAFETY_KINDS = ("safety", "obstacle")
+BARRIER_KINDS = ("safety", "obstacle", "reconnect", "hold")
 
 
 class QPError(RuntimeError):
@@ -128,6 +128,9 @@ class QPProblem:
             (not np.any(self.h_l == np.inf) and not np.any(self.h_u == -np.inf), "satisfiable row bounds"),
             (not np.any(np.isnan(self.x_l)) and not np.any(np.isnan(self.x_u)), "NaN-free variable bounds"),
             (np.all(self.p_diag >= 0), "convex cost"),
+            (np.all(self.x_l <= self.x_u) and np.all(self.h_l <= self.h_u), "consistent bounds"),
+            (all(np.isfinite(lo) for lo, kind in zip(self.h_l, self.row_kind) if kind in BARRIER_KINDS),
+             "finite barrier rows (an infinite bound would drop the row silently)"),
         ]
         if m:
             checks.append((self.g_row.min(initial=0) >= 0 and self.g_row.max(initial=0) < m

@@ -6,9 +6,10 @@ Every required edge (i, j) of the union graph E_u lives through the same cycle i
     connected --(dwell elapsed)--> done --(next window)--> waiting
 
 and an edge that is in range while waiting is realised at once (connected without a trigger).
-In cyclic mode a contact counts only once the pair has been out of range during the cycle (a
-cycle starts right after an exchange: the pair still in range then has nothing new to swap, and
-counting it would restart the cycle forever), or when its trigger finds it in range.
+In cyclic mode, from the second cycle on, a contact counts only once the pair has been out of
+range during the cycle, or when its trigger finds it in range: a cycle starts right after an
+exchange, the pair still in range then has nothing new to swap, and counting it would restart
+the cycle forever.
 Active edges get a reconnection row, connected edges a hold row (added by the controller).
 
 The weight (eq. 17) is  w_ij(t) = dh_c(x, u_nom_i, u_nom_j) - c mu(0) |h_c|^rho + phi(t).
@@ -116,8 +117,11 @@ class Scheduler:
     def _open(self, index: int, start: float, events: list[dict]) -> None:
         T = self.world.reconnection.window.length
         self.window = WindowInfo(index, start, start + self._offset, start + T)
+        # a cycle opens right after an exchange: its contacts count once the pair has been
+        # apart; the first window (and every periodic one) follows no exchange
+        fresh = self.world.reconnection.window.mode == "periodic" or index == 0
         for e in self.edges:
-            e.reset(apart=self.world.reconnection.window.mode == "periodic")
+            e.reset(apart=fresh)
         events.append({"kind": "window_start", "window": index, "t": start,
                        "t_max_trigger": self.window.t_max_trigger, "deadline": self.window.deadline})
 
@@ -135,13 +139,17 @@ class Scheduler:
             self._open(self.window.index + 1, t, events)
 
     def update(self, t: float, dt: float, h: np.ndarray, h_dot_nom: np.ndarray,
-               connected: np.ndarray) -> list[dict]:
+               connected: np.ndarray, usable: np.ndarray | None = None) -> list[dict]:
         """Advance the life cycle to time t (s).
 
         h: (E,) h_c of the control points (m^2); h_dot_nom: (E,) dh_c under the nominal
         velocities (m^2/s); connected: (E,) bool, the pair is within R_c (robot centres);
-        dt: the tick (s), for the t_max_trigger rule. Returns the events of this tick.
+        dt: the tick (s), for the t_max_trigger rule; usable: (E,) bool, False for edges whose
+        state is not known (a stale robot): they neither trigger nor connect this tick.
+        Returns the events of this tick.
         """
+        if usable is not None:
+            connected = connected & usable
         events: list[dict] = []
         self._roll_window(t, events)
         if self.window is None:
@@ -154,7 +162,8 @@ class Scheduler:
             e.apart = e.apart or not connected[k]
             if e.state == WAITING and connected[k] and e.apart:
                 self._connect(e, t, events)
-            elif e.state == WAITING and self.acts and (e.weight > 0 or t + dt > win.t_max_trigger - 1e-9):
+            elif e.state == WAITING and self.acts and (usable is None or usable[k]) and \
+                    (e.weight > 0 or t + dt > win.t_max_trigger - 1e-9):
                 e.state, e.tau, e.h_tau = ACTIVE, t, float(h[k])
                 e.tp = float(self.law.tp(e.h_tau))
                 events.append({"kind": "trigger", "window": win.index, "edge": list(e.edge), "t": t,

@@ -10,6 +10,8 @@ realtime). SI units, world frame, yaw in rad.
     Command/1      mode, v: (vx, vy) for single integrators,             coordinator -> world
                    (v, omega) for unicycles; tick
     CoordStatus/1  the tick's decisions: u_nom, u, QP stats, edges, events
+    NodeStatus/1   a process's counters (rejections by reason, watchdog stops, ...)
+    RunEnd/1       the world's last word: the run is over after `ticks` ticks
     TraceMeta/1    the first record of a trace: the world file and the run's overrides
 
 `Decoder.decode` rejects a wrong schema or major version, wrong types, non-finite numbers,
@@ -37,6 +39,8 @@ NOMINAL = "distrecon.Nominal/1"
 COMMAND = "distrecon.Command/1"
 COORD_STATUS = "distrecon.CoordStatus/1"
 TRACE_META = "distrecon.TraceMeta/1"
+NODE_STATUS = "distrecon.NodeStatus/1"
+RUN_END = "distrecon.RunEnd/1"
 
 
 class Rejected(ValueError):
@@ -73,11 +77,22 @@ def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int) -> dict
             "v": _floats(v, 2), "tick": int(tick)}
 
 
+def node_status(sender: str, node: str, seq: int, stamp: float, counters: dict, final: bool = False) -> dict:
+    return {"schema": NODE_STATUS, "header": header(sender, seq, stamp), "node": node,
+            "counters": {str(k): (float(v) if isinstance(v, float) else int(v)) for k, v in counters.items()},
+            "final": bool(final)}
+
+
+def run_end(seq: int, stamp: float, ticks: int, reason: str = "duration") -> dict:
+    return {"schema": RUN_END, "header": header("world", seq, stamp), "ticks": int(ticks), "reason": reason}
+
+
 def _finite_or_none(x: float):
     return float(x) if math.isfinite(x) else None
 
 
-def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, step, ids) -> dict:
+def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, step, ids,
+                 stale=(), missing_nominal=()) -> dict:
     """The coordinator's record of one tick. `step` is a controller.ControlStep, `window` a
     scheduler.WindowInfo or None, ids the robot ids in world order (edges are named by id)."""
 
@@ -101,9 +116,12 @@ def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, 
                "assemble_ms": float(step.assemble_ms), "rows": dict(step.rows),
                "slack_total": float(step.slack_total), "backend": step.backend},
         "edges": [{"edge": pair(e.edge), "state": e.state, "h": float(e.h),
-                   "weight": _finite_or_none(e.weight), "slack": float(e.slack)} for e in step.edges],
+                   "weight": _finite_or_none(e.weight), "slack": float(e.slack),
+                   "hold_slack": float(e.hold_slack)} for e in step.edges],
         "hold_edges": [pair(e) for e in step.hold_edges],
         "events": events,
+        "stale": [ids[i] for i in stale],
+        "missing_nominal": [ids[i] for i in missing_nominal],
     }
 
 
@@ -138,6 +156,12 @@ _FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
                    "window": lambda v: v is None or isinstance(v, dict)},
     TRACE_META: {"world_text": lambda v: isinstance(v, str), "world_source": lambda v: isinstance(v, str),
                  "overrides": lambda v: isinstance(v, dict)},
+    NODE_STATUS: {"node": lambda v: isinstance(v, str),
+                  "counters": lambda v: isinstance(v, dict) and all(isinstance(k, str) and _is_num(x)
+                                                                    for k, x in v.items()),
+                  "final": lambda v: isinstance(v, bool)},
+    RUN_END: {"ticks": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+              "reason": lambda v: isinstance(v, str)},
 }
 
 

@@ -51,6 +51,9 @@ def patched(**changes):
     ({"robots.0.start": [9.0, 0.0, 0.0]}, "robots[0].start", "inside the arena"),
     ({"reconnection.window.mode": "weekly"}, "reconnection.window.mode", "periodic"),
     ({"safety.gamma": 50.0}, "safety.gamma", "gamma * dt <= 1"),
+    ({"safety.class_k": "cubic", "safety.gamma": 1e4}, "safety.gamma", "gamma * h^2 * dt <= 1"),
+    ({"control.slack_weight": 0.1}, "control.slack_weight", ">= 100"),
+    ({"robots.1.waypoints": [[-3.95, 1.9]]}, "robots[1].waypoints[0]", "can reach"),
 ])
 def test_bad_values_name_the_key(changes, key, expected):
     with pytest.raises(WorldError) as info:

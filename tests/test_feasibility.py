@@ -46,3 +46,14 @@ def test_validate_exit_codes(tmp_path, capsys):
     assert main(["validate", str(accepted)]) == 0
     assert "accepted by the world" in capsys.readouterr().out
     tomllib.loads(accepted.read_text())
+
+
+def test_baselines_are_checked_against_their_own_laws(capsys):
+    from pathlib import Path
+    world = str(Path(__file__).parent.parent / "worlds" / "reconnect2.toml")
+    assert main(["validate", world, "--policy", "ptcbf:0.5"]) == 1
+    assert "ptcbf:0.5 row needs" in capsys.readouterr().out
+    assert main(["validate", world, "--policy", "ftcbf"]) == 1
+    assert "ftcbf deadline" in capsys.readouterr().out
+    assert main(["validate", world, "--policy", "nominal"]) == 0
+    assert "not applicable" in capsys.readouterr().out

@@ -128,3 +128,27 @@ def test_solver_failure_commands_zero_and_is_counted():
     assert step.fallback and step.status != "solved"
     assert np.all(step.commands == 0.0)
     assert ctrl.fallbacks == 1 and ctrl.last_failure is not None
+
+
+def test_a_stale_robot_does_not_freeze_the_team():
+    """r2's state is 1 s old: its disc grows by 1.25 m, more than its separation from r1. The QP
+    stays feasible (r1 is asked not to come closer), r2 is commanded zero, the rest move on."""
+    from pathlib import Path
+    from distrecon.config import load_world
+    from distrecon.policies import Policy
+    world = load_world(Path(__file__).parent.parent / "worlds" / "patrol5.toml")
+    ctrl = Controller(world, Policy.parse("nominal"))  # safety rows only: the others are free
+    poses = np.array([r.start for r in world.robots])
+    poses[0, :2] = poses[1, :2] + [0.8, 0.0]  # r1 0.8 m from r2
+    u_nom = np.tile([[0.3, 0.1]], (5, 1))
+    stale = np.zeros(5)
+    stale[1] = 1.0
+    step = ctrl.step(0.0, poses, u_nom, stale_age=stale)
+    assert step.status == "solved" and not step.fallback
+    assert np.allclose(step.u[1], 0.0, atol=1e-7)
+    assert np.linalg.norm(step.u[4] - u_nom[4]) < 1e-3  # r5, far from everyone, is free
+    d = poses[3, :2] - poses[1, :2]  # r4 (1.9 m from r2) keeps clear of r2's grown disc
+    assert d @ step.u[3] > d @ u_nom[3]
+    two = stale.copy()
+    two[2] = 1.0
+    assert not ctrl.step(0.05, poses, u_nom, stale_age=two).fallback

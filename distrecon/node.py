@@ -1,0 +1,116 @@
+"""What every process shares: a bus, an inbox its loop drains, counters, a decoder that never
+lets bad input crash the process, a liveliness token, peer tracking and a stop flag.
+
+A node is a loop over events (dora-rs style): transport callbacks only enqueue, the node's own
+thread decodes and acts, so node logic is single-threaded and testable over a `MemoryBus`.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+import time
+from collections import Counter
+
+from distrecon import keys, schemas
+from distrecon.bus import Bus, Inbox
+from distrecon.config import World
+
+log = logging.getLogger(__name__)
+
+STATUS_PERIOD = 1.0  # s of wall time between NodeStatus messages
+
+
+class Node:
+    def __init__(self, world: World, bus: Bus, name: str):
+        self.world, self.bus, self.name = world, bus, name
+        self.inbox = Inbox()
+        self.counters: Counter[str] = Counter()
+        self.decoder = schemas.Decoder(world.ids)
+        self.stop = threading.Event()
+        self.alive: set[str] = set()  # names of processes whose liveliness token is up
+        self._status_seq = 0
+        self._last_status = -float("inf")
+        self._sender = name.split("/")[-1] if name.startswith("agent/") else name
+        bus.watch(keys.alive("**"), self.inbox.on_liveliness)
+
+    # --- transport ----------------------------------------------------------------------------
+    def announce(self) -> None:
+        """Declare this process alive (its liveliness token)."""
+        self.bus.token(keys.alive(self.name))
+
+    def subscribe(self, pattern: str) -> None:
+        self.bus.subscribe(pattern, self.inbox.on_message)
+
+    def publish(self, key: str, msg: dict) -> None:
+        self.bus.publish(key, schemas.encode(msg))
+
+    def decode(self, key: str, payload: bytes, expect: str) -> dict | None:
+        """A validated message, or None (counted as rejected.<reason>, logged at a limited rate).
+        Messages on robot/<id>/... keys must come from robot <id> (their header says so)."""
+        try:
+            msg = self.decoder.decode(payload, expect)
+            kind, robot = keys.kind(key)
+            if robot is not None and kind in ("state", "nominal", "cmd") and msg["header"]["robot"] != robot:
+                raise schemas.Rejected("wrong_robot", f"{msg['header']['robot']} on {key}")
+            return msg
+        except schemas.Rejected as exc:
+            self.decoder.reject(exc, key)
+            self.counters[f"rejected.{exc.reason}"] += 1
+            return None
+
+    # --- events -------------------------------------------------------------------------------
+    def next_event(self, timeout: float | None):
+        """The next ("msg", key, payload) or ("alive", name, bool) event, or None on timeout.
+        Liveliness events also update `self.alive`."""
+        ev = self.inbox.get(timeout)
+        if ev is not None and ev[0] == "alive":
+            name = ev[1][len("alive/"):]
+            if ev[2]:
+                self.alive.add(name)
+            else:
+                self.alive.discard(name)
+                if name != self.name:
+                    log.warning("%s: process %s is gone (liveliness lost)", self.name, name)
+            ev = ("alive", name, ev[2])
+        return ev
+
+    def wait_for(self, names, on_message=None, timeout: float | None = None) -> bool:
+        """Wait until every process in `names` is alive (True), stop is set or timeout (False).
+        Messages that arrive meanwhile go to on_message(key, payload)."""
+        names = set(names)
+        deadline = None if timeout is None else time.monotonic() + timeout
+        last_log = time.monotonic()
+        while not names <= self.alive:
+            if self.stop.is_set() or (deadline is not None and time.monotonic() > deadline):
+                return False
+            if time.monotonic() - last_log > 5.0:
+                log.info("%s: waiting for %s", self.name, ", ".join(sorted(names - self.alive)))
+                last_log = time.monotonic()
+            ev = self.next_event(0.1)
+            if ev is not None and ev[0] == "msg" and on_message is not None:
+                on_message(ev[1], ev[2])
+        return True
+
+    # --- status -------------------------------------------------------------------------------
+    def count(self, what: str, n: int = 1) -> None:
+        self.counters[what] += n
+
+    def publish_status(self, stamp: float, final: bool = False, force: bool = False) -> None:
+        now = time.monotonic()
+        if not (final or force) and now - self._last_status < STATUS_PERIOD:
+            return
+        self._last_status = now
+        self._status_seq += 1
+        self.publish(keys.node_status(self.name),
+                     schemas.node_status(self._sender, self.name, self._status_seq, stamp, self.counters, final))
+
+    def install_signal_handlers(self) -> None:
+        """SIGINT and SIGTERM set the stop flag: the loop ends, the session is closed, exit 0."""
+        def handler(signum, frame):
+            log.info("%s: %s received, stopping", self.name, signal.Signals(signum).name)
+            self.stop.set()
+
+        signal.signal(signal.SIGINT, handler)
+        signal.signal(signal.SIGTERM, handler)

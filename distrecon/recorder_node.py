@@ -1,0 +1,78 @@
+"""The recorder process: every message of the run, as received, into DIR/trace.msgpack.
+
+Payloads are written exactly as they crossed the wire (no re-encoding), under their relative
+key; the first record is the TraceMeta of the world file and the run's overrides. When the
+world's `run/end` arrives the recorder drains what is still in flight (until 0.3 s pass without
+a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it closes what it has.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from pathlib import Path
+
+from distrecon import keys, schemas
+from distrecon.bus import Bus
+from distrecon.config import World
+from distrecon.node import Node
+from distrecon.trace import TRACE_NAME, TraceWriter, meta_message
+
+log = logging.getLogger(__name__)
+
+DRAIN_QUIET = 0.3  # s without a message after run/end
+DRAIN_MAX = 3.0  # s
+
+
+class RecorderNode(Node):
+    def __init__(self, world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: str = ""):
+        super().__init__(world, bus, "recorder")
+        self.path = Path(out_dir) / TRACE_NAME
+        self.writer = TraceWriter(self.path)
+        self.writer.write("meta", meta_message(world, world_text, world.reconnection.policy, clock=clock))
+        self.by_kind: Counter[str] = Counter()
+        self.subscribe("**")
+
+    def record(self, key: str, payload: bytes) -> bool:
+        """Write one message, valid or not (the trace keeps what crossed the wire; its reader
+        validates); True if it was a valid run/end."""
+        self.writer.write_raw(key, payload)
+        kind, _ = keys.kind(key)
+        self.by_kind[kind] += 1
+        self.counters["recorded"] = self.writer.records - 1
+        return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
+
+    def run(self) -> int:
+        self.announce()
+        end_at = None
+        last_msg = time.monotonic()
+        try:
+            while not self.stop.is_set():
+                ev = self.next_event(0.05)
+                now = time.monotonic()
+                if ev is not None and ev[0] == "msg":
+                    last_msg = now
+                    if self.record(ev[1], ev[2]) and end_at is None:
+                        end_at = now
+                        log.info("recorder: run/end received; draining")
+                if end_at is not None and (now - last_msg > DRAIN_QUIET or now - end_at > DRAIN_MAX):
+                    break
+                self._status(now)
+        finally:
+            self.writer.close()
+            self.counters.update({f"recorded.{k}": v for k, v in self.by_kind.items()})
+            self.publish_status(0.0, final=True)
+            log.info("recorder: %d messages in %s", self.writer.records - 1, self.path)
+        return 0
+
+    def _status(self, now: float) -> None:
+        for k, v in self.by_kind.items():
+            self.counters[f"recorded.{k}"] = v
+        self.publish_status(0.0)
+
+
+def main(world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: str = "") -> int:
+    node = RecorderNode(world, bus, out_dir, world_text, clock)
+    node.install_signal_handlers()
+    return node.run()

@@ -1,0 +1,131 @@
+"""The one module that owns Zenoh: session configuration, opening, and the Zenoh `Bus`.
+
+Default (local runs, tests): peer mode, multicast scouting off, listening on
+tcp/127.0.0.1:<port> (0: any free port) and connecting to given loopback endpoints. Peers never
+relay for each other, so every peer listens and gossip scouting (on, over existing links) lets
+a star of peers around one hub form a full mesh. Other setups: client/peer/router with given
+endpoints, or a user's own Zenoh config file (`--zenoh-config`). Timestamps are always on.
+
+Measured on this machine (zenoh 1.10.2): peer-to-peer round trip p50 46 us; a SIGKILLed
+process's liveliness token disappears within 1 ms (its TCP link closes), a frozen one after its
+own lease, which we set to 2 s. The default publisher drops under load, so ours block.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import socket
+import threading
+from dataclasses import dataclass, field
+
+import zenoh
+
+from distrecon import keys
+from distrecon.bus import Handler, LivelinessHandler
+
+log = logging.getLogger(__name__)
+
+LEASE_MS = 2000  # a frozen process is declared gone after this (it advertises its own lease)
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    mode: str = "peer"  # peer | client | router
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    connect: tuple[str, ...] = ()
+    config_file: str | None = None  # a user's Zenoh config: used as is, our defaults not applied
+    lease_ms: int = LEASE_MS
+
+    def config(self) -> zenoh.Config:
+        if self.config_file:
+            conf = zenoh.Config.from_file(self.config_file)
+            conf.insert_json5("timestamping/enabled", "true")
+            return conf
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("timestamping/enabled", "true")
+        conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+        conf.insert_json5("connect/retry", "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}")
+        return conf
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1 (bound and released; a tiny race is possible)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The session flags every process shares (defined once)."""
+    g = parser.add_argument_group("zenoh session")
+    g.add_argument("--run", default="default", help="run id: every key is under distrecon/<run>/ (default: default)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default="peer", help="zenoh mode (default peer)")
+    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on (default tcp/127.0.0.1:0 for peers; repeatable)")
+    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh config file, used as is")
+
+
+def options_from_args(args) -> SessionOptions:
+    listen = tuple(args.listen) if args.listen else (("tcp/127.0.0.1:0",) if args.mode != "client" else ())
+    return SessionOptions(mode=args.mode, listen=listen, connect=tuple(args.connect or ()),
+                          config_file=args.zenoh_config)
+
+
+class ZenohBus:
+    """A `Bus` over one Zenoh session. Use as a context manager: the session is always closed
+    (an unclosed session with callback subscribers hangs the interpreter at exit)."""
+
+    def __init__(self, options: SessionOptions, run: str):
+        self.run = run
+        self.options = options
+        self.session = zenoh.open(options.config())
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._keep: list = []  # subscribers and tokens live as long as the bus
+        self._lock = threading.Lock()
+        self._prefix = keys.absolute(run, "")
+
+    def _abs(self, key: str) -> str:
+        return keys.absolute(self.run, key)
+
+    def _rel(self, key) -> str:
+        return keys.relative(self.run, str(key))
+
+    def publish(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self.session.declare_publisher(self._abs(key), congestion_control=zenoh.CongestionControl.BLOCK)
+                self._publishers[key] = pub
+        pub.put(payload)
+
+    def subscribe(self, pattern: str, handler: Handler) -> None:
+        def on_sample(sample) -> None:
+            handler(self._rel(sample.key_expr), sample.payload.to_bytes())
+
+        self._keep.append(self.session.declare_subscriber(self._abs(pattern), on_sample))
+
+    def token(self, key: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(self._abs(key)))
+
+    def watch(self, pattern: str, handler: LivelinessHandler) -> None:
+        def on_sample(sample) -> None:
+            handler(self._rel(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._keep.append(self.session.liveliness().declare_subscriber(self._abs(pattern), on_sample, history=True))
+
+    def close(self) -> None:
+        self.session.close()
+
+    def __enter__(self) -> "ZenohBus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,296 @@
+"""`distrecon up`: start every process of a run, watch it, stop it, and report.
+
+The `up` process opens the hub peer (listening on a free tcp/127.0.0.1 port) that every child
+connects to; children listen on loopback too and mesh through gossip. Children run in their own
+sessions (process groups), so a Ctrl-C reaches only `up`, which then stops them in order:
+SIGINT, then SIGTERM, then SIGKILL, by PID. Readiness and crashes are seen through liveliness
+tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. At the end the
+recorder's trace gives metrics.json and the summary, with the same code as `distrecon run`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from distrecon import keys, schemas
+from distrecon.bus import Inbox
+from distrecon.config import World
+from distrecon.metrics import compute_metrics
+from distrecon.runner import summary, write_metrics
+from distrecon.session import SessionOptions, ZenohBus, free_port
+from distrecon.trace import TRACE_NAME, TraceError, open_trace
+
+log = logging.getLogger(__name__)
+
+READY_TIMEOUT = 60.0  # s for every process to announce itself
+STOP_GRACE = (5.0, 3.0, 2.0)  # s after SIGINT, SIGTERM, SIGKILL
+END_GRACE = 15.0  # s for the processes to exit by themselves after run/end
+EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    required: bool = True
+    proc: subprocess.Popen | None = None
+    exit_expected: bool = False
+
+    def start(self, env) -> None:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        logf = open(self.log_path, "ab")
+        self.proc = subprocess.Popen(self.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     start_new_session=True, env=env)
+        logf.close()
+
+    def tail(self, lines: int = 20) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return "(no log)"
+        return "\n".join(text[-lines:])
+
+    def describe_exit(self) -> str:
+        rc = self.proc.returncode
+        if rc is None:
+            return "still running"
+        if rc < 0:
+            return f"killed by {signal.Signals(-rc).name}"
+        return f"exit code {rc}"
+
+
+@dataclass
+class Progress:
+    """What the terminal shows, from coord/status and node/*/status messages."""
+
+    sim_time: float = 0.0
+    window: int | None = None
+    realised: set = field(default_factory=set)
+    solve_ms: float = 0.0
+    messages: dict = field(default_factory=dict)
+    counters: dict = field(default_factory=dict)
+
+    def on_status(self, msg: dict) -> None:
+        self.sim_time = msg["header"]["stamp"]
+        if msg["window"] is not None and msg["window"]["index"] != self.window:
+            self.window = msg["window"]["index"]
+            self.realised = set()
+        for ev in msg["events"]:
+            if ev.get("kind") == "connected":
+                self.realised.add(tuple(ev["edge"]))
+        self.solve_ms = msg["qp"]["solve_ms"]
+
+    def postfix(self, n_edges: int) -> str:
+        rec = self.counters.get("recorder", {}).get("recorded", 0)
+        rej = sum(v for c in self.counters.values() for k, v in c.items() if k.startswith("rejected."))
+        return (f"window {self.window if self.window is not None else '-'} "
+                f"edges {len(self.realised)}/{n_edges} qp {self.solve_ms:.2f} ms "
+                f"msgs {rec} rejected {rej}")
+
+
+def child_specs(world: World, world_path: str, run: str, hub: str, out: Path, clock: str,
+                overrides: list[str]) -> list[Child]:
+    base = [sys.executable, "-m", "distrecon"]
+    common = ["--run", run, "--connect", hub]
+    logs = out / "logs"
+    specs = [Child("recorder", base + ["recorder", world_path, "--out", str(out), "--clock", clock] + common + overrides,
+                   logs / "recorder.log"),
+             Child("coordinator", base + ["coordinator", world_path, "--clock", clock] + common + overrides,
+                   logs / "coordinator.log")]
+    for rid in world.ids:
+        specs.append(Child(keys.agent_name(rid), base + ["agent", world_path, "--robot", rid] + common + overrides,
+                           logs / f"agent-{rid}.log"))
+    specs.append(Child("world", base + ["world", world_path, "--clock", clock, "--require", "recorder"]
+                       + common + overrides, logs / "world.log"))
+    return specs
+
+
+class Up:
+    def __init__(self, world: World, world_path: str, out: Path, clock: str, overrides: list[str],
+                 progress: bool = True):
+        self.world, self.out, self.clock = world, out, clock
+        self.run_id = f"{world.name}-{secrets.token_hex(4)}"
+        self.port = free_port()
+        hub = f"tcp/127.0.0.1:{self.port}"
+        self.children = child_specs(world, world_path, self.run_id, hub, out, clock, overrides)
+        self.inbox = Inbox()
+        self.alive: set[str] = set()
+        self.progress = Progress()
+        self.show_progress = progress
+        self.interrupted = threading.Event()
+        self.ended = False
+        self.failure: str | None = None
+        self.decoder = schemas.Decoder(world.ids)
+        self._early_exit: dict[str, float] = {}
+
+    # --- supervision --------------------------------------------------------------------------
+    def run(self) -> int:
+        self.out.mkdir(parents=True, exist_ok=True)
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        try:
+            with ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{self.port}",)), self.run_id) as bus:
+                bus.watch(keys.alive("**"), self.inbox.on_liveliness)
+                for pattern in (keys.status(), "node/**", keys.run_end()):
+                    bus.subscribe(pattern, self.inbox.on_message)
+                log.info("run %s: hub tcp/127.0.0.1:%d, %d processes, logs in %s", self.run_id, self.port,
+                         len(self.children), self.out / "logs")
+                for child in self.children:
+                    child.start(env)
+                self._write_manifest()
+                if self._wait_ready():
+                    self._watch()
+        finally:
+            self._stop_all()
+            for s, h in old.items():
+                signal.signal(s, h)
+        return self._report()
+
+    def _write_manifest(self) -> None:
+        """DIR/processes.json: the run id, the hub endpoint and every child's PID, so that a user
+        (or a test) can reach the run's keys or a process while it runs."""
+        manifest = {"run": self.run_id, "hub": f"tcp/127.0.0.1:{self.port}", "clock": self.clock,
+                    "up_pid": os.getpid(), "processes": {c.name: c.proc.pid for c in self.children}}
+        (self.out / "processes.json").write_text(json.dumps(manifest, indent=2) + "\n")
+
+    def _on_signal(self, signum, frame) -> None:
+        self.interrupted.set()
+
+    def _poll_children(self) -> None:
+        """A required process that exits is a failure, unless it exits 0 because the run ended
+        (its run/end may reach us a moment after its exit: allow EARLY_EXIT_GRACE)."""
+        now = time.monotonic()
+        for c in self.children:
+            if c.proc.poll() is None or not c.required or c.exit_expected or self.failure:
+                continue
+            if c.proc.returncode == 0:
+                if self.ended:
+                    c.exit_expected = True
+                    continue
+                first = self._early_exit.setdefault(c.name, now)
+                if now - first < EARLY_EXIT_GRACE:
+                    continue
+            self.failure = f"process {c.name} (pid {c.proc.pid}) died: {c.describe_exit()}"
+
+    def _drain(self, timeout: float) -> None:
+        ev = self.inbox.get(timeout)
+        while ev is not None:
+            kind, key, value = ev
+            if kind == "alive":
+                name = key[len("alive/"):]
+                (self.alive.add if value else self.alive.discard)(name)
+            else:
+                self._on_message(key, value)
+            ev = self.inbox.get(0)
+
+    def _on_message(self, key: str, payload: bytes) -> None:
+        kind, who = keys.kind(key)
+        try:
+            if kind == "status":
+                self.progress.on_status(self.decoder.decode(payload, schemas.COORD_STATUS))
+            elif kind == "node_status":
+                msg = self.decoder.decode(payload, schemas.NODE_STATUS)
+                self.progress.counters[msg["node"]] = msg["counters"]
+            elif kind == "end":
+                self.decoder.decode(payload, schemas.RUN_END)
+                self.ended = True
+        except schemas.Rejected as exc:
+            self.decoder.reject(exc, key)
+
+    def _wait_ready(self) -> bool:
+        names = {c.name for c in self.children}
+        deadline = time.monotonic() + READY_TIMEOUT
+        while not names <= self.alive:
+            self._drain(0.05)
+            self._poll_children()
+            if self.failure or self.interrupted.is_set():
+                return False
+            if time.monotonic() > deadline:
+                self.failure = f"not ready after {READY_TIMEOUT:.0f} s: {', '.join(sorted(names - self.alive))}"
+                return False
+        log.info("all %d processes ready", len(names))
+        return True
+
+    def _watch(self) -> None:
+        bar = tqdm(total=round(self.world.duration, 2), unit="sim s", desc=f"{self.world.name} [{self.clock}]",
+                   disable=not self.show_progress, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s "
+                   "[{elapsed}<{remaining}] {postfix}")
+        n_edges = len(self.world.union_edges)
+        last_line = time.monotonic()
+        ended_at = None
+        while True:
+            self._drain(0.1)
+            self._poll_children()
+            bar.n = min(self.progress.sim_time, bar.total)
+            bar.set_postfix_str(self.progress.postfix(n_edges), refresh=False)
+            bar.refresh()
+            if not self.show_progress and time.monotonic() - last_line > 5.0:
+                log.info("t = %.1f s  %s", self.progress.sim_time, self.progress.postfix(n_edges))
+                last_line = time.monotonic()
+            if self.failure or self.interrupted.is_set():
+                break
+            if self.ended:
+                ended_at = ended_at or time.monotonic()
+                if all(c.proc.poll() is not None for c in self.children):
+                    break
+                if time.monotonic() - ended_at > END_GRACE:
+                    log.warning("processes still running %.0f s after the run ended: %s", END_GRACE,
+                                ", ".join(c.name for c in self.children if c.proc.poll() is None))
+                    break
+        bar.close()
+
+    def _stop_all(self) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL, each to the PIDs still running."""
+        for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_GRACE):
+            running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+            if not running:
+                return
+            for c in running:
+                c.exit_expected = True
+                try:
+                    os.kill(c.proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace
+            for c in running:
+                try:
+                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+
+    # --- report -------------------------------------------------------------------------------
+    def _report(self) -> int:
+        code = 0
+        if self.failure:
+            print(f"distrecon up: {self.failure}", file=sys.stderr)
+            for c in self.children:
+                if c.name in self.failure:
+                    print(f"--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr)
+            code = 1
+        elif self.interrupted.is_set():
+            print("distrecon up: interrupted; stopped every process", file=sys.stderr)
+            code = 130
+        try:
+            metrics = compute_metrics(open_trace(self.out / TRACE_NAME))
+        except TraceError as exc:
+            print(f"distrecon up: no metrics ({exc})", file=sys.stderr)
+            return code or 1
+        metrics["run"] = {"id": self.run_id, "clock": self.clock, "complete": self.ended and not self.failure,
+                          "processes": {c.name: c.describe_exit() for c in self.children}}
+        write_metrics(self.out, metrics)
+        print(summary(metrics))
+        print(f"trace: {self.out / TRACE_NAME}\nmetrics: {self.out / 'metrics.json'}\nlogs: {self.out / 'logs'}")
+        return code

@@ -1,0 +1,103 @@
+"""Starting `distrecon up` in tests, reaching its run over Zenoh, and cleaning up after it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from distrecon import keys, schemas
+from distrecon.session import SessionOptions, ZenohBus
+
+ROOT = Path(__file__).parent.parent
+WORLDS = ROOT / "worlds"
+
+
+class UpRun:
+    """A `distrecon up` subprocess. Use as a context manager: on exit, whatever is still
+    running of it (up itself and the children it listed) is killed by PID."""
+
+    def __init__(self, world: str, out: Path, *args: str):
+        self.out = out
+        self.argv = [sys.executable, "-m", "distrecon", "up", str(WORLDS / world), "--out", str(out), "-q", *args]
+        self.proc: subprocess.Popen | None = None
+
+    def __enter__(self) -> "UpRun":
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     start_new_session=True)
+        return self
+
+    def manifest(self, timeout: float = 60.0) -> dict:
+        """processes.json, once up has written it."""
+        path = self.out / "processes.json"
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if path.exists():
+                try:
+                    return json.loads(path.read_text())
+                except json.JSONDecodeError:
+                    pass  # being written
+            if self.proc.poll() is not None:
+                raise AssertionError(f"up exited early: {self.proc.returncode}\n{self.proc.stderr.read()}")
+            time.sleep(0.05)  # polling a file with a deadline
+        raise AssertionError("up wrote no processes.json")
+
+    def wait(self, timeout: float = 300.0) -> tuple[int, str, str]:
+        out, err = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out, err
+
+    def pids(self) -> dict[str, int]:
+        path = self.out / "processes.json"
+        return json.loads(path.read_text())["processes"] if path.exists() else {}
+
+    def __exit__(self, *exc) -> None:
+        for pid in [self.proc.pid, *self.pids().values()]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        if self.proc.poll() is None:
+            self.proc.wait(timeout=10)
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is dead for our purposes
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def run_bus(manifest: dict) -> ZenohBus:
+    """A peer session joined to a running `up`'s hub, on that run's keys."""
+    return ZenohBus(SessionOptions(connect=(manifest["hub"],)), manifest["run"])
+
+
+def wait_for_sim_time(bus: ZenohBus, sim_time: float, timeout: float = 60.0) -> float:
+    """Block until a coord/status with a stamp >= sim_time arrives; returns that stamp."""
+    reached = threading.Event()
+    latest = [0.0]
+    decoder = schemas.Decoder(())
+
+    def on_status(key, payload):
+        try:
+            msg = decoder.decode(payload, schemas.COORD_STATUS)
+        except schemas.Rejected:
+            return
+        latest[0] = max(latest[0], msg["header"]["stamp"])
+        if latest[0] >= sim_time:
+            reached.set()
+
+    bus.subscribe(keys.status(), on_status)
+    assert reached.wait(timeout), f"the run did not reach t = {sim_time} s (at {latest[0]})"
+    return latest[0]

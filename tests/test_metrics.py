@@ -1,0 +1,77 @@
+"""Metrics from hand-made traces: the windows are half-open and ground truth decides."""
+
+import numpy as np
+
+from distrecon import keys, schemas
+from distrecon.metrics import compute_metrics
+from distrecon.trace import TraceWriter, meta_message, open_trace
+from helpers import two_robot_dict
+
+import tomllib
+
+
+def toml_text(d: dict) -> str:
+    """A world dict back to TOML text (enough for the test worlds)."""
+    import json
+
+    def value(v):
+        return json.dumps(v) if not isinstance(v, bool) else str(v).lower()
+
+    lines = []
+    def table(prefix, d):
+        scalars = {k: v for k, v in d.items() if not isinstance(v, dict) and k != "robots"}
+        if prefix:
+            lines.append(f"[{prefix}]")
+        for k, v in scalars.items():
+            lines.append(f"{k} = {value(v)}")
+        for k, v in d.items():
+            if isinstance(v, dict):
+                table(f"{prefix}.{k}" if prefix else k, v)
+    table("", d)
+    for r in d["robots"]:
+        lines.append("[[robots]]")
+        lines += [f"{k} = {value(v)}" for k, v in r.items()]
+    return "\n".join(lines) + "\n"
+
+
+def write_trace(path, world_dict, gaps, dt=0.25):
+    """A trace where the pair is `gaps[k]` apart at stamp k dt, with window events."""
+    from distrecon.config import parse_world
+    text = toml_text(world_dict)
+    world = parse_world(tomllib.loads(text), source="hand")
+    with TraceWriter(path / "trace.msgpack") as tw:
+        tw.write("meta", meta_message(world, text, world.reconnection.policy))
+        for k, gap in enumerate(gaps):
+            t = k * dt
+            tw.write(keys.state("r1"), schemas.robot_state("r1", k, t, [0, 0, 0], [0, 0, 0]))
+            tw.write(keys.state("r2"), schemas.robot_state("r2", k, t, [gap, 0, 0], [0, 0, 0]))
+            if k == len(gaps) - 1:
+                break  # the final state gets no control tick
+            events = []
+            if abs(t % 1.0) < 1e-9:
+                events.append({"kind": "window_start", "window": int(t), "t": t, "t_max_trigger": t + 0.5,
+                               "deadline": t + 1.0})
+            tw.write(keys.status(), {"schema": schemas.COORD_STATUS, "header": schemas.header("coordinator", k, t),
+                                     "tick": k, "policy": "nominal", "window": None, "u_nom": [[0, 0], [0, 0]],
+                                     "u": [[0, 0], [0, 0]], "qp": {"status": "solved", "solve_ms": 0.1},
+                                     "edges": [], "events": events})
+    return open_trace(path)
+
+
+def test_a_contact_at_the_deadline_belongs_to_the_next_window(tmp_path):
+    d = two_robot_dict(policy="nominal", mode="periodic", length=1.0, t_max_trigger=0.5)
+    d["duration"] = 2.0
+    gaps = [5.0, 5.0, 5.0, 5.0, 2.0, 2.0, 5.0, 5.0, 5.0]  # in range at t = 1.0 and 1.25 only
+    m = compute_metrics(write_trace(tmp_path, d, gaps))
+    w0, w1 = m["windows"]
+    assert w0["satisfied"] is False and w0["edges"][0]["connected_at"] is None
+    assert w1["satisfied"] is True and w1["edges"][0]["connected_at"] == 1.0
+    assert m["joint_connectivity_ok"] is False
+    assert m["min_pair_distance"] == 2.0 and m["safety_ok"]
+
+
+def test_an_unsafe_approach_is_reported(tmp_path):
+    d = two_robot_dict(policy="nominal", mode="periodic", length=1.0, t_max_trigger=0.5)
+    d["duration"] = 1.0
+    m = compute_metrics(write_trace(tmp_path, d, [5.0, 1.0, 0.2, 1.0, 2.0]))
+    assert m["min_pair_distance"] == 0.2 and m["safety_ok"] is False
