@@ -1,7 +1,8 @@
 """An agent process: one robot's nominal task controller.
 
 On every valid state of its robot it computes the patrol velocity of the robot's control point
-and publishes `robot/<id>/nominal` with the state's seq and stamp. A state it has already
+and publishes `robot/<id>/nominal` with the state's seq and stamp (but for the run's final
+state, which no control tick answers). A state it has already
 answered (the world re-publishes in lockstep when it waits) gets the same answer again, so the
 patrol's waypoint counter advances exactly once per tick.
 """
@@ -32,11 +33,14 @@ class AgentNode(Node):
         self.route = PatrolRoute(robot, world.patrol)
         self.l = world.projection if robot.dynamics == "unicycle" else 0.0
         self.last: tuple[int, dict] | None = None
+        self.last_tick = int(round(world.duration * world.control.rate)) - 1  # the final state needs no nominal
         self.subscribe(keys.state(robot_id))
         self.subscribe(keys.run_end())
 
     def on_state(self, msg: dict) -> None:
         seq = msg["header"]["seq"]
+        if seq > self.last_tick:
+            return
         if self.last is not None and self.last[0] == seq:
             self.publish(keys.nominal(self.robot_id), self.last[1])
             self.count("nominal_repeated")

@@ -47,12 +47,12 @@ def run(world: World, out_dir: str | Path, *, world_text: str, progress: bool = 
             t = k * dt
             for i, rid in enumerate(ids):
                 tw.write(keys.state(rid), schemas.robot_state(rid, k, t, sim.poses[i], sim.velocities[i]))
+            if k == ticks:
+                break  # the final state closes the run: no control tick answers it
             p = control_points(sim.poses, ctrl.l_robot)
             u_nom, targets = team_step(routes, p)
             for i, rid in enumerate(ids):
                 tw.write(keys.nominal(rid), schemas.nominal(rid, k, t, u_nom[i], targets[i]))
-            if k == ticks:
-                break  # the final state (and its nominals, as agents answer it) closes the run
             step = ctrl.step(t, sim.poses, u_nom)
             tw.write(keys.status(), schemas.coord_status(k, t, k, str(policy), ctrl.scheduler.window,
                                                          u_nom, step, ids))
