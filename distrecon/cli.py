@@ -145,6 +145,17 @@ def cmd_up(args) -> int:
     return up.run()
 
 
+def cmd_bench(args) -> int:
+    from distrecon import bench
+
+    if args.what == "loop":
+        result = bench.loop(seconds=args.seconds)
+    else:
+        raise UsageError(f"unknown benchmark {args.what!r}")
+    print(json.dumps(result, indent=2))
+    return EXIT_OK
+
+
 def _overrides(p, policy: bool = True) -> None:
     if policy:
         p.add_argument("--policy", type=_policy, help="adaptive_ptcbf, ptcbf:<Tp>, ftcbf, mccst or nominal")
@@ -216,6 +227,11 @@ def build_parser() -> argparse.ArgumentParser:
     _overrides(p)
     session_flags(p)
     p.set_defaults(func=cmd_recorder)
+
+    p = sub.add_parser("bench", help="benchmarks that print JSON")
+    p.add_argument("what", choices=("loop",), help="loop: control-loop latency and lockstep speed")
+    p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per realtime run (default 20)")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("router", help="a Zenoh router for multi-host setups (zenohd is not needed)")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",

@@ -120,7 +120,7 @@ def child_specs(world: World, world_path: str, run: str, hub: str, out: Path, cl
 
 class Up:
     def __init__(self, world: World, world_path: str, out: Path, clock: str, overrides: list[str],
-                 progress: bool = True):
+                 progress: bool = True, report: bool = True):
         self.world, self.out, self.clock = world, out, clock
         self.run_id = f"{world.name}-{secrets.token_hex(4)}"
         self.port = free_port()
@@ -130,11 +130,14 @@ class Up:
         self.alive: set[str] = set()
         self.progress = Progress()
         self.show_progress = progress
+        self.print_report = report
         self.interrupted = threading.Event()
         self.ended = False
         self.failure: str | None = None
         self.decoder = schemas.Decoder(world.ids)
         self._early_exit: dict[str, float] = {}
+        self.ready_at: float | None = None
+        self.ended_at: float | None = None
 
     # --- supervision --------------------------------------------------------------------------
     def run(self) -> int:
@@ -222,6 +225,7 @@ class Up:
                 self.failure = f"not ready after {READY_TIMEOUT:.0f} s: {', '.join(sorted(names - self.alive))}"
                 return False
         log.info("all %d processes ready", len(names))
+        self.ready_at = time.monotonic()
         return True
 
     def _watch(self) -> None:
@@ -244,6 +248,7 @@ class Up:
                 break
             if self.ended:
                 ended_at = ended_at or time.monotonic()
+                self.ended_at = self.ended_at or ended_at
                 if all(c.proc.poll() is not None for c in self.children):
                     break
                 if time.monotonic() - ended_at > END_GRACE:
@@ -289,8 +294,10 @@ class Up:
             print(f"distrecon up: no metrics ({exc})", file=sys.stderr)
             return code or 1
         metrics["run"] = {"id": self.run_id, "clock": self.clock, "complete": self.ended and not self.failure,
-                          "processes": {c.name: c.describe_exit() for c in self.children}}
+                          "processes": {c.name: c.describe_exit() for c in self.children},
+                          "wall_s": (self.ended_at - self.ready_at) if self.ended_at and self.ready_at else None}
         write_metrics(self.out, metrics)
-        print(summary(metrics))
-        print(f"trace: {self.out / TRACE_NAME}\nmetrics: {self.out / 'metrics.json'}\nlogs: {self.out / 'logs'}")
+        if self.print_report:
+            print(summary(metrics))
+            print(f"trace: {self.out / TRACE_NAME}\nmetrics: {self.out / 'metrics.json'}\nlogs: {self.out / 'logs'}")
         return code
