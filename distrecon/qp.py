@@ -250,6 +250,9 @@ def solve(problem: QPProblem, *, dense: bool, eps_abs: float = 1e-8, eps_rel: fl
     solver = piqp.DenseSolver() if dense else piqp.SparseSolver()
     solver.settings.eps_abs, solver.settings.eps_rel = eps_abs, eps_rel
     solver.settings.max_iter = max_iter
+    # one thread: solves are small, processes share two cores, and a fixed reduction order makes
+    # a solve bit-for-bit reproducible (num_threads = 0 would pick a count at run time)
+    solver.settings.num_threads = 1
     if dense:
         P = np.diag(problem.p_diag).copy(order="F")
         G = problem.g_dense() if m else None

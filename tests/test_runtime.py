@@ -34,6 +34,17 @@ def by_topic(path):
     return out
 
 
+def same(a, b, tol=1e-9) -> bool:
+    """Equal, numbers to within tol (the issue's parity: positions equal to 1e-9)."""
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and abs(a - b) <= tol
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k], tol) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(same(x, y, tol) for x, y in zip(a, b))
+    return a == b
+
+
 def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
     with UpRun("patrol5.toml", tmp_path / "up") as up:
         code, stdout, stderr = up.wait()
@@ -53,9 +64,7 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
         assert sorted(a[topic]) == sorted(b[topic]), topic
         for seq, msg in a[topic].items():
             other = b[topic][seq]
-            if "pose" in msg:
-                assert np.allclose(msg["pose"], other["pose"], rtol=0, atol=1e-9), (topic, seq)
-            assert msg == other, (topic, seq)
+            assert same(msg, other), (topic, seq, {k: (v, other.get(k)) for k, v in msg.items() if not same(v, other.get(k))})
     m_run = json.loads((tmp_path / "run" / "metrics.json").read_text())
     for key in m_run:
         if key in ("qp", "nodes", "rejected_messages"):
