@@ -69,7 +69,7 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
     for key in m_run:
         if key in ("qp", "nodes", "rejected_messages"):
             continue
-        assert m_run[key] == m_up[key], key
+        assert same(m_run[key], m_up[key]), key
     assert {k: v for k, v in m_run["qp"].items() if "ms" not in k} == {k: v for k, v in m_up["qp"].items() if "ms" not in k}
 
 
