@@ -72,6 +72,7 @@ class ControlStep:
     hold_edges: list[tuple[int, int]] = field(default_factory=list)
     slack_total: float = 0.0
     backend: str = ""
+    binding: dict[str, int] = field(default_factory=dict)  # rows met with equality, by kind
 
     @property
     def active_edges(self) -> list[tuple[int, int]]:
@@ -210,8 +211,12 @@ class Controller:
             self.last_failure = sol.problem
             log.warning("t=%.3f s: QP %s (%d rows); commanding zero velocity (fallback %d)",
                         t, sol.status, problem.n_rows, self.fallbacks)
-        return self._result(t, poses, sol.u, sol.status, not sol.ok, sol.solve_ms, assemble_ms, h,
+        step = self._result(t, poses, sol.u, sol.status, not sol.ok, sol.solve_ms, assemble_ms, h,
                             events, problem, sol.slack if sol.ok else None, hold_pairs, sol.backend)
+        for kind, bound in zip(problem.row_kind, sol.binding):
+            if bound:
+                step.binding[kind] = step.binding.get(kind, 0) + 1
+        return step
 
     # ---------------------------------------------------------------------------------------
     def _check_inputs(self, t, poses, u_nom):
