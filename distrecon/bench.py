@@ -3,6 +3,8 @@
     distrecon bench loop   control-loop latency (state published -> command applied at the
                            world) in realtime for N = 5 and 20, the raw Zenoh round trip
                            measured in the same run, and lockstep speed on patrol5
+    distrecon bench sim    real-time factor of the PyBullet world for N = 5, 20, 50 robots at
+                           240 Hz physics
 """
 
 from __future__ import annotations
@@ -111,6 +113,35 @@ def loop(seconds: float = 20.0) -> dict:
         out["lockstep_patrol5"] = {"sim_seconds": m["duration_s"], "wall_seconds": wall,
                                    "sim_per_wall": m["duration_s"] / wall if wall else None,
                                    "exit_code": m["exit_code"]}
+    return out
+
+
+def sim(seconds: float = 10.0, sizes=(5, 20, 50)) -> dict:
+    """Real-time factor of the PyBullet world engine alone (no processes, no QP): N robots
+    driving gentle arcs, physics at 240 Hz, stepped at the 20 Hz control rate."""
+    from distrecon.config import parse_world
+    from distrecon.pybullet_engine import PyBulletWorld
+    import tomllib
+
+    out = {"machine": {"cpus": os.cpu_count()}, "physics_rate_hz": 240.0, "control_rate_hz": 20.0, "sizes": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            d = patrol_world(n, seed=1)
+            d["engine"] = "pybullet"
+            d["pybullet"] = {"robot": str(WORLDS / "assets" / "diffbot" / "diffbot.urdf")}
+            path = Path(tmp) / f"sim{n}.toml"
+            path.write_text(to_toml(d))
+            world = parse_world(tomllib.loads(path.read_text()), source=str(path))
+            engine = PyBulletWorld(world)
+            cmd = np.tile([[0.3, 0.2]], (n, 1))
+            ticks = int(seconds * 20)
+            start = time.perf_counter()
+            for _ in range(ticks):
+                engine.step(cmd, 0.05)
+            wall = time.perf_counter() - start
+            engine.close()
+            out["sizes"][f"N={n}"] = {"sim_seconds": seconds, "wall_seconds": wall, "real_time_factor": seconds / wall,
+                                      "physics_steps_per_second": ticks * 12 / wall}
     return out
 
 

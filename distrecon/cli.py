@@ -9,7 +9,7 @@ import logging
 import sys
 from pathlib import Path
 
-from distrecon.config import World, WorldError, load_world
+from distrecon.config import ENGINES, World, WorldError, load_world
 from distrecon.policies import Policy, PolicyError
 
 log = logging.getLogger("distrecon")
@@ -31,8 +31,40 @@ def _policy(text: str) -> Policy:
 def _load(args) -> tuple[World, str]:
     world = load_world(args.world)
     world = world.with_overrides(policy=getattr(args, "policy", None), duration=getattr(args, "duration", None),
-                                 seed=getattr(args, "seed", None))
+                                 seed=getattr(args, "seed", None), engine=getattr(args, "engine", None))
     return world, Path(args.world).read_text(encoding="utf-8")
+
+
+def _times(text: str) -> list[float]:
+    try:
+        times = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected times in seconds like 0,15,30, got {text!r}") from None
+    if not times or any(t < 0 or t != t for t in times):
+        raise argparse.ArgumentTypeError(f"expected non-negative times in seconds like 0,15,30, got {text!r}")
+    return times
+
+
+def snapshots(run_dir: Path, times: list[float]) -> list[Path]:
+    """Render snapshots of a run directory into run_dir/figures."""
+    from distrecon.snapshots import render
+    from distrecon.trace import open_trace
+
+    run_dir = run_dir if run_dir.is_dir() else run_dir.parent
+    paths = render(open_trace(run_dir), times, run_dir / "figures")
+    for p in paths:
+        log.info("snapshot %s", p)
+    return paths
+
+
+def cmd_snapshot(args) -> int:
+    from distrecon.trace import TraceError
+
+    try:
+        snapshots(Path(args.run), args.at)
+    except (TraceError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    return EXIT_OK
 
 
 def cmd_validate(args) -> int:
@@ -57,6 +89,8 @@ def cmd_run(args) -> int:
                     world.source, "; ".join(feas.problems))
     out = Path(args.out or f"runs/{world.name}-{str(world.reconnection.policy).replace(':', '_')}")
     metrics = run(world, out, world_text=text, progress=not args.quiet and sys.stderr.isatty())
+    if args.snapshots:
+        snapshots(out, args.snapshots)
     print(summary(metrics))
     print(f"trace: {out / 'trace.msgpack'}\nmetrics: {out / 'metrics.json'}")
     if args.json:
@@ -84,7 +118,7 @@ def cmd_world(args) -> int:
     if require is None:
         require = ["coordinator"] + [keys.agent_name(r) for r in world.ids] + list(args.require or [])
     with _bus(args) as bus:
-        return world_node.main(world, bus, _clock(args), require)
+        return world_node.main(world, bus, _clock(args), require, gui=args.gui)
 
 
 def cmd_agent(args) -> int:
@@ -141,8 +175,17 @@ def cmd_up(args) -> int:
         overrides += ["--duration", repr(args.duration)]
     if args.seed is not None:
         overrides += ["--seed", str(args.seed)]
+    if args.engine is not None:
+        overrides += ["--engine", args.engine]
     up = Up(world, args.world, out, args.clock, overrides, progress=not args.quiet and sys.stderr.isatty())
-    return up.run()
+    code = up.run()
+    times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
+    if (out / "trace.msgpack").exists() and times:
+        try:
+            snapshots(out, times)
+        except ValueError as exc:
+            log.warning("no snapshots: %s", exc)
+    return code
 
 
 def cmd_bench(args) -> int:
@@ -150,6 +193,8 @@ def cmd_bench(args) -> int:
 
     if args.what == "loop":
         result = bench.loop(seconds=args.seconds)
+    elif args.what == "sim":
+        result = bench.sim(seconds=args.seconds)
     else:
         raise UsageError(f"unknown benchmark {args.what!r}")
     print(json.dumps(result, indent=2))
@@ -161,6 +206,7 @@ def _overrides(p, policy: bool = True) -> None:
         p.add_argument("--policy", type=_policy, help="adaptive_ptcbf, ptcbf:<Tp>, ftcbf, mccst or nominal")
     p.add_argument("--duration", type=float, help="seconds of simulation time")
     p.add_argument("--seed", type=int, help="seed (default from the world file)")
+    p.add_argument("--engine", choices=ENGINES, help="world engine (default from the world file)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -173,13 +219,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", type=_policy, help="check this policy instead of the world's")
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("run", help="simulate a world in one process (kinematic robots)")
+    p = sub.add_parser("run", help="simulate a world in one process")
     p.add_argument("world", help="world file (TOML)")
-    p.add_argument("--policy", type=_policy, help="adaptive_ptcbf, ptcbf:<Tp>, ftcbf, mccst or nominal")
     p.add_argument("--out", help="run directory (default runs/<world>-<policy>)")
-    p.add_argument("--duration", type=float, help="seconds of simulation time")
-    p.add_argument("--seed", type=int, help="seed (default from the world file)")
+    _overrides(p)
     p.add_argument("--json", action="store_true", help="also print metrics.json")
+    p.add_argument("--snapshots", type=_times, metavar="T1,T2,...", help="render top-down snapshots at these times")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
 
@@ -194,7 +239,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", **clock)
     _overrides(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--snapshots", type=_times, metavar="T1,T2,...",
+                   help="times of the top-down snapshots in DIR/figures (default: start, middle, end)")
     p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("snapshot", help="render top-down snapshots of a recorded run (headless)")
+    p.add_argument("run", help="run directory (or trace file)")
+    p.add_argument("--at", type=_times, required=True, metavar="T1,T2,...", help="times in seconds")
+    p.set_defaults(func=cmd_snapshot)
 
     p = sub.add_parser("world", help="the world process: simulate the robots, publish states, obey commands")
     p.add_argument("world", help="world file (TOML)")
@@ -202,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--require", action="append", metavar="NAME",
                    help="also wait for this process before starting (e.g. recorder)")
     p.add_argument("--no-wait", action="store_true", help="start without waiting for the other processes")
+    p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
     _overrides(p)
     session_flags(p)
     p.set_defaults(func=cmd_world)
@@ -229,8 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_recorder)
 
     p = sub.add_parser("bench", help="benchmarks that print JSON")
-    p.add_argument("what", choices=("loop",), help="loop: control-loop latency and lockstep speed")
-    p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per realtime run (default 20)")
+    p.add_argument("what", choices=("loop", "sim"),
+                   help="loop: control-loop latency and lockstep speed; sim: PyBullet real-time factor")
+    p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run (default 20)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("router", help="a Zenoh router for multi-host setups (zenohd is not needed)")

@@ -25,6 +25,7 @@ WINDOW_MODES = ("periodic", "cyclic")
 PHI_KINDS = ("paper", "logistic")
 SPEED_BOUNDS = ("polygon", "box")
 AUX_MODES = ("channel", "direct")
+ENGINES = ("kinematic", "pybullet")
 
 
 class WorldError(ValueError):
@@ -182,6 +183,20 @@ class Patrol:
 
 
 @dataclass(frozen=True)
+class PyBulletOptions:
+    """The PyBullet engine: the robot model and its drive."""
+
+    robot: str = "assets/diffbot/diffbot.urdf"  # URDF, relative to the world file's folder
+    wheel_radius: float = 0.05  # m, must match the URDF
+    wheel_torque: float = 0.5  # N m, the most each wheel motor gives
+    physics_rate: float = 240.0  # Hz, an integer multiple of the control rate
+
+    def robot_path(self, world_source: str) -> Path:
+        path = Path(self.robot)
+        return path if path.is_absolute() else Path(world_source).resolve().parent / path
+
+
+@dataclass(frozen=True)
 class Runtime:
     """Options of the distributed runtime (processes over Zenoh)."""
 
@@ -208,6 +223,7 @@ class World:
     unicycle: Unicycle | None = None
     runtime: Runtime = field(default_factory=Runtime)
     engine: str = "kinematic"
+    pybullet: PyBulletOptions = field(default_factory=PyBulletOptions)
 
     @property
     def n(self) -> int:
@@ -252,11 +268,14 @@ class World:
         return self.comm_radius_ctrl - self.reconnection.hold.margin
 
     def with_overrides(self, *, policy: Policy | None = None, duration: float | None = None,
-                       seed: int | None = None) -> "World":
-        """A copy with CLI overrides applied (already validated by the caller)."""
+                       seed: int | None = None, engine: str | None = None) -> "World":
+        """A copy with CLI overrides applied."""
         from dataclasses import replace
 
         w = self
+        if engine is not None:
+            w = replace(w, engine=engine)
+            _check_engine(w, "--engine")
         if policy is not None:
             w = replace(w, reconnection=replace(w.reconnection, policy=policy))
         if duration is not None:
@@ -395,13 +414,15 @@ def load_world(path: str | Path) -> World:
     return parse_world(data, source=source, default_name=path.stem)
 
 
-def parse_world(data: dict, *, source: str = "<world>", default_name: str = "world") -> World:
-    """Validate a world already parsed from TOML (a dict)."""
+def parse_world(data: dict, *, source: str = "<world>", default_name: str = "world",
+                check_assets: bool = True) -> World:
+    """Validate a world already parsed from TOML (a dict). check_assets=False skips looking for
+    the engine's files (a trace read on another machine still has its world)."""
     top = _Table(source, "", data)
     name = top.string("name", default_name)
     duration = top.number("duration", low=0.0, low_open=True)
     seed = top.integer("seed", 0, low=0)
-    engine = top.string("engine", "kinematic", choices=("kinematic", "pybullet"))
+    engine = top.string("engine", "kinematic", choices=ENGINES)
 
     arena = _arena(top.table("arena", required=True))
     comm = top.table("communication", required=True)
@@ -432,13 +453,44 @@ def parse_world(data: dict, *, source: str = "<world>", default_name: str = "wor
         unicycle = _unicycle(top.table("unicycle"))
 
     reconnection = _reconnection(top.table("reconnection", required=True), ids)
+    pyb = _pybullet(top.table("pybullet"))
     top.close()
 
     world = World(name=name, source=source, arena=arena, robots=robots, comm_range=comm_range,
                   safety=safety, control=control, reconnection=reconnection, patrol=patrol,
-                  duration=duration, seed=seed, unicycle=unicycle, runtime=runtime, engine=engine)
+                  duration=duration, seed=seed, unicycle=unicycle, runtime=runtime, engine=engine,
+                  pybullet=pyb)
     _check_geometry(world)
+    _check_engine(world, "engine", check_assets)
     return world
+
+
+def _pybullet(t: _Table) -> PyBulletOptions:
+    o = PyBulletOptions(robot=t.string("robot", PyBulletOptions.robot),
+                        wheel_radius=t.number("wheel_radius", 0.05, low=0.0, low_open=True),
+                        wheel_torque=t.number("wheel_torque", 0.5, low=0.0, low_open=True),
+                        physics_rate=t.number("physics_rate", 240.0, low=1.0, high=10000.0))
+    t.close()
+    return o
+
+
+def _check_engine(w: World, key: str, check_assets: bool = True) -> None:
+    """What the PyBullet engine needs: differential-drive robots, a model file, whole physics
+    steps per control tick (so lockstep stays deterministic)."""
+    if w.engine != "pybullet":
+        return
+    bad = [r.id for r in w.robots if r.dynamics != "unicycle"]
+    if bad:
+        raise WorldError(w.source, key, "the kinematic engine for single-integrator robots "
+                         f"(the PyBullet engine drives differential-drive unicycles; {', '.join(bad)} are not)",
+                         w.engine)
+    ratio = w.pybullet.physics_rate / w.control.rate
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise WorldError(w.source, "pybullet.physics_rate",
+                         f"an integer multiple of control.rate = {w.control.rate:g} Hz", w.pybullet.physics_rate)
+    path = w.pybullet.robot_path(w.source)
+    if check_assets and not path.is_file():
+        raise WorldError(w.source, "pybullet.robot", f"an existing URDF file (looked for {path})", w.pybullet.robot)
 
 
 def _arena(t: _Table) -> Arena:

@@ -61,3 +61,6 @@ class KinematicWorld:
         vel[uni, 0], vel[uni, 1], vel[uni, 2] = v * np.cos(th1), v * np.sin(th1), w
         self.poses = np.stack([x, y, th], axis=1)
         self.velocities = vel
+
+    def close(self) -> None:
+        """Nothing to release (the PyBullet engine disconnects its client here)."""

@@ -1,4 +1,5 @@
-"""The in-process runner: a world file simulated with kinematic robots in one process.
+"""The in-process runner: a world file simulated in one process, with its engine (kinematic
+robots, or PyBullet).
 
 Each tick k (t = k dt): the world's poses are recorded, each robot's patrol gives u_nom, the
 controller gives the commands, and the kinematic world integrates them over dt. The trace holds
@@ -17,11 +18,11 @@ from tqdm import tqdm
 from distrecon import keys, schemas
 from distrecon.config import World
 from distrecon.controller import Controller
-from distrecon.kinematic import KinematicWorld
 from distrecon.metrics import compute_metrics
 from distrecon.patrol import team_routes, team_step
 from distrecon.trace import TRACE_NAME, TraceWriter, meta_message, open_trace
 from distrecon.unicycle import control_points
+from distrecon.world_node import make_engine
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +34,7 @@ def run(world: World, out_dir: str | Path, *, world_text: str, progress: bool = 
     out.mkdir(parents=True, exist_ok=True)
     policy = world.reconnection.policy
     ctrl = Controller(world, policy)
-    sim = KinematicWorld(world)
+    sim = make_engine(world)
     routes = team_routes(world.robots, world.patrol)
     ids = world.ids
     dt = world.control.dt
@@ -61,6 +62,7 @@ def run(world: World, out_dir: str | Path, *, world_text: str, progress: bool = 
             sim.step(step.commands, dt)
             bar.update(1)
     bar.close()
+    sim.close()
     metrics = compute_metrics(open_trace(out / TRACE_NAME))
     write_metrics(out, metrics)
     return metrics

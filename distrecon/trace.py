@@ -126,7 +126,7 @@ def open_trace(path: str | Path) -> Trace:
         meta = schemas.Decoder(()).decode(first[1], expect=schemas.TRACE_META)
     except schemas.Rejected as exc:
         raise TraceError(f"{path}: bad meta record ({exc})") from None
-    world = parse_world(tomllib.loads(meta["world_text"]), source=meta["world_source"])
+    world = parse_world(tomllib.loads(meta["world_text"]), source=meta["world_source"], check_assets=False)
     ov = meta["overrides"]
     policy = Policy.parse(ov.get("policy", str(world.reconnection.policy)))
     world = world.with_overrides(policy=policy, duration=ov.get("duration"), seed=ov.get("seed"))

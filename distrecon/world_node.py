@@ -45,10 +45,15 @@ class Clock:
             raise ValueError(f"clock must be lockstep or realtime, got {self.kind!r}")
 
 
-def make_engine(world: World, **options):
-    """The world engine named by the world file (`engine = ...`)."""
+def make_engine(world: World, gui: bool = False):
+    """The world engine named by the world file (`engine = ...`): poses, velocities, apply,
+    step, advance, close."""
     if world.engine == "kinematic":
         return KinematicWorld(world)
+    if world.engine == "pybullet":
+        from distrecon.pybullet_engine import PyBulletWorld
+
+        return PyBulletWorld(world, gui=gui)
     raise ValueError(f"world engine {world.engine!r} is not available")
 
 
@@ -214,7 +219,11 @@ class WorldNode(Node):
             self.counters["latency_samples"] = len(self.latency)
 
 
-def main(world: World, bus: Bus, clock: Clock, require=None) -> int:
-    node = WorldNode(world, bus, clock, require)
-    node.install_signal_handlers()
-    return node.run()
+def main(world: World, bus: Bus, clock: Clock, require=None, gui: bool = False) -> int:
+    engine = make_engine(world, gui=gui)
+    try:
+        node = WorldNode(world, bus, clock, require, engine=engine)
+        node.install_signal_handlers()
+        return node.run()
+    finally:
+        engine.close()

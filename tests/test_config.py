@@ -82,3 +82,13 @@ def test_cli_rejects_a_bad_policy_flag():
     with pytest.raises(SystemExit) as info:
         main(["run", str(PATROL5), "--policy", "ptcbf"])
     assert info.value.code == 2
+
+
+@pytest.mark.parametrize("path", WORLDS, ids=lambda p: p.stem)
+def test_every_shipped_world_steps_headless(path, tmp_path):
+    """Menagerie-style: each world runs a second in-process on its own engine, safely."""
+    from distrecon.runner import run
+    world = load_world(path).with_overrides(duration=1.0)
+    metrics = run(world, tmp_path, world_text=path.read_text())
+    assert metrics["qp"]["solves"] == round(world.control.rate) and metrics["qp"]["fallbacks"] == 0
+    assert metrics["safety_ok"]
