@@ -84,7 +84,7 @@ def wait_alive(bus, name, timeout=30):
 
 
 def test_world_watchdog_stops_a_robot_whose_commands_stop(hub):
-    hub.start("world", str(PATROL5), "--clock", "realtime", "--no-wait", "--duration", "30")
+    hub.start("world", str(PATROL5), "--engine", "kinematic", "--clock", "realtime", "--no-wait", "--duration", "30")
     states = collect(hub, keys.state("r1"), schemas.ROBOT_STATE)
     status = collect(hub, keys.node_status("world"), schemas.NODE_STATUS)
     wait_alive(hub, "world")
