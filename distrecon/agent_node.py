@@ -1,83 +1,91 @@
-"""An agent process: one robot's nominal task controller.
+"""An agent process: one robot's nominal task controller and its share of the data exchange
+(agent.py holds the logic).
 
-On every valid state of its robot it computes the patrol velocity of the robot's control point
-and publishes `robot/<id>/nominal` with the state's seq and stamp (but for the run's final
-state, which no control tick answers). A state it has already
-answered (the world re-publishes in lockstep when it waits) gets the same answer again, so the
-patrol's waypoint counter advances exactly once per tick.
+It answers every valid state of its robot with its messages of the tick (beacon, bundles,
+exchange report, inventory, nominal last). Mesh messages reach it through the channel
+(`aux/mesh/<me>/from/<peer>`), or straight from the other agents with `aux = "direct"`. In
+lockstep through the channel it answers the state of tick k only once the channel has closed
+tick k - 1 (ChannelTick(up, k - 1)), so it acts on exactly the mesh deliveries of the ticks
+before: a lockstep run stays reproducible.
 """
 
 from __future__ import annotations
 
 import logging
 
-import numpy as np
-
 from distrecon import keys, schemas
+from distrecon.agent import AgentCore
 from distrecon.bus import Bus
 from distrecon.config import World
 from distrecon.node import Node
-from distrecon.patrol import PatrolRoute
-from distrecon.unicycle import control_points
 
 log = logging.getLogger(__name__)
 
 
 class AgentNode(Node):
-    def __init__(self, world: World, bus: Bus, robot_id: str):
-        if robot_id not in world.ids:
-            raise ValueError(f"no robot {robot_id!r} in {world.source} (robots: {', '.join(world.ids)})")
+    def __init__(self, world: World, bus: Bus, robot_id: str, clock: str = "lockstep"):
+        self.core = AgentCore(world, robot_id)
         super().__init__(world, bus, keys.agent_name(robot_id))
         self.robot_id = robot_id
-        robot = world.robots[world.index(robot_id)]
-        self.route = PatrolRoute(robot, world.patrol)
-        self.l = world.projection if robot.dynamics == "unicycle" else 0.0
-        self.last: tuple[int, dict] | None = None
-        self.last_tick = int(round(world.duration * world.control.rate)) - 1  # the final state needs no nominal
+        self.channel = world.runtime.aux == "channel"
+        self.lockstep = clock == "lockstep"
+        self.closed_up = -1  # the last tick the channel closed (uplink)
+        self.waiting: dict | None = None  # a state waiting for the channel to close the tick before
         self.subscribe(keys.state(robot_id))
         self.subscribe(keys.run_end())
+        if self.channel:  # one subscription for all the channel delivers to us: markers in order
+            self.subscribe(keys.aux_inbox(keys.agent_dest(robot_id)))
+        else:
+            self.subscribe("mesh/*/beacon")
+            self.subscribe(keys.bundle("*", robot_id))
 
-    def on_state(self, msg: dict) -> None:
-        seq = msg["header"]["seq"]
-        if seq > self.last_tick:
-            return
-        if self.last is not None and self.last[0] == seq:
-            self.publish(keys.nominal(self.robot_id), self.last[1])
-            self.count("nominal_repeated")
-            return
-        if self.last is not None and seq < self.last[0]:
-            self.count("rejected.old_state")
-            return
-        p = control_points(np.array([msg["pose"]]), self.l)[0]
-        u, target = self.route.step(p)
-        out = schemas.nominal(self.robot_id, seq, msg["header"]["stamp"], u, target)
-        self.last = (seq, out)
-        self.publish(keys.nominal(self.robot_id), out)
-        self.count("nominals_published")
+    def on_message(self, key: str, payload: bytes) -> bool:
+        """Handle one message; True when the run is over."""
+        kind, _ = keys.kind(key)
+        if kind == "end":
+            return self.decode(key, payload, schemas.RUN_END) is not None
+        if kind in ("mesh", "beacon", "bundle"):
+            msg = self.decode(key, payload, None)
+            if msg is not None and msg["schema"] in (schemas.BEACON, schemas.BUNDLE):
+                self.core.on_mesh(msg)
+        elif kind == "tick":
+            marker = self.decode(key, payload, schemas.CHANNEL_TICK)
+            if marker is not None and marker["direction"] == "up":
+                self.closed_up = max(self.closed_up, marker["tick"])
+        elif kind == "state":
+            msg = self.decode(key, payload, schemas.ROBOT_STATE)
+            if msg is not None:
+                self.waiting = msg
+        if self.waiting is not None and self._may_answer(self.waiting):
+            self._answer(self.waiting)
+            self.waiting = None
+        return False
+
+    def _may_answer(self, state: dict) -> bool:
+        return not (self.channel and self.lockstep) or self.closed_up >= state["header"]["seq"] - 1
+
+    def _answer(self, state: dict) -> None:
+        for key, msg in self.core.step(state):
+            self.publish(key, msg)
+        self.count("ticks_answered")
+        self.counters["items_received"] = self.core.received_items
 
     def run(self) -> int:
         self.announce()
         stamp = 0.0
         while not self.stop.is_set():
             ev = self.next_event(0.2)
-            if ev is None or ev[0] != "msg":
-                self.publish_status(stamp)
-                continue
-            kind, _ = keys.kind(ev[1])
-            if kind == "end":
-                if self.decode(ev[1], ev[2], schemas.RUN_END) is not None:
+            if ev is not None and ev[0] == "msg":
+                if self.on_message(ev[1], ev[2]):
                     break
-                continue
-            msg = self.decode(ev[1], ev[2], schemas.ROBOT_STATE)
-            if msg is not None:
-                stamp = msg["header"]["stamp"]
-                self.on_state(msg)
+                if self.waiting is None:
+                    stamp = max(stamp, self.core.answered[0] * self.world.control.dt if self.core.answered else 0.0)
             self.publish_status(stamp)
         self.publish_status(stamp, final=True)
         return 0
 
 
-def main(world: World, bus: Bus, robot_id: str) -> int:
-    node = AgentNode(world, bus, robot_id)
+def main(world: World, bus: Bus, robot_id: str, clock: str = "lockstep") -> int:
+    node = AgentNode(world, bus, robot_id, clock)
     node.install_signal_handlers()
     return node.run()

@@ -29,10 +29,17 @@ def _policy(text: str) -> Policy:
 
 
 def _load(args) -> tuple[World, str]:
-    world = load_world(args.world)
+    """The world of a command's arguments (with a faults file and overrides) and its file's text."""
+    faults = getattr(args, "faults", None)
+    world = load_world(args.world, faults=faults)
     world = world.with_overrides(policy=getattr(args, "policy", None), duration=getattr(args, "duration", None),
                                  seed=getattr(args, "seed", None), engine=getattr(args, "engine", None))
     return world, Path(args.world).read_text(encoding="utf-8")
+
+
+def _faults_text(args) -> str | None:
+    faults = getattr(args, "faults", None)
+    return Path(faults).read_text(encoding="utf-8") if faults else None
 
 
 def _times(text: str) -> list[float]:
@@ -88,7 +95,8 @@ def cmd_run(args) -> int:
         log.warning("%s: the prescribed-time guarantee does not hold (%s); running anyway",
                     world.source, "; ".join(feas.problems))
     out = Path(args.out or f"runs/{world.name}-{str(world.reconnection.policy).replace(':', '_')}")
-    metrics = run(world, out, world_text=text, progress=not args.quiet and sys.stderr.isatty())
+    metrics = run(world, out, world_text=text, faults_text=_faults_text(args),
+                  progress=not args.quiet and sys.stderr.isatty())
     if args.snapshots:
         snapshots(out, args.snapshots)
     print(summary(metrics))
@@ -111,12 +119,10 @@ def _clock(args):
 
 
 def cmd_world(args) -> int:
-    from distrecon import keys, world_node
+    from distrecon import world_node
 
     world, _ = _load(args)
-    require = None if not args.no_wait else []
-    if require is None:
-        require = ["coordinator"] + [keys.agent_name(r) for r in world.ids] + list(args.require or [])
+    require = [] if args.no_wait else world_node.default_peers(world) + list(args.require or [])
     with _bus(args) as bus:
         return world_node.main(world, bus, _clock(args), require, gui=args.gui)
 
@@ -128,7 +134,7 @@ def cmd_agent(args) -> int:
     if args.robot not in world.ids:
         raise UsageError(f"{args.world}: no robot {args.robot!r} (robots: {', '.join(world.ids)})")
     with _bus(args) as bus:
-        return agent_node.main(world, bus, args.robot)
+        return agent_node.main(world, bus, args.robot, args.clock)
 
 
 def cmd_coordinator(args) -> int:
@@ -144,7 +150,15 @@ def cmd_recorder(args) -> int:
 
     world, text = _load(args)
     with _bus(args) as bus:
-        return recorder_node.main(world, bus, args.out, text, args.clock)
+        return recorder_node.main(world, bus, args.out, text, args.clock, _faults_text(args))
+
+
+def cmd_channel(args) -> int:
+    from distrecon import channel_node
+
+    world, _ = _load(args)
+    with _bus(args) as bus:
+        return channel_node.main(world, bus, _clock(args))
 
 
 def cmd_router(args) -> int:
@@ -177,6 +191,8 @@ def cmd_up(args) -> int:
         overrides += ["--seed", str(args.seed)]
     if args.engine is not None:
         overrides += ["--engine", args.engine]
+    if args.faults is not None:
+        overrides += ["--faults", str(Path(args.faults).resolve())]
     up = Up(world, args.world, out, args.clock, overrides, progress=not args.quiet and sys.stderr.isatty())
     code = up.run()
     times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
@@ -207,6 +223,7 @@ def _overrides(p, policy: bool = True) -> None:
     p.add_argument("--duration", type=float, help="seconds of simulation time")
     p.add_argument("--seed", type=int, help="seed (default from the world file)")
     p.add_argument("--engine", choices=ENGINES, help="world engine (default from the world file)")
+    p.add_argument("--faults", metavar="FILE", help="a faults file laid over the world's [channel] (worlds/faults/)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -259,9 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
     session_flags(p)
     p.set_defaults(func=cmd_world)
 
-    p = sub.add_parser("agent", help="one robot's agent: its nominal patrol control")
+    p = sub.add_parser("agent", help="one robot's agent: its nominal patrol control and its data")
     p.add_argument("world", help="world file (TOML)")
     p.add_argument("--robot", required=True, help="robot id")
+    p.add_argument("--clock", **clock)
     _overrides(p)
     session_flags(p)
     p.set_defaults(func=cmd_agent)
@@ -272,6 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
     _overrides(p)
     session_flags(p)
     p.set_defaults(func=cmd_coordinator)
+
+    p = sub.add_parser("channel", help="the auxiliary layer and the short-range mesh, with faults")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--clock", **clock)
+    _overrides(p)
+    session_flags(p)
+    p.set_defaults(func=cmd_channel)
 
     p = sub.add_parser("recorder", help="record every message of a run into DIR/trace.msgpack")
     p.add_argument("world", help="world file (TOML)")

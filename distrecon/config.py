@@ -154,10 +154,13 @@ class Window:
 @dataclass(frozen=True)
 class Hold:
     """What happens after an edge reconnects: the hold CBF keeps the pair within
-    R_c - margin for `dwell` seconds (the data exchange), then the edge is done."""
+    R_c - margin while it exchanges data, then the edge is done. release = "dwell": after
+    `dwell` seconds; "exchange": when the agents report their exchange complete over the
+    auxiliary layer, or after `dwell` seconds at the most."""
 
     dwell: float = 1.0  # s
     margin: float = 0.05  # m
+    release: str = "dwell"
 
 
 @dataclass(frozen=True)
@@ -197,12 +200,82 @@ class PyBulletOptions:
 
 
 @dataclass(frozen=True)
+class Burst:
+    """Gilbert-Elliott bursty loss: a two-state (good/bad) Markov chain per link, stepped once per
+    message; a message is lost with loss_good or loss_bad depending on the state."""
+
+    p_good_to_bad: float = 0.0
+    p_bad_to_good: float = 1.0
+    loss_good: float = 0.0
+    loss_bad: float = 1.0
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """One direction of the auxiliary layer (per robot): robot->base (uplink) or base->robot."""
+
+    latency: float = 0.0  # s
+    jitter: float = 0.0  # s, the delay is latency + U(-jitter, +jitter), never negative
+    loss: float = 0.0  # probability a message is lost, independently
+    duplicate: float = 0.0  # probability a delivered message is delivered twice
+    reorder: float = 0.0  # probability a message is held back by reorder_delay (overtaken)
+    reorder_delay: float = 0.1  # s
+    bandwidth: float | None = None  # bytes/s; None: unlimited
+    burst: Burst | None = None
+
+    @property
+    def perfect(self) -> bool:
+        return self == LinkConfig()
+
+
+@dataclass(frozen=True)
+class Outage:
+    robot: str
+    start: float  # s
+    end: float  # s
+
+
+@dataclass(frozen=True)
+class Partition:
+    """`robots` lose the auxiliary layer and their short-range links to everyone else."""
+
+    robots: tuple[str, ...]
+    start: float  # s
+    end: float  # s
+
+
+@dataclass(frozen=True)
+class ChannelConfig:
+    """The explicit model of the auxiliary layer (and of who can reach whom on the mesh)."""
+
+    seed: int = 0
+    base: tuple[float, float] = (0.0, 0.0)  # the base station, m
+    range: float | None = None  # m from the base; None: everywhere
+    uplink: LinkConfig = field(default_factory=LinkConfig)
+    downlink: LinkConfig = field(default_factory=LinkConfig)
+    outages: tuple[Outage, ...] = ()
+    partitions: tuple[Partition, ...] = ()
+    queue_limit: int = 1_000_000  # bytes waiting on a bandwidth-capped link before tail drop
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Bulk data: each agent produces an item of item_size bytes every item_period seconds; two
+    agents within R_c exchange what the other lacks at mesh_bandwidth bytes/s."""
+
+    item_size: int = 200_000  # bytes
+    item_period: float = 2.0  # s
+    mesh_bandwidth: float = 5.0e6  # bytes/s per short-range link
+
+
+@dataclass(frozen=True)
 class Runtime:
     """Options of the distributed runtime (processes over Zenoh)."""
 
     cmd_timeout: float = 0.5  # s: a world stops a robot whose last valid command is older
     state_timeout: float = 0.5  # s: the coordinator treats an older state as unknown
     aux: str = "channel"
+    delay_margin: float = 0.0  # s of loop delay the coordinator cannot see, added to its safety margins
 
 
 @dataclass(frozen=True)
@@ -224,6 +297,8 @@ class World:
     runtime: Runtime = field(default_factory=Runtime)
     engine: str = "kinematic"
     pybullet: PyBulletOptions = field(default_factory=PyBulletOptions)
+    channel: ChannelConfig = field(default_factory=ChannelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
 
     @property
     def n(self) -> int:
@@ -397,8 +472,9 @@ def _range_text(low, high, low_open, high_open) -> str:
 # Loading
 
 
-def load_world(path: str | Path) -> World:
-    """Read and validate a world file. Raises `WorldError` with one clear message."""
+def load_world(path: str | Path, faults: str | Path | None = None) -> World:
+    """Read and validate a world file (and a faults file laid over it). Raises `WorldError`
+    with one clear message."""
     path = Path(path)
     source = str(path)
     try:
@@ -411,6 +487,16 @@ def load_world(path: str | Path) -> World:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise WorldError(source, "", f"valid TOML ({exc})", has_got=False) from None
+    if faults is not None:
+        fdata, _ = load_faults(faults)
+        data = merge_faults(data, fdata, str(faults))
+        source_note = f"{source} + {faults}"
+        try:
+            return parse_world(data, source=source, default_name=path.stem)
+        except WorldError as exc:
+            if exc.key.startswith("channel"):
+                raise WorldError(source_note, exc.key, exc.expected, has_got=False) from None
+            raise
     return parse_world(data, source=source, default_name=path.stem)
 
 
@@ -454,15 +540,109 @@ def parse_world(data: dict, *, source: str = "<world>", default_name: str = "wor
 
     reconnection = _reconnection(top.table("reconnection", required=True), ids)
     pyb = _pybullet(top.table("pybullet"))
+    channel = _channel(top.table("channel"), ids, seed)
+    data = _data(top.table("data"))
     top.close()
 
     world = World(name=name, source=source, arena=arena, robots=robots, comm_range=comm_range,
                   safety=safety, control=control, reconnection=reconnection, patrol=patrol,
                   duration=duration, seed=seed, unicycle=unicycle, runtime=runtime, engine=engine,
-                  pybullet=pyb)
+                  pybullet=pyb, channel=channel, data=data)
     _check_geometry(world)
     _check_engine(world, "engine", check_assets)
     return world
+
+
+def _probability(t: _Table, name: str, default: float) -> float:
+    return t.number(name, default, low=0.0, high=1.0)
+
+
+def _link(t: _Table) -> LinkConfig:
+    burst = None
+    if t.has("burst"):
+        b = t.table("burst")
+        burst = Burst(p_good_to_bad=_probability(b, "p_good_to_bad", 0.0), p_bad_to_good=_probability(b, "p_bad_to_good", 1.0),
+                      loss_good=_probability(b, "loss_good", 0.0), loss_bad=_probability(b, "loss_bad", 1.0))
+        b.close()
+    bw = t.number("bandwidth", None, low=0.0, low_open=True)
+    link = LinkConfig(latency=t.number("latency", 0.0, low=0.0), jitter=t.number("jitter", 0.0, low=0.0),
+                      loss=_probability(t, "loss", 0.0), duplicate=_probability(t, "duplicate", 0.0),
+                      reorder=_probability(t, "reorder", 0.0), reorder_delay=t.number("reorder_delay", 0.1, low=0.0),
+                      bandwidth=bw, burst=burst)
+    t.close()
+    return link
+
+
+def _interval(t: _Table) -> tuple[float, float]:
+    start = t.number("start", low=0.0)
+    end = t.number("end", low=start, low_open=True, what=f"a time after start = {start:g} s")
+    return start, end
+
+
+def _channel(t: _Table, ids: list[str], world_seed: int) -> ChannelConfig:
+    outages, partitions = [], []
+    for k, raw in enumerate(t.raw("outages", [])):
+        o = _Table(t.source, t.key(f"outages[{k}]"), raw)
+        robot = o.string("robot", choices=tuple(ids))
+        start, end = _interval(o)
+        o.close()
+        outages.append(Outage(robot, start, end))
+    for k, raw in enumerate(t.raw("partitions", [])):
+        p = _Table(t.source, t.key(f"partitions[{k}]"), raw)
+        robots = p.raw("robots")
+        if not isinstance(robots, list) or not robots or any(r not in ids for r in robots):
+            p.fail("robots", f"a non-empty list of robot ids from [[robots]] ({', '.join(ids)})", robots)
+        start, end = _interval(p)
+        p.close()
+        partitions.append(Partition(tuple(robots), start, end))
+    c = ChannelConfig(seed=t.integer("seed", world_seed, low=0),
+                      base=t.point("base", t.raw("base", [0.0, 0.0])),  # type: ignore[arg-type]
+                      range=t.number("range", None, low=0.0, low_open=True),
+                      uplink=_link(t.table("uplink")), downlink=_link(t.table("downlink")),
+                      outages=tuple(outages), partitions=tuple(partitions),
+                      queue_limit=t.integer("queue_limit", 1_000_000, low=1))
+    t.close()
+    return c
+
+
+def _data(t: _Table) -> DataConfig:
+    d = DataConfig(item_size=t.integer("item_size", 200_000, low=1),
+                   item_period=t.number("item_period", 2.0, low=0.0, low_open=True),
+                   mesh_bandwidth=t.number("mesh_bandwidth", 5.0e6, low=0.0, low_open=True))
+    t.close()
+    return d
+
+
+def merge_faults(world_data: dict, faults_data: dict, faults_source: str) -> dict:
+    """The world's TOML data with a faults file laid over it. A faults file holds a [channel]
+    table (merged key by key into the world's) and an optional description."""
+    import copy
+
+    allowed = {"channel", "description"}
+    for key in faults_data:
+        if key not in allowed:
+            raise WorldError(faults_source, key, "a faults file key: channel or description", has_got=False)
+
+    def merge(base: dict, over: dict) -> dict:
+        out = copy.deepcopy(base)
+        for k, v in over.items():
+            out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+        return out
+
+    return merge(world_data, {"channel": faults_data.get("channel", {})})
+
+
+def load_faults(path: str | Path) -> tuple[dict, str]:
+    """A faults file's data and text; errors as WorldError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError:
+        raise WorldError(str(path), "", "an existing faults file (no such file)", has_got=False) from None
+    try:
+        return tomllib.loads(text), text
+    except tomllib.TOMLDecodeError as exc:
+        raise WorldError(str(path), "", f"valid TOML ({exc})", has_got=False) from None
 
 
 def _pybullet(t: _Table) -> PyBulletOptions:
@@ -545,7 +725,8 @@ def _patrol(t: _Table) -> Patrol:
 def _runtime(t: _Table) -> Runtime:
     r = Runtime(cmd_timeout=t.number("cmd_timeout", 0.5, low=0.0, low_open=True),
                 state_timeout=t.number("state_timeout", 0.5, low=0.0, low_open=True),
-                aux=t.string("aux", "channel", choices=AUX_MODES))
+                aux=t.string("aux", "channel", choices=AUX_MODES),
+                delay_margin=t.number("delay_margin", 0.0, low=0.0))
     t.close()
     return r
 
@@ -639,7 +820,8 @@ def _phi(t: _Table) -> Phi:
 
 
 def _hold(t: _Table) -> Hold:
-    h = Hold(dwell=t.number("dwell", 1.0, low=0.0), margin=t.number("margin", 0.05, low=0.0))
+    h = Hold(dwell=t.number("dwell", 1.0, low=0.0), margin=t.number("margin", 0.05, low=0.0),
+             release=t.string("release", "dwell", choices=("dwell", "exchange")))
     t.close()
     return h
 

@@ -135,7 +135,8 @@ class Controller:
         self.last_failure = None  # the last QPProblem the solver failed on, for replay
 
     # ---------------------------------------------------------------------------------------
-    def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None) -> ControlStep:
+    def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None,
+             released: np.ndarray | None = None, delay: np.ndarray | None = None) -> ControlStep:
         """One control tick at time t (s). poses: (N, 3) [x m, y m, yaw rad] (or (N, 2) for a
         team of single integrators); u_nom: (N, 2) nominal control-point velocities, m/s.
 
@@ -147,15 +148,19 @@ class Controller:
         from each live robot: one already inside the grown disc is asked not to come closer
         (rather than to leave it faster than it can, which would make the QP infeasible and stop
         the whole team). Pairs of two stale robots get no row: neither can act.
+
+        released: (E,) bool per union edge, the agents report their data exchange complete
+        (see Scheduler.update).
+
+        delay: (N,) seconds of loop delay the poses do not account for (the caller predicts
+        what it can). During it the robot runs commands this QP did not choose, so its safety
+        radius grows by speed bound x delay (a robust margin, not capped); it stays controlled.
         """
         poses, u_nom = self._check_inputs(t, poses, u_nom)
-        growth = np.zeros(self.n)
-        if stale_age is not None:
-            stale_age = np.asarray(stale_age, dtype=float).reshape(self.n)
-            if not np.all(np.isfinite(stale_age)) or np.any(stale_age < 0):
-                raise ValueError("stale_age must be finite and >= 0")
-            growth = np.where(stale_age > 0, self.vmax * stale_age, 0.0)
-        stale = growth > 0
+        stale_age = self._seconds(stale_age, "stale_age")
+        delay = self._seconds(delay, "delay")
+        stale = stale_age > 0
+        growth = self.vmax * (stale_age + delay)
         t0 = time.perf_counter()
         p = unicycle.control_points(poses, self.l_robot)
         centres = poses[:, :2]
@@ -167,9 +172,9 @@ class Controller:
         hdot_nom = barriers.comm_h_dot(p, u_nom, pairs)
         gap = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
         live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
-        events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live)
+        events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released)
 
-        rows = [self._safety_rows(p, growth), self._obstacle_rows(p)]
+        rows = [self._safety_rows(p, growth, stale), self._obstacle_rows(p, growth)]
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
         if reconnect:
             idx = np.array(reconnect)
@@ -239,9 +244,18 @@ class Controller:
                 raise ValueError(f"{name} is not finite for robot(s) {who}")
         return poses, u_nom
 
-    def _safety_rows(self, p: np.ndarray, growth: np.ndarray) -> Rows:
+    def _seconds(self, value, name: str) -> np.ndarray:
+        if value is None:
+            return np.zeros(self.n)
+        value = np.asarray(value, dtype=float).reshape(self.n)
+        if not np.all(np.isfinite(value)) or np.any(value < 0):
+            raise ValueError(f"{name} must be finite and >= 0 seconds")
+        return value
+
+    def _safety_rows(self, p: np.ndarray, growth: np.ndarray, stale: np.ndarray) -> Rows:
         """h_s rows for every pair closer than the exact cull distance (DESIGN.md section 3).
-        growth: (N,) m added to the safety radius of stale robots."""
+        growth: (N,) m added to each robot's share of the safety radius (stale or delayed
+        states), capped at the pair's current separation; pairs of two stale robots get no row."""
         if self.n < 2:
             return cbf_rows("safety", np.zeros((0, 2)), (np.zeros((0, 2)), np.zeros((0, 2))), np.zeros(0))
         s = self.world.safety
@@ -252,24 +266,31 @@ class Controller:
         pairs = cKDTree(p).query_pairs(cull, output_type="ndarray").astype(np.int64).reshape(-1, 2)
         radius = np.full(len(pairs), self.r_safe)
         if growth.any():
-            grown = growth[pairs[:, 0]] + growth[pairs[:, 1]]
-            both = (growth[pairs[:, 0]] > 0) & (growth[pairs[:, 1]] > 0)
-            pairs, grown, radius = pairs[~both], grown[~both], radius[~both]
+            both = stale[pairs[:, 0]] & stale[pairs[:, 1]]
+            pairs, radius = pairs[~both], radius[~both]
+            grown = radius + growth[pairs[:, 0]] + growth[pairs[:, 1]]
+            # a stale robot's disc is capped at the separation (the live robot is asked not to
+            # come closer rather than to flee faster than it can); a delay margin is not capped:
+            # it is there precisely when robots are close
             sep = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
-            radius = np.maximum(radius, np.minimum(radius + grown, sep))
+            with_stale = stale[pairs[:, 0]] | stale[pairs[:, 1]]
+            radius = np.where(with_stale, np.maximum(radius, np.minimum(grown, sep)), grown)
         decay = barriers.class_k(barriers.safety_h(p, pairs, radius), s.gamma, s.class_k)
         return cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), decay)
 
-    def _obstacle_rows(self, p: np.ndarray) -> Rows:
-        """h = ||p_i - o||^2 - (r_o + R_s/2 + l)^2 for robots within the cull distance of o."""
+    def _obstacle_rows(self, p: np.ndarray, growth: np.ndarray) -> Rows:
+        """h = ||p_i - o||^2 - (r_o + R_s/2 + l + growth_i)^2 for robots within the cull
+        distance of o (the growth capped at the robot's current distance, as for pairs)."""
         robots, grads, decay = [], [], []
         s = self.world.safety
         for o, rad, cull in zip(self.obstacle_centers, self.obstacle_radii, self.obstacle_cull):
             d = p - o
-            near = np.flatnonzero(np.einsum("ij,ij->i", d, d) <= cull * cull)
+            dist2 = np.einsum("ij,ij->i", d, d)
+            near = np.flatnonzero(dist2 <= (cull + growth) ** 2)
             robots.append(near)
             grads.append(2.0 * d[near])
-            decay.append(barriers.class_k(np.einsum("ij,ij->i", d[near], d[near]) - rad**2, s.gamma, s.class_k))
+            r = np.maximum(rad, np.minimum(rad + growth[near], np.sqrt(dist2[near])))
+            decay.append(barriers.class_k(dist2[near] - r**2, s.gamma, s.class_k))
         if not robots:
             robots, grads, decay = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
         robots_a = np.concatenate(robots)

@@ -1,22 +1,28 @@
-"""The coordinator process: the reconnection scheduler and the joint QP for the whole team.
+"""The coordinator process: the reconnection scheduler and the joint QP for the whole team
+(coordination.py holds the logic).
 
-It keeps the latest valid state and nominal of every robot, runs `Controller.step` once per
+It keeps the newest valid state, nominal and exchange report of every robot, as delivered to
+the base (through the channel, or directly with `aux = "direct"`), runs one control tick per
 world tick and publishes one `robot/<id>/cmd` per robot and a `coord/status` record.
 
-* lockstep: tick k is computed once the states of tick k of every robot and their nominals are
-  in. A nominal that does not come (its agent is gone, or it is `nominal_wait` late) falls back
-  to zero velocity, counted. A tick the world re-publishes is answered with the same commands.
-* realtime: a tick is computed as soon as every robot's state of the newest world tick is in
-  (and the nominals, or a short grace), at the latest `1.5 dt` after the previous one. A robot
-  whose state is older than `runtime.state_timeout` is stale: kept in the QP at its last known
-  position, grown by how far it could have moved, commanded zero. Both are counted and named in
-  the status record.
+* lockstep through the channel: tick k is computed when the channel has closed its uplink
+  (ChannelTick(up, k)); states and nominals may be late or lost, and their age is simulated time
+  since their stamp.
+* lockstep direct: tick k is computed once the states of tick k of every robot and their
+  nominals are in; a nominal that does not come (its agent is gone, or it is `nominal_wait` late)
+  is zero, counted. A tick the world re-publishes is answered with the same commands.
+* realtime: a tick is computed as soon as every fresh robot's state of the newest world tick is
+  in (and the nominals, or a short grace), at the latest 1.5 dt after the previous one; ages are
+  times since receipt.
+
+Stale robots (state older than `runtime.state_timeout`) stay in the QP at their last known
+position, grown by how far they could have moved, commanded zero; missing nominals are zero.
+Both are counted and named in the status record.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import time
 
 import numpy as np
@@ -24,101 +30,86 @@ import numpy as np
 from distrecon import keys, schemas
 from distrecon.bus import Bus
 from distrecon.config import World
-from distrecon.controller import Controller
+from distrecon.coordination import CoordinatorCore
 from distrecon.node import Node
 from distrecon.policies import Policy
 from distrecon.world_node import Clock
 
 log = logging.getLogger(__name__)
 
-NOMINAL_WAIT = 2.0  # s of wall time a lockstep tick waits for a live agent's nominal
+NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live agent's nominal
 
 
 class CoordinatorNode(Node):
     def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None):
         super().__init__(world, bus, "coordinator")
         self.clock = clock
-        self.policy = policy or world.reconnection.policy
-        self.ctrl = Controller(world, self.policy)
-        n = world.n
-        self.index = {rid: i for i, rid in enumerate(world.ids)}
-        self.modes = [r.dynamics for r in world.robots]
-        self.poses = np.array([r.start for r in world.robots], dtype=float).reshape(n, 3)
-        self.state_seq = np.full(n, -1)
-        self.state_stamp = np.zeros(n)
-        self.state_rx = np.full(n, -math.inf)  # monotonic receipt time of the last valid state
-        self.u_nom = np.zeros((n, 2))
-        self.nominal_seq = np.full(n, -1)
-        self.tick = -1  # the last world tick answered
+        self.core = CoordinatorCore(world, policy)
+        self.policy = self.core.policy
+        self.channel = world.runtime.aux == "channel"
         self.last_tick = int(round(world.duration * world.control.rate)) - 1  # the final state needs no command
-        self.answer: list[tuple[str, dict]] = []  # what was published for self.tick
+        self.closed_up = -1
         self.ended = False
         self.started = time.monotonic()
-        for pattern in ("robot/*/state", "robot/*/nominal", keys.run_end()):
-            self.subscribe(pattern)
+        self._last_compute = -float("inf")
+        if self.channel:  # one subscription for all the channel delivers to us: markers in order
+            self.subscribe(keys.aux_inbox(keys.BASE))
+        else:
+            for pattern in ("robot/*/state", "robot/*/nominal", "robot/*/exchange"):
+                self.subscribe(pattern)
+        self.subscribe(keys.run_end())
 
     # --- inputs -------------------------------------------------------------------------------
     def on_message(self, key: str, payload: bytes) -> None:
-        kind, robot = keys.kind(key)
+        kind, _ = keys.kind(key)
+        now = time.monotonic()
         if kind == "state":
             msg = self.decode(key, payload, schemas.ROBOT_STATE)
             if msg is None:
                 return
-            i = self.index[robot]
-            seq = msg["header"]["seq"]
-            if seq == self.tick and self.clock.kind == "lockstep" and self.answer:
-                self._republish()
+            if (not self.channel and self.clock.kind == "lockstep" and msg["header"]["seq"] == self.core.tick
+                    and self.core.answer):
+                self.count("ticks_republished")  # the world repeats a tick we answered: answer again
+                for k, m in self.core.answer:
+                    self.publish(k, m)
                 return
-            if seq < self.state_seq[i]:
+            if not self.core.on_state(msg, now):
                 self.count("rejected.old_state")
-                return
-            self.poses[i] = msg["pose"]
-            self.state_seq[i], self.state_stamp[i] = seq, msg["header"]["stamp"]
-            self.state_rx[i] = time.monotonic()
         elif kind == "nominal":
             msg = self.decode(key, payload, schemas.NOMINAL)
-            if msg is None:
-                return
-            i = self.index[robot]
-            if msg["header"]["seq"] >= self.nominal_seq[i]:
-                self.u_nom[i] = msg["u"]
-                self.nominal_seq[i] = msg["header"]["seq"]
+            if msg is not None:
+                self.core.on_nominal(msg, now)
+        elif kind == "exchange":
+            msg = self.decode(key, payload, schemas.EXCHANGE)
+            if msg is not None:
+                self.core.on_exchange(msg)
+        elif kind == "tick":
+            marker = self.decode(key, payload, schemas.CHANNEL_TICK)
+            if marker is not None and marker["direction"] == "up":
+                self.closed_up = max(self.closed_up, marker["tick"])
         elif kind == "end":
             self.ended = self.decode(key, payload, schemas.RUN_END) is not None
 
-    def _republish(self) -> None:
-        self.count("ticks_republished")
-        for key, msg in self.answer:
-            self.publish(key, msg)
-
     # --- the tick -----------------------------------------------------------------------------
-    def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray) -> None:
-        u_nom = np.where(missing[:, None], 0.0, self.u_nom)
-        step = self.ctrl.step(t, self.poses, u_nom, stale_age)
+    def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None) -> None:
+        out = self.core.step(k, t, stale_age, missing, poses, delay)
+        step = self.core.last_step
         if step.fallback:
             self.count("fallbacks")
-        stale = np.flatnonzero(stale_age > 0)
-        if len(stale):
+        if (stale_age > 0).any():
             self.count("stale_state_ticks")
         if missing.any():
             self.count("missing_nominal_ticks")
         self.count("ticks")
-        answer = []
-        for i, rid in enumerate(self.world.ids):
-            answer.append((keys.cmd(rid), schemas.command(rid, k, t, self.modes[i], step.commands[i], k)))
-        answer.append((keys.status(), schemas.coord_status(
-            k, t, k, str(self.policy), self.ctrl.scheduler.window, u_nom, step, self.world.ids,
-            stale=stale.tolist(), missing_nominal=np.flatnonzero(missing).tolist())))
-        for key, msg in answer:
+        for key, msg in out:
             self.publish(key, msg)
-        self.tick, self.answer = k, answer
 
-    def _lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
-        """Is tick self.tick + 1 ready? Returns (ready, nominal missing mask)."""
-        k = self.tick + 1
-        if not np.all(self.state_seq == k):
+    def _direct_lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
+        """Is tick core.tick + 1 ready? Returns (ready, nominal missing mask)."""
+        k = self.core.tick + 1
+        if not np.all(self.core.state_seq == k):
             return False, np.zeros(self.world.n, bool)
-        missing = self.nominal_seq != k
+        missing = self.core.nominal_seq != k
         if not missing.any():
             return True, missing
         agents_gone = np.array([keys.agent_name(r) not in self.alive for r in self.world.ids])
@@ -129,57 +120,64 @@ class CoordinatorNode(Node):
 
     def run(self) -> int:
         self.announce()
+        if self.clock.kind == "lockstep" and not self.wait_for([keys.agent_name(r) for r in self.world.ids],
+                                                                on_message=self.on_message):
+            return 0  # in lockstep an agent not yet seen would be taken for gone
         complete_at = None  # when the current tick's states were all in
         while not self.stop.is_set() and not self.ended:
             ev = self.next_event(0.01 if complete_at is not None else 0.05)
             if ev is not None and ev[0] == "msg":
                 self.on_message(ev[1], ev[2])
-            if self.clock.kind == "lockstep":
-                k = self.tick + 1
+            if self.clock.kind == "realtime":
+                complete_at = self._realtime_tick(complete_at)
+            elif self.channel:
+                k = self.core.tick + 1
+                if k <= self.last_tick and self.closed_up >= k:
+                    t = k * self.world.control.dt
+                    state_age, nominal_age = self.core.ages_by_stamp(t)
+                    stale, missing = self.core.stale_and_missing(state_age, nominal_age)
+                    self.compute(k, t, stale, missing, self.core.predict(k))
+            else:
+                k = self.core.tick + 1
                 if k > self.last_tick:
                     continue
-                if complete_at is None and np.all(self.state_seq == k):
+                if complete_at is None and np.all(self.core.state_seq == k):
                     complete_at = time.monotonic()
-                ready, missing = self._lockstep_ready(complete_at)
+                ready, missing = self._direct_lockstep_ready(complete_at)
                 if ready:
                     if missing.any():
                         log.warning("tick %d: no nominal from %s; using zero velocity", k,
                                     ", ".join(self.world.ids[i] for i in np.flatnonzero(missing)))
-                    self.compute(k, float(self.state_stamp[0]), np.zeros(self.world.n), missing)
+                    self.compute(k, float(self.core.state_stamp[0]), np.zeros(self.world.n), missing)
                     complete_at = None
-            else:
-                complete_at = self._realtime_tick(complete_at)
-            self.publish_status(float(self.state_stamp.max()))
-        self.publish_status(float(self.state_stamp.max()), final=True)
+            self.publish_status(float(self.core.state_stamp.max()))
+        self.publish_status(float(self.core.state_stamp.max()), final=True)
         return 0
 
     def _realtime_tick(self, complete_at: float | None) -> float | None:
         now = time.monotonic()
         dt = self.world.control.dt
-        newest = int(self.state_seq.max())
-        if newest <= self.tick or newest > self.last_tick:
+        core = self.core
+        newest = int(core.state_seq.max())
+        if newest <= core.tick or newest > self.last_tick:
             return complete_at
-        age = now - self.state_rx
-        age = np.where(np.isfinite(age), age, now - self.started)
-        stale = age > self.world.runtime.state_timeout
-        fresh = ~stale
-        all_in = np.all(self.state_seq[fresh] == newest)
+        state_age, nominal_age = core.ages_by_receipt(now, self.started)
+        stale_age, missing = core.stale_and_missing(state_age, nominal_age)
+        fresh = stale_age == 0
+        all_in = np.all(core.state_seq[fresh] == newest)
         if all_in and complete_at is None:
             complete_at = now
-        nominal_in = np.all(self.nominal_seq[fresh] >= newest)
+        nominal_in = np.all(core.nominal_seq[fresh] >= newest)
         waited = complete_at is not None and now - complete_at > 0.25 * dt
-        overdue = self.tick >= 0 and now - self._last_compute > 1.5 * dt
+        overdue = core.tick >= 0 and now - self._last_compute > 1.5 * dt
         if not ((all_in and (nominal_in or waited)) or overdue):
             return complete_at
-        missing = self.nominal_seq < 0
         start = time.perf_counter()
-        self.compute(newest, float(self.state_stamp.max()), np.where(stale, age, 0.0), missing)
+        self.compute(newest, float(core.state_stamp.max()), stale_age, missing, delay=np.where(stale_age > 0, 0, state_age))
         if time.perf_counter() - start > dt:
             self.count("overruns")
         self._last_compute = now
         return None
-
-    _last_compute = 0.0
 
 
 def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None) -> int:

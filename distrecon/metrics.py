@@ -25,7 +25,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from distrecon import keys
+from distrecon import keys, schemas
 from distrecon.trace import Trace
 
 SLACK_TOL = 1e-6  # row units; matches controller.SLACK_TOL
@@ -40,13 +40,20 @@ class Series:
         world = trace.world
         ids = world.ids
         index = {rid: k for k, rid in enumerate(ids)}
+        n_robots = world.n
         states: dict[float, dict[int, list]] = defaultdict(dict)
         nominals: list[tuple[float, int, list]] = []
         self.status: list[dict] = []
         self.nodes: dict[str, dict] = {}  # the last counters each process reported
+        self.inventories: list[tuple[float, int, list]] = []  # (stamp, holder, newest created per origin)
+        self.bundles: list[tuple[float, int, int, int]] = []  # delivered: (stamp, sender, receiver, bytes)
         self.ended = False
         for topic, msg in trace.records():
             kind, robot = keys.kind(topic)
+            if topic.startswith(keys.AUX + "/"):
+                if kind == "mesh" and msg["schema"] == schemas.BUNDLE and msg["peer"] in index:
+                    self.bundles.append((msg["header"]["stamp"], index[robot], index[msg["peer"]], msg["size"]))
+                continue  # deliveries: the ground truth is what was published
             if kind == "state" and robot in index:
                 states[msg["header"]["stamp"]][index[robot]] = msg["pose"]
             elif kind == "nominal" and robot in index:
@@ -55,6 +62,8 @@ class Series:
                 self.status.append(msg)
             elif kind == "node_status":
                 self.nodes[msg["node"]] = msg["counters"]
+            elif kind == "inventory" and robot in index and len(msg["newest"]) == n_robots:
+                self.inventories.append((msg["header"]["stamp"], index[robot], msg["newest"]))
             elif kind == "end":
                 self.ended = True
         self.stamps = np.array(sorted(states), dtype=float)
@@ -185,6 +194,9 @@ def compute_metrics(trace: Trace) -> dict:
         if np.isfinite(d).any():
             dist_target.append(float(np.nanmean(d)))
     solve_ms = [m["qp"]["solve_ms"] for m in s.status if m["qp"].get("solve_ms", 0) > 0]
+    links = _links(world, s.nodes.get("channel", {}))
+    aoi = _age_of_information(world, s, out_windows)
+    data = _data_per_contact(world, s, in_range_all(s, world))
     return {
         "world": world.name,
         "policy": str(trace.policy),
@@ -210,7 +222,96 @@ def compute_metrics(trace: Trace) -> dict:
         "nodes": s.nodes,
         "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
         "missing_nominal_ticks": sum(1 for m in s.status if m.get("missing_nominal")),
+        "links": links,
+        "age_of_information": aoi,
+        "data": data,
     }
+
+
+def in_range_all(s: "Series", world) -> np.ndarray:
+    """(T, N, N) bool: robot centres within R_c at each state stamp."""
+    c = s.centres
+    if not len(c):
+        return np.zeros((0, world.n, world.n), bool)
+    d = np.linalg.norm(c[:, :, None, :] - c[:, None, :, :], axis=3)
+    return d <= world.comm_range
+
+
+def _links(world, counters: dict) -> dict:
+    """Per robot and direction of the auxiliary layer, and summed over the mesh: messages
+    sent, delivered, dropped (by reason) and duplicated, from the channel's counters."""
+    out: dict = {}
+    mesh: dict = defaultdict(int)
+    for key, value in counters.items():
+        parts = key.split(".")
+        if parts[0] == "link" and len(parts) >= 4:
+            rid, direction, what = parts[1], parts[2], ".".join(parts[3:])
+            out.setdefault(rid, {}).setdefault(direction, {})[what] = int(value)
+        elif parts[0] == "mesh" and len(parts) >= 3:
+            mesh[".".join(parts[2:])] += int(value)
+    for rid in out:
+        for d in out[rid].values():
+            d["dropped"] = sum(v for k, v in d.items() if k.startswith("dropped."))
+    return {"aux": out, "mesh": dict(mesh)} if out or mesh else {}
+
+
+def _age_of_information(world, s: "Series", windows: list[dict]) -> dict:
+    """Age of information for every ordered pair (a, b): at each inventory of b, the time since
+    the newest item from a that b holds was created (since the start, if it holds none); its
+    maximum over the run and per window, and whether every robot's data reached every other."""
+    n, ids = world.n, world.ids
+    if not s.inventories:
+        return {}
+    worst = np.zeros((n, n))
+    per_window = {w["index"]: np.zeros((n, n)) for w in windows}
+    latest: dict[int, list] = {}
+    for stamp, b, newest in s.inventories:
+        latest[b] = newest
+        for a in range(n):
+            if a == b:
+                continue
+            age = stamp - (newest[a] if newest[a] >= 0 else 0.0)
+            worst[a, b] = max(worst[a, b], age)
+            for w in windows:
+                if w["start"] - 1e-9 <= stamp < w["end"] - 1e-9:
+                    per_window[w["index"]][a, b] = max(per_window[w["index"]][a, b], age)
+    reached = all(latest.get(b) is not None and latest[b][a] >= 0 for a in range(n) for b in range(n) if a != b)
+    return {
+        "max_s": float(worst.max()),
+        "pairs_max_s": {ids[a]: {ids[b]: float(worst[a, b]) for b in range(n) if b != a} for a in range(n)},
+        "windows": [{"index": k, "max_s": float(m.max())} for k, m in per_window.items()],
+        "all_data_reached_everyone": bool(reached),
+    }
+
+
+def _data_per_contact(world, s: "Series", in_range: np.ndarray) -> dict:
+    """Contacts are the intervals a pair spends within R_c (ground truth); the data delivered in
+    a contact is the bytes of the bundles the pair exchanged during it."""
+    if not len(s.stamps):
+        return {}
+    n = world.n
+    contacts = []  # (i, j, start, end)
+    for i in range(n):
+        for j in range(i + 1, n):
+            series = in_range[:, i, j]
+            k = 0
+            while k < len(series):
+                if series[k]:
+                    start = k
+                    while k < len(series) and series[k]:
+                        k += 1
+                    contacts.append((i, j, s.stamps[start], s.stamps[k - 1]))
+                k += 1
+    dt = world.control.dt
+    volumes = []
+    for i, j, t0, t1 in contacts:
+        volumes.append(sum(size for stamp, a, b, size in s.bundles
+                           if {a, b} == {i, j} and t0 - dt - 1e-9 <= stamp <= t1 + 1e-9))
+    total = int(sum(size for *_, size in s.bundles))
+    return {"contacts": len(contacts), "bytes_delivered": total,
+            "bytes_per_contact_mean": float(np.mean(volumes)) if volumes else 0.0,
+            "bytes_per_contact_max": float(max(volumes)) if volumes else 0.0,
+            "contacts_with_data": int(sum(1 for v in volumes if v > 0))}
 
 
 def _edge_record(name, trig, connected_at, run_end, slack, hold_slack) -> dict:

@@ -20,6 +20,8 @@ from distrecon.config import World
 log = logging.getLogger(__name__)
 
 STATUS_PERIOD = 1.0  # s of wall time between NodeStatus messages
+# kinds of key that name the robot whose message it must be (the sender, for mesh keys)
+ROBOT_KEYED = ("state", "nominal", "cmd", "exchange", "inventory", "beacon", "bundle", "mesh")
 
 
 class Node:
@@ -52,7 +54,7 @@ class Node:
         try:
             msg = self.decoder.decode(payload, expect)
             kind, robot = keys.kind(key)
-            if robot is not None and kind in ("state", "nominal", "cmd") and msg["header"]["robot"] != robot:
+            if robot is not None and kind in ROBOT_KEYED and msg["header"]["robot"] != robot:
                 raise schemas.Rejected("wrong_robot", f"{msg['header']['robot']} on {key}")
             return msg
         except schemas.Rejected as exc:

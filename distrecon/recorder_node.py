@@ -26,11 +26,12 @@ DRAIN_MAX = 3.0  # s
 
 
 class RecorderNode(Node):
-    def __init__(self, world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: str = ""):
+    def __init__(self, world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: str = "",
+                 faults_text: str | None = None):
         super().__init__(world, bus, "recorder")
         self.path = Path(out_dir) / TRACE_NAME
         self.writer = TraceWriter(self.path)
-        self.writer.write("meta", meta_message(world, world_text, world.reconnection.policy, clock=clock))
+        self.writer.write("meta", meta_message(world, world_text, world.reconnection.policy, faults_text, clock=clock))
         self.by_kind: Counter[str] = Counter()
         self.subscribe("**")
 
@@ -61,7 +62,8 @@ class RecorderNode(Node):
                 self._status(now)
         finally:
             self.writer.close()
-            self.counters.update({f"recorded.{k}": v for k, v in self.by_kind.items()})
+            for k, v in self.by_kind.items():
+                self.counters[f"recorded.{k}"] = v
             self.publish_status(0.0, final=True)
             log.info("recorder: %d messages in %s", self.writer.records - 1, self.path)
         return 0
@@ -72,7 +74,8 @@ class RecorderNode(Node):
         self.publish_status(0.0)
 
 
-def main(world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: str = "") -> int:
-    node = RecorderNode(world, bus, out_dir, world_text, clock)
+def main(world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: str = "",
+         faults_text: str | None = None) -> int:
+    node = RecorderNode(world, bus, out_dir, world_text, clock, faults_text)
     node.install_signal_handlers()
     return node.run()

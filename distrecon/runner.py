@@ -1,9 +1,12 @@
-"""The in-process runner: a world file simulated in one process, with its engine (kinematic
-robots, or PyBullet).
+"""The in-process runner: a whole run in one process, driving the same logic as the processes.
 
-Each tick k (t = k dt): the world's poses are recorded, each robot's patrol gives u_nom, the
-controller gives the commands, and the kinematic world integrates them over dt. The trace holds
-the same messages the distributed system exchanges, so `metrics.compute_metrics` serves both.
+Each tick k (t = k dt), exactly as the processes do it in lockstep through the channel:
+the world's states; each agent's messages (agent.AgentCore); the channel closes the uplink
+(channel.LockstepChannel: the link model, the mesh); the coordinator's tick
+(coordination.CoordinatorCore) on what was delivered; the channel closes the downlink; the world
+applies the delivered commands through its gate (gate.CommandGate, with the watchdog) and
+advances dt with its engine. Every message goes to the trace, encoded as on the wire, so
+`metrics.compute_metrics` serves both, and `run` and `up` give the same trace (a test).
 """
 
 from __future__ import annotations
@@ -16,53 +19,84 @@ import numpy as np
 from tqdm import tqdm
 
 from distrecon import keys, schemas
+from distrecon.agent import AgentCore
+from distrecon.channel import LockstepChannel
 from distrecon.config import World
-from distrecon.controller import Controller
+from distrecon.coordination import CoordinatorCore
+from distrecon.gate import CommandGate
 from distrecon.metrics import compute_metrics
-from distrecon.patrol import team_routes, team_step
 from distrecon.trace import TRACE_NAME, TraceWriter, meta_message, open_trace
-from distrecon.unicycle import control_points
 from distrecon.world_node import make_engine
 
 log = logging.getLogger(__name__)
 
 
-def run(world: World, out_dir: str | Path, *, world_text: str, progress: bool = False) -> dict:
-    """Simulate `world` (with its overrides applied) and write out_dir/trace.msgpack and
-    out_dir/metrics.json. Returns the metrics."""
+def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str | None = None,
+        progress: bool = False) -> dict:
+    """Simulate `world` (with its overrides and faults applied) and write out_dir/trace.msgpack
+    and out_dir/metrics.json. Returns the metrics."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     policy = world.reconnection.policy
-    ctrl = Controller(world, policy)
-    sim = make_engine(world)
-    routes = team_routes(world.robots, world.patrol)
+    engine = make_engine(world)
+    gate = CommandGate(world)
+    channel = LockstepChannel(world)
+    coordinator = CoordinatorCore(world, policy)
+    agents = [AgentCore(world, rid) for rid in world.ids]
     ids = world.ids
     dt = world.control.dt
     ticks = int(round(world.duration * world.control.rate))
-    modes = [r.dynamics for r in world.robots]
     bar = tqdm(total=ticks, desc=f"{world.name} [{policy}]", unit="tick", disable=not progress,
                leave=False, mininterval=0.5)
     with TraceWriter(out / TRACE_NAME) as tw:
-        tw.write("meta", meta_message(world, world_text, policy))
+        tw.write("meta", meta_message(world, world_text, policy, faults_text))
+
+        def publish(key: str, msg: dict) -> None:
+            payload = schemas.encode(msg)
+            tw.write_raw(key, payload)
+            channel.offer(key, msg, payload)
+
+        decoder = schemas.Decoder(ids)
+
+        def deliver(batch, t: float) -> None:
+            """What the channel delivered: to the trace, and to its receivers."""
+            for key, payload in batch:
+                tw.write_raw(key, payload)
+                msg = decoder.decode(payload)
+                kind, robot = keys.kind(key)
+                if kind == "state":
+                    coordinator.on_state(msg, t)
+                elif kind == "nominal":
+                    coordinator.on_nominal(msg, t)
+                elif kind == "exchange":
+                    coordinator.on_exchange(msg)
+                elif kind == "cmd":
+                    gate.offer(msg, t)
+                elif kind == "mesh":
+                    agents[world.index(key.split("/")[2])].on_mesh(msg)  # aux/agent/<to>/mesh/<from>
+
         for k in range(ticks + 1):
             t = k * dt
-            for i, rid in enumerate(ids):
-                tw.write(keys.state(rid), schemas.robot_state(rid, k, t, sim.poses[i], sim.velocities[i]))
+            states = [schemas.robot_state(rid, k, t, engine.poses[i], engine.velocities[i]) for i, rid in enumerate(ids)]
+            for rid, msg in zip(ids, states):
+                publish(keys.state(rid), msg)
             if k == ticks:
                 break  # the final state closes the run: no control tick answers it
-            p = control_points(sim.poses, ctrl.l_robot)
-            u_nom, targets = team_step(routes, p)
-            for i, rid in enumerate(ids):
-                tw.write(keys.nominal(rid), schemas.nominal(rid, k, t, u_nom[i], targets[i]))
-            step = ctrl.step(t, sim.poses, u_nom)
-            tw.write(keys.status(), schemas.coord_status(k, t, k, str(policy), ctrl.scheduler.window,
-                                                         u_nom, step, ids))
-            for i, rid in enumerate(ids):
-                tw.write(keys.cmd(rid), schemas.command(rid, k, t, modes[i], step.commands[i], k))
-            sim.step(step.commands, dt)
+            for agent, state in zip(agents, states):
+                for key, msg in agent.step(state):
+                    publish(key, msg)
+            deliver(channel.close_up(k, t), t)
+            state_age, nominal_age = coordinator.ages_by_stamp(t)
+            stale, missing = coordinator.stale_and_missing(state_age, nominal_age)
+            for key, msg in coordinator.step(k, t, stale, missing, coordinator.predict(k)):
+                publish(key, msg)
+            deliver(channel.close_down(k, t), t)
+            engine.step(gate.commands(t), dt)
             bar.update(1)
+        for node, counters in (("channel", channel.counters()), ("world", dict(gate.counters))):
+            tw.write(keys.node_status(node), schemas.node_status(node, node, 1, ticks * dt, counters, final=True))
     bar.close()
-    sim.close()
+    engine.close()
     metrics = compute_metrics(open_trace(out / TRACE_NAME))
     write_metrics(out, metrics)
     return metrics

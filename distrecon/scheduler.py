@@ -139,13 +139,16 @@ class Scheduler:
             self._open(self.window.index + 1, t, events)
 
     def update(self, t: float, dt: float, h: np.ndarray, h_dot_nom: np.ndarray,
-               connected: np.ndarray, usable: np.ndarray | None = None) -> list[dict]:
+               connected: np.ndarray, usable: np.ndarray | None = None,
+               released: np.ndarray | None = None) -> list[dict]:
         """Advance the life cycle to time t (s).
 
         h: (E,) h_c of the control points (m^2); h_dot_nom: (E,) dh_c under the nominal
         velocities (m^2/s); connected: (E,) bool, the pair is within R_c (robot centres);
         dt: the tick (s), for the t_max_trigger rule; usable: (E,) bool, False for edges whose
-        state is not known (a stale robot): they neither trigger nor connect this tick.
+        state is not known (a stale robot): they neither trigger nor connect this tick;
+        released: (E,) bool, connected edges whose data exchange is complete (hold.release =
+        "exchange"): they are done now, before the dwell (then a maximum) runs out.
         Returns the events of this tick.
         """
         if usable is not None:
@@ -171,9 +174,11 @@ class Scheduler:
                                "forced": not e.weight > 0})
             if e.state == ACTIVE and connected[k]:
                 self._connect(e, t, events)
-            if e.state == CONNECTED and t >= e.connected_at + dwell - 1e-9:
+            exchanged = released is not None and released[k]
+            if e.state == CONNECTED and (exchanged or t >= e.connected_at + dwell - 1e-9):
                 e.state = DONE
-                events.append({"kind": "done", "window": win.index, "edge": list(e.edge), "t": t})
+                events.append({"kind": "done", "window": win.index, "edge": list(e.edge), "t": t,
+                               "by": "exchange" if exchanged else "dwell"})
         return events
 
     def _connect(self, e: EdgeStatus, t: float, events: list[dict]) -> None:

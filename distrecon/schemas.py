@@ -12,6 +12,11 @@ realtime). SI units, world frame, yaw in rad.
     CoordStatus/1  the tick's decisions: u_nom, u, QP stats, edges, events
     NodeStatus/1   a process's counters (rejections by reason, watchdog stops, ...)
     RunEnd/1       the world's last word: the run is over after `ticks` ticks
+    Beacon/1       an agent's holdings, one count per origin robot (mesh)
+    Bundle/1       data items [origin, seq, created] for one peer, and their size in bytes (mesh)
+    Exchange/1     an agent's contacts: per peer, whether the pair is in sync (auxiliary layer)
+    Inventory/1    an agent's holdings and the creation time of the newest item per origin
+    ChannelTick/1  the channel has delivered everything due in a lockstep tick, one direction
     TraceMeta/1    the first record of a trace: the world file and the run's overrides
 
 `Decoder.decode` rejects a wrong schema or major version, wrong types, non-finite numbers,
@@ -41,6 +46,11 @@ COORD_STATUS = "distrecon.CoordStatus/1"
 TRACE_META = "distrecon.TraceMeta/1"
 NODE_STATUS = "distrecon.NodeStatus/1"
 RUN_END = "distrecon.RunEnd/1"
+BEACON = "distrecon.Beacon/1"
+BUNDLE = "distrecon.Bundle/1"
+EXCHANGE = "distrecon.Exchange/1"
+INVENTORY = "distrecon.Inventory/1"
+CHANNEL_TICK = "distrecon.ChannelTick/1"
 
 
 class Rejected(ValueError):
@@ -85,6 +95,30 @@ def node_status(sender: str, node: str, seq: int, stamp: float, counters: dict, 
 
 def run_end(seq: int, stamp: float, ticks: int, reason: str = "duration") -> dict:
     return {"schema": RUN_END, "header": header("world", seq, stamp), "ticks": int(ticks), "reason": reason}
+
+
+def beacon(robot: str, seq: int, stamp: float, counts) -> dict:
+    return {"schema": BEACON, "header": header(robot, seq, stamp), "counts": [int(c) for c in counts]}
+
+
+def bundle(robot: str, seq: int, stamp: float, peer: str, items, size: int) -> dict:
+    return {"schema": BUNDLE, "header": header(robot, seq, stamp), "peer": peer,
+            "items": [[int(o), int(q), float(c)] for o, q, c in items], "size": int(size)}
+
+
+def exchange(robot: str, seq: int, stamp: float, in_sync: dict[str, bool]) -> dict:
+    return {"schema": EXCHANGE, "header": header(robot, seq, stamp),
+            "peers": [{"peer": p, "in_sync": bool(v)} for p, v in sorted(in_sync.items())]}
+
+
+def inventory(robot: str, seq: int, stamp: float, counts, newest) -> dict:
+    return {"schema": INVENTORY, "header": header(robot, seq, stamp), "counts": [int(c) for c in counts],
+            "newest": [-1.0 if t is None else float(t) for t in newest]}
+
+
+def channel_tick(seq: int, stamp: float, tick: int, direction: str, delivered: int, dropped: int) -> dict:
+    return {"schema": CHANNEL_TICK, "header": header("channel", seq, stamp), "tick": int(tick),
+            "direction": direction, "delivered": int(delivered), "dropped": int(dropped)}
 
 
 def _finite_or_none(x: float):
@@ -137,6 +171,10 @@ def _is_num(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
 def _vec(n: int) -> Callable[[Any], bool]:
     return lambda v: isinstance(v, list) and len(v) == n and all(_is_num(x) for x in v)
 
@@ -162,6 +200,18 @@ _FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
                   "final": lambda v: isinstance(v, bool)},
     RUN_END: {"ticks": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
               "reason": lambda v: isinstance(v, str)},
+    BEACON: {"counts": lambda v: isinstance(v, list) and all(_is_int(x) and x >= 0 for x in v)},
+    BUNDLE: {"peer": lambda v: isinstance(v, str),
+             "items": lambda v: isinstance(v, list) and all(
+                 isinstance(it, list) and len(it) == 3 and _is_int(it[0]) and _is_int(it[1]) and it[0] >= 0
+                 and it[1] >= 0 and _is_num(it[2]) for it in v),
+             "size": lambda v: _is_int(v) and v >= 0},
+    EXCHANGE: {"peers": lambda v: isinstance(v, list) and all(
+        isinstance(p, dict) and isinstance(p.get("peer"), str) and isinstance(p.get("in_sync"), bool) for p in v)},
+    INVENTORY: {"counts": lambda v: isinstance(v, list) and all(_is_int(x) and x >= 0 for x in v),
+                "newest": lambda v: isinstance(v, list) and all(_is_num(x) for x in v)},
+    CHANNEL_TICK: {"tick": lambda v: _is_int(v) and v >= 0, "direction": lambda v: v in ("up", "down"),
+                   "delivered": lambda v: _is_int(v) and v >= 0, "dropped": lambda v: _is_int(v) and v >= 0},
 }
 
 

@@ -79,6 +79,10 @@ def options_from_args(args) -> SessionOptions:
                           config_file=args.zenoh_config)
 
 
+def _callback(fn):
+    return zenoh.handlers.Callback(fn, indirect=False)
+
+
 class ZenohBus:
     """A `Bus` over one Zenoh session. Use as a context manager: the session is always closed
     (an unclosed session with callback subscribers hangs the interpreter at exit)."""
@@ -107,10 +111,14 @@ class ZenohBus:
         pub.put(payload)
 
     def subscribe(self, pattern: str, handler: Handler) -> None:
+        """handler(relative key, payload) runs on Zenoh's receive thread (indirect=False): the
+        messages of one sender reach a bus's handlers in the order they were published, across
+        all its subscriptions (with the default, each subscription has its own Python thread and
+        a sender's status could overtake its commands). Handlers must be quick: ours enqueue."""
         def on_sample(sample) -> None:
             handler(self._rel(sample.key_expr), sample.payload.to_bytes())
 
-        self._keep.append(self.session.declare_subscriber(self._abs(pattern), on_sample))
+        self._keep.append(self.session.declare_subscriber(self._abs(pattern), _callback(on_sample)))
 
     def token(self, key: str) -> None:
         self._keep.append(self.session.liveliness().declare_token(self._abs(key)))
@@ -119,7 +127,8 @@ class ZenohBus:
         def on_sample(sample) -> None:
             handler(self._rel(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        self._keep.append(self.session.liveliness().declare_subscriber(self._abs(pattern), on_sample, history=True))
+        self._keep.append(self.session.liveliness().declare_subscriber(self._abs(pattern), _callback(on_sample),
+                                                                        history=True))
 
     def close(self) -> None:
         self.session.close()

@@ -19,7 +19,7 @@ from typing import BinaryIO, Iterator
 import msgpack
 
 from distrecon import schemas
-from distrecon.config import World, parse_world
+from distrecon.config import ENGINES, World, merge_faults, parse_world
 from distrecon.policies import Policy
 
 log = logging.getLogger(__name__)
@@ -28,12 +28,16 @@ TRACE_NAME = "trace.msgpack"
 META_TOPIC = "meta"
 
 
-def meta_message(world: World, world_text: str, policy: Policy, **extra) -> dict:
-    """The TraceMeta record for a run of `world` (already carrying its overrides)."""
-    return {"schema": schemas.TRACE_META, "header": schemas.header("runner", 0, 0.0),
+def meta_message(world: World, world_text: str, policy: Policy, faults_text: str | None = None, **extra) -> dict:
+    """The TraceMeta record for a run of `world` (already carrying its overrides and faults)."""
+    meta = {"schema": schemas.TRACE_META, "header": schemas.header("runner", 0, 0.0),
             "world_text": world_text, "world_source": world.source,
-            "overrides": {"policy": str(policy), "duration": world.duration, "seed": world.seed},
+            "overrides": {"policy": str(policy), "duration": world.duration, "seed": world.seed,
+                          "engine": world.engine},
             "created": time.time(), **extra}
+    if faults_text is not None:
+        meta["faults_text"] = faults_text
+    return meta
 
 
 class TraceWriter:
@@ -126,8 +130,15 @@ def open_trace(path: str | Path) -> Trace:
         meta = schemas.Decoder(()).decode(first[1], expect=schemas.TRACE_META)
     except schemas.Rejected as exc:
         raise TraceError(f"{path}: bad meta record ({exc})") from None
-    world = parse_world(tomllib.loads(meta["world_text"]), source=meta["world_source"], check_assets=False)
+    data = tomllib.loads(meta["world_text"])
+    if isinstance(meta.get("faults_text"), str):
+        data = merge_faults(data, tomllib.loads(meta["faults_text"]), f"{path} (faults)")
+    world = parse_world(data, source=meta["world_source"], check_assets=False)
     ov = meta["overrides"]
     policy = Policy.parse(ov.get("policy", str(world.reconnection.policy)))
     world = world.with_overrides(policy=policy, duration=ov.get("duration"), seed=ov.get("seed"))
+    if ov.get("engine") in ENGINES and ov["engine"] != world.engine:
+        from dataclasses import replace
+
+        world = replace(world, engine=ov["engine"])  # the model file need not be here to read a trace
     return Trace(path=path, meta=meta, world=world, policy=policy)

@@ -110,9 +110,12 @@ def child_specs(world: World, world_path: str, run: str, hub: str, out: Path, cl
                    logs / "recorder.log"),
              Child("coordinator", base + ["coordinator", world_path, "--clock", clock] + common + overrides,
                    logs / "coordinator.log")]
+    if world.runtime.aux == "channel":
+        specs.append(Child("channel", base + ["channel", world_path, "--clock", clock] + common + overrides,
+                           logs / "channel.log"))
     for rid in world.ids:
-        specs.append(Child(keys.agent_name(rid), base + ["agent", world_path, "--robot", rid] + common + overrides,
-                           logs / f"agent-{rid}.log"))
+        specs.append(Child(keys.agent_name(rid), base + ["agent", world_path, "--robot", rid, "--clock", clock]
+                           + common + overrides, logs / f"agent-{rid}.log"))
     specs.append(Child("world", base + ["world", world_path, "--clock", clock, "--require", "recorder"]
                        + common + overrides, logs / "world.log"))
     return specs

@@ -1,16 +1,17 @@
 """The world process: an engine simulating the robots, behind the world contract.
 
-It publishes `robot/<id>/state` for every robot of the world file each tick and obeys
-`robot/<id>/cmd`: a valid command is applied on receipt; an invalid one (bad schema, wrong robot,
-wrong dynamics mode, non-finite, late) is rejected and counted; a robot whose last valid command
-is older than `runtime.cmd_timeout` is stopped by the watchdog. After `duration` it publishes
-`run/end` and exits.
+It publishes `robot/<id>/state` for every robot of the world file each tick and obeys the
+commands delivered to it (`robot/<id>/cmd`, or the channel's `aux/robot/<id>/cmd`): the command
+gate (gate.py) refuses commands of the wrong mode or out of order, and its watchdog stops a robot
+whose last valid command is older than `runtime.cmd_timeout`; undecodable or invalid messages are
+refused by the decoder. After `duration` it publishes `run/end` and exits.
 
 Clocks:
-* lockstep: tick k is at t_k = k dt. The world publishes the states of tick k, waits until the
-  commands of tick k are in (re-publishing the states if they are slow to come, so a message
-  lost at start-up cannot stall the run), applies them and advances dt. Reproducible, and as
-  fast as the slowest process allows.
+* lockstep: tick k is at t_k = k dt. The world publishes the states of tick k, then waits for
+  the commands of tick k: every robot's (without a channel) or the channel's ChannelTick(down, k)
+  (with one: the channel delays and loses commands, so the world applies what has arrived).
+  It re-publishes the states if the wait is long (0.5 s), so a message lost at start-up cannot
+  stall the run. Reproducible, and as fast as the slowest process allows.
 * realtime: a fixed-rate loop on the monotonic clock; commands are applied when they arrive
   (the engine integrates up to that instant first); late ticks are counted as deadline misses;
   the command latency (state published to command applied) is measured.
@@ -19,7 +20,6 @@ Clocks:
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -29,6 +29,7 @@ import numpy as np
 from distrecon import keys, schemas
 from distrecon.bus import Bus
 from distrecon.config import World
+from distrecon.gate import CommandGate
 from distrecon.kinematic import KinematicWorld
 from distrecon.node import Node
 
@@ -57,6 +58,13 @@ def make_engine(world: World, gui: bool = False):
     raise ValueError(f"world engine {world.engine!r} is not available")
 
 
+def default_peers(world: World) -> list[str]:
+    """The processes a world waits for before its first tick: the coordinator, every agent,
+    and the channel when there is one."""
+    return (["coordinator"] + [keys.agent_name(r) for r in world.ids]
+            + (["channel"] if world.runtime.aux == "channel" else []))
+
+
 def percentile_ms(values, q: float) -> float:
     return float(np.percentile(np.asarray(values), q) * 1e3) if len(values) else 0.0
 
@@ -66,45 +74,31 @@ class WorldNode(Node):
         super().__init__(world, bus, "world")
         self.clock = clock
         self.engine = engine if engine is not None else make_engine(world)
-        self.require = set(require if require is not None
-                           else ["coordinator"] + [keys.agent_name(r) for r in world.ids])
+        self.gate = CommandGate(world)
+        self.channel = world.runtime.aux == "channel"
+        self.require = set(default_peers(world) if require is None else require)
         self.dt = world.control.dt
         self.ticks = int(round(world.duration * world.control.rate))
-        self.modes = [r.dynamics for r in world.robots]
-        self.index = {rid: i for i, rid in enumerate(world.ids)}
-        self.last_cmd = np.full(world.n, -math.inf)  # time of the last valid command per robot
-        self.last_tick = np.full(world.n, -1)  # the tick of the last accepted command per robot
-        self.stopped = np.ones(world.n, bool)  # held at zero by the watchdog (or never commanded)
-        self.pending: dict[int, np.ndarray] = {}  # lockstep: commands received for this tick
         self.state_sent_at: dict[int, float] = {}  # realtime: tick -> monotonic publish time
         self.latency: deque = deque(maxlen=100_000)  # s, state published -> command applied
-        self.subscribe("robot/*/cmd")
+        # one subscription for all the channel delivers to us, so its markers come in order
+        self.subscribe(keys.aux_inbox(keys.WORLD) if self.channel else "robot/*/cmd")
 
-    # --- commands -----------------------------------------------------------------------------
-    def _command(self, key: str, payload: bytes) -> tuple[int, dict] | None:
+    # --- messages -----------------------------------------------------------------------------
+    def _command(self, key: str, payload: bytes) -> dict | None:
+        """A decoded command, or None (refusals are counted)."""
         if keys.kind(key)[0] != "cmd":
             return None
-        msg = self.decode(key, payload, schemas.COMMAND)
-        if msg is None:
-            return None
-        i = self.index[msg["header"]["robot"]]
-        if msg["mode"] != self.modes[i]:
-            self.count("rejected.wrong_mode")
-            return None
-        return i, msg
+        return self.decode(key, payload, schemas.COMMAND)
 
-    def _stop(self, i: int, now: float) -> None:
-        self.engine.apply(i, np.zeros(2))
-        if not self.stopped[i]:
-            self.stopped[i] = True
-            self.count("watchdog_stops")
-            log.warning("watchdog: robot %s stopped, last valid command %.3f s ago",
-                        self.world.ids[i], now - self.last_cmd[i])
+    def _offer(self, msg: dict, now: float) -> int | None:
+        i = self.gate.offer(msg, now)
+        self._gate_counters()
+        return i
 
-    def _watchdog(self, now: float) -> None:
-        timeout = self.world.runtime.cmd_timeout
-        for i in np.flatnonzero(now - self.last_cmd > timeout):
-            self._stop(int(i), now)
+    def _gate_counters(self) -> None:
+        for k, v in self.gate.counters.items():
+            self.counters[k] = v
 
     def _publish_states(self, k: int, stamp: float) -> None:
         poses, vel = self.engine.poses, self.engine.velocities
@@ -117,7 +111,8 @@ class WorldNode(Node):
         self.announce()
         if not self.wait_for(self.require):
             return 0
-        log.info("world: %d robots, %s clock, %d ticks of %.3f s", self.world.n, self.clock.kind, self.ticks, self.dt)
+        log.info("world: %d robots, %s clock, %s, %d ticks of %.3f s", self.world.n, self.clock.kind,
+                 "through the channel" if self.channel else "direct", self.ticks, self.dt)
         finished = self._lockstep() if self.clock.kind == "lockstep" else self._realtime()
         if finished:
             stamp = self.ticks * self.dt
@@ -133,32 +128,38 @@ class WorldNode(Node):
             self.publish_status(t)
             if k == self.ticks:
                 return True
-            self.pending = {}
+            got: dict[int, dict] = {}
+            closed = False  # the channel's ChannelTick(down, k)
             sent = time.monotonic()
-            while len(self.pending) < n:
+            while not (closed if self.channel else len(got) == n):
                 if self.stop.is_set():
                     return False
                 ev = self.next_event(0.05)
                 if ev is not None and ev[0] == "msg":
-                    got = self._command(ev[1], ev[2])
-                    if got is None:
+                    if keys.kind(ev[1])[0] == "tick":
+                        marker = self.decode(ev[1], ev[2], schemas.CHANNEL_TICK)
+                        closed = closed or (marker is not None and marker["direction"] == "down" and marker["tick"] == k)
                         continue
-                    i, msg = got
-                    if msg["tick"] == k:
-                        self.pending[i] = np.array(msg["v"])
+                    msg = self._command(ev[1], ev[2])
+                    if msg is None:
+                        continue
+                    if self.channel:
+                        self._offer(msg, t)  # whatever the channel delivers, of any tick
+                    elif msg["tick"] == k:
+                        i = self._offer(msg, t)
+                        if i is not None:
+                            got[i] = msg
                     else:
                         self.count("rejected.wrong_tick")
                 elif time.monotonic() - sent > self.clock.resend_after:
-                    missing = [self.world.ids[i] for i in range(n) if i not in self.pending]
-                    log.info("world: tick %d still waits for commands of %s; re-publishing its states",
-                             k, ", ".join(missing))
+                    log.info("world: tick %d still waits for %s; re-publishing its states", k,
+                             "the channel" if self.channel else "commands of " + ", ".join(
+                                 self.world.ids[i] for i in range(n) if i not in got))
                     self.count("states_republished")
                     self._publish_states(k, t)
                     sent = time.monotonic()
-            commands = np.zeros((n, 2))
-            for i in range(n):
-                commands[i] = self.pending[i]
-                self.last_cmd[i], self.last_tick[i], self.stopped[i] = t, k, False
+            commands = self.gate.commands(t)
+            self._gate_counters()
             self.engine.step(commands, self.dt)
         return True
 
@@ -177,25 +178,26 @@ class WorldNode(Node):
                 ev = self.next_event(wait)
                 if ev is None or ev[0] != "msg":
                     continue
-                got = self._command(ev[1], ev[2])
-                if got is None:
+                msg = self._command(ev[1], ev[2])
+                if msg is None:
                     continue
-                i, msg = got
                 now = time.monotonic()
-                if msg["tick"] < self.last_tick[i]:
-                    self.count("rejected.reordered")
-                    continue
                 self.engine.advance(now - start - engine_t)
                 engine_t = now - start
-                self.engine.apply(i, msg["v"])
-                self.last_cmd[i], self.last_tick[i], self.stopped[i] = now - start, msg["tick"], False
+                i = self._offer(msg, engine_t)
+                if i is None:
+                    continue
+                self.engine.apply(i, self.gate.current[i])
                 sent = self.state_sent_at.get(msg["tick"])
                 if sent is not None:
                     self.latency.append(now - sent)
             now = time.monotonic()
             self.engine.advance(now - start - engine_t)
             engine_t = now - start
-            self._watchdog(engine_t)
+            commands = self.gate.commands(engine_t)
+            self._gate_counters()
+            for i in np.flatnonzero(self.gate.stopped):
+                self.engine.apply(int(i), commands[i])
             self._publish_states(k, engine_t)
             self.state_sent_at[k] = time.monotonic()
             self.state_sent_at.pop(k - 200, None)
