@@ -62,7 +62,11 @@ class AgentNode(Node):
         return False
 
     def _may_answer(self, state: dict) -> bool:
-        return not (self.channel and self.lockstep) or self.closed_up >= state["header"]["seq"] - 1
+        if not (self.channel and self.lockstep):
+            return True
+        if self.closed_up < 0 and state["header"]["seq"] > 0:
+            self.closed_up = state["header"]["seq"] - 1  # joining a run under way (a restart)
+        return self.closed_up >= state["header"]["seq"] - 1
 
     def _answer(self, state: dict) -> None:
         for key, msg in self.core.step(state):

@@ -28,6 +28,10 @@ class Bus(Protocol):
 
     def watch(self, pattern: str, handler: LivelinessHandler) -> None: ...
 
+    def serve(self, key: str, answer: Callable[[], bytes]) -> None: ...
+
+    def query(self, key: str, timeout: float) -> list[bytes]: ...
+
     def close(self) -> None: ...
 
 
@@ -82,6 +86,12 @@ class MemoryBus:
             if matches(pattern, key):
                 handler(key, True)
 
+    def serve(self, key: str, answer: Callable[[], bytes]) -> None:
+        self.hub.served[key] = answer
+
+    def query(self, key: str, timeout: float) -> list[bytes]:
+        return [fn() for k, fn in self.hub.served.items() if matches(key, k)]
+
     def close(self) -> None:
         if self.closed:
             return
@@ -100,6 +110,7 @@ class MemoryHub:
         self.buses: list[MemoryBus] = []
         self.tokens: set[str] = set()
         self.published: list[tuple[str, bytes]] = []
+        self.served: dict[str, Callable[[], bytes]] = {}
 
 
 class Inbox:

@@ -90,10 +90,11 @@ class ChannelModel:
         cfg: ChannelConfig = world.channel
         self.cfg = cfg
         n = world.n
-        self.up = [Link(cfg.uplink, np.random.default_rng([cfg.seed, i, 0]), cfg.queue_limit) for i in range(n)]
-        self.down = [Link(cfg.downlink, np.random.default_rng([cfg.seed, i, 1]), cfg.queue_limit) for i in range(n)]
+        seed = world.seed if cfg.seed is None else cfg.seed
+        self.up = [Link(cfg.uplink, np.random.default_rng([seed, i, 0]), cfg.queue_limit) for i in range(n)]
+        self.down = [Link(cfg.downlink, np.random.default_rng([seed, i, 1]), cfg.queue_limit) for i in range(n)]
         mesh_cfg = LinkConfig(bandwidth=world.data.mesh_bandwidth)
-        self.mesh = {(i, j): Link(mesh_cfg, np.random.default_rng([cfg.seed, i, j, 2]), cfg.queue_limit)
+        self.mesh = {(i, j): Link(mesh_cfg, np.random.default_rng([seed, i, j, 2]), cfg.queue_limit)
                      for i in range(n) for j in range(n) if i != j}
         self.index = {rid: i for i, rid in enumerate(world.ids)}
         self.reach_counts: Counter[str] = Counter()

@@ -44,6 +44,9 @@ class ChannelNode(Node):
         self.nominals_in: dict[int, set] = defaultdict(set)
         self.status_in: set[int] = set()
         self.closed_up = self.closed_down = -1
+        self.joined = False
+        self.last_up: list = []  # the deliveries of the last closed half ticks, to say again
+        self.last_down: list = []
         self.ended = False
         for pattern in CARRIED:
             self.subscribe(pattern)
@@ -78,12 +81,26 @@ class ChannelNode(Node):
         if kind == "status":
             self.status_in.add(msg["tick"])
             return
+        if kind == "state" and not self.joined:
+            # the first state says where the run is: tick 0, or a run under way (a restart)
+            self.joined = True
+            self.closed_up = self.closed_down = msg["header"]["seq"] - 1
         if self.core.offer(key, msg, payload):
             seq = msg["header"]["seq"]
             if kind == "state":
                 self.states_in[seq].add(robot)
             elif kind == "nominal":
                 self.nominals_in[seq].add(robot)
+        elif kind == "state" and robot == self.world.ids[0] and msg["header"]["seq"] <= self.closed_up:
+            # the world repeats a tick it is waiting on (once per repeat: its first robot's
+            # state): a receiver may have missed our answer, a restarted coordinator or world;
+            # deliveries are idempotent, so say it again
+            seq = msg["header"]["seq"]
+            if seq == self.closed_up and self.last_up:
+                self._publish_all(self.last_up)
+                self.count("ticks_resent")
+            if seq == self.closed_down and self.last_down:
+                self._publish_all(self.last_down)
 
     def _up_ready(self, k: int, waiting_since: dict) -> bool:
         if len(self.states_in[k]) < self.world.n:
@@ -111,14 +128,16 @@ class ChannelNode(Node):
                 progressed = False
                 k = self.closed_up + 1
                 if k <= self.last_tick and self.closed_down == k - 1 and self._up_ready(k, waiting_since):
-                    self._publish_all(self.core.close_up(k, k * dt))
+                    self.last_up = self.core.close_up(k, k * dt)
+                    self._publish_all(self.last_up)
                     self.closed_up = k
                     self.states_in.pop(k - 1, None)
                     self.nominals_in.pop(k - 1, None)
                     progressed = True
                 k = self.closed_down + 1
                 if k <= self.closed_up and k in self.status_in:
-                    self._publish_all(self.core.close_down(k, k * dt))
+                    self.last_down = self.core.close_down(k, k * dt)
+                    self._publish_all(self.last_down)
                     self.closed_down = k
                     self.status_in.discard(k)
                     progressed = True

@@ -124,7 +124,7 @@ def cmd_world(args) -> int:
     world, _ = _load(args)
     require = [] if args.no_wait else world_node.default_peers(world) + list(args.require or [])
     with _bus(args) as bus:
-        return world_node.main(world, bus, _clock(args), require, gui=args.gui)
+        return world_node.main(world, bus, _clock(args), require, gui=args.gui, resume=args.resume)
 
 
 def cmd_agent(args) -> int:
@@ -142,7 +142,7 @@ def cmd_coordinator(args) -> int:
 
     world, _ = _load(args)
     with _bus(args) as bus:
-        return coordinator_node.main(world, bus, _clock(args), world.reconnection.policy)
+        return coordinator_node.main(world, bus, _clock(args), world.reconnection.policy, resume=args.resume)
 
 
 def cmd_recorder(args) -> int:
@@ -193,6 +193,10 @@ def cmd_up(args) -> int:
         overrides += ["--engine", args.engine]
     if args.faults is not None:
         overrides += ["--faults", str(Path(args.faults).resolve())]
+    if args.restart is not None:
+        from dataclasses import replace
+
+        world = replace(world, runtime=replace(world.runtime, restart=args.restart))
     up = Up(world, args.world, out, args.clock, overrides, progress=not args.quiet and sys.stderr.isatty())
     code = up.run()
     times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
@@ -258,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.add_argument("--snapshots", type=_times, metavar="T1,T2,...",
                    help="times of the top-down snapshots in DIR/figures (default: start, middle, end)")
+    p.add_argument("--restart", choices=("never", "on-failure"),
+                   help="restart a world, coordinator, channel or agent that dies (default: runtime.restart)")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("snapshot", help="render top-down snapshots of a recorded run (headless)")
@@ -272,6 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also wait for this process before starting (e.g. recorder)")
     p.add_argument("--no-wait", action="store_true", help="start without waiting for the other processes")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
+    p.add_argument("--resume", action="store_true", help="take up a run under way from the recorder's last states")
     _overrides(p)
     session_flags(p)
     p.set_defaults(func=cmd_world)
@@ -287,6 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("coordinator", help="the scheduler and the joint QP; publishes commands")
     p.add_argument("world", help="world file (TOML)")
     p.add_argument("--clock", **clock)
+    p.add_argument("--resume", action="store_true", help="take up the schedule from the recorder's last status")
     _overrides(p)
     session_flags(p)
     p.set_defaults(func=cmd_coordinator)

@@ -248,7 +248,7 @@ class Partition:
 class ChannelConfig:
     """The explicit model of the auxiliary layer (and of who can reach whom on the mesh)."""
 
-    seed: int = 0
+    seed: int | None = None  # None: the world's seed (so --seed changes the channel's draws too)
     base: tuple[float, float] = (0.0, 0.0)  # the base station, m
     range: float | None = None  # m from the base; None: everywhere
     uplink: LinkConfig = field(default_factory=LinkConfig)
@@ -276,6 +276,8 @@ class Runtime:
     state_timeout: float = 0.5  # s: the coordinator treats an older state as unknown
     aux: str = "channel"
     delay_margin: float = 0.0  # s of loop delay the coordinator cannot see, added to its safety margins
+    restart: str = "never"  # `up` restarts a process that dies: "never" or "on-failure"
+    max_restarts: int = 3  # per process
 
 
 @dataclass(frozen=True)
@@ -540,7 +542,7 @@ def parse_world(data: dict, *, source: str = "<world>", default_name: str = "wor
 
     reconnection = _reconnection(top.table("reconnection", required=True), ids)
     pyb = _pybullet(top.table("pybullet"))
-    channel = _channel(top.table("channel"), ids, seed)
+    channel = _channel(top.table("channel"), ids)
     data = _data(top.table("data"))
     top.close()
 
@@ -579,7 +581,7 @@ def _interval(t: _Table) -> tuple[float, float]:
     return start, end
 
 
-def _channel(t: _Table, ids: list[str], world_seed: int) -> ChannelConfig:
+def _channel(t: _Table, ids: list[str]) -> ChannelConfig:
     outages, partitions = [], []
     for k, raw in enumerate(t.raw("outages", [])):
         o = _Table(t.source, t.key(f"outages[{k}]"), raw)
@@ -595,7 +597,8 @@ def _channel(t: _Table, ids: list[str], world_seed: int) -> ChannelConfig:
         start, end = _interval(p)
         p.close()
         partitions.append(Partition(tuple(robots), start, end))
-    c = ChannelConfig(seed=t.integer("seed", world_seed, low=0),
+    seed = t.raw("seed", None)
+    c = ChannelConfig(seed=None if seed is None else t.integer("seed", low=0),
                       base=t.point("base", t.raw("base", [0.0, 0.0])),  # type: ignore[arg-type]
                       range=t.number("range", None, low=0.0, low_open=True),
                       uplink=_link(t.table("uplink")), downlink=_link(t.table("downlink")),
@@ -726,7 +729,9 @@ def _runtime(t: _Table) -> Runtime:
     r = Runtime(cmd_timeout=t.number("cmd_timeout", 0.5, low=0.0, low_open=True),
                 state_timeout=t.number("state_timeout", 0.5, low=0.0, low_open=True),
                 aux=t.string("aux", "channel", choices=AUX_MODES),
-                delay_margin=t.number("delay_margin", 0.0, low=0.0))
+                delay_margin=t.number("delay_margin", 0.0, low=0.0),
+                restart=t.string("restart", "never", choices=("never", "on-failure")),
+                max_restarts=t.integer("max_restarts", 3, low=0))
     t.close()
     return r
 

@@ -48,6 +48,9 @@ class EdgeReport:
     weight: float
     slack: float = 0.0
     hold_slack: float = 0.0
+    tau: float | None = None  # trigger time, s
+    tp: float | None = None  # the law's deadline after tau, s
+    connected_at: float | None = None  # s
 
 
 @dataclass
@@ -359,7 +362,8 @@ class Controller:
         else:
             commands = u.copy()
         edges = [EdgeReport(e.edge, e.state, float(h[k]), float(e.weight), float(edge_slack["reconnect"][k]),
-                            float(edge_slack["hold"][k])) for k, e in enumerate(self.scheduler.edges)]
+                            float(edge_slack["hold"][k]), e.tau, e.tp, e.connected_at)
+                 for k, e in enumerate(self.scheduler.edges)]
         return ControlStep(t=float(t), u=u, commands=commands, status=status, fallback=fallback,
                            solve_ms=solve_ms, assemble_ms=assemble_ms, edges=edges, events=events,
                            rows=counts, hold_edges=[tuple(map(int, e)) for e in hold_pairs],

@@ -41,8 +41,9 @@ NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live age
 
 
 class CoordinatorNode(Node):
-    def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None):
+    def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False):
         super().__init__(world, bus, "coordinator")
+        self.resume = resume
         self.clock = clock
         self.core = CoordinatorCore(world, policy)
         self.policy = self.core.policy
@@ -86,6 +87,12 @@ class CoordinatorNode(Node):
         elif kind == "tick":
             marker = self.decode(key, payload, schemas.CHANNEL_TICK)
             if marker is not None and marker["direction"] == "up":
+                if marker["tick"] == self.core.tick and self.core.answer:
+                    # the channel says a tick again that we answered (it restarted and lost our
+                    # answer): say ours again, it is idempotent
+                    self.count("ticks_republished")
+                    for k, m in self.core.answer:
+                        self.publish(k, m)
                 self.closed_up = max(self.closed_up, marker["tick"])
         elif kind == "end":
             self.ended = self.decode(key, payload, schemas.RUN_END) is not None
@@ -118,10 +125,25 @@ class CoordinatorNode(Node):
         late = waited_since is not None and time.monotonic() - waited_since > NOMINAL_WAIT
         return late, missing
 
+    def _resume(self) -> None:
+        """A restarted coordinator takes up the schedule where the recorded status left it:
+        the window, the edges triggered, connected or done, and the tick to compute next."""
+        states, status = self.resume_point()
+        for msg in states.values():
+            self.core.on_state(msg, time.monotonic())
+        if status is not None:
+            self.core.ctrl.scheduler.restore(status["window"], status["edges"], self.world.ids)
+            self.core.tick = status["tick"]
+            log.warning("coordinator resumed after tick %d (window %s)", status["tick"],
+                        status["window"]["index"] if status["window"] else "-")
+            self.count("resumed")
+
     def run(self) -> int:
         self.announce()
-        if self.clock.kind == "lockstep" and not self.wait_for([keys.agent_name(r) for r in self.world.ids],
-                                                                on_message=self.on_message):
+        if self.resume:
+            self._resume()
+        elif self.clock.kind == "lockstep" and not self.wait_for([keys.agent_name(r) for r in self.world.ids],
+                                                                  on_message=self.on_message):
             return 0  # in lockstep an agent not yet seen would be taken for gone
         complete_at = None  # when the current tick's states were all in
         while not self.stop.is_set() and not self.ended:
@@ -180,7 +202,7 @@ class CoordinatorNode(Node):
         return None
 
 
-def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None) -> int:
-    node = CoordinatorNode(world, bus, clock, policy)
+def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False) -> int:
+    node = CoordinatorNode(world, bus, clock, policy, resume)
     node.install_signal_handlers()
     return node.run()

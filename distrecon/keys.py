@@ -48,6 +48,11 @@ def status() -> str:
     return "coord/status"
 
 
+def recorder_last() -> str:
+    """The recorder's queryable: the newest states and coordinator status, to resume from."""
+    return "recorder/last"
+
+
 def run_end() -> str:
     return "run/end"
 

@@ -64,3 +64,9 @@ class KinematicWorld:
 
     def close(self) -> None:
         """Nothing to release (the PyBullet engine disconnects its client here)."""
+
+    def place(self, poses: np.ndarray) -> None:
+        """Put the robots at poses (N, 3), at rest (a world resuming a run)."""
+        self.poses = np.asarray(poses, dtype=float).reshape(self.world.n, 3).copy()
+        self.commands = np.zeros((self.world.n, 2))
+        self.velocities = np.zeros((self.world.n, 3))

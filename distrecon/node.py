@@ -95,6 +95,33 @@ class Node:
                 on_message(ev[1], ev[2])
         return True
 
+    def resume_point(self, timeout: float = 10.0) -> tuple[dict, dict | None]:
+        """Ask the recorder where the run is: ({robot: RobotState}, CoordStatus or None).
+        Invalid parts are refused like any message; an empty answer means a fresh start."""
+        import msgpack
+
+        deadline = time.monotonic() + timeout
+        while True:
+            replies = self.bus.query(keys.recorder_last(), timeout=2.0)
+            if replies or time.monotonic() > deadline:
+                break
+        if not replies:
+            log.warning("%s: no recorder answered; starting afresh", self.name)
+            return {}, None
+        try:
+            last = msgpack.unpackb(replies[0], raw=False)
+        except Exception:  # a garbage reply: refuse it as any message
+            self.count("rejected.malformed")
+            return {}, None
+        states = {}
+        for rid, payload in (last.get("states") or {}).items():
+            msg = self.decode(keys.state(rid), payload, schemas.ROBOT_STATE) if isinstance(payload, bytes) else None
+            if msg is not None:
+                states[rid] = msg
+        status = last.get("status")
+        status = self.decode(keys.status(), status, schemas.COORD_STATUS) if isinstance(status, bytes) else None
+        return states, status
+
     # --- status -------------------------------------------------------------------------------
     def count(self, what: str, n: int = 1) -> None:
         self.counters[what] += n

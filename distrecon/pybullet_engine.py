@@ -193,6 +193,18 @@ class PyBulletWorld:
             self.poses[i] = (origin[0], origin[1], yaw)
             self.velocities[i] = (vel[0], vel[1], ang[2])
 
+    def place(self, poses) -> None:
+        """Put the robots at poses (N, 3) [axle x, y, yaw], at rest (a world resuming a run)."""
+        bc = self.bc
+        for i, (x, y, yaw) in enumerate(np.asarray(poses, dtype=float).reshape(self.n, 3)):
+            q = bc.getQuaternionFromEuler([0, 0, yaw])
+            rot = np.array(bc.getMatrixFromQuaternion(q)).reshape(3, 3)
+            com = np.array([x, y, self.world.pybullet.wheel_radius]) + rot @ self._offset[i]
+            bc.resetBasePositionAndOrientation(self.bodies[i], com.tolist(), q)
+            bc.resetBaseVelocity(self.bodies[i], [0, 0, 0], [0, 0, 0])
+            self.apply(i, np.zeros(2))
+        self._read()
+
     def close(self) -> None:
         if self.bc is not None:
             self.bc.disconnect()

@@ -33,14 +33,29 @@ class RecorderNode(Node):
         self.writer = TraceWriter(self.path)
         self.writer.write("meta", meta_message(world, world_text, world.reconnection.policy, faults_text, clock=clock))
         self.by_kind: Counter[str] = Counter()
+        self.last_states: dict[str, bytes] = {}  # robot -> its newest RobotState, as published
+        self.last_status: bytes | None = None
         self.subscribe("**")
+        bus.serve(keys.recorder_last(), self._last)
+
+    def _last(self) -> bytes:
+        """What a restarted process resumes from: the newest state of every robot and the
+        coordinator's newest status record (payloads as published)."""
+        import msgpack
+
+        return msgpack.packb({"states": dict(self.last_states), "status": self.last_status}, use_bin_type=True)
 
     def record(self, key: str, payload: bytes) -> bool:
         """Write one message, valid or not (the trace keeps what crossed the wire; its reader
         validates); True if it was a valid run/end."""
         self.writer.write_raw(key, payload)
-        kind, _ = keys.kind(key)
+        kind, robot = keys.kind(key)
         self.by_kind[kind] += 1
+        if not key.startswith(keys.AUX + "/"):
+            if kind == "state" and robot in self.decoder.robot_ids:
+                self.last_states[robot] = payload  # validated by the resuming process
+            elif kind == "status":
+                self.last_status = payload
         self.counters["recorded"] = self.writer.records - 1
         return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
 

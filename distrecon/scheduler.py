@@ -186,5 +186,24 @@ class Scheduler:
         events.append({"kind": "connected", "window": self.window.index, "edge": list(e.edge), "t": t,
                        "triggered": e.tau is not None})
 
+    def restore(self, window: dict | None, edges: list[dict], ids) -> None:
+        """Take up a schedule where a CoordStatus record left it (a restarted coordinator):
+        the window, and every edge's state, trigger, deadline and connection time."""
+        if window is None:
+            return
+        self.window = WindowInfo(window["index"], window["start"], window["t_max_trigger"], window["deadline"])
+        by_name = {(ids[a], ids[b]): e for (a, b), e in zip(self.world.union_edges, self.edges)}
+        for rec in edges:
+            e = by_name.get(tuple(rec["edge"]))
+            if e is None or rec["state"] not in (WAITING, ACTIVE, CONNECTED, DONE):
+                continue
+            e.state, e.tau, e.tp, e.connected_at = rec["state"], rec.get("tau"), rec.get("tp"), rec.get("connected_at")
+            e.h_tau = None
+            e.apart = True
+            if e.state == ACTIVE and (e.tau is None or e.tp is None):
+                e.state = WAITING  # an old record without its trigger: let it trigger again
+            if e.state == CONNECTED and e.connected_at is None:
+                e.state = DONE
+
     def in_state(self, state: str) -> list[EdgeStatus]:
         return [e for e in self.edges if e.state == state]

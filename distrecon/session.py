@@ -130,6 +130,19 @@ class ZenohBus:
         self._keep.append(self.session.liveliness().declare_subscriber(self._abs(pattern), _callback(on_sample),
                                                                         history=True))
 
+    def serve(self, key: str, answer) -> None:
+        """Answer queries on key with answer() -> bytes (a Zenoh queryable)."""
+        abs_key = self._abs(key)
+
+        def on_query(query) -> None:
+            query.reply(abs_key, answer())
+
+        self._keep.append(self.session.declare_queryable(abs_key, _callback(on_query)))
+
+    def query(self, key: str, timeout: float) -> list[bytes]:
+        """Payloads of the replies to a query on key, within timeout seconds."""
+        return [r.ok.payload.to_bytes() for r in self.session.get(self._abs(key), timeout=timeout) if r.ok]
+
     def close(self) -> None:
         self.session.close()
 

@@ -48,11 +48,18 @@ class Child:
     required: bool = True
     proc: subprocess.Popen | None = None
     exit_expected: bool = False
+    restartable: bool = False  # may be restarted under runtime.restart = "on-failure"
+    resume_flag: bool = False  # restarted with --resume (world, coordinator)
+    restarts: int = 0
 
-    def start(self, env) -> None:
+    def start(self, env, resume: bool = False) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         logf = open(self.log_path, "ab")
-        self.proc = subprocess.Popen(self.argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        argv = self.argv + (["--resume"] if resume and self.resume_flag else [])
+        if resume:
+            logf.write(f"\n--- restarted by up ({self.restarts}): {' '.join(argv)}\n".encode())
+            logf.flush()
+        self.proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      start_new_session=True, env=env)
         logf.close()
 
@@ -106,18 +113,19 @@ def child_specs(world: World, world_path: str, run: str, hub: str, out: Path, cl
     base = [sys.executable, "-m", "distrecon"]
     common = ["--run", run, "--connect", hub]
     logs = out / "logs"
+    # the recorder holds the record and what others resume from: it is never restarted
     specs = [Child("recorder", base + ["recorder", world_path, "--out", str(out), "--clock", clock] + common + overrides,
                    logs / "recorder.log"),
              Child("coordinator", base + ["coordinator", world_path, "--clock", clock] + common + overrides,
-                   logs / "coordinator.log")]
+                   logs / "coordinator.log", restartable=True, resume_flag=True)]
     if world.runtime.aux == "channel":
         specs.append(Child("channel", base + ["channel", world_path, "--clock", clock] + common + overrides,
-                           logs / "channel.log"))
+                           logs / "channel.log", restartable=True))
     for rid in world.ids:
         specs.append(Child(keys.agent_name(rid), base + ["agent", world_path, "--robot", rid, "--clock", clock]
-                           + common + overrides, logs / f"agent-{rid}.log"))
+                           + common + overrides, logs / f"agent-{rid}.log", restartable=True))
     specs.append(Child("world", base + ["world", world_path, "--clock", clock, "--require", "recorder"]
-                       + common + overrides, logs / "world.log"))
+                       + common + overrides, logs / "world.log", restartable=True, resume_flag=True))
     return specs
 
 
@@ -139,6 +147,7 @@ class Up:
         self.failure: str | None = None
         self.decoder = schemas.Decoder(world.ids)
         self._early_exit: dict[str, float] = {}
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.ready_at: float | None = None
         self.ended_at: float | None = None
 
@@ -146,7 +155,7 @@ class Up:
     def run(self) -> int:
         self.out.mkdir(parents=True, exist_ok=True)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = self.env
         try:
             with ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{self.port}",)), self.run_id) as bus:
                 bus.watch(keys.alive("**"), self.inbox.on_liveliness)
@@ -189,7 +198,15 @@ class Up:
                 first = self._early_exit.setdefault(c.name, now)
                 if now - first < EARLY_EXIT_GRACE:
                     continue
-            self.failure = f"process {c.name} (pid {c.proc.pid}) died: {c.describe_exit()}"
+            died = f"process {c.name} (pid {c.proc.pid}) died: {c.describe_exit()}"
+            rt = self.world.runtime
+            if rt.restart == "on-failure" and c.restartable and c.restarts < rt.max_restarts and not self.ended:
+                c.restarts += 1
+                log.warning("%s; restarting it (%d of %d)", died, c.restarts, rt.max_restarts)
+                c.start(self.env, resume=True)
+                self._write_manifest()
+                continue
+            self.failure = died
 
     def _drain(self, timeout: float) -> None:
         ev = self.inbox.get(timeout)
@@ -298,6 +315,7 @@ class Up:
             return code or 1
         metrics["run"] = {"id": self.run_id, "clock": self.clock, "complete": self.ended and not self.failure,
                           "processes": {c.name: c.describe_exit() for c in self.children},
+                          "restarts": {c.name: c.restarts for c in self.children if c.restarts},
                           "wall_s": (self.ended_at - self.ready_at) if self.ended_at and self.ready_at else None}
         write_metrics(self.out, metrics)
         if self.print_report:

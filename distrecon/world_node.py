@@ -70,8 +70,10 @@ def percentile_ms(values, q: float) -> float:
 
 
 class WorldNode(Node):
-    def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None):
+    def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None, resume: bool = False):
         super().__init__(world, bus, "world")
+        self.resume = resume
+        self.first_tick = 0
         self.clock = clock
         self.engine = engine if engine is not None else make_engine(world)
         self.gate = CommandGate(world)
@@ -107,9 +109,24 @@ class WorldNode(Node):
         self.count("states_published", self.world.n)
 
     # --- the loops ----------------------------------------------------------------------------
+    def _resume(self) -> None:
+        """A restarted world takes up the run at the newest recorded tick: the robots where
+        they were, at rest; that tick's states are published again."""
+        states, _ = self.resume_point()
+        if len(states) < self.world.n:
+            log.warning("world: the recorder has states of %d of %d robots; starting afresh", len(states), self.world.n)
+            return
+        seq = min(m["header"]["seq"] for m in states.values())
+        self.engine.place(np.array([states[rid]["pose"] for rid in self.world.ids]))
+        self.first_tick = seq
+        log.warning("world resumed at tick %d", seq)
+        self.count("resumed")
+
     def run(self) -> int:
         self.announce()
-        if not self.wait_for(self.require):
+        if self.resume:
+            self._resume()
+        elif not self.wait_for(self.require):
             return 0
         log.info("world: %d robots, %s clock, %s, %d ticks of %.3f s", self.world.n, self.clock.kind,
                  "through the channel" if self.channel else "direct", self.ticks, self.dt)
@@ -122,7 +139,7 @@ class WorldNode(Node):
 
     def _lockstep(self) -> bool:
         n = self.world.n
-        for k in range(self.ticks + 1):
+        for k in range(self.first_tick, self.ticks + 1):
             t = k * self.dt
             self._publish_states(k, t)
             self.publish_status(t)
@@ -164,10 +181,10 @@ class WorldNode(Node):
         return True
 
     def _realtime(self) -> bool:
-        start = time.monotonic()
-        engine_t = 0.0
-        next_tick = start
-        k = 0
+        k = self.first_tick
+        start = time.monotonic() - k * self.dt  # a resumed world keeps the run's clock going
+        engine_t = k * self.dt
+        next_tick = time.monotonic()
         while k <= self.ticks:
             while True:
                 if self.stop.is_set():
@@ -221,10 +238,10 @@ class WorldNode(Node):
             self.counters["latency_samples"] = len(self.latency)
 
 
-def main(world: World, bus: Bus, clock: Clock, require=None, gui: bool = False) -> int:
+def main(world: World, bus: Bus, clock: Clock, require=None, gui: bool = False, resume: bool = False) -> int:
     engine = make_engine(world, gui=gui)
     try:
-        node = WorldNode(world, bus, clock, require, engine=engine)
+        node = WorldNode(world, bus, clock, require, engine=engine, resume=resume)
         node.install_signal_handlers()
         return node.run()
     finally:

@@ -128,9 +128,15 @@ def garbage(rng, robot):
 def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
     rng = np.random.default_rng(0)
     robots = ["r1", "r2", "r3", "r4", "r5"]
-    targets = [keys.run_end(), keys.status(), keys.node_status("world")]
+    # every key a process subscribes to: the plain ones (the channel, the recorder) and the
+    # channel's deliveries (world, coordinator, agents)
+    targets = [keys.run_end(), keys.status(), keys.node_status("world"), keys.aux_tick(keys.BASE),
+               keys.aux_tick(keys.WORLD)]
     for r in robots:
-        targets += [keys.state(r), keys.nominal(r), keys.cmd(r)]
+        targets += [keys.state(r), keys.nominal(r), keys.cmd(r), keys.exchange(r), keys.beacon(r),
+                    keys.bundle(r, "r1"), keys.delivered(keys.state(r)), keys.delivered(keys.nominal(r)),
+                    keys.delivered(keys.exchange(r)), keys.delivered(keys.cmd(r)), keys.mesh_inbox(r, "r2"),
+                    keys.aux_tick(keys.agent_dest(r))]
     with UpRun("patrol5.toml", tmp_path / "fuzz") as up:
         manifest = up.manifest()
         stop = threading.Event()
@@ -139,11 +145,12 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
             def fuzz():
                 while not stop.is_set():
                     for key in targets:
-                        robot = key.split("/")[1] if key.startswith("robot/") else "world"
+                        parts = key.split("/")
+                        robot = next((p for p in parts if p in robots), "world")
                         for payload in garbage(rng, robot):
                             bus.publish(key, payload)
                             sent[key] += 1
-                    stop.wait(0.02)
+                    stop.wait(0.25)
             thread = threading.Thread(target=fuzz, daemon=True)
             thread.start()
             code, stdout, stderr = up.wait()
@@ -153,7 +160,7 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
     m = json.loads((tmp_path / "fuzz" / "metrics.json").read_text())
     assert m["safety_ok"] and all(w["satisfied"] for w in m["windows"])
     assert sum(sent.values()) > 1000
-    for node in ["world", "coordinator", "agent/r1", "agent/r5"]:
+    for node in ["world", "coordinator", "channel", "agent/r1", "agent/r5"]:
         rejected = {k: v for k, v in m["nodes"][node].items() if k.startswith("rejected.")}
         assert sum(rejected.values()) > 0, node
     assert {"rejected.malformed", "rejected.wrong_version", "rejected.bad_field"} <= set(m["nodes"]["coordinator"])
