@@ -100,7 +100,7 @@ def cmd_run(args) -> int:
     if args.snapshots:
         snapshots(out, args.snapshots)
     print(summary(metrics))
-    print(f"trace: {out / 'trace.msgpack'}\nmetrics: {out / 'metrics.json'}")
+    print(f"trace: {out / 'trace.mcap'}\nmetrics: {out / 'metrics.json'}")
     if args.json:
         print(json.dumps(metrics, indent=2))
     return EXIT_OK
@@ -200,12 +200,78 @@ def cmd_up(args) -> int:
     up = Up(world, args.world, out, args.clock, overrides, progress=not args.quiet and sys.stderr.isatty())
     code = up.run()
     times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
-    if (out / "trace.msgpack").exists() and times:
+    if (out / "metrics.json").exists():
         try:
-            snapshots(out, times)
+            if times:
+                snapshots(out, times)
+            from distrecon.report import run_report
+
+            log.info("report %s", run_report(out))
         except ValueError as exc:
-            log.warning("no snapshots: %s", exc)
+            log.warning("no figures: %s", exc)
     return code
+
+
+def _csv(kind):
+    def parse(text: str):
+        try:
+            values = [kind(x) for x in text.split(",") if x.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}") from None
+        if not values:
+            raise argparse.ArgumentTypeError("expected at least one value")
+        return values
+    return parse
+
+
+def _policies(text: str) -> list[str]:
+    out = []
+    for name in text.split(","):
+        try:
+            out.append(str(Policy.parse(name)))
+        except PolicyError as exc:
+            raise argparse.ArgumentTypeError(f"{name!r}: expected {exc}") from None
+    return out
+
+
+def cmd_compare(args) -> int:
+    from distrecon import report
+
+    _load(args)  # validate the world (and faults) before starting workers
+    out = Path(args.out)
+    result = report.compare(args.world, args.policies, out, faults=args.faults, duration=args.duration,
+                            seed=args.seed, engine=args.engine, workers=args.jobs,
+                            progress=not args.quiet and sys.stderr.isatty())
+    print((out / "report.md").read_text())
+    held = [c for c in result["claims"] if c["held"] is not None]
+    print(f"report: {out / 'report.md'}   figures: {out / 'figures'}   claims held: "
+          f"{sum(1 for c in held if c['held'])}/{len(held)}")
+    return EXIT_OK
+
+
+def cmd_sweep(args) -> int:
+    from distrecon import report
+
+    _load(args)
+    if any(n < 2 for n in args.robots) or any(t <= 0 for t in args.windows) or args.configs < 1:
+        raise UsageError("--robots must be >= 2, --windows > 0 s, --configs >= 1")
+    out = Path(args.out)
+    report.sweep(args.world, args.robots, args.windows, args.configs, out, engine=args.engine or "kinematic",
+                 workers=args.jobs, progress=not args.quiet and sys.stderr.isatty())
+    print((out / "report.md").read_text())
+    return EXIT_OK
+
+
+def cmd_report(args) -> int:
+    from distrecon import report
+    from distrecon.trace import TraceError
+
+    try:
+        path = report.report(Path(args.dir))
+    except TraceError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"report: {path}")
+    return EXIT_OK
 
 
 def cmd_bench(args) -> int:
@@ -306,13 +372,38 @@ def build_parser() -> argparse.ArgumentParser:
     session_flags(p)
     p.set_defaults(func=cmd_channel)
 
-    p = sub.add_parser("recorder", help="record every message of a run into DIR/trace.msgpack")
+    p = sub.add_parser("recorder", help="record every message of a run into DIR/trace.mcap")
     p.add_argument("world", help="world file (TOML)")
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep", help="noted in the trace")
     _overrides(p)
     session_flags(p)
     p.set_defaults(func=cmd_recorder)
+
+    p = sub.add_parser("compare", help="run several policies on the same world: figures, table, the paper's claims")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--policies", type=_policies, required=True,
+                   help="comma-separated, e.g. adaptive_ptcbf,ptcbf:0.5,ptcbf:15,ftcbf,mccst,nominal")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--jobs", type=int, help="runs at a time (default: the number of cores)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    _overrides(p, policy=False)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("sweep", help="control deviation against team size and window length (generated worlds)")
+    p.add_argument("world", help="template world file: the method's parameters")
+    p.add_argument("--robots", type=_csv(int), default=[5, 10, 15, 20], help="team sizes (default 5,10,15,20)")
+    p.add_argument("--windows", type=_csv(float), default=[20.0, 30.0, 40.0], help="window lengths, s (default 20,30,40)")
+    p.add_argument("--configs", type=int, default=3, help="initial configurations per setting (default 3)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--engine", choices=ENGINES, help="world engine of the generated worlds (default kinematic)")
+    p.add_argument("--jobs", type=int, help="runs at a time (default: the number of cores)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("report", help="re-draw every figure and report.md from saved traces")
+    p.add_argument("dir", help="a run, compare or sweep directory")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("bench", help="benchmarks that print JSON")
     p.add_argument("what", choices=("loop", "sim"),

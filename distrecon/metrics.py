@@ -33,8 +33,9 @@ SAFETY_TOL = 1e-6  # m: min pair distance may fall this far below R_s (solver to
 
 
 class Series:
-    """The trace as arrays: state stamps (T,), centres (T, N, 2) with sample-and-hold,
-    targets (T, N, 2) (NaN before a robot's first nominal), and the status records."""
+    """The trace as arrays: state stamps (T,), poses (T, N, 3), twists (T, N, 3) and centres
+    (T, N, 2) with sample-and-hold, targets (T, N, 2) (NaN before a robot's first nominal), and
+    the status records."""
 
     def __init__(self, trace: Trace):
         world = trace.world
@@ -55,7 +56,7 @@ class Series:
                     self.bundles.append((msg["header"]["stamp"], index[robot], index[msg["peer"]], msg["size"]))
                 continue  # deliveries: the ground truth is what was published
             if kind == "state" and robot in index:
-                states[msg["header"]["stamp"]][index[robot]] = msg["pose"]
+                states[msg["header"]["stamp"]][index[robot]] = msg["pose"] + msg["twist"]
             elif kind == "nominal" and robot in index:
                 nominals.append((msg["header"]["stamp"], index[robot], msg["target"]))
             elif kind == "status":
@@ -68,14 +69,15 @@ class Series:
                 self.ended = True
         self.stamps = np.array(sorted(states), dtype=float)
         n = world.n
-        poses = np.full((len(self.stamps), n, 3), np.nan)
-        last = np.full((n, 3), np.nan)
+        full = np.full((len(self.stamps), n, 6), np.nan)
+        last = np.full((n, 6), np.nan)
         for k, stamp in enumerate(self.stamps):
-            for i, pose in states[stamp].items():
-                last[i] = pose
-            poses[k] = last
-        self.poses = poses
-        self.centres = poses[:, :, :2]
+            for i, pose_twist in states[stamp].items():
+                last[i] = pose_twist
+            full[k] = last
+        self.poses = full[:, :, :3]
+        self.twists = full[:, :, 3:]  # world-frame (vx, vy, yaw rate)
+        self.centres = full[:, :, :2]
         targets = np.full((len(self.stamps), n, 2), np.nan)
         nominals.sort(key=lambda r: r[0])
         cur = np.full((n, 2), np.nan)
@@ -225,6 +227,7 @@ def compute_metrics(trace: Trace) -> dict:
         "links": links,
         "age_of_information": aoi,
         "data": data,
+        "initially_connected": _union_connected(n, comm_pairs[:1]) if comm_pairs else None,
     }
 
 

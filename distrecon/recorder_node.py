@@ -1,7 +1,8 @@
-"""The recorder process: every message of the run, as received, into DIR/trace.msgpack.
+"""The recorder process: every message of the run, as received, into DIR/trace.mcap.
 
-Payloads are written exactly as they crossed the wire (no re-encoding), under their relative
-key; the first record is the TraceMeta of the world file and the run's overrides. When the
+Every message is validated and written under its relative key (the invalid ones on /rejected,
+with their bytes and the reason); the first record is the TraceMeta of the world file, the
+faults file and the run's overrides. When the
 world's `run/end` arrives the recorder drains what is still in flight (until 0.3 s pass without
 a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it closes what it has.
 """
@@ -30,7 +31,7 @@ class RecorderNode(Node):
                  faults_text: str | None = None):
         super().__init__(world, bus, "recorder")
         self.path = Path(out_dir) / TRACE_NAME
-        self.writer = TraceWriter(self.path)
+        self.writer = TraceWriter(self.path, world.ids)
         self.writer.write("meta", meta_message(world, world_text, world.reconnection.policy, faults_text, clock=clock))
         self.by_kind: Counter[str] = Counter()
         self.last_states: dict[str, bytes] = {}  # robot -> its newest RobotState, as published

@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str | None = None,
         progress: bool = False) -> dict:
-    """Simulate `world` (with its overrides and faults applied) and write out_dir/trace.msgpack
+    """Simulate `world` (with its overrides and faults applied) and write out_dir/trace.mcap
     and out_dir/metrics.json. Returns the metrics."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -48,21 +48,20 @@ def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str 
     ticks = int(round(world.duration * world.control.rate))
     bar = tqdm(total=ticks, desc=f"{world.name} [{policy}]", unit="tick", disable=not progress,
                leave=False, mininterval=0.5)
-    with TraceWriter(out / TRACE_NAME) as tw:
+    with TraceWriter(out / TRACE_NAME, ids) as tw:
         tw.write("meta", meta_message(world, world_text, policy, faults_text))
 
         def publish(key: str, msg: dict) -> None:
-            payload = schemas.encode(msg)
-            tw.write_raw(key, payload)
-            channel.offer(key, msg, payload)
+            tw.write(key, msg)
+            channel.offer(key, msg, schemas.encode(msg))
 
         decoder = schemas.Decoder(ids)
 
         def deliver(batch, t: float) -> None:
             """What the channel delivered: to the trace, and to its receivers."""
             for key, payload in batch:
-                tw.write_raw(key, payload)
                 msg = decoder.decode(payload)
+                tw.write(key, msg)
                 kind, robot = keys.kind(key)
                 if kind == "state":
                     coordinator.on_state(msg, t)

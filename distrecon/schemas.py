@@ -270,3 +270,79 @@ class Decoder:
             self._last_log = now
             log.warning("rejected message%s: %s (rejections so far: %s)",
                         f" on {source}" if source else "", exc, dict(self.counts))
+
+
+# --------------------------------------------------------------------------------------------
+# JSON schemas, declared in traces (MCAP, jsonschema encoding) so that tools such as Foxglove
+# can show every field. They describe the same messages as the validators above.
+
+def _num_array(n: int | None = None, description: str = "") -> dict:
+    a = {"type": "array", "items": {"type": "number"}}
+    if n is not None:
+        a.update(minItems=n, maxItems=n)
+    if description:
+        a["description"] = description
+    return a
+
+
+_HEADER = {"type": "object", "required": ["robot", "seq", "stamp"], "properties": {
+    "robot": {"type": "string", "description": "sender: a robot id or a role"},
+    "seq": {"type": "integer", "minimum": 0},
+    "stamp": {"type": "number", "description": "s: simulation time in lockstep, the sender's clock in realtime"}}}
+
+
+def _schema(name: str, properties: dict, required: list[str]) -> dict:
+    props = {"schema": {"const": name}, "header": _HEADER, **properties}
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": name, "type": "object",
+            "required": ["schema", "header", *required], "properties": props}
+
+
+JSON_SCHEMAS: dict[str, dict] = {
+    ROBOT_STATE: _schema(ROBOT_STATE, {"pose": _num_array(3, "x m, y m, yaw rad (world frame)"),
+                                       "twist": _num_array(3, "vx m/s, vy m/s, yaw rate rad/s (world frame)")},
+                         ["pose", "twist"]),
+    NOMINAL: _schema(NOMINAL, {"u": _num_array(2, "control-point velocity, m/s"), "target": _num_array(2, "m")},
+                     ["u", "target"]),
+    COMMAND: _schema(COMMAND, {"mode": {"enum": ["single_integrator", "unicycle"]},
+                               "v": _num_array(2, "(vx, vy) m/s or (v m/s, omega rad/s)"),
+                               "tick": {"type": "integer", "minimum": 0}}, ["mode", "v", "tick"]),
+    COORD_STATUS: _schema(COORD_STATUS, {
+        "tick": {"type": "integer"}, "policy": {"type": "string"},
+        "window": {"type": ["object", "null"]},
+        "u_nom": {"type": "array", "items": _num_array(2)}, "u": {"type": "array", "items": _num_array(2)},
+        "qp": {"type": "object", "properties": {"status": {"type": "string"}, "fallback": {"type": "boolean"},
+                                                "solve_ms": {"type": "number"}, "assemble_ms": {"type": "number"},
+                                                "slack_total": {"type": "number"}}},
+        "edges": {"type": "array", "items": {"type": "object"}},
+        "events": {"type": "array", "items": {"type": "object"}},
+        "stale": {"type": "array", "items": {"type": "string"}},
+        "missing_nominal": {"type": "array", "items": {"type": "string"}}},
+        ["tick", "policy", "u_nom", "u", "qp", "edges", "events", "window"]),
+    TRACE_META: _schema(TRACE_META, {"world_text": {"type": "string"}, "world_source": {"type": "string"},
+                                     "overrides": {"type": "object"}, "faults_text": {"type": "string"}},
+                        ["world_text", "world_source", "overrides"]),
+    NODE_STATUS: _schema(NODE_STATUS, {"node": {"type": "string"},
+                                       "counters": {"type": "object", "additionalProperties": {"type": "number"}},
+                                       "final": {"type": "boolean"}}, ["node", "counters", "final"]),
+    RUN_END: _schema(RUN_END, {"ticks": {"type": "integer", "minimum": 0}, "reason": {"type": "string"}},
+                     ["ticks", "reason"]),
+    BEACON: _schema(BEACON, {"counts": {"type": "array", "items": {"type": "integer", "minimum": 0}}}, ["counts"]),
+    BUNDLE: _schema(BUNDLE, {"peer": {"type": "string"},
+                             "items": {"type": "array", "items": {"type": "array", "minItems": 3, "maxItems": 3}},
+                             "size": {"type": "integer", "minimum": 0}}, ["peer", "items", "size"]),
+    EXCHANGE: _schema(EXCHANGE, {"peers": {"type": "array", "items": {
+        "type": "object", "required": ["peer", "in_sync"],
+        "properties": {"peer": {"type": "string"}, "in_sync": {"type": "boolean"}}}}}, ["peers"]),
+    INVENTORY: _schema(INVENTORY, {"counts": {"type": "array", "items": {"type": "integer", "minimum": 0}},
+                                   "newest": _num_array(None, "s; -1 where none")}, ["counts", "newest"]),
+    CHANNEL_TICK: _schema(CHANNEL_TICK, {"tick": {"type": "integer", "minimum": 0},
+                                         "direction": {"enum": ["up", "down"]},
+                                         "delivered": {"type": "integer", "minimum": 0},
+                                         "dropped": {"type": "integer", "minimum": 0}},
+                          ["tick", "direction", "delivered", "dropped"]),
+}
+REJECTED = "distrecon.Rejected/1"
+JSON_SCHEMAS[REJECTED] = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": REJECTED,
+                          "type": "object", "required": ["topic", "reason", "payload_base64"],
+                          "properties": {"topic": {"type": "string"}, "reason": {"type": "string"},
+                                         "payload_base64": {"type": "string"}}}

@@ -39,7 +39,7 @@ def write_trace(path, world_dict, gaps, dt=0.25):
     from distrecon.config import parse_world
     text = toml_text(world_dict)
     world = parse_world(tomllib.loads(text), source="hand")
-    with TraceWriter(path / "trace.msgpack") as tw:
+    with TraceWriter(path / "trace.mcap", ("r1", "r2")) as tw:
         tw.write("meta", meta_message(world, text, world.reconnection.policy))
         for k, gap in enumerate(gaps):
             t = k * dt

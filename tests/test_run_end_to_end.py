@@ -5,10 +5,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import msgpack
 import pytest
 
-from distrecon.trace import _raw_records
+from distrecon.trace import raw_records
 
 WORLDS = Path(__file__).parent.parent / "worlds"
 POLICIES = ["adaptive_ptcbf", "ptcbf:0.5", "ptcbf:15", "ftcbf", "mccst", "nominal"]
@@ -75,7 +74,7 @@ def test_same_seed_same_trace(tmp_path):
     traces = []
     for k in range(2):
         run("patrol5.toml", tmp_path / f"run{k}", "--duration", "10")
-        records = list(_raw_records(tmp_path / f"run{k}" / "trace.msgpack"))
+        records = list(raw_records(tmp_path / f"run{k}" / "trace.mcap"))
         assert records[0][0] == "meta"
         traces.append([canonical(topic, payload) for topic, payload in records[1:]])
     assert len(traces[0]) > 100 and traces[0] == traces[1]
@@ -83,7 +82,7 @@ def test_same_seed_same_trace(tmp_path):
 
 def canonical(topic, payload):
     """A record without what is measured rather than computed: wall-clock times."""
-    msg = msgpack.unpackb(payload)
+    msg = json.loads(payload)
     if "qp" in msg:
         msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
     return topic, msg

@@ -54,6 +54,9 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
     assert m_up["safety_ok"] and m_up["run"]["complete"]
     assert {"world.log", "coordinator.log", "recorder.log", "agent-r1.log"} <= {p.name for p in (tmp_path / "up" / "logs").iterdir()}
     assert "window 1" in stdout
+    run_dir = tmp_path / "up"
+    assert (run_dir / "report.md").exists() and (run_dir / "figures" / "trajectories.png").exists()
+    assert len(list((run_dir / "figures").glob("snapshot_*.png"))) == 3
 
     proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(WORLDS / "patrol5.toml"), "--out",
                            str(tmp_path / "run"), "-q"], capture_output=True, text=True, timeout=300)

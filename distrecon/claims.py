@@ -1,0 +1,126 @@
+"""The paper's claims, computed from metrics (never written down as results).
+
+Each claim names the policies it needs; `check_claims` evaluates every claim whose policies
+were run and says, with the measured numbers, whether it held, and why not when it did not.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass
+class Claim:
+    id: str
+    statement: str
+    held: bool | None  # None: not measurable from these runs
+    measured: dict = field(default_factory=dict)
+    why: str = ""
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _first_edge(m: dict) -> dict | None:
+    """The first window's first edge record of a metrics dict."""
+    if not m.get("windows") or not m["windows"][0]["edges"]:
+        return None
+    return m["windows"][0]["edges"][0]
+
+
+def _reconnected_at(m: dict) -> float:
+    e = _first_edge(m)
+    return math.inf if e is None or e["connected_at"] is None else float(e["connected_at"])
+
+
+def _fmt(x) -> str:
+    return "never" if x is None or (isinstance(x, float) and math.isinf(x)) else f"{x:.2f}"
+
+
+def adaptive_reconnects_first(runs: dict[str, dict]) -> Claim:
+    """Case study 1: adaptive PT-CBF reconnects before FT-CBF and before PT-CBF with Tp = 15 s."""
+    need = ("adaptive_ptcbf", "ftcbf", "ptcbf:15")
+    statement = "adaptive PT-CBF reconnects before FT-CBF and before PT-CBF with Tp = 15 s (first window)"
+    if not all(p in runs for p in need):
+        return Claim("C1-first", statement, None, why=f"needs the policies {', '.join(need)}")
+    t = {p: _reconnected_at(runs[p]) for p in need}
+    held = t["adaptive_ptcbf"] < t["ftcbf"] and t["adaptive_ptcbf"] < t["ptcbf:15"]
+    why = "" if held else ("; ".join(f"{p} reconnected at {_fmt(t[p])} s" for p in need) +
+                           ": the adaptive law was not the earliest")
+    return Claim("C1-first", statement, held, {f"{p}_connected_at_s": (None if math.isinf(v) else v) for p, v in t.items()}, why)
+
+
+def short_ptcbf_misses(runs: dict[str, dict]) -> Claim:
+    """Case study 1: PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit."""
+    statement = "PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit"
+    if "ptcbf:0.5" not in runs:
+        return Claim("C1-short", statement, None, why="needs the policy ptcbf:0.5")
+    e = _first_edge(runs["ptcbf:0.5"])
+    if e is None or e["triggered_at"] is None:
+        return Claim("C1-short", statement, None, why="its edge never triggered")
+    held = e["within_tp"] is False and bool(e["slack_used"])
+    why = "" if held else (f"within_tp = {e['within_tp']}, slack_used = {e['slack_used']}: the 0.5 s deadline "
+                           "was met or the row never needed slack")
+    return Claim("C1-short", statement, held, {"triggered_at_s": e["triggered_at"], "connected_at_s": e["connected_at"],
+                                               "tp_s": e["tp"], "within_tp": e["within_tp"],
+                                               "slack_used": e["slack_used"], "max_slack": e.get("max_slack")}, why)
+
+
+def every_edge_realised(runs: dict[str, dict]) -> Claim:
+    """Case study 2: every required edge is realised in every window (adaptive PT-CBF)."""
+    statement = "with adaptive PT-CBF every required edge is realised in every window"
+    m = runs.get("adaptive_ptcbf")
+    if m is None:
+        return Claim("C2-edges", statement, None, why="needs the policy adaptive_ptcbf")
+    judged = [w for w in m["windows"] if w["satisfied"] is not None]
+    missed = [(w["index"], e["edge"]) for w in judged for e in w["edges"]
+              if e["connected_at"] is None or e["connected_at"] >= w["deadline"]]
+    held = bool(judged) and not missed
+    why = "" if held else ("no window was complete" if not judged else
+                           "not realised: " + ", ".join(f"{a}-{b} in window {k}" for k, (a, b) in missed))
+    return Claim("C2-edges", statement, held, {"windows_judged": len(judged),
+                                               "windows_satisfied": sum(1 for w in judged if w["satisfied"])}, why)
+
+
+def _below_mccst(runs: dict[str, dict], key: str, cid: str, what: str) -> Claim:
+    statement = f"adaptive PT-CBF's {what} is below MCCST's"
+    if "adaptive_ptcbf" not in runs or "mccst" not in runs:
+        return Claim(cid, statement, None, why="needs the policies adaptive_ptcbf and mccst")
+    if runs["mccst"].get("initially_connected") is False:
+        return Claim(cid, statement, None, why="the team starts disconnected: MCCST only maintains connectivity, "
+                                               "so the comparison is outside its premise (case study 2 starts connected)")
+    a, b = runs["adaptive_ptcbf"].get(key), runs["mccst"].get(key)
+    if a is None or b is None:
+        return Claim(cid, statement, None, why=f"{key} missing")
+    held = a < b
+    why = "" if held else f"adaptive {a:.3f} >= MCCST {b:.3f}"
+    return Claim(cid, statement, held, {"adaptive_ptcbf": a, "mccst": b, "ratio": (b / a) if a else None}, why)
+
+
+CLAIMS = [
+    adaptive_reconnects_first,
+    short_ptcbf_misses,
+    every_edge_realised,
+    lambda runs: _below_mccst(runs, "mean_control_deviation", "C2-deviation", "mean control deviation"),
+    lambda runs: _below_mccst(runs, "mean_distance_to_target", "C2-target", "mean distance to the patrol target"),
+]
+
+
+def check_claims(runs: dict[str, dict]) -> list[Claim]:
+    """runs: {policy name: metrics dict}. Every claim, held or not or not measurable."""
+    return [claim(runs) for claim in CLAIMS]
+
+
+def claims_markdown(claims: list[Claim], world: str) -> str:
+    lines = [f"## The paper's claims, checked on `{world}`", "", "| claim | held | measured |", "|---|---|---|"]
+    for c in claims:
+        if c.held is None:
+            continue
+        mark = "yes" if c.held else "**no**"
+        measured = ", ".join(f"{k} = {_fmt(v) if isinstance(v, float) else v}" for k, v in c.measured.items())
+        lines.append(f"| {c.statement} | {mark} | {measured}{'; ' + c.why if c.why else ''} |")
+    skipped = [c for c in claims if c.held is None]
+    if skipped:
+        lines += ["", "Not measured from these runs: " + "; ".join(f"{c.statement} ({c.why})" for c in skipped)]
+    return "\n".join(lines) + "\n"
