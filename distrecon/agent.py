@@ -57,6 +57,12 @@ class AgentCore:
         if self.answered is not None and self.answered[0] == seq:
             return self.answered[1]  # a repeated tick gets the same answer
         rid = self.robot_id
+        if not self.world.data.enabled:
+            p = control_points(np.array([state["pose"]]), self.l)[0]
+            u, target = self.route.step(p)
+            out = [(keys.nominal(rid), schemas.nominal(rid, seq, t, u, target))]
+            self.answered = (seq, out)
+            return out
         counts, sends, in_sync = self.exchanger.tick(seq, t)
         out = [(keys.beacon(rid), schemas.beacon(rid, seq, t, counts))]
         for peer, items in sends.items():

@@ -19,8 +19,10 @@ import threading
 import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
+from distrecon import schemas
 from distrecon.config import load_world
 from distrecon.generate import patrol_world, to_toml
 from distrecon.session import SessionOptions, ZenohBus, free_port
@@ -145,7 +147,203 @@ def sim(seconds: float = 10.0, sizes=(5, 20, 50)) -> dict:
     return out
 
 
+def _scene_problems(n: int, ticks: int, cull: bool = True):
+    """QP problems of a generated patrol scene of n unicycles: the controller's own, tick by
+    tick, with its assembly times (ms)."""
+    from distrecon.config import parse_world
+    from distrecon.controller import Controller
+    from distrecon.kinematic import KinematicWorld
+    from distrecon.patrol import team_routes, team_step
+    from distrecon.unicycle import control_points
+    import tomllib
+
+    world = parse_world(tomllib.loads(to_toml(patrol_world(n, seed=1))))
+    ctrl = Controller(world)
+    if not cull:
+        ctrl.cull_pairs = 1e9
+    sim = KinematicWorld(world)
+    routes = team_routes(world.robots, world.patrol)
+    problems, assemble, tick = [], [], []
+    for k in range(ticks):
+        u_nom, _ = team_step(routes, control_points(sim.poses, ctrl.l_robot))
+        start = time.perf_counter()
+        step = ctrl.step(k * world.control.dt, sim.poses, u_nom)
+        tick.append((time.perf_counter() - start) * 1e3)
+        problems.append(ctrl.last_problem)
+        assemble.append(step.assemble_ms)
+        sim.step(step.commands, world.control.dt)
+    return problems, assemble, tick, ctrl
+
+
+def _stats(ms) -> dict:
+    ms = np.asarray(ms, dtype=float)
+    return {"p50_ms": float(np.percentile(ms, 50)), "p99_ms": float(np.percentile(ms, 99)), "samples": int(len(ms))}
+
+
+def _time(fn, problems) -> tuple[dict, list]:
+    times, answers = [], []
+    for prob in problems:
+        start = time.perf_counter()
+        answers.append(fn(prob))
+        times.append((time.perf_counter() - start) * 1e3)
+    return _stats(times), answers
+
+
+def _osqp(prob):
+    import osqp
+    import scipy.sparse as sp
+
+    n = prob.n_vars
+    A = sp.vstack([prob.g_csc(), sp.identity(n, format="csc")], format="csc")
+    l = np.concatenate([prob.h_l, prob.x_l])
+    u = np.concatenate([prob.h_u, prob.x_u])
+    solver = osqp.OSQP()
+    solver.setup(P=sp.diags(prob.p_diag, format="csc"), q=prob.q, A=A, l=np.maximum(l, -1e30), u=np.minimum(u, 1e30),
+                 eps_abs=1e-6, eps_rel=1e-6, polishing=True, verbose=False)
+    res = solver.solve()
+    return res.x[: 2 * prob.n_robots]
+
+
+def _cvxopt(prob):
+    """A Robotarium-style barrier certificate: cvxopt.solvers.qp on dense matrices, every
+    two-sided row as two one-sided ones (Gx <= h)."""
+    import cvxopt
+
+    cvxopt.solvers.options["show_progress"] = False
+    G = prob.g_dense()
+    rows, rhs = [], []
+    for sign, bound in ((-1.0, prob.h_l), (1.0, prob.h_u)):
+        finite = np.isfinite(bound)
+        rows.append(sign * G[finite])
+        rhs.append(sign * bound[finite])
+    n = prob.n_vars
+    for sign, bound in ((-1.0, prob.x_l), (1.0, prob.x_u)):
+        finite = np.isfinite(bound)
+        rows.append(sign * np.eye(n)[finite])
+        rhs.append(sign * bound[finite])
+    Gi, hi = np.vstack(rows), np.concatenate(rhs)
+    out = cvxopt.solvers.qp(cvxopt.matrix(np.diag(prob.p_diag + 1e-9)), cvxopt.matrix(prob.q),
+                            cvxopt.matrix(Gi), cvxopt.matrix(hi))
+    return np.array(out["x"]).reshape(-1)[: 2 * prob.n_robots]
+
+
+def qp(sizes=(5, 20, 100, 500, 1000), ticks: int = 40, dense_max: int = 100, cvxopt_max: int = 500,
+       nocull_max: int = 200) -> dict:
+    """Assembly and solve times of the coordinator's QP, against OSQP and a CVXOPT certificate."""
+    from distrecon.qp import Solver, solve
+
+    out = {"machine": {"cpus": os.cpu_count()}, "ticks_per_size": ticks, "sizes": {}}
+    for n in sizes:
+        k = ticks if n <= 100 else max(8, ticks // 4)
+        problems, assemble, tick, ctrl = _scene_problems(n, k)
+        row = {"rows_p50": int(np.median([p.n_rows for p in problems])), "assembly": _stats(assemble),
+               "coordinator_tick": _stats(tick), "pattern_reuse": {"setups": ctrl.solver.setups,
+                                                                    "updates": ctrl.solver.updates}}
+        ref = None
+        sparse_stats, sparse = _time(lambda p: solve(p, dense=False).u, problems)
+        row["piqp_sparse"] = sparse_stats
+        reuse = Solver(dense=False)
+        row["piqp_sparse_reused"] = _time(lambda p: solve(p, dense=False, solver=reuse).u, problems)[0]
+        ref = sparse
+        if n <= dense_max:
+            row["piqp_dense"] = _time(lambda p: solve(p, dense=True).u, problems)[0]
+        try:
+            row["osqp"], osqp_u = _time(_osqp, problems)
+            row["osqp"]["max_diff_to_piqp"] = float(max(np.abs(a - b).max() for a, b in zip(osqp_u, ref)))
+        except ImportError:
+            row["osqp"] = "not installed (pip install '.[bench]')"
+        if n <= cvxopt_max:
+            try:
+                row["cvxopt_certificate"], cvx_u = _time(_cvxopt, problems[: max(4, k // 4)])
+            except ImportError:
+                row["cvxopt_certificate"] = "not installed (pip install '.[bench]')"
+        if n <= nocull_max:
+            nocull, _, nocull_tick, _ = _scene_problems(n, max(4, k // 4), cull=False)
+            row["no_culling"] = {"rows_p50": int(np.median([p.n_rows for p in nocull])),
+                                 "piqp_sparse": _time(lambda p: solve(p, dense=False).u, nocull)[0],
+                                 "coordinator_tick": _stats(nocull_tick)}
+        for other in ("osqp", "cvxopt_certificate", "piqp_dense"):
+            if isinstance(row.get(other), dict):
+                row[f"ratio_{other}_to_piqp_sparse"] = row[other]["p50_ms"] / row["piqp_sparse"]["p50_ms"]
+        out["sizes"][f"N={n}"] = row
+        log.info("bench qp: N = %d done", n)
+    return out
+
+
+def messages(sizes=(5, 20, 100, 500), rounds: int = 200) -> dict:
+    """What a tick of N robots' states costs on the auxiliary layer: N RobotState messages, or
+    one batched message carrying all N, from this process to a subscriber process and back
+    (the echo answers once a tick is complete); encode + publish + deliver + decode, per tick."""
+    port = free_port()
+    run = f"benchmsg-{os.getpid()}"
+    out = {"machine": {"cpus": os.cpu_count()}, "rounds": rounds, "sizes": {}}
+    with ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{port}",)), run) as bus:
+        done = threading.Event()
+        ready = threading.Event()
+        bus.subscribe("echo/done", lambda key, data: done.set())
+        bus.watch("alive/echo", lambda key, alive: alive and ready.set())
+        child = subprocess.Popen([sys.executable, "-m", "distrecon.bench", "echo", f"tcp/127.0.0.1:{port}", run],
+                                 start_new_session=True)
+        try:
+            if not ready.wait(30):
+                raise RuntimeError("the echo process did not come up")
+            for n in sizes:
+                ids = [f"r{i + 1}" for i in range(n)]
+                row = {}
+                for mode in ("per_robot", "batched"):
+                    times = []
+                    for k in range(rounds + 10):
+                        done.clear()
+                        start = time.perf_counter()
+                        states = [schemas.robot_state(rid, k, 0.05 * k, [1.0, 2.0, 0.3], [0.1, 0.0, 0.0]) for rid in ids]
+                        if mode == "per_robot":
+                            for rid, msg in zip(ids, states):
+                                bus.publish(f"bench/{n}/{rid}", schemas.encode(msg))
+                        else:
+                            bus.publish(f"bench/{n}/team", msgpack.packb({"states": states}, use_bin_type=True))
+                        if not done.wait(10):
+                            raise RuntimeError("no echo")
+                        if k >= 10:
+                            times.append(time.perf_counter() - start)
+                    row[mode] = _stats(np.array(times) * 1e3)
+                row["ratio_per_robot_to_batched"] = row["per_robot"]["p50_ms"] / row["batched"]["p50_ms"]
+                out["sizes"][f"N={n}"] = row
+        finally:
+            child.terminate()
+            child.wait(10)
+    return out
+
+
+def _echo(hub: str, run: str) -> int:
+    """The other end of `messages`: decodes what arrives, says done once a tick is complete."""
+    import signal
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    decoder = schemas.Decoder([f"r{i + 1}" for i in range(1000)])
+    seen: dict[str, int] = {}
+    with ZenohBus(SessionOptions(connect=(hub,)), run) as bus:
+        def on(key, data):
+            n = key.split("/")[1]
+            if key.endswith("/team"):
+                for msg in msgpack.unpackb(data, raw=False)["states"]:
+                    decoder.check(msg)
+                bus.publish("echo/done", b"")
+                return
+            decoder.decode(data)
+            seen[n] = seen.get(n, 0) + 1
+            if seen[n] == int(n):
+                seen[n] = 0
+                bus.publish("echo/done", b"")
+        bus.subscribe("bench/**", on)
+        bus.token("alive/echo")
+        stop.wait()
+    return 0
+
+
 def main(argv: list[str]) -> int:
+    if argv and argv[0] == "echo":
+        return _echo(argv[1], argv[2])
     if argv and argv[0] == "pong":
         return _pong(argv[1], argv[2])
     return 2

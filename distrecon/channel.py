@@ -20,6 +20,8 @@ from __future__ import annotations
 import heapq
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from distrecon import keys, schemas
 from distrecon.channel_model import DOWN, MESH, UP, ChannelModel
 from distrecon.config import World
@@ -83,6 +85,9 @@ class LockstepChannel:
         self.dropped = 0
         self.delivered = 0
         self._seen: set = set()
+        self._tree = None
+        self._tree_positions = None
+        self.positions_version = object()
 
     # --- offers -------------------------------------------------------------------------------
     def item(self, key: str, msg: dict, payload: bytes):
@@ -93,6 +98,7 @@ class LockstepChannel:
             return None
         if kind == "state":
             self.positions[self.index[robot]] = tuple(msg["pose"][:2])
+            self.positions_version = object()
         return (self.index[robot], KIND_ORDER[kind], key, msg, payload)
 
     def offer(self, key: str, msg: dict, payload: bytes) -> bool:
@@ -115,10 +121,9 @@ class LockstepChannel:
         kind, robot = keys.kind(key)
         size = size_of(kind, msg, payload, self.world)
         if kind == "beacon":
-            for j in range(self.world.n):
-                if j != i:
-                    self._deliver(self.model.send(MESH, i, t, size, self.positions, j, now),
-                                  keys.mesh_inbox(self.world.ids[j], robot), payload)
+            for j in self._within_range(i):
+                self._deliver(self.model.send(MESH, i, t, size, self.positions, j, now),
+                              keys.mesh_inbox(self.world.ids[j], robot), payload)
         elif kind == "bundle":
             j = self.index.get(msg["peer"])
             if j is not None and j != i:
@@ -126,6 +131,23 @@ class LockstepChannel:
                               keys.mesh_inbox(msg["peer"], robot), payload)
         else:
             self._deliver(self.model.send(direction, i, t, size, self.positions, now=now), keys.delivered(key), payload)
+
+    def _within_range(self, i: int) -> list[int]:
+        """Robots within R_c of robot i (a KD-tree over the tick's positions), in index order: a
+        beacon is offered only to them (the others are out of range; nothing to draw)."""
+        if self._tree is None or self._tree_positions is not self.positions_version:
+            known = [k for k, pos in enumerate(self.positions) if pos is not None]
+            if not known:
+                return []
+            from scipy.spatial import cKDTree
+
+            self._tree = (cKDTree(np.array([self.positions[k] for k in known])), known)
+            self._tree_positions = self.positions_version
+        tree, known = self._tree
+        if self.positions[i] is None:
+            return []
+        near = tree.query_ball_point(self.positions[i], self.world.comm_range)
+        return sorted(known[k] for k in near if known[k] != i)
 
     def _deliver(self, fate, key: str, payload: bytes) -> None:
         if not fate.deliveries:

@@ -93,9 +93,9 @@ class ChannelModel:
         seed = world.seed if cfg.seed is None else cfg.seed
         self.up = [Link(cfg.uplink, np.random.default_rng([seed, i, 0]), cfg.queue_limit) for i in range(n)]
         self.down = [Link(cfg.downlink, np.random.default_rng([seed, i, 1]), cfg.queue_limit) for i in range(n)]
-        mesh_cfg = LinkConfig(bandwidth=world.data.mesh_bandwidth)
-        self.mesh = {(i, j): Link(mesh_cfg, np.random.default_rng([seed, i, j, 2]), cfg.queue_limit)
-                     for i in range(n) for j in range(n) if i != j}
+        self._seed = seed
+        self._mesh_cfg = LinkConfig(bandwidth=world.data.mesh_bandwidth)
+        self.mesh: dict[tuple[int, int], Link] = {}  # made on first use: N^2 of them at most
         self.index = {rid: i for i, rid in enumerate(world.ids)}
         self.reach_counts: Counter[str] = Counter()
 
@@ -133,7 +133,10 @@ class ChannelModel:
         now = t if now is None else now
         if direction == MESH:
             reason = self.mesh_reason(i, j, t, positions)
-            link = self.mesh[(i, j)]
+            link = self.mesh.get((i, j))
+            if link is None:
+                link = self.mesh[(i, j)] = Link(self._mesh_cfg, np.random.default_rng([self._seed, i, j, 2]),
+                                                self.cfg.queue_limit)
         else:
             reason = self.aux_reason(i, t, None if positions is None else positions[i])
             link = (self.up if direction == UP else self.down)[i]

@@ -31,6 +31,7 @@ from distrecon.world_node import Clock
 log = logging.getLogger(__name__)
 
 AGENT_WAIT = 2.0  # s of wall time the uplink of a tick waits for a live agent
+JOIN_WAIT = 10.0  # s the channel waits at start for the coordinator and every agent to appear
 CARRIED = ("robot/*/state", "robot/*/nominal", "robot/*/exchange", "robot/*/cmd", "mesh/**")
 
 
@@ -65,6 +66,8 @@ class ChannelNode(Node):
             self.bus.publish(key, payload)
 
     def _status(self, stamp: float, final: bool = False) -> None:
+        if not (final or self.status_due()):
+            return  # the link counters are many (N^2 mesh links): gather them only when due
         for k, v in self.core.counters().items():
             self.counters[k] = v
         self.publish_status(stamp, final=final)
@@ -172,8 +175,10 @@ class ChannelNode(Node):
         if self.clock.kind == "lockstep":
             # know every agent is there before tick 0, so none is taken for gone by mistake
             peers = ["coordinator"] + [keys.agent_name(r) for r in self.world.ids]
-            if not self.wait_for(peers, on_message=self._lockstep_message):
-                return 0
+            if not self.wait_for(peers, on_message=self._lockstep_message, timeout=JOIN_WAIT):
+                if self.stop.is_set():
+                    return 0
+                log.warning("channel: starting without %s", ", ".join(p for p in peers if p not in self.alive))
             self._lockstep()
         else:
             self._realtime()

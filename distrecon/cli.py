@@ -33,7 +33,8 @@ def _load(args) -> tuple[World, str]:
     faults = getattr(args, "faults", None)
     world = load_world(args.world, faults=faults)
     world = world.with_overrides(policy=getattr(args, "policy", None), duration=getattr(args, "duration", None),
-                                 seed=getattr(args, "seed", None), engine=getattr(args, "engine", None))
+                                 seed=getattr(args, "seed", None), engine=getattr(args, "engine", None),
+                                 aux=getattr(args, "aux", None))
     return world, Path(args.world).read_text(encoding="utf-8")
 
 
@@ -131,8 +132,9 @@ def cmd_agent(args) -> int:
     from distrecon import agent_node
 
     world, _ = _load(args)
-    if args.robot not in world.ids:
-        raise UsageError(f"{args.world}: no robot {args.robot!r} (robots: {', '.join(world.ids)})")
+    for rid in args.robot:
+        if rid not in world.ids:
+            raise UsageError(f"{args.world}: no robot {rid!r} (robots: {', '.join(world.ids)})")
     with _bus(args) as bus:
         return agent_node.main(world, bus, args.robot, args.clock)
 
@@ -193,6 +195,8 @@ def cmd_up(args) -> int:
         overrides += ["--engine", args.engine]
     if args.faults is not None:
         overrides += ["--faults", str(Path(args.faults).resolve())]
+    if args.aux is not None:
+        overrides += ["--aux", args.aux]
     if args.restart is not None:
         from dataclasses import replace
 
@@ -281,6 +285,10 @@ def cmd_bench(args) -> int:
         result = bench.loop(seconds=args.seconds)
     elif args.what == "sim":
         result = bench.sim(seconds=args.seconds)
+    elif args.what == "qp":
+        result = bench.qp(sizes=args.sizes)
+    elif args.what == "messages":
+        result = bench.messages(sizes=[n for n in args.sizes if n <= 500])
     else:
         raise UsageError(f"unknown benchmark {args.what!r}")
     print(json.dumps(result, indent=2))
@@ -294,6 +302,8 @@ def _overrides(p, policy: bool = True) -> None:
     p.add_argument("--seed", type=int, help="seed (default from the world file)")
     p.add_argument("--engine", choices=ENGINES, help="world engine (default from the world file)")
     p.add_argument("--faults", metavar="FILE", help="a faults file laid over the world's [channel] (worlds/faults/)")
+    p.add_argument("--aux", choices=("channel", "direct"),
+                   help="through the channel process (its link model), or direct: real radios (default: runtime.aux)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -351,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("agent", help="one robot's agent: its nominal patrol control and its data")
     p.add_argument("world", help="world file (TOML)")
-    p.add_argument("--robot", required=True, help="robot id")
+    p.add_argument("--robot", required=True, action="append", help="robot id (repeat to host several agents)")
     p.add_argument("--clock", **clock)
     _overrides(p)
     session_flags(p)
@@ -406,8 +416,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("bench", help="benchmarks that print JSON")
-    p.add_argument("what", choices=("loop", "sim"),
-                   help="loop: control-loop latency and lockstep speed; sim: PyBullet real-time factor")
+    p.add_argument("what", choices=("loop", "sim", "qp", "messages"),
+                   help="loop: control-loop latency and lockstep speed; sim: PyBullet real-time factor; "
+                        "qp: the coordinator's QP against OSQP and CVXOPT (pip install '.[bench]')")
+    p.add_argument("--sizes", type=_csv(int), default=[5, 20, 100, 500, 1000], help="team sizes for qp")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run (default 20)")
     p.set_defaults(func=cmd_bench)
 

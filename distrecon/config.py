@@ -266,6 +266,7 @@ class DataConfig:
     item_size: int = 200_000  # bytes
     item_period: float = 2.0  # s
     mesh_bandwidth: float = 5.0e6  # bytes/s per short-range link
+    enabled: bool = True  # False: no beacons, bundles or reports (a hold then ends on its dwell)
 
 
 @dataclass(frozen=True)
@@ -278,6 +279,7 @@ class Runtime:
     delay_margin: float = 0.0  # s of loop delay the coordinator cannot see, added to its safety margins
     restart: str = "never"  # `up` restarts a process that dies: "never" or "on-failure"
     max_restarts: int = 3  # per process
+    agents_per_process: int = 1  # `up` hosts this many robots' agents in one process
 
 
 @dataclass(frozen=True)
@@ -345,11 +347,15 @@ class World:
         return self.comm_radius_ctrl - self.reconnection.hold.margin
 
     def with_overrides(self, *, policy: Policy | None = None, duration: float | None = None,
-                       seed: int | None = None, engine: str | None = None) -> "World":
+                       seed: int | None = None, engine: str | None = None, aux: str | None = None) -> "World":
         """A copy with CLI overrides applied."""
         from dataclasses import replace
 
         w = self
+        if aux is not None:
+            if aux not in AUX_MODES:
+                raise WorldError("--aux", "", f"one of {', '.join(AUX_MODES)}", aux)
+            w = replace(w, runtime=replace(w.runtime, aux=aux))
         if engine is not None:
             w = replace(w, engine=engine)
             _check_engine(w, "--engine")
@@ -611,7 +617,8 @@ def _channel(t: _Table, ids: list[str]) -> ChannelConfig:
 def _data(t: _Table) -> DataConfig:
     d = DataConfig(item_size=t.integer("item_size", 200_000, low=1),
                    item_period=t.number("item_period", 2.0, low=0.0, low_open=True),
-                   mesh_bandwidth=t.number("mesh_bandwidth", 5.0e6, low=0.0, low_open=True))
+                   mesh_bandwidth=t.number("mesh_bandwidth", 5.0e6, low=0.0, low_open=True),
+                   enabled=t.boolean("enabled", True))
     t.close()
     return d
 
@@ -731,7 +738,8 @@ def _runtime(t: _Table) -> Runtime:
                 aux=t.string("aux", "channel", choices=AUX_MODES),
                 delay_margin=t.number("delay_margin", 0.0, low=0.0),
                 restart=t.string("restart", "never", choices=("never", "on-failure")),
-                max_restarts=t.integer("max_restarts", 3, low=0))
+                max_restarts=t.integer("max_restarts", 3, low=0),
+                agents_per_process=t.integer("agents_per_process", 1, low=1))
     t.close()
     return r
 

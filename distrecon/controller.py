@@ -27,12 +27,13 @@ from distrecon import barriers, unicycle
 from distrecon.config import World, wall_margin
 from distrecon.laws import ReconnectionLaw
 from distrecon.policies import Policy
-from distrecon.qp import QPError, Rows, build_qp, cbf_rows, single_rows, solve
+from distrecon.qp import KINDS, QPError, Rows, Solver, build_qp, cbf_rows, single_rows, solve
 from distrecon.scheduler import ACTIVE, CONNECTED, Scheduler
 
 log = logging.getLogger(__name__)
 
 SLACK_TOL = 1e-6  # row units (m^2/s): slack above this counts as used
+SKIN = 0.5  # m: the Verlet skin of the safety pair list
 
 
 @dataclass
@@ -132,6 +133,8 @@ class Controller:
         angles = 2.0 * np.pi * np.arange(sides // 2) / sides
         self.polygon_normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
         self.dense = self.n <= world.control.dense_max_robots
+        self.solver = Solver(self.dense)  # keeps PIQP's setup while the row pattern is unchanged
+        self._verlet = None  # (positions, radius, pairs) of the last KD-tree query
         self.solves = 0
         self.fallbacks = 0
         self.slack_ticks = 0
@@ -203,11 +206,12 @@ class Controller:
         x_l, x_u = self._variable_bounds(p)
         x_l[stale], x_u[stale] = 0.0, 0.0
         problem = build_qp(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
+        self.last_problem = problem  # for benchmarks and replay
         assemble_ms = (time.perf_counter() - t0) * 1e3
 
         self.solves += 1
         try:
-            sol = solve(problem, dense=self.dense)
+            sol = solve(problem, dense=self.dense, solver=self.solver)
         except QPError as exc:
             log.error("t=%.3f s: %s; commanding zero velocity", t, exc)
             self.last_failure = exc.problem
@@ -221,9 +225,7 @@ class Controller:
                         t, sol.status, problem.n_rows, self.fallbacks)
         step = self._result(t, poses, sol.u, sol.status, not sol.ok, sol.solve_ms, assemble_ms, h,
                             events, problem, sol.slack if sol.ok else None, hold_pairs, sol.backend)
-        for kind, bound in zip(problem.row_kind, sol.binding):
-            if bound:
-                step.binding[kind] = step.binding.get(kind, 0) + 1
+        step.binding = problem.count_rows(sol.binding)
         return step
 
     # ---------------------------------------------------------------------------------------
@@ -266,7 +268,7 @@ class Controller:
         if growth.any():
             cull = barriers.cull_distance(2.0 * float(self.vmax.max()), self.r_safe + 2.0 * float(growth.max()),
                                           s.gamma, s.class_k)
-        pairs = cKDTree(p).query_pairs(cull, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+        pairs = self._pairs_within(p, cull)
         radius = np.full(len(pairs), self.r_safe)
         if growth.any():
             both = stale[pairs[:, 0]] & stale[pairs[:, 1]]
@@ -280,6 +282,20 @@ class Controller:
             radius = np.where(with_stale, np.maximum(radius, np.minimum(grown, sep)), grown)
         decay = barriers.class_k(barriers.safety_h(p, pairs, radius), s.gamma, s.class_k)
         return cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), decay)
+
+    def _pairs_within(self, p: np.ndarray, cull: float) -> np.ndarray:
+        """Pairs that may be closer than `cull` (m), in a stable order: a Verlet list. The
+        KD-tree is queried with cull + SKIN and its pairs kept until some robot has moved more
+        than SKIN / 2 since (or the radius changed); a kept pair beyond the exact cull distance
+        gets a row that cannot bind, so the answer is the same, and the QP's pattern (PIQP's
+        setup) survives several ticks."""
+        v = self._verlet
+        if v is not None and v[1] >= cull and np.max(np.linalg.norm(p - v[0], axis=1)) <= SKIN / 2:
+            return v[2]
+        pairs = cKDTree(p).query_pairs(cull + SKIN, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        self._verlet = (p.copy(), cull, pairs)
+        return pairs
 
     def _obstacle_rows(self, p: np.ndarray, growth: np.ndarray) -> Rows:
         """h = ||p_i - o||^2 - (r_o + R_s/2 + l + growth_i)^2 for robots within the cull
@@ -344,14 +360,13 @@ class Controller:
 
     def _result(self, t, poses, u, status, fallback, solve_ms, assemble_ms, h, events, problem,
                 slack, hold_pairs, backend) -> ControlStep:
-        counts: dict[str, int] = {}
-        for kind in problem.row_kind:
-            counts[kind] = counts.get(kind, 0) + 1
-        edge_slack = {"reconnect": np.zeros(len(self.scheduler.edges)), "hold": np.zeros(len(self.scheduler.edges))}
+        counts = problem.count_rows()
+        n_edges = len(self.scheduler.edges)
+        edge_slack = {"reconnect": np.zeros(n_edges), "hold": np.zeros(n_edges)}
         if slack is not None:
-            for k, kind in enumerate(problem.row_kind):
-                if kind in edge_slack and problem.row_tag[k] >= 0:
-                    edge_slack[kind][problem.row_tag[k]] = slack[k]
+            for kind in edge_slack:
+                rows = np.flatnonzero((problem.row_code == KINDS.index(kind)) & (problem.row_tag >= 0))
+                edge_slack[kind][problem.row_tag[rows]] = slack[rows]
         slack_total = float(slack.sum()) if slack is not None else 0.0
         if slack_total > SLACK_TOL:
             self.slack_ticks += 1

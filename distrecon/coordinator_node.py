@@ -38,6 +38,7 @@ from distrecon.world_node import Clock
 log = logging.getLogger(__name__)
 
 NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live agent's nominal
+JOIN_WAIT = 10.0  # s a lockstep coordinator waits at start for every agent to appear
 
 
 class CoordinatorNode(Node):
@@ -142,9 +143,13 @@ class CoordinatorNode(Node):
         self.announce()
         if self.resume:
             self._resume()
-        elif self.clock.kind == "lockstep" and not self.wait_for([keys.agent_name(r) for r in self.world.ids],
-                                                                  on_message=self.on_message):
-            return 0  # in lockstep an agent not yet seen would be taken for gone
+        elif self.clock.kind == "lockstep":
+            # in lockstep an agent not yet seen would be taken for gone: give them time to appear
+            agents = [keys.agent_name(r) for r in self.world.ids]
+            if not self.wait_for(agents, on_message=self.on_message, timeout=JOIN_WAIT):
+                if self.stop.is_set():
+                    return 0
+                log.warning("coordinator: starting without %s", ", ".join(a for a in agents if a not in self.alive))
         complete_at = None  # when the current tick's states were all in
         while not self.stop.is_set() and not self.ended:
             ev = self.next_event(0.01 if complete_at is not None else 0.05)

@@ -126,6 +126,9 @@ class Node:
     def count(self, what: str, n: int = 1) -> None:
         self.counters[what] += n
 
+    def status_due(self) -> bool:
+        return time.monotonic() - self._last_status >= STATUS_PERIOD
+
     def publish_status(self, stamp: float, final: bool = False, force: bool = False) -> None:
         now = time.monotonic()
         if not (final or force) and now - self._last_status < STATUS_PERIOD:

@@ -25,7 +25,10 @@ import numpy as np
 import piqp
 import scipy.sparse as sp
 
+KINDS = ("safety", "obstacle", "reconnect", "hold", "speed", "wheel")
 BARRIER_KINDS = ("safety", "obstacle", "reconnect", "hold")
+_CODE = {k: i for i, k in enumerate(KINDS)}
+_BARRIER_CODES = np.array([_CODE[k] for k in BARRIER_KINDS])
 
 
 class QPError(RuntimeError):
@@ -100,10 +103,20 @@ class QPProblem:
     h_u: np.ndarray
     x_l: np.ndarray
     x_u: np.ndarray
-    row_kind: list[str]
+    row_code: np.ndarray  # (m,) int8, the kind of each row: KINDS[code]
     row_tag: np.ndarray
     row_robots: np.ndarray  # (m, 2) int
     slack_of_row: np.ndarray
+
+    @property
+    def row_kind(self) -> list[str]:
+        return [KINDS[c] for c in self.row_code]
+
+    def count_rows(self, mask: np.ndarray | None = None) -> dict[str, int]:
+        """Rows per kind (where mask is true)."""
+        codes = self.row_code if mask is None else self.row_code[mask]
+        counts = np.bincount(codes, minlength=len(KINDS))
+        return {k: int(c) for k, c in zip(KINDS, counts) if c}
 
     @property
     def n_vars(self) -> int:
@@ -120,7 +133,7 @@ class QPProblem:
         checks = [
             (self.p_diag.shape == (n,) and self.q.shape == (n,), "cost shapes"),
             (self.x_l.shape == (n,) and self.x_u.shape == (n,), "variable bound shapes"),
-            (self.h_u.shape == (m,) and len(self.row_kind) == m, "row bound shapes"),
+            (self.h_u.shape == (m,) and self.row_code.shape == (m,), "row bound shapes"),
             (self.g_row.shape == self.g_col.shape == self.g_val.shape, "pattern shapes"),
             (np.all(np.isfinite(self.p_diag)) and np.all(np.isfinite(self.q)), "finite cost"),
             (np.all(np.isfinite(self.g_val)), "finite row coefficients"),
@@ -129,7 +142,7 @@ class QPProblem:
             (not np.any(np.isnan(self.x_l)) and not np.any(np.isnan(self.x_u)), "NaN-free variable bounds"),
             (np.all(self.p_diag >= 0), "convex cost"),
             (np.all(self.x_l <= self.x_u) and np.all(self.h_l <= self.h_u), "consistent bounds"),
-            (all(np.isfinite(lo) for lo, kind in zip(self.h_l, self.row_kind) if kind in BARRIER_KINDS),
+            (bool(np.isfinite(self.h_l[np.isin(self.row_code, _BARRIER_CODES)]).all()),
              "finite barrier rows (an infinite bound would drop the row silently)"),
         ]
         if m:
@@ -194,7 +207,7 @@ def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarr
             slack_of_row.append(np.full(k, -1))
         hl.append(r.lower)
         hu.append(r.upper)
-        kinds.extend([r.kind] * k)
+        kinds.append(np.full(k, _CODE[r.kind], dtype=np.int8))
         tags.append(r.tag if r.tag is not None else np.full(k, -1))
         robots.append(np.stack([r.i, r.j], axis=1))
         row0 += k
@@ -209,7 +222,7 @@ def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarr
     xl = np.concatenate([np.asarray(x_l, float).reshape(-1), np.zeros(n_slack)])
     xu = np.concatenate([np.asarray(x_u, float).reshape(-1), np.full(n_slack, np.inf)])
     return QPProblem(n, n_slack, p_diag, q, cat(gr, np.int64), cat(gc, np.int64), cat(gv),
-                     cat(hl), cat(hu), xl, xu, kinds, cat(tags, np.int64),
+                     cat(hl), cat(hu), xl, xu, cat(kinds, np.int8), cat(tags, np.int64),
                      cat(robots, np.int64, 2).reshape(-1, 2), cat(slack_of_row, np.int64))
 
 
@@ -240,33 +253,73 @@ _STATUS = {
 }
 
 
+def _diag_csc(d: np.ndarray) -> sp.csc_matrix:
+    n = len(d)
+    return sp.csc_matrix((d.astype(float), np.arange(n), np.arange(n + 1)), shape=(n, n))
+
+
+class Solver:
+    """PIQP with its setup reused: while a problem has exactly the previous one's sparsity
+    pattern (the same rows on the same pairs), only the numbers are updated, which skips the
+    symbolic factorisation. Any change of pattern or size is a fresh setup (PIQP's update
+    silently misbehaves on a changed pattern or dimension, DESIGN.md section 3)."""
+
+    def __init__(self, dense: bool, eps_abs: float = 1e-8, eps_rel: float = 1e-9, max_iter: int = 250):
+        self.dense = dense
+        self.settings = (eps_abs, eps_rel, max_iter)
+        self._solver = None
+        self._pattern: tuple | None = None
+        self.setups = 0
+        self.updates = 0
+
+    def _new(self):
+        solver = piqp.DenseSolver() if self.dense else piqp.SparseSolver()
+        solver.settings.eps_abs, solver.settings.eps_rel, solver.settings.max_iter = self.settings
+        # one thread: solves are small, processes share two cores, and a fixed reduction order
+        # makes a solve bit-for-bit reproducible (num_threads = 0 picks a count at run time)
+        solver.settings.num_threads = 1
+        return solver
+
+    def solve(self, problem: QPProblem) -> tuple[int, np.ndarray, float]:
+        """(PIQP status, z, iterations) for a validated problem."""
+        m = problem.n_rows
+        if self.dense:
+            P = np.diag(problem.p_diag).copy(order="F")
+            G = problem.g_dense() if m else None
+        else:
+            P = _diag_csc(problem.p_diag)
+            G = problem.g_csc() if m else None
+        pattern = (problem.n_vars, m, problem.g_row.tobytes(), problem.g_col.tobytes())
+        hl, hu = (problem.h_l, problem.h_u) if m else (None, None)
+        if self._solver is not None and pattern == self._pattern:
+            self._solver.update(c=problem.q, G=G, h_l=hl, h_u=hu, x_l=problem.x_l, x_u=problem.x_u)
+            self.updates += 1
+        else:
+            self._solver = self._new()
+            self._solver.setup(P=P, c=problem.q, G=G, h_l=hl, h_u=hu, x_l=problem.x_l, x_u=problem.x_u)
+            self._pattern = pattern
+            self.setups += 1
+        status = self._solver.solve()
+        if status != piqp.PIQP_SOLVED:
+            self._solver, self._pattern = None, None  # never update from a failed state
+            return status, np.zeros(0), 0
+        result = self._solver.result
+        return status, np.asarray(result.x, dtype=float).reshape(-1), int(result.info.iter)
+
+
 def solve(problem: QPProblem, *, dense: bool, eps_abs: float = 1e-8, eps_rel: float = 1e-9,
-          max_iter: int = 250) -> QPSolution:
-    """Solve with PIQP (dense or sparse). Raises QPError for an invalid problem; a solver
-    failure returns ok=False with zero velocities, and keeps the problem for replay."""
+          max_iter: int = 250, solver: Solver | None = None) -> QPSolution:
+    """Solve with PIQP (dense or sparse; through `solver` to reuse its setup). Raises QPError for
+    an invalid problem; a solver failure returns ok=False with zero velocities, and keeps the
+    problem for replay."""
     problem.validate()
     n, m = problem.n_vars, problem.n_rows
     start = time.perf_counter()
-    solver = piqp.DenseSolver() if dense else piqp.SparseSolver()
-    solver.settings.eps_abs, solver.settings.eps_rel = eps_abs, eps_rel
-    solver.settings.max_iter = max_iter
-    # one thread: solves are small, processes share two cores, and a fixed reduction order makes
-    # a solve bit-for-bit reproducible (num_threads = 0 would pick a count at run time)
-    solver.settings.num_threads = 1
-    if dense:
-        P = np.diag(problem.p_diag).copy(order="F")
-        G = problem.g_dense() if m else None
-    else:
-        P = sp.diags(problem.p_diag, format="csc")
-        G = problem.g_csc() if m else None
-    solver.setup(P=P, c=problem.q, G=G, h_l=problem.h_l if m else None,
-                 h_u=problem.h_u if m else None, x_l=problem.x_l, x_u=problem.x_u)
-    status = solver.solve()
+    solver = solver if solver is not None and solver.dense == dense else Solver(dense, eps_abs, eps_rel, max_iter)
+    status, z, iters = solver.solve(problem)
     solve_ms = (time.perf_counter() - start) * 1e3
     name = _STATUS.get(status, str(status))
     backend = "piqp_dense" if dense else "piqp_sparse"
-    iters = int(solver.result.info.iter)
-    z = np.asarray(solver.result.x, dtype=float).reshape(-1)
     if status != piqp.PIQP_SOLVED or z.shape != (n,) or not np.all(np.isfinite(z)):
         zero = np.zeros((problem.n_robots, 2))
         return QPSolution(False, name, zero, np.zeros(m), np.zeros(m, bool), solve_ms, iters,

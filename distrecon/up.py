@@ -51,6 +51,11 @@ class Child:
     restartable: bool = False  # may be restarted under runtime.restart = "on-failure"
     resume_flag: bool = False  # restarted with --resume (world, coordinator)
     restarts: int = 0
+    announces: list[str] | None = None  # its liveliness names (default: [name])
+
+    @property
+    def tokens(self) -> list[str]:
+        return self.announces or [self.name]
 
     def start(self, env, resume: bool = False) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -121,9 +126,14 @@ def child_specs(world: World, world_path: str, run: str, hub: str, out: Path, cl
     if world.runtime.aux == "channel":
         specs.append(Child("channel", base + ["channel", world_path, "--clock", clock] + common + overrides,
                            logs / "channel.log", restartable=True))
-    for rid in world.ids:
-        specs.append(Child(keys.agent_name(rid), base + ["agent", world_path, "--robot", rid, "--clock", clock]
-                           + common + overrides, logs / f"agent-{rid}.log", restartable=True))
+    group = world.runtime.agents_per_process
+    for k in range(0, world.n, group):
+        rids = world.ids[k:k + group]
+        name = keys.agent_name(rids[0]) if len(rids) == 1 else f"agents/{rids[0]}-{rids[-1]}"
+        robots = [arg for rid in rids for arg in ("--robot", rid)]
+        specs.append(Child(name, base + ["agent", world_path, *robots, "--clock", clock] + common + overrides,
+                           logs / f"{name.replace('/', '-')}.log", restartable=True,
+                           announces=[keys.agent_name(r) for r in rids]))
     specs.append(Child("world", base + ["world", world_path, "--clock", clock, "--require", "recorder"]
                        + common + overrides, logs / "world.log", restartable=True, resume_flag=True))
     return specs
@@ -234,7 +244,7 @@ class Up:
             self.decoder.reject(exc, key)
 
     def _wait_ready(self) -> bool:
-        names = {c.name for c in self.children}
+        names = {t for c in self.children for t in c.tokens}
         deadline = time.monotonic() + READY_TIMEOUT
         while not names <= self.alive:
             self._drain(0.05)

@@ -152,3 +152,20 @@ def test_a_stale_robot_does_not_freeze_the_team():
     two = stale.copy()
     two[2] = 1.0
     assert not ctrl.step(0.05, poses, u_nom, stale_age=two).fallback
+
+
+def test_verlet_pairs_and_reused_setups_give_the_fresh_answer():
+    """The pair list kept between KD-tree queries, and PIQP's setup kept while the pattern is
+    unchanged, must give the answer of a fresh query and a fresh setup, tick by tick."""
+    rng = np.random.default_rng(4)
+    world, pts = random_team(rng, 25)
+    fast, fresh = Controller(world), Controller(world)
+    poses = np.concatenate([pts, np.zeros((25, 1))], axis=1)
+    for k in range(40):
+        u_nom = rng.normal(size=(25, 2)) * 0.5
+        fresh._verlet = None
+        fresh.solver = type(fresh.solver)(fresh.dense)
+        a, b = fast.step(k * 0.05, poses, u_nom), fresh.step(k * 0.05, poses, u_nom)
+        assert np.allclose(a.u, b.u, atol=1e-5), k
+        poses[:, :2] += 0.05 * a.u
+    assert fast.solver.updates > 0 and fast.solver.setups < 40

@@ -179,7 +179,7 @@ def test_two_runs_at_once_do_not_interfere(tmp_path):
     assert ma["world"] == "patrol5" and mb["world"] == "reconnect2"
     for path, robots, ticks in ((tmp_path / "a", 5, 1200), (tmp_path / "b", 2, 750)):
         topics = by_topic(path)
-        states = [t for t in topics if keys.kind(t)[0] == "state"]
+        states = [t for t in topics if keys.kind(t)[0] == "state" and not t.startswith("aux/")]
         assert len(states) == robots
         assert all(len(topics[t]) == ticks + 1 for t in states)
     assert ma["run"]["id"] != mb["run"]["id"]

@@ -84,7 +84,8 @@ def wait_alive(bus, name, timeout=30):
 
 
 def test_world_watchdog_stops_a_robot_whose_commands_stop(hub):
-    hub.start("world", str(PATROL5), "--engine", "kinematic", "--clock", "realtime", "--no-wait", "--duration", "30")
+    hub.start("world", str(PATROL5), "--engine", "kinematic", "--clock", "realtime", "--no-wait", "--duration", "30",
+              "--aux", "direct")
     states = collect(hub, keys.state("r1"), schemas.ROBOT_STATE)
     status = collect(hub, keys.node_status("world"), schemas.NODE_STATUS)
     wait_alive(hub, "world")
@@ -126,7 +127,7 @@ def feed_states(bus, world, stop, skip_after=None, nominal_for=None):
 
 def test_coordinator_marks_stale_states_and_missing_nominals(hub):
     world = load_world(PATROL5)
-    hub.start("coordinator", str(PATROL5), "--clock", "realtime", "--duration", "600")
+    hub.start("coordinator", str(PATROL5), "--clock", "realtime", "--duration", "600", "--aux", "direct")
     statuses = collect(hub, keys.status(), schemas.COORD_STATUS)
     cmds = collect(hub, keys.cmd("r3"), schemas.COMMAND)
     wait_alive(hub, "coordinator")
@@ -148,9 +149,10 @@ def test_coordinator_marks_stale_states_and_missing_nominals(hub):
 
 
 def test_lockstep_coordinator_does_not_wait_for_a_missing_agent(hub):
-    """No agent r2 is alive: tick 0 is answered at once with r2's nominal at zero."""
+    """No agent r2 ever appears: after its start-up wait for the agents (JOIN_WAIT), the
+    coordinator answers tick 0 without waiting for r2's nominal, taking it as zero."""
     world = load_world(PATROL5)
-    hub.start("coordinator", str(PATROL5), "--clock", "lockstep")
+    hub.start("coordinator", str(PATROL5), "--clock", "lockstep", "--aux", "direct")
     statuses = collect(hub, keys.status(), schemas.COORD_STATUS)
     wait_alive(hub, "coordinator")
     for name in ("r1", "r3", "r4", "r5"):
@@ -159,7 +161,7 @@ def test_lockstep_coordinator_does_not_wait_for_a_missing_agent(hub):
         hub.publish(keys.state(r.id), schemas.encode(schemas.robot_state(r.id, 0, 0.0, r.start, [0, 0, 0])))
         if r.id != "r2":
             hub.publish(keys.nominal(r.id), schemas.encode(schemas.nominal(r.id, 0, 0.0, [0.2, 0.0], r.start[:2])))
-    wait_until(lambda: statuses, 10, "tick 0")
+    wait_until(lambda: statuses, 30, "tick 0")
     msg = statuses[0][2]
     assert msg["tick"] == 0 and msg["missing_nominal"] == ["r2"]
     assert msg["u_nom"][1] == [0.0, 0.0] and msg["u_nom"][0] == [0.2, 0.0]

@@ -29,7 +29,8 @@ WORLD = WORLDS / "patrol5.toml"
 
 def simulator(engine):
     def argv(clock):
-        return ["world", str(WORLD), "--engine", engine, "--clock", clock, "--no-wait", "--duration", "3600"]
+        return ["world", str(WORLD), "--engine", engine, "--clock", clock, "--no-wait", "--duration", "3600",
+                "--aux", "direct"]  # the contract is on the plain keys: the channel is not a world
     return argv
 
 
