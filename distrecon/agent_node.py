@@ -40,6 +40,7 @@ class AgentNode(Node):
         self.hosted = {rid: Hosted(AgentCore(world, rid)) for rid in robot_ids}
         name = keys.agent_name(robot_ids[0]) if len(robot_ids) == 1 else f"agents/{robot_ids[0]}-{robot_ids[-1]}"
         super().__init__(world, bus, name)
+        self._sender = robot_ids[0]  # node statuses name a robot of the process
         self.channel = world.runtime.aux == "channel"
         self.lockstep = clock == "lockstep"
         self.subscribe(keys.run_end())

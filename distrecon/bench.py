@@ -23,7 +23,6 @@ import msgpack
 import numpy as np
 
 from distrecon import schemas
-from distrecon.config import load_world
 from distrecon.generate import patrol_world, to_toml
 from distrecon.session import SessionOptions, ZenohBus, free_port
 
@@ -75,14 +74,12 @@ def _pong(hub: str, run: str) -> int:
     return 0
 
 
-def _up(world_path: Path, out: Path, clock: str, duration: float | None) -> dict:
+def _up(world_path: Path, out: Path, clock: str, overrides: list[str]) -> dict:
+    from distrecon.cli import _load, build_parser
     from distrecon.up import Up
 
-    world = load_world(world_path)
-    overrides = []
-    if duration is not None:
-        world = world.with_overrides(duration=duration)
-        overrides = ["--duration", repr(duration)]
+    args = build_parser().parse_args(["up", str(world_path), *overrides])
+    world, _ = _load(args)
     up = Up(world, str(world_path), out, clock, overrides, progress=False, report=False)
     code = up.run()
     metrics = json.loads((out / "metrics.json").read_text())
@@ -90,31 +87,56 @@ def _up(world_path: Path, out: Path, clock: str, duration: float | None) -> dict
     return metrics
 
 
+def _variant(path: Path, out_dir: Path, tag: str, lean: bool) -> Path:
+    """The world as shipped, or lean: no channel process, every agent in one process."""
+    if not lean:
+        return path
+    import tomllib
+
+    import tomli_w
+
+    data = tomllib.loads(path.read_text())
+    data.setdefault("runtime", {}).update({"aux": "direct", "agents_per_process": 1000})
+    dst = out_dir / f"{tag}-lean.toml"
+    dst.write_text(tomli_w.dumps(data))
+    if "pybullet" in data and not Path(data["pybullet"].get("robot", "x")).is_absolute():
+        data["pybullet"]["robot"] = str(path.parent / data["pybullet"]["robot"])
+        dst.write_text(tomli_w.dumps(data))
+    return dst
+
+
 def loop(seconds: float = 20.0) -> dict:
-    """The `bench loop` figures."""
+    """The `bench loop` figures: each as shipped (the channel process, one agent per process)
+    and lean (aux direct, all agents in one process)."""
     out = {"machine": {"cpus": os.cpu_count()}, "zenoh_round_trip": zenoh_round_trip()}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        worlds = {5: WORLDS / "patrol5.toml"}
         gen = tmp / "patrol20.toml"
         gen.write_text(to_toml(patrol_world(20, seed=1)))
-        worlds[20] = gen
+        worlds = {5: WORLDS / "patrol5.toml", 20: gen}
         out["realtime"] = {}
         for n, path in worlds.items():
-            m = _up(path, tmp / f"rt{n}", "realtime", seconds)
-            world = m["nodes"].get("world", {})
-            coord = m["nodes"].get("coordinator", {})
-            out["realtime"][f"N={n}"] = {
-                "sim_seconds": m["duration_s"], "latency_p50_ms": world.get("latency_p50_ms"),
-                "latency_p99_ms": world.get("latency_p99_ms"), "latency_samples": world.get("latency_samples"),
-                "deadline_misses": world.get("deadline_misses", 0), "world_ticks": round(m["duration_s"] * 20),
-                "coordinator_ticks": coord.get("ticks"), "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"],
-            }
-        m = _up(WORLDS / "patrol5.toml", tmp / "lock", "lockstep", None)
-        wall = m["run"]["wall_s"]
-        out["lockstep_patrol5"] = {"sim_seconds": m["duration_s"], "wall_seconds": wall,
-                                   "sim_per_wall": m["duration_s"] / wall if wall else None,
-                                   "exit_code": m["exit_code"]}
+            for lean in (False, True):
+                tag = f"N={n} {'lean' if lean else 'shipped'}"
+                m = _up(_variant(path, tmp, f"rt{n}", lean), tmp / f"rt{n}{lean}", "realtime",
+                        ["--clock", "realtime", "--engine", "kinematic", "--duration", repr(seconds)])
+                world = m["nodes"].get("world", {})
+                coord = m["nodes"].get("coordinator", {})
+                out["realtime"][tag] = {
+                    "sim_seconds": m["duration_s"], "latency_p50_ms": world.get("latency_p50_ms"),
+                    "latency_p99_ms": world.get("latency_p99_ms"), "deadline_misses": world.get("deadline_misses", 0),
+                    "world_ticks": round(m["duration_s"] * 20), "coordinator_ticks": coord.get("ticks"),
+                    "coordinator_wait_ms_p50": coord.get("tick_wait_ms_p50"),
+                    "coordinator_compute_ms_p50": coord.get("tick_compute_ms_p50"),
+                    "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"]}
+        out["lockstep_patrol5_kinematic"] = {}
+        for lean in (False, True):
+            m = _up(_variant(WORLDS / "patrol5.toml", tmp, "lock", lean), tmp / f"lock{lean}", "lockstep",
+                    ["--engine", "kinematic"])
+            wall = m["run"]["wall_s"]
+            out["lockstep_patrol5_kinematic"]["lean" if lean else "shipped"] = {
+                "sim_seconds": m["duration_s"], "wall_seconds": wall,
+                "sim_per_wall": m["duration_s"] / wall if wall else None, "exit_code": m["exit_code"]}
     return out
 
 
@@ -197,10 +219,13 @@ def _osqp(prob):
     A = sp.vstack([prob.g_csc(), sp.identity(n, format="csc")], format="csc")
     l = np.concatenate([prob.h_l, prob.x_l])
     u = np.concatenate([prob.h_u, prob.x_u])
+    from distrecon.quiet import quiet_fds
+
     solver = osqp.OSQP()
-    solver.setup(P=sp.diags(prob.p_diag, format="csc"), q=prob.q, A=A, l=np.maximum(l, -1e30), u=np.minimum(u, 1e30),
-                 eps_abs=1e-6, eps_rel=1e-6, polishing=True, verbose=False)
-    res = solver.solve()
+    with quiet_fds():  # OSQP prints polishing notes from C
+        solver.setup(P=sp.diags(prob.p_diag, format="csc"), q=prob.q, A=A, l=np.maximum(l, -1e30),
+                     u=np.minimum(u, 1e30), eps_abs=1e-6, eps_rel=1e-6, polishing=True, verbose=False)
+        res = solver.solve()
     return res.x[: 2 * prob.n_robots]
 
 
@@ -249,7 +274,7 @@ def qp(sizes=(5, 20, 100, 500, 1000), ticks: int = 40, dense_max: int = 100, cvx
             row["piqp_dense"] = _time(lambda p: solve(p, dense=True).u, problems)[0]
         try:
             row["osqp"], osqp_u = _time(_osqp, problems)
-            row["osqp"]["max_diff_to_piqp"] = float(max(np.abs(a - b).max() for a, b in zip(osqp_u, ref)))
+            row["osqp"]["max_diff_to_piqp"] = float(max(np.abs(a - b.reshape(-1)).max() for a, b in zip(osqp_u, ref)))
         except ImportError:
             row["osqp"] = "not installed (pip install '.[bench]')"
         if n <= cvxopt_max:
@@ -339,6 +364,37 @@ def _echo(hub: str, run: str) -> int:
         bus.token("alive/echo")
         stop.wait()
     return 0
+
+
+def plot_qp(result: dict, path: Path) -> Path:
+    """The cost of the coordinator's QP against the team size, log-log, one line per solver."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = result["sizes"]
+    ns = [int(k.split("=")[1]) for k in sizes]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for key, label in (("coordinator_tick", "coordinator tick (assembly + PIQP sparse, reused setup)"),
+                       ("piqp_sparse", "PIQP sparse (fresh setup)"), ("piqp_dense", "PIQP dense"),
+                       ("osqp", "OSQP"), ("cvxopt_certificate", "CVXOPT certificate")):
+        xs = [n for n, r in zip(ns, sizes.values()) if isinstance(r.get(key), dict)]
+        ys = [r[key]["p50_ms"] for r in sizes.values() if isinstance(r.get(key), dict)]
+        if xs:
+            ax.loglog(xs, ys, "o-", label=label)
+    nc = [(n, r["no_culling"]["piqp_sparse"]["p50_ms"]) for n, r in zip(ns, sizes.values()) if "no_culling" in r]
+    if nc:
+        ax.loglog(*zip(*nc), "x--", label="PIQP sparse, no pair culling")
+    ax.axhline(50, color="k", lw=0.6, ls=":")
+    ax.text(ns[0], 55, "one tick at 20 Hz", fontsize=7)
+    ax.set(xlabel="robots", ylabel="p50 time (ms)", title="The joint QP against team size")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def main(argv: list[str]) -> int:

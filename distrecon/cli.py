@@ -287,6 +287,8 @@ def cmd_bench(args) -> int:
         result = bench.sim(seconds=args.seconds)
     elif args.what == "qp":
         result = bench.qp(sizes=args.sizes)
+        if args.plot:
+            bench.plot_qp(result, Path(args.plot))
     elif args.what == "messages":
         result = bench.messages(sizes=[n for n in args.sizes if n <= 500])
     else:
@@ -420,6 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="loop: control-loop latency and lockstep speed; sim: PyBullet real-time factor; "
                         "qp: the coordinator's QP against OSQP and CVXOPT (pip install '.[bench]')")
     p.add_argument("--sizes", type=_csv(int), default=[5, 20, 100, 500, 1000], help="team sizes for qp")
+    p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run (default 20)")
     p.set_defaults(func=cmd_bench)
 

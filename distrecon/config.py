@@ -109,7 +109,7 @@ class Control:
     speed_bound: str = "polygon"  # ||u_i|| <= a_i as an inscribed polygon, or a box
     polygon_sides: int = 12
     slack_weight: float = 1.0e4  # linear penalty per unit of slack (row units: m^2/s)
-    dense_max_robots: int = 12  # PIQP dense up to this many robots, sparse beyond
+    dense_max_robots: int = 9  # PIQP dense up to this many robots, sparse beyond (measured crossover ~10)
     mu_cap: float = 1.0e4  # mu(t) never exceeds this (the blow-up near Tp is capped)
 
     @property
@@ -719,7 +719,7 @@ def _control(t: _Table) -> Control:
                 # the slack is an exact penalty only while W exceeds the rows' multipliers; these
                 # are O(1) for the worlds' speeds, and W = 0.1 already lets slack in needlessly
                 slack_weight=t.number("slack_weight", 1.0e4, low=100.0),
-                dense_max_robots=t.integer("dense_max_robots", 12, low=0),
+                dense_max_robots=t.integer("dense_max_robots", 9, low=0),
                 mu_cap=t.number("mu_cap", 1.0e4, low=2.0))
     t.close()
     return c

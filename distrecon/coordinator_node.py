@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 
 import numpy as np
 
@@ -54,6 +55,8 @@ class CoordinatorNode(Node):
         self.ended = False
         self.started = time.monotonic()
         self._last_compute = -float("inf")
+        self.first_rx: dict[int, float] = {}  # tick -> when its first state arrived
+        self.timing = {"wait": deque(maxlen=2000), "compute": deque(maxlen=2000)}
         if self.channel:  # one subscription for all the channel delivers to us: markers in order
             self.subscribe(keys.aux_inbox(keys.BASE))
         else:
@@ -77,6 +80,10 @@ class CoordinatorNode(Node):
                 return
             if not self.core.on_state(msg, now):
                 self.count("rejected.old_state")
+            else:
+                self.first_rx.setdefault(msg["header"]["seq"], now)
+                if len(self.first_rx) > 100:
+                    self.first_rx.pop(min(self.first_rx))
         elif kind == "nominal":
             msg = self.decode(key, payload, schemas.NOMINAL)
             if msg is not None:
@@ -100,6 +107,8 @@ class CoordinatorNode(Node):
 
     # --- the tick -----------------------------------------------------------------------------
     def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None) -> None:
+        started = time.monotonic()
+        first = self.first_rx.pop(k, None)
         out = self.core.step(k, t, stale_age, missing, poses, delay)
         step = self.core.last_step
         if step.fallback:
@@ -111,6 +120,15 @@ class CoordinatorNode(Node):
         self.count("ticks")
         for key, msg in out:
             self.publish(key, msg)
+        # where a tick's time goes: waiting for its inputs, then computing and publishing
+        if first is not None:
+            self.timing["wait"].append(started - first)
+        self.timing["compute"].append(time.monotonic() - started)
+        if len(self.timing["compute"]) % 20 == 0:
+            for name, values in self.timing.items():
+                if values:
+                    self.counters[f"tick_{name}_ms_p50"] = float(np.percentile(values, 50) * 1e3)
+                    self.counters[f"tick_{name}_ms_p99"] = float(np.percentile(values, 99) * 1e3)
 
     def _direct_lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
         """Is tick core.tick + 1 ready? Returns (ready, nominal missing mask)."""

@@ -17,38 +17,12 @@ PyBullet's base centre of mass; velocities are those of that point, in the world
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
-import os
 
 import numpy as np
 
-
-@contextlib.contextmanager
-def _quiet_stdout():
-    """PyBullet's C code prints its build time on import and 'argv[0]=' on connect straight to
-    file descriptors 1 and 2, which would corrupt a command's JSON output and every log: send
-    both to /dev/null meanwhile."""
-    import ctypes
-    import sys
-
-    libc = ctypes.CDLL(None)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        libc.fflush(None)  # what C code buffered goes to /dev/null too
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, devnull):
-            os.close(fd)
-
+from distrecon.quiet import quiet_fds as _quiet_stdout
 
 with _quiet_stdout():
     import pybullet

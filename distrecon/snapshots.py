@@ -19,7 +19,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from distrecon.metrics import Series
-from distrecon.pybullet_engine import _quiet_stdout
+from distrecon.quiet import quiet_fds as _quiet_stdout
 from distrecon.trace import Trace
 
 with _quiet_stdout():
