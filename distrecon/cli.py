@@ -163,6 +163,56 @@ def cmd_channel(args) -> int:
         return channel_node.main(world, bus, _clock(args))
 
 
+def _ros_bus(args, bus):
+    """The session to the robot's ROS 2 network: the run's own, or another (--ros-connect)."""
+    if not args.ros_connect:
+        return bus, None
+    from distrecon.session import SessionOptions, ZenohBus
+
+    extra = ZenohBus(SessionOptions(mode="client" if args.ros_mode == "client" else "peer", listen=(),
+                                    connect=tuple(args.ros_connect)), "ros")
+    return extra, extra
+
+
+def cmd_bridge(args) -> int:
+    from distrecon import ros2, ros2_bridge
+
+    world, _ = _load(args)
+    if args.robot not in world.ids:
+        raise UsageError(f"{args.world}: no robot {args.robot!r} (robots: {', '.join(world.ids)})")
+    try:
+        ros2.typestore()
+    except ros2.Ros2Unavailable as exc:
+        raise UsageError(str(exc)) from None
+    with _bus(args) as bus:
+        ros_bus, extra = _ros_bus(args, bus)
+        try:
+            return ros2_bridge.main(world, bus, ros_bus, args.robot, namespace=args.namespace or args.robot,
+                                    style=args.style, domain=args.domain, cmd_topic=args.cmd_topic,
+                                    odom_topic=args.odom_topic, pose_topic=args.pose_topic,
+                                    legacy_attachment=args.legacy_attachment)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        finally:
+            if extra is not None:
+                extra.close()
+
+
+def cmd_fake_robot(args) -> int:
+    from distrecon import ros2, ros2_fake
+
+    world, _ = _load(args)
+    if args.robot not in world.ids:
+        raise UsageError(f"{args.world}: no robot {args.robot!r} (robots: {', '.join(world.ids)})")
+    try:
+        ros2.typestore()
+    except ros2.Ros2Unavailable as exc:
+        raise UsageError(str(exc)) from None
+    with _bus(args) as bus:
+        return ros2_fake.main(world, bus, args.robot, namespace=args.namespace or args.robot, style=args.style,
+                              domain=args.domain, log_path=args.log)
+
+
 def cmd_router(args) -> int:
     import signal
     import threading
@@ -425,6 +475,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run (default 20)")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("bridge", help="a bridge that takes the world's place for one real robot")
+    p.add_argument("kind", choices=("ros2",), help="ros2: a ROS 2 robot over Zenoh (rmw_zenoh or zenoh-bridge-ros2dds)")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--robot", required=True, help="the robot's id in the world file")
+    p.add_argument("--namespace", help="the robot's ROS namespace (default: the robot id)")
+    p.add_argument("--style", choices=("rmw_zenoh", "ros2dds"), default="rmw_zenoh",
+                   help="rmw_zenoh keys and attachments (default), or zenoh-bridge-ros2dds keys")
+    p.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID (rmw_zenoh keys)")
+    p.add_argument("--cmd-topic", default="cmd_vel", help="geometry_msgs/Twist topic (default cmd_vel)")
+    p.add_argument("--odom-topic", default="odom", help="nav_msgs/Odometry topic (default odom)")
+    p.add_argument("--pose-topic", help="use a geometry_msgs/PoseStamped topic (motion capture) instead of odometry")
+    p.add_argument("--legacy-attachment", action="store_true", help="rmw_zenoh <= 0.2.3 (Jazzy) attachments")
+    p.add_argument("--ros-connect", action="append", metavar="ENDPOINT",
+                   help="the robot's Zenoh network, if not the run's (repeatable)")
+    p.add_argument("--ros-mode", choices=("peer", "client"), default="client", help="mode of that second session")
+    _overrides(p)
+    session_flags(p)
+    p.set_defaults(func=cmd_bridge)
+
+    p = sub.add_parser("fake-ros2-robot", help="a stand-in ROS 2 robot on Zenoh (for tests and dry runs)")
+    p.add_argument("world", help="world file (TOML): the robot's start pose")
+    p.add_argument("--robot", required=True, help="robot id")
+    p.add_argument("--namespace", help="ROS namespace (default: the robot id)")
+    p.add_argument("--style", choices=("rmw_zenoh", "ros2dds"), default="rmw_zenoh")
+    p.add_argument("--domain", type=int, default=0)
+    p.add_argument("--log", metavar="FILE", help="append its ground truth to this JSON-lines file")
+    _overrides(p)
+    session_flags(p)
+    p.set_defaults(func=cmd_fake_robot)
 
     p = sub.add_parser("router", help="a Zenoh router for multi-host setups (zenohd is not needed)")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",

@@ -143,6 +143,29 @@ class ZenohBus:
         """Payloads of the replies to a query on key, within timeout seconds."""
         return [r.ok.payload.to_bytes() for r in self.session.get(self._abs(key), timeout=timeout) if r.ok]
 
+    # --- keys outside the run (ROS 2 topics): for bridges ----------------------------------------
+    def publish_absolute(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        with self._lock:
+            pub = self._publishers.get("\0" + key)
+            if pub is None:
+                pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                self._publishers["\0" + key] = pub
+        pub.put(payload, attachment=attachment)
+
+    def subscribe_absolute(self, key: str, handler) -> None:
+        """handler(key, payload, attachment bytes or None), on Zenoh's receive thread."""
+        def on_sample(sample) -> None:
+            att = sample.attachment.to_bytes() if sample.attachment is not None else None
+            handler(str(sample.key_expr), sample.payload.to_bytes(), att)
+
+        self._keep.append(self.session.declare_subscriber(key, _callback(on_sample)))
+
+    def token_absolute(self, key: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def zid(self) -> str:
+        return str(self.session.info.zid())
+
     def close(self) -> None:
         self.session.close()
 

@@ -1,0 +1,150 @@
+"""`distrecon bridge ros2`: one real robot, speaking ROS 2 over Zenoh, in the world's place.
+
+The bridge fulfils the world contract (docs/world-contract.md) for one robot of the world file:
+it publishes `robot/<id>/state` from the robot's odometry (nav_msgs/Odometry) or a motion-capture
+pose (geometry_msgs/PoseStamped), and turns the coordinator's unicycle commands into
+geometry_msgs/Twist on the robot's cmd_vel. Its command gate refuses bad commands and its
+watchdog sends a zero Twist once the last valid command is older than `runtime.cmd_timeout`
+(cmd_vel is published at the control rate either way: drivers expect a stream). A state is
+published only for a measurement newer than the last one published, so a silent robot goes
+stale at the coordinator instead of looking fresh.
+
+ROS 2 side (ros2.py): rmw_zenoh keys with the attachment it requires (or zenoh-bridge-ros2dds
+keys), CDR through rosbags, rmw_zenoh graph tokens so that ROS 2 tools list the bridge. The ROS
+network may be another Zenoh network than the run's (`--ros-connect`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import time
+
+import numpy as np
+
+from distrecon import keys, ros2, schemas
+from distrecon.bus import Bus
+from distrecon.config import World
+from distrecon.gate import CommandGate
+from distrecon.node import Node
+
+log = logging.getLogger(__name__)
+
+
+class Ros2Bridge(Node):
+    def __init__(self, world: World, bus: Bus, ros_bus, robot_id: str, namespace: str, style: str = "rmw_zenoh",
+                 domain: int = 0, cmd_topic: str = "cmd_vel", odom_topic: str = "odom", pose_topic: str | None = None,
+                 legacy_attachment: bool = False):
+        if robot_id not in world.ids:
+            raise ValueError(f"no robot {robot_id!r} in {world.source} (robots: {', '.join(world.ids)})")
+        if world.robots[world.index(robot_id)].dynamics != "unicycle":
+            raise ValueError(f"robot {robot_id} is a {world.robots[world.index(robot_id)].dynamics}: the ROS 2 "
+                             "bridge drives differential-drive (unicycle) robots with geometry_msgs/Twist")
+        super().__init__(world, bus, f"bridge/{robot_id}")
+        self._sender = robot_id
+        self.robot_id, self.ros_bus, self.legacy = robot_id, ros_bus, legacy_attachment
+        self.store = ros2.typestore()
+        self.gate = CommandGate(world)
+        self.index = world.index(robot_id)
+        self.cmd = ros2.Topic(ros2.topic_name(namespace, cmd_topic), ros2.TWIST, style, domain)
+        measured_type = ros2.POSE_STAMPED if pose_topic else ros2.ODOMETRY
+        self.measured = ros2.Topic(ros2.topic_name(namespace, pose_topic or odom_topic), measured_type, style, domain)
+        self.namespace, self.style = namespace, style
+        self.gid = ros2.gid_for(f"distrecon-bridge/{namespace}/{robot_id}")
+        self.seq = itertools.count(1)
+        self.latest: ros2.Measured | None = None
+        self.latest_rx = -math.inf
+        self.published_stamp = -math.inf
+        self.latency: list[float] = []  # s, state published -> command applied (sent to the robot)
+        self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot_id))
+        ros_bus.subscribe_absolute(self.measured.key(self.store), self.inbox_ros)
+
+    # the ROS side enqueues too: the node's loop is the only thread that acts
+    def inbox_ros(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        self.inbox.on_message("\0ros", payload)
+
+    def announce(self) -> None:
+        super().announce()
+        if self.style == "rmw_zenoh":
+            for token in ros2.liveliness_tokens(self.store, self.ros_bus.zid(), self.namespace,
+                                                f"distrecon_bridge_{self.robot_id}", [self.cmd], [self.measured],
+                                                self.cmd.domain):
+                self.ros_bus.token_absolute(token)
+
+    def _on_ros(self, payload: bytes) -> None:
+        try:
+            if self.measured.ros_type == ros2.ODOMETRY:
+                m = ros2.decode_odometry(self.store, payload)
+            else:
+                m = ros2.decode_pose_stamped(self.store, payload)
+        except Exception as exc:  # noqa: BLE001 - a robot's garbage must not stop the bridge
+            self.count("rejected.ros_cdr")
+            log.debug("bad ROS sample: %s", exc)
+            return
+        if not all(math.isfinite(v) for v in (*m.pose, *m.twist)):
+            self.count("rejected.ros_non_finite")
+            return
+        self.latest, self.latest_rx = m, time.monotonic()
+        self.count("ros_measurements")
+
+    def _publish_twist(self, v: float, w: float) -> None:
+        att = ros2.attachment(next(self.seq), self.gid, legacy=self.legacy) if self.style == "rmw_zenoh" else None
+        self.ros_bus.publish_absolute(self.cmd.key(self.store), ros2.encode_twist(self.store, v, w), att)
+        self.count("twists_published")
+
+    def run(self) -> int:
+        self.announce()
+        dt = self.world.control.dt
+        start = time.monotonic()
+        next_tick = start
+        k = 0
+        sent_at: dict[int, float] = {}
+        while not self.stop.is_set():
+            wait = next_tick - time.monotonic()
+            ev = self.next_event(max(0.0, wait)) if wait > 0 else None
+            if ev is not None and ev[0] == "msg":
+                if ev[1] == "\0ros":
+                    self._on_ros(ev[2])
+                elif keys.kind(ev[1])[0] == "cmd":
+                    msg = self.decode(ev[1], ev[2], schemas.COMMAND)
+                    if msg is not None and msg["header"]["robot"] == self.robot_id:
+                        now = time.monotonic()
+                        if self.gate.offer(msg, now - start) is not None:
+                            v, w = self.gate.current[self.index]
+                            self._publish_twist(v, w)  # applied on receipt
+                            if msg["tick"] in sent_at:
+                                self.latency.append(now - sent_at.pop(msg["tick"]))
+                continue
+            if time.monotonic() < next_tick:
+                continue
+            now = time.monotonic()
+            self.gate.commands(now - start)  # the watchdog
+            for name, value in self.gate.counters.items():
+                self.counters[name] = value
+            if self.gate.stopped[self.index]:
+                self._publish_twist(0.0, 0.0)
+            if self.latest is not None and self.latest_rx > self.published_stamp:
+                m = self.latest
+                self.publish(keys.state(self.robot_id),
+                             schemas.robot_state(self.robot_id, k, now - start, m.pose, m.twist))
+                self.published_stamp = self.latest_rx
+                sent_at[k] = time.monotonic()
+                sent_at.pop(k - 200, None)
+                k += 1
+            if self.latency:
+                self.counters["latency_p50_ms"] = float(np.percentile(self.latency, 50) * 1e3)
+            self.publish_status(now - start)
+            next_tick += dt
+            if time.monotonic() > next_tick + dt:
+                self.count("deadline_misses")
+                next_tick = time.monotonic() + dt
+        self._publish_twist(0.0, 0.0)  # leave the robot standing
+        self.publish_status(time.monotonic() - start, final=True)
+        return 0
+
+
+def main(world: World, bus: Bus, ros_bus, robot_id: str, **options) -> int:
+    node = Ros2Bridge(world, bus, ros_bus, robot_id, **options)
+    node.install_signal_handlers()
+    return node.run()
