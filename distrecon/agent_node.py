@@ -38,7 +38,7 @@ class AgentNode(Node):
     def __init__(self, world: World, bus: Bus, robot_ids, clock: str = "lockstep"):
         robot_ids = [robot_ids] if isinstance(robot_ids, str) else list(robot_ids)
         self.hosted = {rid: Hosted(AgentCore(world, rid)) for rid in robot_ids}
-        name = keys.agent_name(robot_ids[0]) if len(robot_ids) == 1 else f"agents/{robot_ids[0]}-{robot_ids[-1]}"
+        name = keys.agent_process(robot_ids)
         super().__init__(world, bus, name)
         self._sender = robot_ids[0]  # node statuses name a robot of the process
         self.channel = world.runtime.aux == "channel"

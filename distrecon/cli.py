@@ -190,7 +190,7 @@ def cmd_bridge(args) -> int:
             return ros2_bridge.main(world, bus, ros_bus, args.robot, namespace=args.namespace or args.robot,
                                     style=args.style, domain=args.domain, cmd_topic=args.cmd_topic,
                                     odom_topic=args.odom_topic, pose_topic=args.pose_topic,
-                                    legacy_attachment=args.legacy_attachment)
+                                    legacy_attachment=args.legacy_attachment, epoch=args.epoch)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
         finally:
@@ -213,24 +213,54 @@ def cmd_fake_robot(args) -> int:
                               domain=args.domain, log_path=args.log)
 
 
+def cmd_deploy(args) -> int:
+    from distrecon.deploy import Deployment, TlsFiles
+
+    world, text = _load(args)
+    tls_args = (args.tls_ca, args.tls_cert, args.tls_key)
+    if any(tls_args) and not all(tls_args):
+        raise UsageError("TLS needs all of --tls-ca, --tls-cert and --tls-key (deploy/make-certs.sh makes them)")
+    try:
+        tls = TlsFiles(*(Path(a) for a in tls_args)) if all(tls_args) else None
+        install_dir = Path(args.install_dir or (Path(args.out) / "base").resolve())
+        dep = Deployment(world, str(install_dir / Path(args.world).name), args.router, listen=args.listen, tls=tls,
+                         run=args.run, install_dir=install_dir, command=args.command, ros_connect=args.ros_connect,
+                         world_text=text)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    out = Path(args.out)
+    written = dep.write(out)
+    log.info("wrote %d files to %s: base/ for the base station, robot-<id>/ for each robot; copy each to %s "
+             "on its host", len(written), out, dep.install_dir)
+    if not tls:
+        log.warning("no TLS: credentials are checked but traffic is not encrypted (deploy/README.md, TLS)")
+    return EXIT_OK
+
+
 def cmd_router(args) -> int:
+    import json
     import signal
     import threading
 
     from distrecon.session import SessionOptions, ZenohBus
 
-    listen = tuple(args.listen or ["tcp/127.0.0.1:7447"])
+    options = SessionOptions(mode="router", listen=tuple(args.listen or ["tcp/127.0.0.1:7447"]),
+                             config_file=args.zenoh_config)
+    conf = options.config()
+    if json.loads(conf.get_json("mode")) != "router":
+        raise UsageError(f"{args.zenoh_config}: mode is {conf.get_json('mode')}, not router")
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
-    with ZenohBus(SessionOptions(mode="router", listen=listen, config_file=args.zenoh_config), "router"):
-        log.info("zenoh router listening on %s; Ctrl-C to stop", ", ".join(listen))
+    with ZenohBus(options, "router"):
+        log.info("zenoh router listening on %s%s; Ctrl-C to stop", ", ".join(json.loads(conf.get_json("listen/endpoints"))),
+                 ", access control on" if "true" in conf.get_json("access_control/enabled") else "")
         stop.wait()
     return EXIT_OK
 
 
 def cmd_up(args) -> int:
-    from distrecon.up import Up
+    from distrecon.up import Topology, Up
 
     world, _ = _load(args)
     out = Path(args.out or f"runs/{world.name}-{str(world.reconnection.policy).replace(':', '_')}-{args.clock}")
@@ -251,7 +281,16 @@ def cmd_up(args) -> int:
         from dataclasses import replace
 
         world = replace(world, runtime=replace(world.runtime, restart=args.restart))
-    up = Up(world, args.world, out, args.clock, overrides, progress=not args.quiet and sys.stderr.isatty())
+    try:
+        topology = Topology(router=args.router, listen=args.listen,
+                            config_dir=Path(args.zenoh_config_dir) if args.zenoh_config_dir else None,
+                            without=frozenset(args.without or ()))
+        up = Up(world, args.world, out, args.clock, overrides, progress=not args.quiet and sys.stderr.isatty(),
+                topology=topology, run_id=args.run)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.listen and not args.router:
+        raise UsageError("--listen is the router's endpoint: it needs --router")
     code = up.run()
     times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
     if (out / "metrics.json").exists():
@@ -392,6 +431,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="times of the top-down snapshots in DIR/figures (default: start, middle, end)")
     p.add_argument("--restart", choices=("never", "on-failure"),
                    help="restart a world, coordinator, channel or agent that dies (default: runtime.restart)")
+    g = p.add_argument_group("topology (deploy/README.md)")
+    g.add_argument("--router", action="store_true",
+                   help="start a Zenoh router; every process is its client (default: a mesh of loopback peers)")
+    g.add_argument("--listen", metavar="ENDPOINT", help="the router's endpoint (default tcp/127.0.0.1:<free port>)")
+    g.add_argument("--zenoh-config-dir", metavar="DIR",
+                   help="per-process Zenoh configs DIR/<process>.json5 or DIR/default.json5 (distrecon deploy)")
+    g.add_argument("--without", action="append", choices=("world", "channel"),
+                   help="do not start this process: world when robot bridges take its place (realtime)")
+    g.add_argument("--run", help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
+                                 "robot bridges must be given the same")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("snapshot", help="render top-down snapshots of a recorded run (headless)")
@@ -488,6 +537,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--odom-topic", default="odom", help="nav_msgs/Odometry topic (default odom)")
     p.add_argument("--pose-topic", help="use a geometry_msgs/PoseStamped topic (motion capture) instead of odometry")
     p.add_argument("--legacy-attachment", action="store_true", help="rmw_zenoh <= 0.2.3 (Jazzy) attachments")
+    p.add_argument("--epoch", type=float, metavar="UNIX_S",
+                   help="the run's t = 0 on this host's wall clock (default: ask the run's recorder)")
     p.add_argument("--ros-connect", action="append", metavar="ENDPOINT",
                    help="the robot's Zenoh network, if not the run's (repeatable)")
     p.add_argument("--ros-mode", choices=("peer", "client"), default="client", help="mode of that second session")
@@ -505,6 +556,24 @@ def build_parser() -> argparse.ArgumentParser:
     _overrides(p)
     session_flags(p)
     p.set_defaults(func=cmd_fake_robot)
+
+    p = sub.add_parser("deploy", help="write the Zenoh configs, credentials and systemd units of a multi-host run")
+    p.add_argument("world", help="world file (TOML)")
+    p.add_argument("--out", required=True, help="directory to write (credentials inside: mode 0600)")
+    p.add_argument("--router", required=True, metavar="ENDPOINT",
+                   help="the base station's router as the robots reach it: tls/192.168.1.10:7447 (or tcp/...)")
+    p.add_argument("--listen", metavar="ENDPOINT", help="what the router listens on (default: --router)")
+    p.add_argument("--tls-ca", metavar="PEM", help="the CA that signed the router's certificate")
+    p.add_argument("--tls-cert", metavar="PEM", help="the router's certificate")
+    p.add_argument("--tls-key", metavar="PEM", help="the router's private key")
+    p.add_argument("--run", default="lab", help="the run id every host uses (default lab)")
+    p.add_argument("--install-dir", metavar="DIR",
+                   help="where each host's directory will live on it, e.g. /etc/distrecon (default: DIR/base, "
+                        "absolute: for runs on this machine)")
+    p.add_argument("--command", default=f"{sys.executable} -m distrecon",
+                   help="how the hosts start distrecon, in the units (default: this interpreter)")
+    p.add_argument("--ros-connect", metavar="ENDPOINT", help="the robot's own ROS 2 Zenoh router, in the bridge unit")
+    p.set_defaults(func=cmd_deploy)
 
     p = sub.add_parser("router", help="a Zenoh router for multi-host setups (zenohd is not needed)")
     p.add_argument("--listen", action="append", metavar="ENDPOINT",

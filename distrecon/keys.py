@@ -7,7 +7,9 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
     robot/<id>/cmd        Command        coordinator
     robot/<id>/nominal    Nominal        agent <id>
     coord/status          CoordStatus    coordinator
-    run/end               RunEnd         world, once its run is over
+    run/end               RunEnd         world (or every robot bridge), once its run is over
+    recorder/last         queryable: the newest states and status, to resume from
+    recorder/epoch        queryable: the wall-clock time of the run's t = 0 (for bridges)
     node/<name>/status    NodeStatus     every process, about once a second
     alive/<name>          liveliness token of each process (name: world, coordinator,
                           recorder, agent/<id>, channel, ...)
@@ -53,6 +55,12 @@ def recorder_last() -> str:
     return "recorder/last"
 
 
+def run_epoch() -> str:
+    """The recorder's queryable: the wall-clock time (UNIX s) of the run's t = 0, for the
+    processes that keep the run's time on their own clocks (robot bridges)."""
+    return "recorder/epoch"
+
+
 def run_end() -> str:
     return "run/end"
 
@@ -67,6 +75,18 @@ def alive(name: str) -> str:
 
 def agent_name(robot: str) -> str:
     return f"agent/{robot}"
+
+
+def agent_process(robots) -> str:
+    """The process name of an agent process hosting `robots` (one: agent/<id>)."""
+    robots = list(robots)
+    return agent_name(robots[0]) if len(robots) == 1 else f"agents/{robots[0]}-{robots[-1]}"
+
+
+def agent_groups(ids, per_process: int) -> list[list[str]]:
+    """The robots of each agent process, `per_process` at a time in world order."""
+    ids = list(ids)
+    return [ids[k:k + per_process] for k in range(0, len(ids), per_process)]
 
 
 def exchange(robot: str) -> str:

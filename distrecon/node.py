@@ -95,6 +95,24 @@ class Node:
                 on_message(ev[1], ev[2])
         return True
 
+    def run_epoch(self) -> float | None:
+        """The wall-clock time (UNIX s) of the run's t = 0, from the recorder: waits until the
+        recorder is alive and answers (None if stop is set first). Messages that arrive
+        meanwhile are dropped: there is no run time to put them in yet."""
+        import msgpack
+
+        while self.wait_for(["recorder"]):
+            for payload in self.bus.query(keys.run_epoch(), timeout=2.0):
+                try:
+                    epoch = float(msgpack.unpackb(payload, raw=False)["epoch"])
+                except Exception:  # noqa: BLE001 - a garbage reply is refused like any message
+                    self.count("rejected.malformed")
+                    continue
+                if epoch > 0:
+                    return epoch
+            self.next_event(0.5)  # a recorder that is alive but silent: ask again shortly
+        return None
+
     def resume_point(self, timeout: float = 10.0) -> tuple[dict, dict | None]:
         """Ask the recorder where the run is: ({robot: RobotState}, CoordStatus or None).
         Invalid parts are refused like any message; an empty answer means a fresh start."""

@@ -37,7 +37,14 @@ class RecorderNode(Node):
         self.last_states: dict[str, bytes] = {}  # robot -> its newest RobotState, as published
         self.last_status: bytes | None = None
         self.subscribe("**")
+        self.epoch = time.time()  # the run's t = 0 on the wall clock, for robot bridges
         bus.serve(keys.recorder_last(), self._last)
+        bus.serve(keys.run_epoch(), self._epoch)
+
+    def _epoch(self) -> bytes:
+        import msgpack
+
+        return msgpack.packb({"epoch": self.epoch})
 
     def _last(self) -> bytes:
         """What a restarted process resumes from: the newest state of every robot and the

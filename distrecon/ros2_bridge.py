@@ -4,10 +4,15 @@ The bridge fulfils the world contract (docs/world-contract.md) for one robot of 
 it publishes `robot/<id>/state` from the robot's odometry (nav_msgs/Odometry) or a motion-capture
 pose (geometry_msgs/PoseStamped), and turns the coordinator's unicycle commands into
 geometry_msgs/Twist on the robot's cmd_vel. Its command gate refuses bad commands and its
-watchdog sends a zero Twist once the last valid command is older than `runtime.cmd_timeout`
+watchdog sends a zero Twist the moment the last valid command is older than `runtime.cmd_timeout`
 (cmd_vel is published at the control rate either way: drivers expect a stream). A state is
 published only for a measurement newer than the last one published, so a silent robot goes
 stale at the coordinator instead of looking fresh.
+
+Time: a bridge keeps the run's time on its host's wall clock, from the epoch (t = 0) that the
+recorder serves; tick k is at epoch + k dt on every robot, so hosts must be synchronised (chrony
+or PTP) to well under a control period. Control itself never compares clocks across hosts: the
+coordinator ages states by their receipt. Every bridge publishes run/end at t = duration.
 
 ROS 2 side (ros2.py): rmw_zenoh keys with the attachment it requires (or zenoh-bridge-ros2dds
 keys), CDR through rosbags, rmw_zenoh graph tokens so that ROS 2 tools list the bridge. The ROS
@@ -57,6 +62,7 @@ class Ros2Bridge(Node):
         self.latest_rx = -math.inf
         self.published_stamp = -math.inf
         self.latency: list[float] = []  # s, state published -> command applied (sent to the robot)
+        self.sent_at: dict[int, float] = {}  # state tick -> monotonic time it was published
         self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot_id))
         ros_bus.subscribe_absolute(self.measured.key(self.store), self.inbox_ros)
 
@@ -93,58 +99,82 @@ class Ros2Bridge(Node):
         self.ros_bus.publish_absolute(self.cmd.key(self.store), ros2.encode_twist(self.store, v, w), att)
         self.count("twists_published")
 
-    def run(self) -> int:
+    def _on_cmd(self, key: str, payload: bytes) -> None:
+        msg = self.decode(key, payload, schemas.COMMAND)
+        if msg is None or msg["header"]["robot"] != self.robot_id:
+            return
+        now = time.monotonic()
+        if self.gate.offer(msg, now) is not None:
+            v, w = self.gate.current[self.index]
+            self._publish_twist(v, w)  # applied on receipt
+            sent = self.sent_at.pop(msg["tick"], None)
+            if sent is not None:
+                self.latency.append(now - sent)
+
+    def run(self, epoch: float | None = None) -> int:
+        """Tick k of the run is at wall-clock time epoch + k dt (the recorder's epoch unless
+        given): every bridge of a team publishes on the same grid, so the coordinator gets a
+        tick's states together, and every one ends the run at t = duration (the first run/end
+        counts). The watchdog runs at the instant a command goes stale, not at the next tick."""
         self.announce()
-        dt = self.world.control.dt
-        start = time.monotonic()
-        next_tick = start
-        k = 0
-        sent_at: dict[int, float] = {}
-        while not self.stop.is_set():
-            wait = next_tick - time.monotonic()
-            ev = self.next_event(max(0.0, wait)) if wait > 0 else None
+        epoch = epoch if epoch is not None else self.run_epoch()
+        if epoch is None:  # stopped while waiting
+            return 0
+        dt, timeout = self.world.control.dt, self.world.runtime.cmd_timeout
+        ticks = int(round(self.world.duration * self.world.control.rate))  # states 0..ticks, as a world
+        k = max(0, math.floor((time.time() - epoch) / dt) + 1)
+        if k > ticks:
+            log.error("the run started %.1f s ago and lasts %.1f s: it is over", time.time() - epoch,
+                      self.world.duration)
+            return 1
+        log.info("bridge %s: run epoch %.3f, first tick %d of %d", self.robot_id, epoch, k, ticks)
+        while not self.stop.is_set() and k <= ticks:
+            tick_at = time.monotonic() + (epoch + k * dt - time.time())
+            wake = tick_at
+            if not self.gate.stopped[self.index]:
+                wake = min(wake, self.gate.last_rx[self.index] + timeout + 1e-3)
+            ev = self.next_event(max(0.0, wake - time.monotonic()))
             if ev is not None and ev[0] == "msg":
                 if ev[1] == "\0ros":
                     self._on_ros(ev[2])
                 elif keys.kind(ev[1])[0] == "cmd":
-                    msg = self.decode(ev[1], ev[2], schemas.COMMAND)
-                    if msg is not None and msg["header"]["robot"] == self.robot_id:
-                        now = time.monotonic()
-                        if self.gate.offer(msg, now - start) is not None:
-                            v, w = self.gate.current[self.index]
-                            self._publish_twist(v, w)  # applied on receipt
-                            if msg["tick"] in sent_at:
-                                self.latency.append(now - sent_at.pop(msg["tick"]))
-                continue
-            if time.monotonic() < next_tick:
-                continue
-            now = time.monotonic()
-            self.gate.commands(now - start)  # the watchdog
-            for name, value in self.gate.counters.items():
-                self.counters[name] = value
-            if self.gate.stopped[self.index]:
+                    self._on_cmd(ev[1], ev[2])
+            was_stopped = bool(self.gate.stopped[self.index])
+            self.gate.commands(time.monotonic())  # the watchdog
+            if self.gate.stopped[self.index] and not was_stopped:
                 self._publish_twist(0.0, 0.0)
-            if self.latest is not None and self.latest_rx > self.published_stamp:
-                m = self.latest
-                self.publish(keys.state(self.robot_id),
-                             schemas.robot_state(self.robot_id, k, now - start, m.pose, m.twist))
-                self.published_stamp = self.latest_rx
-                sent_at[k] = time.monotonic()
-                sent_at.pop(k - 200, None)
-                k += 1
-            if self.latency:
-                self.counters["latency_p50_ms"] = float(np.percentile(self.latency, 50) * 1e3)
-            self.publish_status(now - start)
-            next_tick += dt
-            if time.monotonic() > next_tick + dt:
+            if time.monotonic() < tick_at:
+                continue
+            self._tick(k, time.time() - epoch)
+            k += 1
+            behind = math.floor((time.time() - epoch) / dt) + 1
+            if behind > k:
                 self.count("deadline_misses")
-                next_tick = time.monotonic() + dt
+                k = behind
+        if k > ticks:
+            self.publish(keys.run_end(), schemas.run_end(ticks, ticks * dt, ticks))
         self._publish_twist(0.0, 0.0)  # leave the robot standing
-        self.publish_status(time.monotonic() - start, final=True)
+        self.publish_status(time.time() - epoch, final=True)
         return 0
 
+    def _tick(self, k: int, t: float) -> None:
+        """Tick k at run time t (s): the stream of cmd_vel, the state, the status."""
+        for name, value in self.gate.counters.items():
+            self.counters[name] = value
+        if self.gate.stopped[self.index]:
+            self._publish_twist(0.0, 0.0)
+        if self.latest is not None and self.latest_rx > self.published_stamp:
+            m = self.latest
+            self.publish(keys.state(self.robot_id), schemas.robot_state(self.robot_id, k, t, m.pose, m.twist))
+            self.published_stamp = self.latest_rx
+            self.sent_at[k] = time.monotonic()
+            self.sent_at.pop(k - 200, None)
+        if self.latency:
+            self.counters["latency_p50_ms"] = float(np.percentile(self.latency, 50) * 1e3)
+        self.publish_status(t)
 
-def main(world: World, bus: Bus, ros_bus, robot_id: str, **options) -> int:
+
+def main(world: World, bus: Bus, ros_bus, robot_id: str, epoch: float | None = None, **options) -> int:
     node = Ros2Bridge(world, bus, ros_bus, robot_id, **options)
     node.install_signal_handlers()
-    return node.run()
+    return node.run(epoch)

@@ -4,7 +4,10 @@ Default (local runs, tests): peer mode, multicast scouting off, listening on
 tcp/127.0.0.1:<port> (0: any free port) and connecting to given loopback endpoints. Peers never
 relay for each other, so every peer listens and gossip scouting (on, over existing links) lets
 a star of peers around one hub form a full mesh. Other setups: client/peer/router with given
-endpoints, or a user's own Zenoh config file (`--zenoh-config`). Timestamps are always on.
+endpoints, or a user's own Zenoh config file (`--zenoh-config`, as `distrecon deploy` writes
+them). Timestamps are always on. A client retries its router for 30 s at open, then fails;
+once open it reconnects by itself whenever the link returns (measured: within 0.5 s of a
+router's restart).
 
 Measured on this machine (zenoh 1.10.2): peer-to-peer round trip p50 46 us; a SIGKILLed
 process's liveliness token disappears within 1 ms (its TCP link closes), a frozen one after its
@@ -28,6 +31,7 @@ from distrecon.bus import Handler, LivelinessHandler
 log = logging.getLogger(__name__)
 
 LEASE_MS = 2000  # a frozen process is declared gone after this (it advertises its own lease)
+CONNECT_TIMEOUT_MS = 30000  # a client retries its router this long at open, then fails loudly
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,7 @@ class SessionOptions:
     connect: tuple[str, ...] = ()
     config_file: str | None = None  # a user's Zenoh config: used as is, our defaults not applied
     lease_ms: int = LEASE_MS
+    connect_timeout_ms: int = CONNECT_TIMEOUT_MS  # a client gives up opening after this
 
     def config(self) -> zenoh.Config:
         if self.config_file:
@@ -51,6 +56,10 @@ class SessionOptions:
         conf.insert_json5("timestamping/enabled", "true")
         conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
         conf.insert_json5("connect/retry", "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}")
+        if self.mode == "router":  # read-only admin space: `@/<zid>/router` lists the sessions
+            conf.insert_json5("adminspace", '{enabled: true, permissions: {read: true, write: false}}')
+        if self.mode == "client":  # wait for a router that is starting; reconnect for ever once open
+            conf.insert_json5("connect/timeout_ms", str(int(self.connect_timeout_ms)))
         return conf
 
 

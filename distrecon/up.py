@@ -1,7 +1,11 @@
 """`distrecon up`: start every process of a run, watch it, stop it, and report.
 
-The `up` process opens the hub peer (listening on a free tcp/127.0.0.1 port) that every child
-connects to; children listen on loopback too and mesh through gossip. Children run in their own
+By default the `up` process opens the hub peer (listening on a free tcp/127.0.0.1 port) that every
+child connects to; children listen on loopback too and mesh through gossip. A `Topology` says
+otherwise: with `router`, up starts a Zenoh router and every process, up included, is its
+client; with `config_dir`, each process opens its session from DIR/<name>.json5 (or
+DIR/default.json5) as `distrecon deploy` writes them (TLS, credentials, a remote router); with
+`without = {"world"}`, robot bridges on the robots take the world's place. Children run in their own
 sessions (process groups), so a Ctrl-C reaches only `up`, which then stops them in order:
 SIGINT, then SIGTERM, then SIGKILL, by PID. Readiness and crashes are seen through liveliness
 tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. At the end the
@@ -21,12 +25,14 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from tqdm import tqdm
 
 from distrecon import keys, schemas
 from distrecon.bus import Inbox
 from distrecon.config import World
+from distrecon.deploy import user_of
 from distrecon.metrics import compute_metrics
 from distrecon.runner import summary, write_metrics
 from distrecon.session import SessionOptions, ZenohBus, free_port
@@ -38,6 +44,39 @@ READY_TIMEOUT = 60.0  # s for every process to announce itself
 STOP_GRACE = (5.0, 3.0, 2.0)  # s after SIGINT, SIGTERM, SIGKILL
 END_GRACE = 15.0  # s for the processes to exit by themselves after run/end
 EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
+
+
+@dataclass(frozen=True)
+class Topology:
+    """How the processes of a run reach each other (see the module docstring)."""
+
+    router: bool = False
+    listen: str | None = None  # the router's endpoint (default tcp/127.0.0.1:<free port>)
+    config_dir: Path | None = None
+    without: frozenset[str] = frozenset()  # processes not started here: "world", "channel"
+
+    def __post_init__(self):
+        unknown = self.without - {"world", "channel"}
+        if unknown:
+            raise ValueError(f"--without takes world or channel, not {', '.join(sorted(unknown))}")
+        if self.config_dir is not None:
+            if not self.config_dir.is_dir():
+                raise ValueError(f"{self.config_dir}: no such directory of Zenoh configs")
+            needed = ["up", "router"] if self.router else ["up"]
+            missing = [n for n in needed if self.config_file(n) is None]
+            if missing:
+                raise ValueError(f"{self.config_dir}: no {', '.join(n + '.json5' for n in missing)} "
+                                 "(nor default.json5)")
+
+    def config_file(self, name: str) -> Path | None:
+        """DIR/<name>.json5 for a process name (agent/r1 -> agent-r1.json5), else DIR/default.json5."""
+        if self.config_dir is None:
+            return None
+        for candidate in (user_of(name), "default"):
+            path = self.config_dir / f"{candidate}.json5"
+            if path.is_file():
+                return path
+        return None
 
 
 @dataclass
@@ -55,7 +94,7 @@ class Child:
 
     @property
     def tokens(self) -> list[str]:
-        return self.announces or [self.name]
+        return self.announces if self.announces is not None else [self.name]
 
     def start(self, env, resume: bool = False) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -113,40 +152,54 @@ class Progress:
                 f"msgs {rec} rejected {rej}")
 
 
-def child_specs(world: World, world_path: str, run: str, hub: str, out: Path, clock: str,
-                overrides: list[str]) -> list[Child]:
+def child_specs(world: World, world_path: str, run: str, session: Callable[[str], list[str]], out: Path,
+                clock: str, overrides: list[str], without: frozenset[str] = frozenset()) -> list[Child]:
+    """The processes of a run; session(name) gives each its Zenoh session flags."""
     base = [sys.executable, "-m", "distrecon"]
-    common = ["--run", run, "--connect", hub]
     logs = out / "logs"
+
+    def argv(name: str, *args: str) -> list[str]:
+        return base + list(args) + ["--run", run] + session(name) + overrides
+
     # the recorder holds the record and what others resume from: it is never restarted
-    specs = [Child("recorder", base + ["recorder", world_path, "--out", str(out), "--clock", clock] + common + overrides,
+    specs = [Child("recorder", argv("recorder", "recorder", world_path, "--out", str(out), "--clock", clock),
                    logs / "recorder.log"),
-             Child("coordinator", base + ["coordinator", world_path, "--clock", clock] + common + overrides,
+             Child("coordinator", argv("coordinator", "coordinator", world_path, "--clock", clock),
                    logs / "coordinator.log", restartable=True, resume_flag=True)]
-    if world.runtime.aux == "channel":
-        specs.append(Child("channel", base + ["channel", world_path, "--clock", clock] + common + overrides,
-                           logs / "channel.log", restartable=True))
-    group = world.runtime.agents_per_process
-    for k in range(0, world.n, group):
-        rids = world.ids[k:k + group]
-        name = keys.agent_name(rids[0]) if len(rids) == 1 else f"agents/{rids[0]}-{rids[-1]}"
+    if world.runtime.aux == "channel" and "channel" not in without:
+        specs.append(Child("channel", argv("channel", "channel", world_path, "--clock", clock), logs / "channel.log",
+                           restartable=True))
+    for rids in keys.agent_groups(world.ids, world.runtime.agents_per_process):
+        name = keys.agent_process(rids)
         robots = [arg for rid in rids for arg in ("--robot", rid)]
-        specs.append(Child(name, base + ["agent", world_path, *robots, "--clock", clock] + common + overrides,
+        specs.append(Child(name, argv(name, "agent", world_path, *robots, "--clock", clock),
                            logs / f"{name.replace('/', '-')}.log", restartable=True,
                            announces=[keys.agent_name(r) for r in rids]))
-    specs.append(Child("world", base + ["world", world_path, "--clock", clock, "--require", "recorder"]
-                       + common + overrides, logs / "world.log", restartable=True, resume_flag=True))
+    if "world" not in without:
+        specs.append(Child("world", argv("world", "world", world_path, "--clock", clock, "--require", "recorder"),
+                           logs / "world.log", restartable=True, resume_flag=True))
     return specs
 
 
 class Up:
     def __init__(self, world: World, world_path: str, out: Path, clock: str, overrides: list[str],
-                 progress: bool = True, report: bool = True):
-        self.world, self.out, self.clock = world, out, clock
-        self.run_id = f"{world.name}-{secrets.token_hex(4)}"
-        self.port = free_port()
-        hub = f"tcp/127.0.0.1:{self.port}"
-        self.children = child_specs(world, world_path, self.run_id, hub, out, clock, overrides)
+                 progress: bool = True, report: bool = True, topology: Topology = Topology(),
+                 run_id: str | None = None):
+        if "world" in topology.without and clock != "realtime":
+            raise ValueError("without a world process (robot bridges instead) the clock must be realtime")
+        self.world, self.out, self.clock, self.topology = world, out, clock, topology
+        self.run_id = run_id or f"{world.name}-{secrets.token_hex(4)}"
+        self.hub = topology.listen or f"tcp/127.0.0.1:{free_port()}"
+        self.router: Child | None = None
+        if topology.router:
+            router_conf = topology.config_file("router")
+            flags = ["--zenoh-config", str(router_conf)] if router_conf else ["--listen", self.hub]
+            self.router = Child("router", [sys.executable, "-m", "distrecon", "router", *flags],
+                                out / "logs" / "router.log", announces=[])
+        self.children = child_specs(world, world_path, self.run_id, self._session_flags, out, clock, overrides,
+                                    topology.without)
+        if self.router is not None:
+            self.children.insert(0, self.router)
         self.inbox = Inbox()
         self.alive: set[str] = set()
         self.progress = Progress()
@@ -161,20 +214,40 @@ class Up:
         self.ready_at: float | None = None
         self.ended_at: float | None = None
 
+    def _session_flags(self, name: str) -> list[str]:
+        conf = self.topology.config_file(name)
+        if conf is not None:
+            return ["--zenoh-config", str(conf)]
+        if self.topology.router:
+            return ["--mode", "client", "--connect", self.hub]
+        return ["--connect", self.hub]
+
+    def _own_session(self) -> SessionOptions:
+        conf = self.topology.config_file("up")
+        if conf is not None:
+            return SessionOptions(config_file=str(conf))
+        if self.topology.router:
+            return SessionOptions(mode="client", listen=(), connect=(self.hub,))
+        return SessionOptions(listen=(self.hub,))
+
     # --- supervision --------------------------------------------------------------------------
     def run(self) -> int:
         self.out.mkdir(parents=True, exist_ok=True)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         env = self.env
         try:
-            with ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{self.port}",)), self.run_id) as bus:
+            if self.router is not None:  # up's own session is a client: the router comes first
+                self.router.start(env)
+            with ZenohBus(self._own_session(), self.run_id) as bus:
                 bus.watch(keys.alive("**"), self.inbox.on_liveliness)
                 for pattern in (keys.status(), "node/**", keys.run_end()):
                     bus.subscribe(pattern, self.inbox.on_message)
-                log.info("run %s: hub tcp/127.0.0.1:%d, %d processes, logs in %s", self.run_id, self.port,
-                         len(self.children), self.out / "logs")
+                log.info("run %s: %s %s, %d processes, logs in %s", self.run_id,
+                         "router" if self.topology.router else "hub", self.hub, len(self.children),
+                         self.out / "logs")
                 for child in self.children:
-                    child.start(env)
+                    if child.proc is None:
+                        child.start(env)
                 self._write_manifest()
                 if self._wait_ready():
                     self._watch()
@@ -187,7 +260,7 @@ class Up:
     def _write_manifest(self) -> None:
         """DIR/processes.json: the run id, the hub endpoint and every child's PID, so that a user
         (or a test) can reach the run's keys or a process while it runs."""
-        manifest = {"run": self.run_id, "hub": f"tcp/127.0.0.1:{self.port}", "clock": self.clock,
+        manifest = {"run": self.run_id, "hub": self.hub, "router": self.topology.router, "clock": self.clock,
                     "up_pid": os.getpid(), "processes": {c.name: c.proc.pid for c in self.children}}
         (self.out / "processes.json").write_text(json.dumps(manifest, indent=2) + "\n")
 

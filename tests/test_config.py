@@ -19,7 +19,11 @@ def test_every_shipped_world_loads_and_validates(path, capsys):
     world = load_world(path)
     assert world.n >= 1 and world.union_edges
     assert main(["validate", str(path)]) == 0
-    assert "prescribed-time guarantee: holds" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    if world.reconnection.accept_infeasible:  # a world that says so (scale100: a load test)
+        assert "does NOT hold (accepted by the world" in out
+    else:
+        assert "prescribed-time guarantee: holds" in out
 
 
 def patched(**changes):

@@ -49,10 +49,11 @@ def simulator(engine):
 
 def ros2_bridges(clock):
     """A ROS 2 bridge per robot, each in front of a fake ROS 2 robot speaking rmw_zenoh."""
-    out = []
+    out, epoch = [], f"{time.time():.3f}"  # no recorder here: the run's t = 0 is now
     for r in ROBOTS:
         out.append(["fake-ros2-robot", str(WORLD), "--robot", r])
-        out.append(["bridge", "ros2", str(WORLD), "--robot", r, "--aux", "direct"])
+        out.append(["bridge", "ros2", str(WORLD), "--robot", r, "--aux", "direct", "--duration", "3600",
+                    "--epoch", epoch])
     return out
 
 
