@@ -107,10 +107,10 @@ def cmd_run(args) -> int:
     return EXIT_OK
 
 
-def _bus(args):
+def _bus(args, block: bool = True):
     from distrecon.session import ZenohBus, options_from_args
 
-    return ZenohBus(options_from_args(args), args.run)
+    return ZenohBus(options_from_args(args), args.run, block=block)
 
 
 def _clock(args):
@@ -170,7 +170,7 @@ def _ros_bus(args, bus):
     from distrecon.session import SessionOptions, ZenohBus
 
     extra = ZenohBus(SessionOptions(mode="client" if args.ros_mode == "client" else "peer", listen=(),
-                                    connect=tuple(args.ros_connect)), "ros")
+                                    connect=tuple(args.ros_connect)), "ros", block=False)
     return extra, extra
 
 
@@ -184,7 +184,7 @@ def cmd_bridge(args) -> int:
         ros2.typestore()
     except ros2.Ros2Unavailable as exc:
         raise UsageError(str(exc)) from None
-    with _bus(args) as bus:
+    with _bus(args, block=False) as bus:  # a dead link must never stall the bridge's watchdog
         ros_bus, extra = _ros_bus(args, bus)
         try:
             return ros2_bridge.main(world, bus, ros_bus, args.robot, namespace=args.namespace or args.robot,

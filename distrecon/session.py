@@ -11,7 +11,8 @@ router's restart).
 
 Measured on this machine (zenoh 1.10.2): peer-to-peer round trip p50 46 us; a SIGKILLed
 process's liveliness token disappears within 1 ms (its TCP link closes), a frozen one after its
-own lease, which we set to 2 s. The default publisher drops under load, so ours block.
+own lease, which we set to 2 s. The default publisher drops under load, so ours block (a
+bridge's drop: it must keep its pace, and its watchdog, when its link dies).
 """
 
 from __future__ import annotations
@@ -96,9 +97,12 @@ class ZenohBus:
     """A `Bus` over one Zenoh session. Use as a context manager: the session is always closed
     (an unclosed session with callback subscribers hangs the interpreter at exit)."""
 
-    def __init__(self, options: SessionOptions, run: str):
+    def __init__(self, options: SessionOptions, run: str, block: bool = True):
+        """block: publishers wait when Zenoh's queue is full (nothing lost under load), else
+        they drop (a process that must keep its own pace whatever the network does: bridges)."""
         self.run = run
         self.options = options
+        self._congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         self.session = zenoh.open(options.config())
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._keep: list = []  # subscribers and tokens live as long as the bus
@@ -115,7 +119,7 @@ class ZenohBus:
         with self._lock:
             pub = self._publishers.get(key)
             if pub is None:
-                pub = self.session.declare_publisher(self._abs(key), congestion_control=zenoh.CongestionControl.BLOCK)
+                pub = self.session.declare_publisher(self._abs(key), congestion_control=self._congestion)
                 self._publishers[key] = pub
         pub.put(payload)
 
@@ -157,7 +161,7 @@ class ZenohBus:
         with self._lock:
             pub = self._publishers.get("\0" + key)
             if pub is None:
-                pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+                pub = self.session.declare_publisher(key, congestion_control=self._congestion)
                 self._publishers["\0" + key] = pub
         pub.put(payload, attachment=attachment)
 

@@ -54,9 +54,13 @@ def render(trace: Trace, times: list[float], out_dir: str | Path, trail: float =
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     urdf = world.pybullet.robot_path(world.source)
+    # ticks at which every robot has been seen (robot bridges join one by one)
+    complete = np.flatnonzero(np.isfinite(s.poses).all(axis=(1, 2)))
+    if not len(complete):
+        raise ValueError(f"{trace.path}: no tick at which every robot's state is known")
     paths = []
     for t in times:
-        k = int(np.clip(np.searchsorted(s.stamps, t - 1e-9), 0, len(s.stamps) - 1))
+        k = int(complete[min(np.searchsorted(s.stamps[complete], t - 1e-9), len(complete) - 1)])
         paths.append(_render_one(world, s, k, urdf if urdf.is_file() else None, out, trail))
     return paths
 

@@ -352,8 +352,8 @@ class Up:
             if self.ended:
                 ended_at = ended_at or time.monotonic()
                 self.ended_at = self.ended_at or ended_at
-                if all(c.proc.poll() is not None for c in self.children):
-                    break
+                if all(c.proc.poll() is not None for c in self.children if c is not self.router):
+                    break  # the router is stopped with the rest
                 if time.monotonic() - ended_at > END_GRACE:
                     log.warning("processes still running %.0f s after the run ended: %s", END_GRACE,
                                 ", ".join(c.name for c in self.children if c.proc.poll() is None))

@@ -1,0 +1,208 @@
+"""Deployment on loopback: `distrecon deploy` output, a run through a router with every process a
+client, and a run over TLS with user/password authentication whose access control refuses an
+intruder's commands while the run goes on unaffected."""
+
+from __future__ import annotations
+
+import json
+import stat
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from distrecon import keys, schemas
+from distrecon.config import load_world
+from distrecon.deploy import Deployment, TlsFiles
+from distrecon.session import SessionOptions, ZenohBus, free_port
+from distrecon.trace import open_trace
+from runtime_helpers import ROOT, WORLDS, UpRun, wait_for_sim_time
+
+LAB3 = WORLDS / "lab3.toml"
+MARK_TICK = 10**9  # the intruder's commands carry this tick: the trace must hold none
+
+
+def make_certs(out: Path, *hosts: str) -> TlsFiles:
+    subprocess.run(["bash", str(ROOT / "deploy" / "make-certs.sh"), str(out), *hosts], check=True,
+                   capture_output=True)
+    return TlsFiles(out / "ca.pem", out / "router.pem", out / "router.key")
+
+
+def deployment(tmp_path, world=LAB3, endpoint=None, tls=None) -> Deployment:
+    endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+    return Deployment(load_world(world), str(world), endpoint, tls=tls, install_dir=tmp_path / "out" / "base",
+                      world_text=Path(world).read_text())
+
+
+# --- what deploy writes ------------------------------------------------------------------------
+
+
+def test_every_written_config_is_one_zenoh_accepts(tmp_path):
+    dep = deployment(tmp_path, tls=make_certs(tmp_path / "certs", "127.0.0.1"), endpoint="tls/127.0.0.1:7447")
+    written = dep.write(tmp_path / "out")
+    configs = [p for p in written if p.suffix == ".json5"]
+    assert len(configs) == len(dep.users()) + 1  # every user, and the router
+    for path in configs:
+        conf = zenoh.Config.from_file(str(path))
+        mode = json.loads(conf.get_json("mode"))
+        assert mode == ("router" if path.stem == "router" else "client")
+        assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600  # credentials inside
+
+
+def test_a_robot_gets_its_own_credentials_and_nothing_else(tmp_path):
+    dep = deployment(tmp_path, tls=make_certs(tmp_path / "certs", "127.0.0.1"), endpoint="tls/127.0.0.1:7447")
+    dep.write(tmp_path / "out")
+    robot = sorted(p.relative_to(tmp_path / "out" / "robot-r1").as_posix()
+                   for p in (tmp_path / "out" / "robot-r1").rglob("*") if p.is_file())
+    assert robot == ["bridge-r1.json5", "lab3.toml", "systemd/distrecon-bridge@.service", "tls/ca.pem"]
+    lines = (tmp_path / "out" / "base" / "credentials.txt").read_text().splitlines()
+    assert sorted(line.split(":")[0] for line in lines) == sorted(dep.users())
+    assert len({line.split(":", 1)[1] for line in lines}) == len(lines)  # a password each
+
+
+def test_access_control_keeps_each_control_key_to_its_owner(tmp_path):
+    dep = deployment(tmp_path, world=WORLDS / "patrol5.toml")  # with the channel process
+    acl = dep.acl()
+    denied = {p["rules"][0]: set(p["subjects"]) for p in acl["policies"]}
+    users = set(dep.users())
+    rules = {r["id"]: r for r in acl["rules"]}
+    assert acl["default_permission"] == "allow" and all(r["permission"] == "deny" for r in rules.values())
+    assert users - denied["commands"] == {"coordinator"}
+    assert users - denied["world-deliveries"] == {"channel"}
+    assert users - denied["nominal-r3"] == {"agent-r3"}
+    assert users - denied["state-r3"] == {"world", "bridge-r3"}
+    assert rules["nominal-r3"]["key_exprs"] == ["distrecon/*/robot/r3/nominal"]
+    assert "operator" in denied["commands"] and "bridge-r3" in denied["commands"]
+
+
+def test_a_process_hosting_several_agents_owns_their_nominals(tmp_path):
+    dep = deployment(tmp_path, world=WORLDS / "scale100.toml")
+    denied = {p["rules"][0]: set(p["subjects"]) for p in dep.acl()["policies"]}
+    owner = set(dep.users()) - denied["nominal-r7"]
+    assert owner == {"agents-r1-r25"}
+
+
+@pytest.mark.parametrize("endpoint,tls,message", [
+    ("tls/127.0.0.1:7447", False, "needs --tls-ca"),
+    ("tcp/127.0.0.1:7447", True, "need a tls/ endpoint"),
+    ("udp/127.0.0.1:7447", False, "expected tcp/HOST:PORT or tls/HOST:PORT"),
+])
+def test_inconsistent_deploy_options_are_refused(tmp_path, endpoint, tls, message):
+    certs = make_certs(tmp_path / "certs", "127.0.0.1") if tls else None
+    with pytest.raises(ValueError, match=message):
+        deployment(tmp_path, endpoint=endpoint, tls=certs)
+
+
+def test_deploy_cli_reports_missing_tls_parts(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "distrecon", "deploy", str(LAB3), "--out", str(tmp_path / "d"),
+                          "--router", "tls/127.0.0.1:7447", "--tls-ca", "x.pem"], capture_output=True, text=True)
+    assert out.returncode == 2 and "needs all of --tls-ca, --tls-cert and --tls-key" in out.stderr
+    assert not (tmp_path / "d").exists()
+
+
+# --- runs ----------------------------------------------------------------------------------------
+
+
+def router_sessions(session, timeout: float = 2.0) -> list[dict]:
+    """The sessions a router lists in its admin space."""
+    out = []
+    for reply in session.get("@/*/router", timeout=timeout):
+        if reply.ok:
+            out += json.loads(reply.ok.payload.to_string()).get("sessions", [])
+    return out
+
+
+@pytest.mark.slow
+def test_a_run_through_a_router_with_every_process_a_client(tmp_path):
+    with UpRun("lab3.toml", tmp_path / "run", "--router", "--clock", "realtime", "--duration", "6",
+               "--snapshots", "0") as up:
+        manifest = up.manifest()
+        assert manifest["router"]
+        expected = len(manifest["processes"]) - 1 + 1 + 1  # the children but the router, up, us
+        with ZenohBus(SessionOptions(mode="client", listen=(), connect=(manifest["hub"],)), manifest["run"]) as bus:
+            wait_for_sim_time(bus, 1.0)
+            deadline = time.monotonic() + 20
+            while len(sessions := router_sessions(bus.session)) < expected:
+                assert time.monotonic() < deadline, sessions
+            assert len(sessions) == expected
+            assert {s["whatami"] for s in sessions} == {"client"}, sessions
+        code, _, err = up.wait(120)
+    assert code == 0, err
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["run"]["complete"] and metrics["safety_ok"]
+
+
+class Intruder:
+    """A session with an agent's valid credentials (agent-r2) that tries to command r1 and to
+    send r1's nominal: the router's access control must drop both."""
+
+    def __init__(self, config: Path, run: str):
+        self.session = zenoh.open(zenoh.Config.from_file(str(config)))
+        self.run = run
+        self.seen_status = threading.Event()
+        self.session.declare_subscriber(keys.absolute(run, keys.status()), lambda s: self.seen_status.set())
+
+    def attack(self, count: int = 40) -> None:
+        cmd = schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [0.6, 2.0], MARK_TICK))
+        nominal = schemas.encode(schemas.nominal("r1", MARK_TICK, 0.0, [0.6, 0.6], [9.0, 9.0]))
+        for _ in range(count):
+            self.session.put(keys.absolute(self.run, keys.cmd("r1")), cmd)
+            self.session.put(keys.absolute(self.run, keys.nominal("r1")), nominal)
+            time.sleep(0.02)  # a stream of attempts over a second of the run
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def refused(config: zenoh.Config) -> bool:
+    try:
+        zenoh.open(config).close()
+    except Exception as exc:  # noqa: BLE001 - zenoh raises a plain ZError
+        return "Unable to connect" in str(exc)
+    return False
+
+
+@pytest.mark.slow
+def test_tls_with_credentials_and_access_control_refuses_an_intruder(tmp_path):
+    port = free_port()
+    dep = deployment(tmp_path, tls=make_certs(tmp_path / "certs", "127.0.0.1"), endpoint=f"tls/127.0.0.1:{port}")
+    dep.write(tmp_path / "out")
+    base = tmp_path / "out" / "base"
+    run = "tls-test"
+    with UpRun("lab3.toml", tmp_path / "run", "--router", "--zenoh-config-dir", str(base), "--run", run,
+               "--clock", "realtime", "--duration", "8", "--snapshots", "0") as up:
+        up.manifest()
+        intruder = Intruder(base / "agent-r2.json5", run)
+        try:
+            assert intruder.seen_status.wait(60), "the intruder never saw the run: it is not a real attempt"
+            intruder.attack()
+        finally:
+            intruder.close()
+        # without credentials, with a wrong password, without TLS: no session at all
+        nobody = SessionOptions(mode="client", listen=(), connect=(f"tls/127.0.0.1:{port}",), connect_timeout_ms=1500)
+        conf = nobody.config()
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(base / "tls" / "ca.pem")))
+        assert refused(conf)
+        wrong = zenoh.Config.from_file(str(base / "operator.json5"))
+        wrong.insert_json5("transport/auth/usrpwd/password", '"not-the-password"')
+        wrong.insert_json5("connect/timeout_ms", "1500")
+        assert refused(wrong)
+        plain = SessionOptions(mode="client", listen=(), connect=(f"tcp/127.0.0.1:{port}",), connect_timeout_ms=1500)
+        assert refused(plain.config())
+        code, _, err = up.wait(120)
+    assert code == 0, err
+    commands = nominals = 0
+    trace = open_trace(tmp_path / "run")
+    for topic, msg in trace.records():
+        if topic in (keys.cmd("r1"), keys.nominal("r1")):
+            assert msg.get("tick") != MARK_TICK and msg["header"]["seq"] != MARK_TICK, "an intruder's message got in"
+            commands += topic == keys.cmd("r1")
+            nominals += topic == keys.nominal("r1")
+    assert commands > 100 and nominals > 100  # the run's own went through
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["run"]["complete"] and metrics["safety_ok"] and not trace.rejected
