@@ -190,7 +190,8 @@ def cmd_bridge(args) -> int:
             return ros2_bridge.main(world, bus, ros_bus, args.robot, namespace=args.namespace or args.robot,
                                     style=args.style, domain=args.domain, cmd_topic=args.cmd_topic,
                                     odom_topic=args.odom_topic, pose_topic=args.pose_topic,
-                                    legacy_attachment=args.legacy_attachment, epoch=args.epoch)
+                                    legacy_attachment=args.legacy_attachment, epoch=args.epoch,
+                                    odom_frame=args.odom_frame)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
         finally:
@@ -536,6 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cmd-topic", default="cmd_vel", help="geometry_msgs/Twist topic (default cmd_vel)")
     p.add_argument("--odom-topic", default="odom", help="nav_msgs/Odometry topic (default odom)")
     p.add_argument("--pose-topic", help="use a geometry_msgs/PoseStamped topic (motion capture) instead of odometry")
+    p.add_argument("--odom-frame", choices=("start", "world"), default="start",
+                   help="start: the odometry frame starts at the robot's start pose of the world file (default); "
+                        "world: the robot's odometry is already in the world frame")
     p.add_argument("--legacy-attachment", action="store_true", help="rmw_zenoh <= 0.2.3 (Jazzy) attachments")
     p.add_argument("--epoch", type=float, metavar="UNIX_S",
                    help="the run's t = 0 on this host's wall clock (default: ask the run's recorder)")

@@ -185,6 +185,32 @@ def decode_pose_stamped(store, data: bytes) -> Measured:
     return Measured((float(p.x), float(p.y), yaw_of(q)), (0.0, 0.0, 0.0), stamp)
 
 
+def compose(origin, pose) -> tuple[float, float, float]:
+    """origin (+) pose: a pose given in a frame whose origin is the pose `origin`, in the outer frame."""
+    ox, oy, oth = origin
+    x, y, th = pose
+    c, s = math.cos(oth), math.sin(oth)
+    yaw = oth + th
+    return (ox + c * x - s * y, oy + s * x + c * y, math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+def relative(origin, pose) -> tuple[float, float, float]:
+    """origin^-1 (+) pose: the inverse of `compose` (pose in the frame at origin)."""
+    ox, oy, oth = origin
+    dx, dy = pose[0] - ox, pose[1] - oy
+    c, s = math.cos(oth), math.sin(oth)
+    yaw = pose[2] - oth
+    return (c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+def in_world(m: Measured, origin) -> Measured:
+    """A measurement in a robot's odometry frame, in the world frame: the odometry frame's
+    origin is the pose `origin` of the world (where the robot stood when its odometry started)."""
+    c, s = math.cos(origin[2]), math.sin(origin[2])
+    vx, vy, w = m.twist
+    return Measured(compose(origin, m.pose), (c * vx - s * vy, s * vx + c * vy, w), m.stamp)
+
+
 # --- the ROS graph -------------------------------------------------------------------------------
 
 

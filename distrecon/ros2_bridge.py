@@ -1,8 +1,9 @@
 """`distrecon bridge ros2`: one real robot, speaking ROS 2 over Zenoh, in the world's place.
 
 The bridge fulfils the world contract (docs/world-contract.md) for one robot of the world file:
-it publishes `robot/<id>/state` from the robot's odometry (nav_msgs/Odometry) or a motion-capture
-pose (geometry_msgs/PoseStamped), and turns the coordinator's unicycle commands into
+it publishes `robot/<id>/state` from the robot's odometry (nav_msgs/Odometry: its frame starts
+where the robot stood, its start pose of the world file, unless `odom_frame="world"`) or a
+motion-capture pose (geometry_msgs/PoseStamped, in the world frame), and turns the coordinator's unicycle commands into
 geometry_msgs/Twist on the robot's cmd_vel. Its command gate refuses bad commands and its
 watchdog sends a zero Twist the moment the last valid command is older than `runtime.cmd_timeout`
 (cmd_vel is published at the control rate either way: drivers expect a stream). A state is
@@ -40,7 +41,7 @@ log = logging.getLogger(__name__)
 class Ros2Bridge(Node):
     def __init__(self, world: World, bus: Bus, ros_bus, robot_id: str, namespace: str, style: str = "rmw_zenoh",
                  domain: int = 0, cmd_topic: str = "cmd_vel", odom_topic: str = "odom", pose_topic: str | None = None,
-                 legacy_attachment: bool = False):
+                 legacy_attachment: bool = False, odom_frame: str = "start"):
         if robot_id not in world.ids:
             raise ValueError(f"no robot {robot_id!r} in {world.source} (robots: {', '.join(world.ids)})")
         if world.robots[world.index(robot_id)].dynamics != "unicycle":
@@ -54,6 +55,11 @@ class Ros2Bridge(Node):
         self.index = world.index(robot_id)
         self.cmd = ros2.Topic(ros2.topic_name(namespace, cmd_topic), ros2.TWIST, style, domain)
         measured_type = ros2.POSE_STAMPED if pose_topic else ros2.ODOMETRY
+        if odom_frame not in ("start", "world"):
+            raise ValueError(f"odom_frame must be start or world, not {odom_frame!r}")
+        # odometry starts at zero where the robot stands: at its start pose of the world file
+        # (unless its odometry is already in the world frame); motion capture is in the world frame
+        self.origin = world.robots[self.index].start if odom_frame == "start" and not pose_topic else (0.0, 0.0, 0.0)
         self.measured = ros2.Topic(ros2.topic_name(namespace, pose_topic or odom_topic), measured_type, style, domain)
         self.namespace, self.style = namespace, style
         self.gid = ros2.gid_for(f"distrecon-bridge/{namespace}/{robot_id}")
@@ -91,7 +97,7 @@ class Ros2Bridge(Node):
         if not all(math.isfinite(v) for v in (*m.pose, *m.twist)):
             self.count("rejected.ros_non_finite")
             return
-        self.latest, self.latest_rx = m, time.monotonic()
+        self.latest, self.latest_rx = ros2.in_world(m, self.origin), time.monotonic()
         self.count("ros_measurements")
 
     def _publish_twist(self, v: float, w: float) -> None:

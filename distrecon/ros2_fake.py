@@ -3,9 +3,10 @@
 It speaks exactly what a robot under rmw_zenoh (or zenoh-bridge-ros2dds) would: it takes
 geometry_msgs/Twist on its cmd_vel key — and, like rmw_zenoh, drops samples that carry no valid
 attachment — integrates a unicycle at `rate` Hz with the last Twist, and publishes
-nav_msgs/Odometry on its odom key (with an attachment). Like many drivers it has no command
-timeout of its own: stopping is the bridge's job. With `log`, it appends its ground truth
-(t, x, y, yaw, v, omega) to a JSON-lines file.
+nav_msgs/Odometry on its odom key (with an attachment), in an odometry frame that starts at zero
+where it stands, as a robot's does. Like many drivers it has no command
+timeout of its own: stopping is the bridge's job. With `log`, it appends its ground truth in the
+world frame ({"t": UNIX s, "pose": [x, y, yaw], "cmd": [v, omega]}) to a JSON-lines file.
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ class FakeRos2Robot:
         self.store = ros2.typestore()
         self.bus, self.style, self.rate = bus, style, rate
         robot = world.robots[world.index(robot_id)]
-        self.pose = list(start if start is not None else robot.start)
+        self.pose = list(start if start is not None else robot.start)  # world frame (ground truth)
+        self.odom_origin = tuple(self.pose)  # its odometry starts at zero here, as a robot's does
         self.cmd = (0.0, 0.0)
         self.lock = threading.Lock()
         self.stop = threading.Event()
@@ -70,7 +72,8 @@ class FakeRos2Robot:
             t = time.monotonic() - start
             att = ros2.attachment(next(self.seq), self.gid) if self.style == "rmw_zenoh" else None
             self.bus.publish_absolute(self.odom_topic.key(self.store),
-                                      ros2.encode_odometry(self.store, self.pose, (v, w), time.time()), att)
+                                      ros2.encode_odometry(self.store, ros2.relative(self.odom_origin, self.pose),
+                                                           (v, w), time.time()), att)
             if self.log:
                 self.log.write(json.dumps({"t": time.time(), "pose": self.pose, "cmd": [v, w]}) + "\n")
                 self.log.flush()

@@ -1,0 +1,112 @@
+"""ROS 2 over Zenoh, pinned: rmw_zenoh key expressions and attachments, CDR bytes, the mapping
+of odometry onto the world contract, and the fake robot's rmw_zenoh behaviour."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+
+from distrecon import ros2
+from distrecon.config import load_world
+from distrecon.ros2_fake import FakeRos2Robot
+from runtime_helpers import WORLDS
+
+# geometry_msgs/msg/Twist's RIHS01 type hash, as rmw_zenoh robots use it (Jazzy)
+TWIST_HASH = "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
+
+
+@pytest.fixture(scope="module")
+def store():
+    return ros2.typestore()
+
+
+def test_rmw_zenoh_key_of_a_namespaced_cmd_vel(store):
+    topic = ros2.Topic(ros2.topic_name("robot1", "cmd_vel"), ros2.TWIST)
+    assert topic.key(store) == f"0/robot1/cmd_vel/geometry_msgs::msg::dds_::Twist_/{TWIST_HASH}"
+    assert ros2.Topic("/robot1/cmd_vel", ros2.TWIST, domain=7).key(store).startswith("7/robot1/cmd_vel/")
+
+
+def test_ros2dds_key_is_the_topic_name(store):
+    assert ros2.Topic(ros2.topic_name("robot1", "odom"), ros2.ODOMETRY, style="ros2dds").key(store) == "robot1/odom"
+    assert ros2.topic_name("robot1", "/tf") == "/tf" and ros2.topic_name("", "cmd_vel") == "/cmd_vel"
+
+
+def test_attachment_bytes_are_rmw_zenohs():
+    gid = bytes(range(16))
+    att = ros2.attachment(7, gid, stamp_ns=123)
+    assert att == struct.pack("<qq", 7, 123) + b"\x10" + gid  # int64, int64, LEB128 length, gid
+    assert ros2.parse_attachment(att) == (7, 123, gid)
+
+
+def test_legacy_attachment_round_trips_and_garbage_is_no_attachment():
+    gid = bytes(range(16, 32))
+    legacy = ros2.attachment(3, gid, stamp_ns=99, legacy=True)
+    assert legacy.startswith(b"\x0fsequence_number")
+    assert ros2.parse_attachment(legacy) == (3, 99, gid)
+    for bad in (None, b"", b"\x00" * 32, b"\x01" * 33 + b"x", b"\x0fsequence_number"):
+        assert ros2.parse_attachment(bad) is None
+    with pytest.raises(ValueError):
+        ros2.attachment(1, b"short")
+
+
+def test_twist_cdr_bytes(store):
+    data = ros2.encode_twist(store, 0.5, -0.25)
+    assert data == b"\x00\x01\x00\x00" + struct.pack("<6d", 0.5, 0, 0, 0, 0, -0.25)  # CDR LE header, 6 doubles
+    assert ros2.decode_twist(store, data) == (0.5, -0.25)
+
+
+def test_odometry_twist_is_turned_into_the_world_frame(store):
+    data = ros2.encode_odometry(store, (1.0, 2.0, math.pi / 2), (0.4, 0.3), stamp=12.25)
+    m = ros2.decode_odometry(store, data)
+    assert m.pose == pytest.approx((1.0, 2.0, math.pi / 2))
+    assert m.twist == pytest.approx((0.0, 0.4, 0.3), abs=1e-12)  # forward is +y at yaw 90 deg
+    assert m.stamp == pytest.approx(12.25)
+
+
+def test_yaw_of_quaternions():
+    from types import SimpleNamespace as Q
+
+    for yaw in (-3.0, -1.0, 0.0, 0.5, 2.9):
+        q = Q(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+        assert ros2.yaw_of(q) == pytest.approx(yaw)
+
+
+def test_graph_tokens_name_the_node_and_its_topics(store):
+    cmd = ros2.Topic("/r1/cmd_vel", ros2.TWIST)
+    odom = ros2.Topic("/r1/odom", ros2.ODOMETRY)
+    tokens = ros2.liveliness_tokens(store, "abc", "r1", "bridge", [cmd], [odom])
+    assert tokens[0] == "@ros2_lv/0/abc/0/0/NN/%/%r1/bridge"
+    assert tokens[1].startswith("@ros2_lv/0/abc/0/1/MP/%/%r1/bridge/%r1%cmd_vel/geometry_msgs::msg::dds_::Twist_/")
+    assert "/MS/" in tokens[2] and "nav_msgs::msg::dds_::Odometry_" in tokens[2]
+
+
+class NoBus:
+    def subscribe_absolute(self, key, handler):
+        self.key = key
+
+
+def test_the_fake_robot_drops_twists_without_an_attachment_as_rmw_zenoh_does(store):
+    robot = FakeRos2Robot(load_world(WORLDS / "lab3.toml"), NoBus(), "r1", "r1")
+    twist = ros2.encode_twist(store, 0.3, 0.1)
+    robot._on_cmd("k", twist, None)
+    assert robot.cmd == (0.0, 0.0) and robot.dropped_without_attachment == 1
+    robot._on_cmd("k", twist, ros2.attachment(1, ros2.gid_for("x")))
+    assert robot.cmd == (0.3, 0.1)
+    robot._on_cmd("k", b"garbage", ros2.attachment(2, ros2.gid_for("x")))
+    assert robot.cmd == (0.3, 0.1)  # garbage changes nothing
+
+
+def test_odometry_frames_compose_and_invert():
+    origin = (1.0, -2.0, 2.5)
+    for pose in ((0.0, 0.0, 0.0), (0.5, 0.2, -1.0), (-3.0, 1.0, 3.1)):
+        assert ros2.relative(origin, ros2.compose(origin, pose)) == pytest.approx(pose)
+    assert ros2.compose((1.0, 1.0, math.pi / 2), (1.0, 0.0, 0.0)) == pytest.approx((1.0, 2.0, math.pi / 2))
+
+
+def test_a_measurement_in_the_odometry_frame_is_moved_to_the_world_frame():
+    m = ros2.Measured((1.0, 0.0, 0.0), (0.4, 0.0, 0.1), 3.0)  # 1 m ahead of where it started
+    w = ros2.in_world(m, (2.0, 3.0, math.pi / 2))  # it started at (2, 3) facing +y
+    assert w.pose == pytest.approx((2.0, 4.0, math.pi / 2))
+    assert w.twist == pytest.approx((0.0, 0.4, 0.1), abs=1e-12) and w.stamp == 3.0
