@@ -178,7 +178,7 @@ class Deployment:
                 f"ExecStart={cmd} up {world} --without world --clock realtime --run {self.run} "
                 f"--zenoh-config-dir {d} --out /var/lib/distrecon/runs/{self.run} -q\n"
                 "Restart=no\nKillSignal=SIGINT\nTimeoutStopSec=20\nUser=distrecon\n"
-                f"StateDirectory=distrecon\n\n{common}"),
+                "StateDirectory=distrecon\n# a run has an end: start it by hand (systemctl start), do not enable it\n"),
             "distrecon-bridge@.service": (
                 "[Unit]\nDescription=distrecon ROS 2 bridge for robot %i\nAfter=network-online.target\n"
                 "Wants=network-online.target\n\n[Service]\n"

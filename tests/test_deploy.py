@@ -206,3 +206,42 @@ def test_tls_with_credentials_and_access_control_refuses_an_intruder(tmp_path):
     assert commands > 100 and nominals > 100  # the run's own went through
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["run"]["complete"] and metrics["safety_ok"] and not trace.rejected
+
+
+# --- the shipped examples ----------------------------------------------------------------------
+
+EXAMPLE = ROOT / "deploy" / "example-lab3"
+NOT_SHIPPED = ("credentials.txt", ".pem", ".key")  # secrets and certificates stay out of the repository
+
+
+def example_files(tmp_path) -> dict[str, str]:
+    """What `distrecon deploy` writes for deploy/example-lab3 (placeholders for the passwords)."""
+    world = load_world(LAB3)
+    users = Deployment(world, "/etc/distrecon/lab3.toml", "tcp/192.168.1.10:7447").users()
+    dep = Deployment(world, "/etc/distrecon/lab3.toml", "tls/192.168.1.10:7447",
+                     tls=make_certs(tmp_path / "certs", "192.168.1.10"), install_dir=Path("/etc/distrecon"),
+                     command="/opt/distrecon/venv/bin/distrecon", ros_connect="tcp/127.0.0.1:7447",
+                     passwords={u: f"CHANGE-ME-{u}" for u in users}, world_text=LAB3.read_text())
+    return {rel: content for rel, (content, _) in dep.files().items() if not rel.endswith(NOT_SHIPPED)}
+
+
+def test_the_shipped_example_is_what_deploy_writes(tmp_path):
+    """deploy/example-lab3 must not drift from the generator (DISTRECON_WRITE_EXAMPLE=1 rewrites it)."""
+    import os
+
+    files = example_files(tmp_path)
+    if os.environ.get("DISTRECON_WRITE_EXAMPLE"):
+        for rel, content in files.items():
+            (EXAMPLE / rel).parent.mkdir(parents=True, exist_ok=True)
+            (EXAMPLE / rel).write_text(content)
+    shipped = {p.relative_to(EXAMPLE).as_posix(): p.read_text() for p in EXAMPLE.rglob("*")
+               if p.is_file() and p.name != "README.md"}
+    assert shipped == files
+
+
+def test_the_local_peer_config_is_what_processes_use_by_default():
+    conf = zenoh.Config.from_file(str(ROOT / "deploy" / "local" / "peer.json5"))
+    default = SessionOptions(listen=("tcp/127.0.0.1:0",)).config()
+    for key in ("mode", "listen/endpoints", "scouting/multicast/enabled", "transport/link/tx/lease",
+                "timestamping/enabled"):
+        assert json.loads(conf.get_json(key)) == json.loads(default.get_json(key)), key

@@ -255,7 +255,8 @@ def test_a_robot_cut_off_stops_on_its_watchdog_and_rejoins(network_reason, tmp_p
     report = {"stop_after_cut_s": t_stop - t_cut, "stop_after_last_command_s": stop_after_last_cmd,
               "rejoin_after_link_up_s": t_rejoin - t_back, "min_true_gap_m": min_gap,
               "drop_share": DROP_SHARE, "lossy_packets_dropped_in": dropped_in,
-              "stale_state_ticks": metrics["stale_state_ticks"], "trace_min_pair_distance_m": metrics["min_pair_distance"]}
+              "stale_state_ticks": metrics["stale_state_ticks"], "trace_min_pair_distance_m": metrics["min_pair_distance"],
+              "bridges": {k: v for k, v in metrics["nodes"].items() if k.startswith("bridge/")}}
     print(json.dumps(report, default=str))
     timeout = world.runtime.cmd_timeout
     # the watchdog fires cmd_timeout after the last command received (which came <= one control
