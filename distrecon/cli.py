@@ -9,6 +9,7 @@ import logging
 import sys
 from pathlib import Path
 
+from distrecon import keys
 from distrecon.config import ENGINES, World, WorldError, load_world
 from distrecon.policies import Policy, PolicyError
 
@@ -163,19 +164,13 @@ def cmd_channel(args) -> int:
         return channel_node.main(world, bus, _clock(args))
 
 
-def _ros_bus(args, bus):
-    """The session to the robot's ROS 2 network: the run's own, or another (--ros-connect)."""
-    if not args.ros_connect:
-        return bus, None
-    from distrecon.session import SessionOptions, ZenohBus
-
-    extra = ZenohBus(SessionOptions(mode="client" if args.ros_mode == "client" else "peer", listen=(),
-                                    connect=tuple(args.ros_connect)), "ros", block=False)
-    return extra, extra
-
-
 def cmd_bridge(args) -> int:
+    """The robot's side opens first: a (re)started bridge stops its robot before it waits for
+    the run's network (up to the client's connect timeout) and the run's epoch."""
+    from contextlib import ExitStack
+
     from distrecon import ros2, ros2_bridge
+    from distrecon.session import SessionOptions, ZenohBus
 
     world, _ = _load(args)
     if args.robot not in world.ids:
@@ -184,19 +179,27 @@ def cmd_bridge(args) -> int:
         ros2.typestore()
     except ros2.Ros2Unavailable as exc:
         raise UsageError(str(exc)) from None
-    with _bus(args, block=False) as bus:  # a dead link must never stall the bridge's watchdog
-        ros_bus, extra = _ros_bus(args, bus)
+    namespace = args.namespace or args.robot
+    with ExitStack() as stack:
+        def cmd_vel_on(ros_bus):
+            return ros2_bridge.CmdVel(ros_bus, args.robot, namespace, args.cmd_topic, args.style, args.domain,
+                                      args.legacy_attachment)
+
+        cmd_vel = None
+        if args.ros_connect:  # the robot's own ROS 2 network
+            cmd_vel = cmd_vel_on(stack.enter_context(ZenohBus(
+                SessionOptions(mode=args.ros_mode, listen=(), connect=tuple(args.ros_connect)), "ros", block=False)))
+            cmd_vel.stop()
+        bus = stack.enter_context(_bus(args, block=False))  # a dead link must never stall the watchdog
+        cmd_vel = cmd_vel or cmd_vel_on(bus)
         try:
-            return ros2_bridge.main(world, bus, ros_bus, args.robot, namespace=args.namespace or args.robot,
-                                    style=args.style, domain=args.domain, cmd_topic=args.cmd_topic,
-                                    odom_topic=args.odom_topic, pose_topic=args.pose_topic,
-                                    legacy_attachment=args.legacy_attachment, epoch=args.epoch,
-                                    odom_frame=args.odom_frame)
+            node = ros2_bridge.Ros2Bridge(world, bus, cmd_vel, args.robot, namespace, odom_topic=args.odom_topic,
+                                          pose_topic=args.pose_topic, odom_frame=args.odom_frame)
         except ValueError as exc:
+            cmd_vel.stop()
             raise UsageError(str(exc)) from None
-        finally:
-            if extra is not None:
-                extra.close()
+        node.install_signal_handlers()
+        return node.run(args.epoch)
 
 
 def cmd_fake_robot(args) -> int:
@@ -440,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="per-process Zenoh configs DIR/<process>.json5 or DIR/default.json5 (distrecon deploy)")
     g.add_argument("--without", action="append", choices=("world", "channel"),
                    help="do not start this process: world when robot bridges take its place (realtime)")
-    g.add_argument("--run", help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
+    g.add_argument("--run", type=keys.run_id, help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
                                  "robot bridges must be given the same")
     p.set_defaults(func=cmd_up)
 
@@ -570,13 +573,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-ca", metavar="PEM", help="the CA that signed the router's certificate")
     p.add_argument("--tls-cert", metavar="PEM", help="the router's certificate")
     p.add_argument("--tls-key", metavar="PEM", help="the router's private key")
-    p.add_argument("--run", default="lab", help="the run id every host uses (default lab)")
+    p.add_argument("--run", default="lab", type=keys.run_id, help="the run id every host uses (default lab)")
     p.add_argument("--install-dir", metavar="DIR",
                    help="where each host's directory will live on it, e.g. /etc/distrecon (default: DIR/base, "
                         "absolute: for runs on this machine)")
     p.add_argument("--command", default=f"{sys.executable} -m distrecon",
                    help="how the hosts start distrecon, in the units (default: this interpreter)")
-    p.add_argument("--ros-connect", metavar="ENDPOINT", help="the robot's own ROS 2 Zenoh router, in the bridge unit")
+    p.add_argument("--ros-connect", metavar="ENDPOINT", default="tcp/127.0.0.1:7447",
+                   help="the robot's own ROS 2 Zenoh router, in the bridge unit (default tcp/127.0.0.1:7447, "
+                        "rmw_zenoh's): the run's router admits distrecon's users only")
     p.set_defaults(func=cmd_deploy)
 
     p = sub.add_parser("router", help="a Zenoh router for multi-host setups (zenohd is not needed)")

@@ -10,23 +10,27 @@ Each process has a user of its own, named like the process (`coordinator`, `agen
 `bridge-r1`, ...), and <user>.json5 holds its session: the router's endpoint, its credentials,
 the CA that signed the router's certificate. The output has a directory per host, to be copied
 to `install_dir` there: base/ (the router's config, key and credential list, the base
-processes' configs) and robot-<id>/ (that robot's bridge config and the CA, nothing else).
-`up --zenoh-config-dir base` and the service units pick the configs up by name. The router's access control (default allow, explicit
-denies, which take precedence) leaves everything else to everyone and keeps the control keys
-to their owners:
+processes' configs) and robot-<id>/ (that robot's bridge config, the CA, the world file and the
+bridge unit: no one else's password, no key).
+`up --zenoh-config-dir base` and the service units pick the configs up by name.
 
-    robot/<id>/cmd            coordinator            aux/world/**   channel
-    robot/<id>/nominal        the agent of <id>      aux/base/**    channel
-    robot/<id>/state          world, bridge-<id>     coord/status   coordinator
-    run/end                   world, every bridge    ROS cmd_vel of <id> (same network): bridge-<id>
+The router's access control denies by default: every user may read the run (subscribe, watch
+liveliness, query the recorder) and receive anything, and each may put only its own keys and
+declare only its own liveliness tokens (`processes()`); only the recorder may answer queries:
 
-`operator` is a user for people's tools (watching a run, `distrecon` commands run by hand): it
-may read everything and put none of the above.
+    coordinator     robot/*/cmd, coord/status          world        robot/*/state, run/end
+    agent of <id>   robot/<id>/nominal|exchange|...    bridge-<id>  robot/<id>/state, run/end
+    channel         aux/**                             recorder     answers recorder/last|epoch
+
+Allowed keys are exact or single-chunk wildcards, so a put on a broader expression (robot/**,
+**) is included in none of them and refused. `operator` is a user for people's tools (watching
+a run): it may read everything and put nothing.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import secrets
 import shlex
 import sys
@@ -67,11 +71,14 @@ class Deployment:
     run: str = "lab"
     install_dir: Path = Path("/etc/distrecon")  # where these files live on each host
     command: str = f"{sys.executable} -m distrecon"  # how a host starts distrecon
-    ros_connect: str | None = None  # the robot's own ROS 2 Zenoh router, if it has one
+    # the robot's own ROS 2 Zenoh router (rmw_zenoh's default port): the ROS graph stays on the
+    # robot; the run's router admits only distrecon's users
+    ros_connect: str | None = "tcp/127.0.0.1:7447"
     passwords: dict[str, str] = field(default_factory=dict)  # user -> password; the others random
     world_text: str | None = None
 
     def __post_init__(self):
+        keys.run_id(self.run)
         proto = self.endpoint.split("/", 1)[0]
         if proto not in ("tcp", "tls") or "/" not in self.endpoint:
             raise ValueError(f"router endpoint {self.endpoint!r}: expected tcp/HOST:PORT or tls/HOST:PORT")
@@ -94,30 +101,65 @@ class Deployment:
         return base + list(self.agent_users()) + ["world"] + [f"bridge-{r}" for r in self.world.ids] + ["operator"]
 
     # --- access control -----------------------------------------------------------------------
-    def acl(self) -> dict:
-        """The router's access_control section: (rule id, key expressions, who may put them)."""
-        owners: list[tuple[str, list[str], set[str]]] = [
-            ("commands", [f"{PREFIX}/robot/*/cmd"], {"coordinator"}),
-            ("world-deliveries", [f"{PREFIX}/{keys.AUX}/{keys.WORLD}/**"], {"channel"}),
-            ("base-deliveries", [f"{PREFIX}/{keys.AUX}/{keys.BASE}/**"], {"channel"}),
-            ("coordinator-status", [f"{PREFIX}/{keys.status()}"], {"coordinator"}),
-            ("run-end", [f"{PREFIX}/{keys.run_end()}"], {"world"} | {f"bridge-{r}" for r in self.world.ids}),
-        ]
-        hosts = {r: u for u, rids in self.agent_users().items() for r in rids}
+    def processes(self) -> dict[str, tuple[list[str], list[str]]]:
+        """user -> (the keys it may put, the liveliness names it may declare), relative to a run.
+        Exact keys or single-chunk wildcards only: a put on a broader expression (robot/**, **)
+        is included in none of them, so it is refused like anything not listed."""
+        out: dict[str, tuple[list[str], list[str]]] = {
+            "up": ([], []),
+            "recorder": ([keys.node_status("recorder"), keys.run_end()], ["recorder"]),  # a run nobody ended
+            "coordinator": ([keys.cmd("*"), keys.status(), keys.node_status("coordinator")], ["coordinator"]),
+            "world": ([keys.state("*"), keys.run_end(), keys.node_status("world")], ["world"]),
+            "operator": ([], []),
+        }
+        if self.world.runtime.aux == "channel":
+            out["channel"] = ([f"{keys.AUX}/**", keys.node_status("channel")], ["channel"])
+        for user, rids in self.agent_users().items():
+            puts = [keys.node_status(keys.agent_process(rids))]
+            for r in rids:
+                puts += [keys.nominal(r), keys.exchange(r), keys.inventory(r), keys.beacon(r), keys.bundle(r, "*")]
+            out[user] = (puts, [keys.agent_name(r) for r in rids])
         for r in self.world.ids:
-            owners.append((f"nominal-{r}", [f"{PREFIX}/{keys.nominal(r)}"], {hosts[r]}))
-            owners.append((f"state-{r}", [f"{PREFIX}/{keys.state(r)}"], {"world", f"bridge-{r}"}))
-            ns = r  # the bridge's default ROS namespace
-            owners.append((f"ros-cmd_vel-{r}", [f"*/{ns}/cmd_vel/**", f"{ns}/cmd_vel"], {f"bridge-{r}"}))
-        users = self.users()
-        rules, policies = [], []
-        for rule_id, exprs, allowed in owners:
-            others = [u for u in users if u not in allowed]
-            rules.append({"id": rule_id, "permission": "deny", "flows": ["ingress"], "messages": ["put", "delete"],
-                          "key_exprs": exprs})
-            policies.append({"rules": [rule_id], "subjects": others})
-        subjects = [{"id": u, "usernames": [u]} for u in users]
-        return {"enabled": True, "default_permission": "allow", "rules": rules, "subjects": subjects,
+            name = f"bridge/{r}"
+            out[user_of(name)] = ([keys.state(r), keys.run_end(), keys.node_status(name)], [name])
+        return out
+
+    def acl(self) -> dict:
+        """The router's access_control section: deny by default; every user may read the run
+        (subscribe, query the recorder, watch liveliness) and receive anything; each may put
+        only its own keys and declare only its own liveliness tokens; only the recorder answers
+        queries. Rules act on the router's ingress (what a session sends) and egress."""
+        run = f"{keys.ROOT}/*/**"
+        recorder = [f"{PREFIX}/{keys.recorder_last()}", f"{PREFIX}/{keys.run_epoch()}"]
+        rules = [
+            {"id": "receive", "permission": "allow", "flows": ["egress"], "key_exprs": [run],
+             "messages": ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+                          "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]},
+            {"id": "read", "permission": "allow", "flows": ["ingress"], "key_exprs": [run],
+             "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]},
+            {"id": "ask-recorder", "permission": "allow", "flows": ["ingress"], "key_exprs": recorder,
+             "messages": ["query"]},
+            {"id": "answer", "permission": "allow", "flows": ["ingress"], "key_exprs": recorder,
+             "messages": ["declare_queryable", "reply"]},
+        ]
+        everyone = self.users()
+        policies = [{"rules": ["receive", "read", "ask-recorder"], "subjects": everyone},
+                    {"rules": ["answer"], "subjects": ["recorder"]}]
+        for user, (puts, tokens) in self.processes().items():
+            own = []
+            if puts:
+                rules.append({"id": f"put-{user}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+                              "key_exprs": [f"{PREFIX}/{k}" for k in puts]})
+                own.append(f"put-{user}")
+            if tokens:
+                rules.append({"id": f"alive-{user}", "permission": "allow", "flows": ["ingress"],
+                              "messages": ["liveliness_token"],
+                              "key_exprs": [f"{PREFIX}/{keys.alive(t)}" for t in tokens]})
+                own.append(f"alive-{user}")
+            if own:
+                policies.append({"rules": own, "subjects": [user]})
+        subjects = [{"id": u, "usernames": [u]} for u in everyone]
+        return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
                 "policies": policies}
 
     # --- files --------------------------------------------------------------------------------
@@ -214,15 +256,17 @@ class Deployment:
         return out
 
     def write(self, out_dir: Path) -> list[Path]:
+        """Write every file, each created with its final mode (a secret is never readable by
+        others, not even for an instant); host directories are 0700."""
         written = []
         for rel, (content, mode) in self.files().items():
             path = out_dir / rel
-            path.parent.mkdir(parents=True, exist_ok=True)
-            if isinstance(content, bytes):
-                path.write_bytes(content)
-            else:
-                path.write_text(content)
-            path.chmod(mode)
+            path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+            data = content if isinstance(content, bytes) else content.encode()
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, mode)
+            with os.fdopen(fd, "wb") as f:
+                os.fchmod(f.fileno(), mode)  # an existing file keeps its old mode through O_CREAT
+                f.write(data)
             written.append(path)
         return written
 

@@ -30,6 +30,8 @@ radios decide what arrives.
 
 from __future__ import annotations
 
+import re
+
 ROOT = "distrecon"
 AUX = "aux"
 
@@ -132,6 +134,17 @@ def aux_tick(dest: str) -> str:
 def aux_inbox(dest: str) -> str:
     """The one subscription that receives everything the channel delivers to `dest`, in order."""
     return f"{AUX}/{dest}/**"
+
+
+_RUN_ID = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def run_id(run: str) -> str:
+    """A run id, checked: one plain key chunk (no '/', no wildcards, on which the routers'
+    access rules `distrecon/*/...` rely). Raises ValueError."""
+    if not _RUN_ID.fullmatch(run) or run in (".", ".."):
+        raise ValueError(f"run id {run!r}: letters, digits, '_', '-' and '.' only")
+    return run
 
 
 def absolute(run: str, relative: str) -> str:

@@ -5,6 +5,8 @@ with their bytes and the reason); the first record is the TraceMeta of the world
 faults file and the run's overrides. When the
 world's `run/end` arrives the recorder drains what is still in flight (until 0.3 s pass without
 a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it closes what it has.
+In realtime it serves the run's epoch (t = 0 on its wall clock, for robot bridges), and ends a
+run that nobody ended (every bridge gone) END_DEADLINE s after its duration.
 """
 
 from __future__ import annotations
@@ -24,12 +26,14 @@ log = logging.getLogger(__name__)
 
 DRAIN_QUIET = 0.3  # s without a message after run/end
 DRAIN_MAX = 3.0  # s
+END_DEADLINE = 30.0  # s after the duration (realtime): the recorder ends a run nobody ended
 
 
 class RecorderNode(Node):
     def __init__(self, world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: str = "",
                  faults_text: str | None = None):
         super().__init__(world, bus, "recorder")
+        self.clock = clock
         self.path = Path(out_dir) / TRACE_NAME
         self.writer = TraceWriter(self.path, world.ids)
         self.writer.write("meta", meta_message(world, world_text, world.reconnection.policy, faults_text, clock=clock))
@@ -67,6 +71,11 @@ class RecorderNode(Node):
         self.counters["recorded"] = self.writer.records - 1
         return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
 
+    def _overdue(self) -> bool:
+        """In realtime, a run whose world never ends it (robot bridges that all died or never
+        came) is over END_DEADLINE s after its duration on the recorder's clock."""
+        return self.clock == "realtime" and time.time() > self.epoch + self.world.duration + END_DEADLINE
+
     def run(self) -> int:
         self.announce()
         end_at = None
@@ -80,6 +89,12 @@ class RecorderNode(Node):
                     if self.record(ev[1], ev[2]) and end_at is None:
                         end_at = now
                         log.info("recorder: run/end received; draining")
+                if end_at is None and self._overdue():
+                    log.warning("recorder: no run/end %.0f s after the run's duration; ending it", END_DEADLINE)
+                    ticks = int(round(self.world.duration * self.world.control.rate))
+                    self.publish(keys.run_end(), schemas.run_end(0, time.time() - self.epoch, ticks,
+                                                                 reason="no_world_end"))
+                    end_at = last_msg = now
                 if end_at is not None and (now - last_msg > DRAIN_QUIET or now - end_at > DRAIN_MAX):
                     break
                 self._status(now)

@@ -26,10 +26,11 @@ import itertools
 import logging
 import math
 import time
+from collections import deque
 
 import numpy as np
 
-from distrecon import keys, ros2, schemas
+from distrecon import keys, ros2, schemas, unicycle
 from distrecon.bus import Bus
 from distrecon.config import World
 from distrecon.gate import CommandGate
@@ -38,10 +39,40 @@ from distrecon.node import Node
 log = logging.getLogger(__name__)
 
 
+STOP_REPEATS = 3  # a stop is sent this many times: the robot's link may drop one
+
+
+class CmdVel:
+    """A robot's cmd_vel: geometry_msgs/Twist in CDR, with rmw_zenoh's attachment (one
+    publisher gid, increasing sequence numbers). Usable before the run's session exists, so
+    that a (re)started bridge stops its robot first."""
+
+    def __init__(self, ros_bus, robot_id: str, namespace: str, topic: str = "cmd_vel", style: str = "rmw_zenoh",
+                 domain: int = 0, legacy_attachment: bool = False):
+        if style not in ros2.STYLES:
+            raise ValueError(f"style must be one of {', '.join(ros2.STYLES)}, not {style!r}")
+        self.ros_bus, self.style, self.legacy = ros_bus, style, legacy_attachment
+        self.store = ros2.typestore()
+        self.topic = ros2.Topic(ros2.topic_name(namespace, topic), ros2.TWIST, style, domain)
+        self.key = self.topic.key(self.store)
+        self.gid = ros2.gid_for(f"distrecon-bridge/{namespace}/{robot_id}")
+        self.seq = itertools.count(1)
+        self.sent = 0
+
+    def send(self, v: float, w: float) -> None:
+        att = ros2.attachment(next(self.seq), self.gid, legacy=self.legacy) if self.style == "rmw_zenoh" else None
+        self.ros_bus.publish_absolute(self.key, ros2.encode_twist(self.store, v, w), att)
+        self.sent += 1
+
+    def stop(self) -> None:
+        for _ in range(STOP_REPEATS):
+            self.send(0.0, 0.0)
+
+
 class Ros2Bridge(Node):
-    def __init__(self, world: World, bus: Bus, ros_bus, robot_id: str, namespace: str, style: str = "rmw_zenoh",
-                 domain: int = 0, cmd_topic: str = "cmd_vel", odom_topic: str = "odom", pose_topic: str | None = None,
-                 legacy_attachment: bool = False, odom_frame: str = "start"):
+    def __init__(self, world: World, bus: Bus, cmd_vel: CmdVel, robot_id: str, namespace: str,
+                 odom_topic: str = "odom", pose_topic: str | None = None, odom_frame: str = "start",
+                 latency_window: int = 2000):
         if robot_id not in world.ids:
             raise ValueError(f"no robot {robot_id!r} in {world.source} (robots: {', '.join(world.ids)})")
         if world.robots[world.index(robot_id)].dynamics != "unicycle":
@@ -49,11 +80,12 @@ class Ros2Bridge(Node):
                              "bridge drives differential-drive (unicycle) robots with geometry_msgs/Twist")
         super().__init__(world, bus, f"bridge/{robot_id}")
         self._sender = robot_id
-        self.robot_id, self.ros_bus, self.legacy = robot_id, ros_bus, legacy_attachment
-        self.store = ros2.typestore()
+        self.robot_id, self.cmd_vel, self.ros_bus = robot_id, cmd_vel, cmd_vel.ros_bus
+        self.store = cmd_vel.store
         self.gate = CommandGate(world)
         self.index = world.index(robot_id)
-        self.cmd = ros2.Topic(ros2.topic_name(namespace, cmd_topic), ros2.TWIST, style, domain)
+        self.uni = world.unicycle
+        style, domain = cmd_vel.style, cmd_vel.topic.domain
         measured_type = ros2.POSE_STAMPED if pose_topic else ros2.ODOMETRY
         if odom_frame not in ("start", "world"):
             raise ValueError(f"odom_frame must be start or world, not {odom_frame!r}")
@@ -62,15 +94,13 @@ class Ros2Bridge(Node):
         self.origin = world.robots[self.index].start if odom_frame == "start" and not pose_topic else (0.0, 0.0, 0.0)
         self.measured = ros2.Topic(ros2.topic_name(namespace, pose_topic or odom_topic), measured_type, style, domain)
         self.namespace, self.style = namespace, style
-        self.gid = ros2.gid_for(f"distrecon-bridge/{namespace}/{robot_id}")
-        self.seq = itertools.count(1)
         self.latest: ros2.Measured | None = None
         self.latest_rx = -math.inf
         self.published_stamp = -math.inf
-        self.latency: list[float] = []  # s, state published -> command applied (sent to the robot)
+        self.latency: deque[float] = deque(maxlen=latency_window)  # s, state published -> command sent on
         self.sent_at: dict[int, float] = {}  # state tick -> monotonic time it was published
         self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot_id))
-        ros_bus.subscribe_absolute(self.measured.key(self.store), self.inbox_ros)
+        self.ros_bus.subscribe_absolute(self.measured.key(self.store), self.inbox_ros)
 
     # the ROS side enqueues too: the node's loop is the only thread that acts
     def inbox_ros(self, key: str, payload: bytes, attachment: bytes | None) -> None:
@@ -80,8 +110,8 @@ class Ros2Bridge(Node):
         super().announce()
         if self.style == "rmw_zenoh":
             for token in ros2.liveliness_tokens(self.store, self.ros_bus.zid(), self.namespace,
-                                                f"distrecon_bridge_{self.robot_id}", [self.cmd], [self.measured],
-                                                self.cmd.domain):
+                                                f"distrecon_bridge_{self.robot_id}", [self.cmd_vel.topic],
+                                                [self.measured], self.cmd_vel.topic.domain):
                 self.ros_bus.token_absolute(token)
 
     def _on_ros(self, payload: bytes) -> None:
@@ -101,9 +131,8 @@ class Ros2Bridge(Node):
         self.count("ros_measurements")
 
     def _publish_twist(self, v: float, w: float) -> None:
-        att = ros2.attachment(next(self.seq), self.gid, legacy=self.legacy) if self.style == "rmw_zenoh" else None
-        self.ros_bus.publish_absolute(self.cmd.key(self.store), ros2.encode_twist(self.store, v, w), att)
-        self.count("twists_published")
+        self.cmd_vel.send(v, w)
+        self.counters["twists_published"] = self.cmd_vel.sent
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
         msg = self.decode(key, payload, schemas.COMMAND)
@@ -112,7 +141,10 @@ class Ros2Bridge(Node):
         now = time.monotonic()
         if self.gate.offer(msg, now) is not None:
             v, w = self.gate.current[self.index]
-            self._publish_twist(v, w)  # applied on receipt
+            lv, lw = unicycle.limit_wheels(v, w, self.uni.track_width, self.uni.wheel_speed_limit)
+            if (lv, lw) != (v, w):  # the coordinator respects the wheels: this is a guard
+                self.count("commands_scaled")
+            self._publish_twist(float(lv), float(lw))  # applied on receipt
             sent = self.sent_at.pop(msg["tick"], None)
             if sent is not None:
                 self.latency.append(now - sent)
@@ -122,6 +154,14 @@ class Ros2Bridge(Node):
         given): every bridge of a team publishes on the same grid, so the coordinator gets a
         tick's states together, and every one ends the run at t = duration (the first run/end
         counts). The watchdog runs at the instant a command goes stale, not at the next tick."""
+        self.cmd_vel.stop()  # whatever a previous bridge left the robot doing
+        try:
+            return self._run(epoch)
+        finally:
+            self.cmd_vel.stop()  # leave the robot standing, however the bridge ends
+            self.counters["twists_published"] = self.cmd_vel.sent
+
+    def _run(self, epoch: float | None) -> int:
         self.announce()
         epoch = epoch if epoch is not None else self.run_epoch()
         if epoch is None:  # stopped while waiting
@@ -159,7 +199,6 @@ class Ros2Bridge(Node):
                 k = behind
         if k > ticks:
             self.publish(keys.run_end(), schemas.run_end(ticks, ticks * dt, ticks))
-        self._publish_twist(0.0, 0.0)  # leave the robot standing
         self.publish_status(time.time() - epoch, final=True)
         return 0
 
@@ -178,9 +217,3 @@ class Ros2Bridge(Node):
         if self.latency:
             self.counters["latency_p50_ms"] = float(np.percentile(self.latency, 50) * 1e3)
         self.publish_status(t)
-
-
-def main(world: World, bus: Bus, ros_bus, robot_id: str, epoch: float | None = None, **options) -> int:
-    node = Ros2Bridge(world, bus, ros_bus, robot_id, **options)
-    node.install_signal_handlers()
-    return node.run(epoch)

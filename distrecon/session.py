@@ -64,6 +64,11 @@ class SessionOptions:
         return conf
 
 
+def connect_endpoints(config_file: str) -> list[str]:
+    """The endpoints a Zenoh config file connects to."""
+    return json.loads(zenoh.Config.from_file(str(config_file)).get_json("connect/endpoints"))
+
+
 def free_port() -> int:
     """A free TCP port on 127.0.0.1 (bound and released; a tiny race is possible)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -74,7 +79,7 @@ def free_port() -> int:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The session flags every process shares (defined once)."""
     g = parser.add_argument_group("zenoh session")
-    g.add_argument("--run", default="default", help="run id: every key is under distrecon/<run>/ (default: default)")
+    g.add_argument("--run", default="default", type=keys.run_id, help="run id: every key is under distrecon/<run>/ (default: default)")
     g.add_argument("--mode", choices=("peer", "client", "router"), default="peer", help="zenoh mode (default peer)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on (default tcp/127.0.0.1:0 for peers; repeatable)")

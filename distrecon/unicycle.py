@@ -35,9 +35,16 @@ def to_unicycle(u: np.ndarray, yaw: np.ndarray, l: float, track: float, wheel_li
     c, s = np.cos(yaw), np.sin(yaw)
     v = c * u[:, 0] + s * u[:, 1]
     w = (-s * u[:, 0] + c * u[:, 1]) / l
+    return np.stack(limit_wheels(v, w, track, wheel_limit), axis=1)
+
+
+def limit_wheels(v, omega, track: float, wheel_limit: float):
+    """(v m/s, omega rad/s), floats or arrays, scaled together (the curvature kept) so that no
+    rim speed |v +- omega track / 2| exceeds wheel_limit (m/s)."""
+    v, w = np.asarray(v, dtype=float), np.asarray(omega, dtype=float)
     rim = np.maximum(np.abs(v + w * track / 2), np.abs(v - w * track / 2))
     scale = np.where(rim > wheel_limit, wheel_limit / np.maximum(rim, 1e-300), 1.0)
-    return np.stack([v * scale, w * scale], axis=1)
+    return v * scale, w * scale
 
 
 def wheel_rows(yaw: np.ndarray, l: float, track: float, wheel_limit: float) -> tuple[np.ndarray, np.ndarray]:

@@ -35,7 +35,7 @@ from distrecon.config import World
 from distrecon.deploy import user_of
 from distrecon.metrics import compute_metrics
 from distrecon.runner import summary, write_metrics
-from distrecon.session import SessionOptions, ZenohBus, free_port
+from distrecon.session import SessionOptions, ZenohBus, connect_endpoints, free_port
 from distrecon.trace import TRACE_NAME, TraceError, open_trace
 
 log = logging.getLogger(__name__)
@@ -62,11 +62,8 @@ class Topology:
         if self.config_dir is not None:
             if not self.config_dir.is_dir():
                 raise ValueError(f"{self.config_dir}: no such directory of Zenoh configs")
-            needed = ["up", "router"] if self.router else ["up"]
-            missing = [n for n in needed if self.config_file(n) is None]
-            if missing:
-                raise ValueError(f"{self.config_dir}: no {', '.join(n + '.json5' for n in missing)} "
-                                 "(nor default.json5)")
+            if self.config_file("up") is None:  # the children's are checked with them
+                raise ValueError(f"{self.config_dir}: no up.json5 (nor default.json5)")
 
     def config_file(self, name: str) -> Path | None:
         """DIR/<name>.json5 for a process name (agent/r1 -> agent-r1.json5), else DIR/default.json5."""
@@ -189,7 +186,12 @@ class Up:
             raise ValueError("without a world process (robot bridges instead) the clock must be realtime")
         self.world, self.out, self.clock, self.topology = world, out, clock, topology
         self.run_id = run_id or f"{world.name}-{secrets.token_hex(4)}"
-        self.hub = topology.listen or f"tcp/127.0.0.1:{free_port()}"
+        if topology.config_dir is not None and topology.listen:
+            raise ValueError("--listen and --zenoh-config-dir: the router's endpoints are in router.json5")
+        if topology.config_dir is not None:  # the configs say where everyone connects
+            self.hub = ", ".join(connect_endpoints(topology.config_file("up"))) or "(peers)"
+        else:
+            self.hub = topology.listen or f"tcp/127.0.0.1:{free_port()}"
         self.router: Child | None = None
         if topology.router:
             router_conf = topology.config_file("router")
@@ -200,6 +202,11 @@ class Up:
                                     topology.without)
         if self.router is not None:
             self.children.insert(0, self.router)
+        if topology.config_dir is not None:
+            missing = [c.name for c in self.children if topology.config_file(c.name) is None]
+            if missing:
+                raise ValueError(f"{topology.config_dir}: no Zenoh config for "
+                                 f"{', '.join(user_of(m) + '.json5' for m in missing)} (nor default.json5)")
         self.inbox = Inbox()
         self.alive: set[str] = set()
         self.progress = Progress()

@@ -65,26 +65,39 @@ def test_a_robot_gets_its_own_credentials_and_nothing_else(tmp_path):
     assert len({line.split(":", 1)[1] for line in lines}) == len(lines)  # a password each
 
 
-def test_access_control_keeps_each_control_key_to_its_owner(tmp_path):
+def puts_of(acl: dict) -> dict[str, set[str]]:
+    """user -> the key expressions it may put, from an access_control section."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    out: dict[str, set[str]] = {}
+    for policy in acl["policies"]:
+        for rule in (rules[r] for r in policy["rules"]):
+            if rule["permission"] == "allow" and "put" in rule["messages"] and "ingress" in rule["flows"]:
+                for user in policy["subjects"]:
+                    out.setdefault(user, set()).update(rule["key_exprs"])
+    return out
+
+
+def test_access_control_denies_by_default_and_lets_each_put_only_its_own_keys(tmp_path):
     dep = deployment(tmp_path, world=WORLDS / "patrol5.toml")  # with the channel process
     acl = dep.acl()
-    denied = {p["rules"][0]: set(p["subjects"]) for p in acl["policies"]}
-    users = set(dep.users())
-    rules = {r["id"]: r for r in acl["rules"]}
-    assert acl["default_permission"] == "allow" and all(r["permission"] == "deny" for r in rules.values())
-    assert users - denied["commands"] == {"coordinator"}
-    assert users - denied["world-deliveries"] == {"channel"}
-    assert users - denied["nominal-r3"] == {"agent-r3"}
-    assert users - denied["state-r3"] == {"world", "bridge-r3"}
-    assert rules["nominal-r3"]["key_exprs"] == ["distrecon/*/robot/r3/nominal"]
-    assert "operator" in denied["commands"] and "bridge-r3" in denied["commands"]
+    assert acl["default_permission"] == "deny" and all(r["permission"] == "allow" for r in acl["rules"])
+    puts = puts_of(acl)
+    who = lambda key: {u for u, exprs in puts.items() if key in exprs}  # noqa: E731
+    assert who("distrecon/*/robot/*/cmd") == {"coordinator"}
+    assert who("distrecon/*/robot/r3/nominal") == {"agent-r3"}
+    assert who("distrecon/*/robot/r3/exchange") == {"agent-r3"}
+    assert who("distrecon/*/robot/r3/state") == {"bridge-r3"} and who("distrecon/*/robot/*/state") == {"world"}
+    assert who("distrecon/*/aux/**") == {"channel"}
+    assert "operator" not in puts and "up" not in puts
+    assert not any("**" in e and not e.endswith("/aux/**") for exprs in puts.values() for e in exprs)
+    answer = [p for p in acl["policies"] if "answer" in p["rules"]]
+    assert [p["subjects"] for p in answer] == [["recorder"]]
 
 
 def test_a_process_hosting_several_agents_owns_their_nominals(tmp_path):
     dep = deployment(tmp_path, world=WORLDS / "scale100.toml")
-    denied = {p["rules"][0]: set(p["subjects"]) for p in dep.acl()["policies"]}
-    owner = set(dep.users()) - denied["nominal-r7"]
-    assert owner == {"agents-r1-r25"}
+    puts = puts_of(dep.acl())
+    assert {u for u, exprs in puts.items() if "distrecon/*/robot/r7/nominal" in exprs} == {"agents-r1-r25"}
 
 
 @pytest.mark.parametrize("endpoint,tls,message", [
@@ -138,8 +151,12 @@ def test_a_run_through_a_router_with_every_process_a_client(tmp_path):
 
 
 class Intruder:
-    """A session with an agent's valid credentials (agent-r2) that tries to command r1 and to
-    send r1's nominal: the router's access control must drop both."""
+    """A session with an agent's valid credentials (agent-r2) that tries to command r1, to send
+    r1's nominal, to put on wildcard expressions that cover every robot's keys, to answer the
+    recorder's queries with a forged epoch and to pose as the coordinator's liveliness: the
+    router's access control must refuse all of it."""
+
+    FORGED_EPOCH = 12345.0
 
     def __init__(self, config: Path, run: str):
         self.session = zenoh.open(zenoh.Config.from_file(str(config)))
@@ -148,12 +165,49 @@ class Intruder:
         self.session.declare_subscriber(keys.absolute(run, keys.status()), lambda s: self.seen_status.set())
 
     def attack(self, count: int = 40) -> None:
+        import msgpack
+
         cmd = schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [0.6, 2.0], MARK_TICK))
         nominal = schemas.encode(schemas.nominal("r1", MARK_TICK, 0.0, [0.6, 0.6], [9.0, 9.0]))
+        forged = msgpack.packb({"epoch": self.FORGED_EPOCH})
+        self.session.declare_queryable(keys.absolute(self.run, keys.run_epoch()),
+                                       lambda q: q.reply(keys.absolute(self.run, keys.run_epoch()), forged))
+        self.session.liveliness().declare_token(keys.absolute(self.run, keys.alive("intruder")))
         for _ in range(count):
             self.session.put(keys.absolute(self.run, keys.cmd("r1")), cmd)
             self.session.put(keys.absolute(self.run, keys.nominal("r1")), nominal)
+            for wide in (keys.absolute(self.run, "robot/*/cmd"), keys.absolute(self.run, "**"), "distrecon/**", "**"):
+                self.session.put(wide, cmd)
             time.sleep(0.02)  # a stream of attempts over a second of the run
+
+    def close(self) -> None:
+        self.session.close()
+
+
+class Watcher:
+    """A legitimate session (operator): what reaches a subscriber to the whole run."""
+
+    def __init__(self, config: Path, run: str):
+        self.session = zenoh.open(zenoh.Config.from_file(str(config)))
+        self.run = run
+        self.marked = 0
+        self.alive: set[str] = set()
+        marker = schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [0.6, 2.0], MARK_TICK))
+        nominal_marker = schemas.encode(schemas.nominal("r1", MARK_TICK, 0.0, [0.6, 0.6], [9.0, 9.0]))
+
+        def on_sample(sample):
+            if sample.payload.to_bytes() in (marker, nominal_marker):
+                self.marked += 1
+
+        self.session.declare_subscriber(keys.absolute(run, "**"), on_sample)
+        self.session.liveliness().declare_subscriber(keys.absolute(run, keys.alive("**")),
+                                                     lambda s: self.alive.add(str(s.key_expr)), history=True)
+
+    def epochs(self) -> list[float]:
+        import msgpack
+
+        return [msgpack.unpackb(r.ok.payload.to_bytes())["epoch"]
+                for r in self.session.get(keys.absolute(self.run, keys.run_epoch()), timeout=2.0) if r.ok]
 
     def close(self) -> None:
         self.session.close()
@@ -177,12 +231,19 @@ def test_tls_with_credentials_and_access_control_refuses_an_intruder(tmp_path):
     with UpRun("lab3.toml", tmp_path / "run", "--router", "--zenoh-config-dir", str(base), "--run", run,
                "--clock", "realtime", "--duration", "8", "--snapshots", "0") as up:
         up.manifest()
+        watcher = Watcher(base / "operator.json5", run)
         intruder = Intruder(base / "agent-r2.json5", run)
         try:
             assert intruder.seen_status.wait(60), "the intruder never saw the run: it is not a real attempt"
             intruder.attack()
+            epochs = watcher.epochs()
+            assert len(epochs) == 1 and epochs[0] != Intruder.FORGED_EPOCH, epochs
+            assert abs(epochs[0] - time.time()) < 120  # the recorder's
+            assert watcher.alive and not any("intruder" in a for a in watcher.alive), watcher.alive
+            assert watcher.marked == 0, "an intruder's put reached a subscriber"
         finally:
             intruder.close()
+            watcher.close()
         # without credentials, with a wrong password, without TLS: no session at all
         nobody = SessionOptions(mode="client", listen=(), connect=(f"tls/127.0.0.1:{port}",), connect_timeout_ms=1500)
         conf = nobody.config()

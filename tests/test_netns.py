@@ -15,7 +15,6 @@ processes write. Everything is removed afterwards, also when the test fails. Nee
 from __future__ import annotations
 
 import json
-import math
 import os
 import secrets
 import shutil
@@ -240,8 +239,10 @@ def test_a_robot_cut_off_stops_on_its_watchdog_and_rejoins(network_reason, tmp_p
             procs.stop()
 
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    # the cut robot's link is clean but for the cut: its bridge's watchdog fires once, at the cut
     watchdog = [line for line in procs.log(f"bridge-{cut}").splitlines() if "watchdog: robot" in line]
-    stop_after_last_cmd = float(watchdog[0].split("command ")[1].split(" s")[0]) if watchdog else math.nan
+    assert len(watchdog) == 1, watchdog
+    stop_after_last_cmd = float(watchdog[0].split("command ")[1].split(" s")[0])
     # safety on the ground truth: every pair, sampled on the lossy robot's clock ticks
     tracks = {r: truth(logs / f"truth-{r}.jsonl") for r in robots}
     times = np.array([rec["t"] for rec in tracks[robots[0]]])
@@ -259,10 +260,10 @@ def test_a_robot_cut_off_stops_on_its_watchdog_and_rejoins(network_reason, tmp_p
               "bridges": {k: v for k, v in metrics["nodes"].items() if k.startswith("bridge/")}}
     print(json.dumps(report, default=str))
     timeout = world.runtime.cmd_timeout
-    # the watchdog fires cmd_timeout after the last command received (which came <= one control
-    # period before the cut), to within the bridge's scheduling; the fake robot logs at 50 Hz
-    assert stop_after_last_cmd <= timeout + 0.02, watchdog
+    # on the robot's ground truth: stopped within cmd_timeout of the last command it got (which
+    # came at most one control period before the cut), to within the fake robot's 20 ms steps
     assert t_stop - t_cut <= timeout + world.control.dt + 0.05
+    assert stop_after_last_cmd <= timeout + 0.02, watchdog  # the bridge's own account agrees
     assert t_rejoin - t_back < 10.0
     assert min_gap >= world.safety.radius, f"robots came {min_gap:.3f} m close (R_s {world.safety.radius} m)"
     assert metrics["run"]["complete"] and metrics["safety_ok"]

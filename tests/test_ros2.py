@@ -110,3 +110,69 @@ def test_a_measurement_in_the_odometry_frame_is_moved_to_the_world_frame():
     w = ros2.in_world(m, (2.0, 3.0, math.pi / 2))  # it started at (2, 3) facing +y
     assert w.pose == pytest.approx((2.0, 4.0, math.pi / 2))
     assert w.twist == pytest.approx((0.0, 0.4, 0.1), abs=1e-12) and w.stamp == 3.0
+
+
+class RecordingRosBus:
+    """The robot's ROS side, recording what the bridge sends (node-logic fake)."""
+
+    def __init__(self, store):
+        self.store, self.twists = store, []
+
+    def publish_absolute(self, key, payload, attachment=None):
+        self.twists.append(ros2.decode_twist(self.store, payload))
+
+    def subscribe_absolute(self, key, handler):
+        pass
+
+    def token_absolute(self, key):
+        pass
+
+    def zid(self):
+        return "0" * 32
+
+
+def bridge_on(store, world_file="lab3.toml"):
+    from distrecon.bus import MemoryBus, MemoryHub
+    from distrecon.ros2_bridge import CmdVel, Ros2Bridge
+
+    world = load_world(WORLDS / world_file)
+    ros = RecordingRosBus(store)
+    return Ros2Bridge(world, MemoryBus(MemoryHub()), CmdVel(ros, "r1", "r1"), "r1", "r1"), ros, world
+
+
+def test_a_bridge_leaves_its_robot_stopped_however_it_ends(store):
+    import time
+
+    from distrecon.ros2_bridge import STOP_REPEATS
+
+    bridge, ros, _ = bridge_on(store)
+    assert bridge.run(epoch=time.time() - 1e6) == 1  # that run is long over: refused
+    assert ros.twists == [(0.0, 0.0)] * (2 * STOP_REPEATS)  # a stop before anything, a stop at the end
+
+
+def test_a_bridge_scales_commands_to_the_wheel_limits(store):
+    from distrecon import keys, schemas
+
+    bridge, ros, world = bridge_on(store)
+    bridge._on_cmd(keys.cmd("r1"), schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [5.0, 10.0], 1)))
+    v, w = ros.twists[-1]
+    track, limit = world.unicycle.track_width, world.unicycle.wheel_speed_limit
+    assert max(abs(v + w * track / 2), abs(v - w * track / 2)) == pytest.approx(limit)
+    assert w / v == pytest.approx(2.0)  # the curvature kept
+    assert bridge.counters["commands_scaled"] == 1
+
+
+def test_the_recorder_ends_a_realtime_run_that_no_bridge_ends(tmp_path, monkeypatch):
+    """Robot bridges end a run at its duration; if none is left to, the recorder does."""
+    from distrecon import keys, recorder_node, schemas
+    from distrecon.bus import MemoryBus, MemoryHub
+    from distrecon.trace import open_trace
+
+    monkeypatch.setattr(recorder_node, "END_DEADLINE", 0.2)
+    world = load_world(WORLDS / "lab3.toml").with_overrides(duration=0.1)
+    hub = MemoryHub()
+    node = recorder_node.RecorderNode(world, MemoryBus(hub), tmp_path, (WORLDS / "lab3.toml").read_text(), "realtime")
+    assert node.run() == 0
+    ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
+    assert [e["reason"] for e in ends] == ["no_world_end"]
+    assert any(topic == keys.run_end() for topic, _ in open_trace(tmp_path).records())

@@ -90,9 +90,14 @@ class WorldUnderTest:
                                        stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
                       for argv in impl.processes(clock)]
         deadline = time.monotonic() + 60
-        while not set(impl.tokens) <= self.up:
-            assert time.monotonic() < deadline, f"the world never announced itself ({sorted(self.up)})"
-            time.sleep(0.05)  # polling liveliness with a deadline
+        try:
+            while not set(impl.tokens) <= self.up:
+                assert time.monotonic() < deadline, f"the world never announced itself ({sorted(self.up)})"
+                assert all(p.poll() is None for p in self.procs), "a world process exited at start"
+                time.sleep(0.05)  # polling liveliness with a deadline
+        except BaseException:
+            self.close()  # no fixture will: stop what we started
+            raise
 
     def _on_state(self, key, payload):
         try:
