@@ -33,7 +33,7 @@ class AgentCore:
         self.route = PatrolRoute(robot, world.patrol)
         self.l = world.projection if robot.dynamics == "unicycle" else 0.0
         self.exchanger = Exchanger(DataStore(world.n, self.me, world.data), world.control.dt)
-        self.last_tick = int(round(world.duration * world.control.rate)) - 1
+        self.last_tick = world.ticks - 1
         self.answered: tuple[int, list] | None = None
         self._next_inventory = 0.0
         self.received_items = 0

@@ -40,7 +40,7 @@ class ChannelNode(Node):
         super().__init__(world, bus, "channel")
         self.clock = clock
         self.core = LockstepChannel(world)
-        self.last_tick = int(round(world.duration * world.control.rate)) - 1
+        self.last_tick = world.ticks - 1
         self.states_in: dict[int, set] = defaultdict(set)
         self.nominals_in: dict[int, set] = defaultdict(set)
         self.status_in: set[int] = set()

@@ -11,15 +11,12 @@ from pathlib import Path
 
 from distrecon import keys
 from distrecon.config import ENGINES, World, WorldError, load_world
+from distrecon.errors import EnvironmentFailure, UsageError
 from distrecon.policies import Policy, PolicyError
 
 log = logging.getLogger("distrecon")
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
-
-
-class UsageError(Exception):
-    """Bad input from the user: shown as one line, exit code 2."""
 
 
 def _policy(text: str) -> Policy:
@@ -37,6 +34,44 @@ def _load(args) -> tuple[World, str]:
                                  seed=getattr(args, "seed", None), engine=getattr(args, "engine", None),
                                  aux=getattr(args, "aux", None))
     return world, Path(args.world).read_text(encoding="utf-8")
+
+
+def _robot(args, world: World, robot_id: str) -> str:
+    """robot_id, if it is one of the world file's robots (else a usage error naming them)."""
+    if robot_id not in world.ids:
+        raise UsageError(f"{args.world}: no robot {robot_id!r} (robots: {', '.join(world.ids)})")
+    return robot_id
+
+
+def _require_ros2() -> None:
+    """The ROS 2 message library (the `ros2` extra), or a usage error saying how to get it."""
+    from distrecon import ros2
+
+    try:
+        ros2.typestore()
+    except ros2.Ros2Unavailable as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _epoch(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value == value and 0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a UNIX time in seconds such as 1765500000.0, got {text!r}")
+    return value
+
+
+def _default_out(world: World, suffix: str) -> Path:
+    """runs/<world>-<policy><suffix>, or the first of -2, -3, ... that is free: a run directory
+    not asked for by name never overwrites an earlier run."""
+    base = Path("runs") / f"{world.name}-{str(world.reconnection.policy).replace(':', '_')}{suffix}"
+    path, n = base, 1
+    while path.exists() and any(path.iterdir()):
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path
 
 
 def _faults_text(args) -> str | None:
@@ -96,7 +131,7 @@ def cmd_run(args) -> int:
     if not feas.ok:
         log.warning("%s: the prescribed-time guarantee does not hold (%s); running anyway",
                     world.source, "; ".join(feas.problems))
-    out = Path(args.out or f"runs/{world.name}-{str(world.reconnection.policy).replace(':', '_')}")
+    out = Path(args.out) if args.out else _default_out(world, "")
     metrics = run(world, out, world_text=text, faults_text=_faults_text(args),
                   progress=not args.quiet and sys.stderr.isatty())
     if args.snapshots:
@@ -134,8 +169,7 @@ def cmd_agent(args) -> int:
 
     world, _ = _load(args)
     for rid in args.robot:
-        if rid not in world.ids:
-            raise UsageError(f"{args.world}: no robot {rid!r} (robots: {', '.join(world.ids)})")
+        _robot(args, world, rid)
     with _bus(args) as bus:
         return agent_node.main(world, bus, args.robot, args.clock)
 
@@ -165,25 +199,25 @@ def cmd_channel(args) -> int:
 
 
 def cmd_bridge(args) -> int:
-    """The robot's side opens first: a (re)started bridge stops its robot before it waits for
-    the run's network (up to the client's connect timeout) and the run's epoch."""
+    """The robot's side opens first when it is its own network (--ros-connect): a (re)started
+    bridge stops its robot before it waits for the run's network (up to the client's connect
+    timeout) and the run's epoch. On the run's network, the first stop follows its opening."""
     from contextlib import ExitStack
 
-    from distrecon import ros2, ros2_bridge
+    from distrecon import ros2_bridge
     from distrecon.session import SessionOptions, ZenohBus
 
     world, _ = _load(args)
-    if args.robot not in world.ids:
-        raise UsageError(f"{args.world}: no robot {args.robot!r} (robots: {', '.join(world.ids)})")
-    try:
-        ros2.typestore()
-    except ros2.Ros2Unavailable as exc:
-        raise UsageError(str(exc)) from None
+    _robot(args, world, args.robot)
+    _require_ros2()
     namespace = args.namespace or args.robot
     with ExitStack() as stack:
         def cmd_vel_on(ros_bus):
-            return ros2_bridge.CmdVel(ros_bus, args.robot, namespace, args.cmd_topic, args.style, args.domain,
-                                      args.legacy_attachment)
+            try:
+                return ros2_bridge.CmdVel(ros_bus, args.robot, namespace, args.cmd_topic, args.style, args.domain,
+                                          args.legacy_attachment)
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
 
         cmd_vel = None
         if args.ros_connect:  # the robot's own ROS 2 network
@@ -199,19 +233,15 @@ def cmd_bridge(args) -> int:
             cmd_vel.stop()
             raise UsageError(str(exc)) from None
         node.install_signal_handlers()
-        return node.run(args.epoch)
+        return node.run(args.epoch, serve=args.serve)
 
 
 def cmd_fake_robot(args) -> int:
-    from distrecon import ros2, ros2_fake
+    from distrecon import ros2_fake
 
     world, _ = _load(args)
-    if args.robot not in world.ids:
-        raise UsageError(f"{args.world}: no robot {args.robot!r} (robots: {', '.join(world.ids)})")
-    try:
-        ros2.typestore()
-    except ros2.Ros2Unavailable as exc:
-        raise UsageError(str(exc)) from None
+    _robot(args, world, args.robot)
+    _require_ros2()
     with _bus(args) as bus:
         return ros2_fake.main(world, bus, args.robot, namespace=args.namespace or args.robot, style=args.style,
                               domain=args.domain, log_path=args.log)
@@ -224,20 +254,29 @@ def cmd_deploy(args) -> int:
     tls_args = (args.tls_ca, args.tls_cert, args.tls_key)
     if any(tls_args) and not all(tls_args):
         raise UsageError("TLS needs all of --tls-ca, --tls-cert and --tls-key (deploy/make-certs.sh makes them)")
+    if args.install_dir and not Path(args.install_dir).is_absolute():
+        raise UsageError(f"--install-dir must be an absolute path (it goes into the units and configs), "
+                         f"not {args.install_dir!r}")
+    out = Path(args.out)
     try:
         tls = TlsFiles(*(Path(a) for a in tls_args)) if all(tls_args) else None
-        install_dir = Path(args.install_dir or (Path(args.out) / "base").resolve())
+        install_dir = Path(args.install_dir or (out / "base").resolve())
         dep = Deployment(world, str(install_dir / Path(args.world).name), args.router, listen=args.listen, tls=tls,
                          run=args.run, install_dir=install_dir, command=args.command, ros_connect=args.ros_connect,
                          world_text=text)
+        written = dep.write(out)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    out = Path(args.out)
-    written = dep.write(out)
+    except OSError as exc:  # an unwritable --out, an unreadable key
+        raise UsageError(f"{exc.filename or out}: {exc.strerror or exc}") from None
     log.info("wrote %d files to %s: base/ for the base station, robot-<id>/ for each robot; copy each to %s "
              "on its host", len(written), out, dep.install_dir)
     if not tls:
         log.warning("no TLS: credentials are checked but traffic is not encrypted (deploy/README.md, TLS)")
+    if world.runtime.aux == "channel":
+        log.warning("%s has aux = \"channel\": the channel process relays robot commands and is trusted as the "
+                    "coordinator is; with real radios set aux = \"direct\" (deploy/README.md, access control)",
+                    args.world)
     return EXIT_OK
 
 
@@ -267,7 +306,7 @@ def cmd_up(args) -> int:
     from distrecon.up import Topology, Up
 
     world, _ = _load(args)
-    out = Path(args.out or f"runs/{world.name}-{str(world.reconnection.policy).replace(':', '_')}-{args.clock}")
+    out = Path(args.out) if args.out else _default_out(world, f"-{args.clock}")
     overrides = []
     if args.policy is not None:
         overrides += ["--policy", str(args.policy)]
@@ -413,7 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="simulate a world in one process")
     p.add_argument("world", help="world file (TOML)")
-    p.add_argument("--out", help="run directory (default runs/<world>-<policy>)")
+    p.add_argument("--out", help="run directory (default runs/<world>-<policy>, numbered -2, -3, ... if taken)")
     _overrides(p)
     p.add_argument("--json", action="store_true", help="also print metrics.json")
     p.add_argument("--snapshots", type=_times, metavar="T1,T2,...", help="render top-down snapshots at these times")
@@ -427,7 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("up", help="start every process of a run over Zenoh, watch it, report")
     p.add_argument("world", help="world file (TOML)")
-    p.add_argument("--out", help="run directory (default runs/<world>-<policy>-<clock>)")
+    p.add_argument("--out", help="run directory (default runs/<world>-<policy>-<clock>, numbered -2, -3, ... if taken)")
     p.add_argument("--clock", **clock)
     _overrides(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -544,8 +583,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start: the odometry frame starts at the robot's start pose of the world file (default); "
                         "world: the robot's odometry is already in the world frame")
     p.add_argument("--legacy-attachment", action="store_true", help="rmw_zenoh <= 0.2.3 (Jazzy) attachments")
-    p.add_argument("--epoch", type=float, metavar="UNIX_S",
+    p.add_argument("--epoch", type=_epoch, metavar="UNIX_S",
                    help="the run's t = 0 on this host's wall clock (default: ask the run's recorder)")
+    p.add_argument("--serve", action="store_true",
+                   help="run after run (a service): when a run ends, wait for the recorder's next one")
     p.add_argument("--ros-connect", action="append", metavar="ENDPOINT",
                    help="the robot's Zenoh network, if not the run's (repeatable)")
     p.add_argument("--ros-mode", choices=("peer", "client"), default="client", help="mode of that second session")
@@ -602,6 +643,9 @@ def main(argv: list[str] | None = None) -> int:
     except (WorldError, UsageError) as exc:
         print(f"distrecon: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except EnvironmentFailure as exc:
+        print(f"distrecon: {exc}", file=sys.stderr)
+        return EXIT_FAIL
     except KeyboardInterrupt:
         print("distrecon: interrupted", file=sys.stderr)
         return 130

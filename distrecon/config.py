@@ -316,6 +316,12 @@ class World:
         return self.ids.index(robot_id)
 
     @property
+    def ticks(self) -> int:
+        """K, the run's last tick: states are published for ticks 0..K (t = k dt), commands
+        for 0..K-1. Every process derives it from here so that all agree."""
+        return int(round(self.duration * self.control.rate))
+
+    @property
     def union_edges(self) -> tuple[tuple[int, int], ...]:
         """E_u as index pairs (i < j), in file order."""
         out = []

@@ -50,7 +50,7 @@ class CoordinatorNode(Node):
         self.core = CoordinatorCore(world, policy)
         self.policy = self.core.policy
         self.channel = world.runtime.aux == "channel"
-        self.last_tick = int(round(world.duration * world.control.rate)) - 1  # the final state needs no command
+        self.last_tick = world.ticks - 1  # the final state needs no command
         self.closed_up = -1
         self.ended = False
         self.started = time.monotonic()

@@ -22,9 +22,12 @@ declare only its own liveliness tokens (`processes()`); only the recorder may an
     agent of <id>   robot/<id>/nominal|exchange|...    bridge-<id>  robot/<id>/state, run/end
     channel         aux/**                             recorder     answers recorder/last|epoch
 
-Allowed keys are exact or single-chunk wildcards, so a put on a broader expression (robot/**,
-**) is included in none of them and refused. `operator` is a user for people's tools (watching
-a run): it may read everything and put nothing.
+Allowed keys are exact or single-chunk wildcards (aux/** for the channel alone), so a put on a
+broader expression (robot/**, **) is included in none of them and refused. The channel process,
+when the world has one (`aux = "channel"`), relays every robot<->base message, commands
+included: it is trusted as the coordinator is. Real deployments usually set `aux = "direct"`
+(the real radios are the channel). `operator` is a user for people's tools (watching a run): it
+may read everything and put nothing.
 """
 
 from __future__ import annotations
@@ -84,6 +87,9 @@ class Deployment:
             raise ValueError(f"router endpoint {self.endpoint!r}: expected tcp/HOST:PORT or tls/HOST:PORT")
         if (proto == "tls") != (self.tls is not None):
             raise ValueError("a tls/ endpoint needs --tls-ca, --tls-cert and --tls-key, and they need a tls/ endpoint")
+        if self.listen is not None and self.listen.split("/", 1)[0] != proto:
+            raise ValueError(f"the router listens on {self.listen!r} but clients reach it as {self.endpoint!r}: "
+                             "give both the same protocol")
         unknown = set(self.passwords) - set(self.users())
         if unknown:
             raise ValueError(f"passwords for unknown users: {', '.join(sorted(unknown))}")
@@ -218,15 +224,18 @@ class Deployment:
                 "[Unit]\nDescription=distrecon base station: recorder, coordinator and agents of one run\n"
                 "After=distrecon-router.service\nRequires=distrecon-router.service\n\n[Service]\n"
                 f"ExecStart={cmd} up {world} --without world --clock realtime --run {self.run} "
-                f"--zenoh-config-dir {d} --out /var/lib/distrecon/runs/{self.run} -q\n"
+                f"--zenoh-config-dir {d} -q\n"
+                "# each run in a directory of its own under runs/: <world>-<policy>-realtime, then -2, -3, ...\n"
+                "WorkingDirectory=/var/lib/distrecon\nStateDirectory=distrecon\n"
                 "Restart=no\nKillSignal=SIGINT\nTimeoutStopSec=20\nUser=distrecon\n"
-                "StateDirectory=distrecon\n# a run has an end: start it by hand (systemctl start), do not enable it\n"),
+                "# a run has an end: start it by hand (systemctl start), do not enable it\n"),
             "distrecon-bridge@.service": (
                 "[Unit]\nDescription=distrecon ROS 2 bridge for robot %i\nAfter=network-online.target\n"
                 "Wants=network-online.target\n\n[Service]\n"
                 f"ExecStart={cmd} bridge ros2 {world} --robot %i --run {self.run} "
-                f"--zenoh-config {d}/bridge-%i.json5{ros}\n"
-                "Restart=on-failure\nRestartSec=1\nKillSignal=SIGINT\nUser=distrecon\n\n" + common),
+                f"--zenoh-config {d}/bridge-%i.json5{ros} --serve\n"
+                "# --serve: one run after another, as the base station starts them\n"
+                "Restart=always\nRestartSec=2\nKillSignal=SIGINT\nUser=distrecon\n\n" + common),
         }
 
     def files(self) -> dict[str, tuple[str | bytes, int]]:

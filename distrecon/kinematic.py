@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from distrecon import unicycle
 from distrecon.config import World
 
 
@@ -49,15 +50,9 @@ class KinematicWorld:
         y[si] += cmd[si, 1] * dt
         uni = self.unicycle
         v, w = cmd[uni, 0], cmd[uni, 1]
-        th0 = th[uni]
-        th1 = th0 + w * dt
-        straight = np.abs(w) < 1e-9
-        safe_w = np.where(straight, 1.0, w)
-        dx = np.where(straight, v * dt * np.cos(th0), v / safe_w * (np.sin(th1) - np.sin(th0)))
-        dy = np.where(straight, v * dt * np.sin(th0), -v / safe_w * (np.cos(th1) - np.cos(th0)))
-        x[uni] += dx
-        y[uni] += dy
-        th[uni] = np.arctan2(np.sin(th1), np.cos(th1))
+        moved = unicycle.integrate(np.stack([x[uni], y[uni], th[uni]], axis=1), v, w, dt)
+        x[uni], y[uni], th[uni] = moved.T
+        th1 = moved[:, 2]
         vel[uni, 0], vel[uni, 1], vel[uni, 2] = v * np.cos(th1), v * np.sin(th1), w
         self.poses = np.stack([x, y, th], axis=1)
         self.velocities = vel

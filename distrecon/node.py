@@ -8,6 +8,7 @@ thread decodes and acts, so node logic is single-threaded and testable over a `M
 from __future__ import annotations
 
 import logging
+import math
 import signal
 import threading
 import time
@@ -108,8 +109,9 @@ class Node:
                 except Exception:  # noqa: BLE001 - a garbage reply is refused like any message
                     self.count("rejected.malformed")
                     continue
-                if epoch > 0:
+                if math.isfinite(epoch) and epoch > 0:
                     return epoch
+                self.count("rejected.bad_epoch")
             self.next_event(0.5)  # a recorder that is alive but silent: ask again shortly
         return None
 

@@ -91,7 +91,7 @@ class RecorderNode(Node):
                         log.info("recorder: run/end received; draining")
                 if end_at is None and self._overdue():
                     log.warning("recorder: no run/end %.0f s after the run's duration; ending it", END_DEADLINE)
-                    ticks = int(round(self.world.duration * self.world.control.rate))
+                    ticks = self.world.ticks
                     self.publish(keys.run_end(), schemas.run_end(0, time.time() - self.epoch, ticks,
                                                                  reason="no_world_end"))
                     end_at = last_msg = now

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import time
 from dataclasses import dataclass
 
@@ -67,12 +68,20 @@ class Topic:
         return f"{self.domain}/{bare}/{dds_type_name(self.ros_type)}/{store.hash_rihs01(self.ros_type)}"
 
 
+_NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
 def topic_name(namespace: str, topic: str) -> str:
-    """/<namespace>/<topic>, normalised (a topic starting with / is absolute)."""
-    if topic.startswith("/"):
-        return topic
+    """/<namespace>/<topic>, normalised (a topic starting with / is absolute). ValueError for
+    a name ROS 2 refuses: tokens of letters, digits and underscores, not starting with a digit,
+    separated by single slashes (substitutions such as ~ are not supported)."""
     ns = namespace.strip("/")
-    return f"/{ns}/{topic}" if ns else f"/{topic}"
+    name = topic if topic.startswith("/") else (f"/{ns}/{topic}" if ns else f"/{topic}")
+    tokens = name[1:].split("/")
+    if not all(_NAME_TOKEN.match(t) for t in tokens):
+        raise ValueError(f"{name!r} is not a ROS 2 topic name (namespace {namespace!r}, topic {topic!r}): "
+                         "use letters, digits and underscores between single slashes")
+    return name
 
 
 def attachment(seq: int, gid: bytes, stamp_ns: int | None = None, legacy: bool = False) -> bytes:

@@ -7,8 +7,10 @@ motion-capture pose (geometry_msgs/PoseStamped, in the world frame), and turns t
 geometry_msgs/Twist on the robot's cmd_vel. Its command gate refuses bad commands and its
 watchdog sends a zero Twist the moment the last valid command is older than `runtime.cmd_timeout`
 (cmd_vel is published at the control rate either way: drivers expect a stream). A state is
-published only for a measurement newer than the last one published, so a silent robot goes
-stale at the coordinator instead of looking fresh.
+published only for a measurement received since the last one published, and a measurement whose
+header stamp is not newer than the last one taken is ignored, so a silent robot, or a driver
+republishing a frozen odometry, goes stale at the coordinator instead of looking fresh.
+`serve`: one run after another (the systemd unit), the robot stopped in between.
 
 Time: a bridge keeps the run's time on its host's wall clock, from the epoch (t = 0) that the
 recorder serves; tick k is at epoch + k dt on every robot, so hosts must be synchronised (chrony
@@ -40,6 +42,7 @@ log = logging.getLogger(__name__)
 
 
 STOP_REPEATS = 3  # a stop is sent this many times: the robot's link may drop one
+SENT_AT_KEPT = 200  # ticks: a command answering an older state is not counted in the latency
 
 
 class CmdVel:
@@ -96,6 +99,7 @@ class Ros2Bridge(Node):
         self.namespace, self.style = namespace, style
         self.latest: ros2.Measured | None = None
         self.latest_rx = -math.inf
+        self.latest_stamp = -math.inf  # s, the header stamp of the newest measurement taken
         self.published_stamp = -math.inf
         self.latency: deque[float] = deque(maxlen=latency_window)  # s, state published -> command sent on
         self.sent_at: dict[int, float] = {}  # state tick -> monotonic time it was published
@@ -124,9 +128,13 @@ class Ros2Bridge(Node):
             self.count("rejected.ros_cdr")
             log.debug("bad ROS sample: %s", exc)
             return
-        if not all(math.isfinite(v) for v in (*m.pose, *m.twist)):
+        if not all(math.isfinite(v) for v in (*m.pose, *m.twist, m.stamp)):
             self.count("rejected.ros_non_finite")
             return
+        if m.stamp > 0 and m.stamp <= self.latest_stamp:  # a repeated or older measurement (0: unstamped)
+            self.count("ros_not_newer")
+            return
+        self.latest_stamp = max(self.latest_stamp, m.stamp)
         self.latest, self.latest_rx = ros2.in_world(m, self.origin), time.monotonic()
         self.count("ros_measurements")
 
@@ -149,30 +157,67 @@ class Ros2Bridge(Node):
             if sent is not None:
                 self.latency.append(now - sent)
 
-    def run(self, epoch: float | None = None) -> int:
+    def run(self, epoch: float | None = None, serve: bool = False) -> int:
         """Tick k of the run is at wall-clock time epoch + k dt (the recorder's epoch unless
         given): every bridge of a team publishes on the same grid, so the coordinator gets a
         tick's states together, and every one ends the run at t = duration (the first run/end
-        counts). The watchdog runs at the instant a command goes stale, not at the next tick."""
+        counts). The watchdog runs at the instant a command goes stale, not at the next tick.
+
+        serve: run after run, as a service does: when a run ends (or the recorder still serves
+        one that is over) wait for the recorder's next epoch instead of exiting. Returns 0, or
+        1 for a run that is over before the bridge could join it (not serving)."""
         self.cmd_vel.stop()  # whatever a previous bridge left the robot doing
         try:
-            return self._run(epoch)
+            self.announce()
+            if not serve:
+                return self._run(epoch if epoch is not None else self.run_epoch())
+            last = None
+            while not self.stop.is_set():
+                epoch = self._next_epoch(last)
+                if epoch is None:  # stopped while waiting
+                    break
+                self._run(epoch)
+                self.cmd_vel.stop()  # between runs the robot stands
+                last = epoch
+                self.gate = CommandGate(self.world)  # the next run's commands count from tick 0 again
+                self.sent_at.clear()
+            return 0
         finally:
             self.cmd_vel.stop()  # leave the robot standing, however the bridge ends
             self.counters["twists_published"] = self.cmd_vel.sent
 
+    def _over(self, epoch: float) -> bool:
+        return math.floor((time.time() - epoch) / self.world.control.dt) + 1 > self.world.ticks
+
+    def _next_epoch(self, last: float | None) -> float | None:
+        """The recorder's epoch of a run that is not the last one served and is not over."""
+        waiting_logged = False
+        while True:
+            epoch = self.run_epoch()
+            if epoch is None or (epoch != last and not self._over(epoch)):
+                return epoch
+            if not waiting_logged:
+                log.info("bridge %s: waiting for the next run", self.robot_id)
+                waiting_logged = True
+            self._idle(1.0)
+
+    def _idle(self, seconds: float) -> None:
+        """Wait between runs: keep the robot's newest measurement, drop run messages."""
+        deadline = time.monotonic() + seconds
+        while not self.stop.is_set() and (left := deadline - time.monotonic()) > 0:
+            ev = self.next_event(left)
+            if ev is not None and ev[0] == "msg" and ev[1] == "\0ros":
+                self._on_ros(ev[2])
+
     def _run(self, epoch: float | None) -> int:
-        self.announce()
-        epoch = epoch if epoch is not None else self.run_epoch()
         if epoch is None:  # stopped while waiting
             return 0
-        dt, timeout = self.world.control.dt, self.world.runtime.cmd_timeout
-        ticks = int(round(self.world.duration * self.world.control.rate))  # states 0..ticks, as a world
-        k = max(0, math.floor((time.time() - epoch) / dt) + 1)
-        if k > ticks:
+        dt, timeout, ticks = self.world.control.dt, self.world.runtime.cmd_timeout, self.world.ticks
+        if self._over(epoch):
             log.error("the run started %.1f s ago and lasts %.1f s: it is over", time.time() - epoch,
                       self.world.duration)
             return 1
+        k = max(0, math.floor((time.time() - epoch) / dt) + 1)
         log.info("bridge %s: run epoch %.3f, first tick %d of %d", self.robot_id, epoch, k, ticks)
         while not self.stop.is_set() and k <= ticks:
             tick_at = time.monotonic() + (epoch + k * dt - time.time())
@@ -211,9 +256,12 @@ class Ros2Bridge(Node):
         if self.latest is not None and self.latest_rx > self.published_stamp:
             m = self.latest
             self.publish(keys.state(self.robot_id), schemas.robot_state(self.robot_id, k, t, m.pose, m.twist))
+            self.count("states_published")
             self.published_stamp = self.latest_rx
             self.sent_at[k] = time.monotonic()
-            self.sent_at.pop(k - 200, None)
+            while next(iter(self.sent_at)) < k - SENT_AT_KEPT:  # ticks only grow: the oldest first
+                del self.sent_at[next(iter(self.sent_at))]
         if self.latency:
-            self.counters["latency_p50_ms"] = float(np.percentile(self.latency, 50) * 1e3)
+            p50, p99 = np.percentile(self.latency, [50, 99]) * 1e3
+            self.counters["latency_p50_ms"], self.counters["latency_p99_ms"] = float(p50), float(p99)
         self.publish_status(t)

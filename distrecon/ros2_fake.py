@@ -14,12 +14,11 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-import math
 import signal
 import threading
 import time
 
-from distrecon import ros2
+from distrecon import ros2, unicycle
 from distrecon.config import World
 
 log = logging.getLogger(__name__)
@@ -62,13 +61,7 @@ class FakeRos2Robot:
         while not self.stop.is_set():
             with self.lock:
                 v, w = self.cmd
-            x, y, th = self.pose
-            th1 = th + w * dt
-            if abs(w) < 1e-9:
-                x, y = x + v * dt * math.cos(th), y + v * dt * math.sin(th)
-            else:
-                x, y = x + v / w * (math.sin(th1) - math.sin(th)), y - v / w * (math.cos(th1) - math.cos(th))
-            self.pose = [x, y, math.atan2(math.sin(th1), math.cos(th1))]
+            self.pose = [float(c) for c in unicycle.integrate(self.pose, v, w, dt)]
             t = time.monotonic() - start
             att = ros2.attachment(next(self.seq), self.gid) if self.style == "rmw_zenoh" else None
             self.bus.publish_absolute(self.odom_topic.key(self.store),

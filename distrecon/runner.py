@@ -45,7 +45,7 @@ def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str 
     agents = [AgentCore(world, rid) for rid in world.ids]
     ids = world.ids
     dt = world.control.dt
-    ticks = int(round(world.duration * world.control.rate))
+    ticks = world.ticks
     bar = tqdm(total=ticks, desc=f"{world.name} [{policy}]", unit="tick", disable=not progress,
                leave=False, mininterval=0.5)
     with TraceWriter(out / TRACE_NAME, ids) as tw:

@@ -20,19 +20,39 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import socket
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import zenoh
 
 from distrecon import keys
 from distrecon.bus import Handler, LivelinessHandler
+from distrecon.errors import EnvironmentFailure, UsageError
 
 log = logging.getLogger(__name__)
 
 LEASE_MS = 2000  # a frozen process is declared gone after this (it advertises its own lease)
 CONNECT_TIMEOUT_MS = 30000  # a client retries its router this long at open, then fails loudly
+
+
+class SessionConfigError(UsageError, ValueError):
+    """A Zenoh configuration that cannot be used: a bad file, endpoint or flag combination
+    (the CLI prints it in one line and exits 2)."""
+
+
+class SessionOpenError(EnvironmentFailure):
+    """A valid configuration whose session did not open (no router within the connect
+    timeout, a port in use, a TLS or credential failure)."""
+
+
+def zenoh_message(exc: Exception) -> str:
+    """Zenoh's error text, without the Rust source locations and JSON5 wrapping it adds."""
+    text = str(exc)
+    inner = re.search(r'msg: "(.*?)"', text)
+    text = inner.group(1) if inner else text
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", text).strip()
 
 
 @dataclass(frozen=True)
@@ -45,14 +65,22 @@ class SessionOptions:
     connect_timeout_ms: int = CONNECT_TIMEOUT_MS  # a client gives up opening after this
 
     def config(self) -> zenoh.Config:
+        """The Zenoh config; SessionConfigError for a file or endpoint Zenoh does not accept."""
         if self.config_file:
-            conf = zenoh.Config.from_file(self.config_file)
+            try:
+                conf = zenoh.Config.from_file(str(self.config_file))
+            except zenoh.ZError as exc:
+                raise SessionConfigError(f"{self.config_file}: not a usable Zenoh config: {zenoh_message(exc)}") from None
             conf.insert_json5("timestamping/enabled", "true")
             return conf
         conf = zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
-        conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        for where, endpoints in (("listen", self.listen), ("connect", self.connect)):
+            try:
+                conf.insert_json5(f"{where}/endpoints", json.dumps(list(endpoints)))
+            except zenoh.ZError as exc:
+                raise SessionConfigError(f"bad --{where} endpoint in {', '.join(endpoints)}: "
+                                         f"{zenoh_message(exc)}") from None
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("timestamping/enabled", "true")
         conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
@@ -65,8 +93,8 @@ class SessionOptions:
 
 
 def connect_endpoints(config_file: str) -> list[str]:
-    """The endpoints a Zenoh config file connects to."""
-    return json.loads(zenoh.Config.from_file(str(config_file)).get_json("connect/endpoints"))
+    """The endpoints a Zenoh config file connects to (SessionConfigError if it is not one)."""
+    return json.loads(SessionOptions(config_file=str(config_file)).config().get_json("connect/endpoints"))
 
 
 def free_port() -> int:
@@ -80,7 +108,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The session flags every process shares (defined once)."""
     g = parser.add_argument_group("zenoh session")
     g.add_argument("--run", default="default", type=keys.run_id, help="run id: every key is under distrecon/<run>/ (default: default)")
-    g.add_argument("--mode", choices=("peer", "client", "router"), default="peer", help="zenoh mode (default peer)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default=None, help="zenoh mode (default peer)")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on (default tcp/127.0.0.1:0 for peers; repeatable)")
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
@@ -89,8 +117,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(args) -> SessionOptions:
-    listen = tuple(args.listen) if args.listen else (("tcp/127.0.0.1:0",) if args.mode != "client" else ())
-    return SessionOptions(mode=args.mode, listen=listen, connect=tuple(args.connect or ()),
+    if args.zenoh_config and (args.mode or args.listen or args.connect):
+        raise SessionConfigError("--zenoh-config is used as is: give its mode and endpoints in the file, "
+                                 "not with --mode, --listen or --connect")
+    mode = args.mode or "peer"
+    listen = tuple(args.listen) if args.listen else (("tcp/127.0.0.1:0",) if mode != "client" else ())
+    return SessionOptions(mode=mode, listen=listen, connect=tuple(args.connect or ()),
                           config_file=args.zenoh_config)
 
 
@@ -108,7 +140,13 @@ class ZenohBus:
         self.run = run
         self.options = options
         self._congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        self.session = zenoh.open(options.config())
+        config = options.config()
+        try:
+            self.session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            where = options.config_file or ", ".join(options.connect or options.listen)
+            raise SessionOpenError(f"no Zenoh session ({options.mode if not options.config_file else 'config'} "
+                                   f"{where}): {zenoh_message(exc)}") from None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._keep: list = []  # subscribers and tokens live as long as the bus
         self._lock = threading.Lock()

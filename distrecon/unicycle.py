@@ -18,6 +18,21 @@ from __future__ import annotations
 import numpy as np
 
 
+def integrate(pose, v, omega, dt: float):
+    """Exact unicycle motion over dt (s) at constant (v m/s, omega rad/s) along the arc.
+    pose: (..., 3) [x m, y m, yaw rad], v and omega broadcast to pose[..., 0]. Returns the new
+    pose, yaw wrapped to (-pi, pi]."""
+    pose = np.asarray(pose, dtype=float)
+    x, y, th0 = pose[..., 0], pose[..., 1], pose[..., 2]
+    v, w = np.asarray(v, dtype=float), np.asarray(omega, dtype=float)
+    th1 = th0 + w * dt
+    straight = np.abs(w) < 1e-9
+    safe_w = np.where(straight, 1.0, w)
+    dx = np.where(straight, v * dt * np.cos(th0), v / safe_w * (np.sin(th1) - np.sin(th0)))
+    dy = np.where(straight, v * dt * np.sin(th0), -v / safe_w * (np.cos(th1) - np.cos(th0)))
+    return np.stack([x + dx, y + dy, np.arctan2(np.sin(th1), np.cos(th1))], axis=-1)
+
+
 def control_points(poses: np.ndarray, l) -> np.ndarray:
     """poses: (N, 3) [x m, y m, yaw rad] -> (N, 2) control points l ahead (m). l: a float or
     (N,) per robot (0 for a single integrator, whose control point is its position)."""

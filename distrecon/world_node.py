@@ -80,7 +80,7 @@ class WorldNode(Node):
         self.channel = world.runtime.aux == "channel"
         self.require = set(default_peers(world) if require is None else require)
         self.dt = world.control.dt
-        self.ticks = int(round(world.duration * world.control.rate))
+        self.ticks = world.ticks
         self.state_sent_at: dict[int, float] = {}  # realtime: tick -> monotonic publish time
         self.latency: deque = deque(maxlen=100_000)  # s, state published -> command applied
         # one subscription for all the channel delivers to us, so its markers come in order

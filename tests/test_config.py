@@ -82,6 +82,23 @@ def test_cli_bad_world_exits_2_with_one_line(tmp_path):
     assert out.returncode == 2 and "valid TOML" in out.stderr
 
 
+def test_a_default_run_directory_never_overwrites_an_earlier_run(tmp_path, monkeypatch):
+    from distrecon.cli import _default_out
+
+    monkeypatch.chdir(tmp_path)
+    world = load_world(PATROL5)
+    first = _default_out(world, "-lockstep")
+    assert first == Path("runs/patrol5-adaptive_ptcbf-lockstep")
+    first.mkdir(parents=True)
+    assert _default_out(world, "-lockstep") == first  # empty: still free
+    (first / "trace.mcap").write_bytes(b"an earlier run")
+    second = _default_out(world, "-lockstep")
+    assert second == Path("runs/patrol5-adaptive_ptcbf-lockstep-2")
+    second.mkdir()
+    (second / "metrics.json").write_text("{}")
+    assert _default_out(world, "-lockstep") == Path("runs/patrol5-adaptive_ptcbf-lockstep-3")
+
+
 def test_cli_rejects_a_bad_policy_flag():
     with pytest.raises(SystemExit) as info:
         main(["run", str(PATROL5), "--policy", "ptcbf"])

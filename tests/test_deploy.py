@@ -32,10 +32,10 @@ def make_certs(out: Path, *hosts: str) -> TlsFiles:
     return TlsFiles(out / "ca.pem", out / "router.pem", out / "router.key")
 
 
-def deployment(tmp_path, world=LAB3, endpoint=None, tls=None) -> Deployment:
+def deployment(tmp_path, world=LAB3, endpoint=None, tls=None, listen=None) -> Deployment:
     endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
-    return Deployment(load_world(world), str(world), endpoint, tls=tls, install_dir=tmp_path / "out" / "base",
-                      world_text=Path(world).read_text())
+    return Deployment(load_world(world), str(world), endpoint, listen=listen, tls=tls,
+                      install_dir=tmp_path / "out" / "base", world_text=Path(world).read_text())
 
 
 # --- what deploy writes ------------------------------------------------------------------------
@@ -104,11 +104,13 @@ def test_a_process_hosting_several_agents_owns_their_nominals(tmp_path):
     ("tls/127.0.0.1:7447", False, "needs --tls-ca"),
     ("tcp/127.0.0.1:7447", True, "need a tls/ endpoint"),
     ("udp/127.0.0.1:7447", False, "expected tcp/HOST:PORT or tls/HOST:PORT"),
+    ("tcp/127.0.0.1:7447 listen tls/0.0.0.0:7447", False, "give both the same protocol"),
 ])
 def test_inconsistent_deploy_options_are_refused(tmp_path, endpoint, tls, message):
     certs = make_certs(tmp_path / "certs", "127.0.0.1") if tls else None
+    endpoint, _, listen = endpoint.partition(" listen ")
     with pytest.raises(ValueError, match=message):
-        deployment(tmp_path, endpoint=endpoint, tls=certs)
+        deployment(tmp_path, endpoint=endpoint, tls=certs, listen=listen or None)
 
 
 def test_deploy_cli_reports_missing_tls_parts(tmp_path):
@@ -116,6 +118,25 @@ def test_deploy_cli_reports_missing_tls_parts(tmp_path):
                           "--router", "tls/127.0.0.1:7447", "--tls-ca", "x.pem"], capture_output=True, text=True)
     assert out.returncode == 2 and "needs all of --tls-ca, --tls-cert and --tls-key" in out.stderr
     assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--install-dir", "etc/distrecon"], "--install-dir must be an absolute path"),
+    (["--out", "/proc/distrecon-cannot-write-here"], "/proc/distrecon-cannot-write-here"),
+])
+def test_deploy_cli_refuses_unusable_paths_in_one_line(tmp_path, flags, message):
+    args = [sys.executable, "-m", "distrecon", "deploy", str(LAB3), "--out", str(tmp_path / "d"),
+            "--router", "tcp/127.0.0.1:7447", *flags]
+    out = subprocess.run(args, capture_output=True, text=True)
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_the_bridge_unit_serves_run_after_run_and_base_runs_never_overwrite(tmp_path):
+    units = deployment(tmp_path).units()
+    bridge, base = units["distrecon-bridge@.service"], units["distrecon-base.service"]
+    assert " --serve" in bridge and "Restart=always" in bridge
+    assert "--out" not in base and "WorkingDirectory=/var/lib/distrecon" in base
 
 
 # --- runs ----------------------------------------------------------------------------------------

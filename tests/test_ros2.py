@@ -131,13 +131,13 @@ class RecordingRosBus:
         return "0" * 32
 
 
-def bridge_on(store, world_file="lab3.toml"):
+def bridge_on(store, world_file="lab3.toml", duration=None, hub=None):
     from distrecon.bus import MemoryBus, MemoryHub
     from distrecon.ros2_bridge import CmdVel, Ros2Bridge
 
-    world = load_world(WORLDS / world_file)
+    world = load_world(WORLDS / world_file).with_overrides(duration=duration)
     ros = RecordingRosBus(store)
-    return Ros2Bridge(world, MemoryBus(MemoryHub()), CmdVel(ros, "r1", "r1"), "r1", "r1"), ros, world
+    return Ros2Bridge(world, MemoryBus(hub or MemoryHub()), CmdVel(ros, "r1", "r1"), "r1", "r1"), ros, world
 
 
 def test_a_bridge_leaves_its_robot_stopped_however_it_ends(store):
@@ -176,3 +176,64 @@ def test_the_recorder_ends_a_realtime_run_that_no_bridge_ends(tmp_path, monkeypa
     ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
     assert [e["reason"] for e in ends] == ["no_world_end"]
     assert any(topic == keys.run_end() for topic, _ in open_trace(tmp_path).records())
+
+
+def test_a_serving_bridge_skips_runs_that_are_over_and_serves_each_run_once(store):
+    """--serve (the systemd unit): a run that is over is waited out, a run is served once, the
+    robot is stopped between runs; without --serve a run that is over is refused."""
+    import time
+
+    from distrecon import keys
+    from distrecon.bus import MemoryHub
+
+    hub = MemoryHub()
+    bridge, ros, world = bridge_on(store, duration=0.2, hub=hub)
+    served = []
+    answers = ["over", "next", "again"]  # a run that is over, the next run, that run again
+
+    def epoch():
+        if not answers:
+            bridge.stop.set()
+            return None
+        answer = answers.pop(0)
+        if answer == "next":
+            served.append(time.time() + 0.05)
+        return time.time() - 1e6 if answer == "over" else served[0]
+
+    bridge.run_epoch = epoch
+    assert bridge.run(serve=True) == 0
+    ends = [k for k, _ in hub.published if k == keys.run_end()]
+    assert len(ends) == 1  # the fresh run, once
+    assert ros.twists[-3:] == [(0.0, 0.0)] * 3 and not answers
+
+
+def test_a_repeated_measurement_does_not_look_fresh(store):
+    bridge, _, _ = bridge_on(store)
+    odom = ros2.encode_odometry(store, (1.0, 2.0, 0.0), (0.0, 0.0), 100.0)
+    bridge._on_ros(odom)
+    first = bridge.latest_rx
+    bridge._on_ros(odom)  # a driver republishing a frozen measurement
+    assert bridge.latest_rx == first and bridge.counters["ros_not_newer"] == 1
+    bridge._on_ros(ros2.encode_odometry(store, (1.1, 2.0, 0.0), (0.0, 0.0), 100.05))
+    assert bridge.latest_rx > first and bridge.counters["ros_measurements"] == 2
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--namespace", "team//r1"], "is not a ROS 2 topic name"),
+    (["--odom-topic", "odom*"], "is not a ROS 2 topic name"),
+    (["--epoch", "nan"], "expected a UNIX time in seconds"),
+    (["--zenoh-config", "/nonexistent/bridge.json5"], "not a usable Zenoh config"),
+    (["--zenoh-config", "deploy/local/peer.json5", "--mode", "client"], "--zenoh-config is used as is"),
+    (["--connect", "garbage"], "bad --connect endpoint"),
+])
+def test_bad_bridge_flags_are_one_line_and_exit_2(flags, message):
+    import subprocess
+    import sys
+
+    from runtime_helpers import ROOT
+
+    out = subprocess.run([sys.executable, "-m", "distrecon", "bridge", "ros2", str(WORLDS / "lab3.toml"),
+                          "--robot", "r1", "--run", "flags-test", *flags], capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert message in out.stderr.strip().splitlines()[-1], out.stderr  # argparse prints its usage first

@@ -49,3 +49,18 @@ def test_inscribed_speed_fits_the_rhombus():
     u = r * np.column_stack([np.cos(ang), np.sin(ang)])
     coef, which = unicycle.wheel_rows(np.zeros(721), L, B, W)
     assert np.abs(np.einsum("ij,ij->i", coef, u[which])).max() <= W + 1e-12
+
+
+@pytest.mark.parametrize("w", [0.0, 1e-12, 0.7, -2.5])
+def test_integrate_is_the_exact_arc(w):
+    """The closed-form arc against many small Euler steps, straight lines included."""
+    pose, v, dt = np.array([0.3, -1.2, 3.0]), 0.8, 0.5
+    fine = pose.copy()
+    for _ in range(20000):
+        fine = fine + dt / 20000 * np.array([v * np.cos(fine[2]), v * np.sin(fine[2]), w])
+    got = unicycle.integrate(pose, v, w, dt)
+    assert np.allclose(got[:2], fine[:2], atol=1e-4)
+    assert np.isclose(np.cos(got[2]), np.cos(fine[2])) and np.isclose(np.sin(got[2]), np.sin(fine[2]))
+    assert -np.pi < got[2] <= np.pi
+    batch = unicycle.integrate(np.stack([pose, pose]), np.array([v, v]), np.array([w, w]), dt)
+    assert np.allclose(batch, [got, got])
