@@ -104,7 +104,7 @@ def test_a_process_hosting_several_agents_owns_their_nominals(tmp_path):
     ("tls/127.0.0.1:7447", False, "needs --tls-ca"),
     ("tcp/127.0.0.1:7447", True, "need a tls/ endpoint"),
     ("udp/127.0.0.1:7447", False, "expected tcp/HOST:PORT or tls/HOST:PORT"),
-    ("tcp/127.0.0.1:7447 listen tls/0.0.0.0:7447", False, "give both the same protocol"),
+    ("tcp/127.0.0.1:7447 listen tls/127.0.0.1:7447", False, "give both the same protocol"),
 ])
 def test_inconsistent_deploy_options_are_refused(tmp_path, endpoint, tls, message):
     certs = make_certs(tmp_path / "certs", "127.0.0.1") if tls else None
