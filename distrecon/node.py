@@ -155,6 +155,7 @@ class Node:
             return
         self._last_status = now
         self._status_seq += 1
+        self.counters["cpu_s"] = time.process_time()  # where a run's CPU goes (metrics.json: nodes)
         self.publish(keys.node_status(self.name),
                      schemas.node_status(self._sender, self.name, self._status_seq, stamp, self.counters, final))
 
