@@ -34,6 +34,14 @@ def _reconnected_at(m: dict) -> float:
     return math.inf if e is None or e["connected_at"] is None else float(e["connected_at"])
 
 
+def _incomplete(runs: dict[str, dict], policies) -> str:
+    """Why these runs cannot be compared ('' if every one reached its duration): a run cut
+    short (Ctrl-C, a crash) would make a law that had no time look merely slow."""
+    short = [p for p in policies if runs[p].get("run_complete", True) is False]
+    return "" if not short else ("the run of " + ", ".join(
+        f"{p} ended at {_fmt(runs[p].get('duration_s'))} s" for p in short) + " before its duration")
+
+
 def _fmt(x) -> str:
     return "never" if x is None or (isinstance(x, float) and math.isinf(x)) else f"{x:.2f}"
 
@@ -44,6 +52,8 @@ def adaptive_reconnects_first(runs: dict[str, dict]) -> Claim:
     statement = "adaptive PT-CBF reconnects before FT-CBF and before PT-CBF with Tp = 15 s (first window)"
     if not all(p in runs for p in need):
         return Claim("C1-first", statement, None, why=f"needs the policies {', '.join(need)}")
+    if why := _incomplete(runs, need):
+        return Claim("C1-first", statement, None, why=why)
     t = {p: _reconnected_at(runs[p]) for p in need}
     held = t["adaptive_ptcbf"] < t["ftcbf"] and t["adaptive_ptcbf"] < t["ptcbf:15"]
     why = "" if held else ("; ".join(f"{p} reconnected at {_fmt(t[p])} s" for p in need) +
@@ -56,6 +66,8 @@ def short_ptcbf_misses(runs: dict[str, dict]) -> Claim:
     statement = "PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit"
     if "ptcbf:0.5" not in runs:
         return Claim("C1-short", statement, None, why="needs the policy ptcbf:0.5")
+    if why := _incomplete(runs, ["ptcbf:0.5"]):
+        return Claim("C1-short", statement, None, why=why)
     e = _first_edge(runs["ptcbf:0.5"])
     if e is None or e["triggered_at"] is None:
         return Claim("C1-short", statement, None, why="its edge never triggered")
@@ -73,6 +85,8 @@ def every_edge_realised(runs: dict[str, dict]) -> Claim:
     m = runs.get("adaptive_ptcbf")
     if m is None:
         return Claim("C2-edges", statement, None, why="needs the policy adaptive_ptcbf")
+    if why := _incomplete(runs, ["adaptive_ptcbf"]):
+        return Claim("C2-edges", statement, None, why=why)
     judged = [w for w in m["windows"] if w["satisfied"] is not None]
     missed = [(w["index"], e["edge"]) for w in judged for e in w["edges"]
               if e["connected_at"] is None or e["connected_at"] >= w["deadline"]]
@@ -87,6 +101,8 @@ def _below_mccst(runs: dict[str, dict], key: str, cid: str, what: str) -> Claim:
     statement = f"adaptive PT-CBF's {what} is below MCCST's"
     if "adaptive_ptcbf" not in runs or "mccst" not in runs:
         return Claim(cid, statement, None, why="needs the policies adaptive_ptcbf and mccst")
+    if why := _incomplete(runs, ["adaptive_ptcbf", "mccst"]):
+        return Claim(cid, statement, None, why=why)
     if runs["mccst"].get("initially_connected") is False:
         return Claim(cid, statement, None, why="the team starts disconnected: MCCST only maintains connectivity, "
                                                "so the comparison is outside its premise (case study 2 starts connected)")

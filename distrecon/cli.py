@@ -11,7 +11,7 @@ from pathlib import Path
 
 from distrecon import keys
 from distrecon.config import ENGINES, World, WorldError, load_world
-from distrecon.errors import EnvironmentFailure, UsageError
+from distrecon.errors import RunFailure, UsageError
 from distrecon.policies import Policy, PolicyError
 
 log = logging.getLogger("distrecon")
@@ -89,13 +89,13 @@ def _times(text: str) -> list[float]:
     return times
 
 
-def snapshots(run_dir: Path, times: list[float]) -> list[Path]:
-    """Render snapshots of a run directory into run_dir/figures."""
+def snapshots(run: Path, times: list[float]) -> list[Path]:
+    """Render snapshots of a run (its directory, or a trace file) into figures/ beside the trace."""
     from distrecon.snapshots import render
     from distrecon.trace import open_trace
 
-    run_dir = run_dir if run_dir.is_dir() else run_dir.parent
-    paths = render(open_trace(run_dir), times, run_dir / "figures")
+    trace = open_trace(run)  # TraceError if it is neither a run directory nor a trace
+    paths = render(trace, times, trace.path.parent / "figures")
     for p in paths:
         log.info("snapshot %s", p)
     return paths
@@ -132,6 +132,8 @@ def cmd_run(args) -> int:
         log.warning("%s: the prescribed-time guarantee does not hold (%s); running anyway",
                     world.source, "; ".join(feas.problems))
     out = Path(args.out) if args.out else _default_out(world, "")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: a file, not a directory")
     metrics = run(world, out, world_text=text, faults_text=_faults_text(args),
                   progress=not args.quiet and sys.stderr.isatty())
     if args.snapshots:
@@ -356,6 +358,8 @@ def _csv(kind):
             raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}") from None
         if not values:
             raise argparse.ArgumentTypeError("expected at least one value")
+        if len(set(values)) < len(values):
+            raise argparse.ArgumentTypeError(f"a value is given twice in {text!r}")
         return values
     return parse
 
@@ -364,20 +368,38 @@ def _policies(text: str) -> list[str]:
     out = []
     for name in text.split(","):
         try:
-            out.append(str(Policy.parse(name)))
+            policy = str(Policy.parse(name))
         except PolicyError as exc:
             raise argparse.ArgumentTypeError(f"{name!r}: expected {exc}") from None
+        if policy in out:
+            raise argparse.ArgumentTypeError(f"{name!r}: the policy {policy} is given twice")
+        out.append(policy)
     return out
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
 
 
 def cmd_compare(args) -> int:
     from distrecon import report
 
+    from distrecon.trace import TraceError
+
     _load(args)  # validate the world (and faults) before starting workers
     out = Path(args.out)
-    result = report.compare(args.world, args.policies, out, faults=args.faults, duration=args.duration,
-                            seed=args.seed, engine=args.engine, workers=args.jobs,
-                            progress=not args.quiet and sys.stderr.isatty())
+    try:
+        result = report.compare(args.world, args.policies, out, faults=args.faults, duration=args.duration,
+                                seed=args.seed, engine=args.engine, workers=args.jobs,
+                                progress=not args.quiet and sys.stderr.isatty())
+    except TraceError as exc:  # a run's trace unusable after it ran
+        raise RunFailure(str(exc)) from None
     print((out / "report.md").read_text())
     held = [c for c in result["claims"] if c["held"] is not None]
     print(f"report: {out / 'report.md'}   figures: {out / 'figures'}   claims held: "
@@ -403,10 +425,11 @@ def cmd_report(args) -> int:
     from distrecon.trace import TraceError
 
     try:
-        path = report.report(Path(args.dir))
+        paths = report.report(Path(args.dir))
     except TraceError as exc:
         raise UsageError(str(exc)) from None
-    print(f"report: {path}")
+    for path in paths:
+        print(f"report: {path}")
     return EXIT_OK
 
 
@@ -429,15 +452,19 @@ def cmd_bench(args) -> int:
     return EXIT_OK
 
 
-def _overrides(p, policy: bool = True) -> None:
+def _overrides(p, policy: bool = True, aux: bool = True) -> None:
+    """The flags that override a world file's values. aux: offered only where processes run
+    (the in-process runner always models the channel)."""
     if policy:
         p.add_argument("--policy", type=_policy, help="adaptive_ptcbf, ptcbf:<Tp>, ftcbf, mccst or nominal")
     p.add_argument("--duration", type=float, help="seconds of simulation time")
     p.add_argument("--seed", type=int, help="seed (default from the world file)")
     p.add_argument("--engine", choices=ENGINES, help="world engine (default from the world file)")
     p.add_argument("--faults", metavar="FILE", help="a faults file laid over the world's [channel] (worlds/faults/)")
-    p.add_argument("--aux", choices=("channel", "direct"),
-                   help="through the channel process (its link model), or direct: real radios (default: runtime.aux)")
+    if aux:
+        p.add_argument("--aux", choices=("channel", "direct"),
+                       help="through the channel process (its link model), or direct: real radios "
+                            "(default: runtime.aux)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -453,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="simulate a world in one process")
     p.add_argument("world", help="world file (TOML)")
     p.add_argument("--out", help="run directory (default runs/<world>-<policy>, numbered -2, -3, ... if taken)")
-    _overrides(p)
+    _overrides(p, aux=False)
     p.add_argument("--json", action="store_true", help="also print metrics.json")
     p.add_argument("--snapshots", type=_times, metavar="T1,T2,...", help="render top-down snapshots at these times")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -539,9 +566,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policies", type=_policies, required=True,
                    help="comma-separated, e.g. adaptive_ptcbf,ptcbf:0.5,ptcbf:15,ftcbf,mccst,nominal")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--jobs", type=int, help="runs at a time (default: the number of cores)")
+    p.add_argument("--jobs", type=_positive_int, help="runs at a time (default: the number of cores)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    _overrides(p, policy=False)
+    _overrides(p, policy=False, aux=False)
     p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("sweep", help="control deviation against team size and window length (generated worlds)")
@@ -551,7 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--configs", type=int, default=3, help="initial configurations per setting (default 3)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--engine", choices=ENGINES, help="world engine of the generated worlds (default kinematic)")
-    p.add_argument("--jobs", type=int, help="runs at a time (default: the number of cores)")
+    p.add_argument("--jobs", type=_positive_int, help="runs at a time (default: the number of cores)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
 
@@ -643,7 +670,7 @@ def main(argv: list[str] | None = None) -> int:
     except (WorldError, UsageError) as exc:
         print(f"distrecon: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except EnvironmentFailure as exc:
+    except RunFailure as exc:
         print(f"distrecon: {exc}", file=sys.stderr)
         return EXIT_FAIL
     except KeyboardInterrupt:

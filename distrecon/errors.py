@@ -5,6 +5,6 @@ class UsageError(Exception):
     """Bad input from the user (a flag, a file, a combination): one line, exit code 2."""
 
 
-class EnvironmentFailure(Exception):
-    """Good input that the environment could not serve (no router answering, a port taken):
-    one line, exit code 1."""
+class RunFailure(Exception):
+    """Good input that could not be carried out (no router answering, a port taken, a run that
+    crashed): one line, exit code 1."""

@@ -88,7 +88,10 @@ class Series:
                 j += 1
             targets[k] = cur
         self.targets = targets
-        self.status.sort(key=lambda m: m["header"]["stamp"])
+        # one record per tick: a coordinator repeats its whole answer, status included, when the
+        # world repeats a tick (a lost message, a restart); the last one is what it acted on
+        by_tick = {m["tick"]: m for m in sorted(self.status, key=lambda m: m["header"]["stamp"])}
+        self.status = sorted(by_tick.values(), key=lambda m: m["header"]["stamp"])
 
 
 def compute_metrics(trace: Trace) -> dict:
@@ -227,7 +230,12 @@ def compute_metrics(trace: Trace) -> dict:
         "links": links,
         "age_of_information": aoi,
         "data": data,
-        "initially_connected": _union_connected(n, comm_pairs[:1]) if comm_pairs else None,
+        # judged at the first stamp at which every robot's state is known (realtime and bridge
+        # runs start with some robots unseen)
+        "initially_connected": _union_connected(n, [comm_pairs[k] for k in np.flatnonzero(valid)[:1]])
+        if valid.any() else None,
+        # the states reached the run's duration: claims compare complete runs only
+        "run_complete": bool(run_end >= world.duration - 0.5 * dt),
     }
 
 

@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from distrecon.metrics import Series  # noqa: E402
-from distrecon.trace import Trace, open_trace  # noqa: E402
+from distrecon.trace import Trace, TraceError, open_trace  # noqa: E402
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +40,10 @@ class Run:
         from distrecon.metrics import compute_metrics
 
         trace = open_trace(path)
-        return cls(label or str(trace.policy), trace, Series(trace), compute_metrics(trace))
+        series = Series(trace)
+        if not len(series.stamps):
+            raise TraceError(f"{trace.path}: no robot state recorded (the run ended before its first tick)")
+        return cls(label or str(trace.policy), trace, series, compute_metrics(trace))
 
 
 def _status_series(run: Run, edge: tuple[str, str], field: str) -> tuple[np.ndarray, np.ndarray]:

@@ -21,9 +21,10 @@ from tqdm import tqdm
 
 from distrecon.claims import check_claims, claims_markdown
 from distrecon.config import World, parse_world
+from distrecon.errors import RunFailure
 from distrecon.generate import patrol_world, to_toml
 from distrecon.policies import Policy
-from distrecon.trace import TraceError, find_trace
+from distrecon.trace import TraceError
 
 log = logging.getLogger(__name__)
 
@@ -43,15 +44,27 @@ def _run_one(world_path: str, world_text: str, faults: str | None, policy: str, 
 
 
 def _pool_map(jobs: list[tuple], desc: str, workers: int | None, progress: bool) -> list:
+    """Each job's result, or the exception it raised (logged): one failing run does not lose
+    the others."""
     workers = workers or os.cpu_count() or 1
-    results = [None] * len(jobs)
+    results: list = [None] * len(jobs)
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
         futures = {pool.submit(*job): k for k, job in enumerate(jobs)}
         with tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress) as bar:
             for f in as_completed(futures):
-                results[futures[f]] = f.result()
+                k = futures[f]
+                try:
+                    results[k] = f.result()
+                except Exception as exc:  # noqa: BLE001 - reported with the run it belongs to
+                    log.error("%s: run %s failed: %s", desc, jobs[k][-2], exc)
+                    results[k] = exc
                 bar.update(1)
     return results
+
+
+def _failed(jobs: list[tuple], results: list) -> dict[str, str]:
+    """run directory -> error, for the jobs that raised."""
+    return {str(job[-2]): f"{type(r).__name__}: {r}" for job, r in zip(jobs, results) if isinstance(r, Exception)}
 
 
 # --- compare --------------------------------------------------------------------------------------
@@ -64,9 +77,16 @@ def compare(world_path: str, policies: list[str], out: Path, *, faults: str | No
     text = Path(world_path).read_text()
     overrides = {k: v for k, v in (("duration", duration), ("seed", seed), ("engine", engine)) if v is not None}
     jobs = [(_run_one, world_path, text, faults, p, str(out / _policy_dir(p)), overrides) for p in policies]
-    _pool_map(jobs, "policies", workers, progress)
-    (out / "compare.json").write_text(json.dumps({"world": world_path, "policies": policies}, indent=2) + "\n")
-    return redraw_compare(out)
+    results = _pool_map(jobs, "policies", workers, progress)
+    done = [p for p, r in zip(policies, results) if not isinstance(r, Exception)]
+    failed = {p: f"{type(r).__name__}: {r}" for p, r in zip(policies, results) if isinstance(r, Exception)}
+    (out / "compare.json").write_text(json.dumps({"world": world_path, "policies": done, "failed": failed},
+                                                 indent=2) + "\n")
+    result = redraw_compare(out) if done else {"figures": [], "claims": []}
+    if failed:
+        raise RunFailure(f"compare: {', '.join(failed)} failed ({'; '.join(failed.values())}); "
+                         f"the others are in {out} (compare.json)")
+    return result
 
 
 def redraw_compare(out: Path) -> dict:
@@ -75,14 +95,12 @@ def redraw_compare(out: Path) -> dict:
     from distrecon.runner import write_metrics
     from distrecon.snapshots import render
 
-    listed = out / "compare.json"
-    if listed.exists():
-        dirs = [out / _policy_dir(p) for p in json.loads(listed.read_text())["policies"]]
-    else:
-        dirs = [d for d in sorted(out.iterdir()) if d.is_dir() and any(d.glob("trace.*"))]
+    dirs = [out / _policy_dir(p) for p in _read_json(out / "compare.json")["policies"]]
+    if not dirs:
+        raise TraceError(f"{out}: compare.json lists no run that completed")
     runs = [Run.load(d) for d in dirs]
     for d, run in zip(dirs, runs):
-        write_metrics(d, run.metrics)
+        write_metrics(d, _recomputed(d, run.metrics))
     figures = all_figures(runs, out / "figures")
     world = runs[0].trace.world
     for run in runs:
@@ -93,6 +111,24 @@ def redraw_compare(out: Path) -> dict:
     (out / "claims.json").write_text(json.dumps([c.as_dict() for c in claims], indent=2) + "\n")
     (out / "report.md").write_text(compare_markdown(world, metrics, claims, figures, out))
     return {"figures": [str(f) for f in figures], "claims": [c.as_dict() for c in claims]}
+
+
+def _read_json(path: Path):
+    """A results file of ours, or TraceError saying what is wrong with it."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise TraceError(f"{path}: unreadable ({exc})") from None
+
+
+def _recomputed(run_dir: Path, metrics: dict) -> dict:
+    """Metrics recomputed from the trace, keeping what only the run itself could write
+    (`up`'s "run" section: processes, restarts, wall time)."""
+    try:
+        old = json.loads((run_dir / "metrics.json").read_text())
+    except (OSError, ValueError):
+        old = {}
+    return {**{k: v for k, v in old.items() if k not in metrics}, **metrics}
 
 
 def _mean(xs):
@@ -212,19 +248,32 @@ def sweep(world_path: str, robots: list[int], windows: list[float], configs: int
             for c in range(configs):
                 d = sweep_world(template, n, T, c, engine)
                 jobs.append((_sweep_one, to_toml(d), str(out / "runs" / f"n{n}-T{T:g}-c{c}")))
-    rows = _pool_map(jobs, "sweep", workers, progress)
-    for row, job in zip(rows, jobs):
-        row["config"] = int(Path(job[2]).name.rsplit("-c", 1)[1])
-        row["run"] = str(Path(job[2]).relative_to(out))
+    results = _pool_map(jobs, "sweep", workers, progress)
+    rows = []
+    for (n, T, c), result, job in zip(((n, T, c) for n in robots for T in windows for c in range(configs)),
+                                      results, jobs):
+        row = {"n_robots": n, "window": T, "error": f"{type(result).__name__}: {result}"} \
+            if isinstance(result, Exception) else result
+        rows.append({**row, "config": c, "run": str(Path(job[2]).relative_to(out))})
     (out / "sweep.json").write_text(json.dumps(rows, indent=2) + "\n")
-    return redraw_sweep(out)
+    result = redraw_sweep(out)
+    failed = _failed(jobs, results)
+    if failed:
+        raise RunFailure(f"sweep: {len(failed)} of {len(jobs)} runs failed ({'; '.join(failed.values())}); "
+                         f"sweep.json marks them")
+    return result
 
 
 def redraw_sweep(out: Path) -> dict:
     from distrecon.plots import sweep_plot
 
-    rows = json.loads((out / "sweep.json").read_text())
-    figures = sweep_plot(rows, out / "figures")
+    rows = _read_json(out / "sweep.json")
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and {"n_robots", "window", "config"} <= set(r)
+                                             for r in rows):
+        raise TraceError(f"{out / 'sweep.json'}: not a sweep's results")
+    failed = [r for r in rows if "error" in r]
+    rows = [r for r in rows if "error" not in r]
+    figures = sweep_plot(rows, out / "figures") if rows else []
     lines = ["# Sweep: control deviation against team size and window length", "",
              "Generated worlds (distrecon.generate.patrol_world: a jittered grid of homes 3 m apart, a small "
              "patrol triangle each, the union graph a spanning tree of the homes), two windows each; the "
@@ -233,26 +282,30 @@ def redraw_sweep(out: Path) -> dict:
     for r in sorted(rows, key=lambda r: (r["n_robots"], r["window"], r["config"])):
         lines.append(f"| {r['n_robots']} | {r['window']:g} | {r['config']} | {_f(r['mean_control_deviation'])} | "
                      f"{r['windows_satisfied']}/{r['windows_judged']} | {'yes' if r['safety_ok'] else 'NO'} |")
+    for r in failed:
+        lines.append(f"| {r['n_robots']} | {r['window']:g} | {r['config']} | failed: {r['error']} | - | - |")
     lines += ["", "## Figures", ""] + [f"![{f.stem}]({f.relative_to(out)})" for f in figures]
     (out / "report.md").write_text("\n".join(lines) + "\n")
-    return {"figures": [str(f) for f in figures], "rows": rows}
+    return {"figures": [str(f) for f in figures], "rows": rows, "failed": failed}
 
 
 # --- report -----------------------------------------------------------------------------------------
 
 
-def report(path: Path) -> Path:
-    """Re-draw every figure of a run, compare or sweep directory from its saved traces."""
+def report(path: Path) -> list[Path]:
+    """Re-draw every figure of a run, compare or sweep directory from its saved traces (or of
+    every run directory in a folder of them); the report.md files written."""
+    if not path.is_dir():
+        raise TraceError(f"{path}: not a directory")
     if (path / "sweep.json").exists():
         redraw_sweep(path)
-        return path / "report.md"
-    try:
-        find_trace(path)
-        return run_report(path)
-    except TraceError:
-        pass
-    runs = [d for d in sorted(path.iterdir()) if d.is_dir() and any(d.glob("trace.*"))] if path.is_dir() else []
+        return [path / "report.md"]
+    if (path / "compare.json").exists():
+        redraw_compare(path)
+        return [path / "report.md"]
+    if any(path.glob("trace.*")):
+        return [run_report(path)]  # a damaged trace says so: the error is not swallowed
+    runs = [d for d in sorted(path.iterdir()) if d.is_dir() and any(d.glob("trace.*"))]
     if not runs:
-        raise TraceError(f"{path}: no trace, compare or sweep results here")
-    redraw_compare(path)
-    return path / "report.md"
+        raise TraceError(f"{path}: no trace, compare.json or sweep.json here")
+    return [run_report(d) for d in runs]  # a folder of runs (up's runs/): each on its own

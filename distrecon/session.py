@@ -29,7 +29,7 @@ import zenoh
 
 from distrecon import keys
 from distrecon.bus import Handler, LivelinessHandler
-from distrecon.errors import EnvironmentFailure, UsageError
+from distrecon.errors import RunFailure, UsageError
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +42,7 @@ class SessionConfigError(UsageError, ValueError):
     (the CLI prints it in one line and exits 2)."""
 
 
-class SessionOpenError(EnvironmentFailure):
+class SessionOpenError(RunFailure):
     """A valid configuration whose session did not open (no router within the connect
     timeout, a port in use, a TLS or credential failure)."""
 

@@ -214,13 +214,16 @@ def open_trace(path: str | Path) -> Trace:
         meta = schemas.Decoder(()).check(raw, expect=schemas.TRACE_META)
     except (schemas.Rejected, ValueError) as exc:
         raise TraceError(f"{path}: bad meta record ({exc})") from None
-    data = tomllib.loads(meta["world_text"])
-    if isinstance(meta.get("faults_text"), str):
-        data = merge_faults(data, tomllib.loads(meta["faults_text"]), f"{path} (faults)")
-    world = parse_world(data, source=meta["world_source"], check_assets=False)
-    ov = meta["overrides"]
-    policy = Policy.parse(ov.get("policy", str(world.reconnection.policy)))
-    world = world.with_overrides(policy=policy, duration=ov.get("duration"), seed=ov.get("seed"))
+    try:  # the world and policy it ran, as recorded
+        data = tomllib.loads(meta["world_text"])
+        if isinstance(meta.get("faults_text"), str):
+            data = merge_faults(data, tomllib.loads(meta["faults_text"]), f"{path} (faults)")
+        world = parse_world(data, source=meta["world_source"], check_assets=False)
+        ov = meta["overrides"]
+        policy = Policy.parse(ov.get("policy", str(world.reconnection.policy)))
+        world = world.with_overrides(policy=policy, duration=ov.get("duration"), seed=ov.get("seed"))
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:  # TOML, world and policy errors
+        raise TraceError(f"{path}: the meta record's world or policy is unusable ({exc})") from None
     if ov.get("engine") in ENGINES and ov["engine"] != world.engine:
         from dataclasses import replace
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
 import secrets
 import signal
 import subprocess
@@ -36,7 +37,7 @@ from distrecon.deploy import user_of
 from distrecon.metrics import compute_metrics
 from distrecon.runner import summary, write_metrics
 from distrecon.session import SessionOptions, ZenohBus, connect_endpoints, free_port
-from distrecon.trace import TRACE_NAME, TraceError, open_trace
+from distrecon.trace import LEGACY_NAME, TRACE_NAME, TraceError, open_trace
 
 log = logging.getLogger(__name__)
 
@@ -240,7 +241,9 @@ class Up:
     # --- supervision --------------------------------------------------------------------------
     def run(self) -> int:
         self.out.mkdir(parents=True, exist_ok=True)
-        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        self._clear_earlier_run()
+        # SIGHUP too: a closed terminal or ssh session must not leave the children unsupervised
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
         env = self.env
         try:
             if self.router is not None:  # up's own session is a client: the router comes first
@@ -263,6 +266,18 @@ class Up:
             for s, h in old.items():
                 signal.signal(s, h)
         return self._report()
+
+    def _clear_earlier_run(self) -> None:
+        """A run directory named again (--out) is this run's: an earlier run's outputs go first,
+        so that nothing of it (a trace the new recorder never got to replace) is reported as
+        this run's."""
+        earlier = [self.out / name for name in (TRACE_NAME, LEGACY_NAME, "metrics.json", "report.md",
+                                                 "processes.json") if (self.out / name).exists()]
+        earlier += sorted((self.out / "figures").glob("*.png"))
+        if earlier:
+            log.warning("%s held an earlier run: replacing its trace, metrics, report and figures", self.out)
+            for path in earlier:
+                path.unlink()
 
     def _write_manifest(self) -> None:
         """DIR/processes.json: the run id, the hub endpoint and every child's PID, so that a user
@@ -292,6 +307,7 @@ class Up:
             rt = self.world.runtime
             if rt.restart == "on-failure" and c.restartable and c.restarts < rt.max_restarts and not self.ended:
                 c.restarts += 1
+                self._early_exit.pop(c.name, None)  # the new process gets its own grace
                 log.warning("%s; restarting it (%d of %d)", died, c.restarts, rt.max_restarts)
                 c.start(self.env, resume=True)
                 self._write_manifest()
@@ -391,8 +407,9 @@ class Up:
         code = 0
         if self.failure:
             print(f"distrecon up: {self.failure}", file=sys.stderr)
+            named = set(re.split(r"[\s,:()]+", self.failure))  # agent/r1 is not agent/r10
             for c in self.children:
-                if c.name in self.failure:
+                if c.name in named:
                     print(f"--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr)
             code = 1
         elif self.interrupted.is_set():

@@ -95,6 +95,18 @@ def test_claims_fail_when_their_facts_are_false():
     assert "ftcbf reconnected at 6.00" in c["C1-first"].why and "r1-r2 in window 1" in c["C2-edges"].why
 
 
+def test_claims_on_runs_cut_short_are_not_judged():
+    """An interrupted run would make a law that had no time look merely slow."""
+    runs = {"adaptive_ptcbf": metrics([[edge(4.0)], [edge(34.0)]], deviation=0.03, target=0.8),
+            "ftcbf": {**metrics([[edge(None, within=None)]]), "run_complete": False, "duration_s": 8.0},
+            "ptcbf:15": metrics([[edge(9.0)]])}
+    c = claims_of(runs)
+    assert c["C1-first"].held is None and "ftcbf ended at 8.00 s" in c["C1-first"].why
+    assert c["C2-edges"].held is True
+    runs["adaptive_ptcbf"] = {**runs["adaptive_ptcbf"], "run_complete": False, "duration_s": 31.0}
+    assert claims_of(runs)["C2-edges"].held is None
+
+
 def test_claims_outside_their_premise_are_not_judged():
     runs = {"adaptive_ptcbf": metrics([[edge(4.0)]]), "mccst": metrics([[edge(None)]], initially_connected=False)}
     c = claims_of(runs)
@@ -139,3 +151,45 @@ def test_older_msgpack_traces_are_still_read(tmp_path):
             f.write(packer.pack([topic, msgpack.packb(json.loads(data), use_bin_type=True)]))
     old, new = compute_metrics(open_trace(tmp_path)), compute_metrics(open_trace(tmp_path / "new"))
     assert old["windows"] == new["windows"] and old["min_pair_distance"] == new["min_pair_distance"]
+
+
+def test_report_on_a_folder_of_runs_redraws_each_and_keeps_what_up_recorded(tmp_path):
+    """`distrecon report runs/`: each run on its own, nothing merged, metrics.json untouched."""
+    from distrecon.config import load_world
+    from distrecon.report import _recomputed, report
+    from distrecon.runner import run
+
+    world = load_world(WORLDS / "reconnect2.toml").with_overrides(duration=1.0)
+    for name in ("a", "b"):
+        run(world, tmp_path / "runs" / name, world_text=(WORLDS / "reconnect2.toml").read_text())
+    metrics_a = tmp_path / "runs" / "a" / "metrics.json"
+    metrics_a.write_text(json.dumps({**json.loads(metrics_a.read_text()), "run": {"wall_s": 1.5}}))
+    before = metrics_a.read_text()
+    assert report(tmp_path / "runs") == [tmp_path / "runs" / d / "report.md" for d in ("a", "b")]
+    assert metrics_a.read_text() == before
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["a", "b"]
+    merged = _recomputed(tmp_path / "runs" / "a", {"windows": []})
+    assert merged["run"] == {"wall_s": 1.5} and merged["windows"] == []
+
+
+def test_unusable_results_are_one_line_and_exit_2(tmp_path):
+    from distrecon.config import load_world
+    from distrecon.trace import TraceWriter, meta_message
+
+    (tmp_path / "sweep").mkdir()
+    (tmp_path / "sweep" / "sweep.json").write_text("{not json")
+    world = load_world(WORLDS / "reconnect2.toml")
+    (tmp_path / "died").mkdir()
+    with TraceWriter(tmp_path / "died" / "trace.mcap", world.ids) as tw:  # the meta record, then nothing
+        tw.write("meta", meta_message(world, (WORLDS / "reconnect2.toml").read_text(), world.reconnection.policy))
+    cases = [(["report", str(tmp_path / "sweep")], "sweep.json: unreadable"),
+             (["report", str(tmp_path / "died")], "no robot state recorded"),
+             (["report", str(tmp_path / "nowhere")], "not a directory"),
+             (["compare", str(WORLDS / "reconnect2.toml"), "--policies", "ptcbf:15,ptcbf:15.0", "--out",
+               str(tmp_path / "c")], "given twice"),
+             (["sweep", str(WORLDS / "patrol5.toml"), "--jobs", "0", "--out", str(tmp_path / "s")], "expected a whole"),
+             (["run", str(WORLDS / "reconnect2.toml"), "--out", str(tmp_path / "sweep" / "sweep.json")], "a file")]
+    for args, message in cases:
+        proc = subprocess.run([sys.executable, "-m", "distrecon", *args], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, (args, proc.stderr)
+        assert message in proc.stderr.strip().splitlines()[-1], (args, proc.stderr)

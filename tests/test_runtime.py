@@ -87,12 +87,13 @@ def test_up_realtime_patrol5(tmp_path):
     assert world["latency_samples"] > 1000 and world["latency_p50_ms"] > 0
 
 
-def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGHUP], ids=["ctrl-c", "terminal-closed"])
+def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path, signum):
     with UpRun("patrol5.toml", tmp_path / "int", "--clock", "realtime") as up:
         manifest = up.manifest()
         with run_bus(manifest) as bus:
             wait_for_sim_time(bus, 3.0)
-        os.kill(up.proc.pid, signal.SIGINT)
+        os.kill(up.proc.pid, signum)
         code, stdout, stderr = up.wait(timeout=60)
         assert code == 130, stderr
         assert not any(alive(pid) for pid in manifest["processes"].values())
