@@ -201,7 +201,7 @@ def compute_metrics(trace: Trace) -> dict:
     solve_ms = [m["qp"]["solve_ms"] for m in s.status if m["qp"].get("solve_ms", 0) > 0]
     links = _links(world, s.nodes.get("channel", {}))
     aoi = _age_of_information(world, s, out_windows)
-    data = _data_per_contact(world, s, in_range_all(s, world))
+    data = _data_per_contact(world, s, comm_pairs)
     return {
         "world": world.name,
         "policy": str(trace.policy),
@@ -237,15 +237,6 @@ def compute_metrics(trace: Trace) -> dict:
         # the states reached the run's duration: claims compare complete runs only
         "run_complete": bool(run_end >= world.duration - 0.5 * dt),
     }
-
-
-def in_range_all(s: "Series", world) -> np.ndarray:
-    """(T, N, N) bool: robot centres within R_c at each state stamp."""
-    c = s.centres
-    if not len(c):
-        return np.zeros((0, world.n, world.n), bool)
-    d = np.linalg.norm(c[:, :, None, :] - c[:, None, :, :], axis=3)
-    return d <= world.comm_range
 
 
 def _links(world, counters: dict) -> dict:
@@ -295,29 +286,27 @@ def _age_of_information(world, s: "Series", windows: list[dict]) -> dict:
     }
 
 
-def _data_per_contact(world, s: "Series", in_range: np.ndarray) -> dict:
-    """Contacts are the intervals a pair spends within R_c (ground truth); the data delivered in
-    a contact is the bytes of the bundles the pair exchanged during it."""
+def _data_per_contact(world, s: "Series", comm_pairs: list[np.ndarray]) -> dict:
+    """Contacts are the intervals a pair spends within R_c (ground truth: comm_pairs[k], the
+    (P, 2) pairs i < j in range at stamp k); the data delivered in a contact is the bytes of the
+    bundles the pair exchanged during it. Memory and time grow with the pairs in range, not N^2."""
     if not len(s.stamps):
         return {}
-    n = world.n
-    contacts = []  # (i, j, start, end)
-    for i in range(n):
-        for j in range(i + 1, n):
-            series = in_range[:, i, j]
-            k = 0
-            while k < len(series):
-                if series[k]:
-                    start = k
-                    while k < len(series) and series[k]:
-                        k += 1
-                    contacts.append((i, j, s.stamps[start], s.stamps[k - 1]))
-                k += 1
+    contacts = []  # (pair, start stamp, end stamp)
+    open_since: dict[tuple[int, int], int] = {}
+    for k, pairs in enumerate(comm_pairs):
+        now = {(int(i), int(j)) for i, j in pairs}
+        for pair in [p for p in open_since if p not in now]:
+            contacts.append((pair, s.stamps[open_since.pop(pair)], s.stamps[k - 1]))
+        for pair in now:
+            open_since.setdefault(pair, k)
+    contacts += [(pair, s.stamps[k], s.stamps[-1]) for pair, k in open_since.items()]
+    exchanged: dict[tuple[int, int], list[tuple[float, int]]] = defaultdict(list)
+    for stamp, a, b, size in s.bundles:
+        exchanged[(min(a, b), max(a, b))].append((stamp, size))
     dt = world.control.dt
-    volumes = []
-    for i, j, t0, t1 in contacts:
-        volumes.append(sum(size for stamp, a, b, size in s.bundles
-                           if {a, b} == {i, j} and t0 - dt - 1e-9 <= stamp <= t1 + 1e-9))
+    volumes = [sum(size for stamp, size in exchanged.get(pair, ()) if t0 - dt - 1e-9 <= stamp <= t1 + 1e-9)
+               for pair, t0, t1 in contacts]
     total = int(sum(size for *_, size in s.bundles))
     return {"contacts": len(contacts), "bytes_delivered": total,
             "bytes_per_contact_mean": float(np.mean(volumes)) if volumes else 0.0,
