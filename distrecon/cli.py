@@ -468,7 +468,8 @@ def _overrides(p, policy: bool = True, aux: bool = True) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="distrecon", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="distrecon", description="Spatio-temporal reconnection of multi-robot "
+                                     "networks with adaptive prescribed-time CBFs: simulate, run, deploy, report.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
@@ -589,7 +590,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks that print JSON")
     p.add_argument("what", choices=("loop", "sim", "qp", "messages"),
                    help="loop: control-loop latency and lockstep speed; sim: PyBullet real-time factor; "
-                        "qp: the coordinator's QP against OSQP and CVXOPT (pip install '.[bench]')")
+                        "qp: the coordinator's QP against OSQP and CVXOPT (pip install '.[bench]'); "
+                        "messages: per-robot against batched messages")
     p.add_argument("--sizes", type=_csv(int), default=[5, 20, 100, 500, 1000], help="team sizes for qp")
     p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")
     p.add_argument("--seconds", type=float, default=20.0, help="simulated seconds per run (default 20)")

@@ -13,6 +13,7 @@ import signal
 import threading
 import time
 from collections import Counter
+from dataclasses import dataclass
 
 from distrecon import keys, schemas
 from distrecon.bus import Bus, Inbox
@@ -23,6 +24,15 @@ log = logging.getLogger(__name__)
 STATUS_PERIOD = 1.0  # s of wall time between NodeStatus messages
 # kinds of key that name the robot whose message it must be (the sender, for mesh keys)
 ROBOT_KEYED = ("state", "nominal", "cmd", "exchange", "inventory", "beacon", "bundle", "mesh")
+
+
+@dataclass(frozen=True)
+class RunClock:
+    """The run's time as the recorder serves it: t = 0 at `epoch` (UNIX s), and its length
+    (s; None: the world file's)."""
+
+    epoch: float
+    duration: float | None = None
 
 
 class Node:
@@ -96,21 +106,23 @@ class Node:
                 on_message(ev[1], ev[2])
         return True
 
-    def run_epoch(self) -> float | None:
-        """The wall-clock time (UNIX s) of the run's t = 0, from the recorder: waits until the
-        recorder is alive and answers (None if stop is set first). Messages that arrive
-        meanwhile are dropped: there is no run time to put them in yet."""
+    def run_epoch(self) -> RunClock | None:
+        """The run's clock from the recorder: waits until the recorder is alive and answers
+        (None if stop is set first). Messages that arrive meanwhile are dropped: there is no
+        run time to put them in yet."""
         import msgpack
 
         while self.wait_for(["recorder"]):
             for payload in self.bus.query(keys.run_epoch(), timeout=2.0):
                 try:
-                    epoch = float(msgpack.unpackb(payload, raw=False)["epoch"])
+                    reply = msgpack.unpackb(payload, raw=False)
+                    epoch, duration = float(reply["epoch"]), reply.get("duration")
+                    duration = None if duration is None else float(duration)
                 except Exception:  # noqa: BLE001 - a garbage reply is refused like any message
                     self.count("rejected.malformed")
                     continue
-                if math.isfinite(epoch) and epoch > 0:
-                    return epoch
+                if math.isfinite(epoch) and epoch > 0 and (duration is None or 0 < duration < math.inf):
+                    return RunClock(epoch, duration)
                 self.count("rejected.bad_epoch")
             self.next_event(0.5)  # a recorder that is alive but silent: ask again shortly
         return None

@@ -48,7 +48,7 @@ class RecorderNode(Node):
     def _epoch(self) -> bytes:
         import msgpack
 
-        return msgpack.packb({"epoch": self.epoch})
+        return msgpack.packb({"epoch": self.epoch, "duration": self.world.duration})  # bridges run this long
 
     def _last(self) -> bytes:
         """What a restarted process resumes from: the newest state of every robot and the

@@ -12,8 +12,8 @@ header stamp is not newer than the last one taken is ignored, so a silent robot,
 republishing a frozen odometry, goes stale at the coordinator instead of looking fresh.
 `serve`: one run after another (the systemd unit), the robot stopped in between.
 
-Time: a bridge keeps the run's time on its host's wall clock, from the epoch (t = 0) that the
-recorder serves; tick k is at epoch + k dt on every robot, so hosts must be synchronised (chrony
+Time: a bridge keeps the run's time on its host's wall clock, from the epoch (t = 0) and the
+duration that the recorder serves; tick k is at epoch + k dt on every robot, so hosts must be synchronised (chrony
 or PTP) to well under a control period. Control itself never compares clocks across hosts: the
 coordinator ages states by their receipt. Every bridge publishes run/end at t = duration.
 
@@ -36,7 +36,7 @@ from distrecon import keys, ros2, schemas, unicycle
 from distrecon.bus import Bus
 from distrecon.config import World
 from distrecon.gate import CommandGate
-from distrecon.node import Node
+from distrecon.node import Node, RunClock
 
 log = logging.getLogger(__name__)
 
@@ -170,15 +170,16 @@ class Ros2Bridge(Node):
         try:
             self.announce()
             if not serve:
-                return self._run(epoch if epoch is not None else self.run_epoch())
+                clock = RunClock(epoch) if epoch is not None else self.run_epoch()
+                return self._run(clock) if clock is not None else 0  # None: stopped while waiting
             last = None
             while not self.stop.is_set():
-                epoch = self._next_epoch(last)
-                if epoch is None:  # stopped while waiting
+                clock = self._next_run(last)
+                if clock is None:  # stopped while waiting
                     break
-                self._run(epoch)
+                self._run(clock)
                 self.cmd_vel.stop()  # between runs the robot stands
-                last = epoch
+                last = clock.epoch
                 self.gate = CommandGate(self.world)  # the next run's commands count from tick 0 again
                 self.sent_at.clear()
             return 0
@@ -186,16 +187,22 @@ class Ros2Bridge(Node):
             self.cmd_vel.stop()  # leave the robot standing, however the bridge ends
             self.counters["twists_published"] = self.cmd_vel.sent
 
-    def _over(self, epoch: float) -> bool:
-        return math.floor((time.time() - epoch) / self.world.control.dt) + 1 > self.world.ticks
+    def _world_of(self, clock: RunClock) -> World:
+        """The world file's, lasting as long as the run the recorder serves (up --duration)."""
+        if clock.duration is None or clock.duration == self.world.duration:
+            return self.world
+        return self.world.with_overrides(duration=clock.duration)
 
-    def _next_epoch(self, last: float | None) -> float | None:
-        """The recorder's epoch of a run that is not the last one served and is not over."""
+    def _over(self, clock: RunClock) -> bool:
+        return math.floor((time.time() - clock.epoch) / self.world.control.dt) + 1 > self._world_of(clock).ticks
+
+    def _next_run(self, last: float | None) -> RunClock | None:
+        """The recorder's clock of a run that is not the last one served and is not over."""
         waiting_logged = False
         while True:
-            epoch = self.run_epoch()
-            if epoch is None or (epoch != last and not self._over(epoch)):
-                return epoch
+            clock = self.run_epoch()
+            if clock is None or (clock.epoch != last and not self._over(clock)):
+                return clock
             if not waiting_logged:
                 log.info("bridge %s: waiting for the next run", self.robot_id)
                 waiting_logged = True
@@ -209,14 +216,17 @@ class Ros2Bridge(Node):
             if ev is not None and ev[0] == "msg" and ev[1] == "\0ros":
                 self._on_ros(ev[2])
 
-    def _run(self, epoch: float | None) -> int:
-        if epoch is None:  # stopped while waiting
-            return 0
-        dt, timeout, ticks = self.world.control.dt, self.world.runtime.cmd_timeout, self.world.ticks
-        if self._over(epoch):
-            log.error("the run started %.1f s ago and lasts %.1f s: it is over", time.time() - epoch,
-                      self.world.duration)
+    def _run(self, clock: RunClock) -> int:
+        if self._over(clock):
+            log.error("the run started %.1f s ago and lasts %.1f s: it is over", time.time() - clock.epoch,
+                      self._world_of(clock).duration)
             return 1
+        if self._world_of(clock) is not self.world:
+            log.info("bridge %s: the run lasts %g s (the recorder's), not the world file's %g s", self.robot_id,
+                     clock.duration, self.world.duration)
+            self.world = self._world_of(clock)
+        epoch = clock.epoch
+        dt, timeout, ticks = self.world.control.dt, self.world.runtime.cmd_timeout, self.world.ticks
         k = max(0, math.floor((time.time() - epoch) / dt) + 1)
         log.info("bridge %s: run epoch %.3f, first tick %d of %d", self.robot_id, epoch, k, ticks)
         while not self.stop.is_set() and k <= ticks:

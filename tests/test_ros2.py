@@ -183,11 +183,12 @@ def test_a_serving_bridge_skips_runs_that_are_over_and_serves_each_run_once(stor
     robot is stopped between runs; without --serve a run that is over is refused."""
     import time
 
-    from distrecon import keys
+    from distrecon import keys, schemas
     from distrecon.bus import MemoryHub
+    from distrecon.node import RunClock
 
     hub = MemoryHub()
-    bridge, ros, world = bridge_on(store, duration=0.2, hub=hub)
+    bridge, ros, world = bridge_on(store, duration=5.0, hub=hub)  # the recorder's 0.2 s is what counts
     served = []
     answers = ["over", "next", "again"]  # a run that is over, the next run, that run again
 
@@ -197,13 +198,13 @@ def test_a_serving_bridge_skips_runs_that_are_over_and_serves_each_run_once(stor
             return None
         answer = answers.pop(0)
         if answer == "next":
-            served.append(time.time() + 0.05)
-        return time.time() - 1e6 if answer == "over" else served[0]
+            served.append(RunClock(time.time() + 0.05, 0.2))
+        return RunClock(time.time() - 1e6, 0.2) if answer == "over" else served[0]
 
     bridge.run_epoch = epoch
     assert bridge.run(serve=True) == 0
-    ends = [k for k, _ in hub.published if k == keys.run_end()]
-    assert len(ends) == 1  # the fresh run, once
+    ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
+    assert [e["ticks"] for e in ends] == [round(0.2 * world.control.rate)]  # the fresh run, once, as long as served
     assert ros.twists[-3:] == [(0.0, 0.0)] * 3 and not answers
 
 
