@@ -106,7 +106,7 @@ class Node:
                 on_message(ev[1], ev[2])
         return True
 
-    def run_epoch(self) -> RunClock | None:
+    def run_clock(self) -> RunClock | None:
         """The run's clock from the recorder: waits until the recorder is alive and answers
         (None if stop is set first). Messages that arrive meanwhile are dropped: there is no
         run time to put them in yet."""

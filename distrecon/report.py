@@ -62,9 +62,9 @@ def _pool_map(jobs: list[tuple], desc: str, workers: int | None, progress: bool)
     return results
 
 
-def _failed(jobs: list[tuple], results: list) -> dict[str, str]:
-    """run directory -> error, for the jobs that raised."""
-    return {str(job[-2]): f"{type(r).__name__}: {r}" for job, r in zip(jobs, results) if isinstance(r, Exception)}
+def _failed(names, results: list) -> dict[str, str]:
+    """name -> error, for the jobs (named in order) that raised."""
+    return {str(name): f"{type(r).__name__}: {r}" for name, r in zip(names, results) if isinstance(r, Exception)}
 
 
 # --- compare --------------------------------------------------------------------------------------
@@ -79,7 +79,7 @@ def compare(world_path: str, policies: list[str], out: Path, *, faults: str | No
     jobs = [(_run_one, world_path, text, faults, p, str(out / _policy_dir(p)), overrides) for p in policies]
     results = _pool_map(jobs, "policies", workers, progress)
     done = [p for p, r in zip(policies, results) if not isinstance(r, Exception)]
-    failed = {p: f"{type(r).__name__}: {r}" for p, r in zip(policies, results) if isinstance(r, Exception)}
+    failed = _failed(policies, results)
     (out / "compare.json").write_text(json.dumps({"world": world_path, "policies": done, "failed": failed},
                                                  indent=2) + "\n")
     result = redraw_compare(out) if done else {"figures": [], "claims": []}
@@ -252,12 +252,13 @@ def sweep(world_path: str, robots: list[int], windows: list[float], configs: int
     rows = []
     for (n, T, c), result, job in zip(((n, T, c) for n in robots for T in windows for c in range(configs)),
                                       results, jobs):
-        row = {"n_robots": n, "window": T, "error": f"{type(result).__name__}: {result}"} \
+        run = str(Path(job[2]).relative_to(out))
+        row = {"n_robots": n, "window": T, "error": _failed([run], [result])[run]} \
             if isinstance(result, Exception) else result
-        rows.append({**row, "config": c, "run": str(Path(job[2]).relative_to(out))})
+        rows.append({**row, "config": c, "run": run})
     (out / "sweep.json").write_text(json.dumps(rows, indent=2) + "\n")
     result = redraw_sweep(out)
-    failed = _failed(jobs, results)
+    failed = _failed((job[2] for job in jobs), results)
     if failed:
         raise RunFailure(f"sweep: {len(failed)} of {len(jobs)} runs failed ({'; '.join(failed.values())}); "
                          f"sweep.json marks them")

@@ -43,6 +43,7 @@ log = logging.getLogger(__name__)
 
 STOP_REPEATS = 3  # a stop is sent this many times: the robot's link may drop one
 SENT_AT_KEPT = 200  # ticks: a command answering an older state is not counted in the latency
+STAMP_RESET = 1.0  # s: a measurement stamped this much before the newest means the robot's clock was reset
 
 
 class CmdVel:
@@ -131,10 +132,14 @@ class Ros2Bridge(Node):
         if not all(math.isfinite(v) for v in (*m.pose, *m.twist, m.stamp)):
             self.count("rejected.ros_non_finite")
             return
-        if m.stamp > 0 and m.stamp <= self.latest_stamp:  # a repeated or older measurement (0: unstamped)
-            self.count("ros_not_newer")
+        if m.stamp > 0 and self.latest_stamp - STAMP_RESET < m.stamp <= self.latest_stamp:
+            self.count("ros_not_newer")  # repeated or reordered (0: unstamped, judged by arrival)
             return
-        self.latest_stamp = max(self.latest_stamp, m.stamp)
+        if m.stamp > 0 and m.stamp <= self.latest_stamp - STAMP_RESET:
+            log.warning("bridge %s: the robot's stamps went back %.1f s (its clock was reset): taking them",
+                        self.robot_id, self.latest_stamp - m.stamp)
+            self.count("ros_stamp_resets")
+        self.latest_stamp = m.stamp
         self.latest, self.latest_rx = ros2.in_world(m, self.origin), time.monotonic()
         self.count("ros_measurements")
 
@@ -170,7 +175,7 @@ class Ros2Bridge(Node):
         try:
             self.announce()
             if not serve:
-                clock = RunClock(epoch) if epoch is not None else self.run_epoch()
+                clock = RunClock(epoch) if epoch is not None else self.run_clock()
                 return self._run(clock) if clock is not None else 0  # None: stopped while waiting
             last = None
             while not self.stop.is_set():
@@ -200,7 +205,7 @@ class Ros2Bridge(Node):
         """The recorder's clock of a run that is not the last one served and is not over."""
         waiting_logged = False
         while True:
-            clock = self.run_epoch()
+            clock = self.run_clock()
             if clock is None or (clock.epoch != last and not self._over(clock)):
                 return clock
             if not waiting_logged:

@@ -11,6 +11,7 @@ import pytest
 
 from distrecon.claims import check_claims
 from distrecon.metrics import compute_metrics
+from distrecon.report import _sweep_one as _real_sweep_one
 from distrecon.trace import open_trace
 
 WORLDS = Path(__file__).parent.parent / "worlds"
@@ -193,3 +194,22 @@ def test_unusable_results_are_one_line_and_exit_2(tmp_path):
         proc = subprocess.run([sys.executable, "-m", "distrecon", *args], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, (args, proc.stderr)
         assert message in proc.stderr.strip().splitlines()[-1], (args, proc.stderr)
+
+
+def _fails_for_four_robots(world_text, out):
+    """A sweep run that breaks for the 4-robot world (workers are forked: they see the patch)."""
+    if "sweep-n4-" in world_text:
+        raise RuntimeError("this run broke")
+    return _real_sweep_one(world_text, out)
+
+
+def test_a_failing_sweep_run_keeps_the_others(tmp_path, monkeypatch):
+    from distrecon import report
+    from distrecon.errors import RunFailure
+
+    monkeypatch.setattr(report, "_sweep_one", _fails_for_four_robots)
+    with pytest.raises(RunFailure, match="1 of 2 runs failed"):
+        report.sweep(str(WORLDS / "patrol5.toml"), [3, 4], [10.0], 1, tmp_path / "s")
+    rows = json.loads((tmp_path / "s" / "sweep.json").read_text())
+    assert [("error" in r, r["n_robots"]) for r in rows] == [(False, 3), (True, 4)]
+    assert "this run broke" in rows[1]["error"] and "failed: RuntimeError" in (tmp_path / "s" / "report.md").read_text()

@@ -201,7 +201,7 @@ def test_a_serving_bridge_skips_runs_that_are_over_and_serves_each_run_once(stor
             served.append(RunClock(time.time() + 0.05, 0.2))
         return RunClock(time.time() - 1e6, 0.2) if answer == "over" else served[0]
 
-    bridge.run_epoch = epoch
+    bridge.run_clock = epoch
     assert bridge.run(serve=True) == 0
     ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
     assert [e["ticks"] for e in ends] == [round(0.2 * world.control.rate)]  # the fresh run, once, as long as served
@@ -217,6 +217,8 @@ def test_a_repeated_measurement_does_not_look_fresh(store):
     assert bridge.latest_rx == first and bridge.counters["ros_not_newer"] == 1
     bridge._on_ros(ros2.encode_odometry(store, (1.1, 2.0, 0.0), (0.0, 0.0), 100.05))
     assert bridge.latest_rx > first and bridge.counters["ros_measurements"] == 2
+    bridge._on_ros(ros2.encode_odometry(store, (1.2, 2.0, 0.0), (0.0, 0.0), 3.0))  # the driver restarted
+    assert bridge.counters["ros_measurements"] == 3 and bridge.counters["ros_stamp_resets"] == 1
 
 
 @pytest.mark.parametrize("flags,message", [
