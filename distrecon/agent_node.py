@@ -53,9 +53,8 @@ class AgentNode(Node):
         if not self.channel and world.data.enabled:
             self.subscribe("mesh/*/beacon")
 
-    def announce(self) -> None:
-        for rid in self.hosted:
-            self.bus.token(keys.alive(keys.agent_name(rid)))
+    def tokens(self) -> list[str]:
+        return [keys.agent_name(rid) for rid in self.hosted]
 
     def _receivers(self, key: str) -> list[Hosted]:
         """The hosted agents a message is for."""
@@ -123,7 +122,8 @@ class AgentNode(Node):
         return 0
 
 
-def main(world: World, bus: Bus, robot_ids, clock: str = "lockstep") -> int:
+def main(world: World, bus: Bus, robot_ids, clock: str = "lockstep", announce_after=()) -> int:
     node = AgentNode(world, bus, robot_ids, clock)
+    node.announce_after = list(announce_after)
     node.install_signal_handlers()
     return node.run()

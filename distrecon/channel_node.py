@@ -186,7 +186,8 @@ class ChannelNode(Node):
         return 0
 
 
-def main(world: World, bus: Bus, clock: Clock) -> int:
+def main(world: World, bus: Bus, clock: Clock, announce_after=()) -> int:
     node = ChannelNode(world, bus, clock)
+    node.announce_after = list(announce_after)
     node.install_signal_handlers()
     return node.run()

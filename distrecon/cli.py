@@ -173,7 +173,7 @@ def cmd_agent(args) -> int:
     for rid in args.robot:
         _robot(args, world, rid)
     with _bus(args) as bus:
-        return agent_node.main(world, bus, args.robot, args.clock)
+        return agent_node.main(world, bus, args.robot, args.clock, announce_after=args.announce_after or ())
 
 
 def cmd_coordinator(args) -> int:
@@ -181,7 +181,8 @@ def cmd_coordinator(args) -> int:
 
     world, _ = _load(args)
     with _bus(args) as bus:
-        return coordinator_node.main(world, bus, _clock(args), world.reconnection.policy, resume=args.resume)
+        return coordinator_node.main(world, bus, _clock(args), world.reconnection.policy, resume=args.resume,
+                                     announce_after=args.announce_after or ())
 
 
 def cmd_recorder(args) -> int:
@@ -197,7 +198,7 @@ def cmd_channel(args) -> int:
 
     world, _ = _load(args)
     with _bus(args) as bus:
-        return channel_node.main(world, bus, _clock(args))
+        return channel_node.main(world, bus, _clock(args), announce_after=args.announce_after or ())
 
 
 def cmd_bridge(args) -> int:
@@ -536,6 +537,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", required=True, action="append", help="robot id (repeat to host several agents)")
     p.add_argument("--clock", **clock)
     _overrides(p)
+    p.add_argument("--announce-after", action="append", metavar="NAME",
+                   help="declare this process alive only once process NAME is (up: recorder, so the trace "
+                        "misses nothing)")
     session_flags(p)
     p.set_defaults(func=cmd_agent)
 
@@ -544,6 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", **clock)
     p.add_argument("--resume", action="store_true", help="take up the schedule from the recorder's last status")
     _overrides(p)
+    p.add_argument("--announce-after", action="append", metavar="NAME",
+                   help="declare this process alive only once process NAME is (up: recorder, so the trace "
+                        "misses nothing)")
     session_flags(p)
     p.set_defaults(func=cmd_coordinator)
 
@@ -551,6 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("world", help="world file (TOML)")
     p.add_argument("--clock", **clock)
     _overrides(p)
+    p.add_argument("--announce-after", action="append", metavar="NAME",
+                   help="declare this process alive only once process NAME is (up: recorder, so the trace "
+                        "misses nothing)")
     session_flags(p)
     p.set_defaults(func=cmd_channel)
 

@@ -225,7 +225,9 @@ class CoordinatorNode(Node):
         return None
 
 
-def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False) -> int:
+def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,
+         announce_after=()) -> int:
     node = CoordinatorNode(world, bus, clock, policy, resume)
+    node.announce_after = list(announce_after)
     node.install_signal_handlers()
     return node.run()

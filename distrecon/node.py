@@ -43,6 +43,7 @@ class Node:
         self.decoder = schemas.Decoder(world.ids)
         self.stop = threading.Event()
         self.alive: set[str] = set()  # names of processes whose liveliness token is up
+        self.announce_after: list[str] = []  # processes to see alive before announcing this one
         self._status_seq = 0
         self._last_status = -float("inf")
         self._sender = name.split("/")[-1] if name.startswith("agent/") else name
@@ -50,8 +51,19 @@ class Node:
 
     # --- transport ----------------------------------------------------------------------------
     def announce(self) -> None:
-        """Declare this process alive (its liveliness token)."""
-        self.bus.token(keys.alive(self.name))
+        """Declare this process alive (its liveliness tokens), once the processes named in
+        `announce_after` are alive (under `up`: the recorder). A peer's token arrives after the
+        subscriptions it declared before it, so once this process sees the recorder, nothing it
+        publishes is lost to the trace; and since the world starts only when every token is up,
+        no process publishes the first tick before the recorder can hear it."""
+        if self.announce_after and not self.wait_for(self.announce_after):
+            return  # stopped while waiting
+        for name in self.tokens():
+            self.bus.token(keys.alive(name))
+
+    def tokens(self) -> list[str]:
+        """The liveliness names this process declares."""
+        return [self.name]
 
     def subscribe(self, pattern: str) -> None:
         self.bus.subscribe(pattern, self.inbox.on_message)

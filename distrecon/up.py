@@ -159,18 +159,19 @@ def child_specs(world: World, world_path: str, run: str, session: Callable[[str]
     def argv(name: str, *args: str) -> list[str]:
         return base + list(args) + ["--run", run] + session(name) + overrides
 
+    after = ["--announce-after", "recorder"]  # no process counts as up before the trace can hear it
     # the recorder holds the record and what others resume from: it is never restarted
     specs = [Child("recorder", argv("recorder", "recorder", world_path, "--out", str(out), "--clock", clock),
                    logs / "recorder.log"),
-             Child("coordinator", argv("coordinator", "coordinator", world_path, "--clock", clock),
+             Child("coordinator", argv("coordinator", "coordinator", world_path, "--clock", clock, *after),
                    logs / "coordinator.log", restartable=True, resume_flag=True)]
     if world.runtime.aux == "channel" and "channel" not in without:
-        specs.append(Child("channel", argv("channel", "channel", world_path, "--clock", clock), logs / "channel.log",
-                           restartable=True))
+        specs.append(Child("channel", argv("channel", "channel", world_path, "--clock", clock, *after),
+                           logs / "channel.log", restartable=True))
     for rids in keys.agent_groups(world.ids, world.runtime.agents_per_process):
         name = keys.agent_process(rids)
         robots = [arg for rid in rids for arg in ("--robot", rid)]
-        specs.append(Child(name, argv(name, "agent", world_path, *robots, "--clock", clock),
+        specs.append(Child(name, argv(name, "agent", world_path, *robots, "--clock", clock, *after),
                            logs / f"{name.replace('/', '-')}.log", restartable=True,
                            announces=[keys.agent_name(r) for r in rids]))
     if "world" not in without:
