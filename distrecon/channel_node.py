@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 
 AGENT_WAIT = 2.0  # s of wall time the uplink of a tick waits for a live agent
 JOIN_WAIT = 10.0  # s the channel waits at start for the coordinator and every agent to appear
+REPLAY_TICKS = 100  # closed half ticks kept to say again: a restarted world may resume a few ticks back
 CARRIED = ("robot/*/state", "robot/*/nominal", "robot/*/exchange", "robot/*/cmd", "mesh/**")
 
 
@@ -46,8 +47,9 @@ class ChannelNode(Node):
         self.status_in: set[int] = set()
         self.closed_up = self.closed_down = -1
         self.joined = False
-        self.last_up: list = []  # the deliveries of the last closed half ticks, to say again
-        self.last_down: list = []
+        # the deliveries of the recently closed half ticks, by tick, to say again
+        self.sent_up: dict[int, list] = {}
+        self.sent_down: dict[int, list] = {}
         self.ended = False
         for pattern in CARRIED:
             self.subscribe(pattern)
@@ -96,14 +98,15 @@ class ChannelNode(Node):
                 self.nominals_in[seq].add(robot)
         elif kind == "state" and robot == self.world.ids[0] and msg["header"]["seq"] <= self.closed_up:
             # the world repeats a tick it is waiting on (once per repeat: its first robot's
-            # state): a receiver may have missed our answer, a restarted coordinator or world;
-            # deliveries are idempotent, so say it again
+            # state): a receiver may have missed our answer, a restarted coordinator, or a
+            # restarted world that resumed from a recorder a few ticks behind us; deliveries are
+            # idempotent, so say that tick's again
             seq = msg["header"]["seq"]
-            if seq == self.closed_up and self.last_up:
-                self._publish_all(self.last_up)
+            if seq in self.sent_up:
+                self._publish_all(self.sent_up[seq])
                 self.count("ticks_resent")
-            if seq == self.closed_down and self.last_down:
-                self._publish_all(self.last_down)
+            if seq in self.sent_down:
+                self._publish_all(self.sent_down[seq])
 
     def _up_ready(self, k: int, waiting_since: dict) -> bool:
         if len(self.states_in[k]) < self.world.n:
@@ -131,16 +134,18 @@ class ChannelNode(Node):
                 progressed = False
                 k = self.closed_up + 1
                 if k <= self.last_tick and self.closed_down == k - 1 and self._up_ready(k, waiting_since):
-                    self.last_up = self.core.close_up(k, k * dt)
-                    self._publish_all(self.last_up)
+                    self.sent_up[k] = self.core.close_up(k, k * dt)
+                    self._publish_all(self.sent_up[k])
+                    self.sent_up.pop(k - REPLAY_TICKS, None)
                     self.closed_up = k
                     self.states_in.pop(k - 1, None)
                     self.nominals_in.pop(k - 1, None)
                     progressed = True
                 k = self.closed_down + 1
                 if k <= self.closed_up and k in self.status_in:
-                    self.last_down = self.core.close_down(k, k * dt)
-                    self._publish_all(self.last_down)
+                    self.sent_down[k] = self.core.close_down(k, k * dt)
+                    self._publish_all(self.sent_down[k])
+                    self.sent_down.pop(k - REPLAY_TICKS, None)
                     self.closed_down = k
                     self.status_in.discard(k)
                     progressed = True

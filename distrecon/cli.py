@@ -453,6 +453,12 @@ def cmd_bench(args) -> int:
     return EXIT_OK
 
 
+def _announce_after(p) -> None:
+    p.add_argument("--announce-after", action="append", metavar="NAME",
+                   help="declare this process alive only once process NAME is (up: recorder, so the trace "
+                        "misses nothing)")
+
+
 def _overrides(p, policy: bool = True, aux: bool = True) -> None:
     """The flags that override a world file's values. aux: offered only where processes run
     (the in-process runner always models the channel)."""
@@ -537,9 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", required=True, action="append", help="robot id (repeat to host several agents)")
     p.add_argument("--clock", **clock)
     _overrides(p)
-    p.add_argument("--announce-after", action="append", metavar="NAME",
-                   help="declare this process alive only once process NAME is (up: recorder, so the trace "
-                        "misses nothing)")
+    _announce_after(p)
     session_flags(p)
     p.set_defaults(func=cmd_agent)
 
@@ -548,9 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", **clock)
     p.add_argument("--resume", action="store_true", help="take up the schedule from the recorder's last status")
     _overrides(p)
-    p.add_argument("--announce-after", action="append", metavar="NAME",
-                   help="declare this process alive only once process NAME is (up: recorder, so the trace "
-                        "misses nothing)")
+    _announce_after(p)
     session_flags(p)
     p.set_defaults(func=cmd_coordinator)
 
@@ -558,9 +560,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("world", help="world file (TOML)")
     p.add_argument("--clock", **clock)
     _overrides(p)
-    p.add_argument("--announce-after", action="append", metavar="NAME",
-                   help="declare this process alive only once process NAME is (up: recorder, so the trace "
-                        "misses nothing)")
+    _announce_after(p)
     session_flags(p)
     p.set_defaults(func=cmd_channel)
 
