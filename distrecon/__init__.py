@@ -6,11 +6,26 @@ The control core needs no processes:
     from distrecon import Controller, load_world
     ctrl = Controller(load_world("worlds/patrol5.toml"))
     step = ctrl.step(t, poses, u_nom)
+
+The package's folders are its layers, each importing only those below it (docs/design.md,
+"Layout"; the rule is checked by import-linter in the tests):
+
+    cli > studies > launch > bridges > nodes > analysis | transport | engines > cores > protocol
+        > control > world
 """
 
-from distrecon.config import World, WorldError, load_world
-from distrecon.controller import Controller, ControlStep
-from distrecon.policies import Policy
+from distrecon.control.checks import check_world
+from distrecon.control.controller import Controller, ControlStep
+from distrecon.world.load import load_world as _load_world
+from distrecon.world.model import World
+from distrecon.world.policy import Policy
+from distrecon.world.reader import WorldError
 
-__all__ = ["Controller", "ControlStep", "Policy", "World", "WorldError", "load_world"]
+__all__ = ["Controller", "ControlStep", "Policy", "World", "WorldError", "check_world", "load_world"]
 __version__ = "0.1.0"
+
+
+def load_world(path, faults=None, overrides=None) -> World:
+    """A world file read, validated (`world.load.load_world`) and checked for the controller
+    (`control.checks.check_world`): what every command runs. Raises `WorldError`."""
+    return check_world(_load_world(path, faults=faults, overrides=overrides))

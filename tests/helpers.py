@@ -5,7 +5,8 @@ from __future__ import annotations
 import copy
 import math
 
-from distrecon.config import World, parse_world
+from distrecon.world.load import parse_world
+from distrecon.world.model import World
 
 
 def two_robot_dict(separation: float = 5.0, *, c: float = 0.5, rho: float = 0.9, alpha: float = 3.0,

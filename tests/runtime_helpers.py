@@ -11,8 +11,8 @@ import threading
 import time
 from pathlib import Path
 
-from distrecon import keys, schemas
-from distrecon.session import SessionOptions, ZenohBus
+from distrecon.protocol import keys, schemas
+from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus
 
 ROOT = Path(__file__).parent.parent
 WORLDS = ROOT / "worlds"

@@ -1,0 +1,303 @@
+"""Metrics of a run, computed from its trace alone (never from in-process state).
+
+Ground truth comes from the world's RobotState messages: whether an edge was realised (robot
+centres within R_c), the minimum pair distance, the distance to the patrol target. The
+coordinator's CoordStatus messages say what it decided: windows, triggers, Tp, slack, the
+commanded u against u_nom, QP times. A window is satisfied only if every required edge was
+within R_c at a state stamp inside [window start, deadline) (half-open, as the paper's windows;
+a cycle also ends where the next one starts); `within_tp` compares that ground-truth time with
+the trigger time plus the law's deadline.
+
+The control deviation is measured on the QP's control-point velocities (before the wheel
+guard-clip, which the wheel rows make a no-op up to solver tolerance), the distance to target
+from the robot centre to its waypoint (the patrol steers the control point, l ahead).
+
+Times are simulation seconds (the stamps); null where an event did not happen.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from distrecon.analysis.series import Series
+from distrecon.protocol.trace import Trace
+from distrecon.stats import p50_p99_ms
+
+SLACK_TOL = 1e-6  # row units; matches controller.SLACK_TOL
+SAFETY_TOL = 1e-6  # m: min pair distance may fall this far below R_s (solver tolerance)
+
+
+def compute_metrics(trace: Trace) -> dict:
+    """The metrics dict written to metrics.json (see the README for every key)."""
+    world = trace.world
+    s = Series(trace)
+    ids = world.ids
+    n = world.n
+    dt = world.control.dt
+    run_end = float(s.stamps[-1]) if len(s.stamps) else 0.0
+    R_c, R_s = world.comm_range, world.safety.radius
+
+    # --- ground truth per state stamp ---------------------------------------------------------
+    edges = world.union_edges
+    valid = ~np.isnan(s.centres).any(axis=(1, 2)) if len(s.stamps) else np.zeros(0, bool)
+    if edges and len(s.stamps):
+        e = np.array(edges)
+        gap = np.linalg.norm(s.centres[:, e[:, 0]] - s.centres[:, e[:, 1]], axis=2)  # (T, E)
+        in_range = (gap <= R_c) & valid[:, None]
+    else:
+        in_range = np.zeros((len(s.stamps), len(edges)), bool)
+    min_pair = math.inf
+    comm_pairs: list[np.ndarray] = []
+    for k in range(len(s.stamps)):
+        if not valid[k] or n < 2:
+            comm_pairs.append(np.zeros((0, 2), np.int64))
+            continue
+        tree = cKDTree(s.centres[k])
+        dist, _ = tree.query(s.centres[k], k=2)
+        min_pair = min(min_pair, float(dist[:, 1].min()))
+        comm_pairs.append(tree.query_pairs(R_c, output_type="ndarray"))
+
+    # --- windows and the coordinator's decisions ----------------------------------------------
+    windows: dict[int, dict] = {}
+    triggers: dict[tuple[int, tuple[str, str]], dict] = {}
+    slack_used: dict[tuple[int, tuple[str, str]], float] = defaultdict(float)  # reconnection rows
+    hold_slack: dict[tuple[int, tuple[str, str]], float] = defaultdict(float)
+    current = None
+    for msg in s.status:
+        for ev in msg["events"]:
+            if ev.get("kind") == "window_start":
+                windows[ev["window"]] = {"start": ev["t"], "t_max_trigger": ev["t_max_trigger"],
+                                         "deadline": ev["deadline"]}
+                current = ev["window"]
+            elif ev.get("kind") == "trigger":
+                triggers[(ev["window"], tuple(ev["edge"]))] = ev
+        if current is None and msg.get("window"):
+            current = msg["window"]["index"]
+        if current is not None:
+            for rec in msg["edges"]:
+                key = (current, tuple(rec["edge"]))
+                if rec["slack"] > SLACK_TOL:
+                    slack_used[key] = max(slack_used[key], rec["slack"])
+                if rec.get("hold_slack", 0.0) > SLACK_TOL:
+                    hold_slack[key] = max(hold_slack[key], rec["hold_slack"])
+    order = sorted(windows)
+    cyclic = world.reconnection.window.mode == "cyclic"
+    for pos, k in enumerate(order):
+        # periodic windows end at their deadline; a cycle ends when the next one starts
+        nxt = windows[order[pos + 1]]["start"] if pos + 1 < len(order) else run_end
+        windows[k]["end"] = nxt if cyclic else windows[k]["deadline"]
+
+    out_windows = []
+    for pos, k in enumerate(order):
+        w = windows[k]
+        start, deadline = w["start"], w["deadline"]
+        complete = deadline <= run_end + 0.5 * dt
+        last = pos == len(order) - 1
+        # contacts are looked for over the whole window (a cycle may run past its deadline),
+        # and count for `satisfied` before the deadline only
+        in_window = (s.stamps >= start - 1e-9) & ((s.stamps < w["end"] - 1e-9) | (cyclic and last))
+        before_deadline = in_window & (s.stamps < deadline - 1e-9)
+        edge_out = []
+        for q, (i, j) in enumerate(edges):
+            name = (ids[i], ids[j])
+            trig = triggers.get((k, name))
+            contact = in_window & in_range[:, q]
+            if cyclic and pos > 0:
+                # a cycle's contact is new once the pair was apart in it, or at/after its trigger
+                apart = np.cumsum(in_window & ~in_range[:, q]) > 0
+                after = s.stamps >= (trig["t"] if trig else math.inf) - 1e-9
+                contact &= apart | after
+            hits = np.flatnonzero(contact)
+            connected_at = float(s.stamps[hits[0]]) if len(hits) else None
+            edge_out.append(_edge_record(name, trig, connected_at, run_end, slack_used.get((k, name), 0.0),
+                                         hold_slack.get((k, name), 0.0)))
+        realised = [e["connected_at"] is not None and e["connected_at"] < deadline - 1e-9 for e in edge_out]
+        satisfied = True if all(realised) else (False if complete else None)
+        union_ok = None
+        if satisfied is not None:
+            union_ok = _union_connected(n, [comm_pairs[t] for t in np.flatnonzero(before_deadline)])
+        out_windows.append({"index": k, "start": start, "end": w["end"], "deadline": deadline,
+                            "t_max_trigger": w["t_max_trigger"], "complete": bool(complete),
+                            "satisfied": satisfied, "union_graph_connected": union_ok, "edges": edge_out})
+
+    judged = [w for w in out_windows if w["satisfied"] is not None]
+    joint = all(w["union_graph_connected"] for w in judged) if judged else None
+
+    # --- task and control ---------------------------------------------------------------------
+    deviation = [float(np.mean(np.linalg.norm(np.array(m["u_nom"]) - np.array(m["u"]), axis=1)))
+                 for m in s.status if len(m["u"]) == n]
+    dist_target = []
+    for k in range(len(s.stamps)):
+        d = np.linalg.norm(s.centres[k] - s.targets[k], axis=1)
+        if np.isfinite(d).any():
+            dist_target.append(float(np.nanmean(d)))
+    solve_ms = [m["qp"]["solve_ms"] for m in s.status if m["qp"].get("solve_ms", 0) > 0]
+    links = _links(world, s.nodes.get("channel", {}))
+    aoi = _age_of_information(world, s, out_windows)
+    data = _data_per_contact(world, s, comm_pairs)
+    return {
+        "world": world.name,
+        "policy": str(trace.policy),
+        "n_robots": n,
+        "duration_s": run_end,
+        "windows": out_windows,
+        "windows_satisfied": sum(1 for w in out_windows if w["satisfied"]),
+        "windows_judged": len(judged),
+        "joint_connectivity_ok": joint,
+        "min_pair_distance": None if min_pair == math.inf else min_pair,
+        "safety_radius": R_s,
+        "safety_ok": None if min_pair == math.inf else bool(min_pair >= R_s - SAFETY_TOL),
+        "mean_control_deviation": float(np.mean(deviation)) if deviation else None,
+        "mean_distance_to_target": float(np.mean(dist_target)) if dist_target else None,
+        "qp": {
+            "solves": len(s.status),
+            **p50_p99_ms(solve_ms, scale=1.0),
+            "fallbacks": sum(1 for m in s.status if m["qp"].get("fallback")),
+            "slack_ticks": sum(1 for m in s.status if m["qp"].get("slack_total", 0.0) > SLACK_TOL),
+        },
+        "rejected_messages": dict(getattr(trace, "rejected", {}) or {}),
+        "nodes": s.nodes,
+        "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
+        "missing_nominal_ticks": sum(1 for m in s.status if m.get("missing_nominal")),
+        "links": links,
+        "age_of_information": aoi,
+        "data": data,
+        # judged at the first stamp at which every robot's state is known (realtime and bridge
+        # runs start with some robots unseen)
+        "initially_connected": _union_connected(n, [comm_pairs[k] for k in np.flatnonzero(valid)[:1]])
+        if valid.any() else None,
+        # the states reached the run's duration: claims compare complete runs only
+        "run_complete": bool(run_end >= world.duration - 0.5 * dt),
+    }
+
+
+def _links(world, counters: dict) -> dict:
+    """Per robot and direction of the auxiliary layer, and summed over the mesh: messages
+    sent, delivered, dropped (by reason) and duplicated, from the channel's counters."""
+    out: dict = {}
+    mesh: dict = defaultdict(int)
+    for key, value in counters.items():
+        parts = key.split(".")
+        if parts[0] == "link" and len(parts) >= 4:
+            rid, direction, what = parts[1], parts[2], ".".join(parts[3:])
+            out.setdefault(rid, {}).setdefault(direction, {})[what] = int(value)
+        elif parts[0] == "mesh" and len(parts) >= 3:
+            mesh[".".join(parts[2:])] += int(value)
+    for rid in out:
+        for d in out[rid].values():
+            d["dropped"] = sum(v for k, v in d.items() if k.startswith("dropped."))
+    return {"aux": out, "mesh": dict(mesh)} if out or mesh else {}
+
+
+def _age_of_information(world, s: "Series", windows: list[dict]) -> dict:
+    """Age of information for every ordered pair (a, b): at each inventory of b, the time since
+    the newest item from a that b holds was created (since the start, if it holds none); its
+    maximum over the run and per window, and whether every robot's data reached every other."""
+    n, ids = world.n, world.ids
+    if not s.inventories:
+        return {}
+    worst = np.zeros((n, n))
+    per_window = {w["index"]: np.zeros((n, n)) for w in windows}
+    latest: dict[int, list] = {}
+    for stamp, b, newest in s.inventories:
+        latest[b] = newest
+        for a in range(n):
+            if a == b:
+                continue
+            age = stamp - (newest[a] if newest[a] >= 0 else 0.0)
+            worst[a, b] = max(worst[a, b], age)
+            for w in windows:
+                if w["start"] - 1e-9 <= stamp < w["end"] - 1e-9:
+                    per_window[w["index"]][a, b] = max(per_window[w["index"]][a, b], age)
+    reached = all(latest.get(b) is not None and latest[b][a] >= 0 for a in range(n) for b in range(n) if a != b)
+    return {
+        "max_s": float(worst.max()),
+        "pairs_max_s": {ids[a]: {ids[b]: float(worst[a, b]) for b in range(n) if b != a} for a in range(n)},
+        "windows": [{"index": k, "max_s": float(m.max())} for k, m in per_window.items()],
+        "all_data_reached_everyone": bool(reached),
+    }
+
+
+def _data_per_contact(world, s: "Series", comm_pairs: list[np.ndarray]) -> dict:
+    """Contacts are the intervals a pair spends within R_c (ground truth: comm_pairs[k], the
+    (P, 2) pairs i < j in range at stamp k); the data delivered in a contact is the bytes of the
+    bundles the pair exchanged during it. Memory and time grow with the pairs in range, not N^2."""
+    if not len(s.stamps):
+        return {}
+    contacts = []  # (pair, start stamp, end stamp)
+    open_since: dict[tuple[int, int], int] = {}
+    for k, pairs in enumerate(comm_pairs):
+        now = {(int(i), int(j)) for i, j in pairs}
+        for pair in [p for p in open_since if p not in now]:
+            contacts.append((pair, s.stamps[open_since.pop(pair)], s.stamps[k - 1]))
+        for pair in now:
+            open_since.setdefault(pair, k)
+    contacts += [(pair, s.stamps[k], s.stamps[-1]) for pair, k in open_since.items()]
+    exchanged: dict[tuple[int, int], list[tuple[float, int]]] = defaultdict(list)
+    for stamp, a, b, size in s.bundles:
+        exchanged[(min(a, b), max(a, b))].append((stamp, size))
+    dt = world.control.dt
+    volumes = [sum(size for stamp, size in exchanged.get(pair, ()) if t0 - dt - 1e-9 <= stamp <= t1 + 1e-9)
+               for pair, t0, t1 in contacts]
+    total = int(sum(size for *_, size in s.bundles))
+    return {"contacts": len(contacts), "bytes_delivered": total,
+            "bytes_per_contact_mean": float(np.mean(volumes)) if volumes else 0.0,
+            "bytes_per_contact_max": float(max(volumes)) if volumes else 0.0,
+            "contacts_with_data": int(sum(1 for v in volumes if v > 0))}
+
+
+def _edge_record(name, trig, connected_at, run_end, slack, hold_slack) -> dict:
+    """One edge of one window. within_tp: the ground-truth contact came no later than the
+    trigger plus the law's deadline; None if never triggered, realised before its trigger, or
+    the run ended before the deadline without a contact."""
+    tau = trig["t"] if trig else None
+    tp = trig["tp"] if trig else None
+    if trig is None or (connected_at is not None and connected_at < tau - 1e-9):
+        within = None
+    elif connected_at is None:
+        within = None if tau + tp > run_end + 1e-9 else False
+    else:
+        within = connected_at <= tau + tp + 1e-9
+    return {
+        "edge": list(name), "triggered_at": tau, "h_at_trigger": trig["h"] if trig else None, "tp": tp,
+        "connected_at": connected_at,
+        "reconnection_time": connected_at - tau if (trig and connected_at is not None and connected_at >= tau) else None,
+        "within_tp": within,
+        "slack_used": slack > 0.0, "max_slack": slack,
+        "hold_slack_used": hold_slack > 0.0,
+    }
+
+
+def _union_connected(n: int, pair_sets: list[np.ndarray]) -> bool:
+    """Is the union over time of these communication graphs connected? (Definition 2)"""
+    if n <= 1:
+        return True
+    pairs = np.concatenate([p for p in pair_sets if len(p)]) if any(len(p) for p in pair_sets) \
+        else np.zeros((0, 2), np.int64)
+    if len(pairs) == 0:
+        return False
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    count, _ = connected_components(graph, directed=False)
+    return count == 1
+
+
+def write_metrics(out_dir: Path, metrics: dict) -> Path:
+    path = Path(out_dir) / "metrics.json"
+    path.write_text(json.dumps(metrics, indent=2, default=_json_default) + "\n")
+    return path
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.bool_):
+        return bool(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")

@@ -1,0 +1,335 @@
+"""`distrecon bridge ros2`: one real robot, speaking ROS 2 over Zenoh, in the world's place.
+
+The bridge fulfils the world contract (docs/world-contract.md) for one robot of the world file:
+it publishes `robot/<id>/state` from the robot's odometry (nav_msgs/Odometry: its frame starts
+where the robot stood, its start pose of the world file, unless `odom_frame="world"`) or a
+motion-capture pose (geometry_msgs/PoseStamped, in the world frame), and turns the coordinator's unicycle commands into
+geometry_msgs/Twist on the robot's cmd_vel. Its command gate refuses bad commands and its
+watchdog sends a zero Twist the moment the last valid command is older than `runtime.cmd_timeout`
+(cmd_vel is published at the control rate either way: drivers expect a stream). A state is
+published only for a measurement received since the last one published, and a measurement whose
+header stamp is not newer than the last one taken is ignored, so a silent robot, or a driver
+republishing a frozen odometry, goes stale at the coordinator instead of looking fresh.
+`serve`: one run after another (the systemd unit), the robot stopped in between.
+
+Time: a bridge keeps the run's time on its host's wall clock, from the epoch (t = 0) and the
+duration that the recorder serves; tick k is at epoch + k dt on every robot, so hosts must be synchronised (chrony
+or PTP) to well under a control period. Control itself never compares clocks across hosts: the
+coordinator ages states by their receipt. Every bridge publishes run/end at t = duration.
+
+ROS 2 side (codec.py): rmw_zenoh keys with the attachment it requires (or zenoh-bridge-ros2dds
+keys), CDR through rosbags, rmw_zenoh graph tokens so that ROS 2 tools list the bridge. The ROS
+network may be another Zenoh network than the run's (`--ros-connect`).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import math
+import time
+from collections import deque
+from contextlib import ExitStack
+from dataclasses import dataclass, replace
+
+from distrecon.bridges.ros2 import codec as ros2
+from distrecon.control import unicycle
+from distrecon.cores.world import CommandGate
+from distrecon.errors import UsageError
+from distrecon.nodes.base import Node, RunClock
+from distrecon.protocol import keys, schemas
+from distrecon.stats import p50_p99_ms
+from distrecon.transport.bus import Bus
+from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus
+from distrecon.world.model import World
+
+log = logging.getLogger(__name__)
+
+
+STOP_REPEATS = 3  # a stop is sent this many times: the robot's link may drop one
+SENT_AT_KEPT = 200  # ticks: a command answering an older state is not counted in the latency
+STAMP_RESET = 1.0  # s: a measurement stamped this much before the newest means the robot's clock was reset
+
+
+class CmdVel:
+    """A robot's cmd_vel: geometry_msgs/Twist in CDR, with rmw_zenoh's attachment (one
+    publisher gid, increasing sequence numbers). Usable before the run's session exists, so
+    that a (re)started bridge stops its robot first."""
+
+    def __init__(self, ros_bus, robot_id: str, namespace: str, topic: str = "cmd_vel", style: str = "rmw_zenoh",
+                 domain: int = 0, legacy_attachment: bool = False):
+        if style not in ros2.STYLES:
+            raise ValueError(f"style must be one of {', '.join(ros2.STYLES)}, not {style!r}")
+        self.ros_bus, self.style, self.legacy = ros_bus, style, legacy_attachment
+        self.store = ros2.typestore()
+        self.topic = ros2.Topic(ros2.topic_name(namespace, topic), ros2.TWIST, style, domain)
+        self.key = self.topic.key(self.store)
+        self.gid = ros2.gid_for(f"distrecon-bridge/{namespace}/{robot_id}")
+        self.seq = itertools.count(1)
+        self.sent = 0
+
+    def send(self, v: float, w: float) -> None:
+        att = ros2.attachment(next(self.seq), self.gid, legacy=self.legacy) if self.style == "rmw_zenoh" else None
+        self.ros_bus.publish_absolute(self.key, ros2.encode_twist(self.store, v, w), att)
+        self.sent += 1
+
+    def stop(self) -> None:
+        for _ in range(STOP_REPEATS):
+            self.send(0.0, 0.0)
+
+
+class Ros2Bridge(Node):
+    def __init__(self, world: World, bus: Bus, cmd_vel: CmdVel, robot_id: str, namespace: str,
+                 odom_topic: str = "odom", pose_topic: str | None = None, odom_frame: str = "start",
+                 latency_window: int = 2000):
+        if robot_id not in world.ids:
+            raise ValueError(f"no robot {robot_id!r} in {world.source} (robots: {', '.join(world.ids)})")
+        if world.robots[world.index(robot_id)].dynamics != "unicycle":
+            raise ValueError(f"robot {robot_id} is a {world.robots[world.index(robot_id)].dynamics}: the ROS 2 "
+                             "bridge drives differential-drive (unicycle) robots with geometry_msgs/Twist")
+        super().__init__(world, bus, f"bridge/{robot_id}")
+        self._sender = robot_id
+        self.robot_id, self.cmd_vel, self.ros_bus = robot_id, cmd_vel, cmd_vel.ros_bus
+        self.store = cmd_vel.store
+        self.gate = CommandGate(world)
+        self.index = world.index(robot_id)
+        self.uni = world.unicycle
+        style, domain = cmd_vel.style, cmd_vel.topic.domain
+        measured_type = ros2.POSE_STAMPED if pose_topic else ros2.ODOMETRY
+        if odom_frame not in ("start", "world"):
+            raise ValueError(f"odom_frame must be start or world, not {odom_frame!r}")
+        # odometry starts at zero where the robot stands: at its start pose of the world file
+        # (unless its odometry is already in the world frame); motion capture is in the world frame
+        self.origin = world.robots[self.index].start if odom_frame == "start" and not pose_topic else (0.0, 0.0, 0.0)
+        self.measured = ros2.Topic(ros2.topic_name(namespace, pose_topic or odom_topic), measured_type, style, domain)
+        self.namespace, self.style = namespace, style
+        self.latest: ros2.Measured | None = None
+        self.latest_rx = -math.inf
+        self.latest_stamp = -math.inf  # s, the header stamp of the newest measurement taken
+        self.published_stamp = -math.inf
+        self.latency: deque[float] = deque(maxlen=latency_window)  # s, state published -> command sent on
+        self.sent_at: dict[int, float] = {}  # state tick -> monotonic time it was published
+        self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot_id))
+        self.ros_bus.subscribe_absolute(self.measured.key(self.store), self.inbox_ros)
+
+    # the ROS side enqueues too: the node's loop is the only thread that acts
+    def inbox_ros(self, key: str, payload: bytes, attachment: bytes | None) -> None:
+        self.inbox.on_message("\0ros", payload)
+
+    def announce(self) -> None:
+        super().announce()
+        if self.style == "rmw_zenoh":
+            for token in ros2.liveliness_tokens(self.store, self.ros_bus.zid(), self.namespace,
+                                                f"distrecon_bridge_{self.robot_id}", [self.cmd_vel.topic],
+                                                [self.measured], self.cmd_vel.topic.domain):
+                self.ros_bus.token_absolute(token)
+
+    def _on_ros(self, payload: bytes) -> None:
+        try:
+            if self.measured.ros_type == ros2.ODOMETRY:
+                m = ros2.decode_odometry(self.store, payload)
+            else:
+                m = ros2.decode_pose_stamped(self.store, payload)
+        except Exception as exc:  # noqa: BLE001 - a robot's garbage must not stop the bridge
+            self.count("rejected.ros_cdr")
+            log.debug("bad ROS sample: %s", exc)
+            return
+        if not all(math.isfinite(v) for v in (*m.pose, *m.twist, m.stamp)):
+            self.count("rejected.ros_non_finite")
+            return
+        if m.stamp > 0 and self.latest_stamp - STAMP_RESET < m.stamp <= self.latest_stamp:
+            self.count("ros_not_newer")  # repeated or reordered (0: unstamped, judged by arrival)
+            return
+        if m.stamp > 0 and m.stamp <= self.latest_stamp - STAMP_RESET:
+            log.warning("bridge %s: the robot's stamps went back %.1f s (its clock was reset): taking them",
+                        self.robot_id, self.latest_stamp - m.stamp)
+            self.count("ros_stamp_resets")
+        self.latest_stamp = m.stamp
+        self.latest, self.latest_rx = ros2.in_world(m, self.origin), time.monotonic()
+        self.count("ros_measurements")
+
+    def _publish_twist(self, v: float, w: float) -> None:
+        self.cmd_vel.send(v, w)
+        self.counters["twists_published"] = self.cmd_vel.sent
+
+    def _on_cmd(self, key: str, payload: bytes) -> None:
+        msg = self.decode(key, payload, schemas.COMMAND)
+        if msg is None or msg["header"]["robot"] != self.robot_id:
+            return
+        now = time.monotonic()
+        if self.gate.offer(msg, now) is not None:
+            v, w = self.gate.current[self.index]
+            lv, lw = unicycle.limit_wheels(v, w, self.uni.track_width, self.uni.wheel_speed_limit)
+            if (lv, lw) != (v, w):  # the coordinator respects the wheels: this is a guard
+                self.count("commands_scaled")
+            self._publish_twist(float(lv), float(lw))  # applied on receipt
+            sent = self.sent_at.pop(msg["tick"], None)
+            if sent is not None:
+                self.latency.append(now - sent)
+
+    def run(self, epoch: float | None = None, serve: bool = False) -> int:
+        """Tick k of the run is at wall-clock time epoch + k dt (the recorder's epoch unless
+        given): every bridge of a team publishes on the same grid, so the coordinator gets a
+        tick's states together, and every one ends the run at t = duration (the first run/end
+        counts). The watchdog runs at the instant a command goes stale, not at the next tick.
+
+        serve: run after run, as a service does: when a run ends (or the recorder still serves
+        one that is over) wait for the recorder's next epoch instead of exiting. Returns 0, or
+        1 for a run that is over before the bridge could join it (not serving)."""
+        self.cmd_vel.stop()  # whatever a previous bridge left the robot doing
+        try:
+            self.announce()
+            if not serve:
+                clock = RunClock(epoch) if epoch is not None else self.run_clock()
+                return self._run(clock) if clock is not None else 0  # None: stopped while waiting
+            last = None
+            while not self.stop.is_set():
+                clock = self._next_run(last)
+                if clock is None:  # stopped while waiting
+                    break
+                self._run(clock)
+                self.cmd_vel.stop()  # between runs the robot stands
+                last = clock.epoch
+                self.gate = CommandGate(self.world)  # the next run's commands count from tick 0 again
+                self.sent_at.clear()
+            return 0
+        finally:
+            self.cmd_vel.stop()  # leave the robot standing, however the bridge ends
+            self.counters["twists_published"] = self.cmd_vel.sent
+
+    def _world_of(self, clock: RunClock) -> World:
+        """The world file's, lasting as long as the run the recorder serves (up --duration)."""
+        if clock.duration is None or clock.duration == self.world.duration:
+            return self.world
+        return replace(self.world, duration=clock.duration)  # checked finite > 0 by Node.run_clock
+
+    def _over(self, clock: RunClock) -> bool:
+        return math.floor((time.time() - clock.epoch) / self.world.control.dt) + 1 > self._world_of(clock).ticks
+
+    def _next_run(self, last: float | None) -> RunClock | None:
+        """The recorder's clock of a run that is not the last one served and is not over."""
+        waiting_logged = False
+        while True:
+            clock = self.run_clock()
+            if clock is None or (clock.epoch != last and not self._over(clock)):
+                return clock
+            if not waiting_logged:
+                log.info("bridge %s: waiting for the next run", self.robot_id)
+                waiting_logged = True
+            self._idle(1.0)
+
+    def _idle(self, seconds: float) -> None:
+        """Wait between runs: keep the robot's newest measurement, drop run messages."""
+        deadline = time.monotonic() + seconds
+        while not self.stop.is_set() and (left := deadline - time.monotonic()) > 0:
+            ev = self.next_event(left)
+            if ev is not None and ev[0] == "msg" and ev[1] == "\0ros":
+                self._on_ros(ev[2])
+
+    def _run(self, clock: RunClock) -> int:
+        if self._over(clock):
+            log.error("the run started %.1f s ago and lasts %.1f s: it is over", time.time() - clock.epoch,
+                      self._world_of(clock).duration)
+            return 1
+        if self._world_of(clock) is not self.world:
+            log.info("bridge %s: the run lasts %g s (the recorder's), not the world file's %g s", self.robot_id,
+                     clock.duration, self.world.duration)
+            self.world = self._world_of(clock)
+        epoch = clock.epoch
+        dt, timeout, ticks = self.world.control.dt, self.world.runtime.cmd_timeout, self.world.ticks
+        k = max(0, math.floor((time.time() - epoch) / dt) + 1)
+        log.info("bridge %s: run epoch %.3f, first tick %d of %d", self.robot_id, epoch, k, ticks)
+        while not self.stop.is_set() and k <= ticks:
+            tick_at = time.monotonic() + (epoch + k * dt - time.time())
+            wake = tick_at
+            if not self.gate.stopped[self.index]:
+                wake = min(wake, self.gate.last_rx[self.index] + timeout + 1e-3)
+            ev = self.next_event(max(0.0, wake - time.monotonic()))
+            if ev is not None and ev[0] == "msg":
+                if ev[1] == "\0ros":
+                    self._on_ros(ev[2])
+                elif keys.kind(ev[1])[0] == "cmd":
+                    self._on_cmd(ev[1], ev[2])
+            was_stopped = bool(self.gate.stopped[self.index])
+            self.gate.commands(time.monotonic())  # the watchdog
+            if self.gate.stopped[self.index] and not was_stopped:
+                self._publish_twist(0.0, 0.0)
+            if time.monotonic() < tick_at:
+                continue
+            self._tick(k, time.time() - epoch)
+            k += 1
+            behind = math.floor((time.time() - epoch) / dt) + 1
+            if behind > k:
+                self.count("deadline_misses")
+                k = behind
+        if k > ticks:
+            self.publish(keys.run_end(), schemas.run_end(ticks, ticks * dt, ticks))
+        self.publish_status(time.time() - epoch, final=True)
+        return 0
+
+    def _tick(self, k: int, t: float) -> None:
+        """Tick k at run time t (s): the stream of cmd_vel, the state, the status."""
+        for name, value in self.gate.counters.items():
+            self.counters[name] = value
+        if self.gate.stopped[self.index]:
+            self._publish_twist(0.0, 0.0)
+        if self.latest is not None and self.latest_rx > self.published_stamp:
+            m = self.latest
+            self.publish(keys.state(self.robot_id), schemas.robot_state(self.robot_id, k, t, m.pose, m.twist))
+            self.count("states_published")
+            self.published_stamp = self.latest_rx
+            self.sent_at[k] = time.monotonic()
+            while next(iter(self.sent_at)) < k - SENT_AT_KEPT:  # ticks only grow: the oldest first
+                del self.sent_at[next(iter(self.sent_at))]
+        if self.latency:
+            p = p50_p99_ms(self.latency)
+            self.counters["latency_p50_ms"], self.counters["latency_p99_ms"] = p["p50_ms"], p["p99_ms"]
+        self.publish_status(t)
+
+
+@dataclass(frozen=True)
+class RosSide:
+    """How the bridge reaches its robot: the robot's ROS names and, when the robot is its own
+    Zenoh network (`connect`), that network's endpoints."""
+
+    namespace: str
+    style: str = "rmw_zenoh"
+    domain: int = 0
+    cmd_topic: str = "cmd_vel"
+    odom_topic: str = "odom"
+    pose_topic: str | None = None
+    odom_frame: str = "start"
+    legacy_attachment: bool = False
+    connect: tuple[str, ...] = ()
+    mode: str = "client"
+
+
+def main(world: World, robot_id: str, run_session: SessionOptions, run: str, ros: RosSide,
+         epoch: float | None = None, serve: bool = False) -> int:
+    """The bridge process. The robot's side opens first when it is its own network: a
+    (re)started bridge stops its robot before it waits for the run's network (up to the
+    client's connect timeout) and the run's epoch. On the run's network the first stop follows
+    its opening. Bad ROS names or options raise UsageError."""
+    with ExitStack() as stack:
+        def cmd_vel_on(ros_bus):
+            try:
+                return CmdVel(ros_bus, robot_id, ros.namespace, ros.cmd_topic, ros.style, ros.domain,
+                              ros.legacy_attachment)
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+
+        cmd_vel = None
+        if ros.connect:  # the robot's own ROS 2 network
+            cmd_vel = cmd_vel_on(stack.enter_context(ZenohBus(
+                SessionOptions(mode=ros.mode, listen=(), connect=ros.connect), "ros", block=False)))
+            cmd_vel.stop()
+        bus = stack.enter_context(ZenohBus(run_session, run, block=False))  # a dead link must never stall the watchdog
+        cmd_vel = cmd_vel or cmd_vel_on(bus)
+        try:
+            node = Ros2Bridge(world, bus, cmd_vel, robot_id, ros.namespace, odom_topic=ros.odom_topic,
+                              pose_topic=ros.pose_topic, odom_frame=ros.odom_frame)
+        except ValueError as exc:
+            cmd_vel.stop()
+            raise UsageError(str(exc)) from None
+        node.install_signal_handlers()
+        return node.run(epoch, serve=serve)

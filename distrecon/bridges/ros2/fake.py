@@ -1,0 +1,87 @@
+"""`distrecon fake-ros2-robot`: a stand-in for a ROS 2 robot on Zenoh, for tests and dry runs.
+
+It speaks exactly what a robot under rmw_zenoh (or zenoh-bridge-ros2dds) would: it takes
+geometry_msgs/Twist on its cmd_vel key — and, like rmw_zenoh, drops samples that carry no valid
+attachment — integrates a unicycle at `rate` Hz with the last Twist, and publishes
+nav_msgs/Odometry on its odom key (with an attachment), in an odometry frame that starts at zero
+where it stands, as a robot's does. Like many drivers it has no command
+timeout of its own: stopping is the bridge's job. With `log`, it appends its ground truth in the
+world frame ({"t": UNIX s, "pose": [x, y, yaw], "cmd": [v, omega]}) to a JSON-lines file.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import logging
+import signal
+import threading
+import time
+
+from distrecon.bridges.ros2 import codec as ros2
+from distrecon.control import unicycle
+from distrecon.world.model import World
+
+log = logging.getLogger(__name__)
+
+
+class FakeRos2Robot:
+    def __init__(self, world: World, bus, robot_id: str, namespace: str, style: str = "rmw_zenoh", domain: int = 0,
+                 rate: float = 50.0, log_path: str | None = None, start=None):
+        self.store = ros2.typestore()
+        self.bus, self.style, self.rate = bus, style, rate
+        robot = world.robots[world.index(robot_id)]
+        self.pose = list(start if start is not None else robot.start)  # world frame (ground truth)
+        self.odom_origin = tuple(self.pose)  # its odometry starts at zero here, as a robot's does
+        self.cmd = (0.0, 0.0)
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self.cmd_topic = ros2.Topic(ros2.topic_name(namespace, "cmd_vel"), ros2.TWIST, style, domain)
+        self.odom_topic = ros2.Topic(ros2.topic_name(namespace, "odom"), ros2.ODOMETRY, style, domain)
+        self.gid = ros2.gid_for(f"fake/{namespace}")
+        self.seq = itertools.count(1)
+        self.dropped_without_attachment = 0
+        self.log = open(log_path, "a") if log_path else None
+        bus.subscribe_absolute(self.cmd_topic.key(self.store), self._on_cmd)
+
+    def _on_cmd(self, key, payload, attachment) -> None:
+        if self.style == "rmw_zenoh" and ros2.parse_attachment(attachment) is None:
+            self.dropped_without_attachment += 1  # what rmw_zenoh does
+            return
+        try:
+            v, w = ros2.decode_twist(self.store, payload)
+        except Exception:  # noqa: BLE001 - garbage on the wire
+            return
+        with self.lock:
+            self.cmd = (v, w)
+
+    def run(self) -> int:
+        dt = 1.0 / self.rate
+        start = time.monotonic()
+        next_tick = start
+        while not self.stop.is_set():
+            with self.lock:
+                v, w = self.cmd
+            self.pose = [float(c) for c in unicycle.integrate(self.pose, v, w, dt)]
+            t = time.monotonic() - start
+            att = ros2.attachment(next(self.seq), self.gid) if self.style == "rmw_zenoh" else None
+            self.bus.publish_absolute(self.odom_topic.key(self.store),
+                                      ros2.encode_odometry(self.store, ros2.relative(self.odom_origin, self.pose),
+                                                           (v, w), time.time()), att)
+            if self.log:
+                self.log.write(json.dumps({"t": time.time(), "pose": self.pose, "cmd": [v, w]}) + "\n")
+                self.log.flush()
+            next_tick += dt
+            self.stop.wait(max(0.0, next_tick - time.monotonic()))
+        if self.log:
+            self.log.close()
+        return 0
+
+
+def main(world: World, bus, robot_id: str, **options) -> int:
+    robot = FakeRos2Robot(world, bus, robot_id, **options)
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda *_: robot.stop.set())
+    log.info("fake ROS 2 robot %s: cmd_vel on %s, odom on %s", robot_id, robot.cmd_topic.key(robot.store),
+             robot.odom_topic.key(robot.store))
+    return robot.run()

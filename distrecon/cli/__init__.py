@@ -1,0 +1,54 @@
+"""The `distrecon` command line: argparse only. Each verb parses, calls one function of the
+layer below, and turns the outcome into an exit code; errors in the user's input (a bad world
+file, a bad flag value) print one line and exit with code 2, a run that could not be carried out
+exits 1.
+
+    args.py         argument types, flag groups, loading a world from the arguments
+    experiments.py  validate, run, compare, sweep, report, snapshot
+    launch.py       up, deploy
+    processes.py    world, agent, coordinator, channel, recorder, router, bridge, fake-ros2-robot
+    bench.py        bench
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from distrecon.cli import bench, experiments, launch, processes
+from distrecon.errors import RunFailure, UsageError
+
+EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="distrecon", description="Spatio-temporal reconnection of multi-robot "
+                                     "networks with adaptive prescribed-time CBFs: simulate, run, deploy, report.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+    for group in (experiments, launch, processes, bench):
+        group.add(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except UsageError as exc:  # WorldError and SessionConfigError are usage errors
+        print(f"distrecon: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except RunFailure as exc:
+        print(f"distrecon: {exc}", file=sys.stderr)
+        return EXIT_FAIL
+    except KeyboardInterrupt:
+        print("distrecon: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

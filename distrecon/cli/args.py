@@ -1,0 +1,201 @@
+"""Argument types and flag groups shared by the verbs, each defined once.
+
+`load(args)` is how every verb gets its world: the file, its faults file and its overrides
+(the shorthand flags and `--set`, one dotted-key dict: `world.overrides`), validated and checked
+for the controller. Option values come from the layer that owns them (world.model, the ROS 2
+codec), never spelled again here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from distrecon import load_world
+from distrecon.errors import UsageError
+from distrecon.protocol import keys
+from distrecon.transport.zenoh_bus import SessionConfigError, SessionOptions
+from distrecon.world import overrides as ov
+from distrecon.world.model import AUX_MODES, CLOCKS, ENGINES, RESTART_POLICIES, World
+from distrecon.world.policy import Policy, PolicyError
+from distrecon.world.reader import WorldError
+
+
+# --- types --------------------------------------------------------------------------------------
+def policy(text: str) -> Policy:
+    try:
+        return Policy.parse(text)
+    except PolicyError as exc:
+        raise argparse.ArgumentTypeError(f"expected {exc}, got {text!r}") from None
+
+
+def policies(text: str) -> list[str]:
+    out = []
+    for name in text.split(","):
+        try:
+            p = str(Policy.parse(name))
+        except PolicyError as exc:
+            raise argparse.ArgumentTypeError(f"{name!r}: expected {exc}") from None
+        if p in out:
+            raise argparse.ArgumentTypeError(f"{name!r}: the policy {p} is given twice")
+        out.append(p)
+    return out
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
+def epoch(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value == value and 0 < value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a UNIX time in seconds such as 1765500000.0, got {text!r}")
+    return value
+
+
+def times(text: str) -> list[float]:
+    try:
+        values = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected times in seconds like 0,15,30, got {text!r}") from None
+    if not values or any(t < 0 or t != t for t in values):
+        raise argparse.ArgumentTypeError(f"expected non-negative times in seconds like 0,15,30, got {text!r}")
+    return values
+
+
+def csv(kind):
+    def parse(text: str):
+        try:
+            values = [kind(x) for x in text.split(",") if x.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}") from None
+        if not values:
+            raise argparse.ArgumentTypeError("expected at least one value")
+        if len(set(values)) < len(values):
+            raise argparse.ArgumentTypeError(f"a value is given twice in {text!r}")
+        return values
+    return parse
+
+
+def assignment(text: str):
+    try:
+        return ov.parse_assignment(text)
+    except WorldError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+# --- flag groups ---------------------------------------------------------------------------------
+def world_arg(p, what: str = "world file (TOML)") -> None:
+    p.add_argument("world", help=what)
+
+
+def override_flags(p, policy_flag: bool = True, aux: bool = True, restart: bool = False) -> None:
+    """The flags that override a world file's values (world.overrides.FLAGS, and --set for any
+    key). aux: offered only where processes run (the in-process runner always models the channel)."""
+    if policy_flag:
+        p.add_argument("--policy", type=policy, help="adaptive_ptcbf, ptcbf:<Tp>, ftcbf, mccst or nominal")
+    p.add_argument("--duration", type=float, help="seconds of simulation time")
+    p.add_argument("--seed", type=int, help="seed (default from the world file)")
+    p.add_argument("--engine", choices=ENGINES, help="world engine (default from the world file)")
+    p.add_argument("--faults", metavar="FILE", help="a faults file laid over the world's [channel] (worlds/faults/)")
+    if aux:
+        p.add_argument("--aux", choices=AUX_MODES, help="through the channel process (its link model), or direct: "
+                       "real radios (default: runtime.aux)")
+    if restart:
+        p.add_argument("--restart", choices=RESTART_POLICIES,
+                       help="restart a world, coordinator, channel or agent that dies (default: runtime.restart)")
+    p.add_argument("--set", action="append", type=assignment, metavar="KEY=VALUE",
+                   help="override any world-file value by its dotted key, e.g. reconnection.c=0.4, "
+                        "robots.*.speed_limit=0.8 (repeatable; checked like the file)")
+
+
+def clock_flag(p, help_text: str | None = None) -> None:
+    p.add_argument("--clock", choices=CLOCKS, default="lockstep",
+                   help=help_text or "lockstep: simulation time, reproducible; realtime: wall clock (default lockstep)")
+
+
+def announce_after_flag(p) -> None:
+    p.add_argument("--announce-after", action="append", metavar="NAME",
+                   help="declare this process alive only once process NAME is (up: recorder, so the trace "
+                        "misses nothing)")
+
+
+def session_flags(p) -> None:
+    """The Zenoh session flags every process shares."""
+    g = p.add_argument_group("zenoh session")
+    g.add_argument("--run", default="default", type=keys.run_id, help="run id: every key is under distrecon/<run>/ "
+                   "(default: default)")
+    g.add_argument("--mode", choices=("peer", "client", "router"), default=None, help="zenoh mode (default peer)")
+    g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to listen on (default tcp/127.0.0.1:0 for peers; repeatable)")
+    g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh config file, used as is")
+
+
+def session(args) -> SessionOptions:
+    """The SessionOptions of the session flags (loopback peer by default)."""
+    if args.zenoh_config and (args.mode or args.listen or args.connect):
+        raise SessionConfigError("--zenoh-config is used as is: give its mode and endpoints in the file, "
+                                 "not with --mode, --listen or --connect")
+    mode = args.mode or "peer"
+    listen = tuple(args.listen) if args.listen else (("tcp/127.0.0.1:0",) if mode != "client" else ())
+    return SessionOptions(mode=mode, listen=listen, connect=tuple(args.connect or ()), config_file=args.zenoh_config)
+
+
+# --- loading --------------------------------------------------------------------------------------
+def overrides(args) -> dict:
+    """The overrides an argparse namespace holds: its shorthand flags (world.overrides.FLAGS,
+    where given) and then its --set assignments."""
+    out: dict = {}
+    for flag, key in ov.FLAGS.items():
+        value = getattr(args, flag, None)
+        if value is not None:
+            out[key] = str(value) if flag == "policy" else value
+    for key, value in getattr(args, "set", None) or ():
+        out[key] = value
+    return out
+
+
+def load(args) -> tuple[World, str]:
+    """The world of a command's arguments (faults file and overrides laid over it, checked for
+    the controller) and its file's text."""
+    world = load_world(args.world, faults=getattr(args, "faults", None), overrides=overrides(args))
+    return world, Path(args.world).read_text(encoding="utf-8")
+
+
+def faults_text(args) -> str | None:
+    faults = getattr(args, "faults", None)
+    return Path(faults).read_text(encoding="utf-8") if faults else None
+
+
+def robot(args, world: World, robot_id: str) -> str:
+    """robot_id, if it is one of the world file's robots (else a usage error naming them)."""
+    if robot_id not in world.ids:
+        raise UsageError(f"{args.world}: no robot {robot_id!r} (robots: {', '.join(world.ids)})")
+    return robot_id
+
+
+def default_out(world: World, suffix: str) -> Path:
+    """runs/<world>-<policy><suffix>, or the first of -2, -3, ... that is free: a run directory
+    not asked for by name never overwrites an earlier run."""
+    base = Path("runs") / f"{world.name}-{str(world.reconnection.policy).replace(':', '_')}{suffix}"
+    path, n = base, 1
+    while path.exists() and any(path.iterdir()):
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path
+
+
+def progress(args) -> bool:
+    return not getattr(args, "quiet", False) and sys.stderr.isatty()

@@ -1,0 +1,162 @@
+"""The verbs that simulate and report in one process: validate, run, compare, sweep, report,
+snapshot."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+from distrecon.cli import args as a
+from distrecon.errors import RunFailure, UsageError
+from distrecon.world.model import ENGINES
+
+log = logging.getLogger("distrecon")
+
+
+def snapshots(run: Path, at: list[float]) -> list[Path]:
+    """Render snapshots of a run (its directory, or a trace file) into figures/ beside the trace."""
+    from distrecon.analysis.snapshots import render
+    from distrecon.protocol.trace import open_trace
+
+    trace = open_trace(run)  # TraceError if it is neither a run directory nor a trace
+    paths = render(trace, at, trace.path.parent / "figures")
+    for p in paths:
+        log.info("snapshot %s", p)
+    return paths
+
+
+def cmd_validate(args) -> int:
+    from distrecon.control.feasibility import analyse, report
+
+    world, _ = a.load(args)
+    feas = analyse(world)
+    print(report(world, feas))
+    return 0 if feas.ok or world.reconnection.accept_infeasible else 1
+
+
+def cmd_run(args) -> int:
+    from distrecon.analysis.pages import summary
+    from distrecon.control.feasibility import analyse
+    from distrecon.launch.run import run
+
+    world, text = a.load(args)
+    feas = analyse(world)
+    if not feas.ok:
+        log.warning("%s: the prescribed-time guarantee does not hold (%s); running anyway",
+                    world.source, "; ".join(feas.problems))
+    out = Path(args.out) if args.out else a.default_out(world, "")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: a file, not a directory")
+    metrics = run(world, out, world_text=text, faults_text=a.faults_text(args), overrides=a.overrides(args),
+                  progress=a.progress(args))
+    if args.snapshots:
+        snapshots(out, args.snapshots)
+    print(summary(metrics))
+    print(f"trace: {out / 'trace.mcap'}\nmetrics: {out / 'metrics.json'}")
+    if args.json:
+        print(json.dumps(metrics, indent=2))
+    return 0
+
+
+def cmd_compare(args) -> int:
+    from distrecon.protocol.trace import TraceError
+    from distrecon.studies.compare import compare
+
+    a.load(args)  # validate the world (and faults) before starting workers
+    out = Path(args.out)
+    try:
+        result = compare(args.world, args.policies, out, faults=args.faults, overrides=a.overrides(args),
+                         workers=args.jobs, progress=a.progress(args))
+    except TraceError as exc:  # a run's trace unusable after it ran
+        raise RunFailure(str(exc)) from None
+    print((out / "report.md").read_text())
+    held = [c for c in result["claims"] if c["held"] is not None]
+    print(f"report: {out / 'report.md'}   figures: {out / 'figures'}   claims held: "
+          f"{sum(1 for c in held if c['held'])}/{len(held)}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from distrecon.studies.sweep import sweep
+
+    a.load(args)
+    if any(n < 2 for n in args.robots) or any(t <= 0 for t in args.windows) or args.configs < 1:
+        raise UsageError("--robots must be >= 2, --windows > 0 s, --configs >= 1")
+    out = Path(args.out)
+    sweep(args.world, args.robots, args.windows, args.configs, out, engine=args.engine or "kinematic",
+          workers=args.jobs, progress=a.progress(args))
+    print((out / "report.md").read_text())
+    return 0
+
+
+def cmd_report(args) -> int:
+    from distrecon.analysis.pages import report
+    from distrecon.protocol.trace import TraceError
+
+    try:
+        paths = report(Path(args.dir))
+    except TraceError as exc:
+        raise UsageError(str(exc)) from None
+    for path in paths:
+        print(f"report: {path}")
+    return 0
+
+
+def cmd_snapshot(args) -> int:
+    from distrecon.protocol.trace import TraceError
+
+    try:
+        snapshots(Path(args.run), args.at)
+    except (TraceError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    return 0
+
+
+def add(sub) -> None:
+    p = sub.add_parser("validate", help="check a world file and print what it promises")
+    a.world_arg(p)
+    p.add_argument("--policy", type=a.policy, help="check this policy instead of the world's")
+    p.add_argument("--set", action="append", type=a.assignment, metavar="KEY=VALUE", help="override a world-file value")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("run", help="simulate a world in one process")
+    a.world_arg(p)
+    p.add_argument("--out", help="run directory (default runs/<world>-<policy>, numbered -2, -3, ... if taken)")
+    a.override_flags(p, aux=False)
+    p.add_argument("--json", action="store_true", help="also print metrics.json")
+    p.add_argument("--snapshots", type=a.times, metavar="T1,T2,...", help="render top-down snapshots at these times")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("snapshot", help="render top-down snapshots of a recorded run (headless)")
+    p.add_argument("run", help="run directory (or trace file)")
+    p.add_argument("--at", type=a.times, required=True, metavar="T1,T2,...", help="times in seconds")
+    p.set_defaults(func=cmd_snapshot)
+
+    p = sub.add_parser("compare", help="run several policies on the same world: figures, table, the paper's claims")
+    a.world_arg(p)
+    p.add_argument("--policies", type=a.policies, required=True,
+                   help="comma-separated, e.g. adaptive_ptcbf,ptcbf:0.5,ptcbf:15,ftcbf,mccst,nominal")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--jobs", type=a.positive_int, help="runs at a time (default: the number of cores)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    a.override_flags(p, policy_flag=False, aux=False)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("sweep", help="control deviation against team size and window length (generated worlds)")
+    a.world_arg(p, "template world file: the method's parameters")
+    p.add_argument("--robots", type=a.csv(int), default=[5, 10, 15, 20], help="team sizes (default 5,10,15,20)")
+    p.add_argument("--windows", type=a.csv(float), default=[20.0, 30.0, 40.0],
+                   help="window lengths, s (default 20,30,40)")
+    p.add_argument("--configs", type=int, default=3, help="initial configurations per setting (default 3)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--engine", choices=ENGINES,
+                   help="world engine of the generated worlds (default kinematic)")
+    p.add_argument("--jobs", type=a.positive_int, help="runs at a time (default: the number of cores)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("report", help="re-draw every figure and report.md from saved traces")
+    p.add_argument("dir", help="a run, compare or sweep directory")
+    p.set_defaults(func=cmd_report)

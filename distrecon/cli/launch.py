@@ -1,0 +1,121 @@
+"""The verbs that start or lay out a whole run: up, deploy."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+from distrecon.cli import args as a
+from distrecon.errors import UsageError
+
+log = logging.getLogger("distrecon")
+
+
+def cmd_up(args) -> int:
+    from distrecon.cli.experiments import snapshots
+    from distrecon.launch.up import Topology, Up
+
+    world, _ = a.load(args)
+    out = Path(args.out) if args.out else a.default_out(world, f"-{args.clock}")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: a file, not a directory")
+    if args.listen and not args.router:
+        raise UsageError("--listen is the router's endpoint: it needs --router")
+    try:
+        topology = Topology(router=args.router, listen=args.listen,
+                            config_dir=Path(args.zenoh_config_dir) if args.zenoh_config_dir else None,
+                            without=frozenset(args.without or ()))
+        up = Up(world, args.world, out, args.clock, a.overrides(args), progress=a.progress(args),
+                topology=topology, run_id=args.run, faults=args.faults)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    code = up.run()
+    times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
+    if (out / "metrics.json").exists():
+        try:
+            if times:
+                snapshots(out, times)
+            from distrecon.analysis.pages import run_report
+
+            log.info("report %s", run_report(out))
+        except ValueError as exc:
+            log.warning("no figures: %s", exc)
+    return code
+
+
+def cmd_deploy(args) -> int:
+    from distrecon.launch.deploy import Deployment, TlsFiles
+
+    world, text = a.load(args)
+    tls_args = (args.tls_ca, args.tls_cert, args.tls_key)
+    if any(tls_args) and not all(tls_args):
+        raise UsageError("TLS needs all of --tls-ca, --tls-cert and --tls-key (deploy/make-certs.sh makes them)")
+    if args.install_dir and not Path(args.install_dir).is_absolute():
+        raise UsageError(f"--install-dir must be an absolute path (it goes into the units and configs), "
+                         f"not {args.install_dir!r}")
+    out = Path(args.out)
+    try:
+        tls = TlsFiles(*(Path(p) for p in tls_args)) if all(tls_args) else None
+        install_dir = Path(args.install_dir or (out / "base").resolve())
+        dep = Deployment(world, str(install_dir / Path(args.world).name), args.router, listen=args.listen, tls=tls,
+                         run=args.run, install_dir=install_dir, command=args.command, ros_connect=args.ros_connect,
+                         world_text=text)
+        written = dep.write(out)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:  # an unwritable --out, an unreadable key
+        raise UsageError(f"{exc.filename or out}: {exc.strerror or exc}") from None
+    log.info("wrote %d files to %s: base/ for the base station, robot-<id>/ for each robot; copy each to %s "
+             "on its host", len(written), out, dep.install_dir)
+    if not tls:
+        log.warning("no TLS: credentials are checked but traffic is not encrypted (deploy/README.md, TLS)")
+    if world.runtime.aux == "channel":
+        log.warning("%s has aux = \"channel\": the channel process relays robot commands and is trusted as the "
+                    "coordinator is; with real radios set aux = \"direct\" (deploy/README.md, access control)",
+                    args.world)
+    return 0
+
+
+def add(sub) -> None:
+    from distrecon.protocol import keys, processes
+
+    p = sub.add_parser("up", help="start every process of a run over Zenoh, watch it, report")
+    a.world_arg(p)
+    p.add_argument("--out", help="run directory (default runs/<world>-<policy>-<clock>, numbered -2, -3, ... if taken)")
+    a.clock_flag(p)
+    a.override_flags(p, restart=True)
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--snapshots", type=a.times, metavar="T1,T2,...",
+                   help="times of the top-down snapshots in DIR/figures (default: start, middle, end)")
+    g = p.add_argument_group("topology (deploy/README.md)")
+    g.add_argument("--router", action="store_true",
+                   help="start a Zenoh router; every process is its client (default: a mesh of loopback peers)")
+    g.add_argument("--listen", metavar="ENDPOINT", help="the router's endpoint (default tcp/127.0.0.1:<free port>)")
+    g.add_argument("--zenoh-config-dir", metavar="DIR",
+                   help="per-process Zenoh configs DIR/<process>.json5 or DIR/default.json5 (distrecon deploy)")
+    g.add_argument("--without", action="append", choices=processes.OPTIONAL,
+                   help="do not start this process: world when robot bridges take its place (realtime)")
+    g.add_argument("--run", type=keys.run_id, help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
+                   "robot bridges must be given the same")
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("deploy", help="write the Zenoh configs, credentials and systemd units of a multi-host run")
+    a.world_arg(p)
+    p.add_argument("--out", required=True, help="directory to write (credentials inside: mode 0600)")
+    p.add_argument("--router", required=True, metavar="ENDPOINT",
+                   help="the base station's router as the robots reach it: tls/192.168.1.10:7447 (or tcp/...)")
+    p.add_argument("--listen", metavar="ENDPOINT", help="what the router listens on (default: --router)")
+    p.add_argument("--tls-ca", metavar="PEM", help="the CA that signed the router's certificate")
+    p.add_argument("--tls-cert", metavar="PEM", help="the router's certificate")
+    p.add_argument("--tls-key", metavar="PEM", help="the router's private key")
+    p.add_argument("--run", default="lab", type=keys.run_id, help="the run id every host uses (default lab)")
+    p.add_argument("--install-dir", metavar="DIR",
+                   help="where each host's directory will live on it, e.g. /etc/distrecon (default: DIR/base, "
+                        "absolute: for runs on this machine)")
+    p.add_argument("--command", default=f"{sys.executable} -m distrecon",
+                   help="how the hosts start distrecon, in the units (default: this interpreter)")
+    p.add_argument("--ros-connect", metavar="ENDPOINT", default="tcp/127.0.0.1:7447",
+                   help="the robot's own ROS 2 Zenoh router, in the bridge unit (default tcp/127.0.0.1:7447, "
+                        "rmw_zenoh's): the run's router admits distrecon's users only")
+    p.set_defaults(func=cmd_deploy)

@@ -1,0 +1,197 @@
+"""The verbs that are one process of a run: world, agent, coordinator, channel, recorder,
+router, bridge, fake-ros2-robot. Each opens its Zenoh session and calls its node's `main`."""
+
+from __future__ import annotations
+
+from distrecon.cli import args as a
+from distrecon.errors import UsageError
+
+
+def _bus(args, block: bool = True):
+    from distrecon.transport.zenoh_bus import ZenohBus
+
+    return ZenohBus(a.session(args), args.run, block=block)
+
+
+def _clock(args):
+    from distrecon.nodes.base import Clock
+
+    return Clock(args.clock)
+
+
+def _require_ros2() -> None:
+    """The ROS 2 message library (the `ros2` extra), or a usage error saying how to get it."""
+    from distrecon.bridges.ros2 import codec
+
+    try:
+        codec.typestore()
+    except codec.Ros2Unavailable as exc:
+        raise UsageError(str(exc)) from None
+
+
+def cmd_world(args) -> int:
+    from distrecon.nodes import world as node
+    from distrecon.protocol import processes
+
+    world, _ = a.load(args)
+    require = [] if args.no_wait else processes.world_waits_for(world) + list(args.require or [])
+    with _bus(args) as bus:
+        return node.main(world, bus, _clock(args), require, gui=args.gui, resume=args.resume)
+
+
+def cmd_agent(args) -> int:
+    from distrecon.nodes import agent as node
+
+    world, _ = a.load(args)
+    for rid in args.robot:
+        a.robot(args, world, rid)
+    with _bus(args) as bus:
+        return node.main(world, bus, args.robot, _clock(args), announce_after=args.announce_after or ())
+
+
+def cmd_coordinator(args) -> int:
+    from distrecon.nodes import coordinator as node
+
+    world, _ = a.load(args)
+    with _bus(args) as bus:
+        return node.main(world, bus, _clock(args), resume=args.resume, announce_after=args.announce_after or ())
+
+
+def cmd_recorder(args) -> int:
+    from distrecon.nodes import recorder as node
+
+    world, text = a.load(args)
+    with _bus(args) as bus:
+        return node.main(world, bus, args.out, text, _clock(args), a.faults_text(args), a.overrides(args))
+
+
+def cmd_channel(args) -> int:
+    from distrecon.nodes import channel as node
+
+    world, _ = a.load(args)
+    with _bus(args) as bus:
+        return node.main(world, bus, _clock(args), announce_after=args.announce_after or ())
+
+
+def cmd_router(args) -> int:
+    from distrecon.transport.router import serve
+
+    return serve(args.listen, args.zenoh_config)
+
+
+def cmd_bridge(args) -> int:
+    from distrecon.bridges.ros2.bridge import RosSide, main
+
+    world, _ = a.load(args)
+    a.robot(args, world, args.robot)
+    _require_ros2()
+    ros = RosSide(namespace=args.namespace or args.robot, style=args.style, domain=args.domain,
+                  cmd_topic=args.cmd_topic, odom_topic=args.odom_topic, pose_topic=args.pose_topic,
+                  odom_frame=args.odom_frame, legacy_attachment=args.legacy_attachment,
+                  connect=tuple(args.ros_connect or ()), mode=args.ros_mode)
+    return main(world, args.robot, a.session(args), args.run, ros, epoch=args.epoch, serve=args.serve)
+
+
+def cmd_fake_robot(args) -> int:
+    from distrecon.bridges.ros2 import fake
+
+    world, _ = a.load(args)
+    a.robot(args, world, args.robot)
+    _require_ros2()
+    with _bus(args) as bus:
+        return fake.main(world, bus, args.robot, namespace=args.namespace or args.robot, style=args.style,
+                         domain=args.domain, log_path=args.log)
+
+
+def add(sub) -> None:
+    from distrecon.bridges.ros2.codec import STYLES
+    from distrecon.transport.router import DEFAULT_LISTEN
+
+    p = sub.add_parser("world", help="the world process: simulate the robots, publish states, obey commands")
+    a.world_arg(p)
+    a.clock_flag(p)
+    p.add_argument("--require", action="append", metavar="NAME",
+                   help="also wait for this process before starting (e.g. recorder)")
+    p.add_argument("--no-wait", action="store_true", help="start without waiting for the other processes")
+    p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
+    p.add_argument("--resume", action="store_true", help="take up a run under way from the recorder's last states")
+    a.override_flags(p)
+    a.session_flags(p)
+    p.set_defaults(func=cmd_world)
+
+    p = sub.add_parser("agent", help="one robot's agent: its nominal patrol control and its data")
+    a.world_arg(p)
+    p.add_argument("--robot", required=True, action="append", help="robot id (repeat to host several agents)")
+    a.clock_flag(p)
+    a.override_flags(p)
+    a.announce_after_flag(p)
+    a.session_flags(p)
+    p.set_defaults(func=cmd_agent)
+
+    p = sub.add_parser("coordinator", help="the scheduler and the joint QP; publishes commands")
+    a.world_arg(p)
+    a.clock_flag(p)
+    p.add_argument("--resume", action="store_true", help="take up the schedule from the recorder's last status")
+    a.override_flags(p)
+    a.announce_after_flag(p)
+    a.session_flags(p)
+    p.set_defaults(func=cmd_coordinator)
+
+    p = sub.add_parser("channel", help="the auxiliary layer and the short-range mesh, with faults")
+    a.world_arg(p)
+    a.clock_flag(p)
+    a.override_flags(p)
+    a.announce_after_flag(p)
+    a.session_flags(p)
+    p.set_defaults(func=cmd_channel)
+
+    p = sub.add_parser("recorder", help="record every message of a run into DIR/trace.mcap")
+    a.world_arg(p)
+    p.add_argument("--out", required=True, help="run directory")
+    a.clock_flag(p, "noted in the trace; realtime: serve the run's epoch and end a run nobody ended")
+    a.override_flags(p)
+    a.session_flags(p)
+    p.set_defaults(func=cmd_recorder)
+
+    p = sub.add_parser("router", help="a Zenoh router for multi-host setups (zenohd is not needed)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to listen on (default {DEFAULT_LISTEN}; repeatable)")
+    p.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh config file, used as is")
+    p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("bridge", help="a bridge that takes the world's place for one real robot")
+    p.add_argument("kind", choices=("ros2",), help="ros2: a ROS 2 robot over Zenoh (rmw_zenoh or zenoh-bridge-ros2dds)")
+    a.world_arg(p)
+    p.add_argument("--robot", required=True, help="the robot's id in the world file")
+    p.add_argument("--namespace", help="the robot's ROS namespace (default: the robot id)")
+    p.add_argument("--style", choices=STYLES, default=STYLES[0],
+                   help="rmw_zenoh keys and attachments (default), or zenoh-bridge-ros2dds keys")
+    p.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID (rmw_zenoh keys)")
+    p.add_argument("--cmd-topic", default="cmd_vel", help="geometry_msgs/Twist topic (default cmd_vel)")
+    p.add_argument("--odom-topic", default="odom", help="nav_msgs/Odometry topic (default odom)")
+    p.add_argument("--pose-topic", help="use a geometry_msgs/PoseStamped topic (motion capture) instead of odometry")
+    p.add_argument("--odom-frame", choices=("start", "world"), default="start",
+                   help="start: the odometry frame starts at the robot's start pose of the world file (default); "
+                        "world: the robot's odometry is already in the world frame")
+    p.add_argument("--legacy-attachment", action="store_true", help="rmw_zenoh <= 0.2.3 (Jazzy) attachments")
+    p.add_argument("--epoch", type=a.epoch, metavar="UNIX_S",
+                   help="the run's t = 0 on this host's wall clock (default: ask the run's recorder)")
+    p.add_argument("--serve", action="store_true",
+                   help="run after run (a service): when a run ends, wait for the recorder's next one")
+    p.add_argument("--ros-connect", action="append", metavar="ENDPOINT",
+                   help="the robot's Zenoh network, if not the run's (repeatable)")
+    p.add_argument("--ros-mode", choices=("peer", "client"), default="client", help="mode of that second session")
+    a.override_flags(p)
+    a.session_flags(p)
+    p.set_defaults(func=cmd_bridge)
+
+    p = sub.add_parser("fake-ros2-robot", help="a stand-in ROS 2 robot on Zenoh (for tests and dry runs)")
+    a.world_arg(p, "world file (TOML): the robot's start pose")
+    p.add_argument("--robot", required=True, help="robot id")
+    p.add_argument("--namespace", help="ROS namespace (default: the robot id)")
+    p.add_argument("--style", choices=STYLES, default=STYLES[0])
+    p.add_argument("--domain", type=int, default=0)
+    p.add_argument("--log", metavar="FILE", help="append its ground truth to this JSON-lines file")
+    a.override_flags(p)
+    a.session_flags(p)
+    p.set_defaults(func=cmd_fake_robot)

@@ -1,0 +1,12 @@
+"""The pure control core: the paper's mathematics, no I/O (neither zenoh nor pybullet).
+
+    barriers.py     h_s, h_c, their gradients and time derivatives, class-K terms, exact culling
+    laws.py         the reconnection laws (adaptive PT-CBF, PT-CBF, FT-CBF): Tp, mu(t), deadlines
+    unicycle.py     the near-identity projection, wheel limits, exact team kinematics
+    scheduler.py    the spatio-temporal trigger and the edge life cycle per window
+    qp.py           build_qp -> QPProblem, Solver / solve -> QPSolution (PIQP)
+    controller.py   Controller.step: one tick of the joint QP for the whole team
+    patrol.py       the nominal patrol task
+    feasibility.py  `distrecon validate`: Tp_max, t_max_trigger, row feasibility
+    checks.py       the physics checks of a world (starts, discrete-time invariance)
+"""

@@ -1,0 +1,387 @@
+"""The control core: one call per control tick, no I/O.
+
+    ctrl = Controller(load_world("worlds/patrol5.toml"))
+    step = ctrl.step(t, poses, u_nom)       # poses (N, 3) [x, y, yaw]; u_nom (N, 2) m/s
+    step.u, step.commands, step.status      # safe velocities, per-robot commands, QP status
+
+Each tick: the scheduler advances the edge life cycle from the control points' h_c and the
+nominal velocities; rows are built for safety (culled exactly with a KD-tree), obstacles,
+active reconnections (the policy's law), holds (connected edges, or MCCST's spanning tree),
+speed bounds and wheel limits; the joint QP is solved; unicycles get (v, omega) through the
+near-identity projection. A solver failure commands zero velocity and is logged and counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import minimum_spanning_tree
+from scipy.spatial import cKDTree
+
+from distrecon.control import barriers, unicycle
+from distrecon.control.checks import check_world
+from distrecon.control.laws import ReconnectionLaw
+from distrecon.control.qp import KINDS, QPError, Rows, Solver, build_qp, cbf_rows, single_rows, solve
+from distrecon.control.scheduler import ACTIVE, CONNECTED, Scheduler
+from distrecon.world.model import World
+from distrecon.world.policy import Policy
+
+log = logging.getLogger(__name__)
+
+SLACK_TOL = 1e-6  # row units (m^2/s): slack above this counts as used
+SKIN = 0.5  # m: the Verlet skin of the safety pair list
+
+
+@dataclass
+class EdgeReport:
+    """A union-graph edge at this tick: its life-cycle state, h_c of the control points (m^2),
+    the weight w_ij, and the slack its reconnection row (slack) or hold row (hold_slack)
+    needed (row units, 0 if it had no such row). Only reconnection slack voids the
+    prescribed-time guarantee."""
+
+    edge: tuple[int, int]
+    state: str
+    h: float
+    weight: float
+    slack: float = 0.0
+    hold_slack: float = 0.0
+    tau: float | None = None  # trigger time, s
+    tp: float | None = None  # the law's deadline after tau, s
+    connected_at: float | None = None  # s
+
+
+@dataclass
+class ControlStep:
+    """The result of one tick.
+
+    u: (N, 2) control-point velocities, m/s. commands: (N, 2), (v_x, v_y) m/s for single
+    integrators and (v m/s, omega rad/s) for unicycles. status: the solver status
+    ("solved", or why it fell back). events: scheduler events of this tick.
+    """
+
+    t: float
+    u: np.ndarray
+    commands: np.ndarray
+    status: str
+    fallback: bool
+    solve_ms: float
+    assemble_ms: float
+    edges: list[EdgeReport]
+    events: list[dict]
+    rows: dict[str, int]
+    hold_edges: list[tuple[int, int]] = field(default_factory=list)
+    slack_total: float = 0.0
+    backend: str = ""
+    binding: dict[str, int] = field(default_factory=dict)  # rows met with equality, by kind
+
+    @property
+    def active_edges(self) -> list[tuple[int, int]]:
+        """Edges with a reconnection row this tick."""
+        return [e.edge for e in self.edges if e.state == ACTIVE]
+
+
+def speed_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """Per robot: (largest reachable control-point speed, speed reachable in every direction)
+    under the speed bound and, for unicycles, the wheel rhombus. (N,), (N,) m/s."""
+    c = world.control
+    a = np.array([r.speed_limit for r in world.robots])
+    if c.speed_bound == "box":
+        inscribed = a / math.sqrt(2.0)
+    else:
+        inscribed = a * math.cos(math.pi / c.polygon_sides)
+    vmax = a.copy()
+    if world.unicycle is not None:
+        u = world.unicycle
+        is_uni = np.array(world.unicycle_mask)
+        w_in = unicycle.wheel_inscribed_speed(u.projection, u.track_width, u.wheel_speed_limit)
+        w_max = unicycle.wheel_max_speed(u.projection, u.track_width, u.wheel_speed_limit)
+        inscribed = np.where(is_uni, np.minimum(inscribed, w_in), inscribed)
+        vmax = np.where(is_uni, np.minimum(vmax, w_max), vmax)
+    return vmax, inscribed
+
+
+class Controller:
+    """The coordinator's controller for one world and policy (stateful: the schedule)."""
+
+    def __init__(self, world: World, policy: Policy | None = None):
+        self.world = check_world(world)  # WorldError for a world this controller cannot keep safe
+        self.policy = policy or world.reconnection.policy
+        r = world.reconnection
+        self.law = (ReconnectionLaw.for_policy(self.policy, r.c, r.rho, r.alpha, r.m, world.control.mu_cap)
+                    if self.policy.schedules else None)
+        self.scheduler = Scheduler(world, self.law, acts=self.policy.schedules)
+        self.n = world.n
+        self.is_unicycle = np.array(world.unicycle_mask)
+        self.l = world.projection  # the radii are inflated by 2 l for the whole team
+        self.l_robot = np.where(self.is_unicycle, self.l, 0.0)  # (N,) control point offset, m
+        self.speed_limit = np.array([r.speed_limit for r in world.robots])  # a_i, (N,) m/s
+        self.vmax, self.v_inscribed = speed_bounds(world)
+        s = world.safety
+        self.r_safe = world.safe_radius_ctrl
+        self.cull_pairs = barriers.cull_distance(2.0 * float(self.vmax.max()), self.r_safe, s.gamma, s.class_k)
+        self.wall = world.wall_margin
+        self.wall_gamma = min(s.gamma, world.control.rate) if s.class_k == "linear" else 0.5 * world.control.rate
+        obs = world.arena.obstacles
+        self.obstacle_centers = np.array([o.center for o in obs], dtype=float).reshape(-1, 2)
+        self.obstacle_radii = np.array([o.radius + world.safety.radius / 2 + self.l for o in obs])
+        self.obstacle_cull = np.array([barriers.cull_distance(float(self.vmax.max()), rad, s.gamma, s.class_k)
+                                       for rad in self.obstacle_radii])
+        sides = world.control.polygon_sides
+        angles = 2.0 * np.pi * np.arange(sides // 2) / sides
+        self.polygon_normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        self.dense = self.n <= world.control.dense_max_robots
+        self.solver = Solver(self.dense)  # keeps PIQP's setup while the row pattern is unchanged
+        self._verlet = None  # (positions, radius, pairs) of the last KD-tree query
+        self.solves = 0
+        self.fallbacks = 0
+        self.slack_ticks = 0
+        self.last_failure = None  # the last QPProblem the solver failed on, for replay
+
+    # ---------------------------------------------------------------------------------------
+    def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None,
+             released: np.ndarray | None = None, delay: np.ndarray | None = None) -> ControlStep:
+        """One control tick at time t (s). poses: (N, 3) [x m, y m, yaw rad] (or (N, 2) for a
+        team of single integrators); u_nom: (N, 2) nominal control-point velocities, m/s.
+
+        stale_age: (N,) seconds since each robot's state was last heard of, > 0 for robots whose
+        state has gone stale. A stale robot is kept in the QP at its last known position with
+        its safety radius grown by how far it could have moved (speed bound x age), its own
+        velocity fixed at zero (it is not being controlled), and no reconnection or hold rows;
+        its edges neither trigger nor connect. The growth is capped at the current separation
+        from each live robot: one already inside the grown disc is asked not to come closer
+        (rather than to leave it faster than it can, which would make the QP infeasible and stop
+        the whole team). Pairs of two stale robots get no row: neither can act.
+
+        released: (E,) bool per union edge, the agents report their data exchange complete
+        (see Scheduler.update).
+
+        delay: (N,) seconds of loop delay the poses do not account for (the caller predicts
+        what it can). During it the robot runs commands this QP did not choose, so its safety
+        radius grows by speed bound x delay (a robust margin, not capped); it stays controlled.
+        """
+        poses, u_nom = self._check_inputs(t, poses, u_nom)
+        stale_age = self._seconds(stale_age, "stale_age")
+        delay = self._seconds(delay, "delay")
+        stale = stale_age > 0
+        growth = self.vmax * (stale_age + delay)
+        t0 = time.perf_counter()
+        p = unicycle.control_points(poses, self.l_robot)
+        centres = poses[:, :2]
+        dt = self.world.control.dt
+
+        sched = self.scheduler
+        pairs = sched.pairs
+        h = barriers.comm_h(p, pairs, self.world.comm_radius_ctrl)
+        hdot_nom = barriers.comm_h_dot(p, u_nom, pairs)
+        gap = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
+        live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
+        events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released)
+
+        rows = [self._safety_rows(p, growth, stale), self._obstacle_rows(p, growth)]
+        reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
+        if reconnect:
+            idx = np.array(reconnect)
+            tau = np.array([sched.edges[k].tau for k in reconnect])
+            tp = np.array([sched.edges[k].tp for k in reconnect])
+            decay = self.law.decay(h[idx], t - tau, tp)
+            rows.append(cbf_rows("reconnect", pairs[idx], barriers.comm_grad(p, pairs[idx]), decay,
+                                 slacked=True, tag=idx))
+        if self.policy.kind == "mccst":
+            hold_pairs, hold_tags = self._mccst_tree(p, u_nom), None
+            hold_pairs = hold_pairs[~(stale[hold_pairs[:, 0]] | stale[hold_pairs[:, 1]])]
+        elif self.policy.schedules:
+            held = [k for k, e in enumerate(sched.edges) if e.state == CONNECTED and live[k]]
+            hold_pairs, hold_tags = pairs[held].reshape(-1, 2), np.array(held, dtype=np.int64)
+        else:
+            hold_pairs, hold_tags = np.zeros((0, 2), np.int64), None
+        if len(hold_pairs):
+            s = self.world.safety
+            h_hold = barriers.comm_h(p, hold_pairs, self.world.hold_radius_ctrl)
+            rows.append(cbf_rows("hold", hold_pairs, barriers.comm_grad(p, hold_pairs),
+                                 barriers.class_k(h_hold, s.gamma, s.class_k), slacked=True, tag=hold_tags))
+        rows.extend(self._speed_rows(poses))
+        x_l, x_u = self._variable_bounds(p)
+        x_l[stale], x_u[stale] = 0.0, 0.0
+        problem = build_qp(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
+        self.last_problem = problem  # for benchmarks and replay
+        assemble_ms = (time.perf_counter() - t0) * 1e3
+
+        self.solves += 1
+        try:
+            sol = solve(problem, dense=self.dense, solver=self.solver)
+        except QPError as exc:
+            log.error("t=%.3f s: %s; commanding zero velocity", t, exc)
+            self.last_failure = exc.problem
+            self.fallbacks += 1
+            return self._result(t, poses, np.zeros((self.n, 2)), "invalid_problem", True, 0.0,
+                                assemble_ms, h, events, problem, None, hold_pairs, "")
+        if not sol.ok:
+            self.fallbacks += 1
+            self.last_failure = sol.problem
+            log.warning("t=%.3f s: QP %s (%d rows); commanding zero velocity (fallback %d)",
+                        t, sol.status, problem.n_rows, self.fallbacks)
+        step = self._result(t, poses, sol.u, sol.status, not sol.ok, sol.solve_ms, assemble_ms, h,
+                            events, problem, sol.slack if sol.ok else None, hold_pairs, sol.backend)
+        step.binding = problem.count_rows(sol.binding)
+        return step
+
+    # ---------------------------------------------------------------------------------------
+    def _check_inputs(self, t, poses, u_nom):
+        if not (isinstance(t, (int, float, np.floating)) and math.isfinite(t)):
+            raise ValueError(f"time must be a finite number of seconds, got {t!r}")
+        poses = np.asarray(poses, dtype=float)
+        u_nom = np.asarray(u_nom, dtype=float)
+        if poses.shape == (self.n, 2):
+            if self.is_unicycle.any():
+                raise ValueError("poses must be (N, 3) [x, y, yaw]: the team has unicycles")
+            poses = np.concatenate([poses, np.zeros((self.n, 1))], axis=1)
+        if poses.shape != (self.n, 3):
+            raise ValueError(f"poses must have shape ({self.n}, 3), got {poses.shape}")
+        if u_nom.shape != (self.n, 2):
+            raise ValueError(f"u_nom must have shape ({self.n}, 2), got {u_nom.shape}")
+        for name, arr in (("poses", poses), ("u_nom", u_nom)):
+            bad = ~np.isfinite(arr).all(axis=1)
+            if bad.any():
+                who = ", ".join(self.world.ids[k] for k in np.flatnonzero(bad))
+                raise ValueError(f"{name} is not finite for robot(s) {who}")
+        return poses, u_nom
+
+    def _seconds(self, value, name: str) -> np.ndarray:
+        if value is None:
+            return np.zeros(self.n)
+        value = np.asarray(value, dtype=float).reshape(self.n)
+        if not np.all(np.isfinite(value)) or np.any(value < 0):
+            raise ValueError(f"{name} must be finite and >= 0 seconds")
+        return value
+
+    def _safety_rows(self, p: np.ndarray, growth: np.ndarray, stale: np.ndarray) -> Rows:
+        """h_s rows for every pair closer than the exact cull distance (docs/design.md, section 1.1).
+        growth: (N,) m added to each robot's share of the safety radius (stale or delayed
+        states), capped at the pair's current separation; pairs of two stale robots get no row."""
+        if self.n < 2:
+            return cbf_rows("safety", np.zeros((0, 2)), (np.zeros((0, 2)), np.zeros((0, 2))), np.zeros(0))
+        s = self.world.safety
+        cull = self.cull_pairs
+        if growth.any():
+            cull = barriers.cull_distance(2.0 * float(self.vmax.max()), self.r_safe + 2.0 * float(growth.max()),
+                                          s.gamma, s.class_k)
+        pairs = self._pairs_within(p, cull)
+        radius = np.full(len(pairs), self.r_safe)
+        if growth.any():
+            both = stale[pairs[:, 0]] & stale[pairs[:, 1]]
+            pairs, radius = pairs[~both], radius[~both]
+            grown = radius + growth[pairs[:, 0]] + growth[pairs[:, 1]]
+            # a stale robot's disc is capped at the separation (the live robot is asked not to
+            # come closer rather than to flee faster than it can); a delay margin is not capped:
+            # it is there precisely when robots are close
+            sep = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
+            with_stale = stale[pairs[:, 0]] | stale[pairs[:, 1]]
+            radius = np.where(with_stale, np.maximum(radius, np.minimum(grown, sep)), grown)
+        decay = barriers.class_k(barriers.safety_h(p, pairs, radius), s.gamma, s.class_k)
+        return cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), decay)
+
+    def _pairs_within(self, p: np.ndarray, cull: float) -> np.ndarray:
+        """Pairs that may be closer than `cull` (m), in a stable order: a Verlet list. The
+        KD-tree is queried with cull + SKIN and its pairs kept until some robot has moved more
+        than SKIN / 2 since (or the radius changed); a kept pair beyond the exact cull distance
+        gets a row that cannot bind, so the answer is the same, and the QP's pattern (PIQP's
+        setup) survives several ticks."""
+        v = self._verlet
+        if v is not None and v[1] >= cull and np.max(np.linalg.norm(p - v[0], axis=1)) <= SKIN / 2:
+            return v[2]
+        pairs = cKDTree(p).query_pairs(cull + SKIN, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        self._verlet = (p.copy(), cull, pairs)
+        return pairs
+
+    def _obstacle_rows(self, p: np.ndarray, growth: np.ndarray) -> Rows:
+        """h = ||p_i - o||^2 - (r_o + R_s/2 + l + growth_i)^2 for robots within the cull
+        distance of o (the growth capped at the robot's current distance, as for pairs)."""
+        robots, grads, decay = [], [], []
+        s = self.world.safety
+        for o, rad, cull in zip(self.obstacle_centers, self.obstacle_radii, self.obstacle_cull):
+            d = p - o
+            dist2 = np.einsum("ij,ij->i", d, d)
+            near = np.flatnonzero(dist2 <= (cull + growth) ** 2)
+            robots.append(near)
+            grads.append(2.0 * d[near])
+            r = np.maximum(rad, np.minimum(rad + growth[near], np.sqrt(dist2[near])))
+            decay.append(barriers.class_k(dist2[near] - r**2, s.gamma, s.class_k))
+        if not robots:
+            robots, grads, decay = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
+        robots_a = np.concatenate(robots)
+        return Rows("obstacle", robots_a, np.full(len(robots_a), -1), np.concatenate(grads).reshape(-1, 2),
+                    np.zeros((len(robots_a), 2)), -np.concatenate(decay), np.full(len(robots_a), np.inf))
+
+    def _speed_rows(self, poses: np.ndarray) -> list[Rows]:
+        out = []
+        a = self.speed_limit
+        if self.world.control.speed_bound == "polygon":
+            k = len(self.polygon_normals)
+            robots = np.repeat(np.arange(self.n), k)
+            coef = np.tile(self.polygon_normals, (self.n, 1))
+            face = np.repeat(a * math.cos(math.pi / self.world.control.polygon_sides), k)
+            out.append(single_rows("speed", robots, coef, -face, face))
+        if self.is_unicycle.any():
+            u = self.world.unicycle
+            idx = np.flatnonzero(self.is_unicycle)
+            coef, which = unicycle.wheel_rows(poses[idx, 2], u.projection, u.track_width, u.wheel_speed_limit)
+            w = np.full(len(which), u.wheel_speed_limit)
+            out.append(single_rows("wheel", idx[which], coef, -w, w))
+        return out
+
+    def _variable_bounds(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on u (N, 2): the arena walls as linear CBFs on each coordinate of the control
+        point (kept `wall` inside), intersected with the box speed bound."""
+        ar, g, m = self.world.arena, self.wall_gamma, self.wall
+        lo = np.stack([-g * (p[:, 0] - ar.x[0] - m), -g * (p[:, 1] - ar.y[0] - m)], axis=1)
+        hi = np.stack([g * (ar.x[1] - m - p[:, 0]), g * (ar.y[1] - m - p[:, 1])], axis=1)
+        if self.world.control.speed_bound == "box":
+            half = self.speed_limit[:, None] / math.sqrt(2.0)
+            lo, hi = np.maximum(lo, -half), np.minimum(hi, half)
+        return lo, hi
+
+    def _mccst_tree(self, p: np.ndarray, u_nom: np.ndarray) -> np.ndarray:
+        """MCCST (Luo, Yi, Sycara 2020): the minimum spanning tree (a forest if the graph is
+        disconnected) of the current communication graph with weights -(dh_c(x, u_nom) + gamma h_c^3)."""
+        r = self.world.comm_radius_ctrl
+        pairs = cKDTree(p).query_pairs(r, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+        if len(pairs) == 0:
+            return pairs
+        h = barriers.comm_h(p, pairs, r)
+        weight = -(barriers.comm_h_dot(p, u_nom, pairs) + self.world.safety.gamma * h**3)
+        weight = weight - weight.min() + 1.0  # spanning trees all have N-1 edges: a shift keeps the MST
+        graph = coo_matrix((weight, (pairs[:, 0], pairs[:, 1])), shape=(self.n, self.n)).tocsr()
+        tree = minimum_spanning_tree(graph).tocoo()
+        return np.stack([np.minimum(tree.row, tree.col), np.maximum(tree.row, tree.col)], axis=1).astype(np.int64)
+
+    def _result(self, t, poses, u, status, fallback, solve_ms, assemble_ms, h, events, problem,
+                slack, hold_pairs, backend) -> ControlStep:
+        counts = problem.count_rows()
+        n_edges = len(self.scheduler.edges)
+        edge_slack = {"reconnect": np.zeros(n_edges), "hold": np.zeros(n_edges)}
+        if slack is not None:
+            for kind in edge_slack:
+                rows = np.flatnonzero((problem.row_code == KINDS.index(kind)) & (problem.row_tag >= 0))
+                edge_slack[kind][problem.row_tag[rows]] = slack[rows]
+        slack_total = float(slack.sum()) if slack is not None else 0.0
+        if slack_total > SLACK_TOL:
+            self.slack_ticks += 1
+        if self.l:
+            uc = self.world.unicycle
+            uni = unicycle.to_unicycle(u, poses[:, 2], uc.projection, uc.track_width, uc.wheel_speed_limit)
+            commands = np.where(self.is_unicycle[:, None], uni, u)
+        else:
+            commands = u.copy()
+        edges = [EdgeReport(e.edge, e.state, float(h[k]), float(e.weight), float(edge_slack["reconnect"][k]),
+                            float(edge_slack["hold"][k]), e.tau, e.tp, e.connected_at)
+                 for k, e in enumerate(self.scheduler.edges)]
+        return ControlStep(t=float(t), u=u, commands=commands, status=status, fallback=fallback,
+                           solve_ms=solve_ms, assemble_ms=assemble_ms, edges=edges, events=events,
+                           rows=counts, hold_edges=[tuple(map(int, e)) for e in hold_pairs],
+                           slack_total=slack_total, backend=backend)

@@ -1,0 +1,336 @@
+"""The joint QP (paper eq. 20-22): build a plain problem, then solve it with PIQP.
+
+    min_{u, s}  sum_i ||u_i - u_nom_i||^2 + W sum_k s_k
+    s.t.        coef_i . u_i + coef_j . u_j + s_k >= lower      reconnection and hold rows (slacked)
+                coef_i . u_i + coef_j . u_j       >= lower      safety and obstacle rows (never slacked)
+                lower <= coef_i . u_i <= upper                  speed polygon and wheel rows
+                x_l <= u <= x_u,  s >= 0                        box bound and arena walls
+
+The decision vector is z = [u_0x, u_0y, ..., u_{N-1}y, s_0, ..., s_{S-1}] (m/s, row units).
+Slack enters linearly (an exact penalty): it stays zero whenever the rows can be met and the
+penalty W exceeds their multipliers, so "slack used" really means "the row could not be met".
+
+PIQP's failure modes are silent (docs/design.md, section 1.4): a wrong dimension can segfault
+or solve an old problem, NaN in h_u reads as +inf, a changed sparse pattern returns garbage.
+Hence `validate()` runs before every call, the sparse matrix is built from an explicit pattern
+that keeps structural zeros (two robots on one axis), and `Solver` updates PIQP's setup only
+while the pattern is byte-identical to the last one (any change, or a failed solve: a fresh
+setup); `solve` sets up afresh every time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import piqp
+import scipy.sparse as sp
+
+KINDS = ("safety", "obstacle", "reconnect", "hold", "speed", "wheel")
+BARRIER_KINDS = ("safety", "obstacle", "reconnect", "hold")
+_CODE = {k: i for i, k in enumerate(KINDS)}
+_BARRIER_CODES = np.array([_CODE[k] for k in BARRIER_KINDS])
+
+
+class QPError(RuntimeError):
+    """A problem that must not reach the solver. Carries it so it can be replayed offline."""
+
+    def __init__(self, message: str, problem: "QPProblem"):
+        super().__init__(message)
+        self.problem = problem
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Linear rows  lower <= coef_i . u_i + coef_j . u_j (+ s) <= upper.
+
+    i, j: (R,) robot indices (j = -1 for a single-robot row); coef_i, coef_j: (R, 2);
+    lower, upper: (R,) (+-inf where one-sided); slacked: one slack per row.
+    kind names the rows in reports: safety, obstacle, reconnect, hold, speed, wheel.
+    tag: (R,) int, a caller's label per row (e.g. the union-edge index), -1 if none.
+    """
+
+    kind: str
+    i: np.ndarray
+    j: np.ndarray
+    coef_i: np.ndarray
+    coef_j: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    slacked: bool = False
+    tag: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.i)
+
+
+def cbf_rows(kind: str, pairs: np.ndarray, grads: tuple[np.ndarray, np.ndarray],
+             decay: np.ndarray, *, slacked: bool = False, tag: np.ndarray | None = None) -> Rows:
+    """Rows for `dh + decay >= 0` on pairs (P, 2) with barrier gradients (grad_i, grad_j)."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    n = len(pairs)
+    return Rows(kind, pairs[:, 0], pairs[:, 1], np.asarray(grads[0], float).reshape(n, 2),
+                np.asarray(grads[1], float).reshape(n, 2), -np.asarray(decay, float).reshape(n),
+                np.full(n, np.inf), slacked, None if tag is None else np.asarray(tag, np.int64))
+
+
+def single_rows(kind: str, robots: np.ndarray, coef: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray) -> Rows:
+    """Rows lower <= coef . u_i <= upper on single robots."""
+    robots = np.asarray(robots, dtype=np.int64).reshape(-1)
+    n = len(robots)
+    return Rows(kind, robots, np.full(n, -1), np.asarray(coef, float).reshape(n, 2),
+                np.zeros((n, 2)), np.asarray(lower, float).reshape(n),
+                np.asarray(upper, float).reshape(n))
+
+
+@dataclass
+class QPProblem:
+    """A QP in PIQP's form: min 1/2 z'Pz + q'z  s.t.  h_l <= Gz <= h_u,  x_l <= z <= x_u.
+
+    P is diagonal (p_diag); G is given by its explicit pattern (g_row, g_col, g_val), entries
+    kept even where the value is 0. row_kind/row_tag/row_robots label the rows; slack_of_row
+    is the index in z of each row's slack, -1 for hard rows.
+    """
+
+    n_robots: int
+    n_slack: int
+    p_diag: np.ndarray
+    q: np.ndarray
+    g_row: np.ndarray
+    g_col: np.ndarray
+    g_val: np.ndarray
+    h_l: np.ndarray
+    h_u: np.ndarray
+    x_l: np.ndarray
+    x_u: np.ndarray
+    row_code: np.ndarray  # (m,) int8, the kind of each row: KINDS[code]
+    row_tag: np.ndarray
+    row_robots: np.ndarray  # (m, 2) int
+    slack_of_row: np.ndarray
+
+    @property
+    def row_kind(self) -> list[str]:
+        return [KINDS[c] for c in self.row_code]
+
+    def count_rows(self, mask: np.ndarray | None = None) -> dict[str, int]:
+        """Rows per kind (where mask is true)."""
+        codes = self.row_code if mask is None else self.row_code[mask]
+        counts = np.bincount(codes, minlength=len(KINDS))
+        return {k: int(c) for k, c in zip(KINDS, counts) if c}
+
+    @property
+    def n_vars(self) -> int:
+        return 2 * self.n_robots + self.n_slack
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.h_l)
+
+    def validate(self) -> None:
+        """Raise QPError unless every array has the right shape and is free of NaN
+        (and of inf where a bound must be finite)."""
+        n, m = self.n_vars, self.n_rows
+        checks = [
+            (self.p_diag.shape == (n,) and self.q.shape == (n,), "cost shapes"),
+            (self.x_l.shape == (n,) and self.x_u.shape == (n,), "variable bound shapes"),
+            (self.h_u.shape == (m,) and self.row_code.shape == (m,), "row bound shapes"),
+            (self.g_row.shape == self.g_col.shape == self.g_val.shape, "pattern shapes"),
+            (np.all(np.isfinite(self.p_diag)) and np.all(np.isfinite(self.q)), "finite cost"),
+            (np.all(np.isfinite(self.g_val)), "finite row coefficients"),
+            (not np.any(np.isnan(self.h_l)) and not np.any(np.isnan(self.h_u)), "NaN-free row bounds"),
+            (not np.any(self.h_l == np.inf) and not np.any(self.h_u == -np.inf), "satisfiable row bounds"),
+            (not np.any(np.isnan(self.x_l)) and not np.any(np.isnan(self.x_u)), "NaN-free variable bounds"),
+            (np.all(self.p_diag >= 0), "convex cost"),
+            (np.all(self.x_l <= self.x_u) and np.all(self.h_l <= self.h_u), "consistent bounds"),
+            (bool(np.isfinite(self.h_l[np.isin(self.row_code, _BARRIER_CODES)]).all()),
+             "finite barrier rows (an infinite bound would drop the row silently)"),
+        ]
+        if m:
+            checks.append((self.g_row.min(initial=0) >= 0 and self.g_row.max(initial=0) < m
+                           and self.g_col.min(initial=0) >= 0 and self.g_col.max(initial=0) < n,
+                           "pattern indices in range"))
+        for ok, what in checks:
+            if not ok:
+                raise QPError(f"invalid QP ({what}); refusing to call the solver", self)
+
+    def g_dense(self) -> np.ndarray:
+        G = np.zeros((self.n_rows, self.n_vars), order="F")
+        G[self.g_row, self.g_col] = self.g_val
+        return G
+
+    def g_csc(self) -> sp.csc_matrix:
+        """G as CSC built directly from the pattern: explicit zeros survive (scipy's
+        constructors would drop them and change the pattern)."""
+        order = np.lexsort((self.g_row, self.g_col))
+        counts = np.bincount(self.g_col, minlength=self.n_vars)
+        indptr = np.concatenate(([0], np.cumsum(counts))).astype(np.int64)
+        return sp.csc_matrix((self.g_val[order], self.g_row[order].astype(np.int64), indptr),
+                             shape=(self.n_rows, self.n_vars))
+
+    def save(self, path) -> None:
+        """Write the problem to an .npz for offline replay."""
+        np.savez(path, **{k: np.asarray(v) for k, v in self.__dict__.items()})
+
+
+def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarray,
+             slack_weight: float) -> QPProblem:
+    """Assemble the joint QP. u_nom: (N, 2) m/s; x_l, x_u: (N, 2) bounds on u (m/s)."""
+    u_nom = np.asarray(u_nom, dtype=float)
+    n = u_nom.shape[0]
+    rows = [r for r in rows if len(r)]
+    n_slack = sum(len(r) for r in rows if r.slacked)
+    nu = 2 * n
+    gr, gc, gv, hl, hu, kinds, tags, robots, slack_of_row = [], [], [], [], [], [], [], [], []
+    row0, s0 = 0, nu
+    for r in rows:
+        k = len(r)
+        idx = row0 + np.arange(k)
+        pair = r.j >= 0
+        for col_off in (0, 1):
+            gr.append(idx)
+            gc.append(2 * r.i + col_off)
+            gv.append(r.coef_i[:, col_off])
+        if np.any(pair):
+            pidx = idx[pair]
+            for col_off in (0, 1):
+                gr.append(pidx)
+                gc.append(2 * r.j[pair] + col_off)
+                gv.append(r.coef_j[pair, col_off])
+        if r.slacked:
+            sidx = s0 + np.arange(k)
+            gr.append(idx)
+            gc.append(sidx)
+            gv.append(np.ones(k))
+            slack_of_row.append(sidx)
+            s0 += k
+        else:
+            slack_of_row.append(np.full(k, -1))
+        hl.append(r.lower)
+        hu.append(r.upper)
+        kinds.append(np.full(k, _CODE[r.kind], dtype=np.int8))
+        tags.append(r.tag if r.tag is not None else np.full(k, -1))
+        robots.append(np.stack([r.i, r.j], axis=1))
+        row0 += k
+
+    def cat(parts, dtype=float, width=None):
+        if parts:
+            return np.concatenate(parts).astype(dtype)
+        return np.zeros((0, width) if width else 0, dtype=dtype)
+
+    p_diag = np.concatenate([np.full(nu, 2.0), np.zeros(n_slack)])
+    q = np.concatenate([-2.0 * u_nom.reshape(-1), np.full(n_slack, float(slack_weight))])
+    xl = np.concatenate([np.asarray(x_l, float).reshape(-1), np.zeros(n_slack)])
+    xu = np.concatenate([np.asarray(x_u, float).reshape(-1), np.full(n_slack, np.inf)])
+    return QPProblem(n, n_slack, p_diag, q, cat(gr, np.int64), cat(gc, np.int64), cat(gv),
+                     cat(hl), cat(hu), xl, xu, cat(kinds, np.int8), cat(tags, np.int64),
+                     cat(robots, np.int64, 2).reshape(-1, 2), cat(slack_of_row, np.int64))
+
+
+@dataclass
+class QPSolution:
+    """What one solve returns. u: (N, 2) m/s (zeros when not ok); slack: (m,) per row (0 for
+    hard rows); binding: (m,) bool, rows met with equality; times in ms."""
+
+    ok: bool
+    status: str
+    u: np.ndarray
+    slack: np.ndarray
+    binding: np.ndarray
+    solve_ms: float
+    iterations: int
+    backend: str
+    problem: QPProblem | None = field(default=None, repr=False)
+
+
+_STATUS = {
+    piqp.PIQP_SOLVED: "solved",
+    piqp.PIQP_MAX_ITER_REACHED: "max_iter",
+    piqp.PIQP_PRIMAL_INFEASIBLE: "primal_infeasible",
+    piqp.PIQP_DUAL_INFEASIBLE: "dual_infeasible",
+    piqp.PIQP_NUMERICS: "numerics",
+    piqp.PIQP_UNSOLVED: "unsolved",
+    piqp.PIQP_INVALID_SETTINGS: "invalid_settings",
+}
+
+
+def _diag_csc(d: np.ndarray) -> sp.csc_matrix:
+    n = len(d)
+    return sp.csc_matrix((d.astype(float), np.arange(n), np.arange(n + 1)), shape=(n, n))
+
+
+class Solver:
+    """PIQP with its setup reused: while a problem has exactly the previous one's sparsity
+    pattern (the same rows on the same pairs), only the numbers are updated, which skips the
+    symbolic factorisation. Any change of pattern or size is a fresh setup (PIQP's update
+    silently misbehaves on a changed pattern or dimension, docs/design.md, section 1.4)."""
+
+    def __init__(self, dense: bool, eps_abs: float = 1e-8, eps_rel: float = 1e-9, max_iter: int = 250):
+        self.dense = dense
+        self.settings = (eps_abs, eps_rel, max_iter)
+        self._solver = None
+        self._pattern: tuple | None = None
+        self.setups = 0
+        self.updates = 0
+
+    def _new(self):
+        solver = piqp.DenseSolver() if self.dense else piqp.SparseSolver()
+        solver.settings.eps_abs, solver.settings.eps_rel, solver.settings.max_iter = self.settings
+        # one thread: solves are small, processes share two cores, and a fixed reduction order
+        # makes a solve bit-for-bit reproducible (num_threads = 0 picks a count at run time)
+        solver.settings.num_threads = 1
+        return solver
+
+    def solve(self, problem: QPProblem) -> tuple[int, np.ndarray, float]:
+        """(PIQP status, z, iterations) for a validated problem."""
+        m = problem.n_rows
+        if self.dense:
+            P = np.diag(problem.p_diag).copy(order="F")
+            G = problem.g_dense() if m else None
+        else:
+            P = _diag_csc(problem.p_diag)
+            G = problem.g_csc() if m else None
+        pattern = (problem.n_vars, m, problem.g_row.tobytes(), problem.g_col.tobytes())
+        hl, hu = (problem.h_l, problem.h_u) if m else (None, None)
+        if self._solver is not None and pattern == self._pattern:
+            self._solver.update(c=problem.q, G=G, h_l=hl, h_u=hu, x_l=problem.x_l, x_u=problem.x_u)
+            self.updates += 1
+        else:
+            self._solver = self._new()
+            self._solver.setup(P=P, c=problem.q, G=G, h_l=hl, h_u=hu, x_l=problem.x_l, x_u=problem.x_u)
+            self._pattern = pattern
+            self.setups += 1
+        status = self._solver.solve()
+        if status != piqp.PIQP_SOLVED:
+            self._solver, self._pattern = None, None  # never update from a failed state
+            return status, np.zeros(0), 0
+        result = self._solver.result
+        return status, np.asarray(result.x, dtype=float).reshape(-1), int(result.info.iter)
+
+
+def solve(problem: QPProblem, *, dense: bool, eps_abs: float = 1e-8, eps_rel: float = 1e-9,
+          max_iter: int = 250, solver: Solver | None = None) -> QPSolution:
+    """Solve with PIQP (dense or sparse; through `solver` to reuse its setup). Raises QPError for
+    an invalid problem; a solver failure returns ok=False with zero velocities, and keeps the
+    problem for replay."""
+    problem.validate()
+    n, m = problem.n_vars, problem.n_rows
+    start = time.perf_counter()
+    solver = solver if solver is not None and solver.dense == dense else Solver(dense, eps_abs, eps_rel, max_iter)
+    status, z, iters = solver.solve(problem)
+    solve_ms = (time.perf_counter() - start) * 1e3
+    name = _STATUS.get(status, str(status))
+    backend = "piqp_dense" if dense else "piqp_sparse"
+    if status != piqp.PIQP_SOLVED or z.shape != (n,) or not np.all(np.isfinite(z)):
+        zero = np.zeros((problem.n_robots, 2))
+        return QPSolution(False, name, zero, np.zeros(m), np.zeros(m, bool), solve_ms, iters,
+                          backend, problem)
+    u = z[: 2 * problem.n_robots].reshape(-1, 2)
+    slack = np.where(problem.slack_of_row >= 0, z[np.maximum(problem.slack_of_row, 0)], 0.0)
+    slack = np.maximum(slack, 0.0)
+    gz = np.zeros(m)
+    np.add.at(gz, problem.g_row, problem.g_val * z[problem.g_col])
+    tol = 1e-6 * np.maximum(1.0, np.abs(np.where(np.isfinite(problem.h_l), problem.h_l, 0.0)))
+    binding = ((gz - problem.h_l) <= tol) | ((problem.h_u - gz) <= tol)
+    return QPSolution(True, name, u, slack, binding, solve_ms, iters, backend)

@@ -1,0 +1,209 @@
+"""The spatio-temporal reconnection scheduler (paper section 3.2).
+
+Every required edge (i, j) of the union graph E_u lives through the same cycle in every window:
+
+    waiting --(w_ij > 0, or the t_max_trigger rule)--> active --(h_c >= 0)--> connected
+    connected --(dwell elapsed)--> done --(next window)--> waiting
+
+and an edge that is in range while waiting is realised at once (connected without a trigger).
+In cyclic mode, from the second cycle on, a contact counts only once the pair has been out of
+range during the cycle, or when its trigger finds it in range: a cycle starts right after an
+exchange, the pair still in range then has nothing new to swap, and counting it would restart
+the cycle forever.
+Active edges get a reconnection row, connected edges a hold row (added by the controller).
+
+The weight (eq. 17) is  w_ij(t) = dh_c(x, u_nom_i, u_nom_j) - c mu(0) |h_c|^rho + phi(t).
+
+Windows are `periodic`, [t0 + kT, t0 + (k+1)T), or `cyclic`: the next cycle starts as soon as
+every edge of the current one is done. In both, t_max_trigger^k = t_k + (T - Tp_max) unless the
+world gives the offset, and an edge that has not triggered by the last tick before
+t_max_trigger^k triggers on that tick (phi is +inf from t_max_trigger on).
+
+The scheduler is pure: it is fed times and barrier values and returns events.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from distrecon.control.laws import ReconnectionLaw, adaptive_tp
+from distrecon.world.model import Phi, World
+
+WAITING, ACTIVE, CONNECTED, DONE = "waiting", "active", "connected", "done"
+
+
+def tp_max(world: World) -> float:
+    """Tp_max = |h_max|^(1-rho) / (c (1-rho) (1+alpha)), |h_max| = D^2 - R_c^2 (s).
+
+    D is the arena diagonal and R_c the control points' communication radius: no trigger can
+    happen farther apart, so no adaptive Tp is longer.
+    """
+    r = world.reconnection
+    h_max = world.arena.diagonal**2 - world.comm_radius_ctrl**2
+    return float(adaptive_tp(h_max, r.c, r.rho, r.alpha))
+
+
+def t_max_trigger_offset(world: World) -> float:
+    """Latest trigger time after a window start (s): given, or T - Tp_max."""
+    w = world.reconnection.window
+    return w.t_max_trigger if w.t_max_trigger is not None else w.length - tp_max(world)
+
+
+def phi(cfg: Phi, s: float, s_max: float) -> float:
+    """The temporal term phi(s), s = t - t_k >= 0 seconds into the window; +inf for s >= s_max."""
+    if s >= s_max:
+        return math.inf
+    if cfg.kind == "paper":
+        return cfg.gain * s / (s_max - s) + cfg.offset
+    mid = cfg.midpoint if cfg.midpoint is not None else 0.5 * s_max
+    ramp = 1.0 / (1.0 + math.exp(-cfg.steepness * (s - mid)))
+    return cfg.gain * ramp / (1.0 - s / s_max) + cfg.offset
+
+
+@dataclass
+class EdgeStatus:
+    """One required edge in the current window."""
+
+    edge: tuple[int, int]
+    state: str = WAITING
+    tau: float | None = None  # trigger time, s
+    h_tau: float | None = None  # h_c at the trigger, m^2
+    tp: float | None = None  # the law's deadline after tau, s
+    connected_at: float | None = None  # s
+    weight: float = -math.inf  # w_ij at the last update
+    apart: bool = True  # out of range at some tick of this window (cyclic mode needs it)
+
+    def reset(self, apart: bool) -> None:
+        self.state, self.tau, self.h_tau, self.tp, self.connected_at = WAITING, None, None, None, None
+        self.apart = apart
+
+
+@dataclass
+class WindowInfo:
+    index: int
+    start: float  # t_k, s
+    t_max_trigger: float  # absolute, s
+    deadline: float  # t_k + T, s
+
+
+@dataclass
+class Scheduler:
+    """Per-window edge life cycle. `acts=False` observes only: nothing triggers, so edges are
+    realised only when the pair meets on its own (used for `nominal` and `mccst`)."""
+
+    world: World
+    law: ReconnectionLaw | None
+    acts: bool = True
+    edges: list[EdgeStatus] = field(init=False)
+    window: WindowInfo | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        self.edges = [EdgeStatus(e) for e in self.world.union_edges]
+        self._pairs = np.array(self.world.union_edges, dtype=np.int64).reshape(-1, 2)
+        self._offset = t_max_trigger_offset(self.world)
+        r = self.world.reconnection
+        self._c_mu0 = r.c * (1.0 + r.alpha)
+        if self.acts and self.law is None:
+            raise ValueError("an acting scheduler needs a reconnection law")
+
+    @property
+    def pairs(self) -> np.ndarray:
+        """(E, 2) int: the union-graph edges in file order."""
+        return self._pairs
+
+    def _open(self, index: int, start: float, events: list[dict]) -> None:
+        T = self.world.reconnection.window.length
+        self.window = WindowInfo(index, start, start + self._offset, start + T)
+        # a cycle opens right after an exchange: its contacts count once the pair has been
+        # apart; the first window (and every periodic one) follows no exchange
+        fresh = self.world.reconnection.window.mode == "periodic" or index == 0
+        for e in self.edges:
+            e.reset(apart=fresh)
+        events.append({"kind": "window_start", "window": index, "t": start,
+                       "t_max_trigger": self.window.t_max_trigger, "deadline": self.window.deadline})
+
+    def _roll_window(self, t: float, events: list[dict]) -> None:
+        cfg = self.world.reconnection.window
+        if t < cfg.start:
+            return
+        if cfg.mode == "periodic":
+            k = int(math.floor((t - cfg.start) / cfg.length + 1e-9))
+            if self.window is None or k != self.window.index:
+                self._open(k, cfg.start + k * cfg.length, events)
+        elif self.window is None:
+            self._open(0, cfg.start, events)
+        elif all(e.state == DONE for e in self.edges):
+            self._open(self.window.index + 1, t, events)
+
+    def update(self, t: float, dt: float, h: np.ndarray, h_dot_nom: np.ndarray,
+               connected: np.ndarray, usable: np.ndarray | None = None,
+               released: np.ndarray | None = None) -> list[dict]:
+        """Advance the life cycle to time t (s).
+
+        h: (E,) h_c of the control points (m^2); h_dot_nom: (E,) dh_c under the nominal
+        velocities (m^2/s); connected: (E,) bool, the pair is within R_c (robot centres);
+        dt: the tick (s), for the t_max_trigger rule; usable: (E,) bool, False for edges whose
+        state is not known (a stale robot): they neither trigger nor connect this tick;
+        released: (E,) bool, connected edges whose data exchange is complete (hold.release =
+        "exchange"): they are done now, before the dwell (then a maximum) runs out.
+        Returns the events of this tick.
+        """
+        if usable is not None:
+            connected = connected & usable
+        events: list[dict] = []
+        self._roll_window(t, events)
+        if self.window is None:
+            return events
+        win, dwell = self.window, self.world.reconnection.hold.dwell
+        s, s_max = t - win.start, win.t_max_trigger - win.start
+        phi_t = phi(self.world.reconnection.phi, s, s_max)
+        for k, e in enumerate(self.edges):
+            e.weight = float(h_dot_nom[k] - self._c_mu0 * abs(h[k]) ** self.world.reconnection.rho + phi_t)
+            e.apart = e.apart or not connected[k]
+            if e.state == WAITING and connected[k] and e.apart:
+                self._connect(e, t, events)
+            elif e.state == WAITING and self.acts and (usable is None or usable[k]) and \
+                    (e.weight > 0 or t + dt > win.t_max_trigger - 1e-9):
+                e.state, e.tau, e.h_tau = ACTIVE, t, float(h[k])
+                e.tp = float(self.law.tp(e.h_tau))
+                events.append({"kind": "trigger", "window": win.index, "edge": list(e.edge), "t": t,
+                               "h": e.h_tau, "tp": e.tp, "weight": e.weight,
+                               "forced": not e.weight > 0})
+            if e.state == ACTIVE and connected[k]:
+                self._connect(e, t, events)
+            exchanged = released is not None and released[k]
+            if e.state == CONNECTED and (exchanged or t >= e.connected_at + dwell - 1e-9):
+                e.state = DONE
+                events.append({"kind": "done", "window": win.index, "edge": list(e.edge), "t": t,
+                               "by": "exchange" if exchanged else "dwell"})
+        return events
+
+    def _connect(self, e: EdgeStatus, t: float, events: list[dict]) -> None:
+        e.state, e.connected_at = CONNECTED, t
+        events.append({"kind": "connected", "window": self.window.index, "edge": list(e.edge), "t": t,
+                       "triggered": e.tau is not None})
+
+    def restore(self, window: dict | None, edges: list[dict], ids) -> None:
+        """Take up a schedule where a CoordStatus record left it (a restarted coordinator):
+        the window, and every edge's state, trigger, deadline and connection time."""
+        if window is None:
+            return
+        self.window = WindowInfo(window["index"], window["start"], window["t_max_trigger"], window["deadline"])
+        by_name = {(ids[a], ids[b]): e for (a, b), e in zip(self.world.union_edges, self.edges)}
+        for rec in edges:
+            e = by_name.get(tuple(rec["edge"]))
+            if e is None or rec["state"] not in (WAITING, ACTIVE, CONNECTED, DONE):
+                continue
+            e.state, e.tau, e.tp, e.connected_at = rec["state"], rec.get("tau"), rec.get("tp"), rec.get("connected_at")
+            e.h_tau = None
+            e.apart = True
+            if e.state == ACTIVE and (e.tau is None or e.tp is None):
+                e.state = WAITING  # an old record without its trigger: let it trigger again
+            if e.state == CONNECTED and e.connected_at is None:
+                e.state = DONE
+
+    def in_state(self, state: str) -> list[EdgeStatus]:
+        return [e for e in self.edges if e.state == state]

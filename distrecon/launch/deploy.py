@@ -1,0 +1,285 @@
+"""`distrecon deploy`: the Zenoh configurations, credentials and service units of a multi-host run,
+written from its world file (deploy/README.md is the guide).
+
+The topology is a star: one Zenoh router on the base station, every process of the run, on the
+base station and on the robots, its client. The router is the one place that admits sessions
+(user/password, over TLS when certificates are given) and filters what they send (access
+control on its ingress), so a robot's processes talk to the base station only through it.
+
+Each process has a user of its own, named like the process (`coordinator`, `agent-r1`,
+`bridge-r1`, ...), and <user>.json5 holds its session: the router's endpoint, its credentials,
+the CA that signed the router's certificate. The output has a directory per host, to be copied
+to `install_dir` there: base/ (the router's config, key and credential list, the base
+processes' configs) and robot-<id>/ (that robot's bridge config, the CA, the world file and the
+bridge unit: no one else's password, no key).
+`up --zenoh-config-dir base` and the service units pick the configs up by name.
+
+The router's access control denies by default: every user may read the run (subscribe, watch
+liveliness, query the recorder) and receive anything, and each may put only its own keys and
+declare only its own liveliness tokens (`processes()`); only the recorder may answer queries:
+
+    coordinator     robot/*/cmd, coord/status          world        robot/*/state, run/end
+    agent of <id>   robot/<id>/nominal|exchange|...    bridge-<id>  robot/<id>/state, run/end
+    channel         aux/**                             recorder     answers recorder/last|epoch
+
+Allowed keys are exact or single-chunk wildcards (aux/** for the channel alone), so a put on a
+broader expression (robot/**, **) is included in none of them and refused. The channel process,
+when the world has one (`aux = "channel"`), relays every robot<->base message, commands
+included: it is trusted as the coordinator is. Real deployments usually set `aux = "direct"`
+(the real radios are the channel). `operator` is a user for people's tools (watching a run): it
+may read everything and put nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shlex
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from distrecon.protocol import keys, processes
+from distrecon.protocol.processes import user_of
+from distrecon.transport.zenoh_bus import CONNECT_TIMEOUT_MS, LEASE_MS
+from distrecon.world.model import World
+
+PREFIX = f"{keys.ROOT}/*"  # every run
+
+
+@dataclass(frozen=True)
+class TlsFiles:
+    """PEM files: the CA that signed the router's certificate, and the router's certificate and key."""
+
+    ca: Path
+    cert: Path
+    key: Path
+
+    def __post_init__(self):
+        for name in ("ca", "cert", "key"):
+            path = getattr(self, name)
+            if not Path(path).is_file():
+                raise ValueError(f"TLS {name}: no such file {path}")
+
+
+@dataclass(frozen=True)
+class Deployment:
+    """What `distrecon deploy` writes, for one world file."""
+
+    world: World
+    world_path: str  # the world file on the hosts (units); written beside the configs with world_text
+    endpoint: str  # the router as clients reach it: tls/<base station>:7447 or tcp/...
+    listen: str | None = None  # what the router listens on (default: endpoint)
+    tls: TlsFiles | None = None
+    run: str = "lab"
+    install_dir: Path = Path("/etc/distrecon")  # where these files live on each host
+    command: str = f"{sys.executable} -m distrecon"  # how a host starts distrecon
+    # the robot's own ROS 2 Zenoh router (rmw_zenoh's default port): the ROS graph stays on the
+    # robot; the run's router admits only distrecon's users
+    ros_connect: str | None = "tcp/127.0.0.1:7447"
+    passwords: dict[str, str] = field(default_factory=dict)  # user -> password; the others random
+    world_text: str | None = None
+
+    def __post_init__(self):
+        keys.run_id(self.run)
+        proto = self.endpoint.split("/", 1)[0]
+        if proto not in ("tcp", "tls") or "/" not in self.endpoint:
+            raise ValueError(f"router endpoint {self.endpoint!r}: expected tcp/HOST:PORT or tls/HOST:PORT")
+        if (proto == "tls") != (self.tls is not None):
+            raise ValueError("a tls/ endpoint needs --tls-ca, --tls-cert and --tls-key, and they need a tls/ endpoint")
+        if self.listen is not None and self.listen.split("/", 1)[0] != proto:
+            raise ValueError(f"the router listens on {self.listen!r} but clients reach it as {self.endpoint!r}: "
+                             "give both the same protocol")
+        unknown = set(self.passwords) - set(self.users())
+        if unknown:
+            raise ValueError(f"passwords for unknown users: {', '.join(sorted(unknown))}")
+        fresh = {u: secrets.token_urlsafe(18) for u in self.users() if u not in self.passwords}
+        object.__setattr__(self, "passwords", {**self.passwords, **fresh})
+
+    # --- who is who ---------------------------------------------------------------------------
+    def agent_users(self) -> dict[str, list[str]]:
+        """agent process user -> the robots it hosts."""
+        groups = processes.agent_groups(self.world.ids, self.world.runtime.agents_per_process)
+        return {user_of(processes.agent_process(g)): g for g in groups}
+
+    def users(self) -> list[str]:
+        base = ["up", "recorder", "coordinator"] + (["channel"] if self.world.runtime.aux == "channel" else [])
+        return base + list(self.agent_users()) + ["world"] + [f"bridge-{r}" for r in self.world.ids] + ["operator"]
+
+    # --- access control -----------------------------------------------------------------------
+    def processes(self) -> dict[str, tuple[list[str], list[str]]]:
+        """user -> (the keys it may put, the liveliness names it may declare), relative to a run.
+        Exact keys or single-chunk wildcards only: a put on a broader expression (robot/**, **)
+        is included in none of them, so it is refused like anything not listed."""
+        out: dict[str, tuple[list[str], list[str]]] = {
+            "up": ([], []),
+            "recorder": ([keys.node_status("recorder"), keys.run_end()], ["recorder"]),  # a run nobody ended
+            "coordinator": ([keys.cmd("*"), keys.status(), keys.node_status("coordinator")], ["coordinator"]),
+            "world": ([keys.state("*"), keys.run_end(), keys.node_status("world")], ["world"]),
+            "operator": ([], []),
+        }
+        if self.world.runtime.aux == "channel":
+            out["channel"] = ([f"{keys.AUX}/**", keys.node_status("channel")], ["channel"])
+        for user, rids in self.agent_users().items():
+            puts = [keys.node_status(processes.agent_process(rids))]
+            for r in rids:
+                puts += [keys.nominal(r), keys.exchange(r), keys.inventory(r), keys.beacon(r), keys.bundle(r, "*")]
+            out[user] = (puts, [processes.agent_name(r) for r in rids])
+        for r in self.world.ids:
+            name = f"bridge/{r}"
+            out[user_of(name)] = ([keys.state(r), keys.run_end(), keys.node_status(name)], [name])
+        return out
+
+    def acl(self) -> dict:
+        """The router's access_control section: deny by default; every user may read the run
+        (subscribe, query the recorder, watch liveliness) and receive anything; each may put
+        only its own keys and declare only its own liveliness tokens; only the recorder answers
+        queries. Rules act on the router's ingress (what a session sends) and egress."""
+        run = f"{keys.ROOT}/*/**"
+        recorder = [f"{PREFIX}/{keys.recorder_last()}", f"{PREFIX}/{keys.run_epoch()}"]
+        rules = [
+            {"id": "receive", "permission": "allow", "flows": ["egress"], "key_exprs": [run],
+             "messages": ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+                          "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]},
+            {"id": "read", "permission": "allow", "flows": ["ingress"], "key_exprs": [run],
+             "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]},
+            {"id": "ask-recorder", "permission": "allow", "flows": ["ingress"], "key_exprs": recorder,
+             "messages": ["query"]},
+            {"id": "answer", "permission": "allow", "flows": ["ingress"], "key_exprs": recorder,
+             "messages": ["declare_queryable", "reply"]},
+        ]
+        everyone = self.users()
+        policies = [{"rules": ["receive", "read", "ask-recorder"], "subjects": everyone},
+                    {"rules": ["answer"], "subjects": ["recorder"]}]
+        for user, (puts, tokens) in self.processes().items():
+            own = []
+            if puts:
+                rules.append({"id": f"put-{user}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+                              "key_exprs": [f"{PREFIX}/{k}" for k in puts]})
+                own.append(f"put-{user}")
+            if tokens:
+                rules.append({"id": f"alive-{user}", "permission": "allow", "flows": ["ingress"],
+                              "messages": ["liveliness_token"],
+                              "key_exprs": [f"{PREFIX}/{keys.alive(t)}" for t in tokens]})
+                own.append(f"alive-{user}")
+            if own:
+                policies.append({"rules": own, "subjects": [user]})
+        subjects = [{"id": u, "usernames": [u]} for u in everyone]
+        return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+                "policies": policies}
+
+    # --- files --------------------------------------------------------------------------------
+    def _path(self, name: str) -> str:
+        return str(self.install_dir / name)
+
+    def _tls_client(self) -> dict:
+        return {"root_ca_certificate": self._path("tls/ca.pem")} if self.tls else {}
+
+    def router_config(self) -> dict:
+        conf = {
+            "mode": "router",
+            "listen": {"endpoints": [self.listen or self.endpoint]},
+            "connect": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+            "timestamping": {"enabled": {"router": True, "peer": True, "client": True}},
+            "adminspace": {"enabled": True, "permissions": {"read": True, "write": False}},
+            "transport": {"auth": {"usrpwd": {"dictionary_file": self._path("credentials.txt")}},
+                          "link": {"tx": {"lease": LEASE_MS}}},
+            "access_control": self.acl(),
+        }
+        if self.tls:
+            conf["transport"]["link"]["tls"] = {"listen_certificate": self._path("tls/router.pem"),
+                                                "listen_private_key": self._path("tls/router.key"),
+                                                "root_ca_certificate": self._path("tls/ca.pem")}
+        return conf
+
+    def client_config(self, user: str) -> dict:
+        link = {"tx": {"lease": LEASE_MS}}
+        if self.tls:
+            link["tls"] = self._tls_client()
+        return {
+            "mode": "client",
+            "connect": {"endpoints": [self.endpoint], "timeout_ms": CONNECT_TIMEOUT_MS,
+                        "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}},
+            "listen": {"endpoints": []},
+            "scouting": {"multicast": {"enabled": False}},
+            "timestamping": {"enabled": {"router": True, "peer": True, "client": True}},
+            "transport": {"auth": {"usrpwd": {"user": user, "password": self.passwords[user]}}, "link": link},
+        }
+
+    def units(self) -> dict[str, str]:
+        """systemd units: the router and the base station's run on the base station, a
+        template bridge unit (distrecon-bridge@r1) on each robot."""
+        d, cmd, world = self.install_dir, self.command, shlex.quote(self.world_path)
+        # the same install_dir on every host: each host's directory is copied there
+        ros = f" --ros-connect {self.ros_connect}" if self.ros_connect else ""
+        common = "[Install]\nWantedBy=multi-user.target\n"
+        return {
+            "distrecon-router.service": (
+                "[Unit]\nDescription=distrecon Zenoh router (base station)\nAfter=network-online.target\n"
+                "Wants=network-online.target\n\n[Service]\n"
+                f"ExecStart={cmd} router --zenoh-config {d}/router.json5\nRestart=always\nRestartSec=1\n"
+                f"User=distrecon\n\n{common}"),
+            "distrecon-base.service": (
+                "[Unit]\nDescription=distrecon base station: recorder, coordinator and agents of one run\n"
+                "After=distrecon-router.service\nRequires=distrecon-router.service\n\n[Service]\n"
+                f"ExecStart={cmd} up {world} --without world --clock realtime --run {self.run} "
+                f"--zenoh-config-dir {d} -q\n"
+                "# each run in a directory of its own under runs/: <world>-<policy>-realtime, then -2, -3, ...\n"
+                "WorkingDirectory=/var/lib/distrecon\nStateDirectory=distrecon\n"
+                "Restart=no\nKillSignal=SIGINT\nTimeoutStopSec=20\nUser=distrecon\n"
+                "# a run has an end: start it by hand (systemctl start), do not enable it\n"),
+            "distrecon-bridge@.service": (
+                "[Unit]\nDescription=distrecon ROS 2 bridge for robot %i\nAfter=network-online.target\n"
+                "Wants=network-online.target\n\n[Service]\n"
+                f"ExecStart={cmd} bridge ros2 {world} --robot %i --run {self.run} "
+                f"--zenoh-config {d}/bridge-%i.json5{ros} --serve\n"
+                "# --serve: one run after another, as the base station starts them\n"
+                "Restart=always\nRestartSec=2\nKillSignal=SIGINT\nUser=distrecon\n\n" + common),
+        }
+
+    def files(self) -> dict[str, tuple[str | bytes, int]]:
+        """Relative path -> (content, file mode), one directory per host: base/ for the base
+        station (the router, its credentials and key, the base processes' configs), robot-<id>/
+        for each robot (its bridge's config and the CA only). Secrets are mode 0600."""
+        out: dict[str, tuple[str | bytes, int]] = {}
+        hosts = {"base": [u for u in self.users() if not u.startswith("bridge-")]}
+        hosts.update({f"robot-{r}": [f"bridge-{r}"] for r in self.world.ids})
+        units = self.units()
+        for host, users in hosts.items():
+            for user in users:
+                out[f"{host}/{user}.json5"] = (_json(self.client_config(user)), 0o600)
+            if self.world_text is not None:
+                out[f"{host}/{Path(self.world_path).name}"] = (self.world_text, 0o644)
+            if self.tls:
+                out[f"{host}/tls/ca.pem"] = (Path(self.tls.ca).read_bytes(), 0o644)
+            names = ["distrecon-router.service", "distrecon-base.service"] if host == "base" \
+                else ["distrecon-bridge@.service"]
+            for name in names:
+                out[f"{host}/systemd/{name}"] = (units[name], 0o644)
+        out["base/router.json5"] = (_json(self.router_config()), 0o600)
+        out["base/credentials.txt"] = ("".join(f"{u}:{self.passwords[u]}\n" for u in self.users()), 0o600)
+        if self.tls:
+            out["base/tls/router.pem"] = (Path(self.tls.cert).read_bytes(), 0o644)
+            out["base/tls/router.key"] = (Path(self.tls.key).read_bytes(), 0o600)
+        return out
+
+    def write(self, out_dir: Path) -> list[Path]:
+        """Write every file, each created with its final mode (a secret is never readable by
+        others, not even for an instant); host directories are 0700."""
+        written = []
+        for rel, (content, mode) in self.files().items():
+            path = out_dir / rel
+            path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+            data = content if isinstance(content, bytes) else content.encode()
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, mode)
+            with os.fdopen(fd, "wb") as f:
+                os.fchmod(f.fileno(), mode)  # an existing file keeps its old mode through O_CREAT
+                f.write(data)
+            written.append(path)
+        return written
+
+
+def _json(obj) -> str:
+    return json.dumps(obj, indent=2) + "\n"  # JSON is JSON5

@@ -1,0 +1,100 @@
+"""The in-process runner: a whole run in one process, driving the same logic as the processes.
+
+Each tick k (t = k dt), exactly as the processes do it in lockstep through the channel:
+the world's states; each agent's messages (agent.AgentCore); the channel closes the uplink
+(channel.LockstepChannel: the link model, the mesh); the coordinator's tick
+(coordination.CoordinatorCore) on what was delivered; the channel closes the downlink; the world
+applies the delivered commands through its gate (gate.CommandGate, with the watchdog) and
+advances dt with its engine. Every message goes to the trace, encoded as on the wire, so
+`metrics.compute_metrics` serves both, and `run` and `up` give the same trace (a test).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from tqdm import tqdm
+
+from distrecon.analysis.metrics import compute_metrics, write_metrics
+from distrecon.cores.agent import AgentCore
+from distrecon.cores.channel import LockstepChannel
+from distrecon.cores.coordinator import CoordinatorCore
+from distrecon.cores.world import CommandGate
+from distrecon.engines import make_engine
+from distrecon.protocol import keys, schemas
+from distrecon.protocol.trace import TRACE_NAME, TraceWriter, meta_message, open_trace
+from distrecon.world.model import World
+
+log = logging.getLogger(__name__)
+
+
+def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str | None = None,
+        overrides: dict | None = None, progress: bool = False) -> dict:
+    """Simulate `world` and write out_dir/trace.mcap and out_dir/metrics.json; `world_text`,
+    `faults_text` and `overrides` are what `world` was loaded from (recorded in the trace so
+    that it rebuilds `world`). Returns the metrics."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    policy = world.reconnection.policy
+    engine = make_engine(world)
+    gate = CommandGate(world)
+    channel = LockstepChannel(world)
+    coordinator = CoordinatorCore(world, policy)
+    agents = [AgentCore(world, rid) for rid in world.ids]
+    ids = world.ids
+    dt = world.control.dt
+    ticks = world.ticks
+    bar = tqdm(total=ticks, desc=f"{world.name} [{policy}]", unit="tick", disable=not progress,
+               leave=False, mininterval=0.5)
+    with TraceWriter(out / TRACE_NAME, ids) as tw:
+        tw.write("meta", meta_message(world, world_text, faults_text, overrides, clock="lockstep"))
+
+        def publish(key: str, msg: dict) -> None:
+            tw.write(key, msg)
+            channel.offer(key, msg, schemas.encode(msg))
+
+        decoder = schemas.Decoder(ids)
+
+        def deliver(batch, t: float) -> None:
+            """What the channel delivered: to the trace, and to its receivers."""
+            for key, payload in batch:
+                msg = decoder.decode(payload)
+                tw.write(key, msg)
+                kind, robot = keys.kind(key)
+                if kind == "state":
+                    coordinator.on_state(msg, t)
+                elif kind == "nominal":
+                    coordinator.on_nominal(msg, t)
+                elif kind == "exchange":
+                    coordinator.on_exchange(msg)
+                elif kind == "cmd":
+                    gate.offer(msg, t)
+                elif kind == "mesh":
+                    agents[world.index(key.split("/")[2])].on_mesh(msg)  # aux/agent/<to>/mesh/<from>
+
+        for k in range(ticks + 1):
+            t = k * dt
+            states = [schemas.robot_state(rid, k, t, engine.poses[i], engine.velocities[i]) for i, rid in enumerate(ids)]
+            for rid, msg in zip(ids, states):
+                publish(keys.state(rid), msg)
+            if k == ticks:
+                break  # the final state closes the run: no control tick answers it
+            for agent, state in zip(agents, states):
+                for key, msg in agent.step(state):
+                    publish(key, msg)
+            deliver(channel.close_up(k, t), t)
+            state_age, nominal_age = coordinator.ages_by_stamp(t)
+            stale, missing = coordinator.stale_and_missing(state_age, nominal_age)
+            for key, msg in coordinator.step(k, t, stale, missing, coordinator.predict(k)):
+                publish(key, msg)
+            deliver(channel.close_down(k, t), t)
+            engine.step(gate.commands(t), dt)
+            bar.update(1)
+        for node, counters in (("channel", channel.counters()), ("world", dict(gate.counters))):
+            tw.write(keys.node_status(node), schemas.node_status(node, node, 1, ticks * dt, counters, final=True))
+    bar.close()
+    engine.close()
+    metrics = compute_metrics(open_trace(out / TRACE_NAME))
+    write_metrics(out, metrics)
+    return metrics

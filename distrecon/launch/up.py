@@ -1,0 +1,422 @@
+"""`distrecon up`: start every process of a run, watch it, stop it, and report.
+
+By default the `up` process opens the hub peer (listening on a free tcp/127.0.0.1 port) that every
+child connects to; children listen on loopback too and mesh through gossip. A `Topology` says
+otherwise: with `router`, up starts a Zenoh router and every process, up included, is its
+client; with `config_dir`, each process opens its session from DIR/<name>.json5 (or
+DIR/default.json5) as `distrecon deploy` writes them (TLS, credentials, a remote router); with
+`without = {"world"}`, robot bridges on the robots take the world's place. Children run in their own
+sessions (process groups), so a Ctrl-C reaches only `up`, which then stops them in order:
+SIGINT, then SIGTERM, then SIGKILL, by PID. Readiness and crashes are seen through liveliness
+tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. At the end the
+recorder's trace gives metrics.json and the summary, with the same code as `distrecon run`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import re
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from tqdm import tqdm
+
+from distrecon.analysis.metrics import compute_metrics, write_metrics
+from distrecon.analysis.pages import summary
+from distrecon.protocol import keys, processes, schemas
+from distrecon.protocol.processes import user_of
+from distrecon.protocol.trace import LEGACY_NAME, TRACE_NAME, TraceError, open_trace
+from distrecon.transport.bus import Inbox
+from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus, connect_endpoints, free_port
+from distrecon.world.model import World
+from distrecon.world.overrides import to_args
+
+log = logging.getLogger(__name__)
+
+READY_TIMEOUT = 60.0  # s for every process to announce itself
+STOP_GRACE = (5.0, 3.0, 2.0)  # s after SIGINT, SIGTERM, SIGKILL
+END_GRACE = 15.0  # s for the processes to exit by themselves after run/end
+EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
+
+
+@dataclass(frozen=True)
+class Topology:
+    """How the processes of a run reach each other (see the module docstring)."""
+
+    router: bool = False
+    listen: str | None = None  # the router's endpoint (default tcp/127.0.0.1:<free port>)
+    config_dir: Path | None = None
+    without: frozenset[str] = frozenset()  # processes not started here: "world", "channel"
+
+    def __post_init__(self):
+        unknown = self.without - set(processes.OPTIONAL)
+        if unknown:
+            raise ValueError(f"--without takes {' or '.join(processes.OPTIONAL)}, not {', '.join(sorted(unknown))}")
+        if self.config_dir is not None:
+            if not self.config_dir.is_dir():
+                raise ValueError(f"{self.config_dir}: no such directory of Zenoh configs")
+            if self.config_file("up") is None:  # the children's are checked with them
+                raise ValueError(f"{self.config_dir}: no up.json5 (nor default.json5)")
+
+    def config_file(self, name: str) -> Path | None:
+        """DIR/<name>.json5 for a process name (agent/r1 -> agent-r1.json5), else DIR/default.json5."""
+        if self.config_dir is None:
+            return None
+        for candidate in (user_of(name), "default"):
+            path = self.config_dir / f"{candidate}.json5"
+            if path.is_file():
+                return path
+        return None
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    log_path: Path
+    required: bool = True
+    proc: subprocess.Popen | None = None
+    exit_expected: bool = False
+    restartable: bool = False  # may be restarted under runtime.restart = "on-failure"
+    resume_flag: bool = False  # restarted with --resume (world, coordinator)
+    restarts: int = 0
+    announces: list[str] | None = None  # its liveliness names (default: [name])
+
+    @property
+    def tokens(self) -> list[str]:
+        return self.announces if self.announces is not None else [self.name]
+
+    def start(self, env, resume: bool = False) -> None:
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        logf = open(self.log_path, "ab")
+        argv = self.argv + (["--resume"] if resume and self.resume_flag else [])
+        if resume:
+            logf.write(f"\n--- restarted by up ({self.restarts}): {' '.join(argv)}\n".encode())
+            logf.flush()
+        self.proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     start_new_session=True, env=env)
+        logf.close()
+
+    def tail(self, lines: int = 20) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return "(no log)"
+        return "\n".join(text[-lines:])
+
+    def describe_exit(self) -> str:
+        rc = self.proc.returncode
+        if rc is None:
+            return "still running"
+        if rc < 0:
+            return f"killed by {signal.Signals(-rc).name}"
+        return f"exit code {rc}"
+
+
+@dataclass
+class Progress:
+    """What the terminal shows, from coord/status and node/*/status messages."""
+
+    sim_time: float = 0.0
+    window: int | None = None
+    realised: set = field(default_factory=set)
+    solve_ms: float = 0.0
+    messages: dict = field(default_factory=dict)
+    counters: dict = field(default_factory=dict)
+
+    def on_status(self, msg: dict) -> None:
+        self.sim_time = msg["header"]["stamp"]
+        if msg["window"] is not None and msg["window"]["index"] != self.window:
+            self.window = msg["window"]["index"]
+            self.realised = set()
+        for ev in msg["events"]:
+            if ev.get("kind") == "connected":
+                self.realised.add(tuple(ev["edge"]))
+        self.solve_ms = msg["qp"]["solve_ms"]
+
+    def postfix(self, n_edges: int) -> str:
+        rec = self.counters.get(processes.RECORDER, {}).get("recorded", 0)
+        rej = sum(v for c in self.counters.values() for k, v in c.items() if k.startswith("rejected."))
+        return (f"window {self.window if self.window is not None else '-'} "
+                f"edges {len(self.realised)}/{n_edges} qp {self.solve_ms:.2f} ms "
+                f"msgs {rec} rejected {rej}")
+
+
+def child_specs(world: World, world_path: str, run: str, session: Callable[[str], list[str]], out: Path,
+                clock: str, overrides: dict, without: frozenset[str] = frozenset(),
+                faults: str | None = None) -> list[Child]:
+    """The processes of a run (`processes.run_processes`) as commands; session(name) gives each
+    its Zenoh session flags; the faults file and `overrides` (dotted keys, as --set arguments)
+    go to each, so that every process loads the same world."""
+    base = [sys.executable, "-m", "distrecon"]
+    out_args = {processes.RECORDER: ("--out", str(out))}
+    specs = []
+    for p in processes.run_processes(world, without):
+        after = [a for name in p.announce_after for a in ("--announce-after", name)]
+        argv = (base + [p.verb, world_path, *p.args, *out_args.get(p.name, ()), "--clock", clock, *after,
+                        "--run", run] + session(p.name)
+                + (["--faults", str(Path(faults).resolve())] if faults else []) + to_args(overrides))
+        specs.append(Child(p.name, argv, out / "logs" / f"{user_of(p.name)}.log", restartable=p.restartable,
+                           resume_flag=p.resumes, announces=list(p.liveliness)))
+    return specs
+
+
+class Up:
+    def __init__(self, world: World, world_path: str, out: Path, clock: str, overrides: dict,
+                 progress: bool = True, report: bool = True, topology: Topology = Topology(),
+                 run_id: str | None = None, faults: str | None = None):
+        if "world" in topology.without and clock != "realtime":
+            raise ValueError("without a world process (robot bridges instead) the clock must be realtime")
+        self.world, self.out, self.clock, self.topology = world, out, clock, topology
+        self.run_id = run_id or f"{world.name}-{secrets.token_hex(4)}"
+        if topology.config_dir is not None and topology.listen:
+            raise ValueError("--listen and --zenoh-config-dir: the router's endpoints are in router.json5")
+        if topology.config_dir is not None:  # the configs say where everyone connects
+            self.hub = ", ".join(connect_endpoints(topology.config_file("up"))) or "(peers)"
+        else:
+            self.hub = topology.listen or f"tcp/127.0.0.1:{free_port()}"
+        self.router: Child | None = None
+        if topology.router:
+            router_conf = topology.config_file("router")
+            flags = ["--zenoh-config", str(router_conf)] if router_conf else ["--listen", self.hub]
+            self.router = Child(processes.ROUTER, [sys.executable, "-m", "distrecon", "router", *flags],
+                                out / "logs" / "router.log", announces=[])
+        self.children = child_specs(world, world_path, self.run_id, self._session_flags, out, clock, overrides,
+                                    topology.without, faults)
+        if self.router is not None:
+            self.children.insert(0, self.router)
+        if topology.config_dir is not None:
+            missing = [c.name for c in self.children if topology.config_file(c.name) is None]
+            if missing:
+                raise ValueError(f"{topology.config_dir}: no Zenoh config for "
+                                 f"{', '.join(user_of(m) + '.json5' for m in missing)} (nor default.json5)")
+        self.inbox = Inbox()
+        self.alive: set[str] = set()
+        self.progress = Progress()
+        self.show_progress = progress
+        self.print_report = report
+        self.interrupted = threading.Event()
+        self.ended = False
+        self.failure: str | None = None
+        self.decoder = schemas.Decoder(world.ids)
+        self._early_exit: dict[str, float] = {}
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.ready_at: float | None = None
+        self.ended_at: float | None = None
+
+    def _session_flags(self, name: str) -> list[str]:
+        conf = self.topology.config_file(name)
+        if conf is not None:
+            return ["--zenoh-config", str(conf)]
+        if self.topology.router:
+            return ["--mode", "client", "--connect", self.hub]
+        return ["--connect", self.hub]
+
+    def _own_session(self) -> SessionOptions:
+        conf = self.topology.config_file("up")
+        if conf is not None:
+            return SessionOptions(config_file=str(conf))
+        if self.topology.router:
+            return SessionOptions(mode="client", listen=(), connect=(self.hub,))
+        return SessionOptions(listen=(self.hub,))
+
+    # --- supervision --------------------------------------------------------------------------
+    def run(self) -> int:
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._clear_earlier_run()
+        # SIGHUP too: a closed terminal or ssh session must not leave the children unsupervised
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+        env = self.env
+        try:
+            if self.router is not None:  # up's own session is a client: the router comes first
+                self.router.start(env)
+            with ZenohBus(self._own_session(), self.run_id) as bus:
+                bus.watch(keys.alive("**"), self.inbox.on_liveliness)
+                for pattern in (keys.status(), "node/**", keys.run_end()):
+                    bus.subscribe(pattern, self.inbox.on_message)
+                log.info("run %s: %s %s, %d processes, logs in %s", self.run_id,
+                         "router" if self.topology.router else "hub", self.hub, len(self.children),
+                         self.out / "logs")
+                for child in self.children:
+                    if child.proc is None:
+                        child.start(env)
+                self._write_manifest()
+                if self._wait_ready():
+                    self._watch()
+        finally:
+            self._stop_all()
+            for s, h in old.items():
+                signal.signal(s, h)
+        return self._report()
+
+    def _clear_earlier_run(self) -> None:
+        """A run directory named again (--out) is this run's: an earlier run's outputs go first,
+        so that nothing of it (a trace the new recorder never got to replace) is reported as
+        this run's."""
+        earlier = [self.out / name for name in (TRACE_NAME, LEGACY_NAME, "metrics.json", "report.md",
+                                                 "processes.json") if (self.out / name).exists()]
+        earlier += sorted((self.out / "figures").glob("*.png"))
+        if earlier:
+            log.warning("%s held an earlier run: replacing its trace, metrics, report and figures", self.out)
+            for path in earlier:
+                path.unlink()
+
+    def _write_manifest(self) -> None:
+        """DIR/processes.json: the run id, the hub endpoint and every child's PID, so that a user
+        (or a test) can reach the run's keys or a process while it runs."""
+        manifest = {"run": self.run_id, "hub": self.hub, "router": self.topology.router, "clock": self.clock,
+                    "up_pid": os.getpid(), "processes": {c.name: c.proc.pid for c in self.children}}
+        (self.out / "processes.json").write_text(json.dumps(manifest, indent=2) + "\n")
+
+    def _on_signal(self, signum, frame) -> None:
+        self.interrupted.set()
+
+    def _poll_children(self) -> None:
+        """A required process that exits is a failure, unless it exits 0 because the run ended
+        (its run/end may reach us a moment after its exit: allow EARLY_EXIT_GRACE)."""
+        now = time.monotonic()
+        for c in self.children:
+            if c.proc.poll() is None or not c.required or c.exit_expected or self.failure:
+                continue
+            if c.proc.returncode == 0:
+                if self.ended:
+                    c.exit_expected = True
+                    continue
+                first = self._early_exit.setdefault(c.name, now)
+                if now - first < EARLY_EXIT_GRACE:
+                    continue
+            died = f"process {c.name} (pid {c.proc.pid}) died: {c.describe_exit()}"
+            rt = self.world.runtime
+            if rt.restart == "on-failure" and c.restartable and c.restarts < rt.max_restarts and not self.ended:
+                c.restarts += 1
+                self._early_exit.pop(c.name, None)  # the new process gets its own grace
+                log.warning("%s; restarting it (%d of %d)", died, c.restarts, rt.max_restarts)
+                c.start(self.env, resume=True)
+                self._write_manifest()
+                continue
+            self.failure = died
+
+    def _drain(self, timeout: float) -> None:
+        ev = self.inbox.get(timeout)
+        while ev is not None:
+            kind, key, value = ev
+            if kind == "alive":
+                name = key[len("alive/"):]
+                (self.alive.add if value else self.alive.discard)(name)
+            else:
+                self._on_message(key, value)
+            ev = self.inbox.get(0)
+
+    def _on_message(self, key: str, payload: bytes) -> None:
+        kind, who = keys.kind(key)
+        try:
+            if kind == "status":
+                self.progress.on_status(self.decoder.decode(payload, schemas.COORD_STATUS))
+            elif kind == "node_status":
+                msg = self.decoder.decode(payload, schemas.NODE_STATUS)
+                self.progress.counters[msg["node"]] = msg["counters"]
+            elif kind == "end":
+                self.decoder.decode(payload, schemas.RUN_END)
+                self.ended = True
+        except schemas.Rejected as exc:
+            self.decoder.reject(exc, key)
+
+    def _wait_ready(self) -> bool:
+        names = {t for c in self.children for t in c.tokens}
+        deadline = time.monotonic() + READY_TIMEOUT
+        while not names <= self.alive:
+            self._drain(0.05)
+            self._poll_children()
+            if self.failure or self.interrupted.is_set():
+                return False
+            if time.monotonic() > deadline:
+                self.failure = f"not ready after {READY_TIMEOUT:.0f} s: {', '.join(sorted(names - self.alive))}"
+                return False
+        log.info("all %d processes ready", len(names))
+        self.ready_at = time.monotonic()
+        return True
+
+    def _watch(self) -> None:
+        bar = tqdm(total=round(self.world.duration, 2), unit="sim s", desc=f"{self.world.name} [{self.clock}]",
+                   disable=not self.show_progress, bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s "
+                   "[{elapsed}<{remaining}] {postfix}")
+        n_edges = len(self.world.union_edges)
+        last_line = time.monotonic()
+        ended_at = None
+        while True:
+            self._drain(0.1)
+            self._poll_children()
+            bar.n = min(self.progress.sim_time, bar.total)
+            bar.set_postfix_str(self.progress.postfix(n_edges), refresh=False)
+            bar.refresh()
+            if not self.show_progress and time.monotonic() - last_line > 5.0:
+                log.info("t = %.1f s  %s", self.progress.sim_time, self.progress.postfix(n_edges))
+                last_line = time.monotonic()
+            if self.failure or self.interrupted.is_set():
+                break
+            if self.ended:
+                ended_at = ended_at or time.monotonic()
+                self.ended_at = self.ended_at or ended_at
+                if all(c.proc.poll() is not None for c in self.children if c is not self.router):
+                    break  # the router is stopped with the rest
+                if time.monotonic() - ended_at > END_GRACE:
+                    log.warning("processes still running %.0f s after the run ended: %s", END_GRACE,
+                                ", ".join(c.name for c in self.children if c.proc.poll() is None))
+                    break
+        bar.close()
+
+    def _stop_all(self) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL, each to the PIDs still running."""
+        for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_GRACE):
+            running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+            if not running:
+                return
+            for c in running:
+                c.exit_expected = True
+                try:
+                    os.kill(c.proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace
+            for c in running:
+                try:
+                    c.proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+
+    # --- report -------------------------------------------------------------------------------
+    def _report(self) -> int:
+        code = 0
+        if self.failure:
+            print(f"distrecon up: {self.failure}", file=sys.stderr)
+            named = set(re.split(r"[\s,:()]+", self.failure))  # agent/r1 is not agent/r10
+            for c in self.children:
+                if c.name in named:
+                    print(f"--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr)
+            code = 1
+        elif self.interrupted.is_set():
+            print("distrecon up: interrupted; stopped every process", file=sys.stderr)
+            code = 130
+        try:
+            metrics = compute_metrics(open_trace(self.out / TRACE_NAME))
+        except TraceError as exc:
+            print(f"distrecon up: no metrics ({exc})", file=sys.stderr)
+            return code or 1
+        metrics["run"] = {"id": self.run_id, "clock": self.clock, "complete": self.ended and not self.failure,
+                          "processes": {c.name: c.describe_exit() for c in self.children},
+                          "restarts": {c.name: c.restarts for c in self.children if c.restarts},
+                          "wall_s": (self.ended_at - self.ready_at) if self.ended_at and self.ready_at else None}
+        write_metrics(self.out, metrics)
+        if self.print_report:
+            print(summary(metrics))
+            print(f"trace: {self.out / TRACE_NAME}\nmetrics: {self.out / 'metrics.json'}\nlogs: {self.out / 'logs'}")
+        return code

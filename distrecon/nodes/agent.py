@@ -1,0 +1,129 @@
+"""An agent process: robots' nominal task controllers and their share of the data exchange
+(agent.py holds the logic). One process usually hosts one robot's agent; large teams may host
+several in one process (`--robot` repeated, `runtime.agents_per_process` under `up`): each keeps
+its own liveliness token (`alive/agent/<id>`), subscriptions and logic, nothing else can tell.
+
+Each agent answers every valid state of its robot with its messages of the tick (beacon,
+bundles, exchange report, inventory, nominal last). Mesh messages reach it through the channel
+(`aux/agent/<me>/...`), or straight from the other agents with `aux = "direct"`. In lockstep
+through the channel it answers the state of tick k only once the channel has closed tick k - 1
+(ChannelTick(up, k - 1)), so it acts on exactly the mesh deliveries of the ticks before: a
+lockstep run stays reproducible.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+from distrecon.cores.agent import AgentCore
+from distrecon.nodes.base import Clock, Node
+from distrecon.protocol import keys, processes, schemas
+from distrecon.transport.bus import Bus
+from distrecon.world.model import World
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Hosted:
+    """One robot's agent inside the process."""
+
+    core: AgentCore
+    closed_up: int = -1  # the last tick the channel closed (uplink), as told to this agent
+    waiting: dict | None = None  # a state waiting for the channel to close the tick before
+
+
+class AgentNode(Node):
+    def __init__(self, world: World, bus: Bus, robot_ids, clock: Clock = Clock()):
+        robot_ids = [robot_ids] if isinstance(robot_ids, str) else list(robot_ids)
+        self.hosted = {rid: Hosted(AgentCore(world, rid)) for rid in robot_ids}
+        name = processes.agent_process(robot_ids)
+        super().__init__(world, bus, name)
+        self._sender = robot_ids[0]  # node statuses name a robot of the process
+        self.channel = world.runtime.aux == "channel"
+        self.lockstep = not clock.realtime
+        self.subscribe(keys.run_end())
+        for rid in robot_ids:
+            self.subscribe(keys.state(rid))
+            if self.channel:  # one subscription for all the channel delivers to it: markers in order
+                self.subscribe(keys.aux_inbox(keys.agent_dest(rid)))
+            elif world.data.enabled:
+                self.subscribe(keys.bundle("*", rid))
+        if not self.channel and world.data.enabled:
+            self.subscribe("mesh/*/beacon")
+
+    def tokens(self) -> list[str]:
+        return [processes.agent_name(rid) for rid in self.hosted]
+
+    def _receivers(self, key: str) -> list[Hosted]:
+        """The hosted agents a message is for."""
+        parts = key.split("/")
+        if key.startswith(keys.AUX + "/agent/"):
+            return [self.hosted[parts[2]]] if parts[2] in self.hosted else []
+        kind, robot = keys.kind(key)
+        if kind == "state":
+            return [self.hosted[robot]] if robot in self.hosted else []
+        if kind == "bundle":
+            return [self.hosted[parts[3]]] if parts[3] in self.hosted else []
+        if kind == "beacon":  # direct mode: every hosted agent hears every beacon
+            return [h for rid, h in self.hosted.items() if rid != robot]
+        return []
+
+    def on_message(self, key: str, payload: bytes) -> bool:
+        """Handle one message; True when the run is over."""
+        kind, _ = keys.kind(key)
+        if kind == "end":
+            return self.decode(key, payload, schemas.RUN_END) is not None
+        for h in self._receivers(key):
+            if kind in ("mesh", "beacon", "bundle"):
+                msg = self.decode(key, payload, None)
+                if msg is not None and msg["schema"] in (schemas.BEACON, schemas.BUNDLE):
+                    h.core.on_mesh(msg)
+            elif kind == "tick":
+                marker = self.decode(key, payload, schemas.CHANNEL_TICK)
+                if marker is not None and marker["direction"] == "up":
+                    h.closed_up = max(h.closed_up, marker["tick"])
+            elif kind == "state":
+                msg = self.decode(key, payload, schemas.ROBOT_STATE)
+                if msg is not None:
+                    h.waiting = msg
+            if h.waiting is not None and self._may_answer(h, h.waiting):
+                self._answer(h, h.waiting)
+                h.waiting = None
+        return False
+
+    def _may_answer(self, h: Hosted, state: dict) -> bool:
+        if not (self.channel and self.lockstep):
+            return True
+        if h.closed_up < 0 and state["header"]["seq"] > 0:
+            h.closed_up = state["header"]["seq"] - 1  # joining a run under way (a restart)
+        return h.closed_up >= state["header"]["seq"] - 1
+
+    def _answer(self, h: Hosted, state: dict) -> None:
+        for key, msg in h.core.step(state):
+            self.publish(key, msg)
+        self.count("ticks_answered")
+        self.counters["items_received"] = sum(x.core.received_items for x in self.hosted.values())
+
+    def run(self) -> int:
+        self.announce()
+        stamp = 0.0
+        while not self.stop.is_set():
+            ev = self.next_event(0.2)
+            if ev is not None and ev[0] == "msg":
+                if self.on_message(ev[1], ev[2]):
+                    break
+                answered = [h.core.answered[0] for h in self.hosted.values() if h.core.answered]
+                if answered:
+                    stamp = max(answered) * self.world.control.dt
+            self.publish_status(stamp)
+        self.publish_status(stamp, final=True)
+        return 0
+
+
+def main(world: World, bus: Bus, robot_ids, clock: Clock = Clock(), announce_after=()) -> int:
+    node = AgentNode(world, bus, robot_ids, clock)
+    node.announce_after = list(announce_after)
+    node.install_signal_handlers()
+    return node.run()

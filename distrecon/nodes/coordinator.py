@@ -1,0 +1,233 @@
+"""The coordinator process: the reconnection scheduler and the joint QP for the whole team
+(coordination.py holds the logic).
+
+It keeps the newest valid state, nominal and exchange report of every robot, as delivered to
+the base (through the channel, or directly with `aux = "direct"`), runs one control tick per
+world tick and publishes one `robot/<id>/cmd` per robot and a `coord/status` record.
+
+* lockstep through the channel: tick k is computed when the channel has closed its uplink
+  (ChannelTick(up, k)); states and nominals may be late or lost, and their age is simulated time
+  since their stamp.
+* lockstep direct: tick k is computed once the states of tick k of every robot and their
+  nominals are in; a nominal that does not come (its agent is gone, or it is `nominal_wait` late)
+  is zero, counted. A tick the world re-publishes is answered with the same commands.
+* realtime: a tick is computed as soon as every fresh robot's state of the newest world tick is
+  in (and the nominals, or a short grace), at the latest 1.5 dt after the previous one; ages are
+  times since receipt.
+
+Stale robots (state older than `runtime.state_timeout`) stay in the QP at their last known
+position, grown by how far they could have moved, commanded zero; missing nominals are zero.
+Both are counted and named in the status record.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+
+import numpy as np
+
+from distrecon.cores.coordinator import CoordinatorCore
+from distrecon.nodes.base import Clock, Node
+from distrecon.protocol import keys, processes, schemas
+from distrecon.stats import p50_p99_ms
+from distrecon.transport.bus import Bus
+from distrecon.world.model import World
+from distrecon.world.policy import Policy
+
+log = logging.getLogger(__name__)
+
+NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live agent's nominal
+JOIN_WAIT = 10.0  # s a lockstep coordinator waits at start for every agent to appear
+
+
+class CoordinatorNode(Node):
+    def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False):
+        super().__init__(world, bus, "coordinator")
+        self.resume = resume
+        self.clock = clock
+        self.core = CoordinatorCore(world, policy)
+        self.policy = self.core.policy
+        self.channel = world.runtime.aux == "channel"
+        self.last_tick = world.ticks - 1  # the final state needs no command
+        self.closed_up = -1
+        self.ended = False
+        self.started = time.monotonic()
+        self._last_compute = -float("inf")
+        self.first_rx: dict[int, float] = {}  # tick -> when its first state arrived
+        self.timing = {"wait": deque(maxlen=2000), "compute": deque(maxlen=2000)}
+        if self.channel:  # one subscription for all the channel delivers to us: markers in order
+            self.subscribe(keys.aux_inbox(keys.BASE))
+        else:
+            for pattern in ("robot/*/state", "robot/*/nominal", "robot/*/exchange"):
+                self.subscribe(pattern)
+        self.subscribe(keys.run_end())
+
+    # --- inputs -------------------------------------------------------------------------------
+    def on_message(self, key: str, payload: bytes) -> None:
+        kind, _ = keys.kind(key)
+        now = time.monotonic()
+        if kind == "state":
+            msg = self.decode(key, payload, schemas.ROBOT_STATE)
+            if msg is None:
+                return
+            if (not self.channel and self.clock.kind == "lockstep" and msg["header"]["seq"] == self.core.tick
+                    and self.core.answer):
+                self.count("ticks_republished")  # the world repeats a tick we answered: answer again
+                for k, m in self.core.answer:
+                    self.publish(k, m)
+                return
+            if not self.core.on_state(msg, now):
+                self.count("rejected.old_state")
+            else:
+                self.first_rx.setdefault(msg["header"]["seq"], now)
+                if len(self.first_rx) > 100:
+                    self.first_rx.pop(min(self.first_rx))
+        elif kind == "nominal":
+            msg = self.decode(key, payload, schemas.NOMINAL)
+            if msg is not None:
+                self.core.on_nominal(msg, now)
+        elif kind == "exchange":
+            msg = self.decode(key, payload, schemas.EXCHANGE)
+            if msg is not None:
+                self.core.on_exchange(msg)
+        elif kind == "tick":
+            marker = self.decode(key, payload, schemas.CHANNEL_TICK)
+            if marker is not None and marker["direction"] == "up":
+                if marker["tick"] == self.core.tick and self.core.answer:
+                    # the channel says a tick again that we answered (it restarted and lost our
+                    # answer): say ours again, it is idempotent
+                    self.count("ticks_republished")
+                    for k, m in self.core.answer:
+                        self.publish(k, m)
+                self.closed_up = max(self.closed_up, marker["tick"])
+        elif kind == "end":
+            self.ended = self.decode(key, payload, schemas.RUN_END) is not None
+
+    # --- the tick -----------------------------------------------------------------------------
+    def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None) -> None:
+        started = time.monotonic()
+        first = self.first_rx.pop(k, None)
+        out = self.core.step(k, t, stale_age, missing, poses, delay)
+        step = self.core.last_step
+        if step.fallback:
+            self.count("fallbacks")
+        if (stale_age > 0).any():
+            self.count("stale_state_ticks")
+        if missing.any():
+            self.count("missing_nominal_ticks")
+        self.count("ticks")
+        for key, msg in out:
+            self.publish(key, msg)
+        # where a tick's time goes: waiting for its inputs, then computing and publishing
+        if first is not None:
+            self.timing["wait"].append(started - first)
+        self.timing["compute"].append(time.monotonic() - started)
+        if len(self.timing["compute"]) % 20 == 0:
+            for name, values in self.timing.items():
+                if values:
+                    p = p50_p99_ms(values)
+                    self.counters[f"tick_{name}_ms_p50"], self.counters[f"tick_{name}_ms_p99"] = p["p50_ms"], p["p99_ms"]
+
+    def _direct_lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
+        """Is tick core.tick + 1 ready? Returns (ready, nominal missing mask)."""
+        k = self.core.tick + 1
+        if not np.all(self.core.state_seq == k):
+            return False, np.zeros(self.world.n, bool)
+        missing = self.core.nominal_seq != k
+        if not missing.any():
+            return True, missing
+        agents_gone = np.array([processes.agent_name(r) not in self.alive for r in self.world.ids])
+        if np.all(~missing | agents_gone):
+            return True, missing
+        late = waited_since is not None and time.monotonic() - waited_since > NOMINAL_WAIT
+        return late, missing
+
+    def _resume(self) -> None:
+        """A restarted coordinator takes up the schedule where the recorded status left it:
+        the window, the edges triggered, connected or done, and the tick to compute next."""
+        states, status = self.resume_point()
+        for msg in states.values():
+            self.core.on_state(msg, time.monotonic())
+        if status is not None:
+            self.core.ctrl.scheduler.restore(status["window"], status["edges"], self.world.ids)
+            self.core.tick = status["tick"]
+            log.warning("coordinator resumed after tick %d (window %s)", status["tick"],
+                        status["window"]["index"] if status["window"] else "-")
+            self.count("resumed")
+
+    def run(self) -> int:
+        self.announce()
+        if self.resume:
+            self._resume()
+        elif self.clock.kind == "lockstep":
+            # in lockstep an agent not yet seen would be taken for gone: give them time to appear
+            agents = [processes.agent_name(r) for r in self.world.ids]
+            if not self.wait_for(agents, on_message=self.on_message, timeout=JOIN_WAIT):
+                if self.stop.is_set():
+                    return 0
+                log.warning("coordinator: starting without %s", ", ".join(a for a in agents if a not in self.alive))
+        complete_at = None  # when the current tick's states were all in
+        while not self.stop.is_set() and not self.ended:
+            ev = self.next_event(0.01 if complete_at is not None else 0.05)
+            if ev is not None and ev[0] == "msg":
+                self.on_message(ev[1], ev[2])
+            if self.clock.kind == "realtime":
+                complete_at = self._realtime_tick(complete_at)
+            elif self.channel:
+                k = self.core.tick + 1
+                if k <= self.last_tick and self.closed_up >= k:
+                    t = k * self.world.control.dt
+                    state_age, nominal_age = self.core.ages_by_stamp(t)
+                    stale, missing = self.core.stale_and_missing(state_age, nominal_age)
+                    self.compute(k, t, stale, missing, self.core.predict(k))
+            else:
+                k = self.core.tick + 1
+                if k > self.last_tick:
+                    continue
+                if complete_at is None and np.all(self.core.state_seq == k):
+                    complete_at = time.monotonic()
+                ready, missing = self._direct_lockstep_ready(complete_at)
+                if ready:
+                    if missing.any():
+                        log.warning("tick %d: no nominal from %s; using zero velocity", k,
+                                    ", ".join(self.world.ids[i] for i in np.flatnonzero(missing)))
+                    self.compute(k, float(self.core.state_stamp[0]), np.zeros(self.world.n), missing)
+                    complete_at = None
+            self.publish_status(float(self.core.state_stamp.max()))
+        self.publish_status(float(self.core.state_stamp.max()), final=True)
+        return 0
+
+    def _realtime_tick(self, complete_at: float | None) -> float | None:
+        now = time.monotonic()
+        dt = self.world.control.dt
+        core = self.core
+        newest = int(core.state_seq.max())
+        if newest <= core.tick or newest > self.last_tick:
+            return complete_at
+        state_age, nominal_age = core.ages_by_receipt(now, self.started)
+        stale_age, missing = core.stale_and_missing(state_age, nominal_age)
+        fresh = stale_age == 0
+        all_in = np.all(core.state_seq[fresh] == newest)
+        if all_in and complete_at is None:
+            complete_at = now
+        nominal_in = np.all(core.nominal_seq[fresh] >= newest)
+        waited = complete_at is not None and now - complete_at > 0.25 * dt
+        overdue = core.tick >= 0 and now - self._last_compute > 1.5 * dt
+        if not ((all_in and (nominal_in or waited)) or overdue):
+            return complete_at
+        start = time.perf_counter()
+        self.compute(newest, float(core.state_stamp.max()), stale_age, missing, delay=np.where(stale_age > 0, 0, state_age))
+        if time.perf_counter() - start > dt:
+            self.count("overruns")
+        self._last_compute = now
+        return None
+
+
+def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,
+         announce_after=()) -> int:
+    node = CoordinatorNode(world, bus, clock, policy, resume)
+    node.announce_after = list(announce_after)
+    node.install_signal_handlers()
+    return node.run()

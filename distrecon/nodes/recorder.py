@@ -1,0 +1,119 @@
+"""The recorder process: every message of the run, as received, into DIR/trace.mcap.
+
+Every message is validated and written under its relative key (the invalid ones on /rejected,
+with their bytes and the reason); the first record is the TraceMeta of the world file, the
+faults file and the run's overrides. When the
+world's `run/end` arrives the recorder drains what is still in flight (until 0.3 s pass without
+a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it closes what it has.
+In realtime it serves the run's epoch (t = 0 on its wall clock, for robot bridges), and ends a
+run that nobody ended (every bridge gone) END_DEADLINE s after its duration.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from pathlib import Path
+
+from distrecon.nodes.base import Clock, Node
+from distrecon.protocol import keys, processes, schemas
+from distrecon.protocol.trace import TRACE_NAME, TraceWriter, meta_message
+from distrecon.transport.bus import Bus
+from distrecon.world.model import World
+
+log = logging.getLogger(__name__)
+
+DRAIN_QUIET = 0.3  # s without a message after run/end
+DRAIN_MAX = 3.0  # s
+END_DEADLINE = 30.0  # s after the duration (realtime): the recorder ends a run nobody ended
+
+
+class RecorderNode(Node):
+    def __init__(self, world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: Clock = Clock(),
+                 faults_text: str | None = None, overrides: dict | None = None):
+        super().__init__(world, bus, processes.RECORDER)
+        self.clock = clock
+        self.path = Path(out_dir) / TRACE_NAME
+        self.writer = TraceWriter(self.path, world.ids)
+        self.writer.write("meta", meta_message(world, world_text, faults_text, overrides, clock=str(clock)))
+        self.by_kind: Counter[str] = Counter()
+        self.last_states: dict[str, bytes] = {}  # robot -> its newest RobotState, as published
+        self.last_status: bytes | None = None
+        self.subscribe("**")
+        self.epoch = time.time()  # the run's t = 0 on the wall clock, for robot bridges
+        bus.serve(keys.recorder_last(), self._last)
+        bus.serve(keys.run_epoch(), self._epoch)
+
+    def _epoch(self) -> bytes:
+        import msgpack
+
+        return msgpack.packb({"epoch": self.epoch, "duration": self.world.duration})  # bridges run this long
+
+    def _last(self) -> bytes:
+        """What a restarted process resumes from: the newest state of every robot and the
+        coordinator's newest status record (payloads as published)."""
+        import msgpack
+
+        return msgpack.packb({"states": dict(self.last_states), "status": self.last_status}, use_bin_type=True)
+
+    def record(self, key: str, payload: bytes) -> bool:
+        """Write one message, valid or not (the trace keeps what crossed the wire; its reader
+        validates); True if it was a valid run/end."""
+        self.writer.write_raw(key, payload)
+        kind, robot = keys.kind(key)
+        self.by_kind[kind] += 1
+        if not key.startswith(keys.AUX + "/"):
+            if kind == "state" and robot in self.decoder.robot_ids:
+                self.last_states[robot] = payload  # validated by the resuming process
+            elif kind == "status":
+                self.last_status = payload
+        self.counters["recorded"] = self.writer.records - 1
+        return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
+
+    def _overdue(self) -> bool:
+        """In realtime, a run whose world never ends it (robot bridges that all died or never
+        came) is over END_DEADLINE s after its duration on the recorder's clock."""
+        return self.clock.realtime and time.time() > self.epoch + self.world.duration + END_DEADLINE
+
+    def run(self) -> int:
+        self.announce()
+        end_at = None
+        last_msg = time.monotonic()
+        try:
+            while not self.stop.is_set():
+                ev = self.next_event(0.05)
+                now = time.monotonic()
+                if ev is not None and ev[0] == "msg":
+                    last_msg = now
+                    if self.record(ev[1], ev[2]) and end_at is None:
+                        end_at = now
+                        log.info("recorder: run/end received; draining")
+                if end_at is None and self._overdue():
+                    log.warning("recorder: no run/end %.0f s after the run's duration; ending it", END_DEADLINE)
+                    ticks = self.world.ticks
+                    self.publish(keys.run_end(), schemas.run_end(0, time.time() - self.epoch, ticks,
+                                                                 reason="no_world_end"))
+                    end_at = last_msg = now
+                if end_at is not None and (now - last_msg > DRAIN_QUIET or now - end_at > DRAIN_MAX):
+                    break
+                self._status(now)
+        finally:
+            self.writer.close()
+            for k, v in self.by_kind.items():
+                self.counters[f"recorded.{k}"] = v
+            self.publish_status(0.0, final=True)
+            log.info("recorder: %d messages in %s", self.writer.records - 1, self.path)
+        return 0
+
+    def _status(self, now: float) -> None:
+        for k, v in self.by_kind.items():
+            self.counters[f"recorded.{k}"] = v
+        self.publish_status(0.0)
+
+
+def main(world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: Clock = Clock(),
+         faults_text: str | None = None, overrides: dict | None = None) -> int:
+    node = RecorderNode(world, bus, out_dir, world_text, clock, faults_text, overrides)
+    node.install_signal_handlers()
+    return node.run()

@@ -1,0 +1,215 @@
+"""The world process: an engine simulating the robots, behind the world contract.
+
+It publishes `robot/<id>/state` for every robot of the world file each tick and obeys the
+commands delivered to it (`robot/<id>/cmd`, or the channel's `aux/robot/<id>/cmd`): the command
+gate (gate.py) refuses commands of the wrong mode or out of order, and its watchdog stops a robot
+whose last valid command is older than `runtime.cmd_timeout`; undecodable or invalid messages are
+refused by the decoder. After `duration` it publishes `run/end` and exits.
+
+Clocks:
+* lockstep: tick k is at t_k = k dt. The world publishes the states of tick k, then waits for
+  the commands of tick k: every robot's (without a channel) or the channel's ChannelTick(down, k)
+  (with one: the channel delays and loses commands, so the world applies what has arrived).
+  It re-publishes the states if the wait is long (0.5 s), so a message lost at start-up cannot
+  stall the run. Reproducible, and as fast as the slowest process allows.
+* realtime: a fixed-rate loop on the monotonic clock; commands are applied when they arrive
+  (the engine integrates up to that instant first); late ticks are counted as deadline misses;
+  the command latency (state published to command applied) is measured.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+
+import numpy as np
+
+from distrecon.cores.world import CommandGate
+from distrecon.engines import make_engine
+from distrecon.nodes.base import Clock, Node
+from distrecon.protocol import keys, processes, schemas
+from distrecon.stats import p50_p99_ms
+from distrecon.transport.bus import Bus
+from distrecon.world.model import World
+
+log = logging.getLogger(__name__)
+
+
+class WorldNode(Node):
+    def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None, resume: bool = False):
+        super().__init__(world, bus, "world")
+        self.resume = resume
+        self.first_tick = 0
+        self.clock = clock
+        self.engine = engine if engine is not None else make_engine(world)
+        self.gate = CommandGate(world)
+        self.channel = world.runtime.aux == "channel"
+        self.require = set(processes.world_waits_for(world) if require is None else require)
+        self.dt = world.control.dt
+        self.ticks = world.ticks
+        self.state_sent_at: dict[int, float] = {}  # realtime: tick -> monotonic publish time
+        self.latency: deque = deque(maxlen=100_000)  # s, state published -> command applied
+        # one subscription for all the channel delivers to us, so its markers come in order
+        self.subscribe(keys.aux_inbox(keys.WORLD) if self.channel else "robot/*/cmd")
+
+    # --- messages -----------------------------------------------------------------------------
+    def _command(self, key: str, payload: bytes) -> dict | None:
+        """A decoded command, or None (refusals are counted)."""
+        if keys.kind(key)[0] != "cmd":
+            return None
+        return self.decode(key, payload, schemas.COMMAND)
+
+    def _offer(self, msg: dict, now: float) -> int | None:
+        i = self.gate.offer(msg, now)
+        self._gate_counters()
+        return i
+
+    def _gate_counters(self) -> None:
+        for k, v in self.gate.counters.items():
+            self.counters[k] = v
+
+    def _publish_states(self, k: int, stamp: float) -> None:
+        poses, vel = self.engine.poses, self.engine.velocities
+        for i, rid in enumerate(self.world.ids):
+            self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i]))
+        self.count("states_published", self.world.n)
+
+    # --- the loops ----------------------------------------------------------------------------
+    def _resume(self) -> None:
+        """A restarted world takes up the run at the newest recorded tick: the robots where
+        they were, at rest; that tick's states are published again."""
+        states, _ = self.resume_point()
+        if len(states) < self.world.n:
+            log.warning("world: the recorder has states of %d of %d robots; starting afresh", len(states), self.world.n)
+            return
+        seq = min(m["header"]["seq"] for m in states.values())
+        self.engine.place(np.array([states[rid]["pose"] for rid in self.world.ids]))
+        self.first_tick = seq
+        log.warning("world resumed at tick %d", seq)
+        self.count("resumed")
+
+    def run(self) -> int:
+        self.announce()
+        if self.resume:
+            self._resume()
+        elif not self.wait_for(self.require):
+            return 0
+        log.info("world: %d robots, %s clock, %s, %d ticks of %.3f s", self.world.n, self.clock.kind,
+                 "through the channel" if self.channel else "direct", self.ticks, self.dt)
+        finished = self._lockstep() if self.clock.kind == "lockstep" else self._realtime()
+        if finished:
+            stamp = self.ticks * self.dt
+            self.publish(keys.run_end(), schemas.run_end(self.ticks, stamp, self.ticks))
+        self.publish_status(self.ticks * self.dt, final=True)
+        return 0
+
+    def _lockstep(self) -> bool:
+        n = self.world.n
+        for k in range(self.first_tick, self.ticks + 1):
+            t = k * self.dt
+            self._publish_states(k, t)
+            self.publish_status(t)
+            if k == self.ticks:
+                return True
+            got: dict[int, dict] = {}
+            closed = False  # the channel's ChannelTick(down, k)
+            sent = time.monotonic()
+            while not (closed if self.channel else len(got) == n):
+                if self.stop.is_set():
+                    return False
+                ev = self.next_event(0.05)
+                if ev is not None and ev[0] == "msg":
+                    if keys.kind(ev[1])[0] == "tick":
+                        marker = self.decode(ev[1], ev[2], schemas.CHANNEL_TICK)
+                        closed = closed or (marker is not None and marker["direction"] == "down" and marker["tick"] == k)
+                        continue
+                    msg = self._command(ev[1], ev[2])
+                    if msg is None:
+                        continue
+                    if self.channel:
+                        self._offer(msg, t)  # whatever the channel delivers, of any tick
+                    elif msg["tick"] == k:
+                        i = self._offer(msg, t)
+                        if i is not None:
+                            got[i] = msg
+                    else:
+                        self.count("rejected.wrong_tick")
+                elif time.monotonic() - sent > self.clock.resend_after:
+                    log.info("world: tick %d still waits for %s; re-publishing its states", k,
+                             "the channel" if self.channel else "commands of " + ", ".join(
+                                 self.world.ids[i] for i in range(n) if i not in got))
+                    self.count("states_republished")
+                    self._publish_states(k, t)
+                    sent = time.monotonic()
+            commands = self.gate.commands(t)
+            self._gate_counters()
+            self.engine.step(commands, self.dt)
+        return True
+
+    def _realtime(self) -> bool:
+        k = self.first_tick
+        start = time.monotonic() - k * self.dt  # a resumed world keeps the run's clock going
+        engine_t = k * self.dt
+        next_tick = time.monotonic()
+        while k <= self.ticks:
+            while True:
+                if self.stop.is_set():
+                    return False
+                wait = next_tick - time.monotonic()
+                if wait <= 0:
+                    break
+                ev = self.next_event(wait)
+                if ev is None or ev[0] != "msg":
+                    continue
+                msg = self._command(ev[1], ev[2])
+                if msg is None:
+                    continue
+                now = time.monotonic()
+                self.engine.advance(now - start - engine_t)
+                engine_t = now - start
+                i = self._offer(msg, engine_t)
+                if i is None:
+                    continue
+                self.engine.apply(i, self.gate.current[i])
+                sent = self.state_sent_at.get(msg["tick"])
+                if sent is not None:
+                    self.latency.append(now - sent)
+            now = time.monotonic()
+            self.engine.advance(now - start - engine_t)
+            engine_t = now - start
+            commands = self.gate.commands(engine_t)
+            self._gate_counters()
+            for i in np.flatnonzero(self.gate.stopped):
+                self.engine.apply(int(i), commands[i])
+            self._publish_states(k, engine_t)
+            self.state_sent_at[k] = time.monotonic()
+            self.state_sent_at.pop(k - 200, None)
+            self._update_latency_counters()
+            self.publish_status(engine_t)
+            k += 1
+            next_tick += self.dt
+            late = time.monotonic() - next_tick
+            if late > 0:  # skip the ticks that are already over, keeping k in step with time
+                missed = int(late // self.dt) + 1
+                self.count("deadline_misses", missed)
+                next_tick += (missed - 1) * self.dt
+                k += missed - 1
+        self._update_latency_counters()
+        return True
+
+    def _update_latency_counters(self) -> None:
+        if self.latency:
+            p = p50_p99_ms(self.latency)
+            self.counters["latency_p50_ms"], self.counters["latency_p99_ms"] = p["p50_ms"], p["p99_ms"]
+            self.counters["latency_samples"] = len(self.latency)
+
+
+def main(world: World, bus: Bus, clock: Clock, require=None, gui: bool = False, resume: bool = False) -> int:
+    engine = make_engine(world, gui=gui)
+    try:
+        node = WorldNode(world, bus, clock, require, engine=engine, resume=resume)
+        node.install_signal_handlers()
+        return node.run()
+    finally:
+        engine.close()

@@ -1,0 +1,172 @@
+"""Key expressions: the only module that spells them.
+
+Every key lives under `distrecon/<run>/`, so concurrent runs (and parallel tests) never see
+each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
+
+    robot/<id>/state      RobotState     world (or a robot bridge)
+    robot/<id>/cmd        Command        coordinator
+    robot/<id>/nominal    Nominal        agent <id>
+    coord/status          CoordStatus    coordinator
+    run/end               RunEnd         world (or every robot bridge), once its run is over
+    recorder/last         queryable: the newest states and status, to resume from
+    recorder/epoch        queryable: the wall-clock time of the run's t = 0 (for bridges)
+    node/<name>/status    NodeStatus     every process, about once a second
+    alive/<name>          liveliness token of each process (name: world, coordinator,
+                          recorder, agent/<id>, channel, ...)
+    robot/<id>/exchange   Exchange       agent <id>: in sync with which peers (auxiliary layer)
+    robot/<id>/inventory  Inventory      agent <id>: what it holds (ground truth for metrics)
+    mesh/<id>/beacon      Beacon         agent <id>, to whoever is in short range
+    mesh/<id>/to/<peer>   Bundle         agent <id>: data items for one peer
+    aux/<dest>/...        what the channel delivered, addressed to one receiver, so that each
+                          receives everything from the channel on one subscription, in order:
+                          aux/base/robot/<id>/state|nominal|exchange   to the coordinator
+                          aux/world/robot/<id>/cmd                     to the world
+                          aux/agent/<id>/mesh/<from>                   beacons and bundles
+                          aux/<dest>/tick   ChannelTick: a lockstep half tick is complete
+
+With `runtime.aux = "direct"` there is no channel and receivers use the plain keys: the real
+radios decide what arrives.
+"""
+
+from __future__ import annotations
+
+import re
+
+ROOT = "distrecon"
+AUX = "aux"
+
+
+def state(robot: str) -> str:
+    return f"robot/{robot}/state"
+
+
+def cmd(robot: str) -> str:
+    return f"robot/{robot}/cmd"
+
+
+def nominal(robot: str) -> str:
+    return f"robot/{robot}/nominal"
+
+
+def status() -> str:
+    return "coord/status"
+
+
+def recorder_last() -> str:
+    """The recorder's queryable: the newest states and coordinator status, to resume from."""
+    return "recorder/last"
+
+
+def run_epoch() -> str:
+    """The recorder's queryable: the wall-clock time (UNIX s) of the run's t = 0, for the
+    processes that keep the run's time on their own clocks (robot bridges)."""
+    return "recorder/epoch"
+
+
+def run_end() -> str:
+    return "run/end"
+
+
+def node_status(name: str) -> str:
+    return f"node/{name}/status"
+
+
+def alive(name: str) -> str:
+    return f"alive/{name}"
+
+
+def exchange(robot: str) -> str:
+    return f"robot/{robot}/exchange"
+
+
+def inventory(robot: str) -> str:
+    return f"robot/{robot}/inventory"
+
+
+def beacon(robot: str) -> str:
+    return f"mesh/{robot}/beacon"
+
+
+def bundle(sender: str, peer: str) -> str:
+    return f"mesh/{sender}/to/{peer}"
+
+
+BASE, WORLD = "base", "world"
+
+
+def agent_dest(robot: str) -> str:
+    return f"agent/{robot}"
+
+
+def delivered(relative_key: str) -> str:
+    """The key on which the channel delivers what was published on relative_key: commands to
+    the world, everything else robots send to the base."""
+    dest = WORLD if relative_key.endswith("/cmd") else BASE
+    return f"{AUX}/{dest}/{relative_key}"
+
+
+def mesh_inbox(receiver: str, sender: str) -> str:
+    """Where the channel delivers the mesh messages of `sender` to `receiver`."""
+    return f"{AUX}/{agent_dest(receiver)}/mesh/{sender}"
+
+
+def aux_tick(dest: str) -> str:
+    """The channel's ChannelTick markers for one receiver (base, world, agent/<id>)."""
+    return f"{AUX}/{dest}/tick"
+
+
+def aux_inbox(dest: str) -> str:
+    """The one subscription that receives everything the channel delivers to `dest`, in order."""
+    return f"{AUX}/{dest}/**"
+
+
+_RUN_ID = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def run_id(run: str) -> str:
+    """A run id, checked: one plain key chunk (no '/', no wildcards, on which the routers'
+    access rules `distrecon/*/...` rely). Raises ValueError."""
+    if not _RUN_ID.fullmatch(run) or run in (".", ".."):
+        raise ValueError(f"run id {run!r}: letters, digits, '_', '-' and '.' only")
+    return run
+
+
+def absolute(run: str, relative: str) -> str:
+    """The full key of a relative key in run `run`."""
+    return f"{ROOT}/{run}/{relative}"
+
+
+def relative(run: str, key: str) -> str:
+    """The relative key (trace topic) of a full key of run `run`."""
+    prefix = f"{ROOT}/{run}/"
+    if not key.startswith(prefix):
+        raise ValueError(f"{key!r} is not under {prefix!r}")
+    return key[len(prefix):]
+
+
+def kind(relative_key: str) -> tuple[str, str | None]:
+    """('state', 'r1') for 'robot/r1/state' (and for its delivery 'aux/robot/r1/state'),
+    ('status', None) for 'coord/status', ('beacon', 'r1') / ('bundle', 'r1') for mesh keys
+    (the sender), ('tick', None) for aux/tick."""
+    if relative_key.startswith(AUX + "/"):
+        parts = relative_key.split("/")
+        if parts[-1] == "tick" and len(parts) in (3, 4):
+            return "tick", None
+        if len(parts) == 5 and parts[1] == "agent" and parts[3] == "mesh":
+            return "mesh", parts[4]
+        if len(parts) >= 3 and parts[1] in (BASE, WORLD):
+            relative_key = "/".join(parts[2:])
+    parts = relative_key.split("/")
+    if len(parts) == 3 and parts[0] == "mesh" and parts[2] == "beacon":
+        return "beacon", parts[1]
+    if len(parts) == 4 and parts[0] == "mesh" and parts[2] == "to":
+        return "bundle", parts[1]
+    if len(parts) == 3 and parts[0] == "robot":
+        return parts[2], parts[1]
+    if relative_key == status():
+        return "status", None
+    if relative_key == run_end():
+        return "end", None
+    if len(parts) >= 3 and parts[0] == "node" and parts[-1] == "status":
+        return "node_status", "/".join(parts[1:-1])
+    return relative_key, None

@@ -1,0 +1,104 @@
+"""The process table: every process a run can have, its name, and who waits for whom.
+
+A process's *name* is its liveliness token (`alive/<name>`), its NodeStatus key
+(`node/<name>/status`) and, with `/` as `-`, its user and config file in a deployment
+(`user_of`). `up` starts the processes `run_processes` lists, the world waits for
+`world_waits_for`, `launch.deploy` gives each its rights; a new process is one row here.
+
+    recorder      the trace; serves the run's epoch and the resume point; never restarted
+    coordinator   scheduler + joint QP; restarted with --resume (from the recorder's status)
+    channel       the auxiliary layer's model (runtime.aux = "channel" only)
+    agent/<id>    one robot's agent; `agents/<first>-<last>` hosts several (announcing each)
+    world         the simulator; restarted with --resume (from the recorder's states)
+    bridge/<id>   a robot bridge in the world's place for one robot
+    router        a Zenoh router (`up --router`), no token
+    up, runner    senders of the supervisor's and the in-process runner's own records
+
+Under `up`, every process but the world and the recorder announces itself only after it sees
+the recorder (`--announce-after recorder`): nothing it publishes can be lost to the trace, and
+the world starts only when every token is up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+RECORDER, COORDINATOR, CHANNEL, WORLD = "recorder", "coordinator", "channel", "world"
+UP, RUNNER, ROUTER = "up", "runner", "router"
+# names that appear as a message header's sender and are not robot ids (a robot may not be named so)
+ROLES = (COORDINATOR, WORLD, RECORDER, CHANNEL, UP, RUNNER)
+# processes `up --without` may leave out (bridges take the world's place; real radios the channel's)
+OPTIONAL = (WORLD, CHANNEL)
+
+
+def agent_name(robot: str) -> str:
+    """The liveliness name of robot `robot`'s agent."""
+    return f"agent/{robot}"
+
+
+def bridge_name(robot: str) -> str:
+    return f"bridge/{robot}"
+
+
+def agent_process(robots) -> str:
+    """The process name of an agent process hosting `robots` (one: agent/<id>; several:
+    agents/<first>-<last>)."""
+    robots = list(robots)
+    return agent_name(robots[0]) if len(robots) == 1 else f"agents/{robots[0]}-{robots[-1]}"
+
+
+def agent_groups(ids, per_process: int) -> list[list[str]]:
+    """The robots of each agent process, `per_process` at a time in world order."""
+    ids = list(ids)
+    return [ids[k:k + per_process] for k in range(0, len(ids), per_process)]
+
+
+def user_of(process: str) -> str:
+    """The user (and config file stem) of a process name: agent/r1 -> agent-r1."""
+    return process.replace("/", "-")
+
+
+@dataclass(frozen=True)
+class Process:
+    """One process of a run as `up` starts it: `distrecon <verb> WORLD <args>`."""
+
+    name: str
+    verb: str
+    args: tuple[str, ...] = ()
+    tokens: tuple[str, ...] = ()  # the liveliness names it declares (default: its name)
+    restartable: bool = False  # restarted under runtime.restart = "on-failure"
+    resumes: bool = False  # restarted with --resume
+    announce_after: tuple[str, ...] = ()  # liveliness names it waits for before declaring its own
+
+    @property
+    def liveliness(self) -> tuple[str, ...]:
+        return self.tokens or (self.name,)
+
+
+def run_processes(world, without=frozenset()) -> list[Process]:
+    """The processes of a run of `world`, in the order `up` starts them (`without`: names of
+    OPTIONAL processes left out)."""
+    after = (RECORDER,)
+    out = [Process(RECORDER, "recorder"),
+           Process(COORDINATOR, "coordinator", restartable=True, resumes=True, announce_after=after)]
+    if world.runtime.aux == "channel" and CHANNEL not in without:
+        out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))
+    for rids in agent_groups(world.ids, world.runtime.agents_per_process):
+        out.append(Process(agent_process(rids), "agent", tuple(a for r in rids for a in ("--robot", r)),
+                           tokens=tuple(agent_name(r) for r in rids), restartable=True, announce_after=after))
+    if WORLD not in without:
+        out.append(Process(WORLD, "world", ("--require", RECORDER), restartable=True, resumes=True))
+    return out
+
+
+def world_waits_for(world) -> list[str]:
+    """The processes a world waits for before its first tick: the coordinator, every agent, and
+    the channel when there is one."""
+    return ([COORDINATOR] + [agent_name(r) for r in world.ids]
+            + ([CHANNEL] if world.runtime.aux == "channel" else []))
+
+
+def sender_of(process: str) -> str:
+    """The header `robot` a process's own records carry: the robot id for agent/<id>, else
+    its name."""
+    return process.split("/")[-1] if process.startswith("agent/") else process

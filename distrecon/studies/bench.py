@@ -1,0 +1,358 @@
+"""Benchmarks: commands that print JSON. Speed is measured here, never asserted in tests.
+
+    distrecon bench loop   control-loop latency (state published -> command applied at the
+                           world) in realtime for N = 5 and 20, the raw Zenoh round trip
+                           measured in the same run, and lockstep speed on patrol5
+    distrecon bench sim    real-time factor of the PyBullet world for N = 5, 20, 50 robots at
+                           240 Hz physics
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+
+from distrecon.protocol import schemas
+from distrecon.stats import p50_p99_ms
+from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus, free_port
+from distrecon.world.generate import patrol_world, to_toml
+
+log = logging.getLogger(__name__)
+
+WORLDS = Path(__file__).resolve().parents[2] / "worlds"
+
+
+def zenoh_round_trip(samples: int = 1000, payload: int = 200) -> dict:
+    """Ping-pong between this process and a child process over loopback peers (s)."""
+    port = free_port()
+    run = f"bench-{os.getpid()}"
+    with ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{port}",)), run) as bus:
+        got = threading.Event()
+        ready = threading.Event()
+        bus.subscribe("pong", lambda key, data: got.set())
+        bus.watch("alive/pong", lambda key, alive: alive and ready.set())
+        child = subprocess.Popen([sys.executable, "-m", "distrecon.studies.peers", "pong", f"tcp/127.0.0.1:{port}", run],
+                                 start_new_session=True)
+        try:
+            if not ready.wait(30):
+                raise RuntimeError("the pong process did not come up")
+            data = b"x" * payload
+            times = []
+            for k in range(samples + 50):
+                got.clear()
+                start = time.perf_counter()
+                bus.publish("ping", data)
+                if not got.wait(5):
+                    raise RuntimeError("no pong")
+                if k >= 50:
+                    times.append(time.perf_counter() - start)
+        finally:
+            child.terminate()
+            child.wait(10)
+    return {"samples": samples, "payload_bytes": payload, **p50_p99_ms(times)}
+
+
+def _up(world_path: Path, out: Path, clock: str, overrides: dict) -> dict:
+    from distrecon import load_world
+    from distrecon.launch.up import Up
+
+    world = load_world(world_path, overrides=overrides)
+    up = Up(world, str(world_path), out, clock, overrides, progress=False, report=False)
+    code = up.run()
+    metrics = json.loads((out / "metrics.json").read_text())
+    metrics["exit_code"] = code
+    return metrics
+
+
+def _variant(path: Path, out_dir: Path, tag: str, lean: bool) -> Path:
+    """The world as shipped, or lean: no channel process, every agent in one process."""
+    if not lean:
+        return path
+    import tomllib
+
+    import tomli_w
+
+    data = tomllib.loads(path.read_text())
+    data.setdefault("runtime", {}).update({"aux": "direct", "agents_per_process": 1000})
+    dst = out_dir / f"{tag}-lean.toml"
+    dst.write_text(tomli_w.dumps(data))
+    if "pybullet" in data and not Path(data["pybullet"].get("robot", "x")).is_absolute():
+        data["pybullet"]["robot"] = str(path.parent / data["pybullet"]["robot"])
+        dst.write_text(tomli_w.dumps(data))
+    return dst
+
+
+def loop(seconds: float = 20.0) -> dict:
+    """The `bench loop` figures: each as shipped (the channel process, one agent per process)
+    and lean (aux direct, all agents in one process)."""
+    out = {"machine": {"cpus": os.cpu_count()}, "zenoh_round_trip": zenoh_round_trip()}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        gen = tmp / "patrol20.toml"
+        gen.write_text(to_toml(patrol_world(20, seed=1)))
+        worlds = {5: WORLDS / "patrol5.toml", 20: gen}
+        out["realtime"] = {}
+        for n, path in worlds.items():
+            for lean in (False, True):
+                tag = f"N={n} {'lean' if lean else 'shipped'}"
+                m = _up(_variant(path, tmp, f"rt{n}", lean), tmp / f"rt{n}{lean}", "realtime",
+                        {"engine": "kinematic", "duration": seconds})
+                world = m["nodes"].get("world", {})
+                coord = m["nodes"].get("coordinator", {})
+                out["realtime"][tag] = {
+                    "sim_seconds": m["duration_s"], "latency_p50_ms": world.get("latency_p50_ms"),
+                    "latency_p99_ms": world.get("latency_p99_ms"), "deadline_misses": world.get("deadline_misses", 0),
+                    "world_ticks": round(m["duration_s"] * 20), "coordinator_ticks": coord.get("ticks"),
+                    "coordinator_wait_ms_p50": coord.get("tick_wait_ms_p50"),
+                    "coordinator_compute_ms_p50": coord.get("tick_compute_ms_p50"),
+                    "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"]}
+        out["lockstep_patrol5_kinematic"] = {}
+        for lean in (False, True):
+            m = _up(_variant(WORLDS / "patrol5.toml", tmp, "lock", lean), tmp / f"lock{lean}", "lockstep",
+                    {"engine": "kinematic"})
+            wall = m["run"]["wall_s"]
+            out["lockstep_patrol5_kinematic"]["lean" if lean else "shipped"] = {
+                "sim_seconds": m["duration_s"], "wall_seconds": wall,
+                "sim_per_wall": m["duration_s"] / wall if wall else None, "exit_code": m["exit_code"]}
+    return out
+
+
+def sim(seconds: float = 10.0, sizes=(5, 20, 50)) -> dict:
+    """Real-time factor of the PyBullet world engine alone (no processes, no QP): N robots
+    driving gentle arcs, physics at 240 Hz, stepped at the 20 Hz control rate."""
+    import tomllib
+
+    from distrecon.engines.pybullet_ import PyBulletWorld
+    from distrecon.world.load import parse_world
+
+    out = {"machine": {"cpus": os.cpu_count()}, "physics_rate_hz": 240.0, "control_rate_hz": 20.0, "sizes": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in sizes:
+            d = patrol_world(n, seed=1)
+            d["engine"] = "pybullet"
+            d["pybullet"] = {"robot": str(WORLDS / "assets" / "diffbot" / "diffbot.urdf")}
+            path = Path(tmp) / f"sim{n}.toml"
+            path.write_text(to_toml(d))
+            world = parse_world(tomllib.loads(path.read_text()), source=str(path))
+            engine = PyBulletWorld(world)
+            cmd = np.tile([[0.3, 0.2]], (n, 1))
+            ticks = int(seconds * 20)
+            start = time.perf_counter()
+            for _ in range(ticks):
+                engine.step(cmd, 0.05)
+            wall = time.perf_counter() - start
+            engine.close()
+            out["sizes"][f"N={n}"] = {"sim_seconds": seconds, "wall_seconds": wall, "real_time_factor": seconds / wall,
+                                      "physics_steps_per_second": ticks * 12 / wall}
+    return out
+
+
+def _scene_problems(n: int, ticks: int, cull: bool = True):
+    """QP problems of a generated patrol scene of n unicycles: the controller's own, tick by
+    tick, with its assembly times (ms)."""
+    import tomllib
+
+    from distrecon.control.controller import Controller
+    from distrecon.control.patrol import team_routes, team_step
+    from distrecon.control.unicycle import control_points
+    from distrecon.engines.kinematic import KinematicWorld
+    from distrecon.world.load import parse_world
+
+    world = parse_world(tomllib.loads(to_toml(patrol_world(n, seed=1))))
+    ctrl = Controller(world)
+    if not cull:
+        ctrl.cull_pairs = 1e9
+    sim = KinematicWorld(world)
+    routes = team_routes(world.robots, world.patrol)
+    problems, assemble, tick = [], [], []
+    for k in range(ticks):
+        u_nom, _ = team_step(routes, control_points(sim.poses, ctrl.l_robot))
+        start = time.perf_counter()
+        step = ctrl.step(k * world.control.dt, sim.poses, u_nom)
+        tick.append((time.perf_counter() - start) * 1e3)
+        problems.append(ctrl.last_problem)
+        assemble.append(step.assemble_ms)
+        sim.step(step.commands, world.control.dt)
+    return problems, assemble, tick, ctrl
+
+
+def _stats(ms) -> dict:
+    return {**p50_p99_ms(ms, scale=1.0), "samples": len(ms)}
+
+
+def _time(fn, problems) -> tuple[dict, list]:
+    times, answers = [], []
+    for prob in problems:
+        start = time.perf_counter()
+        answers.append(fn(prob))
+        times.append((time.perf_counter() - start) * 1e3)
+    return _stats(times), answers
+
+
+def _osqp(prob):
+    import osqp
+    import scipy.sparse as sp
+
+    n = prob.n_vars
+    A = sp.vstack([prob.g_csc(), sp.identity(n, format="csc")], format="csc")
+    l = np.concatenate([prob.h_l, prob.x_l])
+    u = np.concatenate([prob.h_u, prob.x_u])
+    from distrecon.engines.quiet import quiet_fds
+
+    solver = osqp.OSQP()
+    with quiet_fds():  # OSQP prints polishing notes from C
+        solver.setup(P=sp.diags(prob.p_diag, format="csc"), q=prob.q, A=A, l=np.maximum(l, -1e30),
+                     u=np.minimum(u, 1e30), eps_abs=1e-6, eps_rel=1e-6, polishing=True, verbose=False)
+        res = solver.solve()
+    return res.x[: 2 * prob.n_robots]
+
+
+def _cvxopt(prob):
+    """A Robotarium-style barrier certificate: cvxopt.solvers.qp on dense matrices, every
+    two-sided row as two one-sided ones (Gx <= h)."""
+    import cvxopt
+
+    cvxopt.solvers.options["show_progress"] = False
+    G = prob.g_dense()
+    rows, rhs = [], []
+    for sign, bound in ((-1.0, prob.h_l), (1.0, prob.h_u)):
+        finite = np.isfinite(bound)
+        rows.append(sign * G[finite])
+        rhs.append(sign * bound[finite])
+    n = prob.n_vars
+    for sign, bound in ((-1.0, prob.x_l), (1.0, prob.x_u)):
+        finite = np.isfinite(bound)
+        rows.append(sign * np.eye(n)[finite])
+        rhs.append(sign * bound[finite])
+    Gi, hi = np.vstack(rows), np.concatenate(rhs)
+    out = cvxopt.solvers.qp(cvxopt.matrix(np.diag(prob.p_diag + 1e-9)), cvxopt.matrix(prob.q),
+                            cvxopt.matrix(Gi), cvxopt.matrix(hi))
+    return np.array(out["x"]).reshape(-1)[: 2 * prob.n_robots]
+
+
+def qp(sizes=(5, 20, 100, 500, 1000), ticks: int = 40, dense_max: int = 100, cvxopt_max: int = 500,
+       nocull_max: int = 200) -> dict:
+    """Assembly and solve times of the coordinator's QP, against OSQP and a CVXOPT certificate."""
+    from distrecon.control.qp import Solver, solve
+
+    out = {"machine": {"cpus": os.cpu_count()}, "ticks_per_size": ticks, "sizes": {}}
+    for n in sizes:
+        k = ticks if n <= 100 else max(8, ticks // 4)
+        problems, assemble, tick, ctrl = _scene_problems(n, k)
+        row = {"rows_p50": int(np.median([p.n_rows for p in problems])), "assembly": _stats(assemble),
+               "coordinator_tick": _stats(tick), "pattern_reuse": {"setups": ctrl.solver.setups,
+                                                                    "updates": ctrl.solver.updates}}
+        ref = None
+        sparse_stats, sparse = _time(lambda p: solve(p, dense=False).u, problems)
+        row["piqp_sparse"] = sparse_stats
+        reuse = Solver(dense=False)
+        row["piqp_sparse_reused"] = _time(lambda p: solve(p, dense=False, solver=reuse).u, problems)[0]
+        ref = sparse
+        if n <= dense_max:
+            row["piqp_dense"] = _time(lambda p: solve(p, dense=True).u, problems)[0]
+        try:
+            row["osqp"], osqp_u = _time(_osqp, problems)
+            row["osqp"]["max_diff_to_piqp"] = float(max(np.abs(a - b.reshape(-1)).max() for a, b in zip(osqp_u, ref)))
+        except ImportError:
+            row["osqp"] = "not installed (pip install '.[bench]')"
+        if n <= cvxopt_max:
+            try:
+                row["cvxopt_certificate"], cvx_u = _time(_cvxopt, problems[: max(4, k // 4)])
+            except ImportError:
+                row["cvxopt_certificate"] = "not installed (pip install '.[bench]')"
+        if n <= nocull_max:
+            nocull, _, nocull_tick, _ = _scene_problems(n, max(4, k // 4), cull=False)
+            row["no_culling"] = {"rows_p50": int(np.median([p.n_rows for p in nocull])),
+                                 "piqp_sparse": _time(lambda p: solve(p, dense=False).u, nocull)[0],
+                                 "coordinator_tick": _stats(nocull_tick)}
+        for other in ("osqp", "cvxopt_certificate", "piqp_dense"):
+            if isinstance(row.get(other), dict):
+                row[f"ratio_{other}_to_piqp_sparse"] = row[other]["p50_ms"] / row["piqp_sparse"]["p50_ms"]
+        out["sizes"][f"N={n}"] = row
+        log.info("bench qp: N = %d done", n)
+    return out
+
+
+def messages(sizes=(5, 20, 100, 500), rounds: int = 200) -> dict:
+    """What a tick of N robots' states costs on the auxiliary layer: N RobotState messages, or
+    one batched message carrying all N, from this process to a subscriber process and back
+    (the echo answers once a tick is complete); encode + publish + deliver + decode, per tick."""
+    port = free_port()
+    run = f"benchmsg-{os.getpid()}"
+    out = {"machine": {"cpus": os.cpu_count()}, "rounds": rounds, "sizes": {}}
+    with ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{port}",)), run) as bus:
+        done = threading.Event()
+        ready = threading.Event()
+        bus.subscribe("echo/done", lambda key, data: done.set())
+        bus.watch("alive/echo", lambda key, alive: alive and ready.set())
+        child = subprocess.Popen([sys.executable, "-m", "distrecon.studies.peers", "echo", f"tcp/127.0.0.1:{port}", run],
+                                 start_new_session=True)
+        try:
+            if not ready.wait(30):
+                raise RuntimeError("the echo process did not come up")
+            for n in sizes:
+                ids = [f"r{i + 1}" for i in range(n)]
+                row = {}
+                for mode in ("per_robot", "batched"):
+                    times = []
+                    for k in range(rounds + 10):
+                        done.clear()
+                        start = time.perf_counter()
+                        states = [schemas.robot_state(rid, k, 0.05 * k, [1.0, 2.0, 0.3], [0.1, 0.0, 0.0]) for rid in ids]
+                        if mode == "per_robot":
+                            for rid, msg in zip(ids, states):
+                                bus.publish(f"bench/{n}/{rid}", schemas.encode(msg))
+                        else:
+                            bus.publish(f"bench/{n}/team", msgpack.packb({"states": states}, use_bin_type=True))
+                        if not done.wait(10):
+                            raise RuntimeError("no echo")
+                        if k >= 10:
+                            times.append(time.perf_counter() - start)
+                    row[mode] = _stats(np.array(times) * 1e3)
+                row["ratio_per_robot_to_batched"] = row["per_robot"]["p50_ms"] / row["batched"]["p50_ms"]
+                out["sizes"][f"N={n}"] = row
+        finally:
+            child.terminate()
+            child.wait(10)
+    return out
+
+
+def plot_qp(result: dict, path: Path) -> Path:
+    """The cost of the coordinator's QP against the team size, log-log, one line per solver."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = result["sizes"]
+    ns = [int(k.split("=")[1]) for k in sizes]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for key, label in (("coordinator_tick", "coordinator tick (assembly + PIQP sparse, reused setup)"),
+                       ("piqp_sparse", "PIQP sparse (fresh setup)"), ("piqp_dense", "PIQP dense"),
+                       ("osqp", "OSQP"), ("cvxopt_certificate", "CVXOPT certificate")):
+        xs = [n for n, r in zip(ns, sizes.values()) if isinstance(r.get(key), dict)]
+        ys = [r[key]["p50_ms"] for r in sizes.values() if isinstance(r.get(key), dict)]
+        if xs:
+            ax.loglog(xs, ys, "o-", label=label)
+    nc = [(n, r["no_culling"]["piqp_sparse"]["p50_ms"]) for n, r in zip(ns, sizes.values()) if "no_culling" in r]
+    if nc:
+        ax.loglog(*zip(*nc), "x--", label="PIQP sparse, no pair culling")
+    ax.axhline(50, color="k", lw=0.6, ls=":")
+    ax.text(ns[0], 55, "one tick at 20 Hz", fontsize=7)
+    ax.set(xlabel="robots", ylabel="p50 time (ms)", title="The joint QP against team size")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

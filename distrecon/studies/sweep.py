@@ -1,0 +1,68 @@
+"""`distrecon sweep`: control deviation against team size and window length, on generated worlds.
+
+Each setting (n robots, window T, configuration c) is a world from `world.generate.patrol_world`
+with the template world's method and robot parameters, run in process; a sweep directory holds
+`runs/n<n>-T<T>-c<c>/` (each with its world.toml), sweep.json (one row per run, failures
+marked), `figures/` and `report.md` (`analysis.pages.redraw_sweep`).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+from distrecon.analysis.pages import redraw_sweep
+from distrecon.errors import RunFailure
+from distrecon.studies.pool import failed, pool_map
+from distrecon.world.generate import patrol_world, to_toml
+from distrecon.world.load import load_world, parse_world
+from distrecon.world.model import World
+
+
+def sweep_world(template: World, n: int, window: float, config: int, engine: str) -> dict:
+    """A generated world of n robots with the template's method and robots' parameters."""
+    d = patrol_world(n, seed=config, union="tree", spacing=3.0, window=window, windows=2,
+                     rate=template.control.rate, name=f"sweep-n{n}-T{window:g}-c{config}")
+    rc = template.reconnection
+    d["reconnection"].update({"c": rc.c, "rho": rc.rho, "alpha": rc.alpha, "m": rc.m, "policy": str(rc.policy)})
+    d["communication"]["range"] = template.comm_range
+    d["safety"] = {"radius": template.safety.radius, "gamma": template.safety.gamma, "class_k": template.safety.class_k}
+    d["engine"] = engine
+    return d
+
+
+def _sweep_one(world_text: str, out: str) -> dict:
+    from distrecon.launch.run import run
+
+    world = parse_world(tomllib.loads(world_text), source=str(Path(out) / "world.toml"))
+    (Path(out)).mkdir(parents=True, exist_ok=True)
+    (Path(out) / "world.toml").write_text(world_text)
+    m = run(world, out, world_text=world_text)
+    return {"n_robots": world.n, "window": world.reconnection.window.length,
+            "mean_control_deviation": m["mean_control_deviation"], "windows_satisfied": m["windows_satisfied"],
+            "windows_judged": m["windows_judged"], "safety_ok": m["safety_ok"],
+            "mean_distance_to_target": m["mean_distance_to_target"], "qp_p50_ms": m["qp"]["p50_ms"]}
+
+
+def sweep(world_path: str, robots: list[int], windows: list[float], configs: int, out: Path, *,
+          engine: str = "kinematic", workers=None, progress=False) -> dict:
+    template = load_world(world_path)
+    out.mkdir(parents=True, exist_ok=True)
+    settings = [(n, T, c) for n in robots for T in windows for c in range(configs)]
+    jobs = [(_sweep_one, to_toml(sweep_world(template, n, T, c, engine)), str(out / "runs" / f"n{n}-T{T:g}-c{c}"))
+            for n, T, c in settings]
+    results = pool_map(jobs, "sweep", workers, progress)
+    rows = []
+    for (n, T, c), result, job in zip(settings, results, jobs):
+        run = str(Path(job[-1]).relative_to(out))
+        row = {"n_robots": n, "window": T, "error": failed([run], [result])[run]} \
+            if isinstance(result, Exception) else result
+        rows.append({**row, "config": c, "run": run})
+    (out / "sweep.json").write_text(json.dumps(rows, indent=2) + "\n")
+    result = redraw_sweep(out)
+    bad = failed((job[-1] for job in jobs), results)
+    if bad:
+        raise RunFailure(f"sweep: {len(bad)} of {len(jobs)} runs failed ({'; '.join(bad.values())}); "
+                         f"sweep.json marks them")
+    return result

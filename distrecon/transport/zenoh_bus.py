@@ -1,0 +1,209 @@
+"""The one module that owns Zenoh: session configuration, opening, and the Zenoh `Bus`.
+
+Default (local runs, tests): peer mode, multicast scouting off, listening on
+tcp/127.0.0.1:<port> (0: any free port) and connecting to given loopback endpoints. Peers never
+relay for each other, so every peer listens and gossip scouting (on, over existing links) lets
+a star of peers around one hub form a full mesh. Other setups: client/peer/router with given
+endpoints, or a user's own Zenoh config file (`--zenoh-config`, as `distrecon deploy` writes
+them). Timestamps are always on. A client retries its router for 30 s at open, then fails;
+once open it reconnects by itself whenever the link returns (measured: within 0.5 s of a
+router's restart).
+
+Measured on this machine (zenoh 1.10.2): peer-to-peer round trip p50 46 us; a SIGKILLed
+process's liveliness token disappears within 1 ms (its TCP link closes), a frozen one after its
+own lease, which we set to 2 s. The default publisher drops under load, so ours block (a
+bridge's drop: it must keep its pace, and its watchdog, when its link dies).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import socket
+import threading
+from dataclasses import dataclass
+
+import zenoh
+
+from distrecon.errors import RunFailure, UsageError
+from distrecon.protocol import keys
+from distrecon.transport.bus import Handler, LivelinessHandler
+
+log = logging.getLogger(__name__)
+
+LEASE_MS = 2000  # a frozen process is declared gone after this (it advertises its own lease)
+CONNECT_TIMEOUT_MS = 30000  # a client retries its router this long at open, then fails loudly
+
+
+class SessionConfigError(UsageError, ValueError):
+    """A Zenoh configuration that cannot be used: a bad file, endpoint or flag combination
+    (the CLI prints it in one line and exits 2)."""
+
+
+class SessionOpenError(RunFailure):
+    """A valid configuration whose session did not open (no router within the connect
+    timeout, a port in use, a TLS or credential failure)."""
+
+
+def zenoh_message(exc: Exception) -> str:
+    """Zenoh's error text, without the Rust source locations and JSON5 wrapping it adds."""
+    text = str(exc)
+    inner = re.search(r'msg: "(.*?)"', text)
+    text = inner.group(1) if inner else text
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", text).strip()
+
+
+@dataclass(frozen=True)
+class SessionOptions:
+    mode: str = "peer"  # peer | client | router
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+    connect: tuple[str, ...] = ()
+    config_file: str | None = None  # a user's Zenoh config: used as is, our defaults not applied
+    lease_ms: int = LEASE_MS
+    connect_timeout_ms: int = CONNECT_TIMEOUT_MS  # a client gives up opening after this
+
+    def config(self) -> zenoh.Config:
+        """The Zenoh config; SessionConfigError for a file or endpoint Zenoh does not accept."""
+        if self.config_file:
+            try:
+                conf = zenoh.Config.from_file(str(self.config_file))
+            except zenoh.ZError as exc:
+                raise SessionConfigError(f"{self.config_file}: not a usable Zenoh config: {zenoh_message(exc)}") from None
+            conf.insert_json5("timestamping/enabled", "true")
+            return conf
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        for where, endpoints in (("listen", self.listen), ("connect", self.connect)):
+            try:
+                conf.insert_json5(f"{where}/endpoints", json.dumps(list(endpoints)))
+            except zenoh.ZError as exc:
+                raise SessionConfigError(f"bad --{where} endpoint in {', '.join(endpoints)}: "
+                                         f"{zenoh_message(exc)}") from None
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("timestamping/enabled", "true")
+        conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+        conf.insert_json5("connect/retry", "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}")
+        if self.mode == "router":  # read-only admin space: `@/<zid>/router` lists the sessions
+            conf.insert_json5("adminspace", '{enabled: true, permissions: {read: true, write: false}}')
+        if self.mode == "client":  # wait for a router that is starting; reconnect for ever once open
+            conf.insert_json5("connect/timeout_ms", str(int(self.connect_timeout_ms)))
+        return conf
+
+
+def connect_endpoints(config_file: str) -> list[str]:
+    """The endpoints a Zenoh config file connects to (SessionConfigError if it is not one)."""
+    return json.loads(SessionOptions(config_file=str(config_file)).config().get_json("connect/endpoints"))
+
+
+def free_port() -> int:
+    """A free TCP port on 127.0.0.1 (bound and released; a tiny race is possible)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _callback(fn):
+    return zenoh.handlers.Callback(fn, indirect=False)
+
+
+class ZenohBus:
+    """A `Bus` over one Zenoh session. Use as a context manager: the session is always closed
+    (an unclosed session with callback subscribers hangs the interpreter at exit)."""
+
+    def __init__(self, options: SessionOptions, run: str, block: bool = True):
+        """block: publishers wait when Zenoh's queue is full (nothing lost under load), else
+        they drop (a process that must keep its own pace whatever the network does: bridges)."""
+        self.run = run
+        self.options = options
+        self._congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        config = options.config()
+        try:
+            self.session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            where = options.config_file or ", ".join(options.connect or options.listen)
+            raise SessionOpenError(f"no Zenoh session ({options.mode if not options.config_file else 'config'} "
+                                   f"{where}): {zenoh_message(exc)}") from None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._keep: list = []  # subscribers and tokens live as long as the bus
+        self._lock = threading.Lock()
+        self._prefix = keys.absolute(run, "")
+
+    def _abs(self, key: str) -> str:
+        return keys.absolute(self.run, key)
+
+    def _rel(self, key) -> str:
+        return keys.relative(self.run, str(key))
+
+    def publish(self, key: str, payload: bytes) -> None:
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                pub = self.session.declare_publisher(self._abs(key), congestion_control=self._congestion)
+                self._publishers[key] = pub
+        pub.put(payload)
+
+    def subscribe(self, pattern: str, handler: Handler) -> None:
+        """handler(relative key, payload) runs on Zenoh's receive thread (indirect=False): the
+        messages of one sender reach a bus's handlers in the order they were published, across
+        all its subscriptions (with the default, each subscription has its own Python thread and
+        a sender's status could overtake its commands). Handlers must be quick: ours enqueue."""
+        def on_sample(sample) -> None:
+            handler(self._rel(sample.key_expr), sample.payload.to_bytes())
+
+        self._keep.append(self.session.declare_subscriber(self._abs(pattern), _callback(on_sample)))
+
+    def token(self, key: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(self._abs(key)))
+
+    def watch(self, pattern: str, handler: LivelinessHandler) -> None:
+        def on_sample(sample) -> None:
+            handler(self._rel(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        self._keep.append(self.session.liveliness().declare_subscriber(self._abs(pattern), _callback(on_sample),
+                                                                        history=True))
+
+    def serve(self, key: str, answer) -> None:
+        """Answer queries on key with answer() -> bytes (a Zenoh queryable)."""
+        abs_key = self._abs(key)
+
+        def on_query(query) -> None:
+            query.reply(abs_key, answer())
+
+        self._keep.append(self.session.declare_queryable(abs_key, _callback(on_query)))
+
+    def query(self, key: str, timeout: float) -> list[bytes]:
+        """Payloads of the replies to a query on key, within timeout seconds."""
+        return [r.ok.payload.to_bytes() for r in self.session.get(self._abs(key), timeout=timeout) if r.ok]
+
+    # --- keys outside the run (ROS 2 topics): for bridges ----------------------------------------
+    def publish_absolute(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        with self._lock:
+            pub = self._publishers.get("\0" + key)
+            if pub is None:
+                pub = self.session.declare_publisher(key, congestion_control=self._congestion)
+                self._publishers["\0" + key] = pub
+        pub.put(payload, attachment=attachment)
+
+    def subscribe_absolute(self, key: str, handler) -> None:
+        """handler(key, payload, attachment bytes or None), on Zenoh's receive thread."""
+        def on_sample(sample) -> None:
+            att = sample.attachment.to_bytes() if sample.attachment is not None else None
+            handler(str(sample.key_expr), sample.payload.to_bytes(), att)
+
+        self._keep.append(self.session.declare_subscriber(key, _callback(on_sample)))
+
+    def token_absolute(self, key: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def zid(self) -> str:
+        return str(self.session.info.zid())
+
+    def close(self) -> None:
+        self.session.close()
+
+    def __enter__(self) -> "ZenohBus":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,427 @@
+"""Loading a world: TOML text -> checked `World`, with a faults file and overrides laid over it.
+
+`load_world(path, faults=None, overrides=None)` reads the file, lays the faults file's
+`[channel]` over it and the overrides (dotted keys, `world.overrides`) over that, and validates
+the result table by table (`parse_world`), so an override is checked exactly like the file.
+Physics checks that need the controller's geometry (starts clear of walls and of each other,
+discrete-time invariance of the safety barrier) live in `control.checks`.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+from typing import Any, Mapping
+
+from distrecon.world import overrides as _overrides
+from distrecon.world.model import (
+    AUX_MODES,
+    CLASS_K,
+    DYNAMICS,
+    ENGINES,
+    HOLD_RELEASES,
+    PHI_KINDS,
+    RESTART_POLICIES,
+    SPEED_BOUNDS,
+    WINDOW_MODES,
+    Arena,
+    Burst,
+    ChannelConfig,
+    Control,
+    DataConfig,
+    Hold,
+    LinkConfig,
+    Obstacle,
+    Outage,
+    Partition,
+    Patrol,
+    Phi,
+    PyBulletOptions,
+    Reconnection,
+    Robot,
+    Runtime,
+    Safety,
+    Unicycle,
+    Window,
+    World,
+)
+from distrecon.world.policy import Policy, PolicyError
+from distrecon.world.reader import Table as _Table
+from distrecon.world.reader import WorldError
+
+
+def load_world(path: str | Path, faults: str | Path | None = None,
+               overrides: Mapping[str, Any] | None = None) -> World:
+    """Read and validate a world file, with a faults file and overrides (dotted keys, see
+    `world.overrides`) laid over it. Raises `WorldError` with one clear message, naming the
+    faults file or the override when the bad value came from there."""
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise WorldError(source, "", "an existing world file (no such file)", has_got=False) from None
+    except OSError as exc:
+        raise WorldError(source, "", f"a readable file ({exc.strerror})", has_got=False) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise WorldError(source, "", f"valid TOML ({exc})", has_got=False) from None
+    if faults is not None:
+        fdata, _ = load_faults(faults)
+        data = merge_faults(data, fdata, str(faults))
+    if overrides:
+        data = _overrides.apply(data, overrides, source)
+    try:
+        return parse_world(data, source=source, default_name=path.stem)
+    except WorldError as exc:
+        override = _overrides.responsible(overrides or {}, exc.key)
+        if override is not None:
+            raise WorldError(f"{source} with override {override}", exc.key, exc.expected, has_got=False) from None
+        if faults is not None and exc.key.startswith("channel"):
+            raise WorldError(f"{source} + {faults}", exc.key, exc.expected, has_got=False) from None
+        raise
+
+
+def parse_world(data: dict, *, source: str = "<world>", default_name: str = "world",
+                check_assets: bool = True) -> World:
+    """Validate a world already parsed from TOML (a dict). check_assets=False skips looking for
+    the engine's files (a trace read on another machine still has its world)."""
+    top = _Table(source, "", data)
+    name = top.string("name", default_name)
+    duration = top.number("duration", low=0.0, low_open=True)
+    seed = top.integer("seed", 0, low=0)
+    engine = top.string("engine", "kinematic", choices=ENGINES)
+
+    arena = _arena(top.table("arena", required=True))
+    comm = top.table("communication", required=True)
+    comm_range = comm.number("range", low=0.0, low_open=True)
+    comm.close()
+
+    safety = _safety(top.table("safety", required=True))
+    if safety.radius >= comm_range:
+        raise WorldError(source, "safety.radius", f"R_s < R_c = {comm_range:g} m", safety.radius)
+    control = _control(top.table("control", required=True))
+    patrol = _patrol(top.table("patrol"))
+    runtime = _runtime(top.table("runtime"))
+
+    robots_raw = top.raw("robots")
+    if not isinstance(robots_raw, list) or not robots_raw:
+        raise WorldError(source, "robots", "a non-empty array of [[robots]] tables", robots_raw)
+    robots = tuple(_robot(_Table(source, f"robots[{k}]", r)) for k, r in enumerate(robots_raw))
+    ids = [r.id for r in robots]
+    for k, rid in enumerate(ids):
+        if ids.index(rid) != k:
+            raise WorldError(source, f"robots[{k}].id", "a unique robot id", rid)
+
+    unicycle = None
+    if top.has("unicycle") or any(r.dynamics == "unicycle" for r in robots):
+        if not top.has("unicycle"):
+            raise WorldError(source, "unicycle", "a [unicycle] table (some robots are unicycles)",
+                             has_got=False)
+        unicycle = _unicycle(top.table("unicycle"))
+
+    reconnection = _reconnection(top.table("reconnection", required=True), ids)
+    pyb = _pybullet(top.table("pybullet"))
+    channel = _channel(top.table("channel"), ids)
+    data = _data(top.table("data"))
+    top.close()
+
+    world = World(name=name, source=source, arena=arena, robots=robots, comm_range=comm_range,
+                  safety=safety, control=control, reconnection=reconnection, patrol=patrol,
+                  duration=duration, seed=seed, unicycle=unicycle, runtime=runtime, engine=engine,
+                  pybullet=pyb, channel=channel, data=data)
+    _check_consistency(world)
+    _check_engine(world, "engine", check_assets)
+    return world
+
+
+def _probability(t: _Table, name: str, default: float) -> float:
+    return t.number(name, default, low=0.0, high=1.0)
+
+
+def _link(t: _Table) -> LinkConfig:
+    burst = None
+    if t.has("burst"):
+        b = t.table("burst")
+        burst = Burst(p_good_to_bad=_probability(b, "p_good_to_bad", 0.0), p_bad_to_good=_probability(b, "p_bad_to_good", 1.0),
+                      loss_good=_probability(b, "loss_good", 0.0), loss_bad=_probability(b, "loss_bad", 1.0))
+        b.close()
+    bw = t.number("bandwidth", None, low=0.0, low_open=True)
+    link = LinkConfig(latency=t.number("latency", 0.0, low=0.0), jitter=t.number("jitter", 0.0, low=0.0),
+                      loss=_probability(t, "loss", 0.0), duplicate=_probability(t, "duplicate", 0.0),
+                      reorder=_probability(t, "reorder", 0.0), reorder_delay=t.number("reorder_delay", 0.1, low=0.0),
+                      bandwidth=bw, burst=burst)
+    t.close()
+    return link
+
+
+def _interval(t: _Table) -> tuple[float, float]:
+    start = t.number("start", low=0.0)
+    end = t.number("end", low=start, low_open=True, what=f"a time after start = {start:g} s")
+    return start, end
+
+
+def _channel(t: _Table, ids: list[str]) -> ChannelConfig:
+    outages, partitions = [], []
+    for k, raw in enumerate(t.raw("outages", [])):
+        o = _Table(t.source, t.key(f"outages[{k}]"), raw)
+        robot = o.string("robot", choices=tuple(ids))
+        start, end = _interval(o)
+        o.close()
+        outages.append(Outage(robot, start, end))
+    for k, raw in enumerate(t.raw("partitions", [])):
+        p = _Table(t.source, t.key(f"partitions[{k}]"), raw)
+        robots = p.raw("robots")
+        if not isinstance(robots, list) or not robots or any(r not in ids for r in robots):
+            p.fail("robots", f"a non-empty list of robot ids from [[robots]] ({', '.join(ids)})", robots)
+        start, end = _interval(p)
+        p.close()
+        partitions.append(Partition(tuple(robots), start, end))
+    seed = t.raw("seed", None)
+    c = ChannelConfig(seed=None if seed is None else t.integer("seed", low=0),
+                      base=t.point("base", t.raw("base", [0.0, 0.0])),  # type: ignore[arg-type]
+                      range=t.number("range", None, low=0.0, low_open=True),
+                      uplink=_link(t.table("uplink")), downlink=_link(t.table("downlink")),
+                      outages=tuple(outages), partitions=tuple(partitions),
+                      queue_limit=t.integer("queue_limit", 1_000_000, low=1))
+    t.close()
+    return c
+
+
+def _data(t: _Table) -> DataConfig:
+    d = DataConfig(item_size=t.integer("item_size", 200_000, low=1),
+                   item_period=t.number("item_period", 2.0, low=0.0, low_open=True),
+                   mesh_bandwidth=t.number("mesh_bandwidth", 5.0e6, low=0.0, low_open=True),
+                   enabled=t.boolean("enabled", True))
+    t.close()
+    return d
+
+
+def merge_faults(world_data: dict, faults_data: dict, faults_source: str) -> dict:
+    """The world's TOML data with a faults file laid over it. A faults file holds a [channel]
+    table (merged key by key into the world's) and an optional description."""
+    allowed = {"channel", "description"}
+    for key in faults_data:
+        if key not in allowed:
+            raise WorldError(faults_source, key, "a faults file key: channel or description", has_got=False)
+
+    def merge(base: dict, over: dict) -> dict:
+        out = copy.deepcopy(base)
+        for k, v in over.items():
+            out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+        return out
+
+    return merge(world_data, {"channel": faults_data.get("channel", {})})
+
+
+def load_faults(path: str | Path) -> tuple[dict, str]:
+    """A faults file's data and text; errors as WorldError naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError:
+        raise WorldError(str(path), "", "an existing faults file (no such file)", has_got=False) from None
+    try:
+        return tomllib.loads(text), text
+    except tomllib.TOMLDecodeError as exc:
+        raise WorldError(str(path), "", f"valid TOML ({exc})", has_got=False) from None
+
+
+def _pybullet(t: _Table) -> PyBulletOptions:
+    o = PyBulletOptions(robot=t.string("robot", PyBulletOptions.robot),
+                        wheel_radius=t.number("wheel_radius", 0.05, low=0.0, low_open=True),
+                        wheel_torque=t.number("wheel_torque", 0.5, low=0.0, low_open=True),
+                        physics_rate=t.number("physics_rate", 240.0, low=1.0, high=10000.0))
+    t.close()
+    return o
+
+
+def _check_engine(w: World, key: str, check_assets: bool = True) -> None:
+    """What the PyBullet engine needs: differential-drive robots, a model file, whole physics
+    steps per control tick (so lockstep stays deterministic)."""
+    if w.engine != "pybullet":
+        return
+    bad = [r.id for r in w.robots if r.dynamics != "unicycle"]
+    if bad:
+        raise WorldError(w.source, key, "the kinematic engine for single-integrator robots "
+                         f"(the PyBullet engine drives differential-drive unicycles; {', '.join(bad)} are not)",
+                         w.engine)
+    ratio = w.pybullet.physics_rate / w.control.rate
+    if abs(ratio - round(ratio)) > 1e-9:
+        raise WorldError(w.source, "pybullet.physics_rate",
+                         f"an integer multiple of control.rate = {w.control.rate:g} Hz", w.pybullet.physics_rate)
+    path = w.pybullet.robot_path(w.source)
+    if check_assets and not path.is_file():
+        raise WorldError(w.source, "pybullet.robot", f"an existing URDF file (looked for {path})", w.pybullet.robot)
+
+
+def _arena(t: _Table) -> Arena:
+    x = t.point("x", t.raw("x"))
+    y = t.point("y", t.raw("y"))
+    if not x[0] < x[1]:
+        t.fail("x", "[x_min, x_max] with x_min < x_max", list(x))
+    if not y[0] < y[1]:
+        t.fail("y", "[y_min, y_max] with y_min < y_max", list(y))
+    obstacles = []
+    raw = t.raw("obstacles", [])
+    if not isinstance(raw, list):
+        t.fail("obstacles", "an array of {center = [x, y], radius = r} tables", raw)
+    for k, o in enumerate(raw):
+        ot = _Table(t.source, t.key(f"obstacles[{k}]"), o)
+        center = ot.point("center", ot.raw("center"))
+        radius = ot.number("radius", low=0.0, low_open=True)
+        ot.close()
+        obstacles.append(Obstacle(center=center, radius=radius))  # type: ignore[arg-type]
+    t.close()
+    return Arena(x=x, y=y, obstacles=tuple(obstacles))  # type: ignore[arg-type]
+
+
+def _safety(t: _Table) -> Safety:
+    s = Safety(radius=t.number("radius", low=0.0, low_open=True),
+               gamma=t.number("gamma", low=0.0, low_open=True),
+               class_k=t.string("class_k", "linear", choices=CLASS_K))
+    t.close()
+    return s
+
+
+def _control(t: _Table) -> Control:
+    c = Control(rate=t.number("rate", low=0.0, low_open=True, high=10000.0),
+                speed_bound=t.string("speed_bound", "polygon", choices=SPEED_BOUNDS),
+                polygon_sides=t.integer("polygon_sides", 12, low=4),
+                # the slack is an exact penalty only while W exceeds the rows' multipliers; these
+                # are O(1) for the worlds' speeds, and W = 0.1 already lets slack in needlessly
+                slack_weight=t.number("slack_weight", 1.0e4, low=100.0),
+                dense_max_robots=t.integer("dense_max_robots", 9, low=0),
+                mu_cap=t.number("mu_cap", 1.0e4, low=2.0))
+    t.close()
+    return c
+
+
+def _patrol(t: _Table) -> Patrol:
+    p = Patrol(gain=t.number("gain", 1.0, low=0.0, low_open=True),
+               arrive_radius=t.number("arrive_radius", 0.15, low=0.0, low_open=True))
+    t.close()
+    return p
+
+
+def _runtime(t: _Table) -> Runtime:
+    r = Runtime(cmd_timeout=t.number("cmd_timeout", 0.5, low=0.0, low_open=True),
+                state_timeout=t.number("state_timeout", 0.5, low=0.0, low_open=True),
+                aux=t.string("aux", "channel", choices=AUX_MODES),
+                delay_margin=t.number("delay_margin", 0.0, low=0.0),
+                restart=t.string("restart", "never", choices=RESTART_POLICIES),
+                max_restarts=t.integer("max_restarts", 3, low=0),
+                agents_per_process=t.integer("agents_per_process", 1, low=1))
+    t.close()
+    return r
+
+
+def _unicycle(t: _Table) -> Unicycle:
+    u = Unicycle(projection=t.number("projection", low=0.0, low_open=True),
+                 track_width=t.number("track_width", low=0.0, low_open=True),
+                 wheel_speed_limit=t.number("wheel_speed_limit", low=0.0, low_open=True))
+    t.close()
+    return u
+
+
+def _robot(t: _Table) -> Robot:
+    rid = t.string("id")
+    if not rid or not all(ch.isalnum() or ch in "_-" for ch in rid):
+        t.fail("id", "a non-empty id of letters, digits, '_' or '-' (it becomes part of a key)", rid)
+    start = t.point("start", t.raw("start"), 3)
+    dynamics = t.string("dynamics", choices=DYNAMICS)
+    speed_limit = t.number("speed_limit", low=0.0, low_open=True)
+    patrol_speed = t.number("patrol_speed", speed_limit, low=0.0, high=speed_limit,
+                            what=f"a number in [0, speed_limit = {speed_limit:g}]")
+    raw = t.raw("waypoints", None)
+    if raw is None:
+        waypoints = (start[:2],)
+    else:
+        if not isinstance(raw, list) or not raw:
+            t.fail("waypoints", "a non-empty list of [x, y] points", raw)
+        waypoints = tuple(t.point("waypoints", p) for p in raw)
+    t.close()
+    return Robot(id=rid, start=start, dynamics=dynamics, speed_limit=speed_limit,  # type: ignore[arg-type]
+                 patrol_speed=patrol_speed, waypoints=waypoints)  # type: ignore[arg-type]
+
+
+def _reconnection(t: _Table, ids: list[str]) -> Reconnection:
+    raw_policy = t.string("policy", "adaptive_ptcbf")
+    try:
+        policy = Policy.parse(raw_policy)
+    except PolicyError as exc:
+        t.fail("policy", str(exc), raw_policy)
+    c = t.number("c", low=0.0, low_open=True)
+    rho = t.number("rho", low=0.0, high=1.0, low_open=True, high_open=True)
+    alpha = t.number("alpha", low=0.0, low_open=True)
+    m = t.integer("m", 2, low=2, what="a positive even integer")
+    if m % 2:
+        t.fail("m", "a positive even integer", m)
+    raw_edges = t.raw("union_graph")
+    if not isinstance(raw_edges, list) or not raw_edges:
+        t.fail("union_graph", "a non-empty list of [id, id] pairs", raw_edges)
+    edges: list[tuple[str, str]] = []
+    seen: set[frozenset] = set()
+    for e in raw_edges:
+        if (not isinstance(e, list) or len(e) != 2 or not all(isinstance(x, str) for x in e)):
+            t.fail("union_graph", "pairs of robot ids such as [\"r1\", \"r2\"]", e)
+        a, b = e
+        for x in (a, b):
+            if x not in ids:
+                t.fail("union_graph", f"robot ids from [[robots]] ({', '.join(ids)})", x)
+        if a == b:
+            t.fail("union_graph", "an edge between two different robots", e)
+        if frozenset(e) in seen:
+            t.fail("union_graph", "each edge once", e)
+        seen.add(frozenset(e))
+        edges.append((a, b))
+    window = _window(t.table("window", required=True))
+    phi = _phi(t.table("phi"))
+    hold = _hold(t.table("hold"))
+    accept = t.boolean("accept_infeasible", False)
+    t.close()
+    return Reconnection(policy=policy, c=c, rho=rho, alpha=alpha, m=m, union_graph=tuple(edges),
+                        window=window, phi=phi, hold=hold, accept_infeasible=accept)
+
+
+def _window(t: _Table) -> Window:
+    mode = t.string("mode", choices=WINDOW_MODES)
+    length = t.number("length", low=0.0, low_open=True)
+    start = t.number("start", 0.0, low=0.0)
+    tmax = t.number("t_max_trigger", None, low=0.0, low_open=True, high=length, high_open=True,
+                    what=f"seconds after the window start in (0, length = {length:g})")
+    t.close()
+    return Window(mode=mode, length=length, start=start, t_max_trigger=tmax)
+
+
+def _phi(t: _Table) -> Phi:
+    kind = t.string("kind", "paper", choices=PHI_KINDS)
+    p = Phi(kind=kind, gain=t.number("gain", 0.4, low=0.0, low_open=True),
+            offset=t.number("offset", 1.0),
+            steepness=t.number("steepness", 2.0, low=0.0, low_open=True),
+            midpoint=t.number("midpoint", None, low=0.0))
+    t.close()
+    return p
+
+
+def _hold(t: _Table) -> Hold:
+    h = Hold(dwell=t.number("dwell", 1.0, low=0.0), margin=t.number("margin", 0.05, low=0.0),
+             release=t.string("release", "dwell", choices=HOLD_RELEASES))
+    t.close()
+    return h
+
+
+def _check_consistency(w: World) -> None:
+    """Checks across tables that need no control geometry (those are `control.checks`)."""
+    src = w.source
+    if w.hold_radius_ctrl <= w.safe_radius_ctrl:
+        raise WorldError(src, "communication.range", "R_c - 2 l - hold margin > R_s + 2 l (the control points' "
+                         f"radii; l = {w.projection:g} m)", w.comm_range)
+    if w.control.mu_cap <= 1.0 + w.reconnection.alpha:
+        raise WorldError(src, "control.mu_cap", f"a cap above mu(0) = 1 + alpha = "
+                         f"{1 + w.reconnection.alpha:g}", w.control.mu_cap)
+    if w.control.speed_bound == "polygon" and w.control.polygon_sides % 2:
+        raise WorldError(src, "control.polygon_sides", "an even number of sides (>= 4)",
+                         w.control.polygon_sides)

@@ -1,0 +1,329 @@
+"""Deployment on loopback: `distrecon deploy` output, a run through a router with every process a
+client, and a run over TLS with user/password authentication whose access control refuses an
+intruder's commands while the run goes on unaffected."""
+
+from __future__ import annotations
+
+import json
+import stat
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from runtime_helpers import ROOT, WORLDS, UpRun, wait_for_sim_time
+
+from distrecon.launch.deploy import Deployment, TlsFiles
+from distrecon.protocol import keys, schemas
+from distrecon.protocol.trace import open_trace
+from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus, free_port
+from distrecon.world.load import load_world
+
+LAB3 = WORLDS / "lab3.toml"
+MARK_TICK = 10**9  # the intruder's commands carry this tick: the trace must hold none
+
+
+def make_certs(out: Path, *hosts: str) -> TlsFiles:
+    subprocess.run(["bash", str(ROOT / "deploy" / "make-certs.sh"), str(out), *hosts], check=True,
+                   capture_output=True)
+    return TlsFiles(out / "ca.pem", out / "router.pem", out / "router.key")
+
+
+def deployment(tmp_path, world=LAB3, endpoint=None, tls=None, listen=None) -> Deployment:
+    endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+    return Deployment(load_world(world), str(world), endpoint, listen=listen, tls=tls,
+                      install_dir=tmp_path / "out" / "base", world_text=Path(world).read_text())
+
+
+# --- what deploy writes ------------------------------------------------------------------------
+
+
+def test_every_written_config_is_one_zenoh_accepts(tmp_path):
+    dep = deployment(tmp_path, tls=make_certs(tmp_path / "certs", "127.0.0.1"), endpoint="tls/127.0.0.1:7447")
+    written = dep.write(tmp_path / "out")
+    configs = [p for p in written if p.suffix == ".json5"]
+    assert len(configs) == len(dep.users()) + 1  # every user, and the router
+    for path in configs:
+        conf = zenoh.Config.from_file(str(path))
+        mode = json.loads(conf.get_json("mode"))
+        assert mode == ("router" if path.stem == "router" else "client")
+        assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600  # credentials inside
+
+
+def test_a_robot_gets_its_own_credentials_and_nothing_else(tmp_path):
+    dep = deployment(tmp_path, tls=make_certs(tmp_path / "certs", "127.0.0.1"), endpoint="tls/127.0.0.1:7447")
+    dep.write(tmp_path / "out")
+    robot = sorted(p.relative_to(tmp_path / "out" / "robot-r1").as_posix()
+                   for p in (tmp_path / "out" / "robot-r1").rglob("*") if p.is_file())
+    assert robot == ["bridge-r1.json5", "lab3.toml", "systemd/distrecon-bridge@.service", "tls/ca.pem"]
+    lines = (tmp_path / "out" / "base" / "credentials.txt").read_text().splitlines()
+    assert sorted(line.split(":")[0] for line in lines) == sorted(dep.users())
+    assert len({line.split(":", 1)[1] for line in lines}) == len(lines)  # a password each
+
+
+def puts_of(acl: dict) -> dict[str, set[str]]:
+    """user -> the key expressions it may put, from an access_control section."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    out: dict[str, set[str]] = {}
+    for policy in acl["policies"]:
+        for rule in (rules[r] for r in policy["rules"]):
+            if rule["permission"] == "allow" and "put" in rule["messages"] and "ingress" in rule["flows"]:
+                for user in policy["subjects"]:
+                    out.setdefault(user, set()).update(rule["key_exprs"])
+    return out
+
+
+def test_access_control_denies_by_default_and_lets_each_put_only_its_own_keys(tmp_path):
+    dep = deployment(tmp_path, world=WORLDS / "patrol5.toml")  # with the channel process
+    acl = dep.acl()
+    assert acl["default_permission"] == "deny" and all(r["permission"] == "allow" for r in acl["rules"])
+    puts = puts_of(acl)
+    who = lambda key: {u for u, exprs in puts.items() if key in exprs}  # noqa: E731
+    assert who("distrecon/*/robot/*/cmd") == {"coordinator"}
+    assert who("distrecon/*/robot/r3/nominal") == {"agent-r3"}
+    assert who("distrecon/*/robot/r3/exchange") == {"agent-r3"}
+    assert who("distrecon/*/robot/r3/state") == {"bridge-r3"} and who("distrecon/*/robot/*/state") == {"world"}
+    assert who("distrecon/*/aux/**") == {"channel"}
+    assert "operator" not in puts and "up" not in puts
+    assert not any("**" in e and not e.endswith("/aux/**") for exprs in puts.values() for e in exprs)
+    answer = [p for p in acl["policies"] if "answer" in p["rules"]]
+    assert [p["subjects"] for p in answer] == [["recorder"]]
+
+
+def test_a_process_hosting_several_agents_owns_their_nominals(tmp_path):
+    dep = deployment(tmp_path, world=WORLDS / "scale100.toml")
+    puts = puts_of(dep.acl())
+    assert {u for u, exprs in puts.items() if "distrecon/*/robot/r7/nominal" in exprs} == {"agents-r1-r25"}
+
+
+@pytest.mark.parametrize("endpoint,tls,message", [
+    ("tls/127.0.0.1:7447", False, "needs --tls-ca"),
+    ("tcp/127.0.0.1:7447", True, "need a tls/ endpoint"),
+    ("udp/127.0.0.1:7447", False, "expected tcp/HOST:PORT or tls/HOST:PORT"),
+    ("tcp/127.0.0.1:7447 listen tls/127.0.0.1:7447", False, "give both the same protocol"),
+])
+def test_inconsistent_deploy_options_are_refused(tmp_path, endpoint, tls, message):
+    certs = make_certs(tmp_path / "certs", "127.0.0.1") if tls else None
+    endpoint, _, listen = endpoint.partition(" listen ")
+    with pytest.raises(ValueError, match=message):
+        deployment(tmp_path, endpoint=endpoint, tls=certs, listen=listen or None)
+
+
+def test_deploy_cli_reports_missing_tls_parts(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "distrecon", "deploy", str(LAB3), "--out", str(tmp_path / "d"),
+                          "--router", "tls/127.0.0.1:7447", "--tls-ca", "x.pem"], capture_output=True, text=True)
+    assert out.returncode == 2 and "needs all of --tls-ca, --tls-cert and --tls-key" in out.stderr
+    assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--install-dir", "etc/distrecon"], "--install-dir must be an absolute path"),
+    (["--out", "/proc/distrecon-cannot-write-here"], "/proc/distrecon-cannot-write-here"),
+])
+def test_deploy_cli_refuses_unusable_paths_in_one_line(tmp_path, flags, message):
+    args = [sys.executable, "-m", "distrecon", "deploy", str(LAB3), "--out", str(tmp_path / "d"),
+            "--router", "tcp/127.0.0.1:7447", *flags]
+    out = subprocess.run(args, capture_output=True, text=True)
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+def test_the_bridge_unit_serves_run_after_run_and_base_runs_never_overwrite(tmp_path):
+    units = deployment(tmp_path).units()
+    bridge, base = units["distrecon-bridge@.service"], units["distrecon-base.service"]
+    assert " --serve" in bridge and "Restart=always" in bridge
+    assert "--out" not in base and "WorkingDirectory=/var/lib/distrecon" in base
+
+
+# --- runs ----------------------------------------------------------------------------------------
+
+
+def router_sessions(session, timeout: float = 2.0) -> list[dict]:
+    """The sessions a router lists in its admin space."""
+    out = []
+    for reply in session.get("@/*/router", timeout=timeout):
+        if reply.ok:
+            out += json.loads(reply.ok.payload.to_string()).get("sessions", [])
+    return out
+
+
+@pytest.mark.slow
+def test_a_run_through_a_router_with_every_process_a_client(tmp_path):
+    with UpRun("lab3.toml", tmp_path / "run", "--router", "--clock", "realtime", "--duration", "6",
+               "--snapshots", "0") as up:
+        manifest = up.manifest()
+        assert manifest["router"]
+        expected = len(manifest["processes"]) - 1 + 1 + 1  # the children but the router, up, us
+        with ZenohBus(SessionOptions(mode="client", listen=(), connect=(manifest["hub"],)), manifest["run"]) as bus:
+            wait_for_sim_time(bus, 1.0)
+            deadline = time.monotonic() + 20
+            while len(sessions := router_sessions(bus.session)) < expected:
+                assert time.monotonic() < deadline, sessions
+            assert len(sessions) == expected
+            assert {s["whatami"] for s in sessions} == {"client"}, sessions
+        code, _, err = up.wait(120)
+    assert code == 0, err
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["run"]["complete"] and metrics["safety_ok"]
+
+
+class Intruder:
+    """A session with an agent's valid credentials (agent-r2) that tries to command r1, to send
+    r1's nominal, to put on wildcard expressions that cover every robot's keys, to answer the
+    recorder's queries with a forged epoch and to pose as the coordinator's liveliness: the
+    router's access control must refuse all of it."""
+
+    FORGED_EPOCH = 12345.0
+
+    def __init__(self, config: Path, run: str):
+        self.session = zenoh.open(zenoh.Config.from_file(str(config)))
+        self.run = run
+        self.seen_status = threading.Event()
+        self.session.declare_subscriber(keys.absolute(run, keys.status()), lambda s: self.seen_status.set())
+
+    def attack(self, count: int = 40) -> None:
+        import msgpack
+
+        cmd = schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [0.6, 2.0], MARK_TICK))
+        nominal = schemas.encode(schemas.nominal("r1", MARK_TICK, 0.0, [0.6, 0.6], [9.0, 9.0]))
+        forged = msgpack.packb({"epoch": self.FORGED_EPOCH})
+        self.session.declare_queryable(keys.absolute(self.run, keys.run_epoch()),
+                                       lambda q: q.reply(keys.absolute(self.run, keys.run_epoch()), forged))
+        self.session.liveliness().declare_token(keys.absolute(self.run, keys.alive("intruder")))
+        for _ in range(count):
+            self.session.put(keys.absolute(self.run, keys.cmd("r1")), cmd)
+            self.session.put(keys.absolute(self.run, keys.nominal("r1")), nominal)
+            for wide in (keys.absolute(self.run, "robot/*/cmd"), keys.absolute(self.run, "**"), "distrecon/**", "**"):
+                self.session.put(wide, cmd)
+            time.sleep(0.02)  # a stream of attempts over a second of the run
+
+    def close(self) -> None:
+        self.session.close()
+
+
+class Watcher:
+    """A legitimate session (operator): what reaches a subscriber to the whole run."""
+
+    def __init__(self, config: Path, run: str):
+        self.session = zenoh.open(zenoh.Config.from_file(str(config)))
+        self.run = run
+        self.marked = 0
+        self.alive: set[str] = set()
+        marker = schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [0.6, 2.0], MARK_TICK))
+        nominal_marker = schemas.encode(schemas.nominal("r1", MARK_TICK, 0.0, [0.6, 0.6], [9.0, 9.0]))
+
+        def on_sample(sample):
+            if sample.payload.to_bytes() in (marker, nominal_marker):
+                self.marked += 1
+
+        self.session.declare_subscriber(keys.absolute(run, "**"), on_sample)
+        self.session.liveliness().declare_subscriber(keys.absolute(run, keys.alive("**")),
+                                                     lambda s: self.alive.add(str(s.key_expr)), history=True)
+
+    def epochs(self) -> list[float]:
+        import msgpack
+
+        return [msgpack.unpackb(r.ok.payload.to_bytes())["epoch"]
+                for r in self.session.get(keys.absolute(self.run, keys.run_epoch()), timeout=2.0) if r.ok]
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def refused(config: zenoh.Config) -> bool:
+    try:
+        zenoh.open(config).close()
+    except Exception as exc:  # noqa: BLE001 - zenoh raises a plain ZError
+        return "Unable to connect" in str(exc)
+    return False
+
+
+@pytest.mark.slow
+def test_tls_with_credentials_and_access_control_refuses_an_intruder(tmp_path):
+    port = free_port()
+    dep = deployment(tmp_path, tls=make_certs(tmp_path / "certs", "127.0.0.1"), endpoint=f"tls/127.0.0.1:{port}")
+    dep.write(tmp_path / "out")
+    base = tmp_path / "out" / "base"
+    run = "tls-test"
+    with UpRun("lab3.toml", tmp_path / "run", "--router", "--zenoh-config-dir", str(base), "--run", run,
+               "--clock", "realtime", "--duration", "8", "--snapshots", "0") as up:
+        up.manifest()
+        watcher = Watcher(base / "operator.json5", run)
+        intruder = Intruder(base / "agent-r2.json5", run)
+        try:
+            assert intruder.seen_status.wait(60), "the intruder never saw the run: it is not a real attempt"
+            intruder.attack()
+            epochs = watcher.epochs()
+            assert len(epochs) == 1 and epochs[0] != Intruder.FORGED_EPOCH, epochs
+            assert abs(epochs[0] - time.time()) < 120  # the recorder's
+            assert watcher.alive and not any("intruder" in a for a in watcher.alive), watcher.alive
+            assert watcher.marked == 0, "an intruder's put reached a subscriber"
+        finally:
+            intruder.close()
+            watcher.close()
+        # without credentials, with a wrong password, without TLS: no session at all
+        nobody = SessionOptions(mode="client", listen=(), connect=(f"tls/127.0.0.1:{port}",), connect_timeout_ms=1500)
+        conf = nobody.config()
+        conf.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(base / "tls" / "ca.pem")))
+        assert refused(conf)
+        wrong = zenoh.Config.from_file(str(base / "operator.json5"))
+        wrong.insert_json5("transport/auth/usrpwd/password", '"not-the-password"')
+        wrong.insert_json5("connect/timeout_ms", "1500")
+        assert refused(wrong)
+        plain = SessionOptions(mode="client", listen=(), connect=(f"tcp/127.0.0.1:{port}",), connect_timeout_ms=1500)
+        assert refused(plain.config())
+        code, _, err = up.wait(120)
+    assert code == 0, err
+    commands = nominals = 0
+    trace = open_trace(tmp_path / "run")
+    for topic, msg in trace.records():
+        if topic in (keys.cmd("r1"), keys.nominal("r1")):
+            assert msg.get("tick") != MARK_TICK and msg["header"]["seq"] != MARK_TICK, "an intruder's message got in"
+            commands += topic == keys.cmd("r1")
+            nominals += topic == keys.nominal("r1")
+    assert commands > 100 and nominals > 100  # the run's own went through
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["run"]["complete"] and metrics["safety_ok"] and not trace.rejected
+
+
+# --- the shipped examples ----------------------------------------------------------------------
+
+EXAMPLE = ROOT / "deploy" / "example-lab3"
+NOT_SHIPPED = ("credentials.txt", ".pem", ".key")  # secrets and certificates stay out of the repository
+
+
+def example_files(tmp_path) -> dict[str, str]:
+    """What `distrecon deploy` writes for deploy/example-lab3 (placeholders for the passwords)."""
+    world = load_world(LAB3)
+    users = Deployment(world, "/etc/distrecon/lab3.toml", "tcp/192.168.1.10:7447").users()
+    dep = Deployment(world, "/etc/distrecon/lab3.toml", "tls/192.168.1.10:7447",
+                     tls=make_certs(tmp_path / "certs", "192.168.1.10"), install_dir=Path("/etc/distrecon"),
+                     command="/opt/distrecon/venv/bin/distrecon", ros_connect="tcp/127.0.0.1:7447",
+                     passwords={u: f"CHANGE-ME-{u}" for u in users}, world_text=LAB3.read_text())
+    return {rel: content for rel, (content, _) in dep.files().items() if not rel.endswith(NOT_SHIPPED)}
+
+
+def test_the_shipped_example_is_what_deploy_writes(tmp_path):
+    """deploy/example-lab3 must not drift from the generator (DISTRECON_WRITE_EXAMPLE=1 rewrites it)."""
+    import os
+
+    files = example_files(tmp_path)
+    if os.environ.get("DISTRECON_WRITE_EXAMPLE"):
+        for rel, content in files.items():
+            (EXAMPLE / rel).parent.mkdir(parents=True, exist_ok=True)
+            (EXAMPLE / rel).write_text(content)
+    shipped = {p.relative_to(EXAMPLE).as_posix(): p.read_text() for p in EXAMPLE.rglob("*")
+               if p.is_file() and p.name != "README.md"}
+    assert shipped == files
+
+
+def test_the_local_peer_config_is_what_processes_use_by_default():
+    conf = zenoh.Config.from_file(str(ROOT / "deploy" / "local" / "peer.json5"))
+    default = SessionOptions(listen=("tcp/127.0.0.1:0",)).config()
+    for key in ("mode", "listen/endpoints", "scouting/multicast/enabled", "transport/link/tx/lease",
+                "timestamping/enabled"):
+        assert json.loads(conf.get_json(key)) == json.loads(default.get_json(key)), key

@@ -1,0 +1,215 @@
+"""compare, sweep and report: every figure and table, re-drawn from traces; the claims are
+computed, and fail when their facts are false; traces are MCAP that standard readers open."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import msgpack
+import pytest
+
+from distrecon.analysis.claims import check_claims
+from distrecon.analysis.metrics import compute_metrics
+from distrecon.studies.sweep import _sweep_one as _real_sweep_one
+from distrecon.protocol.trace import open_trace
+
+WORLDS = Path(__file__).resolve().parents[2] / "worlds"
+CASE1 = ["edge_weight.png", "h_c.png", "distance.png", "mean_speed.png"]
+CASE2 = ["trajectories.png", "distance_to_target.png", "control_deviation.png", "edge_progress.png"]
+
+
+def cli(*args, timeout=600):
+    proc = subprocess.run([sys.executable, "-m", "distrecon", *args], capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout
+
+
+@pytest.mark.slow
+def test_compare_draws_every_figure_and_table_and_report_redraws_them(tmp_path):
+    out = tmp_path / "cmp"
+    stdout = cli("compare", str(WORLDS / "reconnect2.toml"), "--policies", "adaptive_ptcbf,ptcbf:0.5,ptcbf:15,ftcbf",
+                 "--out", str(out), "--duration", "10", "-q")
+    for name in CASE1 + CASE2:
+        assert (out / "figures" / name).stat().st_size > 10_000, name
+    report = (out / "report.md").read_text()
+    assert "| policy | windows satisfied | reconnection time" in report and "ptcbf:0.5" in report
+    assert "The paper's claims" in report and "claims held" in stdout
+    for policy in ("adaptive_ptcbf", "ptcbf_0.5", "ptcbf_15", "ftcbf"):
+        assert (out / policy / "trace.mcap").exists() and len(list((out / policy / "figures").glob("snapshot_*.png"))) == 3
+    claims = {c["id"]: c for c in json.loads((out / "claims.json").read_text())}
+    assert claims["C1-short"]["held"] is True
+    for f in (out / "figures").glob("*.png"):
+        f.unlink()
+    cli("report", str(out))
+    assert all((out / "figures" / name).exists() for name in CASE1 + CASE2)
+
+
+@pytest.mark.slow
+def test_sweep_draws_both_plots(tmp_path):
+    out = tmp_path / "sweep"
+    cli("sweep", str(WORLDS / "patrol5.toml"), "--robots", "3,4", "--windows", "10,15", "--configs", "1",
+        "--out", str(out), "-q")
+    rows = json.loads((out / "sweep.json").read_text())
+    assert {(r["n_robots"], r["window"]) for r in rows} == {(3, 10.0), (3, 15.0), (4, 10.0), (4, 15.0)}
+    assert all(r["mean_control_deviation"] is not None for r in rows)
+    for name in ("deviation_vs_robots.png", "deviation_vs_window.png"):
+        assert (out / "figures" / name).stat().st_size > 10_000
+        (out / "figures" / name).unlink()
+    cli("report", str(out))
+    assert (out / "figures" / "deviation_vs_window.png").exists() and "| robots |" in (out / "report.md").read_text()
+
+
+def edge(connected, triggered=1.0, tp=5.0, within=True, slack=False):
+    return {"edge": ["r1", "r2"], "triggered_at": triggered, "h_at_trigger": -10.0, "tp": tp, "connected_at": connected,
+            "reconnection_time": None, "within_tp": within, "slack_used": slack, "max_slack": 0.0}
+
+
+def metrics(edges_per_window, deviation=0.1, target=1.0, initially_connected=True):
+    return {"windows": [{"index": k, "start": 30.0 * k, "deadline": 30.0 * (k + 1), "satisfied": all(
+        e["connected_at"] is not None for e in es), "edges": es} for k, es in enumerate(edges_per_window)],
+        "mean_control_deviation": deviation, "mean_distance_to_target": target,
+        "initially_connected": initially_connected}
+
+
+def claims_of(runs):
+    return {c.id: c for c in check_claims(runs)}
+
+
+def test_claims_hold_when_their_facts_do():
+    runs = {"adaptive_ptcbf": metrics([[edge(4.0)], [edge(34.0)]], deviation=0.03, target=0.8),
+            "ftcbf": metrics([[edge(None, within=None)]]), "ptcbf:15": metrics([[edge(9.0)]]),
+            "ptcbf:0.5": metrics([[edge(3.0, tp=0.5, within=False, slack=True)]]),
+            "mccst": metrics([[edge(None, within=None)]], deviation=0.4, target=1.0)}
+    c = claims_of(runs)
+    assert all(c[k].held for k in ("C1-first", "C1-short", "C2-edges", "C2-deviation", "C2-target"))
+    assert c["C2-deviation"].measured["ratio"] == pytest.approx(0.4 / 0.03)
+
+
+def test_claims_fail_when_their_facts_are_false():
+    runs = {"adaptive_ptcbf": metrics([[edge(10.0)], [edge(None, within=None)]], deviation=0.5, target=1.2),
+            "ftcbf": metrics([[edge(6.0)]]), "ptcbf:15": metrics([[edge(9.0)]]),
+            "ptcbf:0.5": metrics([[edge(1.2, tp=0.5, within=True, slack=False)]]),
+            "mccst": metrics([[edge(None)]], deviation=0.4, target=1.0)}
+    c = claims_of(runs)
+    assert [c[k].held for k in ("C1-first", "C1-short", "C2-edges", "C2-deviation", "C2-target")] == [False] * 5
+    assert "ftcbf reconnected at 6.00" in c["C1-first"].why and "r1-r2 in window 1" in c["C2-edges"].why
+
+
+def test_claims_on_runs_cut_short_are_not_judged():
+    """An interrupted run would make a law that had no time look merely slow."""
+    runs = {"adaptive_ptcbf": metrics([[edge(4.0)], [edge(34.0)]], deviation=0.03, target=0.8),
+            "ftcbf": {**metrics([[edge(None, within=None)]]), "run_complete": False, "duration_s": 8.0},
+            "ptcbf:15": metrics([[edge(9.0)]])}
+    c = claims_of(runs)
+    assert c["C1-first"].held is None and "ftcbf ended at 8.00 s" in c["C1-first"].why
+    assert c["C2-edges"].held is True
+    runs["adaptive_ptcbf"] = {**runs["adaptive_ptcbf"], "run_complete": False, "duration_s": 31.0}
+    assert claims_of(runs)["C2-edges"].held is None
+
+
+def test_claims_outside_their_premise_are_not_judged():
+    runs = {"adaptive_ptcbf": metrics([[edge(4.0)]]), "mccst": metrics([[edge(None)]], initially_connected=False)}
+    c = claims_of(runs)
+    assert c["C2-deviation"].held is None and "disconnected" in c["C2-deviation"].why
+    assert c["C1-first"].held is None  # its policies were not run
+
+
+def test_traces_are_mcap_with_declared_json_schemas(tmp_path):
+    import jsonschema
+    from mcap.reader import make_reader
+
+    from distrecon.launch.run import run
+    from distrecon.world.load import load_world
+
+    world = load_world(WORLDS / "patrol5.toml", overrides={"duration": 3.0, "engine": "kinematic"})
+    run(world, tmp_path, world_text=(WORLDS / "patrol5.toml").read_text())
+    seen = set()
+    with open(tmp_path / "trace.mcap", "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count > 500
+        validators = {}
+        for schema, channel, message in reader.iter_messages():
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            v = validators.setdefault(schema.id, jsonschema.Draft202012Validator(json.loads(schema.data)))
+            v.validate(json.loads(message.data))
+            seen.add(schema.name)
+        assert "distrecon" in {m.name for m in reader.iter_metadata()}
+    assert {"distrecon.RobotState/1", "distrecon.Command/1", "distrecon.CoordStatus/1", "distrecon.TraceMeta/1"} <= seen
+
+
+def test_older_msgpack_traces_are_still_read(tmp_path):
+    """A trace of the first format: a msgpack stream of [topic, payload]."""
+    from distrecon.launch.run import run
+    from distrecon.protocol.trace import raw_records
+    from distrecon.world.load import load_world
+
+    world = load_world(WORLDS / "reconnect2.toml", overrides={"duration": 2.0})
+    run(world, tmp_path / "new", world_text=(WORLDS / "reconnect2.toml").read_text())
+    packer = msgpack.Packer(use_bin_type=True)
+    with open(tmp_path / "trace.msgpack", "wb") as f:
+        for topic, data in raw_records(tmp_path / "new" / "trace.mcap"):
+            f.write(packer.pack([topic, msgpack.packb(json.loads(data), use_bin_type=True)]))
+    old, new = compute_metrics(open_trace(tmp_path)), compute_metrics(open_trace(tmp_path / "new"))
+    assert old["windows"] == new["windows"] and old["min_pair_distance"] == new["min_pair_distance"]
+
+
+def test_report_on_a_folder_of_runs_redraws_each_and_keeps_what_up_recorded(tmp_path):
+    """`distrecon report runs/`: each run on its own, nothing merged, metrics.json untouched."""
+    from distrecon.analysis.pages import _recomputed, report
+    from distrecon.launch.run import run
+    from distrecon.world.load import load_world
+
+    world = load_world(WORLDS / "reconnect2.toml", overrides={"duration": 1.0})
+    for name in ("a", "b"):
+        run(world, tmp_path / "runs" / name, world_text=(WORLDS / "reconnect2.toml").read_text())
+    metrics_a = tmp_path / "runs" / "a" / "metrics.json"
+    metrics_a.write_text(json.dumps({**json.loads(metrics_a.read_text()), "run": {"wall_s": 1.5}}))
+    before = metrics_a.read_text()
+    assert report(tmp_path / "runs") == [tmp_path / "runs" / d / "report.md" for d in ("a", "b")]
+    assert metrics_a.read_text() == before
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["a", "b"]
+    merged = _recomputed(tmp_path / "runs" / "a", {"windows": []})
+    assert merged["run"] == {"wall_s": 1.5} and merged["windows"] == []
+
+
+def test_unusable_results_are_one_line_and_exit_2(tmp_path):
+    from distrecon.protocol.trace import TraceWriter, meta_message
+    from distrecon.world.load import load_world
+
+    (tmp_path / "sweep").mkdir()
+    (tmp_path / "sweep" / "sweep.json").write_text("{not json")
+    world = load_world(WORLDS / "reconnect2.toml")
+    (tmp_path / "died").mkdir()
+    with TraceWriter(tmp_path / "died" / "trace.mcap", world.ids) as tw:  # the meta record, then nothing
+        tw.write("meta", meta_message(world, (WORLDS / "reconnect2.toml").read_text()))
+    cases = [(["report", str(tmp_path / "sweep")], "sweep.json: unreadable"),
+             (["report", str(tmp_path / "died")], "no robot state recorded"),
+             (["report", str(tmp_path / "nowhere")], "not a directory"),
+             (["compare", str(WORLDS / "reconnect2.toml"), "--policies", "ptcbf:15,ptcbf:15.0", "--out",
+               str(tmp_path / "c")], "given twice"),
+             (["sweep", str(WORLDS / "patrol5.toml"), "--jobs", "0", "--out", str(tmp_path / "s")], "expected a whole"),
+             (["run", str(WORLDS / "reconnect2.toml"), "--out", str(tmp_path / "sweep" / "sweep.json")], "a file")]
+    for args, message in cases:
+        proc = subprocess.run([sys.executable, "-m", "distrecon", *args], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, (args, proc.stderr)
+        assert message in proc.stderr.strip().splitlines()[-1], (args, proc.stderr)
+
+
+def _fails_for_four_robots(world_text, out):
+    """A sweep run that breaks for the 4-robot world (workers are forked: they see the patch)."""
+    if "sweep-n4-" in world_text:
+        raise RuntimeError("this run broke")
+    return _real_sweep_one(world_text, out)
+
+
+def test_a_failing_sweep_run_keeps_the_others(tmp_path, monkeypatch):
+    from distrecon.errors import RunFailure
+    from distrecon.studies import sweep
+
+    monkeypatch.setattr(sweep, "_sweep_one", _fails_for_four_robots)
+    with pytest.raises(RunFailure, match="1 of 2 runs failed"):
+        sweep.sweep(str(WORLDS / "patrol5.toml"), [3, 4], [10.0], 1, tmp_path / "s")
+    rows = json.loads((tmp_path / "s" / "sweep.json").read_text())
+    assert [("error" in r, r["n_robots"]) for r in rows] == [(False, 3), (True, 4)]
+    assert "this run broke" in rows[1]["error"] and "failed: RuntimeError" in (tmp_path / "s" / "report.md").read_text()

@@ -1,0 +1,88 @@
+"""`distrecon run` end to end, as a user runs it: a subprocess, a run directory, metrics.json."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from distrecon.protocol.trace import raw_records
+
+WORLDS = Path(__file__).resolve().parents[2] / "worlds"
+POLICIES = ["adaptive_ptcbf", "ptcbf:0.5", "ptcbf:15", "ftcbf", "mccst", "nominal"]
+METRIC_KEYS = {"world", "policy", "n_robots", "duration_s", "windows", "joint_connectivity_ok",
+               "min_pair_distance", "safety_radius", "safety_ok", "mean_control_deviation",
+               "mean_distance_to_target", "qp"}
+EDGE_KEYS = {"edge", "triggered_at", "h_at_trigger", "tp", "connected_at", "within_tp", "slack_used"}
+
+
+def run(world, out, *args):
+    proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(WORLDS / world), "--out", str(out), *args],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads((out / "metrics.json").read_text()), proc.stdout
+
+
+@pytest.fixture(scope="module")
+def reconnect2_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("reconnect2")
+    return {p: run("reconnect2.toml", base / p.replace(":", "_"), "--policy", p)[0] for p in POLICIES}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", POLICIES)
+def test_reconnect2_every_policy(reconnect2_runs, policy):
+    m = reconnect2_runs[policy]
+    assert METRIC_KEYS <= set(m) and m["policy"] == policy and m["n_robots"] == 2
+    assert {"solves", "p50_ms", "p99_ms", "fallbacks", "slack_ticks"} <= set(m["qp"])
+    assert m["safety_ok"] and m["qp"]["fallbacks"] == 0
+    w0 = m["windows"][0]
+    assert {"index", "start", "end", "t_max_trigger", "satisfied", "edges"} <= set(w0)
+    assert EDGE_KEYS <= set(w0["edges"][0])
+    e = w0["edges"][0]
+    if policy in ("mccst", "nominal"):
+        assert e["triggered_at"] is None and w0["satisfied"] is False
+    else:
+        assert 0 < e["triggered_at"] < w0["t_max_trigger"]
+
+
+@pytest.mark.slow
+def test_reconnect2_reports_the_half_second_ptcbf_honestly(reconnect2_runs):
+    e = reconnect2_runs["ptcbf:0.5"]["windows"][0]["edges"][0]
+    assert e["tp"] == 0.5 and e["slack_used"] and e["within_tp"] is False
+    adaptive = reconnect2_runs["adaptive_ptcbf"]["windows"][0]["edges"][0]
+    assert adaptive["within_tp"] is True and not adaptive["slack_used"]
+    assert adaptive["connected_at"] < reconnect2_runs["ptcbf:15"]["windows"][0]["edges"][0]["connected_at"]
+
+
+@pytest.mark.slow
+def test_patrol5_adaptive_satisfies_both_windows_safely(tmp_path):
+    m, stdout = run("patrol5.toml", tmp_path / "p5")
+    assert len(m["windows"]) == 2
+    assert all(w["satisfied"] is True for w in m["windows"])
+    assert m["joint_connectivity_ok"] is True and m["safety_ok"] is True
+    assert m["min_pair_distance"] >= m["safety_radius"]
+    for w in m["windows"]:
+        for e in w["edges"]:
+            assert e["connected_at"] is not None and w["start"] <= e["connected_at"] <= w["deadline"]
+    assert "window 1" in stdout and "safety" in stdout
+
+
+@pytest.mark.slow
+def test_same_seed_same_trace(tmp_path):
+    traces = []
+    for k in range(2):
+        run("patrol5.toml", tmp_path / f"run{k}", "--duration", "10")
+        records = list(raw_records(tmp_path / f"run{k}" / "trace.mcap"))
+        assert records[0][0] == "meta"
+        traces.append([canonical(topic, payload) for topic, payload in records[1:]])
+    assert len(traces[0]) > 100 and traces[0] == traces[1]
+
+
+def canonical(topic, payload):
+    """A record without what is measured rather than computed: wall-clock times."""
+    msg = json.loads(payload)
+    if "qp" in msg:
+        msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
+    return topic, msg

@@ -1,0 +1,186 @@
+"""The distributed runtime end to end: real processes, real Zenoh sessions, loopback only."""
+
+import collections
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+
+import msgpack
+import numpy as np
+import pytest
+from runtime_helpers import WORLDS, UpRun, alive, run_bus, wait_for_sim_time
+
+from distrecon.protocol import keys
+from distrecon.protocol.trace import open_trace
+
+pytestmark = pytest.mark.slow
+
+
+def by_topic(path):
+    """{topic: {seq: message}} without wall-clock measurements and per-process bookkeeping."""
+    out = collections.defaultdict(dict)
+    for topic, msg in open_trace(path).records():
+        kind, _ = keys.kind(topic)
+        if kind in ("node_status", "end"):
+            continue
+        msg = dict(msg)
+        if "qp" in msg:
+            msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
+        out[topic][msg["header"]["seq"]] = msg
+    return out
+
+
+def same(a, b, tol=1e-9) -> bool:
+    """Equal, numbers to within tol (the issue's parity: positions equal to 1e-9)."""
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and abs(a - b) <= tol
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k], tol) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(same(x, y, tol) for x, y in zip(a, b))
+    return a == b
+
+
+def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
+    with UpRun("patrol5.toml", tmp_path / "up") as up:
+        code, stdout, stderr = up.wait()
+    assert code == 0, stderr
+    m_up = json.loads((tmp_path / "up" / "metrics.json").read_text())
+    assert all(w["satisfied"] for w in m_up["windows"]) and len(m_up["windows"]) == 2
+    assert m_up["safety_ok"] and m_up["run"]["complete"]
+    assert {"world.log", "coordinator.log", "recorder.log", "agent-r1.log"} <= {p.name for p in (tmp_path / "up" / "logs").iterdir()}
+    assert "window 1" in stdout
+    run_dir = tmp_path / "up"
+    assert (run_dir / "report.md").exists() and (run_dir / "figures" / "trajectories.png").exists()
+    assert len(list((run_dir / "figures").glob("snapshot_*.png"))) == 3
+
+    proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(WORLDS / "patrol5.toml"), "--out",
+                           str(tmp_path / "run"), "-q"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    a, b = by_topic(tmp_path / "run"), by_topic(tmp_path / "up")
+    assert sorted(a) == sorted(b)
+    for topic in a:
+        assert sorted(a[topic]) == sorted(b[topic]), topic
+        for seq, msg in a[topic].items():
+            other = b[topic][seq]
+            assert same(msg, other), (topic, seq, {k: (v, other.get(k)) for k, v in msg.items() if not same(v, other.get(k))})
+    m_run = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    for key in m_run:
+        if key in ("qp", "nodes", "rejected_messages"):
+            continue
+        assert same(m_run[key], m_up[key]), key
+    assert {k: v for k, v in m_run["qp"].items() if "ms" not in k} == {k: v for k, v in m_up["qp"].items() if "ms" not in k}
+
+
+def test_up_realtime_patrol5(tmp_path):
+    with UpRun("patrol5.toml", tmp_path / "rt", "--clock", "realtime") as up:
+        code, stdout, stderr = up.wait()
+    assert code == 0, stderr
+    m = json.loads((tmp_path / "rt" / "metrics.json").read_text())
+    assert all(w["satisfied"] for w in m["windows"]) and len(m["windows"]) == 2
+    assert m["safety_ok"]
+    world = m["nodes"]["world"]
+    assert world["latency_samples"] > 1000 and world["latency_p50_ms"] > 0
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGHUP], ids=["ctrl-c", "terminal-closed"])
+def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path, signum):
+    with UpRun("patrol5.toml", tmp_path / "int", "--clock", "realtime") as up:
+        manifest = up.manifest()
+        with run_bus(manifest) as bus:
+            wait_for_sim_time(bus, 3.0)
+        os.kill(up.proc.pid, signum)
+        code, stdout, stderr = up.wait(timeout=60)
+        assert code == 130, stderr
+        assert not any(alive(pid) for pid in manifest["processes"].values())
+    m = json.loads((tmp_path / "int" / "metrics.json").read_text())
+    assert 3.0 <= m["duration_s"] < 60.0 and m["run"]["complete"] is False
+    assert m["windows"][0]["satisfied"] is not False  # open, or already satisfied: not judged a failure
+
+
+def test_sigkilled_process_is_reported_by_name(tmp_path):
+    with UpRun("patrol5.toml", tmp_path / "kill", "--clock", "realtime") as up:
+        manifest = up.manifest()
+        with run_bus(manifest) as bus:
+            wait_for_sim_time(bus, 2.0)
+        os.kill(manifest["processes"]["coordinator"], signal.SIGKILL)
+        code, stdout, stderr = up.wait(timeout=60)
+        assert code == 1
+        assert "coordinator" in stderr and "SIGKILL" in stderr and "coordinator.log" in stderr
+        assert not any(alive(pid) for pid in manifest["processes"].values())
+
+
+def garbage(rng, robot):
+    """Invalid messages of every kind the decoders must refuse."""
+    header = {"robot": robot, "seq": 1, "stamp": 0.0}
+    yield bytes(rng.integers(0, 256, size=int(rng.integers(0, 64)), dtype=np.uint8))
+    yield msgpack.packb({"schema": "distrecon.RobotState/9", "header": header, "pose": [0, 0, 0], "twist": [0, 0, 0]})
+    yield msgpack.packb({"schema": "nonsense", "header": header})
+    yield msgpack.packb({"schema": "distrecon.RobotState/1", "header": header, "pose": [math.nan, 0, 0], "twist": [0, 0, 0]})
+    yield msgpack.packb({"schema": "distrecon.Command/1", "header": header, "mode": "unicycle", "v": [math.inf, 0], "tick": 1})
+    yield msgpack.packb({"schema": "distrecon.Nominal/1", "header": {**header, "robot": "ghost"}, "u": [0, 0], "target": [0, 0]})
+    yield msgpack.packb({"schema": "distrecon.Nominal/1", "header": header, "u": "fast", "target": [0, 0]})
+    yield msgpack.packb([1, 2, 3])
+    yield b"\xc1" * 10
+    yield msgpack.packb({"schema": "distrecon.RunEnd/1", "header": {**header, "robot": "world"}, "ticks": -1, "reason": 3})
+
+
+def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
+    rng = np.random.default_rng(0)
+    robots = ["r1", "r2", "r3", "r4", "r5"]
+    # every key a process subscribes to: the plain ones (the channel, the recorder) and the
+    # channel's deliveries (world, coordinator, agents)
+    targets = [keys.run_end(), keys.status(), keys.node_status("world"), keys.aux_tick(keys.BASE),
+               keys.aux_tick(keys.WORLD)]
+    for r in robots:
+        targets += [keys.state(r), keys.nominal(r), keys.cmd(r), keys.exchange(r), keys.beacon(r),
+                    keys.bundle(r, "r1"), keys.delivered(keys.state(r)), keys.delivered(keys.nominal(r)),
+                    keys.delivered(keys.exchange(r)), keys.delivered(keys.cmd(r)), keys.mesh_inbox(r, "r2"),
+                    keys.aux_tick(keys.agent_dest(r))]
+    with UpRun("patrol5.toml", tmp_path / "fuzz") as up:
+        manifest = up.manifest()
+        stop = threading.Event()
+        sent = collections.Counter()
+        with run_bus(manifest) as bus:
+            def fuzz():
+                while not stop.is_set():
+                    for key in targets:
+                        parts = key.split("/")
+                        robot = next((p for p in parts if p in robots), "world")
+                        for payload in garbage(rng, robot):
+                            bus.publish(key, payload)
+                            sent[key] += 1
+                    stop.wait(0.25)
+            thread = threading.Thread(target=fuzz, daemon=True)
+            thread.start()
+            code, stdout, stderr = up.wait()
+            stop.set()
+            thread.join()
+    assert code == 0, stderr
+    m = json.loads((tmp_path / "fuzz" / "metrics.json").read_text())
+    assert m["safety_ok"] and all(w["satisfied"] for w in m["windows"])
+    assert sum(sent.values()) > 1000
+    for node in ["world", "coordinator", "channel", "agent/r1", "agent/r5"]:
+        rejected = {k: v for k, v in m["nodes"][node].items() if k.startswith("rejected.")}
+        assert sum(rejected.values()) > 0, node
+    assert {"rejected.malformed", "rejected.wrong_version", "rejected.bad_field"} <= set(m["nodes"]["coordinator"])
+    assert m["rejected_messages"]  # the recorder kept the garbage it saw, and the reader refused it
+
+
+def test_two_runs_at_once_do_not_interfere(tmp_path):
+    with UpRun("patrol5.toml", tmp_path / "a") as a, UpRun("reconnect2.toml", tmp_path / "b") as b:
+        (ca, _, ea), (cb, _, eb) = a.wait(), b.wait()
+    assert ca == 0 and cb == 0, (ea, eb)
+    ma = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    mb = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    assert ma["world"] == "patrol5" and mb["world"] == "reconnect2"
+    for path, robots, ticks in ((tmp_path / "a", 5, 1200), (tmp_path / "b", 2, 750)):
+        topics = by_topic(path)
+        states = [t for t in topics if keys.kind(t)[0] == "state" and not t.startswith("aux/")]
+        assert len(states) == robots
+        assert all(len(topics[t]) == ticks + 1 for t in states)
+    assert ma["run"]["id"] != mb["run"]["id"]

@@ -1,0 +1,172 @@
+"""The joint QP: known answers, exact culling, the sparse pattern, and bad input."""
+
+import numpy as np
+import pytest
+from helpers import two_robot_dict, world_from
+
+from distrecon.control import barriers
+from distrecon.control.controller import Controller
+from distrecon.control.qp import QPError, build_qp, cbf_rows, solve
+
+FREE = (np.full((2, 2), -np.inf), np.full((2, 2), np.inf))
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_head_on_pair_known_answer(dense):
+    """Two robots 2 m apart driving at each other at 1 m/s, R_s = 1, gamma = 1: the safety
+    row -4 u0x + 4 u1x >= -3 binds and splits symmetrically, u = +-0.375 m/s."""
+    p = np.array([[-1.0, 0.0], [1.0, 0.0]])
+    pairs = np.array([[0, 1]])
+    rows = [cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), barriers.safety_h(p, pairs, 1.0))]
+    sol = solve(build_qp(np.array([[1.0, 0.0], [-1.0, 0.0]]), rows, *FREE, 1e4), dense=dense)
+    assert sol.ok and sol.binding.all()
+    assert np.allclose(sol.u, [[0.375, 0.0], [-0.375, 0.0]], atol=1e-6)
+
+
+@pytest.mark.parametrize("dense", [True, False])
+def test_one_reconnection_row_analytic(dense):
+    """min ||u - u_nom||^2 s.t. a.u >= b has u = u_nom + max(0, b - a.u_nom) a / ||a||^2."""
+    p = np.array([[-2.0, 0.5], [2.5, -1.0]])
+    pairs = np.array([[0, 1]])
+    u_nom = np.array([[0.3, -0.2], [0.1, 0.4]])
+    decay = np.array([-7.0])  # the row asks for dh_c >= 7
+    rows = [cbf_rows("reconnect", pairs, barriers.comm_grad(p, pairs), decay, slacked=True, tag=np.array([0]))]
+    sol = solve(build_qp(u_nom, rows, *FREE, 1e4), dense=dense)
+    gi, gj = barriers.comm_grad(p, pairs)
+    a = np.concatenate([gi[0], gj[0]])
+    b = 7.0
+    expected = u_nom.reshape(-1) + max(0.0, b - a @ u_nom.reshape(-1)) * a / (a @ a)
+    assert np.allclose(sol.u.reshape(-1), expected, atol=1e-6)
+    assert sol.slack.max() < 1e-7
+
+
+def test_slack_is_used_only_when_the_row_cannot_be_met():
+    p = np.array([[-3.0, 0.0], [3.0, 0.0]])
+    pairs = np.array([[0, 1]])
+    rows = [cbf_rows("reconnect", pairs, barriers.comm_grad(p, pairs), np.array([-100.0]), slacked=True)]
+    box = (np.full((2, 2), -1.0), np.full((2, 2), 1.0))
+    sol = solve(build_qp(np.zeros((2, 2)), rows, *box, 1e4), dense=True)
+    # dh_c = -2 d.(u0 - u1) <= 2 * 6 * 2 = 24 at full speed: 76 of the 100 must be slack
+    assert sol.slack[0] == pytest.approx(76.0, rel=1e-5)
+    assert np.allclose(sol.u, [[1.0, 0.0], [-1.0, 0.0]], atol=1e-5)
+
+
+def random_team(rng, n):
+    d = two_robot_dict(speed=1.0, rate=20.0)
+    d["arena"] = {"x": [-20.0, 20.0], "y": [-20.0, 20.0]}
+    d["safety"] = {"radius": 0.5, "gamma": 1.0}
+    pts = []
+    while len(pts) < n:
+        q = rng.uniform(-8, 8, size=2)
+        if all(np.linalg.norm(q - o) > 0.6 for o in pts):
+            pts.append(q)
+    d["robots"] = [{"id": f"r{k}", "start": [float(q[0]), float(q[1]), 0.0], "dynamics": "single_integrator",
+                    "speed_limit": 1.0} for k, q in enumerate(pts)]
+    d["reconnection"]["union_graph"] = [["r0", "r1"]]
+    d["reconnection"]["policy"] = "nominal"
+    return world_from(d), np.array(pts)
+
+
+def test_culling_gives_the_same_answer_as_all_pairs():
+    rng = np.random.default_rng(11)
+    for trial in range(5):
+        world, pts = random_team(rng, 30)
+        ctrl = Controller(world)
+        u_nom = rng.normal(size=(30, 2))
+        poses = np.concatenate([pts, np.zeros((30, 1))], axis=1)
+        culled = ctrl.step(0.0, poses, u_nom)
+        ctrl_all = Controller(world)
+        ctrl_all.cull_pairs = 1e9  # keep every pair
+        full = ctrl_all.step(0.0, poses, u_nom)
+        assert full.rows["safety"] == 30 * 29 // 2 and culled.rows.get("safety", 0) < full.rows["safety"]
+        assert np.allclose(culled.u, full.u, atol=1e-5)
+
+
+def test_robots_on_an_axis_keep_the_sparse_pattern():
+    """A coordinate difference of exactly 0 must stay an explicit entry of G."""
+    p = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]])  # pairs with dy = 0 and dx = 0
+    pairs = np.array([[0, 1], [1, 2], [0, 2]])
+    rows = [cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), barriers.safety_h(p, pairs, 0.5))]
+    u_nom = np.array([[1.0, 0.0], [-1.0, 0.5], [0.0, -1.0]])
+    prob = build_qp(u_nom, rows, np.full((3, 2), -np.inf), np.full((3, 2), np.inf), 1e4)
+    G = prob.g_csc()
+    assert G.nnz == 3 * 4  # four entries per pair row, zeros included
+    assert np.count_nonzero(G.data) < G.nnz
+    dense, sparse = solve(prob, dense=True), solve(prob, dense=False)
+    assert dense.ok and sparse.ok and np.allclose(dense.u, sparse.u, atol=1e-6)
+
+
+def test_invalid_problems_never_reach_the_solver():
+    p = np.array([[-1.0, 0.0], [1.0, 0.0]])
+    pairs = np.array([[0, 1]])
+    rows = [cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), np.array([np.nan]))]
+    prob = build_qp(np.zeros((2, 2)), rows, *FREE, 1e4)
+    with pytest.raises(QPError, match="NaN") as info:
+        solve(prob, dense=True)
+    assert info.value.problem is prob  # carried for replay
+
+
+def test_nan_input_is_rejected_with_a_clear_error():
+    world = world_from(two_robot_dict())
+    ctrl = Controller(world)
+    poses = np.array([[-2.5, 0.0, 0.0], [np.nan, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="poses is not finite for robot.*r2"):
+        ctrl.step(0.0, poses, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="u_nom must have shape"):
+        ctrl.step(0.0, poses[:, :2], np.zeros(2))
+    with pytest.raises(ValueError, match="time"):
+        ctrl.step(float("inf"), np.zeros((2, 3)), np.zeros((2, 2)))
+
+
+def test_solver_failure_commands_zero_and_is_counted():
+    """Robots already inside R_s of each other, boxed in by the speed limit: the safety row
+    cannot be met. The controller commands zero velocity and counts a fallback."""
+    world = world_from(two_robot_dict(2.0, speed=0.01))
+    ctrl = Controller(world)
+    poses = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])  # 0.1 m apart, R_s = 0.3 m
+    step = ctrl.step(0.0, poses, np.zeros((2, 2)))
+    assert step.fallback and step.status != "solved"
+    assert np.all(step.commands == 0.0)
+    assert ctrl.fallbacks == 1 and ctrl.last_failure is not None
+
+
+def test_a_stale_robot_does_not_freeze_the_team():
+    """r2's state is 1 s old: its disc grows by 1.25 m, more than its separation from r1. The QP
+    stays feasible (r1 is asked not to come closer), r2 is commanded zero, the rest move on."""
+    from pathlib import Path
+
+    from distrecon.world.load import load_world
+    from distrecon.world.policy import Policy
+    world = load_world(Path(__file__).resolve().parents[2] / "worlds" / "patrol5.toml")
+    ctrl = Controller(world, Policy.parse("nominal"))  # safety rows only: the others are free
+    poses = np.array([r.start for r in world.robots])
+    poses[0, :2] = poses[1, :2] + [0.8, 0.0]  # r1 0.8 m from r2
+    u_nom = np.tile([[0.3, 0.1]], (5, 1))
+    stale = np.zeros(5)
+    stale[1] = 1.0
+    step = ctrl.step(0.0, poses, u_nom, stale_age=stale)
+    assert step.status == "solved" and not step.fallback
+    assert np.allclose(step.u[1], 0.0, atol=1e-7)
+    assert np.linalg.norm(step.u[4] - u_nom[4]) < 1e-3  # r5, far from everyone, is free
+    d = poses[3, :2] - poses[1, :2]  # r4 (1.9 m from r2) keeps clear of r2's grown disc
+    assert d @ step.u[3] > d @ u_nom[3]
+    two = stale.copy()
+    two[2] = 1.0
+    assert not ctrl.step(0.05, poses, u_nom, stale_age=two).fallback
+
+
+def test_verlet_pairs_and_reused_setups_give_the_fresh_answer():
+    """The pair list kept between KD-tree queries, and PIQP's setup kept while the pattern is
+    unchanged, must give the answer of a fresh query and a fresh setup, tick by tick."""
+    rng = np.random.default_rng(4)
+    world, pts = random_team(rng, 25)
+    fast, fresh = Controller(world), Controller(world)
+    poses = np.concatenate([pts, np.zeros((25, 1))], axis=1)
+    for k in range(40):
+        u_nom = rng.normal(size=(25, 2)) * 0.5
+        fresh._verlet = None
+        fresh.solver = type(fresh.solver)(fresh.dense)
+        a, b = fast.step(k * 0.05, poses, u_nom), fresh.step(k * 0.05, poses, u_nom)
+        assert np.allclose(a.u, b.u, atol=1e-5), k
+        poses[:, :2] += 0.05 * a.u
+    assert fast.solver.updates > 0 and fast.solver.setups < 40

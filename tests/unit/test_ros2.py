@@ -1,0 +1,255 @@
+"""ROS 2 over Zenoh, pinned: rmw_zenoh key expressions and attachments, CDR bytes, the mapping
+of odometry onto the world contract, and the fake robot's rmw_zenoh behaviour."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+from runtime_helpers import WORLDS
+
+from distrecon.bridges.ros2 import codec as ros2
+from distrecon.bridges.ros2.fake import FakeRos2Robot
+from distrecon.world.load import load_world
+
+# geometry_msgs/msg/Twist's RIHS01 type hash, as rmw_zenoh robots use it (Jazzy)
+TWIST_HASH = "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
+
+
+@pytest.fixture(scope="module")
+def store():
+    return ros2.typestore()
+
+
+def test_rmw_zenoh_key_of_a_namespaced_cmd_vel(store):
+    topic = ros2.Topic(ros2.topic_name("robot1", "cmd_vel"), ros2.TWIST)
+    assert topic.key(store) == f"0/robot1/cmd_vel/geometry_msgs::msg::dds_::Twist_/{TWIST_HASH}"
+    assert ros2.Topic("/robot1/cmd_vel", ros2.TWIST, domain=7).key(store).startswith("7/robot1/cmd_vel/")
+
+
+def test_ros2dds_key_is_the_topic_name(store):
+    assert ros2.Topic(ros2.topic_name("robot1", "odom"), ros2.ODOMETRY, style="ros2dds").key(store) == "robot1/odom"
+    assert ros2.topic_name("robot1", "/tf") == "/tf" and ros2.topic_name("", "cmd_vel") == "/cmd_vel"
+
+
+def test_attachment_bytes_are_rmw_zenohs():
+    gid = bytes(range(16))
+    att = ros2.attachment(7, gid, stamp_ns=123)
+    assert att == struct.pack("<qq", 7, 123) + b"\x10" + gid  # int64, int64, LEB128 length, gid
+    assert ros2.parse_attachment(att) == (7, 123, gid)
+
+
+def test_attachments_are_zenohs_own_serialisation():
+    """Our hand-written bytes (the codec imports no zenoh) are what zenoh-ext's serialiser writes."""
+    from zenoh.ext import Int64, z_serialize
+
+    gid = bytes(range(3, 19))
+    assert ros2.attachment(-5, gid, stamp_ns=2**40) == z_serialize((Int64(-5), Int64(2**40), gid)).to_bytes()
+    legacy = ("sequence_number", Int64(9), "source_timestamp", Int64(11), "source_gid", gid)
+    assert ros2.attachment(9, gid, stamp_ns=11, legacy=True) == z_serialize(legacy).to_bytes()
+
+
+def test_legacy_attachment_round_trips_and_garbage_is_no_attachment():
+    gid = bytes(range(16, 32))
+    legacy = ros2.attachment(3, gid, stamp_ns=99, legacy=True)
+    assert legacy.startswith(b"\x0fsequence_number")
+    assert ros2.parse_attachment(legacy) == (3, 99, gid)
+    for bad in (None, b"", b"\x00" * 32, b"\x01" * 33 + b"x", b"\x0fsequence_number"):
+        assert ros2.parse_attachment(bad) is None
+    with pytest.raises(ValueError):
+        ros2.attachment(1, b"short")
+
+
+def test_twist_cdr_bytes(store):
+    data = ros2.encode_twist(store, 0.5, -0.25)
+    assert data == b"\x00\x01\x00\x00" + struct.pack("<6d", 0.5, 0, 0, 0, 0, -0.25)  # CDR LE header, 6 doubles
+    assert ros2.decode_twist(store, data) == (0.5, -0.25)
+
+
+def test_odometry_twist_is_turned_into_the_world_frame(store):
+    data = ros2.encode_odometry(store, (1.0, 2.0, math.pi / 2), (0.4, 0.3), stamp=12.25)
+    m = ros2.decode_odometry(store, data)
+    assert m.pose == pytest.approx((1.0, 2.0, math.pi / 2))
+    assert m.twist == pytest.approx((0.0, 0.4, 0.3), abs=1e-12)  # forward is +y at yaw 90 deg
+    assert m.stamp == pytest.approx(12.25)
+
+
+def test_yaw_of_quaternions():
+    from types import SimpleNamespace as Q
+
+    for yaw in (-3.0, -1.0, 0.0, 0.5, 2.9):
+        q = Q(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+        assert ros2.yaw_of(q) == pytest.approx(yaw)
+
+
+def test_graph_tokens_name_the_node_and_its_topics(store):
+    cmd = ros2.Topic("/r1/cmd_vel", ros2.TWIST)
+    odom = ros2.Topic("/r1/odom", ros2.ODOMETRY)
+    tokens = ros2.liveliness_tokens(store, "abc", "r1", "bridge", [cmd], [odom])
+    assert tokens[0] == "@ros2_lv/0/abc/0/0/NN/%/%r1/bridge"
+    assert tokens[1].startswith("@ros2_lv/0/abc/0/1/MP/%/%r1/bridge/%r1%cmd_vel/geometry_msgs::msg::dds_::Twist_/")
+    assert "/MS/" in tokens[2] and "nav_msgs::msg::dds_::Odometry_" in tokens[2]
+
+
+class NoBus:
+    def subscribe_absolute(self, key, handler):
+        self.key = key
+
+
+def test_the_fake_robot_drops_twists_without_an_attachment_as_rmw_zenoh_does(store):
+    robot = FakeRos2Robot(load_world(WORLDS / "lab3.toml"), NoBus(), "r1", "r1")
+    twist = ros2.encode_twist(store, 0.3, 0.1)
+    robot._on_cmd("k", twist, None)
+    assert robot.cmd == (0.0, 0.0) and robot.dropped_without_attachment == 1
+    robot._on_cmd("k", twist, ros2.attachment(1, ros2.gid_for("x")))
+    assert robot.cmd == (0.3, 0.1)
+    robot._on_cmd("k", b"garbage", ros2.attachment(2, ros2.gid_for("x")))
+    assert robot.cmd == (0.3, 0.1)  # garbage changes nothing
+
+
+def test_odometry_frames_compose_and_invert():
+    origin = (1.0, -2.0, 2.5)
+    for pose in ((0.0, 0.0, 0.0), (0.5, 0.2, -1.0), (-3.0, 1.0, 3.1)):
+        assert ros2.relative(origin, ros2.compose(origin, pose)) == pytest.approx(pose)
+    assert ros2.compose((1.0, 1.0, math.pi / 2), (1.0, 0.0, 0.0)) == pytest.approx((1.0, 2.0, math.pi / 2))
+
+
+def test_a_measurement_in_the_odometry_frame_is_moved_to_the_world_frame():
+    m = ros2.Measured((1.0, 0.0, 0.0), (0.4, 0.0, 0.1), 3.0)  # 1 m ahead of where it started
+    w = ros2.in_world(m, (2.0, 3.0, math.pi / 2))  # it started at (2, 3) facing +y
+    assert w.pose == pytest.approx((2.0, 4.0, math.pi / 2))
+    assert w.twist == pytest.approx((0.0, 0.4, 0.1), abs=1e-12) and w.stamp == 3.0
+
+
+class RecordingRosBus:
+    """The robot's ROS side, recording what the bridge sends (node-logic fake)."""
+
+    def __init__(self, store):
+        self.store, self.twists = store, []
+
+    def publish_absolute(self, key, payload, attachment=None):
+        self.twists.append(ros2.decode_twist(self.store, payload))
+
+    def subscribe_absolute(self, key, handler):
+        pass
+
+    def token_absolute(self, key):
+        pass
+
+    def zid(self):
+        return "0" * 32
+
+
+def bridge_on(store, world_file="lab3.toml", duration=None, hub=None):
+    from distrecon.bridges.ros2.bridge import CmdVel, Ros2Bridge
+    from distrecon.transport.bus import MemoryBus, MemoryHub
+
+    world = load_world(WORLDS / world_file, overrides={"duration": duration} if duration else None)
+    ros = RecordingRosBus(store)
+    return Ros2Bridge(world, MemoryBus(hub or MemoryHub()), CmdVel(ros, "r1", "r1"), "r1", "r1"), ros, world
+
+
+def test_a_bridge_leaves_its_robot_stopped_however_it_ends(store):
+    import time
+
+    from distrecon.bridges.ros2.bridge import STOP_REPEATS
+
+    bridge, ros, _ = bridge_on(store)
+    assert bridge.run(epoch=time.time() - 1e6) == 1  # that run is long over: refused
+    assert ros.twists == [(0.0, 0.0)] * (2 * STOP_REPEATS)  # a stop before anything, a stop at the end
+
+
+def test_a_bridge_scales_commands_to_the_wheel_limits(store):
+    from distrecon.protocol import keys, schemas
+
+    bridge, ros, world = bridge_on(store)
+    bridge._on_cmd(keys.cmd("r1"), schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [5.0, 10.0], 1)))
+    v, w = ros.twists[-1]
+    track, limit = world.unicycle.track_width, world.unicycle.wheel_speed_limit
+    assert max(abs(v + w * track / 2), abs(v - w * track / 2)) == pytest.approx(limit)
+    assert w / v == pytest.approx(2.0)  # the curvature kept
+    assert bridge.counters["commands_scaled"] == 1
+
+
+def test_the_recorder_ends_a_realtime_run_that_no_bridge_ends(tmp_path, monkeypatch):
+    """Robot bridges end a run at its duration; if none is left to, the recorder does."""
+    from distrecon.nodes import recorder as recorder_node
+    from distrecon.nodes.base import Clock
+    from distrecon.protocol import keys, schemas
+    from distrecon.protocol.trace import open_trace
+    from distrecon.transport.bus import MemoryBus, MemoryHub
+
+    monkeypatch.setattr(recorder_node, "END_DEADLINE", 0.2)
+    world = load_world(WORLDS / "lab3.toml", overrides={"duration": 0.1})
+    hub = MemoryHub()
+    node = recorder_node.RecorderNode(world, MemoryBus(hub), tmp_path, (WORLDS / "lab3.toml").read_text(),
+                                      Clock("realtime"))
+    assert node.run() == 0
+    ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
+    assert [e["reason"] for e in ends] == ["no_world_end"]
+    assert any(topic == keys.run_end() for topic, _ in open_trace(tmp_path).records())
+
+
+def test_a_serving_bridge_skips_runs_that_are_over_and_serves_each_run_once(store):
+    """--serve (the systemd unit): a run that is over is waited out, a run is served once, the
+    robot is stopped between runs; without --serve a run that is over is refused."""
+    import time
+
+    from distrecon.nodes.base import RunClock
+    from distrecon.protocol import keys, schemas
+    from distrecon.transport.bus import MemoryHub
+
+    hub = MemoryHub()
+    bridge, ros, world = bridge_on(store, duration=5.0, hub=hub)  # the recorder's 0.2 s is what counts
+    served = []
+    answers = ["over", "next", "again"]  # a run that is over, the next run, that run again
+
+    def epoch():
+        if not answers:
+            bridge.stop.set()
+            return None
+        answer = answers.pop(0)
+        if answer == "next":
+            served.append(RunClock(time.time() + 0.05, 0.2))
+        return RunClock(time.time() - 1e6, 0.2) if answer == "over" else served[0]
+
+    bridge.run_clock = epoch
+    assert bridge.run(serve=True) == 0
+    ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
+    assert [e["ticks"] for e in ends] == [round(0.2 * world.control.rate)]  # the fresh run, once, as long as served
+    assert ros.twists[-3:] == [(0.0, 0.0)] * 3 and not answers
+
+
+def test_a_repeated_measurement_does_not_look_fresh(store):
+    bridge, _, _ = bridge_on(store)
+    odom = ros2.encode_odometry(store, (1.0, 2.0, 0.0), (0.0, 0.0), 100.0)
+    bridge._on_ros(odom)
+    first = bridge.latest_rx
+    bridge._on_ros(odom)  # a driver republishing a frozen measurement
+    assert bridge.latest_rx == first and bridge.counters["ros_not_newer"] == 1
+    bridge._on_ros(ros2.encode_odometry(store, (1.1, 2.0, 0.0), (0.0, 0.0), 100.05))
+    assert bridge.latest_rx > first and bridge.counters["ros_measurements"] == 2
+    bridge._on_ros(ros2.encode_odometry(store, (1.2, 2.0, 0.0), (0.0, 0.0), 3.0))  # the driver restarted
+    assert bridge.counters["ros_measurements"] == 3 and bridge.counters["ros_stamp_resets"] == 1
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--namespace", "team//r1"], "is not a ROS 2 topic name"),
+    (["--odom-topic", "odom*"], "is not a ROS 2 topic name"),
+    (["--epoch", "nan"], "expected a UNIX time in seconds"),
+    (["--zenoh-config", "/nonexistent/bridge.json5"], "not a usable Zenoh config"),
+    (["--zenoh-config", "deploy/local/peer.json5", "--mode", "client"], "--zenoh-config is used as is"),
+    (["--connect", "garbage"], "bad --connect endpoint"),
+])
+def test_bad_bridge_flags_are_one_line_and_exit_2(flags, message):
+    import subprocess
+    import sys
+
+    from runtime_helpers import ROOT
+
+    out = subprocess.run([sys.executable, "-m", "distrecon", "bridge", "ros2", str(WORLDS / "lab3.toml"),
+                          "--robot", "r1", "--run", "flags-test", *flags], capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert message in out.stderr.strip().splitlines()[-1], out.stderr  # argparse prints its usage first

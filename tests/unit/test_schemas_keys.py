@@ -1,0 +1,80 @@
+"""Wire format: decoders refuse bad input by reason; keys stay under their run."""
+
+import math
+
+import msgpack
+import pytest
+
+from distrecon.protocol import keys, schemas
+from distrecon.transport.bus import MemoryBus, MemoryHub, matches
+
+IDS = ("r1", "r2")
+
+
+def test_valid_messages_round_trip():
+    d = schemas.Decoder(IDS)
+    msg = schemas.robot_state("r1", 3, 0.15, [1.0, 2.0, 0.5], [0.1, 0.0, 0.0])
+    assert d.decode(schemas.encode(msg), schemas.ROBOT_STATE) == msg
+    cmd = schemas.command("r2", 1, 0.0, "unicycle", [0.2, 0.1], 1)
+    assert d.decode(schemas.encode(cmd))["v"] == [0.2, 0.1]
+
+
+@pytest.mark.parametrize("payload,reason", [
+    (b"\x00\x01garbage", "malformed"),
+    (msgpack.packb([1, 2]), "malformed"),
+    (msgpack.packb({"schema": "distrecon.RobotState/2", "header": {}}), "wrong_version"),
+    (msgpack.packb({"schema": "other.Thing/1"}), "wrong_schema"),
+    (msgpack.packb({"header": {}}), "wrong_schema"),
+    (msgpack.packb({"schema": schemas.ROBOT_STATE, "header": {"robot": "r1", "seq": "1", "stamp": 0.0}}), "bad_header"),
+    (msgpack.packb({"schema": schemas.ROBOT_STATE, "header": {"robot": "r9", "seq": 1, "stamp": 0.0},
+                    "pose": [0, 0, 0], "twist": [0, 0, 0]}), "unknown_robot"),
+    (msgpack.packb({"schema": schemas.ROBOT_STATE, "header": {"robot": "r1", "seq": 1, "stamp": 0.0},
+                    "pose": [0, math.nan, 0], "twist": [0, 0, 0]}), "bad_field"),
+    (msgpack.packb({"schema": schemas.ROBOT_STATE, "header": {"robot": "r1", "seq": 1, "stamp": math.inf},
+                    "pose": [0, 0, 0], "twist": [0, 0, 0]}), "bad_header"),
+    (msgpack.packb({"schema": schemas.ROBOT_STATE, "header": {"robot": "r1", "seq": 1, "stamp": 0.0},
+                    "pose": [0, 0, 0]}), "missing_field"),
+    (msgpack.packb({"schema": schemas.COMMAND, "header": {"robot": "r1", "seq": 1, "stamp": 0.0},
+                    "mode": "hover", "v": [0, 0], "tick": 0}), "bad_field"),
+])
+def test_rejections_by_reason(payload, reason):
+    d = schemas.Decoder(IDS)
+    with pytest.raises(schemas.Rejected) as info:
+        d.decode(payload)
+    assert info.value.reason == reason
+    d.reject(info.value)
+    assert d.counts[reason] == 1
+
+
+def test_oversized_and_wrong_expected_schema():
+    d = schemas.Decoder(IDS, max_payload=100)
+    with pytest.raises(schemas.Rejected, match="oversized"):
+        d.decode(b"x" * 101)
+    msg = schemas.encode(schemas.nominal("r1", 0, 0.0, [0, 0], [0, 0]))
+    with pytest.raises(schemas.Rejected) as info:
+        schemas.Decoder(IDS).decode(msg, schemas.ROBOT_STATE)
+    assert info.value.reason == "wrong_schema"
+
+
+def test_keys_are_under_their_run():
+    assert keys.absolute("run7", keys.state("r1")) == "distrecon/run7/robot/r1/state"
+    assert keys.relative("run7", "distrecon/run7/coord/status") == "coord/status"
+    with pytest.raises(ValueError):
+        keys.relative("run7", "distrecon/run8/coord/status")
+    assert keys.kind("robot/r2/cmd") == ("cmd", "r2")
+    assert keys.kind(keys.node_status("agent/r1")) == ("node_status", "agent/r1")
+
+
+def test_key_expression_matching_and_memory_bus():
+    assert matches("robot/*/state", "robot/r1/state") and not matches("robot/*/state", "robot/r1/cmd")
+    assert matches("**", "a/b/c") and matches("alive/**", "alive/agent/r1") and not matches("alive/*", "alive/agent/r1")
+    hub = MemoryHub()
+    a, b = MemoryBus(hub), MemoryBus(hub)
+    got, seen = [], []
+    b.subscribe("robot/*/state", lambda k, p: got.append((k, p)))
+    b.watch("alive/**", lambda k, alive: seen.append((k, alive)))
+    a.token("alive/world")
+    a.publish("robot/r1/state", b"x")
+    a.close()
+    assert got == [("robot/r1/state", b"x")]
+    assert seen == [("alive/world", True), ("alive/world", False)]
