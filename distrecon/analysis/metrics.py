@@ -32,6 +32,7 @@ from distrecon.protocol.trace import Trace
 from distrecon.stats import p50_p99_ms
 
 SLACK_TOL = 1e-6  # row units; matches controller.SLACK_TOL
+EXIT_BROKEN_PROMISE = 3  # a run that finished but was not safe, missed a window or ended early
 SAFETY_TOL = 1e-6  # m: min pair distance may fall this far below R_s (solver tolerance)
 
 
@@ -117,8 +118,10 @@ def compute_metrics(trace: Trace) -> dict:
                 contact &= apart | after
             hits = np.flatnonzero(contact)
             connected_at = float(s.stamps[hits[0]]) if len(hits) else None
-            edge_out.append(_edge_record(name, trig, connected_at, run_end, slack_used.get((k, name), 0.0),
-                                         hold_slack.get((k, name), 0.0)))
+            rec = _edge_record(name, trig, connected_at, run_end, slack_used.get((k, name), 0.0),
+                               hold_slack.get((k, name), 0.0))
+            rec["cut_off"] = _cut_off(world, name, start, deadline)
+            edge_out.append(rec)
         realised = [e["connected_at"] is not None and e["connected_at"] < deadline - 1e-9 for e in edge_out]
         satisfied = True if all(realised) else (False if complete else None)
         union_ok = None
@@ -157,12 +160,8 @@ def compute_metrics(trace: Trace) -> dict:
         "safety_ok": None if min_pair == math.inf else bool(min_pair >= R_s - SAFETY_TOL),
         "mean_control_deviation": float(np.mean(deviation)) if deviation else None,
         "mean_distance_to_target": float(np.mean(dist_target)) if dist_target else None,
-        "qp": {
-            "solves": len(s.status),
-            **p50_p99_ms(solve_ms, scale=1.0),
-            "fallbacks": sum(1 for m in s.status if m["qp"].get("fallback")),
-            "slack_ticks": sum(1 for m in s.status if m["qp"].get("slack_total", 0.0) > SLACK_TOL),
-        },
+        "qp": _qp(s, solve_ms),
+        "prediction": _prediction(s),
         "rejected_messages": dict(getattr(trace, "rejected", {}) or {}),
         "nodes": s.nodes,
         "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
@@ -252,6 +251,75 @@ def _data_per_contact(world, s: "Series", comm_pairs: list[np.ndarray]) -> dict:
             "bytes_per_contact_mean": float(np.mean(volumes)) if volumes else 0.0,
             "bytes_per_contact_max": float(max(volumes)) if volumes else 0.0,
             "contacts_with_data": int(sum(1 for v in volumes if v > 0))}
+
+
+def _qp(s: Series, solve_ms: list[float]) -> dict:
+    """Solves, times, fallbacks (ticks where some robot was braked, and robot-ticks braked),
+    recoveries (ticks with a violated barrier being recovered, rows by kind) and slack."""
+    recovery_rows: dict[str, int] = defaultdict(int)
+    for m in s.status:
+        for kind, count in (m["qp"].get("recovery") or {}).items():
+            recovery_rows[kind] += int(count)
+    return {
+        "solves": len(s.status),
+        **p50_p99_ms(solve_ms, scale=1.0),
+        "fallbacks": sum(1 for m in s.status if m["qp"].get("fallback")),
+        "fallback_robot_ticks": sum(len(m["qp"].get("fallback_robots") or ()) for m in s.status),
+        "cluster_solves": sum(1 for m in s.status if m["qp"].get("clusters")),
+        "recovery_ticks": sum(1 for m in s.status if m["qp"].get("recovery")),
+        "recovery_rows": dict(recovery_rows),
+        "slack_ticks": sum(1 for m in s.status if m["qp"].get("slack_total", 0.0) > SLACK_TOL),
+    }
+
+
+def _prediction(s: Series) -> dict | None:
+    """Realtime: how far ahead the coordinator predicted (s), the largest margin (m), the ticks
+    with a robot slowed for its uncertainty; None in lockstep."""
+    rec = [m["prediction"] for m in s.status if isinstance(m.get("prediction"), dict)]
+    if not rec:
+        return None
+    horizon = [r.get("horizon_max", 0.0) for r in rec]
+    return {"ticks": len(rec), "horizon_p50_s": float(np.median(horizon)), "horizon_max_s": float(max(horizon)),
+            "margin_max_m": float(max(r.get("margin_max", 0.0) for r in rec)),
+            "slowed_ticks": sum(1 for r in rec if r.get("slowed"))}
+
+
+def _cut_off(world, edge: tuple[str, str], start: float, deadline: float) -> list[str]:
+    """The scheduled faults (faults file: outages and partitions) that cut a robot of the edge off
+    the auxiliary layer inside [start, deadline): "r4 partition 35.0-45.0 s", one each. An edge
+    missed with one is a window the fault did not leave the team time for."""
+    out = []
+    ch = world.channel
+    spans = [(o.robot, "outage", o.start, o.end) for o in ch.outages]
+    spans += [(r, "partition", p.start, p.end) for p in ch.partitions for r in p.robots]
+    for robot, what, a, b in spans:
+        if robot in edge and a < deadline and b > start:
+            out.append(f"{robot} {what} {a:g}-{b:g} s")
+    return out
+
+
+def outcome(metrics: dict) -> tuple[int, str]:
+    """(exit code, one line) of a run that finished: 0 when it reached its duration, stayed safe
+    and satisfied every judged window; EXIT_BROKEN_PROMISE otherwise (1 is kept for a process
+    that failed, 2 for bad input)."""
+    problems = []
+    if not metrics.get("run_complete"):
+        problems.append(f"the run ended at {metrics.get('duration_s', 0):.2f} s, before its duration")
+    if metrics.get("safety_ok") is False:
+        problems.append(f"safety violated (min pair distance {metrics['min_pair_distance']:.3f} m < R_s "
+                        f"{metrics['safety_radius']:.3f} m)")
+    missed = [w for w in metrics.get("windows", []) if w["satisfied"] is False]
+    if missed:
+        parts = []
+        for w in missed:
+            late = [e for e in w["edges"] if e["connected_at"] is None or e["connected_at"] >= w["deadline"] - 1e-9]
+            names = ", ".join(f"{e['edge'][0]}-{e['edge'][1]}" + (f" (cut off: {'; '.join(e['cut_off'])})"
+                                                                  if e.get("cut_off") else "") for e in late)
+            parts.append(f"window {w['index']}: {names}")
+        problems.append(f"{len(missed)} of {metrics['windows_judged']} windows missed ({'; '.join(parts)})")
+    if not problems:
+        return 0, "outcome: complete, safe, every judged window satisfied"
+    return EXIT_BROKEN_PROMISE, "outcome: " + "; ".join(problems)
 
 
 def _edge_record(name, trig, connected_at, run_end, slack, hold_slack) -> dict:

@@ -228,5 +228,14 @@ def summary(metrics: dict) -> str:
     q = metrics["qp"]
     if q["p50_ms"] is not None:
         lines.append(f"QP: {q['solves']} solves, p50 {q['p50_ms']:.2f} ms, p99 {q['p99_ms']:.2f} ms, "
-                     f"{q['fallbacks']} fallbacks, {q['slack_ticks']} ticks with slack")
+                     f"{q['fallbacks']} fallbacks ({q.get('fallback_robot_ticks', 0)} robot-ticks braked), "
+                     f"{q['slack_ticks']} ticks with slack, {q.get('recovery_ticks', 0)} with a recovery")
+    pr = metrics.get("prediction")
+    if pr:
+        lines.append(f"prediction (realtime): horizon p50 {pr['horizon_p50_s'] * 1e3:.0f} ms, max "
+                     f"{pr['horizon_max_s'] * 1e3:.0f} ms; margin max {pr['margin_max_m']:.3f} m; "
+                     f"{pr['slowed_ticks']} ticks with a robot slowed")
+    from distrecon.analysis.metrics import outcome
+
+    lines.append(outcome(metrics)[1])
     return "\n".join(lines)

@@ -36,6 +36,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from distrecon.analysis.metrics import outcome
     from distrecon.analysis.pages import summary
     from distrecon.control.feasibility import analyse
     from distrecon.launch.run import run
@@ -56,7 +57,7 @@ def cmd_run(args) -> int:
     print(f"trace: {out / 'trace.mcap'}\nmetrics: {out / 'metrics.json'}")
     if args.json:
         print(json.dumps(metrics, indent=2))
-    return 0
+    return outcome(metrics)[0]  # 0: complete, safe, every judged window satisfied; else 3
 
 
 def cmd_compare(args) -> int:

@@ -8,7 +8,15 @@ Each tick: the scheduler advances the edge life cycle from the control points' h
 nominal velocities; rows are built for safety (culled exactly with a KD-tree), obstacles,
 active reconnections (the policy's law), holds (connected edges, or MCCST's spanning tree),
 speed bounds and wheel limits; the joint QP is solved; unicycles get (v, omega) through the
-near-identity projection. A solver failure commands zero velocity and is logged and counted.
+near-identity projection.
+
+No robot can freeze the team. A barrier that holds is a hard row (it admits zero velocity);
+one that is violated — a robot outside the arena or inside a margin because of a delayed or
+glitched state — becomes a slacked *recovery* row with a large penalty, asking for motion back
+toward the safe set as fast as the limits allow. Every hard row then admits u = 0, so the QP
+stays feasible. Should a solve still fail (numerics), the problem is split into its independent
+clusters of coupled robots and each is solved alone; only the robots of a cluster that fails
+are braked (zero velocity), logged and counted.
 """
 
 from __future__ import annotations
@@ -26,7 +34,8 @@ from scipy.spatial import cKDTree
 from distrecon.control import barriers, unicycle
 from distrecon.control.checks import check_world
 from distrecon.control.laws import ReconnectionLaw
-from distrecon.control.qp import KINDS, QPError, Rows, Solver, build_qp, cbf_rows, single_rows, solve
+from distrecon.control.qp import (KINDS, QPError, Rows, Solver, build_qp, cbf_rows, single_rows, solve,
+                                  split_violated)
 from distrecon.control.scheduler import ACTIVE, CONNECTED, Scheduler
 from distrecon.world.model import World
 from distrecon.world.policy import Policy
@@ -34,6 +43,7 @@ from distrecon.world.policy import Policy
 log = logging.getLogger(__name__)
 
 SLACK_TOL = 1e-6  # row units (m^2/s): slack above this counts as used
+RECOVERY_WEIGHT = 100.0  # x control.slack_weight: the penalty of a violated safety, obstacle or wall row
 SKIN = 0.5  # m: the Verlet skin of the safety pair list
 
 
@@ -78,6 +88,10 @@ class ControlStep:
     slack_total: float = 0.0
     backend: str = ""
     binding: dict[str, int] = field(default_factory=dict)  # rows met with equality, by kind
+    recovery: dict[str, int] = field(default_factory=dict)  # violated barriers being recovered, by kind
+    recovering: list[int] = field(default_factory=list)  # robots with a recovery row
+    fallback_robots: list[int] = field(default_factory=list)  # robots braked because their QP failed
+    clusters: int = 0  # clusters solved one by one after the joint solve failed (0: it did not)
 
     @property
     def active_edges(self) -> list[tuple[int, int]]:
@@ -134,6 +148,7 @@ class Controller:
         sides = world.control.polygon_sides
         angles = 2.0 * np.pi * np.arange(sides // 2) / sides
         self.polygon_normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        self.recovery_weight = RECOVERY_WEIGHT * world.control.slack_weight
         self.dense = self.n <= world.control.dense_max_robots
         self.solver = Solver(self.dense)  # keeps PIQP's setup while the row pattern is unchanged
         self._verlet = None  # (positions, radius, pairs) of the last KD-tree query
@@ -144,7 +159,8 @@ class Controller:
 
     # ---------------------------------------------------------------------------------------
     def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None,
-             released: np.ndarray | None = None, delay: np.ndarray | None = None) -> ControlStep:
+             released: np.ndarray | None = None, delay: np.ndarray | None = None,
+             margin: np.ndarray | None = None, speed_scale: np.ndarray | None = None) -> ControlStep:
         """One control tick at time t (s). poses: (N, 3) [x m, y m, yaw rad] (or (N, 2) for a
         team of single integrators); u_nom: (N, 2) nominal control-point velocities, m/s.
 
@@ -152,23 +168,31 @@ class Controller:
         state has gone stale. A stale robot is kept in the QP at its last known position with
         its safety radius grown by how far it could have moved (speed bound x age), its own
         velocity fixed at zero (it is not being controlled), and no reconnection or hold rows;
-        its edges neither trigger nor connect. The growth is capped at the current separation
-        from each live robot: one already inside the grown disc is asked not to come closer
-        (rather than to leave it faster than it can, which would make the QP infeasible and stop
-        the whole team). Pairs of two stale robots get no row: neither can act.
+        its edges neither trigger nor connect. A live robot already inside the grown disc gets a
+        recovery row (away, as fast as it can), never an empty feasible set. Pairs of two stale
+        robots get no row: neither can act.
 
         released: (E,) bool per union edge, the agents report their data exchange complete
         (see Scheduler.update).
 
         delay: (N,) seconds of loop delay the poses do not account for (the caller predicts
         what it can). During it the robot runs commands this QP did not choose, so its safety
-        radius grows by speed bound x delay (a robust margin, not capped); it stays controlled.
+        radius grows by speed bound x delay (a robust margin, never capped); it stays controlled.
+
+        margin: (N,) metres added to each robot's share of the safety radii and obstacle
+        clearances: what the caller's prediction of the poses cannot know (jitter, loss, model
+        error). speed_scale: (N,) in (0, 1], each robot's speed and wheel limits scaled down
+        (the caller slows a robot whose uncertainty is too large for the margin).
         """
         poses, u_nom = self._check_inputs(t, poses, u_nom)
         stale_age = self._seconds(stale_age, "stale_age")
         delay = self._seconds(delay, "delay")
+        margin = self._seconds(margin, "margin")
+        scale = np.ones(self.n) if speed_scale is None else np.asarray(speed_scale, dtype=float).reshape(self.n)
+        if not np.all((scale > 0) & (scale <= 1)):
+            raise ValueError("speed_scale must be in (0, 1]")
         stale = stale_age > 0
-        growth = self.vmax * (stale_age + delay)
+        growth = self.vmax * (stale_age + delay) + margin
         t0 = time.perf_counter()
         p = unicycle.control_points(poses, self.l_robot)
         centres = poses[:, :2]
@@ -182,7 +206,7 @@ class Controller:
         live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
         events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released)
 
-        rows = [self._safety_rows(p, growth, stale), self._obstacle_rows(p, growth)]
+        rows = self._safety_rows(p, growth, stale) + self._obstacle_rows(p, growth)
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
         if reconnect:
             idx = np.array(reconnect)
@@ -204,8 +228,9 @@ class Controller:
             h_hold = barriers.comm_h(p, hold_pairs, self.world.hold_radius_ctrl)
             rows.append(cbf_rows("hold", hold_pairs, barriers.comm_grad(p, hold_pairs),
                                  barriers.class_k(h_hold, s.gamma, s.class_k), slacked=True, tag=hold_tags))
-        rows.extend(self._speed_rows(poses))
-        x_l, x_u = self._variable_bounds(p)
+        rows.extend(self._speed_rows(poses, scale))
+        x_l, x_u, walls = self._variable_bounds(p, scale)
+        rows.extend(walls)
         x_l[stale], x_u[stale] = 0.0, 0.0
         problem = build_qp(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
         self.last_problem = problem  # for benchmarks and replay
@@ -218,17 +243,49 @@ class Controller:
             log.error("t=%.3f s: %s; commanding zero velocity", t, exc)
             self.last_failure = exc.problem
             self.fallbacks += 1
-            return self._result(t, poses, np.zeros((self.n, 2)), "invalid_problem", True, 0.0,
+            step = self._result(t, poses, np.zeros((self.n, 2)), "invalid_problem", True, 0.0,
                                 assemble_ms, h, events, problem, None, hold_pairs, "")
-        if not sol.ok:
-            self.fallbacks += 1
-            self.last_failure = sol.problem
-            log.warning("t=%.3f s: QP %s (%d rows); commanding zero velocity (fallback %d)",
-                        t, sol.status, problem.n_rows, self.fallbacks)
-        step = self._result(t, poses, sol.u, sol.status, not sol.ok, sol.solve_ms, assemble_ms, h,
-                            events, problem, sol.slack if sol.ok else None, hold_pairs, sol.backend)
-        step.binding = problem.count_rows(sol.binding)
+            step.fallback_robots = list(range(self.n))
+            return step
+        if sol.ok:
+            step = self._result(t, poses, sol.u, sol.status, False, sol.solve_ms, assemble_ms, h,
+                                events, problem, sol.slack, hold_pairs, sol.backend)
+            step.binding = problem.count_rows(sol.binding)
+            return step
+        self.last_failure = sol.problem
+        u, slack, braked, clusters, solve_ms = self._solve_by_cluster(problem)
+        self.fallbacks += 1
+        log.warning("t=%.3f s: QP %s (%d rows); solved its %d clusters alone; braking %s (fallback %d)",
+                    t, sol.status, problem.n_rows, clusters, ", ".join(self.world.ids[i] for i in braked) or "none",
+                    self.fallbacks)
+        step = self._result(t, poses, u, sol.status, bool(braked), sol.solve_ms + solve_ms, assemble_ms, h,
+                            events, problem, slack, hold_pairs, sol.backend)
+        step.fallback_robots, step.clusters = braked, clusters
         return step
+
+    def _solve_by_cluster(self, problem) -> tuple[np.ndarray, np.ndarray, list[int], int, float]:
+        """After the joint solve failed: each independent cluster of coupled robots solved
+        alone, with a fresh setup. Returns (u (N, 2), slack per row, robots braked (their
+        cluster failed too), number of clusters, ms)."""
+        u = np.zeros((self.n, 2))
+        slack = np.zeros(problem.n_rows)
+        braked: list[int] = []
+        clusters = problem.clusters()
+        start = time.perf_counter()
+        for robots in clusters:
+            sub = problem.restrict(robots)
+            try:
+                sol = solve(sub, dense=len(robots) <= self.world.control.dense_max_robots)
+            except QPError:
+                sol = None
+            if sol is None or not sol.ok:
+                braked.extend(int(r) for r in robots)
+                continue
+            u[robots] = sol.u
+            rr = problem.row_robots
+            rows = np.flatnonzero(np.isin(rr[:, 0], robots))
+            slack[rows] = sol.slack
+        return u, slack, sorted(braked), len(clusters), (time.perf_counter() - start) * 1e3
 
     # ---------------------------------------------------------------------------------------
     def _check_inputs(self, t, poses, u_nom):
@@ -259,12 +316,13 @@ class Controller:
             raise ValueError(f"{name} must be finite and >= 0 seconds")
         return value
 
-    def _safety_rows(self, p: np.ndarray, growth: np.ndarray, stale: np.ndarray) -> Rows:
+    def _safety_rows(self, p: np.ndarray, growth: np.ndarray, stale: np.ndarray) -> list[Rows]:
         """h_s rows for every pair closer than the exact cull distance (docs/design.md, section 1.1).
         growth: (N,) m added to each robot's share of the safety radius (stale or delayed
-        states), capped at the pair's current separation; pairs of two stale robots get no row."""
+        states, margins), never capped: a pair already inside its grown radius gets a recovery
+        row (split_violated). Pairs of two stale robots get no row."""
         if self.n < 2:
-            return cbf_rows("safety", np.zeros((0, 2)), (np.zeros((0, 2)), np.zeros((0, 2))), np.zeros(0))
+            return [cbf_rows("safety", np.zeros((0, 2)), (np.zeros((0, 2)), np.zeros((0, 2))), np.zeros(0))]
         s = self.world.safety
         cull = self.cull_pairs
         if growth.any():
@@ -275,15 +333,10 @@ class Controller:
         if growth.any():
             both = stale[pairs[:, 0]] & stale[pairs[:, 1]]
             pairs, radius = pairs[~both], radius[~both]
-            grown = radius + growth[pairs[:, 0]] + growth[pairs[:, 1]]
-            # a stale robot's disc is capped at the separation (the live robot is asked not to
-            # come closer rather than to flee faster than it can); a delay margin is not capped:
-            # it is there precisely when robots are close
-            sep = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
-            with_stale = stale[pairs[:, 0]] | stale[pairs[:, 1]]
-            radius = np.where(with_stale, np.maximum(radius, np.minimum(grown, sep)), grown)
-        decay = barriers.class_k(barriers.safety_h(p, pairs, radius), s.gamma, s.class_k)
-        return cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), decay)
+            radius = radius + growth[pairs[:, 0]] + growth[pairs[:, 1]]
+        h = barriers.safety_h(p, pairs, radius)
+        rows = cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), barriers.class_k(h, s.gamma, s.class_k))
+        return split_violated(rows, h, self.recovery_weight)
 
     def _pairs_within(self, p: np.ndarray, cull: float) -> np.ndarray:
         """Pairs that may be closer than `cull` (m), in a stable order: a Verlet list. The
@@ -299,28 +352,31 @@ class Controller:
         self._verlet = (p.copy(), cull, pairs)
         return pairs
 
-    def _obstacle_rows(self, p: np.ndarray, growth: np.ndarray) -> Rows:
+    def _obstacle_rows(self, p: np.ndarray, growth: np.ndarray) -> list[Rows]:
         """h = ||p_i - o||^2 - (r_o + R_s/2 + l + growth_i)^2 for robots within the cull
-        distance of o (the growth capped at the robot's current distance, as for pairs)."""
-        robots, grads, decay = [], [], []
-        s = self.world.safety
+        distance of o; a robot inside its grown clearance gets a recovery row."""
+        robots, grads, h = [], [], []
         for o, rad, cull in zip(self.obstacle_centers, self.obstacle_radii, self.obstacle_cull):
             d = p - o
             dist2 = np.einsum("ij,ij->i", d, d)
             near = np.flatnonzero(dist2 <= (cull + growth) ** 2)
             robots.append(near)
             grads.append(2.0 * d[near])
-            r = np.maximum(rad, np.minimum(rad + growth[near], np.sqrt(dist2[near])))
-            decay.append(barriers.class_k(dist2[near] - r**2, s.gamma, s.class_k))
+            h.append(dist2[near] - (rad + growth[near]) ** 2)
         if not robots:
-            robots, grads, decay = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
-        robots_a = np.concatenate(robots)
-        return Rows("obstacle", robots_a, np.full(len(robots_a), -1), np.concatenate(grads).reshape(-1, 2),
-                    np.zeros((len(robots_a), 2)), -np.concatenate(decay), np.full(len(robots_a), np.inf))
+            robots, grads, h = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
+        robots_a, h_a = np.concatenate(robots), np.concatenate(h)
+        s = self.world.safety
+        rows = Rows("obstacle", robots_a, np.full(len(robots_a), -1), np.concatenate(grads).reshape(-1, 2),
+                    np.zeros((len(robots_a), 2)), -barriers.class_k(h_a, s.gamma, s.class_k),
+                    np.full(len(robots_a), np.inf))
+        return split_violated(rows, h_a, self.recovery_weight)
 
-    def _speed_rows(self, poses: np.ndarray) -> list[Rows]:
+    def _speed_rows(self, poses: np.ndarray, scale: np.ndarray) -> list[Rows]:
+        """The speed polygon ||u_i|| <= a_i and, for unicycles, the wheel rhombus, each robot's
+        limits scaled by scale_i."""
         out = []
-        a = self.speed_limit
+        a = self.speed_limit * scale
         if self.world.control.speed_bound == "polygon":
             k = len(self.polygon_normals)
             robots = np.repeat(np.arange(self.n), k)
@@ -331,20 +387,33 @@ class Controller:
             u = self.world.unicycle
             idx = np.flatnonzero(self.is_unicycle)
             coef, which = unicycle.wheel_rows(poses[idx, 2], u.projection, u.track_width, u.wheel_speed_limit)
-            w = np.full(len(which), u.wheel_speed_limit)
+            w = u.wheel_speed_limit * scale[idx[which]]
             out.append(single_rows("wheel", idx[which], coef, -w, w))
         return out
 
-    def _variable_bounds(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _variable_bounds(self, p: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
         """Bounds on u (N, 2): the arena walls as linear CBFs on each coordinate of the control
-        point (kept `wall` inside), intersected with the box speed bound."""
+        point (kept `wall` inside), intersected with the box speed bound. A wall a control point
+        is already beyond would be a bound that excludes u = 0 (and, far enough out, every u the
+        robot has): it is relaxed to admit 0 and becomes a recovery row instead (kind "wall").
+        Returns (x_l, x_u, wall recovery rows)."""
         ar, g, m = self.world.arena, self.wall_gamma, self.wall
         lo = np.stack([-g * (p[:, 0] - ar.x[0] - m), -g * (p[:, 1] - ar.y[0] - m)], axis=1)
         hi = np.stack([g * (ar.x[1] - m - p[:, 0]), g * (ar.y[1] - m - p[:, 1])], axis=1)
+        rows = []
+        for bound, sign in ((lo, 1.0), (hi, -1.0)):  # sign * u_axis >= sign * bound
+            out = np.argwhere(sign * bound > 0)  # (robot, axis) pairs beyond a wall
+            if len(out):
+                coef = np.zeros((len(out), 2))
+                coef[np.arange(len(out)), out[:, 1]] = sign
+                rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
+                                 sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
+                                 weight=self.recovery_weight))
+        lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
         if self.world.control.speed_bound == "box":
-            half = self.speed_limit[:, None] / math.sqrt(2.0)
+            half = (self.speed_limit * scale)[:, None] / math.sqrt(2.0)
             lo, hi = np.maximum(lo, -half), np.minimum(hi, half)
-        return lo, hi
+        return lo, hi, rows
 
     def _mccst_tree(self, p: np.ndarray, u_nom: np.ndarray) -> np.ndarray:
         """MCCST (Luo, Yi, Sycara 2020): the minimum spanning tree (a forest if the graph is
@@ -369,7 +438,8 @@ class Controller:
             for kind in edge_slack:
                 rows = np.flatnonzero((problem.row_code == KINDS.index(kind)) & (problem.row_tag >= 0))
                 edge_slack[kind][problem.row_tag[rows]] = slack[rows]
-        slack_total = float(slack.sum()) if slack is not None else 0.0
+        recovery = problem.recovery_mask()
+        slack_total = float(slack[~recovery].sum()) if slack is not None else 0.0  # reconnection and hold
         if slack_total > SLACK_TOL:
             self.slack_ticks += 1
         if self.l:
@@ -381,7 +451,10 @@ class Controller:
         edges = [EdgeReport(e.edge, e.state, float(h[k]), float(e.weight), float(edge_slack["reconnect"][k]),
                             float(edge_slack["hold"][k]), e.tau, e.tp, e.connected_at)
                  for k, e in enumerate(self.scheduler.edges)]
+        rr = problem.row_robots[recovery]
+        recovering = sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist()))
         return ControlStep(t=float(t), u=u, commands=commands, status=status, fallback=fallback,
                            solve_ms=solve_ms, assemble_ms=assemble_ms, edges=edges, events=events,
                            rows=counts, hold_edges=[tuple(map(int, e)) for e in hold_pairs],
-                           slack_total=slack_total, backend=backend)
+                           slack_total=slack_total, backend=backend, recovery=problem.count_rows(recovery),
+                           recovering=recovering)

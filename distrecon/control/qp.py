@@ -27,10 +27,13 @@ import numpy as np
 import piqp
 import scipy.sparse as sp
 
-KINDS = ("safety", "obstacle", "reconnect", "hold", "speed", "wheel")
-BARRIER_KINDS = ("safety", "obstacle", "reconnect", "hold")
+KINDS = ("safety", "obstacle", "reconnect", "hold", "speed", "wheel", "wall")
+BARRIER_KINDS = ("safety", "obstacle", "reconnect", "hold", "wall")
+# barriers that are hard while they hold and become slacked recovery rows once violated
+RECOVERY_KINDS = ("safety", "obstacle", "wall")
 _CODE = {k: i for i, k in enumerate(KINDS)}
 _BARRIER_CODES = np.array([_CODE[k] for k in BARRIER_KINDS])
+_RECOVERY_CODES = np.array([_CODE[k] for k in RECOVERY_KINDS])
 
 
 class QPError(RuntimeError):
@@ -46,8 +49,9 @@ class Rows:
     """Linear rows  lower <= coef_i . u_i + coef_j . u_j (+ s) <= upper.
 
     i, j: (R,) robot indices (j = -1 for a single-robot row); coef_i, coef_j: (R, 2);
-    lower, upper: (R,) (+-inf where one-sided); slacked: one slack per row.
-    kind names the rows in reports: safety, obstacle, reconnect, hold, speed, wheel.
+    lower, upper: (R,) (+-inf where one-sided); slacked: one slack per row, costing `weight`
+    per row unit (None: the problem's slack weight).
+    kind names the rows in reports: safety, obstacle, reconnect, hold, speed, wheel, wall.
     tag: (R,) int, a caller's label per row (e.g. the union-edge index), -1 if none.
     """
 
@@ -60,19 +64,41 @@ class Rows:
     upper: np.ndarray
     slacked: bool = False
     tag: np.ndarray | None = None
+    weight: float | None = None
 
     def __len__(self) -> int:
         return len(self.i)
 
 
 def cbf_rows(kind: str, pairs: np.ndarray, grads: tuple[np.ndarray, np.ndarray],
-             decay: np.ndarray, *, slacked: bool = False, tag: np.ndarray | None = None) -> Rows:
+             decay: np.ndarray, *, slacked: bool = False, tag: np.ndarray | None = None,
+             weight: float | None = None) -> Rows:
     """Rows for `dh + decay >= 0` on pairs (P, 2) with barrier gradients (grad_i, grad_j)."""
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     n = len(pairs)
     return Rows(kind, pairs[:, 0], pairs[:, 1], np.asarray(grads[0], float).reshape(n, 2),
                 np.asarray(grads[1], float).reshape(n, 2), -np.asarray(decay, float).reshape(n),
-                np.full(n, np.inf), slacked, None if tag is None else np.asarray(tag, np.int64))
+                np.full(n, np.inf), slacked, None if tag is None else np.asarray(tag, np.int64), weight)
+
+
+def split_violated(rows: Rows, h: np.ndarray, recovery_weight: float) -> list[Rows]:
+    """Barrier rows as (hard rows where h >= 0, slacked recovery rows where h < 0).
+
+    A row whose barrier already holds admits u = 0 (its demand -decay(h) <= 0) and stays hard.
+    One whose barrier is violated (a delayed or glitched state, a margin that grew) demands
+    motion back toward the safe set that the robots may not be able to give together with
+    their other rows; as a slacked row with a large penalty it asks for that motion as fast
+    as the limits allow and can never make the QP infeasible."""
+    bad = np.asarray(h) < 0
+    if not bad.any():
+        return [rows]
+
+    def pick(mask, slacked, weight):
+        return Rows(rows.kind, rows.i[mask], rows.j[mask], rows.coef_i[mask], rows.coef_j[mask],
+                    rows.lower[mask], rows.upper[mask], slacked, None if rows.tag is None else rows.tag[mask],
+                    weight)
+
+    return [pick(~bad, rows.slacked, rows.weight), pick(bad, True, recovery_weight)]
 
 
 def single_rows(kind: str, robots: np.ndarray, coef: np.ndarray, lower: np.ndarray,
@@ -169,6 +195,53 @@ class QPProblem:
         return sp.csc_matrix((self.g_val[order], self.g_row[order].astype(np.int64), indptr),
                              shape=(self.n_rows, self.n_vars))
 
+    def recovery_mask(self) -> np.ndarray:
+        """(m,) bool: the recovery rows (slacked safety, obstacle and wall rows)."""
+        return (self.slack_of_row >= 0) & np.isin(self.row_code, _RECOVERY_CODES)
+
+    def clusters(self) -> list[np.ndarray]:
+        """The robots coupled by rows, as connected components (each an array of robot
+        indices, ascending): the problem separates into one independent QP per cluster."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        pair = self.row_robots[:, 1] >= 0
+        a, b = self.row_robots[pair, 0], self.row_robots[pair, 1]
+        n = self.n_robots
+        graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
+        count, label = connected_components(graph, directed=False)
+        return [np.flatnonzero(label == c) for c in range(count)]
+
+    def restrict(self, robots: np.ndarray) -> "QPProblem":
+        """The sub-problem of a cluster (`clusters`): its robots' variables, its rows and their
+        slacks, renumbered. Rows that couple a robot outside `robots` must not exist."""
+        robots = np.asarray(robots, dtype=np.int64)
+        n = self.n_robots
+        keep_robot = np.zeros(n, bool)
+        keep_robot[robots] = True
+        rr = self.row_robots
+        keep_row = keep_robot[rr[:, 0]] & ((rr[:, 1] < 0) | keep_robot[np.maximum(rr[:, 1], 0)])
+        col_map = np.full(self.n_vars, -1, np.int64)
+        u_cols = (2 * robots[:, None] + np.arange(2)).reshape(-1)
+        col_map[u_cols] = np.arange(len(u_cols))
+        slacks = self.slack_of_row[keep_row]
+        slacks = slacks[slacks >= 0]
+        col_map[slacks] = len(u_cols) + np.arange(len(slacks))
+        row_map = np.full(self.n_rows, -1, np.int64)
+        row_map[keep_row] = np.arange(int(keep_row.sum()))
+        entry = keep_row[self.g_row]
+        cols = np.concatenate([u_cols, slacks])
+        robot_map = np.full(n, -1, np.int64)
+        robot_map[robots] = np.arange(len(robots))
+        sub_rr = rr[keep_row]
+        sub_rr = np.stack([robot_map[sub_rr[:, 0]], np.where(sub_rr[:, 1] >= 0, robot_map[np.maximum(sub_rr[:, 1], 0)],
+                                                             -1)], axis=1)
+        sor = self.slack_of_row[keep_row]
+        return QPProblem(len(robots), len(slacks), self.p_diag[cols], self.q[cols], row_map[self.g_row[entry]],
+                         col_map[self.g_col[entry]], self.g_val[entry], self.h_l[keep_row], self.h_u[keep_row],
+                         self.x_l[cols], self.x_u[cols], self.row_code[keep_row], self.row_tag[keep_row], sub_rr,
+                         np.where(sor >= 0, col_map[np.maximum(sor, 0)], -1))
+
     def save(self, path) -> None:
         """Write the problem to an .npz for offline replay."""
         np.savez(path, **{k: np.asarray(v) for k, v in self.__dict__.items()})
@@ -181,6 +254,7 @@ def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarr
     n = u_nom.shape[0]
     rows = [r for r in rows if len(r)]
     n_slack = sum(len(r) for r in rows if r.slacked)
+    weights = [np.full(len(r), float(slack_weight if r.weight is None else r.weight)) for r in rows if r.slacked]
     nu = 2 * n
     gr, gc, gv, hl, hu, kinds, tags, robots, slack_of_row = [], [], [], [], [], [], [], [], []
     row0, s0 = 0, nu
@@ -220,7 +294,7 @@ def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarr
         return np.zeros((0, width) if width else 0, dtype=dtype)
 
     p_diag = np.concatenate([np.full(nu, 2.0), np.zeros(n_slack)])
-    q = np.concatenate([-2.0 * u_nom.reshape(-1), np.full(n_slack, float(slack_weight))])
+    q = np.concatenate([-2.0 * u_nom.reshape(-1), *weights])
     xl = np.concatenate([np.asarray(x_l, float).reshape(-1), np.zeros(n_slack)])
     xu = np.concatenate([np.asarray(x_u, float).reshape(-1), np.full(n_slack, np.inf)])
     return QPProblem(n, n_slack, p_diag, q, cat(gr, np.int64), cat(gc, np.int64), cat(gv),

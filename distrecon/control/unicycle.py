@@ -18,10 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 
-def integrate(pose, v, omega, dt: float):
+def integrate(pose, v, omega, dt):
     """Exact unicycle motion over dt (s) at constant (v m/s, omega rad/s) along the arc.
-    pose: (..., 3) [x m, y m, yaw rad], v and omega broadcast to pose[..., 0]. Returns the new
-    pose, yaw wrapped to (-pi, pi]."""
+    pose: (..., 3) [x m, y m, yaw rad], v, omega and dt broadcast to pose[..., 0]. Returns the
+    new pose, yaw wrapped to (-pi, pi]."""
     pose = np.asarray(pose, dtype=float)
     x, y, th0 = pose[..., 0], pose[..., 1], pose[..., 2]
     v, w = np.asarray(v, dtype=float), np.asarray(omega, dtype=float)
@@ -33,21 +33,22 @@ def integrate(pose, v, omega, dt: float):
     return np.stack([x + dx, y + dy, np.arctan2(np.sin(th1), np.cos(th1))], axis=-1)
 
 
-def advance_team(poses: np.ndarray, commands: np.ndarray, dt: float, is_unicycle) -> tuple[np.ndarray, np.ndarray]:
-    """The exact motion of a mixed team over dt (s) at constant commands: single integrators
-    move by (v_x, v_y) dt in the world frame, unicycles along the arc of (v, omega).
-    poses: (N, 3) [x m, y m, yaw rad]; commands: (N, 2); is_unicycle: (N,) bool.
-    Returns (poses (N, 3), world-frame velocities (N, 3) [vx, vy, yaw rate] at the end)."""
+def advance_team(poses: np.ndarray, commands: np.ndarray, dt, is_unicycle) -> tuple[np.ndarray, np.ndarray]:
+    """The exact motion of a mixed team over dt (s, a number or (N,) per robot) at constant
+    commands: single integrators move by (v_x, v_y) dt in the world frame, unicycles along the
+    arc of (v, omega). poses: (N, 3) [x m, y m, yaw rad]; commands: (N, 2); is_unicycle: (N,)
+    bool. Returns (poses (N, 3), world-frame velocities (N, 3) [vx, vy, yaw rate] at the end)."""
     poses = np.asarray(poses, dtype=float)
     cmd = np.asarray(commands, dtype=float).reshape(len(poses), 2)
     uni = np.asarray(is_unicycle, dtype=bool)
+    dt = np.broadcast_to(np.asarray(dt, dtype=float), (len(poses),))
     out, vel = poses.copy(), np.zeros((len(poses), 3))
     si = ~uni
-    out[si, :2] += cmd[si] * dt
+    out[si, :2] += cmd[si] * dt[si, None]
     vel[si, :2] = cmd[si]
     if uni.any():
         v, w = cmd[uni, 0], cmd[uni, 1]
-        out[uni] = integrate(poses[uni], v, w, dt)
+        out[uni] = integrate(poses[uni], v, w, dt[uni])
         th1 = out[uni, 2]
         vel[uni] = np.stack([v * np.cos(th1), v * np.sin(th1), w], axis=1)
     return out, vel

@@ -5,18 +5,28 @@ the local receipt time of each) and, once per tick, runs `Controller.step` and r
 commands and the status record to publish (the status last: the channel takes it as the end of
 the coordinator's tick).
 
-Staleness: in realtime a state is as old as the time since it was received here (no clock is
-shared with the robots); in lockstep through the channel, as old as the simulated time since its
-stamp. A robot whose state is older than `runtime.state_timeout` is stale; a nominal that old (or
-never heard of) counts as missing and is taken as zero velocity.
+Staleness: a state is as old as the run's time since its stamp (simulated time in lockstep, the
+run's clock in realtime; without a known run clock, the time since it was received here). A
+robot whose state is older than `runtime.state_timeout` is stale; a nominal that old (or never
+heard of) counts as missing and is taken as zero velocity.
 
-Delay: a state a ticks old describes the robot a ticks ago, and the command computed now will
-reach it about a ticks from now (the downlink is taken to be as slow as the uplink). Meanwhile
-the robot runs the commands already sent. `predict` integrates each robot's last state through
-those commands (the last 2a ticks of them) with the exact kinematic model, so the QP plans from
-where the robot will be when the new command acts (a CBF on stale positions is not safe: with
-200 ms each way, robots collided). What prediction cannot see (lost commands, the physics) is
-covered by `runtime.delay_margin`.
+Delay (a CBF on stale positions is not safe: with 200 ms each way and no compensation, robots
+collided). A state describes the robot when it was taken, and the command computed now acts
+only once the downlink has carried it; meanwhile the robot runs the commands already sent. The
+QP plans from where the robot will be when the new command acts:
+
+* lockstep (`predict`): a state a ticks old, the downlink taken to be as slow as the uplink: the
+  state advanced through the commands of ticks s - a ... k - 1 with the exact kinematic model.
+* realtime (`plan_realtime`): each state says which command the robot was executing (its tick)
+  and since when, so the downlink delay of each robot is measured (median d_i, jitter J_i = max -
+  median over the last DOWN_WINDOW commands). The state is advanced from its stamp through the
+  command in force and every later one, each acting from its send time + d_i (or until its
+  validity ends), to now + d_i. What prediction cannot know widens that robot's share of every
+  safety radius by margin_i = v_i (J_i + delay_margin) + model_error H_i, H_i = now + d_i - stamp
+  the prediction horizon (never capped: a pair inside it gets a recovery row); a robot predicted
+  further than full_speed_horizon ahead is slowed by full_speed_horizon / H_i (at least
+  MIN_SPEED_SCALE). Each command is valid until now + d_i + J_i + cmd_timeout: a world does not
+  apply it later.
 
 With `hold.release = "exchange"`, a connected edge is released once both of its agents have
 reported, since it connected, that they are in sync with each other.
@@ -25,6 +35,8 @@ reported, since it connected, that they are in sync with each other.
 from __future__ import annotations
 
 import math
+from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,6 +45,25 @@ from distrecon.control.unicycle import advance_team
 from distrecon.protocol import keys, schemas
 from distrecon.world.model import World
 from distrecon.world.policy import Policy
+
+
+DOWN_WINDOW = 64  # commands whose measured downlink delay estimates d_i and J_i
+MIN_SPEED_SCALE = 0.2  # a robot is slowed to no less than this fraction of its limits
+KEPT_TICKS = 400  # commands remembered for prediction and delay measurement
+
+
+@dataclass
+class Plan:
+    """What the realtime coordinator plans a tick from: poses (N, 3) predicted to when the
+    commands act; margin (N,) m; speed_scale (N,); valid_until (N,) run time s; horizon and
+    downlink delay (N,) s."""
+
+    poses: np.ndarray
+    margin: np.ndarray
+    speed_scale: np.ndarray
+    valid_until: np.ndarray
+    horizon: np.ndarray
+    down: np.ndarray
 
 
 class CoordinatorCore:
@@ -55,6 +86,11 @@ class CoordinatorCore:
         self.tick = -1
         self.answer: list[tuple[str, dict]] = []
         self.sent: dict[int, np.ndarray] = {}  # tick -> the commands published then, (N, 2)
+        self.sent_stamp: dict[int, float] = {}  # tick -> when (the run's time, s)
+        self.sent_valid: dict[int, np.ndarray] = {}  # tick -> valid until (N,), s
+        self.applied = np.full(n, -2)  # per robot, the tick its last state says was in force (-1 none, -2 unsaid)
+        self.down: list[deque] = [deque(maxlen=DOWN_WINDOW) for _ in range(n)]  # measured downlink delays, s
+        self._down_seen = np.full(n, -1)  # the last command whose delay was measured, per robot
         self.is_unicycle = np.array(world.unicycle_mask)
 
     # --- inputs: each returns False for a message too old to use ------------------------------
@@ -64,6 +100,11 @@ class CoordinatorCore:
             return False
         self.poses[i] = msg["pose"]
         self.state_seq[i], self.state_stamp[i], self.state_rx[i] = msg["header"]["seq"], msg["header"]["stamp"], received
+        applied = msg.get("applied")
+        self.applied[i] = -2 if applied is None else applied[0]
+        if applied is not None and applied[0] >= 0 and applied[0] != self._down_seen[i] and applied[0] in self.sent_stamp:
+            self.down[i].append(max(0.0, applied[1] - self.sent_stamp[applied[0]]))  # send -> act: the downlink
+            self._down_seen[i] = applied[0]
         return True
 
     def on_nominal(self, msg: dict, received: float) -> bool:
@@ -122,27 +163,120 @@ class CoordinatorCore:
                 poses[move] = advance_team(poses[move], cmd[move], self.world.control.dt, self.is_unicycle[move])[0]
         return poses
 
+    def downlink(self, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(d, J) per robot, s: the median measured downlink delay and its jitter (max - median);
+        where nothing was measured yet, d = fallback (the uplink's age: symmetric links) and
+        J = d / 2."""
+        d, jitter = np.asarray(fallback, dtype=float).copy(), np.asarray(fallback, dtype=float) / 2
+        for i, q in enumerate(self.down):
+            if q:
+                values = np.fromiter(q, float, len(q))
+                d[i] = float(np.median(values))
+                jitter[i] = float(values.max()) - d[i]
+        return d, jitter
+
+    def plan_realtime(self, now: float) -> Plan:
+        """The poses, margins, speed scales and command validity of a realtime tick at the run's
+        time `now` (s); see the module docstring."""
+        rt = self.world.runtime
+        known = self.state_seq >= 0
+        age = np.where(known, np.maximum(0.0, now - self.state_stamp), 0.0)
+        down, jitter = self.downlink(age)
+        target = now + down
+        poses = self.predict_until(target, down)
+        horizon = np.where(known, target - self.state_stamp, 0.0)
+        margin = self.ctrl.vmax * (jitter + rt.delay_margin) + rt.model_error * horizon
+        scale = np.clip(rt.full_speed_horizon / np.maximum(horizon, 1e-9), MIN_SPEED_SCALE, 1.0)
+        return Plan(poses, margin, scale, now + down + jitter + rt.cmd_timeout, horizon, down)
+
+    def predict_until(self, target: np.ndarray, down: np.ndarray) -> np.ndarray:
+        """Poses (N, 3) at run times target (N,): each robot's last state advanced from its stamp
+        through the command it was executing (as its state says, or the last one that should
+        have arrived by then) and every later command, command j acting from its send time +
+        down_i until the next one acts or its validity ends (then the robot stands)."""
+        n = self.world.n
+        poses = self.poses.copy()
+        known = self.state_seq >= 0
+        ticks = sorted(self.sent)
+        if not ticks or not known.any():
+            return poses
+        stamps = np.array([self.sent_stamp[k] for k in ticks])
+        position = {k: j for j, k in enumerate(ticks)}
+        t_cur = self.state_stamp.copy()
+        first = np.empty(n, dtype=np.int64)  # index of the command in force at the state
+        for i in range(n):
+            a = int(self.applied[i])
+            if a >= 0 and a in position:
+                first[i] = position[a]
+            elif a == -1:  # stopped: nothing sent before it is acting
+                first[i] = int(np.searchsorted(stamps + down[i], t_cur[i], side="right")) - 1
+            else:  # not said: the last command that should have arrived by the state's stamp
+                first[i] = int(np.searchsorted(stamps + down[i], t_cur[i], side="right")) - 1
+        cur = np.zeros((n, 2))
+        until = np.full(n, np.inf)
+        running = known & (first >= 0) & (self.applied != -1)
+        for i in np.flatnonzero(running):
+            cur[i], until[i] = self.sent[ticks[first[i]]][i], self.sent_valid[ticks[first[i]]][i]
+
+        def advance(mask: np.ndarray, t_end: np.ndarray) -> None:
+            moving = np.clip(np.minimum(t_end, until) - t_cur, 0.0, None)
+            if mask.any():
+                poses[mask] = advance_team(poses[mask], cur[mask], moving[mask], self.is_unicycle[mask])[0]
+            t_cur[mask] = np.maximum(t_cur[mask], t_end[mask])
+
+        for j in range(max(0, int(first[known].min()) + 1), len(ticks)):
+            arrive = np.maximum(stamps[j] + down, t_cur)
+            act = known & (j > first) & (arrive < target)
+            if not act.any():
+                if np.all(stamps[j] + down[known] >= target[known]):
+                    break
+                continue
+            advance(act, arrive)
+            cur[act], until[act] = self.sent[ticks[j]][act], self.sent_valid[ticks[j]][act]
+        advance(known, target)
+        return poses
+
     def step(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray,
-             poses: np.ndarray | None = None, delay: np.ndarray | None = None) -> list[tuple[str, dict]]:
+             poses: np.ndarray | None = None, delay: np.ndarray | None = None,
+             plan: Plan | None = None) -> list[tuple[str, dict]]:
         """Tick k at time t (s). stale_age: (N,) s (0 for fresh robots); missing: (N,) bool,
         nominals taken as zero; poses: (N, 3) to plan from (default the last states; see
         `predict`); delay: (N,) s of loop delay not accounted for by the poses, for the safety
-        margins (runtime.delay_margin is added). Returns the commands and the status, in
-        publishing order."""
+        margins (runtime.delay_margin is added); plan: a realtime tick's `plan_realtime` (its
+        poses, margins, speed scales and validity; then poses and delay are not given).
+        Returns the commands and the status, in publishing order."""
+        n = self.world.n
         u_nom = np.where(missing[:, None], 0.0, self.u_nom)
         released = self.released() if self.world.reconnection.hold.release == "exchange" else None
-        delay = (np.zeros(self.world.n) if delay is None else np.asarray(delay, float)) + self.world.runtime.delay_margin
-        delay = np.where(stale_age > 0, 0.0, delay)  # a stale robot's growth already counts its age
+        fresh = stale_age == 0  # a stale robot's growth already counts its age
+        prediction = None
+        if plan is not None:
+            poses, margin, scale = plan.poses, np.where(fresh, plan.margin, 0.0), np.where(fresh, plan.speed_scale, 1.0)
+            valid_until, delay = plan.valid_until, np.zeros(n)
+            prediction = {"horizon_max": float(plan.horizon[fresh].max(initial=0.0)),
+                          "margin_max": float(margin.max(initial=0.0)),
+                          "slowed": [self.world.ids[i] for i in np.flatnonzero(scale < 1.0)],
+                          "down_ms": [round(float(d) * 1e3, 3) for d in plan.down]}
+        else:
+            margin, scale = None, None
+            delay = np.where(fresh, (np.zeros(n) if delay is None else np.asarray(delay, float))
+                             + self.world.runtime.delay_margin, 0.0)
+            age = np.maximum(0.0, t - self.state_stamp) * (self.state_seq >= 0)
+            valid_until = t + age + self.world.runtime.cmd_timeout
         poses = self.poses if poses is None else poses
-        step = self.ctrl.step(t, poses, u_nom, stale_age, released=released, delay=delay)
-        self.sent[k] = step.commands.copy()
-        self.sent.pop(k - 400, None)
+        step = self.ctrl.step(t, poses, u_nom, stale_age, released=released, delay=delay, margin=margin,
+                              speed_scale=scale)
+        self.sent[k], self.sent_stamp[k], self.sent_valid[k] = step.commands.copy(), float(t), valid_until
+        for old in [tick for tick in self.sent if tick <= k - KEPT_TICKS]:
+            del self.sent[old], self.sent_stamp[old], self.sent_valid[old]
         out = []
         for i, rid in enumerate(self.world.ids):
-            out.append((keys.cmd(rid), schemas.command(rid, k, t, self.modes[i], step.commands[i], k)))
+            out.append((keys.cmd(rid), schemas.command(rid, k, t, self.modes[i], step.commands[i], k,
+                                                       valid_until=float(valid_until[i]))))
         out.append((keys.status(), schemas.coord_status(
             k, t, k, str(self.policy), self.ctrl.scheduler.window, u_nom, step, self.world.ids,
-            stale=np.flatnonzero(stale_age > 0).tolist(), missing_nominal=np.flatnonzero(missing).tolist())))
+            stale=np.flatnonzero(stale_age > 0).tolist(), missing_nominal=np.flatnonzero(missing).tolist(),
+            prediction=prediction)))
         self.tick, self.answer, self.last_step = k, out, step
         return out
 

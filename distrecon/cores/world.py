@@ -1,9 +1,16 @@
 """The world's command gate, pure: which commands a world applies, and its watchdog.
 
-A command passes when its mode is the robot's dynamics and it is not older than the last one
-applied (commands may arrive reordered or twice); a robot whose last valid command was
-received longer than `runtime.cmd_timeout` ago is stopped, the stop counted once per episode.
-Times are the world's: simulated seconds in lockstep, its monotonic clock in realtime.
+A command passes when its mode is the robot's dynamics, it is not older than the last one
+applied (commands may arrive reordered or twice), and it is still valid: a command carries the
+run time after which it must not act (`valid_until`, the coordinator's promise horizon), and one
+that arrives after it is refused (`rejected.expired`). A robot is stopped by the watchdog when
+its last valid command was received longer than `runtime.cmd_timeout` ago, or when the command
+in force has expired; the stop is counted once per episode. Times are the world's: simulated
+seconds in lockstep, the run's clock in realtime.
+
+`applied(i)` says what robot i is executing — the tick of the command in force (-1: none,
+stopped) and since when — so that every state tells the coordinator which of its commands the
+robot ran (it predicts from there, and measures the downlink's delay).
 """
 
 from __future__ import annotations
@@ -28,6 +35,8 @@ class CommandGate:
         self.current = np.zeros((n, 2))
         self.last_rx = np.full(n, -math.inf)
         self.last_tick = np.full(n, -1)
+        self.valid_until = np.full(n, math.inf)
+        self.since = np.full(n, -1.0)  # when the command in force began to act
         self.stopped = np.ones(n, bool)
         self.counters: Counter[str] = Counter()
 
@@ -40,18 +49,32 @@ class CommandGate:
         if msg["tick"] < self.last_tick[i]:
             self.counters["rejected.reordered"] += 1
             return None
+        valid_until = msg.get("valid_until", math.inf)
+        if now > valid_until + 1e-9:
+            self.counters["rejected.expired"] += 1
+            return None
         self.current[i] = msg["v"]
         self.last_rx[i], self.last_tick[i], self.stopped[i] = now, msg["tick"], False
+        self.valid_until[i], self.since[i] = valid_until, now
         return i
 
     def commands(self, now: float) -> np.ndarray:
         """The commands in force at `now`, (N, 2): zero for robots the watchdog stops."""
         timeout = self.world.runtime.cmd_timeout
-        for i in np.flatnonzero(now - self.last_rx > timeout + 1e-9):
+        late = (now - self.last_rx > timeout + 1e-9) | (now > self.valid_until + 1e-9)
+        for i in np.flatnonzero(late):
             self.current[i] = 0.0
             if not self.stopped[i]:
                 self.stopped[i] = True
                 self.counters["watchdog_stops"] += 1
-                log.warning("watchdog: robot %s stopped, last valid command %.3f s ago",
-                            self.world.ids[i], now - self.last_rx[i])
+                if now > self.valid_until[i] + 1e-9:
+                    self.counters["watchdog_expired"] += 1
+                log.warning("watchdog: robot %s stopped, last valid command %.3f s ago%s", self.world.ids[i],
+                            now - self.last_rx[i], " (expired)" if now > self.valid_until[i] + 1e-9 else "")
         return self.current.copy()
+
+    def applied(self, i: int) -> tuple[int, float]:
+        """(tick of robot i's command in force, run time it began to act); (-1, t) when stopped."""
+        if self.stopped[i]:
+            return -1, float(self.since[i])
+        return int(self.last_tick[i]), float(self.since[i])

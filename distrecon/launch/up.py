@@ -8,8 +8,9 @@ DIR/default.json5) as `distrecon deploy` writes them (TLS, credentials, a remote
 `without = {"world"}`, robot bridges on the robots take the world's place. Children run in their own
 sessions (process groups), so a Ctrl-C reaches only `up`, which then stops them in order:
 SIGINT, then SIGTERM, then SIGKILL, by PID. Readiness and crashes are seen through liveliness
-tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. At the end the
-recorder's trace gives metrics.json and the summary, with the same code as `distrecon run`.
+tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. Supervision
+ends in a `Supervised` record; `report` turns it and the recorder's trace into metrics.json, the
+summary and the exit code, with the same code as `distrecon run`.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from typing import Callable
 
 from tqdm import tqdm
 
-from distrecon.analysis.metrics import compute_metrics, write_metrics
+from distrecon.analysis.metrics import compute_metrics, outcome, write_metrics
 from distrecon.analysis.pages import summary
 from distrecon.protocol import keys, processes, schemas
 from distrecon.protocol.processes import user_of
@@ -256,7 +257,7 @@ class Up:
             self._stop_all()
             for s, h in old.items():
                 signal.signal(s, h)
-        return self._report()
+        return report(self.out, self.supervised(), self.print_report)
 
     def _clear_earlier_run(self) -> None:
         """A run directory named again (--out) is this run's: an earlier run's outputs go first,
@@ -393,30 +394,55 @@ class Up:
                 except subprocess.TimeoutExpired:
                     pass
 
-    # --- report -------------------------------------------------------------------------------
-    def _report(self) -> int:
-        code = 0
-        if self.failure:
-            print(f"distrecon up: {self.failure}", file=sys.stderr)
-            named = set(re.split(r"[\s,:()]+", self.failure))  # agent/r1 is not agent/r10
-            for c in self.children:
-                if c.name in named:
-                    print(f"--- last lines of {c.log_path} ---\n{c.tail()}", file=sys.stderr)
-            code = 1
-        elif self.interrupted.is_set():
-            print("distrecon up: interrupted; stopped every process", file=sys.stderr)
-            code = 130
-        try:
-            metrics = compute_metrics(open_trace(self.out / TRACE_NAME))
-        except TraceError as exc:
-            print(f"distrecon up: no metrics ({exc})", file=sys.stderr)
-            return code or 1
-        metrics["run"] = {"id": self.run_id, "clock": self.clock, "complete": self.ended and not self.failure,
-                          "processes": {c.name: c.describe_exit() for c in self.children},
-                          "restarts": {c.name: c.restarts for c in self.children if c.restarts},
-                          "wall_s": (self.ended_at - self.ready_at) if self.ended_at and self.ready_at else None}
-        write_metrics(self.out, metrics)
-        if self.print_report:
-            print(summary(metrics))
-            print(f"trace: {self.out / TRACE_NAME}\nmetrics: {self.out / 'metrics.json'}\nlogs: {self.out / 'logs'}")
-        return code
+    def supervised(self) -> "Supervised":
+        """What supervision saw, for the report."""
+        named = set(re.split(r"[\s,:()]+", self.failure)) if self.failure else set()  # agent/r1 is not agent/r10
+        return Supervised(self.run_id, self.clock, self.failure, self.interrupted.is_set(), self.ended,
+                          {c.name: c.describe_exit() for c in self.children},
+                          {c.name: c.restarts for c in self.children if c.restarts},
+                          (self.ended_at - self.ready_at) if self.ended_at and self.ready_at else None,
+                          [(c.log_path, c.tail()) for c in self.children if c.name in named])
+
+
+@dataclass(frozen=True)
+class Supervised:
+    """The end of a supervised run: who failed (failure names the process), whether it was
+    interrupted or ended, each process's exit, the restarts, the wall time from ready to end,
+    and the log tails of the processes the failure names."""
+
+    run_id: str
+    clock: str
+    failure: str | None
+    interrupted: bool
+    ended: bool
+    processes: dict
+    restarts: dict
+    wall_s: float | None
+    failed_logs: list
+
+
+def report(out: Path, sup: Supervised, print_summary: bool = True) -> int:
+    """metrics.json from the recorder's trace (with up's own "run" section), the summary, and
+    the exit code: 1 a process failed, 130 interrupted, else the run's outcome (analysis.metrics
+    .outcome: 0 complete, safe and every judged window satisfied; 3 otherwise)."""
+    code = 0
+    if sup.failure:
+        print(f"distrecon up: {sup.failure}", file=sys.stderr)
+        for path, tail in sup.failed_logs:
+            print(f"--- last lines of {path} ---\n{tail}", file=sys.stderr)
+        code = 1
+    elif sup.interrupted:
+        print("distrecon up: interrupted; stopped every process", file=sys.stderr)
+        code = 130
+    try:
+        metrics = compute_metrics(open_trace(out / TRACE_NAME))
+    except TraceError as exc:
+        print(f"distrecon up: no metrics ({exc})", file=sys.stderr)
+        return code or 1
+    metrics["run"] = {"id": sup.run_id, "clock": sup.clock, "complete": sup.ended and not sup.failure,
+                      "processes": sup.processes, "restarts": sup.restarts, "wall_s": sup.wall_s}
+    write_metrics(out, metrics)
+    if print_summary:
+        print(summary(metrics))
+        print(f"trace: {out / TRACE_NAME}\nmetrics: {out / 'metrics.json'}\nlogs: {out / 'logs'}")
+    return code or outcome(metrics)[0]

@@ -142,21 +142,28 @@ class Node:
         """The run's clock from the recorder: waits until the recorder is alive and answers
         (None if stop is set first). Messages that arrive meanwhile are dropped: there is no
         run time to put them in yet."""
+        while self.wait_for([processes.RECORDER]):
+            clock = self.run_clock_once()
+            if clock is not None:
+                return clock
+            self.next_event(0.5)  # a recorder that is alive but silent: ask again shortly
+        return None
+
+    def run_clock_once(self, timeout: float = 2.0) -> RunClock | None:
+        """One query of the recorder's epoch (and the run's duration); None if no valid answer."""
         import msgpack
 
-        while self.wait_for([processes.RECORDER]):
-            for payload in self.bus.query(keys.run_epoch(), timeout=2.0):
-                try:
-                    reply = msgpack.unpackb(payload, raw=False)
-                    epoch, duration = float(reply["epoch"]), reply.get("duration")
-                    duration = None if duration is None else float(duration)
-                except Exception:  # noqa: BLE001 - a garbage reply is refused like any message
-                    self.count("rejected.malformed")
-                    continue
-                if math.isfinite(epoch) and epoch > 0 and (duration is None or 0 < duration < math.inf):
-                    return RunClock(epoch, duration)
-                self.count("rejected.bad_epoch")
-            self.next_event(0.5)  # a recorder that is alive but silent: ask again shortly
+        for payload in self.bus.query(keys.run_epoch(), timeout=timeout):
+            try:
+                reply = msgpack.unpackb(payload, raw=False)
+                epoch, duration = float(reply["epoch"]), reply.get("duration")
+                duration = None if duration is None else float(duration)
+            except Exception:  # noqa: BLE001 - a garbage reply is refused like any message
+                self.count("rejected.malformed")
+                continue
+            if math.isfinite(epoch) and epoch > 0 and (duration is None or 0 < duration < math.inf):
+                return RunClock(epoch, duration)
+            self.count("rejected.bad_epoch")
         return None
 
     def resume_point(self, timeout: float = 10.0) -> tuple[dict, dict | None]:

@@ -12,8 +12,13 @@ world tick and publishes one `robot/<id>/cmd` per robot and a `coord/status` rec
   nominals are in; a nominal that does not come (its agent is gone, or it is `nominal_wait` late)
   is zero, counted. A tick the world re-publishes is answered with the same commands.
 * realtime: a tick is computed as soon as every fresh robot's state of the newest world tick is
-  in (and the nominals, or a short grace), at the latest 1.5 dt after the previous one; ages are
-  times since receipt.
+  in (and the nominals, or a short grace), or GATHER dt after the first of them arrived, at the
+  latest 1.5 dt after the previous one. Ages are
+  on the run's clock (the wall clock minus the run's epoch: the world's RunStart, or for robot
+  bridges the recorder's epoch; hosts are expected to be synchronised, and a state stamped in
+  the future is counted as `clock_future_states` and warned about), and each tick plans from
+  `CoordinatorCore.plan_realtime`: poses predicted to when the commands act, margins, speed
+  scales, command validity. Without any run clock it falls back to ages since receipt.
 
 Stale robots (state older than `runtime.state_timeout`) stay in the QP at their last known
 position, grown by how far they could have moved, commanded zero; missing nominals are zero.
@@ -38,6 +43,8 @@ from distrecon.world.policy import Policy
 
 log = logging.getLogger(__name__)
 
+CLOCK_TOLERANCE = 0.05  # s a state may seem to come from the future before the clocks are suspected
+GATHER = 0.5  # of dt: how long a realtime tick waits for the rest of its states after the first
 NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live agent's nominal
 JOIN_WAIT = 10.0  # s a lockstep coordinator waits at start for every agent to appear
 
@@ -63,6 +70,9 @@ class CoordinatorNode(Node):
             for pattern in ("robot/*/state", "robot/*/nominal", "robot/*/exchange"):
                 self.subscribe(pattern)
         self.subscribe(keys.run_end())
+        self.subscribe(keys.run_start())
+        self.epoch: float | None = None  # the run's t = 0 on the wall clock (realtime)
+        self._clock_warned = -float("inf")
 
     # --- inputs -------------------------------------------------------------------------------
     def on_message(self, key: str, payload: bytes) -> None:
@@ -104,15 +114,25 @@ class CoordinatorNode(Node):
                 self.closed_up = max(self.closed_up, marker["tick"])
         elif kind == "end":
             self.ended = self.decode(key, payload, schemas.RUN_END) is not None
+        elif kind == "start":
+            msg = self.decode(key, payload, schemas.RUN_START)
+            if msg is not None and msg["epoch"] != self.epoch:
+                if self.epoch is not None:
+                    log.info("coordinator: the run's epoch is now %.3f (was %.3f)", msg["epoch"], self.epoch)
+                self.epoch = msg["epoch"]
 
     # --- the tick -----------------------------------------------------------------------------
-    def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None) -> None:
+    def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None,
+                plan=None) -> None:
         started = time.monotonic()
         first = self.first_rx.pop(k, None)
-        out = self.core.step(k, t, stale_age, missing, poses, delay)
+        out = self.core.step(k, t, stale_age, missing, poses, delay, plan)
         step = self.core.last_step
         if step.fallback:
             self.count("fallbacks")
+            self.count("fallback_robot_ticks", len(step.fallback_robots))
+        if step.recovery:
+            self.count("recovery_ticks")
         if (stale_age > 0).any():
             self.count("stale_state_ticks")
         if missing.any():
@@ -157,8 +177,18 @@ class CoordinatorNode(Node):
                         status["window"]["index"] if status["window"] else "-")
             self.count("resumed")
 
+    def _learn_epoch(self) -> None:
+        """Realtime: the run's epoch from the recorder when no world has announced one yet (a
+        run of robot bridges keeps the recorder's clock); a RunStart replaces it."""
+        if self.epoch is None and processes.RECORDER in self.alive:
+            clock = self.run_clock_once()
+            if clock is not None and self.epoch is None:
+                self.epoch = clock.epoch
+
     def run(self) -> int:
         self.announce()
+        if self.clock.realtime:
+            self._learn_epoch()
         if self.resume:
             self._resume()
         elif self.clock.kind == "lockstep":
@@ -206,7 +236,20 @@ class CoordinatorNode(Node):
         newest = int(core.state_seq.max())
         if newest <= core.tick or newest > self.last_tick:
             return complete_at
-        state_age, nominal_age = core.ages_by_receipt(now, self.started)
+        if self.epoch is not None:
+            run_now = time.time() - self.epoch
+            future = core.state_seq >= 0
+            ahead = float((core.state_stamp[future] - run_now).max(initial=0.0))
+            if ahead > CLOCK_TOLERANCE:
+                self.count("clock_future_states")
+                if now - self._clock_warned > 5.0:
+                    self._clock_warned = now
+                    log.warning("coordinator: a state is stamped %.3f s in the future of the run's clock: are the "
+                                "hosts' clocks synchronised (chrony, PTP)?", ahead)
+            state_age, nominal_age = core.ages_by_stamp(run_now)
+            state_age = np.maximum(state_age, 0.0)
+        else:
+            state_age, nominal_age = core.ages_by_receipt(now, self.started)
         stale_age, missing = core.stale_and_missing(state_age, nominal_age)
         fresh = stale_age == 0
         all_in = np.all(core.state_seq[fresh] == newest)
@@ -214,11 +257,20 @@ class CoordinatorNode(Node):
             complete_at = now
         nominal_in = np.all(core.nominal_seq[fresh] >= newest)
         waited = complete_at is not None and now - complete_at > 0.25 * dt
+        # states of one world tick arrive spread out by the links' jitter: wait for the rest of
+        # them at most GATHER dt after the first (prediction covers what is older), so that each
+        # world tick gets its control tick
+        first = self.first_rx.get(newest)
+        gathered = first is not None and now - first > GATHER * dt
         overdue = core.tick >= 0 and now - self._last_compute > 1.5 * dt
-        if not ((all_in and (nominal_in or waited)) or overdue):
+        if not ((all_in and (nominal_in or waited)) or gathered or overdue):
             return complete_at
         start = time.perf_counter()
-        self.compute(newest, float(core.state_stamp.max()), stale_age, missing, delay=np.where(stale_age > 0, 0, state_age))
+        if self.epoch is not None:
+            self.compute(newest, run_now, stale_age, missing, plan=core.plan_realtime(run_now))
+        else:  # no run clock: the states' ages since receipt, as a margin
+            self.compute(newest, float(core.state_stamp.max()), stale_age, missing,
+                         delay=np.where(stale_age > 0, 0, state_age))
         if time.perf_counter() - start > dt:
             self.count("overruns")
         self._last_compute = now

@@ -5,7 +5,8 @@ with their bytes and the reason); the first record is the TraceMeta of the world
 faults file and the run's overrides. When the
 world's `run/end` arrives the recorder drains what is still in flight (until 0.3 s pass without
 a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it closes what it has.
-In realtime it serves the run's epoch (t = 0 on its wall clock, for robot bridges), and ends a
+In realtime it serves the run's epoch (t = 0 on its wall clock until a world announces its own
+with RunStart, then the world's: robot bridges and restarted processes keep it), and ends a
 run that nobody ended (every bridge gone) END_DEADLINE s after its duration.
 """
 
@@ -68,6 +69,10 @@ class RecorderNode(Node):
                 self.last_states[robot] = payload  # validated by the resuming process
             elif kind == "status":
                 self.last_status = payload
+            elif kind == "start":  # the world owns the run's clock: serve its epoch from now on
+                msg = self.decode(key, payload, schemas.RUN_START)
+                if msg is not None:
+                    self.epoch = msg["epoch"]
         self.counters["recorded"] = self.writer.records - 1
         return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
 

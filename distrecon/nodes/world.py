@@ -2,9 +2,10 @@
 
 It publishes `robot/<id>/state` for every robot of the world file each tick and obeys the
 commands delivered to it (`robot/<id>/cmd`, or the channel's `aux/robot/<id>/cmd`): the command
-gate (gate.py) refuses commands of the wrong mode or out of order, and its watchdog stops a robot
-whose last valid command is older than `runtime.cmd_timeout`; undecodable or invalid messages are
-refused by the decoder. After `duration` it publishes `run/end` and exits.
+gate (cores/world.py) refuses commands of the wrong mode, out of order or expired, and its watchdog
+stops a robot whose last valid command is older than `runtime.cmd_timeout` or has expired;
+undecodable or invalid messages are refused by the decoder. Every state says which command the
+robot is executing (`applied`). After `duration` it publishes `run/end` and exits.
 
 Clocks:
 * lockstep: tick k is at t_k = k dt. The world publishes the states of tick k, then waits for
@@ -14,7 +15,10 @@ Clocks:
   stall the run. Reproducible, and as fast as the slowest process allows.
 * realtime: a fixed-rate loop on the monotonic clock; commands are applied when they arrive
   (the engine integrates up to that instant first); late ticks are counted as deadline misses;
-  the command latency (state published to command applied) is measured.
+  the command latency (state published to command applied) is measured. The world owns the
+  run's clock: t = 0 at its first tick, announced as RunStart (the wall-clock epoch) before the
+  first states and again with every status, so that every process ages states and dates
+  commands on the same clock.
 """
 
 from __future__ import annotations
@@ -72,8 +76,11 @@ class WorldNode(Node):
     def _publish_states(self, k: int, stamp: float) -> None:
         poses, vel = self.engine.poses, self.engine.velocities
         for i, rid in enumerate(self.world.ids):
-            self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i]))
+            self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i], self.gate.applied(i)))
         self.count("states_published", self.world.n)
+
+    def _announce_epoch(self, epoch: float) -> None:
+        self.publish(keys.run_start(), schemas.run_start(self._status_seq, epoch, self.ticks, self.dt))
 
     # --- the loops ----------------------------------------------------------------------------
     def _resume(self) -> None:
@@ -150,6 +157,9 @@ class WorldNode(Node):
     def _realtime(self) -> bool:
         k = self.first_tick
         start = time.monotonic() - k * self.dt  # a resumed world keeps the run's clock going
+        epoch = time.time() - (time.monotonic() - start)  # the run's t = 0 on the wall clock
+        self._announce_epoch(epoch)
+        last_epoch = time.monotonic()
         engine_t = k * self.dt
         next_tick = time.monotonic()
         while k <= self.ticks:
@@ -187,6 +197,9 @@ class WorldNode(Node):
             self.state_sent_at.pop(k - 200, None)
             self._update_latency_counters()
             self.publish_status(engine_t)
+            if time.monotonic() - last_epoch >= 1.0:  # for processes that (re)join the run
+                self._announce_epoch(epoch)
+                last_epoch = time.monotonic()
             k += 1
             next_tick += self.dt
             late = time.monotonic() - next_tick

@@ -8,6 +8,7 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
     robot/<id>/nominal    Nominal        agent <id>
     coord/status          CoordStatus    coordinator
     run/end               RunEnd         world (or every robot bridge), once its run is over
+    run/start             RunStart       world (realtime): the run's epoch, before its first states
     recorder/last         queryable: the newest states and status, to resume from
     recorder/epoch        queryable: the wall-clock time of the run's t = 0 (for bridges)
     node/<name>/status    NodeStatus     every process, about once a second
@@ -65,6 +66,10 @@ def run_epoch() -> str:
 
 def run_end() -> str:
     return "run/end"
+
+
+def run_start() -> str:
+    return "run/start"
 
 
 def node_status(name: str) -> str:
@@ -167,6 +172,8 @@ def kind(relative_key: str) -> tuple[str, str | None]:
         return "status", None
     if relative_key == run_end():
         return "end", None
+    if relative_key == run_start():
+        return "start", None
     if len(parts) >= 3 and parts[0] == "node" and parts[-1] == "status":
         return "node_status", "/".join(parts[1:-1])
     return relative_key, None

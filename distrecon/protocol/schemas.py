@@ -3,12 +3,17 @@
 Every message is a msgpack map with `schema` ("distrecon.<Name>/<major>") and a `header`
 {robot, seq, stamp}: the sender's robot id (or a role such as "coordinator"), a per-publisher
 sequence number and the stamp in seconds (simulation time in lockstep, the sender's clock in
-realtime). SI units, world frame, yaw in rad.
+realtime: the run's clock, t = wall clock - the run's epoch, which RunStart and the recorder
+serve). SI units, world frame, yaw in rad. Optional fields are validated when present.
 
     RobotState/1   pose [x, y, yaw], twist [vx, vy, yaw rate]           world -> all
+                   optional applied [tick, since]: the command in force
+                   (its tick, -1 for none: stopped) and when it began to act
     Nominal/1      u [ux, uy] control-point velocity, target [x, y]     agent -> coordinator
     Command/1      mode, v: (vx, vy) for single integrators,             coordinator -> world
-                   (v, omega) for unicycles; tick
+                   (v, omega) for unicycles; tick; optional valid_until:
+                   the run time after which it must not act (s)
+    RunStart/1     epoch: the wall-clock time (UNIX s) of the run's t = 0  world (realtime)
     CoordStatus/1  the tick's decisions: u_nom, u, QP stats, edges, events
     NodeStatus/1   a process's counters (rejections by reason, watchdog stops, ...)
     RunEnd/1       the world's last word: the run is over after `ticks` ticks
@@ -52,6 +57,7 @@ BUNDLE = "distrecon.Bundle/1"
 EXCHANGE = "distrecon.Exchange/1"
 INVENTORY = "distrecon.Inventory/1"
 CHANNEL_TICK = "distrecon.ChannelTick/1"
+RUN_START = "distrecon.RunStart/1"
 
 
 class Rejected(ValueError):
@@ -73,9 +79,13 @@ def _floats(values, n: int | None = None) -> list[float]:
     return out
 
 
-def robot_state(robot: str, seq: int, stamp: float, pose, twist) -> dict:
-    return {"schema": ROBOT_STATE, "header": header(robot, seq, stamp),
-            "pose": _floats(pose, 3), "twist": _floats(twist, 3)}
+def robot_state(robot: str, seq: int, stamp: float, pose, twist, applied=None) -> dict:
+    """applied: (tick of the command in force or -1, run time it began to act), or None."""
+    msg = {"schema": ROBOT_STATE, "header": header(robot, seq, stamp),
+           "pose": _floats(pose, 3), "twist": _floats(twist, 3)}
+    if applied is not None:
+        msg["applied"] = [int(applied[0]), float(applied[1])]
+    return msg
 
 
 def nominal(robot: str, seq: int, stamp: float, u, target) -> dict:
@@ -83,9 +93,17 @@ def nominal(robot: str, seq: int, stamp: float, u, target) -> dict:
             "u": _floats(u, 2), "target": _floats(target, 2)}
 
 
-def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int) -> dict:
-    return {"schema": COMMAND, "header": header(robot, seq, stamp), "mode": mode,
-            "v": _floats(v, 2), "tick": int(tick)}
+def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int, valid_until: float | None = None) -> dict:
+    msg = {"schema": COMMAND, "header": header(robot, seq, stamp), "mode": mode, "v": _floats(v, 2), "tick": int(tick)}
+    if valid_until is not None:
+        msg["valid_until"] = float(valid_until)
+    return msg
+
+
+def run_start(seq: int, epoch: float, ticks: int, dt: float) -> dict:
+    """The world's first word in realtime: the run's t = 0 on the wall clock (UNIX s)."""
+    return {"schema": RUN_START, "header": header("world", seq, 0.0), "epoch": float(epoch), "ticks": int(ticks),
+            "dt": float(dt)}
 
 
 def node_status(sender: str, node: str, seq: int, stamp: float, counters: dict, final: bool = False) -> dict:
@@ -127,9 +145,10 @@ def _finite_or_none(x: float):
 
 
 def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, step, ids,
-                 stale=(), missing_nominal=()) -> dict:
+                 stale=(), missing_nominal=(), prediction: dict | None = None) -> dict:
     """The coordinator's record of one tick. `step` is a controller.ControlStep, `window` a
-    scheduler.WindowInfo or None, ids the robot ids in world order (edges are named by id)."""
+    scheduler.WindowInfo or None, ids the robot ids in world order (edges are named by id).
+    prediction (realtime): {horizon_max, margin_max (s, m), slowed: ids, down_ms: per robot}."""
 
     def pair(e):
         return [ids[e[0]], ids[e[1]]]
@@ -149,7 +168,9 @@ def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, 
         "u_nom": [_floats(r) for r in u_nom], "u": [_floats(r) for r in step.u],
         "qp": {"status": step.status, "fallback": bool(step.fallback), "solve_ms": float(step.solve_ms),
                "assemble_ms": float(step.assemble_ms), "rows": dict(step.rows),
-               "slack_total": float(step.slack_total), "backend": step.backend},
+               "slack_total": float(step.slack_total), "backend": step.backend,
+               "recovery": dict(step.recovery), "recovering": [ids[i] for i in step.recovering],
+               "fallback_robots": [ids[i] for i in step.fallback_robots], "clusters": int(step.clusters)},
         "edges": [{"edge": pair(e.edge), "state": e.state, "h": float(e.h),
                    "weight": _finite_or_none(e.weight), "slack": float(e.slack),
                    "hold_slack": float(e.hold_slack), "tau": e.tau, "tp": e.tp, "connected_at": e.connected_at}
@@ -158,6 +179,7 @@ def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, 
         "events": events,
         "stale": [ids[i] for i in stale],
         "missing_nominal": [ids[i] for i in missing_nominal],
+        **({"prediction": prediction} if prediction is not None else {}),
     }
 
 
@@ -214,6 +236,14 @@ _FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
                 "newest": lambda v: isinstance(v, list) and all(_is_num(x) for x in v)},
     CHANNEL_TICK: {"tick": lambda v: _is_int(v) and v >= 0, "direction": lambda v: v in ("up", "down"),
                    "delivered": lambda v: _is_int(v) and v >= 0, "dropped": lambda v: _is_int(v) and v >= 0},
+    RUN_START: {"epoch": lambda v: _is_num(v) and v > 0, "ticks": lambda v: _is_int(v) and v >= 0,
+                "dt": lambda v: _is_num(v) and v > 0},
+}
+# fields that may be absent (older senders, bridges); validated when present
+_OPTIONAL: dict[str, dict[str, Callable[[Any], bool]]] = {
+    ROBOT_STATE: {"applied": lambda v: isinstance(v, list) and len(v) == 2 and _is_int(v[0]) and v[0] >= -1
+                  and _is_num(v[1])},
+    COMMAND: {"valid_until": _is_num},
 }
 
 
@@ -261,6 +291,9 @@ class Decoder:
                 raise Rejected("missing_field", f"{schema}.{key}")
             if not ok(msg[key]):
                 raise Rejected("bad_field", f"{schema}.{key}")
+        for key, ok in _OPTIONAL.get(schema, {}).items():
+            if key in msg and not ok(msg[key]):
+                raise Rejected("bad_field", f"{schema}.{key}")
         return msg
 
     def reject(self, exc: Rejected, source: str = "") -> None:
@@ -300,13 +333,18 @@ def _schema(name: str, properties: dict, required: list[str]) -> dict:
 
 JSON_SCHEMAS: dict[str, dict] = {
     ROBOT_STATE: _schema(ROBOT_STATE, {"pose": _num_array(3, "x m, y m, yaw rad (world frame)"),
-                                       "twist": _num_array(3, "vx m/s, vy m/s, yaw rate rad/s (world frame)")},
+                                       "twist": _num_array(3, "vx m/s, vy m/s, yaw rate rad/s (world frame)"),
+                                       "applied": _num_array(2, "the command in force: its tick (-1: none, "
+                                                                "stopped) and the run time it began to act, s")},
                          ["pose", "twist"]),
     NOMINAL: _schema(NOMINAL, {"u": _num_array(2, "control-point velocity, m/s"), "target": _num_array(2, "m")},
                      ["u", "target"]),
     COMMAND: _schema(COMMAND, {"mode": {"enum": ["single_integrator", "unicycle"]},
                                "v": _num_array(2, "(vx, vy) m/s or (v m/s, omega rad/s)"),
-                               "tick": {"type": "integer", "minimum": 0}}, ["mode", "v", "tick"]),
+                               "tick": {"type": "integer", "minimum": 0},
+                               "valid_until": {"type": "number", "description": "run time s after which it must "
+                                                                                "not act"}},
+                        ["mode", "v", "tick"]),
     COORD_STATUS: _schema(COORD_STATUS, {
         "tick": {"type": "integer"}, "policy": {"type": "string"},
         "window": {"type": ["object", "null"]},
@@ -341,6 +379,9 @@ JSON_SCHEMAS: dict[str, dict] = {
                                          "delivered": {"type": "integer", "minimum": 0},
                                          "dropped": {"type": "integer", "minimum": 0}},
                           ["tick", "direction", "delivered", "dropped"]),
+    RUN_START: _schema(RUN_START, {"epoch": {"type": "number", "description": "UNIX s of the run's t = 0"},
+                                   "ticks": {"type": "integer", "minimum": 0}, "dt": {"type": "number"}},
+                       ["epoch", "ticks", "dt"]),
 }
 REJECTED = "distrecon.Rejected/1"
 JSON_SCHEMAS[REJECTED] = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": REJECTED,

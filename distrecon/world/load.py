@@ -310,7 +310,9 @@ def _runtime(t: _Table) -> Runtime:
     r = Runtime(cmd_timeout=t.number("cmd_timeout", 0.5, low=0.0, low_open=True),
                 state_timeout=t.number("state_timeout", 0.5, low=0.0, low_open=True),
                 aux=t.string("aux", "channel", choices=AUX_MODES),
-                delay_margin=t.number("delay_margin", 0.0, low=0.0),
+                delay_margin=t.number("delay_margin", 0.0, low=0.0, high=60.0),
+                model_error=t.number("model_error", 0.1, low=0.0, high=10.0),
+                full_speed_horizon=t.number("full_speed_horizon", 0.5, low=0.0, low_open=True, high=60.0),
                 restart=t.string("restart", "never", choices=RESTART_POLICIES),
                 max_restarts=t.integer("max_restarts", 3, low=0),
                 agents_per_process=t.integer("agents_per_process", 1, low=1))

@@ -118,21 +118,92 @@ def test_nan_input_is_rejected_with_a_clear_error():
         ctrl.step(float("inf"), np.zeros((2, 3)), np.zeros((2, 2)))
 
 
-def test_solver_failure_commands_zero_and_is_counted():
+def test_overlapping_robots_get_a_recovery_row_not_an_empty_feasible_set():
     """Robots already inside R_s of each other, boxed in by the speed limit: the safety row
-    cannot be met. The controller commands zero velocity and counts a fallback."""
+    cannot be met. It becomes a recovery row: the QP stays feasible and the pair moves apart as
+    fast as the limits allow, counted as a recovery, not a fallback."""
     world = world_from(two_robot_dict(2.0, speed=0.01))
     ctrl = Controller(world)
     poses = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])  # 0.1 m apart, R_s = 0.3 m
     step = ctrl.step(0.0, poses, np.zeros((2, 2)))
-    assert step.fallback and step.status != "solved"
-    assert np.all(step.commands == 0.0)
-    assert ctrl.fallbacks == 1 and ctrl.last_failure is not None
+    assert step.status == "solved" and not step.fallback and ctrl.fallbacks == 0
+    assert step.recovery == {"safety": 1} and step.recovering == [0, 1]
+    inscribed = 0.01 * np.cos(np.pi / 16)
+    np.testing.assert_allclose(step.u, [[-inscribed, 0.0], [inscribed, 0.0]], atol=1e-6)  # apart, at full speed
+    assert step.slack_total < 1e-6  # recovery slack is not reconnection slack
+
+
+def test_a_robot_outside_the_arena_is_brought_back_and_the_team_moves_on():
+    """r1 0.5 m beyond the upper wall (a delayed state): its wall bound would exclude every u it
+    has. It gets a wall recovery row (inward at full speed); the other robots keep their task."""
+    from pathlib import Path
+
+    from distrecon.world.load import load_world
+    from distrecon.world.policy import Policy
+
+    world = load_world(Path(__file__).resolve().parents[2] / "worlds" / "patrol5.toml")
+    ctrl = Controller(world, Policy.parse("nominal"))
+    poses = np.array([r.start for r in world.robots])
+    poses[0] = [0.0, world.arena.y[1] + 0.5, np.pi / 2]
+    u_nom = np.tile([[0.2, 0.1]], (5, 1))
+    step = ctrl.step(0.0, poses, u_nom)
+    assert step.status == "solved" and not step.fallback and step.recovery == {"wall": 1}
+    assert step.u[0, 1] < -0.5  # back in, fast
+    assert np.linalg.norm(step.u[2:] - u_nom[2:], axis=1).max() < 1e-3
+
+
+def test_a_failed_joint_solve_brakes_only_the_cluster_that_fails(monkeypatch):
+    """The joint QP fails (numerics); its independent clusters are solved alone and only the
+    robots of a cluster that fails again are braked: the rest of the team moves on."""
+    from pathlib import Path
+
+    from distrecon.control import controller as controller_module
+    from distrecon.control.qp import QPSolution, solve as real_solve
+    from distrecon.world.load import load_world
+    from distrecon.world.policy import Policy
+
+    world = load_world(Path(__file__).resolve().parents[2] / "worlds" / "patrol5.toml")
+    ctrl = Controller(world, Policy.parse("nominal"))
+    # r1 and r2 close in the middle: one cluster of two; the others alone in the corners
+    poses = np.array([[-0.3, 0.0, 0.0], [0.3, 0.0, 0.0], [-3.4, 1.9, 0.0], [3.3, 1.9, 0.0], [-3.4, -1.9, 0.0]])
+    u_nom = np.tile([[0.05, -0.02]], (5, 1))
+
+    def flaky(problem, **kw):
+        if problem.n_robots == 5 or problem.n_robots == 2:  # the joint problem, and r1-r2's cluster
+            sol = real_solve(problem, **kw)
+            return QPSolution(False, "numerics", np.zeros_like(sol.u), sol.slack, sol.binding, 0.1, 0, sol.backend,
+                              problem)
+        return real_solve(problem, **kw)
+
+    monkeypatch.setattr(controller_module, "solve", flaky)
+    step = ctrl.step(0.0, poses, u_nom)
+    assert step.fallback and step.fallback_robots == [0, 1] and step.clusters == 4
+    assert np.all(step.u[:2] == 0.0)
+    np.testing.assert_allclose(step.u[2:], u_nom[2:], atol=1e-4)
+
+
+def test_clusters_solved_alone_give_the_joint_answer():
+    """The problem separates: solving each cluster alone is the joint optimum."""
+    from distrecon.control.qp import solve
+
+    rng = np.random.default_rng(11)
+    world, pts = random_team(rng, 20)
+    ctrl = Controller(world)
+    poses = np.concatenate([pts, np.zeros((20, 1))], axis=1)
+    ctrl.step(0.0, poses, rng.normal(size=(20, 2)))
+    problem = ctrl.last_problem
+    joint = solve(problem, dense=False)
+    clusters = problem.clusters()
+    assert len(clusters) > 1
+    for robots in clusters:
+        part = solve(problem.restrict(robots), dense=False)
+        np.testing.assert_allclose(part.u, joint.u[robots], atol=1e-5)
 
 
 def test_a_stale_robot_does_not_freeze_the_team():
     """r2's state is 1 s old: its disc grows by 1.25 m, more than its separation from r1. The QP
-    stays feasible (r1 is asked not to come closer), r2 is commanded zero, the rest move on."""
+    stays feasible (r1 gets a recovery row: away from r2's grown disc), r2 is commanded zero,
+    the rest move on."""
     from pathlib import Path
 
     from distrecon.world.load import load_world

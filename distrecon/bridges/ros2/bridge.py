@@ -92,6 +92,7 @@ class Ros2Bridge(Node):
         self.robot_id, self.cmd_vel, self.ros_bus = robot_id, cmd_vel, cmd_vel.ros_bus
         self.store = cmd_vel.store
         self.gate = CommandGate(world)
+        self.epoch = time.time()  # the run's epoch, set by each run (_run); the gate keeps the run's clock
         self.index = world.index(robot_id)
         self.uni = world.unicycle
         style, domain = cmd_vel.style, cmd_vel.topic.domain
@@ -156,8 +157,7 @@ class Ros2Bridge(Node):
         msg = self.decode(key, payload, schemas.COMMAND)
         if msg is None or msg["header"]["robot"] != self.robot_id:
             return
-        now = time.monotonic()
-        if self.gate.offer(msg, now) is not None:
+        if self.gate.offer(msg, self._now()) is not None:
             v, w = self.gate.current[self.index]
             lv, lw = unicycle.limit_wheels(v, w, self.uni.track_width, self.uni.wheel_speed_limit)
             if (lv, lw) != (v, w):  # the coordinator respects the wheels: this is a guard
@@ -235,15 +235,16 @@ class Ros2Bridge(Node):
             log.info("bridge %s: the run lasts %g s (the recorder's), not the world file's %g s", self.robot_id,
                      clock.duration, self.world.duration)
             self.world = self._world_of(clock)
-        epoch = clock.epoch
+        epoch = self.epoch = clock.epoch
         dt, timeout, ticks = self.world.control.dt, self.world.runtime.cmd_timeout, self.world.ticks
         k = max(0, math.floor((time.time() - epoch) / dt) + 1)
         log.info("bridge %s: run epoch %.3f, first tick %d of %d", self.robot_id, epoch, k, ticks)
         while not self.stop.is_set() and k <= ticks:
             tick_at = time.monotonic() + (epoch + k * dt - time.time())
             wake = tick_at
-            if not self.gate.stopped[self.index]:
-                wake = min(wake, self.gate.last_rx[self.index] + timeout + 1e-3)
+            if not self.gate.stopped[self.index]:  # the watchdog's next instant, on the run's clock
+                due = min(self.gate.last_rx[self.index] + timeout, self.gate.valid_until[self.index])
+                wake = min(wake, time.monotonic() + due - self._now() + 1e-3)
             ev = self.next_event(max(0.0, wake - time.monotonic()))
             if ev is not None and ev[0] == "msg":
                 if ev[1] == "\0ros":
@@ -251,7 +252,7 @@ class Ros2Bridge(Node):
                 elif keys.kind(ev[1])[0] == "cmd":
                     self._on_cmd(ev[1], ev[2])
             was_stopped = bool(self.gate.stopped[self.index])
-            self.gate.commands(time.monotonic())  # the watchdog
+            self.gate.commands(self._now())  # the watchdog
             if self.gate.stopped[self.index] and not was_stopped:
                 self._publish_twist(0.0, 0.0)
             if time.monotonic() < tick_at:
@@ -267,6 +268,10 @@ class Ros2Bridge(Node):
         self.publish_status(time.time() - epoch, final=True)
         return 0
 
+    def _now(self) -> float:
+        """The run's clock (s): this host's wall clock minus the run's epoch."""
+        return time.time() - self.epoch
+
     def _tick(self, k: int, t: float) -> None:
         """Tick k at run time t (s): the stream of cmd_vel, the state, the status."""
         for name, value in self.gate.counters.items():
@@ -275,7 +280,8 @@ class Ros2Bridge(Node):
             self._publish_twist(0.0, 0.0)
         if self.latest is not None and self.latest_rx > self.published_stamp:
             m = self.latest
-            self.publish(keys.state(self.robot_id), schemas.robot_state(self.robot_id, k, t, m.pose, m.twist))
+            self.publish(keys.state(self.robot_id), schemas.robot_state(self.robot_id, k, t, m.pose, m.twist,
+                                                                         self.gate.applied(self.index)))
             self.count("states_published")
             self.published_stamp = self.latest_rx
             self.sent_at[k] = time.monotonic()
