@@ -101,3 +101,11 @@ def wait_for_sim_time(bus: ZenohBus, sim_time: float, timeout: float = 60.0) -> 
     bus.subscribe(keys.status(), on_status)
     assert reached.wait(timeout), f"the run did not reach t = {sim_time} s (at {latest[0]})"
     return latest[0]
+
+
+def expected_code(metrics: dict) -> int:
+    """The exit code `run` and `up` must give a finished run: 0 complete, safe and every judged
+    window satisfied, else 3 (analysis.metrics.outcome)."""
+    kept = (metrics["run_complete"] and metrics["safety_ok"] is not False
+            and metrics["windows_satisfied"] == metrics["windows_judged"])
+    return 0 if kept else 3

@@ -26,6 +26,9 @@ def cmd_bench(args) -> int:
                 raise UsageError(f"bench faults: unknown {', '.join(bad)} (known: {', '.join(known)})")
 
         def progress(world, fault, cell):
+            if "skipped" in cell:
+                print(f"{world} x {fault}: skipped ({cell['skipped']})", file=sys.stderr)
+                return
             print(f"{world} x {fault}: exit {cell['exit_code']}, min pair {cell['min_pair_distance_m']:.3f} m, "
                   f"windows {cell['windows_satisfied']}/{cell['windows_judged']}, fallbacks "
                   f"{cell['fallback_percent']:.1f}%", file=sys.stderr)

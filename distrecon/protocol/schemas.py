@@ -387,4 +387,7 @@ REJECTED = "distrecon.Rejected/1"
 JSON_SCHEMAS[REJECTED] = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": REJECTED,
                           "type": "object", "required": ["topic", "reason", "payload_base64"],
                           "properties": {"topic": {"type": "string"}, "reason": {"type": "string"},
-                                         "payload_base64": {"type": "string"}}}
+                                         "length": {"type": "integer", "description": "bytes of the payload"},
+                                         "sha256": {"type": "string", "description": "of the whole payload"},
+                                         "payload_base64": {"type": "string",
+                                                            "description": "its first bytes (at most 256)"}}}

@@ -6,9 +6,15 @@ the mcap CLI): one channel per key (`/robot/r1/state`, `/coord/status`, ...), me
 (`schemas.JSON_SCHEMAS`), log and publish times the messages' stamps in nanoseconds. The first
 message (`/meta`) is a TraceMeta holding the world file's text, the faults file's and the run's
 overrides, so a trace is self-contained; the same is in the file's `distrecon` metadata record.
-Messages that failed validation when recorded are kept on `/rejected`, with their payload in
-base64 and the reason. Chunks are zstd-compressed; a writer killed outright loses at most its
-last chunk (a reader stops at the last complete record).
+Messages that failed validation when recorded are kept on `/rejected` with the reason, their
+length, a SHA-256 of their bytes and at most REJECTED_PREFIX bytes of them in base64 (a peer
+cannot fill the disk through the rejection log). Chunks are zstd-compressed.
+
+Crash consistency: the writer closes its chunk every FLUSH_PERIOD seconds (and CHUNK_SIZE
+bytes), so a writer killed outright (SIGKILL, power loss) loses at most that much; the reader
+streams the file record by record, needs no footer, and stops at the last complete chunk, marking
+the trace `truncated`. A write that fails (a full disk) raises `TraceWriteError` after closing
+what can be closed.
 
 Traces of earlier versions (`trace.msgpack`: a msgpack stream of [topic, payload]) are still read.
 """
@@ -16,6 +22,8 @@ Traces of earlier versions (`trace.msgpack`: a msgpack stream of [topic, payload
 from __future__ import annotations
 
 import base64
+import errno
+import hashlib
 import json
 import logging
 import time
@@ -25,7 +33,8 @@ from pathlib import Path
 from typing import Iterator
 
 import msgpack
-from mcap.reader import make_reader
+from mcap.records import Channel, Footer, Message
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from distrecon.protocol import processes, schemas
@@ -43,6 +52,12 @@ META_TOPIC = "meta"
 REJECTED_TOPIC = "rejected"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CHUNK_SIZE = 256 * 1024  # bytes
+FLUSH_PERIOD = 0.5  # s of wall time between forced chunk ends: what a killed recorder can lose
+REJECTED_PREFIX = 256  # bytes of a rejected payload kept in the trace
+
+
+class TraceWriteError(OSError):
+    """The trace could not be written (a full disk, an I/O error); what was flushed is readable."""
 
 
 def meta_message(world: World, world_text: str, faults_text: str | None = None, overrides: dict | None = None,
@@ -66,9 +81,14 @@ class TraceWriter:
     """Writes a trace.mcap. `write` takes a message dict, `write_raw` wire bytes (validated
     here: the invalid go to /rejected). Use as a context manager."""
 
-    def __init__(self, path: str | Path, robot_ids=()):
+    def __init__(self, path: str | Path, robot_ids=(), flush_period: float | None = FLUSH_PERIOD):
+        """flush_period: seconds of wall time between forced chunk ends (None: only by size,
+        for in-process runs that close the file themselves)."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._flush_period = flush_period
+        self._last_flush = time.monotonic()
+        self._failed: OSError | None = None
         self._f = open(self.path, "wb")
         self._mcap = Writer(self._f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._mcap.start(profile="", library="distrecon")
@@ -97,16 +117,26 @@ class TraceWriter:
         ns = int(round(stamp * 1e9)) if isinstance(stamp, (int, float)) and stamp >= 0 else self._last_ns
         self._last_ns = max(self._last_ns, ns)
         seq = hdr.get("seq", 0)
-        self._mcap.add_message(self._channel(topic, msg.get("schema", "")), log_time=ns, publish_time=ns,
-                               data=_json(msg), sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0)
-        self._n += 1
+        if self._failed is not None:
+            raise TraceWriteError(self._failed.errno, f"{self.path}: {self._failed.strerror}")
+        try:
+            self._mcap.add_message(self._channel(topic, msg.get("schema", "")), log_time=ns, publish_time=ns,
+                                   data=_json(msg), sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0)
+            self._n += 1
+            if self._flush_period is not None and time.monotonic() - self._last_flush >= self._flush_period:
+                self._last_flush = time.monotonic()
+                self._mcap.flush()
+        except OSError as exc:  # ENOSPC, EIO: stop writing; what was flushed stays readable
+            self._failed = exc
+            raise TraceWriteError(exc.errno or errno.EIO, f"{self.path}: {exc.strerror or exc}") from None
 
     def write_raw(self, topic: str, payload: bytes) -> None:
         try:
             msg = self._decoder.decode(payload)
         except schemas.Rejected as exc:
-            self.write(REJECTED_TOPIC, {"schema": schemas.REJECTED, "topic": topic, "reason": exc.reason,
-                                        "payload_base64": base64.b64encode(payload).decode()})
+            self.write(REJECTED_TOPIC, {"schema": schemas.REJECTED, "topic": topic[:200], "reason": exc.reason,
+                                        "length": len(payload), "sha256": hashlib.sha256(payload).hexdigest(),
+                                        "payload_base64": base64.b64encode(payload[:REJECTED_PREFIX]).decode()})
             return
         self.write(topic, msg)
 
@@ -115,10 +145,22 @@ class TraceWriter:
         return self._n
 
     def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self._mcap.finish()
-            self._f.close()
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._failed is None:
+                self._mcap.finish()
+        except OSError as exc:
+            self._failed = exc
+        finally:
+            try:
+                self._f.close()
+            except OSError:
+                pass
+        if self._failed is not None:
+            log.error("%s: the trace could not be finished (%s); it is readable up to its last chunk",
+                      self.path, self._failed.strerror or self._failed)
 
     def __enter__(self) -> "TraceWriter":
         return self
@@ -135,14 +177,17 @@ class Trace:
     meta: dict
     world: World
     policy: Policy
+    truncated: bool = False  # set by `records`: the file ended without its footer (a killed writer)
 
     def records(self) -> Iterator[tuple[str, dict]]:
         """(topic, message) for every valid record after the meta record; what was rejected at
-        recording or fails validation now is counted in `self.rejected` and skipped."""
+        recording or fails validation now is counted in `self.rejected` and skipped. Once the
+        iteration ends, `truncated` says whether the file ended early."""
         decoder = schemas.Decoder(self.world.ids)
         self.rejected = decoder.counts
         mcap = _is_mcap(self.path)
-        for topic, payload in raw_records(self.path):
+        ending: dict = {}
+        for topic, payload in raw_records(self.path, ending):
             if topic == META_TOPIC:
                 continue
             try:
@@ -159,6 +204,7 @@ class Trace:
                 decoder.reject(exc, f"{self.path}:{topic}")
             except ValueError:
                 decoder.counts["malformed"] += 1
+        self.truncated = bool(ending.get("truncated"))
 
 
 def _is_mcap(path: Path) -> bool:
@@ -166,17 +212,33 @@ def _is_mcap(path: Path) -> bool:
         return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
 
 
-def raw_records(path: str | Path) -> Iterator[tuple[str, bytes]]:
+def raw_records(path: str | Path, ending: dict | None = None) -> Iterator[tuple[str, bytes]]:
     """(topic, data) in file order: JSON for MCAP traces, msgpack payloads for legacy ones.
-    A damaged tail ends the iteration with a warning."""
+    MCAP is streamed record by record (no footer needed): a file that ends early, or in a
+    damaged record, ends the iteration with a warning and ending["truncated"] = True."""
     path = Path(path)
+    ending = {} if ending is None else ending
+    ending["truncated"] = False
     if _is_mcap(path):
+        channels: dict[int, str] = {}
+        complete = False
         with open(path, "rb") as f:
             try:
-                for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
-                    yield channel.topic.lstrip("/"), message.data
-            except Exception as exc:  # a truncated file: mcap raises several types
-                log.warning("%s: trace ends in a damaged record (%s); reading stopped there", path, exc)
+                for record in StreamReader(f, record_size_limit=64 * 1024 * 1024).records:
+                    if isinstance(record, Channel):
+                        channels[record.id] = record.topic.lstrip("/")
+                    elif isinstance(record, Message):
+                        topic = channels.get(record.channel_id)
+                        if topic is not None:
+                            yield topic, record.data
+                    elif isinstance(record, Footer):
+                        complete = True
+            except Exception as exc:  # noqa: BLE001 - a cut or damaged file: mcap raises several types
+                log.warning("%s: the trace ends in a damaged or cut record (%s); read up to there", path, exc)
+        if not complete:
+            ending["truncated"] = True
+            log.warning("%s: the trace has no footer (its writer was killed or its disk filled): read up to its "
+                        "last complete chunk", path)
         return
     with open(path, "rb") as f:
         unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=64 * 1024 * 1024)

@@ -47,11 +47,16 @@ def _world_path(spec: str, tmp: Path) -> Path:
 
 
 def run_cell(world_path: Path, overrides: dict, faults: str | None, out: Path) -> dict:
-    """One realtime run through `up`; its figures of the matrix."""
+    """One realtime run through `up`; its figures of the matrix ({"skipped": why} when the fault
+    file does not apply to the world, e.g. it partitions robots the world does not have)."""
     from distrecon import load_world
     from distrecon.launch.up import Up
+    from distrecon.world.reader import WorldError
 
-    world = load_world(world_path, faults=faults, overrides=overrides)
+    try:
+        world = load_world(world_path, faults=faults, overrides=overrides)
+    except WorldError as exc:
+        return {"skipped": str(exc)}
     up = Up(world, str(world_path), out, "realtime", overrides, progress=False, report=False, faults=faults)
     code = up.run()
     m = json.loads((out / "metrics.json").read_text())
@@ -95,13 +100,14 @@ def matrix(worlds=tuple(MATRIX_WORLDS), faults=FAULTS, seconds: float | None = N
                 cells[f"{name} x {fault}"] = cell
                 if progress:
                     progress(name, fault, cell)
-    values = list(cells.values())
-    unexplained = [k for k, c in cells.items() if c["missed_edges"] and not c["missed_explained_by_fault"]]
+    ran = {k: c for k, c in cells.items() if "skipped" not in c}
+    unexplained = [k for k, c in ran.items() if c["missed_edges"] and not c["missed_explained_by_fault"]]
     return {"machine": {"cpus": os.cpu_count()}, "cells": cells, "summary": {
-        "cells": len(values), "unsafe_cells": [k for k, c in cells.items() if c["safe"] is False],
-        "cells_over_1pct_fallbacks": [k for k, c in cells.items() if c["fallback_percent"] > 1.0],
+        "cells": len(ran), "skipped": [k for k in cells if k not in ran],
+        "unsafe_cells": [k for k, c in ran.items() if c["safe"] is False],
+        "cells_over_1pct_fallbacks": [k for k, c in ran.items() if c["fallback_percent"] > 1.0],
         "cells_missing_windows_unexplained": unexplained,
-        "cells_missing_windows_explained_by_fault": [k for k, c in cells.items() if c["missed_explained_by_fault"]],
+        "cells_missing_windows_explained_by_fault": [k for k, c in ran.items() if c["missed_explained_by_fault"]],
     }}
 
 

@@ -9,6 +9,8 @@ import pytest
 
 from distrecon.protocol.trace import raw_records
 
+from runtime_helpers import expected_code  # noqa: E402
+
 WORLDS = Path(__file__).resolve().parents[2] / "worlds"
 POLICIES = ["adaptive_ptcbf", "ptcbf:0.5", "ptcbf:15", "ftcbf", "mccst", "nominal"]
 METRIC_KEYS = {"world", "policy", "n_robots", "duration_s", "windows", "joint_connectivity_ok",
@@ -20,8 +22,9 @@ EDGE_KEYS = {"edge", "triggered_at", "h_at_trigger", "tp", "connected_at", "with
 def run(world, out, *args):
     proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(WORLDS / world), "--out", str(out), *args],
                           capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    return json.loads((out / "metrics.json").read_text()), proc.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert proc.returncode == expected_code(m), proc.stderr  # 3: finished, but a window missed or unsafe
+    return m, proc.stdout
 
 
 @pytest.fixture(scope="module")
