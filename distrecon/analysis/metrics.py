@@ -175,6 +175,8 @@ def compute_metrics(trace: Trace) -> dict:
         if valid.any() else None,
         # the states reached the run's duration: claims compare complete runs only
         "run_complete": bool(run_end >= world.duration - 0.5 * dt),
+        # the trace ended without its footer (a killed recorder, a full disk): read up to there
+        "trace_truncated": bool(getattr(trace, "truncated", False)),
     }
 
 
@@ -304,7 +306,8 @@ def outcome(metrics: dict) -> tuple[int, str]:
     that failed, 2 for bad input)."""
     problems = []
     if not metrics.get("run_complete"):
-        problems.append(f"the run ended at {metrics.get('duration_s', 0):.2f} s, before its duration")
+        problems.append(f"the run ended at {metrics.get('duration_s', 0):.2f} s, before its duration"
+                        + (" (the trace is truncated)" if metrics.get("trace_truncated") else ""))
     if metrics.get("safety_ok") is False:
         problems.append(f"safety violated (min pair distance {metrics['min_pair_distance']:.3f} m < R_s "
                         f"{metrics['safety_radius']:.3f} m)")

@@ -15,6 +15,9 @@ from distrecon.protocol import keys, schemas
 from distrecon.protocol.trace import Trace
 
 
+MAX_NODES = 1000  # processes whose counters are kept (a peer cannot grow this without bound)
+
+
 class Series:
     """The trace as arrays: state stamps (T,), poses (T, N, 3), twists (T, N, 3) and centres
     (T, N, 2) with sample-and-hold, targets (T, N, 2) (NaN before a robot's first nominal), and
@@ -28,7 +31,7 @@ class Series:
         states: dict[float, dict[int, list]] = defaultdict(dict)
         nominals: list[tuple[float, int, list]] = []
         self.status: list[dict] = []
-        self.nodes: dict[str, dict] = {}  # the last counters each process reported
+        self.nodes: dict[str, dict] = {}  # the last counters each process reported, by its key
         self.inventories: list[tuple[float, int, list]] = []  # (stamp, holder, newest created per origin)
         self.bundles: list[tuple[float, int, int, int]] = []  # delivered: (stamp, sender, receiver, bytes)
         self.ended = False
@@ -44,8 +47,8 @@ class Series:
                 nominals.append((msg["header"]["stamp"], index[robot], msg["target"]))
             elif kind == "status":
                 self.status.append(msg)
-            elif kind == "node_status":
-                self.nodes[msg["node"]] = msg["counters"]
+            elif kind == "node_status" and len(self.nodes) < MAX_NODES:
+                self.nodes[robot] = msg["counters"]  # filed under the key it came on, not what it says
             elif kind == "inventory" and robot in index and len(msg["newest"]) == n_robots:
                 self.inventories.append((msg["header"]["stamp"], index[robot], msg["newest"]))
             elif kind == "end":

@@ -8,6 +8,12 @@ its last valid command was received longer than `runtime.cmd_timeout` ago, or wh
 in force has expired; the stop is counted once per episode. Times are the world's: simulated
 seconds in lockstep, the run's clock in realtime.
 
+A command beyond the robot's limits is scaled down to them before it acts (counted as
+`commands_limited`): a single integrator's velocity to its speed limit along its direction, a
+unicycle's (v, omega) together, the curvature kept, until no wheel rim exceeds
+`unicycle.wheel_speed_limit`. The coordinator never asks for more; a buggy or hostile sender
+cannot make a robot exceed what it is built for.
+
 `applied(i)` says what robot i is executing — the tick of the command in force (-1: none,
 stopped) and since when — so that every state tells the coordinator which of its commands the
 robot ran (it predicts from there, and measures the downlink's delay).
@@ -21,6 +27,7 @@ from collections import Counter
 
 import numpy as np
 
+from distrecon.control.unicycle import limit_wheels
 from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
@@ -53,10 +60,24 @@ class CommandGate:
         if now > valid_until + 1e-9:
             self.counters["rejected.expired"] += 1
             return None
-        self.current[i] = msg["v"]
+        self.current[i] = self.limited(i, msg["v"])
         self.last_rx[i], self.last_tick[i], self.stopped[i] = now, msg["tick"], False
         self.valid_until[i], self.since[i] = valid_until, now
         return i
+
+    def limited(self, i: int, v) -> np.ndarray:
+        """Robot i's command (2,) within its limits (counted when it had to be scaled)."""
+        v = np.asarray(v, dtype=float)
+        if self.modes[i] == "unicycle" and self.world.unicycle is not None:
+            u = self.world.unicycle
+            out = np.array(limit_wheels(v[0], v[1], u.track_width, u.wheel_speed_limit), dtype=float)
+        else:
+            norm, cap = float(np.hypot(v[0], v[1])), self.world.robots[i].speed_limit
+            out = v * (cap / norm) if norm > cap else v.copy()
+        if np.abs(out - v).max() <= 1e-9 * (1.0 + np.abs(v).max()):  # within solver tolerance: as sent
+            return v.copy()
+        self.counters["commands_limited"] += 1
+        return out
 
     def commands(self, now: float) -> np.ndarray:
         """The commands in force at `now`, (N, 2): zero for robots the watchdog stops."""

@@ -28,6 +28,7 @@ with _quiet_stdout():
     import pybullet
     from pybullet_utils import bullet_client
 
+from distrecon.control.unicycle import limit_wheels
 from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
@@ -121,6 +122,9 @@ class PyBulletWorld:
     def wheel_targets(self, command) -> tuple[float, float]:
         """(v, omega) -> (left, right) wheel speeds in rad/s within the limit, curvature kept."""
         v, w = float(command[0]), float(command[1])
+        if not (math.isfinite(v) and math.isfinite(w)):
+            raise ValueError("non-finite velocity command")
+        v, w = (float(x) for x in limit_wheels(v, w, self.uni.track_width, self.max_wheel * self.world.pybullet.wheel_radius))
         half = self.uni.track_width / 2
         r = self.world.pybullet.wheel_radius
         left, right = (v - w * half) / r, (v + w * half) / r

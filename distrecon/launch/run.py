@@ -47,14 +47,14 @@ def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str 
     ticks = world.ticks
     bar = tqdm(total=ticks, desc=f"{world.name} [{policy}]", unit="tick", disable=not progress,
                leave=False, mininterval=0.5)
-    with TraceWriter(out / TRACE_NAME, ids) as tw:
+    with TraceWriter(out / TRACE_NAME, ids, flush_period=None, limits=schemas.Limits.for_world(world)) as tw:
         tw.write("meta", meta_message(world, world_text, faults_text, overrides, clock="lockstep"))
 
         def publish(key: str, msg: dict) -> None:
             tw.write(key, msg)
             channel.offer(key, msg, schemas.encode(msg))
 
-        decoder = schemas.Decoder(ids)
+        decoder = schemas.Decoder.for_world(world)
 
         def deliver(batch, t: float) -> None:
             """What the channel delivered: to the trace, and to its receivers."""

@@ -34,6 +34,7 @@ from tqdm import tqdm
 from distrecon.analysis.metrics import compute_metrics, outcome, write_metrics
 from distrecon.analysis.pages import summary
 from distrecon.protocol import keys, processes, schemas
+from distrecon.launch.supervision import supervised_env
 from distrecon.protocol.processes import user_of
 from distrecon.protocol.trace import LEGACY_NAME, TRACE_NAME, TraceError, open_trace
 from distrecon.transport.bus import Inbox
@@ -47,6 +48,7 @@ READY_TIMEOUT = 60.0  # s for every process to announce itself
 STOP_GRACE = (5.0, 3.0, 2.0)  # s after SIGINT, SIGTERM, SIGKILL
 END_GRACE = 15.0  # s for the processes to exit by themselves after run/end
 EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
+PROGRESS_TIMEOUT = 30.0  # s of wall time a lockstep run may go without its simulation time advancing
 
 
 @dataclass(frozen=True)
@@ -208,9 +210,10 @@ class Up:
         self.interrupted = threading.Event()
         self.ended = False
         self.failure: str | None = None
-        self.decoder = schemas.Decoder(world.ids)
+        self.decoder = schemas.Decoder.for_world(world)
+        self.known_nodes = {c.name for c in self.children}
         self._early_exit: dict[str, float] = {}
-        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.env = supervised_env(dict(os.environ, PYTHONUNBUFFERED="1"))  # children die with up
         self.ready_at: float | None = None
         self.ended_at: float | None = None
 
@@ -318,18 +321,23 @@ class Up:
             ev = self.inbox.get(0)
 
     def _on_message(self, key: str, payload: bytes) -> None:
+        """A status or run/end: validated, a node's counters filed under the key they came on
+        (never under what the payload says), anything unexpected counted and dropped."""
         kind, who = keys.kind(key)
         try:
             if kind == "status":
                 self.progress.on_status(self.decoder.decode(payload, schemas.COORD_STATUS))
             elif kind == "node_status":
                 msg = self.decoder.decode(payload, schemas.NODE_STATUS)
-                self.progress.counters[msg["node"]] = msg["counters"]
+                if who in self.known_nodes or who.startswith("bridge/"):
+                    self.progress.counters[who] = msg["counters"]
             elif kind == "end":
                 self.decoder.decode(payload, schemas.RUN_END)
                 self.ended = True
         except schemas.Rejected as exc:
             self.decoder.reject(exc, key)
+        except Exception as exc:  # noqa: BLE001 - a status that breaks the progress line is dropped
+            self.decoder.reject(schemas.Rejected("unusable", f"{type(exc).__name__}: {exc}"[:200]), key)
 
     def _wait_ready(self) -> bool:
         names = {t for c in self.children for t in c.tokens}
@@ -353,9 +361,16 @@ class Up:
         n_edges = len(self.world.union_edges)
         last_line = time.monotonic()
         ended_at = None
+        progressed_at, progressed_to = time.monotonic(), self.progress.sim_time
         while True:
             self._drain(0.1)
             self._poll_children()
+            if self.progress.sim_time != progressed_to:
+                progressed_at, progressed_to = time.monotonic(), self.progress.sim_time
+            elif (self.clock == "lockstep" and not self.ended and not self.failure
+                  and time.monotonic() - progressed_at > PROGRESS_TIMEOUT):
+                self.failure = (f"no progress for {PROGRESS_TIMEOUT:.0f} s: simulation time stuck at "
+                                f"{self.progress.sim_time:.2f} s; {self._who_waits()}")
             bar.n = min(self.progress.sim_time, bar.total)
             bar.set_postfix_str(self.progress.postfix(n_edges), refresh=False)
             bar.refresh()
@@ -374,6 +389,15 @@ class Up:
                                 ", ".join(c.name for c in self.children if c.proc.poll() is None))
                     break
         bar.close()
+
+    def _who_waits(self) -> str:
+        """Who waits for whom, from the processes' own words (their logs' last "wait" lines)."""
+        said = []
+        for c in self.children:
+            lines = [ln for ln in c.tail(40).splitlines() if "wait" in ln]
+            if lines:
+                said.append(f"{c.name}: {lines[-1].split(': ', 1)[-1][:160]}")
+        return "; ".join(said) or "no process says what it waits for (see the logs)"
 
     def _stop_all(self) -> None:
         """SIGINT, then SIGTERM, then SIGKILL, each to the PIDs still running."""

@@ -112,7 +112,7 @@ class AgentNode(Node):
         while not self.stop.is_set():
             ev = self.next_event(0.2)
             if ev is not None and ev[0] == "msg":
-                if self.on_message(ev[1], ev[2]):
+                if self.isolated(self.on_message, ev[1], ev[2]):
                     break
                 answered = [h.core.answered[0] for h in self.hosted.values() if h.core.answered]
                 if answered:

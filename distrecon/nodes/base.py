@@ -60,11 +60,13 @@ class Node:
         self.world, self.bus, self.name = world, bus, name
         self.inbox = Inbox()
         self.counters: Counter[str] = Counter()
-        self.decoder = schemas.Decoder(world.ids)
+        self.decoder = schemas.Decoder.for_world(world)
         self.stop = threading.Event()
         self.alive: set[str] = set()  # names of processes whose liveliness token is up
         self.announce_after: list[str] = []  # processes to see alive before announcing this one
         self._status_seq = 0
+        self._last_handler_log = -math.inf
+        self._handler_logged = 0
         self._last_status = -float("inf")
         self._sender = processes.sender_of(name)
         bus.watch(keys.alive("**"), self.inbox.on_liveliness)
@@ -95,14 +97,36 @@ class Node:
         """A validated message, or None (counted as rejected.<reason>, logged at a limited rate).
         Messages on robot/<id>/... keys must come from robot <id> (their header says so)."""
         try:
-            msg = self.decoder.decode(payload, expect)
             kind, robot = keys.kind(key)
+            if robot is not None and kind in ROBOT_KEYED and robot not in self.decoder.robot_ids:
+                raise schemas.Rejected("unknown_robot", f"{robot[:64]} on a robot key")  # a role is not a robot
+            msg = self.decoder.decode(payload, expect)
             if robot is not None and kind in ROBOT_KEYED and msg["header"]["robot"] != robot:
-                raise schemas.Rejected("wrong_robot", f"{msg['header']['robot']} on {key}")
+                raise schemas.Rejected("wrong_robot", f"{msg['header']['robot']} on {key[:120]}")
             return msg
         except schemas.Rejected as exc:
             self.decoder.reject(exc, key)
             self.counters[f"rejected.{exc.reason}"] += 1
+            return None
+
+    def isolated(self, handler, *args):
+        """handler(*args) for one message, isolated: an exception it raises is caught, counted
+        as handler_error.<type> and logged at a limited rate (with its traceback the first
+        time), and the process carries on; returns the handler's result, None if it raised.
+        A node's own tick logic is not run through this: it fails loudly."""
+        try:
+            return handler(*args)
+        except Exception as exc:  # noqa: BLE001 - one message must not take the process down
+            name = type(exc).__name__
+            self.counters[f"handler_error.{name}"] += 1
+            now = time.monotonic()
+            if now - self._last_handler_log >= 5.0:
+                self._last_handler_log = now
+                log.error("%s: a message handler failed (%s: %s); the message is dropped (%d so far)", self.name,
+                          name, str(exc)[:200], sum(v for k, v in self.counters.items()
+                                                   if k.startswith("handler_error.")),
+                          exc_info=self._handler_logged < 1)
+                self._handler_logged += 1
             return None
 
     # --- events -------------------------------------------------------------------------------
@@ -135,7 +159,7 @@ class Node:
                 last_log = time.monotonic()
             ev = self.next_event(0.1)
             if ev is not None and ev[0] == "msg" and on_message is not None:
-                on_message(ev[1], ev[2])
+                self.isolated(on_message, ev[1], ev[2])
         return True
 
     def run_clock(self) -> RunClock | None:
@@ -207,6 +231,8 @@ class Node:
         self._last_status = now
         self._status_seq += 1
         self.counters["cpu_s"] = time.process_time()  # where a run's CPU goes (metrics.json: nodes)
+        for kind, n in self.inbox.dropped.items():  # what a bounded inbox had to drop
+            self.counters[f"inbox_dropped.{kind}"] = n
         self.publish(keys.node_status(self.name),
                      schemas.node_status(self._sender, self.name, self._status_seq, stamp, self.counters, final))
 

@@ -127,7 +127,7 @@ class ChannelNode(Node):
         while not self.stop.is_set() and not self.ended:
             ev = self.next_event(0.05)
             if ev is not None and ev[0] == "msg":
-                self._lockstep_message(ev[1], ev[2])
+                self.isolated(self._lockstep_message, ev[1], ev[2])
             progressed = True
             while progressed:
                 progressed = False
@@ -156,21 +156,27 @@ class ChannelNode(Node):
         queue = DeliveryQueue()
         self.core.queue = queue
         sim_t = 0.0  # the run's time: the newest world stamp
+
+        def handle(key: str, payload: bytes) -> None:
+            nonlocal sim_t
+            msg = self._decode(key, payload)
+            if msg is None:
+                return
+            kind, _ = keys.kind(key)
+            if kind == "end":
+                self.ended = True
+            elif kind == "state":
+                sim_t = max(sim_t, msg["header"]["stamp"])
+            item = self.core.item(key, msg, payload)
+            if item is not None:
+                self.core.route(item, DOWN if kind == "cmd" else UP, sim_t, time.monotonic() - start)
+
         while not self.stop.is_set() and not self.ended:
             due = queue.next_due()
             now = time.monotonic() - start
             ev = self.next_event(0.05 if due is None else max(0.0, min(0.05, due - now)))
             if ev is not None and ev[0] == "msg":
-                msg = self._decode(ev[1], ev[2])
-                if msg is not None:
-                    kind, _ = keys.kind(ev[1])
-                    if kind == "end":
-                        self.ended = True
-                    elif kind == "state":
-                        sim_t = max(sim_t, msg["header"]["stamp"])
-                    item = self.core.item(ev[1], msg, ev[2])
-                    if item is not None:
-                        self.core.route(item, DOWN if kind == "cmd" else UP, sim_t, time.monotonic() - start)
+                self.isolated(handle, ev[1], ev[2])
             self._publish_all(queue.pop_due(time.monotonic() - start))
             self._status(sim_t)
 

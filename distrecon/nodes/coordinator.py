@@ -202,7 +202,7 @@ class CoordinatorNode(Node):
         while not self.stop.is_set() and not self.ended:
             ev = self.next_event(0.01 if complete_at is not None else 0.05)
             if ev is not None and ev[0] == "msg":
-                self.on_message(ev[1], ev[2])
+                self.isolated(self.on_message, ev[1], ev[2])
             if self.clock.kind == "realtime":
                 complete_at = self._realtime_tick(complete_at)
             elif self.channel:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from distrecon.nodes.base import Clock, Node
 from distrecon.protocol import keys, processes, schemas
-from distrecon.protocol.trace import TRACE_NAME, TraceWriter, meta_message
+from distrecon.protocol.trace import TRACE_NAME, TraceWriteError, TraceWriter, meta_message
 from distrecon.transport.bus import Bus
 from distrecon.world.model import World
 
@@ -36,9 +36,10 @@ class RecorderNode(Node):
         super().__init__(world, bus, processes.RECORDER)
         self.clock = clock
         self.path = Path(out_dir) / TRACE_NAME
-        self.writer = TraceWriter(self.path, world.ids)
+        self.writer = TraceWriter(self.path, world.ids, limits=schemas.Limits.for_world(world))
         self.writer.write("meta", meta_message(world, world_text, faults_text, overrides, clock=str(clock)))
         self.by_kind: Counter[str] = Counter()
+        self.write_failed: str | None = None
         self.last_states: dict[str, bytes] = {}  # robot -> its newest RobotState, as published
         self.last_status: bytes | None = None
         self.subscribe("**")
@@ -60,10 +61,18 @@ class RecorderNode(Node):
 
     def record(self, key: str, payload: bytes) -> bool:
         """Write one message, valid or not (the trace keeps what crossed the wire; its reader
-        validates); True if it was a valid run/end."""
-        self.writer.write_raw(key, payload)
+        validates); True if it was a valid run/end. A trace that cannot be written (a full
+        disk) stops the recorder: `write_failed` says why."""
+        try:
+            self.writer.write_raw(key, payload)
+        except TraceWriteError as exc:
+            self.write_failed = str(exc)
+            self.counters["trace_write_failed"] = 1
+            log.error("recorder: %s; stopping (the trace is readable up to its last chunk)", exc)
+            self.stop.set()
+            return False
         kind, robot = keys.kind(key)
-        self.by_kind[kind] += 1
+        self.by_kind[keys.kind_label(key)] += 1
         if not key.startswith(keys.AUX + "/"):
             if kind == "state" and robot in self.decoder.robot_ids:
                 self.last_states[robot] = payload  # validated by the resuming process
@@ -91,7 +100,7 @@ class RecorderNode(Node):
                 now = time.monotonic()
                 if ev is not None and ev[0] == "msg":
                     last_msg = now
-                    if self.record(ev[1], ev[2]) and end_at is None:
+                    if self.isolated(self.record, ev[1], ev[2]) and end_at is None:
                         end_at = now
                         log.info("recorder: run/end received; draining")
                 if end_at is None and self._overdue():
@@ -109,7 +118,7 @@ class RecorderNode(Node):
                 self.counters[f"recorded.{k}"] = v
             self.publish_status(0.0, final=True)
             log.info("recorder: %d messages in %s", self.writer.records - 1, self.path)
-        return 0
+        return 1 if self.write_failed else 0
 
     def _status(self, now: float) -> None:
         for k, v in self.by_kind.items():

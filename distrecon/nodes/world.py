@@ -39,6 +39,8 @@ from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
 
+RESUME_SPREAD = 10  # ticks the robots' newest recorded states may lie apart in a resume point
+
 
 class WorldNode(Node):
     def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None, resume: bool = False):
@@ -65,7 +67,7 @@ class WorldNode(Node):
         return self.decode(key, payload, schemas.COMMAND)
 
     def _offer(self, msg: dict, now: float) -> int | None:
-        i = self.gate.offer(msg, now)
+        i = self.isolated(self.gate.offer, msg, now)
         self._gate_counters()
         return i
 
@@ -83,23 +85,33 @@ class WorldNode(Node):
         self.publish(keys.run_start(), schemas.run_start(self._status_seq, epoch, self.ticks, self.dt))
 
     # --- the loops ----------------------------------------------------------------------------
-    def _resume(self) -> None:
+    def _resume(self) -> bool:
         """A restarted world takes up the run at the newest recorded tick: the robots where
-        they were, at rest; that tick's states are published again."""
+        they were, at rest; that tick's states are published again. With nothing recorded yet
+        it starts afresh (the robots never moved); a resume point that is not one tick of the
+        whole team (states missing, ticks far apart or past the run) is refused: False, and the
+        world exits 1 rather than teleport the robots back to their starts mid-run."""
         states, _ = self.resume_point()
-        if len(states) < self.world.n:
-            log.warning("world: the recorder has states of %d of %d robots; starting afresh", len(states), self.world.n)
-            return
-        seq = min(m["header"]["seq"] for m in states.values())
+        if not states:
+            log.warning("world: the recorder has no state yet; starting afresh")
+            return True
+        seqs = [m["header"]["seq"] for m in states.values()]
+        if len(states) < self.world.n or max(seqs) - min(seqs) > RESUME_SPREAD or max(seqs) > self.ticks:
+            log.error("world: cannot resume: the recorder has states of %d of %d robots, ticks %d-%d of %d",
+                      len(states), self.world.n, min(seqs), max(seqs), self.ticks)
+            return False
+        seq = min(seqs)
         self.engine.place(np.array([states[rid]["pose"] for rid in self.world.ids]))
         self.first_tick = seq
         log.warning("world resumed at tick %d", seq)
         self.count("resumed")
+        return True
 
     def run(self) -> int:
         self.announce()
         if self.resume:
-            self._resume()
+            if not self._resume():
+                return 1
         elif not self.wait_for(self.require):
             return 0
         log.info("world: %d robots, %s clock, %s, %d ticks of %.3f s", self.world.n, self.clock.kind,

@@ -177,3 +177,14 @@ def kind(relative_key: str) -> tuple[str, str | None]:
     if len(parts) >= 3 and parts[0] == "node" and parts[-1] == "status":
         return "node_status", "/".join(parts[1:-1])
     return relative_key, None
+
+
+KINDS = ("state", "cmd", "nominal", "exchange", "inventory", "beacon", "bundle", "mesh", "status", "end", "start",
+         "node_status", "tick")
+
+
+def kind_label(key: str) -> str:
+    """The kind of a key for counting (`kind`), "other" for anything else: counters keyed by it
+    stay bounded whatever keys peers make up."""
+    k = kind(key)[0]
+    return k if k in KINDS else "other"

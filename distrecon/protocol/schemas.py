@@ -35,6 +35,7 @@ import logging
 import math
 import time
 from collections import Counter
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import msgpack
@@ -199,70 +200,161 @@ def _is_int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _vec(n: int) -> Callable[[Any], bool]:
-    return lambda v: isinstance(v, list) and len(v) == n and all(_is_num(x) for x in v)
+@dataclass(frozen=True)
+class Limits:
+    """What a decoder accepts beyond types: every number bounded to what is physically or
+    protocol-wise meaningful, so that no accepted value can overflow an int64 array, make a
+    float non-finite downstream, or cost more than its share of a tick. `for_world` gives a
+    world's; the defaults are for tools that read messages of any world.
+
+    n_robots: the length of per-robot lists (None: any up to max_list). max_seq: sequence
+    numbers and ticks. max_time: |stamp| and times inside messages, s. max_position: |x|, |y|,
+    m. max_speed: |velocities| in states, nominals and commands, m/s or rad/s. max_count:
+    data item counts and indices. max_list: list lengths. max_text: string lengths.
+    """
+
+    n_robots: int | None = None
+    max_seq: int = 2**31 - 1
+    max_time: float = 1.0e7
+    max_position: float = 1.0e6
+    max_speed: float = 1.0e3
+    max_count: int = 2**31 - 1
+    max_list: int = 100_000
+    max_text: int = 4096
+    max_counters: int = 10_000
+
+    @classmethod
+    def for_world(cls, world) -> "Limits":
+        """Bounds for `world` (a world.model.World): a run's ticks, time, arena and robots, each
+        with generous headroom (a resumed world, a bridge's clock, a robot off course)."""
+        a = world.arena
+        extent = max(abs(a.x[0]), abs(a.x[1]), abs(a.y[0]), abs(a.y[1]), a.diagonal)
+        items = int(world.duration / world.data.item_period) + 10
+        return cls(n_robots=world.n, max_seq=max(10 * world.ticks, 10**6), max_time=max(10.0 * world.duration, 1e5),
+                   max_position=100.0 * extent + 100.0, max_speed=100.0 * max(r.speed_limit for r in world.robots) + 100.0,
+                   max_count=items, max_list=max(100 * world.n, 10_000))
 
 
-def _matrix(width: int) -> Callable[[Any], bool]:
-    return lambda v: isinstance(v, list) and all(_vec(width)(row) for row in v)
+def _fields(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
+    """The validators of every schema's required fields, bounded by `lim`."""
+
+    def num(bound: float) -> Callable[[Any], bool]:
+        return lambda v: _is_num(v) and abs(v) <= bound
+
+    def vec(*bounds: float) -> Callable[[Any], bool]:
+        return lambda v: isinstance(v, list) and len(v) == len(bounds) and all(
+            _is_num(x) and abs(x) <= b for x, b in zip(v, bounds))
+
+    def count(v) -> bool:
+        return _is_int(v) and 0 <= v <= lim.max_count
+
+    def seq(v) -> bool:
+        return _is_int(v) and 0 <= v <= lim.max_seq
+
+    def text(v) -> bool:
+        return isinstance(v, str) and len(v) <= lim.max_text
+
+    def per_robot(item) -> Callable[[Any], bool]:
+        return lambda v: isinstance(v, list) and (len(v) == lim.n_robots if lim.n_robots is not None
+                                                  else len(v) <= lim.max_list) and all(item(x) for x in v)
+
+    def bounded_list(item, n: int | None = None) -> Callable[[Any], bool]:
+        return lambda v: isinstance(v, list) and len(v) <= (n or lim.max_list) and all(item(x) for x in v)
+
+    pos, t, v = lim.max_position, lim.max_time, lim.max_speed
+    pose = vec(pos, pos, 1e6)
+    velocity = vec(v, v, v)
+    u2 = vec(v, v)
+
+    def qp(q) -> bool:
+        return (isinstance(q, dict) and isinstance(q.get("status"), str) and len(q["status"]) <= 64
+                and isinstance(q.get("fallback"), bool) and _is_num(q.get("solve_ms")) and q["solve_ms"] >= 0
+                and all(_is_num(q.get(k, 0.0)) for k in ("assemble_ms", "slack_total"))
+                and all(isinstance(q.get(k, {}), dict) for k in ("rows", "recovery")))
+
+    def edge(e) -> bool:
+        return (isinstance(e, dict) and isinstance(e.get("edge"), list) and len(e["edge"]) == 2
+                and all(text(x) for x in e["edge"]) and text(e.get("state")) and _is_num(e.get("h"))
+                and all(e.get(k) is None or _is_num(e.get(k)) for k in ("weight", "tau", "tp", "connected_at"))
+                and all(_is_num(e.get(k, 0.0)) for k in ("slack", "hold_slack")))
+
+    def event(ev) -> bool:
+        return isinstance(ev, dict) and text(ev.get("kind")) and len(ev) <= 32
+
+    def window(w) -> bool:
+        return w is None or (isinstance(w, dict) and _is_int(w.get("index")) and 0 <= w["index"] <= lim.max_seq
+                             and all(_is_num(w.get(k)) and abs(w[k]) <= t for k in ("start", "deadline"))
+                             and (w.get("t_max_trigger") is None or _is_num(w["t_max_trigger"])))
+
+    return {
+        ROBOT_STATE: {"pose": pose, "twist": velocity},
+        NOMINAL: {"u": u2, "target": vec(pos, pos)},
+        COMMAND: {"mode": lambda m: m in ("single_integrator", "unicycle"), "v": u2, "tick": seq},
+        COORD_STATUS: {"tick": seq, "policy": text, "u_nom": per_robot(u2), "u": per_robot(u2), "qp": qp,
+                       "edges": bounded_list(edge), "events": bounded_list(event), "window": window},
+        TRACE_META: {"world_text": lambda x: isinstance(x, str) and len(x) <= 16 * 1024 * 1024,
+                     "world_source": text, "overrides": lambda x: isinstance(x, dict) and len(x) <= 1000},
+        NODE_STATUS: {"node": lambda x: text(x) and len(x) <= 200,
+                      "counters": lambda c: isinstance(c, dict) and len(c) <= lim.max_counters and all(
+                          isinstance(k, str) and len(k) <= 200 and _is_num(x) and abs(x) <= 1e15 for k, x in c.items()),
+                      "final": lambda x: isinstance(x, bool)},
+        RUN_END: {"ticks": seq, "reason": lambda x: text(x) and len(x) <= 64},
+        BEACON: {"counts": per_robot(count)},
+        BUNDLE: {"peer": lambda x: text(x) and len(x) <= 64,
+                 "items": bounded_list(lambda it: isinstance(it, list) and len(it) == 3 and _is_int(it[0])
+                                       and 0 <= it[0] < (lim.n_robots or lim.max_list) and count(it[1])
+                                       and _is_num(it[2]) and abs(it[2]) <= t),
+                 "size": lambda x: _is_int(x) and 0 <= x <= MAX_PAYLOAD * 1024},
+        EXCHANGE: {"peers": bounded_list(lambda p: isinstance(p, dict) and isinstance(p.get("peer"), str)
+                                         and len(p["peer"]) <= 64 and isinstance(p.get("in_sync"), bool),
+                                         lim.n_robots)},
+        INVENTORY: {"counts": per_robot(count), "newest": per_robot(lambda x: _is_num(x) and abs(x) <= t)},
+        CHANNEL_TICK: {"tick": seq, "direction": lambda x: x in ("up", "down"),
+                       "delivered": lambda x: _is_int(x) and 0 <= x <= 2**40,
+                       "dropped": lambda x: _is_int(x) and 0 <= x <= 2**40},
+        RUN_START: {"epoch": lambda x: _is_num(x) and 1e9 < x < 1e10, "ticks": seq,
+                    "dt": lambda x: _is_num(x) and 0 < x <= 60.0},
+    }
 
 
-_FIELDS: dict[str, dict[str, Callable[[Any], bool]]] = {
-    ROBOT_STATE: {"pose": _vec(3), "twist": _vec(3)},
-    NOMINAL: {"u": _vec(2), "target": _vec(2)},
-    COMMAND: {"mode": lambda v: v in ("single_integrator", "unicycle"), "v": _vec(2),
-              "tick": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0},
-    COORD_STATUS: {"tick": lambda v: isinstance(v, int) and v >= 0, "policy": lambda v: isinstance(v, str),
-                   "u_nom": _matrix(2), "u": _matrix(2), "qp": lambda v: isinstance(v, dict),
-                   "edges": lambda v: isinstance(v, list), "events": lambda v: isinstance(v, list),
-                   "window": lambda v: v is None or isinstance(v, dict)},
-    TRACE_META: {"world_text": lambda v: isinstance(v, str), "world_source": lambda v: isinstance(v, str),
-                 "overrides": lambda v: isinstance(v, dict)},
-    NODE_STATUS: {"node": lambda v: isinstance(v, str),
-                  "counters": lambda v: isinstance(v, dict) and all(isinstance(k, str) and _is_num(x)
-                                                                    for k, x in v.items()),
-                  "final": lambda v: isinstance(v, bool)},
-    RUN_END: {"ticks": lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0,
-              "reason": lambda v: isinstance(v, str)},
-    BEACON: {"counts": lambda v: isinstance(v, list) and all(_is_int(x) and x >= 0 for x in v)},
-    BUNDLE: {"peer": lambda v: isinstance(v, str),
-             "items": lambda v: isinstance(v, list) and all(
-                 isinstance(it, list) and len(it) == 3 and _is_int(it[0]) and _is_int(it[1]) and it[0] >= 0
-                 and it[1] >= 0 and _is_num(it[2]) for it in v),
-             "size": lambda v: _is_int(v) and v >= 0},
-    EXCHANGE: {"peers": lambda v: isinstance(v, list) and all(
-        isinstance(p, dict) and isinstance(p.get("peer"), str) and isinstance(p.get("in_sync"), bool) for p in v)},
-    INVENTORY: {"counts": lambda v: isinstance(v, list) and all(_is_int(x) and x >= 0 for x in v),
-                "newest": lambda v: isinstance(v, list) and all(_is_num(x) for x in v)},
-    CHANNEL_TICK: {"tick": lambda v: _is_int(v) and v >= 0, "direction": lambda v: v in ("up", "down"),
-                   "delivered": lambda v: _is_int(v) and v >= 0, "dropped": lambda v: _is_int(v) and v >= 0},
-    RUN_START: {"epoch": lambda v: _is_num(v) and v > 0, "ticks": lambda v: _is_int(v) and v >= 0,
-                "dt": lambda v: _is_num(v) and v > 0},
-}
-# fields that may be absent (older senders, bridges); validated when present
-_OPTIONAL: dict[str, dict[str, Callable[[Any], bool]]] = {
-    ROBOT_STATE: {"applied": lambda v: isinstance(v, list) and len(v) == 2 and _is_int(v[0]) and v[0] >= -1
-                  and _is_num(v[1])},
-    COMMAND: {"valid_until": _is_num},
-}
+def _optional(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
+    """Fields that may be absent (older senders, bridges); validated when present."""
+    return {
+        ROBOT_STATE: {"applied": lambda v: isinstance(v, list) and len(v) == 2 and _is_int(v[0])
+                      and -1 <= v[0] <= lim.max_seq and _is_num(v[1]) and abs(v[1]) <= lim.max_time},
+        COMMAND: {"valid_until": lambda v: _is_num(v) and abs(v) <= lim.max_time},
+    }
+
+
+SCHEMAS = tuple(_fields(Limits()))
 
 
 class Decoder:
-    """Decodes and validates messages for one world's robots, counting rejections by reason."""
+    """Decodes and validates messages for one world's robots, counting rejections by reason.
+    limits: the bounds every accepted number keeps (Limits.for_world(world) in the processes)."""
 
-    def __init__(self, robot_ids, *, max_payload: int = MAX_PAYLOAD, log_every: float = 5.0):
+    def __init__(self, robot_ids, *, limits: Limits | None = None, max_payload: int = MAX_PAYLOAD,
+                 log_every: float = 5.0):
         self.robot_ids = frozenset(robot_ids)
+        self.limits = limits or Limits()
+        self._fields, self._optional = _fields(self.limits), _optional(self.limits)
         self.max_payload = max_payload
         self.counts: Counter[str] = Counter()
         self._log_every = log_every
         self._last_log = -math.inf
+
+    @classmethod
+    def for_world(cls, world, **kwargs) -> "Decoder":
+        return cls(world.ids, limits=Limits.for_world(world), **kwargs)
 
     def decode(self, raw: bytes, expect: str | None = None) -> dict:
         """Decode raw bytes into a validated message dict; raises Rejected."""
         if len(raw) > self.max_payload:
             raise Rejected("oversized", f"{len(raw)} bytes > {self.max_payload}")
         try:
-            msg = msgpack.unpackb(raw, raw=False, strict_map_key=True)
+            msg = msgpack.unpackb(raw, raw=False, strict_map_key=True, max_bin_len=self.max_payload,
+                                  max_str_len=self.max_payload, max_array_len=10 * self.limits.max_list,
+                                  max_map_len=10 * self.limits.max_list)
         except Exception as exc:  # msgpack raises several unrelated types for garbage input
             raise Rejected("malformed", type(exc).__name__) from None
         return self.check(msg, expect)
@@ -274,24 +366,25 @@ class Decoder:
         if not isinstance(schema, str):
             raise Rejected("wrong_schema", "no schema name")
         name, _, major = schema.partition("/")
-        if schema not in _FIELDS:
-            known = {s.partition("/")[0] for s in _FIELDS}
-            raise Rejected("wrong_version" if name in known else "wrong_schema", schema)
+        if schema not in self._fields:
+            known = {s.partition("/")[0] for s in self._fields}
+            raise Rejected("wrong_version" if name in known else "wrong_schema", schema[:80])
         if expect is not None and schema != expect:
             raise Rejected("wrong_schema", f"{schema}, expected {expect}")
         hdr = msg.get("header")
-        if not (isinstance(hdr, dict) and isinstance(hdr.get("robot"), str)
-                and isinstance(hdr.get("seq"), int) and not isinstance(hdr.get("seq"), bool)
-                and _is_num(hdr.get("stamp"))):
+        lim = self.limits
+        if not (isinstance(hdr, dict) and isinstance(hdr.get("robot"), str) and len(hdr["robot"]) <= 64
+                and _is_int(hdr.get("seq")) and 0 <= hdr["seq"] <= lim.max_seq
+                and _is_num(hdr.get("stamp")) and abs(hdr["stamp"]) <= lim.max_time):
             raise Rejected("bad_header", repr(hdr)[:80])
         if schema != TRACE_META and hdr["robot"] not in self.robot_ids and hdr["robot"] not in ROLES:
             raise Rejected("unknown_robot", hdr["robot"])
-        for key, ok in _FIELDS[schema].items():
+        for key, ok in self._fields[schema].items():
             if key not in msg:
                 raise Rejected("missing_field", f"{schema}.{key}")
             if not ok(msg[key]):
                 raise Rejected("bad_field", f"{schema}.{key}")
-        for key, ok in _OPTIONAL.get(schema, {}).items():
+        for key, ok in self._optional.get(schema, {}).items():
             if key in msg and not ok(msg[key]):
                 raise Rejected("bad_field", f"{schema}.{key}")
         return msg
@@ -303,7 +396,7 @@ class Decoder:
         if now - self._last_log >= self._log_every:
             self._last_log = now
             log.warning("rejected message%s: %s (rejections so far: %s)",
-                        f" on {source}" if source else "", exc, dict(self.counts))
+                        f" on {source[:120]}" if source else "", exc, dict(self.counts))
 
 
 # --------------------------------------------------------------------------------------------

@@ -81,7 +81,8 @@ class TraceWriter:
     """Writes a trace.mcap. `write` takes a message dict, `write_raw` wire bytes (validated
     here: the invalid go to /rejected). Use as a context manager."""
 
-    def __init__(self, path: str | Path, robot_ids=(), flush_period: float | None = FLUSH_PERIOD):
+    def __init__(self, path: str | Path, robot_ids=(), flush_period: float | None = FLUSH_PERIOD,
+                 limits: schemas.Limits | None = None):
         """flush_period: seconds of wall time between forced chunk ends (None: only by size,
         for in-process runs that close the file themselves)."""
         self.path = Path(path)
@@ -94,7 +95,7 @@ class TraceWriter:
         self._mcap.start(profile="", library="distrecon")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
-        self._decoder = schemas.Decoder(robot_ids)
+        self._decoder = schemas.Decoder(robot_ids, limits=limits)
         self._n = 0
         self._last_ns = 0
         self._closed = False
@@ -183,7 +184,7 @@ class Trace:
         """(topic, message) for every valid record after the meta record; what was rejected at
         recording or fails validation now is counted in `self.rejected` and skipped. Once the
         iteration ends, `truncated` says whether the file ended early."""
-        decoder = schemas.Decoder(self.world.ids)
+        decoder = schemas.Decoder.for_world(self.world)
         self.rejected = decoder.counts
         mcap = _is_mcap(self.path)
         ending: dict = {}

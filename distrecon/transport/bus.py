@@ -10,9 +10,12 @@ transport thread: nodes push what they receive into an `Inbox` and handle it in 
 
 from __future__ import annotations
 
-import queue
 import threading
+import time
+from collections import Counter, deque
 from typing import Callable, Protocol
+
+from distrecon.protocol.keys import kind_label
 
 Handler = Callable[[str, bytes], None]
 LivelinessHandler = Callable[[str, bool], None]
@@ -144,23 +147,76 @@ class MemoryHub:
         self.served: dict[str, Callable[[], bytes]] = {}
 
 
-class Inbox:
-    """A thread-safe queue of events for a node's loop: ("msg", key, payload) from
-    subscriptions and ("alive", key, bool) from liveliness."""
+PER_KEY_LIMIT = 20_000  # events of one key waiting in an inbox before its oldest are dropped
+BYTES_LIMIT = 256 * 1024 * 1024  # payload bytes waiting in an inbox before the oldest are dropped
 
-    def __init__(self):
-        self._q: queue.Queue = queue.Queue()
+
+class Inbox:
+    """A thread-safe, bounded queue of events for a node's loop: ("msg", key, payload) from
+    subscriptions and ("alive", key, bool) from liveliness (never dropped).
+
+    Bounded so that no peer can grow a process's memory without limit: when one key has more
+    than `per_key` messages waiting, its oldest is dropped; when the waiting payloads exceed
+    `max_bytes`, the oldest message is. Drops are counted per key kind (`dropped`), for the
+    node's status. Legitimate traffic never comes near either bound (a lagging recorder holds a
+    few thousand per key)."""
+
+    def __init__(self, per_key: int = PER_KEY_LIMIT, max_bytes: int = BYTES_LIMIT):
+        self._events: deque = deque()  # [event, alive flag]
+        self._per_key: dict[str, deque] = {}
+        self._bytes = 0
+        self._limit_key, self._limit_bytes = per_key, max_bytes
+        self._cond = threading.Condition()
+        self.dropped: Counter[str] = Counter()
         self.wakeup = threading.Event()
 
     def on_message(self, key: str, payload: bytes) -> None:
-        self._q.put(("msg", key, payload))
+        with self._cond:
+            entry = [("msg", key, payload), True]
+            self._events.append(entry)
+            q = self._per_key.setdefault(key, deque())
+            q.append(entry)
+            self._bytes += len(payload)
+            if len(q) > self._limit_key:
+                self._drop(q.popleft())
+            while self._bytes > self._limit_bytes and self._events:
+                oldest = self._events[0]
+                if oldest[1] and oldest[0][0] == "msg":
+                    self._drop(oldest)
+                    q = self._per_key[oldest[0][1]]
+                    q.popleft()  # the oldest waiting message of its key is this one
+                    if not q:
+                        del self._per_key[oldest[0][1]]
+                self._events.popleft()
+            self._cond.notify()
+
+    def _drop(self, entry) -> None:
+        entry[1] = False
+        self._bytes -= len(entry[0][2])
+        self.dropped[kind_label(entry[0][1])] += 1
 
     def on_liveliness(self, key: str, alive: bool) -> None:
-        self._q.put(("alive", key, alive))
+        with self._cond:
+            self._events.append([("alive", key, alive), True])
+            self._cond.notify()
 
     def get(self, timeout: float | None):
         """The next event, or None after `timeout` seconds (None: wait forever)."""
-        try:
-            return self._q.get(timeout=timeout) if timeout is None or timeout > 0 else self._q.get_nowait()
-        except queue.Empty:
-            return None
+        deadline = None if timeout is None else time.monotonic() + max(0.0, timeout)
+        with self._cond:
+            while True:
+                while self._events:
+                    event, alive = self._events.popleft()
+                    if not alive:
+                        continue
+                    if event[0] == "msg":
+                        q = self._per_key[event[1]]
+                        q.popleft()
+                        if not q:
+                            del self._per_key[event[1]]
+                        self._bytes -= len(event[2])
+                    return event
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return None
+                self._cond.wait(left)

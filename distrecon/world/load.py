@@ -22,6 +22,7 @@ from distrecon.world.model import (
     ENGINES,
     HOLD_RELEASES,
     PHI_KINDS,
+    RESERVED_IDS,
     RESTART_POLICIES,
     SPEED_BOUNDS,
     WINDOW_MODES,
@@ -48,7 +49,12 @@ from distrecon.world.model import (
 )
 from distrecon.world.policy import Policy, PolicyError
 from distrecon.world.reader import Table as _Table
-from distrecon.world.reader import WorldError
+from distrecon.world.reader import MAX_ITEMS, WorldError
+
+MAX_TIME = 1.0e6  # s: durations and times of a world file (11.6 days)
+MAX_TICKS = 10**8  # control ticks of a run
+MAX_WINDOWS = 10**6  # reconnection windows of a run
+MAX_ROBOTS = 10_000  # robots of a world
 
 
 def load_world(path: str | Path, faults: str | Path | None = None,
@@ -90,13 +96,13 @@ def parse_world(data: dict, *, source: str = "<world>", default_name: str = "wor
     the engine's files (a trace read on another machine still has its world)."""
     top = _Table(source, "", data)
     name = top.string("name", default_name)
-    duration = top.number("duration", low=0.0, low_open=True)
-    seed = top.integer("seed", 0, low=0)
+    duration = top.number("duration", low=0.0, low_open=True, high=MAX_TIME)
+    seed = top.integer("seed", 0, low=0, high=2**63 - 1)
     engine = top.string("engine", "kinematic", choices=ENGINES)
 
     arena = _arena(top.table("arena", required=True))
     comm = top.table("communication", required=True)
-    comm_range = comm.number("range", low=0.0, low_open=True)
+    comm_range = comm.number("range", low=0.0, low_open=True, high=1e5)
     comm.close()
 
     safety = _safety(top.table("safety", required=True))
@@ -107,8 +113,9 @@ def parse_world(data: dict, *, source: str = "<world>", default_name: str = "wor
     runtime = _runtime(top.table("runtime"))
 
     robots_raw = top.raw("robots")
-    if not isinstance(robots_raw, list) or not robots_raw:
-        raise WorldError(source, "robots", "a non-empty array of [[robots]] tables", robots_raw)
+    if not isinstance(robots_raw, list) or not robots_raw or len(robots_raw) > MAX_ROBOTS:
+        raise WorldError(source, "robots", f"a non-empty array of at most {MAX_ROBOTS} [[robots]] tables",
+                         robots_raw if not isinstance(robots_raw, list) else f"{len(robots_raw)} tables")
     robots = tuple(_robot(_Table(source, f"robots[{k}]", r)) for k, r in enumerate(robots_raw))
     ids = [r.id for r in robots]
     for k, rid in enumerate(ids):
@@ -148,30 +155,31 @@ def _link(t: _Table) -> LinkConfig:
         burst = Burst(p_good_to_bad=_probability(b, "p_good_to_bad", 0.0), p_bad_to_good=_probability(b, "p_bad_to_good", 1.0),
                       loss_good=_probability(b, "loss_good", 0.0), loss_bad=_probability(b, "loss_bad", 1.0))
         b.close()
-    bw = t.number("bandwidth", None, low=0.0, low_open=True)
-    link = LinkConfig(latency=t.number("latency", 0.0, low=0.0), jitter=t.number("jitter", 0.0, low=0.0),
+    bw = t.number("bandwidth", None, low=0.0, low_open=True, high=1e12)
+    link = LinkConfig(latency=t.number("latency", 0.0, low=0.0, high=3600.0),
+                      jitter=t.number("jitter", 0.0, low=0.0, high=3600.0),
                       loss=_probability(t, "loss", 0.0), duplicate=_probability(t, "duplicate", 0.0),
-                      reorder=_probability(t, "reorder", 0.0), reorder_delay=t.number("reorder_delay", 0.1, low=0.0),
+                      reorder=_probability(t, "reorder", 0.0), reorder_delay=t.number("reorder_delay", 0.1, low=0.0, high=3600.0),
                       bandwidth=bw, burst=burst)
     t.close()
     return link
 
 
 def _interval(t: _Table) -> tuple[float, float]:
-    start = t.number("start", low=0.0)
-    end = t.number("end", low=start, low_open=True, what=f"a time after start = {start:g} s")
+    start = t.number("start", low=0.0, high=MAX_TIME)
+    end = t.number("end", low=start, low_open=True, high=MAX_TIME, what=f"a time after start = {start:g} s")
     return start, end
 
 
 def _channel(t: _Table, ids: list[str]) -> ChannelConfig:
     outages, partitions = [], []
-    for k, raw in enumerate(t.raw("outages", [])):
+    for k, raw in enumerate(t.items("outages", "{robot, start, end} tables")):
         o = _Table(t.source, t.key(f"outages[{k}]"), raw)
         robot = o.string("robot", choices=tuple(ids))
         start, end = _interval(o)
         o.close()
         outages.append(Outage(robot, start, end))
-    for k, raw in enumerate(t.raw("partitions", [])):
+    for k, raw in enumerate(t.items("partitions", "{robots, start, end} tables")):
         p = _Table(t.source, t.key(f"partitions[{k}]"), raw)
         robots = p.raw("robots")
         if not isinstance(robots, list) or not robots or any(r not in ids for r in robots):
@@ -180,20 +188,20 @@ def _channel(t: _Table, ids: list[str]) -> ChannelConfig:
         p.close()
         partitions.append(Partition(tuple(robots), start, end))
     seed = t.raw("seed", None)
-    c = ChannelConfig(seed=None if seed is None else t.integer("seed", low=0),
+    c = ChannelConfig(seed=None if seed is None else t.integer("seed", low=0, high=2**63 - 1),
                       base=t.point("base", t.raw("base", [0.0, 0.0])),  # type: ignore[arg-type]
-                      range=t.number("range", None, low=0.0, low_open=True),
+                      range=t.number("range", None, low=0.0, low_open=True, high=1e7),
                       uplink=_link(t.table("uplink")), downlink=_link(t.table("downlink")),
                       outages=tuple(outages), partitions=tuple(partitions),
-                      queue_limit=t.integer("queue_limit", 1_000_000, low=1))
+                      queue_limit=t.integer("queue_limit", 1_000_000, low=1, high=2**40))
     t.close()
     return c
 
 
 def _data(t: _Table) -> DataConfig:
-    d = DataConfig(item_size=t.integer("item_size", 200_000, low=1),
-                   item_period=t.number("item_period", 2.0, low=0.0, low_open=True),
-                   mesh_bandwidth=t.number("mesh_bandwidth", 5.0e6, low=0.0, low_open=True),
+    d = DataConfig(item_size=t.integer("item_size", 200_000, low=1, high=2**30),
+                   item_period=t.number("item_period", 2.0, low=1e-3, high=MAX_TIME),
+                   mesh_bandwidth=t.number("mesh_bandwidth", 5.0e6, low=0.0, low_open=True, high=1e12),
                    enabled=t.boolean("enabled", True))
     t.close()
     return d
@@ -231,8 +239,8 @@ def load_faults(path: str | Path) -> tuple[dict, str]:
 
 def _pybullet(t: _Table) -> PyBulletOptions:
     o = PyBulletOptions(robot=t.string("robot", PyBulletOptions.robot),
-                        wheel_radius=t.number("wheel_radius", 0.05, low=0.0, low_open=True),
-                        wheel_torque=t.number("wheel_torque", 0.5, low=0.0, low_open=True),
+                        wheel_radius=t.number("wheel_radius", 0.05, low=0.0, low_open=True, high=10.0),
+                        wheel_torque=t.number("wheel_torque", 0.5, low=0.0, low_open=True, high=1e4),
                         physics_rate=t.number("physics_rate", 240.0, low=1.0, high=10000.0))
     t.close()
     return o
@@ -266,12 +274,12 @@ def _arena(t: _Table) -> Arena:
         t.fail("y", "[y_min, y_max] with y_min < y_max", list(y))
     obstacles = []
     raw = t.raw("obstacles", [])
-    if not isinstance(raw, list):
+    if not isinstance(raw, list) or len(raw) > MAX_ITEMS:
         t.fail("obstacles", "an array of {center = [x, y], radius = r} tables", raw)
     for k, o in enumerate(raw):
         ot = _Table(t.source, t.key(f"obstacles[{k}]"), o)
         center = ot.point("center", ot.raw("center"))
-        radius = ot.number("radius", low=0.0, low_open=True)
+        radius = ot.number("radius", low=0.0, low_open=True, high=1e5)
         ot.close()
         obstacles.append(Obstacle(center=center, radius=radius))  # type: ignore[arg-type]
     t.close()
@@ -279,8 +287,8 @@ def _arena(t: _Table) -> Arena:
 
 
 def _safety(t: _Table) -> Safety:
-    s = Safety(radius=t.number("radius", low=0.0, low_open=True),
-               gamma=t.number("gamma", low=0.0, low_open=True),
+    s = Safety(radius=t.number("radius", low=0.0, low_open=True, high=1e4),
+               gamma=t.number("gamma", low=0.0, low_open=True, high=1e6),
                class_k=t.string("class_k", "linear", choices=CLASS_K))
     t.close()
     return s
@@ -289,60 +297,62 @@ def _safety(t: _Table) -> Safety:
 def _control(t: _Table) -> Control:
     c = Control(rate=t.number("rate", low=0.0, low_open=True, high=10000.0),
                 speed_bound=t.string("speed_bound", "polygon", choices=SPEED_BOUNDS),
-                polygon_sides=t.integer("polygon_sides", 12, low=4),
+                polygon_sides=t.integer("polygon_sides", 12, low=4, high=64),
                 # the slack is an exact penalty only while W exceeds the rows' multipliers; these
                 # are O(1) for the worlds' speeds, and W = 0.1 already lets slack in needlessly
-                slack_weight=t.number("slack_weight", 1.0e4, low=100.0),
-                dense_max_robots=t.integer("dense_max_robots", 9, low=0),
-                mu_cap=t.number("mu_cap", 1.0e4, low=2.0))
+                slack_weight=t.number("slack_weight", 1.0e4, low=100.0, high=1e10),
+                dense_max_robots=t.integer("dense_max_robots", 9, low=0, high=10_000),
+                mu_cap=t.number("mu_cap", 1.0e4, low=2.0, high=1e10))
     t.close()
     return c
 
 
 def _patrol(t: _Table) -> Patrol:
-    p = Patrol(gain=t.number("gain", 1.0, low=0.0, low_open=True),
-               arrive_radius=t.number("arrive_radius", 0.15, low=0.0, low_open=True))
+    p = Patrol(gain=t.number("gain", 1.0, low=0.0, low_open=True, high=1e3),
+               arrive_radius=t.number("arrive_radius", 0.15, low=0.0, low_open=True, high=1e4))
     t.close()
     return p
 
 
 def _runtime(t: _Table) -> Runtime:
-    r = Runtime(cmd_timeout=t.number("cmd_timeout", 0.5, low=0.0, low_open=True),
-                state_timeout=t.number("state_timeout", 0.5, low=0.0, low_open=True),
+    r = Runtime(cmd_timeout=t.number("cmd_timeout", 0.5, low=0.0, low_open=True, high=3600.0),
+                state_timeout=t.number("state_timeout", 0.5, low=0.0, low_open=True, high=3600.0),
                 aux=t.string("aux", "channel", choices=AUX_MODES),
                 delay_margin=t.number("delay_margin", 0.0, low=0.0, high=60.0),
                 model_error=t.number("model_error", 0.1, low=0.0, high=10.0),
                 full_speed_horizon=t.number("full_speed_horizon", 0.5, low=0.0, low_open=True, high=60.0),
                 restart=t.string("restart", "never", choices=RESTART_POLICIES),
-                max_restarts=t.integer("max_restarts", 3, low=0),
-                agents_per_process=t.integer("agents_per_process", 1, low=1))
+                max_restarts=t.integer("max_restarts", 3, low=0, high=1000),
+                agents_per_process=t.integer("agents_per_process", 1, low=1, high=100_000))
     t.close()
     return r
 
 
 def _unicycle(t: _Table) -> Unicycle:
-    u = Unicycle(projection=t.number("projection", low=0.0, low_open=True),
-                 track_width=t.number("track_width", low=0.0, low_open=True),
-                 wheel_speed_limit=t.number("wheel_speed_limit", low=0.0, low_open=True))
+    u = Unicycle(projection=t.number("projection", low=0.0, low_open=True, high=10.0),
+                 track_width=t.number("track_width", low=0.0, low_open=True, high=10.0),
+                 wheel_speed_limit=t.number("wheel_speed_limit", low=0.0, low_open=True, high=1e3))
     t.close()
     return u
 
 
 def _robot(t: _Table) -> Robot:
     rid = t.string("id")
-    if not rid or not all(ch.isalnum() or ch in "_-" for ch in rid):
-        t.fail("id", "a non-empty id of letters, digits, '_' or '-' (it becomes part of a key)", rid)
+    if not rid or len(rid) > 64 or not all(ch.isascii() and (ch.isalnum() or ch in "_-") for ch in rid):
+        t.fail("id", "an id of 1-64 letters, digits, '_' or '-' (it becomes part of a key)", rid)
+    if rid in RESERVED_IDS:
+        t.fail("id", f"an id that is not a process's name ({', '.join(RESERVED_IDS)})", rid)
     start = t.point("start", t.raw("start"), 3)
     dynamics = t.string("dynamics", choices=DYNAMICS)
-    speed_limit = t.number("speed_limit", low=0.0, low_open=True)
+    speed_limit = t.number("speed_limit", low=0.0, low_open=True, high=1e3)
     patrol_speed = t.number("patrol_speed", speed_limit, low=0.0, high=speed_limit,
                             what=f"a number in [0, speed_limit = {speed_limit:g}]")
     raw = t.raw("waypoints", None)
     if raw is None:
         waypoints = (start[:2],)
     else:
-        if not isinstance(raw, list) or not raw:
-            t.fail("waypoints", "a non-empty list of [x, y] points", raw)
+        if not isinstance(raw, list) or not raw or len(raw) > MAX_ITEMS:
+            t.fail("waypoints", f"a non-empty list of at most {MAX_ITEMS} [x, y] points", raw)
         waypoints = tuple(t.point("waypoints", p) for p in raw)
     t.close()
     return Robot(id=rid, start=start, dynamics=dynamics, speed_limit=speed_limit,  # type: ignore[arg-type]
@@ -355,14 +365,14 @@ def _reconnection(t: _Table, ids: list[str]) -> Reconnection:
         policy = Policy.parse(raw_policy)
     except PolicyError as exc:
         t.fail("policy", str(exc), raw_policy)
-    c = t.number("c", low=0.0, low_open=True)
+    c = t.number("c", low=0.0, low_open=True, high=1e6)
     rho = t.number("rho", low=0.0, high=1.0, low_open=True, high_open=True)
-    alpha = t.number("alpha", low=0.0, low_open=True)
-    m = t.integer("m", 2, low=2, what="a positive even integer")
+    alpha = t.number("alpha", low=0.0, low_open=True, high=1e6)
+    m = t.integer("m", 2, low=2, high=64, what="an even integer in [2, 64]")
     if m % 2:
         t.fail("m", "a positive even integer", m)
     raw_edges = t.raw("union_graph")
-    if not isinstance(raw_edges, list) or not raw_edges:
+    if not isinstance(raw_edges, list) or not raw_edges or len(raw_edges) > MAX_ITEMS:
         t.fail("union_graph", "a non-empty list of [id, id] pairs", raw_edges)
     edges: list[tuple[str, str]] = []
     seen: set[frozenset] = set()
@@ -390,8 +400,8 @@ def _reconnection(t: _Table, ids: list[str]) -> Reconnection:
 
 def _window(t: _Table) -> Window:
     mode = t.string("mode", choices=WINDOW_MODES)
-    length = t.number("length", low=0.0, low_open=True)
-    start = t.number("start", 0.0, low=0.0)
+    length = t.number("length", low=0.0, low_open=True, high=MAX_TIME)
+    start = t.number("start", 0.0, low=0.0, high=MAX_TIME)
     tmax = t.number("t_max_trigger", None, low=0.0, low_open=True, high=length, high_open=True,
                     what=f"seconds after the window start in (0, length = {length:g})")
     t.close()
@@ -400,16 +410,16 @@ def _window(t: _Table) -> Window:
 
 def _phi(t: _Table) -> Phi:
     kind = t.string("kind", "paper", choices=PHI_KINDS)
-    p = Phi(kind=kind, gain=t.number("gain", 0.4, low=0.0, low_open=True),
-            offset=t.number("offset", 1.0),
-            steepness=t.number("steepness", 2.0, low=0.0, low_open=True),
-            midpoint=t.number("midpoint", None, low=0.0))
+    p = Phi(kind=kind, gain=t.number("gain", 0.4, low=0.0, low_open=True, high=1e6),
+            offset=t.number("offset", 1.0, low=-1e12, high=1e12),
+            steepness=t.number("steepness", 2.0, low=0.0, low_open=True, high=1e6),
+            midpoint=t.number("midpoint", None, low=0.0, high=MAX_TIME))
     t.close()
     return p
 
 
 def _hold(t: _Table) -> Hold:
-    h = Hold(dwell=t.number("dwell", 1.0, low=0.0), margin=t.number("margin", 0.05, low=0.0),
+    h = Hold(dwell=t.number("dwell", 1.0, low=0.0, high=MAX_TIME), margin=t.number("margin", 0.05, low=0.0, high=1e3),
              release=t.string("release", "dwell", choices=HOLD_RELEASES))
     t.close()
     return h
@@ -418,6 +428,11 @@ def _hold(t: _Table) -> Hold:
 def _check_consistency(w: World) -> None:
     """Checks across tables that need no control geometry (those are `control.checks`)."""
     src = w.source
+    if w.ticks > MAX_TICKS:
+        raise WorldError(src, "duration", f"at most {MAX_TICKS} control ticks (duration x control.rate)", w.duration)
+    if (w.duration - w.reconnection.window.start) / w.reconnection.window.length > MAX_WINDOWS:
+        raise WorldError(src, "reconnection.window.length", f"a window length giving at most {MAX_WINDOWS} windows "
+                         f"in the run's {w.duration:g} s", w.reconnection.window.length)
     if w.hold_radius_ctrl <= w.safe_radius_ctrl:
         raise WorldError(src, "communication.range", "R_c - 2 l - hold margin > R_s + 2 l (the control points' "
                          f"radii; l = {w.projection:g} m)", w.comm_range)

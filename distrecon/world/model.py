@@ -26,6 +26,9 @@ ENGINES = ("kinematic", "pybullet")
 CLOCKS = ("lockstep", "realtime")
 RESTART_POLICIES = ("never", "on-failure")
 HOLD_RELEASES = ("dwell", "exchange")
+# names the processes of a run use as senders and in keys (protocol.processes): never a robot's id
+RESERVED_IDS = ("coordinator", "world", "recorder", "channel", "up", "runner", "router", "base", "operator",
+                "agent", "agents", "bridge")
 
 # --------------------------------------------------------------------------------------------
 # The dataclasses

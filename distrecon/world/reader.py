@@ -13,6 +13,10 @@ from typing import Any
 from distrecon.errors import UsageError
 
 
+MAX_POSITION = 1.0e6  # m: every coordinate of a world file
+MAX_ITEMS = 100_000  # entries of an array in a world file
+
+
 class WorldError(UsageError, ValueError):
     """A world file that cannot be used. `str()` is the one message shown to the user."""
 
@@ -82,13 +86,13 @@ class Table:
             self.fail(name, expected, value)
         return value
 
-    def integer(self, name: str, default: Any = ..., *, low: int | None = None,
+    def integer(self, name: str, default: Any = ..., *, low: int | None = None, high: int = 2**31 - 1,
                 what: str | None = None) -> int:
         value = self.raw(name, default)
-        expected = what or ("an integer" + (f" >= {low}" if low is not None else ""))
+        expected = what or ("an integer" + (f" in [{low}, {high}]" if low is not None else f" <= {high}"))
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(name, expected, value)
-        if low is not None and value < low:
+        if (low is not None and value < low) or value > high:
             self.fail(name, expected, value)
         return int(value)
 
@@ -105,11 +109,19 @@ class Table:
             self.fail(name, "true or false", value)
         return value
 
-    def point(self, name: str, value: Any, dim: int = 2) -> tuple[float, ...]:
-        expected = f"a list of {dim} finite numbers"
+    def point(self, name: str, value: Any, dim: int = 2, bound: float = MAX_POSITION) -> tuple[float, ...]:
+        expected = f"a list of {dim} numbers within +-{bound:g}"
         if not isinstance(value, list) or len(value) != dim:
             self.fail(name, expected, value)
-        return tuple(self.check_number(name, v, what=expected) for v in value)
+        return tuple(self.check_number(name, v, low=-bound, high=bound, what=expected) for v in value)
+
+    def items(self, name: str, what: str, limit: int = MAX_ITEMS) -> list:
+        """An array (default empty) of at most `limit` entries."""
+        value = self.raw(name, [])
+        if not isinstance(value, list) or len(value) > limit:
+            self.fail(name, f"an array of at most {limit} {what}", value if not isinstance(value, list) else
+                      f"{len(value)} entries")
+        return value
 
     def close(self) -> None:
         unknown = sorted(set(self.data) - self.seen)

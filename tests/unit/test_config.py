@@ -58,7 +58,7 @@ def patched(**changes):
     ({"reconnection.window.mode": "weekly"}, "reconnection.window.mode", "periodic"),
     ({"safety.gamma": 50.0}, "safety.gamma", "gamma * dt <= 1"),
     ({"safety.class_k": "cubic", "safety.gamma": 1e4}, "safety.gamma", "gamma * h^2 * dt <= 1"),
-    ({"control.slack_weight": 0.1}, "control.slack_weight", ">= 100"),
+    ({"control.slack_weight": 0.1}, "control.slack_weight", "[100, "),
     ({"robots.1.waypoints": [[-3.95, 1.9]]}, "robots[1].waypoints[0]", "can reach"),
 ])
 def test_bad_values_name_the_key(changes, key, expected):

@@ -59,7 +59,7 @@ def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0):
                 tw.write(keys.status(), {"schema": schemas.COORD_STATUS,
                                          "header": schemas.header("coordinator", k, t), "tick": k,
                                          "policy": "nominal", "window": None, "u_nom": [[0, 0], [0, 0]],
-                                         "u": [[0, 0], [0, 0]], "qp": {"status": "solved", "solve_ms": 0.1},
+                                         "u": [[0, 0], [0, 0]], "qp": {"status": "solved", "fallback": False, "solve_ms": 0.1},
                                          "edges": [], "events": events})
     return open_trace(path)
 

@@ -169,7 +169,7 @@ def test_a_bridge_scales_commands_to_the_wheel_limits(store):
     track, limit = world.unicycle.track_width, world.unicycle.wheel_speed_limit
     assert max(abs(v + w * track / 2), abs(v - w * track / 2)) == pytest.approx(limit)
     assert w / v == pytest.approx(2.0)  # the curvature kept
-    assert bridge.counters["commands_scaled"] == 1
+    assert bridge.gate.counters["commands_limited"] == 1
 
 
 def test_the_recorder_ends_a_realtime_run_that_no_bridge_ends(tmp_path, monkeypatch):

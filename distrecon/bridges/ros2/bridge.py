@@ -33,7 +33,6 @@ from contextlib import ExitStack
 from dataclasses import dataclass, replace
 
 from distrecon.bridges.ros2 import codec as ros2
-from distrecon.control import unicycle
 from distrecon.cores.world import CommandGate
 from distrecon.errors import UsageError
 from distrecon.nodes.base import Node, RunClock
@@ -157,15 +156,12 @@ class Ros2Bridge(Node):
         msg = self.decode(key, payload, schemas.COMMAND)
         if msg is None or msg["header"]["robot"] != self.robot_id:
             return
-        if self.gate.offer(msg, self._now()) is not None:
+        if self.gate.offer(msg, self._now()) is not None:  # within the wheels' limits (the gate scales)
             v, w = self.gate.current[self.index]
-            lv, lw = unicycle.limit_wheels(v, w, self.uni.track_width, self.uni.wheel_speed_limit)
-            if (lv, lw) != (v, w):  # the coordinator respects the wheels: this is a guard
-                self.count("commands_scaled")
-            self._publish_twist(float(lv), float(lw))  # applied on receipt
+            self._publish_twist(float(v), float(w))  # applied on receipt
             sent = self.sent_at.pop(msg["tick"], None)
             if sent is not None:
-                self.latency.append(now - sent)
+                self.latency.append(time.monotonic() - sent)
 
     def run(self, epoch: float | None = None, serve: bool = False) -> int:
         """Tick k of the run is at wall-clock time epoch + k dt (the recorder's epoch unless
@@ -224,7 +220,7 @@ class Ros2Bridge(Node):
         while not self.stop.is_set() and (left := deadline - time.monotonic()) > 0:
             ev = self.next_event(left)
             if ev is not None and ev[0] == "msg" and ev[1] == "\0ros":
-                self._on_ros(ev[2])
+                self.isolated(self._on_ros, ev[2])
 
     def _run(self, clock: RunClock) -> int:
         if self._over(clock):
@@ -248,9 +244,9 @@ class Ros2Bridge(Node):
             ev = self.next_event(max(0.0, wake - time.monotonic()))
             if ev is not None and ev[0] == "msg":
                 if ev[1] == "\0ros":
-                    self._on_ros(ev[2])
+                    self.isolated(self._on_ros, ev[2])
                 elif keys.kind(ev[1])[0] == "cmd":
-                    self._on_cmd(ev[1], ev[2])
+                    self.isolated(self._on_cmd, ev[1], ev[2])
             was_stopped = bool(self.gate.stopped[self.index])
             self.gate.commands(self._now())  # the watchdog
             if self.gate.stopped[self.index] and not was_stopped:
