@@ -168,9 +168,10 @@ class Controller:
         state has gone stale. A stale robot is kept in the QP at its last known position with
         its safety radius grown by how far it could have moved (speed bound x age), its own
         velocity fixed at zero (it is not being controlled), and no reconnection or hold rows;
-        its edges neither trigger nor connect. A live robot already inside the grown disc gets a
-        recovery row (away, as fast as it can), never an empty feasible set. Pairs of two stale
-        robots get no row: neither can act.
+        its edges neither trigger nor connect. The growth is capped at the current separation
+        from each live robot: one already inside the grown disc is asked not to come closer (not
+        to flee into others); one closer than R_s plus its margins gets a recovery row (away, as
+        fast as it can), never an empty feasible set. Pairs of two stale robots get no row.
 
         released: (E,) bool per union edge, the agents report their data exchange complete
         (see Scheduler.update).
@@ -192,7 +193,8 @@ class Controller:
         if not np.all((scale > 0) & (scale <= 1)):
             raise ValueError("speed_scale must be in (0, 1]")
         stale = stale_age > 0
-        growth = self.vmax * (stale_age + delay) + margin
+        growth = self.vmax * delay + margin  # delay margins: never capped
+        stale_growth = self.vmax * stale_age  # where a stale robot may be: capped at the separation
         t0 = time.perf_counter()
         p = unicycle.control_points(poses, self.l_robot)
         centres = poses[:, :2]
@@ -206,7 +208,7 @@ class Controller:
         live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
         events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released)
 
-        rows = self._safety_rows(p, growth, stale) + self._obstacle_rows(p, growth)
+        rows = self._safety_rows(p, growth, stale, stale_growth) + self._obstacle_rows(p, growth)
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
         if reconnect:
             idx = np.array(reconnect)
@@ -316,24 +318,31 @@ class Controller:
             raise ValueError(f"{name} must be finite and >= 0 seconds")
         return value
 
-    def _safety_rows(self, p: np.ndarray, growth: np.ndarray, stale: np.ndarray) -> list[Rows]:
+    def _safety_rows(self, p: np.ndarray, growth: np.ndarray, stale: np.ndarray,
+                     stale_growth: np.ndarray) -> list[Rows]:
         """h_s rows for every pair closer than the exact cull distance (docs/design.md, section 1.1).
-        growth: (N,) m added to each robot's share of the safety radius (stale or delayed
-        states, margins), never capped: a pair already inside its grown radius gets a recovery
-        row (split_violated). Pairs of two stale robots get no row."""
+        growth: (N,) m added to each robot's share of the safety radius (delays, margins), never
+        capped: a pair already inside its grown radius gets a recovery row (split_violated).
+        stale_growth: (N,) m a stale robot may have moved, capped at the separation. Pairs of
+        two stale robots get no row."""
         if self.n < 2:
             return [cbf_rows("safety", np.zeros((0, 2)), (np.zeros((0, 2)), np.zeros((0, 2))), np.zeros(0))]
         s = self.world.safety
         cull = self.cull_pairs
-        if growth.any():
-            cull = barriers.cull_distance(2.0 * float(self.vmax.max()), self.r_safe + 2.0 * float(growth.max()),
-                                          s.gamma, s.class_k)
+        if growth.any() or stale_growth.any():
+            cull = barriers.cull_distance(2.0 * float(self.vmax.max()),
+                                          self.r_safe + 2.0 * float((growth + stale_growth).max()), s.gamma, s.class_k)
         pairs = self._pairs_within(p, cull)
         radius = np.full(len(pairs), self.r_safe)
-        if growth.any():
+        if growth.any() or stale_growth.any():
             both = stale[pairs[:, 0]] & stale[pairs[:, 1]]
             pairs, radius = pairs[~both], radius[~both]
             radius = radius + growth[pairs[:, 0]] + growth[pairs[:, 1]]
+            # where a stale robot may have gone is capped at the separation (a live robot in its
+            # disc is asked not to come closer, not to flee into others); the margins are not
+            sep = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
+            reach = stale_growth[pairs[:, 0]] + stale_growth[pairs[:, 1]]
+            radius = np.maximum(radius, np.minimum(radius + reach, sep))
         h = barriers.safety_h(p, pairs, radius)
         rows = cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), barriers.class_k(h, s.gamma, s.class_k))
         return split_violated(rows, h, self.recovery_weight)

@@ -31,6 +31,7 @@ KINDS = ("safety", "obstacle", "reconnect", "hold", "speed", "wheel", "wall")
 BARRIER_KINDS = ("safety", "obstacle", "reconnect", "hold", "wall")
 # barriers that are hard while they hold and become slacked recovery rows once violated
 RECOVERY_KINDS = ("safety", "obstacle", "wall")
+VIOLATION_TOL = 1e-9  # barrier units: a barrier held at 0 to rounding (a capped radius) still holds
 _CODE = {k: i for i, k in enumerate(KINDS)}
 _BARRIER_CODES = np.array([_CODE[k] for k in BARRIER_KINDS])
 _RECOVERY_CODES = np.array([_CODE[k] for k in RECOVERY_KINDS])
@@ -89,7 +90,7 @@ def split_violated(rows: Rows, h: np.ndarray, recovery_weight: float) -> list[Ro
     motion back toward the safe set that the robots may not be able to give together with
     their other rows; as a slacked row with a large penalty it asks for that motion as fast
     as the limits allow and can never make the QP infeasible."""
-    bad = np.asarray(h) < 0
+    bad = np.asarray(h) < -VIOLATION_TOL
     if not bad.any():
         return [rows]
 

@@ -23,8 +23,9 @@ QP plans from where the robot will be when the new command acts:
   command in force and every later one, each acting from its send time + d_i (or until its
   validity ends), to now + d_i. What prediction cannot know widens that robot's share of every
   safety radius by margin_i = v_i (J_i + delay_margin) + model_error H_i, H_i = now + d_i - stamp
-  the prediction horizon (never capped: a pair inside it gets a recovery row); a robot predicted
-  further than full_speed_horizon ahead is slowed by full_speed_horizon / H_i (at least
+  the prediction horizon (never capped: a pair inside it gets a recovery row). Where that would
+  exceed runtime.margin_budget (default R_s), the uncertainty is too large for the margin: the
+  robot is slowed, its speed term scaled by s_i so that the margin fits the budget (s_i at least
   MIN_SPEED_SCALE). Each command is valid until now + d_i + J_i + cmd_timeout: a world does not
   apply it later.
 
@@ -92,6 +93,7 @@ class CoordinatorCore:
         self.down: list[deque] = [deque(maxlen=DOWN_WINDOW) for _ in range(n)]  # measured downlink delays, s
         self._down_seen = np.full(n, -1)  # the last command whose delay was measured, per robot
         self.is_unicycle = np.array(world.unicycle_mask)
+        self.moving_until = np.full(n, -math.inf)  # when the newest moving command sent to each robot expires
 
     # --- inputs: each returns False for a message too old to use ------------------------------
     def on_state(self, msg: dict, received: float) -> bool:
@@ -185,8 +187,11 @@ class CoordinatorCore:
         target = now + down
         poses = self.predict_until(target, down)
         horizon = np.where(known, target - self.state_stamp, 0.0)
-        margin = self.ctrl.vmax * (jitter + rt.delay_margin) + rt.model_error * horizon
-        scale = np.clip(rt.full_speed_horizon / np.maximum(horizon, 1e-9), MIN_SPEED_SCALE, 1.0)
+        moving = self.ctrl.vmax * (jitter + rt.delay_margin)  # m the robot's speed makes uncertain
+        model = rt.model_error * horizon
+        budget = self.world.safety.radius if rt.margin_budget is None else rt.margin_budget
+        scale = np.clip((budget - model) / np.maximum(moving, 1e-9), MIN_SPEED_SCALE, 1.0)
+        margin = scale * moving + model
         return Plan(poses, margin, scale, now + down + jitter + rt.cmd_timeout, horizon, down)
 
     def predict_until(self, target: np.ndarray, down: np.ndarray) -> np.ndarray:
@@ -267,6 +272,8 @@ class CoordinatorCore:
         step = self.ctrl.step(t, poses, u_nom, stale_age, released=released, delay=delay, margin=margin,
                               speed_scale=scale)
         self.sent[k], self.sent_stamp[k], self.sent_valid[k] = step.commands.copy(), float(t), valid_until
+        moves = np.any(step.commands != 0.0, axis=1)
+        self.moving_until[moves] = np.maximum(self.moving_until[moves], valid_until[moves])
         for old in [tick for tick in self.sent if tick <= k - KEPT_TICKS]:
             del self.sent[old], self.sent_stamp[old], self.sent_valid[old]
         out = []
@@ -281,8 +288,15 @@ class CoordinatorCore:
         return out
 
     def stale_and_missing(self, state_age: np.ndarray, nominal_age: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(stale_age for Controller.step, missing nominal mask) under runtime.state_timeout."""
+        """(stale_age for Controller.step, missing nominal mask) under runtime.state_timeout.
+
+        A stale robot's disc grows by speed x the time it can have moved since its last state:
+        not its whole age, because the world contract stops a robot once its command in force
+        expires (valid_until) — the robot moved at most until the newest moving command sent to
+        it expires (the only bound a lost link leaves, and not a cap at the separation)."""
         timeout = self.world.runtime.state_timeout
         stale = state_age > timeout + 1e-9
-        return np.where(stale, state_age, 0.0), ~(nominal_age <= timeout + 1e-9)
+        moving = np.clip(self.moving_until - self.state_stamp, 0.0, None)
+        reach = np.where(self.state_seq >= 0, np.minimum(state_age, moving), state_age)
+        return np.where(stale, np.maximum(reach, 1e-3), 0.0), ~(nominal_age <= timeout + 1e-9)
 

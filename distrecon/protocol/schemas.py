@@ -327,6 +327,19 @@ def _optional(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
 
 
 SCHEMAS = tuple(_fields(Limits()))
+# the schema every kind of key carries (protocol.keys.kind); mesh deliveries carry either of two
+SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
+                  "end": (RUN_END,), "start": (RUN_START,), "node_status": (NODE_STATUS,), "exchange": (EXCHANGE,),
+                  "inventory": (INVENTORY,), "beacon": (BEACON,), "bundle": (BUNDLE,), "mesh": (BEACON, BUNDLE),
+                  "tick": (CHANNEL_TICK,)}
+
+
+def check_kind(kind: str, msg: dict) -> dict:
+    """msg, if its schema is one the kind of key it came on carries (Rejected wrong_schema else;
+    a key of no known kind carries nothing)."""
+    if msg["schema"] not in SCHEMA_OF_KIND.get(kind, ()):
+        raise Rejected("wrong_schema", f"{msg['schema']} on a {kind[:32]} key")
+    return msg
 
 
 class Decoder:

@@ -37,7 +37,7 @@ from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from distrecon.protocol import processes, schemas
+from distrecon.protocol import keys, processes, schemas
 from distrecon.world.load import merge_faults, parse_world
 from distrecon.world.model import World
 from distrecon.world.overrides import FLAGS
@@ -52,7 +52,7 @@ META_TOPIC = "meta"
 REJECTED_TOPIC = "rejected"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CHUNK_SIZE = 256 * 1024  # bytes
-FLUSH_PERIOD = 0.5  # s of wall time between forced chunk ends: what a killed recorder can lose
+FLUSH_PERIOD = 0.2  # s of wall time between forced chunk ends: what a killed recorder can lose
 REJECTED_PREFIX = 256  # bytes of a rejected payload kept in the trace
 
 
@@ -132,8 +132,10 @@ class TraceWriter:
             raise TraceWriteError(exc.errno or errno.EIO, f"{self.path}: {exc.strerror or exc}") from None
 
     def write_raw(self, topic: str, payload: bytes) -> None:
+        """Wire bytes received on `topic`: written if valid and of the schema its key carries,
+        else recorded on /rejected."""
         try:
-            msg = self._decoder.decode(payload)
+            msg = schemas.check_kind(keys.kind(topic)[0], self._decoder.decode(payload))
         except schemas.Rejected as exc:
             self.write(REJECTED_TOPIC, {"schema": schemas.REJECTED, "topic": topic[:200], "reason": exc.reason,
                                         "length": len(payload), "sha256": hashlib.sha256(payload).hexdigest(),
@@ -193,13 +195,13 @@ class Trace:
                 continue
             try:
                 if not mcap:
-                    msg = decoder.decode(payload)
+                    msg = schemas.check_kind(keys.kind(topic)[0], decoder.decode(payload))
                 elif topic == REJECTED_TOPIC:
                     msg = json.loads(payload)
                     decoder.counts[msg.get("reason", "malformed")] += 1
                     continue
                 else:
-                    msg = decoder.check(json.loads(payload))
+                    msg = schemas.check_kind(keys.kind(topic)[0], decoder.check(json.loads(payload)))
                 yield topic, msg
             except schemas.Rejected as exc:
                 decoder.reject(exc, f"{self.path}:{topic}")

@@ -320,7 +320,7 @@ def _runtime(t: _Table) -> Runtime:
                 aux=t.string("aux", "channel", choices=AUX_MODES),
                 delay_margin=t.number("delay_margin", 0.0, low=0.0, high=60.0),
                 model_error=t.number("model_error", 0.1, low=0.0, high=10.0),
-                full_speed_horizon=t.number("full_speed_horizon", 0.5, low=0.0, low_open=True, high=60.0),
+                margin_budget=t.number("margin_budget", None, low=0.0, low_open=True, high=1e3),
                 restart=t.string("restart", "never", choices=RESTART_POLICIES),
                 max_restarts=t.integer("max_restarts", 3, low=0, high=1000),
                 agents_per_process=t.integer("agents_per_process", 1, low=1, high=100_000))

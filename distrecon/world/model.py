@@ -268,10 +268,11 @@ class Runtime:
     aux: str = "channel"
     delay_margin: float = 0.0  # s of loop delay the coordinator cannot see, added to its safety margins
     # realtime: the coordinator predicts each robot to when its command will act; what that
-    # prediction cannot know grows the safety margins by model_error m per s predicted, and a
-    # robot predicted further ahead than full_speed_horizon s is slowed in proportion
+    # prediction cannot know grows the robot's safety margin by speed x jitter + model_error m
+    # per s predicted, and a robot whose margin would exceed margin_budget m (default R_s) is
+    # slowed until it does not
     model_error: float = 0.1  # m/s
-    full_speed_horizon: float = 0.5  # s
+    margin_budget: float | None = None  # m
     restart: str = "never"  # `up` restarts a process that dies: "never" or "on-failure"
     max_restarts: int = 3  # per process
     agents_per_process: int = 1  # `up` hosts this many robots' agents in one process

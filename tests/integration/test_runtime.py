@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 
 import msgpack
 import numpy as np
@@ -114,6 +115,21 @@ def test_sigkilled_process_is_reported_by_name(tmp_path):
         assert not any(alive(pid) for pid in manifest["processes"].values())
 
 
+def test_a_sigkilled_up_takes_its_children_with_it(tmp_path):
+    """up dies by SIGKILL (no handler runs): every child it started is gone within 2 s."""
+    with UpRun("patrol5.toml", tmp_path / "orphans", "--clock", "realtime") as up:
+        manifest = up.manifest()
+        with run_bus(manifest) as bus:
+            wait_for_sim_time(bus, 1.0)
+        os.kill(up.proc.pid, signal.SIGKILL)
+        up.proc.wait(timeout=10)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and any(alive(pid) for pid in manifest["processes"].values()):
+            time.sleep(0.05)
+        left = [name for name, pid in manifest["processes"].items() if alive(pid)]
+    assert not left, f"still running 2 s after up was killed: {left}"
+
+
 def garbage(rng, robot):
     """Invalid messages of every kind the decoders must refuse."""
     header = {"robot": robot, "seq": 1, "stamp": 0.0}
@@ -127,6 +143,25 @@ def garbage(rng, robot):
     yield msgpack.packb([1, 2, 3])
     yield b"\xc1" * 10
     yield msgpack.packb({"schema": "distrecon.RunEnd/1", "header": {**header, "robot": "world"}, "ticks": -1, "reason": 3})
+    # schema-valid but extreme: each once killed or froze a process (issue 13)
+    big = 2**63 - 1
+    yield msgpack.packb({"schema": "distrecon.Nominal/1", "header": {**header, "seq": big}, "u": [0, 0], "target": [0, 0]})
+    yield msgpack.packb({"schema": "distrecon.Nominal/1", "header": {**header, "seq": 2**62}, "u": [0, 0],
+                         "target": [0, 0]})
+    yield msgpack.packb({"schema": "distrecon.Command/1", "header": header, "mode": "unicycle", "v": [0, 0], "tick": big})
+    yield msgpack.packb({"schema": "distrecon.Command/1", "header": header, "mode": "unicycle", "v": [1000.0, 0],
+                         "tick": 0, "valid_until": 1e300})
+    yield msgpack.packb({"schema": "distrecon.Beacon/1", "header": header, "counts": [big] * 5})
+    yield msgpack.packb({"schema": "distrecon.Bundle/1", "header": header, "peer": "r1", "items": [[7, 0, 0.0]],
+                         "size": 10})
+    yield msgpack.packb({"schema": "distrecon.RobotState/1", "header": header, "pose": [1e155, 0, 0], "twist": [0, 0, 0]})
+    for stamp in (2e10, 1e300):
+        yield msgpack.packb({"schema": "distrecon.RobotState/1", "header": {**header, "stamp": stamp},
+                             "pose": [0, 0, 0], "twist": [0, 0, 0]})
+    yield msgpack.packb({"schema": "distrecon.CoordStatus/1", "header": {**header, "robot": "coordinator"}, "tick": 1,
+                         "policy": "x", "u_nom": [], "u": [], "qp": {}, "edges": [], "events": [], "window": None})
+    yield msgpack.packb({"schema": "distrecon.Exchange/1", "header": header,
+                         "peers": [{"peer": f"p{k}", "in_sync": True} for k in range(20_000)]})
 
 
 def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
@@ -135,7 +170,9 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
     # every key a process subscribes to: the plain ones (the channel, the recorder) and the
     # channel's deliveries (world, coordinator, agents)
     targets = [keys.run_end(), keys.status(), keys.node_status("world"), keys.aux_tick(keys.BASE),
-               keys.aux_tick(keys.WORLD)]
+               keys.aux_tick(keys.WORLD),
+               # role names where a robot id belongs: the key's robot is never a process
+               keys.cmd("world"), keys.state("recorder"), keys.nominal("coordinator"), keys.beacon("channel")]
     for r in robots:
         targets += [keys.state(r), keys.nominal(r), keys.cmd(r), keys.exchange(r), keys.beacon(r),
                     keys.bundle(r, "r1"), keys.delivered(keys.state(r)), keys.delivered(keys.nominal(r)),
@@ -150,7 +187,8 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
                 while not stop.is_set():
                     for key in targets:
                         parts = key.split("/")
-                        robot = next((p for p in parts if p in robots), "world")
+                        robot = next((p for p in parts if p in robots or p in ("world", "recorder", "coordinator",
+                                                                                "channel")), "world")
                         for payload in garbage(rng, robot):
                             bus.publish(key, payload)
                             sent[key] += 1
@@ -167,7 +205,11 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
     for node in ["world", "coordinator", "channel", "agent/r1", "agent/r5"]:
         rejected = {k: v for k, v in m["nodes"][node].items() if k.startswith("rejected.")}
         assert sum(rejected.values()) > 0, node
-    assert {"rejected.malformed", "rejected.wrong_version", "rejected.bad_field"} <= set(m["nodes"]["coordinator"])
+    assert {"rejected.malformed", "rejected.wrong_version", "rejected.bad_field", "rejected.bad_header",
+            "rejected.unknown_robot"} <= set(m["nodes"]["coordinator"])
+    assert "rejected.unknown_robot" in m["nodes"]["world"]  # robot/world/cmd
+    for node in m["nodes"].values():  # nothing went wrong inside a handler
+        assert not any(k.startswith("handler_error.") for k in node), node
     assert m["rejected_messages"]  # the recorder kept the garbage it saw, and the reader refused it
 
 

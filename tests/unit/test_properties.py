@@ -1,0 +1,250 @@
+"""Extreme but valid input is input: property-based tests (Hypothesis) over every decoder and
+every pure core.
+
+Messages are drawn with the right field names and types but any values: integers up to 2^64,
+floats up to 1e308 (and inf, nan), lists of any length, role names and strangers as senders.
+The properties: a decoder either accepts or raises Rejected, nothing else; whatever it accepts
+is within the world's bounds (int64-safe, finite); every core fed what the decoders accept
+(after the nodes' key check: a robot key's sender is that robot) raises nothing and keeps its
+invariants: commands finite and within the robots' limits, ticks monotone, counters bounded,
+metrics computable from a trace of such messages.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from distrecon.cores.agent import AgentCore
+from distrecon.cores.channel import LockstepChannel
+from distrecon.cores.coordinator import CoordinatorCore
+from distrecon.cores.world import CommandGate
+from distrecon.engines.kinematic import KinematicWorld
+from distrecon.protocol import keys, schemas
+from distrecon.protocol.processes import ROLES
+from distrecon.world.load import load_world
+
+WORLD = load_world(Path(__file__).resolve().parents[2] / "worlds" / "patrol5.toml", overrides={"engine": "kinematic"})
+IDS = WORLD.ids
+EXAMPLES = 300  # per schema and per core: the note of issue 13 reports these counts
+CASES = settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+ints = st.one_of(st.integers(-2**63, 2**64 - 1), st.sampled_from([0, 1, -1, 2**31, 2**62, 2**63 - 1, 2**63]))
+floats = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([0.0, 1e155, -1e155, 1e300, 2e10]))
+numbers = st.one_of(ints, floats)
+senders = st.one_of(st.sampled_from(IDS + ROLES), st.text(max_size=8))
+
+
+def vec(n=None, elements=numbers):
+    return st.lists(elements, min_size=0 if n is None else n, max_size=12 if n is None else n)
+
+
+def header(robot=senders):
+    return st.fixed_dictionaries({"robot": robot, "seq": ints, "stamp": numbers})
+
+
+def message(schema: str, fields: dict, robot=senders):
+    return st.fixed_dictionaries({"schema": st.just(schema), "header": header(robot), **fields})
+
+
+MESSAGES = {
+    schemas.ROBOT_STATE: message(schemas.ROBOT_STATE, {"pose": vec(3), "twist": vec(3)}),
+    schemas.NOMINAL: message(schemas.NOMINAL, {"u": vec(2), "target": vec(2)}),
+    schemas.COMMAND: message(schemas.COMMAND, {"mode": st.sampled_from(["unicycle", "single_integrator"]),
+                                               "v": vec(2), "tick": ints}),
+    schemas.BEACON: message(schemas.BEACON, {"counts": vec(elements=ints)}),
+    schemas.BUNDLE: message(schemas.BUNDLE, {"peer": senders, "size": ints,
+                                             "items": st.lists(st.tuples(ints, ints, numbers).map(list), max_size=6)}),
+    schemas.EXCHANGE: message(schemas.EXCHANGE, {"peers": st.lists(st.fixed_dictionaries(
+        {"peer": senders, "in_sync": st.booleans()}), max_size=8)}),
+    schemas.INVENTORY: message(schemas.INVENTORY, {"counts": vec(elements=ints), "newest": vec()}),
+    schemas.NODE_STATUS: message(schemas.NODE_STATUS, {"node": senders, "final": st.booleans(),
+                                                       "counters": st.dictionaries(st.text(max_size=6), numbers,
+                                                                                   max_size=6)}),
+    schemas.RUN_END: message(schemas.RUN_END, {"ticks": ints, "reason": st.text(max_size=8)}),
+    schemas.RUN_START: message(schemas.RUN_START, {"epoch": numbers, "ticks": ints, "dt": numbers}),
+    schemas.CHANNEL_TICK: message(schemas.CHANNEL_TICK, {"tick": ints, "direction": st.sampled_from(["up", "down"]),
+                                                         "delivered": ints, "dropped": ints}),
+    schemas.COORD_STATUS: message(schemas.COORD_STATUS, {
+        "tick": ints, "policy": st.text(max_size=8), "u_nom": st.lists(vec(2), max_size=6),
+        "u": st.lists(vec(2), max_size=6), "events": st.lists(st.dictionaries(st.text(max_size=4), numbers), max_size=3),
+        "edges": st.lists(st.fixed_dictionaries({"edge": st.lists(senders, min_size=2, max_size=2), "state": st.text(),
+                                                 "h": numbers, "slack": numbers}), max_size=3),
+        "window": st.one_of(st.none(), st.fixed_dictionaries({"index": ints, "start": numbers, "deadline": numbers})),
+        "qp": st.one_of(st.just({}), st.fixed_dictionaries({"status": st.text(max_size=8), "fallback": st.booleans(),
+                                                            "solve_ms": numbers}))}),
+}
+
+
+def encode(msg) -> bytes | None:
+    try:
+        return msgpack.packb(msg, use_bin_type=True)
+    except (OverflowError, ValueError, TypeError):
+        return None
+
+
+def accepted(decoder, msg, expect) -> dict | None:
+    """What a node takes: decoded and validated, a robot key's sender being that robot."""
+    payload = encode(msg)
+    if payload is None:
+        return None
+    try:
+        out = decoder.decode(payload, expect)
+    except schemas.Rejected:
+        return None
+    robot_keyed = expect in (schemas.ROBOT_STATE, schemas.NOMINAL, schemas.COMMAND, schemas.BEACON, schemas.BUNDLE,
+                             schemas.EXCHANGE, schemas.INVENTORY)
+    if robot_keyed and out["header"]["robot"] not in IDS:
+        return None  # the node refuses it on its key (unknown_robot / wrong_robot)
+    return out
+
+
+def in_bounds(msg: dict, lim: schemas.Limits) -> None:
+    """Every number of an accepted message is finite and within the world's bounds."""
+    def walk(x):
+        if isinstance(x, bool) or x is None or isinstance(x, str):
+            return
+        if isinstance(x, int):
+            assert -2**63 <= x < 2**63 and abs(x) <= max(lim.max_seq, lim.max_count, 2**40, 1e15)
+        elif isinstance(x, float):
+            assert math.isfinite(x)
+        elif isinstance(x, dict):
+            for v in x.values():
+                walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+    walk(msg)
+    assert 0 <= msg["header"]["seq"] <= lim.max_seq and abs(msg["header"]["stamp"]) <= lim.max_time
+
+
+@pytest.mark.parametrize("schema", sorted(MESSAGES))
+def test_a_decoder_accepts_only_what_is_bounded_and_never_raises_anything_else(schema):
+    decoder = schemas.Decoder.for_world(WORLD)
+
+    @CASES
+    @given(MESSAGES[schema])
+    def check(msg):
+        payload = encode(msg)
+        if payload is None:
+            return
+        try:
+            out = decoder.decode(payload, schema)
+        except schemas.Rejected:
+            return
+        in_bounds(out, decoder.limits)
+        np.array([out["header"]["seq"]], dtype=np.int64)  # what the cores store it in
+
+    check()
+
+
+@CASES
+@given(st.lists(st.one_of(MESSAGES[schemas.ROBOT_STATE], MESSAGES[schemas.NOMINAL], MESSAGES[schemas.EXCHANGE]),
+                min_size=1, max_size=8), st.floats(0, 100), st.booleans())
+def test_the_coordinator_core_takes_any_accepted_input_and_commands_within_limits(msgs, now, realtime):
+    decoder = schemas.Decoder.for_world(WORLD)
+    core = CoordinatorCore(WORLD)
+    for msg in msgs:
+        out = accepted(decoder, msg, msg["schema"])
+        if out is None:
+            continue
+        {schemas.ROBOT_STATE: lambda m: core.on_state(m, now), schemas.NOMINAL: lambda m: core.on_nominal(m, now),
+         schemas.EXCHANGE: core.on_exchange}[out["schema"]](out)
+    ages = core.ages_by_stamp(now)
+    stale, missing = core.stale_and_missing(np.maximum(ages[0], 0), ages[1])
+    plan = core.plan_realtime(now) if realtime else None
+    out = core.step(int(now * 20), now, stale, missing, core.predict(int(now * 20)) if not realtime else None, plan=plan)
+    gate = CommandGate(WORLD)
+    for key, msg in out[:-1]:
+        assert np.all(np.isfinite(msg["v"]))
+        assert np.allclose(gate.limited(WORLD.index(msg["header"]["robot"]), msg["v"]), msg["v"], atol=1e-6)
+    assert out[-1][0] == keys.status()
+    schemas.Decoder.for_world(WORLD).decode(schemas.encode(out[-1][1]), schemas.COORD_STATUS)  # its own status passes
+
+
+@CASES
+@given(st.lists(MESSAGES[schemas.COMMAND], min_size=1, max_size=10), st.lists(st.floats(0, 1e4), min_size=1))
+def test_the_world_gate_and_engine_take_any_accepted_command(cmds, times):
+    decoder = schemas.Decoder.for_world(WORLD)
+    gate, engine = CommandGate(WORLD), KinematicWorld(WORLD)
+    last_tick = np.full(WORLD.n, -1)
+    for msg, now in zip(cmds, sorted(times * len(cmds))):
+        out = accepted(decoder, msg, schemas.COMMAND)
+        if out is None:
+            continue
+        i = gate.offer(out, now)
+        if i is not None:
+            assert gate.last_tick[i] >= last_tick[i]  # ticks monotone
+            last_tick[i] = gate.last_tick[i]
+        engine.step(gate.commands(now), 0.05)
+        assert np.all(np.isfinite(engine.poses))
+        v = np.linalg.norm(engine.velocities[:, :2], axis=1)
+        assert np.all(v <= WORLD.unicycle.wheel_speed_limit + 1e-9)
+
+
+@CASES
+@given(st.lists(st.one_of(MESSAGES[schemas.BEACON], MESSAGES[schemas.BUNDLE], MESSAGES[schemas.ROBOT_STATE]),
+                min_size=1, max_size=10))
+def test_an_agent_takes_any_accepted_mesh_message_and_state(msgs):
+    decoder = schemas.Decoder.for_world(WORLD)
+    agent = AgentCore(WORLD, "r2")
+    for msg in msgs:
+        out = accepted(decoder, msg, msg["schema"])
+        if out is None:
+            continue
+        if out["schema"] == schemas.ROBOT_STATE:
+            if out["header"]["robot"] == "r2":
+                for _, m in agent.step(out):
+                    assert np.all(np.isfinite(m.get("u", [0.0])))
+        else:
+            agent.on_mesh(out)
+    counts = agent.exchanger.store.counts
+    assert counts.shape == (WORLD.n,) and np.all(counts <= schemas.Limits.for_world(WORLD).max_count)
+
+
+@CASES
+@given(st.lists(st.one_of(MESSAGES[schemas.ROBOT_STATE], MESSAGES[schemas.NOMINAL], MESSAGES[schemas.BEACON],
+                          MESSAGES[schemas.BUNDLE], MESSAGES[schemas.COMMAND]), min_size=1, max_size=10))
+def test_the_channel_takes_any_accepted_message(msgs):
+    decoder = schemas.Decoder.for_world(WORLD)
+    channel = LockstepChannel(WORLD)
+    key_of = {schemas.ROBOT_STATE: keys.state, schemas.NOMINAL: keys.nominal, schemas.COMMAND: keys.cmd,
+              schemas.BEACON: keys.beacon}
+    for msg in msgs:
+        out = accepted(decoder, msg, msg["schema"])
+        if out is None:
+            continue
+        rid = out["header"]["robot"]
+        key = keys.bundle(rid, str(out["peer"])) if out["schema"] == schemas.BUNDLE else key_of[out["schema"]](rid)
+        channel.offer(key, out, schemas.encode(out))
+    for k in range(3):
+        for key, payload in channel.close_up(k, 0.05 * k) + channel.close_down(k, 0.05 * k):
+            decoder.decode(payload)  # what the channel delivers decodes
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(st.lists(st.one_of(*MESSAGES.values()), min_size=1, max_size=12))
+def test_metrics_are_computed_from_a_trace_of_any_accepted_messages(tmp_path_factory, msgs):
+    from distrecon.analysis.metrics import compute_metrics
+    from distrecon.protocol.trace import TraceWriter, meta_message, open_trace
+
+    path = tmp_path_factory.mktemp("trace")
+    text = (Path(__file__).resolve().parents[2] / "worlds" / "patrol5.toml").read_text()
+    with TraceWriter(path / "trace.mcap", IDS, limits=schemas.Limits.for_world(WORLD)) as tw:
+        tw.write("meta", meta_message(WORLD, text, overrides={"engine": "kinematic"}))
+        for msg in msgs:
+            payload = encode(msg)
+            if payload is None:
+                continue
+            rid = msg["header"]["robot"] if isinstance(msg["header"]["robot"], str) else "x"
+            topic = {schemas.ROBOT_STATE: keys.state(rid), schemas.COORD_STATUS: keys.status(),
+                     schemas.NODE_STATUS: keys.node_status(rid)}.get(msg["schema"], keys.nominal(rid))
+            tw.write_raw(topic, payload)
+    m = compute_metrics(open_trace(path))
+    assert m["windows_judged"] <= m["windows_satisfied"] + m["windows_judged"]
