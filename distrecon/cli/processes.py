@@ -103,6 +103,14 @@ def cmd_fake_robot(args) -> int:
                          domain=args.domain, log_path=args.log)
 
 
+def _process_flags(p, announce: bool = True) -> None:
+    """What every process verb takes after its own flags: overrides, --announce-after, session."""
+    a.override_flags(p)
+    if announce:
+        a.announce_after_flag(p)
+    a.session_flags(p)
+
+
 def add(sub) -> None:
     from distrecon.bridges.ros2.codec import STYLES
     from distrecon.transport.router import DEFAULT_LISTEN
@@ -123,26 +131,20 @@ def add(sub) -> None:
     a.world_arg(p)
     p.add_argument("--robot", required=True, action="append", help="robot id (repeat to host several agents)")
     a.clock_flag(p)
-    a.override_flags(p)
-    a.announce_after_flag(p)
-    a.session_flags(p)
+    _process_flags(p)
     p.set_defaults(func=cmd_agent)
 
     p = sub.add_parser("coordinator", help="the scheduler and the joint QP; publishes commands")
     a.world_arg(p)
     a.clock_flag(p)
     p.add_argument("--resume", action="store_true", help="take up the schedule from the recorder's last status")
-    a.override_flags(p)
-    a.announce_after_flag(p)
-    a.session_flags(p)
+    _process_flags(p)
     p.set_defaults(func=cmd_coordinator)
 
     p = sub.add_parser("channel", help="the auxiliary layer and the short-range mesh, with faults")
     a.world_arg(p)
     a.clock_flag(p)
-    a.override_flags(p)
-    a.announce_after_flag(p)
-    a.session_flags(p)
+    _process_flags(p)
     p.set_defaults(func=cmd_channel)
 
     p = sub.add_parser("recorder", help="record every message of a run into DIR/trace.mcap")

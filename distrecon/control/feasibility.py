@@ -74,7 +74,7 @@ def _j(x: np.ndarray, alpha: float, m: int) -> np.ndarray:
 
 
 def reconnection_fraction(alpha: float, m: int) -> float:
-    """x* in (0, 1): the ideal trajectory reconnects at s = x* Tp (docs/design.md, section 5)."""
+    """x* in (0, 1): the ideal trajectory reconnects at s = x* Tp (docs/design.md, section 7)."""
     lo, hi = 0.0, 1.0 - 1e-12
     for _ in range(200):
         mid = 0.5 * (lo + hi)

@@ -76,4 +76,4 @@ def test_a_full_disk_stops_the_recorder_cleanly_with_a_final_status(small_disk):
     finals = [schemas.Decoder(world.ids).decode(p) for key, p in hub.published if key == keys.node_status("recorder")]
     assert finals[-1]["final"] and finals[-1]["counters"]["trace_write_failed"] == 1
     trace = open_trace(small_disk)
-    assert trace.truncated and sum(1 for _ in trace.records()) > 100
+    assert sum(1 for _ in trace.records()) > 100 and trace.truncated

@@ -207,7 +207,7 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
         assert sum(rejected.values()) > 0, node
     assert {"rejected.malformed", "rejected.wrong_version", "rejected.bad_field", "rejected.bad_header",
             "rejected.unknown_robot"} <= set(m["nodes"]["coordinator"])
-    assert "rejected.unknown_robot" in m["nodes"]["world"]  # robot/world/cmd
+    assert "rejected.unknown_robot" in m["nodes"]["channel"]  # robot/world/cmd: the channel carries commands
     for node in m["nodes"].values():  # nothing went wrong inside a handler
         assert not any(k.startswith("handler_error.") for k in node), node
     assert m["rejected_messages"]  # the recorder kept the garbage it saw, and the reader refused it

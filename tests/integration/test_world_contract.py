@@ -236,6 +236,22 @@ def test_bad_commands_are_refused_and_counted(realtime_world):
     assert np.linalg.norm(np.array(w.latest("r3")["pose"]) - pose) < 1e-3
 
 
+def test_commands_beyond_the_robots_limits_are_scaled_down(realtime_world):
+    """A world enforces the robot's limits: 50 m/s forward (within what a decoder accepts, far
+    beyond the robot) moves it no faster than its wheels."""
+    w = realtime_world
+    w.wait_states("r4", 1)
+    limit = w.world.unicycle.wheel_speed_limit
+    x0, y0, _ = w.latest("r4")["pose"]
+    t0 = w.latest("r4")["header"]["stamp"]
+    drive(w, "r4", [50.0, 0.0], 0.5)
+    x1, y1, _ = w.latest("r4")["pose"]
+    t1 = w.latest("r4")["header"]["stamp"]
+    assert all(np.linalg.norm(m["twist"][:2]) <= limit + 1e-6 for _, m in w.states["r4"])
+    assert math.hypot(x1 - x0, y1 - y0) <= limit * (t1 - t0) + 0.05
+    assert w.counter("commands_limited", 1, robot="r4") >= 1
+
+
 @pytest.mark.parametrize("name", [n for n, impl in IMPLEMENTATIONS.items() if "lockstep" in impl.caps])
 def test_lockstep_waits_for_every_command_of_the_tick(name, tmp_path):
     w = WorldUnderTest(name, "lockstep", tmp_path)

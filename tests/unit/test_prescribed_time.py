@@ -1,4 +1,4 @@
-"""The prescribed-time bound, pinned against the closed forms of docs/design.md, section 5.
+"""The prescribed-time bound, pinned against the closed forms of docs/design.md, section 7.
 
 Two single integrators, u_nom = 0, effectively no speed limit, the edge triggered at tau = 0.
 The QP's minimum-norm answer makes the reconnection row active, so V = |h_c| follows
