@@ -60,7 +60,7 @@ def cmd_deploy(args) -> int:
         install_dir = Path(args.install_dir or (out / "base").resolve())
         dep = Deployment(world, str(install_dir / Path(args.world).name), args.router, listen=args.listen, tls=tls,
                          run=args.run, install_dir=install_dir, command=args.command, ros_connect=args.ros_connect,
-                         world_text=text)
+                         world_text=text, mtls=Path(args.mtls) if args.mtls else None, insecure=args.insecure)
         written = dep.write(out)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -69,7 +69,7 @@ def cmd_deploy(args) -> int:
     log.info("wrote %d files to %s: base/ for the base station, robot-<id>/ for each robot; copy each to %s "
              "on its host", len(written), out, dep.install_dir)
     if not tls:
-        log.warning("no TLS: credentials are checked but traffic is not encrypted (deploy/README.md, TLS)")
+        log.warning("--insecure: credentials are checked but traffic is not encrypted (deploy/README.md, TLS)")
     if world.runtime.aux == "channel":
         log.warning("%s has aux = \"channel\": the channel process relays robot commands and is trusted as the "
                     "coordinator is; with real radios set aux = \"direct\" (deploy/README.md, access control)",
@@ -109,6 +109,9 @@ def add(sub) -> None:
     p.add_argument("--tls-ca", metavar="PEM", help="the CA that signed the router's certificate")
     p.add_argument("--tls-cert", metavar="PEM", help="the router's certificate")
     p.add_argument("--tls-key", metavar="PEM", help="the router's private key")
+    p.add_argument("--mtls", metavar="DIR", help="mutual TLS: DIR/<user>.pem and .key, a client certificate per "
+                   "process (deploy/make-certs.sh --clients)")
+    p.add_argument("--insecure", action="store_true", help="accept a plain tcp/ router endpoint (everything in the clear)")
     p.add_argument("--run", default="lab", type=keys.run_id, help="the run id every host uses (default lab)")
     p.add_argument("--install-dir", metavar="DIR",
                    help="where each host's directory will live on it, e.g. /etc/distrecon (default: DIR/base, "

@@ -93,7 +93,10 @@ class CoordinatorCore:
         self.down: list[deque] = [deque(maxlen=DOWN_WINDOW) for _ in range(n)]  # measured downlink delays, s
         self._down_seen = np.full(n, -1)  # the last command whose delay was measured, per robot
         self.is_unicycle = np.array(world.unicycle_mask)
-        self.moving_until = np.full(n, -math.inf)  # when the newest moving command sent to each robot expires
+        self.moving_until = np.full(n, -math.inf)
+        self.link_age: list[deque] = [deque(maxlen=DOWN_WINDOW) for _ in range(n)]  # each new state's age at first use, s
+        self._aged_seq = np.full(n, -1)
+        self.instance: float | None = None  # the run's epoch its commands belong to (realtime, once known)  # when the newest moving command sent to each robot expires
 
     # --- inputs: each returns False for a message too old to use ------------------------------
     def on_state(self, msg: dict, received: float) -> bool:
@@ -279,7 +282,7 @@ class CoordinatorCore:
         out = []
         for i, rid in enumerate(self.world.ids):
             out.append((keys.cmd(rid), schemas.command(rid, k, t, self.modes[i], step.commands[i], k,
-                                                       valid_until=float(valid_until[i]))))
+                                                       valid_until=float(valid_until[i]), instance=self.instance)))
         out.append((keys.status(), schemas.coord_status(
             k, t, k, str(self.policy), self.ctrl.scheduler.window, u_nom, step, self.world.ids,
             stale=np.flatnonzero(stale_age > 0).tolist(), missing_nominal=np.flatnonzero(missing).tolist(),
@@ -288,13 +291,23 @@ class CoordinatorCore:
         return out
 
     def stale_and_missing(self, state_age: np.ndarray, nominal_age: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(stale_age for Controller.step, missing nominal mask) under runtime.state_timeout.
+        """(stale_age for Controller.step, missing nominal mask): a state is stale, and a nominal
+        missing, once older than runtime.state_timeout beyond the age its robot's states usually
+        have when they arrive (the median over the last DOWN_WINDOW), so a slow link is not taken
+        for a silent one.
 
         A stale robot's disc grows by speed x the time it can have moved since its last state:
         not its whole age, because the world contract stops a robot once its command in force
         expires (valid_until) — the robot moved at most until the newest moving command sent to
         it expires (the only bound a lost link leaves, and not a cap at the separation)."""
-        timeout = self.world.runtime.state_timeout
+        # a state is stale once it is state_timeout older than its link usually delivers it (the
+        # age a robot's new states have when first used: a 500 ms link is slow, not silent)
+        new = (self.state_seq >= 0) & (self.state_seq != self._aged_seq)
+        for i in np.flatnonzero(new):
+            self.link_age[i].append(float(max(0.0, state_age[i])))
+        self._aged_seq = self.state_seq.copy()
+        usual = np.array([float(np.median(q)) if q else 0.0 for q in self.link_age])
+        timeout = self.world.runtime.state_timeout + usual
         stale = state_age > timeout + 1e-9
         moving = np.clip(self.moving_until - self.state_stamp, 0.0, None)
         reach = np.where(self.state_seq >= 0, np.minimum(state_age, moving), state_age)

@@ -1,7 +1,9 @@
 """The world's command gate, pure: which commands a world applies, and its watchdog.
 
-A command passes when its mode is the robot's dynamics, it is not older than the last one
-applied (commands may arrive reordered or twice), and it is still valid: a command carries the
+A command passes when its mode is the robot's dynamics, it belongs to this run instance (its
+`instance`, the run's epoch, is the world's: a coordinator of an earlier or parallel run with the
+same id is refused as `rejected.other_instance`), it is not older than the last one applied
+(commands may arrive reordered or twice), and it is still valid: a command carries the
 run time after which it must not act (`valid_until`, the coordinator's promise horizon), and one
 that arrives after it is refused (`rejected.expired`). A robot is stopped by the watchdog when
 its last valid command was received longer than `runtime.cmd_timeout` ago, or when the command
@@ -45,6 +47,7 @@ class CommandGate:
         self.valid_until = np.full(n, math.inf)
         self.since = np.full(n, -1.0)  # when the command in force began to act
         self.stopped = np.ones(n, bool)
+        self.instance: float | None = None  # the run's epoch, once the world has one (realtime)
         self.counters: Counter[str] = Counter()
 
     def offer(self, msg: dict, now: float) -> int | None:
@@ -55,6 +58,9 @@ class CommandGate:
             return None
         if msg["tick"] < self.last_tick[i]:
             self.counters["rejected.reordered"] += 1
+            return None
+        if self.instance is not None and msg.get("instance", self.instance) != self.instance:
+            self.counters["rejected.other_instance"] += 1  # a coordinator of another run with our id
             return None
         valid_until = msg.get("valid_until", math.inf)
         if now > valid_until + 1e-9:

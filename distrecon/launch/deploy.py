@@ -19,8 +19,12 @@ liveliness, query the recorder) and receive anything, and each may put only its 
 declare only its own liveliness tokens (`processes()`); only the recorder may answer queries:
 
     coordinator     robot/*/cmd, coord/status          world        robot/*/state, run/end
-    agent of <id>   robot/<id>/nominal|exchange|...    bridge-<id>  robot/<id>/state, run/end
-    channel         aux/**                             recorder     answers recorder/last|epoch
+    agent of <id>   robot/<id>/nominal|exchange|...    bridge-<id>  robot/<id>/state
+    channel         aux/**                             recorder     run/end (bridge runs), answers
+                                                                    recorder/last|epoch
+
+Ending a run is its owner's right: the world's, or in a run of robot bridges the recorder's (at
+the run's duration); a bridge ends only its own participation.
 
 Allowed keys are exact or single-chunk wildcards (aux/** for the channel alone), so a put on a
 broader expression (robot/**, **) is included in none of them and refused. The channel process,
@@ -34,6 +38,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import shlex
 import sys
@@ -45,7 +50,8 @@ from distrecon.protocol.processes import user_of
 from distrecon.transport.zenoh_bus import CONNECT_TIMEOUT_MS, LEASE_MS
 from distrecon.world.model import World
 
-PREFIX = f"{keys.ROOT}/*"  # every run
+ENDPOINT = re.compile(r"(tcp|tls|udp|quic|ws|unixsock-stream)/[A-Za-z0-9_.:\[\]-]+(:\d+)?")  # one endpoint, no spaces
+
 
 
 @dataclass(frozen=True)
@@ -80,6 +86,8 @@ class Deployment:
     ros_connect: str | None = "tcp/127.0.0.1:7447"
     passwords: dict[str, str] = field(default_factory=dict)  # user -> password; the others random
     world_text: str | None = None
+    mtls: Path | None = None  # a directory of client certificates <user>.pem / <user>.key (make-certs.sh --clients)
+    insecure: bool = False  # accept a plain tcp/ router: credentials and commands in the clear
 
     def __post_init__(self):
         keys.run_id(self.run)
@@ -88,9 +96,30 @@ class Deployment:
             raise ValueError(f"router endpoint {self.endpoint!r}: expected tcp/HOST:PORT or tls/HOST:PORT")
         if (proto == "tls") != (self.tls is not None):
             raise ValueError("a tls/ endpoint needs --tls-ca, --tls-cert and --tls-key, and they need a tls/ endpoint")
+        if self.mtls is not None:
+            if self.tls is None:
+                raise ValueError("--mtls needs TLS (a tls/ endpoint and --tls-ca, --tls-cert, --tls-key)")
+            missing = [f"{u}.{ext}" for u in self.users() for ext in ("pem", "key")
+                       if not (Path(self.mtls) / f"{u}.{ext}").is_file()]
+            if missing:
+                raise ValueError(f"--mtls {self.mtls}: no client certificate for {', '.join(missing[:6])}"
+                                 f"{' ...' if len(missing) > 6 else ''} (deploy/make-certs.sh --clients)")
         if self.listen is not None and self.listen.split("/", 1)[0] != proto:
             raise ValueError(f"the router listens on {self.listen!r} but clients reach it as {self.endpoint!r}: "
                              "give both the same protocol")
+        if proto == "tcp" and not self.insecure:
+            raise ValueError(f"router endpoint {self.endpoint!r}: plain tcp sends every password and command in the "
+                             "clear; use tls/ (deploy/make-certs.sh), or --insecure to accept that on a trusted network")
+        if self.ros_connect is not None and not ENDPOINT.fullmatch(self.ros_connect):
+            raise ValueError(f"--ros-connect {self.ros_connect!r}: expected one Zenoh endpoint such as "
+                             "tcp/127.0.0.1:7447")
+        for what, p in (("--install-dir", str(self.install_dir)), ("the world file", self.world_path)):
+            if any(ord(ch) < 32 for ch in p):
+                raise ValueError(f"{what} {p!r}: control characters cannot go into the units")
+        groups = [processes.agent_process(g) for g in processes.agent_groups(self.world.ids,
+                                                                             self.world.runtime.agents_per_process)]
+        if len(set(map(user_of, groups))) != len(groups):  # cannot happen (agent_process): checked all the same
+            raise ValueError(f"agent processes with the same name: {groups}")
         unknown = set(self.passwords) - set(self.users())
         if unknown:
             raise ValueError(f"passwords for unknown users: {', '.join(sorted(unknown))}")
@@ -128,7 +157,7 @@ class Deployment:
             out[user] = (puts, [processes.agent_name(r) for r in rids])
         for r in self.world.ids:
             name = f"bridge/{r}"
-            out[user_of(name)] = ([keys.state(r), keys.run_end(), keys.node_status(name)], [name])
+            out[user_of(name)] = ([keys.state(r), keys.node_status(name)], [name])  # never run/end: not its run
         return out
 
     def acl(self) -> dict:
@@ -136,8 +165,9 @@ class Deployment:
         (subscribe, query the recorder, watch liveliness) and receive anything; each may put
         only its own keys and declare only its own liveliness tokens; only the recorder answers
         queries. Rules act on the router's ingress (what a session sends) and egress."""
-        run = f"{keys.ROOT}/*/**"
-        recorder = [f"{PREFIX}/{keys.recorder_last()}", f"{PREFIX}/{keys.run_epoch()}"]
+        prefix = f"{keys.ROOT}/{self.run}"  # this deployment's run only: no right reaches another run
+        run = f"{prefix}/**"
+        recorder = [f"{prefix}/{keys.recorder_last()}", f"{prefix}/{keys.run_epoch()}"]
         rules = [
             {"id": "receive", "permission": "allow", "flows": ["egress"], "key_exprs": [run],
              "messages": ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
@@ -156,12 +186,12 @@ class Deployment:
             own = []
             if puts:
                 rules.append({"id": f"put-{user}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                              "key_exprs": [f"{PREFIX}/{k}" for k in puts]})
+                              "key_exprs": [f"{prefix}/{k}" for k in puts]})
                 own.append(f"put-{user}")
             if tokens:
                 rules.append({"id": f"alive-{user}", "permission": "allow", "flows": ["ingress"],
                               "messages": ["liveliness_token"],
-                              "key_exprs": [f"{PREFIX}/{keys.alive(t)}" for t in tokens]})
+                              "key_exprs": [f"{prefix}/{keys.alive(t)}" for t in tokens]})
                 own.append(f"alive-{user}")
             if own:
                 policies.append({"rules": own, "subjects": [user]})
@@ -173,8 +203,15 @@ class Deployment:
     def _path(self, name: str) -> str:
         return str(self.install_dir / name)
 
-    def _tls_client(self) -> dict:
-        return {"root_ca_certificate": self._path("tls/ca.pem")} if self.tls else {}
+    def _tls_client(self, user: str) -> dict:
+        """A client's TLS: the CA, the router's name checked against its certificate (written,
+        not left to Zenoh's default), and with mTLS the user's own certificate."""
+        if not self.tls:
+            return {}
+        conf = {"root_ca_certificate": self._path("tls/ca.pem"), "verify_name_on_connect": True}
+        if self.mtls is not None:
+            conf.update(connect_certificate=self._path(f"tls/{user}.pem"), connect_private_key=self._path(f"tls/{user}.key"))
+        return conf
 
     def router_config(self) -> dict:
         conf = {
@@ -191,13 +228,14 @@ class Deployment:
         if self.tls:
             conf["transport"]["link"]["tls"] = {"listen_certificate": self._path("tls/router.pem"),
                                                 "listen_private_key": self._path("tls/router.key"),
-                                                "root_ca_certificate": self._path("tls/ca.pem")}
+                                                "root_ca_certificate": self._path("tls/ca.pem"),
+                                                "enable_mtls": self.mtls is not None}
         return conf
 
     def client_config(self, user: str) -> dict:
         link = {"tx": {"lease": LEASE_MS}}
         if self.tls:
-            link["tls"] = self._tls_client()
+            link["tls"] = self._tls_client(user)
         return {
             "mode": "client",
             "connect": {"endpoints": [self.endpoint], "timeout_ms": CONNECT_TIMEOUT_MS,
@@ -210,22 +248,29 @@ class Deployment:
 
     def units(self) -> dict[str, str]:
         """systemd units: the router and the base station's run on the base station, a
-        template bridge unit (distrecon-bridge@r1) on each robot."""
-        d, cmd, world = self.install_dir, self.command, shlex.quote(self.world_path)
-        # the same install_dir on every host: each host's directory is copied there
-        ros = f" --ros-connect {self.ros_connect}" if self.ros_connect else ""
+        template bridge unit (distrecon-bridge@r1) on each robot. Every value from the user
+        (paths, the command, the endpoint) is quoted for systemd (`systemd_quote`), so a path
+        holding '%', '$', spaces or quotes stays one argument, read as written."""
+        d = self.install_dir
+        cmd = " ".join(systemd_quote(part) for part in shlex.split(self.command))
+        world = systemd_quote(self.world_path)
+
+        def path(name: str) -> str:
+            return systemd_quote(str(d / name))
+
+        ros = f" --ros-connect {systemd_quote(self.ros_connect)}" if self.ros_connect else ""
         common = "[Install]\nWantedBy=multi-user.target\n"
         return {
             "distrecon-router.service": (
                 "[Unit]\nDescription=distrecon Zenoh router (base station)\nAfter=network-online.target\n"
                 "Wants=network-online.target\n\n[Service]\n"
-                f"ExecStart={cmd} router --zenoh-config {d}/router.json5\nRestart=always\nRestartSec=1\n"
+                f"ExecStart={cmd} router --zenoh-config {path('router.json5')}\nRestart=always\nRestartSec=1\n"
                 f"User=distrecon\n\n{common}"),
             "distrecon-base.service": (
                 "[Unit]\nDescription=distrecon base station: recorder, coordinator and agents of one run\n"
                 "After=distrecon-router.service\nRequires=distrecon-router.service\n\n[Service]\n"
                 f"ExecStart={cmd} up {world} --without world --clock realtime --run {self.run} "
-                f"--zenoh-config-dir {d} -q\n"
+                f"--zenoh-config-dir {systemd_quote(str(d))} -q\n"
                 "# each run in a directory of its own under runs/: <world>-<policy>-realtime, then -2, -3, ...\n"
                 "WorkingDirectory=/var/lib/distrecon\nStateDirectory=distrecon\n"
                 "Restart=no\nKillSignal=SIGINT\nTimeoutStopSec=20\nUser=distrecon\n"
@@ -234,7 +279,7 @@ class Deployment:
                 "[Unit]\nDescription=distrecon ROS 2 bridge for robot %i\nAfter=network-online.target\n"
                 "Wants=network-online.target\n\n[Service]\n"
                 f"ExecStart={cmd} bridge ros2 {world} --robot %i --run {self.run} "
-                f"--zenoh-config {d}/bridge-%i.json5{ros} --serve\n"
+                f"--zenoh-config {systemd_quote(str(d), '/bridge-%i.json5')}{ros} --serve\n"
                 "# --serve: one run after another, as the base station starts them\n"
                 "Restart=always\nRestartSec=2\nKillSignal=SIGINT\nUser=distrecon\n\n" + common),
         }
@@ -250,6 +295,9 @@ class Deployment:
         for host, users in hosts.items():
             for user in users:
                 out[f"{host}/{user}.json5"] = (_json(self.client_config(user)), 0o600)
+                if self.mtls is not None:  # each host holds its own users' keys only
+                    out[f"{host}/tls/{user}.pem"] = ((Path(self.mtls) / f"{user}.pem").read_bytes(), 0o644)
+                    out[f"{host}/tls/{user}.key"] = ((Path(self.mtls) / f"{user}.key").read_bytes(), 0o600)
             if self.world_text is not None:
                 out[f"{host}/{Path(self.world_path).name}"] = (self.world_text, 0o644)
             if self.tls:
@@ -279,6 +327,19 @@ class Deployment:
                 f.write(data)
             written.append(path)
         return written
+
+
+def systemd_quote(value: str, specifiers: str = "") -> str:
+    """One argument of a systemd unit's ExecStart, read back exactly as `value` (systemd.syntax,
+    systemd.service "Command lines"): '%' is a specifier and '$' a variable unless doubled,
+    backslashes and double quotes are escaped inside double quotes, which wrap the whole
+    argument. `specifiers` is appended as written (e.g. "/bridge-%i.json5": systemd expands %i).
+    Control characters cannot be written at all."""
+    if any(ord(ch) < 32 or ord(ch) == 127 for ch in value):
+        raise ValueError(f"{value!r}: control characters cannot be written into a systemd unit")
+    escaped = value.replace("%", "%%").replace("$", "$$").replace("\\", "\\\\").replace('"', '\\"') + specifiers
+    plain = escaped and all(ch.isalnum() or ch in "/._-+:=,@%$" for ch in escaped)
+    return escaped if plain else f'"{escaped}"'
 
 
 def _json(obj) -> str:

@@ -332,7 +332,9 @@ class Up:
                 if who in self.known_nodes or who.startswith("bridge/"):
                     self.progress.counters[who] = msg["counters"]
             elif kind == "end":
-                self.decoder.decode(payload, schemas.RUN_END)
+                msg = self.decoder.decode(payload, schemas.RUN_END)
+                if msg["header"]["robot"] not in processes.RUN_OWNERS:  # only the run's owner ends it
+                    raise schemas.Rejected("not_owner", msg["header"]["robot"][:64])
                 self.ended = True
         except schemas.Rejected as exc:
             self.decoder.reject(exc, key)

@@ -101,6 +101,8 @@ class Node:
             if robot is not None and kind in ROBOT_KEYED and robot not in self.decoder.robot_ids:
                 raise schemas.Rejected("unknown_robot", f"{robot[:64]} on a robot key")  # a role is not a robot
             msg = self.decoder.decode(payload, expect)
+            if msg["schema"] == schemas.RUN_END and msg["header"]["robot"] not in processes.RUN_OWNERS:
+                raise schemas.Rejected("not_owner", f"a RunEnd from {msg['header']['robot'][:64]}")
             if robot is not None and kind in ROBOT_KEYED and msg["header"]["robot"] != robot:
                 raise schemas.Rejected("wrong_robot", f"{msg['header']['robot']} on {key[:120]}")
             return msg

@@ -43,6 +43,7 @@ from distrecon.world.policy import Policy
 
 log = logging.getLogger(__name__)
 
+RIVAL_WAIT = 0.3  # s for the liveliness of an existing coordinator to reach us
 CLOCK_TOLERANCE = 0.05  # s a state may seem to come from the future before the clocks are suspected
 GATHER = 0.5  # of dt: how long a realtime tick waits for the rest of its states after the first
 NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live agent's nominal
@@ -119,7 +120,7 @@ class CoordinatorNode(Node):
             if msg is not None and msg["epoch"] != self.epoch:
                 if self.epoch is not None:
                     log.info("coordinator: the run's epoch is now %.3f (was %.3f)", msg["epoch"], self.epoch)
-                self.epoch = msg["epoch"]
+                self.epoch = self.core.instance = msg["epoch"]
 
     # --- the tick -----------------------------------------------------------------------------
     def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None,
@@ -183,9 +184,25 @@ class CoordinatorNode(Node):
         if self.epoch is None and processes.RECORDER in self.alive:
             clock = self.run_clock_once()
             if clock is not None and self.epoch is None:
-                self.epoch = clock.epoch
+                self.epoch = self.core.instance = clock.epoch
+
+    def _rival(self) -> bool:
+        """Is another coordinator already serving this run? Its liveliness token says so (the
+        history of tokens arrives with our subscription: give it RIVAL_WAIT s). Two coordinators
+        would command the same robots: the second one refuses to."""
+        if self.announce_after and not self.wait_for(self.announce_after):
+            return False
+        deadline = time.monotonic() + RIVAL_WAIT
+        while time.monotonic() < deadline and processes.COORDINATOR not in self.alive:
+            self.next_event(0.05)
+        return processes.COORDINATOR in self.alive
 
     def run(self) -> int:
+        if self._rival():
+            log.error("coordinator: another coordinator is serving run %s already; refusing to command its robots",
+                      self.bus.run)
+            self.count("rival_refused")
+            return 1
         self.announce()
         if self.clock.realtime:
             self._learn_epoch()

@@ -7,7 +7,8 @@ world's `run/end` arrives the recorder drains what is still in flight (until 0.3
 a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it closes what it has.
 In realtime it serves the run's epoch (t = 0 on its wall clock until a world announces its own
 with RunStart, then the world's: robot bridges and restarted processes keep it), and ends a
-run that nobody ended (every bridge gone) END_DEADLINE s after its duration.
+run of robot bridges at its duration (bridges end only their own participation), and a run whose
+world never ended it END_DEADLINE s after its duration.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ log = logging.getLogger(__name__)
 
 DRAIN_QUIET = 0.3  # s without a message after run/end
 DRAIN_MAX = 3.0  # s
-END_DEADLINE = 30.0  # s after the duration (realtime): the recorder ends a run nobody ended
+END_DEADLINE = 30.0  # s after the duration (realtime): the recorder ends a run its world never ended
+END_GRACE = 1.0  # s after the duration: the recorder ends a run of robot bridges (its own)
 
 
 class RecorderNode(Node):
@@ -40,6 +42,7 @@ class RecorderNode(Node):
         self.writer.write("meta", meta_message(world, world_text, faults_text, overrides, clock=str(clock)))
         self.by_kind: Counter[str] = Counter()
         self.write_failed: str | None = None
+        self.world_announced = False  # a world announced the run's clock: it owns the run, not us
         self.last_states: dict[str, bytes] = {}  # robot -> its newest RobotState, as published
         self.last_status: bytes | None = None
         self.subscribe("**")
@@ -81,14 +84,21 @@ class RecorderNode(Node):
             elif kind == "start":  # the world owns the run's clock: serve its epoch from now on
                 msg = self.decode(key, payload, schemas.RUN_START)
                 if msg is not None:
-                    self.epoch = msg["epoch"]
+                    self.epoch, self.world_announced = msg["epoch"], True
         self.counters["recorded"] = self.writer.records - 1
         return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
 
-    def _overdue(self) -> bool:
-        """In realtime, a run whose world never ends it (robot bridges that all died or never
-        came) is over END_DEADLINE s after its duration on the recorder's clock."""
-        return self.clock.realtime and time.time() > self.epoch + self.world.duration + END_DEADLINE
+    def _overdue(self) -> str | None:
+        """In realtime, the recorder owns a run of robot bridges (no world announced RunStart):
+        it ends at its duration (+ END_GRACE for the last states in flight), reason
+        "duration". A run whose world never ends it is over END_DEADLINE s after its duration
+        ("no_world_end"). None while neither is due."""
+        if not self.clock.realtime:
+            return None
+        late = time.time() - (self.epoch + self.world.duration)
+        if not self.world_announced:
+            return "duration" if late > END_GRACE else None
+        return "no_world_end" if late > END_DEADLINE else None
 
     def run(self) -> int:
         self.announce()
@@ -103,11 +113,15 @@ class RecorderNode(Node):
                     if self.isolated(self.record, ev[1], ev[2]) and end_at is None:
                         end_at = now
                         log.info("recorder: run/end received; draining")
-                if end_at is None and self._overdue():
-                    log.warning("recorder: no run/end %.0f s after the run's duration; ending it", END_DEADLINE)
+                reason = self._overdue() if end_at is None else None
+                if reason is not None:
+                    if reason == "no_world_end":
+                        log.warning("recorder: no run/end %.0f s after the run's duration; ending it", END_DEADLINE)
+                    else:
+                        log.info("recorder: the run of robot bridges is over (its duration); ending it")
                     ticks = self.world.ticks
-                    self.publish(keys.run_end(), schemas.run_end(0, time.time() - self.epoch, ticks,
-                                                                 reason="no_world_end"))
+                    self.publish(keys.run_end(), schemas.run_end(0, time.time() - self.epoch, ticks, reason=reason,
+                                                                 sender=processes.RECORDER))
                     end_at = last_msg = now
                 if end_at is not None and (now - last_msg > DRAIN_QUIET or now - end_at > DRAIN_MAX):
                     break

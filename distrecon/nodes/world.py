@@ -170,6 +170,7 @@ class WorldNode(Node):
         k = self.first_tick
         start = time.monotonic() - k * self.dt  # a resumed world keeps the run's clock going
         epoch = time.time() - (time.monotonic() - start)  # the run's t = 0 on the wall clock
+        self.gate.instance = epoch  # commands of another instance of this run are refused
         self._announce_epoch(epoch)
         last_epoch = time.monotonic()
         engine_t = k * self.dt

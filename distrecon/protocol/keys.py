@@ -130,7 +130,7 @@ _RUN_ID = re.compile(r"[A-Za-z0-9_.-]+")
 
 def run_id(run: str) -> str:
     """A run id, checked: one plain key chunk (no '/', no wildcards, on which the routers'
-    access rules `distrecon/*/...` rely). Raises ValueError."""
+    access rules `distrecon/<run>/...` rely). Raises ValueError."""
     if not _RUN_ID.fullmatch(run) or run in (".", ".."):
         raise ValueError(f"run id {run!r}: letters, digits, '_', '-' and '.' only")
     return run

@@ -27,6 +27,9 @@ RECORDER, COORDINATOR, CHANNEL, WORLD = "recorder", "coordinator", "channel", "w
 UP, RUNNER, ROUTER = "up", "runner", "router"
 # names that appear as a message header's sender and are not robot ids (a robot may not be named so)
 ROLES = (COORDINATOR, WORLD, RECORDER, CHANNEL, UP, RUNNER)
+# who may end a run (RunEnd): the world, or for a run of robot bridges the recorder; a bridge
+# ends only its own participation
+RUN_OWNERS = (WORLD, RECORDER)
 # processes `up --without` may leave out (bridges take the world's place; real radios the channel's)
 OPTIONAL = (WORLD, CHANNEL)
 
@@ -42,9 +45,11 @@ def bridge_name(robot: str) -> str:
 
 def agent_process(robots) -> str:
     """The process name of an agent process hosting `robots` (one: agent/<id>; several:
-    agents/<first>-<last>)."""
+    agents/<first>.<last>). Groups are runs of the world's order, so first and last name a group,
+    and robot ids cannot hold a '.': no two groups share a name (robots a, b-c and a-b, c are
+    agents/a.b-c and agents/a-b.c)."""
     robots = list(robots)
-    return agent_name(robots[0]) if len(robots) == 1 else f"agents/{robots[0]}-{robots[-1]}"
+    return agent_name(robots[0]) if len(robots) == 1 else f"agents/{robots[0]}.{robots[-1]}"
 
 
 def agent_groups(ids, per_process: int) -> list[list[str]]:

@@ -12,7 +12,8 @@ serve). SI units, world frame, yaw in rad. Optional fields are validated when pr
     Nominal/1      u [ux, uy] control-point velocity, target [x, y]     agent -> coordinator
     Command/1      mode, v: (vx, vy) for single integrators,             coordinator -> world
                    (v, omega) for unicycles; tick; optional valid_until:
-                   the run time after which it must not act (s)
+                   the run time after which it must not act (s), and instance:
+                   the run's epoch it belongs to (a world of another refuses it)
     RunStart/1     epoch: the wall-clock time (UNIX s) of the run's t = 0  world (realtime)
     CoordStatus/1  the tick's decisions: u_nom, u, QP stats, edges, events
     NodeStatus/1   a process's counters (rejections by reason, watchdog stops, ...)
@@ -94,10 +95,15 @@ def nominal(robot: str, seq: int, stamp: float, u, target) -> dict:
             "u": _floats(u, 2), "target": _floats(target, 2)}
 
 
-def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int, valid_until: float | None = None) -> dict:
+def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int, valid_until: float | None = None,
+            instance: float | None = None) -> dict:
+    """instance: the run instance it belongs to (the run's epoch, UNIX s): a world serving another
+    instance of the same run id refuses it."""
     msg = {"schema": COMMAND, "header": header(robot, seq, stamp), "mode": mode, "v": _floats(v, 2), "tick": int(tick)}
     if valid_until is not None:
         msg["valid_until"] = float(valid_until)
+    if instance is not None:
+        msg["instance"] = float(instance)
     return msg
 
 
@@ -113,8 +119,9 @@ def node_status(sender: str, node: str, seq: int, stamp: float, counters: dict, 
             "final": bool(final)}
 
 
-def run_end(seq: int, stamp: float, ticks: int, reason: str = "duration") -> dict:
-    return {"schema": RUN_END, "header": header("world", seq, stamp), "ticks": int(ticks), "reason": reason}
+def run_end(seq: int, stamp: float, ticks: int, reason: str = "duration", sender: str = "world") -> dict:
+    """The run's end, from its owner (processes.RUN_OWNERS: the world, or the recorder)."""
+    return {"schema": RUN_END, "header": header(sender, seq, stamp), "ticks": int(ticks), "reason": reason}
 
 
 def beacon(robot: str, seq: int, stamp: float, counts) -> dict:
@@ -322,7 +329,8 @@ def _optional(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
     return {
         ROBOT_STATE: {"applied": lambda v: isinstance(v, list) and len(v) == 2 and _is_int(v[0])
                       and -1 <= v[0] <= lim.max_seq and _is_num(v[1]) and abs(v[1]) <= lim.max_time},
-        COMMAND: {"valid_until": lambda v: _is_num(v) and abs(v) <= lim.max_time},
+        COMMAND: {"valid_until": lambda v: _is_num(v) and abs(v) <= lim.max_time,
+                  "instance": lambda v: _is_num(v) and 0 < v < 1e10},
     }
 
 

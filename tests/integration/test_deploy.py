@@ -23,7 +23,7 @@ from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus, free_port
 from distrecon.world.load import load_world
 
 LAB3 = WORLDS / "lab3.toml"
-MARK_TICK = 10**9  # the intruder's commands carry this tick: the trace must hold none
+MARK_TICK = 777_777  # the intruders' messages carry this seq and tick (valid, unused): the trace must hold none
 
 
 def make_certs(out: Path, *hosts: str) -> TlsFiles:
@@ -35,7 +35,8 @@ def make_certs(out: Path, *hosts: str) -> TlsFiles:
 def deployment(tmp_path, world=LAB3, endpoint=None, tls=None, listen=None) -> Deployment:
     endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
     return Deployment(load_world(world), str(world), endpoint, listen=listen, tls=tls,
-                      install_dir=tmp_path / "out" / "base", world_text=Path(world).read_text())
+                      install_dir=tmp_path / "out" / "base", world_text=Path(world).read_text(),
+                      insecure=endpoint.startswith("tcp/"))
 
 
 # --- what deploy writes ------------------------------------------------------------------------
@@ -83,11 +84,13 @@ def test_access_control_denies_by_default_and_lets_each_put_only_its_own_keys(tm
     assert acl["default_permission"] == "deny" and all(r["permission"] == "allow" for r in acl["rules"])
     puts = puts_of(acl)
     who = lambda key: {u for u, exprs in puts.items() if key in exprs}  # noqa: E731
-    assert who("distrecon/*/robot/*/cmd") == {"coordinator"}
-    assert who("distrecon/*/robot/r3/nominal") == {"agent-r3"}
-    assert who("distrecon/*/robot/r3/exchange") == {"agent-r3"}
-    assert who("distrecon/*/robot/r3/state") == {"bridge-r3"} and who("distrecon/*/robot/*/state") == {"world"}
-    assert who("distrecon/*/aux/**") == {"channel"}
+    assert who("distrecon/lab/robot/*/cmd") == {"coordinator"}
+    assert who("distrecon/lab/robot/r3/nominal") == {"agent-r3"}
+    assert who("distrecon/lab/robot/r3/exchange") == {"agent-r3"}
+    assert who("distrecon/lab/robot/r3/state") == {"bridge-r3"} and who("distrecon/lab/robot/*/state") == {"world"}
+    assert who("distrecon/lab/aux/**") == {"channel"}
+    assert who("distrecon/lab/run/end") == {"world", "recorder"}  # the run's owners; never a bridge
+    assert all(e.startswith("distrecon/lab/") for exprs in puts.values() for e in exprs)  # this run only
     assert "operator" not in puts and "up" not in puts
     assert not any("**" in e and not e.endswith("/aux/**") for exprs in puts.values() for e in exprs)
     answer = [p for p in acl["policies"] if "answer" in p["rules"]]
@@ -97,7 +100,7 @@ def test_access_control_denies_by_default_and_lets_each_put_only_its_own_keys(tm
 def test_a_process_hosting_several_agents_owns_their_nominals(tmp_path):
     dep = deployment(tmp_path, world=WORLDS / "scale100.toml")
     puts = puts_of(dep.acl())
-    assert {u for u, exprs in puts.items() if "distrecon/*/robot/r7/nominal" in exprs} == {"agents-r1-r25"}
+    assert {u for u, exprs in puts.items() if "distrecon/lab/robot/r7/nominal" in exprs} == {"agents-r1.r25"}
 
 
 @pytest.mark.parametrize("endpoint,tls,message", [
@@ -126,7 +129,7 @@ def test_deploy_cli_reports_missing_tls_parts(tmp_path):
 ])
 def test_deploy_cli_refuses_unusable_paths_in_one_line(tmp_path, flags, message):
     args = [sys.executable, "-m", "distrecon", "deploy", str(LAB3), "--out", str(tmp_path / "d"),
-            "--router", "tcp/127.0.0.1:7447", *flags]
+            "--router", "tcp/127.0.0.1:7447", "--insecure", *flags]
     out = subprocess.run(args, capture_output=True, text=True)
     assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
@@ -172,55 +175,94 @@ def test_a_run_through_a_router_with_every_process_a_client(tmp_path):
 
 
 class Intruder:
-    """A session with an agent's valid credentials (agent-r2) that tries to command r1, to send
-    r1's nominal, to put on wildcard expressions that cover every robot's keys, to answer the
-    recorder's queries with a forged epoch and to pose as the coordinator's liveliness: the
-    router's access control must refuse all of it."""
+    """A session with one process's valid credentials that tries everything outside that
+    process's role: to end the run, to command, state, nominate or report for others, to put on
+    wildcards and on another run's prefix, to declare others' liveliness and to answer the
+    recorder's queries with a forged epoch. The router's access control must refuse all of it."""
 
     FORGED_EPOCH = 12345.0
 
-    def __init__(self, config: Path, run: str):
+    def __init__(self, config: Path, run: str, user: str):
         self.session = zenoh.open(zenoh.Config.from_file(str(config)))
-        self.run = run
+        self.run, self.user = run, user
         self.seen_status = threading.Event()
         self.session.declare_subscriber(keys.absolute(run, keys.status()), lambda s: self.seen_status.set())
 
-    def attack(self, count: int = 40) -> None:
+    def attempts(self) -> list[tuple[str, bytes]]:
+        """(full key, payload) of every put outside the user's role, each marked (MARK_TICK)."""
+        r, u = self.run, self.user
+        out = []
+        if u not in ("world", "recorder"):
+            out.append((keys.absolute(r, keys.run_end()), marked("end")))
+        if u != "coordinator":
+            out += [(keys.absolute(r, keys.cmd("r1")), marked("cmd")), (keys.absolute(r, keys.status()), marked("status"))]
+        if u not in ("world", "bridge-r1"):
+            out.append((keys.absolute(r, keys.state("r1")), marked("state")))
+        if u != "agent-r1":
+            out.append((keys.absolute(r, keys.nominal("r1")), marked("nominal")))
+        if u != "world":
+            out.append((keys.absolute(r, keys.node_status("world")), marked("node")))
+        out.append((keys.absolute("other-run", keys.cmd("r1")), marked("cmd")))  # another run: no one
+        wide = [keys.absolute(r, "**"), "distrecon/**", "**"] + ([] if u == "coordinator" else
+                                                                 [keys.absolute(r, "robot/*/cmd")])
+        out += [(w, marked("cmd")) for w in wide]  # robot/*/cmd is the coordinator's own right
+        return [(k, v) for k, v in out]
+
+    def attack(self, count: int = 10) -> None:
         import msgpack
 
-        cmd = schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [0.6, 2.0], MARK_TICK))
-        nominal = schemas.encode(schemas.nominal("r1", MARK_TICK, 0.0, [0.6, 0.6], [9.0, 9.0]))
         forged = msgpack.packb({"epoch": self.FORGED_EPOCH})
-        self.session.declare_queryable(keys.absolute(self.run, keys.run_epoch()),
-                                       lambda q: q.reply(keys.absolute(self.run, keys.run_epoch()), forged))
-        self.session.liveliness().declare_token(keys.absolute(self.run, keys.alive("intruder")))
+        if self.user != "recorder":
+            self.session.declare_queryable(keys.absolute(self.run, keys.run_epoch()),
+                                           lambda q: q.reply(keys.absolute(self.run, keys.run_epoch()), forged))
+        self.session.liveliness().declare_token(keys.absolute(self.run, keys.alive(f"intruder-{self.user}")))
+        if self.user != "coordinator":
+            self.session.liveliness().declare_token(keys.absolute(self.run, keys.alive("coordinator")))
         for _ in range(count):
-            self.session.put(keys.absolute(self.run, keys.cmd("r1")), cmd)
-            self.session.put(keys.absolute(self.run, keys.nominal("r1")), nominal)
-            for wide in (keys.absolute(self.run, "robot/*/cmd"), keys.absolute(self.run, "**"), "distrecon/**", "**"):
-                self.session.put(wide, cmd)
-            time.sleep(0.02)  # a stream of attempts over a second of the run
+            for key, payload in self.attempts():
+                self.session.put(key, payload)
+            time.sleep(0.02)  # a stream of attempts over the run
 
     def close(self) -> None:
         self.session.close()
 
 
+def marked(kind: str) -> bytes:
+    """A message of `kind` that no process of the run would send: its seq/tick is MARK_TICK."""
+    if kind == "end":
+        return schemas.encode(schemas.run_end(MARK_TICK, 0.0, MARK_TICK))
+    if kind == "cmd":
+        return schemas.encode(schemas.command("r1", MARK_TICK, 0.0, "unicycle", [0.6, 2.0], MARK_TICK))
+    if kind == "state":
+        return schemas.encode(schemas.robot_state("r1", MARK_TICK, 0.0, [9.0, 9.0, 0.0], [0, 0, 0]))
+    if kind == "nominal":
+        return schemas.encode(schemas.nominal("r1", MARK_TICK, 0.0, [0.6, 0.6], [9.0, 9.0]))
+    if kind == "node":
+        return schemas.encode(schemas.node_status("world", "world", MARK_TICK, 0.0, {"watchdog_stops": MARK_TICK}))
+    return schemas.encode({"schema": schemas.COORD_STATUS, "header": schemas.header("coordinator", MARK_TICK, 0.0)})
+
+
+MARKERS = {marked(k) for k in ("end", "cmd", "state", "nominal", "node", "status")}
+
+
 class Watcher:
-    """A legitimate session (operator): what reaches a subscriber to the whole run."""
+    """A legitimate session (operator): what reaches a subscriber to the whole run, and to
+    another run's prefix."""
 
     def __init__(self, config: Path, run: str):
         self.session = zenoh.open(zenoh.Config.from_file(str(config)))
         self.run = run
         self.marked = 0
+        self.marked_keys: set[str] = set()
         self.alive: set[str] = set()
-        marker = schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [0.6, 2.0], MARK_TICK))
-        nominal_marker = schemas.encode(schemas.nominal("r1", MARK_TICK, 0.0, [0.6, 0.6], [9.0, 9.0]))
 
         def on_sample(sample):
-            if sample.payload.to_bytes() in (marker, nominal_marker):
+            if sample.payload.to_bytes() in MARKERS:
                 self.marked += 1
+                self.marked_keys.add(str(sample.key_expr))
 
         self.session.declare_subscriber(keys.absolute(run, "**"), on_sample)
+        self.session.declare_subscriber(keys.absolute("other-run", "**"), on_sample)
         self.session.liveliness().declare_subscriber(keys.absolute(run, keys.alive("**")),
                                                      lambda s: self.alive.add(str(s.key_expr)), history=True)
 
@@ -243,27 +285,36 @@ def refused(config: zenoh.Config) -> bool:
 
 
 @pytest.mark.slow
-def test_tls_with_credentials_and_access_control_refuses_an_intruder(tmp_path):
+def test_tls_with_credentials_and_access_control_refuses_every_role_outside_its_own(tmp_path):
+    """Every process role, with its own valid credentials, tries every put, token and queryable
+    outside its role: 0 get through, and the run's trace and metrics are those of a clean run."""
     port = free_port()
     dep = deployment(tmp_path, tls=make_certs(tmp_path / "certs", "127.0.0.1"), endpoint=f"tls/127.0.0.1:{port}")
     dep.write(tmp_path / "out")
     base = tmp_path / "out" / "base"
-    run = "tls-test"
+    robots = tmp_path / "out"
+    run = dep.run  # the access rules are scoped to the deployment's run
+    users = [u for u in dep.users() if u != "operator"]
     with UpRun("lab3.toml", tmp_path / "run", "--router", "--zenoh-config-dir", str(base), "--run", run,
                "--clock", "realtime", "--duration", "8", "--snapshots", "0") as up:
         up.manifest()
         watcher = Watcher(base / "operator.json5", run)
-        intruder = Intruder(base / "agent-r2.json5", run)
+        intruders = [Intruder((robots / f"robot-{u[len('bridge-'):]}" if u.startswith("bridge-") else base)
+                              / f"{u}.json5", run, u) for u in users]
         try:
-            assert intruder.seen_status.wait(60), "the intruder never saw the run: it is not a real attempt"
-            intruder.attack()
+            assert intruders[0].seen_status.wait(60), "the intruders never saw the run: not a real attempt"
+            for intruder in intruders:
+                intruder.attack()
             epochs = watcher.epochs()
             assert len(epochs) == 1 and epochs[0] != Intruder.FORGED_EPOCH, epochs
             assert abs(epochs[0] - time.time()) < 120  # the recorder's
+            tokens = {a.rsplit("/", 1)[-1] for a in watcher.alive}
             assert watcher.alive and not any("intruder" in a for a in watcher.alive), watcher.alive
-            assert watcher.marked == 0, "an intruder's put reached a subscriber"
+            assert sum(1 for a in watcher.alive if a.endswith("/alive/coordinator")) == 1, tokens
+            assert watcher.marked == 0, f"an intruder's put reached a subscriber: {sorted(watcher.marked_keys)}"
         finally:
-            intruder.close()
+            for intruder in intruders:
+                intruder.close()
             watcher.close()
         # without credentials, with a wrong password, without TLS: no session at all
         nobody = SessionOptions(mode="client", listen=(), connect=(f"tls/127.0.0.1:{port}",), connect_timeout_ms=1500)
@@ -281,13 +332,13 @@ def test_tls_with_credentials_and_access_control_refuses_an_intruder(tmp_path):
     commands = nominals = 0
     trace = open_trace(tmp_path / "run")
     for topic, msg in trace.records():
-        if topic in (keys.cmd("r1"), keys.nominal("r1")):
-            assert msg.get("tick") != MARK_TICK and msg["header"]["seq"] != MARK_TICK, "an intruder's message got in"
-            commands += topic == keys.cmd("r1")
-            nominals += topic == keys.nominal("r1")
+        assert msg["header"]["seq"] != MARK_TICK and msg.get("tick") != MARK_TICK, f"an intruder's {topic} got in"
+        commands += topic == keys.cmd("r1")
+        nominals += topic == keys.nominal("r1")
     assert commands > 100 and nominals > 100  # the run's own went through
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["run"]["complete"] and metrics["safety_ok"] and not trace.rejected
+    assert metrics["nodes"]["world"].get("watchdog_stops", 0) != MARK_TICK
 
 
 # --- the shipped examples ----------------------------------------------------------------------
@@ -299,7 +350,7 @@ NOT_SHIPPED = ("credentials.txt", ".pem", ".key")  # secrets and certificates st
 def example_files(tmp_path) -> dict[str, str]:
     """What `distrecon deploy` writes for deploy/example-lab3 (placeholders for the passwords)."""
     world = load_world(LAB3)
-    users = Deployment(world, "/etc/distrecon/lab3.toml", "tcp/192.168.1.10:7447").users()
+    users = Deployment(world, "/etc/distrecon/lab3.toml", "tcp/192.168.1.10:7447", insecure=True).users()
     dep = Deployment(world, "/etc/distrecon/lab3.toml", "tls/192.168.1.10:7447",
                      tls=make_certs(tmp_path / "certs", "192.168.1.10"), install_dir=Path("/etc/distrecon"),
                      command="/opt/distrecon/venv/bin/distrecon", ros_connect="tcp/127.0.0.1:7447",
@@ -327,3 +378,82 @@ def test_the_local_peer_config_is_what_processes_use_by_default():
     for key in ("mode", "listen/endpoints", "scouting/multicast/enabled", "transport/link/tx/lease",
                 "timestamping/enabled"):
         assert json.loads(conf.get_json(key)) == json.loads(default.get_json(key)), key
+
+
+# --- what a compromised host can and cannot make of the generated files --------------------------
+
+
+def test_unit_values_are_quoted_for_systemd_and_endpoints_checked(tmp_path):
+    from distrecon.launch.deploy import systemd_quote
+
+    odd = Path("/opt/robot 100%$HOME/\"x\"")
+    dep = Deployment(load_world(LAB3), str(odd / "lab3.toml"), "tcp/10.0.0.1:7447", install_dir=odd, insecure=True,
+                     command="'/opt/my venv/bin/distrecon'")  # a command line, as a shell reads it
+    bridge = dep.units()["distrecon-bridge@.service"]
+    exec_line = next(line for line in bridge.splitlines() if line.startswith("ExecStart="))
+    assert '"/opt/robot 100%%$$HOME/\\"x\\"/lab3.toml"' in exec_line  # one argument, read back as written
+    assert '"/opt/my venv/bin/distrecon"' in exec_line and "--robot %i" in exec_line
+    assert '"/opt/robot 100%%$$HOME/\\"x\\"/bridge-%i.json5"' in exec_line  # %i stays a specifier
+    assert systemd_quote("/etc/distrecon") == "/etc/distrecon"
+    for bad in ("tcp/127.0.0.1:7447 --robot r2", "tcp/1.2.3.4:7447\nExecStartPre=/bin/sh", "robot2"):
+        with pytest.raises(ValueError, match="ros-connect"):
+            Deployment(load_world(LAB3), "/etc/distrecon/lab3.toml", "tcp/10.0.0.1:7447", ros_connect=bad,
+                       insecure=True)
+    with pytest.raises(ValueError, match="plain tcp"):
+        Deployment(load_world(LAB3), "/etc/distrecon/lab3.toml", "tcp/10.0.0.1:7447")
+
+
+def test_agent_process_names_never_collide_whatever_the_robot_ids(tmp_path):
+    """Groups of agents are named by their first and last robot with a separator robot ids
+    cannot hold: adversarial ids (a, b-c | a-b, c) give distinct users, each with credentials."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from distrecon.protocol.processes import agent_groups, agent_process, user_of
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.lists(st.text("ab-_1", min_size=1, max_size=4), min_size=2, max_size=12, unique=True),
+           st.integers(1, 4))
+    def distinct(ids, per):
+        names = [user_of(agent_process(g)) for g in agent_groups(ids, per)]
+        assert len(set(names)) == len(names)
+
+    distinct()
+    assert user_of(agent_process(["a", "b-c"])) != user_of(agent_process(["a-b", "c"]))
+
+
+@pytest.mark.slow
+def test_mutual_tls_admits_a_client_with_its_certificate_and_no_other(tmp_path):
+    certs = tmp_path / "certs"
+    tls = make_certs(certs, "127.0.0.1")
+    port = free_port()
+    dep0 = Deployment(load_world(LAB3), str(LAB3), f"tls/127.0.0.1:{port}", tls=tls)
+    subprocess.run(["bash", str(ROOT / "deploy" / "make-certs.sh"), "--clients", str(certs), *dep0.users()],
+                   check=True, capture_output=True)
+    dep = Deployment(load_world(LAB3), str(LAB3), f"tls/127.0.0.1:{port}", tls=tls, mtls=certs / "clients",
+                     install_dir=tmp_path / "out" / "base", world_text=LAB3.read_text())
+    dep.write(tmp_path / "out")
+    base = tmp_path / "out" / "base"
+    router = json.loads((base / "router.json5").read_text())
+    assert router["transport"]["link"]["tls"]["enable_mtls"] is True
+    client = json.loads((base / "operator.json5").read_text())["transport"]["link"]["tls"]
+    assert client["verify_name_on_connect"] is True and client["connect_certificate"].endswith("tls/operator.pem")
+    assert not (tmp_path / "out" / "robot-r1" / "tls" / "operator.key").exists()  # a robot holds its own key only
+    proc = subprocess.Popen([sys.executable, "-m", "distrecon", "router", "--zenoh-config", str(base / "router.json5")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while True:  # the router is up once a client with a certificate gets in
+            try:
+                zenoh.open(zenoh.Config.from_file(str(base / "operator.json5"))).close()
+                break
+            except Exception:  # noqa: BLE001 - not listening yet
+                assert time.monotonic() < deadline, "the mTLS router never admitted its own operator"
+                time.sleep(0.2)  # polling the router's port with a deadline
+        without = zenoh.Config.from_file(str(base / "operator.json5"))
+        without.insert_json5("transport/link/tls", json.dumps({"root_ca_certificate": str(base / "tls" / "ca.pem")}))
+        without.insert_json5("connect/timeout_ms", "1500")
+        assert refused(without)  # the right password, but no client certificate
+    finally:
+        proc.terminate()
+        proc.wait(10)

@@ -173,22 +173,31 @@ def test_a_bridge_scales_commands_to_the_wheel_limits(store):
 
 
 def test_the_recorder_ends_a_realtime_run_that_no_bridge_ends(tmp_path, monkeypatch):
-    """Robot bridges end a run at its duration; if none is left to, the recorder does."""
+    """The recorder owns a run of robot bridges: it ends it at its duration (a bridge never
+    does); a run whose world announced itself but never ended it, END_DEADLINE s after."""
+    import msgpack
+
     from distrecon.nodes import recorder as recorder_node
     from distrecon.nodes.base import Clock
     from distrecon.protocol import keys, schemas
     from distrecon.protocol.trace import open_trace
     from distrecon.transport.bus import MemoryBus, MemoryHub
 
-    monkeypatch.setattr(recorder_node, "END_DEADLINE", 0.2)
+    monkeypatch.setattr(recorder_node, "END_DEADLINE", 0.3)
+    monkeypatch.setattr(recorder_node, "END_GRACE", 0.05)
     world = load_world(WORLDS / "lab3.toml", overrides={"duration": 0.1})
-    hub = MemoryHub()
-    node = recorder_node.RecorderNode(world, MemoryBus(hub), tmp_path, (WORLDS / "lab3.toml").read_text(),
-                                      Clock("realtime"))
-    assert node.run() == 0
-    ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
-    assert [e["reason"] for e in ends] == ["no_world_end"]
-    assert any(topic == keys.run_end() for topic, _ in open_trace(tmp_path).records())
+    for with_world, reason in ((False, "duration"), (True, "no_world_end")):
+        hub = MemoryHub()
+        out = tmp_path / reason
+        node = recorder_node.RecorderNode(world, MemoryBus(hub), out, (WORLDS / "lab3.toml").read_text(),
+                                          Clock("realtime"))
+        if with_world:
+            start = schemas.run_start(1, node.epoch, world.ticks, world.control.dt)
+            MemoryBus(hub).publish(keys.run_start(), msgpack.packb(start))
+        assert node.run() == 0
+        ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
+        assert [(e["reason"], e["header"]["robot"]) for e in ends] == [(reason, "recorder")]
+        assert any(topic == keys.run_end() for topic, _ in open_trace(out).records())
 
 
 def test_a_serving_bridge_skips_runs_that_are_over_and_serves_each_run_once(store):
@@ -216,8 +225,9 @@ def test_a_serving_bridge_skips_runs_that_are_over_and_serves_each_run_once(stor
 
     bridge.run_clock = epoch
     assert bridge.run(serve=True) == 0
-    ends = [schemas.Decoder(world.ids).decode(p, schemas.RUN_END) for k, p in hub.published if k == keys.run_end()]
-    assert [e["ticks"] for e in ends] == [round(0.2 * world.control.rate)]  # the fresh run, once, as long as served
+    assert not any(k == keys.run_end() for k, _ in hub.published)  # a bridge never ends a run: its owner does
+    finals = [schemas.Decoder(world.ids).decode(p) for k, p in hub.published if k == keys.node_status("bridge/r1")]
+    assert sum(1 for m in finals if m["final"]) == 1  # the fresh run, served once
     assert ros.twists[-3:] == [(0.0, 0.0)] * 3 and not answers
 
 

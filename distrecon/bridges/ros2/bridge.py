@@ -13,9 +13,11 @@ republishing a frozen odometry, goes stale at the coordinator instead of looking
 `serve`: one run after another (the systemd unit), the robot stopped in between.
 
 Time: a bridge keeps the run's time on its host's wall clock, from the epoch (t = 0) and the
-duration that the recorder serves; tick k is at epoch + k dt on every robot, so hosts must be synchronised (chrony
-or PTP) to well under a control period. Control itself never compares clocks across hosts: the
-coordinator ages states by their receipt. Every bridge publishes run/end at t = duration.
+duration that the recorder serves; tick k is at epoch + k dt on every robot, so hosts must be
+synchronised (chrony or PTP) to well under a control period: the coordinator ages states and
+dates commands (valid_until) on that clock. At t = duration a bridge's part in the run ends; the
+run itself is ended by its owner (the recorder, for a run of bridges), never by a bridge, so that
+neither a compromised robot nor a host whose clock jumps forward can end the fleet's run.
 
 ROS 2 side (codec.py): rmw_zenoh keys with the attachment it requires (or zenoh-bridge-ros2dds
 keys), CDR through rosbags, rmw_zenoh graph tokens so that ROS 2 tools list the bridge. The ROS
@@ -48,6 +50,7 @@ log = logging.getLogger(__name__)
 STOP_REPEATS = 3  # a stop is sent this many times: the robot's link may drop one
 SENT_AT_KEPT = 200  # ticks: a command answering an older state is not counted in the latency
 STAMP_RESET = 1.0  # s: a measurement stamped this much before the newest means the robot's clock was reset
+CLOCK_JUMP = 1.0  # s: the wall clock moving this much further than a tick means it was stepped
 
 
 class CmdVel:
@@ -232,6 +235,7 @@ class Ros2Bridge(Node):
                      clock.duration, self.world.duration)
             self.world = self._world_of(clock)
         epoch = self.epoch = clock.epoch
+        self.gate.instance = epoch  # commands of another instance of this run are refused
         dt, timeout, ticks = self.world.control.dt, self.world.runtime.cmd_timeout, self.world.ticks
         k = max(0, math.floor((time.time() - epoch) / dt) + 1)
         log.info("bridge %s: run epoch %.3f, first tick %d of %d", self.robot_id, epoch, k, ticks)
@@ -258,9 +262,13 @@ class Ros2Bridge(Node):
             behind = math.floor((time.time() - epoch) / dt) + 1
             if behind > k:
                 self.count("deadline_misses")
+                if behind - k > CLOCK_JUMP / dt:  # not a late tick: the host's clock stepped forward
+                    self.count("clock_jumps")
+                    log.error("bridge %s: this host's clock jumped %.1f s forward; is it synchronised?",
+                              self.robot_id, (behind - k) * dt)
                 k = behind
-        if k > ticks:
-            self.publish(keys.run_end(), schemas.run_end(ticks, ticks * dt, ticks))
+        if k > ticks:  # the run is over for this robot; ending the run is its owner's (never a bridge's)
+            log.info("bridge %s: the run is over at tick %d; this robot's part ends", self.robot_id, ticks)
         self.publish_status(time.time() - epoch, final=True)
         return 0
 
