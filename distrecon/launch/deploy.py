@@ -210,7 +210,8 @@ class Deployment:
             return {}
         conf = {"root_ca_certificate": self._path("tls/ca.pem"), "verify_name_on_connect": True}
         if self.mtls is not None:
-            conf.update(connect_certificate=self._path(f"tls/{user}.pem"), connect_private_key=self._path(f"tls/{user}.key"))
+            conf.update(enable_mtls=True, connect_certificate=self._path(f"tls/{user}.pem"),  # Zenoh sends it only
+                        connect_private_key=self._path(f"tls/{user}.key"))                   # with enable_mtls
         return conf
 
     def router_config(self) -> dict:

@@ -23,7 +23,6 @@ log = logging.getLogger(__name__)
 
 STATUS_PERIOD = 1.0  # s of wall time between NodeStatus messages
 # kinds of key that name the robot whose message it must be (the sender, for mesh keys)
-ROBOT_KEYED = ("state", "nominal", "cmd", "exchange", "inventory", "beacon", "bundle", "mesh")
 
 
 @dataclass(frozen=True)
@@ -98,12 +97,12 @@ class Node:
         Messages on robot/<id>/... keys must come from robot <id> (their header says so)."""
         try:
             kind, robot = keys.kind(key)
-            if robot is not None and kind in ROBOT_KEYED and robot not in self.decoder.robot_ids:
-                raise schemas.Rejected("unknown_robot", f"{robot[:64]} on a robot key")  # a role is not a robot
+            if any(r not in self.decoder.robot_ids for r in keys.robots_in(key)):
+                raise schemas.Rejected("unknown_robot", f"{key[:120]}")  # a role is not a robot
             msg = self.decoder.decode(payload, expect)
             if msg["schema"] == schemas.RUN_END and msg["header"]["robot"] not in processes.RUN_OWNERS:
                 raise schemas.Rejected("not_owner", f"a RunEnd from {msg['header']['robot'][:64]}")
-            if robot is not None and kind in ROBOT_KEYED and msg["header"]["robot"] != robot:
+            if robot is not None and kind in keys.ROBOT_KINDS and msg["header"]["robot"] != robot:
                 raise schemas.Rejected("wrong_robot", f"{msg['header']['robot']} on {key[:120]}")
             return msg
         except schemas.Rejected as exc:

@@ -181,6 +181,22 @@ def kind(relative_key: str) -> tuple[str, str | None]:
 
 KINDS = ("state", "cmd", "nominal", "exchange", "inventory", "beacon", "bundle", "mesh", "status", "end", "start",
          "node_status", "tick")
+# kinds whose key names the robot that must have sent the message (the sender, for mesh keys)
+ROBOT_KINDS = ("state", "nominal", "cmd", "exchange", "inventory", "beacon", "bundle", "mesh")
+
+
+def robots_in(relative_key: str) -> list[str]:
+    """Every robot id a key names: the sender (see `kind`), and for mesh keys the peer or the
+    receiver too. A key whose robots are not all the world's is refused by the nodes and the
+    trace (a peer cannot make up keys by the thousand)."""
+    kind_, sender = kind(relative_key)
+    parts = relative_key.split("/")
+    out = [sender] if sender is not None and kind_ in ROBOT_KINDS else []
+    if kind_ == "bundle":
+        out.append(parts[-1])  # mesh/<from>/to/<peer>
+    elif kind_ == "mesh":
+        out.append(parts[2])  # aux/agent/<to>/mesh/<from>
+    return out
 
 
 def kind_label(key: str) -> str:

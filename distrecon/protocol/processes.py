@@ -103,6 +103,19 @@ def world_waits_for(world) -> list[str]:
             + ([CHANNEL] if world.runtime.aux == "channel" else []))
 
 
+def is_process(name: str, robot_ids) -> bool:
+    """Is `name` a process a run of robots `robot_ids` can have (its node status key)?"""
+    if name in (RECORDER, COORDINATOR, CHANNEL, WORLD, UP, RUNNER):
+        return True
+    kind, _, rest = name.partition("/")
+    if kind in ("agent", "bridge"):
+        return rest in robot_ids
+    if kind == "agents":
+        first, _, last = rest.partition(".")
+        return first in robot_ids and last in robot_ids
+    return False
+
+
 def sender_of(process: str) -> str:
     """The header `robot` a process's own records carry: the robot id for agent/<id>, else
     its name."""

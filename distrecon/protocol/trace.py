@@ -56,6 +56,19 @@ FLUSH_PERIOD = 0.2  # s of wall time between forced chunk ends: what a killed re
 REJECTED_PREFIX = 256  # bytes of a rejected payload kept in the trace
 
 
+def check_key(topic: str, msg: dict, robot_ids) -> None:
+    """Rejected unless every robot the key names is the world's and the sender is the one the
+    key names, and a node status comes from a process of the run: the trace's channels (one per
+    topic) stay as many as the run's keys, whatever peers make up."""
+    kind, sender = keys.kind(topic)
+    if any(r not in robot_ids for r in keys.robots_in(topic)):
+        raise schemas.Rejected("unknown_robot", topic[:120])
+    if sender is not None and kind in keys.ROBOT_KINDS and msg["header"]["robot"] != sender:
+        raise schemas.Rejected("wrong_robot", topic[:120])
+    if kind == "node_status" and not processes.is_process(sender, robot_ids):
+        raise schemas.Rejected("unknown_process", topic[:120])
+
+
 class TraceWriteError(OSError):
     """The trace could not be written (a full disk, an I/O error); what was flushed is readable."""
 
@@ -136,6 +149,7 @@ class TraceWriter:
         else recorded on /rejected."""
         try:
             msg = schemas.check_kind(keys.kind(topic)[0], self._decoder.decode(payload))
+            check_key(topic, msg, self._decoder.robot_ids)
         except schemas.Rejected as exc:
             self.write(REJECTED_TOPIC, {"schema": schemas.REJECTED, "topic": topic[:200], "reason": exc.reason,
                                         "length": len(payload), "sha256": hashlib.sha256(payload).hexdigest(),
