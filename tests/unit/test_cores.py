@@ -190,3 +190,41 @@ def test_team_kinematics_single_integrators_move_straight():
     np.testing.assert_allclose(out[0], [0.5, -1.0, 0.3])
     np.testing.assert_allclose(out[1], [1.5, 1.0, 0.0])
     np.testing.assert_allclose(vel, [[1.0, -2.0, 0.0], [1.0, 0.0, 0.0]])
+
+
+# --- who may do what (issue: a compromised robot cannot end, steer or spoof the fleet) ----------
+
+def test_the_gate_refuses_commands_of_another_run_instance(patrol5):
+    gate = CommandGate(patrol5)
+    gate.instance = 1_765_000_000.0  # this run's epoch
+    other = schemas.command("r1", 3, 0.1, "unicycle", [0.3, 0.0], 3, instance=1_764_000_000.0)
+    ours = schemas.command("r1", 4, 0.2, "unicycle", [0.3, 0.0], 4, instance=1_765_000_000.0)
+    assert gate.offer(other, 0.0) is None and gate.counters["rejected.other_instance"] == 1
+    assert gate.offer(ours, 0.0) == 0
+
+
+def test_only_the_runs_owner_can_end_it_and_roles_are_not_robots(patrol5):
+    from distrecon.nodes.base import Node
+    from distrecon.transport.bus import MemoryBus, MemoryHub
+
+    node = Node(patrol5, MemoryBus(MemoryHub()), "coordinator")
+    end = lambda sender: schemas.encode(schemas.run_end(1, 1.0, 10, sender=sender))  # noqa: E731
+    assert node.decode(keys.run_end(), end("world"), schemas.RUN_END) is not None
+    assert node.decode(keys.run_end(), end("recorder"), schemas.RUN_END) is not None
+    assert node.decode(keys.run_end(), end("r1"), schemas.RUN_END) is None  # a robot cannot end the run
+    assert node.counters["rejected.not_owner"] == 1
+    state = schemas.encode(schemas.robot_state("r1", 1, 0.0, [0, 0, 0], [0, 0, 0]))
+    assert node.decode(keys.state("world"), state, schemas.ROBOT_STATE) is None  # robot/world/state
+    assert node.decode(keys.bundle("r1", "ghost"), state, None) is None
+    assert node.counters["rejected.unknown_robot"] == 2
+
+
+def test_a_second_coordinator_for_a_live_run_refuses_to_start(patrol5):
+    from distrecon.nodes.base import Clock
+    from distrecon.nodes.coordinator import CoordinatorNode
+    from distrecon.transport.bus import MemoryBus, MemoryHub
+
+    hub = MemoryHub()
+    MemoryBus(hub).token(keys.alive("coordinator"))  # the first one, alive
+    second = CoordinatorNode(patrol5, MemoryBus(hub), Clock())
+    assert second.run() == 1 and second.counters["rival_refused"] == 1
