@@ -62,7 +62,8 @@ def cmd_recorder(args) -> int:
 
     world, text = a.load(args)
     with _bus(args) as bus:
-        return node.main(world, bus, args.out, text, _clock(args), a.faults_text(args), a.overrides(args))
+        return node.main(world, bus, args.out, text, _clock(args), a.faults_text(args), a.overrides(args),
+                         owns_run=args.owns_run)
 
 
 def cmd_channel(args) -> int:
@@ -151,6 +152,8 @@ def add(sub) -> None:
     a.world_arg(p)
     p.add_argument("--out", required=True, help="run directory")
     a.clock_flag(p, "noted in the trace; realtime: serve the run's epoch and end a run nobody ended")
+    p.add_argument("--owns-run", action="store_true",
+                   help="a run of robot bridges (no world): end it at its duration (up --without world sets it)")
     a.override_flags(p)
     a.session_flags(p)
     p.set_defaults(func=cmd_recorder)

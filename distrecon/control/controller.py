@@ -260,7 +260,8 @@ class Controller:
         log.warning("t=%.3f s: QP %s (%d rows); solved its %d clusters alone; braking %s (fallback %d)",
                     t, sol.status, problem.n_rows, clusters, ", ".join(self.world.ids[i] for i in braked) or "none",
                     self.fallbacks)
-        step = self._result(t, poses, u, sol.status, bool(braked), sol.solve_ms + solve_ms, assemble_ms, h,
+        status = f"{sol.status}: clusters" + (" (some braked)" if braked else " solved")
+        step = self._result(t, poses, u, status, bool(braked), sol.solve_ms + solve_ms, assemble_ms, h,
                             events, problem, slack, hold_pairs, sol.backend)
         step.fallback_robots, step.clusters = braked, clusters
         return step

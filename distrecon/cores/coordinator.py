@@ -107,9 +107,12 @@ class CoordinatorCore:
         self.state_seq[i], self.state_stamp[i], self.state_rx[i] = msg["header"]["seq"], msg["header"]["stamp"], received
         applied = msg.get("applied")
         self.applied[i] = -2 if applied is None else applied[0]
-        if applied is not None and applied[0] >= 0 and applied[0] != self._down_seen[i] and applied[0] in self.sent_stamp:
-            self.down[i].append(max(0.0, applied[1] - self.sent_stamp[applied[0]]))  # send -> act: the downlink
-            self._down_seen[i] = applied[0]
+        # the downlink's delay: send -> arrival of the newest command that arrived (accepted, or
+        # expired: a downlink slower than expected must still be measured), else send -> act
+        heard = msg.get("heard") or applied
+        if heard is not None and heard[0] >= 0 and heard[0] != self._down_seen[i] and heard[0] in self.sent_stamp:
+            self.down[i].append(max(0.0, heard[1] - self.sent_stamp[heard[0]]))
+            self._down_seen[i] = heard[0]
         return True
 
     def on_nominal(self, msg: dict, received: float) -> bool:
@@ -168,6 +171,15 @@ class CoordinatorCore:
                 poses[move] = advance_team(poses[move], cmd[move], self.world.control.dt, self.is_unicycle[move])[0]
         return poses
 
+    def new_clock(self) -> None:
+        """The run's clock changed (a world resumed with a new epoch): commands, delays and link
+        ages measured on the old one are forgotten (a robot may still move on the old commands:
+        it keeps moving_until)."""
+        self.sent.clear(), self.sent_stamp.clear(), self.sent_valid.clear()
+        for q in self.down + self.link_age:
+            q.clear()
+        self._down_seen[:] = -1
+
     def downlink(self, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(d, J) per robot, s: the median measured downlink delay and its jitter (max - median);
         where nothing was measured yet, d = fallback (the uplink's age: symmetric links) and
@@ -180,15 +192,16 @@ class CoordinatorCore:
                 jitter[i] = float(values.max()) - d[i]
         return d, jitter
 
-    def plan_realtime(self, now: float) -> Plan:
+    def plan_realtime(self, now: float, fresh: np.ndarray | None = None) -> Plan:
         """The poses, margins, speed scales and command validity of a realtime tick at the run's
-        time `now` (s); see the module docstring."""
+        time `now` (s); see the module docstring. fresh: (N,) bool, the robots to predict (a
+        stale robot stays at its last state: its disc grows instead)."""
         rt = self.world.runtime
         known = self.state_seq >= 0
         age = np.where(known, np.maximum(0.0, now - self.state_stamp), 0.0)
         down, jitter = self.downlink(age)
         target = now + down
-        poses = self.predict_until(target, down)
+        poses = self.predict_until(target, down, known if fresh is None else known & fresh)
         horizon = np.where(known, target - self.state_stamp, 0.0)
         moving = self.ctrl.vmax * (jitter + rt.delay_margin)  # m the robot's speed makes uncertain
         model = rt.model_error * horizon
@@ -197,14 +210,15 @@ class CoordinatorCore:
         margin = scale * moving + model
         return Plan(poses, margin, scale, now + down + jitter + rt.cmd_timeout, horizon, down)
 
-    def predict_until(self, target: np.ndarray, down: np.ndarray) -> np.ndarray:
+    def predict_until(self, target: np.ndarray, down: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
         """Poses (N, 3) at run times target (N,): each robot's last state advanced from its stamp
         through the command it was executing (as its state says, or the last one that should
         have arrived by then) and every later command, command j acting from its send time +
-        down_i until the next one acts or its validity ends (then the robot stands)."""
+        down_i until the next one acts or its validity ends (then the robot stands). which: (N,)
+        bool, the robots to predict (default every robot heard of); the others keep their state."""
         n = self.world.n
         poses = self.poses.copy()
-        known = self.state_seq >= 0
+        known = (self.state_seq >= 0) if which is None else (np.asarray(which, bool) & (self.state_seq >= 0))
         ticks = sorted(self.sent)
         if not ticks or not known.any():
             return poses
@@ -216,9 +230,7 @@ class CoordinatorCore:
             a = int(self.applied[i])
             if a >= 0 and a in position:
                 first[i] = position[a]
-            elif a == -1:  # stopped: nothing sent before it is acting
-                first[i] = int(np.searchsorted(stamps + down[i], t_cur[i], side="right")) - 1
-            else:  # not said: the last command that should have arrived by the state's stamp
+            else:  # stopped (-1: none acting), or not said: what should have arrived by the stamp
                 first[i] = int(np.searchsorted(stamps + down[i], t_cur[i], side="right")) - 1
         cur = np.zeros((n, 2))
         until = np.full(n, np.inf)
@@ -232,15 +244,14 @@ class CoordinatorCore:
                 poses[mask] = advance_team(poses[mask], cur[mask], moving[mask], self.is_unicycle[mask])[0]
             t_cur[mask] = np.maximum(t_cur[mask], t_end[mask])
 
+        if not known.any():
+            return poses
         for j in range(max(0, int(first[known].min()) + 1), len(ticks)):
             arrive = np.maximum(stamps[j] + down, t_cur)
             act = known & (j > first) & (arrive < target)
-            if not act.any():
-                if np.all(stamps[j] + down[known] >= target[known]):
-                    break
-                continue
-            advance(act, arrive)
-            cur[act], until[act] = self.sent[ticks[j]][act], self.sent_valid[ticks[j]][act]
+            if act.any():
+                advance(act, arrive)
+                cur[act], until[act] = self.sent[ticks[j]][act], self.sent_valid[ticks[j]][act]
         advance(known, target)
         return poses
 
@@ -271,7 +282,9 @@ class CoordinatorCore:
                              + self.world.runtime.delay_margin, 0.0)
             age = np.maximum(0.0, t - self.state_stamp) * (self.state_seq >= 0)
             valid_until = t + age + self.world.runtime.cmd_timeout
-        poses = self.poses if poses is None else poses
+        # a stale robot is planned around at its last state (its disc grows from there), not where
+        # a prediction through commands it may never have received would put it
+        poses = self.poses if poses is None else np.where(fresh[:, None], poses, self.poses)
         step = self.ctrl.step(t, poses, u_nom, stale_age, released=released, delay=delay, margin=margin,
                               speed_scale=scale)
         self.sent[k], self.sent_stamp[k], self.sent_valid[k] = step.commands.copy(), float(t), valid_until
@@ -310,6 +323,7 @@ class CoordinatorCore:
         timeout = self.world.runtime.state_timeout + usual
         stale = state_age > timeout + 1e-9
         moving = np.clip(self.moving_until - self.state_stamp, 0.0, None)
-        reach = np.where(self.state_seq >= 0, np.minimum(state_age, moving), state_age)
+        down = self.downlink(np.maximum(state_age, 0.0))[0]  # the new command acts then: grow to that time
+        reach = np.where(self.state_seq >= 0, np.minimum(state_age + down, moving), state_age)
         return np.where(stale, np.maximum(reach, 1e-3), 0.0), ~(nominal_age <= timeout + 1e-9)
 

@@ -2,7 +2,8 @@
 
 A command passes when its mode is the robot's dynamics, it belongs to this run instance (its
 `instance`, the run's epoch, is the world's: a coordinator of an earlier or parallel run with the
-same id is refused as `rejected.other_instance`), it is not older than the last one applied
+same id, or one that never learned this run's clock, is refused as `rejected.other_instance`),
+it is not older than the last one applied
 (commands may arrive reordered or twice), and it is still valid: a command carries the
 run time after which it must not act (`valid_until`, the coordinator's promise horizon), and one
 that arrives after it is refused (`rejected.expired`). A robot is stopped by the watchdog when
@@ -13,10 +14,12 @@ seconds in lockstep, the run's clock in realtime.
 A command beyond the robot's limits is scaled down to them before it acts (counted as
 `commands_limited`): a single integrator's velocity to its speed limit along its direction, a
 unicycle's (v, omega) together, the curvature kept, until no wheel rim exceeds
-`unicycle.wheel_speed_limit`. The coordinator never asks for more; a buggy or hostile sender
+`unicycle.wheel_speed_limit` and its control point (l ahead) moves no faster than its speed limit. The coordinator never asks for more; a buggy or hostile sender
 cannot make a robot exceed what it is built for.
 
-`applied(i)` says what robot i is executing — the tick of the command in force (-1: none,
+`heard(i)` says which command arrived last and when, accepted or not (an expired one too): the
+coordinator measures the downlink's delay from it, so a downlink slower than it expected cannot
+make every command expire for good. `applied(i)` says what robot i is executing — the tick of the command in force (-1: none,
 stopped) and since when — so that every state tells the coordinator which of its commands the
 robot ran (it predicts from there, and measures the downlink's delay).
 """
@@ -46,6 +49,7 @@ class CommandGate:
         self.last_tick = np.full(n, -1)
         self.valid_until = np.full(n, math.inf)
         self.since = np.full(n, -1.0)  # when the command in force began to act
+        self.heard_tick, self.heard_at = np.full(n, -1), np.full(n, -1.0)  # the newest command that arrived
         self.stopped = np.ones(n, bool)
         self.instance: float | None = None  # the run's epoch, once the world has one (realtime)
         self.counters: Counter[str] = Counter()
@@ -53,13 +57,15 @@ class CommandGate:
     def offer(self, msg: dict, now: float) -> int | None:
         """A decoded Command/1; returns the robot index if it was accepted, else None (counted)."""
         i = self.index[msg["header"]["robot"]]
+        if msg["tick"] > self.heard_tick[i]:  # arrived, whatever becomes of it: the downlink's delay
+            self.heard_tick[i], self.heard_at[i] = msg["tick"], now
         if msg["mode"] != self.modes[i]:
             self.counters["rejected.wrong_mode"] += 1
             return None
         if msg["tick"] < self.last_tick[i]:
             self.counters["rejected.reordered"] += 1
             return None
-        if self.instance is not None and msg.get("instance", self.instance) != self.instance:
+        if self.instance is not None and msg.get("instance") != self.instance:  # none: not ours either
             self.counters["rejected.other_instance"] += 1  # a coordinator of another run with our id
             return None
         valid_until = msg.get("valid_until", math.inf)
@@ -74,11 +80,15 @@ class CommandGate:
     def limited(self, i: int, v) -> np.ndarray:
         """Robot i's command (2,) within its limits (counted when it had to be scaled)."""
         v = np.asarray(v, dtype=float)
+        cap = self.world.robots[i].speed_limit
         if self.modes[i] == "unicycle" and self.world.unicycle is not None:
             u = self.world.unicycle
             out = np.array(limit_wheels(v[0], v[1], u.track_width, u.wheel_speed_limit), dtype=float)
+            point = float(np.hypot(out[0], u.projection * out[1]))  # the control point's speed: ||(v, l omega)||
+            if point > cap:
+                out *= cap / point  # the curvature kept
         else:
-            norm, cap = float(np.hypot(v[0], v[1])), self.world.robots[i].speed_limit
+            norm = float(np.hypot(v[0], v[1]))
             out = v * (cap / norm) if norm > cap else v.copy()
         if np.abs(out - v).max() <= 1e-9 * (1.0 + np.abs(v).max()):  # within solver tolerance: as sent
             return v.copy()
@@ -99,6 +109,10 @@ class CommandGate:
                 log.warning("watchdog: robot %s stopped, last valid command %.3f s ago%s", self.world.ids[i],
                             now - self.last_rx[i], " (expired)" if now > self.valid_until[i] + 1e-9 else "")
         return self.current.copy()
+
+    def heard(self, i: int) -> tuple[int, float]:
+        """(tick of the newest command for robot i that arrived, accepted or not, and when): -1 if none."""
+        return int(self.heard_tick[i]), float(self.heard_at[i])
 
     def applied(self, i: int) -> tuple[int, float]:
         """(tick of robot i's command in force, run time it began to act); (-1, t) when stopped."""

@@ -145,7 +145,7 @@ class Deployment:
             "up": ([], []),
             "recorder": ([keys.node_status("recorder"), keys.run_end()], ["recorder"]),  # a run nobody ended
             "coordinator": ([keys.cmd("*"), keys.status(), keys.node_status("coordinator")], ["coordinator"]),
-            "world": ([keys.state("*"), keys.run_end(), keys.node_status("world")], ["world"]),
+            "world": ([keys.state("*"), keys.run_start(), keys.run_end(), keys.node_status("world")], ["world"]),
             "operator": ([], []),
         }
         if self.world.runtime.aux == "channel":

@@ -75,7 +75,7 @@ def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str 
 
         for k in range(ticks + 1):
             t = k * dt
-            states = [schemas.robot_state(rid, k, t, engine.poses[i], engine.velocities[i], gate.applied(i))
+            states = [schemas.robot_state(rid, k, t, engine.poses[i], engine.velocities[i], gate.applied(i), gate.heard(i))
                       for i, rid in enumerate(ids)]
             for rid, msg in zip(ids, states):
                 publish(keys.state(rid), msg)

@@ -232,7 +232,7 @@ class Node:
         self._last_status = now
         self._status_seq += 1
         self.counters["cpu_s"] = time.process_time()  # where a run's CPU goes (metrics.json: nodes)
-        for kind, n in self.inbox.dropped.items():  # what a bounded inbox had to drop
+        for kind, n in self.inbox.dropped_counts().items():  # what a bounded inbox had to drop
             self.counters[f"inbox_dropped.{kind}"] = n
         self.publish(keys.node_status(self.name),
                      schemas.node_status(self._sender, self.name, self._status_seq, stamp, self.counters, final))

@@ -43,6 +43,7 @@ from distrecon.world.policy import Policy
 
 log = logging.getLogger(__name__)
 
+RESUME_HORIZON = 2.0  # s a resumed coordinator assumes its predecessor's commands may act after a state
 RIVAL_WAIT = 0.3  # s for the liveliness of an existing coordinator to reach us
 CLOCK_TOLERANCE = 0.05  # s a state may seem to come from the future before the clocks are suspected
 GATHER = 0.5  # of dt: how long a realtime tick waits for the rest of its states after the first
@@ -73,6 +74,7 @@ class CoordinatorNode(Node):
         self.subscribe(keys.run_end())
         self.subscribe(keys.run_start())
         self.epoch: float | None = None  # the run's t = 0 on the wall clock (realtime)
+        self._epoch_asked = -float("inf")
         self._clock_warned = -float("inf")
 
     # --- inputs -------------------------------------------------------------------------------
@@ -120,6 +122,7 @@ class CoordinatorNode(Node):
             if msg is not None and msg["epoch"] != self.epoch:
                 if self.epoch is not None:
                     log.info("coordinator: the run's epoch is now %.3f (was %.3f)", msg["epoch"], self.epoch)
+                    self.core.new_clock()  # a resumed world: what was measured on the old clock is void
                 self.epoch = self.core.instance = msg["epoch"]
 
     # --- the tick -----------------------------------------------------------------------------
@@ -171,6 +174,11 @@ class CoordinatorNode(Node):
         states, status = self.resume_point()
         for msg in states.values():
             self.core.on_state(msg, time.monotonic())
+        # the commands the coordinator before us sent are unknown: a robot may move on them for as
+        # long as such a command can be valid (the worst case, until our own commands replace it)
+        rt = self.world.runtime
+        known = self.core.state_seq >= 0
+        self.core.moving_until[known] = self.core.state_stamp[known] + rt.cmd_timeout + RESUME_HORIZON
         if status is not None:
             self.core.ctrl.scheduler.restore(status["window"], status["edges"], self.world.ids)
             self.core.tick = status["tick"]
@@ -180,11 +188,18 @@ class CoordinatorNode(Node):
 
     def _learn_epoch(self) -> None:
         """Realtime: the run's epoch from the recorder when no world has announced one yet (a
-        run of robot bridges keeps the recorder's clock); a RunStart replaces it."""
-        if self.epoch is None and processes.RECORDER in self.alive:
-            clock = self.run_clock_once()
-            if clock is not None and self.epoch is None:
-                self.epoch = self.core.instance = clock.epoch
+        run of robot bridges keeps the recorder's clock); a RunStart replaces it. Asked again
+        at most once a second until known (logged while unknown)."""
+        if self.epoch is not None or time.monotonic() - self._epoch_asked < 1.0:
+            return
+        self._epoch_asked = time.monotonic()
+        clock = self.run_clock_once(timeout=0.3) if processes.RECORDER in self.alive else None
+        if clock is not None and self.epoch is None:
+            self.epoch = self.core.instance = clock.epoch
+        elif self.epoch is None:
+            self.count("no_run_clock")
+            log.warning("coordinator: the run's clock is not known yet (no RunStart, no recorder epoch): "
+                        "ages since receipt, no prediction, commands a world with a clock refuses")
 
     def _rival(self) -> bool:
         """Is another coordinator already serving this run? Its liveliness token says so (the
@@ -253,12 +268,14 @@ class CoordinatorNode(Node):
         newest = int(core.state_seq.max())
         if newest <= core.tick or newest > self.last_tick:
             return complete_at
+        self._learn_epoch()
         if self.epoch is not None:
             run_now = time.time() - self.epoch
             future = core.state_seq >= 0
-            ahead = float((core.state_stamp[future] - run_now).max(initial=0.0))
+            ahead_each = core.state_stamp[future] - run_now
+            ahead = float(ahead_each.max(initial=0.0))
             if ahead > CLOCK_TOLERANCE:
-                self.count("clock_future_states")
+                self.count("clock_future_states", int((ahead_each > CLOCK_TOLERANCE).sum()))
                 if now - self._clock_warned > 5.0:
                     self._clock_warned = now
                     log.warning("coordinator: a state is stamped %.3f s in the future of the run's clock: are the "
@@ -284,7 +301,7 @@ class CoordinatorNode(Node):
             return complete_at
         start = time.perf_counter()
         if self.epoch is not None:
-            self.compute(newest, run_now, stale_age, missing, plan=core.plan_realtime(run_now))
+            self.compute(newest, run_now, stale_age, missing, plan=core.plan_realtime(run_now, fresh=stale_age == 0))
         else:  # no run clock: the states' ages since receipt, as a margin
             self.compute(newest, float(core.state_stamp.max()), stale_age, missing,
                          delay=np.where(stale_age > 0, 0, state_age))

@@ -34,7 +34,7 @@ END_GRACE = 1.0  # s after the duration: the recorder ends a run of robot bridge
 
 class RecorderNode(Node):
     def __init__(self, world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: Clock = Clock(),
-                 faults_text: str | None = None, overrides: dict | None = None):
+                 faults_text: str | None = None, overrides: dict | None = None, owns_run: bool = False):
         super().__init__(world, bus, processes.RECORDER)
         self.clock = clock
         self.path = Path(out_dir) / TRACE_NAME
@@ -43,6 +43,7 @@ class RecorderNode(Node):
         self.by_kind: Counter[str] = Counter()
         self.write_failed: str | None = None
         self.world_announced = False  # a world announced the run's clock: it owns the run, not us
+        self.owns_run = owns_run  # a run of robot bridges (up --without world): ours to end
         self.last_states: dict[str, bytes] = {}  # robot -> its newest RobotState, as published
         self.last_status: bytes | None = None
         self.subscribe("**")
@@ -89,14 +90,14 @@ class RecorderNode(Node):
         return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
 
     def _overdue(self) -> str | None:
-        """In realtime, the recorder owns a run of robot bridges (no world announced RunStart):
-        it ends at its duration (+ END_GRACE for the last states in flight), reason
-        "duration". A run whose world never ends it is over END_DEADLINE s after its duration
-        ("no_world_end"). None while neither is due."""
+        """In realtime, the recorder owns a run of robot bridges (`owns_run`, and no world
+        announced itself): it ends it at its duration (+ END_GRACE for the last states in
+        flight), reason "duration". A run whose world never ends it is over END_DEADLINE s
+        after its duration ("no_world_end"). None while neither is due."""
         if not self.clock.realtime:
             return None
         late = time.time() - (self.epoch + self.world.duration)
-        if not self.world_announced:
+        if self.owns_run and not self.world_announced:
             return "duration" if late > END_GRACE else None
         return "no_world_end" if late > END_DEADLINE else None
 
@@ -141,7 +142,7 @@ class RecorderNode(Node):
 
 
 def main(world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: Clock = Clock(),
-         faults_text: str | None = None, overrides: dict | None = None) -> int:
-    node = RecorderNode(world, bus, out_dir, world_text, clock, faults_text, overrides)
+         faults_text: str | None = None, overrides: dict | None = None, owns_run: bool = False) -> int:
+    node = RecorderNode(world, bus, out_dir, world_text, clock, faults_text, overrides, owns_run)
     node.install_signal_handlers()
     return node.run()

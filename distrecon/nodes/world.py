@@ -78,7 +78,8 @@ class WorldNode(Node):
     def _publish_states(self, k: int, stamp: float) -> None:
         poses, vel = self.engine.poses, self.engine.velocities
         for i, rid in enumerate(self.world.ids):
-            self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i], self.gate.applied(i)))
+            self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i], self.gate.applied(i),
+                                                                       self.gate.heard(i)))
         self.count("states_published", self.world.n)
 
     def _announce_epoch(self, epoch: float) -> None:

@@ -84,7 +84,8 @@ def run_processes(world, without=frozenset()) -> list[Process]:
     """The processes of a run of `world`, in the order `up` starts them (`without`: names of
     OPTIONAL processes left out)."""
     after = (RECORDER,)
-    out = [Process(RECORDER, "recorder"),
+    # without a world the recorder owns the run: it ends it at its duration (robot bridges never do)
+    out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else ()),
            Process(COORDINATOR, "coordinator", restartable=True, resumes=True, announce_after=after)]
     if world.runtime.aux == "channel" and CHANNEL not in without:
         out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))

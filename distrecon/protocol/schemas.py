@@ -8,7 +8,9 @@ serve). SI units, world frame, yaw in rad. Optional fields are validated when pr
 
     RobotState/1   pose [x, y, yaw], twist [vx, vy, yaw rate]           world -> all
                    optional applied [tick, since]: the command in force
-                   (its tick, -1 for none: stopped) and when it began to act
+                   (its tick, -1 for none: stopped) and when it began to act;
+                   heard [tick, at]: the newest command that arrived (accepted
+                   or not) and when
     Nominal/1      u [ux, uy] control-point velocity, target [x, y]     agent -> coordinator
     Command/1      mode, v: (vx, vy) for single integrators,             coordinator -> world
                    (v, omega) for unicycles; tick; optional valid_until:
@@ -81,12 +83,15 @@ def _floats(values, n: int | None = None) -> list[float]:
     return out
 
 
-def robot_state(robot: str, seq: int, stamp: float, pose, twist, applied=None) -> dict:
-    """applied: (tick of the command in force or -1, run time it began to act), or None."""
+def robot_state(robot: str, seq: int, stamp: float, pose, twist, applied=None, heard=None) -> dict:
+    """applied: (tick of the command in force or -1, run time it began to act); heard: (tick of
+    the newest command that arrived, accepted or not, or -1, run time it arrived); or None."""
     msg = {"schema": ROBOT_STATE, "header": header(robot, seq, stamp),
            "pose": _floats(pose, 3), "twist": _floats(twist, 3)}
     if applied is not None:
         msg["applied"] = [int(applied[0]), float(applied[1])]
+    if heard is not None:
+        msg["heard"] = [int(heard[0]), float(heard[1])]
     return msg
 
 
@@ -239,7 +244,8 @@ class Limits:
         items = int(world.duration / world.data.item_period) + 10
         return cls(n_robots=world.n, max_seq=max(10 * world.ticks, 10**6), max_time=max(10.0 * world.duration, 1e5),
                    max_position=100.0 * extent + 100.0, max_speed=100.0 * max(r.speed_limit for r in world.robots) + 100.0,
-                   max_count=items, max_list=max(100 * world.n, 10_000))
+                   max_count=items, max_list=max(100 * world.n, 10_000),
+                   max_counters=max(10_000, 8 * world.n * world.n))  # the channel counts per mesh pair
 
 
 def _fields(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
@@ -327,8 +333,9 @@ def _fields(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
 def _optional(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
     """Fields that may be absent (older senders, bridges); validated when present."""
     return {
-        ROBOT_STATE: {"applied": lambda v: isinstance(v, list) and len(v) == 2 and _is_int(v[0])
-                      and -1 <= v[0] <= lim.max_seq and _is_num(v[1]) and abs(v[1]) <= lim.max_time},
+        ROBOT_STATE: {key: (lambda v: isinstance(v, list) and len(v) == 2 and _is_int(v[0])
+                            and -1 <= v[0] <= lim.max_seq and _is_num(v[1]) and abs(v[1]) <= lim.max_time)
+                      for key in ("applied", "heard")},
         COMMAND: {"valid_until": lambda v: _is_num(v) and abs(v) <= lim.max_time,
                   "instance": lambda v: _is_num(v) and 0 < v < 1e10},
     }
@@ -449,7 +456,9 @@ JSON_SCHEMAS: dict[str, dict] = {
     ROBOT_STATE: _schema(ROBOT_STATE, {"pose": _num_array(3, "x m, y m, yaw rad (world frame)"),
                                        "twist": _num_array(3, "vx m/s, vy m/s, yaw rate rad/s (world frame)"),
                                        "applied": _num_array(2, "the command in force: its tick (-1: none, "
-                                                                "stopped) and the run time it began to act, s")},
+                                                                "stopped) and the run time it began to act, s"),
+                                       "heard": _num_array(2, "the newest command that arrived, accepted or not: "
+                                                              "its tick (-1: none) and the run time it arrived, s")},
                          ["pose", "twist"]),
     NOMINAL: _schema(NOMINAL, {"u": _num_array(2, "control-point velocity, m/s"), "target": _num_array(2, "m")},
                      ["u", "target"]),

@@ -165,6 +165,7 @@ class Inbox:
         self._events: deque = deque()  # [event, alive flag]
         self._per_key: dict[str, deque] = {}
         self._bytes = 0
+        self._dead = 0  # dropped entries still in _events (compacted now and then)
         self._limit_key, self._limit_bytes = per_key, max_bytes
         self._cond = threading.Condition()
         self.dropped: Counter[str] = Counter()
@@ -179,21 +180,33 @@ class Inbox:
             self._bytes += len(payload)
             if len(q) > self._limit_key:
                 self._drop(q.popleft())
-            while self._bytes > self._limit_bytes and self._events:
-                oldest = self._events[0]
-                if oldest[1] and oldest[0][0] == "msg":
-                    self._drop(oldest)
-                    q = self._per_key[oldest[0][1]]
-                    q.popleft()  # the oldest waiting message of its key is this one
-                    if not q:
-                        del self._per_key[oldest[0][1]]
-                self._events.popleft()
+            if self._bytes > self._limit_bytes:
+                for old in self._events:  # the oldest waiting messages; liveliness events are never dropped
+                    if self._bytes <= self._limit_bytes:
+                        break
+                    if old[1] and old[0][0] == "msg" and old is not entry:
+                        q = self._per_key[old[0][1]]
+                        q.popleft()  # the oldest waiting message of its key is this one
+                        if not q:
+                            del self._per_key[old[0][1]]
+                        self._drop(old)
+            if self._dead > 10_000 and 2 * self._dead > len(self._events):  # forget dropped entries
+                self._events = deque(e for e in self._events if e[1])
+                self._dead = 0
             self._cond.notify()
 
     def _drop(self, entry) -> None:
-        entry[1] = False
-        self._bytes -= len(entry[0][2])
-        self.dropped[kind_label(entry[0][1])] += 1
+        """Mark a waiting message dropped (skipped by `get`) and release its payload."""
+        key, payload = entry[0][1], entry[0][2]
+        entry[1], entry[0] = False, ("msg", key, b"")
+        self._bytes -= len(payload)
+        self._dead += 1
+        self.dropped[kind_label(key)] += 1
+
+    def dropped_counts(self) -> dict[str, int]:
+        """What was dropped so far, by key kind (a copy, safe from any thread)."""
+        with self._cond:
+            return dict(self.dropped)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         with self._cond:
@@ -208,6 +221,7 @@ class Inbox:
                 while self._events:
                     event, alive = self._events.popleft()
                     if not alive:
+                        self._dead -= 1
                         continue
                     if event[0] == "msg":
                         q = self._per_key[event[1]]

@@ -46,9 +46,13 @@ def simulator(engine):
     return Implementation(argv, ["world"], lambda robot: "world", frozenset({"lockstep"}))
 
 
+BRIDGE_EPOCH = {}  # the epoch the bridges of a clock were given (their run's instance)
+
+
 def ros2_bridges(clock):
     """A ROS 2 bridge per robot, each in front of a fake ROS 2 robot speaking rmw_zenoh."""
     out, epoch = [], f"{time.time():.3f}"  # no recorder here: the run's t = 0 is now
+    BRIDGE_EPOCH[clock] = float(epoch)
     for r in ROBOTS:
         out.append(["fake-ros2-robot", str(WORLD), "--robot", r])
         out.append(["bridge", "ros2", str(WORLD), "--robot", r, "--aux", "direct", "--duration", "3600",
@@ -82,12 +86,15 @@ class WorldUnderTest:
         self._tick = 0
         self.bus.subscribe("robot/*/state", self._on_state)
         self.bus.subscribe("node/**", self._on_status)
+        argvs = impl.processes(clock)
+        self.epoch = BRIDGE_EPOCH.pop(clock, None)  # bridges: the epoch given; a world announces its own
+        self.bus.subscribe(keys.run_start(), self._on_start)
         self.bus.watch(keys.alive("**"), lambda key, up: up and self.up.add(key[len("alive/"):]))
         self.log = open(tmp_path / f"world-{name}-{clock}.log", "w")
         self.procs = [subprocess.Popen([sys.executable, "-m", "distrecon", *argv, "--run", run,
                                         "--connect", f"tcp/127.0.0.1:{port}"],
                                        stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
-                      for argv in impl.processes(clock)]
+                      for argv in argvs]
         deadline = time.monotonic() + 60
         try:
             while not set(impl.tokens) <= self.up:
@@ -106,6 +113,9 @@ class WorldUnderTest:
             return
         self.states[keys.kind(key)[1]].append((time.monotonic(), msg))
 
+    def _on_start(self, key, payload):
+        self.epoch = self.decoder.decode(payload, schemas.RUN_START)["epoch"]
+
     def _on_status(self, key, payload):
         msg = self.decoder.decode(payload, schemas.NODE_STATUS)
         self.status[msg["node"]].append(msg["counters"])
@@ -115,7 +125,9 @@ class WorldUnderTest:
         if tick is None:
             self._tick += 1
             tick = self._tick
-        self.bus.publish(keys.cmd(robot), schemas.encode(schemas.command(robot, tick, 0.0, mode, v, tick)))
+        # the run instance the world serves (realtime): a command without it, or of another, is refused
+        self.bus.publish(keys.cmd(robot), schemas.encode(schemas.command(robot, tick, 0.0, mode, v, tick,
+                                                                         instance=self.epoch)))
 
     def latest(self, robot):
         return self.states[robot][-1][1]

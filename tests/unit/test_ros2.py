@@ -160,14 +160,19 @@ def test_a_bridge_leaves_its_robot_stopped_however_it_ends(store):
     assert ros.twists == [(0.0, 0.0)] * (2 * STOP_REPEATS)  # a stop before anything, a stop at the end
 
 
-def test_a_bridge_scales_commands_to_the_wheel_limits(store):
+def test_a_bridge_scales_commands_to_the_robots_limits(store):
+    """Wheel rims within the wheel speed limit, the control point within the speed limit, the
+    curvature kept."""
+    import math
+
     from distrecon.protocol import keys, schemas
 
     bridge, ros, world = bridge_on(store)
     bridge._on_cmd(keys.cmd("r1"), schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [5.0, 10.0], 1)))
     v, w = ros.twists[-1]
-    track, limit = world.unicycle.track_width, world.unicycle.wheel_speed_limit
-    assert max(abs(v + w * track / 2), abs(v - w * track / 2)) == pytest.approx(limit)
+    u = world.unicycle
+    assert max(abs(v + w * u.track_width / 2), abs(v - w * u.track_width / 2)) <= u.wheel_speed_limit + 1e-9
+    assert math.hypot(v, u.projection * w) <= world.robots[0].speed_limit + 1e-9
     assert w / v == pytest.approx(2.0)  # the curvature kept
     assert bridge.gate.counters["commands_limited"] == 1
 
@@ -190,7 +195,7 @@ def test_the_recorder_ends_a_realtime_run_that_no_bridge_ends(tmp_path, monkeypa
         hub = MemoryHub()
         out = tmp_path / reason
         node = recorder_node.RecorderNode(world, MemoryBus(hub), out, (WORLDS / "lab3.toml").read_text(),
-                                          Clock("realtime"))
+                                          Clock("realtime"), owns_run=True)
         if with_world:
             start = schemas.run_start(1, node.epoch, world.ticks, world.control.dt)
             MemoryBus(hub).publish(keys.run_start(), msgpack.packb(start))

@@ -234,6 +234,7 @@ class Ros2Bridge(Node):
             log.info("bridge %s: the run lasts %g s (the recorder's), not the world file's %g s", self.robot_id,
                      clock.duration, self.world.duration)
             self.world = self._world_of(clock)
+            self.decoder = schemas.Decoder.for_world(self.world)  # its bounds follow the run's length
         epoch = self.epoch = clock.epoch
         self.gate.instance = epoch  # commands of another instance of this run are refused
         dt, timeout, ticks = self.world.control.dt, self.world.runtime.cmd_timeout, self.world.ticks
@@ -285,7 +286,8 @@ class Ros2Bridge(Node):
         if self.latest is not None and self.latest_rx > self.published_stamp:
             m = self.latest
             self.publish(keys.state(self.robot_id), schemas.robot_state(self.robot_id, k, t, m.pose, m.twist,
-                                                                         self.gate.applied(self.index)))
+                                                                         self.gate.applied(self.index),
+                                                                         self.gate.heard(self.index)))
             self.count("states_published")
             self.published_stamp = self.latest_rx
             self.sent_at[k] = time.monotonic()
