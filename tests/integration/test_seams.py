@@ -88,11 +88,14 @@ def test_world_watchdog_stops_a_robot_whose_commands_stop(hub):
               "--aux", "direct")
     states = collect(hub, keys.state("r1"), schemas.ROBOT_STATE)
     status = collect(hub, keys.node_status("world"), schemas.NODE_STATUS)
+    starts = collect(hub, keys.run_start(), schemas.RUN_START)
     wait_alive(hub, "world")
-    wait_until(lambda: states, 30, "world states")
+    wait_until(lambda: states and starts, 30, "world states and its run/start")
+    epoch = starts[-1][2]["epoch"]  # commands carry the run instance the world serves
     # drive r1 forward at 0.4 m/s for 1 s, plus bad commands that must be refused
     for k in range(20):
-        hub.publish(keys.cmd("r1"), schemas.encode(schemas.command("r1", k, 0.0, "unicycle", [0.4, 0.0], k + 10_000)))
+        hub.publish(keys.cmd("r1"), schemas.encode(schemas.command("r1", k, 0.0, "unicycle", [0.4, 0.0], k + 10_000,
+                                                                   instance=epoch)))
         hub.publish(keys.cmd("r1"), schemas.encode(schemas.command("r1", k, 0.0, "single_integrator", [9.0, 0.0], 0)))
         hub.publish(keys.cmd("r2"), schemas.encode(schemas.command("r1", k, 0.0, "unicycle", [9.0, 0.0], 0)))
         time.sleep(0.05)  # a 20 Hz command stream
