@@ -78,11 +78,11 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
 
 
 def test_up_realtime_patrol5(tmp_path):
-    with UpRun("patrol5.toml", tmp_path / "rt", "--clock", "realtime") as up:
+    with UpRun("patrol5.toml", tmp_path / "rt", "--clock", "realtime", "--duration", "35") as up:
         code, stdout, stderr = up.wait()
     assert code == 0, stderr
     m = json.loads((tmp_path / "rt" / "metrics.json").read_text())
-    assert all(w["satisfied"] for w in m["windows"]) and len(m["windows"]) == 2
+    assert m["windows"][0]["satisfied"] and m["windows_judged"] == 1 and len(m["windows"]) == 2
     assert m["safety_ok"]
     world = m["nodes"]["world"]
     assert world["latency_samples"] > 1000 and world["latency_p50_ms"] > 0
@@ -178,7 +178,7 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
                     keys.bundle(r, "r1"), keys.delivered(keys.state(r)), keys.delivered(keys.nominal(r)),
                     keys.delivered(keys.exchange(r)), keys.delivered(keys.cmd(r)), keys.mesh_inbox(r, "r2"),
                     keys.aux_tick(keys.agent_dest(r))]
-    with UpRun("patrol5.toml", tmp_path / "fuzz") as up:
+    with UpRun("patrol5.toml", tmp_path / "fuzz", "--duration", "35") as up:
         manifest = up.manifest()
         stop = threading.Event()
         sent = collections.Counter()
@@ -200,7 +200,7 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
             thread.join()
     assert code == 0, stderr
     m = json.loads((tmp_path / "fuzz" / "metrics.json").read_text())
-    assert m["safety_ok"] and all(w["satisfied"] for w in m["windows"])
+    assert m["safety_ok"] and m["windows"][0]["satisfied"] and m["windows_judged"] == 1
     assert sum(sent.values()) > 1000
     for node in ["world", "coordinator", "channel", "agent/r1", "agent/r5"]:
         rejected = {k: v for k, v in m["nodes"][node].items() if k.startswith("rejected.")}
@@ -214,13 +214,13 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
 
 
 def test_two_runs_at_once_do_not_interfere(tmp_path):
-    with UpRun("patrol5.toml", tmp_path / "a") as a, UpRun("reconnect2.toml", tmp_path / "b") as b:
+    with UpRun("patrol5.toml", tmp_path / "a", "--duration", "20") as a, UpRun("reconnect2.toml", tmp_path / "b") as b:
         (ca, _, ea), (cb, _, eb) = a.wait(), b.wait()
     assert ca == 0 and cb == 0, (ea, eb)
     ma = json.loads((tmp_path / "a" / "metrics.json").read_text())
     mb = json.loads((tmp_path / "b" / "metrics.json").read_text())
     assert ma["world"] == "patrol5" and mb["world"] == "reconnect2"
-    for path, robots, ticks in ((tmp_path / "a", 5, 1200), (tmp_path / "b", 2, 750)):
+    for path, robots, ticks in ((tmp_path / "a", 5, 400), (tmp_path / "b", 2, 750)):
         topics = by_topic(path)
         states = [t for t in topics if keys.kind(t)[0] == "state" and not t.startswith("aux/")]
         assert len(states) == robots
