@@ -177,6 +177,8 @@ def compute_metrics(trace: Trace) -> dict:
         "run_complete": bool(run_end >= world.duration - 0.5 * dt),
         # the trace ended without its footer (a killed recorder, a full disk): read up to there
         "trace_truncated": bool(getattr(trace, "truncated", False)),
+        # what produced the run (the trace's meta record; empty for traces older than this field)
+        "versions": dict(trace.meta.get("versions", {})),
     }
 
 

@@ -160,16 +160,28 @@ def redraw_sweep(out: Path) -> dict:
     failed = [r for r in rows if "error" in r]
     rows = [r for r in rows if "error" not in r]
     figures = sweep_plot(rows, out / "figures") if rows else []
-    lines = ["# Sweep: control deviation against team size and window length", "",
+    varied = sorted({k for r in rows + failed for k in r.get("vary", {})})
+    lines = ["# Sweep: control deviation against team size and window length"
+             + (f" and {', '.join(varied)}" if varied else ""), "",
              "Generated worlds (distrecon.world.generate.patrol_world: a jittered grid of homes 3 m apart, a small "
              "patrol triangle each, the union graph a spanning tree of the homes), two windows each; the "
-             "template world's method parameters.", "",
-             "| robots | window (s) | config | control deviation (m/s) | windows satisfied | safe |", "|---|---|---|---|---|---|"]
-    for r in sorted(rows, key=lambda r: (r["n_robots"], r["window"], r["config"])):
-        lines.append(f"| {r['n_robots']} | {r['window']:g} | {r['config']} | {_f(r['mean_control_deviation'])} | "
+             "template world's method parameters" + (", with the varied keys laid over them." if varied else "."), "",
+             "| robots | window (s) | " + "".join(f"{k} | " for k in varied)
+             + "config | control deviation (m/s) | windows satisfied | safe |",
+             "|---|---|" + "---|" * len(varied) + "---|---|---|---|"]
+
+    def cells(r) -> str:
+        return "".join(f"{r.get('vary', {}).get(k, '-'):g} | " if k in r.get("vary", {}) else "- | " for k in varied)
+
+    def order(r):
+        return (r["n_robots"], r["window"], tuple(r.get("vary", {}).get(k, 0) for k in varied), r["config"])
+
+    for r in sorted(rows, key=order):
+        lines.append(f"| {r['n_robots']} | {r['window']:g} | {cells(r)}{r['config']} | "
+                     f"{_f(r['mean_control_deviation'])} | "
                      f"{r['windows_satisfied']}/{r['windows_judged']} | {'yes' if r['safety_ok'] else 'NO'} |")
     for r in failed:
-        lines.append(f"| {r['n_robots']} | {r['window']:g} | {r['config']} | failed: {r['error']} | - | - |")
+        lines.append(f"| {r['n_robots']} | {r['window']:g} | {cells(r)}{r['config']} | failed: {r['error']} | - | - |")
     lines += ["", "## Figures", ""] + [f"![{f.stem}]({f.relative_to(out)})" for f in figures]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     return {"figures": [str(f) for f in figures], "rows": rows, "failed": failed}

@@ -200,25 +200,41 @@ def trajectories(runs: list[Run], out: Path) -> Path:
 
 def sweep_plot(rows: list[dict], out: Path) -> list[Path]:
     """Mean control deviation against team size and against window length, with the spread
-    (min to max) across configurations."""
+    (min to max) across configurations; with varied world keys (`sweep --vary`), one curve per
+    combination of their values, and one more figure per key: deviation against its value."""
     paths = []
-    for x_key, other, name, xlabel in (("n_robots", "window", "deviation_vs_robots.png", "robots"),
-                                       ("window", "n_robots", "deviation_vs_window.png", "window length T (s)")):
-        fig, ax = plt.subplots(figsize=(5.5, 3.6))
-        for k, group in enumerate(sorted({r[other] for r in rows})):
-            xs = sorted({r[x_key] for r in rows if r[other] == group})
+
+    def varied(r) -> str:
+        return ", ".join(f"{k} = {v:g}" for k, v in sorted(r.get("vary", {}).items()))
+
+    def curves(ax, rows, x_key, group_of, label_of):
+        for k, group in enumerate(sorted({group_of(r) for r in rows}, key=str)):
+            xs = sorted({r[x_key] for r in rows if group_of(r) == group})
             mean, lo, hi = [], [], []
             for x in xs:
-                vals = [r["mean_control_deviation"] for r in rows if r[x_key] == x and r[other] == group
+                vals = [r["mean_control_deviation"] for r in rows if r[x_key] == x and group_of(r) == group
                         and r["mean_control_deviation"] is not None]
                 mean.append(np.mean(vals) if vals else np.nan)
                 lo.append(np.min(vals) if vals else np.nan)
                 hi.append(np.max(vals) if vals else np.nan)
-            ax.plot(xs, mean, "o-", color=f"C{k}", label=f"{other} = {group}")
-            ax.fill_between(xs, lo, hi, color=f"C{k}", alpha=0.2)
+            ax.plot(xs, mean, "o-", color=f"C{k % 10}", label=label_of(group))
+            ax.fill_between(xs, lo, hi, color=f"C{k % 10}", alpha=0.2)
+
+    for x_key, other, name, xlabel in (("n_robots", "window", "deviation_vs_robots.png", "robots"),
+                                       ("window", "n_robots", "deviation_vs_window.png", "window length T (s)")):
+        fig, ax = plt.subplots(figsize=(5.5, 3.6))
+        curves(ax, rows, x_key, lambda r, o=other: (r[o], varied(r)),
+               lambda g, o=other: f"{o} = {g[0]}" + (f", {g[1]}" if g[1] else ""))
         ax.set(xlabel=xlabel, ylabel="mean control deviation (m/s)")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
         paths.append(_save(fig, out / name))
+    for key in sorted({k for r in rows for k in r.get("vary", {})}):
+        flat = [{**r, key: r["vary"][key]} for r in rows if key in r.get("vary", {})]
+        fig, ax = plt.subplots(figsize=(5.5, 3.6))
+        curves(ax, flat, key, lambda r: r["n_robots"], lambda g: f"robots = {g}")
+        ax.set(xlabel=key, ylabel="mean control deviation (m/s)")
+        ax.legend(fontsize=7)
+        paths.append(_save(fig, out / f"deviation_vs_{key.replace('*', 'all').replace('.', '_')}.png"))
     return paths
 
 

@@ -13,6 +13,8 @@ exits 1.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import logging
 import sys
 
@@ -22,13 +24,30 @@ from distrecon.errors import RunFailure, UsageError
 EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
+class _Version(argparse.Action):
+    """--version: distrecon's version and those of what shapes its numbers, then exit 0
+    (computed only when asked: it may run git)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from distrecon.protocol.provenance import version_line
+
+        print(version_line())
+        parser.exit()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="distrecon", description="Spatio-temporal reconnection of multi-robot "
                                      "networks with adaptive prescribed-time CBFs: simulate, run, deploy, report.")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--version", action=_Version, help="print the versions of distrecon and its libraries")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     for group in (experiments, launch, processes, bench):
         group.add(sub)
+    for verb in sub.choices.values():  # every verb answers --version too
+        verb.add_argument("--version", action=_Version, help="print the versions and exit")
     return parser
 
 
@@ -40,8 +59,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(levelname)s %(name)s: %(message)s")
+    as_json = getattr(args, "json", False)
     try:
-        return args.func(args)
+        # with --json the verb's readable output goes to stderr, its JSON result alone to stdout
+        with contextlib.redirect_stdout(sys.stderr) if as_json else contextlib.nullcontext():
+            code = args.func(args)
+        if as_json and hasattr(args, "json_result"):
+            from distrecon.cli.args import plain
+
+            print(json.dumps(plain(args.json_result), indent=2, allow_nan=False))
+        return code
     except UsageError as exc:  # WorldError and SessionConfigError are usage errors
         print(f"distrecon: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -9,6 +9,7 @@ codec), never spelled again here.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from distrecon.errors import UsageError
 from distrecon.protocol import keys
 from distrecon.transport.zenoh_bus import SessionConfigError, SessionOptions
 from distrecon.world import overrides as ov
+from distrecon.world import shipped
 from distrecon.world.model import AUX_MODES, CLOCKS, ENGINES, RESTART_POLICIES, World
 from distrecon.world.policy import Policy, PolicyError
 from distrecon.world.reader import WorldError
@@ -87,6 +89,42 @@ def csv(kind):
     return parse
 
 
+def world_file(text: str) -> str:
+    """A world file's path, or a shipped world's name (distrecon.world.shipped)."""
+    try:
+        return str(shipped.world_path(text))
+    except WorldError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def faults_file(text: str) -> str:
+    """A faults file's path, or a shipped fault file's name."""
+    try:
+        return str(shipped.faults_path(text))
+    except WorldError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def variation(text: str) -> tuple[str, list[float]]:
+    """'reconnection.c=0.3,0.5' -> ('reconnection.c', [0.3, 0.5]): a dotted world key and the
+    numbers a sweep gives it (distinct, finite)."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key or any(not part for part in key.split(".")):
+        raise argparse.ArgumentTypeError(f"expected KEY=V1,V2,... with a dotted world-file key such as "
+                                         f"reconnection.c=0.3,0.5, got {text!r}")
+    try:
+        values = [float(x) for x in raw.split(",") if x.strip()]
+    except ValueError:
+        values = []
+    if not values or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{key}: expected finite numbers such as 0.3,0.5, got {raw!r}")
+    if len(set(values)) < len(values):
+        raise argparse.ArgumentTypeError(f"{key}: a value is given twice in {raw!r}")
+    values = [int(v) if v.is_integer() and "." not in raw and "e" not in raw.lower() else v for v in values]
+    return key, values
+
+
 def assignment(text: str):
     try:
         return ov.parse_assignment(text)
@@ -95,8 +133,8 @@ def assignment(text: str):
 
 
 # --- flag groups ---------------------------------------------------------------------------------
-def world_arg(p, what: str = "world file (TOML)") -> None:
-    p.add_argument("world", help=what)
+def world_arg(p, what: str = "world file (TOML), or a shipped world's name (distrecon worlds)") -> None:
+    p.add_argument("world", type=world_file, help=what)
 
 
 def override_flags(p, policy_flag: bool = True, aux: bool = True, restart: bool = False) -> None:
@@ -107,7 +145,8 @@ def override_flags(p, policy_flag: bool = True, aux: bool = True, restart: bool 
     p.add_argument("--duration", type=float, help="seconds of simulation time")
     p.add_argument("--seed", type=int, help="seed (default from the world file)")
     p.add_argument("--engine", choices=ENGINES, help="world engine (default from the world file)")
-    p.add_argument("--faults", metavar="FILE", help="a faults file laid over the world's [channel] (worlds/faults/)")
+    p.add_argument("--faults", metavar="FILE", type=faults_file,
+                   help="a faults file laid over the world's [channel], or a shipped one's name (distrecon worlds)")
     if aux:
         p.add_argument("--aux", choices=AUX_MODES, help="through the channel process (its link model), or direct: "
                        "real radios (default: runtime.aux)")
@@ -199,3 +238,32 @@ def default_out(world: World, suffix: str) -> Path:
 
 def progress(args) -> bool:
     return not getattr(args, "quiet", False) and sys.stderr.isatty()
+
+
+# --- reporting --------------------------------------------------------------------------------------
+def json_flag(p) -> None:
+    p.add_argument("--json", action="store_true",
+                   help="print the result as JSON alone on stdout (the readable text goes to stderr)")
+
+
+def json_result(args, data) -> None:
+    """With --json, `data` is what the verb prints on stdout, alone (cli.main prints it after the
+    verb ran with its readable output sent to stderr)."""
+    if getattr(args, "json", False):
+        args.json_result = data
+
+
+def plain(x):
+    """x with numpy scalars as Python numbers, paths and tuples as JSON knows them, and non-finite
+    floats as null: strict JSON that `jq` reads."""
+    if isinstance(x, dict):
+        return {str(k): plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [plain(v) for v in x]
+    if isinstance(x, Path):
+        return str(x)
+    if hasattr(x, "item") and not isinstance(x, (str, bytes)):  # numpy scalar
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

@@ -3,7 +3,6 @@ snapshot."""
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -29,9 +28,13 @@ def snapshots(run: Path, at: list[float]) -> list[Path]:
 def cmd_validate(args) -> int:
     from distrecon.control.feasibility import analyse, report
 
+    import dataclasses
+
     world, _ = a.load(args)
     feas = analyse(world)
     print(report(world, feas))
+    a.json_result(args, {"world": world.name, "source": world.source, "policy": str(world.reconnection.policy),
+                         "ok": feas.ok, **dataclasses.asdict(feas)})
     return 0 if feas.ok or world.reconnection.accept_infeasible else 1
 
 
@@ -55,8 +58,7 @@ def cmd_run(args) -> int:
         snapshots(out, args.snapshots)
     print(summary(metrics))
     print(f"trace: {out / 'trace.mcap'}\nmetrics: {out / 'metrics.json'}")
-    if args.json:
-        print(json.dumps(metrics, indent=2))
+    a.json_result(args, {"out": out, "trace": out / "trace.mcap", "metrics": metrics})
     return outcome(metrics)[0]  # 0: complete, safe, every judged window satisfied; else 3
 
 
@@ -75,6 +77,7 @@ def cmd_compare(args) -> int:
     held = [c for c in result["claims"] if c["held"] is not None]
     print(f"report: {out / 'report.md'}   figures: {out / 'figures'}   claims held: "
           f"{sum(1 for c in held if c['held'])}/{len(held)}")
+    a.json_result(args, {"out": out, "report": out / "report.md", **result})
     return 0
 
 
@@ -84,10 +87,14 @@ def cmd_sweep(args) -> int:
     a.load(args)
     if any(n < 2 for n in args.robots) or any(t <= 0 for t in args.windows) or args.configs < 1:
         raise UsageError("--robots must be >= 2, --windows > 0 s, --configs >= 1")
+    varied = [key for key, _ in args.vary or ()]
+    if len(set(varied)) < len(varied):
+        raise UsageError(f"--vary: a key is given twice ({', '.join(varied)})")
     out = Path(args.out)
-    sweep(args.world, args.robots, args.windows, args.configs, out, engine=args.engine or "kinematic",
-          workers=args.jobs, progress=a.progress(args))
+    result = sweep(args.world, args.robots, args.windows, args.configs, out, engine=args.engine or "kinematic",
+                   vary=dict(args.vary or ()), workers=args.jobs, progress=a.progress(args))
     print((out / "report.md").read_text())
+    a.json_result(args, {"out": out, "report": out / "report.md", **result})
     return 0
 
 
@@ -101,6 +108,7 @@ def cmd_report(args) -> int:
         raise UsageError(str(exc)) from None
     for path in paths:
         print(f"report: {path}")
+    a.json_result(args, {"reports": paths})
     return 0
 
 
@@ -108,9 +116,28 @@ def cmd_snapshot(args) -> int:
     from distrecon.protocol.trace import TraceError
 
     try:
-        snapshots(Path(args.run), args.at)
+        paths = snapshots(Path(args.run), args.at)
     except (TraceError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    for p in paths:
+        print(f"snapshot: {p}")
+    a.json_result(args, {"snapshots": paths})
+    return 0
+
+
+def cmd_worlds(args) -> int:
+    from distrecon.world import shipped
+
+    worlds, faults = shipped.worlds(), shipped.faults()
+    width = max(len(s.name) for s in worlds + faults)
+    print("worlds (distrecon up NAME, or any command that takes a world file):")
+    for s in worlds:
+        print(f"  {s.name:<{width}}  {s.summary}")
+    print("fault files (--faults NAME):")
+    for s in faults:
+        print(f"  {s.name:<{width}}  {s.summary}")
+    print(f"files in {shipped.WORLDS_DIR}")
+    a.json_result(args, {"worlds": [vars(s) for s in worlds], "faults": [vars(s) for s in faults]})
     return 0
 
 
@@ -119,13 +146,18 @@ def add(sub) -> None:
     a.world_arg(p)
     p.add_argument("--policy", type=a.policy, help="check this policy instead of the world's")
     p.add_argument("--set", action="append", type=a.assignment, metavar="KEY=VALUE", help="override a world-file value")
+    a.json_flag(p)
     p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("worlds", help="list the shipped worlds and fault files, a line each")
+    a.json_flag(p)
+    p.set_defaults(func=cmd_worlds)
 
     p = sub.add_parser("run", help="simulate a world in one process")
     a.world_arg(p)
     p.add_argument("--out", help="run directory (default runs/<world>-<policy>, numbered -2, -3, ... if taken)")
     a.override_flags(p, aux=False)
-    p.add_argument("--json", action="store_true", help="also print metrics.json")
+    a.json_flag(p)
     p.add_argument("--snapshots", type=a.times, metavar="T1,T2,...", help="render top-down snapshots at these times")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)
@@ -133,6 +165,7 @@ def add(sub) -> None:
     p = sub.add_parser("snapshot", help="render top-down snapshots of a recorded run (headless)")
     p.add_argument("run", help="run directory (or trace file)")
     p.add_argument("--at", type=a.times, required=True, metavar="T1,T2,...", help="times in seconds")
+    a.json_flag(p)
     p.set_defaults(func=cmd_snapshot)
 
     p = sub.add_parser("compare", help="run several policies on the same world: figures, table, the paper's claims")
@@ -143,21 +176,28 @@ def add(sub) -> None:
     p.add_argument("--jobs", type=a.positive_int, help="runs at a time (default: the number of cores)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     a.override_flags(p, policy_flag=False, aux=False)
+    a.json_flag(p)
     p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("sweep", help="control deviation against team size and window length (generated worlds)")
+    p = sub.add_parser("sweep", help="control deviation against team size, window length and any numeric world "
+                       "key (generated worlds)")
     a.world_arg(p, "template world file: the method's parameters")
     p.add_argument("--robots", type=a.csv(int), default=[5, 10, 15, 20], help="team sizes (default 5,10,15,20)")
     p.add_argument("--windows", type=a.csv(float), default=[20.0, 30.0, 40.0],
                    help="window lengths, s (default 20,30,40)")
+    p.add_argument("--vary", action="append", type=a.variation, metavar="KEY=V1,V2,...",
+                   help="also sweep a numeric world key over these values, e.g. reconnection.c=0.3,0.5 or "
+                        "robots.*.speed_limit=0.8,1.25 (repeatable: every combination; checked like the file)")
     p.add_argument("--configs", type=int, default=3, help="initial configurations per setting (default 3)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--engine", choices=ENGINES,
                    help="world engine of the generated worlds (default kinematic)")
     p.add_argument("--jobs", type=a.positive_int, help="runs at a time (default: the number of cores)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    a.json_flag(p)
     p.set_defaults(func=cmd_sweep)
 
     p = sub.add_parser("report", help="re-draw every figure and report.md from saved traces")
     p.add_argument("dir", help="a run, compare or sweep directory")
+    a.json_flag(p)
     p.set_defaults(func=cmd_report)

@@ -32,7 +32,8 @@ def cmd_up(args) -> int:
         raise UsageError(str(exc)) from None
     code = up.run()
     times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
-    if (out / "metrics.json").exists():
+    metrics_path = out / "metrics.json"
+    if metrics_path.exists():
         try:
             if times:
                 snapshots(out, times)
@@ -41,6 +42,10 @@ def cmd_up(args) -> int:
             log.info("report %s", run_report(out))
         except ValueError as exc:
             log.warning("no figures: %s", exc)
+    import json
+
+    a.json_result(args, {"exit_code": code, "out": out, "trace": out / "trace.mcap",
+                         "metrics": json.loads(metrics_path.read_text()) if metrics_path.exists() else None})
     return code
 
 
@@ -74,6 +79,7 @@ def cmd_deploy(args) -> int:
         log.warning("%s has aux = \"channel\": the channel process relays robot commands and is trusted as the "
                     "coordinator is; with real radios set aux = \"direct\" (deploy/README.md, access control)",
                     args.world)
+    a.json_result(args, {"out": out, "install_dir": dep.install_dir, "files": sorted(str(p) for p in written)})
     return 0
 
 
@@ -98,6 +104,7 @@ def add(sub) -> None:
                    help="do not start this process: world when robot bridges take its place (realtime)")
     g.add_argument("--run", type=keys.run_id, help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
                    "robot bridges must be given the same")
+    a.json_flag(p)
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("deploy", help="write the Zenoh configs, credentials and systemd units of a multi-host run")
@@ -121,4 +128,5 @@ def add(sub) -> None:
     p.add_argument("--ros-connect", metavar="ENDPOINT", default="tcp/127.0.0.1:7447",
                    help="the robot's own ROS 2 Zenoh router, in the bridge unit (default tcp/127.0.0.1:7447, "
                         "rmw_zenoh's): the run's router admits distrecon's users only")
+    a.json_flag(p)
     p.set_defaults(func=cmd_deploy)

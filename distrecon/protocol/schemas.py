@@ -338,6 +338,8 @@ def _optional(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
                       for key in ("applied", "heard")},
         COMMAND: {"valid_until": lambda v: _is_num(v) and abs(v) <= lim.max_time,
                   "instance": lambda v: _is_num(v) and 0 < v < 1e10},
+        TRACE_META: {"versions": lambda v: isinstance(v, dict) and len(v) <= 64 and all(
+            isinstance(k, str) and isinstance(x, str) and len(k) <= 64 and len(x) <= 200 for k, x in v.items())},
     }
 
 
@@ -481,7 +483,10 @@ JSON_SCHEMAS: dict[str, dict] = {
         "missing_nominal": {"type": "array", "items": {"type": "string"}}},
         ["tick", "policy", "u_nom", "u", "qp", "edges", "events", "window"]),
     TRACE_META: _schema(TRACE_META, {"world_text": {"type": "string"}, "world_source": {"type": "string"},
-                                     "overrides": {"type": "object"}, "faults_text": {"type": "string"}},
+                                     "overrides": {"type": "object"}, "faults_text": {"type": "string"},
+                                     "versions": {"type": "object", "additionalProperties": {"type": "string"},
+                                                  "description": "distrecon, python and library versions, "
+                                                                 "git revision (protocol.provenance)"}},
                         ["world_text", "world_source", "overrides"]),
     NODE_STATUS: _schema(NODE_STATUS, {"node": {"type": "string"},
                                        "counters": {"type": "object", "additionalProperties": {"type": "number"}},

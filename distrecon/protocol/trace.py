@@ -37,7 +37,7 @@ from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from distrecon.protocol import keys, processes, schemas
+from distrecon.protocol import keys, processes, provenance, schemas
 from distrecon.world.load import merge_faults, parse_world
 from distrecon.world.model import World
 from distrecon.world.overrides import FLAGS
@@ -80,7 +80,7 @@ def meta_message(world: World, world_text: str, faults_text: str | None = None, 
     rebuild `world` from the trace alone."""
     meta = {"schema": schemas.TRACE_META, "header": schemas.header(processes.RUNNER, 0, 0.0),
             "world_text": world_text, "world_source": world.source, "overrides": dict(overrides or {}),
-            "created": time.time(), **extra}
+            "created": time.time(), "versions": provenance.versions(), **extra}
     if faults_text is not None:
         meta["faults_text"] = faults_text
     return meta

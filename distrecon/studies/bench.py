@@ -26,10 +26,10 @@ from distrecon.protocol import schemas
 from distrecon.stats import p50_p99_ms
 from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus, free_port
 from distrecon.world.generate import patrol_world, to_toml
+from distrecon.world.shipped import WORLDS_DIR
 
 log = logging.getLogger(__name__)
 
-WORLDS = Path(__file__).resolve().parents[2] / "worlds"
 
 
 def zenoh_round_trip(samples: int = 1000, payload: int = 200) -> dict:
@@ -100,7 +100,7 @@ def loop(seconds: float = 20.0) -> dict:
         tmp = Path(tmp)
         gen = tmp / "patrol20.toml"
         gen.write_text(to_toml(patrol_world(20, seed=1)))
-        worlds = {5: WORLDS / "patrol5.toml", 20: gen}
+        worlds = {5: WORLDS_DIR / "patrol5.toml", 20: gen}
         out["realtime"] = {}
         for n, path in worlds.items():
             for lean in (False, True):
@@ -118,7 +118,7 @@ def loop(seconds: float = 20.0) -> dict:
                     "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"]}
         out["lockstep_patrol5_kinematic"] = {}
         for lean in (False, True):
-            m = _up(_variant(WORLDS / "patrol5.toml", tmp, "lock", lean), tmp / f"lock{lean}", "lockstep",
+            m = _up(_variant(WORLDS_DIR / "patrol5.toml", tmp, "lock", lean), tmp / f"lock{lean}", "lockstep",
                     {"engine": "kinematic"})
             wall = m["run"]["wall_s"]
             out["lockstep_patrol5_kinematic"]["lean" if lean else "shipped"] = {
@@ -140,7 +140,7 @@ def sim(seconds: float = 10.0, sizes=(5, 20, 50)) -> dict:
         for n in sizes:
             d = patrol_world(n, seed=1)
             d["engine"] = "pybullet"
-            d["pybullet"] = {"robot": str(WORLDS / "assets" / "diffbot" / "diffbot.urdf")}
+            d["pybullet"] = {"robot": str(WORLDS_DIR / "assets" / "diffbot" / "diffbot.urdf")}
             path = Path(tmp) / f"sim{n}.toml"
             path.write_text(to_toml(d))
             world = parse_world(tomllib.loads(path.read_text()), source=str(path))

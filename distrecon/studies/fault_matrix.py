@@ -20,11 +20,10 @@ import tempfile
 from pathlib import Path
 
 from distrecon.world.generate import patrol_world, to_toml
+from distrecon.world.shipped import WORLDS_DIR
 
 log = logging.getLogger(__name__)
 
-ROOT = Path(__file__).resolve().parents[2]
-WORLDS = ROOT / "worlds"
 FAULTS = ("none", "loss10", "loss30", "burst", "latency200", "outage5s", "partition10s", "latency500")
 # name -> (world file or "generated:<n>", overrides)
 MATRIX_WORLDS = {
@@ -43,7 +42,7 @@ def _world_path(spec: str, tmp: Path) -> Path:
         if not path.exists():
             path.write_text(to_toml(patrol_world(n, seed=0, name=f"team{n}")))
         return path
-    return WORLDS / spec
+    return WORLDS_DIR / spec
 
 
 def run_cell(world_path: Path, overrides: dict, faults: str | None, out: Path) -> dict:
@@ -94,7 +93,7 @@ def matrix(worlds=tuple(MATRIX_WORLDS), faults=FAULTS, seconds: float | None = N
             path = _world_path(spec, tmp)
             ov = dict(overrides, **({"duration": seconds} if seconds else {}))
             for fault in faults:
-                fpath = None if fault == "none" else str(WORLDS / "faults" / f"{fault}.toml")
+                fpath = None if fault == "none" else str(WORLDS_DIR / "faults" / f"{fault}.toml")
                 log.info("fault matrix: %s x %s", name, fault)
                 cell = run_cell(path, ov, fpath, tmp / f"{name}-{fault}")
                 cells[f"{name} x {fault}"] = cell

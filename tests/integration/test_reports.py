@@ -46,18 +46,31 @@ def test_compare_draws_every_figure_and_table_and_report_redraws_them(tmp_path):
 
 
 @pytest.mark.slow
-def test_sweep_draws_both_plots(tmp_path):
+def test_sweep_over_size_window_and_a_world_key_draws_every_plot(tmp_path):
     out = tmp_path / "sweep"
-    cli("sweep", str(WORLDS / "patrol5.toml"), "--robots", "3,4", "--windows", "10,15", "--configs", "1",
-        "--out", str(out), "-q")
+    stdout = cli("sweep", str(WORLDS / "patrol5.toml"), "--robots", "3,4", "--windows", "10", "--configs", "1",
+                 "--vary", "reconnection.c=0.4,0.5", "--out", str(out), "-q", "--json")
+    assert json.loads(stdout)["rows"]  # --json: JSON alone on stdout
     rows = json.loads((out / "sweep.json").read_text())
-    assert {(r["n_robots"], r["window"]) for r in rows} == {(3, 10.0), (3, 15.0), (4, 10.0), (4, 15.0)}
+    assert {(r["n_robots"], r["window"], r["vary"]["reconnection.c"]) for r in rows} == {
+        (3, 10.0, 0.4), (3, 10.0, 0.5), (4, 10.0, 0.4), (4, 10.0, 0.5)}
     assert all(r["mean_control_deviation"] is not None for r in rows)
-    for name in ("deviation_vs_robots.png", "deviation_vs_window.png"):
+    worlds = {r["vary"]["reconnection.c"]: (out / r["run"] / "world.toml").read_text() for r in rows if r["n_robots"] == 3}
+    assert "c = 0.4" in worlds[0.4] and "c = 0.5" in worlds[0.5]  # the value reached the run's world
+    for name in ("deviation_vs_robots.png", "deviation_vs_window.png", "deviation_vs_reconnection_c.png"):
         assert (out / "figures" / name).stat().st_size > 10_000
         (out / "figures" / name).unlink()
     cli("report", str(out))
-    assert (out / "figures" / "deviation_vs_window.png").exists() and "| robots |" in (out / "report.md").read_text()
+    assert (out / "figures" / "deviation_vs_reconnection_c.png").exists()
+    assert "| robots | window (s) | reconnection.c |" in (out / "report.md").read_text()
+
+
+def test_sweep_refuses_a_varied_key_that_makes_no_world_before_any_run(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "distrecon", "sweep", "patrol5", "--robots", "3", "--windows", "10",
+                           "--vary", "reconnection.cc=0.4,0.5", "--out", str(tmp_path / "s")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "reconnection.cc" in proc.stderr and "Traceback" not in proc.stderr
+    assert not (tmp_path / "s" / "runs").exists()
 
 
 def edge(connected, triggered=1.0, tp=5.0, within=True, slack=False):
