@@ -90,19 +90,20 @@ def csv(kind):
 
 
 def world_file(text: str) -> str:
-    """A world file's path, or a shipped world's name (distrecon.world.shipped)."""
+    """A shipped world's name as its path; any other text as given (`load` reports a missing
+    file in one line, naming the shipped worlds)."""
     try:
         return str(shipped.world_path(text))
-    except WorldError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    except WorldError:
+        return text
 
 
 def faults_file(text: str) -> str:
-    """A faults file's path, or a shipped fault file's name."""
+    """A shipped fault file's name as its path; any other text as given."""
     try:
         return str(shipped.faults_path(text))
-    except WorldError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+    except WorldError:
+        return text
 
 
 def variation(text: str) -> tuple[str, list[float]]:
@@ -209,6 +210,9 @@ def overrides(args) -> dict:
 def load(args) -> tuple[World, str]:
     """The world of a command's arguments (faults file and overrides laid over it, checked for
     the controller) and its file's text."""
+    shipped.world_path(args.world)  # a missing file: one line naming the shipped worlds
+    if getattr(args, "faults", None):
+        shipped.faults_path(args.faults)
     world = load_world(args.world, faults=getattr(args, "faults", None), overrides=overrides(args))
     return world, Path(args.world).read_text(encoding="utf-8")
 

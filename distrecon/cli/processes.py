@@ -3,6 +3,8 @@ router, bridge, fake-ros2-robot. Each opens its Zenoh session and calls its node
 
 from __future__ import annotations
 
+import os
+
 from distrecon.cli import args as a
 from distrecon.errors import UsageError
 
@@ -26,6 +28,31 @@ def _require_ros2() -> None:
     try:
         codec.typestore()
     except codec.Ros2Unavailable as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _domain_id(args) -> int:
+    """--domain-id, else ROS_DOMAIN_ID from the environment, else 0; UsageError unless 0..232."""
+    from distrecon.bridges.ros2 import codec
+
+    if args.domain_id is not None:
+        raw, where = args.domain_id, "--domain-id"
+    else:
+        raw, where = os.environ.get("ROS_DOMAIN_ID", "").strip() or "0", "ROS_DOMAIN_ID (environment)"
+    try:
+        return codec.check_domain_id(int(raw))
+    except ValueError:
+        raise UsageError(f"{where} {raw!r}: expected a ROS domain id, an integer 0..{codec.DOMAIN_ID_MAX}") from None
+
+
+def _frames(args):
+    """The frame ids the robot's messages must name (--odom-frame-id, --base-frame, --pose-frame-id)."""
+    from distrecon.bridges.ros2 import codec
+
+    try:
+        return codec.Frames(odom=args.odom_frame_id, base=args.base_frame,
+                            world=getattr(args, "pose_frame_id", codec.Frames.world))
+    except ValueError as exc:
         raise UsageError(str(exc)) from None
 
 
@@ -86,9 +113,10 @@ def cmd_bridge(args) -> int:
     world, _ = a.load(args)
     a.robot(args, world, args.robot)
     _require_ros2()
-    ros = RosSide(namespace=args.namespace or args.robot, style=args.style, domain=args.domain,
-                  cmd_topic=args.cmd_topic, odom_topic=args.odom_topic, pose_topic=args.pose_topic,
-                  odom_frame=args.odom_frame, legacy_attachment=args.legacy_attachment,
+    ros = RosSide(namespace=args.namespace or args.robot, style=args.style, domain=_domain_id(args),
+                  distro=args.ros_distro, cmd_type=args.cmd_type, cmd_topic=args.cmd_topic,
+                  odom_topic=args.odom_topic, pose_topic=args.pose_topic, odom_frame=args.odom_frame,
+                  frames=_frames(args), legacy_attachment=args.legacy_attachment,
                   connect=tuple(args.ros_connect or ()), mode=args.ros_mode)
     return main(world, args.robot, a.session(args), args.run, ros, epoch=args.epoch, serve=args.serve)
 
@@ -99,9 +127,11 @@ def cmd_fake_robot(args) -> int:
     world, _ = a.load(args)
     a.robot(args, world, args.robot)
     _require_ros2()
+    domain, frames = _domain_id(args), _frames(args)  # checked before the session opens
     with _bus(args) as bus:
         return fake.main(world, bus, args.robot, namespace=args.namespace or args.robot, style=args.style,
-                         domain=args.domain, log_path=args.log)
+                         domain=domain, distro=args.ros_distro, cmd_type=args.cmd_type, frames=frames,
+                         log_path=args.log)
 
 
 def _process_flags(p, announce: bool = True) -> None:
@@ -110,6 +140,28 @@ def _process_flags(p, announce: bool = True) -> None:
     if announce:
         a.announce_after_flag(p)
     a.session_flags(p)
+
+
+def _ros_flags(p, commands: str) -> None:
+    """The ROS 2 conventions a bridge and a fake robot share: domain, distribution, command
+    type, frame ids of odometry. commands: how the verb uses cmd_vel (for the help)."""
+    from distrecon.bridges.ros2.codec import CMD_TYPES, DEFAULT_CMD_TYPE, DISTROS, DOMAIN_ID_MAX
+
+    p.add_argument("--domain-id", "--domain", dest="domain_id", metavar="N",
+                   help=f"ROS_DOMAIN_ID, 0..{DOMAIN_ID_MAX}: the first part of rmw_zenoh keys "
+                        "(default: the ROS_DOMAIN_ID environment variable, else 0)")
+    p.add_argument("--ros-distro", choices=DISTROS, default=DISTROS[0],
+                   help="jazzy: rmw_zenoh keys with RIHS01 type hashes (default); humble: rmw_zenoh_cpp for "
+                        "Humble, TypeHashNotSupported in place of the hash")
+    defaults = ", ".join(f"{t} on {d}" for d, t in DEFAULT_CMD_TYPE.items())
+    p.add_argument("--cmd-type", choices=list(CMD_TYPES), default=None,
+                   help=f"{commands} geometry_msgs/TwistStamped or Twist (default: the distribution's, {defaults}); "
+                        "on rmw_zenoh the type is in the key: the wrong one reaches nothing")
+    p.add_argument("--base-frame", default="base_link",
+                   help="the robot's body frame: odometry's child_frame_id and TwistStamped's header.frame_id "
+                        "(default base_link)")
+    p.add_argument("--odom-frame-id", default="odom",
+                   help="header.frame_id of the robot's nav_msgs/Odometry (default odom)")
 
 
 def add(sub) -> None:
@@ -171,10 +223,12 @@ def add(sub) -> None:
     p.add_argument("--namespace", help="the robot's ROS namespace (default: the robot id)")
     p.add_argument("--style", choices=STYLES, default=STYLES[0],
                    help="rmw_zenoh keys and attachments (default), or zenoh-bridge-ros2dds keys")
-    p.add_argument("--domain", type=int, default=0, help="ROS_DOMAIN_ID (rmw_zenoh keys)")
-    p.add_argument("--cmd-topic", default="cmd_vel", help="geometry_msgs/Twist topic (default cmd_vel)")
+    _ros_flags(p, "publish commands as")
+    p.add_argument("--cmd-topic", default="cmd_vel", help="the commands' topic (default cmd_vel)")
     p.add_argument("--odom-topic", default="odom", help="nav_msgs/Odometry topic (default odom)")
     p.add_argument("--pose-topic", help="use a geometry_msgs/PoseStamped topic (motion capture) instead of odometry")
+    p.add_argument("--pose-frame-id", default="world",
+                   help="header.frame_id of the --pose-topic poses: the world (motion-capture) frame (default world)")
     p.add_argument("--odom-frame", choices=("start", "world"), default="start",
                    help="start: the odometry frame starts at the robot's start pose of the world file (default); "
                         "world: the robot's odometry is already in the world frame")
@@ -195,7 +249,7 @@ def add(sub) -> None:
     p.add_argument("--robot", required=True, help="robot id")
     p.add_argument("--namespace", help="ROS namespace (default: the robot id)")
     p.add_argument("--style", choices=STYLES, default=STYLES[0])
-    p.add_argument("--domain", type=int, default=0)
+    _ros_flags(p, "listen for commands as")
     p.add_argument("--log", metavar="FILE", help="append its ground truth to this JSON-lines file")
     a.override_flags(p)
     a.session_flags(p)

@@ -63,7 +63,7 @@ def _resolve(text: str, folder: Path, what: str, known: list[Shipped]) -> Path:
     name = text[:-5] if text.endswith(".toml") else text
     if "/" not in name and (folder / f"{name}.toml").is_file():
         return folder / f"{name}.toml"
-    raise WorldError(text, "", f"an existing {what} file or the name of a shipped one "
+    raise WorldError(text, "", f"an existing {what} file (no such file) or the name of a shipped one "
                      f"({', '.join(s.name for s in known)})", has_got=False)
 
 

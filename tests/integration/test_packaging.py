@@ -83,3 +83,4 @@ def test_a_world_name_that_is_not_shipped_is_one_line_naming_the_shipped_ones(tm
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "patrol7" in proc.stderr and "patrol5" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.stderr.strip().count("\n") == 0, proc.stderr

@@ -49,22 +49,30 @@ def simulator(engine):
 BRIDGE_EPOCH = {}  # the epoch the bridges of a clock were given (their run's instance)
 
 
-def ros2_bridges(clock):
-    """A ROS 2 bridge per robot, each in front of a fake ROS 2 robot speaking rmw_zenoh."""
-    out, epoch = [], f"{time.time():.3f}"  # no recorder here: the run's t = 0 is now
-    BRIDGE_EPOCH[clock] = float(epoch)
-    for r in ROBOTS:
-        out.append(["fake-ros2-robot", str(WORLD), "--robot", r])
-        out.append(["bridge", "ros2", str(WORLD), "--robot", r, "--aux", "direct", "--duration", "3600",
-                    "--epoch", epoch])
-    return out
+def ros2_bridges(*ros_flags):
+    """A ROS 2 bridge per robot, each in front of a fake ROS 2 robot speaking rmw_zenoh, both
+    given the same ROS flags (distribution, domain, command type, frame ids)."""
+    def argv(clock):
+        out, epoch = [], f"{time.time():.3f}"  # no recorder here: the run's t = 0 is now
+        BRIDGE_EPOCH[clock] = float(epoch)
+        for r in ROBOTS:
+            out.append(["fake-ros2-robot", str(WORLD), "--robot", r, *ros_flags])
+            out.append(["bridge", "ros2", str(WORLD), "--robot", r, "--aux", "direct", "--duration", "3600",
+                        "--epoch", epoch, *ros_flags])
+        return out
+    return argv
 
 
 ROBOTS = ["r1", "r2", "r3", "r4", "r5"]
+# Humble's keys (no type hashes), Twist, a ROS_DOMAIN_ID and a robot's own frame names
+HUMBLE = ("--ros-distro", "humble", "--cmd-type", "twist", "--domain-id", "17", "--odom-frame-id", "odom_wheels",
+          "--base-frame", "base_footprint")
 IMPLEMENTATIONS = {
     "kinematic": simulator("kinematic"),
     "pybullet": simulator("pybullet"),
-    "ros2_bridge": Implementation(ros2_bridges, [f"bridge/{r}" for r in ROBOTS], lambda robot: f"bridge/{robot}"),
+    "ros2_bridge": Implementation(ros2_bridges(), [f"bridge/{r}" for r in ROBOTS], lambda robot: f"bridge/{robot}"),
+    "ros2_bridge_humble": Implementation(ros2_bridges(*HUMBLE), [f"bridge/{r}" for r in ROBOTS],
+                                         lambda robot: f"bridge/{robot}"),
 }
 
 

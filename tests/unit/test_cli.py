@@ -11,6 +11,7 @@ from distrecon.cli import args as a
 from distrecon.cli import build_parser, main
 from distrecon.protocol import provenance
 from distrecon.world import shipped
+from distrecon.world.reader import WorldError
 
 
 def test_every_verb_answers_version(capsys):
@@ -58,10 +59,11 @@ def test_shipped_names_resolve_and_a_path_that_exists_wins(tmp_path, monkeypatch
     monkeypatch.chdir(tmp_path)
     (tmp_path / "patrol5").write_text("mine")
     assert shipped.world_path("patrol5") == tmp_path.joinpath("patrol5").relative_to(tmp_path)
-    with pytest.raises(argparse.ArgumentTypeError, match="lab3, obstacles, patrol5"):
-        a.world_file("nowhere/patrol5")
-    with pytest.raises(argparse.ArgumentTypeError, match="latency200"):
-        a.faults_file("latency9000")
+    with pytest.raises(WorldError, match="no such file.*lab3, obstacles, patrol5"):
+        shipped.world_path("nowhere/patrol5")
+    with pytest.raises(WorldError, match="latency200"):
+        shipped.faults_path("latency9000")
+    assert a.world_file("nowhere/patrol5") == "nowhere/patrol5"  # load() reports it, in one line
 
 
 def test_plain_makes_strict_json():

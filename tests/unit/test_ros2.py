@@ -1,5 +1,6 @@
-"""ROS 2 over Zenoh, pinned: rmw_zenoh key expressions and attachments, CDR bytes, the mapping
-of odometry onto the world contract, and the fake robot's rmw_zenoh behaviour."""
+"""ROS 2 over Zenoh, pinned: rmw_zenoh key expressions (Jazzy and Humble, any ROS_DOMAIN_ID) and
+attachments, CDR bytes (Twist, TwistStamped), the mapping of odometry onto the world contract,
+frame_id checks, and the fake robot's rmw_zenoh behaviour."""
 
 from __future__ import annotations
 
@@ -13,8 +14,14 @@ from distrecon.bridges.ros2 import codec as ros2
 from distrecon.bridges.ros2.fake import FakeRos2Robot
 from distrecon.world.load import load_world
 
-# geometry_msgs/msg/Twist's RIHS01 type hash, as rmw_zenoh robots use it (Jazzy)
+# RIHS01 type hashes as rmw_zenoh robots use them on Jazzy (published values: `ros2 topic info
+# --verbose` output, and rmw_zenoh clients that hard-code them, e.g. a TwistStamped cmd_vel key
+# taken from a live robot); rosbags computes the same
 TWIST_HASH = "RIHS01_9c45bf16fe0983d80e3cfe750d6835843d265a9a6c46bd2e609fcddde6fb8d2a"
+TWIST_STAMPED_HASH = "RIHS01_5f0fcd4f81d5d06ad9b4c4c63e3ea51b82d6ae4d0558f1d475229b1121db6f64"
+ODOMETRY_HASH = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
+# rmw_zenoh_cpp for Humble (0.1.x) writes this constant where Jazzy writes the type hash
+HUMBLE_HASH = "TypeHashNotSupported"
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +105,7 @@ class NoBus:
 
 
 def test_the_fake_robot_drops_twists_without_an_attachment_as_rmw_zenoh_does(store):
-    robot = FakeRos2Robot(load_world(WORLDS / "lab3.toml"), NoBus(), "r1", "r1")
+    robot = FakeRos2Robot(load_world(WORLDS / "lab3.toml"), NoBus(), "r1", "r1", cmd_type="twist")
     twist = ros2.encode_twist(store, 0.3, 0.1)
     robot._on_cmd("k", twist, None)
     assert robot.cmd == (0.0, 0.0) and robot.dropped_without_attachment == 1
@@ -123,13 +130,15 @@ def test_a_measurement_in_the_odometry_frame_is_moved_to_the_world_frame():
 
 
 class RecordingRosBus:
-    """The robot's ROS side, recording what the bridge sends (node-logic fake)."""
+    """The robot's ROS side, recording what the bridge sends (node-logic fake): (v, omega) of
+    each command in `twists`, (key, payload) in `sent`. ros_type: the commands' type."""
 
-    def __init__(self, store):
-        self.store, self.twists = store, []
+    def __init__(self, store, ros_type=ros2.TWIST_STAMPED):
+        self.store, self.ros_type, self.twists, self.sent = store, ros_type, [], []
 
     def publish_absolute(self, key, payload, attachment=None):
-        self.twists.append(ros2.decode_twist(self.store, payload))
+        self.sent.append((key, payload))
+        self.twists.append(ros2.decode_cmd(self.store, self.ros_type, payload))
 
     def subscribe_absolute(self, key, handler):
         pass
@@ -141,13 +150,14 @@ class RecordingRosBus:
         return "0" * 32
 
 
-def bridge_on(store, world_file="lab3.toml", duration=None, hub=None):
+def bridge_on(store, world_file="lab3.toml", duration=None, hub=None, **bridge_options):
     from distrecon.bridges.ros2.bridge import CmdVel, Ros2Bridge
     from distrecon.transport.bus import MemoryBus, MemoryHub
 
     world = load_world(WORLDS / world_file, overrides={"duration": duration} if duration else None)
     ros = RecordingRosBus(store)
-    return Ros2Bridge(world, MemoryBus(hub or MemoryHub()), CmdVel(ros, "r1", "r1"), "r1", "r1"), ros, world
+    bridge = Ros2Bridge(world, MemoryBus(hub or MemoryHub()), CmdVel(ros, "r1", "r1"), "r1", "r1", **bridge_options)
+    return bridge, ros, world
 
 
 def test_a_bridge_leaves_its_robot_stopped_however_it_ends(store):
@@ -249,22 +259,204 @@ def test_a_repeated_measurement_does_not_look_fresh(store):
     assert bridge.counters["ros_measurements"] == 3 and bridge.counters["ros_stamp_resets"] == 1
 
 
-@pytest.mark.parametrize("flags,message", [
-    (["--namespace", "team//r1"], "is not a ROS 2 topic name"),
-    (["--odom-topic", "odom*"], "is not a ROS 2 topic name"),
-    (["--epoch", "nan"], "expected a UNIX time in seconds"),
-    (["--zenoh-config", "/nonexistent/bridge.json5"], "not a usable Zenoh config"),
-    (["--zenoh-config", "deploy/local/peer.json5", "--mode", "client"], "--zenoh-config is used as is"),
-    (["--connect", "garbage"], "bad --connect endpoint"),
+@pytest.mark.parametrize("verb,flags,env,message", [
+    ("bridge", ["--namespace", "team//r1"], {}, "is not a ROS 2 topic name"),
+    ("bridge", ["--odom-topic", "odom*"], {}, "is not a ROS 2 topic name"),
+    ("bridge", ["--epoch", "nan"], {}, "expected a UNIX time in seconds"),
+    ("bridge", ["--zenoh-config", "/nonexistent/bridge.json5"], {}, "not a usable Zenoh config"),
+    ("bridge", ["--zenoh-config", "deploy/local/peer.json5", "--mode", "client"], {}, "--zenoh-config is used as is"),
+    ("bridge", ["--connect", "garbage"], {}, "bad --connect endpoint"),
+    ("bridge", ["--domain-id", "233"], {}, "--domain-id '233': expected a ROS domain id, an integer 0..232"),
+    ("bridge", ["--domain-id", "-1"], {}, "expected a ROS domain id, an integer 0..232"),
+    ("bridge", [], {"ROS_DOMAIN_ID": "seven"}, "ROS_DOMAIN_ID (environment) 'seven': expected a ROS domain id"),
+    ("bridge", ["--cmd-type", "twiststamped"], {}, "argument --cmd-type: invalid choice"),
+    ("bridge", ["--ros-distro", "iron"], {}, "argument --ros-distro: invalid choice"),
+    ("bridge", ["--odom-frame-id", "/odom"], {}, "--odom-frame-id '/odom' is not a tf2 frame id"),
+    ("bridge", ["--pose-frame-id", "my world"], {}, "--pose-frame-id 'my world' is not a tf2 frame id"),
+    ("fake-ros2-robot", ["--domain-id", "300"], {}, "--domain-id '300': expected a ROS domain id"),
+    ("fake-ros2-robot", ["--base-frame", ""], {}, "--base-frame '' is not a tf2 frame id"),
 ])
-def test_bad_bridge_flags_are_one_line_and_exit_2(flags, message):
+def test_bad_bridge_flags_are_one_line_and_exit_2(verb, flags, env, message):
+    import os
     import subprocess
     import sys
 
     from runtime_helpers import ROOT
 
-    out = subprocess.run([sys.executable, "-m", "distrecon", "bridge", "ros2", str(WORLDS / "lab3.toml"),
+    kind = ["ros2"] if verb == "bridge" else []
+    out = subprocess.run([sys.executable, "-m", "distrecon", verb, *kind, str(WORLDS / "lab3.toml"),
                           "--robot", "r1", "--run", "flags-test", *flags], capture_output=True, text=True,
-                         cwd=ROOT, timeout=60)
+                         cwd=ROOT, timeout=60, env={**os.environ, **env})
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     assert message in out.stderr.strip().splitlines()[-1], out.stderr  # argparse prints its usage first
+
+
+# --- ROS 2 conventions: command types, distributions, domains, frames --------------------------------
+
+
+def test_twist_stamped_cdr_bytes(store):
+    """Header (int32 sec, uint32 nanosec, a CDR string: uint32 length with its NUL, the bytes),
+    padding to the doubles' 8-byte alignment, then the Twist's 6 doubles."""
+    data = ros2.encode_twist_stamped(store, 0.5, -0.25, stamp=12.5, frame_id="base_link")
+    assert data == (b"\x00\x01\x00\x00" + struct.pack("<iII", 12, 500_000_000, 10) + b"base_link\x00"
+                    + b"\x00\x00" + struct.pack("<6d", 0.5, 0, 0, 0, 0, -0.25))
+    assert ros2.decode_twist_stamped(store, data) == (0.5, -0.25, 12.5, "base_link")
+    assert ros2.decode_cmd(store, ros2.TWIST_STAMPED, data) == (0.5, -0.25)
+    humble = ros2.typestore("humble")  # the same definitions, the same bytes
+    assert ros2.encode_twist_stamped(humble, 0.5, -0.25, stamp=12.5) == data
+    assert ros2.encode_cmd(humble, ros2.TWIST, 0.5, -0.25) == ros2.encode_twist(store, 0.5, -0.25)
+
+
+def test_the_type_hashes_are_the_published_ones(store):
+    assert store.hash_rihs01(ros2.TWIST) == TWIST_HASH
+    assert store.hash_rihs01(ros2.TWIST_STAMPED) == TWIST_STAMPED_HASH
+    assert store.hash_rihs01(ros2.ODOMETRY) == ODOMETRY_HASH
+
+
+@pytest.mark.parametrize("options,key", [
+    ({}, f"0/r1/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/{TWIST_STAMPED_HASH}"),  # Jazzy's default
+    ({"cmd_type": "twist"}, f"0/r1/cmd_vel/geometry_msgs::msg::dds_::Twist_/{TWIST_HASH}"),
+    ({"distro": "humble"}, f"0/r1/cmd_vel/geometry_msgs::msg::dds_::Twist_/{HUMBLE_HASH}"),  # Humble's default
+    ({"distro": "humble", "cmd_type": "twist_stamped", "domain": 42},
+     f"42/r1/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/{HUMBLE_HASH}"),
+    ({"domain": 232}, f"232/r1/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/{TWIST_STAMPED_HASH}"),
+    ({"distro": "humble", "style": "ros2dds"}, "r1/cmd_vel"),  # zenoh-bridge-ros2dds: no type in the key
+])
+def test_cmd_vel_keys_by_distribution_type_and_domain(store, options, key):
+    from distrecon.bridges.ros2.bridge import CmdVel
+
+    cmd = CmdVel(RecordingRosBus(store), "r1", "r1", **options)
+    assert cmd.key == key
+
+
+def test_odometry_keys_and_graph_tokens_by_distribution(store):
+    jazzy = ros2.Topic("/r1/odom", ros2.ODOMETRY, domain=3)
+    humble = ros2.Topic("/r1/odom", ros2.ODOMETRY, domain=3, distro="humble")
+    assert jazzy.key(store) == f"3/r1/odom/nav_msgs::msg::dds_::Odometry_/{ODOMETRY_HASH}"
+    assert humble.key(store) == f"3/r1/odom/nav_msgs::msg::dds_::Odometry_/{HUMBLE_HASH}"
+    cmd = ros2.Topic("/r1/cmd_vel", ros2.TWIST, domain=3, distro="humble")
+    tokens = ros2.liveliness_tokens(store, "abc", "r1", "bridge", [cmd], [humble], domain=3)
+    assert tokens == ["@ros2_lv/3/abc/0/0/NN/%/%r1/bridge",
+                      f"@ros2_lv/3/abc/0/1/MP/%/%r1/bridge/%r1%cmd_vel/geometry_msgs::msg::dds_::Twist_/{HUMBLE_HASH}"
+                      "/::,10:,:,:,,",
+                      f"@ros2_lv/3/abc/0/2/MS/%/%r1/bridge/%r1%odom/nav_msgs::msg::dds_::Odometry_/{HUMBLE_HASH}"
+                      "/::,10:,:,:,,"]
+    jazzy_tokens = ros2.liveliness_tokens(store, "abc", "r1", "bridge", [], [jazzy], domain=3)
+    assert jazzy_tokens[1].endswith(f"/nav_msgs::msg::dds_::Odometry_/{ODOMETRY_HASH}/::,10:,:,:,,")
+
+
+def test_a_twist_stamped_command_carries_the_hosts_time_and_the_base_frame(store):
+    import time
+
+    from distrecon.bridges.ros2.bridge import CmdVel
+
+    ros = RecordingRosBus(store)
+    before = time.time()
+    CmdVel(ros, "r1", "r1", base_frame="r1/base_footprint").send(0.2, 0.1)
+    v, w, stamp, frame = ros2.decode_twist_stamped(store, ros.sent[-1][1])
+    assert (v, w, frame) == (0.2, 0.1, "r1/base_footprint")
+    assert before - 1e-6 <= stamp <= time.time() + 1e-6
+
+
+@pytest.mark.parametrize("options,message", [
+    ({"domain": 233}, "expected an integer 0..232"),
+    ({"domain": -1}, "expected an integer 0..232"),
+    ({"distro": "iron"}, "must be one of jazzy, humble"),
+    ({"cmd_type": "twist_stampd"}, "must be one of twist, twist_stamped"),
+    ({"base_frame": "/base_link"}, "is not a tf2 frame id"),
+])
+def test_bad_ros_options_are_value_errors(store, options, message):
+    from distrecon.bridges.ros2.bridge import CmdVel
+
+    with pytest.raises(ValueError, match=message):
+        CmdVel(RecordingRosBus(store), "r1", "r1", **options)
+
+
+def test_ros_domain_id_is_read_from_the_environment(monkeypatch):
+    from types import SimpleNamespace
+
+    from distrecon.cli.processes import _domain_id
+    from distrecon.errors import UsageError
+
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    assert _domain_id(SimpleNamespace(domain_id=None)) == 0
+    monkeypatch.setenv("ROS_DOMAIN_ID", "17")
+    assert _domain_id(SimpleNamespace(domain_id=None)) == 17
+    assert _domain_id(SimpleNamespace(domain_id="5")) == 5  # the flag wins
+    monkeypatch.setenv("ROS_DOMAIN_ID", "233")
+    with pytest.raises(UsageError, match="ROS_DOMAIN_ID"):
+        _domain_id(SimpleNamespace(domain_id=None))
+
+
+def test_measurements_in_the_wrong_frame_are_refused_counted_and_logged_at_a_limited_rate(store, caplog):
+    bridge, _, _ = bridge_on(store)
+    with caplog.at_level("WARNING", logger="distrecon.bridges.ros2.bridge"):
+        for k in range(3):  # a driver publishing in the map frame
+            bridge._on_ros(ros2.encode_odometry(store, (1.0, 2.0, 0.0), (0.0, 0.0), 100.0 + k, frame_id="map"))
+    assert bridge.latest is None and bridge.counters["rejected.ros_frame_id"] == 3
+    assert len([r for r in caplog.records if "header.frame_id 'map'" in r.getMessage()]) == 1
+    bridge._on_ros(ros2.encode_odometry(store, (1.0, 2.0, 0.0), (0.0, 0.0), 104.0, child="base_footprint"))
+    assert bridge.latest is None and bridge.counters["rejected.ros_child_frame_id"] == 1
+    bridge._on_ros(ros2.encode_odometry(store, (1.0, 2.0, 0.0), (0.0, 0.0), 105.0))  # odom -> base_link
+    assert bridge.latest is not None and bridge.counters["ros_measurements"] == 1
+
+
+def test_motion_capture_poses_must_be_in_the_world_frame(store):
+    bridge, _, _ = bridge_on(store, pose_topic="pose", frames=ros2.Frames(world="mocap"))
+    bridge._on_ros(ros2.encode_pose_stamped(store, (1.0, 2.0, 0.5), 10.0, frame_id="world"))
+    assert bridge.latest is None and bridge.counters["rejected.ros_frame_id"] == 1
+    bridge._on_ros(ros2.encode_pose_stamped(store, (1.0, 2.0, 0.5), 11.0, frame_id="mocap"))
+    assert bridge.latest.pose == pytest.approx((1.0, 2.0, 0.5)) and bridge.latest.frame_id == "mocap"
+
+
+@pytest.mark.parametrize("bridge_options,robot_options,received", [
+    ({}, {}, True),  # Jazzy, TwistStamped on both sides
+    ({"cmd_type": "twist"}, {}, False),  # Twist to a TwistStamped driver: another key, nothing arrives
+    ({}, {"cmd_type": "twist"}, False),
+    ({"distro": "humble", "cmd_type": "twist_stamped"}, {}, False),  # no type hash: another key
+    ({"domain": 3}, {}, False),  # another ROS_DOMAIN_ID
+    ({"distro": "humble", "domain": 3}, {"distro": "humble", "domain": 3}, True),
+])
+def test_a_command_of_another_type_distribution_or_domain_reaches_nothing(store, bridge_options, robot_options,
+                                                                         received):
+    """The documented failure mode: on rmw_zenoh the type (and its hash) and the domain are in
+    the key, so a mismatch is silence, not an error: the robot never hears a command."""
+    from distrecon.bridges.ros2.bridge import CmdVel
+    from distrecon.transport.bus import MemoryBus, MemoryHub
+
+    hub = MemoryHub()
+    robot = FakeRos2Robot(load_world(WORLDS / "lab3.toml"), MemoryBus(hub), "r1", "r1", **robot_options)
+    CmdVel(MemoryBus(hub), "r1", "r1", **bridge_options).send(0.3, 0.1)  # the memory bus delivers at once
+    assert (robot.cmds_received, robot.cmd) == ((1, (0.3, 0.1)) if received else (0, (0.0, 0.0)))
+
+
+def test_a_bridge_and_a_fake_robot_agree_in_humble_mode_with_a_domain_and_own_frames(store):
+    """Round trip over the memory bus: the bridge's Twist reaches the fake robot, whose odometry
+    (its frames) reaches the bridge and is taken."""
+    import threading
+
+    from distrecon.bridges.ros2.bridge import CmdVel, Ros2Bridge
+    from distrecon.transport.bus import MemoryBus, MemoryHub
+
+    world = load_world(WORLDS / "lab3.toml")
+    hub, frames = MemoryHub(), ros2.Frames(odom="r1/odom", base="r1/base_footprint")
+    robot = FakeRos2Robot(world, MemoryBus(hub), "r1", "r1", domain=9, distro="humble", frames=frames)
+    cmd_vel = CmdVel(MemoryBus(hub), "r1", "r1", domain=9, distro="humble", base_frame=frames.base)
+    bridge = Ros2Bridge(world, MemoryBus(MemoryHub()), cmd_vel, "r1", "r1", frames=frames)
+    assert cmd_vel.key == f"9/r1/cmd_vel/geometry_msgs::msg::dds_::Twist_/{HUMBLE_HASH}"
+    assert bridge.measured.key(store) == f"9/r1/odom/nav_msgs::msg::dds_::Odometry_/{HUMBLE_HASH}"
+    cmd_vel.send(0.2, 0.0)
+    assert robot.cmd == (0.2, 0.0)
+    runner = threading.Thread(target=robot.run)
+    runner.start()
+    try:
+        while bridge.latest is None:  # waiting on the robot's odometry, not on a clock
+            ev = bridge.next_event(5.0)
+            assert ev is not None, "no odometry from the fake robot"
+            if ev[0] == "msg" and ev[1] == "\0ros":
+                bridge._on_ros(ev[2])
+    finally:
+        robot.stop.set()
+        runner.join(5)
+    assert bridge.counters["ros_measurements"] == 1 and not any(k.startswith("rejected.") for k in bridge.counters)
+    assert (bridge.latest.frame_id, bridge.latest.child_frame_id) == ("r1/odom", "r1/base_footprint")

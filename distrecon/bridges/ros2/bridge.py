@@ -3,10 +3,14 @@
 The bridge fulfils the world contract (docs/world-contract.md) for one robot of the world file:
 it publishes `robot/<id>/state` from the robot's odometry (nav_msgs/Odometry: its frame starts
 where the robot stood, its start pose of the world file, unless `odom_frame="world"`) or a
-motion-capture pose (geometry_msgs/PoseStamped, in the world frame), and turns the coordinator's unicycle commands into
-geometry_msgs/Twist on the robot's cmd_vel. Its command gate refuses bad commands and its
-watchdog sends a zero Twist the moment the last valid command is older than `runtime.cmd_timeout`
-(cmd_vel is published at the control rate either way: drivers expect a stream). A state is
+motion-capture pose (geometry_msgs/PoseStamped, in the world frame), and turns the coordinator's
+unicycle commands into geometry_msgs/TwistStamped (stamped with this host's ROS time, in the
+robot's base frame) or geometry_msgs/Twist on the robot's cmd_vel. Its command gate refuses bad
+commands and its watchdog sends a zero command the moment the last valid command is older than
+`runtime.cmd_timeout` (cmd_vel is published at the control rate either way: drivers expect a
+stream). A measurement whose header.frame_id (and odometry's child_frame_id) is not the one
+expected (`ros2.Frames`) is refused, counted as `rejected.ros_frame_id` (or
+`rejected.ros_child_frame_id`) and logged at a limited rate. A state is
 published only for a measurement received since the last one published, and a measurement whose
 header stamp is not newer than the last one taken is ignored, so a silent robot, or a driver
 republishing a frozen odometry, goes stale at the coordinator instead of looking fresh.
@@ -19,9 +23,10 @@ dates commands (valid_until) on that clock. At t = duration a bridge's part in t
 run itself is ended by its owner (the recorder, for a run of bridges), never by a bridge, so that
 neither a compromised robot nor a host whose clock jumps forward can end the fleet's run.
 
-ROS 2 side (codec.py): rmw_zenoh keys with the attachment it requires (or zenoh-bridge-ros2dds
-keys), CDR through rosbags, rmw_zenoh graph tokens so that ROS 2 tools list the bridge. The ROS
-network may be another Zenoh network than the run's (`--ros-connect`).
+ROS 2 side (codec.py): rmw_zenoh keys of Jazzy (type hashes) or Humble (none), in a
+ROS_DOMAIN_ID, with the attachment rmw_zenoh requires (or zenoh-bridge-ros2dds keys), CDR through
+rosbags, rmw_zenoh graph tokens so that ROS 2 tools list the bridge. The ROS network may be
+another Zenoh network than the run's (`--ros-connect`).
 """
 
 from __future__ import annotations
@@ -51,20 +56,29 @@ STOP_REPEATS = 3  # a stop is sent this many times: the robot's link may drop on
 SENT_AT_KEPT = 200  # ticks: a command answering an older state is not counted in the latency
 STAMP_RESET = 1.0  # s: a measurement stamped this much before the newest means the robot's clock was reset
 CLOCK_JUMP = 1.0  # s: the wall clock moving this much further than a tick means it was stepped
+FRAME_LOG_PERIOD = 10.0  # s: a refused frame_id is logged at most this often (per reason)
 
 
 class CmdVel:
-    """A robot's cmd_vel: geometry_msgs/Twist in CDR, with rmw_zenoh's attachment (one
+    """A robot's cmd_vel: geometry_msgs/TwistStamped (header: this host's ROS time, the
+    robot's base frame) or geometry_msgs/Twist in CDR, with rmw_zenoh's attachment (one
     publisher gid, increasing sequence numbers). Usable before the run's session exists, so
-    that a (re)started bridge stops its robot first."""
+    that a (re)started bridge stops its robot first.
+
+    cmd_type: twist or twist_stamped (None: the distribution's, ros2.DEFAULT_CMD_TYPE); distro:
+    jazzy or humble (its keys); domain: the ROS_DOMAIN_ID. ValueError for a bad option."""
 
     def __init__(self, ros_bus, robot_id: str, namespace: str, topic: str = "cmd_vel", style: str = "rmw_zenoh",
-                 domain: int = 0, legacy_attachment: bool = False):
+                 domain: int = 0, legacy_attachment: bool = False, cmd_type: str | None = None,
+                 distro: str = "jazzy", base_frame: str = "base_link"):
         if style not in ros2.STYLES:
             raise ValueError(f"style must be one of {', '.join(ros2.STYLES)}, not {style!r}")
+        ros2.check_domain_id(domain)
         self.ros_bus, self.style, self.legacy = ros_bus, style, legacy_attachment
-        self.store = ros2.typestore()
-        self.topic = ros2.Topic(ros2.topic_name(namespace, topic), ros2.TWIST, style, domain)
+        self.base_frame = ros2.check_frame_id(base_frame, "--base-frame")
+        self.store = ros2.typestore(distro)
+        self.topic = ros2.Topic(ros2.topic_name(namespace, topic), ros2.cmd_ros_type(cmd_type, distro), style,
+                                domain, distro)
         self.key = self.topic.key(self.store)
         self.gid = ros2.gid_for(f"distrecon-bridge/{namespace}/{robot_id}")
         self.seq = itertools.count(1)
@@ -72,7 +86,8 @@ class CmdVel:
 
     def send(self, v: float, w: float) -> None:
         att = ros2.attachment(next(self.seq), self.gid, legacy=self.legacy) if self.style == "rmw_zenoh" else None
-        self.ros_bus.publish_absolute(self.key, ros2.encode_twist(self.store, v, w), att)
+        payload = ros2.encode_cmd(self.store, self.topic.ros_type, v, w, time.time(), self.base_frame)
+        self.ros_bus.publish_absolute(self.key, payload, att)
         self.sent += 1
 
     def stop(self) -> None:
@@ -83,12 +98,14 @@ class CmdVel:
 class Ros2Bridge(Node):
     def __init__(self, world: World, bus: Bus, cmd_vel: CmdVel, robot_id: str, namespace: str,
                  odom_topic: str = "odom", pose_topic: str | None = None, odom_frame: str = "start",
-                 latency_window: int = 2000):
+                 latency_window: int = 2000, frames: ros2.Frames | None = None):
+        """frames: the frame ids expected of the robot's measurements (default odom, base_link,
+        world); the base frame is the commands' (cmd_vel.base_frame) unless given."""
         if robot_id not in world.ids:
             raise ValueError(f"no robot {robot_id!r} in {world.source} (robots: {', '.join(world.ids)})")
         if world.robots[world.index(robot_id)].dynamics != "unicycle":
             raise ValueError(f"robot {robot_id} is a {world.robots[world.index(robot_id)].dynamics}: the ROS 2 "
-                             "bridge drives differential-drive (unicycle) robots with geometry_msgs/Twist")
+                             "bridge drives differential-drive (unicycle) robots with geometry_msgs/Twist(Stamped)")
         super().__init__(world, bus, f"bridge/{robot_id}")
         self._sender = robot_id
         self.robot_id, self.cmd_vel, self.ros_bus = robot_id, cmd_vel, cmd_vel.ros_bus
@@ -97,14 +114,17 @@ class Ros2Bridge(Node):
         self.epoch = time.time()  # the run's epoch, set by each run (_run); the gate keeps the run's clock
         self.index = world.index(robot_id)
         self.uni = world.unicycle
-        style, domain = cmd_vel.style, cmd_vel.topic.domain
+        style, domain, distro = cmd_vel.style, cmd_vel.topic.domain, cmd_vel.topic.distro
+        self.frames = frames if frames is not None else ros2.Frames(base=cmd_vel.base_frame)
+        self._frame_logged: dict[str, float] = {}  # reason -> monotonic time it was last logged
         measured_type = ros2.POSE_STAMPED if pose_topic else ros2.ODOMETRY
         if odom_frame not in ("start", "world"):
             raise ValueError(f"odom_frame must be start or world, not {odom_frame!r}")
         # odometry starts at zero where the robot stands: at its start pose of the world file
         # (unless its odometry is already in the world frame); motion capture is in the world frame
         self.origin = world.robots[self.index].start if odom_frame == "start" and not pose_topic else (0.0, 0.0, 0.0)
-        self.measured = ros2.Topic(ros2.topic_name(namespace, pose_topic or odom_topic), measured_type, style, domain)
+        self.measured = ros2.Topic(ros2.topic_name(namespace, pose_topic or odom_topic), measured_type, style, domain,
+                                   distro)
         self.namespace, self.style = namespace, style
         self.latest: ros2.Measured | None = None
         self.latest_rx = -math.inf
@@ -140,6 +160,8 @@ class Ros2Bridge(Node):
         if not all(math.isfinite(v) for v in (*m.pose, *m.twist, m.stamp)):
             self.count("rejected.ros_non_finite")
             return
+        if not self._frames_ok(m):
+            return
         if m.stamp > 0 and self.latest_stamp - STAMP_RESET < m.stamp <= self.latest_stamp:
             self.count("ros_not_newer")  # repeated or reordered (0: unstamped, judged by arrival)
             return
@@ -150,6 +172,28 @@ class Ros2Bridge(Node):
         self.latest_stamp = m.stamp
         self.latest, self.latest_rx = ros2.in_world(m, self.origin), time.monotonic()
         self.count("ros_measurements")
+
+    def _frames_ok(self, m: ros2.Measured) -> bool:
+        """Whether a measurement is in the frames expected of it; if not it is counted as
+        rejected.ros_frame_id (header.frame_id) or rejected.ros_child_frame_id (odometry's
+        child_frame_id) and logged, at most once per FRAME_LOG_PERIOD per reason."""
+        if self.measured.ros_type == ros2.ODOMETRY:
+            checks = [("ros_frame_id", "header.frame_id", m.frame_id, self.frames.odom, "--odom-frame-id"),
+                      ("ros_child_frame_id", "child_frame_id", m.child_frame_id, self.frames.base, "--base-frame")]
+        else:
+            checks = [("ros_frame_id", "header.frame_id", m.frame_id, self.frames.world, "--pose-frame-id")]
+        for reason, field, got, expected, flag in checks:
+            if got == expected:
+                continue
+            self.count(f"rejected.{reason}")
+            now = time.monotonic()
+            if now - self._frame_logged.get(reason, -math.inf) >= FRAME_LOG_PERIOD:
+                self._frame_logged[reason] = now
+                log.warning("bridge %s: refusing %s on %s: %s %r, expected %r (%s); %d refused so far",
+                            self.robot_id, self.measured.ros_type, self.measured.name, field, got[:64], expected,
+                            flag, self.counters[f"rejected.{reason}"])
+            return False
+        return True
 
     def _publish_twist(self, v: float, w: float) -> None:
         self.cmd_vel.send(v, w)
@@ -176,6 +220,8 @@ class Ros2Bridge(Node):
         one that is over) wait for the recorder's next epoch instead of exiting. Returns 0, or
         1 for a run that is over before the bridge could join it (not serving)."""
         self.cmd_vel.stop()  # whatever a previous bridge left the robot doing
+        log.info("bridge %s: %s commands on %s; %s from %s (frames: %s)", self.robot_id, self.cmd_vel.topic.ros_type,
+                 self.cmd_vel.key, self.measured.ros_type, self.measured.key(self.store), self.frames)
         try:
             self.announce()
             if not serve:
@@ -306,11 +352,14 @@ class RosSide:
 
     namespace: str
     style: str = "rmw_zenoh"
-    domain: int = 0
+    domain: int = 0  # ROS_DOMAIN_ID, 0..232
+    distro: str = "jazzy"  # jazzy (type hashes in keys) or humble (none)
+    cmd_type: str | None = None  # twist or twist_stamped; None: the distribution's (ros2.DEFAULT_CMD_TYPE)
     cmd_topic: str = "cmd_vel"
     odom_topic: str = "odom"
     pose_topic: str | None = None
-    odom_frame: str = "start"
+    odom_frame: str = "start"  # where the odometry frame is: start (the world file's start pose) or world
+    frames: ros2.Frames = ros2.Frames()  # the frame ids expected (odom, base, world)
     legacy_attachment: bool = False
     connect: tuple[str, ...] = ()
     mode: str = "client"
@@ -326,7 +375,8 @@ def main(world: World, robot_id: str, run_session: SessionOptions, run: str, ros
         def cmd_vel_on(ros_bus):
             try:
                 return CmdVel(ros_bus, robot_id, ros.namespace, ros.cmd_topic, ros.style, ros.domain,
-                              ros.legacy_attachment)
+                              ros.legacy_attachment, cmd_type=ros.cmd_type, distro=ros.distro,
+                              base_frame=ros.frames.base)
             except ValueError as exc:
                 raise UsageError(str(exc)) from None
 
@@ -339,7 +389,7 @@ def main(world: World, robot_id: str, run_session: SessionOptions, run: str, ros
         cmd_vel = cmd_vel or cmd_vel_on(bus)
         try:
             node = Ros2Bridge(world, bus, cmd_vel, robot_id, ros.namespace, odom_topic=ros.odom_topic,
-                              pose_topic=ros.pose_topic, odom_frame=ros.odom_frame)
+                              pose_topic=ros.pose_topic, odom_frame=ros.odom_frame, frames=ros.frames)
         except ValueError as exc:
             cmd_vel.stop()
             raise UsageError(str(exc)) from None

@@ -1,17 +1,23 @@
 """ROS 2 over Zenoh, pure: key expressions, the rmw_zenoh attachment, CDR, and the mapping of
-nav_msgs/Odometry (or geometry_msgs/PoseStamped) and geometry_msgs/Twist onto the world contract.
+nav_msgs/Odometry (or geometry_msgs/PoseStamped) and geometry_msgs/TwistStamped (or Twist) onto
+the world contract.
 
 Two ways robots speak ROS 2 over Zenoh:
 
-* rmw_zenoh (ROS 2's Zenoh middleware): a topic /robot1/cmd_vel of type geometry_msgs/msg/Twist
-  is the key `<domain>/robot1/cmd_vel/geometry_msgs::msg::dds_::Twist_/RIHS01_<type hash>`, and
-  every sample carries an attachment (rmw_zenoh drops samples without one): an int64 sequence
+* rmw_zenoh (ROS 2's Zenoh middleware): a topic /robot1/cmd_vel of type
+  geometry_msgs/msg/TwistStamped is the key
+  `<domain>/robot1/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/<type hash>`, where the type
+  hash is `RIHS01_<sha256 of the type description>` on Jazzy and the constant
+  `TypeHashNotSupported` on Humble (rmw_zenoh_cpp for Humble, 0.1.x, has no type hashes), and
+  `<domain>` is the ROS_DOMAIN_ID. The type name and hash are part of the key, so a publisher of
+  another type (Twist for TwistStamped) or of another distribution reaches no one, silently.
+  Every sample carries an attachment (rmw_zenoh drops samples without one): an int64 sequence
   number, an int64 source timestamp in ns and a 16-byte publisher gid, in Zenoh's serialisation
-  (33 bytes; `attachment()`). Older rmw_zenoh (Jazzy <= 0.2.3) labelled each field
-  (`attachment(legacy=True)`). Nodes and publishers also declare liveliness tokens under
-  `@ros2_lv/` so that `ros2 topic list` sees them (`liveliness_tokens`).
+  (33 bytes; `attachment()`; the same on Humble and Jazzy). Older rmw_zenoh (Jazzy <= 0.2.3)
+  labelled each field (`attachment(legacy=True)`). Nodes and publishers also declare liveliness
+  tokens under `@ros2_lv/` so that `ros2 topic list` sees them (`liveliness_tokens`).
 * zenoh-bridge-ros2dds: the key is the topic name without its leading slash (`robot1/cmd_vel`),
-  no attachment.
+  no attachment, no type in the key (a wrong type is a CDR the robot cannot decode).
 
 The payload is CDR (little endian, with its 4-byte encapsulation header), encoded and decoded with
 `rosbags` (pure Python), which also computes the RIHS01 type hashes.
@@ -19,6 +25,7 @@ The payload is CDR (little endian, with its 4-byte encapsulation header), encode
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import re
@@ -29,22 +36,86 @@ from dataclasses import dataclass
 import numpy as np
 
 TWIST = "geometry_msgs/msg/Twist"
+TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 STYLES = ("rmw_zenoh", "ros2dds")
+DISTROS = ("jazzy", "humble")
+CMD_TYPES = {"twist": TWIST, "twist_stamped": TWIST_STAMPED}  # --cmd-type -> ROS type
+# what a distribution's drivers expect on cmd_vel: Jazzy's diff_drive_controller takes only
+# TwistStamped; on Humble Twist is the common default (teleop, Nav2, cmd_vel_unstamped)
+DEFAULT_CMD_TYPE = {"jazzy": "twist_stamped", "humble": "twist"}
+TYPE_HASH_NOT_SUPPORTED = "TypeHashNotSupported"  # rmw_zenoh_cpp for Humble, in place of a hash
+DOMAIN_ID_MAX = 232  # ROS_DOMAIN_ID is 0..232 (ROS 2's documented range)
+# the QoS of the bridge's graph tokens, in rmw_zenoh's form: every policy its default (reliable,
+# volatile, keep last, infinite deadline/lifespan, automatic liveliness) except a depth of 10
+TOKEN_QOS = "::,10:,:,:,,"
 
 
 class Ros2Unavailable(RuntimeError):
     pass
 
 
-def typestore():
-    """The ROS 2 Jazzy type store of rosbags (types, CDR, hashes)."""
+def check_distro(distro: str) -> str:
+    """distro if it is one of DISTROS, else ValueError."""
+    if distro not in DISTROS:
+        raise ValueError(f"ROS 2 distribution must be one of {', '.join(DISTROS)}, not {distro!r}")
+    return distro
+
+
+@functools.lru_cache(maxsize=None)
+def typestore(distro: str = "jazzy"):
+    """The type store of rosbags for a ROS 2 distribution (types, CDR, hashes)."""
+    check_distro(distro)
     try:
         from rosbags.typesys import Stores, get_typestore
     except ImportError:
         raise Ros2Unavailable("the ROS 2 bridge needs rosbags: pip install 'distrecon[ros2]'") from None
-    return get_typestore(Stores.ROS2_JAZZY)
+    return get_typestore(Stores.ROS2_HUMBLE if distro == "humble" else Stores.ROS2_JAZZY)
+
+
+def check_domain_id(domain: int) -> int:
+    """domain if it is a ROS_DOMAIN_ID (an integer 0..232), else ValueError."""
+    if isinstance(domain, bool) or not isinstance(domain, int) or not 0 <= domain <= DOMAIN_ID_MAX:
+        raise ValueError(f"ROS domain id {domain!r}: expected an integer 0..{DOMAIN_ID_MAX}")
+    return domain
+
+
+def cmd_ros_type(cmd_type: str | None, distro: str) -> str:
+    """The ROS type of the commands: cmd_type (twist or twist_stamped), or the distribution's
+    default for None. ValueError for anything else."""
+    name = DEFAULT_CMD_TYPE[check_distro(distro)] if cmd_type is None else cmd_type
+    if name not in CMD_TYPES:
+        raise ValueError(f"command type must be one of {', '.join(CMD_TYPES)}, not {cmd_type!r}")
+    return CMD_TYPES[name]
+
+
+def check_frame_id(frame_id: str, what: str) -> str:
+    """frame_id if tf2 takes it (not empty, no leading slash, no whitespace), else ValueError
+    naming `what` (the flag)."""
+    if not isinstance(frame_id, str) or not frame_id or frame_id.startswith("/") \
+            or any(c.isspace() or not c.isprintable() for c in frame_id):
+        raise ValueError(f"{what} {frame_id!r} is not a tf2 frame id: not empty, no leading slash, no spaces")
+    return frame_id
+
+
+@dataclass(frozen=True)
+class Frames:
+    """The tf2 frame ids the bridge and its robot agree on (checked on every measurement).
+
+    odom: header.frame_id of nav_msgs/Odometry (the odometry frame).
+    base: the robot's body frame: Odometry's child_frame_id, and header.frame_id of the
+          TwistStamped commands.
+    world: header.frame_id of geometry_msgs/PoseStamped (the motion-capture, world frame)."""
+
+    odom: str = "odom"
+    base: str = "base_link"
+    world: str = "world"
+
+    def __post_init__(self):
+        check_frame_id(self.odom, "--odom-frame-id")
+        check_frame_id(self.base, "--base-frame")
+        check_frame_id(self.world, "--pose-frame-id")
 
 
 def dds_type_name(ros_type: str) -> str:
@@ -60,13 +131,21 @@ class Topic:
     name: str  # fully qualified, e.g. /robot1/cmd_vel
     ros_type: str
     style: str = "rmw_zenoh"
-    domain: int = 0
+    domain: int = 0  # ROS_DOMAIN_ID
+    distro: str = "jazzy"
+
+    def type_hash(self, store) -> str:
+        """The type hash in rmw_zenoh's keys: RIHS01_<sha256 of the type description> on Jazzy,
+        TypeHashNotSupported on Humble."""
+        if self.distro == "humble":
+            return TYPE_HASH_NOT_SUPPORTED
+        return store.hash_rihs01(self.ros_type)
 
     def key(self, store) -> str:
         bare = self.name.strip("/")
         if self.style == "ros2dds":
             return bare
-        return f"{self.domain}/{bare}/{dds_type_name(self.ros_type)}/{store.hash_rihs01(self.ros_type)}"
+        return f"{self.domain}/{bare}/{dds_type_name(self.ros_type)}/{self.type_hash(store)}"
 
 
 _NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -165,17 +244,68 @@ def gid_for(text: str) -> bytes:
 # --- messages -----------------------------------------------------------------------------------
 
 
+def _twist(store, v: float, omega: float):
+    """geometry_msgs/Twist with linear.x = v (m/s) and angular.z = omega (rad/s), the rest 0."""
+    V3 = store.types["geometry_msgs/msg/Vector3"]
+    return store.types[TWIST](linear=V3(x=float(v), y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=float(omega)))
+
+
+def _header(store, stamp: float, frame_id: str):
+    """std_msgs/Header at stamp (UNIX s) in frame_id."""
+    T = store.types
+    sec = math.floor(stamp)
+    nanosec = min(int((stamp - sec) * 1e9), 999_999_999)
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=int(sec), nanosec=nanosec),
+                                    frame_id=frame_id)
+
+
+def _seconds(stamp) -> float:
+    """A builtin_interfaces/Time in s."""
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
 def encode_twist(store, v: float, omega: float) -> bytes:
     """CDR of geometry_msgs/Twist with linear.x = v (m/s) and angular.z = omega (rad/s)."""
-    T = store.types
-    V3 = T["geometry_msgs/msg/Vector3"]
-    msg = T[TWIST](linear=V3(x=float(v), y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=float(omega)))
-    return bytes(store.serialize_cdr(msg, TWIST))
+    return bytes(store.serialize_cdr(_twist(store, v, omega), TWIST))
 
 
 def decode_twist(store, data: bytes) -> tuple[float, float]:
+    """(linear.x m/s, angular.z rad/s) of a geometry_msgs/Twist."""
     msg = store.deserialize_cdr(data, TWIST)
     return float(msg.linear.x), float(msg.angular.z)
+
+
+def encode_twist_stamped(store, v: float, omega: float, stamp: float, frame_id: str = "base_link") -> bytes:
+    """CDR of geometry_msgs/TwistStamped: header (stamp in UNIX s, the sender's ROS time;
+    frame_id the robot's body frame) and the twist v (m/s), omega (rad/s)."""
+    msg = store.types[TWIST_STAMPED](header=_header(store, stamp, frame_id), twist=_twist(store, v, omega))
+    return bytes(store.serialize_cdr(msg, TWIST_STAMPED))
+
+
+def decode_twist_stamped(store, data: bytes) -> tuple[float, float, float, str]:
+    """(v m/s, omega rad/s, header stamp UNIX s, header frame_id) of a geometry_msgs/TwistStamped."""
+    msg = store.deserialize_cdr(data, TWIST_STAMPED)
+    return float(msg.twist.linear.x), float(msg.twist.angular.z), _seconds(msg.header.stamp), msg.header.frame_id
+
+
+def encode_cmd(store, ros_type: str, v: float, omega: float, stamp: float | None = None,
+               frame_id: str = "base_link") -> bytes:
+    """A command (v m/s, omega rad/s) as ros_type (TWIST or TWIST_STAMPED); a TwistStamped is
+    stamped `stamp` (UNIX s; None: now) in frame_id."""
+    if ros_type == TWIST_STAMPED:
+        return encode_twist_stamped(store, v, omega, time.time() if stamp is None else stamp, frame_id)
+    if ros_type == TWIST:
+        return encode_twist(store, v, omega)
+    raise ValueError(f"not a command type: {ros_type!r}")
+
+
+def decode_cmd(store, ros_type: str, data: bytes) -> tuple[float, float]:
+    """(v m/s, omega rad/s) of a command of ros_type (TWIST or TWIST_STAMPED)."""
+    if ros_type == TWIST_STAMPED:
+        return decode_twist_stamped(store, data)[:2]
+    if ros_type == TWIST:
+        return decode_twist(store, data)
+    raise ValueError(f"not a command type: {ros_type!r}")
 
 
 def yaw_of(q) -> float:
@@ -187,29 +317,39 @@ def encode_odometry(store, pose, twist_body, stamp: float, frame_id: str = "odom
     """CDR of nav_msgs/Odometry: pose (x, y, yaw) in the odom frame, twist (v, omega) in the body
     frame, as a robot publishes it. For the fake robot of the tests."""
     T = store.types
-    x, y, yaw = (float(a) for a in pose)
-    sec = int(math.floor(stamp))
-    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int((stamp - sec) * 1e9)),
-                                      frame_id=frame_id)
-    q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
-    pose_msg = T["geometry_msgs/msg/PoseWithCovariance"](
-        pose=T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=q),
-        covariance=np.zeros(36))
-    V3 = T["geometry_msgs/msg/Vector3"]
-    tw = T[TWIST](linear=V3(x=float(twist_body[0]), y=0.0, z=0.0), angular=V3(x=0.0, y=0.0, z=float(twist_body[1])))
-    odom = T[ODOMETRY](header=header, child_frame_id=child, pose=pose_msg,
+    pose_msg = T["geometry_msgs/msg/PoseWithCovariance"](pose=_pose(store, pose), covariance=np.zeros(36))
+    tw = _twist(store, twist_body[0], twist_body[1])
+    odom = T[ODOMETRY](header=_header(store, stamp, frame_id), child_frame_id=child, pose=pose_msg,
                        twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=tw, covariance=np.zeros(36)))
     return bytes(store.serialize_cdr(odom, ODOMETRY))
+
+
+def _pose(store, pose):
+    """geometry_msgs/Pose of (x m, y m, yaw rad), on the ground."""
+    T = store.types
+    x, y, yaw = (float(a) for a in pose)
+    q = T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))
+    return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=q)
+
+
+def encode_pose_stamped(store, pose, stamp: float, frame_id: str = "world") -> bytes:
+    """CDR of geometry_msgs/PoseStamped: pose (x, y, yaw) in frame_id, as motion capture
+    publishes it. For tests."""
+    msg = store.types[POSE_STAMPED](header=_header(store, stamp, frame_id), pose=_pose(store, pose))
+    return bytes(store.serialize_cdr(msg, POSE_STAMPED))
 
 
 @dataclass(frozen=True)
 class Measured:
     """What a robot reports, in the world contract's terms: pose (x, y, yaw) and world-frame
-    twist (vx, vy, yaw rate), and the robot's own stamp (s)."""
+    twist (vx, vy, yaw rate), the robot's own stamp (s), and the frames the message named
+    (header.frame_id; child_frame_id for odometry, empty otherwise)."""
 
     pose: tuple[float, float, float]
     twist: tuple[float, float, float]
     stamp: float
+    frame_id: str = ""
+    child_frame_id: str = ""
 
 
 def decode_odometry(store, data: bytes) -> Measured:
@@ -219,16 +359,16 @@ def decode_odometry(store, data: bytes) -> Measured:
     yaw = yaw_of(q)
     v, vy_body, w = msg.twist.twist.linear.x, msg.twist.twist.linear.y, msg.twist.twist.angular.z
     c, s = math.cos(yaw), math.sin(yaw)
-    stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-    return Measured((float(p.x), float(p.y), yaw), (c * v - s * vy_body, s * v + c * vy_body, float(w)), stamp)
+    return Measured((float(p.x), float(p.y), yaw), (c * v - s * vy_body, s * v + c * vy_body, float(w)),
+                    _seconds(msg.header.stamp), msg.header.frame_id, msg.child_frame_id)
 
 
 def decode_pose_stamped(store, data: bytes) -> Measured:
     """geometry_msgs/PoseStamped (motion capture) -> pose; no twist is measured (zeros)."""
     msg = store.deserialize_cdr(data, POSE_STAMPED)
     p, q = msg.pose.position, msg.pose.orientation
-    stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-    return Measured((float(p.x), float(p.y), yaw_of(q)), (0.0, 0.0, 0.0), stamp)
+    return Measured((float(p.x), float(p.y), yaw_of(q)), (0.0, 0.0, 0.0), _seconds(msg.header.stamp),
+                    msg.header.frame_id)
 
 
 def compose(origin, pose) -> tuple[float, float, float]:
@@ -254,7 +394,8 @@ def in_world(m: Measured, origin) -> Measured:
     origin is the pose `origin` of the world (where the robot stood when its odometry started)."""
     c, s = math.cos(origin[2]), math.sin(origin[2])
     vx, vy, w = m.twist
-    return Measured(compose(origin, m.pose), (c * vx - s * vy, s * vx + c * vy, w), m.stamp)
+    return Measured(compose(origin, m.pose), (c * vx - s * vy, s * vx + c * vy, w), m.stamp, m.frame_id,
+                    m.child_frame_id)
 
 
 # --- the ROS graph -------------------------------------------------------------------------------
@@ -267,12 +408,14 @@ def _mangle(name: str) -> str:
 def liveliness_tokens(store, zid: str, namespace: str, node: str, publishes: list[Topic],
                       subscribes: list[Topic], domain: int = 0) -> list[str]:
     """rmw_zenoh's graph tokens for a node and its publishers/subscriptions (reliable, volatile,
-    keep last 10), so that ROS 2 tools list the bridge. Keys, not relative to any run."""
+    keep last 10: TOKEN_QOS), so that ROS 2 tools list the bridge. Keys, not relative to any run:
+    `@ros2_lv/<domain>/<zid>/<node id>/<entity id>/<NN|MP|MS>/<enclave>/<namespace>/<node>` and,
+    for a publisher or subscription, `/<topic>/<type>/<type hash>/<qos>` (names with / as %; the
+    same on Humble, whose type hash is TypeHashNotSupported)."""
     ns = "/" + namespace.strip("/") if namespace.strip("/") else "/"
     base = f"@ros2_lv/{domain}/{zid}/0"
     tokens = [f"{base}/0/NN/%/{_mangle(ns)}/{node}"]
-    qos = "::,10:,:,:,,"
     for k, (kind, topic) in enumerate([("MP", t) for t in publishes] + [("MS", t) for t in subscribes], start=1):
         tokens.append(f"{base}/{k}/{kind}/%/{_mangle(ns)}/{node}/{_mangle(topic.name)}/"
-                      f"{dds_type_name(topic.ros_type)}/{store.hash_rihs01(topic.ros_type)}/{qos}")
+                      f"{dds_type_name(topic.ros_type)}/{topic.type_hash(store)}/{TOKEN_QOS}")
     return tokens
