@@ -242,7 +242,12 @@ CASE1 = [edge_weight, barrier, pair_distance, mean_speed]
 CASE2 = [trajectories, distance_to_target, control_deviation, edge_progress]
 
 
+PER_EDGE = {edge_weight, barrier, pair_distance}  # figures of the union graph's edges
+
+
 def all_figures(runs: list[Run], out: Path) -> list[Path]:
-    """Every figure for these runs (of one world) into out/."""
+    """Every figure for these runs (of one world) into out/; a world with no union graph (a
+    safety filter around a task, nothing to reconnect) has no per-edge figures."""
     out.mkdir(parents=True, exist_ok=True)
-    return [fn(runs, out) for fn in CASE1 + CASE2]
+    has_edges = bool(runs and runs[0].trace.world.union_edges)
+    return [fn(runs, out) for fn in CASE1 + CASE2 if has_edges or fn not in PER_EDGE]

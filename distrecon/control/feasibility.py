@@ -140,12 +140,12 @@ def analyse(world: World) -> Feasibility:
     w = rc.window
     tpm = tp_max(world)
     offset = t_max_trigger_offset(world)
-    promises = rc.policy.schedules
+    promises = rc.policy.schedules and bool(world.union_edges)  # no union graph: nothing to promise
     deadline = law_deadline_max(world) if promises else tpm
     problems = []
     if w.t_max_trigger is None:
         deadline_ok = offset > 0 and (not promises or offset + deadline <= w.length + 1e-9)
-        if offset <= 0:
+        if offset <= 0 and world.union_edges:
             problems.append(f"the window (T = {w.length:g} s) is shorter than Tp_max = {tpm:.2f} s: "
                             f"no trigger time leaves room for the guaranteed reconnection")
     else:
@@ -161,10 +161,10 @@ def analyse(world: World) -> Feasibility:
             s0 = w.start + k * w.length
             windows.append((k, s0, s0 + offset, s0 + w.length))
             k += 1
-    e = np.array(world.union_edges)
+    e = np.array(world.union_edges, dtype=np.int64).reshape(-1, 2)  # no union graph: nothing to reconnect
     graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(world.n, world.n))
     union_connected = world.n == 1 or connected_components(graph, directed=False)[0] == 1
-    if not union_connected:
+    if len(e) and not union_connected:
         problems.append("the union graph is not connected: joint connectivity cannot follow from it")
     checks = [check_edge(world, i, j) for i, j in world.union_edges] if promises else []
     for ch in checks:
@@ -194,7 +194,8 @@ def report(world: World, f: Feasibility) -> str:
     for k, s0, tm, dl in f.windows:
         lines.append(f"    window {k}: [{s0:.2f}, {dl:.2f}) s, t_max_trigger = {tm:.2f} s")
     edges = ", ".join(f"{a}-{b}" for a, b in rc.union_graph)
-    lines.append(f"union graph: {edges}  -> {'connected' if f.union_connected else 'NOT connected'}")
+    lines.append(f"union graph: {edges}  -> {'connected' if f.union_connected else 'NOT connected'}" if edges
+                 else "union graph: none (nothing to reconnect)")
     if not rc.policy.schedules:
         lines.append(f"policy {rc.policy} schedules no reconnection: it makes no prescribed-time promise")
     else:

@@ -1,4 +1,7 @@
-"""One robot's agent, pure: its nominal patrol and its share of the data exchange.
+"""One robot's agent, pure: its nominal task and its share of the data exchange.
+
+The nominal task is the controller `world.nominal` names (`control.patrol.make_nominal`):
+patrol by default, or a user's `NominalController` (step(t, pose) -> (u_nominal, target)).
 
 Fed its robot's states and the mesh messages delivered to it; each tick it returns, in order,
 the messages to publish: its beacon, its bundles (items for peers that lack them), its exchange
@@ -13,7 +16,7 @@ import math
 
 import numpy as np
 
-from distrecon.control.patrol import PatrolRoute
+from distrecon.control.patrol import NominalController, make_nominal, nominal_output
 from distrecon.control.unicycle import control_points
 from distrecon.cores.exchange import DataStore, Exchanger, bundle_size
 from distrecon.protocol import keys, schemas
@@ -30,7 +33,7 @@ class AgentCore:
         self.robot_id = robot_id
         self.me = world.index(robot_id)
         robot = world.robots[self.me]
-        self.route = PatrolRoute(robot, world.patrol)
+        self.nominal: NominalController = make_nominal(world, robot_id)  # WorldError naming the key
         self.l = world.projection if robot.dynamics == "unicycle" else 0.0
         self.exchanger = Exchanger(DataStore(world.n, self.me, world.data), world.control.dt)
         self.last_tick = world.ticks - 1
@@ -58,9 +61,7 @@ class AgentCore:
             return self.answered[1]  # a repeated tick gets the same answer
         rid = self.robot_id
         if not self.world.data.enabled:
-            p = control_points(np.array([state["pose"]]), self.l)[0]
-            u, target = self.route.step(p)
-            out = [(keys.nominal(rid), schemas.nominal(rid, seq, t, u, target))]
+            out = [self._nominal(seq, t, state["pose"])]
             self.answered = (seq, out)
             return out
         counts, sends, in_sync = self.exchanger.tick(seq, t)
@@ -76,8 +77,13 @@ class AgentCore:
             store = self.exchanger.store
             out.append((keys.inventory(rid), schemas.inventory(rid, seq, t, store.counts, store.newest())))
             self._next_inventory = math.floor(t / INVENTORY_PERIOD + 1e-9) * INVENTORY_PERIOD + INVENTORY_PERIOD
-        p = control_points(np.array([state["pose"]]), self.l)[0]
-        u, target = self.route.step(p)
-        out.append((keys.nominal(rid), schemas.nominal(rid, seq, t, u, target)))
+        out.append(self._nominal(seq, t, state["pose"]))
         self.answered = (seq, out)
         return out
+
+    def _nominal(self, seq: int, t: float, pose) -> tuple[str, dict]:
+        """The nominal message of this tick: the controller's step at the state's pose."""
+        pose = np.asarray(pose, dtype=float).reshape(3)
+        p = control_points(pose[None, :], self.l)[0]
+        u, target = nominal_output(self.nominal.step(t, pose), p, self.robot_id)
+        return keys.nominal(self.robot_id), schemas.nominal(self.robot_id, seq, t, u, target)

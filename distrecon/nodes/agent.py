@@ -1,5 +1,6 @@
 """An agent process: robots' nominal task controllers and their share of the data exchange
-(agent.py holds the logic). One process usually hosts one robot's agent; large teams may host
+(cores/agent.py holds the logic; the task is the world's `[nominal] controller`, patrol by
+default: a bad one fails at start, a WorldError naming the key). One process usually hosts one robot's agent; large teams may host
 several in one process (`--robot` repeated, `runtime.agents_per_process` under `up`): each keeps
 its own liveliness token (`alive/agent/<id>`), subscriptions and logic, nothing else can tell.
 

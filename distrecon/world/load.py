@@ -1,8 +1,12 @@
-"""Loading a world: TOML text -> checked `World`, with a faults file and overrides laid over it.
+"""Loading a world: TOML text or a dict -> checked `World`, with faults and overrides laid over it.
 
 `load_world(path, faults=None, overrides=None)` reads the file, lays the faults file's
 `[channel]` over it and the overrides (dotted keys, `world.overrides`) over that, and validates
-the result table by table (`parse_world`), so an override is checked exactly like the file.
+the result table by table (`from_dict`), so an override is checked exactly like the file.
+`from_dict(data)` is the same validation for a world built in code (plain dicts and lists as
+TOML would give them; dataclasses of `world.model` and numpy values are accepted in their
+place), and `to_dict(world)` its inverse: `from_dict(to_dict(w)) == w`. `parse_world` is the
+older name of `from_dict`.
 Physics checks that need the controller's geometry (starts clear of walls and of each other,
 discrete-time invariance of the safety barrier) live in `control.checks`.
 """
@@ -10,17 +14,25 @@ discrete-time invariance of the safety barrier) live in `control.checks`.
 from __future__ import annotations
 
 import copy
+import dataclasses
+import importlib
+import re
 import tomllib
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from distrecon.world import overrides as _overrides
 from distrecon.world.model import (
     AUX_MODES,
     CLASS_K,
+    DEFAULT_ALPHA,
+    DEFAULT_C,
+    DEFAULT_M,
+    DEFAULT_RHO,
     DYNAMICS,
     ENGINES,
     HOLD_RELEASES,
+    PATROL,
     PHI_KINDS,
     RESERVED_IDS,
     RESTART_POLICIES,
@@ -33,6 +45,7 @@ from distrecon.world.model import (
     DataConfig,
     Hold,
     LinkConfig,
+    Nominal,
     Obstacle,
     Outage,
     Partition,
@@ -55,6 +68,8 @@ MAX_TIME = 1.0e6  # s: durations and times of a world file (11.6 days)
 MAX_TICKS = 10**8  # control ticks of a run
 MAX_WINDOWS = 10**6  # reconnection windows of a run
 MAX_ROBOTS = 10_000  # robots of a world
+# "package.module:callable", an attribute path allowed after the colon (as in entry points)
+_IMPORT_PATH = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 
 
 def load_world(path: str | Path, faults: str | Path | None = None,
@@ -80,7 +95,7 @@ def load_world(path: str | Path, faults: str | Path | None = None,
     if overrides:
         data = _overrides.apply(data, overrides, source)
     try:
-        return parse_world(data, source=source, default_name=path.stem)
+        return from_dict(data, source=source, default_name=path.stem)
     except WorldError as exc:
         override = _overrides.responsible(overrides or {}, exc.key)
         if override is not None:
@@ -90,10 +105,101 @@ def load_world(path: str | Path, faults: str | Path | None = None,
         raise
 
 
+def from_dict(data: Mapping[str, Any], *, source: str = "<dict>", default_name: str = "world",
+              check_assets: bool = True) -> World:
+    """Validate a world given as data: the tables of a world file as nested dicts (what
+    `tomllib` returns, or what code builds), exactly as `load_world` validates a file.
+
+    Values may also be dataclasses of `world.model` (an `Arena`, a `Robot`, a `Safety`, ...),
+    tuples and numpy arrays or scalars; they are read as the equivalent TOML values. Units:
+    m, s, rad, m/s, Hz. `source` names the world in error messages (and is the folder that
+    relative asset paths are resolved against). check_assets=False skips looking for the
+    engine's files and importing the nominal controller (a trace read on another machine still
+    has its world). Raises `WorldError` (a ValueError) naming the key.
+
+    Minimal example, two single integrators with safety rows only (no [reconnection] table
+    needed when there is nothing to reconnect):
+
+        from_dict({"duration": 10.0, "arena": {"x": [-2, 2], "y": [-2, 2]},
+                   "communication": {"range": 2.5}, "safety": {"radius": 0.4, "gamma": 2.0},
+                   "control": {"rate": 20.0},
+                   "robots": [{"id": "a", "start": [-1, 0, 0], "dynamics": "single_integrator",
+                               "speed_limit": 1.0, "waypoints": [[1, 0]]},
+                              {"id": "b", "start": [1, 0, 0], "dynamics": "single_integrator",
+                               "speed_limit": 1.0, "waypoints": [[-1, 0]]}]})
+    """
+    return _parse(_plain(data), source=source, default_name=default_name, check_assets=check_assets)
+
+
 def parse_world(data: dict, *, source: str = "<world>", default_name: str = "world",
                 check_assets: bool = True) -> World:
-    """Validate a world already parsed from TOML (a dict). check_assets=False skips looking for
-    the engine's files (a trace read on another machine still has its world)."""
+    """The older name of `from_dict` (a world already parsed from TOML)."""
+    return from_dict(data, source=source, default_name=default_name, check_assets=check_assets)
+
+
+def to_dict(world: World) -> dict:
+    """The world as world-file data (plain dicts, lists, numbers and strings; None values left
+    out): `from_dict(to_dict(w), source=w.source) == w`, and `tomli_w.dumps(to_dict(w))` is a
+    world file."""
+    out = {"name": world.name, "duration": world.duration, "seed": world.seed, "engine": world.engine,
+           "arena": _plain(world.arena), "communication": {"range": world.comm_range},
+           "safety": _plain(world.safety), "control": _plain(world.control), "patrol": _plain(world.patrol),
+           "nominal": _plain(world.nominal), "runtime": _plain(world.runtime),
+           "reconnection": _plain(world.reconnection), "pybullet": _plain(world.pybullet),
+           "channel": _plain(world.channel), "data": _plain(world.data),
+           "robots": [_plain(r) for r in world.robots]}
+    if world.unicycle is not None:
+        out["unicycle"] = _plain(world.unicycle)
+    if not world.nominal.params:
+        del out["nominal"]["params"]
+    return out
+
+
+def _plain(value: Any) -> Any:
+    """World data as TOML would give it: dataclasses as tables (None fields left out), tuples
+    and arrays as lists, numpy scalars as numbers, policies as their names. A World becomes
+    `to_dict(world)`."""
+    if isinstance(value, World):
+        return to_dict(value)
+    if isinstance(value, Policy):
+        return str(value)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)
+                if getattr(value, f.name) is not None}
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    tolist = getattr(value, "tolist", None)  # numpy arrays and scalars
+    if tolist is not None and type(value).__module__ == "numpy":
+        return _plain(tolist())
+    return value
+
+
+def import_callable(path: str, source: str = "<world>", key: str = "nominal.controller") -> Callable:
+    """The callable an import path "package.module:attr[.attr]" names, imported with the
+    interpreter's sys.path (an installed package, or a module on PYTHONPATH). Raises one
+    WorldError naming `key` when the path is malformed, the import fails or the attribute is
+    missing or not callable."""
+    if not isinstance(path, str) or not _IMPORT_PATH.match(path):
+        raise WorldError(source, key, '"patrol" or an import path "package.module:callable"', path)
+    module_name, _, attrs = path.partition(":")
+    try:
+        obj = importlib.import_module(module_name)
+    except Exception as exc:  # noqa: BLE001 - whatever the user's module raises, one line
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise WorldError(source, key, f"an importable module (importing {module_name!r} failed: "
+                         f"{type(exc).__name__}{': ' + first if first else ''})", path) from None
+    for attr in attrs.split("."):
+        if not hasattr(obj, attr):
+            raise WorldError(source, key, f"a callable in {module_name!r} (it has no {attrs!r})", path)
+        obj = getattr(obj, attr)
+    if not callable(obj):
+        raise WorldError(source, key, f"a callable ({attrs!r} in {module_name!r} is a {type(obj).__name__})", path)
+    return obj
+
+
+def _parse(data: dict, *, source: str, default_name: str, check_assets: bool) -> World:
     top = _Table(source, "", data)
     name = top.string("name", default_name)
     duration = top.number("duration", low=0.0, low_open=True, high=MAX_TIME)
@@ -129,7 +235,8 @@ def parse_world(data: dict, *, source: str = "<world>", default_name: str = "wor
                              has_got=False)
         unicycle = _unicycle(top.table("unicycle"))
 
-    reconnection = _reconnection(top.table("reconnection", required=True), ids)
+    reconnection = _reconnection(top.table("reconnection"), ids, top.has("reconnection"), duration)
+    nominal = _nominal(top.table("nominal"), check_assets)
     pyb = _pybullet(top.table("pybullet"))
     channel = _channel(top.table("channel"), ids)
     data = _data(top.table("data"))
@@ -138,7 +245,7 @@ def parse_world(data: dict, *, source: str = "<world>", default_name: str = "wor
     world = World(name=name, source=source, arena=arena, robots=robots, comm_range=comm_range,
                   safety=safety, control=control, reconnection=reconnection, patrol=patrol,
                   duration=duration, seed=seed, unicycle=unicycle, runtime=runtime, engine=engine,
-                  pybullet=pyb, channel=channel, data=data)
+                  pybullet=pyb, channel=channel, data=data, nominal=nominal)
     _check_consistency(world)
     _check_engine(world, "engine", check_assets)
     return world
@@ -359,21 +466,19 @@ def _robot(t: _Table) -> Robot:
                  patrol_speed=patrol_speed, waypoints=waypoints)  # type: ignore[arg-type]
 
 
-def _reconnection(t: _Table, ids: list[str]) -> Reconnection:
-    raw_policy = t.string("policy", "adaptive_ptcbf")
+def _reconnection(t: _Table, ids: list[str], present: bool, duration: float) -> Reconnection:
+    """[reconnection]. Without the table the policy is "nominal" and the union graph empty.
+    c, rho, alpha and [reconnection.window] are required only when there is something to
+    reconnect (a scheduling policy and a non-empty union graph); otherwise they default to
+    DEFAULT_* and one window spanning the run (they are then only reported)."""
+    raw_policy = t.string("policy", "adaptive_ptcbf" if present else "nominal")
     try:
         policy = Policy.parse(raw_policy)
     except PolicyError as exc:
         t.fail("policy", str(exc), raw_policy)
-    c = t.number("c", low=0.0, low_open=True, high=1e6)
-    rho = t.number("rho", low=0.0, high=1.0, low_open=True, high_open=True)
-    alpha = t.number("alpha", low=0.0, low_open=True, high=1e6)
-    m = t.integer("m", 2, low=2, high=64, what="an even integer in [2, 64]")
-    if m % 2:
-        t.fail("m", "a positive even integer", m)
-    raw_edges = t.raw("union_graph")
-    if not isinstance(raw_edges, list) or not raw_edges or len(raw_edges) > MAX_ITEMS:
-        t.fail("union_graph", "a non-empty list of [id, id] pairs", raw_edges)
+    raw_edges = t.raw("union_graph", [])
+    if not isinstance(raw_edges, list) or len(raw_edges) > MAX_ITEMS:
+        t.fail("union_graph", "a list of [id, id] pairs", raw_edges)
     edges: list[tuple[str, str]] = []
     seen: set[frozenset] = set()
     for e in raw_edges:
@@ -389,13 +494,54 @@ def _reconnection(t: _Table, ids: list[str]) -> Reconnection:
             t.fail("union_graph", "each edge once", e)
         seen.add(frozenset(e))
         edges.append((a, b))
-    window = _window(t.table("window", required=True))
+    reconnects = policy.schedules and bool(edges)
+    why = f"this key (policy {policy} reconnects the union graph)"
+
+    def needed(name: str, default):
+        if reconnects and not t.has(name):
+            t.fail(name, why, has_got=False)
+        return ... if reconnects else default
+
+    c = t.number("c", needed("c", DEFAULT_C), low=0.0, low_open=True, high=1e6)
+    rho = t.number("rho", needed("rho", DEFAULT_RHO), low=0.0, high=1.0, low_open=True, high_open=True)
+    alpha = t.number("alpha", needed("alpha", DEFAULT_ALPHA), low=0.0, low_open=True, high=1e6)
+    m = t.integer("m", DEFAULT_M, low=2, high=64, what="an even integer in [2, 64]")
+    if m % 2:
+        t.fail("m", "a positive even integer", m)
+    if t.has("window") or reconnects:
+        needed("window", None)
+        window = _window(t.table("window", required=True))
+    else:
+        window = Window(mode="periodic", length=duration)  # one window: the whole run
     phi = _phi(t.table("phi"))
     hold = _hold(t.table("hold"))
     accept = t.boolean("accept_infeasible", False)
     t.close()
     return Reconnection(policy=policy, c=c, rho=rho, alpha=alpha, m=m, union_graph=tuple(edges),
                         window=window, phi=phi, hold=hold, accept_infeasible=accept)
+
+
+def _nominal(t: _Table, check_import: bool) -> Nominal:
+    """[nominal]: controller = "patrol" (default) or "package.module:callable", and a params
+    table for the factory. The import path is checked for form always and imported (the
+    callable looked up, not called) when check_import."""
+    spec = t.string("controller", PATROL)
+    params = t.raw("params", {})
+    if not isinstance(params, dict):
+        t.fail("params", "a table of keyword arguments for the controller's factory", params)
+    for k in params:
+        if not k.isidentifier():
+            t.fail(f"params.{k}", "a keyword argument name (letters, digits, '_')", has_got=False)
+    if spec == PATROL:
+        if params:
+            t.fail("params", "no params for the built-in patrol (its options are the [patrol] table and "
+                   "each robot's waypoints)", has_got=False)
+    elif not _IMPORT_PATH.match(spec):
+        t.fail("controller", '"patrol" or an import path "package.module:callable"', spec)
+    elif check_import:
+        import_callable(spec, t.source, t.key("controller"))
+    t.close()
+    return Nominal(controller=spec, params=copy.deepcopy(params))
 
 
 def _window(t: _Table) -> Window:

@@ -1,9 +1,11 @@
 """The experiment description: frozen dataclasses, one per table of a world file.
 
-A world file describes one experiment: the arena, the robots and their patrols, the radios
-(R_c), the safety barrier (R_s, gamma), the reconnection method and its schedule, the control
-rate, the duration and the seed. Everything downstream takes the `World` dataclass; nothing
-re-reads TOML (`world.load` reads and validates the file once).
+A world file describes one experiment: the arena, the robots and their nominal task (patrol,
+or a user's controller, `Nominal`), the radios (R_c), the safety barrier (R_s, gamma), the
+reconnection method and its schedule, the control rate, the duration and the seed. Everything
+downstream takes the `World` dataclass; nothing re-reads TOML (`world.load` reads and validates
+the file once). A World is built in code with `world.from_dict` (the same validation as a file);
+`world.to_dict` is its inverse.
 
 Units: metres, seconds, radians, m/s, rad/s, Hz.
 """
@@ -153,8 +155,20 @@ class Hold:
     release: str = "dwell"
 
 
+# What a world without anything to reconnect (no [reconnection] table, policy "nominal" or
+# "mccst", or no union graph) gets for the method's parameters: those of worlds/patrol5.toml.
+# They are never used to schedule a reconnection, only reported.
+DEFAULT_C, DEFAULT_RHO, DEFAULT_ALPHA, DEFAULT_M = 0.5, 0.9, 0.5, 2
+
+
 @dataclass(frozen=True)
 class Reconnection:
+    """The reconnection method: its policy, the law's parameters (paper eq. 13-15), the union
+    graph E_u (robot ids) and the schedule (windows, phi, hold).
+
+    c: gain (1/s in h units); rho in (0, 1); alpha > 0 (mu(0) = 1 + alpha); m: positive even
+    integer. An empty union graph means nothing to reconnect (only safety rows)."""
+
     policy: Policy
     c: float
     rho: float
@@ -173,6 +187,28 @@ class Patrol:
 
     gain: float = 1.0  # 1/s
     arrive_radius: float = 0.15  # m: the next waypoint is taken inside this radius
+
+
+PATROL = "patrol"  # the built-in nominal controller (control.patrol)
+
+
+@dataclass(frozen=True)
+class Nominal:
+    """The agents' nominal task controller (the `[nominal]` table).
+
+    controller: "patrol" (the built-in patrol of `[patrol]` and each robot's waypoints), or a
+    user's factory by import path "package.module:callable" (an attribute path after the colon
+    is allowed). The factory is called once per robot as factory(world, robot_id, **params) and
+    returns an object with step(t, pose) -> (u_nominal, target) (`control.patrol.NominalController`).
+    params: keyword arguments for the factory (a TOML table; none for patrol).
+    """
+
+    controller: str = PATROL
+    params: dict = field(default_factory=dict, hash=False)
+
+    @property
+    def builtin(self) -> bool:
+        return self.controller == PATROL
 
 
 @dataclass(frozen=True)
@@ -299,6 +335,7 @@ class World:
     pybullet: PyBulletOptions = field(default_factory=PyBulletOptions)
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     data: DataConfig = field(default_factory=DataConfig)
+    nominal: Nominal = field(default_factory=Nominal)
 
     @property
     def n(self) -> int:

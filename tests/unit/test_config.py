@@ -116,3 +116,98 @@ def test_every_shipped_world_steps_headless(path, tmp_path):
     metrics = run(world, tmp_path, world_text=path.read_text())
     assert metrics["qp"]["solves"] == round(world.control.rate) and metrics["qp"]["fallbacks"] == 0
     assert metrics["safety_ok"]
+
+
+# --- worlds in code, worlds with nothing to reconnect, the nominal controller's key -------------
+
+def test_a_world_with_nothing_to_reconnect_needs_no_reconnection_tables(tmp_path, capsys):
+    """No [reconnection] table: policy nominal, no union graph, one window spanning the run;
+    and a [reconnection] with a policy but no union graph, or a union graph under nominal,
+    needs neither c, rho, alpha nor a [reconnection.window]."""
+    from distrecon.world import from_dict
+    from distrecon.world.model import DEFAULT_ALPHA, DEFAULT_C, DEFAULT_RHO
+
+    bare = patched(reconnection=None, engine="kinematic")
+    world = check_world(from_dict(bare, source="bare.toml"))
+    r = world.reconnection
+    assert str(r.policy) == "nominal" and world.union_edges == ()
+    assert (r.c, r.rho, r.alpha, r.m) == (DEFAULT_C, DEFAULT_RHO, DEFAULT_ALPHA, 2)
+    assert (r.window.mode, r.window.length, r.window.start) == ("periodic", world.duration, 0.0)
+    for table in ({"policy": "adaptive_ptcbf"}, {"policy": "nominal", "union_graph": [["r1", "r2"]]},
+                  {"policy": "mccst", "union_graph": [["r1", "r2"]]}):
+        assert check_world(from_dict({**bare, "reconnection": table}, source="t.toml")).reconnection.c == DEFAULT_C
+    import tomli_w
+    path = tmp_path / "bare.toml"
+    path.write_text(tomli_w.dumps(bare))
+    assert main(["validate", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "union graph: none (nothing to reconnect)" in out and "guarantee: not applicable" in out
+
+
+@pytest.mark.parametrize("removed,key", [("reconnection.c", "reconnection.c"), ("reconnection.rho", "reconnection.rho"),
+                                         ("reconnection.alpha", "reconnection.alpha"),
+                                         ("reconnection.window", "reconnection.window")])
+def test_a_world_that_reconnects_needs_its_parameters(removed, key):
+    with pytest.raises(WorldError) as info:
+        parse_world(patched(**{removed: None}), source="bad.toml", check_assets=False)
+    assert str(info.value).startswith(f"bad.toml: {key}: expected this key (policy adaptive_ptcbf reconnects")
+
+
+def test_an_override_that_asks_for_a_reconnection_names_the_missing_key(tmp_path):
+    import tomli_w
+    data = patched(**{"reconnection.c": None, "reconnection.window": None, "reconnection.policy": "nominal",
+                      "engine": "kinematic"})
+    path = tmp_path / "w.toml"
+    path.write_text(tomli_w.dumps(data))
+    assert str(load_world(path).reconnection.policy) == "nominal"
+    with pytest.raises(WorldError) as info:
+        load_world(path, overrides={"reconnection.policy": "ftcbf"})
+    assert ": reconnection.c: expected this key (policy ftcbf reconnects the union graph)" in str(info.value)
+
+
+@pytest.mark.parametrize("path", WORLDS, ids=lambda p: p.stem)
+def test_to_dict_and_from_dict_round_trip_every_shipped_world(path):
+    from distrecon.world import from_dict, to_dict
+    world = load_world(path)
+    assert from_dict(to_dict(world), source=world.source) == world
+
+
+def test_from_dict_takes_dataclasses_and_numpy_values():
+    import numpy as np
+
+    from distrecon.world import Arena, Obstacle, Robot, Safety, from_dict
+    robots = [Robot("a", (-1.0, 0.0, 0.0), "single_integrator", 1.0, 0.5, ((1.0, 0.0),)),
+              {"id": "b", "start": np.array([1.0, 0.0, np.pi]), "dynamics": "single_integrator",
+               "speed_limit": np.float64(1.0), "waypoints": np.array([[-1.0, 0.0]])}]
+    world = check_world(from_dict({"duration": 5, "arena": Arena((-2.0, 2.0), (-2.0, 2.0), (Obstacle((0.0, 1.5), 0.2),)),
+                                   "communication": {"range": 2.5}, "safety": Safety(0.4, 2.0),
+                                   "control": {"rate": np.int64(20)}, "robots": robots}))
+    assert world.ids == ("a", "b") and world.robots[1].start[2] == pytest.approx(np.pi)
+    assert world.arena.obstacles[0].radius == 0.2 and world.control.rate == 20.0
+    with pytest.raises(WorldError, match=r"<dict>: robots\[1\].speed_limit"):
+        from_dict({"duration": 5, "arena": {"x": [-2, 2], "y": [-2, 2]}, "communication": {"range": 2.5},
+                   "safety": {"radius": 0.4, "gamma": 2.0}, "control": {"rate": 20.0},
+                   "robots": [robots[0], {**robots[1], "speed_limit": -1.0}]})
+
+
+@pytest.mark.parametrize("nominal,key,expected", [
+    ({"controller": "not a path"}, "nominal.controller", "import path"),
+    ({"controller": "distrecon_no_such_module:make"}, "nominal.controller", "importable module"),
+    ({"controller": "math:no_such_factory"}, "nominal.controller", "it has no 'no_such_factory'"),
+    ({"controller": "math:pi"}, "nominal.controller", "a callable"),
+    ({"controller": "patrol", "params": {"speed": 1.0}}, "nominal.params", "no params for the built-in patrol"),
+    ({"controller": "math:hypot", "params": "fast"}, "nominal.params", "keyword arguments"),
+    ({"contoller": "math:hypot"}, "nominal.contoller", "no such key"),
+])
+def test_the_nominal_controller_key_is_checked_at_load(nominal, key, expected):
+    with pytest.raises(WorldError) as info:
+        parse_world({**patched(engine="kinematic"), "nominal": nominal}, source="bad.toml")
+    msg = str(info.value)
+    assert msg.startswith(f"bad.toml: {key}: ") and expected in msg and "\n" not in msg, msg
+
+
+def test_a_trace_elsewhere_does_not_import_the_nominal_controller():
+    """check_assets=False (a trace read on another machine) checks the path's form only."""
+    world = parse_world({**patched(), "nominal": {"controller": "distrecon_no_such_module:make"}},
+                        source="w.toml", check_assets=False)
+    assert world.nominal.controller == "distrecon_no_such_module:make"

@@ -1,0 +1,732 @@
+"""Functional safety and reconnection filters: the joint QP of the control core, without a world.
+
+Robotarium users know `create_si_barrier_certificate(...)`; these are the same idea on
+distrecon's control core (the barriers, laws and QP of `distrecon.control`, solved by PIQP
+exactly as the coordinator solves them):
+
+    from distrecon.filters import si_barrier_certificate
+    safe = si_barrier_certificate(safety_radius=0.4, gamma=2.0, max_speed=1.0)
+    u, status = safe(x, u_nom)            # x (N, 2) m, u_nom (N, 2) m/s -> u (N, 2) m/s
+
+    uni = uni_barrier_certificate(safety_radius=0.4, gamma=2.0, projection=0.1,
+                                  track_width=0.16, wheel_speed_limit=1.6)
+    cmd, status = uni(poses, cmd_nom)     # poses (N, 3) [x m, y m, yaw rad], cmd (N, 2) [v m/s, omega rad/s]
+
+    reconnect = reconnection_filter(safe, comm_range=2.5, c=0.5, rho=0.9, alpha=0.5, m=2,
+                                    pairs=[(0, 1)], trigger_times=[0.0])
+    u, status = reconnect(t, x, u_nom)    # + the adaptive prescribed-time rows of the triggered pairs
+
+Arrays are row-per-robot, as everywhere in distrecon: positions (N, 2) and poses (N, 3), not the
+Robotarium's (2, N) columns (transpose those with `.T`). Units: m, s, rad, m/s, rad/s.
+
+Each call solves
+
+    min_u  sum_i ||u_i - u_nom_i||^2 + W sum_k s_k                                (paper eq. 20-22)
+    s.t.   dh_s + kappa(h_s) >= 0 per pair, h_s = ||x_i - x_j||^2 - R_s^2          (eq. 2)
+           the same per robot and obstacle disc, and the arena walls (as bounds)
+           ||u_i|| <= max_speed (an inscribed regular polygon), the wheel rhombus (unicycles)
+           reconnection rows dh_c + c mu(t - tau) sign(h_c) |h_c|^rho + s_k >= 0 (eq. 13-15)
+
+with kappa(h) = gamma h (linear) or gamma h^3 (cubic). A barrier already violated becomes a slacked
+recovery row (the QP stays feasible, docs/design.md section 3). When u_nom already satisfies every
+row, it is returned unchanged (it is the optimum) without calling the solver. A solve that fails
+brakes (zero velocity) the robots of the coupled cluster that failed, and the status says so.
+
+Unicycles are filtered through the near-identity projection (docs/design.md, section 1.5): the
+control point p = [x + l cos th, y + l sin th] is a single integrator; to keep the robot centres
+R_s apart the control points are kept R_s + 2 l apart, obstacles get R_s / 2 + l of clearance and
+the walls keep the centres R_s / 2 inside the arena. The filters are pure (no I/O); parameters are
+validated once, at construction, with a ValueError naming the parameter.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from distrecon.control import barriers, unicycle
+from distrecon.control.controller import RECOVERY_WEIGHT
+from distrecon.control.laws import ReconnectionLaw
+from distrecon.control.qp import (QPError, QPProblem, Rows, Solver, build_qp, cbf_rows, single_rows, solve,
+                                  split_violated)
+from distrecon.world.model import CLASS_K, Arena, Control, Obstacle
+from distrecon.world.policy import Policy, PolicyError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["si_barrier_certificate", "uni_barrier_certificate", "reconnection_filter", "SafetyFilter",
+           "ReconnectionFilter", "FilterStatus", "PairStatus", "WAITING", "ACTIVE", "CONNECTED", "DONE"]
+
+WAITING, ACTIVE, CONNECTED, DONE = "waiting", "active", "connected", "done"
+DENSE_MAX_ROBOTS = Control.dense_max_robots  # PIQP dense up to this team size (as the coordinator)
+SMALL_TEAM = 64  # up to this many robots pairs are listed directly, beyond through a KD-tree
+
+
+# ------------------------------------------------------------------------------------------------
+# What a call returns
+
+
+@dataclass(frozen=True)
+class PairStatus:
+    """One pair of a reconnection filter after a call.
+
+    state: waiting (its trigger time has not come), active (a reconnection row), connected
+    (in range; held for `hold` s), done. h: h_c = R_c'^2 - ||p_i - p_j||^2 of the control points
+    now (m^2; R_c' = R_c - 2 l), >= 0 in range. tau: the trigger (the first call at or after the
+    trigger time), s; h_tau: h_c then (m^2); tp: the law's deadline after tau (s), so the pair is
+    promised to be in range by tau + tp unless its row needed slack. slack: slack of its row at
+    this call (row units m^2/s; > 1e-6 means the row could not be met). connected_at: s.
+    """
+
+    pair: tuple[int, int]
+    state: str
+    h: float
+    trigger_time: float
+    tau: float | None = None
+    h_tau: float | None = None
+    tp: float | None = None
+    connected_at: float | None = None
+    slack: float = 0.0
+
+    @property
+    def deadline(self) -> float | None:
+        """tau + Tp (s), the prescribed time, once triggered."""
+        return None if self.tau is None else self.tau + self.tp
+
+
+@dataclass(frozen=True)
+class FilterStatus:
+    """What one filter call did.
+
+    ok: the commands are the QP's optimum (solved, or u_nom already satisfied every row); False:
+    a fallback, `braked` robots were commanded zero velocity. status: "nominal" (u_nom returned
+    unchanged, no solve), "solved", or why the solve failed (PIQP's status, "invalid_problem").
+    slack: total slack used (row units m^2/s; recovery rows of violated barriers included).
+    min_distance: the smallest distance between two robots' centres (m; inf for one robot).
+    h_min: the smallest safety barrier h_s = d^2 - R_s^2 over those pairs (m^2; >= 0 is safe).
+    binding: rows met with equality, by kind (safety, obstacle, reconnect, hold, speed, wheel).
+    recovering: robots with a recovery row (a violated barrier). pairs: reconnection pairs.
+    """
+
+    ok: bool
+    status: str
+    slack: float
+    min_distance: float
+    h_min: float
+    binding: dict
+    recovering: tuple[int, ...] = ()
+    braked: tuple[int, ...] = ()
+    pairs: tuple[PairStatus, ...] = ()
+    solve_ms: float = 0.0
+
+    @property
+    def fallback(self) -> bool:
+        return not self.ok
+
+
+# ------------------------------------------------------------------------------------------------
+# Parameter checks: one ValueError naming the parameter
+
+
+def _number(fn: str, name: str, value: Any, *, low: float | None = 0.0, low_open: bool = True,
+            high: float | None = None, high_open: bool = False, optional: bool = False) -> float | None:
+    if value is None and optional:
+        return None
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
+    v = float(value) if ok else math.nan
+    if ok and math.isfinite(v):
+        ok = (low is None or v > low or (not low_open and v == low)) and \
+             (high is None or v < high or (not high_open and v == high))
+    else:
+        ok = False
+    if not ok:
+        lo = "" if low is None else f"{'>' if low_open else '>='} {low:g}"
+        hi = "" if high is None else f"{'<' if high_open else '<='} {high:g}"
+        rng = " and ".join(x for x in (lo, hi) if x)
+        raise ValueError(f"{fn}: {name} must be a finite number{' ' + rng if rng else ''}"
+                         f"{' (or None)' if optional else ''}, got {value!r}")
+    return v
+
+
+def _interval(fn: str, name: str, value: Any) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{fn}: {name} must be a pair (min, max) of numbers in m, got {value!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"{fn}: {name} must be (min, max) with min < max, got {value!r}")
+    return lo, hi
+
+
+def _arena(fn: str, arena: Any) -> tuple[tuple[float, float], tuple[float, float], tuple]:
+    """(x, y, obstacles of an Arena) of arena = ((x_min, x_max), (y_min, y_max)) or an Arena."""
+    if isinstance(arena, Arena):
+        return tuple(arena.x), tuple(arena.y), tuple(arena.obstacles)  # type: ignore[return-value]
+    try:
+        ax, ay = arena
+    except (TypeError, ValueError):
+        raise ValueError(f"{fn}: arena must be None, ((x_min, x_max), (y_min, y_max)) in m or an Arena, "
+                         f"got {arena!r}") from None
+    return _interval(fn, "arena x", ax), _interval(fn, "arena y", ay), ()
+
+
+def _obstacles(fn: str, obstacles: Iterable) -> tuple[np.ndarray, np.ndarray]:
+    """Obstacle discs as (centres (K, 2) m, radii (K,) m) from (center, radius) pairs, Obstacle
+    dataclasses or {"center", "radius"} dicts."""
+    centres, radii = [], []
+    try:
+        items = list(obstacles)
+    except TypeError:
+        raise ValueError(f"{fn}: obstacles must be a sequence of (center (x, y), radius) discs, "
+                         f"got {obstacles!r}") from None
+    for k, o in enumerate(items):
+        if isinstance(o, Obstacle):
+            center, radius = o.center, o.radius
+        elif isinstance(o, dict):
+            center, radius = o.get("center"), o.get("radius")
+        else:
+            try:
+                center, radius = o
+            except (TypeError, ValueError):
+                raise ValueError(f"{fn}: obstacles[{k}] must be (center (x, y), radius) in m, got {o!r}") from None
+        try:
+            cx, cy = (float(v) for v in center)
+        except (TypeError, ValueError):
+            raise ValueError(f"{fn}: obstacles[{k}] center must be (x, y) in m, got {center!r}") from None
+        if not (math.isfinite(cx) and math.isfinite(cy)):
+            raise ValueError(f"{fn}: obstacles[{k}] center must be finite, got {center!r}")
+        radii.append(_number(fn, f"obstacles[{k}] radius", radius))
+        centres.append((cx, cy))
+    return np.array(centres, dtype=float).reshape(-1, 2), np.array(radii, dtype=float)
+
+
+# ------------------------------------------------------------------------------------------------
+# The safety filter
+
+
+class SafetyFilter:
+    """A safety filter: `filter(x, u_nom) -> (u, FilterStatus)`. Built by
+    `si_barrier_certificate` (x (N, 2) positions, u (N, 2) velocities) or
+    `uni_barrier_certificate` (x (N, 3) poses, u (N, 2) [v, omega]); see those for the
+    parameters. Keeps PIQP's setup between calls while the rows' pattern is unchanged, so one
+    instance per team. Any N >= 1 per call."""
+
+    def __init__(self, fn: str, *, safety_radius, gamma, class_k, max_speed, arena, obstacles, dt,
+                 polygon_sides, slack_weight, projection=None, track_width=None, wheel_speed_limit=None):
+        self.name = fn
+        self.safety_radius = _number(fn, "safety_radius", safety_radius)
+        self.gamma = _number(fn, "gamma", gamma)
+        if class_k not in CLASS_K:
+            raise ValueError(f"{fn}: class_k must be one of {', '.join(map(repr, CLASS_K))}, got {class_k!r}")
+        self.class_k = class_k
+        self.max_speed = _number(fn, "max_speed", max_speed, optional=True)
+        self.dt = _number(fn, "dt", dt, optional=True)
+        if isinstance(polygon_sides, bool) or not isinstance(polygon_sides, (int, np.integer)) or \
+                polygon_sides < 4 or polygon_sides > 64 or polygon_sides % 2:
+            raise ValueError(f"{fn}: polygon_sides must be an even integer in [4, 64], got {polygon_sides!r}")
+        self.polygon_sides = int(polygon_sides)
+        self.slack_weight = _number(fn, "slack_weight", slack_weight, low=100.0, low_open=False)
+        self.unicycle = projection is not None
+        self.l = _number(fn, "projection", projection) if self.unicycle else 0.0
+        if (track_width is None) != (wheel_speed_limit is None):
+            raise ValueError(f"{fn}: track_width and wheel_speed_limit go together (both or neither), got "
+                             f"track_width={track_width!r}, wheel_speed_limit={wheel_speed_limit!r}")
+        self.track_width = _number(fn, "track_width", track_width, optional=True)
+        self.wheel_speed_limit = _number(fn, "wheel_speed_limit", wheel_speed_limit, optional=True)
+        self.wheels = self.track_width is not None
+
+        centres, radii = _obstacles(fn, obstacles)
+        self.arena = None
+        if arena is not None:
+            ax, ay, more = _arena(fn, arena)
+            c2, r2 = _obstacles(fn, more)
+            centres, radii = np.concatenate([centres, c2]), np.concatenate([radii, r2])
+            self.arena = (ax, ay)
+            if min(ax[1] - ax[0], ay[1] - ay[0]) <= 2.0 * self.wall_margin:
+                raise ValueError(f"{fn}: arena must be wider than 2 (R_s / 2 + l) = {2 * self.wall_margin:g} m "
+                                 f"in x and y, got {arena!r}")
+        self.obstacle_centres = centres
+        self.obstacle_radii = radii + self.safety_radius / 2 + self.l  # clearance of the control points
+
+        # the fastest a control point can go: the speed polygon, and the wheel rhombus
+        vmax = math.inf if self.max_speed is None else self.max_speed
+        if self.wheels:
+            vmax = min(vmax, unicycle.wheel_max_speed(self.l, self.track_width, self.wheel_speed_limit))
+        self.vmax = vmax
+        self.r_safe = self.safety_radius + 2.0 * self.l
+        if self.dt is not None:  # discrete-time invariance between calls dt apart (docs/design.md 1.6)
+            if self.class_k == "linear" and self.gamma * self.dt > 1.0:
+                raise ValueError(f"{fn}: gamma must satisfy gamma * dt <= 1 so the safety barrier stays "
+                                 f"invariant between calls (dt = {self.dt:g} s), got {gamma!r}")
+            if self.class_k == "cubic" and math.isfinite(vmax):
+                d_b = barriers.cull_distance(2.0 * vmax, self.r_safe, self.gamma, "cubic")
+                h_b = d_b**2 - self.r_safe**2
+                if self.gamma * h_b**2 * self.dt > 1.0:
+                    raise ValueError(f"{fn}: gamma must satisfy gamma * h^2 * dt <= 1 up to the binding distance "
+                                     f"{d_b:.3g} m so the cubic barrier stays invariant (dt = {self.dt:g} s), "
+                                     f"got {gamma!r}")
+        # walls are linear barriers on each coordinate (the coordinator's choice of gain)
+        if self.class_k == "linear":
+            self.wall_gamma = self.gamma if self.dt is None else min(self.gamma, 1.0 / self.dt)
+        else:
+            self.wall_gamma = 1.0 if self.dt is None else 0.5 / self.dt
+        self.cull_pairs = (barriers.cull_distance(2.0 * vmax, self.r_safe, self.gamma, self.class_k)
+                           if math.isfinite(vmax) else math.inf)
+        self.obstacle_cull = np.array([barriers.cull_distance(vmax, r, self.gamma, self.class_k)
+                                       if math.isfinite(vmax) else math.inf for r in self.obstacle_radii])
+        angles = 2.0 * np.pi * np.arange(self.polygon_sides // 2) / self.polygon_sides
+        self.polygon_normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        self.recovery_weight = RECOVERY_WEIGHT * self.slack_weight
+        self._solver: Solver | None = None
+        self.solves = 0
+        self.fallbacks = 0
+        self.last_problem: QPProblem | None = None  # for replay (QPProblem.save)
+
+    @property
+    def wall_margin(self) -> float:
+        """How far the control points are kept inside the arena walls: R_s / 2 + l (m)."""
+        return self.safety_radius / 2 + self.l
+
+    def __repr__(self) -> str:
+        return (f"<{self.name} R_s={self.safety_radius:g} m gamma={self.gamma:g} ({self.class_k}) "
+                f"max_speed={self.max_speed} l={self.l:g}>")
+
+    # -- inputs and outputs ------------------------------------------------------------------------
+    def _state(self, x) -> np.ndarray:
+        """x as (N, 3) poses (yaw 0 for single integrators)."""
+        x = np.asarray(x, dtype=float)
+        width = 3 if self.unicycle else 2
+        what = "poses (N, 3) [x m, y m, yaw rad]" if self.unicycle else "positions (N, 2) [x m, y m]"
+        if x.ndim != 2 or x.shape[1] != width or len(x) < 1:
+            hint = " (a Robotarium-style (rows, N) array: pass x.T)" if x.ndim == 2 and x.shape[0] == width else ""
+            raise ValueError(f"{self.name}: x must be {what}, got shape {x.shape}{hint}")
+        if not np.isfinite(x).all():
+            raise ValueError(f"{self.name}: x is not finite for robot(s) "
+                             f"{', '.join(map(str, np.flatnonzero(~np.isfinite(x).all(axis=1))))}")
+        return x if self.unicycle else np.concatenate([x, np.zeros((len(x), 1))], axis=1)
+
+    def _nominal(self, u_nom, n: int) -> np.ndarray:
+        u_nom = np.asarray(u_nom, dtype=float)
+        what = "(N, 2) [v m/s, omega rad/s]" if self.unicycle else "(N, 2) [v_x, v_y] m/s"
+        if u_nom.shape != (n, 2):
+            hint = " (a Robotarium-style (2, N) array: pass u.T)" if u_nom.shape == (2, n) else ""
+            raise ValueError(f"{self.name}: u_nom must be {what} for the {n} robots of x, got shape "
+                             f"{u_nom.shape}{hint}")
+        if not np.isfinite(u_nom).all():
+            raise ValueError(f"{self.name}: u_nom is not finite for robot(s) "
+                             f"{', '.join(map(str, np.flatnonzero(~np.isfinite(u_nom).all(axis=1))))}")
+        return u_nom
+
+    def _to_point(self, poses: np.ndarray, u_nom: np.ndarray) -> np.ndarray:
+        """Nominal commands as control-point velocities (N, 2) m/s."""
+        if not self.unicycle:
+            return u_nom
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        v, w = u_nom[:, 0], u_nom[:, 1] * self.l
+        return np.stack([c * v - s * w, s * v + c * w], axis=1)
+
+    def _to_command(self, poses: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if not self.unicycle:
+            return u
+        if self.wheels:
+            return unicycle.to_unicycle(u, poses[:, 2], self.l, self.track_width, self.wheel_speed_limit)
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        return np.stack([c * u[:, 0] + s * u[:, 1], (-s * u[:, 0] + c * u[:, 1]) / self.l], axis=1)
+
+    # -- rows ---------------------------------------------------------------------------------------
+    def _safety_rows(self, p: np.ndarray) -> list[Rows]:
+        n = len(p)
+        if n < 2:
+            return []
+        if n <= SMALL_TEAM:
+            pairs = np.stack(np.triu_indices(n, 1), axis=1).astype(np.int64)
+            if math.isfinite(self.cull_pairs):
+                d = p[pairs[:, 0]] - p[pairs[:, 1]]
+                pairs = pairs[np.einsum("ij,ij->i", d, d) <= self.cull_pairs**2]
+        elif math.isfinite(self.cull_pairs):
+            pairs = cKDTree(p).query_pairs(self.cull_pairs, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+            pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        else:
+            pairs = np.stack(np.triu_indices(n, 1), axis=1).astype(np.int64)
+        h = barriers.safety_h(p, pairs, self.r_safe)
+        rows = cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), barriers.class_k(h, self.gamma, self.class_k))
+        return split_violated(rows, h, self.recovery_weight)
+
+    def _obstacle_rows(self, p: np.ndarray) -> list[Rows]:
+        robots, grads, h = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
+        for o, rad, cull in zip(self.obstacle_centres, self.obstacle_radii, self.obstacle_cull):
+            d = p - o
+            dist2 = np.einsum("ij,ij->i", d, d)
+            near = np.flatnonzero(dist2 <= cull**2)
+            robots.append(near)
+            grads.append(2.0 * d[near])
+            h.append(dist2[near] - rad**2)
+        robots_a, h_a = np.concatenate(robots), np.concatenate(h)
+        k = len(robots_a)
+        rows = Rows("obstacle", robots_a, np.full(k, -1), np.concatenate(grads).reshape(-1, 2), np.zeros((k, 2)),
+                    -barriers.class_k(h_a, self.gamma, self.class_k), np.full(k, np.inf))
+        return split_violated(rows, h_a, self.recovery_weight)
+
+    def _speed_rows(self, poses: np.ndarray) -> list[Rows]:
+        n, out = len(poses), []
+        if self.max_speed is not None:
+            k = len(self.polygon_normals)
+            face = self.max_speed * math.cos(math.pi / self.polygon_sides)
+            out.append(single_rows("speed", np.repeat(np.arange(n), k), np.tile(self.polygon_normals, (n, 1)),
+                                   np.full(n * k, -face), np.full(n * k, face)))
+        if self.wheels:
+            coef, which = unicycle.wheel_rows(poses[:, 2], self.l, self.track_width, self.wheel_speed_limit)
+            w = self.wheel_speed_limit
+            out.append(single_rows("wheel", np.arange(n)[which], coef, np.full(len(which), -w),
+                                   np.full(len(which), w)))
+        return out
+
+    def _bounds(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
+        """The arena walls as bounds on u (N, 2), kept `wall_margin` inside; a wall a control
+        point is already beyond becomes a recovery row (the coordinator's rule)."""
+        n = len(p)
+        if self.arena is None:
+            return np.full((n, 2), -np.inf), np.full((n, 2), np.inf), []
+        (x0, x1), (y0, y1) = self.arena
+        g, m = self.wall_gamma, self.wall_margin
+        lo = np.stack([-g * (p[:, 0] - x0 - m), -g * (p[:, 1] - y0 - m)], axis=1)
+        hi = np.stack([g * (x1 - m - p[:, 0]), g * (y1 - m - p[:, 1])], axis=1)
+        rows = []
+        for bound, sign in ((lo, 1.0), (hi, -1.0)):
+            out = np.argwhere(sign * bound > 0)
+            if len(out):
+                coef = np.zeros((len(out), 2))
+                coef[np.arange(len(out)), out[:, 1]] = sign
+                rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
+                                 sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
+                                 weight=self.recovery_weight))
+        return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
+
+    # -- one call -------------------------------------------------------------------------------------
+    def __call__(self, x, u_nom) -> tuple[np.ndarray, FilterStatus]:
+        """x: positions (N, 2) m (si) or poses (N, 3) [x m, y m, yaw rad] (uni); u_nom: (N, 2)
+        nominal velocities m/s (si) or [v m/s, omega rad/s] (uni). Returns (u, status): the safe
+        commands in u_nom's form and a `FilterStatus`."""
+        poses = self._state(x)
+        u_nom = self._nominal(u_nom, len(poses))
+        return self._filter(poses, u_nom, [])
+
+    def _filter(self, poses: np.ndarray, u_nom: np.ndarray, extra: list[Rows],
+                pairs: tuple[PairStatus, ...] = (), pair_rows: dict | None = None) -> tuple[np.ndarray, FilterStatus]:
+        n = len(poses)
+        p = unicycle.control_points(poses, self.l)
+        u_pt = self._to_point(poses, u_nom)
+        rows = self._safety_rows(p) + self._obstacle_rows(p) + list(extra) + self._speed_rows(poses)
+        x_l, x_u, walls = self._bounds(p)
+        rows += walls
+        problem = build_qp(u_pt, rows, x_l, x_u, self.slack_weight)
+        self.last_problem = problem
+        recovery = problem.recovery_mask()
+        rr = problem.row_robots[recovery]
+        recovering = tuple(sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist())))
+        dist, h_min = _closest(poses[:, :2], self.safety_radius)
+
+        def status(ok, name, slack, binding, braked=(), ms=0.0):
+            if pair_rows is not None and slack is not None:
+                tagged = {k: float(slack[rows_k].sum()) for k, rows_k in pair_rows(problem).items()}
+                reports = tuple(_with_slack(ps, tagged.get(k, 0.0)) for k, ps in enumerate(pairs))
+            else:
+                reports = pairs
+            total = 0.0 if slack is None else float(slack.sum())
+            return FilterStatus(ok, name, total, dist, h_min, binding, recovering, tuple(braked), reports, ms)
+
+        z0 = np.concatenate([u_pt.reshape(-1), np.zeros(problem.n_slack)])
+        gz = _rows_at(problem, z0)
+        if (np.all(problem.h_l <= gz) and np.all(gz <= problem.h_u) and np.all(problem.x_l <= z0)
+                and np.all(z0 <= problem.x_u)):
+            # u_nom meets every row with zero slack: it is the optimum (the cost is 0 there)
+            binding = problem.count_rows(_binding(problem, gz))
+            return u_nom.copy(), status(True, "nominal", np.zeros(problem.n_rows), binding)
+        self.solves += 1
+        dense = n <= DENSE_MAX_ROBOTS
+        if self._solver is None or self._solver.dense != dense:
+            self._solver = Solver(dense)
+        try:
+            sol = solve(problem, dense=dense, solver=self._solver)
+        except QPError as exc:  # inputs are checked: this is a bug, never silent
+            self._failed(f"{exc}")
+            return np.zeros_like(u_nom), status(False, "invalid_problem", None, {}, tuple(range(n)))
+        if sol.ok:
+            return self._to_command(poses, sol.u), status(True, sol.status, sol.slack,
+                                                          problem.count_rows(sol.binding), (), sol.solve_ms)
+        # the joint solve failed: each cluster of coupled robots alone, only failing ones braked
+        u, slack = np.zeros((n, 2)), np.zeros(problem.n_rows)
+        braked: list[int] = []
+        for robots in problem.clusters():
+            try:
+                sub = solve(problem.restrict(robots), dense=len(robots) <= DENSE_MAX_ROBOTS)
+            except QPError:
+                sub = None
+            if sub is None or not sub.ok:
+                braked.extend(int(r) for r in robots)
+                continue
+            u[robots] = sub.u
+            slack[np.flatnonzero(np.isin(problem.row_robots[:, 0], robots))] = sub.slack
+        self._failed(f"QP {sol.status} ({problem.n_rows} rows); braking robots {braked or 'none'}")
+        cmd = self._to_command(poses, u)
+        cmd[braked] = 0.0
+        return cmd, status(not braked, f"{sol.status}: clusters", slack, {}, braked, sol.solve_ms)
+
+    def _failed(self, what: str) -> None:
+        self.fallbacks += 1
+        if self.fallbacks == 1 or self.fallbacks % 100 == 0:
+            log.warning("%s: %s (fallback %d)", self.name, what, self.fallbacks)
+
+
+def _rows_at(problem: QPProblem, z: np.ndarray) -> np.ndarray:
+    gz = np.zeros(problem.n_rows)
+    np.add.at(gz, problem.g_row, problem.g_val * z[problem.g_col])
+    return gz
+
+
+def _binding(problem: QPProblem, gz: np.ndarray) -> np.ndarray:
+    tol = 1e-6 * np.maximum(1.0, np.abs(np.where(np.isfinite(problem.h_l), problem.h_l, 0.0)))
+    return ((gz - problem.h_l) <= tol) | ((problem.h_u - gz) <= tol)
+
+
+def _closest(centres: np.ndarray, radius: float) -> tuple[float, float]:
+    """(smallest pair distance m, its h_s = d^2 - R_s^2 m^2); (inf, inf) for one robot."""
+    n = len(centres)
+    if n < 2:
+        return math.inf, math.inf
+    if n <= SMALL_TEAM:
+        i, j = np.triu_indices(n, 1)
+        d = float(np.sqrt(np.min(np.sum((centres[i] - centres[j]) ** 2, axis=1))))
+    else:
+        d = float(cKDTree(centres).query(centres, k=2)[0][:, 1].min())
+    return d, d * d - radius * radius
+
+
+def _with_slack(ps: PairStatus, slack: float) -> PairStatus:
+    return PairStatus(ps.pair, ps.state, ps.h, ps.trigger_time, ps.tau, ps.h_tau, ps.tp, ps.connected_at, slack)
+
+
+def si_barrier_certificate(safety_radius: float = 0.4, gamma: float = 2.0, max_speed: float | None = None, *,
+                           arena=None, obstacles: Sequence = (), class_k: str = "linear", dt: float | None = None,
+                           polygon_sides: int = 12, slack_weight: float = 1.0e4) -> SafetyFilter:
+    """A safety filter for single integrators (x_dot_i = u_i): `filter(x, u_nom) -> (u, status)`
+    with x (N, 2) positions (m), u_nom and u (N, 2) velocities (m/s).
+
+    safety_radius: R_s, the least distance between two robots' centres (m). gamma: the class-K
+    gain (linear form dh + gamma h >= 0: 1/s; cubic form gamma h^3). max_speed: ||u_i|| bound
+    (m/s) as an inscribed regular polygon of polygon_sides (even) sides, None for none (then
+    every pair gets a row; with a bound, pairs beyond the exact cull distance that cannot bind
+    are left out). arena: ((x_min, x_max), (y_min, y_max)) m or an `world.Arena`, the walls keep
+    the centres R_s / 2 inside; obstacles: discs as ((x, y), radius) m (or `world.Obstacle`),
+    kept R_s / 2 clear. dt: the period of the caller's loop (s), if known: checks that the
+    barrier stays invariant between calls (gamma dt <= 1) and caps the walls' gain at 1 / dt.
+    slack_weight: W >= 100 of the slacked rows (recovery rows of violated barriers cost 100 W).
+    """
+    return SafetyFilter("si_barrier_certificate", safety_radius=safety_radius, gamma=gamma, class_k=class_k,
+                        max_speed=max_speed, arena=arena, obstacles=obstacles, dt=dt, polygon_sides=polygon_sides,
+                        slack_weight=slack_weight)
+
+
+def uni_barrier_certificate(safety_radius: float = 0.4, gamma: float = 2.0, projection: float = 0.1,
+                            max_speed: float | None = None, *, track_width: float | None = None,
+                            wheel_speed_limit: float | None = None, arena=None, obstacles: Sequence = (),
+                            class_k: str = "linear", dt: float | None = None, polygon_sides: int = 12,
+                            slack_weight: float = 1.0e4) -> SafetyFilter:
+    """A safety filter for unicycles: `filter(poses, cmd_nom) -> (cmd, status)` with poses
+    (N, 3) [x m, y m, yaw rad] of the robot centres (the middle of the wheel axle) and commands
+    (N, 2) [v m/s, omega rad/s].
+
+    projection: l, the control point l ahead of the axle (m) that the QP steers (a single
+    integrator); the control points are kept R_s + 2 l apart so the centres stay R_s apart.
+    max_speed: bound on the control point's speed (m/s), None for none. track_width (m) and
+    wheel_speed_limit (m/s at the rim), together or not at all: the wheel limit
+    |v +- omega track / 2| <= wheel_speed_limit as QP rows (and a final clip against solver
+    tolerance). The other parameters as in `si_barrier_certificate`.
+    """
+    return SafetyFilter("uni_barrier_certificate", safety_radius=safety_radius, gamma=gamma, class_k=class_k,
+                        max_speed=max_speed, arena=arena, obstacles=obstacles, dt=dt, polygon_sides=polygon_sides,
+                        slack_weight=slack_weight, projection=projection, track_width=track_width,
+                        wheel_speed_limit=wheel_speed_limit)
+
+
+# ------------------------------------------------------------------------------------------------
+# The reconnection filter
+
+
+@dataclass
+class _Edge:
+    pair: tuple[int, int]
+    trigger_time: float
+    state: str = WAITING
+    tau: float | None = None
+    h_tau: float | None = None
+    tp: float | None = None
+    connected_at: float | None = None
+
+
+class ReconnectionFilter:
+    """A safety filter plus the prescribed-time reconnection rows of chosen pairs (stateful):
+    `filter(t, x, u_nom) -> (u, FilterStatus)`, x and u as the safety filter takes them.
+
+    Each pair (i, j) (row indices of x) goes waiting -> active -> connected -> done. At the first
+    call with t >= its trigger time it triggers (tau = that t, h_tau = h_c then, Tp fixed by the
+    law: eq. 15 for adaptive_ptcbf), unless it is already in range (then it is connected at
+    once). While active it has the row dh_c + b(h_c, t - tau) >= 0 (slacked: slack voids the
+    promise and is reported); once the robot centres are within R_c it is connected and, for
+    `hold` seconds, kept within R_c - 2 l - hold_margin by the hold row dh_c + kappa(h_c) >= 0;
+    then it is done (re-arm it with `trigger`). Calls must come in time order.
+    """
+
+    def __init__(self, safety: SafetyFilter, *, comm_range: float, c: float, rho: float, alpha: float, m: int = 2,
+                 policy: str = "adaptive_ptcbf", pairs: Sequence = (), trigger_times: Sequence | None = None,
+                 hold: float = 0.0, hold_margin: float = 0.05, mu_cap: float = 1.0e4):
+        fn = "reconnection_filter"
+        if not isinstance(safety, SafetyFilter):
+            raise ValueError(f"{fn}: safety must be a filter from si_barrier_certificate or uni_barrier_certificate, "
+                             f"got {safety!r}")
+        self.safety = safety
+        self.comm_range = _number(fn, "comm_range", comm_range)
+        c = _number(fn, "c", c)
+        rho = _number(fn, "rho", rho, high=1.0, high_open=True)
+        alpha = _number(fn, "alpha", alpha)
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 2 or m > 64 or m % 2:
+            raise ValueError(f"{fn}: m must be a positive even integer (2, 4, ... 64), got {m!r}")
+        try:
+            pol = Policy.parse(policy) if isinstance(policy, str) else policy
+        except PolicyError as exc:
+            raise ValueError(f"{fn}: policy must be {exc}, got {policy!r}") from None
+        if not isinstance(pol, Policy) or not pol.schedules:
+            raise ValueError(f"{fn}: policy must be one with a reconnection law (adaptive_ptcbf, ptcbf:<Tp s>, "
+                             f"ftcbf), got {policy!r}")
+        self.hold = _number(fn, "hold", hold, low_open=False)
+        self.hold_margin = _number(fn, "hold_margin", hold_margin, low_open=False)
+        mu_cap = _number(fn, "mu_cap", mu_cap, low=1.0 + alpha)
+        self.law = ReconnectionLaw.for_policy(pol, c, rho, alpha, int(m), mu_cap)
+        self.policy = pol
+        l = safety.l
+        self.comm_radius_ctrl = self.comm_range - 2.0 * l  # R_c - 2 l: control points in range -> centres in range
+        self.hold_radius_ctrl = self.comm_radius_ctrl - self.hold_margin
+        if self.hold_radius_ctrl <= safety.r_safe:
+            raise ValueError(f"{fn}: comm_range must exceed R_s + 4 l + hold_margin = "
+                             f"{safety.safety_radius + 4 * l + self.hold_margin:g} m, got {comm_range!r}")
+        self.edges: list[_Edge] = []
+        pairs = list(pairs)
+        if trigger_times is None:
+            trigger_times = [0.0] * len(pairs)
+        trigger_times = list(trigger_times)
+        if len(trigger_times) != len(pairs):
+            raise ValueError(f"{fn}: trigger_times must give one time per pair ({len(pairs)}), got "
+                             f"{len(trigger_times)}")
+        for pair, when in zip(pairs, trigger_times):
+            self.trigger(pair, when)
+        self._t: float | None = None
+
+    def _pair(self, pair) -> tuple[int, int]:
+        try:
+            i, j = (int(v) for v in pair)
+            ok = all(float(v) == int(v) and not isinstance(v, bool) for v in pair)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok or i < 0 or j < 0 or i == j:
+            raise ValueError(f"reconnection_filter: pairs must be (i, j) of two different robot indices >= 0, "
+                             f"got {pair!r}")
+        return (min(i, j), max(i, j))
+
+    def trigger(self, pair, t: float) -> None:
+        """Reconnect `pair` (robot indices (i, j)) from time t (s) on: a new pair, or one that is
+        done or waiting again. Raises ValueError if the pair is active or connected."""
+        pair = self._pair(pair)
+        when = _number("reconnection_filter", "trigger time", t, low=None)
+        for e in self.edges:
+            if e.pair == pair:
+                if e.state in (ACTIVE, CONNECTED):
+                    raise ValueError(f"reconnection_filter: pair {pair} is {e.state}; trigger it again once done")
+                e.trigger_time, e.state, e.tau, e.h_tau, e.tp, e.connected_at = when, WAITING, None, None, None, None
+                return
+        self.edges.append(_Edge(pair, when))
+
+    @property
+    def pairs(self) -> tuple[PairStatus, ...]:
+        """Every pair's state after the last call (h is that call's; NaN before the first)."""
+        return self._reports(np.full(len(self.edges), np.nan))
+
+    def _reports(self, h: np.ndarray) -> tuple[PairStatus, ...]:
+        return tuple(PairStatus(e.pair, e.state, float(h[k]), e.trigger_time, e.tau, e.h_tau, e.tp, e.connected_at)
+                     for k, e in enumerate(self.edges))
+
+    def __call__(self, t: float, x, u_nom) -> tuple[np.ndarray, FilterStatus]:
+        """One tick at time t (s): x and u_nom as the safety filter takes them. Returns (u, status);
+        status.pairs reports each pair (h, trigger, Tp, slack)."""
+        t = _number("reconnection_filter", "t", t, low=None)
+        if self._t is not None and t < self._t:
+            raise ValueError(f"reconnection_filter: t must not go back in time (last call at {self._t:g} s, "
+                             f"got {t:g} s)")
+        self._t = t
+        s = self.safety
+        poses = s._state(x)
+        u_nom = s._nominal(u_nom, len(poses))
+        n = len(poses)
+        for e in self.edges:
+            if max(e.pair) >= n:
+                raise ValueError(f"reconnection_filter: pairs must index the {n} robots of x, got {e.pair}")
+        p = unicycle.control_points(poses, s.l)
+        pairs = np.array([e.pair for e in self.edges], dtype=np.int64).reshape(-1, 2)
+        h = barriers.comm_h(p, pairs, self.comm_radius_ctrl)
+        gap = np.linalg.norm(poses[pairs[:, 0], :2] - poses[pairs[:, 1], :2], axis=1)
+        in_range = gap <= self.comm_range
+        for k, e in enumerate(self.edges):  # the life cycle, as the scheduler runs it
+            if e.state == WAITING and t >= e.trigger_time:
+                if in_range[k]:
+                    e.state, e.connected_at = CONNECTED, t
+                else:
+                    e.state, e.tau, e.h_tau = ACTIVE, t, float(h[k])
+                    e.tp = float(self.law.tp(e.h_tau))
+            elif e.state == ACTIVE and in_range[k]:
+                e.state, e.connected_at = CONNECTED, t
+            if e.state == CONNECTED and t >= e.connected_at + self.hold - 1e-9:
+                e.state = DONE
+        rows: list[Rows] = []
+        active = [k for k, e in enumerate(self.edges) if e.state == ACTIVE]
+        if active:
+            idx = np.array(active)
+            tau = np.array([self.edges[k].tau for k in active])
+            tp = np.array([self.edges[k].tp for k in active])
+            decay = self.law.decay(h[idx], t - tau, tp)
+            rows.append(cbf_rows("reconnect", pairs[idx], barriers.comm_grad(p, pairs[idx]), decay,
+                                 slacked=True, tag=idx))
+        held = [k for k, e in enumerate(self.edges) if e.state == CONNECTED]
+        if held:
+            idx = np.array(held)
+            h_hold = barriers.comm_h(p, pairs[idx], self.hold_radius_ctrl)
+            rows.append(cbf_rows("hold", pairs[idx], barriers.comm_grad(p, pairs[idx]),
+                                 barriers.class_k(h_hold, s.gamma, s.class_k), slacked=True, tag=idx))
+
+        def pair_rows(problem: QPProblem) -> dict[int, np.ndarray]:
+            tagged = np.isin(problem.row_kind, ["reconnect", "hold"]) & (problem.row_tag >= 0)
+            return {k: np.flatnonzero(tagged & (problem.row_tag == k)) for k in range(len(self.edges))}
+
+        return s._filter(poses, u_nom, rows, self._reports(h), pair_rows)
+
+
+def reconnection_filter(safety: SafetyFilter, *, comm_range: float, c: float, rho: float, alpha: float, m: int = 2,
+                        policy: str = "adaptive_ptcbf", pairs: Sequence = (), trigger_times: Sequence | None = None,
+                        hold: float = 0.0, hold_margin: float = 0.05, mu_cap: float = 1.0e4) -> ReconnectionFilter:
+    """A `ReconnectionFilter`: `safety` (a filter from `si_barrier_certificate` or
+    `uni_barrier_certificate`) plus the reconnection rows of `pairs` from their `trigger_times`
+    (s; default 0: at the first call). `trigger(pair, t)` adds or re-arms a pair later.
+
+    comm_range: R_c, the radio range between robot centres (m). c > 0, rho in (0, 1), alpha > 0,
+    m a positive even integer: the adaptive PT-CBF of the paper, b = c mu(s) sign(h) |h|^rho with
+    mu(s) = (Tp / (Tp - s))^m + alpha and Tp = |h(tau)|^(1-rho) / (c (1-rho) (1+alpha)) (eq. 13-15).
+    policy: "adaptive_ptcbf", "ptcbf:<Tp s>" (fixed Tp, linear in h) or "ftcbf" (finite time).
+    hold: seconds a connected pair is kept in range (within R_c - hold_margin), 0 to release it
+    at contact, math.inf to keep it. mu_cap: mu(t) is capped there (> 1 + alpha).
+    """
+    return ReconnectionFilter(safety, comm_range=comm_range, c=c, rho=rho, alpha=alpha, m=m, policy=policy,
+                              pairs=pairs, trigger_times=trigger_times, hold=hold, hold_margin=hold_margin,
+                              mu_cap=mu_cap)
