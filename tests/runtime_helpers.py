@@ -109,3 +109,58 @@ def expected_code(metrics: dict) -> int:
     kept = (metrics["run_complete"] and metrics["safety_ok"] is not False
             and metrics["windows_satisfied"] == metrics["windows_judged"])
     return 0 if kept else 3
+
+
+class FoxgloveClient:
+    """A Foxglove WebSocket client (the `websockets` library) on 127.0.0.1: it reads the
+    advertised channels, subscribes to one and reads its message data frames."""
+
+    def __init__(self, port: int, deadline: float):
+        from contextlib import ExitStack
+
+        from websockets.sync.client import connect
+
+        self.deadline = deadline
+        self._stack = ExitStack()
+        while True:  # the server may still be starting
+            try:
+                self.ws = self._stack.enter_context(connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                                                            open_timeout=5))
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)  # polling a port that is not open yet, with a deadline
+        self.channels: dict[str, dict] = {}
+
+    def _next(self):
+        return self.ws.recv(timeout=max(0.01, self.deadline - time.monotonic()))
+
+    def channel(self, topic: str) -> dict:
+        """The advertised channel of `topic`, once the server has advertised it."""
+        while topic not in self.channels:
+            frame = self._next()
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg.get("op") == "advertise":
+                    self.channels.update({c["topic"]: c for c in msg["channels"]})
+        return self.channels[topic]
+
+    def subscribe(self, channel: dict, sub_id: int = 1) -> None:
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": sub_id, "channelId": channel["id"]}]}))
+
+    def messages(self, sub_id: int, count: int) -> list[tuple[int, bytes]]:
+        """`count` message data frames of subscription `sub_id`: (log time ns, payload)."""
+        import struct
+
+        got = []
+        while len(got) < count:
+            frame = self._next()
+            if isinstance(frame, bytes) and frame[:1] == b"\x01":
+                sub, log_ns = struct.unpack("<IQ", frame[1:13])
+                if sub == sub_id:
+                    got.append((log_ns, frame[13:]))
+        return got
+
+    def close(self) -> None:
+        self._stack.close()

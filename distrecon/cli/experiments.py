@@ -1,5 +1,5 @@
 """The verbs that simulate and report in one process: validate, run, compare, sweep, report,
-snapshot."""
+snapshot, animate."""
 
 from __future__ import annotations
 
@@ -125,6 +125,34 @@ def cmd_snapshot(args) -> int:
     return 0
 
 
+def _positive_number(text: str) -> float:
+    import argparse
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def cmd_animate(args) -> int:
+    from distrecon.analysis.animate import AnimationError, animate
+    from distrecon.protocol.trace import TraceError, open_trace
+
+    try:
+        trace = open_trace(Path(args.run))  # TraceError if it is neither a run directory nor a trace
+        out = Path(args.out) if args.out else trace.path.parent / "figures" / "animation.gif"
+        result = animate(trace, out, fps=args.fps, speed=args.speed, width_px=args.width, progress=a.progress(args))
+    except (TraceError, AnimationError) as exc:
+        raise UsageError(str(exc)) from None
+    print(f"animation: {result['out']} ({result['frames']} frames at {args.fps:g} fps, {args.speed:g}x)")
+    a.json_result(args, result)
+    return 0
+
+
 def cmd_worlds(args) -> int:
     from distrecon.world import shipped
 
@@ -167,6 +195,17 @@ def add(sub) -> None:
     p.add_argument("--at", type=a.times, required=True, metavar="T1,T2,...", help="times in seconds")
     a.json_flag(p)
     p.set_defaults(func=cmd_snapshot)
+
+    p = sub.add_parser("animate", help="a GIF (or MP4, with ffmpeg) of a recorded run, drawn headless from its trace")
+    p.add_argument("run", help="run directory (or trace file)")
+    p.add_argument("--out", metavar="FILE", help="FILE.gif or FILE.mp4 (default RUN/figures/animation.gif)")
+    p.add_argument("--fps", type=_positive_number, default=10.0, help="frames per second of the animation (default 10)")
+    p.add_argument("--speed", type=_positive_number, default=1.0,
+                   help="seconds of run time per second of animation (default 1)")
+    p.add_argument("--width", type=a.positive_int, default=640, help="width in pixels (default 640)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    a.json_flag(p)
+    p.set_defaults(func=cmd_animate)
 
     p = sub.add_parser("compare", help="run several policies on the same world: figures, table, the paper's claims")
     a.world_arg(p)

@@ -27,7 +27,7 @@ def cmd_up(args) -> int:
                             config_dir=Path(args.zenoh_config_dir) if args.zenoh_config_dir else None,
                             without=frozenset(args.without or ()))
         up = Up(world, args.world, out, args.clock, a.overrides(args), progress=a.progress(args),
-                topology=topology, run_id=args.run, faults=args.faults)
+                topology=topology, run_id=args.run, faults=args.faults, live=args.live)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     code = up.run()
@@ -104,6 +104,9 @@ def add(sub) -> None:
                    help="do not start this process: world when robot bridges take its place (realtime)")
     g.add_argument("--run", type=keys.run_id, help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
                    "robot bridges must be given the same")
+    p.add_argument("--live", nargs="?", type=a.port, const=8765, metavar="PORT",
+                   help="serve the run's channels and 3D scene over the Foxglove WebSocket protocol on "
+                        "127.0.0.1:PORT while it runs (default 8765; docs/visualisation.md)")
     a.json_flag(p)
     p.set_defaults(func=cmd_up)
 

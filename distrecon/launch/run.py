@@ -23,6 +23,7 @@ from distrecon.cores.coordinator import CoordinatorCore
 from distrecon.cores.world import CommandGate
 from distrecon.engines import make_engine
 from distrecon.protocol import keys, schemas
+from distrecon.analysis.scene import SceneDeriver
 from distrecon.protocol.trace import TRACE_NAME, TraceWriter, meta_message, open_trace
 from distrecon.world.model import World
 
@@ -47,7 +48,8 @@ def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str 
     ticks = world.ticks
     bar = tqdm(total=ticks, desc=f"{world.name} [{policy}]", unit="tick", disable=not progress,
                leave=False, mininterval=0.5)
-    with TraceWriter(out / TRACE_NAME, ids, flush_period=None, limits=schemas.Limits.for_world(world)) as tw:
+    with TraceWriter(out / TRACE_NAME, ids, flush_period=None, limits=schemas.Limits.for_world(world),
+                     derive=SceneDeriver(world)) as tw:
         tw.write("meta", meta_message(world, world_text, faults_text, overrides, clock="lockstep"))
 
         def publish(key: str, msg: dict) -> None:

@@ -15,6 +15,7 @@ summary and the exit code, with the same code as `distrecon run`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -176,10 +177,11 @@ def child_specs(world: World, world_path: str, run: str, session: Callable[[str]
 class Up:
     def __init__(self, world: World, world_path: str, out: Path, clock: str, overrides: dict,
                  progress: bool = True, report: bool = True, topology: Topology = Topology(),
-                 run_id: str | None = None, faults: str | None = None):
+                 run_id: str | None = None, faults: str | None = None, live: int | None = None):
         if "world" in topology.without and clock != "realtime":
             raise ValueError("without a world process (robot bridges instead) the clock must be realtime")
         self.world, self.out, self.clock, self.topology = world, out, clock, topology
+        self.live = live  # a port: serve the run over the Foxglove WebSocket protocol (launch.live)
         self.run_id = run_id or f"{world.name}-{secrets.token_hex(4)}"
         if topology.config_dir is not None and topology.listen:
             raise ValueError("--listen and --zenoh-config-dir: the router's endpoints are in router.json5")
@@ -243,7 +245,7 @@ class Up:
         try:
             if self.router is not None:  # up's own session is a client: the router comes first
                 self.router.start(env)
-            with ZenohBus(self._own_session(), self.run_id) as bus:
+            with ZenohBus(self._own_session(), self.run_id) as bus, self._live_view(bus):
                 bus.watch(keys.alive("**"), self.inbox.on_liveliness)
                 for pattern in (keys.status(), "node/**", keys.run_end()):
                     bus.subscribe(pattern, self.inbox.on_message)
@@ -261,6 +263,15 @@ class Up:
             for s, h in old.items():
                 signal.signal(s, h)
         return report(self.out, self.supervised(), self.print_report)
+
+    def _live_view(self, bus):
+        """The Foxglove WebSocket view of `up --live PORT` on 127.0.0.1, or nothing."""
+        if self.live is None:
+            return contextlib.nullcontext()
+        from distrecon.launch.live import LiveView
+
+        log.info("live view: open Foxglove, connection ws://127.0.0.1:%d", self.live)
+        return LiveView(self.world, bus, port=self.live)
 
     def _clear_earlier_run(self) -> None:
         """A run directory named again (--out) is this run's: an earlier run's outputs go first,

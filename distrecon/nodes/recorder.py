@@ -1,5 +1,9 @@
 """The recorder process: every message of the run, as received, into DIR/trace.mcap.
 
+Besides the JSON channels it writes the Foxglove scene channels (analysis.scene.SceneDeriver:
+frame transforms, a 3D scene, events as log messages), derived from the states and statuses it
+records.
+
 Every message is validated and written under its relative key (the invalid ones on /rejected,
 with their bytes and the reason); the first record is the TraceMeta of the world file, the
 faults file and the run's overrides. When the
@@ -18,6 +22,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from distrecon.analysis.scene import SceneDeriver
 from distrecon.nodes.base import Clock, Node
 from distrecon.protocol import keys, processes, schemas
 from distrecon.protocol.trace import TRACE_NAME, TraceWriteError, TraceWriter, meta_message
@@ -38,7 +43,8 @@ class RecorderNode(Node):
         super().__init__(world, bus, processes.RECORDER)
         self.clock = clock
         self.path = Path(out_dir) / TRACE_NAME
-        self.writer = TraceWriter(self.path, world.ids, limits=schemas.Limits.for_world(world))
+        self.writer = TraceWriter(self.path, world.ids, limits=schemas.Limits.for_world(world),
+                                  derive=SceneDeriver(world))  # + the Foxglove scene channels
         self.writer.write("meta", meta_message(world, world_text, faults_text, overrides, clock=str(clock)))
         self.by_kind: Counter[str] = Counter()
         self.write_failed: str | None = None

@@ -3,7 +3,12 @@
 `trace.mcap` is an MCAP file (https://mcap.dev) that standard robotics tools open (Foxglove,
 the mcap CLI): one channel per key (`/robot/r1/state`, `/coord/status`, ...), messages in JSON
 (`message_encoding = "json"`), each channel declaring the JSON schema of its messages
-(`schemas.JSON_SCHEMAS`), log and publish times the messages' stamps in nanoseconds. The first
+(`schemas.JSON_SCHEMAS`), log and publish times the run's wall-clock start (the meta record's
+`created`, stated in the `distrecon.time` metadata record) plus the messages' stamps, in
+nanoseconds, so timelines read as dates. A writer given a `derive` (the recorder's and the
+in-process runner's: analysis.scene.SceneDeriver) also writes the Foxglove scene channels
+(`/foxglove/...`, protobuf with the SDK's well-known schemas) derived from what it records; the
+reader reads only the JSON channels, so metrics never see them. The first
 message (`/meta`) is a TraceMeta holding the world file's text, the faults file's and the run's
 overrides, so a trace is self-contained; the same is in the file's `distrecon` metadata record.
 Messages that failed validation when recorded are kept on `/rejected` with the reason, their
@@ -54,6 +59,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 CHUNK_SIZE = 256 * 1024  # bytes
 FLUSH_PERIOD = 0.2  # s of wall time between forced chunk ends: what a killed recorder can lose
 REJECTED_PREFIX = 256  # bytes of a rejected payload kept in the trace
+TIME_METADATA = "distrecon.time"  # metadata record: what the MCAP log times mean
 
 
 def check_key(topic: str, msg: dict, robot_ids) -> None:
@@ -95,9 +101,12 @@ class TraceWriter:
     here: the invalid go to /rejected). Use as a context manager."""
 
     def __init__(self, path: str | Path, robot_ids=(), flush_period: float | None = FLUSH_PERIOD,
-                 limits: schemas.Limits | None = None):
+                 limits: schemas.Limits | None = None, derive=None):
         """flush_period: seconds of wall time between forced chunk ends (None: only by size,
-        for in-process runs that close the file themselves)."""
+        for in-process runs that close the file themselves). derive: an object whose
+        `on(topic, msg)` returns extra records [(topic, schema, data, log_time_ns)] derived from
+        each message written (schema: name, encoding, data; analysis.scene.SceneDeriver, the
+        Foxglove scene channels); written on their own channels, which the reader skips."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._flush_period = flush_period
@@ -112,6 +121,10 @@ class TraceWriter:
         self._n = 0
         self._last_ns = 0
         self._closed = False
+        self._derive = derive
+        self._derived_channels: dict[str, int] = {}
+        self.derive_errors = 0
+        self._anchor_ns = 0  # log times: the run's wall-clock start (meta `created`) + the stamp
 
     def _channel(self, topic: str, schema_name: str) -> int:
         key = f"{topic}\0{schema_name}"
@@ -126,10 +139,18 @@ class TraceWriter:
         if topic == META_TOPIC:
             self._mcap.add_metadata("distrecon", {k: (v if isinstance(v, str) else json.dumps(v))
                                                   for k, v in msg.items() if k != "header"})
+            created = msg.get("created")
+            if isinstance(created, (int, float)) and 0 < created < 1e11:
+                self._anchor_ns = int(round(created * 1e9))
+                self._mcap.add_metadata(TIME_METADATA, {
+                    "log_time_epoch": repr(float(created)),
+                    "log_time": "UNIX ns: log_time_epoch (the meta record's `created`, the run's wall-clock "
+                                "start) + the message's header stamp (run time, s)"})
         hdr = msg.get("header") or {}
         stamp = hdr.get("stamp")
         ns = int(round(stamp * 1e9)) if isinstance(stamp, (int, float)) and stamp >= 0 else self._last_ns
         self._last_ns = max(self._last_ns, ns)
+        ns += self._anchor_ns
         seq = hdr.get("seq", 0)
         if self._failed is not None:
             raise TraceWriteError(self._failed.errno, f"{self.path}: {self._failed.strerror}")
@@ -137,12 +158,30 @@ class TraceWriter:
             self._mcap.add_message(self._channel(topic, msg.get("schema", "")), log_time=ns, publish_time=ns,
                                    data=_json(msg), sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0)
             self._n += 1
+            if self._derive is not None:
+                self._write_derived(topic, msg)
             if self._flush_period is not None and time.monotonic() - self._last_flush >= self._flush_period:
                 self._last_flush = time.monotonic()
                 self._mcap.flush()
         except OSError as exc:  # ENOSPC, EIO: stop writing; what was flushed stays readable
             self._failed = exc
             raise TraceWriteError(exc.errno or errno.EIO, f"{self.path}: {exc.strerror or exc}") from None
+
+    def _write_derived(self, topic: str, msg: dict) -> None:
+        try:
+            records = self._derive.on(topic, msg)
+        except Exception:  # noqa: BLE001 - a scene that cannot be drawn never costs the trace a message
+            self.derive_errors += 1
+            if self.derive_errors == 1:
+                log.exception("%s: the scene channels could not be derived from a %s message (logged once)",
+                              self.path, topic[:80])
+            return
+        for dtopic, schema, data, log_ns in records:
+            cid = self._derived_channels.get(dtopic)
+            if cid is None:
+                sid = self._mcap.register_schema(schema.name, schema.encoding, schema.data)
+                cid = self._derived_channels[dtopic] = self._mcap.register_channel("/" + dtopic, schema.encoding, sid)
+            self._mcap.add_message(cid, log_time=log_ns, publish_time=log_ns, data=data)
 
     def write_raw(self, topic: str, payload: bytes) -> None:
         """Wire bytes received on `topic`: written if valid and of the schema its key carries,
@@ -243,7 +282,8 @@ def raw_records(path: str | Path, ending: dict | None = None) -> Iterator[tuple[
             try:
                 for record in StreamReader(f, record_size_limit=64 * 1024 * 1024).records:
                     if isinstance(record, Channel):
-                        channels[record.id] = record.topic.lstrip("/")
+                        if record.message_encoding == "json":  # not the derived (scene) channels
+                            channels[record.id] = record.topic.lstrip("/")
                     elif isinstance(record, Message):
                         topic = channels.get(record.channel_id)
                         if topic is not None:
@@ -260,11 +300,15 @@ def raw_records(path: str | Path, ending: dict | None = None) -> Iterator[tuple[
     with open(path, "rb") as f:
         unpacker = msgpack.Unpacker(f, raw=False, max_buffer_size=64 * 1024 * 1024)
         try:
+            first = True
             for rec in unpacker:
                 if isinstance(rec, list) and len(rec) == 2 and isinstance(rec[0], str) and isinstance(rec[1], bytes):
                     yield rec[0], rec[1]
+                elif first:  # not a trace at all (a text file reads as msgpack integers): no warning per byte
+                    return
                 else:
                     log.warning("%s: skipping a malformed record", path)
+                first = False
         except (msgpack.exceptions.ExtraData, ValueError) as exc:
             log.warning("%s: trace ends in a damaged record (%s); reading stopped there", path, exc)
 

@@ -1,0 +1,132 @@
+"""A live view of a running run: the trace's channels served over the Foxglove WebSocket protocol.
+
+`LiveView(world, bus, port)` subscribes to every key of the run (as the recorder does), derives
+the same scene channels as the trace (analysis.scene.SceneDeriver: /foxglove/tf, /foxglove/scene,
+/foxglove/log) and relays the JSON channels (/coord/status with the schedule and the QP's
+status, /robot/<id>/state, ...), all through a Foxglove SDK WebSocket server on 127.0.0.1 (a
+loopback address unless told otherwise). Open Foxglove, "Open connection", Foxglove WebSocket,
+ws://127.0.0.1:PORT. Times: the run's wall-clock start (`epoch`, UNIX s) plus the run time, as in
+the trace.
+
+Messages are taken off the bus's receive thread into a bounded queue (the oldest dropped beyond
+QUEUE_LIMIT, counted) and handled by the view's own thread, so a slow viewer never slows the run;
+a message that fails validation is skipped (counted by reason).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+
+from distrecon.analysis.scene import SceneDeriver
+from distrecon.errors import RunFailure
+from distrecon.protocol import keys, schemas
+from distrecon.transport.bus import Bus
+from distrecon.world.model import World
+
+log = logging.getLogger(__name__)
+
+QUEUE_LIMIT = 20_000  # messages waiting for the view before the oldest are dropped
+DEFAULT_PORT = 8765  # Foxglove's default
+
+
+class LiveView:
+    def __init__(self, world: World, bus: Bus, port: int = DEFAULT_PORT, host: str = "127.0.0.1",
+                 epoch: float | None = None, relay_json: bool = True):
+        import foxglove
+
+        self.world = world
+        self.counters: Counter[str] = Counter()
+        self.decoder = schemas.Decoder.for_world(world)
+        self.deriver = SceneDeriver(world)
+        self.deriver.on("meta", {"created": time.time() if epoch is None else float(epoch)})
+        self.relay_json = relay_json
+        self._fg = foxglove
+        self.context = foxglove.Context()
+        try:
+            self.server = foxglove.start_server(name=f"distrecon {world.name}", host=host, port=port,
+                                                context=self.context)
+        except RuntimeError as exc:  # FoxgloveError: the port is taken, the address is not ours
+            raise RunFailure(f"--live {host}:{port}: the Foxglove WebSocket server cannot start ({exc})") from None
+        # the scene channels exist (and are advertised) from the start, before any message
+        self.channels = {topic: foxglove.Channel("/" + topic, schema=schema, message_encoding=schema.encoding,
+                                                 context=self.context)
+                         for topic, schema in self.deriver.schemas.items()}
+        self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_LIMIT)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="live-view", daemon=True)
+        self._thread.start()
+        bus.subscribe("**", self._on_message)
+        log.info("live view: Foxglove WebSocket on ws://%s:%d", host, self.port)
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    def _on_message(self, key: str, payload: bytes) -> None:
+        """On the bus's receive thread: only enqueue."""
+        try:
+            self._queue.put_nowait((key, payload))
+        except queue.Full:
+            try:
+                self._queue.get_nowait()
+                self.counters["dropped"] += 1
+                self._queue.put_nowait((key, payload))
+            except (queue.Empty, queue.Full):
+                self.counters["dropped"] += 1
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                key, payload = self._queue.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                self.handle(key, payload)
+            except Exception:  # noqa: BLE001 - a viewer's trouble never stops the run
+                self.counters["handler_error"] += 1
+                if self.counters["handler_error"] == 1:
+                    log.exception("live view: a %s message could not be shown (logged once)", key[:80])
+
+    def handle(self, key: str, payload: bytes) -> None:
+        """One message of the run: relayed (JSON) and turned into scene records."""
+        if key.startswith(keys.AUX + "/"):
+            return  # deliveries: the ground truth is what was published
+        try:
+            msg = schemas.check_kind(keys.kind(key)[0], self.decoder.decode(payload))
+        except schemas.Rejected as exc:
+            self.counters[f"rejected.{exc.reason}"] += 1
+            return
+        if keys.kind(key)[0] == "start":  # a world announced the run's clock (realtime): times from its epoch
+            self.deriver.epoch = float(msg["epoch"])
+        stamp = msg.get("header", {}).get("stamp", 0.0)
+        if self.relay_json:
+            self._json_channel(key, msg.get("schema", "")).log(
+                json.dumps(msg, separators=(",", ":")).encode(), log_time=self.deriver.log_ns(float(stamp)))
+        for topic, _schema, data, ns in self.deriver.on(key, msg):
+            self.channels[topic].log(data, log_time=ns)
+        self.counters["shown"] += 1
+
+    def _json_channel(self, key: str, schema_name: str):
+        ch = self.channels.get(key)
+        if ch is None:
+            data = json.dumps(schemas.JSON_SCHEMAS.get(schema_name, {"type": "object"})).encode()
+            ch = self.channels[key] = self._fg.Channel(
+                "/" + key, schema=self._fg.Schema(name=schema_name or "object", encoding="jsonschema", data=data),
+                message_encoding="json", context=self.context)
+        return ch
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.server.stop()
+
+    def __enter__(self) -> "LiveView":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
