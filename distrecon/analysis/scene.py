@@ -33,6 +33,8 @@ from distrecon.protocol import keys, schemas
 from distrecon.world.model import World
 
 SCENE_PERIOD = 0.1  # s of run time between scene updates (frame transforms go every tick)
+SCENE_ROBOTS = 10  # beyond this many robots the periods grow with the team (the recorder's cost
+# stays that of about ten robots: 100 robots get a scene every 1 s and transforms every 0.5 s)
 TOPIC_TF = "foxglove/tf"
 TOPIC_SCENE = "foxglove/scene"
 TOPIC_LOG = "foxglove/log"
@@ -107,7 +109,10 @@ class SceneDeriver:
         self.fm = fm
         self.world = world
         self.index = {rid: k for k, rid in enumerate(world.ids)}
-        self.period = scene_period
+        scale = max(1.0, world.n / SCENE_ROBOTS)
+        self.period = scene_period * scale
+        self.tf_period = world.control.dt * scale if scale > 1 else 0.0  # 0: every tick
+        self.last_tf: float | None = None
         self.epoch: float | None = None  # UNIX s of the run's t = 0 (the meta record's created)
         self.poses: list[list[float] | None] = [None] * world.n
         self.stopped = [False] * world.n  # the world reported the robot stopped (watchdog)
@@ -192,7 +197,9 @@ class SceneDeriver:
                                  f"QP fallback ({qp.get('status')}): braking {who} at t = {t:.2f} s"))
         if any(p is None for p in self.poses):
             return out
-        out.append(self._tf(t))
+        if self.last_tf is None or t >= self.last_tf + self.tf_period - 1e-9:
+            self.last_tf = t
+            out.append(self._tf(t))
         if self.last_scene is None or t >= self.last_scene + self.period - 1e-9:
             self.last_scene = t
             out.append(self._scene(t, msg))

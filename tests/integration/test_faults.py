@@ -22,7 +22,10 @@ PATROL5 = WORLDS / "patrol5.toml"
 
 
 def run_inprocess(tmp_path, *args):
-    proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(PATROL5), "--out", str(tmp_path), "-q", *args],
+    """`distrecon run` of patrol5 on the kinematic engine: these tests are about the channel and
+    the data, not the physics (the PyBullet engine has its own tests)."""
+    proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(PATROL5), "--out", str(tmp_path), "-q",
+                           "--engine", "kinematic", *args],
                           capture_output=True, text=True, timeout=300)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert proc.returncode == expected_code(m), proc.stderr

@@ -142,12 +142,18 @@ def test_traces_are_mcap_with_declared_json_schemas(tmp_path):
         reader = make_reader(f)
         assert reader.get_summary().statistics.message_count > 500
         validators = {}
+        scene = set()
         for schema, channel, message in reader.iter_messages():
+            if channel.topic.startswith("/foxglove/"):  # the scene channels: the SDK's protobuf schemas
+                assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
+                scene.add(channel.topic)
+                continue
             assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
             v = validators.setdefault(schema.id, jsonschema.Draft202012Validator(json.loads(schema.data)))
             v.validate(json.loads(message.data))
             seen.add(schema.name)
         assert "distrecon" in {m.name for m in reader.iter_metadata()}
+    assert scene == {"/foxglove/tf", "/foxglove/scene", "/foxglove/log"}
     assert {"distrecon.RobotState/1", "distrecon.Command/1", "distrecon.CoordStatus/1", "distrecon.TraceMeta/1"} <= seen
 
 

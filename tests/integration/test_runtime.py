@@ -47,7 +47,9 @@ def same(a, b, tol=1e-9) -> bool:
 
 
 def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
-    with UpRun("patrol5.toml", tmp_path / "up") as up:
+    # kinematic: parity is a property of the runtime against the in-process runner, which share
+    # the engine code (PyBullet lockstep is tested in test_pybullet_world and test_run_end_to_end)
+    with UpRun("patrol5.toml", tmp_path / "up", "--engine", "kinematic") as up:
         code, stdout, stderr = up.wait()
     assert code == 0, stderr
     m_up = json.loads((tmp_path / "up" / "metrics.json").read_text())
@@ -60,7 +62,8 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
     assert len(list((run_dir / "figures").glob("snapshot_*.png"))) == 3
 
     proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(WORLDS / "patrol5.toml"), "--out",
-                           str(tmp_path / "run"), "-q"], capture_output=True, text=True, timeout=300)
+                           str(tmp_path / "run"), "-q", "--engine", "kinematic"], capture_output=True, text=True,
+                          timeout=300)
     assert proc.returncode == 0, proc.stderr
     a, b = by_topic(tmp_path / "run"), by_topic(tmp_path / "up")
     assert sorted(a) == sorted(b)
@@ -178,7 +181,8 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
                     keys.bundle(r, "r1"), keys.delivered(keys.state(r)), keys.delivered(keys.nominal(r)),
                     keys.delivered(keys.exchange(r)), keys.delivered(keys.cmd(r)), keys.mesh_inbox(r, "r2"),
                     keys.aux_tick(keys.agent_dest(r))]
-    with UpRun("patrol5.toml", tmp_path / "fuzz", "--duration", "35") as up:
+    with UpRun("patrol5.toml", tmp_path / "fuzz", "--duration", "35", "--engine", "kinematic",
+               "--snapshots", "0") as up:  # the decoders, not the physics
         manifest = up.manifest()
         stop = threading.Event()
         sent = collections.Counter()

@@ -276,19 +276,23 @@ def test_a_repeated_measurement_does_not_look_fresh(store):
     ("fake-ros2-robot", ["--domain-id", "300"], {}, "--domain-id '300': expected a ROS domain id"),
     ("fake-ros2-robot", ["--base-frame", ""], {}, "--base-frame '' is not a tf2 frame id"),
 ])
-def test_bad_bridge_flags_are_one_line_and_exit_2(verb, flags, env, message):
-    import os
-    import subprocess
-    import sys
-
+def test_bad_bridge_flags_are_one_line_and_exit_2(verb, flags, env, message, monkeypatch, capsys):
+    """In process (the same main() as the command; no session opens for a bad flag)."""
+    from distrecon.cli import main
     from runtime_helpers import ROOT
 
+    monkeypatch.chdir(ROOT)
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
     kind = ["ros2"] if verb == "bridge" else []
-    out = subprocess.run([sys.executable, "-m", "distrecon", verb, *kind, str(WORLDS / "lab3.toml"),
-                          "--robot", "r1", "--run", "flags-test", *flags], capture_output=True, text=True,
-                         cwd=ROOT, timeout=60, env={**os.environ, **env})
-    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
-    assert message in out.stderr.strip().splitlines()[-1], out.stderr  # argparse prints its usage first
+    try:
+        code = main([verb, *kind, str(WORLDS / "lab3.toml"), "--robot", "r1", "--run", "flags-test", *flags])
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err, err
+    assert message in err.strip().splitlines()[-1], err  # argparse prints its usage first
 
 
 # --- ROS 2 conventions: command types, distributions, domains, frames --------------------------------
