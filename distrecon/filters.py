@@ -50,7 +50,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from distrecon.control import barriers, unicycle
-from distrecon.control.controller import RECOVERY_WEIGHT
+from distrecon.control.controller import RECOVERY_WEIGHT, reconnection_rows
 from distrecon.control.laws import ReconnectionLaw
 from distrecon.control.qp import (QPError, QPProblem, Rows, Solver, build_qp, cbf_rows, single_rows, solve,
                                   split_violated)
@@ -693,12 +693,7 @@ class ReconnectionFilter:
         rows: list[Rows] = []
         active = [k for k, e in enumerate(self.edges) if e.state == ACTIVE]
         if active:
-            idx = np.array(active)
-            tau = np.array([self.edges[k].tau for k in active])
-            tp = np.array([self.edges[k].tp for k in active])
-            decay = self.law.decay(h[idx], t - tau, tp)
-            rows.append(cbf_rows("reconnect", pairs[idx], barriers.comm_grad(p, pairs[idx]), decay,
-                                 slacked=True, tag=idx))
+            rows.append(reconnection_rows(self.law, p, pairs, h, t, active, self.edges))
         held = [k for k, e in enumerate(self.edges) if e.state == CONNECTED]
         if held:
             idx = np.array(held)

@@ -125,19 +125,6 @@ def cmd_snapshot(args) -> int:
     return 0
 
 
-def _positive_number(text: str) -> float:
-    import argparse
-    import math
-
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return value
-
-
 def cmd_animate(args) -> int:
     from distrecon.analysis.animate import AnimationError, animate
     from distrecon.protocol.trace import TraceError, open_trace
@@ -199,8 +186,8 @@ def add(sub) -> None:
     p = sub.add_parser("animate", help="a GIF (or MP4, with ffmpeg) of a recorded run, drawn headless from its trace")
     p.add_argument("run", help="run directory (or trace file)")
     p.add_argument("--out", metavar="FILE", help="FILE.gif or FILE.mp4 (default RUN/figures/animation.gif)")
-    p.add_argument("--fps", type=_positive_number, default=10.0, help="frames per second of the animation (default 10)")
-    p.add_argument("--speed", type=_positive_number, default=1.0,
+    p.add_argument("--fps", type=a.positive_number, default=10.0, help="frames per second of the animation (default 10)")
+    p.add_argument("--speed", type=a.positive_number, default=1.0,
                    help="seconds of run time per second of animation (default 1)")
     p.add_argument("--width", type=a.positive_int, default=640, help="width in pixels (default 640)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")

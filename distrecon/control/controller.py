@@ -119,6 +119,18 @@ def speed_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
     return vmax, inscribed
 
 
+def reconnection_rows(law: ReconnectionLaw, p: np.ndarray, pairs: np.ndarray, h: np.ndarray, t: float,
+                      active: list[int], edges) -> Rows:
+    """The slacked reconnection rows dh_c + c mu(t - tau) sign(h_c) |h_c|^rho + s >= 0 (paper
+    eq. 13-15) of the active edges: p (N, 2) control points (m), pairs (E, 2), h (E,) h_c of every
+    edge, t (s), active indices into pairs, edges[k] carrying tau (s) and tp (s); tagged by edge."""
+    idx = np.array(active)
+    tau = np.array([edges[k].tau for k in active])
+    tp = np.array([edges[k].tp for k in active])
+    decay = law.decay(h[idx], t - tau, tp)
+    return cbf_rows("reconnect", pairs[idx], barriers.comm_grad(p, pairs[idx]), decay, slacked=True, tag=idx)
+
+
 class Controller:
     """The coordinator's controller for one world and policy (stateful: the schedule)."""
 
@@ -211,12 +223,7 @@ class Controller:
         rows = self._safety_rows(p, growth, stale, stale_growth) + self._obstacle_rows(p, growth)
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
         if reconnect:
-            idx = np.array(reconnect)
-            tau = np.array([sched.edges[k].tau for k in reconnect])
-            tp = np.array([sched.edges[k].tp for k in reconnect])
-            decay = self.law.decay(h[idx], t - tau, tp)
-            rows.append(cbf_rows("reconnect", pairs[idx], barriers.comm_grad(p, pairs[idx]), decay,
-                                 slacked=True, tag=idx))
+            rows.append(reconnection_rows(self.law, p, pairs, h, t, reconnect, sched.edges))
         if self.policy.kind == "mccst":
             hold_pairs, hold_tags = self._mccst_tree(p, u_nom), None
             hold_pairs = hold_pairs[~(stale[hold_pairs[:, 0]] | stale[hold_pairs[:, 1]])]
