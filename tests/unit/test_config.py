@@ -211,3 +211,27 @@ def test_a_trace_elsewhere_does_not_import_the_nominal_controller():
     world = parse_world({**patched(), "nominal": {"controller": "distrecon_no_such_module:make"}},
                         source="w.toml", check_assets=False)
     assert world.nominal.controller == "distrecon_no_such_module:make"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["validate", "patrol5", "--set", "duration=1e308"], "duration: expected a number in (0, 1e+06]"),
+    (["validate", "patrol5", "--set", "control.polygon_sides=200000000"], "control.polygon_sides: expected an integer"),
+    (["validate", "patrol5", "--set", "channel.outages=3"], "channel.outages: expected an array"),
+    (["validate", "patrol5", "--set", "channel.partitions=1"], "channel.partitions: expected an array"),
+    (["validate", "patrol5", "--set", "seed=-1"], "seed: expected an integer in [0,"),
+])
+def test_extreme_values_in_files_and_flags_are_one_line_and_exit_2(argv, message, capsys):
+    """Values that once gave a traceback, a hang or a 763 MiB allocation (issue 13)."""
+    from distrecon.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and message in err and "Traceback" not in err, err
+
+
+def test_an_out_that_names_a_file_is_one_line(tmp_path, capsys):
+    from distrecon.cli import main
+
+    (tmp_path / "afile").write_text("")
+    assert main(["run", "reconnect2", "--out", str(tmp_path / "afile")]) == 2
+    assert "a file, not a directory" in capsys.readouterr().err
