@@ -50,7 +50,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from distrecon.control import barriers, unicycle
-from distrecon.control.controller import RECOVERY_WEIGHT, reconnection_rows
+from distrecon.control.controller import RECOVERY_WEIGHT, reconnection_rows, wall_bounds
 from distrecon.control.laws import ReconnectionLaw
 from distrecon.control.qp import (QPError, QPProblem, Rows, Solver, build_qp, cbf_rows, single_rows, solve,
                                   split_violated)
@@ -393,19 +393,7 @@ class SafetyFilter:
         if self.arena is None:
             return np.full((n, 2), -np.inf), np.full((n, 2), np.inf), []
         (x0, x1), (y0, y1) = self.arena
-        g, m = self.wall_gamma, self.wall_margin
-        lo = np.stack([-g * (p[:, 0] - x0 - m), -g * (p[:, 1] - y0 - m)], axis=1)
-        hi = np.stack([g * (x1 - m - p[:, 0]), g * (y1 - m - p[:, 1])], axis=1)
-        rows = []
-        for bound, sign in ((lo, 1.0), (hi, -1.0)):
-            out = np.argwhere(sign * bound > 0)
-            if len(out):
-                coef = np.zeros((len(out), 2))
-                coef[np.arange(len(out)), out[:, 1]] = sign
-                rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
-                                 sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
-                                 weight=self.recovery_weight))
-        return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
+        return wall_bounds(p, (x0, x1), (y0, y1), self.wall_gamma, self.wall_margin, self.recovery_weight)
 
     # -- one call -------------------------------------------------------------------------------------
     def __call__(self, x, u_nom) -> tuple[np.ndarray, FilterStatus]:

@@ -119,6 +119,26 @@ def speed_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
     return vmax, inscribed
 
 
+def wall_bounds(p: np.ndarray, x: tuple[float, float], y: tuple[float, float], gamma: float, margin: float,
+                recovery_weight: float) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
+    """The arena walls [x0, x1] x [y0, y1] (m) as linear CBFs on each coordinate of the control
+    points p (N, 2), kept `margin` (m) inside, gain gamma (1/s): bounds (lo, hi) on u (N, 2, m/s).
+    A wall a control point is already beyond would exclude u = 0: that bound is relaxed to admit 0
+    and becomes a slacked recovery row (kind "wall", weight recovery_weight) instead."""
+    lo = np.stack([-gamma * (p[:, 0] - x[0] - margin), -gamma * (p[:, 1] - y[0] - margin)], axis=1)
+    hi = np.stack([gamma * (x[1] - margin - p[:, 0]), gamma * (y[1] - margin - p[:, 1])], axis=1)
+    rows = []
+    for bound, sign in ((lo, 1.0), (hi, -1.0)):  # sign * u_axis >= sign * bound
+        out = np.argwhere(sign * bound > 0)  # (robot, axis) pairs beyond a wall
+        if len(out):
+            coef = np.zeros((len(out), 2))
+            coef[np.arange(len(out)), out[:, 1]] = sign
+            rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
+                             sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
+                             weight=recovery_weight))
+    return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
+
+
 def reconnection_rows(law: ReconnectionLaw, p: np.ndarray, pairs: np.ndarray, h: np.ndarray, t: float,
                       active: list[int], edges) -> Rows:
     """The slacked reconnection rows dh_c + c mu(t - tau) sign(h_c) |h_c|^rho + s >= 0 (paper
@@ -414,19 +434,8 @@ class Controller:
         is already beyond would be a bound that excludes u = 0 (and, far enough out, every u the
         robot has): it is relaxed to admit 0 and becomes a recovery row instead (kind "wall").
         Returns (x_l, x_u, wall recovery rows)."""
-        ar, g, m = self.world.arena, self.wall_gamma, self.wall
-        lo = np.stack([-g * (p[:, 0] - ar.x[0] - m), -g * (p[:, 1] - ar.y[0] - m)], axis=1)
-        hi = np.stack([g * (ar.x[1] - m - p[:, 0]), g * (ar.y[1] - m - p[:, 1])], axis=1)
-        rows = []
-        for bound, sign in ((lo, 1.0), (hi, -1.0)):  # sign * u_axis >= sign * bound
-            out = np.argwhere(sign * bound > 0)  # (robot, axis) pairs beyond a wall
-            if len(out):
-                coef = np.zeros((len(out), 2))
-                coef[np.arange(len(out)), out[:, 1]] = sign
-                rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
-                                 sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
-                                 weight=self.recovery_weight))
-        lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
+        ar = self.world.arena
+        lo, hi, rows = wall_bounds(p, ar.x, ar.y, self.wall_gamma, self.wall, self.recovery_weight)
         if self.world.control.speed_bound == "box":
             half = (self.speed_limit * scale)[:, None] / math.sqrt(2.0)
             lo, hi = np.maximum(lo, -half), np.minimum(hi, half)
