@@ -13,3 +13,44 @@ def p50_p99_ms(values, scale: float = 1e3) -> dict[str, float | None]:
         return {"p50_ms": None, "p99_ms": None}
     p50, p99 = np.percentile(v, [50, 99]) * scale
     return {"p50_ms": float(p50), "p99_ms": float(p99)}
+
+
+class RollingWindows:
+    """The last `window` samples of each of `n` series, in one (n, window) array: medians and
+    maxima for the whole team in one vectorised call (a per-robot np.median costs tens of us
+    each: at N = 100 it was most of a coordinator tick)."""
+
+    def __init__(self, n: int, window: int):
+        self._buf = np.full((n, window), np.nan)
+        self._count = np.zeros(n, dtype=np.int64)
+
+    def push(self, i: int, value: float) -> None:
+        self._buf[i, self._count[i] % self._buf.shape[1]] = value
+        self._count[i] += 1
+
+    def has(self) -> np.ndarray:
+        """(n,) bool: the series with at least one sample."""
+        return self._count > 0
+
+    def median(self, fallback: np.ndarray) -> np.ndarray:
+        """(n,) the median of each series' window; fallback[i] where series i has no sample."""
+        out = np.array(fallback, dtype=float, copy=True)
+        has = self.has()
+        if has.any():  # nan (no sample yet) sorts last: the median of the first c of each sorted row
+            ordered = np.sort(self._buf[has], axis=1)
+            c = np.minimum(self._count[has], self._buf.shape[1])
+            lo = np.take_along_axis(ordered, ((c - 1) // 2)[:, None], axis=1)[:, 0]
+            hi = np.take_along_axis(ordered, (c // 2)[:, None], axis=1)[:, 0]
+            out[has] = 0.5 * (lo + hi)
+        return out
+
+    def maximum(self, fallback: np.ndarray) -> np.ndarray:
+        out = np.array(fallback, dtype=float, copy=True)
+        has = self.has()
+        if has.any():
+            out[has] = np.nanmax(self._buf[has], axis=1)
+        return out
+
+    def clear(self) -> None:
+        self._buf[:] = np.nan
+        self._count[:] = 0

@@ -13,12 +13,13 @@ from distrecon.world.model import ENGINES
 log = logging.getLogger("distrecon")
 
 
-def snapshots(run: Path, at: list[float]) -> list[Path]:
-    """Render snapshots of a run (its directory, or a trace file) into figures/ beside the trace."""
+def snapshots(run, at: list[float]) -> list[Path]:
+    """Render snapshots of a run (its directory, a trace file, or an opened Trace) into figures/
+    beside the trace."""
     from distrecon.analysis.snapshots import render
-    from distrecon.protocol.trace import open_trace
+    from distrecon.protocol.trace import Trace, open_trace
 
-    trace = open_trace(run)  # TraceError if it is neither a run directory nor a trace
+    trace = run if isinstance(run, Trace) else open_trace(run)  # TraceError: neither a run directory nor a trace
     paths = render(trace, at, trace.path.parent / "figures")
     for p in paths:
         log.info("snapshot %s", p)
@@ -42,7 +43,7 @@ def cmd_run(args) -> int:
     from distrecon.analysis.metrics import outcome
     from distrecon.analysis.pages import summary
     from distrecon.control.feasibility import analyse
-    from distrecon.launch.run import run
+    from distrecon.launch.run import run_trace
 
     world, text = a.load(args)
     feas = analyse(world)
@@ -52,10 +53,10 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else a.default_out(world, "")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: a file, not a directory")
-    metrics = run(world, out, world_text=text, faults_text=a.faults_text(args), overrides=a.overrides(args),
-                  progress=a.progress(args))
+    metrics, trace = run_trace(world, out, world_text=text, faults_text=a.faults_text(args),
+                               overrides=a.overrides(args), progress=a.progress(args))
     if args.snapshots:
-        snapshots(out, args.snapshots)
+        snapshots(trace, args.snapshots)
     print(summary(metrics))
     print(f"trace: {out / 'trace.mcap'}\nmetrics: {out / 'metrics.json'}")
     a.json_result(args, {"out": out, "trace": out / "trace.mcap", "metrics": metrics})

@@ -33,7 +33,7 @@ def cmd_up(args) -> int:
     code = up.run()
     times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
     metrics_path = out / "metrics.json"
-    if metrics_path.exists():
+    if metrics_path.exists() and not args.no_report:
         try:
             if times:
                 snapshots(out, times)
@@ -94,6 +94,9 @@ def add(sub) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.add_argument("--snapshots", type=a.times, metavar="T1,T2,...",
                    help="times of the top-down snapshots in DIR/figures (default: start, middle, end)")
+    p.add_argument("--no-report", action="store_true",
+                   help="no figures, snapshots or report.md (metrics.json and the summary still): for sweeps "
+                        "and scripts; `distrecon report DIR` draws them later")
     g = p.add_argument_group("topology (deploy/README.md)")
     g.add_argument("--router", action="store_true",
                    help="start a Zenoh router; every process is its client (default: a mesh of loopback peers)")

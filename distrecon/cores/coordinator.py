@@ -36,7 +36,6 @@ reported, since it connected, that they are in sync with each other.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +43,7 @@ import numpy as np
 from distrecon.control.controller import Controller
 from distrecon.control.unicycle import advance_team
 from distrecon.protocol import keys, schemas
+from distrecon.stats import RollingWindows
 from distrecon.world.model import World
 from distrecon.world.policy import Policy
 
@@ -90,11 +90,11 @@ class CoordinatorCore:
         self.sent_stamp: dict[int, float] = {}  # tick -> when (the run's time, s)
         self.sent_valid: dict[int, np.ndarray] = {}  # tick -> valid until (N,), s
         self.applied = np.full(n, -2)  # per robot, the tick its last state says was in force (-1 none, -2 unsaid)
-        self.down: list[deque] = [deque(maxlen=DOWN_WINDOW) for _ in range(n)]  # measured downlink delays, s
+        self.down = RollingWindows(n, DOWN_WINDOW)  # measured downlink delays, s
         self._down_seen = np.full(n, -1)  # the last command whose delay was measured, per robot
         self.is_unicycle = np.array(world.unicycle_mask)
         self.moving_until = np.full(n, -math.inf)
-        self.link_age: list[deque] = [deque(maxlen=DOWN_WINDOW) for _ in range(n)]  # each new state's age at first use, s
+        self.link_age = RollingWindows(n, DOWN_WINDOW)  # each new state's age at first use, s
         self._aged_seq = np.full(n, -1)
         self.instance: float | None = None  # the run's epoch its commands belong to (realtime, once known)  # when the newest moving command sent to each robot expires
 
@@ -111,7 +111,7 @@ class CoordinatorCore:
         # expired: a downlink slower than expected must still be measured), else send -> act
         heard = msg.get("heard") or applied
         if heard is not None and heard[0] >= 0 and heard[0] != self._down_seen[i] and heard[0] in self.sent_stamp:
-            self.down[i].append(max(0.0, heard[1] - self.sent_stamp[heard[0]]))
+            self.down.push(i, max(0.0, heard[1] - self.sent_stamp[heard[0]]))
             self._down_seen[i] = heard[0]
         return True
 
@@ -176,21 +176,16 @@ class CoordinatorCore:
         ages measured on the old one are forgotten (a robot may still move on the old commands:
         it keeps moving_until)."""
         self.sent.clear(), self.sent_stamp.clear(), self.sent_valid.clear()
-        for q in self.down + self.link_age:
-            q.clear()
+        self.down.clear(), self.link_age.clear()
         self._down_seen[:] = -1
 
     def downlink(self, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(d, J) per robot, s: the median measured downlink delay and its jitter (max - median);
         where nothing was measured yet, d = fallback (the uplink's age: symmetric links) and
         J = d / 2."""
-        d, jitter = np.asarray(fallback, dtype=float).copy(), np.asarray(fallback, dtype=float) / 2
-        for i, q in enumerate(self.down):
-            if q:
-                values = np.fromiter(q, float, len(q))
-                d[i] = float(np.median(values))
-                jitter[i] = float(values.max()) - d[i]
-        return d, jitter
+        fallback = np.asarray(fallback, dtype=float)
+        d = self.down.median(fallback)
+        return d, np.where(self.down.has(), self.down.maximum(fallback) - d, fallback / 2)
 
     def plan_realtime(self, now: float, fresh: np.ndarray | None = None) -> Plan:
         """The poses, margins, speed scales and command validity of a realtime tick at the run's
@@ -317,9 +312,9 @@ class CoordinatorCore:
         # age a robot's new states have when first used: a 500 ms link is slow, not silent)
         new = (self.state_seq >= 0) & (self.state_seq != self._aged_seq)
         for i in np.flatnonzero(new):
-            self.link_age[i].append(float(max(0.0, state_age[i])))
+            self.link_age.push(i, float(max(0.0, state_age[i])))
         self._aged_seq = self.state_seq.copy()
-        usual = np.array([float(np.median(q)) if q else 0.0 for q in self.link_age])
+        usual = self.link_age.median(np.zeros(len(new)))
         timeout = self.world.runtime.state_timeout + usual
         stale = state_age > timeout + 1e-9
         moving = np.clip(self.moving_until - self.state_stamp, 0.0, None)

@@ -24,10 +24,13 @@ from distrecon.cores.world import CommandGate
 from distrecon.engines import make_engine
 from distrecon.protocol import keys, schemas
 from distrecon.analysis.scene import SceneDeriver
-from distrecon.protocol.trace import TRACE_NAME, TraceWriter, meta_message, open_trace
+from distrecon.protocol.trace import TRACE_NAME, Trace, TraceWriter, meta_message, open_trace
 from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
+
+
+KEEP_BYTES = 512 * 1024 * 1024  # a trace up to this size is read back from memory, a larger one from its file
 
 
 def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str | None = None,
@@ -35,6 +38,14 @@ def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str 
     """Simulate `world` and write out_dir/trace.mcap and out_dir/metrics.json; `world_text`,
     `faults_text` and `overrides` are what `world` was loaded from (recorded in the trace so
     that it rebuilds `world`). Returns the metrics."""
+    return run_trace(world, out_dir, world_text=world_text, faults_text=faults_text, overrides=overrides,
+                     progress=progress)[0]
+
+
+def run_trace(world: World, out_dir: str | Path, *, world_text: str, faults_text: str | None = None,
+              overrides: dict | None = None, progress: bool = False) -> tuple[dict, Trace]:
+    """`run`, also returning the trace it wrote, opened (held in memory when it fits: plots
+    and snapshots of the run read it without parsing the file again)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     policy = world.reconnection.policy
@@ -48,9 +59,10 @@ def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str 
     ticks = world.ticks
     bar = tqdm(total=ticks, desc=f"{world.name} [{policy}]", unit="tick", disable=not progress,
                leave=False, mininterval=0.5)
+    meta = meta_message(world, world_text, faults_text, overrides, clock="lockstep")
     with TraceWriter(out / TRACE_NAME, ids, flush_period=None, limits=schemas.Limits.for_world(world),
-                     derive=SceneDeriver(world)) as tw:
-        tw.write("meta", meta_message(world, world_text, faults_text, overrides, clock="lockstep"))
+                     derive=SceneDeriver(world), keep_bytes=KEEP_BYTES) as tw:
+        tw.write("meta", meta)
 
         def publish(key: str, msg: dict) -> None:
             tw.write(key, msg)
@@ -98,6 +110,8 @@ def run(world: World, out_dir: str | Path, *, world_text: str, faults_text: str 
             tw.write(keys.node_status(node), schemas.node_status(node, node, 1, ticks * dt, counters, final=True))
     bar.close()
     engine.close()
-    metrics = compute_metrics(open_trace(out / TRACE_NAME))
+    trace = open_trace(out / TRACE_NAME)  # the world and meta as a reader rebuilds them from the file
+    trace.memory = tw.kept
+    metrics = compute_metrics(trace)
     write_metrics(out, metrics)
-    return metrics
+    return metrics, trace

@@ -47,7 +47,8 @@ log = logging.getLogger(__name__)
 
 READY_TIMEOUT = 60.0  # s for every process to announce itself
 STOP_GRACE = (5.0, 3.0, 2.0)  # s after SIGINT, SIGTERM, SIGKILL
-END_GRACE = 15.0  # s for the processes to exit by themselves after run/end
+END_GRACE = 15.0  # s for the processes to exit by themselves after run/end (longer while the recorder writes)
+END_MAX = 120.0  # s after run/end at most, however long a lagging recorder still writes
 EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
 PROGRESS_TIMEOUT = 30.0  # s of wall time a lockstep run may go without its simulation time advancing
 
@@ -374,6 +375,7 @@ class Up:
         n_edges = len(self.world.union_edges)
         last_line = time.monotonic()
         ended_at = None
+        recorded_seen, recording_at = -1, time.monotonic()
         progressed_at, progressed_to = time.monotonic(), self.progress.sim_time
         while True:
             self._drain(0.1)
@@ -397,8 +399,12 @@ class Up:
                 self.ended_at = self.ended_at or ended_at
                 if all(c.proc.poll() is not None for c in self.children if c is not self.router):
                     break  # the router is stopped with the rest
-                if time.monotonic() - ended_at > END_GRACE:
-                    log.warning("processes still running %.0f s after the run ended: %s", END_GRACE,
+                recorded = self.progress.counters.get(processes.RECORDER, {}).get("recorded", 0)
+                if recorded != recorded_seen:  # a recorder still writing what it received is waited for
+                    recorded_seen, recording_at = recorded, time.monotonic()
+                late = time.monotonic() - ended_at
+                if late > END_GRACE and (time.monotonic() - recording_at > END_GRACE or late > END_MAX):
+                    log.warning("processes still running %.0f s after the run ended: %s", late,
                                 ", ".join(c.name for c in self.children if c.proc.poll() is None))
                     break
         bar.close()

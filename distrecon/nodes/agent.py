@@ -18,7 +18,7 @@ import logging
 from dataclasses import dataclass
 
 from distrecon.cores.agent import AgentCore
-from distrecon.nodes.base import Clock, Node
+from distrecon.nodes.base import LATEST_VALUE, Clock, Node
 from distrecon.protocol import keys, processes, schemas
 from distrecon.transport.bus import Bus
 from distrecon.world.model import World
@@ -40,7 +40,7 @@ class AgentNode(Node):
         robot_ids = [robot_ids] if isinstance(robot_ids, str) else list(robot_ids)
         self.hosted = {rid: Hosted(AgentCore(world, rid)) for rid in robot_ids}
         name = processes.agent_process(robot_ids)
-        super().__init__(world, bus, name)
+        super().__init__(world, bus, name, latest=LATEST_VALUE if clock.realtime else frozenset())
         self._sender = robot_ids[0]  # node statuses name a robot of the process
         self.channel = world.runtime.aux == "channel"
         self.lockstep = not clock.realtime
@@ -72,23 +72,26 @@ class AgentNode(Node):
         return []
 
     def on_message(self, key: str, payload: bytes) -> bool:
-        """Handle one message; True when the run is over."""
+        """Handle one message; True when the run is over. A message is decoded once, however
+        many hosted agents it is for (in direct mode every beacon is for all of them)."""
         kind, _ = keys.kind(key)
         if kind == "end":
             return self.decode(key, payload, schemas.RUN_END) is not None
-        for h in self._receivers(key):
+        receivers = self._receivers(key)
+        if not receivers:
+            return False
+        msg = self.decode(key, payload, {"tick": schemas.CHANNEL_TICK, "state": schemas.ROBOT_STATE}.get(kind))
+        if msg is None:
+            return False
+        for h in receivers:
             if kind in ("mesh", "beacon", "bundle"):
-                msg = self.decode(key, payload, None)
-                if msg is not None and msg["schema"] in (schemas.BEACON, schemas.BUNDLE):
+                if msg["schema"] in (schemas.BEACON, schemas.BUNDLE):
                     h.core.on_mesh(msg)
             elif kind == "tick":
-                marker = self.decode(key, payload, schemas.CHANNEL_TICK)
-                if marker is not None and marker["direction"] == "up":
-                    h.closed_up = max(h.closed_up, marker["tick"])
+                if msg["direction"] == "up":
+                    h.closed_up = max(h.closed_up, msg["tick"])
             elif kind == "state":
-                msg = self.decode(key, payload, schemas.ROBOT_STATE)
-                if msg is not None:
-                    h.waiting = msg
+                h.waiting = msg
             if h.waiting is not None and self._may_answer(h, h.waiting):
                 self._answer(h, h.waiting)
                 h.waiting = None
@@ -105,7 +108,12 @@ class AgentNode(Node):
         for key, msg in h.core.step(state):
             self.publish(key, msg)
         self.count("ticks_answered")
+
+    def _status_stamp(self, stamp: float) -> float:
+        """The newest tick answered, as a stamp (s), with the counters that are sums over agents."""
         self.counters["items_received"] = sum(x.core.received_items for x in self.hosted.values())
+        answered = [h.core.answered[0] for h in self.hosted.values() if h.core.answered]
+        return max(answered) * self.world.control.dt if answered else stamp
 
     def run(self) -> int:
         self.announce()
@@ -115,11 +123,10 @@ class AgentNode(Node):
             if ev is not None and ev[0] == "msg":
                 if self.isolated(self.on_message, ev[1], ev[2]):
                     break
-                answered = [h.core.answered[0] for h in self.hosted.values() if h.core.answered]
-                if answered:
-                    stamp = max(answered) * self.world.control.dt
-            self.publish_status(stamp)
-        self.publish_status(stamp, final=True)
+            if self.status_due():
+                stamp = self._status_stamp(stamp)
+                self.publish_status(stamp)
+        self.publish_status(self._status_stamp(stamp), final=True)
         return 0
 
 

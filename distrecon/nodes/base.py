@@ -22,6 +22,9 @@ from distrecon.world.model import CLOCKS, World
 log = logging.getLogger(__name__)
 
 STATUS_PERIOD = 1.0  # s of wall time between NodeStatus messages
+# kinds of key whose newest message supersedes a waiting one in a realtime consumer of many robots'
+# (the coordinator, agents): never commands, which the world judges and counts one by one
+LATEST_VALUE = frozenset({"state", "nominal", "exchange", "inventory", "beacon"})
 # kinds of key that name the robot whose message it must be (the sender, for mesh keys)
 
 
@@ -55,9 +58,11 @@ class RunClock:
 
 
 class Node:
-    def __init__(self, world: World, bus: Bus, name: str):
+    def __init__(self, world: World, bus: Bus, name: str, latest: frozenset[str] = frozenset()):
+        """latest: kinds of key of which only the newest waiting message is kept (`Inbox`): for
+        realtime processes, which act on the newest state of each robot."""
         self.world, self.bus, self.name = world, bus, name
-        self.inbox = Inbox()
+        self.inbox = Inbox(latest=latest)
         self.counters: Counter[str] = Counter()
         self.decoder = schemas.Decoder.for_world(world)
         self.stop = threading.Event()
@@ -234,6 +239,8 @@ class Node:
         self.counters["cpu_s"] = time.process_time()  # where a run's CPU goes (metrics.json: nodes)
         for kind, n in self.inbox.dropped_counts().items():  # what a bounded inbox had to drop
             self.counters[f"inbox_dropped.{kind}"] = n
+        for kind, n in self.inbox.superseded_counts().items():  # realtime: stale before they were read
+            self.counters[f"inbox_superseded.{kind}"] = n
         self.publish(keys.node_status(self.name),
                      schemas.node_status(self._sender, self.name, self._status_seq, stamp, self.counters, final))
 

@@ -34,7 +34,7 @@ from collections import deque
 import numpy as np
 
 from distrecon.cores.coordinator import CoordinatorCore
-from distrecon.nodes.base import Clock, Node
+from distrecon.nodes.base import LATEST_VALUE, Clock, Node
 from distrecon.protocol import keys, processes, schemas
 from distrecon.stats import p50_p99_ms
 from distrecon.transport.bus import Bus
@@ -49,11 +49,12 @@ CLOCK_TOLERANCE = 0.05  # s a state may seem to come from the future before the 
 GATHER = 0.5  # of dt: how long a realtime tick waits for the rest of its states after the first
 NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live agent's nominal
 JOIN_WAIT = 10.0  # s a lockstep coordinator waits at start for every agent to appear
+DRAIN_MAX = 5000  # messages a realtime coordinator takes in before it looks at the tick again
 
 
 class CoordinatorNode(Node):
     def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False):
-        super().__init__(world, bus, "coordinator")
+        super().__init__(world, bus, "coordinator", latest=LATEST_VALUE if clock.realtime else frozenset())
         self.resume = resume
         self.clock = clock
         self.core = CoordinatorCore(world, policy)
@@ -236,6 +237,7 @@ class CoordinatorNode(Node):
             if ev is not None and ev[0] == "msg":
                 self.isolated(self.on_message, ev[1], ev[2])
             if self.clock.kind == "realtime":
+                self._drain()
                 complete_at = self._realtime_tick(complete_at)
             elif self.channel:
                 k = self.core.tick + 1
@@ -260,6 +262,21 @@ class CoordinatorNode(Node):
             self.publish_status(float(self.core.state_stamp.max()))
         self.publish_status(float(self.core.state_stamp.max()), final=True)
         return 0
+
+    def _drain(self) -> None:
+        """Realtime: take in everything already waiting before deciding about a tick (at most
+        DRAIN_MAX messages, so that liveliness and the tick itself are never starved). A tick
+        is planned from the newest state of each robot, so the readiness check runs once per
+        batch, not once per message: at N = 100 (~300 messages a tick) a per-message check
+        made the coordinator fall behind its inbox and never catch up (it then even heard
+        run/end seconds late). Lockstep keeps one message per decision: the order of states
+        and markers is what parity with `run` rests on."""
+        for _ in range(DRAIN_MAX):
+            ev = self.next_event(0.0)
+            if ev is None:
+                return
+            if ev[0] == "msg":
+                self.isolated(self.on_message, ev[1], ev[2])
 
     def _realtime_tick(self, complete_at: float | None) -> float | None:
         now = time.monotonic()

@@ -35,6 +35,8 @@ DRAIN_QUIET = 0.3  # s without a message after run/end
 DRAIN_MAX = 3.0  # s
 END_DEADLINE = 30.0  # s after the duration (realtime): the recorder ends a run its world never ended
 END_GRACE = 1.0  # s after the duration: the recorder ends a run of robot bridges (its own)
+BATCH = 2000  # messages recorded before the loop looks at its clock and status again
+STOP_DRAIN = 4.0  # s a stopped recorder spends writing what is still waiting (up waits 5 s after SIGINT)
 
 
 class RecorderNode(Node):
@@ -114,12 +116,16 @@ class RecorderNode(Node):
         try:
             while not self.stop.is_set():
                 ev = self.next_event(0.05)
+                batch = 0
+                while ev is not None and batch < BATCH:  # what is waiting, then the checks below
+                    if ev[0] == "msg":
+                        last_msg = time.monotonic()
+                        if self.isolated(self.record, ev[1], ev[2]) and end_at is None:
+                            end_at = last_msg
+                            log.info("recorder: run/end received; draining")
+                    batch += 1
+                    ev = self.next_event(0.0) if batch < BATCH else None
                 now = time.monotonic()
-                if ev is not None and ev[0] == "msg":
-                    last_msg = now
-                    if self.isolated(self.record, ev[1], ev[2]) and end_at is None:
-                        end_at = now
-                        log.info("recorder: run/end received; draining")
                 reason = self._overdue() if end_at is None else None
                 if reason is not None:
                     if reason == "no_world_end":
@@ -134,6 +140,7 @@ class RecorderNode(Node):
                     break
                 self._status(now)
         finally:
+            self._write_waiting()
             self.writer.close()
             for k, v in self.by_kind.items():
                 self.counters[f"recorded.{k}"] = v
@@ -141,7 +148,25 @@ class RecorderNode(Node):
             log.info("recorder: %d messages in %s", self.writer.records - 1, self.path)
         return 1 if self.write_failed else 0
 
+    def _write_waiting(self) -> None:
+        """Stopped (a signal, the end): what already arrived is written before the trace is
+        closed, for at most STOP_DRAIN s (up's SIGINT grace is longer): a recorder that was
+        behind loses nothing it had received. Not after a write failure."""
+        deadline = time.monotonic() + STOP_DRAIN
+        written = 0
+        while self.write_failed is None and time.monotonic() < deadline:
+            ev = self.next_event(0.0)
+            if ev is None:
+                break
+            if ev[0] == "msg":
+                self.isolated(self.record, ev[1], ev[2])
+                written += 1
+        if written:
+            log.info("recorder: wrote the %d messages still waiting", written)
+
     def _status(self, now: float) -> None:
+        if not self.status_due():
+            return
         for k, v in self.by_kind.items():
             self.counters[f"recorded.{k}"] = v
         self.publish_status(0.0)

@@ -40,10 +40,12 @@ from distrecon.world.model import World
 log = logging.getLogger(__name__)
 
 RESUME_SPREAD = 10  # ticks the robots' newest recorded states may lie apart in a resume point
+COMMAND_BATCH = 10_000  # commands a realtime world takes in before it looks at its clock again
 
 
 class WorldNode(Node):
     def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None, resume: bool = False):
+        # every command is judged and counted (the world contract): none is superseded unread
         super().__init__(world, bus, "world")
         self.resume = resume
         self.first_tick = 0
@@ -76,7 +78,7 @@ class WorldNode(Node):
             self.counters[k] = v
 
     def _publish_states(self, k: int, stamp: float) -> None:
-        poses, vel = self.engine.poses, self.engine.velocities
+        poses, vel = self.engine.poses.tolist(), self.engine.velocities.tolist()
         for i, rid in enumerate(self.world.ids):
             self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i], self.gate.applied(i),
                                                                        self.gate.heard(i)))
@@ -184,21 +186,26 @@ class WorldNode(Node):
                 if wait <= 0:
                     break
                 ev = self.next_event(wait)
-                if ev is None or ev[0] != "msg":
-                    continue
-                msg = self._command(ev[1], ev[2])
-                if msg is None:
+                batch = []  # the commands waiting now: the engine integrates to this instant once
+                while ev is not None and len(batch) < COMMAND_BATCH:
+                    if ev[0] == "msg":
+                        msg = self._command(ev[1], ev[2])
+                        if msg is not None:
+                            batch.append(msg)
+                    ev = self.next_event(0.0) if len(batch) < COMMAND_BATCH else None
+                if not batch:
                     continue
                 now = time.monotonic()
                 self.engine.advance(now - start - engine_t)
                 engine_t = now - start
-                i = self._offer(msg, engine_t)
-                if i is None:
-                    continue
-                self.engine.apply(i, self.gate.current[i])
-                sent = self.state_sent_at.get(msg["tick"])
-                if sent is not None:
-                    self.latency.append(now - sent)
+                for msg in batch:
+                    i = self._offer(msg, engine_t)
+                    if i is None:
+                        continue
+                    self.engine.apply(i, self.gate.current[i])
+                    sent = self.state_sent_at.get(msg["tick"])
+                    if sent is not None:
+                        self.latency.append(now - sent)
             now = time.monotonic()
             self.engine.advance(now - start - engine_t)
             engine_t = now - start
@@ -209,7 +216,8 @@ class WorldNode(Node):
             self._publish_states(k, engine_t)
             self.state_sent_at[k] = time.monotonic()
             self.state_sent_at.pop(k - 200, None)
-            self._update_latency_counters()
+            if self.status_due():
+                self._update_latency_counters()
             self.publish_status(engine_t)
             if time.monotonic() - last_epoch >= 1.0:  # for processes that (re)join the run
                 self._announce_epoch(epoch)

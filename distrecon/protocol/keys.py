@@ -32,8 +32,10 @@ radios decide what arrives.
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 
 ROOT = "distrecon"
+KEY_CACHE = 16384  # keys whose kind is remembered: a run has ~10 N^2 at most; made-up keys evict old ones
 AUX = "aux"
 
 
@@ -149,6 +151,7 @@ def relative(run: str, key: str) -> str:
     return key[len(prefix):]
 
 
+@lru_cache(maxsize=KEY_CACHE)
 def kind(relative_key: str) -> tuple[str, str | None]:
     """('state', 'r1') for 'robot/r1/state' (and for its delivery 'aux/robot/r1/state'),
     ('status', None) for 'coord/status', ('beacon', 'r1') / ('bundle', 'r1') for mesh keys
@@ -185,7 +188,8 @@ KINDS = ("state", "cmd", "nominal", "exchange", "inventory", "beacon", "bundle",
 ROBOT_KINDS = ("state", "nominal", "cmd", "exchange", "inventory", "beacon", "bundle", "mesh")
 
 
-def robots_in(relative_key: str) -> list[str]:
+@lru_cache(maxsize=KEY_CACHE)
+def robots_in(relative_key: str) -> tuple[str, ...]:
     """Every robot id a key names: the sender (see `kind`), and for mesh keys the peer or the
     receiver too. A key whose robots are not all the world's is refused by the nodes and the
     trace (a peer cannot make up keys by the thousand)."""
@@ -196,9 +200,10 @@ def robots_in(relative_key: str) -> list[str]:
         out.append(parts[-1])  # mesh/<from>/to/<peer>
     elif kind_ == "mesh":
         out.append(parts[2])  # aux/agent/<to>/mesh/<from>
-    return out
+    return tuple(out)
 
 
+@lru_cache(maxsize=KEY_CACHE)
 def kind_label(key: str) -> str:
     """The kind of a key for counting (`kind`), "other" for anything else: counters keyed by it
     stay bounded whatever keys peers make up."""

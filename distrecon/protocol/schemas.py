@@ -36,12 +36,14 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Annotated, Any, Literal, Optional
 
-import msgpack
+import msgspec
+from msgspec import Meta, ValidationError, defstruct
 
 from distrecon.protocol.processes import ROLES
 
@@ -196,8 +198,20 @@ def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, 
     }
 
 
+def _scalar(obj):
+    """numpy scalars (np.float64 from array arithmetic) as the Python numbers they hold."""
+    if type(obj).__module__ == "numpy" and hasattr(obj, "item"):
+        return obj.item()
+    raise TypeError(f"cannot encode a {type(obj).__name__} in a message")
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_scalar)
+
+
 def encode(msg: dict) -> bytes:
-    return msgpack.packb(msg, use_bin_type=True)
+    """The wire bytes of a message: plain msgpack (str as str, bytes as bin, floats as float64),
+    byte for byte what msgpack-python's packb(use_bin_type=True) writes."""
+    return _ENCODER.encode(msg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -248,102 +262,99 @@ class Limits:
                    max_counters=max(10_000, 8 * world.n * world.n))  # the channel counts per mesh pair
 
 
-def _fields(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
-    """The validators of every schema's required fields, bounded by `lim`."""
+FINITE = sys.float_info.max  # a bound that only inf and nan exceed
 
-    def num(bound: float) -> Callable[[Any], bool]:
-        return lambda v: _is_num(v) and abs(v) <= bound
 
-    def vec(*bounds: float) -> Callable[[Any], bool]:
-        return lambda v: isinstance(v, list) and len(v) == len(bounds) and all(
-            _is_num(x) and abs(x) <= b for x, b in zip(v, bounds))
+def _structs(lim: Limits) -> dict[str, type]:
+    """One msgspec Struct per schema, its bounds from `lim`: what `Decoder.check` validates a
+    message against, in C. Fields a Struct does not name are allowed and kept (the decoder
+    returns the message as sent); optional fields (older senders, bridges) are validated when
+    present. Floats accept ints, ints refuse floats and bools, every float is finite."""
 
-    def count(v) -> bool:
-        return _is_int(v) and 0 <= v <= lim.max_count
+    def num(bound: float = FINITE, ge: float | None = None):
+        return Annotated[float, Meta(ge=-bound if ge is None else ge, le=bound)]
 
-    def seq(v) -> bool:
-        return _is_int(v) and 0 <= v <= lim.max_seq
+    def vec(*bounds: float):
+        if len(set(bounds)) == 1:
+            return Annotated[list[num(bounds[0])], Meta(min_length=len(bounds), max_length=len(bounds))]
+        return tuple[tuple(num(b) for b in bounds)]
 
-    def text(v) -> bool:
-        return isinstance(v, str) and len(v) <= lim.max_text
+    def integer(lo: int, hi: int):
+        return Annotated[int, Meta(ge=lo, le=hi)]
 
-    def per_robot(item) -> Callable[[Any], bool]:
-        return lambda v: isinstance(v, list) and (len(v) == lim.n_robots if lim.n_robots is not None
-                                                  else len(v) <= lim.max_list) and all(item(x) for x in v)
+    def text(n: int = lim.max_text):
+        return Annotated[str, Meta(max_length=n)]
 
-    def bounded_list(item, n: int | None = None) -> Callable[[Any], bool]:
-        return lambda v: isinstance(v, list) and len(v) <= (n or lim.max_list) and all(item(x) for x in v)
+    def bounded(item, n: int | None = None):
+        return Annotated[list[item], Meta(max_length=n or lim.max_list)]
+
+    def per_robot(item):
+        if lim.n_robots is None:
+            return bounded(item)
+        return Annotated[list[item], Meta(min_length=lim.n_robots, max_length=lim.n_robots)]
+
+    def struct(name: str, fields: list) -> type:
+        return defstruct(name, fields, kw_only=True)
 
     pos, t, v = lim.max_position, lim.max_time, lim.max_speed
-    pose = vec(pos, pos, 1e6)
-    velocity = vec(v, v, v)
+    seq, count = integer(0, lim.max_seq), integer(0, lim.max_count)
+    header = struct("Header", [("robot", text(64)), ("seq", seq), ("stamp", num(t))])
+    since = tuple[integer(-1, lim.max_seq), num(t)]  # [tick or -1, run time]
     u2 = vec(v, v)
-
-    def qp(q) -> bool:
-        return (isinstance(q, dict) and isinstance(q.get("status"), str) and len(q["status"]) <= 64
-                and isinstance(q.get("fallback"), bool) and _is_num(q.get("solve_ms")) and q["solve_ms"] >= 0
-                and all(_is_num(q.get(k, 0.0)) for k in ("assemble_ms", "slack_total"))
-                and all(isinstance(q.get(k, {}), dict) for k in ("rows", "recovery")))
-
-    def edge(e) -> bool:
-        return (isinstance(e, dict) and isinstance(e.get("edge"), list) and len(e["edge"]) == 2
-                and all(text(x) for x in e["edge"]) and text(e.get("state")) and _is_num(e.get("h"))
-                and all(e.get(k) is None or _is_num(e.get(k)) for k in ("weight", "tau", "tp", "connected_at"))
-                and all(_is_num(e.get(k, 0.0)) for k in ("slack", "hold_slack")))
-
-    def event(ev) -> bool:
-        return isinstance(ev, dict) and text(ev.get("kind")) and len(ev) <= 32
-
-    def window(w) -> bool:
-        return w is None or (isinstance(w, dict) and _is_int(w.get("index")) and 0 <= w["index"] <= lim.max_seq
-                             and all(_is_num(w.get(k)) and abs(w[k]) <= t for k in ("start", "deadline"))
-                             and (w.get("t_max_trigger") is None or _is_num(w["t_max_trigger"])))
-
-    return {
-        ROBOT_STATE: {"pose": pose, "twist": velocity},
-        NOMINAL: {"u": u2, "target": vec(pos, pos)},
-        COMMAND: {"mode": lambda m: m in ("single_integrator", "unicycle"), "v": u2, "tick": seq},
-        COORD_STATUS: {"tick": seq, "policy": text, "u_nom": per_robot(u2), "u": per_robot(u2), "qp": qp,
-                       "edges": bounded_list(edge), "events": bounded_list(event), "window": window},
-        TRACE_META: {"world_text": lambda x: isinstance(x, str) and len(x) <= 16 * 1024 * 1024,
-                     "world_source": text, "overrides": lambda x: isinstance(x, dict) and len(x) <= 1000},
-        NODE_STATUS: {"node": lambda x: text(x) and len(x) <= 200,
-                      "counters": lambda c: isinstance(c, dict) and len(c) <= lim.max_counters and all(
-                          isinstance(k, str) and len(k) <= 200 and _is_num(x) and abs(x) <= 1e15 for k, x in c.items()),
-                      "final": lambda x: isinstance(x, bool)},
-        RUN_END: {"ticks": seq, "reason": lambda x: text(x) and len(x) <= 64},
-        BEACON: {"counts": per_robot(count)},
-        BUNDLE: {"peer": lambda x: text(x) and len(x) <= 64,
-                 "items": bounded_list(lambda it: isinstance(it, list) and len(it) == 3 and _is_int(it[0])
-                                       and 0 <= it[0] < (lim.n_robots or lim.max_list) and count(it[1])
-                                       and _is_num(it[2]) and abs(it[2]) <= t),
-                 "size": lambda x: _is_int(x) and 0 <= x <= MAX_PAYLOAD * 1024},
-        EXCHANGE: {"peers": bounded_list(lambda p: isinstance(p, dict) and isinstance(p.get("peer"), str)
-                                         and len(p["peer"]) <= 64 and isinstance(p.get("in_sync"), bool),
-                                         lim.n_robots)},
-        INVENTORY: {"counts": per_robot(count), "newest": per_robot(lambda x: _is_num(x) and abs(x) <= t)},
-        CHANNEL_TICK: {"tick": seq, "direction": lambda x: x in ("up", "down"),
-                       "delivered": lambda x: _is_int(x) and 0 <= x <= 2**40,
-                       "dropped": lambda x: _is_int(x) and 0 <= x <= 2**40},
-        RUN_START: {"epoch": lambda x: _is_num(x) and 1e9 < x < 1e10, "ticks": seq,
-                    "dt": lambda x: _is_num(x) and 0 < x <= 60.0},
+    optional_num = Optional[num()]
+    qp = struct("QP", [("status", text(64)), ("fallback", bool), ("solve_ms", num(ge=0.0)),
+                       ("assemble_ms", num(), 0.0), ("slack_total", num(), 0.0),
+                       ("rows", dict, {}), ("recovery", dict, {})])
+    edge = struct("EdgeStatus", [("edge", tuple[text(), text()]), ("state", text()), ("h", num()),
+                                 ("weight", optional_num, None), ("tau", optional_num, None), ("tp", optional_num, None),
+                                 ("connected_at", optional_num, None), ("slack", num(), 0.0),
+                                 ("hold_slack", num(), 0.0)])
+    window = struct("Window", [("index", seq), ("start", num(t)), ("deadline", num(t)),
+                               ("t_max_trigger", optional_num, None)])
+    event = Annotated[dict[str, Any], Meta(max_length=32)]  # and a text `kind`: Decoder.check
+    item = tuple[integer(0, (lim.n_robots or lim.max_list) - 1), count, num(t)]  # origin, seq, created
+    peer = struct("Peer", [("peer", text(64)), ("in_sync", bool)])
+    counters = Annotated[dict[text(200), num(1e15)], Meta(max_length=lim.max_counters)]
+    versions = Annotated[dict[text(64), text(200)], Meta(max_length=64)]
+    fields: dict[str, list] = {
+        ROBOT_STATE: [("pose", vec(pos, pos, 1e6)), ("twist", vec(v, v, v)),
+                      ("applied", since, None), ("heard", since, None)],
+        NOMINAL: [("u", u2), ("target", vec(pos, pos))],
+        COMMAND: [("mode", Literal["single_integrator", "unicycle"]), ("v", u2), ("tick", seq),
+                  ("valid_until", num(t), None), ("instance", Annotated[float, Meta(gt=0.0, lt=1e10)], None)],
+        COORD_STATUS: [("tick", seq), ("policy", text()), ("u_nom", per_robot(u2)), ("u", per_robot(u2)), ("qp", qp),
+                       ("edges", bounded(edge)), ("events", bounded(event)), ("window", Optional[window])],
+        TRACE_META: [("world_text", text(16 * 1024 * 1024)), ("world_source", text()),
+                     ("overrides", Annotated[dict, Meta(max_length=1000)]), ("versions", versions, None)],
+        NODE_STATUS: [("node", text(200)), ("counters", counters), ("final", bool)],
+        RUN_END: [("ticks", seq), ("reason", text(64))],
+        BEACON: [("counts", per_robot(count))],
+        BUNDLE: [("peer", text(64)), ("items", bounded(item)), ("size", integer(0, MAX_PAYLOAD * 1024))],
+        EXCHANGE: [("peers", bounded(peer, lim.n_robots))],
+        INVENTORY: [("counts", per_robot(count)), ("newest", per_robot(num(t)))],
+        CHANNEL_TICK: [("tick", seq), ("direction", Literal["up", "down"]), ("delivered", integer(0, 2**40)),
+                       ("dropped", integer(0, 2**40))],
+        RUN_START: [("epoch", Annotated[float, Meta(gt=1e9, lt=1e10)]), ("ticks", seq),
+                    ("dt", Annotated[float, Meta(gt=0.0, le=60.0)])],
     }
+    return {schema: struct(schema.partition(".")[2].partition("/")[0],
+                           [("schema", str), ("header", header), *f]) for schema, f in fields.items()}
 
 
-def _optional(lim: Limits) -> dict[str, dict[str, Callable[[Any], bool]]]:
-    """Fields that may be absent (older senders, bridges); validated when present."""
-    return {
-        ROBOT_STATE: {key: (lambda v: isinstance(v, list) and len(v) == 2 and _is_int(v[0])
-                            and -1 <= v[0] <= lim.max_seq and _is_num(v[1]) and abs(v[1]) <= lim.max_time)
-                      for key in ("applied", "heard")},
-        COMMAND: {"valid_until": lambda v: _is_num(v) and abs(v) <= lim.max_time,
-                  "instance": lambda v: _is_num(v) and 0 < v < 1e10},
-        TRACE_META: {"versions": lambda v: isinstance(v, dict) and len(v) <= 64 and all(
-            isinstance(k, str) and isinstance(x, str) and len(k) <= 64 and len(x) <= 200 for k, x in v.items())},
-    }
+def _reason(exc: ValidationError) -> str:
+    """The rejection reason of a msgspec validation error: `bad_header`, `missing_field` or
+    `bad_field` (its message names the field or the path, `$.header.seq`)."""
+    text = str(exc)
+    if "`$.header" in text or text.endswith("field `header`"):
+        return "bad_header"
+    return "missing_field" if text.startswith("Object missing required field") else "bad_field"
 
 
-SCHEMAS = tuple(_fields(Limits()))
+def _no_ext(code: int, data: memoryview):
+    raise ValueError(f"msgpack extension type {code}")  # no schema carries one
+
+
+SCHEMAS = tuple(_structs(Limits()))
 # the schema every kind of key carries (protocol.keys.kind); mesh deliveries carry either of two
 SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
                   "end": (RUN_END,), "start": (RUN_START,), "node_status": (NODE_STATUS,), "exchange": (EXCHANGE,),
@@ -367,7 +378,9 @@ class Decoder:
                  log_every: float = 5.0):
         self.robot_ids = frozenset(robot_ids)
         self.limits = limits or Limits()
-        self._fields, self._optional = _fields(self.limits), _optional(self.limits)
+        self._structs = _structs(self.limits)
+        self._known = {s.partition("/")[0] for s in self._structs}
+        self._unpack = msgspec.msgpack.Decoder(ext_hook=_no_ext)
         self.max_payload = max_payload
         self.counts: Counter[str] = Counter()
         self._log_every = log_every
@@ -382,41 +395,34 @@ class Decoder:
         if len(raw) > self.max_payload:
             raise Rejected("oversized", f"{len(raw)} bytes > {self.max_payload}")
         try:
-            msg = msgpack.unpackb(raw, raw=False, strict_map_key=True, max_bin_len=self.max_payload,
-                                  max_str_len=self.max_payload, max_array_len=10 * self.limits.max_list,
-                                  max_map_len=10 * self.limits.max_list)
-        except Exception as exc:  # msgpack raises several unrelated types for garbage input
+            msg = self._unpack.decode(raw)
+        except Exception as exc:  # noqa: BLE001 - garbage input fails in many ways (RecursionError too)
             raise Rejected("malformed", type(exc).__name__) from None
         return self.check(msg, expect)
 
     def check(self, msg: Any, expect: str | None = None) -> dict:
+        """msg itself if it is a valid message (of schema `expect` if given); raises Rejected.
+        The types and bounds are checked in C (msgspec, `_structs`), the sender here."""
         if not isinstance(msg, dict):
             raise Rejected("malformed", "not a map")
         schema = msg.get("schema")
         if not isinstance(schema, str):
             raise Rejected("wrong_schema", "no schema name")
-        name, _, major = schema.partition("/")
-        if schema not in self._fields:
-            known = {s.partition("/")[0] for s in self._fields}
-            raise Rejected("wrong_version" if name in known else "wrong_schema", schema[:80])
+        struct = self._structs.get(schema)
+        if struct is None:
+            raise Rejected("wrong_version" if schema.partition("/")[0] in self._known else "wrong_schema", schema[:80])
         if expect is not None and schema != expect:
             raise Rejected("wrong_schema", f"{schema}, expected {expect}")
-        hdr = msg.get("header")
-        lim = self.limits
-        if not (isinstance(hdr, dict) and isinstance(hdr.get("robot"), str) and len(hdr["robot"]) <= 64
-                and _is_int(hdr.get("seq")) and 0 <= hdr["seq"] <= lim.max_seq
-                and _is_num(hdr.get("stamp")) and abs(hdr["stamp"]) <= lim.max_time):
-            raise Rejected("bad_header", repr(hdr)[:80])
-        if schema != TRACE_META and hdr["robot"] not in self.robot_ids and hdr["robot"] not in ROLES:
-            raise Rejected("unknown_robot", hdr["robot"])
-        for key, ok in self._fields[schema].items():
-            if key not in msg:
-                raise Rejected("missing_field", f"{schema}.{key}")
-            if not ok(msg[key]):
-                raise Rejected("bad_field", f"{schema}.{key}")
-        for key, ok in self._optional.get(schema, {}).items():
-            if key in msg and not ok(msg[key]):
-                raise Rejected("bad_field", f"{schema}.{key}")
+        try:
+            msgspec.convert(msg, struct)
+        except ValidationError as exc:
+            raise Rejected(_reason(exc), f"{schema}: {str(exc)[:120]}") from None
+        robot = msg["header"]["robot"]
+        if schema != TRACE_META and robot not in self.robot_ids and robot not in ROLES:
+            raise Rejected("unknown_robot", robot)
+        if schema == COORD_STATUS and not all(isinstance(ev.get("kind"), str) and len(ev["kind"]) <= self.limits.max_text
+                                              for ev in msg["events"]):
+            raise Rejected("bad_field", f"{schema}.events")
         return msg
 
     def reject(self, exc: Rejected, source: str = "") -> None:

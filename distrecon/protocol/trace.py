@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Iterator
 
 import msgpack
+import msgspec
 from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -92,8 +93,19 @@ def meta_message(world: World, world_text: str, faults_text: str | None = None, 
     return meta
 
 
+_JSON = msgspec.json.Encoder()  # in C; a non-finite float (only in fields no schema names) becomes null
+
+
 def _json(msg: dict) -> bytes:
-    return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+    return _JSON.encode(msg)
+
+
+def _from_json(payload: bytes):
+    """A recorded message; ValueError if it is not JSON (msgspec.DecodeError is one)."""
+    try:
+        return msgspec.json.decode(payload)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
 
 
 class TraceWriter:
@@ -101,9 +113,12 @@ class TraceWriter:
     here: the invalid go to /rejected). Use as a context manager."""
 
     def __init__(self, path: str | Path, robot_ids=(), flush_period: float | None = FLUSH_PERIOD,
-                 limits: schemas.Limits | None = None, derive=None):
+                 limits: schemas.Limits | None = None, derive=None, keep_bytes: int = 0):
         """flush_period: seconds of wall time between forced chunk ends (None: only by size,
-        for in-process runs that close the file themselves). derive: an object whose
+        for in-process runs that close the file themselves). keep_bytes: also keep the JSON
+        records in memory up to this many bytes (`kept`, None once they did not fit), so that
+        the writer's own process reads its trace back without parsing the file (`Trace.memory`:
+        the in-process runner; parsing MCAP in Python costs ~10x decoding the JSON). derive: an object whose
         `on(topic, msg)` returns extra records [(topic, schema, data, log_time_ns)] derived from
         each message written (schema: name, encoding, data; analysis.scene.SceneDeriver, the
         Foxglove scene channels); written on their own channels, which the reader skips."""
@@ -125,6 +140,8 @@ class TraceWriter:
         self._derived_channels: dict[str, int] = {}
         self.derive_errors = 0
         self._anchor_ns = 0  # log times: the run's wall-clock start (meta `created`) + the stamp
+        self.kept: list[tuple[str, bytes]] | None = [] if keep_bytes > 0 else None
+        self._keep_left = keep_bytes
 
     def _channel(self, topic: str, schema_name: str) -> int:
         key = f"{topic}\0{schema_name}"
@@ -155,8 +172,14 @@ class TraceWriter:
         if self._failed is not None:
             raise TraceWriteError(self._failed.errno, f"{self.path}: {self._failed.strerror}")
         try:
+            data = _json(msg)
             self._mcap.add_message(self._channel(topic, msg.get("schema", "")), log_time=ns, publish_time=ns,
-                                   data=_json(msg), sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0)
+                                   data=data, sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0)
+            if self.kept is not None and topic != META_TOPIC:
+                self._keep_left -= len(data) + len(topic)
+                self.kept = self.kept if self._keep_left >= 0 else None  # too big: read the file back
+                if self.kept is not None:
+                    self.kept.append((topic, data))
             self._n += 1
             if self._derive is not None:
                 self._write_derived(topic, msg)
@@ -234,6 +257,7 @@ class Trace:
     world: World
     policy: Policy
     truncated: bool = False  # set by `records`: the file ended without its footer (a killed writer)
+    memory: list[tuple[str, bytes]] | None = None  # the JSON records as written (TraceWriter.kept): read instead of the file
 
     def records(self) -> Iterator[tuple[str, dict]]:
         """(topic, message) for every valid record after the meta record; what was rejected at
@@ -241,20 +265,20 @@ class Trace:
         iteration ends, `truncated` says whether the file ended early."""
         decoder = schemas.Decoder.for_world(self.world)
         self.rejected = decoder.counts
-        mcap = _is_mcap(self.path)
+        mcap = self.memory is not None or _is_mcap(self.path)
         ending: dict = {}
-        for topic, payload in raw_records(self.path, ending):
+        for topic, payload in (self.memory if self.memory is not None else raw_records(self.path, ending)):
             if topic == META_TOPIC:
                 continue
             try:
                 if not mcap:
                     msg = schemas.check_kind(keys.kind(topic)[0], decoder.decode(payload))
                 elif topic == REJECTED_TOPIC:
-                    msg = json.loads(payload)
+                    msg = _from_json(payload)
                     decoder.counts[msg.get("reason", "malformed")] += 1
                     continue
                 else:
-                    msg = schemas.check_kind(keys.kind(topic)[0], decoder.check(json.loads(payload)))
+                    msg = schemas.check_kind(keys.kind(topic)[0], decoder.check(_from_json(payload)))
                 yield topic, msg
             except schemas.Rejected as exc:
                 decoder.reject(exc, f"{self.path}:{topic}")

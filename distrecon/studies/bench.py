@@ -100,10 +100,10 @@ def loop(seconds: float = 20.0) -> dict:
         tmp = Path(tmp)
         gen = tmp / "patrol20.toml"
         gen.write_text(to_toml(patrol_world(20, seed=1)))
-        worlds = {5: WORLDS_DIR / "patrol5.toml", 20: gen}
+        worlds = {5: WORLDS_DIR / "patrol5.toml", 20: gen, 100: WORLDS_DIR / "scale100.toml"}
         out["realtime"] = {}
         for n, path in worlds.items():
-            for lean in (False, True):
+            for lean in ((False,) if n == 100 else (False, True)):  # scale100 ships lean (aux direct)
                 tag = f"N={n} {'lean' if lean else 'shipped'}"
                 m = _up(_variant(path, tmp, f"rt{n}", lean), tmp / f"rt{n}{lean}", "realtime",
                         {"engine": "kinematic", "duration": seconds})

@@ -161,7 +161,13 @@ class Inbox:
     node's status. Legitimate traffic never comes near either bound (a lagging recorder holds a
     few thousand per key)."""
 
-    def __init__(self, per_key: int = PER_KEY_LIMIT, max_bytes: int = BYTES_LIMIT):
+    def __init__(self, per_key: int = PER_KEY_LIMIT, max_bytes: int = BYTES_LIMIT, latest: frozenset[str] = frozenset()):
+        """latest: kinds of key (protocol.keys.kind_label) of which only the newest waiting
+        message matters (realtime: a robot's newer state, nominal or command supersedes the one
+        still waiting): a new one replaces it, counted in `superseded`. A process that falls
+        behind then catches up at once instead of working through a backlog of stale states."""
+        self._latest = latest
+        self.superseded: Counter[str] = Counter()
         self._events: deque = deque()  # [event, alive flag]
         self._per_key: dict[str, deque] = {}
         self._bytes = 0
@@ -176,6 +182,8 @@ class Inbox:
             entry = [("msg", key, payload), True]
             self._events.append(entry)
             q = self._per_key.setdefault(key, deque())
+            if q and self._latest and kind_label(key) in self._latest:
+                self._drop(q.popleft(), self.superseded)  # the one waiting is stale now
             q.append(entry)
             self._bytes += len(payload)
             if len(q) > self._limit_key:
@@ -195,18 +203,24 @@ class Inbox:
                 self._dead = 0
             self._cond.notify()
 
-    def _drop(self, entry) -> None:
-        """Mark a waiting message dropped (skipped by `get`) and release its payload."""
+    def _drop(self, entry, counts: Counter | None = None) -> None:
+        """Mark a waiting message dropped (skipped by `get`) and release its payload; counted
+        in `counts` (default `dropped`)."""
         key, payload = entry[0][1], entry[0][2]
         entry[1], entry[0] = False, ("msg", key, b"")
         self._bytes -= len(payload)
         self._dead += 1
-        self.dropped[kind_label(key)] += 1
+        (self.dropped if counts is None else counts)[kind_label(key)] += 1
 
     def dropped_counts(self) -> dict[str, int]:
         """What was dropped so far, by key kind (a copy, safe from any thread)."""
         with self._cond:
             return dict(self.dropped)
+
+    def superseded_counts(self) -> dict[str, int]:
+        """Messages replaced by a newer one of the same key before they were read, by kind."""
+        with self._cond:
+            return dict(self.superseded)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         with self._cond:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 from distrecon.world.policy import Policy
@@ -341,12 +342,20 @@ class World:
     def n(self) -> int:
         return len(self.robots)
 
-    @property
+    @cached_property  # asked for per message and per tick: computed once (the world is frozen)
     def ids(self) -> tuple[str, ...]:
         return tuple(r.id for r in self.robots)
 
+    @cached_property
+    def _index(self) -> dict[str, int]:
+        return {rid: i for i, rid in enumerate(self.ids)}
+
     def index(self, robot_id: str) -> int:
-        return self.ids.index(robot_id)
+        """The position of robot `robot_id` in `robots`; ValueError if it is not one."""
+        try:
+            return self._index[robot_id]
+        except KeyError:
+            raise ValueError(f"{robot_id!r} is not a robot of this world") from None
 
     @property
     def ticks(self) -> int:

@@ -157,7 +157,7 @@ def router_sessions(session, timeout: float = 2.0) -> list[dict]:
 @pytest.mark.slow
 def test_a_run_through_a_router_with_every_process_a_client(tmp_path):
     with UpRun("lab3.toml", tmp_path / "run", "--router", "--clock", "realtime", "--duration", "6",
-               "--snapshots", "0") as up:
+               "--no-report") as up:
         manifest = up.manifest()
         assert manifest["router"]
         expected = len(manifest["processes"]) - 1 + 1 + 1  # the children but the router, up, us
@@ -296,7 +296,7 @@ def test_tls_with_credentials_and_access_control_refuses_every_role_outside_its_
     run = dep.run  # the access rules are scoped to the deployment's run
     users = [u for u in dep.users() if u != "operator"]
     with UpRun("lab3.toml", tmp_path / "run", "--router", "--zenoh-config-dir", str(base), "--run", run,
-               "--clock", "realtime", "--duration", "8", "--snapshots", "0") as up:
+               "--clock", "realtime", "--duration", "8", "--no-report") as up:
         up.manifest()
         watcher = Watcher(base / "operator.json5", run)
         intruders = [Intruder((robots / f"robot-{u[len('bridge-'):]}" if u.startswith("bridge-") else base)

@@ -89,7 +89,7 @@ def needed_duration(faults) -> str:
 
 @pytest.mark.parametrize("faults", FAULTS, ids=lambda p: p.stem)
 def test_every_fault_file_completes_safely(faults, tmp_path):
-    with UpRun("patrol5.toml", tmp_path, "--faults", str(faults), "--snapshots", "0", "--engine", "kinematic",
+    with UpRun("patrol5.toml", tmp_path, "--faults", str(faults), "--no-report", "--engine", "kinematic",
                "--duration", needed_duration(faults)) as up:  # the faults, not the physics: kinematic
         code, _, stderr = up.wait(timeout=600)
     m = json.loads((tmp_path / "metrics.json").read_text())
@@ -142,7 +142,7 @@ def test_information_flows_across_the_team(tmp_path):
 
 @pytest.mark.parametrize("victim", ["coordinator", "world", "agent/r2", "channel"])
 def test_a_killed_process_is_restarted_and_the_run_recovers(victim, tmp_path):
-    with UpRun("patrol5.toml", tmp_path, "--restart", "on-failure", "--snapshots", "0", "--duration", "40",
+    with UpRun("patrol5.toml", tmp_path, "--restart", "on-failure", "--no-report", "--duration", "40",
                "--engine", "kinematic") as up:
         manifest = up.manifest()
         with run_bus(manifest) as bus:

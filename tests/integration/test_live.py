@@ -16,7 +16,7 @@ pytestmark = pytest.mark.slow
 def test_a_loopback_client_watches_a_realtime_run_through_up_live(tmp_path):
     port = free_port()
     with UpRun("patrol5.toml", tmp_path, "--clock", "realtime", "--engine", "kinematic", "--duration", "8",
-               "--snapshots", "0", "--live", str(port)) as up:
+               "--no-report", "--live", str(port)) as up:
         up.manifest()
         client = FoxgloveClient(port, time.monotonic() + 60)
         try:

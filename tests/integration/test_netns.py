@@ -203,7 +203,7 @@ def test_a_robot_cut_off_stops_on_its_watchdog_and_rejoins(network_reason, tmp_p
                     "--probability", str(DROP_SHARE), "-j", "DROP")
             up = procs.start("up", net.exec("base", *py, "up", str(WORLD), "--router", "--zenoh-config-dir",
                                             str(deploy / "base"), "--without", "world", "--clock", "realtime",
-                                            "--run", "netns", "--duration", str(DURATION), "-q", "--snapshots", "0",
+                                            "--run", "netns", "--duration", str(DURATION), "-q", "--no-report",
                                             "--out", str(tmp_path / "run")))
             for r in robots:
                 procs.start(f"fake-{r}", net.exec(r, *py, "fake-ros2-robot", str(WORLD), "--robot", r, "--run", "ros",

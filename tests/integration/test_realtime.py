@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow
 
 def test_patrol5_in_real_time_with_200_ms_each_way_is_safe_and_meets_its_window(tmp_path):
     with UpRun("patrol5.toml", tmp_path, "--clock", "realtime", "--faults", str(WORLDS / "faults" / "latency200.toml"),
-               "--duration", "35", "--snapshots", "0") as up:
+               "--duration", "35", "--no-report") as up:
         code, stdout, stderr = up.wait(timeout=300)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert code == expected_code(m) == 0, stdout[-2000:] + stderr[-2000:]
@@ -33,7 +33,7 @@ def test_a_missed_window_or_a_collision_is_exit_code_3(tmp_path):
     """The outcome in the exit code: `up` finished (no process failed) but the nominal policy
     never reconnects, so its judged window is missed: 3, not 0 and not 1."""
     with UpRun("patrol5.toml", tmp_path, "--policy", "nominal", "--engine", "kinematic", "--duration", "31",
-               "--snapshots", "0") as up:
+               "--no-report") as up:
         code, stdout, _ = up.wait(timeout=300)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["windows_judged"] == 1 and m["windows_satisfied"] == 0

@@ -22,7 +22,7 @@ def test_a_sigkilled_recorder_leaves_a_readable_trace(tmp_path):
     """SIGKILL the recorder 12 s into a realtime run: every command still reads the trace, the
     metrics say it is truncated, and at least 90% of the ticks before the kill are in it."""
     with UpRun("patrol5.toml", tmp_path, "--clock", "realtime", "--engine", "kinematic", "--duration", "20",
-               "--snapshots", "0") as up:
+               "--no-report") as up:
         manifest = up.manifest()
         with run_bus(manifest) as bus:
             killed_at = wait_for_sim_time(bus, 12.0)

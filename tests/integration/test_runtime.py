@@ -182,7 +182,7 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
                     keys.delivered(keys.exchange(r)), keys.delivered(keys.cmd(r)), keys.mesh_inbox(r, "r2"),
                     keys.aux_tick(keys.agent_dest(r))]
     with UpRun("patrol5.toml", tmp_path / "fuzz", "--duration", "35", "--engine", "kinematic",
-               "--snapshots", "0") as up:  # the decoders, not the physics
+               "--no-report") as up:  # the decoders, not the physics
         manifest = up.manifest()
         stop = threading.Event()
         sent = collections.Counter()

@@ -1,0 +1,29 @@
+"""The team-vectorised rolling windows the coordinator's delay estimates rest on, against numpy
+on the same samples."""
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from distrecon.stats import RollingWindows
+
+samples = st.lists(st.tuples(st.integers(0, 4), st.floats(0.0, 10.0)), max_size=200)
+
+
+@settings(max_examples=200, deadline=None)
+@given(samples, st.integers(1, 9))
+def test_median_and_maximum_are_those_of_each_series_last_window(pushes, window):
+    roll = RollingWindows(5, window)
+    series = [[] for _ in range(5)]
+    for i, value in pushes:
+        roll.push(i, value)
+        series[i].append(value)
+    fallback = np.arange(5, dtype=float) - 10.0
+    median, maximum = roll.median(fallback), roll.maximum(fallback)
+    for i, values in enumerate(series):
+        last = values[-window:]
+        assert median[i] == (np.median(last) if last else fallback[i])
+        assert maximum[i] == (max(last) if last else fallback[i])
+    np.testing.assert_array_equal(roll.has(), [bool(v) for v in series])
+    roll.clear()
+    np.testing.assert_array_equal(roll.median(fallback), fallback)
