@@ -154,6 +154,7 @@ def router_sessions(session, timeout: float = 2.0) -> list[dict]:
     return out
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_a_run_through_a_router_with_every_process_a_client(tmp_path):
     with UpRun("lab3.toml", tmp_path / "run", "--router", "--clock", "realtime", "--duration", "6",
@@ -284,6 +285,7 @@ def refused(config: zenoh.Config) -> bool:
     return False
 
 
+@pytest.mark.realtime
 @pytest.mark.slow
 def test_tls_with_credentials_and_access_control_refuses_every_role_outside_its_own(tmp_path):
     """Every process role, with its own valid credentials, tries every put, token and queryable

@@ -10,7 +10,7 @@ from runtime_helpers import FoxgloveClient, UpRun
 
 from distrecon.transport.zenoh_bus import free_port
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_a_loopback_client_watches_a_realtime_run_through_up_live(tmp_path):

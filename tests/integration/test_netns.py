@@ -30,7 +30,7 @@ from runtime_helpers import WORLDS
 
 from distrecon.world.load import load_world
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 WORLD = WORLDS / "lab3.toml"
 DURATION = 32.0  # s of run time
 SUBNET = "10.77.0"

@@ -12,7 +12,7 @@ import pytest
 
 from runtime_helpers import WORLDS, UpRun, expected_code
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_patrol5_in_real_time_with_200_ms_each_way_is_safe_and_meets_its_window(tmp_path):

@@ -15,7 +15,7 @@ from distrecon import load_world
 from distrecon.protocol import keys, schemas
 from distrecon.protocol.trace import open_trace
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 
 def test_a_sigkilled_recorder_leaves_a_readable_trace(tmp_path):

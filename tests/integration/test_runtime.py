@@ -80,6 +80,7 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
     assert {k: v for k, v in m_run["qp"].items() if "ms" not in k} == {k: v for k, v in m_up["qp"].items() if "ms" not in k}
 
 
+@pytest.mark.realtime
 def test_up_realtime_patrol5(tmp_path):
     with UpRun("patrol5.toml", tmp_path / "rt", "--clock", "realtime", "--duration", "35") as up:
         code, stdout, stderr = up.wait()
@@ -91,6 +92,7 @@ def test_up_realtime_patrol5(tmp_path):
     assert world["latency_samples"] > 1000 and world["latency_p50_ms"] > 0
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGHUP], ids=["ctrl-c", "terminal-closed"])
 def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path, signum):
     with UpRun("patrol5.toml", tmp_path / "int", "--clock", "realtime") as up:
@@ -106,6 +108,7 @@ def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path, signum):
     assert m["windows"][0]["satisfied"] is not False  # open, or already satisfied: not judged a failure
 
 
+@pytest.mark.realtime
 def test_sigkilled_process_is_reported_by_name(tmp_path):
     with UpRun("patrol5.toml", tmp_path / "kill", "--clock", "realtime") as up:
         manifest = up.manifest()
@@ -118,6 +121,7 @@ def test_sigkilled_process_is_reported_by_name(tmp_path):
         assert not any(alive(pid) for pid in manifest["processes"].values())
 
 
+@pytest.mark.realtime
 def test_a_sigkilled_up_takes_its_children_with_it(tmp_path):
     """up dies by SIGKILL (no handler runs): every child it started is gone within 2 s."""
     with UpRun("patrol5.toml", tmp_path / "orphans", "--clock", "realtime") as up:

@@ -19,6 +19,7 @@ pytestmark = pytest.mark.slow
 TEAM = 36  # robots: what a 2-core CI machine keeps in real time (docs/performance.md; scale100 is `bench loop`)
 
 
+@pytest.mark.realtime
 def test_a_team_of_36_runs_in_realtime_through_up(tmp_path):
     """The scale100 layout (a grid of kinematic unicycles 3 m apart, a spanning-tree union
     graph, aux direct, agents sharing processes) at the team size this CI machine keeps in

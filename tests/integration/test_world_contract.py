@@ -24,7 +24,7 @@ from distrecon.protocol import keys, schemas
 from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus, free_port
 from distrecon.world.load import load_world
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 WORLD = WORLDS / "patrol5.toml"
 
 
