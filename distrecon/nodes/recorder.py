@@ -8,7 +8,8 @@ Every message is validated and written under its relative key (the invalid ones 
 with their bytes and the reason); the first record is the TraceMeta of the world file, the
 faults file and the run's overrides. When the
 world's `run/end` arrives the recorder drains what is still in flight (until 0.3 s pass without
-a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it closes what it has.
+a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it writes what it had
+received (at most STOP_DRAIN s) and closes the trace.
 In realtime it serves the run's epoch (t = 0 on its wall clock until a world announces its own
 with RunStart, then the world's: robot bridges and restarted processes keep it), and ends a
 run of robot bridges at its duration (bridges end only their own participation), and a run whose

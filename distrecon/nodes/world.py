@@ -13,12 +13,12 @@ Clocks:
   (with one: the channel delays and loses commands, so the world applies what has arrived).
   It re-publishes the states if the wait is long (0.5 s), so a message lost at start-up cannot
   stall the run. Reproducible, and as fast as the slowest process allows.
-* realtime: a fixed-rate loop on the monotonic clock; commands are applied when they arrive
-  (the engine integrates up to that instant first); late ticks are counted as deadline misses;
-  the command latency (state published to command applied) is measured. The world owns the
-  run's clock: t = 0 at its first tick, announced as RunStart (the wall-clock epoch) before the
-  first states and again with every status, so that every process ages states and dates
-  commands on the same clock.
+* realtime: a fixed-rate loop on the monotonic clock; commands are applied as they are taken
+  in (every command waiting at once, the engine integrated up to that instant first); late
+  ticks are counted as deadline misses; the command latency (state published to command
+  applied) is measured. The world owns the run's clock: t = 0 at its first tick, announced as
+  RunStart (the wall-clock epoch) before the first states and again with every status, so that
+  every process ages states and dates commands on the same clock.
 """
 
 from __future__ import annotations

@@ -29,7 +29,9 @@ serve). SI units, world frame, yaw in rad. Optional fields are validated when pr
 
 `Decoder.decode` rejects a wrong schema or major version, wrong types, non-finite numbers,
 unknown robot ids and oversized payloads by raising `Rejected(reason)`; the caller counts the
-reason and carries on (see `Decoder.counts`).
+reason and carries on (see `Decoder.counts`). Each schema is a msgspec Struct (`_structs`):
+types and bounds are checked in C, and the message is returned as it came (a dict). Encoding
+is msgspec's, plain msgpack: a sender needs no msgspec.
 """
 
 from __future__ import annotations
@@ -216,14 +218,6 @@ def encode(msg: dict) -> bytes:
 
 # --------------------------------------------------------------------------------------------
 # Validation
-
-
-def _is_num(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _is_int(x) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
 
 
 @dataclass(frozen=True)

@@ -89,3 +89,19 @@ def canonical(topic, payload):
     if "qp" in msg:
         msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
     return topic, msg
+
+
+def test_run_reads_back_from_memory_what_its_trace_file_holds(tmp_path):
+    """`run` computes its metrics from the records it kept in memory; read from the file they
+    are the same records, and the same metrics."""
+    from distrecon.analysis.metrics import compute_metrics
+    from distrecon.launch.run import run_trace
+    from distrecon.protocol.trace import open_trace
+    from distrecon.world.load import load_world
+
+    world = load_world(WORLDS / "patrol5.toml", overrides={"engine": "kinematic", "duration": 3.0})
+    metrics, trace = run_trace(world, tmp_path, world_text=(WORLDS / "patrol5.toml").read_text())
+    assert trace.memory is not None and len(trace.memory) > 100
+    from_file = open_trace(tmp_path)
+    assert list(trace.records()) == list(from_file.records())
+    assert compute_metrics(from_file) == metrics
