@@ -14,7 +14,7 @@ import pytest
 from distrecon.world import shipped
 
 ROOT = Path(__file__).resolve().parents[2]
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("wheel")]  # one worker builds the wheel
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,7 @@ METRIC_KEYS = {"world", "policy", "n_robots", "duration_s", "windows", "joint_co
                "min_pair_distance", "safety_radius", "safety_ok", "mean_control_deviation",
                "mean_distance_to_target", "qp"}
 EDGE_KEYS = {"edge", "triggered_at", "h_at_trigger", "tp", "connected_at", "within_tp", "slack_used"}
+pytestmark = pytest.mark.xdist_group("reconnect2")  # one worker runs the reconnect2 policies
 
 
 def run(world, out, *args):
