@@ -93,10 +93,10 @@ class CoordinatorCore:
         self.down = RollingWindows(n, DOWN_WINDOW)  # measured downlink delays, s
         self._down_seen = np.full(n, -1)  # the last command whose delay was measured, per robot
         self.is_unicycle = np.array(world.unicycle_mask)
-        self.moving_until = np.full(n, -math.inf)
+        self.moving_until = np.full(n, -math.inf)  # when the newest moving command sent to each robot expires
         self.link_age = RollingWindows(n, DOWN_WINDOW)  # each new state's age at first use, s
         self._aged_seq = np.full(n, -1)
-        self.instance: float | None = None  # the run's epoch its commands belong to (realtime, once known)  # when the newest moving command sent to each robot expires
+        self.instance: float | None = None  # the run's epoch its commands belong to (realtime, once known)
 
     # --- inputs: each returns False for a message too old to use ------------------------------
     def on_state(self, msg: dict, received: float) -> bool:

@@ -161,11 +161,12 @@ class Inbox:
     node's status. Legitimate traffic never comes near either bound (a lagging recorder holds a
     few thousand per key)."""
 
-    def __init__(self, per_key: int = PER_KEY_LIMIT, max_bytes: int = BYTES_LIMIT, latest: frozenset[str] = frozenset()):
+    def __init__(self, per_key: int = PER_KEY_LIMIT, max_bytes: int = BYTES_LIMIT,
+                 latest: frozenset[str] = frozenset()):
         """latest: kinds of key (protocol.keys.kind_label) of which only the newest waiting
-        message matters (realtime: a robot's newer state, nominal or command supersedes the one
-        still waiting): a new one replaces it, counted in `superseded`. A process that falls
-        behind then catches up at once instead of working through a backlog of stale states."""
+        message matters (realtime: a robot's newer state or nominal supersedes the one still
+        waiting): a new one replaces it, counted in `superseded`. A process that falls behind
+        then catches up at once instead of working through a backlog of stale states."""
         self._latest = latest
         self.superseded: Counter[str] = Counter()
         self._events: deque = deque()  # [event, alive flag]
