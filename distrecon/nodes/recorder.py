@@ -7,8 +7,8 @@ records.
 Every message is validated and written under its relative key (the invalid ones on /rejected,
 with their bytes and the reason); the first record is the TraceMeta of the world file, the
 faults file and the run's overrides. When the
-world's `run/end` arrives the recorder drains what is still in flight (until 0.3 s pass without
-a message, at most 3 s), closes the trace and exits. On SIGINT/SIGTERM it writes what it had
+world's `run/end` arrives the recorder drains what is still in flight (until 1 s passes without
+a message, at most 30 s), closes the trace and exits. On SIGINT/SIGTERM it writes what it had
 received (at most STOP_DRAIN s) and closes the trace.
 In realtime it serves the run's epoch (t = 0 on its wall clock until a world announces its own
 with RunStart, then the world's: robot bridges and restarted processes keep it), and ends a
@@ -32,8 +32,12 @@ from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
 
-DRAIN_QUIET = 0.3  # s without a message after run/end
-DRAIN_MAX = 3.0  # s
+# after run/end the recorder drains until DRAIN_QUIET s pass without a message, at most DRAIN_MAX
+# s: messages of other senders may arrive after the world's run/end (each link is ordered, the
+# links are not), late by as much as a loaded recorder lags (measured: a lockstep parity run
+# beside another test lost the channel's last 18 deliveries with 0.3 s / 3 s)
+DRAIN_QUIET = 1.0  # s
+DRAIN_MAX = 30.0  # s
 END_DEADLINE = 30.0  # s after the duration (realtime): the recorder ends a run its world never ended
 END_GRACE = 1.0  # s after the duration: the recorder ends a run of robot bridges (its own)
 BATCH = 2000  # messages recorded before the loop looks at its clock and status again
