@@ -36,6 +36,9 @@ EXIT_BROKEN_PROMISE = 3  # a run that finished but was not safe, missed a window
 SAFETY_TOL = 1e-6  # m: min pair distance may fall this far below R_s (solver tolerance)
 
 
+STILL_SPEED = 1e-3  # m/s: a robot slower than this stands still
+
+
 def compute_metrics(trace: Trace) -> dict:
     """The metrics dict written to metrics.json (see the README for every key)."""
     world = trace.world
@@ -167,6 +170,7 @@ def compute_metrics(trace: Trace) -> dict:
         "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
         "missing_nominal_ticks": sum(1 for m in s.status if m.get("missing_nominal")),
         "links": links,
+        "local": _local(world, s),
         "age_of_information": aoi,
         "data": data,
         # judged at the first stamp at which every robot's state is known (realtime and bridge
@@ -255,6 +259,25 @@ def _data_per_contact(world, s: "Series", comm_pairs: list[np.ndarray]) -> dict:
             "bytes_per_contact_mean": float(np.mean(volumes)) if volumes else 0.0,
             "bytes_per_contact_max": float(max(volumes)) if volumes else 0.0,
             "contacts_with_data": int(sum(1 for v in volumes if v > 0))}
+
+
+def _local(world, s: Series) -> dict:
+    """The local safety layer and what it saved: per robot, the time it ran on its local layer
+    and the time it stood still (planar speed below STILL_SPEED: a watchdog stop, a brake, a
+    target held), the switches to local (takeovers), the agents' local solves and fallbacks."""
+    dt = world.control.dt
+    ids = world.ids
+    speed = np.linalg.norm(s.twists[:, :, :2], axis=2) if len(s.stamps) else np.zeros((0, world.n))
+    still = (speed < STILL_SPEED).sum(axis=0) * dt if len(s.stamps) else np.zeros(world.n)
+    on = s.on_local
+    takeovers = int((on[1:] & ~on[:-1]).sum() + on[:1].sum()) if len(on) else 0
+    return {"enabled": world.local.enabled,
+            "time_local_s": {rid: float(on[:, i].sum() * dt) for i, rid in enumerate(ids)},
+            "stood_still_s": {rid: float(still[i]) for i, rid in enumerate(ids)},
+            "stood_still_total_s": float(np.sum(still)),
+            "takeovers": takeovers,
+            "solves": len(s.local_commands),
+            "fallbacks": sum(1 for c in s.local_commands if c[2])}
 
 
 def _qp(s: Series, solve_ms: list[float]) -> dict:

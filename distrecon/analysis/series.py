@@ -20,8 +20,9 @@ MAX_NODES = 1000  # processes whose counters are kept (a peer cannot grow this w
 
 class Series:
     """The trace as arrays: state stamps (T,), poses (T, N, 3), twists (T, N, 3) and centres
-    (T, N, 2) with sample-and-hold, targets (T, N, 2) (NaN before a robot's first nominal), and
-    the status records."""
+    (T, N, 2) with sample-and-hold, on_local (T, N) bool (the robot executed its agent's local
+    command), targets (T, N, 2) (NaN before a robot's first nominal), the status records and the
+    agents' local commands (stamp, robot index, fell back to the brake)."""
 
     def __init__(self, trace: Trace):
         world = trace.world
@@ -34,6 +35,7 @@ class Series:
         self.nodes: dict[str, dict] = {}  # the last counters each process reported, by its key
         self.inventories: list[tuple[float, int, list]] = []  # (stamp, holder, newest created per origin)
         self.bundles: list[tuple[float, int, int, int]] = []  # delivered: (stamp, sender, receiver, bytes)
+        self.local_commands: list[tuple[float, int, bool]] = []
         self.ended = False
         for topic, msg in trace.records():
             kind, robot = keys.kind(topic)
@@ -42,7 +44,9 @@ class Series:
                     self.bundles.append((msg["header"]["stamp"], index[robot], index[msg["peer"]], msg["size"]))
                 continue  # deliveries: the ground truth is what was published
             if kind == "state" and robot in index:
-                states[msg["header"]["stamp"]][index[robot]] = msg["pose"] + msg["twist"]
+                states[msg["header"]["stamp"]][index[robot]] = msg["pose"] + msg["twist"] + [float(msg.get("local", False))]
+            elif kind == "local" and robot in index:
+                self.local_commands.append((msg["header"]["stamp"], index[robot], bool(msg["fallback"])))
             elif kind == "nominal" and robot in index:
                 nominals.append((msg["header"]["stamp"], index[robot], msg["target"]))
             elif kind == "status":
@@ -55,14 +59,15 @@ class Series:
                 self.ended = True
         self.stamps = np.array(sorted(states), dtype=float)
         n = world.n
-        full = np.full((len(self.stamps), n, 6), np.nan)
-        last = np.full((n, 6), np.nan)
+        full = np.full((len(self.stamps), n, 7), np.nan)
+        last = np.full((n, 7), np.nan)
         for k, stamp in enumerate(self.stamps):
             for i, pose_twist in states[stamp].items():
                 last[i] = pose_twist
             full[k] = last
         self.poses = full[:, :, :3]
-        self.twists = full[:, :, 3:]  # world-frame (vx, vy, yaw rate)
+        self.twists = full[:, :, 3:6]  # world-frame (vx, vy, yaw rate)
+        self.on_local = full[:, :, 6] == 1.0
         self.centres = full[:, :, :2]
         targets = np.full((len(self.stamps), n, 2), np.nan)
         nominals.sort(key=lambda r: r[0])

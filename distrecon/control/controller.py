@@ -151,6 +151,54 @@ def reconnection_rows(law: ReconnectionLaw, p: np.ndarray, pairs: np.ndarray, h:
     return cbf_rows("reconnect", pairs[idx], barriers.comm_grad(p, pairs[idx]), decay, slacked=True, tag=idx)
 
 
+def polygon_normals(sides: int) -> np.ndarray:
+    """(sides / 2, 2) unit normals of a regular polygon's faces, one per pair of opposite faces:
+    ||u|| <= a becomes |n . u| <= a cos(pi / sides) for each."""
+    angles = 2.0 * np.pi * np.arange(sides // 2) / sides
+    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def obstacle_rows(p: np.ndarray, centers: np.ndarray, radii: np.ndarray, culls: np.ndarray, growth: np.ndarray,
+                  safety, recovery_weight: float) -> list[Rows]:
+    """h = ||p_i - o||^2 - (r_o + R_s/2 + l + growth_i)^2 for the control points p (N, 2) within
+    the cull distance of each obstacle o (centers (O, 2), radii (O,) already R_s/2 + l wider,
+    culls (O,) m); growth: (N,) m. A robot inside its grown clearance gets a recovery row."""
+    robots, grads, h = [], [], []
+    for o, rad, cull in zip(centers, radii, culls):
+        d = p - o
+        dist2 = np.einsum("ij,ij->i", d, d)
+        near = np.flatnonzero(dist2 <= (cull + growth) ** 2)
+        robots.append(near)
+        grads.append(2.0 * d[near])
+        h.append(dist2[near] - (rad + growth[near]) ** 2)
+    if not robots:
+        robots, grads, h = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
+    robots_a, h_a = np.concatenate(robots), np.concatenate(h)
+    rows = Rows("obstacle", robots_a, np.full(len(robots_a), -1), np.concatenate(grads).reshape(-1, 2),
+                np.zeros((len(robots_a), 2)), -barriers.class_k(h_a, safety.gamma, safety.class_k),
+                np.full(len(robots_a), np.inf))
+    return split_violated(rows, h_a, recovery_weight)
+
+
+def speed_rows(world: World, normals: np.ndarray, poses: np.ndarray, a: np.ndarray, is_unicycle: np.ndarray,
+               scale: np.ndarray) -> list[Rows]:
+    """The speed polygon ||u_i|| <= a_i (a: (N,) m/s, normals: (sides/2, 2)) and, for the
+    unicycles among poses (N, 3), the wheel rhombus with its limit scaled by scale_i."""
+    out = []
+    n = len(poses)
+    if world.control.speed_bound == "polygon":
+        k = len(normals)
+        face = np.repeat(a * math.cos(math.pi / world.control.polygon_sides), k)
+        out.append(single_rows("speed", np.repeat(np.arange(n), k), np.tile(normals, (n, 1)), -face, face))
+    if is_unicycle.any():
+        u = world.unicycle
+        idx = np.flatnonzero(is_unicycle)
+        coef, which = unicycle.wheel_rows(poses[idx, 2], u.projection, u.track_width, u.wheel_speed_limit)
+        w = u.wheel_speed_limit * scale[idx[which]]
+        out.append(single_rows("wheel", idx[which], coef, -w, w))
+    return out
+
+
 class Controller:
     """The coordinator's controller for one world and policy (stateful: the schedule)."""
 
@@ -177,9 +225,7 @@ class Controller:
         self.obstacle_radii = np.array([o.radius + world.safety.radius / 2 + self.l for o in obs])
         self.obstacle_cull = np.array([barriers.cull_distance(float(self.vmax.max()), rad, s.gamma, s.class_k)
                                        for rad in self.obstacle_radii])
-        sides = world.control.polygon_sides
-        angles = 2.0 * np.pi * np.arange(sides // 2) / sides
-        self.polygon_normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        self.polygon_normals = polygon_normals(world.control.polygon_sides)
         self.recovery_weight = RECOVERY_WEIGHT * world.control.slack_weight
         self.dense = self.n <= world.control.dense_max_robots
         self.solver = Solver(self.dense)  # keeps PIQP's setup while the row pattern is unchanged
@@ -390,43 +436,11 @@ class Controller:
         return pairs
 
     def _obstacle_rows(self, p: np.ndarray, growth: np.ndarray) -> list[Rows]:
-        """h = ||p_i - o||^2 - (r_o + R_s/2 + l + growth_i)^2 for robots within the cull
-        distance of o; a robot inside its grown clearance gets a recovery row."""
-        robots, grads, h = [], [], []
-        for o, rad, cull in zip(self.obstacle_centers, self.obstacle_radii, self.obstacle_cull):
-            d = p - o
-            dist2 = np.einsum("ij,ij->i", d, d)
-            near = np.flatnonzero(dist2 <= (cull + growth) ** 2)
-            robots.append(near)
-            grads.append(2.0 * d[near])
-            h.append(dist2[near] - (rad + growth[near]) ** 2)
-        if not robots:
-            robots, grads, h = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
-        robots_a, h_a = np.concatenate(robots), np.concatenate(h)
-        s = self.world.safety
-        rows = Rows("obstacle", robots_a, np.full(len(robots_a), -1), np.concatenate(grads).reshape(-1, 2),
-                    np.zeros((len(robots_a), 2)), -barriers.class_k(h_a, s.gamma, s.class_k),
-                    np.full(len(robots_a), np.inf))
-        return split_violated(rows, h_a, self.recovery_weight)
+        return obstacle_rows(p, self.obstacle_centers, self.obstacle_radii, self.obstacle_cull, growth,
+                             self.world.safety, self.recovery_weight)
 
     def _speed_rows(self, poses: np.ndarray, scale: np.ndarray) -> list[Rows]:
-        """The speed polygon ||u_i|| <= a_i and, for unicycles, the wheel rhombus, each robot's
-        limits scaled by scale_i."""
-        out = []
-        a = self.speed_limit * scale
-        if self.world.control.speed_bound == "polygon":
-            k = len(self.polygon_normals)
-            robots = np.repeat(np.arange(self.n), k)
-            coef = np.tile(self.polygon_normals, (self.n, 1))
-            face = np.repeat(a * math.cos(math.pi / self.world.control.polygon_sides), k)
-            out.append(single_rows("speed", robots, coef, -face, face))
-        if self.is_unicycle.any():
-            u = self.world.unicycle
-            idx = np.flatnonzero(self.is_unicycle)
-            coef, which = unicycle.wheel_rows(poses[idx, 2], u.projection, u.track_width, u.wheel_speed_limit)
-            w = u.wheel_speed_limit * scale[idx[which]]
-            out.append(single_rows("wheel", idx[which], coef, -w, w))
-        return out
+        return speed_rows(self.world, self.polygon_normals, poses, self.speed_limit * scale, self.is_unicycle, scale)
 
     def _variable_bounds(self, p: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
         """Bounds on u (N, 2): the arena walls as linear CBFs on each coordinate of the control

@@ -6,8 +6,17 @@ patrol by default, or a user's `NominalController` (step(t, pose) -> (u_nominal,
 Fed its robot's states and the mesh messages delivered to it; each tick it returns, in order,
 the messages to publish: its beacon, its bundles (items for peers that lack them), its exchange
 report (whether it is in sync with each peer in contact), its inventory (once per simulated
-second, for the metrics), and last its nominal velocity (the channel takes the nominal as the end
-of the agent's tick). The final state of a run, which no control tick answers, gets nothing.
+second, for the metrics), its local command (with the local layer, when its robot needs one),
+and last its nominal velocity (the channel takes the nominal as the end of the agent's tick). The
+final state of a run, which no control tick answers, gets nothing.
+
+The local safety layer (`[local] enabled`, control/local.py): beacons then carry the robot's
+stamped pose and twist and whether it runs locally, and the agent keeps the last beacon of each
+neighbour. When its robot's state says that no coordinator command has reached it for
+`local.after` s (`cores.world.needs_local`, the rule the world applies too), the agent filters
+its nominal through its local QP over those neighbours, the walls and the obstacles, and sends the
+result to its own robot (`robot/<id>/local`), which applies it only while no coordinator command
+is in force.
 """
 
 from __future__ import annotations
@@ -16,13 +25,19 @@ import math
 
 import numpy as np
 
+from distrecon.control.local import LocalSafety, Neighbour, control_point_velocity
 from distrecon.control.patrol import NominalController, make_nominal, nominal_output
 from distrecon.control.unicycle import control_points
 from distrecon.cores.exchange import DataStore, Exchanger, bundle_size
+from distrecon.cores.world import needs_local
 from distrecon.protocol import keys, schemas
 from distrecon.world.model import World
 
 INVENTORY_PERIOD = 1.0  # s of simulation time between inventories
+# s a neighbour may be silent before the local layer takes it for gone out of range: beacons go
+# out every tick, so a silent neighbour is one whose beacons are lost; until then it is a disc
+# growing at its speed (control/local.py)
+FORGET = 2.0
 
 
 class AgentCore:
@@ -40,6 +55,11 @@ class AgentCore:
         self.answered: tuple[int, list] | None = None
         self._next_inventory = 0.0
         self.received_items = 0
+        self.layer = LocalSafety(world, self.me) if world.local.enabled else None
+        self.heard: dict[int, dict] = {}  # neighbour -> its newest beacon with a pose
+        self.local_solves = 0
+        self.local_fallbacks = 0
+        self.local_ticks = 0
 
     def on_mesh(self, msg: dict) -> None:
         """A beacon or bundle the mesh delivered to us."""
@@ -47,8 +67,12 @@ class AgentCore:
         if sender == self.me:
             return
         if msg["schema"] == schemas.BEACON:
-            if len(msg["counts"]) == self.world.n:
+            if self.world.data.enabled and len(msg["counts"]) == self.world.n:
                 self.exchanger.on_beacon(sender, msg["counts"], msg["header"]["seq"])
+            if self.layer is not None and "pose" in msg:
+                old = self.heard.get(sender)
+                if old is None or msg["header"]["stamp"] >= old["header"]["stamp"]:
+                    self.heard[sender] = msg
         elif msg["peer"] == self.robot_id:
             self.received_items += self.exchanger.on_items(msg["items"])
 
@@ -60,12 +84,20 @@ class AgentCore:
         if self.answered is not None and self.answered[0] == seq:
             return self.answered[1]  # a repeated tick gets the same answer
         rid = self.robot_id
-        if not self.world.data.enabled:
-            out = [self._nominal(seq, t, state["pose"])]
+        nominal = self._nominal(seq, t, state["pose"])
+        local = None
+        if self.layer is not None and needs_local(state.get("applied", (-1, -1.0)), t, self.world.local.after):
+            local = self._local(seq, t, state, nominal[1]["u"])
+        if not self.world.data.enabled and self.layer is None:
+            out = [nominal]
             self.answered = (seq, out)
             return out
-        counts, sends, in_sync = self.exchanger.tick(seq, t)
-        out = [(keys.beacon(rid), schemas.beacon(rid, seq, t, counts))]
+        if self.world.data.enabled:
+            counts, sends, in_sync = self.exchanger.tick(seq, t)
+        else:
+            counts, sends, in_sync = [0] * self.world.n, {}, {}
+        pose = None if self.layer is None else state["pose"]
+        out = [(keys.beacon(rid), schemas.beacon(rid, seq, t, counts, pose, state["twist"], local is not None))]
         for peer, items in sends.items():
             pid = self.world.ids[peer]
             out.append((keys.bundle(rid, pid), schemas.bundle(rid, seq, t, pid, items,
@@ -73,13 +105,42 @@ class AgentCore:
         if in_sync:
             out.append((keys.exchange(rid), schemas.exchange(rid, seq, t, {self.world.ids[p]: v
                                                                            for p, v in in_sync.items()})))
-        if t + 1e-9 >= self._next_inventory:
+        if self.world.data.enabled and t + 1e-9 >= self._next_inventory:
             store = self.exchanger.store
             out.append((keys.inventory(rid), schemas.inventory(rid, seq, t, store.counts, store.newest())))
             self._next_inventory = math.floor(t / INVENTORY_PERIOD + 1e-9) * INVENTORY_PERIOD + INVENTORY_PERIOD
-        out.append(self._nominal(seq, t, state["pose"]))
+        if local is not None:
+            out.append(local)
+        out.append(nominal)
         self.answered = (seq, out)
         return out
+
+    def neighbours(self, t: float) -> list[Neighbour]:
+        """The neighbours heard from in the last FORGET s, as the local QP takes them, at run time t (s)."""
+        out = []
+        for j, msg in list(self.heard.items()):
+            if t - msg["header"]["stamp"] > FORGET:
+                del self.heard[j]
+                continue
+            pose = np.asarray(msg["pose"], dtype=float)
+            twist = np.asarray(msg.get("twist") or (0.0, 0.0, 0.0), dtype=float)
+            l = self.world.projection if self.world.robots[j].dynamics == "unicycle" else 0.0
+            point = control_points(pose[None, :], l)[0]
+            age = max(0.0, t - msg["header"]["stamp"])
+            out.append(Neighbour(point, control_point_velocity(pose, twist, l), age, bool(msg.get("local")),
+                                 float(self.layer.vmax[j])))
+        return out
+
+    def _local(self, seq: int, t: float, state: dict, u_nom) -> tuple[str, dict]:
+        """The local command of this tick: the nominal filtered through the local QP."""
+        step = self.layer.step(t, state["pose"], u_nom, self.neighbours(t))
+        self.local_solves += 1
+        self.local_fallbacks += int(step.fallback)
+        self.local_ticks += 1
+        rid = self.robot_id
+        msg = schemas.local_command(rid, seq, t, self.layer.mode, step.command, t + self.world.local.horizon,
+                                    step.status, step.fallback)
+        return keys.local_cmd(rid), msg
 
     def _nominal(self, seq: int, t: float, pose) -> tuple[str, dict]:
         """The nominal message of this tick: the controller's step at the state's pose."""

@@ -307,7 +307,8 @@ class CoordinatorCore:
         A stale robot's disc grows by speed x the time it can have moved since its last state:
         not its whole age, because the world contract stops a robot once its command in force
         expires (valid_until) — the robot moved at most until the newest moving command sent to
-        it expires (the only bound a lost link leaves, and not a cap at the separation)."""
+        it expires (the only bound a lost link leaves, and not a cap at the separation). With the
+        local safety layer a cut-off robot does not stop: its disc grows with its whole age."""
         # a state is stale once it is state_timeout older than its link usually delivers it (the
         # age a robot's new states have when first used: a 500 ms link is slow, not silent)
         new = (self.state_seq >= 0) & (self.state_seq != self._aged_seq)
@@ -318,6 +319,8 @@ class CoordinatorCore:
         timeout = self.world.runtime.state_timeout + usual
         stale = state_age > timeout + 1e-9
         moving = np.clip(self.moving_until - self.state_stamp, 0.0, None)
+        if self.world.local.enabled:  # a cut-off robot moves on under its local layer: its whole age
+            moving = np.full(len(moving), np.inf)
         down = self.downlink(np.maximum(state_age, 0.0))[0]  # the new command acts then: grow to that time
         reach = np.where(self.state_seq >= 0, np.minimum(state_age + down, moving), state_age)
         return np.where(stale, np.maximum(reach, 1e-3), 0.0), ~(nominal_age <= timeout + 1e-9)

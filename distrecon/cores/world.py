@@ -22,6 +22,14 @@ coordinator measures the downlink's delay from it, so a downlink slower than it 
 make every command expire for good. `applied(i)` says what robot i is executing — the tick of the command in force (-1: none,
 stopped) and since when — so that every state tells the coordinator which of its commands the
 robot ran (it predicts from there, and measures the downlink's delay).
+
+With the local safety layer (`[local]`, control/local.py) the gate keeps a second command per
+robot, its agent's (`offer_local`), and applies it only while no coordinator command is in force:
+the watchdog stops a robot when neither is. `needs_local` says, from what a state carries, when an
+agent must compute local commands (its robot has been commanded once, and its command in force
+is older than `local.after` or has lapsed): the agent and the world derive it from the same
+numbers, so a lockstep world knows which local commands to wait for. The switches are counted
+(`local_takeovers`, `local_handbacks`) and every state says whether the local command acts.
 """
 
 from __future__ import annotations
@@ -38,6 +46,15 @@ from distrecon.world.model import World
 log = logging.getLogger(__name__)
 
 
+def needs_local(applied, t: float, after: float) -> bool:
+    """Whether a robot whose state says `applied` = (tick of the coordinator's command in force or
+    -1, run time it began to act) at run time t (s) needs its agent's local commands: it was
+    commanded once (a run's start is the coordinator's) and that command is older than `after` s
+    or no longer in force."""
+    tick, since = applied
+    return since >= 0.0 and (tick < 0 or t - since > after + 1e-9)
+
+
 class CommandGate:
     def __init__(self, world: World):
         self.world = world
@@ -51,6 +68,11 @@ class CommandGate:
         self.since = np.full(n, -1.0)  # when the command in force began to act
         self.heard_tick, self.heard_at = np.full(n, -1), np.full(n, -1.0)  # the newest command that arrived
         self.stopped = np.ones(n, bool)
+        self.local_v = np.zeros((n, 2))  # the agents' local commands (the local layer)
+        self.local_until = np.full(n, -math.inf)
+        self.local_tick = np.full(n, -1)
+        self.on_local = np.zeros(n, bool)  # the local command acts
+        self.halted = np.ones(n, bool)  # the watchdog holds the robot: no command acts
         self.instance: float | None = None  # the run's epoch, once the world has one (realtime)
         self.counters: Counter[str] = Counter()
 
@@ -77,6 +99,31 @@ class CommandGate:
         self.valid_until[i], self.since[i] = valid_until, now
         return i
 
+    def offer_local(self, msg: dict, now: float, immediate: bool = False) -> int | None:
+        """A decoded LocalCommand/1 from robot i's agent; returns i if it was accepted (counted
+        otherwise). It acts from the next `commands` while no coordinator command is in force;
+        immediate (realtime): at once if none is now (then current[i] is it)."""
+        i = self.index[msg["header"]["robot"]]
+        if msg["mode"] != self.modes[i]:
+            self.counters["rejected.local_wrong_mode"] += 1
+            return None
+        if msg["tick"] < self.local_tick[i]:
+            self.counters["rejected.local_reordered"] += 1
+            return None
+        if now > msg["valid_until"] + 1e-9:
+            self.counters["rejected.local_expired"] += 1
+            return None
+        self.local_v[i], self.local_until[i], self.local_tick[i] = self.limited(i, msg["v"]), msg["valid_until"], msg["tick"]
+        self.counters["local_commands"] += 1
+        if immediate and self.stopped[i]:
+            self.current[i] = self.local_v[i]
+        return i
+
+    def needs_local(self, now: float) -> np.ndarray:
+        """(N,) bool: the robots whose agents must send local commands at `now` (`needs_local`,
+        on the numbers the robots' states carry)."""
+        return np.array([needs_local(self.applied(i), now, self.world.local.after) for i in range(self.world.n)])
+
     def limited(self, i: int, v) -> np.ndarray:
         """Robot i's command (2,) within its limits (counted when it had to be scaled)."""
         v = np.asarray(v, dtype=float)
@@ -99,15 +146,26 @@ class CommandGate:
         """The commands in force at `now`, (N, 2): zero for robots the watchdog stops."""
         timeout = self.world.runtime.cmd_timeout
         late = (now - self.last_rx > timeout + 1e-9) | (now > self.valid_until + 1e-9)
+        local = late & (now <= self.local_until + 1e-9)
         for i in np.flatnonzero(late):
-            self.current[i] = 0.0
-            if not self.stopped[i]:
-                self.stopped[i] = True
-                self.counters["watchdog_stops"] += 1
-                if now > self.valid_until[i] + 1e-9:
-                    self.counters["watchdog_expired"] += 1
-                log.warning("watchdog: robot %s stopped, last valid command %.3f s ago%s", self.world.ids[i],
-                            now - self.last_rx[i], " (expired)" if now > self.valid_until[i] + 1e-9 else "")
+            expired = now > self.valid_until[i] + 1e-9
+            self.stopped[i] = True
+            if local[i]:
+                self.current[i] = self.local_v[i]
+                if not self.on_local[i]:
+                    self.counters["local_takeovers"] += 1
+                    log.warning("robot %s on its local layer: last valid command %.3f s ago%s", self.world.ids[i],
+                                now - self.last_rx[i], " (expired)" if expired else "")
+            else:
+                self.current[i] = 0.0
+                if not self.halted[i]:
+                    self.counters["watchdog_stops"] += 1
+                    if expired:
+                        self.counters["watchdog_expired"] += 1
+                    log.warning("watchdog: robot %s stopped, last valid command %.3f s ago%s", self.world.ids[i],
+                                now - self.last_rx[i], " (expired)" if expired else "")
+        self.counters["local_handbacks"] += int((self.on_local & ~late).sum())
+        self.on_local, self.halted = local, late & ~local
         return self.current.copy()
 
     def heard(self, i: int) -> tuple[int, float]:

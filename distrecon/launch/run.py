@@ -89,8 +89,8 @@ def run_trace(world: World, out_dir: str | Path, *, world_text: str, faults_text
 
         for k in range(ticks + 1):
             t = k * dt
-            states = [schemas.robot_state(rid, k, t, engine.poses[i], engine.velocities[i], gate.applied(i), gate.heard(i))
-                      for i, rid in enumerate(ids)]
+            states = [schemas.robot_state(rid, k, t, engine.poses[i], engine.velocities[i], gate.applied(i), gate.heard(i),
+                                          bool(gate.on_local[i])) for i, rid in enumerate(ids)]
             for rid, msg in zip(ids, states):
                 publish(keys.state(rid), msg)
             if k == ticks:
@@ -98,6 +98,8 @@ def run_trace(world: World, out_dir: str | Path, *, world_text: str, faults_text
             for agent, state in zip(agents, states):
                 for key, msg in agent.step(state):
                     publish(key, msg)
+                    if keys.kind(key)[0] == "local":  # the robot's own link: straight to its world
+                        gate.offer_local(msg, t)
             deliver(channel.close_up(k, t), t)
             state_age, nominal_age = coordinator.ages_by_stamp(t)
             stale, missing = coordinator.stale_and_missing(state_age, nominal_age)

@@ -7,10 +7,17 @@ stops a robot whose last valid command is older than `runtime.cmd_timeout` or ha
 undecodable or invalid messages are refused by the decoder. Every state says which command the
 robot is executing (`applied`). After `duration` it publishes `run/end` and exits.
 
+With the local safety layer (`[local] enabled`) it also takes each agent's local command
+(`robot/<id>/local`, straight from the agent: the robot's own link, never the channel) and applies
+it while no coordinator command is in force (cores/world.py); every state then says whether it
+acts (`local`).
+
 Clocks:
 * lockstep: tick k is at t_k = k dt. The world publishes the states of tick k, then waits for
   the commands of tick k: every robot's (without a channel) or the channel's ChannelTick(down, k)
   (with one: the channel delays and loses commands, so the world applies what has arrived).
+  With the local layer it also waits for the local command of tick k of every robot that needs
+  one (`needs_local`, from the numbers its state carries) and whose agent is alive.
   It re-publishes the states if the wait is long (0.5 s), so a message lost at start-up cannot
   stall the run. Reproducible, and as fast as the slowest process allows.
 * realtime: a fixed-rate loop on the monotonic clock; commands are applied as they are taken
@@ -60,13 +67,25 @@ class WorldNode(Node):
         self.latency: deque = deque(maxlen=100_000)  # s, state published -> command applied
         # one subscription for all the channel delivers to us, so its markers come in order
         self.subscribe(keys.aux_inbox(keys.WORLD) if self.channel else "robot/*/cmd")
+        self.local = world.local.enabled
+        if self.local:
+            self.subscribe(keys.local_cmd("*"))
 
     # --- messages -----------------------------------------------------------------------------
     def _command(self, key: str, payload: bytes) -> dict | None:
-        """A decoded command, or None (refusals are counted)."""
-        if keys.kind(key)[0] != "cmd":
+        """A decoded command (a coordinator's or, on a local key, an agent's), or None (refusals
+        are counted)."""
+        kind = keys.kind(key)[0]
+        if kind == "local" and self.local:
+            return self.decode(key, payload, schemas.LOCAL_COMMAND)
+        if kind != "cmd":
             return None
         return self.decode(key, payload, schemas.COMMAND)
+
+    def _offer_local(self, msg: dict, now: float, immediate: bool = False) -> int | None:
+        i = self.isolated(self.gate.offer_local, msg, now, immediate)
+        self._gate_counters()
+        return i
 
     def _offer(self, msg: dict, now: float) -> int | None:
         i = self.isolated(self.gate.offer, msg, now)
@@ -81,7 +100,7 @@ class WorldNode(Node):
         poses, vel = self.engine.poses.tolist(), self.engine.velocities.tolist()
         for i, rid in enumerate(self.world.ids):
             self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i], self.gate.applied(i),
-                                                                       self.gate.heard(i)))
+                                                              self.gate.heard(i), bool(self.gate.on_local[i])))
         self.count("states_published", self.world.n)
 
     def _announce_epoch(self, epoch: float) -> None:
@@ -136,8 +155,9 @@ class WorldNode(Node):
                 return True
             got: dict[int, dict] = {}
             closed = False  # the channel's ChannelTick(down, k)
+            local = set(np.flatnonzero(self.gate.needs_local(t)).tolist()) if self.local else set()
             sent = time.monotonic()
-            while not (closed if self.channel else len(got) == n):
+            while not (closed if self.channel else len(got) == n) or self._local_waiting(local):
                 if self.stop.is_set():
                     return False
                 ev = self.next_event(0.05)
@@ -149,6 +169,12 @@ class WorldNode(Node):
                     msg = self._command(ev[1], ev[2])
                     if msg is None:
                         continue
+                    if msg["schema"] == schemas.LOCAL_COMMAND:
+                        if msg["tick"] == k and self._offer_local(msg, t) is not None:
+                            local.discard(self.world.index(msg["header"]["robot"]))
+                        elif msg["tick"] != k:
+                            self.count("rejected.local_wrong_tick")
+                        continue
                     if self.channel:
                         self._offer(msg, t)  # whatever the channel delivers, of any tick
                     elif msg["tick"] == k:
@@ -158,9 +184,10 @@ class WorldNode(Node):
                     else:
                         self.count("rejected.wrong_tick")
                 elif time.monotonic() - sent > self.clock.resend_after:
-                    log.info("world: tick %d still waits for %s; re-publishing its states", k,
+                    log.info("world: tick %d still waits for %s%s; re-publishing its states", k,
                              "the channel" if self.channel else "commands of " + ", ".join(
-                                 self.world.ids[i] for i in range(n) if i not in got))
+                                 self.world.ids[i] for i in range(n) if i not in got),
+                             "".join(f", the local command of {self.world.ids[i]}" for i in sorted(local)))
                     self.count("states_republished")
                     self._publish_states(k, t)
                     sent = time.monotonic()
@@ -168,6 +195,13 @@ class WorldNode(Node):
             self._gate_counters()
             self.engine.step(commands, self.dt)
         return True
+
+    def _local_waiting(self, local: set[int]) -> bool:
+        """Whether a local command of this tick is still due: from a robot in `local` whose agent
+        is alive (a dead agent sends none; its robot then stops on the watchdog)."""
+        if local:
+            local.intersection_update(i for i in local if processes.agent_name(self.world.ids[i]) in self.alive)
+        return bool(local)
 
     def _realtime(self) -> bool:
         k = self.first_tick
@@ -199,6 +233,11 @@ class WorldNode(Node):
                 self.engine.advance(now - start - engine_t)
                 engine_t = now - start
                 for msg in batch:
+                    if msg["schema"] == schemas.LOCAL_COMMAND:
+                        i = self._offer_local(msg, engine_t, immediate=True)
+                        if i is not None and self.gate.stopped[i]:
+                            self.engine.apply(i, self.gate.current[i])
+                        continue
                     i = self._offer(msg, engine_t)
                     if i is None:
                         continue

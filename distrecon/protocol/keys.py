@@ -6,6 +6,7 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
     robot/<id>/state      RobotState     world (or a robot bridge)
     robot/<id>/cmd        Command        coordinator
     robot/<id>/nominal    Nominal        agent <id>
+    robot/<id>/local      LocalCommand   agent <id>, to its own robot: its local safety layer
     coord/status          CoordStatus    coordinator
     run/end               RunEnd         world (or every robot bridge), once its run is over
     run/start             RunStart       world (realtime): the run's epoch, before its first states
@@ -45,6 +46,11 @@ def state(robot: str) -> str:
 
 def cmd(robot: str) -> str:
     return f"robot/{robot}/cmd"
+
+
+def local_cmd(robot: str) -> str:
+    """An agent's local command to its own robot (never through the channel: the robot's own link)."""
+    return f"robot/{robot}/local"
 
 
 def nominal(robot: str) -> str:
@@ -182,10 +188,10 @@ def kind(relative_key: str) -> tuple[str, str | None]:
     return relative_key, None
 
 
-KINDS = ("state", "cmd", "nominal", "exchange", "inventory", "beacon", "bundle", "mesh", "status", "end", "start",
+KINDS = ("state", "cmd", "local", "nominal", "exchange", "inventory", "beacon", "bundle", "mesh", "status", "end", "start",
          "node_status", "tick")
 # kinds whose key names the robot that must have sent the message (the sender, for mesh keys)
-ROBOT_KINDS = ("state", "nominal", "cmd", "exchange", "inventory", "beacon", "bundle", "mesh")
+ROBOT_KINDS = ("state", "nominal", "cmd", "local", "exchange", "inventory", "beacon", "bundle", "mesh")
 
 
 @lru_cache(maxsize=KEY_CACHE)

@@ -56,6 +56,7 @@ MAX_PAYLOAD = 4 * 1024 * 1024  # bytes; a CoordStatus for 1000 robots is ~100 kB
 ROBOT_STATE = "distrecon.RobotState/1"
 NOMINAL = "distrecon.Nominal/1"
 COMMAND = "distrecon.Command/1"
+LOCAL_COMMAND = "distrecon.LocalCommand/1"
 COORD_STATUS = "distrecon.CoordStatus/1"
 TRACE_META = "distrecon.TraceMeta/1"
 NODE_STATUS = "distrecon.NodeStatus/1"
@@ -87,15 +88,18 @@ def _floats(values, n: int | None = None) -> list[float]:
     return out
 
 
-def robot_state(robot: str, seq: int, stamp: float, pose, twist, applied=None, heard=None) -> dict:
-    """applied: (tick of the command in force or -1, run time it began to act); heard: (tick of
-    the newest command that arrived, accepted or not, or -1, run time it arrived); or None."""
+def robot_state(robot: str, seq: int, stamp: float, pose, twist, applied=None, heard=None, local: bool = False) -> dict:
+    """applied: (tick of the coordinator's command in force or -1, run time it began to act); heard:
+    (tick of the newest command that arrived, accepted or not, or -1, run time it arrived); or None.
+    local: the robot is executing its agent's local command (the field is sent only then)."""
     msg = {"schema": ROBOT_STATE, "header": header(robot, seq, stamp),
            "pose": _floats(pose, 3), "twist": _floats(twist, 3)}
     if applied is not None:
         msg["applied"] = [int(applied[0]), float(applied[1])]
     if heard is not None:
         msg["heard"] = [int(heard[0]), float(heard[1])]
+    if local:
+        msg["local"] = True
     return msg
 
 
@@ -116,6 +120,15 @@ def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int, valid_u
     return msg
 
 
+def local_command(robot: str, seq: int, stamp: float, mode: str, v, valid_until: float, status: str,
+                  fallback: bool) -> dict:
+    """An agent's command to its own robot (the local safety layer, control/local.py): acts only
+    while no coordinator command is in force, until valid_until (run time, s). status: the local
+    QP's; fallback: it failed and v is the brake."""
+    return {"schema": LOCAL_COMMAND, "header": header(robot, seq, stamp), "mode": mode, "v": _floats(v, 2),
+            "tick": int(seq), "valid_until": float(valid_until), "status": str(status)[:64], "fallback": bool(fallback)}
+
+
 def run_start(seq: int, epoch: float, ticks: int, dt: float) -> dict:
     """The world's first word in realtime: the run's t = 0 on the wall clock (UNIX s)."""
     return {"schema": RUN_START, "header": header("world", seq, 0.0), "epoch": float(epoch), "ticks": int(ticks),
@@ -133,8 +146,14 @@ def run_end(seq: int, stamp: float, ticks: int, reason: str = "duration", sender
     return {"schema": RUN_END, "header": header(sender, seq, stamp), "ticks": int(ticks), "reason": reason}
 
 
-def beacon(robot: str, seq: int, stamp: float, counts) -> dict:
-    return {"schema": BEACON, "header": header(robot, seq, stamp), "counts": [int(c) for c in counts]}
+def beacon(robot: str, seq: int, stamp: float, counts, pose=None, twist=None, local: bool = False) -> dict:
+    """counts: items held per origin; pose [x, y, yaw], twist [vx, vy, omega]: the sender's at the
+    stamp, and local: whether it runs on its own local layer (sent when the world has a local
+    layer: the neighbours' local QPs need them)."""
+    msg = {"schema": BEACON, "header": header(robot, seq, stamp), "counts": [int(c) for c in counts]}
+    if pose is not None:
+        msg["pose"], msg["twist"], msg["local"] = _floats(pose, 3), _floats(twist, 3), bool(local)
+    return msg
 
 
 def bundle(robot: str, seq: int, stamp: float, peer: str, items, size: int) -> dict:
@@ -312,17 +331,20 @@ def _structs(lim: Limits) -> dict[str, type]:
     versions = Annotated[dict[text(64), text(200)], Meta(max_length=64)]
     fields: dict[str, list] = {
         ROBOT_STATE: [("pose", vec(pos, pos, 1e6)), ("twist", vec(v, v, v)),
-                      ("applied", since, None), ("heard", since, None)],
+                      ("applied", since, None), ("heard", since, None), ("local", bool, False)],
         NOMINAL: [("u", u2), ("target", vec(pos, pos))],
         COMMAND: [("mode", Literal["single_integrator", "unicycle"]), ("v", u2), ("tick", seq),
                   ("valid_until", num(t), None), ("instance", Annotated[float, Meta(gt=0.0, lt=1e10)], None)],
+        LOCAL_COMMAND: [("mode", Literal["single_integrator", "unicycle"]), ("v", u2), ("tick", seq),
+                        ("valid_until", num(t)), ("status", text(64)), ("fallback", bool)],
         COORD_STATUS: [("tick", seq), ("policy", text()), ("u_nom", per_robot(u2)), ("u", per_robot(u2)), ("qp", qp),
                        ("edges", bounded(edge)), ("events", bounded(event)), ("window", Optional[window])],
         TRACE_META: [("world_text", text(16 * 1024 * 1024)), ("world_source", text()),
                      ("overrides", Annotated[dict, Meta(max_length=1000)]), ("versions", versions, None)],
         NODE_STATUS: [("node", text(200)), ("counters", counters), ("final", bool)],
         RUN_END: [("ticks", seq), ("reason", text(64))],
-        BEACON: [("counts", per_robot(count))],
+        BEACON: [("counts", per_robot(count)), ("pose", Optional[vec(pos, pos, 1e6)], None),
+                 ("twist", Optional[vec(v, v, v)], None), ("local", bool, False)],
         BUNDLE: [("peer", text(64)), ("items", bounded(item)), ("size", integer(0, MAX_PAYLOAD * 1024))],
         EXCHANGE: [("peers", bounded(peer, lim.n_robots))],
         INVENTORY: [("counts", per_robot(count)), ("newest", per_robot(num(t)))],
@@ -350,7 +372,7 @@ def _no_ext(code: int, data: memoryview):
 
 SCHEMAS = tuple(_structs(Limits()))
 # the schema every kind of key carries (protocol.keys.kind); mesh deliveries carry either of two
-SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
+SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "local": (LOCAL_COMMAND,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
                   "end": (RUN_END,), "start": (RUN_START,), "node_status": (NODE_STATUS,), "exchange": (EXCHANGE,),
                   "inventory": (INVENTORY,), "beacon": (BEACON,), "bundle": (BUNDLE,), "mesh": (BEACON, BUNDLE),
                   "tick": (CHANNEL_TICK,)}
@@ -460,7 +482,9 @@ JSON_SCHEMAS: dict[str, dict] = {
                                        "applied": _num_array(2, "the command in force: its tick (-1: none, "
                                                                 "stopped) and the run time it began to act, s"),
                                        "heard": _num_array(2, "the newest command that arrived, accepted or not: "
-                                                              "its tick (-1: none) and the run time it arrived, s")},
+                                                              "its tick (-1: none) and the run time it arrived, s"),
+                                       "local": {"type": "boolean", "description": "executing its agent's local "
+                                                                                   "command (sent only when true)"}},
                          ["pose", "twist"]),
     NOMINAL: _schema(NOMINAL, {"u": _num_array(2, "control-point velocity, m/s"), "target": _num_array(2, "m")},
                      ["u", "target"]),
@@ -470,6 +494,15 @@ JSON_SCHEMAS: dict[str, dict] = {
                                "valid_until": {"type": "number", "description": "run time s after which it must "
                                                                                 "not act"}},
                         ["mode", "v", "tick"]),
+    LOCAL_COMMAND: _schema(LOCAL_COMMAND, {"mode": {"enum": ["single_integrator", "unicycle"]},
+                                           "v": _num_array(2, "(vx, vy) m/s or (v m/s, omega rad/s)"),
+                                           "tick": {"type": "integer", "minimum": 0},
+                                           "valid_until": {"type": "number", "description": "run time s after "
+                                                                                            "which it must not act"},
+                                           "status": {"type": "string", "description": "the local QP's status"},
+                                           "fallback": {"type": "boolean", "description": "the local QP failed: "
+                                                                                          "v is the brake"}},
+                           ["mode", "v", "tick", "valid_until", "status", "fallback"]),
     COORD_STATUS: _schema(COORD_STATUS, {
         "tick": {"type": "integer"}, "policy": {"type": "string"},
         "window": {"type": ["object", "null"]},
@@ -493,7 +526,11 @@ JSON_SCHEMAS: dict[str, dict] = {
                                        "final": {"type": "boolean"}}, ["node", "counters", "final"]),
     RUN_END: _schema(RUN_END, {"ticks": {"type": "integer", "minimum": 0}, "reason": {"type": "string"}},
                      ["ticks", "reason"]),
-    BEACON: _schema(BEACON, {"counts": {"type": "array", "items": {"type": "integer", "minimum": 0}}}, ["counts"]),
+    BEACON: _schema(BEACON, {"counts": {"type": "array", "items": {"type": "integer", "minimum": 0}},
+                             "pose": _num_array(3, "the sender's pose at the stamp: x m, y m, yaw rad"),
+                             "twist": _num_array(3, "the sender's twist at the stamp: vx m/s, vy m/s, omega rad/s"),
+                             "local": {"type": "boolean", "description": "the sender runs on its local layer"}},
+                    ["counts"]),
     BUNDLE: _schema(BUNDLE, {"peer": {"type": "string"},
                              "items": {"type": "array", "items": {"type": "array", "minItems": 3, "maxItems": 3}},
                              "size": {"type": "integer", "minimum": 0}}, ["peer", "items", "size"]),

@@ -45,6 +45,7 @@ from distrecon.world.model import (
     DataConfig,
     Hold,
     LinkConfig,
+    LocalLayer,
     Nominal,
     Obstacle,
     Outage,
@@ -146,7 +147,7 @@ def to_dict(world: World) -> dict:
            "safety": _plain(world.safety), "control": _plain(world.control), "patrol": _plain(world.patrol),
            "nominal": _plain(world.nominal), "runtime": _plain(world.runtime),
            "reconnection": _plain(world.reconnection), "pybullet": _plain(world.pybullet),
-           "channel": _plain(world.channel), "data": _plain(world.data),
+           "channel": _plain(world.channel), "data": _plain(world.data), "local": _plain(world.local),
            "robots": [_plain(r) for r in world.robots]}
     if world.unicycle is not None:
         out["unicycle"] = _plain(world.unicycle)
@@ -240,12 +241,13 @@ def _parse(data: dict, *, source: str, default_name: str, check_assets: bool) ->
     pyb = _pybullet(top.table("pybullet"))
     channel = _channel(top.table("channel"), ids)
     data = _data(top.table("data"))
+    local = _local(top.table("local"), runtime, control)
     top.close()
 
     world = World(name=name, source=source, arena=arena, robots=robots, comm_range=comm_range,
                   safety=safety, control=control, reconnection=reconnection, patrol=patrol,
                   duration=duration, seed=seed, unicycle=unicycle, runtime=runtime, engine=engine,
-                  pybullet=pyb, channel=channel, data=data, nominal=nominal)
+                  pybullet=pyb, channel=channel, data=data, nominal=nominal, local=local)
     _check_consistency(world)
     _check_engine(world, "engine", check_assets)
     return world
@@ -312,6 +314,17 @@ def _data(t: _Table) -> DataConfig:
                    enabled=t.boolean("enabled", True))
     t.close()
     return d
+
+
+def _local(t: _Table, runtime: Runtime, control) -> LocalLayer:
+    """[local]: `after` must leave the agent time to take over before the world's watchdog
+    (runtime.cmd_timeout) stops the robot, and a local command must outlive one control tick."""
+    dt = 1.0 / control.rate
+    lo = LocalLayer(enabled=t.boolean("enabled", False),
+                    after=t.number("after", 0.2, low=0.0, high=runtime.cmd_timeout, high_open=True),
+                    horizon=t.number("horizon", 0.25, low=dt, high=60.0))
+    t.close()
+    return lo
 
 
 def merge_faults(world_data: dict, faults_data: dict, faults_source: str) -> dict:

@@ -297,6 +297,19 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
+class LocalLayer:
+    """Every robot's agent as a safety layer of its own (cores/agent.py, control/local.py): when
+    its robot has had no new central command for `after` s, the agent filters its nominal task
+    through a local QP over its mesh neighbours, walls and obstacles and sends that to its
+    robot, valid `horizon` s; the world applies it only while no central command is in force
+    (the central QP stays the normal path, the watchdog the last resort)."""
+
+    enabled: bool = False
+    after: float = 0.2  # s without a new central command before the agent computes local commands
+    horizon: float = 0.25  # s a local command stays valid at its robot
+
+
+@dataclass(frozen=True)
 class Runtime:
     """Options of the distributed runtime (processes over Zenoh)."""
 
@@ -337,6 +350,7 @@ class World:
     channel: ChannelConfig = field(default_factory=ChannelConfig)
     data: DataConfig = field(default_factory=DataConfig)
     nominal: Nominal = field(default_factory=Nominal)
+    local: LocalLayer = field(default_factory=LocalLayer)
 
     @property
     def n(self) -> int:

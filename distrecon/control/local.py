@@ -1,0 +1,203 @@
+"""The local safety layer, pure: one robot's own QP when the coordinator's commands do not reach it.
+
+    layer = LocalSafety(world, i)
+    step = layer.step(t, pose, u_nom, neighbours)     # pose (3,), u_nom (2,) m/s
+    step.command, step.status, step.fallback          # (2,) in the robot's mode
+
+The same barriers as the joint QP (docs/design.md section 1), on one robot's control point p:
+
+    min_u ||u - u_nom||^2 (+ W s)   over u (2,) m/s
+    safety, per mesh neighbour j      2 d^T u >= share_j * (2 d^T v_j) - share_j * kappa(h_j),  d = p - q_j
+    obstacles and walls               as in the joint QP, robot i alone
+    speed polygon, wheel rhombus      as in the joint QP
+    reconnection (an active edge)     dh_c + c mu(s) sign(h_c) |h_c|^rho + s >= 0 toward the partner's
+                                      last known point (slacked, as in the joint QP)
+
+Each neighbour row takes this robot's share of the pair's barrier dh + kappa(h) >= 0, as in
+decentralised barrier certificates:
+
+* a neighbour on its own local layer (its beacon says so) takes the other half: share 1/2 and
+  its velocity left out (each side keeps 2 d^T u >= -kappa / 2; a braking neighbour, u = 0,
+  keeps its half whenever h >= 0);
+* a neighbour under the coordinator does not know where this robot goes (the coordinator plans
+  around a cut-off robot at its last state), so this robot takes the whole row (share 1), with
+  the neighbour moving on at the velocity its beacon reported.
+
+What a neighbour may have done since its beacon widens its radius: 2 a_j (age + dt), where it can
+be if its velocity changed at the beacon and changes once more before this command ends, capped
+at the separation like the joint QP's stale robots (a neighbour heard long ago is a disc this
+robot may not come closer to, not one it must flee). Rows whose barrier is already violated
+become slacked recovery rows; every hard row admits u = 0, so the QP is feasible but for
+numerics, and a failed solve brakes (counted as a fallback).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from distrecon.control import barriers, unicycle
+from distrecon.control.controller import (RECOVERY_WEIGHT, obstacle_rows, polygon_normals, speed_bounds, speed_rows,
+                                          wall_bounds)
+from distrecon.control.laws import ReconnectionLaw
+from distrecon.control.qp import QPError, Rows, Solver, build_qp, solve, split_violated
+from distrecon.world.model import World
+
+HALF = 0.5  # a local neighbour's share of a pair's barrier
+
+
+@dataclass(frozen=True)
+class Neighbour:
+    """What a robot knows of a neighbour from its last beacon: its control point `point` (2,) m
+    and that point's velocity `velocity` (2,) m/s at the beacon's stamp, `age` s since that
+    stamp, `local` whether it runs on its own local layer, and `speed` its control-point speed
+    bound a_j (m/s)."""
+
+    point: np.ndarray
+    velocity: np.ndarray
+    age: float
+    local: bool
+    speed: float
+
+
+@dataclass(frozen=True)
+class LocalEdge:
+    """An active reconnection kept locally: the partner's last known control point (2,) m, the
+    edge's trigger time tau and prescribed time tp (s), as the coordinator fixed them."""
+
+    partner: str
+    point: np.ndarray
+    tau: float
+    tp: float
+
+
+@dataclass
+class LocalStep:
+    """One local solve: u (2,) control-point velocity m/s, command (2,) in the robot's mode
+    ((vx, vy) m/s or (v m/s, omega rad/s)), the QP's status, whether it fell back to the brake,
+    rows per kind, slack on the reconnection row, solve time ms."""
+
+    u: np.ndarray
+    command: np.ndarray
+    status: str
+    fallback: bool
+    rows: dict
+    slack: float
+    solve_ms: float
+
+
+def control_point_velocity(pose: np.ndarray, twist: np.ndarray, l: float) -> np.ndarray:
+    """The velocity (2,) m/s of the point l ahead of a robot with pose [x, y, yaw] and world-frame
+    twist [vx, vy, omega]."""
+    th, w = float(pose[2]), float(twist[2])
+    return np.array([twist[0] - l * w * math.sin(th), twist[1] + l * w * math.cos(th)])
+
+
+class LocalSafety:
+    """Robot `me`'s local QP (see the module docstring). Stateful only for PIQP's setup."""
+
+    def __init__(self, world: World, me: int):
+        self.world = world
+        self.me = me
+        robot = world.robots[me]
+        self.unicycle = robot.dynamics == "unicycle"
+        self.l = world.projection if self.unicycle else 0.0
+        self.mode = robot.dynamics
+        self.speed_limit = float(robot.speed_limit)
+        self.vmax = speed_bounds(world)[0]  # (N,) every robot's largest control-point speed
+        self.r_safe = world.safe_radius_ctrl
+        self.dt = world.control.dt
+        self.silent = world.runtime.cmd_timeout  # s: a neighbour not heard for longer is a disc
+        s = world.safety
+        self.gamma, self.form = s.gamma, s.class_k
+        self.wall_gamma = min(s.gamma, world.control.rate) if s.class_k == "linear" else 0.5 * world.control.rate
+        self.recovery_weight = RECOVERY_WEIGHT * world.control.slack_weight
+        obs = world.arena.obstacles
+        self.obstacle_centers = np.array([o.center for o in obs], dtype=float).reshape(-1, 2)
+        self.obstacle_radii = np.array([o.radius + s.radius / 2 + world.projection for o in obs])
+        self.obstacle_cull = np.array([barriers.cull_distance(float(self.vmax[me]), rad, s.gamma, s.class_k)
+                                       for rad in self.obstacle_radii])
+        self.normals = polygon_normals(world.control.polygon_sides)
+        r = world.reconnection
+        policy = r.policy
+        self.law = (ReconnectionLaw.for_policy(policy, r.c, r.rho, r.alpha, r.m, world.control.mu_cap)
+                    if policy.schedules else None)
+        self.solver = Solver(True)
+        self.solves = 0
+        self.fallbacks = 0
+
+    def neighbour_rows(self, p: np.ndarray, neighbours: list[Neighbour]) -> list[Rows]:
+        """The safety rows of robot `me` at control point p (2,) against its neighbours."""
+        if not neighbours:
+            return []
+        # a neighbour heard recently moves on at its velocity; one silent for longer than a command
+        # lives is a disc at its last point (its velocity then is not known)
+        heard = np.array([nb.age <= self.silent for nb in neighbours])
+        v = np.where(heard[:, None], np.array([nb.velocity for nb in neighbours]), 0.0)
+        q = np.array([nb.point for nb in neighbours]) + v * np.array([nb.age for nb in neighbours])[:, None]
+        d = p[None, :] - q
+        sep = np.linalg.norm(d, axis=1)
+        reach = np.array([2.0 * nb.speed * (nb.age + self.dt) for nb in neighbours])
+        radius = np.maximum(self.r_safe, np.minimum(self.r_safe + reach, sep))
+        h = sep**2 - radius**2
+        share = np.array([HALF if nb.local else 1.0 for nb in neighbours])
+        kappa = barriers.class_k(h, self.gamma, self.form)
+        moving = np.where(share < 1.0, 0.0, 2.0 * np.einsum("ij,ij->i", d, v))  # 2 d^T v_j, central neighbours
+        n = len(neighbours)
+        rows = Rows("safety", np.zeros(n, np.int64), np.full(n, -1), 2.0 * d, np.zeros((n, 2)),
+                    moving - share * kappa, np.full(n, np.inf))
+        return split_violated(rows, h, self.recovery_weight)
+
+    def step(self, t: float, pose, u_nom, neighbours: list[Neighbour], edge: LocalEdge | None = None) -> LocalStep:
+        """The local command at run time t (s) for the robot at pose [x, y, yaw] (3,) with nominal
+        control-point velocity u_nom (2,) m/s; edge: an active reconnection to keep."""
+        start = time.perf_counter()
+        pose = np.asarray(pose, dtype=float).reshape(3)
+        p = unicycle.control_points(pose[None, :], self.l)  # (1, 2)
+        rows = self.neighbour_rows(p[0], neighbours)
+        rows += obstacle_rows(p, self.obstacle_centers, self.obstacle_radii, self.obstacle_cull, np.zeros(1),
+                              self.world.safety, self.recovery_weight)
+        rows += speed_rows(self.world, self.normals, pose[None, :], np.array([self.speed_limit]),
+                           np.array([self.unicycle]), np.ones(1))
+        ar = self.world.arena
+        x_l, x_u, walls = wall_bounds(p, ar.x, ar.y, self.wall_gamma, self.world.wall_margin, self.recovery_weight)
+        rows += walls
+        if self.world.control.speed_bound == "box":
+            half = self.speed_limit / math.sqrt(2.0)
+            x_l, x_u = np.maximum(x_l, -half), np.minimum(x_u, half)
+        if edge is not None and self.law is not None:
+            rows.append(self._reconnection_row(p[0], t, edge))
+        problem = build_qp(np.asarray(u_nom, dtype=float).reshape(1, 2), rows, x_l, x_u,
+                           self.world.control.slack_weight)
+        self.solves += 1
+        try:
+            sol = solve(problem, dense=True, solver=self.solver)
+        except QPError:
+            sol = None
+        if sol is None or not sol.ok:
+            self.fallbacks += 1
+            return LocalStep(np.zeros(2), np.zeros(2), "invalid_problem" if sol is None else sol.status, True,
+                             problem.count_rows(), 0.0, (time.perf_counter() - start) * 1e3)
+        u = sol.u[0]
+        slack = float(sol.slack[problem.row_code == 2].sum())  # KINDS.index("reconnect")
+        return LocalStep(u, self.to_command(u, pose), sol.status, False, problem.count_rows(), slack,
+                         (time.perf_counter() - start) * 1e3)
+
+    def _reconnection_row(self, p: np.ndarray, t: float, edge: LocalEdge) -> Rows:
+        """The edge's reconnection row toward a partner standing at its last known point: only
+        this robot's term of dh_c (the partner's motion is not known), slacked."""
+        d = p - edge.point
+        h = self.world.comm_radius_ctrl**2 - float(d @ d)
+        decay = self.law.decay(np.array([h]), t - edge.tau, np.array([edge.tp]))
+        return Rows("reconnect", np.zeros(1, np.int64), np.full(1, -1), (-2.0 * d).reshape(1, 2), np.zeros((1, 2)),
+                    -np.asarray(decay, float).reshape(1), np.full(1, np.inf), True)
+
+    def to_command(self, u: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """A control-point velocity (2,) as the robot's command."""
+        if not self.unicycle:
+            return u.copy()
+        uc = self.world.unicycle
+        return unicycle.to_unicycle(u[None, :], pose[None, 2], uc.projection, uc.track_width, uc.wheel_speed_limit)[0]
