@@ -124,6 +124,8 @@ def compute_metrics(trace: Trace) -> dict:
             rec = _edge_record(name, trig, connected_at, run_end, slack_used.get((k, name), 0.0),
                                hold_slack.get((k, name), 0.0))
             rec["cut_off"] = _cut_off(world, name, start, deadline)
+            # realised while a robot of it ran on its local layer: without the base
+            rec["without_base"] = bool(len(hits) and (s.on_local[hits[0], i] or s.on_local[hits[0], j]))
             edge_out.append(rec)
         realised = [e["connected_at"] is not None and e["connected_at"] < deadline - 1e-9 for e in edge_out]
         satisfied = True if all(realised) else (False if complete else None)
@@ -170,7 +172,9 @@ def compute_metrics(trace: Trace) -> dict:
         "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
         "missing_nominal_ticks": sum(1 for m in s.status if m.get("missing_nominal")),
         "links": links,
-        "local": _local(world, s),
+        "local": dict(_local(world, s), edges_without_base=[
+            {"window": w["index"], "edge": e["edge"], "connected_at": e["connected_at"]}
+            for w in out_windows for e in w["edges"] if e["without_base"]]),
         "age_of_information": aoi,
         "data": data,
         # judged at the first stamp at which every robot's state is known (realtime and bridge

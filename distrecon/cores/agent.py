@@ -16,16 +16,19 @@ neighbour. When its robot's state says that no coordinator command has reached i
 `local.after` s (`cores.world.needs_local`, the rule the world applies too), the agent filters
 its nominal through its local QP over those neighbours, the walls and the obstacles, and sends the
 result to its own robot (`robot/<id>/local`), which applies it only while no coordinator command
-is in force.
+is in force. The coordinator's Plan (its active reconnections, through the downlink) lets it keep
+one of them locally: a reconnection row toward the partner's last known point (the newest of
+the plan's and the partner's beacons), until the pair is within R_c (then it is done here).
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 import numpy as np
 
-from distrecon.control.local import LocalSafety, Neighbour, control_point_velocity
+from distrecon.control.local import LocalEdge, LocalSafety, Neighbour, control_point_velocity
 from distrecon.control.patrol import NominalController, make_nominal, nominal_output
 from distrecon.control.unicycle import control_points
 from distrecon.cores.exchange import DataStore, Exchanger, bundle_size
@@ -38,6 +41,7 @@ INVENTORY_PERIOD = 1.0  # s of simulation time between inventories
 # out every tick, so a silent neighbour is one whose beacons are lost; until then it is a disc
 # growing at its speed (control/local.py)
 FORGET = 2.0
+AHEAD = 1.0  # s a beacon's stamp (or a plan's tick) may lie ahead of our robot's newest state
 
 
 class AgentCore:
@@ -57,6 +61,10 @@ class AgentCore:
         self.received_items = 0
         self.layer = LocalSafety(world, self.me) if world.local.enabled else None
         self.heard: dict[int, dict] = {}  # neighbour -> its newest beacon with a pose
+        self.plan: dict[int, tuple[float, float, np.ndarray, float]] = {}  # partner -> (tau, tp, point, stamp)
+        self._plan_seq = -1
+        self.now, self.seq = 0.0, 0  # our robot's newest state: its stamp (s) and tick
+        self.refused: Counter[str] = Counter()  # beacons and plans from the future (they would lock out the present)
         self.local_solves = 0
         self.local_fallbacks = 0
         self.local_ticks = 0
@@ -70,11 +78,28 @@ class AgentCore:
             if self.world.data.enabled and len(msg["counts"]) == self.world.n:
                 self.exchanger.on_beacon(sender, msg["counts"], msg["header"]["seq"])
             if self.layer is not None and "pose" in msg:
+                if msg["header"]["stamp"] > self.now + AHEAD:
+                    self.refused["future_beacon"] += 1
+                    return
                 old = self.heard.get(sender)
                 if old is None or msg["header"]["stamp"] >= old["header"]["stamp"]:
                     self.heard[sender] = msg
         elif msg["peer"] == self.robot_id:
             self.received_items += self.exchanger.on_items(msg["items"])
+
+    def on_plan(self, msg: dict) -> None:
+        """The coordinator's plan for our robot (the newest replaces the last)."""
+        if msg["header"]["seq"] < self._plan_seq:
+            return
+        if msg["header"]["seq"] > self.seq + AHEAD / self.world.control.dt:
+            self.refused["future_plan"] += 1
+            return
+        self._plan_seq = msg["header"]["seq"]
+        self.plan = {}
+        for e in msg["edges"]:
+            if e["partner"] in self.world.ids and e["partner"] != self.robot_id:
+                self.plan[self.world.index(e["partner"])] = (e["tau"], e["tp"], np.asarray(e["point"], float),
+                                                            msg["header"]["stamp"])
 
     def step(self, state: dict) -> list[tuple[str, dict]]:
         """Messages answering one state of our robot, in publishing order (nominal last)."""
@@ -84,6 +109,7 @@ class AgentCore:
         if self.answered is not None and self.answered[0] == seq:
             return self.answered[1]  # a repeated tick gets the same answer
         rid = self.robot_id
+        self.now, self.seq = max(self.now, t), max(self.seq, seq)
         nominal = self._nominal(seq, t, state["pose"])
         local = None
         if self.layer is not None and needs_local(state.get("applied", (-1, -1.0)), t, self.world.local.after):
@@ -131,9 +157,29 @@ class AgentCore:
                                  float(self.layer.vmax[j])))
         return out
 
+    def _local_edge(self, t: float, pose) -> LocalEdge | None:
+        """The planned reconnection to keep locally: the earliest triggered whose partner is not
+        in range yet (one in range is done: dropped from the plan)."""
+        me = control_points(np.asarray(pose, float).reshape(1, 3), self.l)[0]
+        best = None
+        for j, (tau, tp, point, stamp) in list(self.plan.items()):
+            heard = self.heard.get(j)
+            if heard is not None and heard["header"]["stamp"] >= stamp:
+                l = self.world.projection if self.world.robots[j].dynamics == "unicycle" else 0.0
+                point = control_points(np.asarray(heard["pose"], float).reshape(1, 3), l)[0]
+            if np.linalg.norm(me - point) <= self.world.comm_radius_ctrl:
+                del self.plan[j]
+                continue
+            if tp <= 0.0 or tau > t:
+                continue  # not a trigger our clock has reached: nothing to keep
+            if best is None or tau < best.tau:
+                best = LocalEdge(self.world.ids[j], point, tau, tp)
+        return best
+
     def _local(self, seq: int, t: float, state: dict, u_nom) -> tuple[str, dict]:
         """The local command of this tick: the nominal filtered through the local QP."""
-        step = self.layer.step(t, state["pose"], u_nom, self.neighbours(t))
+        neighbours = self.neighbours(t)
+        step = self.layer.step(t, state["pose"], u_nom, neighbours, self._local_edge(t, state["pose"]))
         self.local_solves += 1
         self.local_fallbacks += int(step.fallback)
         self.local_ticks += 1

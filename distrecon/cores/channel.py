@@ -27,7 +27,8 @@ from distrecon.cores.links import DOWN, MESH, UP, ChannelModel
 from distrecon.protocol import keys, schemas
 from distrecon.world.model import World
 
-KIND_ORDER = {"state": 0, "exchange": 1, "nominal": 2, "beacon": 3, "bundle": 4, "cmd": 5}
+KIND_ORDER = {"state": 0, "exchange": 1, "nominal": 2, "beacon": 3, "bundle": 4, "cmd": 5, "plan": 6}
+DOWN_KINDS = ("cmd", "plan")  # what the base sends down to the robots (commands, and plans to the agents)
 
 
 def size_of(kind: str, msg: dict, payload: bytes, world: World) -> int:
@@ -111,7 +112,7 @@ class LockstepChannel:
         if ident in self._seen:
             return False
         self._seen.add(ident)
-        (self.pending_down if keys.kind(key)[0] == "cmd" else self.pending_up).append(item)
+        (self.pending_down if keys.kind(key)[0] in DOWN_KINDS else self.pending_up).append(item)
         return True
 
     def route(self, item, direction: str, t: float, now: float | None = None) -> None:
@@ -163,8 +164,10 @@ class LockstepChannel:
         return self._close(self.pending_up, UP, k, t, "up", dests)
 
     def close_down(self, k: int, t: float) -> list[tuple[str, bytes]]:
-        """Route the commands of tick k; the deliveries due by t, then the world's marker."""
-        return self._close(self.pending_down, DOWN, k, t, "down", [keys.WORLD])
+        """Route the commands (and plans) of tick k; the deliveries due by t, then the world's
+        marker, and with the local layer every agent's (its plans of tick k are in before it)."""
+        dests = [keys.WORLD] + ([keys.agent_dest(r) for r in self.world.ids] if self.world.local.enabled else [])
+        return self._close(self.pending_down, DOWN, k, t, "down", dests)
 
     def _close(self, pending: list, direction: str, k: int, t: float, name: str, dests) -> list[tuple[str, bytes]]:
         dropped_before = self.dropped

@@ -41,7 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from distrecon.control.controller import Controller
-from distrecon.control.unicycle import advance_team
+from distrecon.control.scheduler import ACTIVE
+from distrecon.control.unicycle import advance_team, control_points
 from distrecon.protocol import keys, schemas
 from distrecon.stats import RollingWindows
 from distrecon.world.model import World
@@ -51,6 +52,7 @@ from distrecon.world.policy import Policy
 DOWN_WINDOW = 64  # commands whose measured downlink delay estimates d_i and J_i
 MIN_SPEED_SCALE = 0.2  # a robot is slowed to no less than this fraction of its limits
 KEPT_TICKS = 400  # commands remembered for prediction and delay measurement
+PLAN_PERIOD = 1.0  # s between repeats of an unchanged plan (the local layer: a lost one is said again)
 
 
 @dataclass
@@ -73,6 +75,7 @@ class CoordinatorCore:
         self.policy = policy or world.reconnection.policy
         self.ctrl = Controller(world, self.policy)
         n = world.n
+        self._plan_sent: dict[int, tuple] = {}  # robot -> (its active edges as sent, when)
         self.index = {rid: i for i, rid in enumerate(world.ids)}
         self.modes = [r.dynamics for r in world.robots]
         self.poses = np.array([r.start for r in world.robots], dtype=float).reshape(n, 3)
@@ -291,11 +294,38 @@ class CoordinatorCore:
         for i, rid in enumerate(self.world.ids):
             out.append((keys.cmd(rid), schemas.command(rid, k, t, self.modes[i], step.commands[i], k,
                                                        valid_until=float(valid_until[i]), instance=self.instance)))
+        if self.world.local.enabled:
+            out.extend(self.plans(k, t, poses))
         out.append((keys.status(), schemas.coord_status(
             k, t, k, str(self.policy), self.ctrl.scheduler.window, u_nom, step, self.world.ids,
             stale=np.flatnonzero(stale_age > 0).tolist(), missing_nominal=np.flatnonzero(missing).tolist(),
             prediction=prediction)))
         self.tick, self.answer, self.last_step = k, out, step
+        return out
+
+    def plans(self, k: int, t: float, poses: np.ndarray) -> list[tuple[str, dict]]:
+        """The Plan messages of tick k (the local layer): robot i's active reconnections, with
+        each partner's control point as planned from (poses (N, 3)), sent when they change and
+        once every PLAN_PERIOD s while there are any."""
+        points = control_points(np.asarray(poses, dtype=float), self.ctrl.l_robot)
+        active: dict[int, list] = {i: [] for i in range(self.world.n)}
+        for e in self.ctrl.scheduler.edges:
+            if e.state == ACTIVE and e.tau is not None and e.tp is not None:
+                a, b = e.edge
+                active[a].append((b, e.tau, e.tp))
+                active[b].append((a, e.tau, e.tp))
+        out = []
+        ids = self.world.ids
+        for i, edges in active.items():
+            key = tuple(sorted((j, tau) for j, tau, _ in edges))
+            last = self._plan_sent.get(i)
+            if last is not None and last[0] == key and (not key or t - last[1] < PLAN_PERIOD - 1e-9):
+                continue
+            if last is None and not key:
+                continue  # nothing to say yet
+            self._plan_sent[i] = (key, t)
+            out.append((keys.plan(ids[i]), schemas.plan(ids[i], k, t, [(ids[j], tau, tp, points[j])
+                                                                        for j, tau, tp in edges])))
         return out
 
     def stale_and_missing(self, state_age: np.ndarray, nominal_age: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -84,6 +84,8 @@ def run_trace(world: World, out_dir: str | Path, *, world_text: str, faults_text
                     coordinator.on_exchange(msg)
                 elif kind == "cmd":
                     gate.offer(msg, t)
+                elif kind == "plan":
+                    agents[world.index(robot)].on_plan(msg)
                 elif kind == "mesh":
                     agents[world.index(key.split("/")[2])].on_mesh(msg)  # aux/agent/<to>/mesh/<from>
 

@@ -94,6 +94,7 @@ class Child:
     restartable: bool = False  # may be restarted under runtime.restart = "on-failure"
     resume_flag: bool = False  # restarted with --resume (world, coordinator)
     restarts: int = 0
+    restart_at: float | None = None  # monotonic s: due for its restart (runtime.restart_delay)
     announces: list[str] | None = None  # its liveliness names (default: [name])
 
     @property
@@ -301,6 +302,12 @@ class Up:
         (its run/end may reach us a moment after its exit: allow EARLY_EXIT_GRACE)."""
         now = time.monotonic()
         for c in self.children:
+            if c.restart_at is not None:
+                if now >= c.restart_at and not self.ended:
+                    c.restart_at = None
+                    c.start(self.env, resume=True)
+                    self._write_manifest()
+                continue
             if c.proc.poll() is None or not c.required or c.exit_expected or self.failure:
                 continue
             if c.proc.returncode == 0:
@@ -315,9 +322,13 @@ class Up:
             if rt.restart == "on-failure" and c.restartable and c.restarts < rt.max_restarts and not self.ended:
                 c.restarts += 1
                 self._early_exit.pop(c.name, None)  # the new process gets its own grace
-                log.warning("%s; restarting it (%d of %d)", died, c.restarts, rt.max_restarts)
-                c.start(self.env, resume=True)
-                self._write_manifest()
+                log.warning("%s; restarting it (%d of %d)%s", died, c.restarts, rt.max_restarts,
+                            f" in {rt.restart_delay:g} s" if rt.restart_delay else "")
+                if rt.restart_delay:
+                    c.restart_at = now + rt.restart_delay
+                else:
+                    c.start(self.env, resume=True)
+                    self._write_manifest()
                 continue
             self.failure = died
 

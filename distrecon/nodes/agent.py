@@ -8,8 +8,9 @@ Each agent answers every valid state of its robot with its messages of the tick 
 bundles, exchange report, inventory, nominal last). Mesh messages reach it through the channel
 (`aux/agent/<me>/...`), or straight from the other agents with `aux = "direct"`. In lockstep
 through the channel it answers the state of tick k only once the channel has closed tick k - 1
-(ChannelTick(up, k - 1)), so it acts on exactly the mesh deliveries of the ticks before: a
-lockstep run stays reproducible.
+(ChannelTick(up, k - 1)) — and, with the local layer, its downlink too (ChannelTick(down, k - 1):
+the coordinator's plans of tick k - 1 are in) — so it acts on exactly the deliveries of the ticks
+before: a lockstep run stays reproducible.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ class Hosted:
 
     core: AgentCore
     closed_up: int = -1  # the last tick the channel closed (uplink), as told to this agent
+    closed_down: int = -1  # and the downlink (told to agents with the local layer: plans come down)
     waiting: dict | None = None  # a state waiting for the channel to close the tick before
 
 
@@ -49,9 +51,12 @@ class AgentNode(Node):
             self.subscribe(keys.state(rid))
             if self.channel:  # one subscription for all the channel delivers to it: markers in order
                 self.subscribe(keys.aux_inbox(keys.agent_dest(rid)))
-            elif world.data.enabled:
-                self.subscribe(keys.bundle("*", rid))
-        if not self.channel and world.data.enabled:
+            else:
+                if world.data.enabled:
+                    self.subscribe(keys.bundle("*", rid))
+                if world.local.enabled:
+                    self.subscribe(keys.plan(rid))
+        if not self.channel and (world.data.enabled or world.local.enabled):
             self.subscribe("mesh/*/beacon")
 
     def tokens(self) -> list[str]:
@@ -63,7 +68,7 @@ class AgentNode(Node):
         if key.startswith(keys.AUX + "/agent/"):
             return [self.hosted[parts[2]]] if parts[2] in self.hosted else []
         kind, robot = keys.kind(key)
-        if kind == "state":
+        if kind in ("state", "plan"):
             return [self.hosted[robot]] if robot in self.hosted else []
         if kind == "bundle":
             return [self.hosted[parts[3]]] if parts[3] in self.hosted else []
@@ -80,7 +85,8 @@ class AgentNode(Node):
         receivers = self._receivers(key)
         if not receivers:
             return False
-        msg = self.decode(key, payload, {"tick": schemas.CHANNEL_TICK, "state": schemas.ROBOT_STATE}.get(kind))
+        msg = self.decode(key, payload, {"tick": schemas.CHANNEL_TICK, "state": schemas.ROBOT_STATE,
+                                         "plan": schemas.PLAN}.get(kind))
         if msg is None:
             return False
         for h in receivers:
@@ -90,6 +96,10 @@ class AgentNode(Node):
             elif kind == "tick":
                 if msg["direction"] == "up":
                     h.closed_up = max(h.closed_up, msg["tick"])
+                else:
+                    h.closed_down = max(h.closed_down, msg["tick"])
+            elif kind == "plan":
+                h.core.on_plan(msg)
             elif kind == "state":
                 h.waiting = msg
             if h.waiting is not None and self._may_answer(h, h.waiting):
@@ -100,9 +110,11 @@ class AgentNode(Node):
     def _may_answer(self, h: Hosted, state: dict) -> bool:
         if not (self.channel and self.lockstep):
             return True
-        if h.closed_up < 0 and state["header"]["seq"] > 0:
-            h.closed_up = state["header"]["seq"] - 1  # joining a run under way (a restart)
-        return h.closed_up >= state["header"]["seq"] - 1
+        seq = state["header"]["seq"]
+        if h.closed_up < 0 and seq > 0:
+            h.closed_up = h.closed_down = seq - 1  # joining a run under way (a restart)
+        down = h.closed_down >= seq - 1 if self.world.local.enabled else True  # its plans are in
+        return h.closed_up >= seq - 1 and down
 
     def _answer(self, h: Hosted, state: dict) -> None:
         for key, msg in h.core.step(state):

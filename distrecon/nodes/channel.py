@@ -20,7 +20,7 @@ import logging
 import time
 from collections import defaultdict
 
-from distrecon.cores.channel import DeliveryQueue, LockstepChannel
+from distrecon.cores.channel import DOWN_KINDS, DeliveryQueue, LockstepChannel
 from distrecon.cores.links import DOWN, UP
 from distrecon.nodes.base import Clock, Node
 from distrecon.protocol import keys, processes, schemas
@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 AGENT_WAIT = 2.0  # s of wall time the uplink of a tick waits for a live agent
 JOIN_WAIT = 10.0  # s the channel waits at start for the coordinator and every agent to appear
 REPLAY_TICKS = 100  # closed half ticks kept to say again: a restarted world may resume a few ticks back
-CARRIED = ("robot/*/state", "robot/*/nominal", "robot/*/exchange", "robot/*/cmd", "mesh/**")
+CARRIED = ("robot/*/state", "robot/*/nominal", "robot/*/exchange", "robot/*/cmd", "robot/*/plan", "mesh/**")
 
 
 class ChannelNode(Node):
@@ -58,7 +58,7 @@ class ChannelNode(Node):
     def _decode(self, key: str, payload: bytes) -> dict | None:
         kind, _ = keys.kind(key)
         expect = {"state": schemas.ROBOT_STATE, "nominal": schemas.NOMINAL, "exchange": schemas.EXCHANGE,
-                  "cmd": schemas.COMMAND, "beacon": schemas.BEACON, "bundle": schemas.BUNDLE,
+                  "cmd": schemas.COMMAND, "plan": schemas.PLAN, "beacon": schemas.BEACON, "bundle": schemas.BUNDLE,
                   "status": schemas.COORD_STATUS, "end": schemas.RUN_END}.get(kind)
         return None if expect is None else self.decode(key, payload, expect)
 
@@ -169,7 +169,7 @@ class ChannelNode(Node):
                 sim_t = max(sim_t, msg["header"]["stamp"])
             item = self.core.item(key, msg, payload)
             if item is not None:
-                self.core.route(item, DOWN if kind == "cmd" else UP, sim_t, time.monotonic() - start)
+                self.core.route(item, DOWN if kind in DOWN_KINDS else UP, sim_t, time.monotonic() - start)
 
         while not self.stop.is_set() and not self.ended:
             due = queue.next_due()

@@ -7,6 +7,7 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
     robot/<id>/cmd        Command        coordinator
     robot/<id>/nominal    Nominal        agent <id>
     robot/<id>/local      LocalCommand   agent <id>, to its own robot: its local safety layer
+    robot/<id>/plan       Plan           coordinator, to agent <id>: its active reconnections (local layer)
     coord/status          CoordStatus    coordinator
     run/end               RunEnd         world (or every robot bridge), once its run is over
     run/start             RunStart       world (realtime): the run's epoch, before its first states
@@ -24,6 +25,7 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
                           aux/base/robot/<id>/state|nominal|exchange   to the coordinator
                           aux/world/robot/<id>/cmd                     to the world
                           aux/agent/<id>/mesh/<from>                   beacons and bundles
+                          aux/agent/<id>/plan                          its plan
                           aux/<dest>/tick   ChannelTick: a lockstep half tick is complete
 
 With `runtime.aux = "direct"` there is no channel and receivers use the plain keys: the real
@@ -46,6 +48,11 @@ def state(robot: str) -> str:
 
 def cmd(robot: str) -> str:
     return f"robot/{robot}/cmd"
+
+
+def plan(robot: str) -> str:
+    """The coordinator's plan for one robot (its active reconnections), for its agent's local layer."""
+    return f"robot/{robot}/plan"
 
 
 def local_cmd(robot: str) -> str:
@@ -113,7 +120,9 @@ def agent_dest(robot: str) -> str:
 
 def delivered(relative_key: str) -> str:
     """The key on which the channel delivers what was published on relative_key: commands to
-    the world, everything else robots send to the base."""
+    the world, plans to the robot's agent, everything else robots send to the base."""
+    if relative_key.endswith("/plan"):
+        return f"{AUX}/{agent_dest(relative_key.split('/')[1])}/plan"
     dest = WORLD if relative_key.endswith("/cmd") else BASE
     return f"{AUX}/{dest}/{relative_key}"
 
@@ -168,6 +177,8 @@ def kind(relative_key: str) -> tuple[str, str | None]:
             return "tick", None
         if len(parts) == 5 and parts[1] == "agent" and parts[3] == "mesh":
             return "mesh", parts[4]
+        if len(parts) == 4 and parts[1] == "agent" and parts[3] == "plan":
+            return "plan", parts[2]
         if len(parts) >= 3 and parts[1] in (BASE, WORLD):
             relative_key = "/".join(parts[2:])
     parts = relative_key.split("/")
@@ -188,10 +199,10 @@ def kind(relative_key: str) -> tuple[str, str | None]:
     return relative_key, None
 
 
-KINDS = ("state", "cmd", "local", "nominal", "exchange", "inventory", "beacon", "bundle", "mesh", "status", "end", "start",
+KINDS = ("state", "cmd", "local", "plan", "nominal", "exchange", "inventory", "beacon", "bundle", "mesh", "status", "end", "start",
          "node_status", "tick")
 # kinds whose key names the robot that must have sent the message (the sender, for mesh keys)
-ROBOT_KINDS = ("state", "nominal", "cmd", "local", "exchange", "inventory", "beacon", "bundle", "mesh")
+ROBOT_KINDS = ("state", "nominal", "cmd", "local", "plan", "exchange", "inventory", "beacon", "bundle", "mesh")
 
 
 @lru_cache(maxsize=KEY_CACHE)

@@ -57,6 +57,7 @@ ROBOT_STATE = "distrecon.RobotState/1"
 NOMINAL = "distrecon.Nominal/1"
 COMMAND = "distrecon.Command/1"
 LOCAL_COMMAND = "distrecon.LocalCommand/1"
+PLAN = "distrecon.Plan/1"
 COORD_STATUS = "distrecon.CoordStatus/1"
 TRACE_META = "distrecon.TraceMeta/1"
 NODE_STATUS = "distrecon.NodeStatus/1"
@@ -127,6 +128,15 @@ def local_command(robot: str, seq: int, stamp: float, mode: str, v, valid_until:
     QP's; fallback: it failed and v is the brake."""
     return {"schema": LOCAL_COMMAND, "header": header(robot, seq, stamp), "mode": mode, "v": _floats(v, 2),
             "tick": int(seq), "valid_until": float(valid_until), "status": str(status)[:64], "fallback": bool(fallback)}
+
+
+def plan(robot: str, seq: int, stamp: float, edges) -> dict:
+    """The coordinator's word to robot `robot`'s agent (the local layer): its active reconnections,
+    each (partner id, trigger time tau s, prescribed time tp s, the partner's control point [x, y]
+    m as the coordinator last knew it). Sent on a change and once a second while any is active."""
+    return {"schema": PLAN, "header": header(robot, seq, stamp),
+            "edges": [{"partner": str(p), "tau": float(tau), "tp": float(tp), "point": _floats(point, 2)}
+                      for p, tau, tp, point in edges]}
 
 
 def run_start(seq: int, epoch: float, ticks: int, dt: float) -> dict:
@@ -337,6 +347,8 @@ def _structs(lim: Limits) -> dict[str, type]:
                   ("valid_until", num(t), None), ("instance", Annotated[float, Meta(gt=0.0, lt=1e10)], None)],
         LOCAL_COMMAND: [("mode", Literal["single_integrator", "unicycle"]), ("v", u2), ("tick", seq),
                         ("valid_until", num(t)), ("status", text(64)), ("fallback", bool)],
+        PLAN: [("edges", bounded(struct("PlanEdge", [("partner", text(64)), ("tau", num(t)), ("tp", num(t, ge=0.0)),
+                                                     ("point", vec(pos, pos))]), lim.n_robots))],
         COORD_STATUS: [("tick", seq), ("policy", text()), ("u_nom", per_robot(u2)), ("u", per_robot(u2)), ("qp", qp),
                        ("edges", bounded(edge)), ("events", bounded(event)), ("window", Optional[window])],
         TRACE_META: [("world_text", text(16 * 1024 * 1024)), ("world_source", text()),
@@ -372,7 +384,7 @@ def _no_ext(code: int, data: memoryview):
 
 SCHEMAS = tuple(_structs(Limits()))
 # the schema every kind of key carries (protocol.keys.kind); mesh deliveries carry either of two
-SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "local": (LOCAL_COMMAND,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
+SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "local": (LOCAL_COMMAND,), "plan": (PLAN,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
                   "end": (RUN_END,), "start": (RUN_START,), "node_status": (NODE_STATUS,), "exchange": (EXCHANGE,),
                   "inventory": (INVENTORY,), "beacon": (BEACON,), "bundle": (BUNDLE,), "mesh": (BEACON, BUNDLE),
                   "tick": (CHANNEL_TICK,)}
@@ -503,6 +515,11 @@ JSON_SCHEMAS: dict[str, dict] = {
                                            "fallback": {"type": "boolean", "description": "the local QP failed: "
                                                                                           "v is the brake"}},
                            ["mode", "v", "tick", "valid_until", "status", "fallback"]),
+    PLAN: _schema(PLAN, {"edges": {"type": "array", "items": {
+        "type": "object", "required": ["partner", "tau", "tp", "point"],
+        "properties": {"partner": {"type": "string"}, "tau": {"type": "number", "description": "trigger time, s"},
+                       "tp": {"type": "number", "description": "prescribed time, s"},
+                       "point": _num_array(2, "the partner's control point as last known, m")}}}}, ["edges"]),
     COORD_STATUS: _schema(COORD_STATUS, {
         "tick": {"type": "integer"}, "policy": {"type": "string"},
         "window": {"type": ["object", "null"]},

@@ -325,6 +325,7 @@ class Runtime:
     margin_budget: float | None = None  # m
     restart: str = "never"  # `up` restarts a process that dies: "never" or "on-failure"
     max_restarts: int = 3  # per process
+    restart_delay: float = 0.0  # s `up` waits before it restarts a process that died
     agents_per_process: int = 1  # `up` hosts this many robots' agents in one process
 
 

@@ -54,11 +54,21 @@ def message(schema: str, fields: dict, robot=senders):
 
 
 MESSAGES = {
-    schemas.ROBOT_STATE: message(schemas.ROBOT_STATE, {"pose": vec(3), "twist": vec(3)}),
+    schemas.ROBOT_STATE: st.one_of(message(schemas.ROBOT_STATE, {"pose": vec(3), "twist": vec(3)}),
+                                   message(schemas.ROBOT_STATE, {"pose": vec(3), "twist": vec(3),
+                                                                 "applied": st.tuples(ints, numbers).map(list),
+                                                                 "local": st.booleans()})),
     schemas.NOMINAL: message(schemas.NOMINAL, {"u": vec(2), "target": vec(2)}),
     schemas.COMMAND: message(schemas.COMMAND, {"mode": st.sampled_from(["unicycle", "single_integrator"]),
                                                "v": vec(2), "tick": ints}),
-    schemas.BEACON: message(schemas.BEACON, {"counts": vec(elements=ints)}),
+    schemas.BEACON: st.one_of(message(schemas.BEACON, {"counts": vec(elements=ints)}),
+                              message(schemas.BEACON, {"counts": vec(elements=ints), "pose": vec(3), "twist": vec(3),
+                                                       "local": st.booleans()})),
+    schemas.LOCAL_COMMAND: message(schemas.LOCAL_COMMAND, {
+        "mode": st.sampled_from(["unicycle", "single_integrator"]), "v": vec(2), "tick": ints, "valid_until": numbers,
+        "status": st.text(max_size=8), "fallback": st.booleans()}),
+    schemas.PLAN: message(schemas.PLAN, {"edges": st.lists(st.fixed_dictionaries(
+        {"partner": senders, "tau": numbers, "tp": numbers, "point": vec(2)}), max_size=4)}),
     schemas.BUNDLE: message(schemas.BUNDLE, {"peer": senders, "size": ints,
                                              "items": st.lists(st.tuples(ints, ints, numbers).map(list), max_size=6)}),
     schemas.EXCHANGE: message(schemas.EXCHANGE, {"peers": st.lists(st.fixed_dictionaries(
@@ -99,7 +109,7 @@ def accepted(decoder, msg, expect) -> dict | None:
     except schemas.Rejected:
         return None
     robot_keyed = expect in (schemas.ROBOT_STATE, schemas.NOMINAL, schemas.COMMAND, schemas.BEACON, schemas.BUNDLE,
-                             schemas.EXCHANGE, schemas.INVENTORY)
+                             schemas.EXCHANGE, schemas.INVENTORY, schemas.LOCAL_COMMAND, schemas.PLAN)
     if robot_keyed and out["header"]["robot"] not in IDS:
         return None  # the node refuses it on its key (unknown_robot / wrong_robot)
     return out
@@ -206,6 +216,52 @@ def test_an_agent_takes_any_accepted_mesh_message_and_state(msgs):
             agent.on_mesh(out)
     counts = agent.exchanger.store.counts
     assert counts.shape == (WORLD.n,) and np.all(counts <= schemas.Limits.for_world(WORLD).max_count)
+
+
+LOCAL_WORLD = load_world(Path(__file__).resolve().parents[2] / "worlds" / "patrol5.toml",
+                         overrides={"engine": "kinematic", "local.enabled": True})
+
+
+@CASES
+@given(st.lists(st.one_of(MESSAGES[schemas.BEACON], MESSAGES[schemas.PLAN], MESSAGES[schemas.ROBOT_STATE]),
+                min_size=1, max_size=10))
+def test_an_agent_with_the_local_layer_takes_any_accepted_beacon_plan_and_state(msgs):
+    """Its local commands are finite, decode, and are within its robot's limits."""
+    decoder = schemas.Decoder.for_world(LOCAL_WORLD)
+    agent = AgentCore(LOCAL_WORLD, "r2")
+    gate = CommandGate(LOCAL_WORLD)
+    for msg in msgs:
+        out = accepted(decoder, msg, msg["schema"])
+        if out is None:
+            continue
+        if out["schema"] == schemas.ROBOT_STATE:
+            if out["header"]["robot"] == "r2":
+                for key, m in agent.step(out):
+                    if m["schema"] == schemas.LOCAL_COMMAND:
+                        decoder.check(m, schemas.LOCAL_COMMAND)
+                        assert np.allclose(gate.limited(1, m["v"]), m["v"], atol=1e-6)
+        elif out["schema"] == schemas.PLAN:
+            if out["header"]["robot"] == "r2":
+                agent.on_plan(out)
+        else:
+            agent.on_mesh(out)
+
+
+@CASES
+@given(st.lists(st.one_of(MESSAGES[schemas.COMMAND], MESSAGES[schemas.LOCAL_COMMAND]), min_size=1, max_size=10),
+       st.lists(st.floats(0, 1e4), min_size=1))
+def test_the_world_gate_takes_any_accepted_mix_of_central_and_local_commands(cmds, times):
+    decoder = schemas.Decoder.for_world(LOCAL_WORLD)
+    gate = CommandGate(LOCAL_WORLD)
+    for msg, now in zip(cmds, sorted(times * len(cmds))):
+        out = accepted(decoder, msg, msg["schema"])
+        if out is None:
+            continue
+        (gate.offer if out["schema"] == schemas.COMMAND else gate.offer_local)(out, now)
+        u = gate.commands(now)
+        assert np.all(np.isfinite(u)) and not (gate.on_local & gate.halted).any()
+        for i in range(LOCAL_WORLD.n):
+            assert np.allclose(gate.limited(i, u[i]), u[i], atol=1e-9)
 
 
 @CASES
