@@ -20,10 +20,8 @@ def cmd_bench(args) -> int:
     elif args.what == "faults":
         from distrecon.studies import fault_matrix
 
-        for name, known in ((args.worlds, fault_matrix.MATRIX_WORLDS), (args.faults, fault_matrix.FAULTS)):
-            bad = [x for x in name if x not in known]
-            if bad:
-                raise UsageError(f"bench faults: unknown {', '.join(bad)} (known: {', '.join(known)})")
+        args.worlds = _known("worlds", args.worlds, fault_matrix.MATRIX_WORLDS)
+        args.faults = _known("faults", args.faults, fault_matrix.FAULTS)
 
         def progress(world, fault, cell):
             if "skipped" in cell:
@@ -34,6 +32,19 @@ def cmd_bench(args) -> int:
                   f"{cell['fallback_percent']:.1f}%", file=sys.stderr)
 
         result = fault_matrix.matrix(args.worlds, args.faults, seconds=args.seconds, progress=progress)
+    elif args.what == "local":
+        from distrecon.studies import local_layer
+
+        worlds = _known("worlds", args.worlds, local_layer.WORLDS)
+        faults = _known("faults", args.faults, local_layer.FAULTS)
+        clocks = _known("clocks", args.clocks, ("lockstep", "realtime"))
+
+        def progress(key, c):
+            print(f"{key}: exit {c['exit_code']}, min pair {c['min_pair_distance_m']:.3f} m, stood still "
+                  f"{c['stood_still_s']:.1f} s, local {c['time_local_s']:.1f} s, windows "
+                  f"{c['windows_satisfied']}/{c['windows_judged']}", file=sys.stderr)
+
+        result = local_layer.matrix(worlds, faults, clocks, seconds=args.seconds, progress=progress)
     elif args.what == "latency":
         from distrecon.studies import fault_matrix
 
@@ -48,24 +59,40 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _known(what: str, given, known) -> list[str]:
+    """`given` (None: every one of `known`), refused with the known names if any is not one."""
+    if given is None:
+        return list(known)
+    bad = [x for x in given if x not in known]
+    if bad:
+        raise UsageError(f"bench: unknown {what} {', '.join(bad)} (known: {', '.join(known)})")
+    return list(given)
+
+
 def add(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks that print JSON")
     from distrecon.studies.fault_matrix import FAULTS, MATRIX_WORLDS
+    from distrecon.studies.local_layer import FAULTS as LOCAL_FAULTS
+    from distrecon.studies.local_layer import WORLDS as LOCAL_WORLDS
 
-    p.add_argument("what", choices=("loop", "sim", "qp", "messages", "faults", "latency"),
+    p.add_argument("what", choices=("loop", "sim", "qp", "messages", "faults", "latency", "local"),
                    help="loop: control-loop latency and lockstep speed; sim: PyBullet real-time factor; "
                         "qp: the coordinator's QP against OSQP and CVXOPT (pip install '.[bench]'); "
                         "messages: per-robot against batched messages; faults: the realtime fault matrix "
                         "(worlds x fault files, one run each); latency: the largest aux latency at which patrol5 "
-                        "keeps its guarantee")
+                        "keeps its guarantee; local: the local safety layer against central-only "
+                        "(worlds x faults x clocks, the coordinator lost for 10 s among the faults)")
     p.add_argument("--sizes", type=a.csv(int), default=[5, 20, 100, 500, 1000], help="team sizes for qp")
     p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")
     p.add_argument("--seconds", type=float, help="seconds per run (default: loop 20, sim 10, faults and latency "
                    "the world's duration)")
-    p.add_argument("--worlds", type=a.csv(str), default=list(MATRIX_WORLDS),
-                   help=f"faults: the matrix's worlds (default {','.join(MATRIX_WORLDS)})")
-    p.add_argument("--faults", type=a.csv(str), default=list(FAULTS),
-                   help=f"faults: the fault files of worlds/faults (default {','.join(FAULTS)})")
+    p.add_argument("--worlds", type=a.csv(str),
+                   help=f"faults, local: the matrix's worlds (default faults: {','.join(MATRIX_WORLDS)}; local: "
+                        f"{','.join(LOCAL_WORLDS)})")
+    p.add_argument("--faults", type=a.csv(str),
+                   help=f"faults, local: the fault files of worlds/faults (default faults: {','.join(FAULTS)}; "
+                        f"local: {','.join(LOCAL_FAULTS)})")
+    p.add_argument("--clocks", type=a.csv(str), help="local: lockstep, realtime or both (default both)")
     p.add_argument("--latencies", type=a.csv(float), default=[0.2, 0.35, 0.5, 0.75, 1.0],
                    help="latency: seconds each way (default 0.2,0.35,0.5,0.75,1.0)")
     p.set_defaults(func=cmd_bench)

@@ -65,7 +65,8 @@ def cmd_deploy(args) -> int:
         install_dir = Path(args.install_dir or (out / "base").resolve())
         dep = Deployment(world, str(install_dir / Path(args.world).name), args.router, listen=args.listen, tls=tls,
                          run=args.run, install_dir=install_dir, command=args.command, ros_connect=args.ros_connect,
-                         world_text=text, mtls=Path(args.mtls) if args.mtls else None, insecure=args.insecure)
+                         world_text=text, mtls=Path(args.mtls) if args.mtls else None, insecure=args.insecure,
+                         agents_on_robots=args.agents_on_robots)
         written = dep.write(out)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -104,7 +105,8 @@ def add(sub) -> None:
     g.add_argument("--zenoh-config-dir", metavar="DIR",
                    help="per-process Zenoh configs DIR/<process>.json5 or DIR/default.json5 (distrecon deploy)")
     g.add_argument("--without", action="append", choices=processes.OPTIONAL,
-                   help="do not start this process: world when robot bridges take its place (realtime)")
+                   help="do not start this process: world when robot bridges take its place (realtime); "
+                        "agents when they run on the robots (distrecon deploy --agents-on-robots)")
     g.add_argument("--run", type=keys.run_id, help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
                    "robot bridges must be given the same")
     p.add_argument("--live", nargs="?", type=a.port, const=8765, metavar="PORT",
@@ -131,6 +133,9 @@ def add(sub) -> None:
                         "absolute: for runs on this machine)")
     p.add_argument("--command", default=f"{sys.executable} -m distrecon",
                    help="how the hosts start distrecon, in the units (default: this interpreter)")
+    p.add_argument("--agents-on-robots", action="store_true",
+                   help="run each robot's agent on the robot, beside its bridge (the local safety layer's place: "
+                        "it keeps the robot safe when the base is lost); the base station starts no agents")
     p.add_argument("--ros-connect", metavar="ENDPOINT", default="tcp/127.0.0.1:7447",
                    help="the robot's own ROS 2 Zenoh router, in the bridge unit (default tcp/127.0.0.1:7447, "
                         "rmw_zenoh's): the run's router admits distrecon's users only")

@@ -88,9 +88,13 @@ class Deployment:
     world_text: str | None = None
     mtls: Path | None = None  # a directory of client certificates <user>.pem / <user>.key (make-certs.sh --clients)
     insecure: bool = False  # accept a plain tcp/ router: credentials and commands in the clear
+    agents_on_robots: bool = False  # each robot's agent on its robot, beside its bridge (the local layer's place)
 
     def __post_init__(self):
         keys.run_id(self.run)
+        if self.agents_on_robots and self.world.runtime.agents_per_process != 1:
+            raise ValueError("--agents-on-robots runs one agent per robot: the world's runtime.agents_per_process "
+                             f"is {self.world.runtime.agents_per_process}")
         proto = self.endpoint.split("/", 1)[0]
         if proto not in ("tcp", "tls") or "/" not in self.endpoint:
             raise ValueError(f"router endpoint {self.endpoint!r}: expected tcp/HOST:PORT or tls/HOST:PORT")
@@ -144,7 +148,8 @@ class Deployment:
         out: dict[str, tuple[list[str], list[str]]] = {
             "up": ([], []),
             "recorder": ([keys.node_status("recorder"), keys.run_end()], ["recorder"]),  # a run nobody ended
-            "coordinator": ([keys.cmd("*"), keys.status(), keys.node_status("coordinator")], ["coordinator"]),
+            "coordinator": ([keys.cmd("*"), keys.plan("*"), keys.status(), keys.node_status("coordinator")],
+                            ["coordinator"]),
             "world": ([keys.state("*"), keys.run_start(), keys.run_end(), keys.node_status("world")], ["world"]),
             "operator": ([], []),
         }
@@ -153,7 +158,8 @@ class Deployment:
         for user, rids in self.agent_users().items():
             puts = [keys.node_status(processes.agent_process(rids))]
             for r in rids:
-                puts += [keys.nominal(r), keys.exchange(r), keys.inventory(r), keys.beacon(r), keys.bundle(r, "*")]
+                puts += [keys.nominal(r), keys.exchange(r), keys.inventory(r), keys.beacon(r), keys.bundle(r, "*"),
+                         keys.local_cmd(r)]
             out[user] = (puts, [processes.agent_name(r) for r in rids])
         for r in self.world.ids:
             name = f"bridge/{r}"
@@ -270,7 +276,8 @@ class Deployment:
             "distrecon-base.service": (
                 "[Unit]\nDescription=distrecon base station: recorder, coordinator and agents of one run\n"
                 "After=distrecon-router.service\nRequires=distrecon-router.service\n\n[Service]\n"
-                f"ExecStart={cmd} up {world} --without world --clock realtime --run {self.run} "
+                f"ExecStart={cmd} up {world} --without world{' --without agents' if self.agents_on_robots else ''} "
+                f"--clock realtime --run {self.run} "
                 f"--zenoh-config-dir {systemd_quote(str(d))} -q\n"
                 "# each run in a directory of its own under runs/: <world>-<policy>-realtime, then -2, -3, ...\n"
                 "WorkingDirectory=/var/lib/distrecon\nStateDirectory=distrecon\n"
@@ -283,6 +290,12 @@ class Deployment:
                 f"--zenoh-config {systemd_quote(str(d), '/bridge-%i.json5')}{ros} --serve\n"
                 "# --serve: one run after another, as the base station starts them\n"
                 "Restart=always\nRestartSec=2\nKillSignal=SIGINT\nUser=distrecon\n\n" + common),
+            "distrecon-agent@.service": (
+                "[Unit]\nDescription=distrecon agent of robot %i (its task, its data, its local safety layer)\n"
+                "After=network-online.target\nWants=network-online.target\n\n[Service]\n"
+                f"ExecStart={cmd} agent {world} --robot %i --run {self.run} --clock realtime "
+                f"--zenoh-config {systemd_quote(str(d), '/agent-%i.json5')}\n"
+                "Restart=always\nRestartSec=2\nKillSignal=SIGINT\nUser=distrecon\n\n" + common),
         }
 
     def files(self) -> dict[str, tuple[str | bytes, int]]:
@@ -290,8 +303,9 @@ class Deployment:
         station (the router, its credentials and key, the base processes' configs), robot-<id>/
         for each robot (its bridge's config and the CA only). Secrets are mode 0600."""
         out: dict[str, tuple[str | bytes, int]] = {}
-        hosts = {"base": [u for u in self.users() if not u.startswith("bridge-")]}
-        hosts.update({f"robot-{r}": [f"bridge-{r}"] for r in self.world.ids})
+        on_robot = {f"agent-{r}": r for r in self.world.ids} if self.agents_on_robots else {}
+        hosts = {"base": [u for u in self.users() if not u.startswith("bridge-") and u not in on_robot]}
+        hosts.update({f"robot-{r}": [f"bridge-{r}"] + ([f"agent-{r}"] if on_robot else []) for r in self.world.ids})
         units = self.units()
         for host, users in hosts.items():
             for user in users:
@@ -304,7 +318,7 @@ class Deployment:
             if self.tls:
                 out[f"{host}/tls/ca.pem"] = (Path(self.tls.ca).read_bytes(), 0o644)
             names = ["distrecon-router.service", "distrecon-base.service"] if host == "base" \
-                else ["distrecon-bridge@.service"]
+                else ["distrecon-bridge@.service"] + (["distrecon-agent@.service"] if on_robot else [])
             for name in names:
                 out[f"{host}/systemd/{name}"] = (units[name], 0o644)
         out["base/router.json5"] = (_json(self.router_config()), 0o600)

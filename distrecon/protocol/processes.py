@@ -23,15 +23,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-RECORDER, COORDINATOR, CHANNEL, WORLD = "recorder", "coordinator", "channel", "world"
+RECORDER, COORDINATOR, CHANNEL, WORLD, AGENTS = "recorder", "coordinator", "channel", "world", "agents"
 UP, RUNNER, ROUTER = "up", "runner", "router"
 # names that appear as a message header's sender and are not robot ids (a robot may not be named so)
 ROLES = (COORDINATOR, WORLD, RECORDER, CHANNEL, UP, RUNNER)
 # who may end a run (RunEnd): the world, or for a run of robot bridges the recorder; a bridge
 # ends only its own participation
 RUN_OWNERS = (WORLD, RECORDER)
-# processes `up --without` may leave out (bridges take the world's place; real radios the channel's)
-OPTIONAL = (WORLD, CHANNEL)
+# processes `up --without` may leave out (bridges take the world's place; real radios the channel's;
+# agents running on the robots' computers, beside their bridges: the local safety layer's place)
+OPTIONAL = (WORLD, CHANNEL, AGENTS)
 
 
 def agent_name(robot: str) -> str:
@@ -89,7 +90,7 @@ def run_processes(world, without=frozenset()) -> list[Process]:
            Process(COORDINATOR, "coordinator", restartable=True, resumes=True, announce_after=after)]
     if world.runtime.aux == "channel" and CHANNEL not in without:
         out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))
-    for rids in agent_groups(world.ids, world.runtime.agents_per_process):
+    for rids in ([] if AGENTS in without else agent_groups(world.ids, world.runtime.agents_per_process)):
         out.append(Process(agent_process(rids), "agent", tuple(a for r in rids for a in ("--robot", r)),
                            tokens=tuple(agent_name(r) for r in rids), restartable=True, announce_after=after))
     if WORLD not in without:

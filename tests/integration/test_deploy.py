@@ -459,3 +459,25 @@ def test_mutual_tls_admits_a_client_with_its_certificate_and_no_other(tmp_path):
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_agents_on_robots_puts_each_agent_beside_its_bridge(tmp_path):
+    """--agents-on-robots: the local safety layer's place. Each robot's host gets its agent's
+    config and unit; the base station starts no agents; the agent may send its robot local
+    commands and the coordinator plans, nobody else."""
+    from distrecon.protocol import processes
+
+    world = load_world(LAB3, overrides={"local.enabled": True})
+    dep = Deployment(world, "/etc/distrecon/lab3.toml", "tcp/10.0.0.1:7447", insecure=True, agents_on_robots=True)
+    files = dep.files()
+    for r in world.ids:
+        assert f"robot-{r}/agent-{r}.json5" in files and f"base/agent-{r}.json5" not in files
+        assert f"robot-{r}/systemd/distrecon-agent@.service" in files
+        puts, _ = dep.processes()[f"agent-{r}"]
+        assert keys.local_cmd(r) in puts and keys.plan(r) not in puts
+    base = files["base/systemd/distrecon-base.service"][0]
+    assert "--without world --without agents" in base
+    agent_unit = files[f"robot-{world.ids[0]}/systemd/distrecon-agent@.service"][0]
+    assert " agent " in agent_unit and "--robot %i" in agent_unit and "/agent-%i.json5" in agent_unit
+    assert keys.plan("*") in dep.processes()["coordinator"][0]
+    assert not [p for p in processes.run_processes(world, frozenset({"world", "agents"})) if p.verb == "agent"]

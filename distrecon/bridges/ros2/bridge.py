@@ -133,6 +133,8 @@ class Ros2Bridge(Node):
         self.latency: deque[float] = deque(maxlen=latency_window)  # s, state published -> command sent on
         self.sent_at: dict[int, float] = {}  # state tick -> monotonic time it was published
         self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot_id))
+        if world.local.enabled:  # the robot's own agent (on its computer): its local safety layer
+            self.subscribe(keys.local_cmd(robot_id))
         self.ros_bus.subscribe_absolute(self.measured.key(self.store), self.inbox_ros)
 
     # the ROS side enqueues too: the node's loop is the only thread that acts
@@ -209,6 +211,15 @@ class Ros2Bridge(Node):
             sent = self.sent_at.pop(msg["tick"], None)
             if sent is not None:
                 self.latency.append(time.monotonic() - sent)
+
+    def _on_local(self, key: str, payload: bytes) -> None:
+        """The agent's local command: it acts now if no coordinator command is in force."""
+        msg = self.decode(key, payload, schemas.LOCAL_COMMAND)
+        if msg is None or msg["header"]["robot"] != self.robot_id:
+            return
+        if self.gate.offer_local(msg, self._now(), immediate=True) is not None and self.gate.stopped[self.index]:
+            v, w = self.gate.current[self.index]
+            self._publish_twist(float(v), float(w))
 
     def run(self, epoch: float | None = None, serve: bool = False) -> int:
         """Tick k of the run is at wall-clock time epoch + k dt (the recorder's epoch unless
@@ -292,16 +303,21 @@ class Ros2Bridge(Node):
             if not self.gate.stopped[self.index]:  # the watchdog's next instant, on the run's clock
                 due = min(self.gate.last_rx[self.index] + timeout, self.gate.valid_until[self.index])
                 wake = min(wake, time.monotonic() + due - self._now() + 1e-3)
+            elif self.gate.on_local[self.index]:  # the local command's end
+                wake = min(wake, time.monotonic() + self.gate.local_until[self.index] - self._now() + 1e-3)
             ev = self.next_event(max(0.0, wake - time.monotonic()))
             if ev is not None and ev[0] == "msg":
                 if ev[1] == "\0ros":
                     self.isolated(self._on_ros, ev[2])
                 elif keys.kind(ev[1])[0] == "cmd":
                     self.isolated(self._on_cmd, ev[1], ev[2])
-            was_stopped = bool(self.gate.stopped[self.index])
-            self.gate.commands(self._now())  # the watchdog
-            if self.gate.stopped[self.index] and not was_stopped:
-                self._publish_twist(0.0, 0.0)
+                elif keys.kind(ev[1])[0] == "local":
+                    self.isolated(self._on_local, ev[1], ev[2])
+            was = (bool(self.gate.stopped[self.index]), bool(self.gate.on_local[self.index]))
+            self.gate.commands(self._now())  # the watchdog (or the local layer)
+            if self.gate.stopped[self.index] and was != (True, bool(self.gate.on_local[self.index])):
+                v, w = self.gate.current[self.index]  # zero, or the local command taking over
+                self._publish_twist(float(v), float(w))
             if time.monotonic() < tick_at:
                 continue
             self._tick(k, time.time() - epoch)
@@ -328,12 +344,14 @@ class Ros2Bridge(Node):
         for name, value in self.gate.counters.items():
             self.counters[name] = value
         if self.gate.stopped[self.index]:
-            self._publish_twist(0.0, 0.0)
+            v, w = self.gate.current[self.index]  # zero, or the agent's local command
+            self._publish_twist(float(v), float(w))
         if self.latest is not None and self.latest_rx > self.published_stamp:
             m = self.latest
             self.publish(keys.state(self.robot_id), schemas.robot_state(self.robot_id, k, t, m.pose, m.twist,
                                                                          self.gate.applied(self.index),
-                                                                         self.gate.heard(self.index)))
+                                                                         self.gate.heard(self.index),
+                                                                         bool(self.gate.on_local[self.index])))
             self.count("states_published")
             self.published_stamp = self.latest_rx
             self.sent_at[k] = time.monotonic()
