@@ -37,6 +37,7 @@ SAFETY_TOL = 1e-6  # m: min pair distance may fall this far below R_s (solver to
 
 
 STILL_SPEED = 1e-3  # m/s: a robot slower than this stands still
+MAX_SWITCHES = 1000  # switches to and from the local layer listed in metrics (all are counted)
 
 
 def compute_metrics(trace: Trace) -> dict:
@@ -275,11 +276,16 @@ def _local(world, s: Series) -> dict:
     still = (speed < STILL_SPEED).sum(axis=0) * dt if len(s.stamps) else np.zeros(world.n)
     on = s.on_local
     takeovers = int((on[1:] & ~on[:-1]).sum() + on[:1].sum()) if len(on) else 0
+    handbacks = int((on[:-1] & ~on[1:]).sum()) if len(on) else 0
+    changed = np.argwhere(np.diff(on.astype(np.int8), axis=0, prepend=0) != 0) if len(on) else np.zeros((0, 2), int)
+    switches = [{"t": float(s.stamps[k]), "robot": ids[i], "to": "local" if on[k, i] else "central"}
+                for k, i in changed[:MAX_SWITCHES]]
     return {"enabled": world.local.enabled,
             "time_local_s": {rid: float(on[:, i].sum() * dt) for i, rid in enumerate(ids)},
             "stood_still_s": {rid: float(still[i]) for i, rid in enumerate(ids)},
             "stood_still_total_s": float(np.sum(still)),
-            "takeovers": takeovers,
+            "takeovers": takeovers, "handbacks": handbacks,
+            "switches": switches,  # the first MAX_SWITCHES, in time order
             "solves": len(s.local_commands),
             "fallbacks": sum(1 for c in s.local_commands if c[2])}
 

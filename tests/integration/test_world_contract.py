@@ -42,10 +42,11 @@ class Implementation:
 def simulator(engine):
     def argv(clock):
         return [["world", str(WORLD), "--engine", engine, "--clock", clock, "--no-wait", "--duration", "3600",
-                 "--aux", "direct"]]  # the contract is on the plain keys: the channel is not a world
+                 "--aux", "direct", *LOCAL]]  # the contract is on the plain keys: the channel is not a world
     return Implementation(argv, ["world"], lambda robot: "world", frozenset({"lockstep"}))
 
 
+LOCAL = ("--set", "local.enabled=true")  # worlds take their agents' local commands (docs/world-contract.md)
 BRIDGE_EPOCH = {}  # the epoch the bridges of a clock were given (their run's instance)
 
 
@@ -58,7 +59,7 @@ def ros2_bridges(*ros_flags):
         for r in ROBOTS:
             out.append(["fake-ros2-robot", str(WORLD), "--robot", r, *ros_flags])
             out.append(["bridge", "ros2", str(WORLD), "--robot", r, "--aux", "direct", "--duration", "3600",
-                        "--epoch", epoch, *ros_flags])
+                        "--epoch", epoch, *LOCAL, *ros_flags])
         return out
     return argv
 
@@ -270,6 +271,31 @@ def test_commands_beyond_the_robots_limits_are_scaled_down(realtime_world):
     assert all(np.linalg.norm(m["twist"][:2]) <= limit + 1e-6 for _, m in w.states["r4"])
     assert math.hypot(x1 - x0, y1 - y0) <= limit * (t1 - t0) + 0.05
     assert w.counter("commands_limited", 1, robot="r4") >= 1
+
+
+def test_a_local_command_acts_only_while_no_coordinator_command_is_in_force(realtime_world):
+    """The local safety layer's seam: a robot whose coordinator commands stopped keeps moving on
+    its agent's local commands past cmd_timeout, says so in its states, and stops on the
+    watchdog once those stop too."""
+    w = realtime_world
+    w.wait_states("r5", 1)
+    drive(w, "r5", [0.3, 0.0], 0.5)
+    tick = w._tick
+    t_end = time.monotonic() + w.world.runtime.cmd_timeout + 1.0
+    while time.monotonic() < t_end:  # the coordinator is gone; the agent steers (a slow turn)
+        tick += 1
+        now = time.time() - w.epoch
+        w.bus.publish(keys.local_cmd("r5"), schemas.encode(schemas.local_command(
+            "r5", tick, now, "unicycle", [0.2, 0.5], now + 0.25, "solved", False)))
+        time.sleep(0.05)  # a local command stream at the control rate
+    last = w.latest("r5")
+    assert last.get("local") is True and np.linalg.norm(last["twist"][:2]) > 0.1
+    assert w.counter("local_takeovers", 1, robot="r5") >= 1
+    deadline = time.monotonic() + 3.0
+    while np.linalg.norm(w.latest("r5")["twist"]) > 1e-3:
+        assert time.monotonic() < deadline, "the robot did not stop once the local commands stopped"
+        time.sleep(0.01)  # polling with a deadline
+    assert w.counter("watchdog_stops", 1, robot="r5") >= 1
 
 
 @pytest.mark.parametrize("name", [n for n, impl in IMPLEMENTATIONS.items() if "lockstep" in impl.caps])

@@ -237,3 +237,21 @@ def test_an_agent_refuses_beacons_and_plans_from_the_future():
     agent.on_plan(schemas.plan("r1", 10**6, 1e6, [("r2", 0.0, 5.0, [0.0, 0.0])]))
     assert agent.heard == {} and agent.plan == {}
     assert agent.refused["future_beacon"] == 1 and agent.refused["future_plan"] == 1
+
+
+def test_the_agent_process_sends_its_robot_local_commands_over_the_bus():
+    """The node wiring, on a MemoryBus: a state whose command lapsed, through the node's own
+    decode, comes out as a LocalCommand on robot/<id>/local (and a plan, as the channel
+    delivers it, reaches the core)."""
+    from distrecon.nodes.agent import AgentNode
+    from distrecon.nodes.base import Clock
+    from distrecon.transport.bus import MemoryBus, MemoryHub
+
+    hub = MemoryHub()
+    node = AgentNode(SI, MemoryBus(hub), "r1", Clock("realtime"))
+    plan = schemas.plan("r1", 19, 0.95, [("r2", 0.5, 12.0, [CENTRE[0] + 5.0, CENTRE[1]])])
+    node.on_message(keys.delivered(keys.plan("r1")), schemas.encode(plan))
+    node.on_message(keys.state("r1"), schemas.encode(state("r1", 20, [*CENTRE[:2], 0.0], (-1, 0.5))))
+    sent = {key: schemas.Decoder.for_world(SI).decode(p) for key, p in hub.published}
+    assert set(node.hosted["r1"].core.plan) == {1}
+    assert sent["robot/r1/local"]["schema"] == schemas.LOCAL_COMMAND and sent["robot/r1/local"]["v"][0] > 0.1
