@@ -40,6 +40,9 @@ def cmd_bench(args) -> int:
         clocks = _known("clocks", args.clocks, ("lockstep", "realtime"))
 
         def progress(key, c):
+            if "skipped" in c:
+                print(f"{key}: skipped ({c['skipped']})", file=sys.stderr)
+                return
             print(f"{key}: exit {c['exit_code']}, min pair {c['min_pair_distance_m']:.3f} m, stood still "
                   f"{c['stood_still_s']:.1f} s, local {c['time_local_s']:.1f} s, windows "
                   f"{c['windows_satisfied']}/{c['windows_judged']}", file=sys.stderr)

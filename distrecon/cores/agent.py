@@ -123,7 +123,9 @@ class AgentCore:
         else:
             counts, sends, in_sync = [0] * self.world.n, {}, {}
         pose = None if self.layer is None else state["pose"]
-        out = [(keys.beacon(rid), schemas.beacon(rid, seq, t, counts, pose, state["twist"], local is not None))]
+        # "local" is what the robot executes (its state says), not whether we computed a standby
+        # command: a neighbour takes half a pair's barrier only from a robot that takes the other half
+        out = [(keys.beacon(rid), schemas.beacon(rid, seq, t, counts, pose, state["twist"], bool(state.get("local"))))]
         for peer, items in sends.items():
             pid = self.world.ids[peer]
             out.append((keys.bundle(rid, pid), schemas.bundle(rid, seq, t, pid, items,

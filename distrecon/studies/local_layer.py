@@ -34,7 +34,7 @@ log = logging.getLogger(__name__)
 
 BASE_LOST = 10.0  # s the coordinator is gone
 BASE_LOST_AT = 15.0  # s of run time it goes
-FAULTS = ("none", "loss30", "latency200", "outage5s", "partition10s", "base-lost")
+FAULTS = ("none", "loss10", "loss30", "burst", "latency200", "latency500", "outage5s", "partition10s", "base-lost")
 WORLDS = ("patrol5", "obstacles")
 LAYERS = ("central", "local")
 
@@ -87,8 +87,12 @@ def lockstep_cell(world_path: Path, fault: str, layer: str, out: Path, seconds: 
 def realtime_cell(world_path: Path, fault: str, layer: str, out: Path, seconds: float | None) -> dict:
     """One `up --clock realtime` run; for base-lost its coordinator is SIGKILLed at
     BASE_LOST_AT and restarted BASE_LOST s later."""
+    from distrecon import load_world
     from distrecon.protocol import keys, schemas
     from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus
+
+    if fault not in ("none", "base-lost"):
+        load_world(world_path, faults=FAULTS_DIR / f"{fault}.toml")  # WorldError: the fault does not fit the world
 
     argv = [sys.executable, "-m", "distrecon", "up", str(world_path), "--clock", "realtime", "--out", str(out), "-q",
             "--no-report", "--set", f"local.enabled={str(layer == 'local').lower()}"]
@@ -134,6 +138,8 @@ def matrix(worlds=WORLDS, faults=FAULTS, clocks=("lockstep", "realtime"), layers
            seconds: float | None = None, progress=None) -> dict:
     """Every cell, and a summary: unsafe cells (there must be none), and per (world, fault,
     clock) the local layer against central-only: stood still, deviation, windows."""
+    from distrecon.world.reader import WorldError
+
     cells: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -145,11 +151,15 @@ def matrix(worlds=WORLDS, faults=FAULTS, clocks=("lockstep", "realtime"), layers
                         key = f"{name} x {fault} x {clock} x {layer}"
                         log.info("local layer: %s", key)
                         cell_fn = lockstep_cell if clock == "lockstep" else realtime_cell
-                        cells[key] = cell_fn(path, fault, layer, tmp / key.replace(" x ", "-"), seconds)
+                        try:
+                            cells[key] = cell_fn(path, fault, layer, tmp / key.replace(" x ", "-"), seconds)
+                        except WorldError as exc:  # a fault file naming robots the world does not have
+                            cells[key] = {"skipped": str(exc)}
                         if progress:
                             progress(key, cells[key])
+    ran = {k: c for k, c in cells.items() if "skipped" not in c}
     pairs = {}
-    for key, c in cells.items():
+    for key, c in ran.items():
         base, layer = key.rsplit(" x ", 1)
         pairs.setdefault(base, {})[layer] = c
     compare = {base: {"stood_still_s": [p["central"]["stood_still_s"], p["local"]["stood_still_s"]],
@@ -159,6 +169,7 @@ def matrix(worlds=WORLDS, faults=FAULTS, clocks=("lockstep", "realtime"), layers
                       "min_pair_distance_m": [p["central"]["min_pair_distance_m"], p["local"]["min_pair_distance_m"]]}
                for base, p in pairs.items() if {"central", "local"} <= set(p)}
     return {"machine": {"cpus": os.cpu_count()}, "cells": cells, "summary": {
-        "cells": len(cells), "unsafe_cells": [k for k, c in cells.items() if c["safe"] is False],
-        "local_fallbacks": sum(c["local_fallbacks"] for c in cells.values()),
+        "cells": len(ran), "skipped": [k for k in cells if k not in ran],
+        "unsafe_cells": [k for k, c in ran.items() if c["safe"] is False],
+        "local_fallbacks": sum(c["local_fallbacks"] for c in ran.values()),
         "central_vs_local": compare}}

@@ -207,7 +207,10 @@ def test_an_agent_whose_robot_lost_the_base_sends_a_safe_local_command():
     out = dict(agent.step(state("r1", 20, pose, (-1, 0.5))))  # the command lapsed: the watchdog holds it
     cmd = out[keys.local_cmd("r1")]
     schemas.Decoder.for_world(SI).check(cmd, schemas.LOCAL_COMMAND)
-    assert out[keys.beacon("r1")]["local"] is True and cmd["valid_until"] == pytest.approx(1.0 + SI.local.horizon)
+    assert cmd["valid_until"] == pytest.approx(1.0 + SI.local.horizon)
+    assert out[keys.beacon("r1")]["local"] is False  # not until the robot executes it (its state says)
+    on_local = dict(state("r1", 21, pose, (-1, 0.5)), local=True)
+    assert dict(agent.step(on_local))[keys.beacon("r1")]["local"] is True
     # the nominal heads for r1's patrol target; whatever it is, r2 0.6 m away on +x is not closed on
     d = np.array([-0.6, 0.0])
     h = 0.36 - SI.safe_radius_ctrl**2
