@@ -17,7 +17,8 @@ Clocks:
   the commands of tick k: every robot's (without a channel) or the channel's ChannelTick(down, k)
   (with one: the channel delays and loses commands, so the world applies what has arrived).
   With the local layer it also waits for the local command of tick k of every robot that needs
-  one (`needs_local`, from the numbers its state carries) and whose agent is alive.
+  one (`needs_local`, from the numbers its state carries) and whose agent is alive, for at most
+  LOCAL_WAIT s (a live but stuck agent does not freeze the world: its robot stops on the watchdog).
   It re-publishes the states if the wait is long (0.5 s), so a message lost at start-up cannot
   stall the run. Reproducible, and as fast as the slowest process allows.
 * realtime: a fixed-rate loop on the monotonic clock; commands are applied as they are taken
@@ -48,6 +49,7 @@ log = logging.getLogger(__name__)
 
 RESUME_SPREAD = 10  # ticks the robots' newest recorded states may lie apart in a resume point
 COMMAND_BATCH = 10_000  # commands a realtime world takes in before it looks at its clock again
+LOCAL_WAIT = 2.0  # s of wall time a lockstep tick waits for a live agent's local command (as the channel's AGENT_WAIT)
 
 
 class WorldNode(Node):
@@ -156,8 +158,8 @@ class WorldNode(Node):
             got: dict[int, dict] = {}
             closed = False  # the channel's ChannelTick(down, k)
             local = set(np.flatnonzero(self.gate.needs_local(t)).tolist()) if self.local else set()
-            sent = time.monotonic()
-            while not (closed if self.channel else len(got) == n) or self._local_waiting(local):
+            sent = begun = time.monotonic()
+            while not (closed if self.channel else len(got) == n) or self._local_waiting(local, begun):
                 if self.stop.is_set():
                     return False
                 ev = self.next_event(0.05)
@@ -196,11 +198,16 @@ class WorldNode(Node):
             self.engine.step(commands, self.dt)
         return True
 
-    def _local_waiting(self, local: set[int]) -> bool:
+    def _local_waiting(self, local: set[int], begun: float) -> bool:
         """Whether a local command of this tick is still due: from a robot in `local` whose agent
-        is alive (a dead agent sends none; its robot then stops on the watchdog)."""
+        is alive (a dead agent sends none; its robot then stops on the watchdog), for at most
+        LOCAL_WAIT s after the tick began (monotonic `begun`)."""
         if local:
             local.intersection_update(i for i in local if processes.agent_name(self.world.ids[i]) in self.alive)
+        if local and time.monotonic() - begun > LOCAL_WAIT:
+            log.warning("world: going on without the local command of %s", ", ".join(self.world.ids[i] for i in sorted(local)))
+            self.count("local_late_ticks")
+            local.clear()
         return bool(local)
 
     def _realtime(self) -> bool:
