@@ -65,9 +65,6 @@ class AgentCore:
         self._plan_seq = -1
         self.now, self.seq = 0.0, 0  # our robot's newest state: its stamp (s) and tick
         self.refused: Counter[str] = Counter()  # beacons and plans from the future (they would lock out the present)
-        self.local_solves = 0
-        self.local_fallbacks = 0
-        self.local_ticks = 0
 
     def on_mesh(self, msg: dict) -> None:
         """A beacon or bundle the mesh delivered to us."""
@@ -182,9 +179,6 @@ class AgentCore:
         """The local command of this tick: the nominal filtered through the local QP."""
         neighbours = self.neighbours(t)
         step = self.layer.step(t, state["pose"], u_nom, neighbours, self._local_edge(t, state["pose"]))
-        self.local_solves += 1
-        self.local_fallbacks += int(step.fallback)
-        self.local_ticks += 1
         rid = self.robot_id
         msg = schemas.local_command(rid, seq, t, self.layer.mode, step.command, t + self.world.local.horizon,
                                     step.status, step.fallback)

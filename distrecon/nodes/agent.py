@@ -124,6 +124,10 @@ class AgentNode(Node):
     def _status_stamp(self, stamp: float) -> float:
         """The newest tick answered, as a stamp (s), with the counters that are sums over agents."""
         self.counters["items_received"] = sum(x.core.received_items for x in self.hosted.values())
+        for what in ("future_beacon", "future_plan"):  # the local layer's refusals (cores/agent.py)
+            n = sum(x.core.refused[what] for x in self.hosted.values())
+            if n:
+                self.counters[f"refused.{what}"] = n
         answered = [h.core.answered[0] for h in self.hosted.values() if h.core.answered]
         return max(answered) * self.world.control.dt if answered else stamp
 
