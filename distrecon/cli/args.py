@@ -210,7 +210,8 @@ def session(args) -> SessionOptions:
                                  "not with --mode, --listen or --connect")
     mode = args.mode or "peer"
     listen = tuple(args.listen) if args.listen else (("tcp/127.0.0.1:0",) if mode != "client" else ())
-    return SessionOptions(mode=mode, listen=listen, connect=tuple(args.connect or ()), config_file=args.zenoh_config)
+    options = SessionOptions(mode=mode, listen=listen, connect=tuple(args.connect or ()), config_file=args.zenoh_config)
+    return options.for_lockstep() if getattr(args, "clock", None) == "lockstep" else options
 
 
 # --- loading --------------------------------------------------------------------------------------

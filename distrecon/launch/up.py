@@ -233,9 +233,9 @@ class Up:
         conf = self.topology.config_file("up")
         if conf is not None:
             return SessionOptions(config_file=str(conf))
-        if self.topology.router:
-            return SessionOptions(mode="client", listen=(), connect=(self.hub,))
-        return SessionOptions(listen=(self.hub,))
+        own = (SessionOptions(mode="client", listen=(), connect=(self.hub,)) if self.topology.router
+               else SessionOptions(listen=(self.hub,)))
+        return own.for_lockstep() if self.clock == "lockstep" else own
 
     # --- supervision --------------------------------------------------------------------------
     def run(self) -> int:

@@ -13,16 +13,22 @@ Measured on this machine (zenoh 1.10.2): peer-to-peer round trip p50 46 us; a SI
 process's liveliness token disappears within 1 ms (its TCP link closes), a frozen one after its
 own lease, which we set to 2 s. The default publisher drops under load, so ours block (a
 bridge's drop: it must keep its pace, and its watchdog, when its link dies).
+
+Zenoh's own warnings (a link closed on its lease, a transport closed after a publisher blocked
+for 5 s) go to the process's stderr, hence its log under `up`: without them a message lost in
+Zenoh leaves no trace. RUST_LOG (e.g. `zenoh=debug`) chooses more; colours only on a terminal.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
+import os
 import re
 import socket
+import sys
 import threading
-from dataclasses import dataclass
 
 import zenoh
 
@@ -34,6 +40,14 @@ log = logging.getLogger(__name__)
 
 LEASE_MS = 2000  # a frozen process is declared gone after this (it advertises its own lease)
 CONNECT_TIMEOUT_MS = 30000  # a client retries its router this long at open, then fails loudly
+BLOCK_CLOSE_MS = 5000  # Zenoh's: a publisher blocked this long on a full queue closes its transport
+# Lockstep trades the quick verdict on a frozen peer for nothing lost: a transport closes when its
+# peer reads nothing for a lease or a publisher blocks for BLOCK_CLOSE_MS, and what was queued on
+# it is gone (measured: a subscriber stalled 8 s lost 2894 of 3000 messages with Zenoh's 5 s, 290
+# with a 2 s lease alone, none with these). A loaded lockstep run only slows (a recorder that fell
+# behind lost 84 ticks of states that way, stop 23), and a dead process still closes its link.
+LOCKSTEP_LEASE_MS = 10_000
+LOCKSTEP_BLOCK_CLOSE_MS = 60_000
 
 
 class SessionConfigError(UsageError, ValueError):
@@ -54,7 +68,7 @@ def zenoh_message(exc: Exception) -> str:
     return re.sub(r"\s+at \S+\.rs:\d+\.?", "", text).strip()
 
 
-@dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True)
 class SessionOptions:
     mode: str = "peer"  # peer | client | router
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
@@ -62,6 +76,11 @@ class SessionOptions:
     config_file: str | None = None  # a user's Zenoh config: used as is, our defaults not applied
     lease_ms: int = LEASE_MS
     connect_timeout_ms: int = CONNECT_TIMEOUT_MS  # a client gives up opening after this
+    block_close_ms: int = BLOCK_CLOSE_MS  # a publisher blocked this long closes its transport
+
+    def for_lockstep(self) -> "SessionOptions":
+        """These options with lockstep's patience (LOCKSTEP_LEASE_MS, LOCKSTEP_BLOCK_CLOSE_MS)."""
+        return dataclasses.replace(self, lease_ms=LOCKSTEP_LEASE_MS, block_close_ms=LOCKSTEP_BLOCK_CLOSE_MS)
 
     def config(self) -> zenoh.Config:
         """The Zenoh config; SessionConfigError for a file or endpoint Zenoh does not accept."""
@@ -83,6 +102,8 @@ class SessionOptions:
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("timestamping/enabled", "true")
         conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+        conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                          str(int(self.block_close_ms) * 1000))  # us
         conf.insert_json5("connect/retry", "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}")
         if self.mode == "router":  # read-only admin space: `@/<zid>/router` lists the sessions
             conf.insert_json5("adminspace", '{enabled: true, permissions: {read: true, write: false}}')
@@ -103,6 +124,24 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+_zenoh_log_started = False
+
+
+ZENOH_LOG = "warn,zenoh::net::runtime::orchestrator=error"  # not its start-up "scouting delay elapsed"
+
+
+def start_zenoh_log(level: str = ZENOH_LOG) -> None:
+    """Zenoh's log (Rust tracing, to stderr) at `level` unless RUST_LOG says otherwise; once per
+    process (Zenoh allows one subscriber)."""
+    global _zenoh_log_started
+    if _zenoh_log_started:
+        return
+    _zenoh_log_started = True
+    if not sys.stderr.isatty():
+        os.environ.setdefault("NO_COLOR", "1")  # log files, not terminals: no escape codes
+    zenoh.init_log_from_env_or(level)
+
+
 def _callback(fn):
     return zenoh.handlers.Callback(fn, indirect=False)
 
@@ -118,6 +157,7 @@ class ZenohBus:
         self.options = options
         self._congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         config = options.config()
+        start_zenoh_log()
         try:
             self.session = zenoh.open(config)
         except zenoh.ZError as exc:
