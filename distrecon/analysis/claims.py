@@ -61,6 +61,48 @@ def adaptive_reconnects_first(runs: dict[str, dict]) -> Claim:
     return Claim("C1-first", statement, held, {f"{p}_connected_at_s": (None if math.isinf(v) else v) for p, v in t.items()}, why)
 
 
+BASELINES = ("ftcbf", "ptcbf:15", "ptcbf:0.5")  # case study 1's
+
+
+def adaptive_reconnects_before_every_baseline(runs: dict[str, dict]) -> Claim:
+    """Case study 1 in the paper's own words: adaptive PT-CBF drives the pair to R_c "earlier
+    than the baselines", PT-CBF with Tp = 0.5 s among them (C1-first leaves that one out). A
+    short fixed Tp saturates the speed limit with slack, so it may well arrive first: measured,
+    not assumed."""
+    statement = "adaptive PT-CBF reconnects before every baseline (FT-CBF, PT-CBF 15 s and 0.5 s; first window)"
+    if "adaptive_ptcbf" not in runs or not all(p in runs for p in BASELINES):
+        return Claim("C1-every", statement, None, why=f"needs the policies adaptive_ptcbf, {', '.join(BASELINES)}")
+    need = ("adaptive_ptcbf", *BASELINES)
+    if why := _incomplete(runs, need):
+        return Claim("C1-every", statement, None, why=why)
+    t = {p: _reconnected_at(runs[p]) for p in need}
+    earlier = [p for p in BASELINES if t[p] <= t["adaptive_ptcbf"]]
+    held = not earlier
+    why = "" if held else "; ".join(f"{p} reconnected at {_fmt(t[p])} s" for p in earlier) + \
+        f", adaptive at {_fmt(t['adaptive_ptcbf'])} s"
+    return Claim("C1-every", statement, held, {f"{p}_connected_at_s": (None if math.isinf(v) else v)
+                                                 for p, v in t.items()}, why)
+
+
+def ftcbf_weakens_near_the_boundary(runs: dict[str, dict]) -> Claim:
+    """Case study 1: "FT-CBF weakens near the boundary and delays reconnection": its closing
+    speed over the last 0.5 m before R_c is below the adaptive law's (first window)."""
+    statement = "FT-CBF closes more slowly than adaptive PT-CBF over the last 0.5 m before R_c (first window)"
+    need = ("adaptive_ptcbf", "ftcbf")
+    if not all(p in runs for p in need):
+        return Claim("C1-boundary", statement, None, why="needs the policies adaptive_ptcbf and ftcbf")
+    if why := _incomplete(runs, need):
+        return Claim("C1-boundary", statement, None, why=why)
+    v = {p: (_first_edge(runs[p]) or {}).get("closing_speed_near_boundary") for p in need}
+    missing = [p for p in need if v[p] is None]
+    if missing:
+        return Claim("C1-boundary", statement, None,
+                     why=f"{', '.join(missing)}: no triggered reconnection reached R_c in the first window")
+    held = v["ftcbf"] < v["adaptive_ptcbf"]
+    why = "" if held else f"FT-CBF {v['ftcbf']:.3f} m/s >= adaptive {v['adaptive_ptcbf']:.3f} m/s"
+    return Claim("C1-boundary", statement, held, {f"{p}_closing_m_s": v[p] for p in need}, why)
+
+
 def short_ptcbf_misses(runs: dict[str, dict]) -> Claim:
     """Case study 1: PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit."""
     statement = "PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit"
@@ -114,12 +156,35 @@ def _below_mccst(runs: dict[str, dict], key: str, cid: str, what: str) -> Claim:
     return Claim(cid, statement, held, {"adaptive_ptcbf": a, "mccst": b, "ratio": (b / a) if a else None}, why)
 
 
+def mccst_stays_connected(runs: dict[str, dict]) -> Claim:
+    """Case study 2: "MCCST preserves global connectivity at all times" (the adaptive method
+    gives it up between contacts: its fraction is reported beside)."""
+    statement = "MCCST keeps the team's communication graph connected at every state"
+    if "mccst" not in runs:
+        return Claim("C2-connected", statement, None, why="needs the policy mccst")
+    if why := _incomplete(runs, ["mccst"]):
+        return Claim("C2-connected", statement, None, why=why)
+    if runs["mccst"].get("initially_connected") is False:
+        return Claim("C2-connected", statement, None, why="the team starts disconnected: nothing for MCCST to keep")
+    frac = runs["mccst"].get("connected_fraction")
+    if frac is None:
+        return Claim("C2-connected", statement, None, why="connected_fraction missing")
+    held = frac >= 1.0
+    measured = {"mccst": frac}
+    if "adaptive_ptcbf" in runs and runs["adaptive_ptcbf"].get("connected_fraction") is not None:
+        measured["adaptive_ptcbf"] = runs["adaptive_ptcbf"]["connected_fraction"]
+    return Claim("C2-connected", statement, held, measured, "" if held else f"connected at {frac:.1%} of the states")
+
+
 CLAIMS = [
     adaptive_reconnects_first,
+    adaptive_reconnects_before_every_baseline,
+    ftcbf_weakens_near_the_boundary,
     short_ptcbf_misses,
     every_edge_realised,
     lambda runs: _below_mccst(runs, "mean_control_deviation", "C2-deviation", "mean control deviation"),
     lambda runs: _below_mccst(runs, "mean_distance_to_target", "C2-target", "mean distance to the patrol target"),
+    mccst_stays_connected,
 ]
 
 

@@ -28,6 +28,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from distrecon.analysis.series import Series
+from distrecon.control.controller import speed_bounds
 from distrecon.protocol.trace import Trace
 from distrecon.stats import p50_p99_ms
 
@@ -58,6 +59,7 @@ def compute_metrics(trace: Trace) -> dict:
         gap = np.linalg.norm(s.centres[:, e[:, 0]] - s.centres[:, e[:, 1]], axis=2)  # (T, E)
         in_range = (gap <= R_c) & valid[:, None]
     else:
+        gap = np.zeros((len(s.stamps), len(edges)))
         in_range = np.zeros((len(s.stamps), len(edges)), bool)
     min_pair = math.inf
     comm_pairs: list[np.ndarray] = []
@@ -101,6 +103,7 @@ def compute_metrics(trace: Trace) -> dict:
         windows[k]["end"] = nxt if cyclic else windows[k]["deadline"]
 
     out_windows = []
+    closing = speed_bounds(world)[1]  # (N,) m/s each robot reaches in every direction
     for pos, k in enumerate(order):
         w = windows[k]
         start, deadline = w["start"], w["deadline"]
@@ -124,6 +127,8 @@ def compute_metrics(trace: Trace) -> dict:
             connected_at = float(s.stamps[hits[0]]) if len(hits) else None
             rec = _edge_record(name, trig, connected_at, run_end, slack_used.get((k, name), 0.0),
                                hold_slack.get((k, name), 0.0))
+            rec["floor_s"], rec["over_floor"] = _floor(rec, world.comm_radius_ctrl, float(closing[i] + closing[j]))
+            rec["closing_speed_near_boundary"] = _closing_near_boundary(s.stamps, gap[:, q], rec, R_c)
             rec["cut_off"] = _cut_off(world, name, start, deadline)
             # realised while a robot of it ran on its local layer: without the base
             rec["without_base"] = bool(len(hits) and (s.on_local[hits[0], i] or s.on_local[hits[0], j]))
@@ -170,7 +175,11 @@ def compute_metrics(trace: Trace) -> dict:
         "prediction": _prediction(s),
         "rejected_messages": dict(getattr(trace, "rejected", {}) or {}),
         "nodes": s.nodes,
+        "reconnection_over_floor": _over_floor(out_windows),
         "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
+        # triggers farther apart than the task's reach (control.reach): Tp_max did not cover them
+        "triggers_beyond_reach": sum(1 for m in s.status for e in m["events"]
+                                     if e.get("kind") == "trigger" and e.get("beyond_reach") is True),
         "missing_nominal_ticks": sum(1 for m in s.status if m.get("missing_nominal")),
         "links": links,
         "local": dict(_local(world, s), edges_without_base=[
@@ -178,6 +187,10 @@ def compute_metrics(trace: Trace) -> dict:
             for w in out_windows for e in w["edges"] if e["without_base"]]),
         "age_of_information": aoi,
         "data": data,
+        # the fraction of state stamps at which the communication graph itself is connected
+        # (MCCST's promise: at all times; the reconnection methods give it up between contacts)
+        "connected_fraction": float(np.mean([_union_connected(n, [comm_pairs[k]]) for k in np.flatnonzero(valid)]))
+        if valid.any() else None,
         # judged at the first stamp at which every robot's state is known (realtime and bridge
         # runs start with some robots unseen)
         "initially_connected": _union_connected(n, [comm_pairs[k] for k in np.flatnonzero(valid)[:1]])
@@ -186,9 +199,20 @@ def compute_metrics(trace: Trace) -> dict:
         "run_complete": bool(run_end >= world.duration - 0.5 * dt),
         # the trace ended without its footer (a killed recorder, a full disk): read up to there
         "trace_truncated": bool(getattr(trace, "truncated", False)),
+        "states_unrecorded": _states_unrecorded(s),
         # what produced the run (the trace's meta record; empty for traces older than this field)
         "versions": dict(trace.meta.get("versions", {})),
     }
+
+
+def _states_unrecorded(s: Series) -> int | None:
+    """Robot states published (the world's and bridges' final `states_published` counters)
+    that the trace lacks; None when no process reported the count. 0 in a whole lockstep trace;
+    more means the recorder lost messages (a Zenoh transport closed under load, say). A
+    restarted world's counter starts again, so this can only undercount."""
+    published = [c["states_published"] for c in s.nodes.values()
+                 if isinstance(c, dict) and isinstance(c.get("states_published"), int)]
+    return max(0, sum(published) - s.state_records) if published else None
 
 
 def _links(world, counters: dict) -> dict:
@@ -343,6 +367,10 @@ def outcome(metrics: dict) -> tuple[int, str]:
     if not metrics.get("run_complete"):
         problems.append(f"the run ended at {metrics.get('duration_s', 0):.2f} s, before its duration"
                         + (" (the trace is truncated)" if metrics.get("trace_truncated") else ""))
+    lost = metrics.get("states_unrecorded") or 0
+    if lost and metrics.get("run", {}).get("clock") == "lockstep":  # realtime: reported, not judged
+        problems.append(f"the trace lacks {lost} of the robot states the world published (the recorder lost "
+                        f"them: see its log)")
     if metrics.get("safety_ok") is False:
         problems.append(f"safety violated (min pair distance {metrics['min_pair_distance']:.3f} m < R_s "
                         f"{metrics['safety_radius']:.3f} m)")
@@ -380,6 +408,43 @@ def _edge_record(name, trig, connected_at, run_end, slack, hold_slack) -> dict:
         "slack_used": slack > 0.0, "max_slack": slack,
         "hold_slack_used": hold_slack > 0.0,
     }
+
+
+def _over_floor(windows: list[dict]) -> dict | None:
+    """Median and largest reconnection time over its physical floor, over the triggered edges
+    that reconnected (None without any): how far the law's deadline keeps robots from their best."""
+    ratios = [e["over_floor"] for w in windows for e in w["edges"] if e.get("over_floor") is not None]
+    if not ratios:
+        return None
+    return {"median": float(np.median(ratios)), "max": float(np.max(ratios)), "edges": len(ratios)}
+
+
+NEAR_BOUNDARY = 0.5  # m: "near the boundary" is the last NEAR_BOUNDARY before R_c
+
+
+def _closing_near_boundary(stamps: np.ndarray, gap: np.ndarray, rec: dict, R_c: float) -> float | None:
+    """Mean closing speed (m/s) of a triggered reconnection over its last NEAR_BOUNDARY m before
+    R_c (robot centres, from the trigger to the contact): where the paper says FT-CBF weakens.
+    None without a trigger followed by a contact, or without two states in that band."""
+    tau, at = rec["triggered_at"], rec["connected_at"]
+    if tau is None or at is None or at < tau:
+        return None
+    k = np.flatnonzero((stamps >= tau - 1e-9) & (stamps <= at + 1e-9) & (gap <= R_c + NEAR_BOUNDARY))
+    if len(k) < 2 or stamps[k[-1]] <= stamps[k[0]]:
+        return None
+    return float((gap[k[0]] - gap[k[-1]]) / (stamps[k[-1]] - stamps[k[0]]))
+
+
+def _floor(rec: dict, R_c: float, closing_speed: float) -> tuple[float | None, float | None]:
+    """(floor_s, over_floor): the physical minimum (d - R_c) / (a_i + a_j) of a reconnection from
+    the trigger's separation d (control points; a the speed each reaches in every direction, as
+    validate's), and the measured reconnection time over it. None where either is unknown."""
+    h = rec["h_at_trigger"]
+    if h is None or h >= 0 or closing_speed <= 0:
+        return None, None
+    floor = (math.sqrt(R_c**2 - h) - R_c) / closing_speed
+    took = rec["reconnection_time"]
+    return floor, (took / floor if took is not None and floor > 0 else None)
 
 
 def _union_connected(n: int, pair_sets: list[np.ndarray]) -> bool:

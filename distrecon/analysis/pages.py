@@ -224,11 +224,20 @@ def summary(metrics: dict) -> str:
         state = {True: "satisfied", False: "NOT satisfied", None: "open (run ended first)"}[w["satisfied"]]
         lines.append(f"window {w['index']}  [{w['start']:.2f}, {w['deadline']:.2f}] s  "
                      f"t_max_trigger {w['t_max_trigger']:.2f} s  {state}")
-        lines.append("    edge        trigger     Tp   connect  within Tp  slack")
+        lines.append("    edge        trigger     Tp   connect  within Tp  slack   / floor")
         for e in w["edges"]:
             within = {True: "yes", False: "NO", None: "-"}[e["within_tp"]]
+            ratio = e.get("over_floor")
             lines.append(f"    {e['edge'][0]:>4}-{e['edge'][1]:<5} {t(e['triggered_at'])} {t(e['tp'])} "
-                         f"{t(e['connected_at'])}  {within:>6}     {'yes' if e['slack_used'] else 'no'}")
+                         f"{t(e['connected_at'])}  {within:>6}     {'yes' if e['slack_used'] else 'no ':<3}  "
+                         + (f"{ratio:6.1f}x" if ratio is not None else "     -"))
+    of = metrics.get("reconnection_over_floor")
+    if of:
+        lines.append(f"reconnection time / physical floor (d - R_c) / (a_i + a_j): median {of['median']:.1f}x, "
+                     f"max {of['max']:.1f}x over {of['edges']} reconnections")
+    if metrics.get("triggers_beyond_reach"):
+        lines.append(f"{metrics['triggers_beyond_reach']} triggers farther apart than the task's reach "
+                     f"(Tp_max did not cover them)")
     mp = metrics["min_pair_distance"]
     lines.append(f"safety: min pair distance {mp:.3f} m vs R_s {metrics['safety_radius']:.3f} m -> "
                  f"{'ok' if metrics['safety_ok'] else 'VIOLATED'}" if mp is not None else "safety: single robot")

@@ -37,6 +37,7 @@ class Series:
         self.bundles: list[tuple[float, int, int, int]] = []  # delivered: (stamp, sender, receiver, bytes)
         self.local_commands: list[tuple[float, int, bool]] = []
         self.ended = False
+        self.state_records = 0  # robot/<id>/state messages of the world's robots, repeats included
         for topic, msg in trace.records():
             kind, robot = keys.kind(topic)
             if topic.startswith(keys.AUX + "/"):
@@ -44,6 +45,7 @@ class Series:
                     self.bundles.append((msg["header"]["stamp"], index[robot], index[msg["peer"]], msg["size"]))
                 continue  # deliveries: the ground truth is what was published
             if kind == "state" and robot in index:
+                self.state_records += 1
                 states[msg["header"]["stamp"]][index[robot]] = msg["pose"] + msg["twist"] + [float(msg.get("local", False))]
             elif kind == "local" and robot in index:
                 self.local_commands.append((msg["header"]["stamp"], index[robot], bool(msg["fallback"])))

@@ -4,7 +4,7 @@ file, a bad flag value) print one line and exit with code 2, a run that could no
 exits 1.
 
     args.py         argument types, flag groups, loading a world from the arguments
-    experiments.py  validate, run, compare, sweep, report, snapshot
+    experiments.py  validate, run, compare, sweep, tune, report, snapshot
     launch.py       up, deploy
     processes.py    world, agent, coordinator, channel, recorder, router, bridge, fake-ros2-robot
     bench.py        bench

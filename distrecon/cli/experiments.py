@@ -1,5 +1,5 @@
-"""The verbs that simulate and report in one process: validate, run, compare, sweep, report,
-snapshot, animate."""
+"""The verbs that simulate and report in one process: validate, run, compare, sweep, tune,
+report, snapshot, animate."""
 
 from __future__ import annotations
 
@@ -36,7 +36,9 @@ def cmd_validate(args) -> int:
     print(report(world, feas))
     a.json_result(args, {"world": world.name, "source": world.source, "policy": str(world.reconnection.policy),
                          "ok": feas.ok, **dataclasses.asdict(feas)})
-    return 0 if feas.ok or world.reconnection.accept_infeasible else 1
+    # accept_infeasible excuses a row the speed limits cannot meet, never a window too short for
+    # the deadline: that is a schedule no robot can keep
+    return 0 if feas.ok or (world.reconnection.accept_infeasible and feas.window_ok) else 1
 
 
 def cmd_run(args) -> int:
@@ -96,6 +98,39 @@ def cmd_sweep(args) -> int:
                    vary=dict(args.vary or ()), workers=args.jobs, progress=a.progress(args))
     print((out / "report.md").read_text())
     a.json_result(args, {"out": out, "report": out / "report.md", **result})
+    return 0
+
+
+def cmd_tune(args) -> int:
+    import tomllib
+
+    from distrecon.studies.tune import table, tune
+    from distrecon.world.overrides import apply as apply_overrides
+
+    world, text = a.load(args)
+    if not world.union_edges:
+        raise UsageError(f"{args.world}: no union graph, nothing to tune")
+    if world.reconnection.policy.kind != "adaptive_ptcbf":
+        raise UsageError(f"{args.world}: tune chooses the adaptive law's parameters; the world's policy is "
+                         f"{world.reconnection.policy} (--set reconnection.policy=adaptive_ptcbf)")
+    if args.simulate < 0:
+        raise UsageError(f"--simulate {args.simulate}: the number of candidates to run, >= 0")
+    if args.margin is not None and args.margin < 1.0:
+        raise UsageError(f"--margin {args.margin:g}: must be >= 1 (c = the largest the speed limits allow / margin)")
+    out = Path(args.out) if args.out else a.default_out(world, "-tune")
+    data = apply_overrides(tomllib.loads(text), a.overrides(args), args.world)
+    result = tune(world, data, str(args.world), out, simulate=args.simulate, margin=args.margin,
+                  engine=args.engine or "kinematic", workers=args.jobs, progress=a.progress(args))
+    print(table(result))
+    if args.write and result["chosen_text"]:
+        Path(args.write).write_text(f"# tuned by distrecon tune from {args.world} ({result['chosen']}): "
+                                    f"reconnection c, rho, alpha, m; comments of the original are not kept\n"
+                                    + result["chosen_text"])
+        print(f"wrote {args.write}")
+    elif args.write:
+        log.warning("tune: nothing written to %s: %s", args.write, "no candidate run kept every window safely"
+                    if args.simulate > 0 else "nothing was run (--simulate 0)")
+    a.json_result(args, {"out": out, **{k: v for k, v in result.items() if k != "chosen_text"}})
     return 0
 
 
@@ -223,6 +258,21 @@ def add(sub) -> None:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     a.json_flag(p)
     p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("tune", help="the reconnection parameters (c, rho, alpha, m) with the shortest deadline the "
+                       "speed limits guarantee, the best measured by running them")
+    a.world_arg(p)
+    p.add_argument("--simulate", type=int, default=3, metavar="K",
+                   help="run the world's parameters and the K best candidates (default 3; 0: predict only)")
+    p.add_argument("--margin", type=float, default=None,
+                   help="c = the largest c the speed limits allow / margin (default 1.25)")
+    p.add_argument("--out", help="output directory of the runs (default runs/<world>-<policy>-tune)")
+    p.add_argument("--write", metavar="FILE", help="write the chosen candidate's world file here")
+    p.add_argument("--jobs", type=a.positive_int, help="runs at a time (default: the number of cores)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    a.override_flags(p, policy_flag=False, aux=False)  # --engine among them: the runs' (default kinematic)
+    a.json_flag(p)
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("report", help="re-draw every figure and report.md from saved traces")
     p.add_argument("dir", help="a run, compare or sweep directory")

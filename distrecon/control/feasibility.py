@@ -11,14 +11,15 @@ time x = s / Tp is independent of c:
     V(x) = V0 (1 - J(x) / (1 + alpha))^(1 / (1 - rho)),   J(x) = alpha x + ((1-x)^(1-m) - 1) / (m - 1)
 
 so the demand c mu(x) V(x)^rho is proportional to c and the capacity 2 sqrt(R_c^2 + V) (a_i + a_j)
-is not. For every separation d0 in (R_c, D] and every x up to reconnection we compare the two;
+is not. For every separation d0 in (R_c, d_ij] (d_ij the farthest the pair can be at its trigger,
+`control.reach`) and every x up to reconnection we compare the two;
 the smallest capacity/demand ratio says whether the row can be met and, times c, the largest c
 that the speed limits allow. The check is per edge and assumes no other row competes for the
 robots' speed (a robot in several active edges shares its budget; the QP's slack reports it).
 
 The baselines are checked the same way against their own laws: PT-CBF with a fixed Tp along
 V = V0 exp(-c int mu), FT-CBF along V^(1-rho) falling linearly to 0 at T_FT; their deadlines
-(Tp, T_FT from D) must fit between t_max_trigger and the window's end.
+(Tp, T_FT from the reach) must fit between t_max_trigger and the window's end.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from distrecon.control import reach
 from distrecon.control.controller import speed_bounds
 from distrecon.control.laws import ft_bound
 from distrecon.control.scheduler import t_max_trigger_offset, tp_max
@@ -43,8 +45,9 @@ class EdgeCheck:
     worst_ratio: float  # min capacity / demand along ideal trajectories (>= 1: feasible)
     worst_separation: float  # d0 of the worst case, m
     worst_fraction: float  # s / Tp of the worst case
-    tp_at_diagonal: float  # guaranteed deadline from separation D, s
-    fastest_at_diagonal: float  # physical minimum (D - R_c) / (a_i + a_j), s
+    reach: float  # d_ij, the farthest the pair can be at its trigger (control.reach), m
+    tp_at_reach: float  # the deadline the law guarantees from separation d_ij, s
+    fastest_at_reach: float  # physical minimum (d_ij - R_c) / (a_i + a_j), s
 
     @property
     def feasible(self) -> bool:
@@ -53,7 +56,9 @@ class EdgeCheck:
 
 @dataclass(frozen=True)
 class Feasibility:
-    tp_max: float
+    tp_max: float  # from the task's reach (control.reach), s
+    tp_max_arena: float  # the paper's, from the arena diagonal, s
+    reach_from_task: bool  # tp_max is the task's bound, not the diagonal's
     t_max_offset: float
     window_length: float
     window_mode: str
@@ -63,6 +68,7 @@ class Feasibility:
     deadline_ok: bool
     largest_c: float
     problems: list[str]
+    window_ok: bool = True  # a trigger at t_max_trigger still has its whole deadline in the window
 
     @property
     def ok(self) -> bool:
@@ -108,31 +114,36 @@ def _ideal_demand(world: World, kind: str, tp_fixed: float | None, V0: np.ndarra
 
 def check_edge(world: World, i: int, j: int, n_sep: int = 200, n_time: int = 400) -> EdgeCheck:
     """The reconnection row of the world's policy along its ideal trajectories from every
-    separation in (R_c, D], against the speed the pair (i, j) has."""
+    separation in (R_c, d_ij] (the pair's reach, `control.reach`), against the speed the pair
+    (i, j) has."""
     policy = world.reconnection.policy
     _, inscribed = speed_bounds(world)
     A = float(inscribed[i] + inscribed[j])
     R = world.comm_radius_ctrl
-    D = world.arena.diagonal
-    d0 = np.linspace(R, D, n_sep + 1)[1:]
+    d_max = reach.edge_reach(world, i, j)  # the farthest this pair can be at its trigger
+    d0 = np.linspace(R, d_max, n_sep + 1)[1:]
     V, demand, x = _ideal_demand(world, policy.kind, policy.tp, d0**2 - R**2, n_time)
     capacity = 2.0 * np.sqrt(R**2 + V) * A
     ratio = np.where(demand > 0, capacity / np.maximum(demand, 1e-300), np.inf)
     k = np.unravel_index(np.argmin(ratio), ratio.shape)
     return EdgeCheck(edge=(world.ids[i], world.ids[j]), closing_speed=A, worst_ratio=float(ratio[k]),
-                     worst_separation=float(d0[k[0]]), worst_fraction=float(x[k[1]]),
-                     tp_at_diagonal=law_deadline_max(world), fastest_at_diagonal=(D - R) / A)
+                     worst_separation=float(d0[k[0]]), worst_fraction=float(x[k[1]]), reach=d_max,
+                     tp_at_reach=law_deadline(world, d_max**2 - R**2), fastest_at_reach=(d_max - R) / A)
 
 
-def law_deadline_max(world: World) -> float:
-    """The longest deadline the policy's law promises after a trigger (from separation D), s."""
+def law_deadline(world: World, h: float) -> float:
+    """The deadline the policy's law promises after a trigger at |h_c| = h (m^2), s."""
     r = world.reconnection
-    h_max = world.arena.diagonal**2 - world.comm_radius_ctrl**2
     if r.policy.kind == "ptcbf":
         return float(r.policy.tp)
     if r.policy.kind == "ftcbf":
-        return float(ft_bound(h_max, r.c, r.rho))
-    return tp_max(world)
+        return float(ft_bound(h, r.c, r.rho))
+    return tp_max(world, h)
+
+
+def law_deadline_max(world: World) -> float:
+    """The longest deadline the policy's law promises after a trigger within reach, s."""
+    return law_deadline(world, reach.h_max(world))
 
 
 def analyse(world: World) -> Feasibility:
@@ -173,9 +184,25 @@ def analyse(world: World) -> Feasibility:
                             f"{1 / ch.worst_ratio:.2f}x the speed the robots have (worst from "
                             f"{ch.worst_separation:.2f} m at {ch.worst_fraction:.2f} of its deadline)")
     worst = min((ch.worst_ratio for ch in checks), default=math.inf)
-    return Feasibility(tp_max=tpm, t_max_offset=offset, window_length=w.length, window_mode=w.mode,
+    return Feasibility(tp_max=tpm, tp_max_arena=tp_max(world, reach.h_max_arena(world)),
+                       reach_from_task=reach.from_task(world), t_max_offset=offset, window_length=w.length,
+                       window_mode=w.mode,
                        windows=windows, union_connected=union_connected, edges=checks,
-                       deadline_ok=deadline_ok, largest_c=rc.c * worst, problems=problems)
+                       deadline_ok=deadline_ok, largest_c=rc.c * worst, problems=problems,
+                       window_ok=deadline_ok and (offset > 0 or not world.union_edges))
+
+
+def _tp_max_line(world: World, f: Feasibility) -> str:
+    """Tp_max, where its |h_max| comes from, and the paper's from the diagonal beside it."""
+    h_arena = reach.h_max_arena(world)
+    if not f.reach_from_task:
+        why = ("reconnection.reach = \"arena\"" if world.reconnection.reach == "arena"
+               else "no task bound tighter than the diagonal")
+        return f"Tp_max = {f.tp_max:.2f} s   (|h_max| = D^2 - R_c^2 = {h_arena:.2f} m^2; {why})"
+    d = math.sqrt(reach.h_max(world) + world.comm_radius_ctrl**2)
+    return (f"Tp_max = {f.tp_max:.2f} s from the tasks (no union edge farther than {d:.2f} m apart at a trigger, "
+            f"each robot within {reach.margin(world):g} m of its route; |h_max| = {reach.h_max(world):.2f} m^2); "
+            f"from the arena diagonal it would be {f.tp_max_arena:.2f} s")
 
 
 def report(world: World, f: Feasibility) -> str:
@@ -187,24 +214,26 @@ def report(world: World, f: Feasibility) -> str:
         + (f" (control points l = {world.projection:g} m ahead: R_c - 2l = {world.comm_radius_ctrl:g} m, "
            f"R_s + 2l = {world.safe_radius_ctrl:g} m)" if world.projection else ""),
         f"c = {rc.c:g}, rho = {rc.rho:g}, alpha = {rc.alpha:g}, m = {rc.m}",
-        f"Tp_max = {f.tp_max:.2f} s   (|h_max| = D^2 - R_c^2 = {world.arena.diagonal**2 - world.comm_radius_ctrl**2:.2f} m^2)",
+        _tp_max_line(world, f),
         f"windows: {f.window_mode}, T = {f.window_length:g} s, t_max_trigger = {f.t_max_offset:.2f} s after each "
         f"window start ({'given' if rc.window.t_max_trigger is not None else 'T - Tp_max'})",
     ]
     for k, s0, tm, dl in f.windows:
         lines.append(f"    window {k}: [{s0:.2f}, {dl:.2f}) s, t_max_trigger = {tm:.2f} s")
     edges = ", ".join(f"{a}-{b}" for a, b in rc.union_graph)
-    lines.append(f"union graph: {edges}  -> {'connected' if f.union_connected else 'NOT connected'}" if edges
+    how = "auto (the minimum spanning tree of the tasks' meeting costs): " if rc.union_auto else ""
+    lines.append(f"union graph: {how}{edges}  -> {'connected' if f.union_connected else 'NOT connected'}" if edges
                  else "union graph: none (nothing to reconnect)")
     if not rc.policy.schedules:
         lines.append(f"policy {rc.policy} schedules no reconnection: it makes no prescribed-time promise")
     else:
-        lines.append(f"feasibility of the {rc.policy} row (ideal trajectories from every separation in (R_c, D]):")
+        lines.append(f"feasibility of the {rc.policy} row (ideal trajectories from every separation in "
+                     f"(R_c, d_ij], d_ij the pair's reach):")
     for ch in f.edges:
         lines.append(f"    {ch.edge[0]}-{ch.edge[1]}: closing speed {ch.closing_speed:.2f} m/s, capacity/demand "
-                     f">= {ch.worst_ratio:.2f} ({'ok' if ch.feasible else 'INFEASIBLE'}); from D the guarantee "
-                     f"is {ch.tp_at_diagonal:.2f} s vs a physical minimum of {ch.fastest_at_diagonal:.2f} s "
-                     f"({ch.tp_at_diagonal / ch.fastest_at_diagonal:.1f}x)")
+                     f">= {ch.worst_ratio:.2f} ({'ok' if ch.feasible else 'INFEASIBLE'}); from its reach "
+                     f"{ch.reach:.2f} m the guarantee is {ch.tp_at_reach:.2f} s vs a physical minimum of "
+                     f"{ch.fastest_at_reach:.2f} s ({ch.tp_at_reach / ch.fastest_at_reach:.1f}x)")
     if f.edges:
         lines.append(f"largest c these speed limits allow: {f.largest_c:.3g} (world: {rc.c:g})")
     if rc.policy.kind == "adaptive_ptcbf":
@@ -218,5 +247,6 @@ def report(world: World, f: Feasibility) -> str:
         for p in f.problems:
             lines.append(f"PROBLEM: {p}")
         lines.append("prescribed-time guarantee: does NOT hold"
-                     + (" (accepted by the world: reconnection.accept_infeasible = true)" if rc.accept_infeasible else ""))
+                     + (" (accepted by the world: reconnection.accept_infeasible = true)" if rc.accept_infeasible and f.window_ok
+                        else " (the window is too short for the deadline: not accepted)" if rc.accept_infeasible else ""))
     return "\n".join(lines)

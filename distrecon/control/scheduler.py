@@ -29,21 +29,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from distrecon.control import reach
 from distrecon.control.laws import ReconnectionLaw, adaptive_tp
 from distrecon.world.model import Phi, World
 
 WAITING, ACTIVE, CONNECTED, DONE = "waiting", "active", "connected", "done"
 
 
-def tp_max(world: World) -> float:
-    """Tp_max = |h_max|^(1-rho) / (c (1-rho) (1+alpha)), |h_max| = D^2 - R_c^2 (s).
-
-    D is the arena diagonal and R_c the control points' communication radius: no trigger can
-    happen farther apart, so no adaptive Tp is longer.
-    """
+def tp_max(world: World, h_max: float | None = None) -> float:
+    """Tp_max = |h_max|^(1-rho) / (c (1-rho) (1+alpha)) (s), |h_max| = d^2 - R_c^2 from the
+    largest separation d a union edge can have at its trigger (`control.reach`: from the
+    robots' tasks, or the arena diagonal D): no adaptive Tp of a trigger within reach is
+    longer. h_max (m^2) overrides the world's (validate compares the diagonal's)."""
     r = world.reconnection
-    h_max = world.arena.diagonal**2 - world.comm_radius_ctrl**2
-    return float(adaptive_tp(h_max, r.c, r.rho, r.alpha))
+    return float(adaptive_tp(reach.h_max(world) if h_max is None else h_max, r.c, r.rho, r.alpha))
 
 
 def t_max_trigger_offset(world: World) -> float:
@@ -104,6 +103,7 @@ class Scheduler:
         self.edges = [EdgeStatus(e) for e in self.world.union_edges]
         self._pairs = np.array(self.world.union_edges, dtype=np.int64).reshape(-1, 2)
         self._offset = t_max_trigger_offset(self.world)
+        self._h_reach = reach.h_max(self.world)  # a trigger farther apart is beyond the task's bound
         r = self.world.reconnection
         self._c_mu0 = r.c * (1.0 + r.alpha)
         if self.acts and self.law is None:
@@ -171,7 +171,7 @@ class Scheduler:
                 e.tp = float(self.law.tp(e.h_tau))
                 events.append({"kind": "trigger", "window": win.index, "edge": list(e.edge), "t": t,
                                "h": e.h_tau, "tp": e.tp, "weight": e.weight,
-                               "forced": not e.weight > 0})
+                               "forced": not e.weight > 0, "beyond_reach": -e.h_tau > self._h_reach + 1e-9})
             if e.state == ACTIVE and connected[k]:
                 self._connect(e, t, events)
             exchanged = released is not None and released[k]

@@ -110,7 +110,8 @@ def run_trace(world: World, out_dir: str | Path, *, world_text: str, faults_text
             deliver(channel.close_down(k, t), t)
             engine.step(gate.commands(t), dt)
             bar.update(1)
-        for node, counters in (("channel", channel.counters()), ("world", dict(gate.counters))):
+        world_counters = dict(gate.counters, states_published=(ticks + 1) * len(ids))  # as the world process counts
+        for node, counters in (("channel", channel.counters()), ("world", world_counters)):
             tw.write(keys.node_status(node), schemas.node_status(node, node, 1, ticks * dt, counters, final=True))
     bar.close()
     engine.close()

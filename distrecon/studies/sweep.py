@@ -22,6 +22,7 @@ from distrecon.studies.pool import failed, pool_map
 from distrecon.world.generate import patrol_world, to_toml
 from distrecon.world.load import load_world, parse_world
 from distrecon.world.model import World
+from distrecon.world.reader import WorldError
 from distrecon.world.overrides import apply as apply_overrides
 
 
@@ -51,6 +52,23 @@ def _sweep_one(world_text: str, out: str) -> dict:
             "mean_distance_to_target": m["mean_distance_to_target"], "qp_p50_ms": m["qp"]["p50_ms"]}
 
 
+def _refuse_short_windows(settings: list, jobs: list) -> None:
+    """WorldError, before any run, naming the settings whose window cannot hold the deadline
+    (a trigger at t_max_trigger = T - Tp_max must still reconnect inside the window): such runs
+    would measure a schedule the theorem does not cover (every edge forced at the window start)."""
+    from distrecon.control.feasibility import analyse
+
+    short = []
+    for (n, T, combo, c), (_, text, _) in zip(settings, jobs):
+        f = analyse(parse_world(tomllib.loads(text), source="sweep", check_assets=False))
+        if not f.window_ok and (n, T) not in {s[:2] for s in short}:
+            short.append((n, T, f.tp_max))
+    if short:
+        raise WorldError("sweep --windows", "", "windows longer than Tp_max, so that a trigger at t_max_trigger "
+                         "can still reconnect inside its window: "
+                         + "; ".join(f"n = {n}, T = {T:g} s < Tp_max = {tp:.2f} s" for n, T, tp in short), has_got=False)
+
+
 def combinations(vary: dict[str, list]) -> list[dict]:
     """Every combination of the varied keys' values ([{}] when nothing is varied)."""
     keys = sorted(vary)
@@ -71,10 +89,11 @@ def sweep(world_path: str, robots: list[int], windows: list[float], configs: int
     for combo in combos:  # a bad key or value is the user's error, found before the first run
         parse_world(sweep_world(template, robots[0], windows[0], 0, engine, combo),
                     source=f"sweep --vary {', '.join(f'{k}={v:g}' for k, v in combo.items())}", check_assets=False)
-    out.mkdir(parents=True, exist_ok=True)
     settings = [(n, T, combo, c) for n in robots for T in windows for combo in combos for c in range(configs)]
     jobs = [(_sweep_one, to_toml(sweep_world(template, n, T, c, engine, combo)),
              str(out / "runs" / _run_name(n, T, combo, c))) for n, T, combo, c in settings]
+    _refuse_short_windows(settings, jobs)
+    out.mkdir(parents=True, exist_ok=True)
     results = pool_map(jobs, "sweep", workers, progress)
     rows = []
     for (n, T, combo, c), result, job in zip(settings, results, jobs):

@@ -7,9 +7,11 @@ so the union graph is connected). The team starts at the homes. Everything rando
 `numpy.random.default_rng(seed)`, so the same arguments give the same world.
 
 The method's parameters default to those of worlds/patrol5.toml (c = 0.5, rho = 0.9, alpha =
-0.5, 30 s windows). Note that with rho = 0.9 the reconnection row is feasible only in arenas of
-about 10 m diagonal at these speeds; larger generated worlds set `accept_infeasible` and
-`distrecon validate` reports by how much the guarantee is missed.
+0.5, 30 s windows). Tp_max comes from the robots' triangles (`reconnection.reach`), not the
+arena, so it does not grow with the team. Generated worlds set `accept_infeasible` (a sweep may
+vary the method's parameters where the row is infeasible; `distrecon validate` says by how
+much); a window too short for the deadline is never accepted (validate exits 1, `sweep`
+refuses it before any run).
 """
 
 from __future__ import annotations

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from distrecon.world import overrides as _overrides
+from distrecon.world.union import auto_union_graph
 from distrecon.world.model import (
     AUX_MODES,
     CLASS_K,
@@ -34,6 +35,7 @@ from distrecon.world.model import (
     HOLD_RELEASES,
     PATROL,
     PHI_KINDS,
+    REACHES,
     RESERVED_IDS,
     RESTART_POLICIES,
     SPEED_BOUNDS,
@@ -153,6 +155,8 @@ def to_dict(world: World) -> dict:
         out["unicycle"] = _plain(world.unicycle)
     if not world.nominal.params:
         del out["nominal"]["params"]
+    if out["reconnection"].pop("union_auto"):  # chosen at load: said as the file said it
+        out["reconnection"]["union_graph"] = "auto"
     return out
 
 
@@ -236,7 +240,7 @@ def _parse(data: dict, *, source: str, default_name: str, check_assets: bool) ->
                              has_got=False)
         unicycle = _unicycle(top.table("unicycle"))
 
-    reconnection = _reconnection(top.table("reconnection"), ids, top.has("reconnection"), duration)
+    reconnection = _reconnection(top.table("reconnection"), robots, comm_range, top.has("reconnection"), duration)
     nominal = _nominal(top.table("nominal"), check_assets)
     pyb = _pybullet(top.table("pybullet"))
     channel = _channel(top.table("channel"), ids)
@@ -475,24 +479,34 @@ def _robot(t: _Table) -> Robot:
         if not isinstance(raw, list) or not raw or len(raw) > MAX_ITEMS:
             t.fail("waypoints", f"a non-empty list of at most {MAX_ITEMS} [x, y] points", raw)
         waypoints = tuple(t.point("waypoints", p) for p in raw)
+    raw = t.raw("region", [])
+    if not isinstance(raw, list) or len(raw) > MAX_ITEMS:
+        t.fail("region", f"a list of at most {MAX_ITEMS} [x, y] points (its convex hull holds the task)", raw)
+    region = tuple(t.point("region", p) for p in raw)
     t.close()
     return Robot(id=rid, start=start, dynamics=dynamics, speed_limit=speed_limit,  # type: ignore[arg-type]
-                 patrol_speed=patrol_speed, waypoints=waypoints)  # type: ignore[arg-type]
+                 patrol_speed=patrol_speed, waypoints=waypoints, region=region)  # type: ignore[arg-type]
 
 
-def _reconnection(t: _Table, ids: list[str], present: bool, duration: float) -> Reconnection:
-    """[reconnection]. Without the table the policy is "nominal" and the union graph empty.
+def _reconnection(t: _Table, robots: tuple[Robot, ...], comm_range: float, present: bool,
+                  duration: float) -> Reconnection:
+    """[reconnection]. Without the table the policy is "nominal" and the union graph empty;
+    union_graph = "auto" chooses it from the tasks (`world.union`).
     c, rho, alpha and [reconnection.window] are required only when there is something to
     reconnect (a scheduling policy and a non-empty union graph); otherwise they default to
     DEFAULT_* and one window spanning the run (they are then only reported)."""
+    ids = [r.id for r in robots]
     raw_policy = t.string("policy", "adaptive_ptcbf" if present else "nominal")
     try:
         policy = Policy.parse(raw_policy)
     except PolicyError as exc:
         t.fail("policy", str(exc), raw_policy)
     raw_edges = t.raw("union_graph", [])
+    auto = raw_edges == "auto"
+    if auto:
+        raw_edges = [list(e) for e in auto_union_graph(robots, comm_range)]
     if not isinstance(raw_edges, list) or len(raw_edges) > MAX_ITEMS:
-        t.fail("union_graph", "a list of [id, id] pairs", raw_edges)
+        t.fail("union_graph", 'a list of [id, id] pairs, or "auto"', raw_edges)
     edges: list[tuple[str, str]] = []
     seen: set[frozenset] = set()
     for e in raw_edges:
@@ -530,9 +544,12 @@ def _reconnection(t: _Table, ids: list[str], present: bool, duration: float) -> 
     phi = _phi(t.table("phi"))
     hold = _hold(t.table("hold"))
     accept = t.boolean("accept_infeasible", False)
+    reach = t.string("reach", "task", choices=REACHES)
+    margin = t.number("reach_margin", low=0.0, high=1e3) if t.has("reach_margin") else None
     t.close()
     return Reconnection(policy=policy, c=c, rho=rho, alpha=alpha, m=m, union_graph=tuple(edges),
-                        window=window, phi=phi, hold=hold, accept_infeasible=accept)
+                        window=window, phi=phi, hold=hold, accept_infeasible=accept, reach=reach,
+                        reach_margin=margin, union_auto=auto)
 
 
 def _nominal(t: _Table, check_import: bool) -> Nominal:

@@ -29,6 +29,7 @@ ENGINES = ("kinematic", "pybullet")
 CLOCKS = ("lockstep", "realtime")
 RESTART_POLICIES = ("never", "on-failure")
 HOLD_RELEASES = ("dwell", "exchange")
+REACHES = ("task", "arena")  # where Tp_max comes from (Reconnection.reach)
 # names the processes of a run use as senders and in keys (protocol.processes): never a robot's id
 RESERVED_IDS = ("coordinator", "world", "recorder", "channel", "up", "runner", "router", "base", "operator",
                 "agent", "agents", "bridge")
@@ -65,7 +66,9 @@ class Robot:
 
     start: (x m, y m, yaw rad). speed_limit: a_i, bound on ||u_i|| of its control point (m/s).
     patrol_speed: saturation of the nominal patrol (m/s). waypoints: patrol route (m), visited
-    in a cycle; one waypoint means "stay there".
+    in a cycle; one waypoint means "stay there". region: points (m) whose convex hull holds
+    the robot's task, for a task the waypoints do not describe (a user's nominal controller);
+    empty: the start and the waypoints (`control.reach`).
     """
 
     id: str
@@ -74,6 +77,7 @@ class Robot:
     speed_limit: float
     patrol_speed: float
     waypoints: tuple[tuple[float, float], ...]
+    region: tuple[tuple[float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -168,7 +172,11 @@ class Reconnection:
     graph E_u (robot ids) and the schedule (windows, phi, hold).
 
     c: gain (1/s in h units); rho in (0, 1); alpha > 0 (mu(0) = 1 + alpha); m: positive even
-    integer. An empty union graph means nothing to reconnect (only safety rows)."""
+    integer. An empty union graph means nothing to reconnect (only safety rows).
+
+    reach: where Tp_max comes from (`control.reach`): "task", the largest separation a union
+    edge can have at its trigger given the robots' tasks (each within reach_margin m of its
+    route's hull; default margin R_s), or "arena", the arena diagonal (the paper's, loose)."""
 
     policy: Policy
     c: float
@@ -180,6 +188,9 @@ class Reconnection:
     phi: Phi
     hold: Hold
     accept_infeasible: bool = False
+    reach: str = "task"
+    reach_margin: float | None = None  # m; None: the safety radius R_s
+    union_auto: bool = False  # union_graph was "auto": chosen from the tasks (world.union)
 
 
 @dataclass(frozen=True)

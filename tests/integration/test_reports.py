@@ -49,14 +49,14 @@ def test_compare_draws_every_figure_and_table_and_report_redraws_them(tmp_path):
 def test_sweep_over_size_window_and_a_world_key_draws_every_plot(tmp_path):
     out = tmp_path / "sweep"
     stdout = cli("sweep", str(WORLDS / "patrol5.toml"), "--robots", "3,4", "--windows", "10", "--configs", "1",
-                 "--vary", "reconnection.c=0.4,0.5", "--out", str(out), "-q", "--json")
+                 "--vary", "reconnection.c=1,1.2", "--out", str(out), "-q", "--json")  # c >= 1: Tp_max < T = 10 s
     assert json.loads(stdout)["rows"]  # --json: JSON alone on stdout
     rows = json.loads((out / "sweep.json").read_text())
     assert {(r["n_robots"], r["window"], r["vary"]["reconnection.c"]) for r in rows} == {
-        (3, 10.0, 0.4), (3, 10.0, 0.5), (4, 10.0, 0.4), (4, 10.0, 0.5)}
+        (3, 10.0, 1.0), (3, 10.0, 1.2), (4, 10.0, 1.0), (4, 10.0, 1.2)}
     assert all(r["mean_control_deviation"] is not None for r in rows)
     worlds = {r["vary"]["reconnection.c"]: (out / r["run"] / "world.toml").read_text() for r in rows if r["n_robots"] == 3}
-    assert "c = 0.4" in worlds[0.4] and "c = 0.5" in worlds[0.5]  # the value reached the run's world
+    assert "c = 1.0" in worlds[1.0] and "c = 1.2" in worlds[1.2]  # the value reached the run's world
     for name in ("deviation_vs_robots.png", "deviation_vs_window.png", "deviation_vs_reconnection_c.png"):
         assert (out / "figures" / name).stat().st_size > 10_000
         (out / "figures" / name).unlink()
@@ -71,6 +71,32 @@ def test_sweep_refuses_a_varied_key_that_makes_no_world_before_any_run(tmp_path)
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "reconnection.cc" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "s" / "runs").exists()
+
+
+@pytest.mark.slow
+def test_tune_runs_the_best_candidates_and_writes_the_chosen_world(tmp_path):
+    out, tuned = tmp_path / "tune", tmp_path / "tuned.toml"
+    result = json.loads(cli("tune", str(WORLDS / "reconnect2.toml"), "--simulate", "1", "--out", str(out),
+                            "--write", str(tuned), "-q", "--json"))
+    mine, best = result["rows"][0], result["rows"][1]
+    assert mine["name"] == "current" and best["tp_max"] < mine["tp_max"]
+    for row in (mine, best):  # both were run, in process, and measured
+        assert row["measured"]["windows_judged"] >= 1 and (out / "runs" / row["name"] / "trace.mcap").exists()
+    # measured (lockstep: reproducible): the candidate keeps both cycles, safely, 1.5x its floor against 9.8x
+    assert result["chosen"] == "candidate1" and best["measured"]["safety_ok"]
+    assert best["measured"]["over_floor_median"] < mine["measured"]["over_floor_median"]
+    assert f"c = {best['c']}" in tuned.read_text()
+    validate = subprocess.run([sys.executable, "-m", "distrecon", "validate", str(tuned)], capture_output=True,
+                              text=True, timeout=120)
+    assert validate.returncode == 0 and "guarantee: holds" in validate.stdout, validate.stdout
+
+
+def test_sweep_refuses_windows_too_short_for_the_deadline_before_any_run(tmp_path):
+    """patrol5's c = 0.5 gives Tp_max ~ 18 s: a 10 s window would force every edge at its start."""
+    proc = subprocess.run([sys.executable, "-m", "distrecon", "sweep", "patrol5", "--robots", "3", "--windows", "10,30",
+                           "--out", str(tmp_path / "s")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "T = 10 s < Tp_max" in proc.stderr and "T = 30" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "s").exists()
 
 
 def edge(connected, triggered=1.0, tp=5.0, within=True, slack=False):
@@ -97,6 +123,22 @@ def test_claims_hold_when_their_facts_do():
     c = claims_of(runs)
     assert all(c[k].held for k in ("C1-first", "C1-short", "C2-edges", "C2-deviation", "C2-target"))
     assert c["C2-deviation"].measured["ratio"] == pytest.approx(0.4 / 0.03)
+    # the paper's "earlier than the baselines" includes PT-CBF 0.5 s, which got there first here
+    assert c["C1-every"].held is False and "ptcbf:0.5 reconnected at 3.00 s, adaptive at 4.00 s" in c["C1-every"].why
+    runs["ptcbf:0.5"] = metrics([[edge(5.0, tp=0.5, within=False, slack=True)]])
+    assert claims_of(runs)["C1-every"].held is True
+    assert c["C1-boundary"].held is None and "ftcbf: no triggered reconnection" in c["C1-boundary"].why
+    runs["ftcbf"] = metrics([[dict(edge(8.0), closing_speed_near_boundary=0.4)]])
+    runs["adaptive_ptcbf"]["windows"][0]["edges"][0]["closing_speed_near_boundary"] = 1.5
+    assert claims_of(runs)["C1-boundary"].held is True
+    runs["ftcbf"]["windows"][0]["edges"][0]["closing_speed_near_boundary"] = 2.0
+    assert "FT-CBF 2.000 m/s >= adaptive 1.500" in claims_of(runs)["C1-boundary"].why
+    assert c["C2-connected"].held is None and "connected_fraction missing" in c["C2-connected"].why
+    runs["mccst"]["connected_fraction"], runs["adaptive_ptcbf"]["connected_fraction"] = 1.0, 0.4
+    assert claims_of(runs)["C2-connected"].held is True
+    assert claims_of(runs)["C2-connected"].measured == {"mccst": 1.0, "adaptive_ptcbf": 0.4}
+    runs["mccst"]["connected_fraction"] = 0.97
+    assert "connected at 97.0% of the states" in claims_of(runs)["C2-connected"].why
 
 
 def test_claims_fail_when_their_facts_are_false():
@@ -228,7 +270,7 @@ def test_a_failing_sweep_run_keeps_the_others(tmp_path, monkeypatch):
 
     monkeypatch.setattr(sweep, "_sweep_one", _fails_for_four_robots)
     with pytest.raises(RunFailure, match="1 of 2 runs failed"):
-        sweep.sweep(str(WORLDS / "patrol5.toml"), [3, 4], [10.0], 1, tmp_path / "s")
+        sweep.sweep(str(WORLDS / "patrol5.toml"), [3, 4], [10.0], 1, tmp_path / "s", vary={"reconnection.c": [1.0]})
     rows = json.loads((tmp_path / "s" / "sweep.json").read_text())
     assert [("error" in r, r["n_robots"]) for r in rows] == [(False, 3), (True, 4)]
     assert "this run broke" in rows[1]["error"] and "failed: RuntimeError" in (tmp_path / "s" / "report.md").read_text()

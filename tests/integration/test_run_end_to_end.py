@@ -106,3 +106,18 @@ def test_run_reads_back_from_memory_what_its_trace_file_holds(tmp_path):
     from_file = open_trace(tmp_path)
     assert list(trace.records()) == list(from_file.records())
     assert compute_metrics(from_file) == metrics
+
+
+@pytest.mark.slow
+def test_an_automatic_union_graph_runs_and_its_trace_rebuilds_it(tmp_path):
+    """union_graph = "auto" is chosen at load; the trace (world text + overrides) must give the
+    reader the same graph, or the metrics would judge other edges than the run scheduled."""
+    from distrecon.protocol.trace import open_trace
+
+    m, stdout = run("patrol5.toml", tmp_path / "auto", "--engine", "kinematic", "--duration", "30",
+                    "--set", "reconnection.union_graph=auto")
+    assert m["windows"][0]["satisfied"] is True and m["safety_ok"]
+    edges = [tuple(e["edge"]) for e in m["windows"][0]["edges"]]
+    assert edges == [("r1", "r2"), ("r1", "r3"), ("r2", "r4"), ("r3", "r5")]
+    rebuilt = open_trace(tmp_path / "auto").world.reconnection
+    assert rebuilt.union_auto and rebuilt.union_graph == tuple(edges)

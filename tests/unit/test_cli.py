@@ -99,3 +99,13 @@ def test_sweep_refuses_a_key_varied_twice(capsys, tmp_path):
     code = main(["sweep", "patrol5", "--vary", "reconnection.c=0.3", "--vary", "reconnection.c=0.4",
                  "--out", str(tmp_path / "s")])
     assert code == 2 and "given twice" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,says", [(["--simulate", "-1"], "--simulate -1"),
+                                       (["--set", "reconnection.policy=ftcbf"], "adaptive law's parameters"),
+                                       (["--margin", "0.5"], "must be >= 1")])
+def test_tune_refuses_what_it_cannot_do_in_one_line(argv, says, capsys, tmp_path):
+    assert main(["tune", "patrol5", "--out", str(tmp_path / "t"), *argv]) == 2
+    err = capsys.readouterr().err
+    assert says in err and "Traceback" not in err
+    assert not (tmp_path / "t").exists()

@@ -22,10 +22,8 @@ def test_every_shipped_world_loads_and_validates(path, capsys):
     assert world.n >= 1 and world.union_edges
     assert main(["validate", str(path)]) == 0
     out = capsys.readouterr().out
-    if world.reconnection.accept_infeasible:  # a world that says so (scale100: a load test)
-        assert "does NOT hold (accepted by the world" in out
-    else:
-        assert "prescribed-time guarantee: holds" in out
+    assert not world.reconnection.accept_infeasible  # none needs it since Tp_max comes from the tasks
+    assert "prescribed-time guarantee: holds" in out and "from the tasks" in out
 
 
 def patched(**changes):
@@ -170,6 +168,9 @@ def test_to_dict_and_from_dict_round_trip_every_shipped_world(path):
     from distrecon.world import from_dict, to_dict
     world = load_world(path)
     assert from_dict(to_dict(world), source=world.source) == world
+    auto = load_world(path, overrides={"reconnection.union_graph": "auto", "reconnection.reach_margin": 0.7})
+    assert to_dict(auto)["reconnection"]["union_graph"] == "auto"  # as the file said it, chosen again at load
+    assert from_dict(to_dict(auto), source=world.source) == auto
 
 
 def test_from_dict_takes_dataclasses_and_numpy_values():

@@ -9,12 +9,19 @@ from distrecon.control.laws import adaptive_tp
 
 
 def test_tp_max_and_t_max_trigger():
+    """Two robots holding still 5 m apart (R_s = 0.3 m): no trigger farther than 5 + 2 R_s."""
     world = world_from(two_robot_dict(mode="periodic", length=30.0, t_max_trigger=None))
     f = analyse(world)
     D = world.arena.diagonal
-    assert f.tp_max == pytest.approx(adaptive_tp(D**2 - 2.5**2, 0.5, 0.9, 3.0))
+    assert f.reach_from_task and f.edges[0].reach == pytest.approx(5.6)
+    assert f.tp_max == pytest.approx(adaptive_tp(5.6**2 - 2.5**2, 0.5, 0.9, 3.0))
+    assert f.tp_max_arena == pytest.approx(adaptive_tp(D**2 - 2.5**2, 0.5, 0.9, 3.0))
+    assert f.tp_max_arena > f.tp_max
     assert f.t_max_offset == pytest.approx(30.0 - f.tp_max)
     assert [w[2] for w in f.windows] == pytest.approx([30.0 - f.tp_max])
+    arena = analyse(world_from(two_robot_dict(mode="periodic", length=30.0, t_max_trigger=None),
+                               reconnection__reach="arena"))
+    assert not arena.reach_from_task and arena.tp_max == pytest.approx(f.tp_max_arena)
 
 
 def test_infeasible_speed_limit_is_found_and_largest_c_is_the_boundary():
@@ -39,12 +46,18 @@ def test_validate_exit_codes(tmp_path, capsys):
     late.write_text(text.replace("length = 13.0", "length = 9.0"))
     assert main(["validate", str(late)]) == 1
     assert "exceeds the window length" in capsys.readouterr().out
-    accepted = tmp_path / "accepted.toml"
-    accepted.write_text(text.replace("length = 13.0", "length = 9.0").replace(
+    # accept_infeasible excuses a row the robots are too slow for, never a window too short
+    short = tmp_path / "short.toml"
+    short.write_text(text.replace("length = 13.0", "length = 9.0").replace(
         'union_graph = [["r1", "r2"]]', 'union_graph = [["r1", "r2"]]\naccept_infeasible = true'))
-    assert main(["validate", str(accepted)]) == 0
-    assert "accepted by the world" in capsys.readouterr().out
-    tomllib.loads(accepted.read_text())
+    tomllib.loads(short.read_text())
+    assert main(["validate", str(short)]) == 1
+    assert "too short for the deadline: not accepted" in capsys.readouterr().out
+    accepted = tmp_path / "accepted.toml"
+    accepted.write_text(text.replace('union_graph = [["r1", "r2"]]', 'union_graph = [["r1", "r2"]]\naccept_infeasible = true'))
+    assert main(["validate", str(accepted), "--policy", "ptcbf:0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "row needs" in out and "accepted by the world" in out
 
 
 def test_baselines_are_checked_against_their_own_laws(capsys):

@@ -34,10 +34,11 @@ def toml_text(d: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0):
+def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0, published=None):
     """A trace where the pair is `gaps[k]` apart at stamp k dt, with window events.
     status_copies: each tick's status written that often (a coordinator repeating a tick);
-    r2_from: the first tick with a state of r2 (a robot seen late, as in realtime)."""
+    r2_from: the first tick with a state of r2 (a robot seen late, as in realtime);
+    published: the world's final `states_published` counter (None: no world status)."""
     from distrecon.world.load import parse_world
     text = toml_text(world_dict)
     world = parse_world(tomllib.loads(text), source="hand")
@@ -61,6 +62,9 @@ def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0):
                                          "policy": "nominal", "window": None, "u_nom": [[0, 0], [0, 0]],
                                          "u": [[0, 0], [0, 0]], "qp": {"status": "solved", "fallback": False, "solve_ms": 0.1},
                                          "edges": [], "events": events})
+        if published is not None:
+            tw.write(keys.node_status("world"), schemas.node_status("world", "world", 1, t,
+                                                                   {"states_published": published}, final=True))
     return open_trace(path)
 
 
@@ -106,3 +110,21 @@ def test_a_run_cut_short_is_not_complete(tmp_path):
     d["duration"] = 2.0
     assert compute_metrics(write_trace(tmp_path / "full", d, [5.0] * 9))["run_complete"] is True
     assert compute_metrics(write_trace(tmp_path / "cut", d, [5.0] * 5))["run_complete"] is False
+
+
+def test_states_the_trace_lacks_are_counted_and_fail_a_lockstep_outcome(tmp_path):
+    """The world says how many states it published; a trace with fewer lost some on the way
+    (a recorder's transport closed under load): loud in lockstep, reported in realtime."""
+    from distrecon.analysis.metrics import outcome
+
+    d = two_robot_dict(policy="nominal", mode="periodic", length=1.0, t_max_trigger=0.5)
+    d["duration"] = 1.0
+    gaps = [5.0] * 5
+    assert compute_metrics(write_trace(tmp_path / "none", d, gaps))["states_unrecorded"] is None
+    whole = compute_metrics(write_trace(tmp_path / "whole", d, gaps, published=10))
+    assert whole["states_unrecorded"] == 0
+    lossy = compute_metrics(write_trace(tmp_path / "lossy", d, gaps, published=13))
+    assert lossy["states_unrecorded"] == 3
+    code, line = outcome(dict(lossy, run={"clock": "lockstep"}))
+    assert code == 3 and "lacks 3 of the robot states" in line
+    assert outcome(dict(lossy, run={"clock": "realtime"}))[0] == outcome(dict(whole, run={"clock": "lockstep"}))[0]

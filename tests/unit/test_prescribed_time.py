@@ -40,7 +40,10 @@ def first_connected(ts, hs):
 
 @pytest.mark.parametrize("m,alpha", [(2, 1.0), (2, 3.0), (4, 1.0)])
 def test_adaptive_reconnects_at_the_closed_form_time(m, alpha):
-    """t* = x* Tp, with x* = 2 - sqrt(2) for m = 2, alpha = 1; the error shrinks with the tick."""
+    """t* = x* Tp, with x* = 2 - sqrt(2) for m = 2, alpha = 1; at rho = 0.5 the error shrinks with
+    the tick. (At rho = 0.9 it does not, usefully: V ~ (x* - x)^10 leaves 0.57 Tp at 20 Hz and
+    0.8-0.9 Tp at 1-5 kHz against x* = 0.667, docs/design.md 1.6; what holds there is the
+    deadline, pinned for rho up to 0.9 by the next test.)"""
     errors = []
     for rate in (100.0, 1000.0):
         world = world_from(two_robot_dict(5.0, rho=0.5, alpha=alpha, m=m, speed=1e3, rate=rate,

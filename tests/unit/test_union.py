@@ -1,0 +1,66 @@
+"""union_graph = "auto" (world.union): a spanning tree of the tasks' meeting costs."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from helpers import two_robot_dict, world_from
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from distrecon.world.reader import WorldError
+from distrecon.world.union import auto_union_graph, edge_costs, route_samples
+
+
+def line_of_robots(xs, comm_range=2.5):
+    """Robots holding still on the x axis at xs (single integrators), union graph auto."""
+    d = two_robot_dict(mode="periodic", length=30.0, t_max_trigger=None, arena=40.0)
+    d["communication"]["range"] = comm_range
+    base = d["robots"][0]
+    d["robots"] = [dict(base, id=f"r{k + 1}", start=[x, 0.0, 0.0]) for k, x in enumerate(xs)]
+    d["reconnection"]["union_graph"] = "auto"
+    return world_from(d)
+
+
+def test_robots_on_a_line_are_chained_to_their_neighbours():
+    world = line_of_robots([0.0, 10.0, 4.0, 13.0])  # in file order; along x: r1 r3 r2 r4
+    assert world.reconnection.union_auto
+    assert world.reconnection.union_graph == (("r1", "r3"), ("r2", "r3"), ("r2", "r4"))
+
+
+def test_the_cost_is_the_closest_approach_beyond_range_plus_a_tie_break():
+    world = line_of_robots([0.0, 10.0])
+    cost = edge_costs(world.robots, world.comm_range)
+    assert cost[0, 1] == pytest.approx(10.0 - 2.5 + 1e-3 * 10.0)
+    near = line_of_robots([0.0, 2.0])  # already in range: only the tie break is left
+    assert edge_costs(near.robots, near.comm_range)[0, 1] == pytest.approx(1e-3 * 2.0)
+
+
+def test_routes_are_sampled_closed_and_regions_as_polygons():
+    world = line_of_robots([0.0, 10.0])
+    robot = world.robots[0]
+    square = dataclasses.replace(robot, waypoints=((1.0, 0.0), (1.0, 1.0)))
+    pts = route_samples(square)
+    assert np.allclose(pts[0], [0.0, 0.0]) and np.allclose(pts[-1], [1.0, 0.0])  # back to the first waypoint
+    assert np.max(np.linalg.norm(np.diff(pts, axis=0), axis=1)) <= 0.1 + 1e-12
+    region = dataclasses.replace(robot, region=((5.0, 5.0), (6.0, 5.0), (6.0, 6.0)))
+    assert np.all(route_samples(region) >= 5.0 - 1e-12)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_auto_graph_is_a_spanning_tree(seed):
+    xs = np.random.default_rng(seed).uniform(-15, 15, 7)
+    world = line_of_robots(list(xs))
+    edges = world.union_edges
+    assert len(edges) == world.n - 1
+    e = np.array(edges)
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(world.n, world.n))
+    assert connected_components(graph, directed=False)[0] == 1
+    assert auto_union_graph(world.robots, world.comm_range) == world.reconnection.union_graph
+
+
+def test_a_union_graph_that_is_neither_pairs_nor_auto_is_refused():
+    d = two_robot_dict()
+    d["reconnection"]["union_graph"] = "star"
+    with pytest.raises(WorldError, match='"auto"'):
+        world_from(d)
