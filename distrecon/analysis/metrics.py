@@ -82,7 +82,9 @@ def compute_metrics(trace: Trace) -> dict:
         for ev in msg["events"]:
             if ev.get("kind") == "window_start":
                 windows[ev["window"]] = {"start": ev["t"], "t_max_trigger": ev["t_max_trigger"],
-                                         "deadline": ev["deadline"]}
+                                         "deadline": ev["deadline"],
+                                         # replan = "window": the edges this window requires
+                                         "required": {tuple(e) for e in ev["required"]} if "required" in ev else None}
                 current = ev["window"]
             elif ev.get("kind") == "trigger":
                 triggers[(ev["window"], tuple(ev["edge"]))] = ev
@@ -115,6 +117,8 @@ def compute_metrics(trace: Trace) -> dict:
         before_deadline = in_window & (s.stamps < deadline - 1e-9)
         edge_out = []
         for q, (i, j) in enumerate(edges):
+            if w["required"] is not None and (i, j) not in w["required"]:
+                continue  # a candidate this window's plan left out
             name = (ids[i], ids[j])
             trig = triggers.get((k, name))
             contact = in_window & in_range[:, q]
@@ -141,6 +145,9 @@ def compute_metrics(trace: Trace) -> dict:
         out_windows.append({"index": k, "start": start, "end": w["end"], "deadline": deadline,
                             "t_max_trigger": w["t_max_trigger"], "complete": bool(complete),
                             "satisfied": satisfied, "union_graph_connected": union_ok, "edges": edge_out})
+        if w["required"] is not None:  # the robots the window's tree left out: lost at its start
+            covered = {x for pair in w["required"] for x in pair}
+            out_windows[-1]["left_out"] = [ids[x] for x in range(n) if x not in covered] if n > 1 else []
 
     judged = [w for w in out_windows if w["satisfied"] is not None]
     joint = all(w["union_graph_connected"] for w in judged) if judged else None
@@ -236,15 +243,25 @@ def _links(world, counters: dict) -> dict:
 def _age_of_information(world, s: "Series", windows: list[dict]) -> dict:
     """Age of information for every ordered pair (a, b): at each inventory of b, the time since
     the newest item from a that b holds was created (since the start, if it holds none); its
-    maximum over the run and per window, and whether every robot's data reached every other."""
+    maximum over the run and per window, and whether every robot's data reached every other.
+
+    Per complete window also `within_window`: the fraction of ordered pairs (a, b) for which b
+    holds, at the window's end, an item of a created in the window (a's data reached b inside
+    the window, along a time-respecting path of contacts), and `age_at_end_max_s`. With one
+    contact per union edge per window this cannot be 1 on a tree with a path of two edges or
+    more unless contacts overlap (docs/design.md 1.9)."""
     n, ids = world.n, world.ids
     if not s.inventories:
         return {}
     worst = np.zeros((n, n))
     per_window = {w["index"]: np.zeros((n, n)) for w in windows}
+    at_end = {w["index"]: np.full((n, n), -1.0) for w in windows if w["complete"]}  # newest[a] b held at the end
     latest: dict[int, list] = {}
     for stamp, b, newest in s.inventories:
         latest[b] = newest
+        for w in windows:
+            if w["index"] in at_end and stamp < w["end"] - 1e-9:
+                at_end[w["index"]][:, b] = newest  # the last inventory of b before the end wins
         for a in range(n):
             if a == b:
                 continue
@@ -253,13 +270,26 @@ def _age_of_information(world, s: "Series", windows: list[dict]) -> dict:
             for w in windows:
                 if w["start"] - 1e-9 <= stamp < w["end"] - 1e-9:
                     per_window[w["index"]][a, b] = max(per_window[w["index"]][a, b], age)
+    windows_by = {w["index"]: w for w in windows}
     reached = all(latest.get(b) is not None and latest[b][a] >= 0 for a in range(n) for b in range(n) if a != b)
     return {
         "max_s": float(worst.max()),
         "pairs_max_s": {ids[a]: {ids[b]: float(worst[a, b]) for b in range(n) if b != a} for a in range(n)},
-        "windows": [{"index": k, "max_s": float(m.max())} for k, m in per_window.items()],
+        "windows": [{"index": k, "max_s": float(m.max()), **_within_window(at_end.get(k), windows_by[k])}
+                    for k, m in per_window.items()],
         "all_data_reached_everyone": bool(reached),
     }
+
+
+def _within_window(held: np.ndarray | None, w: dict) -> dict:
+    """held: (N, N) creation time of the newest item of a that b held at the window's end (-1:
+    none), None for an incomplete window."""
+    if held is None:
+        return {}
+    off = ~np.eye(len(held), dtype=bool)
+    age = np.where(held >= 0, w["end"] - held, w["end"])
+    return {"within_window": float((held[off] >= w["start"] - 1e-9).mean()) if off.any() else 1.0,
+            "age_at_end_max_s": float(age[off].max()) if off.any() else 0.0}
 
 
 def _data_per_contact(world, s: "Series", comm_pairs: list[np.ndarray]) -> dict:
@@ -383,8 +413,11 @@ def outcome(metrics: dict) -> tuple[int, str]:
                                                                   if e.get("cut_off") else "") for e in late)
             parts.append(f"window {w['index']}: {names}")
         problems.append(f"{len(missed)} of {metrics['windows_judged']} windows missed ({'; '.join(parts)})")
+    left = [f"window {w['index']} left {', '.join(w['left_out'])} out" for w in metrics.get("windows", [])
+            if w.get("left_out")]  # replan = "window": judged over the robots live at its start
     if not problems:
-        return 0, "outcome: complete, safe, every judged window satisfied"
+        return 0, "outcome: complete, safe, every judged window satisfied" + (
+            f" (re-planned: {'; '.join(left)}, lost at its start)" if left else "")
     return EXIT_BROKEN_PROMISE, "outcome: " + "; ".join(problems)
 
 

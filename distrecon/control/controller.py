@@ -284,7 +284,8 @@ class Controller:
         hdot_nom = barriers.comm_h_dot(p, u_nom, pairs)
         gap = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
         live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
-        events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released)
+        events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released,
+                              live=~stale)
 
         rows = self._safety_rows(p, growth, stale, stale_growth) + self._obstacle_rows(p, growth)
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []

@@ -222,6 +222,9 @@ def report(world: World, f: Feasibility) -> str:
         lines.append(f"    window {k}: [{s0:.2f}, {dl:.2f}) s, t_max_trigger = {tm:.2f} s")
     edges = ", ".join(f"{a}-{b}" for a, b in rc.union_graph)
     how = "auto (the minimum spanning tree of the tasks' meeting costs): " if rc.union_auto else ""
+    if rc.replan == "window":
+        how = ("auto candidates (the tasks' spanning tree and the trees without each robot; " if rc.union_auto
+               else "candidates (") + "each window requires the tree of the robots live at its start): "
     lines.append(f"union graph: {how}{edges}  -> {'connected' if f.union_connected else 'NOT connected'}" if edges
                  else "union graph: none (nothing to reconnect)")
     if not rc.policy.schedules:

@@ -19,6 +19,10 @@ every edge of the current one is done. In both, t_max_trigger^k = t_k + (T - Tp_
 world gives the offset, and an edge that has not triggered by the last tick before
 t_max_trigger^k triggers on that tick (phi is +inf from t_max_trigger on).
 
+With `replan = "window"` the union graph holds candidates: each window requires only the
+minimum spanning tree of the robots live at its start (`world.union.live_tree`); the other
+candidates are done from the start, and the window_start event lists the required edges.
+
 The scheduler is pure: it is fed times and barrier values and returns events.
 """
 
@@ -32,6 +36,7 @@ import numpy as np
 from distrecon.control import reach
 from distrecon.control.laws import ReconnectionLaw, adaptive_tp
 from distrecon.world.model import Phi, World
+from distrecon.world.union import live_tree, pair_costs
 
 WAITING, ACTIVE, CONNECTED, DONE = "waiting", "active", "connected", "done"
 
@@ -74,10 +79,11 @@ class EdgeStatus:
     connected_at: float | None = None  # s
     weight: float = -math.inf  # w_ij at the last update
     apart: bool = True  # out of range at some tick of this window (cyclic mode needs it)
+    required: bool = True  # False: a candidate this window does not need (replan = "window")
 
-    def reset(self, apart: bool) -> None:
-        self.state, self.tau, self.h_tau, self.tp, self.connected_at = WAITING, None, None, None, None
-        self.apart = apart
+    def reset(self, apart: bool, required: bool = True) -> None:
+        self.state, self.tau, self.h_tau, self.tp, self.connected_at = WAITING if required else DONE, None, None, None, None
+        self.apart, self.required = apart, required
 
 
 @dataclass
@@ -106,6 +112,9 @@ class Scheduler:
         self._h_reach = reach.h_max(self.world)  # a trigger farther apart is beyond the task's bound
         r = self.world.reconnection
         self._c_mu0 = r.c * (1.0 + r.alpha)
+        self._replan = r.replan == "window" and len(self.edges) > 0
+        self._costs = pair_costs(self.world.robots, self.world.union_edges, self.world.comm_range) \
+            if self._replan else None
         if self.acts and self.law is None:
             raise ValueError("an acting scheduler needs a reconnection law")
 
@@ -114,33 +123,40 @@ class Scheduler:
         """(E, 2) int: the union-graph edges in file order."""
         return self._pairs
 
-    def _open(self, index: int, start: float, events: list[dict]) -> None:
+    def _open(self, index: int, start: float, events: list[dict], live: np.ndarray | None) -> None:
         T = self.world.reconnection.window.length
         self.window = WindowInfo(index, start, start + self._offset, start + T)
         # a cycle opens right after an exchange: its contacts count once the pair has been
         # apart; the first window (and every periodic one) follows no exchange
         fresh = self.world.reconnection.window.mode == "periodic" or index == 0
-        for e in self.edges:
-            e.reset(apart=fresh)
-        events.append({"kind": "window_start", "window": index, "t": start,
-                       "t_max_trigger": self.window.t_max_trigger, "deadline": self.window.deadline})
+        required = np.ones(len(self.edges), bool)
+        if self._replan:
+            required = live_tree(self.world.n, self._pairs, self._costs,
+                                 np.ones(self.world.n, bool) if live is None else np.asarray(live, bool))
+        for e, need in zip(self.edges, required):
+            e.reset(apart=fresh, required=bool(need))
+        event = {"kind": "window_start", "window": index, "t": start,
+                 "t_max_trigger": self.window.t_max_trigger, "deadline": self.window.deadline}
+        if self._replan:
+            event["required"] = [list(e.edge) for e in self.edges if e.required]
+        events.append(event)
 
-    def _roll_window(self, t: float, events: list[dict]) -> None:
+    def _roll_window(self, t: float, events: list[dict], live: np.ndarray | None = None) -> None:
         cfg = self.world.reconnection.window
         if t < cfg.start:
             return
         if cfg.mode == "periodic":
             k = int(math.floor((t - cfg.start) / cfg.length + 1e-9))
             if self.window is None or k != self.window.index:
-                self._open(k, cfg.start + k * cfg.length, events)
+                self._open(k, cfg.start + k * cfg.length, events, live)
         elif self.window is None:
-            self._open(0, cfg.start, events)
+            self._open(0, cfg.start, events, live)
         elif all(e.state == DONE for e in self.edges):
-            self._open(self.window.index + 1, t, events)
+            self._open(self.window.index + 1, t, events, live)
 
     def update(self, t: float, dt: float, h: np.ndarray, h_dot_nom: np.ndarray,
                connected: np.ndarray, usable: np.ndarray | None = None,
-               released: np.ndarray | None = None) -> list[dict]:
+               released: np.ndarray | None = None, live: np.ndarray | None = None) -> list[dict]:
         """Advance the life cycle to time t (s).
 
         h: (E,) h_c of the control points (m^2); h_dot_nom: (E,) dh_c under the nominal
@@ -148,13 +164,14 @@ class Scheduler:
         dt: the tick (s), for the t_max_trigger rule; usable: (E,) bool, False for edges whose
         state is not known (a stale robot): they neither trigger nor connect this tick;
         released: (E,) bool, connected edges whose data exchange is complete (hold.release =
-        "exchange"): they are done now, before the dwell (then a maximum) runs out.
+        "exchange"): they are done now, before the dwell (then a maximum) runs out; live: (N,)
+        bool, the robots whose state is known (replan = "window" plans a window's tree over them).
         Returns the events of this tick.
         """
         if usable is not None:
             connected = connected & usable
         events: list[dict] = []
-        self._roll_window(t, events)
+        self._roll_window(t, events, live)
         if self.window is None:
             return events
         win, dwell = self.window, self.world.reconnection.hold.dwell

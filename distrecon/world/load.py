@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from distrecon.world import overrides as _overrides
-from distrecon.world.union import auto_union_graph
+from distrecon.world.union import auto_union_graph, replan_candidates
 from distrecon.world.model import (
     AUX_MODES,
     CLASS_K,
@@ -36,6 +36,7 @@ from distrecon.world.model import (
     PATROL,
     PHI_KINDS,
     REACHES,
+    REPLANS,
     RESERVED_IDS,
     RESTART_POLICIES,
     SPEED_BOUNDS,
@@ -502,9 +503,11 @@ def _reconnection(t: _Table, robots: tuple[Robot, ...], comm_range: float, prese
     except PolicyError as exc:
         t.fail("policy", str(exc), raw_policy)
     raw_edges = t.raw("union_graph", [])
+    replan = t.string("replan", "none", choices=REPLANS)
     auto = raw_edges == "auto"
     if auto:
-        raw_edges = [list(e) for e in auto_union_graph(robots, comm_range)]
+        choose = replan_candidates if replan == "window" else auto_union_graph
+        raw_edges = [list(e) for e in choose(robots, comm_range)]
     if not isinstance(raw_edges, list) or len(raw_edges) > MAX_ITEMS:
         t.fail("union_graph", 'a list of [id, id] pairs, or "auto"', raw_edges)
     edges: list[tuple[str, str]] = []
@@ -549,7 +552,7 @@ def _reconnection(t: _Table, robots: tuple[Robot, ...], comm_range: float, prese
     t.close()
     return Reconnection(policy=policy, c=c, rho=rho, alpha=alpha, m=m, union_graph=tuple(edges),
                         window=window, phi=phi, hold=hold, accept_infeasible=accept, reach=reach,
-                        reach_margin=margin, union_auto=auto)
+                        reach_margin=margin, union_auto=auto, replan=replan)
 
 
 def _nominal(t: _Table, check_import: bool) -> Nominal:

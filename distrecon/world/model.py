@@ -30,6 +30,7 @@ CLOCKS = ("lockstep", "realtime")
 RESTART_POLICIES = ("never", "on-failure")
 HOLD_RELEASES = ("dwell", "exchange")
 REACHES = ("task", "arena")  # where Tp_max comes from (Reconnection.reach)
+REPLANS = ("none", "window")  # whether each window re-chooses its required edges (Reconnection.replan)
 # names the processes of a run use as senders and in keys (protocol.processes): never a robot's id
 RESERVED_IDS = ("coordinator", "world", "recorder", "channel", "up", "runner", "router", "base", "operator",
                 "agent", "agents", "bridge")
@@ -176,7 +177,12 @@ class Reconnection:
 
     reach: where Tp_max comes from (`control.reach`): "task", the largest separation a union
     edge can have at its trigger given the robots' tasks (each within reach_margin m of its
-    route's hull; default margin R_s), or "arena", the arena diagonal (the paper's, loose)."""
+    route's hull; default margin R_s), or "arena", the arena diagonal (the paper's, loose).
+
+    replan: "none" (every edge of union_graph is required in every window) or "window": the
+    union graph holds candidates and each window requires the minimum spanning tree of the
+    robots live at its start over them (`world.union.live_tree`; "auto" makes the candidates
+    the team's tree and the trees without each robot)."""
 
     policy: Policy
     c: float
@@ -191,6 +197,7 @@ class Reconnection:
     reach: str = "task"
     reach_margin: float | None = None  # m; None: the safety radius R_s
     union_auto: bool = False  # union_graph was "auto": chosen from the tasks (world.union)
+    replan: str = "none"  # "window": union_graph holds candidates, each window needs a tree of the live robots
 
 
 @dataclass(frozen=True)

@@ -10,9 +10,14 @@ polygon) beyond R_c,
 
 so pairs whose routes already bring them into range cost (almost) nothing and, among those,
 nearer pairs win. A spanning tree is the fewest edges that keep the union graph connected
-(joint connectivity needs no more). The choice is made once, from the file; it is not
-re-planned per window from the current state (the rest of the system, the scheduler, the
-coordinator's rows and the metrics, is built on one E_u per run).
+(joint connectivity needs no more).
+
+With `replan = "window"` the union graph is a set of candidates and the scheduler requires, in
+each window, only a spanning tree of the robots live at its start (`live_tree`): the minimum
+spanning tree of the live robots over the candidate edges, under the same cost. For "auto" the
+candidates are the team's tree and, for every robot, the tree of the team without it
+(`replan_candidates`), so a lost robot (one whose state is stale at a window start) is routed
+around instead of cutting its subtree off for the whole window.
 """
 
 from __future__ import annotations
@@ -42,24 +47,66 @@ def route_samples(robot: Robot) -> np.ndarray:
     return np.concatenate(pts)
 
 
-def edge_costs(robots: tuple[Robot, ...], comm_range: float) -> np.ndarray:
-    """(N, N) cost of realising each pair (module docstring); 0 on the diagonal."""
+def pair_costs(robots: tuple[Robot, ...], pairs, comm_range: float) -> np.ndarray:
+    """(E,) cost of realising each index pair (i, j) of `pairs` (module docstring); > 0."""
     samples = [route_samples(r) for r in robots]
     trees = [cKDTree(s) for s in samples]
     centroids = np.array([s.mean(axis=0) for s in samples])
+    out = np.empty(len(pairs))
+    for k, (i, j) in enumerate(pairs):
+        closest = float(trees[i].query(samples[j], k=1)[0].min())
+        out[k] = max(0.0, closest - comm_range) + TIE * np.linalg.norm(centroids[i] - centroids[j])
+    return out
+
+
+def edge_costs(robots: tuple[Robot, ...], comm_range: float) -> np.ndarray:
+    """(N, N) cost of realising each pair (module docstring); 0 on the diagonal."""
     n = len(robots)
+    i, j = np.triu_indices(n, k=1)
     cost = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1, n):
-            closest = float(trees[i].query(samples[j], k=1)[0].min())
-            cost[i, j] = cost[j, i] = max(0.0, closest - comm_range) + TIE * np.linalg.norm(centroids[i] - centroids[j])
+    cost[i, j] = cost[j, i] = pair_costs(robots, list(zip(i, j)), comm_range)
     return cost
+
+
+def _tree_pairs(cost: np.ndarray) -> list[tuple[int, int]]:
+    """The minimum spanning tree (a forest where the graph is not connected) of a symmetric
+    (N, N) cost matrix, zeros meaning no edge, as sorted index pairs i < j."""
+    tree = minimum_spanning_tree(cost).tocoo()
+    return sorted((int(min(a, b)), int(max(a, b))) for a, b in zip(tree.row, tree.col))
+
+
+def _ids(robots, pairs) -> tuple[tuple[str, str], ...]:
+    return tuple((robots[a].id, robots[b].id) for a, b in pairs)
 
 
 def auto_union_graph(robots: tuple[Robot, ...], comm_range: float) -> tuple[tuple[str, str], ...]:
     """The minimum spanning tree under `edge_costs`, as id pairs (i < j in file order), sorted."""
     if len(robots) < 2:
         return ()
-    tree = minimum_spanning_tree(edge_costs(robots, comm_range)).tocoo()
-    pairs = sorted((min(a, b), max(a, b)) for a, b in zip(tree.row, tree.col))
-    return tuple((robots[a].id, robots[b].id) for a, b in pairs)
+    return _ids(robots, _tree_pairs(edge_costs(robots, comm_range)))
+
+
+def replan_candidates(robots: tuple[Robot, ...], comm_range: float) -> tuple[tuple[str, str], ...]:
+    """The team's tree and, for every robot v, the tree of the team without v: every edge a
+    window re-planned around one lost robot needs. Sorted id pairs (i < j in file order)."""
+    if len(robots) < 2:
+        return ()
+    cost = edge_costs(robots, comm_range)
+    pairs = set(_tree_pairs(cost))
+    for v in range(len(robots)):
+        without = cost.copy()
+        without[v, :] = without[:, v] = 0.0
+        pairs.update(_tree_pairs(without))
+    return _ids(robots, sorted(pairs))
+
+
+def live_tree(n: int, pairs: np.ndarray, costs: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """(E,) bool: the candidate edges (pairs: (E, 2) index pairs, costs: (E,) > 0) of the minimum
+    spanning tree of the live robots (live: (N,) bool) over the candidates between live robots;
+    a spanning forest where those candidates do not connect them."""
+    cost = np.zeros((n, n))
+    both = live[pairs[:, 0]] & live[pairs[:, 1]]
+    for (i, j), c in zip(pairs[both], costs[both]):
+        cost[i, j] = cost[j, i] = c
+    chosen = set(_tree_pairs(cost))
+    return np.array([(int(min(i, j)), int(max(i, j))) in chosen for i, j in pairs], dtype=bool)

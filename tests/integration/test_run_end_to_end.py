@@ -121,3 +121,33 @@ def test_an_automatic_union_graph_runs_and_its_trace_rebuilds_it(tmp_path):
     assert edges == [("r1", "r2"), ("r1", "r3"), ("r2", "r4"), ("r3", "r5")]
     rebuilt = open_trace(tmp_path / "auto").world.reconnection
     assert rebuilt.union_auto and rebuilt.union_graph == tuple(edges)
+
+
+LOST_R2 = """description = "r2 is cut from the base and the team from 25 s on, across window 1's start"
+
+[[channel.partitions]]
+robots = ["r2"]
+start = 25.0
+end = 1000.0
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("replan", ["none", "window"])
+def test_a_window_replanned_around_a_lost_robot_keeps_the_rest_connected(tmp_path, replan):
+    """r2 (between r1 and r4 in patrol5's automatic tree) is lost before window 1 opens: with the
+    fixed tree r4 is cut off and the window is missed; re-planned, window 1 requires the live
+    robots' tree (r1-r4 instead of r1-r2 and r2-r4), realises it and names r2 as left out."""
+    faults = tmp_path / "lost_r2.toml"
+    faults.write_text(LOST_R2)
+    m, stdout = run("patrol5.toml", tmp_path / replan, "--engine", "kinematic", "--faults", str(faults),
+                    "--set", "reconnection.union_graph=auto", "--set", f"reconnection.replan={replan}")
+    assert m["safety_ok"] and m["windows"][0]["satisfied"] is True
+    window = m["windows"][1]
+    edges = {tuple(e["edge"]) for e in window["edges"]}
+    if replan == "none":
+        assert window["satisfied"] is False and ("r2", "r4") in edges and "left_out" not in window
+    else:
+        assert window["satisfied"] is True and window["left_out"] == ["r2"]
+        assert all("r2" not in e for e in edges) and len(edges) == 3
+        assert "left r2 out" in stdout

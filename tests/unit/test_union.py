@@ -1,4 +1,5 @@
-"""union_graph = "auto" (world.union): a spanning tree of the tasks' meeting costs."""
+"""union_graph = "auto" (world.union): a spanning tree of the tasks' meeting costs; replan =
+"window": each window's tree of the live robots over the candidates."""
 
 import dataclasses
 
@@ -9,12 +10,14 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from distrecon.world.reader import WorldError
-from distrecon.world.union import auto_union_graph, edge_costs, route_samples
+from distrecon.control.scheduler import DONE, WAITING, Scheduler
+from distrecon.world.union import auto_union_graph, edge_costs, live_tree, pair_costs, route_samples
 
 
-def line_of_robots(xs, comm_range=2.5):
+def line_of_robots(xs, comm_range=2.5, replan="none"):
     """Robots holding still on the x axis at xs (single integrators), union graph auto."""
     d = two_robot_dict(mode="periodic", length=30.0, t_max_trigger=None, arena=40.0)
+    d["reconnection"]["replan"] = replan
     d["communication"]["range"] = comm_range
     base = d["robots"][0]
     d["robots"] = [dict(base, id=f"r{k + 1}", start=[x, 0.0, 0.0]) for k, x in enumerate(xs)]
@@ -64,3 +67,59 @@ def test_a_union_graph_that_is_neither_pairs_nor_auto_is_refused():
     d["reconnection"]["union_graph"] = "star"
     with pytest.raises(WorldError, match='"auto"'):
         world_from(d)
+
+
+def _connected(n, pairs) -> bool:
+    e = np.array(pairs).reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+    return connected_components(graph, directed=False)[0] == 1
+
+
+def test_replan_candidates_route_around_every_single_lost_robot():
+    world = line_of_robots([0.0, 10.0, 4.0, 13.0, 7.0], replan="window")
+    pairs = np.array(world.union_edges)
+    assert len(pairs) > world.n - 1  # more than the tree: the trees without each robot
+    costs = pair_costs(world.robots, world.union_edges, world.comm_range)
+    full = live_tree(world.n, pairs, costs, np.ones(world.n, bool))
+    tree = line_of_robots([0.0, 10.0, 4.0, 13.0, 7.0])  # replan none: the team's tree
+    assert [tuple(p) for p in pairs[full]] == list(tree.union_edges)
+    for lost in range(world.n):
+        live = np.ones(world.n, bool)
+        live[lost] = False
+        chosen = pairs[live_tree(world.n, pairs, costs, live)]
+        assert len(chosen) == world.n - 2 and lost not in chosen
+        rest = [k for k in range(world.n) if k != lost]
+        relabel = {k: q for q, k in enumerate(rest)}
+        assert _connected(len(rest), [(relabel[a], relabel[b]) for a, b in chosen])
+
+
+def test_a_window_requires_the_tree_of_the_robots_live_at_its_start():
+    world = line_of_robots([0.0, 10.0, 4.0, 13.0, 7.0], replan="window")
+    sched = Scheduler(world, law=None, acts=False)
+    e = len(sched.edges)
+    far = np.full(e, -100.0)
+    live = np.ones(world.n, bool)
+    live[2] = False  # r3 lost at the first window's start
+    events = sched.update(0.0, 0.05, far, np.zeros(e), np.zeros(e, bool), live=live)
+    start = [ev for ev in events if ev["kind"] == "window_start"][0]
+    required = {tuple(p) for p in start["required"]}
+    assert all(2 not in p for p in required) and len(required) == world.n - 2
+    assert all((s.state == WAITING) == (tuple(s.edge) in required) for s in sched.edges)
+    assert all(s.state == DONE for s in sched.edges if not s.required)
+    # the next window, everyone live again: the team's tree
+    events = sched.update(30.0, 0.05, far, np.zeros(e), np.zeros(e, bool), live=np.ones(world.n, bool))
+    start = [ev for ev in events if ev["kind"] == "window_start"][0]
+    assert [tuple(p) for p in start["required"]] == list(line_of_robots([0.0, 10.0, 4.0, 13.0, 7.0]).union_edges)
+
+
+def test_without_replan_the_window_start_says_nothing_new():
+    world = line_of_robots([0.0, 10.0, 4.0])
+    sched = Scheduler(world, law=None, acts=False)
+    e = len(sched.edges)
+    events = sched.update(0.0, 0.05, np.full(e, -100.0), np.zeros(e), np.zeros(e, bool))
+    assert "required" not in events[0] and all(s.state == WAITING for s in sched.edges)
+
+
+def test_replan_must_be_none_or_window():
+    with pytest.raises(WorldError, match="replan"):
+        line_of_robots([0.0, 10.0], replan="always")
