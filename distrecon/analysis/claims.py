@@ -205,3 +205,89 @@ def claims_markdown(claims: list[Claim], world: str) -> str:
     if skipped:
         lines += ["", "Not measured from these runs: " + "; ".join(f"{c.statement} ({c.why})" for c in skipped)]
     return "\n".join(lines) + "\n"
+
+
+# --- the sweep's trends (paper Fig. 6) -------------------------------------------------------------
+
+SIGNIFICANCE = 0.05  # a trend is called when Spearman's test gives p below this
+
+
+def _trend(rows: list[dict], x_key: str, sign: int, cid: str, statement: str) -> Claim:
+    """Does the mean control deviation move with x_key in the direction `sign` (+1 rises,
+    -1 falls)? Per slice (every other axis fixed: team size or window, and the varied keys) the
+    runs are blocked by configuration (generated from the same seed), and Page's trend test asks
+    whether, within the blocks, deviation is ordered along x_key the way the claim says (so the
+    spread across configurations is not mistaken for, nor hides, the trend); Spearman's rho over
+    every run and each value's mean, min and max are reported beside it. A slice whose blocks do
+    not all hold every value is tested with Spearman alone. Held when every slice with two or
+    more values shows the trend at p < SIGNIFICANCE; not held when any shows the opposite one."""
+    from scipy.stats import page_trend_test, spearmanr
+
+    other = "window" if x_key == "n_robots" else "n_robots"
+    slices: dict[tuple, list[dict]] = {}
+    for r in rows:
+        if r.get("mean_control_deviation") is None:
+            continue
+        key = (r[other], tuple(sorted(r.get("vary", {}).items())))
+        slices.setdefault(key, []).append(r)
+    measured, verdicts = [], []
+    for (fixed, vary), group in sorted(slices.items(), key=lambda kv: str(kv[0])):
+        xs = sorted({r[x_key] for r in group})
+        if len(xs) < 2:
+            continue
+        y = [r["mean_control_deviation"] for r in group]
+        rho = float(spearmanr([r[x_key] for r in group], y)[0]) if len(set(y)) > 1 else 0.0
+        blocks = {}
+        for r in group:
+            blocks.setdefault(r["config"], {})[r[x_key]] = r["mean_control_deviation"]
+        full = [b for b in blocks.values() if set(b) == set(xs)]
+        if len(xs) >= 3 and len(full) == len(blocks) >= 2:  # Page's test needs 3 treatments
+            table = [[b[x] for x in (xs if sign > 0 else xs[::-1])] for b in full]
+            up = page_trend_test(table).pvalue  # the claimed order
+            down = page_trend_test([row[::-1] for row in table]).pvalue  # the opposite one
+            test = "page"
+        else:
+            p_two = float(spearmanr([r[x_key] for r in group], y)[1]) if len(set(y)) > 1 else 1.0
+            p_two = p_two if math.isfinite(p_two) else 1.0  # two runs: no test
+            up, down = (p_two, 1.0) if rho * sign > 0 else (1.0, p_two)
+            test = "spearman"
+        per_x = [{x_key: v, "mean": float(sum(q) / len(q)), "min": min(q), "max": max(q), "runs": len(q)}
+                 for v in xs for q in [[r["mean_control_deviation"] for r in group if r[x_key] == v]]]
+        verdict = True if up < SIGNIFICANCE else (False if down < SIGNIFICANCE else None)
+        verdicts.append(verdict)
+        measured.append({other: fixed, **({"vary": dict(vary)} if vary else {}), "test": test,
+                         "p": float(min(up, down)), "spearman_rho": rho, "held": verdict, "values": per_x})
+    if not verdicts:
+        return Claim(cid, statement, None, why=f"needs two or more values of {x_key} with the rest fixed")
+    held = False if False in verdicts else (True if all(v is True for v in verdicts) else None)
+    why = "" if held else ("the opposite trend at p < 0.05 in a slice" if held is False
+                           else f"not significant at p < {SIGNIFICANCE} in every slice (more configurations?)")
+    return Claim(cid, statement, held, {"slices": measured}, why)
+
+
+def sweep_trends(rows: list[dict]) -> list[Claim]:
+    """The paper's two sweep results (its Fig. 6), with their spread across configurations:
+    deviation rises (only slightly) with the team size and falls with the window length."""
+    return [_trend(rows, "n_robots", +1, "S1-size", "control deviation rises with the team size"),
+            _trend(rows, "window", -1, "S2-window", "control deviation falls with longer windows")]
+
+
+def trends_markdown(claims: list[Claim]) -> str:
+    lines = ["## The paper's sweep trends", "",
+             "Per slice (the other axis fixed), Page's trend test with the configurations as blocks (Spearman "
+             "where a configuration lacks a value), so the spread across configurations counts; a trend is "
+             "called at p < 0.05 (p: the claimed direction's, or the opposite one's when that is smaller). "
+             "rho: Spearman over every run of the slice.", "",
+             "| claim | held | slice | test | p | rho | mean (min-max) per value |", "|---|---|---|---|---|---|---|"]
+    for c in claims:
+        mark = {True: "yes", False: "**no**", None: "not shown"}[c.held]
+        if not c.measured:
+            lines.append(f"| {c.statement} | {mark} ({c.why}) | - | - | - | - | - |")
+            continue
+        for s in c.measured["slices"]:
+            x_key = "n_robots" if "window" in s else "window"
+            fixed = ", ".join(f"{k} = {v}" for k, v in s.items() if k in ("window", "n_robots", "vary"))
+            values = "; ".join(f"{v[x_key]:g}: {v['mean']:.3f} ({v['min']:.3f}-{v['max']:.3f})" for v in s["values"])
+            lines.append(f"| {c.statement} | {mark} | {fixed} | {s['test']} | {s['p']:.3f} | {s['spearman_rho']:.2f} | "
+                         f"{values} |")
+    return "\n".join(lines) + "\n"

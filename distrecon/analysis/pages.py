@@ -13,7 +13,7 @@ import json
 import logging
 from pathlib import Path
 
-from distrecon.analysis.claims import check_claims, claims_markdown
+from distrecon.analysis.claims import check_claims, claims_markdown, sweep_trends, trends_markdown
 from distrecon.protocol.trace import TraceError
 from distrecon.world.model import World
 
@@ -182,9 +182,12 @@ def redraw_sweep(out: Path) -> dict:
                      f"{r['windows_satisfied']}/{r['windows_judged']} | {'yes' if r['safety_ok'] else 'NO'} |")
     for r in failed:
         lines.append(f"| {r['n_robots']} | {r['window']:g} | {cells(r)}{r['config']} | failed: {r['error']} | - | - |")
+    trends = sweep_trends(rows)
+    lines += ["", trends_markdown(trends)]
     lines += ["", "## Figures", ""] + [f"![{f.stem}]({f.relative_to(out)})" for f in figures]
     (out / "report.md").write_text("\n".join(lines) + "\n")
-    return {"figures": [str(f) for f in figures], "rows": rows, "failed": failed}
+    return {"figures": [str(f) for f in figures], "rows": rows, "failed": failed,
+            "trends": [c.as_dict() for c in trends]}
 
 
 # --- report -----------------------------------------------------------------------------------------

@@ -50,7 +50,12 @@ def test_sweep_over_size_window_and_a_world_key_draws_every_plot(tmp_path):
     out = tmp_path / "sweep"
     stdout = cli("sweep", str(WORLDS / "patrol5.toml"), "--robots", "3,4", "--windows", "10", "--configs", "1",
                  "--vary", "reconnection.c=1,1.2", "--out", str(out), "-q", "--json")  # c >= 1: Tp_max < T = 10 s
-    assert json.loads(stdout)["rows"]  # --json: JSON alone on stdout
+    result = json.loads(stdout)
+    assert result["rows"]  # --json: JSON alone on stdout
+    # two team sizes, one config each: Spearman per slice (Page needs 3 values); one window: S2 unmeasurable
+    s1, s2 = result["trends"]
+    assert s1["id"] == "S1-size" and all(sl["test"] == "spearman" for sl in s1["measured"]["slices"])
+    assert s2["held"] is None and "two or more values" in s2["why"]
     rows = json.loads((out / "sweep.json").read_text())
     assert {(r["n_robots"], r["window"], r["vary"]["reconnection.c"]) for r in rows} == {
         (3, 10.0, 1.0), (3, 10.0, 1.2), (4, 10.0, 1.0), (4, 10.0, 1.2)}
@@ -63,6 +68,7 @@ def test_sweep_over_size_window_and_a_world_key_draws_every_plot(tmp_path):
     cli("report", str(out))
     assert (out / "figures" / "deviation_vs_reconnection_c.png").exists()
     assert "| robots | window (s) | reconnection.c |" in (out / "report.md").read_text()
+    assert "## The paper's sweep trends" in (out / "report.md").read_text()
 
 
 def test_sweep_refuses_a_varied_key_that_makes_no_world_before_any_run(tmp_path):
