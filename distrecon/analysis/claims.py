@@ -103,6 +103,28 @@ def ftcbf_weakens_near_the_boundary(runs: dict[str, dict]) -> Claim:
     return Claim("C1-boundary", statement, held, {f"{p}_closing_m_s": v[p] for p in need}, why)
 
 
+def common_trigger(runs: dict[str, dict]) -> Claim:
+    """Case study 1 compares the laws from one and the same trigger: the weight (eq. 17) does not
+    depend on the law, so every scheduling policy must trigger the first edge at the same tick,
+    from the same h_c and with the same weight; otherwise C1's times compare different starts."""
+    statement = "every law is triggered at the same time, from the same h_c and weight (first window)"
+    laws = [p for p in ("adaptive_ptcbf", *BASELINES) if p in runs]
+    if len(laws) < 2:
+        return Claim("C1-trigger", statement, None, why="needs two or more of adaptive_ptcbf, " + ", ".join(BASELINES))
+    edges = {p: _first_edge(runs[p]) for p in laws}
+    silent = [p for p in laws if edges[p] is None or edges[p]["triggered_at"] is None]
+    if silent:
+        return Claim("C1-trigger", statement, None, why=f"{', '.join(silent)}: the first edge never triggered")
+    keys = {"triggered_at": "t_s", "h_at_trigger": "h_m2", "weight_at_trigger": "weight"}
+    spread = {name: max(abs(edges[p].get(k, math.nan) - edges[laws[0]].get(k, math.nan)) for p in laws)
+              for k, name in keys.items()}
+    held = all(v <= 1e-9 for v in spread.values())
+    why = "" if held else "the triggers differ by " + ", ".join(f"{k} {v:.3g}" for k, v in spread.items())
+    return Claim("C1-trigger", statement, held,
+                 {"laws": laws, "triggered_at_s": edges[laws[0]]["triggered_at"],
+                  **{f"spread_{k}": v for k, v in spread.items()}}, why)
+
+
 def short_ptcbf_misses(runs: dict[str, dict]) -> Claim:
     """Case study 1: PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit."""
     statement = "PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit"
@@ -179,6 +201,7 @@ def mccst_stays_connected(runs: dict[str, dict]) -> Claim:
 CLAIMS = [
     adaptive_reconnects_first,
     adaptive_reconnects_before_every_baseline,
+    common_trigger,
     ftcbf_weakens_near_the_boundary,
     short_ptcbf_misses,
     every_edge_realised,

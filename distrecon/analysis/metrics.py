@@ -434,7 +434,8 @@ def _edge_record(name, trig, connected_at, run_end, slack, hold_slack) -> dict:
     else:
         within = connected_at <= tau + tp + 1e-9
     return {
-        "edge": list(name), "triggered_at": tau, "h_at_trigger": trig["h"] if trig else None, "tp": tp,
+        "edge": list(name), "triggered_at": tau, "h_at_trigger": trig["h"] if trig else None,
+        "weight_at_trigger": trig.get("weight") if trig else None, "tp": tp,
         "connected_at": connected_at,
         "reconnection_time": connected_at - tau if (trig and connected_at is not None and connected_at >= tau) else None,
         "within_tp": within,

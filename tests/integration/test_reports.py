@@ -39,6 +39,7 @@ def test_compare_draws_every_figure_and_table_and_report_redraws_them(tmp_path):
         assert (out / policy / "trace.mcap").exists() and len(list((out / policy / "figures").glob("snapshot_*.png"))) == 3
     claims = {c["id"]: c for c in json.loads((out / "claims.json").read_text())}
     assert claims["C1-short"]["held"] is True
+    assert claims["C1-trigger"]["held"] is True and len(claims["C1-trigger"]["measured"]["laws"]) == 4
     for f in (out / "figures").glob("*.png"):
         f.unlink()
     cli("report", str(out))
@@ -106,7 +107,8 @@ def test_sweep_refuses_windows_too_short_for_the_deadline_before_any_run(tmp_pat
 
 
 def edge(connected, triggered=1.0, tp=5.0, within=True, slack=False):
-    return {"edge": ["r1", "r2"], "triggered_at": triggered, "h_at_trigger": -10.0, "tp": tp, "connected_at": connected,
+    return {"edge": ["r1", "r2"], "triggered_at": triggered, "h_at_trigger": -10.0, "weight_at_trigger": 0.2,
+            "tp": tp, "connected_at": connected,
             "reconnection_time": None, "within_tp": within, "slack_used": slack, "max_slack": 0.0}
 
 
@@ -145,6 +147,9 @@ def test_claims_hold_when_their_facts_do():
     assert claims_of(runs)["C2-connected"].measured == {"mccst": 1.0, "adaptive_ptcbf": 0.4}
     runs["mccst"]["connected_fraction"] = 0.97
     assert "connected at 97.0% of the states" in claims_of(runs)["C2-connected"].why
+    assert c["C1-trigger"].held is True and c["C1-trigger"].measured["spread_t_s"] == 0.0
+    runs["ptcbf:15"]["windows"][0]["edges"][0]["triggered_at"] = 1.05  # one tick later: another start
+    assert claims_of(runs)["C1-trigger"].held is False and "t_s 0.05" in claims_of(runs)["C1-trigger"].why
 
 
 def test_claims_fail_when_their_facts_are_false():
