@@ -178,6 +178,27 @@ def _below_mccst(runs: dict[str, dict], key: str, cid: str, what: str) -> Claim:
     return Claim(cid, statement, held, {"adaptive_ptcbf": a, "mccst": b, "ratio": (b / a) if a else None}, why)
 
 
+def mccst_stalls(runs: dict[str, dict]) -> Claim:
+    """Case study 2: keeping every link at all times stalls MCCST's robots: they stand still
+    (planar speed below 1 mm/s) for a larger share of the run than adaptive PT-CBF's."""
+    statement = "MCCST's robots stall: they stand still longer than adaptive PT-CBF's"
+    need = ("adaptive_ptcbf", "mccst")
+    if not all(p in runs for p in need):
+        return Claim("C2-stall", statement, None, why="needs the policies adaptive_ptcbf and mccst")
+    if why := _incomplete(runs, need):
+        return Claim("C2-stall", statement, None, why=why)
+    still = {}
+    for p in need:
+        per_robot = (runs[p].get("local") or {}).get("stood_still_s")
+        duration = runs[p].get("duration_s")
+        if not per_robot or not duration:
+            return Claim("C2-stall", statement, None, why=f"{p}: stood_still_s missing")
+        still[p] = sum(per_robot.values()) / len(per_robot) / duration
+    held = still["mccst"] > still["adaptive_ptcbf"]
+    why = "" if held else f"MCCST {still['mccst']:.1%} <= adaptive {still['adaptive_ptcbf']:.1%} of the run"
+    return Claim("C2-stall", statement, held, {f"{p}_still_fraction": v for p, v in still.items()}, why)
+
+
 def mccst_stays_connected(runs: dict[str, dict]) -> Claim:
     """Case study 2: "MCCST preserves global connectivity at all times" (the adaptive method
     gives it up between contacts: its fraction is reported beside)."""
@@ -208,6 +229,7 @@ CLAIMS = [
     lambda runs: _below_mccst(runs, "mean_control_deviation", "C2-deviation", "mean control deviation"),
     lambda runs: _below_mccst(runs, "mean_distance_to_target", "C2-target", "mean distance to the patrol target"),
     mccst_stays_connected,
+    mccst_stalls,
 ]
 
 

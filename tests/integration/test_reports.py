@@ -147,6 +147,13 @@ def test_claims_hold_when_their_facts_do():
     assert claims_of(runs)["C2-connected"].measured == {"mccst": 1.0, "adaptive_ptcbf": 0.4}
     runs["mccst"]["connected_fraction"] = 0.97
     assert "connected at 97.0% of the states" in claims_of(runs)["C2-connected"].why
+    assert c["C2-stall"].held is None and "stood_still_s missing" in c["C2-stall"].why
+    for p, still in (("mccst", 40.0), ("adaptive_ptcbf", 0.1)):
+        runs[p].update(duration_s=60.0, local={"stood_still_s": {"r1": still, "r2": still}})
+    assert claims_of(runs)["C2-stall"].held is True
+    assert claims_of(runs)["C2-stall"].measured["mccst_still_fraction"] == pytest.approx(40 / 60)
+    runs["mccst"]["local"]["stood_still_s"] = {"r1": 0.0, "r2": 0.0}
+    assert "MCCST 0.0% <= adaptive" in claims_of(runs)["C2-stall"].why
     assert c["C1-trigger"].held is True and c["C1-trigger"].measured["spread_t_s"] == 0.0
     runs["ptcbf:15"]["windows"][0]["edges"][0]["triggered_at"] = 1.05  # one tick later: another start
     assert claims_of(runs)["C1-trigger"].held is False and "t_s 0.05" in claims_of(runs)["C1-trigger"].why
