@@ -28,13 +28,16 @@ from collections import Counter
 
 import numpy as np
 
-from distrecon.control.local import LocalEdge, LocalSafety, Neighbour, control_point_velocity
+from typing import TYPE_CHECKING
 from distrecon.control.patrol import NominalController, make_nominal, nominal_output
 from distrecon.control.unicycle import control_points
 from distrecon.cores.exchange import DataStore, Exchanger, bundle_size
 from distrecon.cores.world import needs_local
 from distrecon.protocol import keys, schemas
 from distrecon.world.model import World
+
+if TYPE_CHECKING:  # the local layer (and the joint QP's rows it shares) load only where it is enabled:
+    from distrecon.control.local import LocalEdge, Neighbour  # an agent without it starts in half the time
 
 INVENTORY_PERIOD = 1.0  # s of simulation time between inventories
 # s a neighbour may be silent before the local layer takes it for gone out of range: beacons go
@@ -59,7 +62,11 @@ class AgentCore:
         self.answered: tuple[int, list] | None = None
         self._next_inventory = 0.0
         self.received_items = 0
-        self.layer = LocalSafety(world, self.me) if world.local.enabled else None
+        self.layer = None
+        if world.local.enabled:
+            from distrecon.control.local import LocalSafety
+
+            self.layer = LocalSafety(world, self.me)
         self.heard: dict[int, dict] = {}  # neighbour -> its newest beacon with a pose
         self.plan: dict[int, tuple[float, float, np.ndarray, float]] = {}  # partner -> (tau, tp, point, stamp)
         self._plan_seq = -1
@@ -142,6 +149,8 @@ class AgentCore:
 
     def neighbours(self, t: float) -> list[Neighbour]:
         """The neighbours heard from in the last FORGET s, as the local QP takes them, at run time t (s)."""
+        from distrecon.control.local import Neighbour, control_point_velocity
+
         out = []
         for j, msg in list(self.heard.items()):
             if t - msg["header"]["stamp"] > FORGET:
@@ -159,6 +168,8 @@ class AgentCore:
     def _local_edge(self, t: float, pose) -> LocalEdge | None:
         """The planned reconnection to keep locally: the earliest triggered whose partner is not
         in range yet (one in range is done: dropped from the plan)."""
+        from distrecon.control.local import LocalEdge
+
         me = control_points(np.asarray(pose, float).reshape(1, 3), self.l)[0]
         best = None
         for j, (tau, tp, point, stamp) in list(self.plan.items()):

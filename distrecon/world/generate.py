@@ -20,8 +20,6 @@ import math
 
 import numpy as np
 import tomli_w
-from scipy.sparse.csgraph import minimum_spanning_tree
-from scipy.spatial.distance import pdist, squareform
 
 
 def patrol_world(n: int, *, seed: int = 0, union: str = "tree", spacing: float = 2.2, loop: float = 0.6,
@@ -51,6 +49,9 @@ def patrol_world(n: int, *, seed: int = 0, union: str = "tree", spacing: float =
     if union == "star":
         edges = [["r1", f"r{k + 1}"] for k in range(1, n)]
     else:
+        from scipy.sparse.csgraph import minimum_spanning_tree  # here: every CLI process imports this module
+        from scipy.spatial.distance import pdist, squareform
+
         tree = minimum_spanning_tree(squareform(pdist(homes))).tocoo()
         edges = [[f"r{min(a, b) + 1}", f"r{max(a, b) + 1}"] for a, b in zip(tree.row, tree.col)]
     world = {

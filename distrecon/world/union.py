@@ -23,8 +23,6 @@ around instead of cutting its subtree off for the whole window.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse.csgraph import minimum_spanning_tree
-from scipy.spatial import cKDTree
 
 from distrecon.world.model import Robot
 
@@ -49,6 +47,8 @@ def route_samples(robot: Robot) -> np.ndarray:
 
 def pair_costs(robots: tuple[Robot, ...], pairs, comm_range: float) -> np.ndarray:
     """(E,) cost of realising each index pair (i, j) of `pairs` (module docstring); > 0."""
+    from scipy.spatial import cKDTree  # here, not at import: every process loads worlds, few choose graphs
+
     samples = [route_samples(r) for r in robots]
     trees = [cKDTree(s) for s in samples]
     centroids = np.array([s.mean(axis=0) for s in samples])
@@ -71,6 +71,8 @@ def edge_costs(robots: tuple[Robot, ...], comm_range: float) -> np.ndarray:
 def _tree_pairs(cost: np.ndarray) -> list[tuple[int, int]]:
     """The minimum spanning tree (a forest where the graph is not connected) of a symmetric
     (N, N) cost matrix, zeros meaning no edge, as sorted index pairs i < j."""
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
     tree = minimum_spanning_tree(cost).tocoo()
     return sorted((int(min(a, b)), int(max(a, b))) for a, b in zip(tree.row, tree.col))
 
