@@ -238,7 +238,8 @@ class Controller:
     # ---------------------------------------------------------------------------------------
     def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None,
              released: np.ndarray | None = None, delay: np.ndarray | None = None,
-             margin: np.ndarray | None = None, speed_scale: np.ndarray | None = None) -> ControlStep:
+             margin: np.ndarray | None = None, speed_scale: np.ndarray | None = None,
+             lost: np.ndarray | None = None) -> ControlStep:
         """One control tick at time t (s). poses: (N, 3) [x m, y m, yaw rad] (or (N, 2) for a
         team of single integrators); u_nom: (N, 2) nominal control-point velocities, m/s.
 
@@ -262,6 +263,10 @@ class Controller:
         clearances: what the caller's prediction of the poses cannot know (jitter, loss, model
         error). speed_scale: (N,) in (0, 1], each robot's speed and wheel limits scaled down
         (the caller slows a robot whose uncertainty is too large for the margin).
+
+        lost: (N,) bool, robots whose state has been stale for longer than
+        reconnection.lost_after: a window re-planned at this tick (replan = "window") leaves
+        them out of its tree. Default: none.
         """
         poses, u_nom = self._check_inputs(t, poses, u_nom)
         stale_age = self._seconds(stale_age, "stale_age")
@@ -285,7 +290,7 @@ class Controller:
         gap = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
         live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
         events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released,
-                              live=~stale)
+                              live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))
 
         rows = self._safety_rows(p, growth, stale, stale_growth) + self._obstacle_rows(p, growth)
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []

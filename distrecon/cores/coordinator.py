@@ -98,6 +98,7 @@ class CoordinatorCore:
         self.is_unicycle = np.array(world.unicycle_mask)
         self.moving_until = np.full(n, -math.inf)  # when the newest moving command sent to each robot expires
         self.link_age = RollingWindows(n, DOWN_WINDOW)  # each new state's age at first use, s
+        self.lost = np.zeros(n, bool)  # stale for longer than reconnection.lost_after (stale_and_missing)
         self._aged_seq = np.full(n, -1)
         self.instance: float | None = None  # the run's epoch its commands belong to (realtime, once known)
 
@@ -284,7 +285,7 @@ class CoordinatorCore:
         # a prediction through commands it may never have received would put it
         poses = self.poses if poses is None else np.where(fresh[:, None], poses, self.poses)
         step = self.ctrl.step(t, poses, u_nom, stale_age, released=released, delay=delay, margin=margin,
-                              speed_scale=scale)
+                              speed_scale=scale, lost=self.lost)
         self.sent[k], self.sent_stamp[k], self.sent_valid[k] = step.commands.copy(), float(t), valid_until
         moves = np.any(step.commands != 0.0, axis=1)
         self.moving_until[moves] = np.maximum(self.moving_until[moves], valid_until[moves])
@@ -348,6 +349,7 @@ class CoordinatorCore:
         usual = self.link_age.median(np.zeros(len(new)))
         timeout = self.world.runtime.state_timeout + usual
         stale = state_age > timeout + 1e-9
+        self.lost = state_age > timeout + self.world.reconnection.lost_after + 1e-9  # a re-planned window leaves them out
         moving = np.clip(self.moving_until - self.state_stamp, 0.0, None)
         if self.world.local.enabled:  # a cut-off robot moves on under its local layer: its whole age
             moving = np.full(len(moving), np.inf)

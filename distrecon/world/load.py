@@ -549,10 +549,11 @@ def _reconnection(t: _Table, robots: tuple[Robot, ...], comm_range: float, prese
     accept = t.boolean("accept_infeasible", False)
     reach = t.string("reach", "task", choices=REACHES)
     margin = t.number("reach_margin", low=0.0, high=1e3) if t.has("reach_margin") else None
+    lost_after = t.number("lost_after", 1.0, low=0.0, high=1e6)
     t.close()
     return Reconnection(policy=policy, c=c, rho=rho, alpha=alpha, m=m, union_graph=tuple(edges),
                         window=window, phi=phi, hold=hold, accept_infeasible=accept, reach=reach,
-                        reach_margin=margin, union_auto=auto, replan=replan)
+                        reach_margin=margin, union_auto=auto, replan=replan, lost_after=lost_after)
 
 
 def _nominal(t: _Table, check_import: bool) -> Nominal:

@@ -182,7 +182,9 @@ class Reconnection:
     replan: "none" (every edge of union_graph is required in every window) or "window": the
     union graph holds candidates and each window requires the minimum spanning tree of the
     robots live at its start over them (`world.union.live_tree`; "auto" makes the candidates
-    the team's tree and the trees without each robot)."""
+    the team's tree and the trees without each robot). A robot is live unless its state has
+    been stale for more than lost_after s (a late message under jitter does not drop a robot
+    from a whole window)."""
 
     policy: Policy
     c: float
@@ -198,6 +200,7 @@ class Reconnection:
     reach_margin: float | None = None  # m; None: the safety radius R_s
     union_auto: bool = False  # union_graph was "auto": chosen from the tasks (world.union)
     replan: str = "none"  # "window": union_graph holds candidates, each window needs a tree of the live robots
+    lost_after: float = 1.0  # s a robot's state must be stale at a window start for a re-planned window to leave it out
 
 
 @dataclass(frozen=True)

@@ -151,3 +151,23 @@ def test_a_window_replanned_around_a_lost_robot_keeps_the_rest_connected(tmp_pat
         assert window["satisfied"] is True and window["left_out"] == ["r2"]
         assert all("r2" not in e for e in edges) and len(edges) == 3
         assert "left r2 out" in stdout
+
+
+@pytest.mark.realtime
+def test_a_window_replanned_in_real_time_leaves_out_the_lost_robot_only(tmp_path):
+    """Real time (processes over Zenoh, the kinematic world): r2 is cut off from 25 s; window 1,
+    opening at 30 s, leaves r2 out and requires the live robots' tree; window 0 (everyone live,
+    states late only by the loop's jitter) left nobody out."""
+    from runtime_helpers import UpRun
+
+    faults = tmp_path / "lost_r2.toml"
+    faults.write_text(LOST_R2)
+    with UpRun("patrol5.toml", tmp_path / "up", "--clock", "realtime", "--engine", "kinematic", "--duration", "36",
+               "--no-report", "--faults", str(faults), "--set", "reconnection.union_graph=auto",
+               "--set", "reconnection.replan=window") as up:
+        code, _, stderr = up.wait(timeout=300)
+    m = json.loads((tmp_path / "up" / "metrics.json").read_text())
+    assert code == expected_code(m), stderr
+    w0, w1 = m["windows"][:2]
+    assert w0["left_out"] == [] and w0["satisfied"] is True and m["safety_ok"]
+    assert w1["left_out"] == ["r2"] and all("r2" not in e["edge"] for e in w1["edges"]) and len(w1["edges"]) == 3
