@@ -22,6 +22,8 @@ t_max_trigger^k triggers on that tick (phi is +inf from t_max_trigger on).
 With `replan = "window"` the union graph holds candidates: each window requires only the
 minimum spanning tree of the robots live at its start (`world.union.live_tree`); the other
 candidates are done from the start, and the window_start event lists the required edges.
+With `order = "tree"` an edge's weight counts only once the edge above it in the window's tree
+(rooted at one end of its longest path) has connected; the t_max_trigger rule is unchanged.
 
 The scheduler is pure: it is fed times and barrier values and returns events.
 """
@@ -36,7 +38,7 @@ import numpy as np
 from distrecon.control import reach
 from distrecon.control.laws import ReconnectionLaw, adaptive_tp
 from distrecon.world.model import Phi, World
-from distrecon.world.union import live_tree, pair_costs
+from distrecon.world.union import live_tree, pair_costs, path_order
 
 WAITING, ACTIVE, CONNECTED, DONE = "waiting", "active", "connected", "done"
 
@@ -112,6 +114,7 @@ class Scheduler:
         self._h_reach = reach.h_max(self.world)  # a trigger farther apart is beyond the task's bound
         r = self.world.reconnection
         self._c_mu0 = r.c * (1.0 + r.alpha)
+        self._before = np.full(len(self.edges), -1, dtype=np.int64)  # order = "tree": the edge to connect first
         self._replan = r.replan == "window" and len(self.edges) > 0
         self._costs = pair_costs(self.world.robots, self.world.union_edges, self.world.comm_range) \
             if self._replan else None
@@ -135,6 +138,8 @@ class Scheduler:
                                  np.ones(self.world.n, bool) if live is None else np.asarray(live, bool))
         for e, need in zip(self.edges, required):
             e.reset(apart=fresh, required=bool(need))
+        if self.world.reconnection.order == "tree":
+            self._before = path_order(self.world.n, self._pairs, required)
         event = {"kind": "window_start", "window": index, "t": start,
                  "t_max_trigger": self.window.t_max_trigger, "deadline": self.window.deadline}
         if self._replan:
@@ -183,12 +188,12 @@ class Scheduler:
             if e.state == WAITING and connected[k] and e.apart:
                 self._connect(e, t, events)
             elif e.state == WAITING and self.acts and (usable is None or usable[k]) and \
-                    (e.weight > 0 or t + dt > win.t_max_trigger - 1e-9):
+                    ((by_weight := e.weight > 0 and self._may_trigger(k)) or t + dt > win.t_max_trigger - 1e-9):
                 e.state, e.tau, e.h_tau = ACTIVE, t, float(h[k])
                 e.tp = float(self.law.tp(e.h_tau))
                 events.append({"kind": "trigger", "window": win.index, "edge": list(e.edge), "t": t,
                                "h": e.h_tau, "tp": e.tp, "weight": e.weight,
-                               "forced": not e.weight > 0, "beyond_reach": -e.h_tau > self._h_reach + 1e-9})
+                               "forced": not by_weight, "beyond_reach": -e.h_tau > self._h_reach + 1e-9})
             if e.state == ACTIVE and connected[k]:
                 self._connect(e, t, events)
             exchanged = released is not None and released[k]
@@ -197,6 +202,11 @@ class Scheduler:
                 events.append({"kind": "done", "window": win.index, "edge": list(e.edge), "t": t,
                                "by": "exchange" if exchanged else "dwell"})
         return events
+
+    def _may_trigger(self, k: int) -> bool:
+        """order = "tree": edge k's weight counts once the edge above it has connected."""
+        first = self._before[k]
+        return first < 0 or self.edges[first].state in (CONNECTED, DONE)
 
     def _connect(self, e: EdgeStatus, t: float, events: list[dict]) -> None:
         e.state, e.connected_at = CONNECTED, t

@@ -36,6 +36,7 @@ from distrecon.world.model import (
     PATROL,
     PHI_KINDS,
     REACHES,
+    ORDERS,
     REPLANS,
     RESERVED_IDS,
     RESTART_POLICIES,
@@ -550,10 +551,12 @@ def _reconnection(t: _Table, robots: tuple[Robot, ...], comm_range: float, prese
     reach = t.string("reach", "task", choices=REACHES)
     margin = t.number("reach_margin", low=0.0, high=1e3) if t.has("reach_margin") else None
     lost_after = t.number("lost_after", 1.0, low=0.0, high=1e6)
+    order = t.string("order", "weights", choices=ORDERS)
     t.close()
     return Reconnection(policy=policy, c=c, rho=rho, alpha=alpha, m=m, union_graph=tuple(edges),
                         window=window, phi=phi, hold=hold, accept_infeasible=accept, reach=reach,
-                        reach_margin=margin, union_auto=auto, replan=replan, lost_after=lost_after)
+                        reach_margin=margin, union_auto=auto, replan=replan, lost_after=lost_after,
+                        order=order)
 
 
 def _nominal(t: _Table, check_import: bool) -> Nominal:

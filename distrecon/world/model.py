@@ -31,6 +31,7 @@ RESTART_POLICIES = ("never", "on-failure")
 HOLD_RELEASES = ("dwell", "exchange")
 REACHES = ("task", "arena")  # where Tp_max comes from (Reconnection.reach)
 REPLANS = ("none", "window")  # whether each window re-chooses its required edges (Reconnection.replan)
+ORDERS = ("weights", "tree")  # what may trigger first (Reconnection.order)
 # names the processes of a run use as senders and in keys (protocol.processes): never a robot's id
 RESERVED_IDS = ("coordinator", "world", "recorder", "channel", "up", "runner", "router", "base", "operator",
                 "agent", "agents", "bridge")
@@ -184,7 +185,13 @@ class Reconnection:
     robots live at its start over them (`world.union.live_tree`; "auto" makes the candidates
     the team's tree and the trees without each robot). A robot is live unless its state has
     been stale for more than lost_after s (a late message under jitter does not drop a robot
-    from a whole window)."""
+    from a whole window).
+
+    order: "weights" (the paper's: any edge whose weight turns positive triggers) or "tree":
+    each window's required edges are rooted at one end of their longest path and an edge
+    triggers on its weight only once the edge above it has connected, so contacts run outward
+    along time-respecting paths (`world.union.path_order`); the t_max_trigger rule is the
+    same, so the deadline guarantee is too."""
 
     policy: Policy
     c: float
@@ -201,6 +208,7 @@ class Reconnection:
     union_auto: bool = False  # union_graph was "auto": chosen from the tasks (world.union)
     replan: str = "none"  # "window": union_graph holds candidates, each window needs a tree of the live robots
     lost_after: float = 1.0  # s a robot's state must be stale at a window start for a re-planned window to leave it out
+    order: str = "weights"  # "tree": an edge triggers on its weight only after the edge above it connected
 
 
 @dataclass(frozen=True)

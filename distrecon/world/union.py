@@ -112,3 +112,44 @@ def live_tree(n: int, pairs: np.ndarray, costs: np.ndarray, live: np.ndarray) ->
         cost[i, j] = cost[j, i] = c
     chosen = set(_tree_pairs(cost))
     return np.array([(int(min(i, j)), int(max(i, j))) in chosen for i, j in pairs], dtype=bool)
+
+
+def path_order(n: int, pairs: np.ndarray, required: np.ndarray) -> np.ndarray:
+    """(E,) int: for each required edge, the required edge that must have connected before it
+    may trigger on its weight (-1: none; `order = "tree"`). Each tree of the required forest is
+    rooted at one end of its longest path and every edge waits for the edge above it, so the
+    contacts run outward from the root: along the longest path, data flows end to end inside a
+    window, which is as much as one contact per edge allows (docs/design.md 1.9)."""
+    from collections import deque
+
+    adj: dict[int, list[tuple[int, int]]] = {v: [] for v in range(n)}
+    for k in np.flatnonzero(required):
+        i, j = int(pairs[k, 0]), int(pairs[k, 1])
+        adj[i].append((j, k))
+        adj[j].append((i, k))
+
+    def bfs(root: int) -> tuple[dict[int, tuple[int, int]], int]:
+        """parent map v -> (parent, edge) and the farthest vertex (ties: lowest index)."""
+        parent, depth, far = {root: (-1, -1)}, {root: 0}, root
+        queue = deque([root])
+        while queue:
+            u = queue.popleft()
+            for v, k in sorted(adj[u]):
+                if v not in parent:
+                    parent[v], depth[v] = (u, k), depth[u] + 1
+                    far = v if (depth[v], -v) > (depth[far], -far) else far
+                    queue.append(v)
+        return parent, far
+
+    before = np.full(len(pairs), -1, dtype=np.int64)
+    seen: set[int] = set()
+    for v in range(n):
+        if v in seen or not adj[v]:
+            continue
+        _, end = bfs(v)  # one end of the component's longest path
+        parent, _ = bfs(end)
+        seen.update(parent)
+        for u, (up, k) in parent.items():
+            if up >= 0:
+                before[k] = parent[up][1]  # the edge above: -1 at the root
+    return before

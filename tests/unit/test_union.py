@@ -123,3 +123,44 @@ def test_without_replan_the_window_start_says_nothing_new():
 def test_replan_must_be_none_or_window():
     with pytest.raises(WorldError, match="replan"):
         line_of_robots([0.0, 10.0], replan="always")
+
+
+def test_the_tree_order_runs_outward_from_one_end_of_the_longest_path():
+    from distrecon.world.union import path_order
+
+    chain = np.array([[0, 1], [0, 2], [1, 3], [2, 4]])  # the path 3 - 1 - 0 - 2 - 4
+    before = path_order(5, chain, np.ones(4, bool))
+    assert list(before) == [2, 0, -1, 1]  # rooted at 3: (1,3) first, then (0,1), (0,2), (2,4)
+    star = np.array([[0, 1], [0, 2], [0, 3], [0, 4]])
+    assert list(path_order(5, star, np.ones(4, bool))) == [-1, 0, 0, 0]  # rooted at the leaf 1
+    # two components and a left-out edge: each component rooted on its own, the left-out one free
+    forest = np.array([[0, 1], [1, 2], [3, 4], [2, 3]])
+    # (0-1-2 rooted at 2, the end farthest from 0)
+    assert list(path_order(5, forest, np.array([True, True, True, False]))) == [1, -1, -1, -1]
+
+
+def test_with_the_tree_order_an_edge_waits_for_the_edge_above_it_but_not_past_t_max_trigger():
+    world = line_of_robots([0.0, 10.0, 20.0])  # auto: r1-r2, r2-r3; a path
+    d = dataclasses.replace(world.reconnection, order="tree")
+    world = dataclasses.replace(world, reconnection=d)
+    from distrecon.control.laws import ReconnectionLaw
+
+    law = ReconnectionLaw("adaptive_ptcbf", c=0.5, rho=0.9, alpha=0.5, m=2, mu_cap=1e4)
+    sched = Scheduler(world, law=law)
+    h = np.full(2, -50.0)
+    assert list(sched._before) == [-1, -1]  # not planned before the first window opens
+    positive = np.array([100.0, 100.0])  # both weights positive from the first tick
+    events = sched.update(0.0, 0.05, h, positive, np.zeros(2, bool))
+    triggered = [tuple(ev["edge"]) for ev in events if ev["kind"] == "trigger"]
+    assert len(triggered) == 1  # only the root edge; the other waits for its contact
+    first = triggered[0]
+    contact = np.array([e == first for e in map(tuple, sched.pairs)])
+    events = sched.update(1.0, 0.05, h, positive, contact) + sched.update(1.05, 0.05, h, positive, contact)
+    later = [tuple(ev["edge"]) for ev in events if ev["kind"] == "trigger"]
+    assert len(later) == 1 and later[0] != first  # its predecessor connected: it may go
+    # an edge whose predecessor never connects still triggers by the t_max_trigger rule
+    sched = Scheduler(world, law=law)
+    sched.update(0.0, 0.05, h, positive, np.zeros(2, bool))
+    late = sched.window.t_max_trigger - 0.01
+    events = sched.update(late, 0.05, h, positive, np.zeros(2, bool))
+    assert [ev["forced"] for ev in events if ev["kind"] == "trigger"] == [True]
