@@ -116,6 +116,10 @@ def common_trigger(runs: dict[str, dict]) -> Claim:
     if silent:
         return Claim("C1-trigger", statement, None, why=f"{', '.join(silent)}: the first edge never triggered")
     keys = {"triggered_at": "t_s", "h_at_trigger": "h_m2", "weight_at_trigger": "weight"}
+    unknown = [f"{p} {k}" for p in laws for k in keys
+               if not isinstance(edges[p].get(k), (int, float)) or not math.isfinite(edges[p][k])]
+    if unknown:  # older metrics, or a weight of +inf (a trigger at t_max_trigger) written as null
+        return Claim("C1-trigger", statement, None, why="not comparable: " + ", ".join(unknown))
     spread = {name: max(abs(edges[p].get(k, math.nan) - edges[laws[0]].get(k, math.nan)) for p in laws)
               for k, name in keys.items()}
     held = all(v <= 1e-9 for v in spread.values())
@@ -264,7 +268,7 @@ def _trend(rows: list[dict], x_key: str, sign: int, cid: str, statement: str) ->
     whether, within the blocks, deviation is ordered along x_key the way the claim says (so the
     spread across configurations is not mistaken for, nor hides, the trend); Spearman's rho over
     every run and each value's mean, min and max are reported beside it. A slice whose blocks do
-    not all hold every value is tested with Spearman alone. Held when every slice with two or
+    not all hold every value is tested with one-sided Kendall tests over its runs. Held when every slice with two or
     more values shows the trend at p < SIGNIFICANCE; not held when any shows the opposite one."""
     from scipy.stats import page_trend_test, spearmanr
 
@@ -291,11 +295,10 @@ def _trend(rows: list[dict], x_key: str, sign: int, cid: str, statement: str) ->
             up = page_trend_test(table).pvalue  # the claimed order
             down = page_trend_test([row[::-1] for row in table]).pvalue  # the opposite one
             test = "page"
-        else:
-            p_two = float(spearmanr([r[x_key] for r in group], y)[1]) if len(set(y)) > 1 else 1.0
-            p_two = p_two if math.isfinite(p_two) else 1.0  # two runs: no test
-            up, down = (p_two, 1.0) if rho * sign > 0 else (1.0, p_two)
-            test = "spearman"
+        else:  # one-sided Kendall tests, exact for small samples without ties (3 runs: p >= 1/6)
+            x = [r[x_key] * sign for r in group]
+            up, down = (_kendall_p(x, y, "greater"), _kendall_p(x, y, "less")) if len(set(y)) > 1 else (1.0, 1.0)
+            test = "kendall"
         per_x = [{x_key: v, "mean": float(sum(q) / len(q)), "min": min(q), "max": max(q), "runs": len(q)}
                  for v in xs for q in [[r["mean_control_deviation"] for r in group if r[x_key] == v]]]
         verdict = True if up < SIGNIFICANCE else (False if down < SIGNIFICANCE else None)
@@ -310,6 +313,13 @@ def _trend(rows: list[dict], x_key: str, sign: int, cid: str, statement: str) ->
     return Claim(cid, statement, held, {"slices": measured}, why)
 
 
+def _kendall_p(x, y, alternative: str) -> float:
+    from scipy.stats import kendalltau
+
+    p = float(kendalltau(x, y, alternative=alternative, method="auto").pvalue)
+    return p if math.isfinite(p) else 1.0  # two runs, or constant x: no test
+
+
 def sweep_trends(rows: list[dict]) -> list[Claim]:
     """The paper's two sweep results (its Fig. 6), with their spread across configurations:
     deviation rises (only slightly) with the team size and falls with the window length."""
@@ -319,8 +329,8 @@ def sweep_trends(rows: list[dict]) -> list[Claim]:
 
 def trends_markdown(claims: list[Claim]) -> str:
     lines = ["## The paper's sweep trends", "",
-             "Per slice (the other axis fixed), Page's trend test with the configurations as blocks (Spearman "
-             "where a configuration lacks a value), so the spread across configurations counts; a trend is "
+             "Per slice (the other axis fixed), Page's trend test with the configurations as blocks (Kendall's "
+             "tau where a configuration lacks a value or there are fewer than three), so the spread across configurations counts; a trend is "
              "called at p < 0.05 (p: the claimed direction's, or the opposite one's when that is smaller). "
              "rho: Spearman over every run of the slice.", "",
              "| claim | held | slice | test | p | rho | mean (min-max) per value |", "|---|---|---|---|---|---|---|"]

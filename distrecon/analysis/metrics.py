@@ -84,7 +84,8 @@ def compute_metrics(trace: Trace) -> dict:
                 windows[ev["window"]] = {"start": ev["t"], "t_max_trigger": ev["t_max_trigger"],
                                          "deadline": ev["deadline"],
                                          # replan = "window": the edges this window requires
-                                         "required": {tuple(e) for e in ev["required"]} if "required" in ev else None}
+                                         "required": {tuple(e) for e in ev["required"]} if "required" in ev else None,
+                                         "lost": list(ev.get("lost", []))}
                 current = ev["window"]
             elif ev.get("kind") == "trigger":
                 triggers[(ev["window"], tuple(ev["edge"]))] = ev
@@ -117,9 +118,9 @@ def compute_metrics(trace: Trace) -> dict:
         before_deadline = in_window & (s.stamps < deadline - 1e-9)
         edge_out = []
         for q, (i, j) in enumerate(edges):
-            if w["required"] is not None and (i, j) not in w["required"]:
-                continue  # a candidate this window's plan left out
             name = (ids[i], ids[j])
+            if w["required"] is not None and name not in w["required"]:
+                continue  # a candidate this window's plan left out
             trig = triggers.get((k, name))
             contact = in_window & in_range[:, q]
             if cyclic and pos > 0:
@@ -139,15 +140,18 @@ def compute_metrics(trace: Trace) -> dict:
             edge_out.append(rec)
         realised = [e["connected_at"] is not None and e["connected_at"] < deadline - 1e-9 for e in edge_out]
         satisfied = True if all(realised) else (False if complete else None)
+        if w["required"] is not None and not w["required"]:
+            satisfied = None  # re-planned to nothing (no two live robots joined by a candidate): not judged
         union_ok = None
         if satisfied is not None:
             union_ok = _union_connected(n, [comm_pairs[t] for t in np.flatnonzero(before_deadline)])
         out_windows.append({"index": k, "start": start, "end": w["end"], "deadline": deadline,
                             "t_max_trigger": w["t_max_trigger"], "complete": bool(complete),
                             "satisfied": satisfied, "union_graph_connected": union_ok, "edges": edge_out})
-        if w["required"] is not None:  # the robots the window's tree left out: lost at its start
-            covered = {x for pair in w["required"] for x in pair}
-            out_windows[-1]["left_out"] = [ids[x] for x in range(n) if x not in covered] if n > 1 else []
+        if w["required"] is not None:  # replan = "window": the robots lost at its start, and live ones
+            covered = {x for pair in w["required"] for x in pair}  # no candidate joins to another live one
+            out_windows[-1]["left_out"] = w["lost"]
+            out_windows[-1]["unjoined"] = [x for x in ids if x not in covered and x not in w["lost"]] if n > 1 else []
 
     judged = [w for w in out_windows if w["satisfied"] is not None]
     joint = all(w["union_graph_connected"] for w in judged) if judged else None

@@ -144,6 +144,7 @@ class Scheduler:
                  "t_max_trigger": self.window.t_max_trigger, "deadline": self.window.deadline}
         if self._replan:
             event["required"] = [list(e.edge) for e in self.edges if e.required]
+            event["lost"] = [] if live is None else [int(i) for i in np.flatnonzero(~np.asarray(live, bool))]
         events.append(event)
 
     def _roll_window(self, t: float, events: list[dict], live: np.ndarray | None = None) -> None:
@@ -156,7 +157,9 @@ class Scheduler:
                 self._open(k, cfg.start + k * cfg.length, events, live)
         elif self.window is None:
             self._open(0, cfg.start, events, live)
-        elif all(e.state == DONE for e in self.edges):
+        elif all(e.state == DONE for e in self.edges) and \
+                (any(e.required for e in self.edges) or t >= self.window.deadline - 1e-9):
+            # a cycle that required nothing (no two live robots a candidate joins) lasts T
             self._open(self.window.index + 1, t, events, live)
 
     def update(self, t: float, dt: float, h: np.ndarray, h_dot_nom: np.ndarray,
@@ -188,7 +191,7 @@ class Scheduler:
             if e.state == WAITING and connected[k] and e.apart:
                 self._connect(e, t, events)
             elif e.state == WAITING and self.acts and (usable is None or usable[k]) and \
-                    ((by_weight := e.weight > 0 and self._may_trigger(k)) or t + dt > win.t_max_trigger - 1e-9):
+                    ((by_weight := math.isfinite(e.weight) and e.weight > 0 and self._may_trigger(k)) or t + dt > win.t_max_trigger - 1e-9):
                 e.state, e.tau, e.h_tau = ACTIVE, t, float(h[k])
                 e.tp = float(self.law.tp(e.h_tau))
                 events.append({"kind": "trigger", "window": win.index, "edge": list(e.edge), "t": t,

@@ -204,6 +204,9 @@ def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, 
         ev = dict(ev)
         if "edge" in ev:
             ev["edge"] = pair(ev["edge"])
+        if "required" in ev:  # window_start with replan = "window"
+            ev["required"] = [pair(e) for e in ev["required"]]
+            ev["lost"] = [ids[i] for i in ev.get("lost", [])]
         events.append({k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in ev.items()})
     return {
         "schema": COORD_STATUS, "header": header("coordinator", seq, stamp), "tick": int(tick),

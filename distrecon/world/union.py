@@ -27,7 +27,8 @@ import numpy as np
 from distrecon.world.model import Robot
 
 SAMPLE = 0.1  # m between samples of a route
-TIE = 1e-3  # weight of the centroid distance: breaks ties, keeps every cost > 0 (scipy drops zeros)
+TIE = 1e-3  # weight of the centroid distance: breaks ties
+FLOOR = 1e-6  # added to every cost: two robots sharing a region cost > 0 too (scipy reads < 1e-8 as no edge)
 
 
 def route_samples(robot: Robot) -> np.ndarray:
@@ -55,7 +56,7 @@ def pair_costs(robots: tuple[Robot, ...], pairs, comm_range: float) -> np.ndarra
     out = np.empty(len(pairs))
     for k, (i, j) in enumerate(pairs):
         closest = float(trees[i].query(samples[j], k=1)[0].min())
-        out[k] = max(0.0, closest - comm_range) + TIE * np.linalg.norm(centroids[i] - centroids[j])
+        out[k] = max(0.0, closest - comm_range) + TIE * np.linalg.norm(centroids[i] - centroids[j]) + FLOOR
     return out
 
 

@@ -55,7 +55,7 @@ def test_sweep_over_size_window_and_a_world_key_draws_every_plot(tmp_path):
     assert result["rows"]  # --json: JSON alone on stdout
     # two team sizes, one config each: Spearman per slice (Page needs 3 values); one window: S2 unmeasurable
     s1, s2 = result["trends"]
-    assert s1["id"] == "S1-size" and all(sl["test"] == "spearman" for sl in s1["measured"]["slices"])
+    assert s1["id"] == "S1-size" and all(sl["test"] == "kendall" for sl in s1["measured"]["slices"])
     assert s2["held"] is None and "two or more values" in s2["why"]
     rows = json.loads((out / "sweep.json").read_text())
     assert {(r["n_robots"], r["window"], r["vary"]["reconnection.c"]) for r in rows} == {
@@ -155,6 +155,9 @@ def test_claims_hold_when_their_facts_do():
     runs["mccst"]["local"]["stood_still_s"] = {"r1": 0.0, "r2": 0.0}
     assert "MCCST 0.0% <= adaptive" in claims_of(runs)["C2-stall"].why
     assert c["C1-trigger"].held is True and c["C1-trigger"].measured["spread_t_s"] == 0.0
+    runs["ftcbf"]["windows"][0]["edges"][0]["weight_at_trigger"] = None  # +inf on the wire: not comparable
+    assert claims_of(runs)["C1-trigger"].held is None and "ftcbf weight_at_trigger" in claims_of(runs)["C1-trigger"].why
+    runs["ftcbf"]["windows"][0]["edges"][0]["weight_at_trigger"] = 0.2
     runs["ptcbf:15"]["windows"][0]["edges"][0]["triggered_at"] = 1.05  # one tick later: another start
     assert claims_of(runs)["C1-trigger"].held is False and "t_s 0.05" in claims_of(runs)["C1-trigger"].why
 

@@ -54,3 +54,10 @@ def test_varied_keys_make_their_own_slices(varied):
     r = [dict(x, vary={"reconnection.c": varied}) for x in rows(lambda n, T, c: 0.01 * n + c * 1e-4)]
     s1, _ = sweep_trends(r)
     assert all(s["vary"] == {"reconnection.c": varied} for s in s1.measured["slices"])
+
+
+def test_three_runs_in_order_are_not_a_trend():
+    """One configuration, three windows, deviation falling: the exact one-sided p is 1/6."""
+    _, s2 = sweep_trends(rows(lambda n, T, c: 1.0 / T, robots=(5,), configs=1))
+    (only,) = s2.measured["slices"]
+    assert only["test"] == "kendall" and only["p"] == pytest.approx(1 / 6) and s2.held is None

@@ -34,9 +34,9 @@ def test_robots_on_a_line_are_chained_to_their_neighbours():
 def test_the_cost_is_the_closest_approach_beyond_range_plus_a_tie_break():
     world = line_of_robots([0.0, 10.0])
     cost = edge_costs(world.robots, world.comm_range)
-    assert cost[0, 1] == pytest.approx(10.0 - 2.5 + 1e-3 * 10.0)
-    near = line_of_robots([0.0, 2.0])  # already in range: only the tie break is left
-    assert edge_costs(near.robots, near.comm_range)[0, 1] == pytest.approx(1e-3 * 2.0)
+    assert cost[0, 1] == pytest.approx(10.0 - 2.5 + 1e-3 * 10.0 + 1e-6)
+    near = line_of_robots([0.0, 2.0])  # already in range: only the tie break (and the floor) is left
+    assert edge_costs(near.robots, near.comm_range)[0, 1] == pytest.approx(1e-3 * 2.0 + 1e-6)
 
 
 def test_routes_are_sampled_closed_and_regions_as_polygons():
@@ -164,3 +164,28 @@ def test_with_the_tree_order_an_edge_waits_for_the_edge_above_it_but_not_past_t_
     late = sched.window.t_max_trigger - 0.01
     events = sched.update(late, 0.05, h, positive, np.zeros(2, bool))
     assert [ev["forced"] for ev in events if ev["kind"] == "trigger"] == [True]
+
+
+def test_two_robots_sharing_a_region_still_get_their_edge():
+    world = line_of_robots([0.0, 10.0])
+    square = ((1.0, 1.0), (2.0, 1.0), (2.0, 2.0), (1.0, 2.0))
+    robots = tuple(dataclasses.replace(r, region=square) for r in world.robots)
+    assert auto_union_graph(robots, world.comm_range) == (("r1", "r2"),)  # same centroid: cost > 0 still
+
+
+def test_a_cycle_that_requires_nothing_lasts_its_window():
+    """replan with every robot but one lost: nothing to require. A cyclic window must not roll
+    over on every tick (every edge is done at once); it lasts T."""
+    world = line_of_robots([0.0, 10.0, 4.0], replan="window")
+    cyc = dataclasses.replace(world.reconnection.window, mode="cyclic")
+    world = dataclasses.replace(world, reconnection=dataclasses.replace(world.reconnection, window=cyc))
+    sched = Scheduler(world, law=None, acts=False)
+    e = len(sched.edges)
+    alone = np.array([True, False, False])
+    starts = []
+    for k in range(100):
+        ev = sched.update(0.05 * k, 0.05, np.full(e, -100.0), np.zeros(e), np.zeros(e, bool), live=alone)
+        starts += [x for x in ev if x["kind"] == "window_start"]
+    assert len(starts) == 1 and starts[0]["required"] == [] and starts[0]["lost"] == [1, 2]
+    ev = sched.update(30.0, 0.05, np.full(e, -100.0), np.zeros(e), np.zeros(e, bool), live=np.ones(3, bool))
+    assert [x["window"] for x in ev if x["kind"] == "window_start"] == [1]
