@@ -189,3 +189,96 @@ def test_a_cycle_that_requires_nothing_lasts_its_window():
     assert len(starts) == 1 and starts[0]["required"] == [] and starts[0]["lost"] == [1, 2]
     ev = sched.update(30.0, 0.05, np.full(e, -100.0), np.zeros(e), np.zeros(e, bool), live=np.ones(3, bool))
     assert [x["window"] for x in ev if x["kind"] == "window_start"] == [1]
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@st.composite
+def candidate_graphs(draw):
+    """n robots, a random candidate edge set with positive costs, a random live mask."""
+    n = draw(st.integers(2, 9))
+    all_pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    chosen = draw(st.lists(st.sampled_from(all_pairs), min_size=1, max_size=len(all_pairs), unique=True))
+    costs = draw(st.lists(st.floats(1e-6, 100.0), min_size=len(chosen), max_size=len(chosen)))
+    live = draw(st.lists(st.booleans(), min_size=n, max_size=n))
+    return n, np.array(sorted(chosen)), np.array(costs), np.array(live)
+
+
+@settings(max_examples=200, deadline=None)
+@given(candidate_graphs())
+def test_live_tree_is_a_minimum_spanning_forest_of_the_live_robots(case):
+    """Over any candidates and any live set: only edges between live robots, no cycle, the same
+    components as the live candidates' graph, and no cheaper forest (cut property: for every
+    unchosen live edge, the chosen path between its ends has no edge costlier than it)."""
+    from scipy.sparse.csgraph import connected_components as components
+
+    n, pairs, costs, live = case
+    chosen = live_tree(n, pairs, costs, live)
+    both = live[pairs[:, 0]] & live[pairs[:, 1]]
+    assert not (chosen & ~both).any()
+
+    def comps(mask):
+        e = pairs[mask]
+        g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)) if len(e) else coo_matrix((n, n))
+        return components(g, directed=False)
+
+    count, labels = comps(chosen)
+    assert chosen.sum() == n - count  # a forest
+    assert comps(both)[0] == count  # chosen within both: equal counts, the same components
+    forest = {(int(a), int(b)): c for (a, b), c in zip(pairs[chosen], costs[chosen])}
+    for (a, b), c in zip(pairs[both & ~chosen], costs[both & ~chosen]):
+        path = _tree_path(forest, int(a), int(b))
+        assert path is not None and max(forest[e] for e in path) <= c + 1e-12
+
+
+def _tree_path(forest, a, b):
+    """The edges of the forest's path from a to b, None if they are not connected."""
+    adj = {}
+    for (i, j) in forest:
+        adj.setdefault(i, []).append(j)
+        adj.setdefault(j, []).append(i)
+    prev, stack = {a: None}, [a]
+    while stack:
+        u = stack.pop()
+        for v in adj.get(u, []):
+            if v not in prev:
+                prev[v] = u
+                stack.append(v)
+    if b not in prev:
+        return None
+    out, v = [], b
+    while prev[v] is not None:
+        out.append((min(v, prev[v]), max(v, prev[v])))
+        v = prev[v]
+    return out
+
+
+@settings(max_examples=200, deadline=None)
+@given(candidate_graphs())
+def test_the_tree_order_gives_every_tree_edge_one_edge_above_it_and_one_root(case):
+    """path_order on any live tree: left-out edges wait for nothing; every chosen edge waits for
+    an adjacent chosen edge or nothing; each component has exactly one edge that waits for
+    nothing at a root vertex, and following the waits always ends there (no cycle)."""
+    from distrecon.world.union import path_order
+
+    n, pairs, costs, live = case
+    chosen = live_tree(n, pairs, costs, live)
+    before = path_order(n, pairs, chosen)
+    assert (before[~chosen] == -1).all()
+    from scipy.sparse.csgraph import connected_components as components
+
+    e = pairs[chosen]
+    if len(e):
+        _, labels = components(coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)), directed=False)
+        trees = {labels[a] for a, _ in e}
+        roots = [k for k in np.flatnonzero(chosen) if before[k] < 0]
+        assert sorted(labels[pairs[k, 0]] for k in roots) == sorted(trees)  # one root edge per tree
+    for k in np.flatnonzero(chosen):
+        seen, q = set(), k
+        while before[q] >= 0:
+            assert chosen[before[q]] and set(pairs[before[q]]) & set(pairs[q])  # adjacent, chosen
+            assert q not in seen
+            seen.add(q)
+            q = before[q]
