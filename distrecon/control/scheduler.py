@@ -173,7 +173,8 @@ class Scheduler:
         state is not known (a stale robot): they neither trigger nor connect this tick;
         released: (E,) bool, connected edges whose data exchange is complete (hold.release =
         "exchange"): they are done now, before the dwell (then a maximum) runs out; live: (N,)
-        bool, the robots whose state is known (replan = "window" plans a window's tree over them).
+        bool, the robots not lost (Controller.step's `lost`; replan = "window" plans a window's
+        tree over them).
         Returns the events of this tick.
         """
         if usable is not None:
