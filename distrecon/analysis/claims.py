@@ -34,9 +34,12 @@ def _reconnected_at(m: dict) -> float:
     return math.inf if e is None or e["connected_at"] is None else float(e["connected_at"])
 
 
-def _incomplete(runs: dict[str, dict], policies) -> str:
-    """Why these runs cannot be compared ('' if every one reached its duration): a run cut
-    short (Ctrl-C, a crash) would make a law that had no time look merely slow."""
+def _not_measurable(runs: dict[str, dict], policies) -> str:
+    """Why these runs cannot be compared ('' if they can): a policy was not run, or a run was cut
+    short (Ctrl-C, a crash), which would make a law that had no time look merely slow."""
+    absent = [p for p in policies if p not in runs]
+    if absent:
+        return f"needs the polic{'y' if len(absent) == 1 else 'ies'} {', '.join(policies)}"
     short = [p for p in policies if runs[p].get("run_complete", True) is False]
     return "" if not short else ("the run of " + ", ".join(
         f"{p} ended at {_fmt(runs[p].get('duration_s'))} s" for p in short) + " before its duration")
@@ -50,9 +53,7 @@ def adaptive_reconnects_first(runs: dict[str, dict]) -> Claim:
     """Case study 1: adaptive PT-CBF reconnects before FT-CBF and before PT-CBF with Tp = 15 s."""
     need = ("adaptive_ptcbf", "ftcbf", "ptcbf:15")
     statement = "adaptive PT-CBF reconnects before FT-CBF and before PT-CBF with Tp = 15 s (first window)"
-    if not all(p in runs for p in need):
-        return Claim("C1-first", statement, None, why=f"needs the policies {', '.join(need)}")
-    if why := _incomplete(runs, need):
+    if why := _not_measurable(runs, need):
         return Claim("C1-first", statement, None, why=why)
     t = {p: _reconnected_at(runs[p]) for p in need}
     held = t["adaptive_ptcbf"] < t["ftcbf"] and t["adaptive_ptcbf"] < t["ptcbf:15"]
@@ -70,10 +71,8 @@ def adaptive_reconnects_before_every_baseline(runs: dict[str, dict]) -> Claim:
     short fixed Tp saturates the speed limit with slack, so it may well arrive first: measured,
     not assumed."""
     statement = "adaptive PT-CBF reconnects before every baseline (FT-CBF, PT-CBF 15 s and 0.5 s; first window)"
-    if "adaptive_ptcbf" not in runs or not all(p in runs for p in BASELINES):
-        return Claim("C1-every", statement, None, why=f"needs the policies adaptive_ptcbf, {', '.join(BASELINES)}")
     need = ("adaptive_ptcbf", *BASELINES)
-    if why := _incomplete(runs, need):
+    if why := _not_measurable(runs, need):
         return Claim("C1-every", statement, None, why=why)
     t = {p: _reconnected_at(runs[p]) for p in need}
     earlier = [p for p in BASELINES if t[p] <= t["adaptive_ptcbf"]]
@@ -89,9 +88,7 @@ def ftcbf_weakens_near_the_boundary(runs: dict[str, dict]) -> Claim:
     speed over the last 0.5 m before R_c is below the adaptive law's (first window)."""
     statement = "FT-CBF closes more slowly than adaptive PT-CBF over the last 0.5 m before R_c (first window)"
     need = ("adaptive_ptcbf", "ftcbf")
-    if not all(p in runs for p in need):
-        return Claim("C1-boundary", statement, None, why="needs the policies adaptive_ptcbf and ftcbf")
-    if why := _incomplete(runs, need):
+    if why := _not_measurable(runs, need):
         return Claim("C1-boundary", statement, None, why=why)
     v = {p: (_first_edge(runs[p]) or {}).get("closing_speed_near_boundary") for p in need}
     missing = [p for p in need if v[p] is None]
@@ -111,6 +108,8 @@ def common_trigger(runs: dict[str, dict]) -> Claim:
     laws = [p for p in ("adaptive_ptcbf", *BASELINES) if p in runs]
     if len(laws) < 2:
         return Claim("C1-trigger", statement, None, why="needs two or more of adaptive_ptcbf, " + ", ".join(BASELINES))
+    if why := _not_measurable(runs, laws):
+        return Claim("C1-trigger", statement, None, why=why)
     edges = {p: _first_edge(runs[p]) for p in laws}
     silent = [p for p in laws if edges[p] is None or edges[p]["triggered_at"] is None]
     if silent:
@@ -120,8 +119,7 @@ def common_trigger(runs: dict[str, dict]) -> Claim:
                if not isinstance(edges[p].get(k), (int, float)) or not math.isfinite(edges[p][k])]
     if unknown:  # older metrics, or a weight of +inf (a trigger at t_max_trigger) written as null
         return Claim("C1-trigger", statement, None, why="not comparable: " + ", ".join(unknown))
-    spread = {name: max(abs(edges[p].get(k, math.nan) - edges[laws[0]].get(k, math.nan)) for p in laws)
-              for k, name in keys.items()}
+    spread = {name: max(abs(edges[p][k] - edges[laws[0]][k]) for p in laws) for k, name in keys.items()}
     held = all(v <= 1e-9 for v in spread.values())
     why = "" if held else "the triggers differ by " + ", ".join(f"{k} {v:.3g}" for k, v in spread.items())
     return Claim("C1-trigger", statement, held,
@@ -132,9 +130,7 @@ def common_trigger(runs: dict[str, dict]) -> Claim:
 def short_ptcbf_misses(runs: dict[str, dict]) -> Claim:
     """Case study 1: PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit."""
     statement = "PT-CBF with Tp = 0.5 s cannot meet its deadline under the speed limit"
-    if "ptcbf:0.5" not in runs:
-        return Claim("C1-short", statement, None, why="needs the policy ptcbf:0.5")
-    if why := _incomplete(runs, ["ptcbf:0.5"]):
+    if why := _not_measurable(runs, ["ptcbf:0.5"]):
         return Claim("C1-short", statement, None, why=why)
     e = _first_edge(runs["ptcbf:0.5"])
     if e is None or e["triggered_at"] is None:
@@ -150,11 +146,9 @@ def short_ptcbf_misses(runs: dict[str, dict]) -> Claim:
 def every_edge_realised(runs: dict[str, dict]) -> Claim:
     """Case study 2: every required edge is realised in every window (adaptive PT-CBF)."""
     statement = "with adaptive PT-CBF every required edge is realised in every window"
-    m = runs.get("adaptive_ptcbf")
-    if m is None:
-        return Claim("C2-edges", statement, None, why="needs the policy adaptive_ptcbf")
-    if why := _incomplete(runs, ["adaptive_ptcbf"]):
+    if why := _not_measurable(runs, ["adaptive_ptcbf"]):
         return Claim("C2-edges", statement, None, why=why)
+    m = runs["adaptive_ptcbf"]
     judged = [w for w in m["windows"] if w["satisfied"] is not None]
     missed = [(w["index"], e["edge"]) for w in judged for e in w["edges"]
               if e["connected_at"] is None or e["connected_at"] >= w["deadline"]]
@@ -167,9 +161,7 @@ def every_edge_realised(runs: dict[str, dict]) -> Claim:
 
 def _below_mccst(runs: dict[str, dict], key: str, cid: str, what: str) -> Claim:
     statement = f"adaptive PT-CBF's {what} is below MCCST's"
-    if "adaptive_ptcbf" not in runs or "mccst" not in runs:
-        return Claim(cid, statement, None, why="needs the policies adaptive_ptcbf and mccst")
-    if why := _incomplete(runs, ["adaptive_ptcbf", "mccst"]):
+    if why := _not_measurable(runs, ["adaptive_ptcbf", "mccst"]):
         return Claim(cid, statement, None, why=why)
     if runs["mccst"].get("initially_connected") is False:
         return Claim(cid, statement, None, why="the team starts disconnected: MCCST only maintains connectivity, "
@@ -187,9 +179,7 @@ def mccst_stalls(runs: dict[str, dict]) -> Claim:
     (planar speed below 1 mm/s) for a larger share of the run than adaptive PT-CBF's."""
     statement = "MCCST's robots stall: they stand still longer than adaptive PT-CBF's"
     need = ("adaptive_ptcbf", "mccst")
-    if not all(p in runs for p in need):
-        return Claim("C2-stall", statement, None, why="needs the policies adaptive_ptcbf and mccst")
-    if why := _incomplete(runs, need):
+    if why := _not_measurable(runs, need):
         return Claim("C2-stall", statement, None, why=why)
     still = {}
     for p in need:
@@ -207,9 +197,7 @@ def mccst_stays_connected(runs: dict[str, dict]) -> Claim:
     """Case study 2: "MCCST preserves global connectivity at all times" (the adaptive method
     gives it up between contacts: its fraction is reported beside)."""
     statement = "MCCST keeps the team's communication graph connected at every state"
-    if "mccst" not in runs:
-        return Claim("C2-connected", statement, None, why="needs the policy mccst")
-    if why := _incomplete(runs, ["mccst"]):
+    if why := _not_measurable(runs, ["mccst"]):
         return Claim("C2-connected", statement, None, why=why)
     if runs["mccst"].get("initially_connected") is False:
         return Claim("C2-connected", statement, None, why="the team starts disconnected: nothing for MCCST to keep")
