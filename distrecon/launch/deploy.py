@@ -92,7 +92,7 @@ class Deployment:
 
     def __post_init__(self):
         keys.run_id(self.run)
-        if self.agents_on_robots and self.world.runtime.agents_per_process != 1:
+        if self.agents_on_robots and self.world.runtime.agents_per_process not in (None, 1):
             raise ValueError("--agents-on-robots runs one agent per robot: the world's runtime.agents_per_process "
                              f"is {self.world.runtime.agents_per_process}")
         proto = self.endpoint.split("/", 1)[0]
@@ -120,8 +120,8 @@ class Deployment:
         for what, p in (("--install-dir", str(self.install_dir)), ("the world file", self.world_path)):
             if any(ord(ch) < 32 for ch in p):
                 raise ValueError(f"{what} {p!r}: control characters cannot go into the units")
-        groups = [processes.agent_process(g) for g in processes.agent_groups(self.world.ids,
-                                                                             self.world.runtime.agents_per_process)]
+        groups = [processes.agent_process(g) for g in processes.agent_groups(
+            self.world.ids, processes.agents_per_process_for(self.world, deployed=True))]
         if len(set(map(user_of, groups))) != len(groups):  # cannot happen (agent_process): checked all the same
             raise ValueError(f"agent processes with the same name: {groups}")
         unknown = set(self.passwords) - set(self.users())
@@ -133,7 +133,7 @@ class Deployment:
     # --- who is who ---------------------------------------------------------------------------
     def agent_users(self) -> dict[str, list[str]]:
         """agent process user -> the robots it hosts."""
-        groups = processes.agent_groups(self.world.ids, self.world.runtime.agents_per_process)
+        groups = processes.agent_groups(self.world.ids, processes.agents_per_process_for(self.world, deployed=True))
         return {user_of(processes.agent_process(g)): g for g in groups}
 
     def users(self) -> list[str]:

@@ -50,6 +50,10 @@ STOP_GRACE = (5.0, 3.0, 2.0)  # s after SIGINT, SIGTERM, SIGKILL
 END_GRACE = 15.0  # s for the processes to exit by themselves after run/end (longer while the recorder writes)
 END_MAX = 120.0  # s after run/end at most, however long a lagging recorder still writes
 EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
+# niceness added in real time to the processes off the loop's path (recorder, agents): with two
+# cores and ten processes a tick's burst of work otherwise shares the cores evenly, and the
+# world -> coordinator -> world path waits behind the trace and the nominals
+OFF_PATH_NICE = 10
 PROGRESS_TIMEOUT = 30.0  # s of wall time a lockstep run may go without its simulation time advancing
 
 
@@ -96,6 +100,7 @@ class Child:
     restarts: int = 0
     restart_at: float | None = None  # monotonic s: due for its restart (runtime.restart_delay)
     announces: list[str] | None = None  # its liveliness names (default: [name])
+    nice: int = 0  # added to its CPU niceness once started (Process.off_path in real time)
 
     @property
     def tokens(self) -> list[str]:
@@ -111,6 +116,11 @@ class Child:
         self.proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      start_new_session=True, env=env)
         logf.close()
+        if self.nice:  # before the child starts its threads (they inherit it): Python takes ~0.1 s to get there
+            try:
+                os.setpriority(os.PRIO_PROCESS, self.proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + self.nice)
+            except OSError as exc:
+                log.warning("%s: could not lower its CPU priority (%s)", self.name, exc)
 
     def tail(self, lines: int = 20) -> str:
         try:
@@ -159,20 +169,22 @@ class Progress:
 
 def child_specs(world: World, world_path: str, run: str, session: Callable[[str], list[str]], out: Path,
                 clock: str, overrides: dict, without: frozenset[str] = frozenset(),
-                faults: str | None = None) -> list[Child]:
+                faults: str | None = None, deployed: bool = False) -> list[Child]:
     """The processes of a run (`processes.run_processes`) as commands; session(name) gives each
     its Zenoh session flags; the faults file and `overrides` (dotted keys, as --set arguments)
-    go to each, so that every process loads the same world."""
+    go to each, so that every process loads the same world. deployed: the processes of a
+    deployment's configs (`distrecon deploy`: one agent per robot unless the world says)."""
     base = [sys.executable, "-m", "distrecon"]
     out_args = {processes.RECORDER: ("--out", str(out))}
     specs = []
-    for p in processes.run_processes(world, without):
+    for p in processes.run_processes(world, without, deployed):
         after = [a for name in p.announce_after for a in ("--announce-after", name)]
         argv = (base + [p.verb, world_path, *p.args, *out_args.get(p.name, ()), "--clock", clock, *after,
                         "--run", run] + session(p.name)
                 + (["--faults", str(Path(faults).resolve())] if faults else []) + to_args(overrides))
         specs.append(Child(p.name, argv, out / "logs" / f"{user_of(p.name)}.log", restartable=p.restartable,
-                           resume_flag=p.resumes, announces=list(p.liveliness)))
+                           resume_flag=p.resumes, announces=list(p.liveliness),
+                           nice=OFF_PATH_NICE if p.off_path and clock == "realtime" else 0))
     return specs
 
 
@@ -198,7 +210,7 @@ class Up:
             self.router = Child(processes.ROUTER, [sys.executable, "-m", "distrecon", "router", *flags],
                                 out / "logs" / "router.log", announces=[])
         self.children = child_specs(world, world_path, self.run_id, self._session_flags, out, clock, overrides,
-                                    topology.without, faults)
+                                    topology.without, faults, deployed=topology.config_dir is not None)
         if self.router is not None:
             self.children.insert(0, self.router)
         if topology.config_dir is not None:

@@ -1,7 +1,7 @@
 """An agent process: robots' nominal task controllers and their share of the data exchange
 (cores/agent.py holds the logic; the task is the world's `[nominal] controller`, patrol by
-default: a bad one fails at start, a WorldError naming the key). One process usually hosts one robot's agent; large teams may host
-several in one process (`--robot` repeated, `runtime.agents_per_process` under `up`): each keeps
+default: a bad one fails at start, a WorldError naming the key). Under `up` one process hosts up to 25 robots' agents
+(`--robot` repeated, `runtime.agents_per_process`; a deployment runs one per robot): each keeps
 its own liveliness token (`alive/agent/<id>`), subscriptions and logic, nothing else can tell.
 
 Each agent answers every valid state of its robot with its messages of the tick (beacon,

@@ -12,8 +12,9 @@ world tick and publishes one `robot/<id>/cmd` per robot and a `coord/status` rec
   nominals are in; a nominal that does not come (its agent is gone, or it is `nominal_wait` late)
   is zero, counted. A tick the world re-publishes is answered with the same commands.
 * realtime: a tick is computed as soon as every fresh robot's state of the newest world tick is
-  in (and the nominals, or a short grace), or GATHER dt after the first of them arrived, at the
-  latest 1.5 dt after the previous one. Ages are
+  in (with each robot's newest nominal: `runtime.nominal_grace` s may be given for the same
+  tick's to come, default 0), or GATHER dt after the first of them arrived, at the latest 1.5 dt
+  after the previous one. Ages are
   on the run's clock (the wall clock minus the run's epoch: the world's RunStart, or for robot
   bridges the recorder's epoch; hosts are expected to be synchronised, and a state stamped in
   the future is counted as `clock_future_states` and warned about), and each tick plans from
@@ -307,7 +308,10 @@ class CoordinatorNode(Node):
         if all_in and complete_at is None:
             complete_at = now
         nominal_in = np.all(core.nominal_seq[fresh] >= newest)
-        waited = complete_at is not None and now - complete_at > 0.25 * dt
+        # the nominals are wishes, the states are facts: with nominal_grace = 0 (the default) a
+        # tick plans from each robot's newest nominal (in the steady state the previous tick's)
+        # and the agents' round trip is off the loop's critical path
+        waited = complete_at is not None and now - complete_at >= self.world.runtime.nominal_grace
         # states of one world tick arrive spread out by the links' jitter: wait for the rest of
         # them at most GATHER dt after the first (prediction covers what is older), so that each
         # world tick gets its control tick

@@ -53,6 +53,20 @@ def agent_process(robots) -> str:
     return agent_name(robots[0]) if len(robots) == 1 else f"agents/{robots[0]}.{robots[-1]}"
 
 
+# robots per agent process under `up` unless the world says (runtime.agents_per_process): one
+# process per robot costs an interpreter, a Zenoh session and a copy of every beacon each, which
+# on a small host is most of a run's CPU (20 robots, 10 s in real time: 15 s of agent CPU in 20
+# processes against 2.7 s in one, docs/performance.md); 25 keeps a 100-robot team on 4 processes
+SIM_AGENTS_PER_PROCESS = 25
+
+
+def agents_per_process_for(world, deployed: bool = False) -> int:
+    """The world's runtime.agents_per_process, or the default: SIM_AGENTS_PER_PROCESS under
+    `up`, one per robot in a deployment (each agent its own user and credentials)."""
+    per = world.runtime.agents_per_process
+    return per if per is not None else (1 if deployed else SIM_AGENTS_PER_PROCESS)
+
+
 def agent_groups(ids, per_process: int) -> list[list[str]]:
     """The robots of each agent process, `per_process` at a time in world order."""
     ids = list(ids)
@@ -75,24 +89,29 @@ class Process:
     restartable: bool = False  # restarted under runtime.restart = "on-failure"
     resumes: bool = False  # restarted with --resume
     announce_after: tuple[str, ...] = ()  # liveliness names it waits for before declaring its own
+    # not on the control loop's path (state -> command): in real time `up` runs it at a lower
+    # CPU priority (launch.up.OFF_PATH_NICE), so that on a loaded host the loop goes first
+    off_path: bool = False
 
     @property
     def liveliness(self) -> tuple[str, ...]:
         return self.tokens or (self.name,)
 
 
-def run_processes(world, without=frozenset()) -> list[Process]:
+def run_processes(world, without=frozenset(), deployed: bool = False) -> list[Process]:
     """The processes of a run of `world`, in the order `up` starts them (`without`: names of
-    OPTIONAL processes left out)."""
+    OPTIONAL processes left out; deployed: the agents grouped as `distrecon deploy` wrote their
+    configs, agents_per_process_for)."""
     after = (RECORDER,)
     # without a world the recorder owns the run: it ends it at its duration (robot bridges never do)
-    out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else ()),
+    out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else (), off_path=True),
            Process(COORDINATOR, "coordinator", restartable=True, resumes=True, announce_after=after)]
     if world.runtime.aux == "channel" and CHANNEL not in without:
         out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))
-    for rids in ([] if AGENTS in without else agent_groups(world.ids, world.runtime.agents_per_process)):
+    for rids in ([] if AGENTS in without else agent_groups(world.ids, agents_per_process_for(world, deployed))):
         out.append(Process(agent_process(rids), "agent", tuple(a for r in rids for a in ("--robot", r)),
-                           tokens=tuple(agent_name(r) for r in rids), restartable=True, announce_after=after))
+                           tokens=tuple(agent_name(r) for r in rids), restartable=True, announce_after=after,
+                           off_path=True))
     if WORLD not in without:
         out.append(Process(WORLD, "world", ("--require", RECORDER), restartable=True, resumes=True))
     return out

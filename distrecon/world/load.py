@@ -447,10 +447,11 @@ def _runtime(t: _Table) -> Runtime:
                 delay_margin=t.number("delay_margin", 0.0, low=0.0, high=60.0),
                 model_error=t.number("model_error", 0.1, low=0.0, high=10.0),
                 margin_budget=t.number("margin_budget", None, low=0.0, low_open=True, high=1e3),
+                nominal_grace=t.number("nominal_grace", 0.0, low=0.0, high=1.0),
                 restart=t.string("restart", "never", choices=RESTART_POLICIES),
                 max_restarts=t.integer("max_restarts", 3, low=0, high=1000),
                 restart_delay=t.number("restart_delay", 0.0, low=0.0, high=3600.0),
-                agents_per_process=t.integer("agents_per_process", 1, low=1, high=100_000))
+                agents_per_process=t.integer("agents_per_process", None, low=1, high=100_000))
     t.close()
     return r
 

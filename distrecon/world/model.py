@@ -352,10 +352,16 @@ class Runtime:
     # slowed until it does not
     model_error: float = 0.1  # m/s
     margin_budget: float | None = None  # m
+    # realtime: how long a tick whose states are all in waits for the same tick's nominals
+    # (0: plan with each robot's newest nominal, one tick old, and keep the agents off the
+    # loop's critical path)
+    nominal_grace: float = 0.0  # s
     restart: str = "never"  # `up` restarts a process that dies: "never" or "on-failure"
     max_restarts: int = 3  # per process
     restart_delay: float = 0.0  # s `up` waits before it restarts a process that died
-    agents_per_process: int = 1  # `up` hosts this many robots' agents in one process
+    # robots whose agents one process hosts (None: `up` hosts SIM_AGENTS_PER_PROCESS, a deployment
+    # one per robot; see agents_per_process_for)
+    agents_per_process: int | None = None
 
 
 @dataclass(frozen=True)

@@ -89,6 +89,8 @@ class Table:
     def integer(self, name: str, default: Any = ..., *, low: int | None = None, high: int = 2**31 - 1,
                 what: str | None = None) -> int:
         value = self.raw(name, default)
+        if value is None and default is None:
+            return None  # type: ignore[return-value]
         expected = what or ("an integer" + (f" in [{low}, {high}]" if low is not None else f" <= {high}"))
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(name, expected, value)

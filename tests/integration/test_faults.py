@@ -140,7 +140,7 @@ def test_information_flows_across_the_team(tmp_path):
     assert exchanged
 
 
-@pytest.mark.parametrize("victim", ["coordinator", "world", "agent/r2", "channel"])
+@pytest.mark.parametrize("victim", ["coordinator", "world", "agents/r1.r5", "channel"])
 def test_a_killed_process_is_restarted_and_the_run_recovers(victim, tmp_path):
     with UpRun("patrol5.toml", tmp_path, "--restart", "on-failure", "--no-report", "--duration", "40",
                "--engine", "kinematic") as up:

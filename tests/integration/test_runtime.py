@@ -55,7 +55,7 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
     m_up = json.loads((tmp_path / "up" / "metrics.json").read_text())
     assert all(w["satisfied"] for w in m_up["windows"]) and len(m_up["windows"]) == 2
     assert m_up["safety_ok"] and m_up["run"]["complete"]
-    assert {"world.log", "coordinator.log", "recorder.log", "agent-r1.log"} <= {p.name for p in (tmp_path / "up" / "logs").iterdir()}
+    assert {"world.log", "coordinator.log", "recorder.log", "agents-r1.r5.log"} <= {p.name for p in (tmp_path / "up" / "logs").iterdir()}
     assert "window 1" in stdout
     run_dir = tmp_path / "up"
     assert (run_dir / "report.md").exists() and (run_dir / "figures" / "trajectories.png").exists()
@@ -210,7 +210,7 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
     m = json.loads((tmp_path / "fuzz" / "metrics.json").read_text())
     assert m["safety_ok"] and m["windows"][0]["satisfied"] and m["windows_judged"] == 1
     assert sum(sent.values()) > 1000
-    for node in ["world", "coordinator", "channel", "agent/r1", "agent/r5"]:
+    for node in ["world", "coordinator", "channel", "agents/r1.r5"]:
         rejected = {k: v for k, v in m["nodes"][node].items() if k.startswith("rejected.")}
         assert sum(rejected.values()) > 0, node
     assert {"rejected.malformed", "rejected.wrong_version", "rejected.bad_field", "rejected.bad_header",
