@@ -39,9 +39,10 @@ from typing import Iterator
 
 import msgpack
 import msgspec
+import foxglove
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from distrecon.protocol import keys, processes, provenance, schemas
 from distrecon.world.load import merge_faults, parse_world
@@ -61,6 +62,28 @@ CHUNK_SIZE = 256 * 1024  # bytes
 FLUSH_PERIOD = 0.2  # s of wall time between forced chunk ends: what a killed recorder can lose
 REJECTED_PREFIX = 256  # bytes of a rejected payload kept in the trace
 TIME_METADATA = "distrecon.time"  # metadata record: what the MCAP log times mean
+
+
+class _FirstSinkError(logging.Filter):
+    """The Foxglove SDK's MCAP writer does not raise from a failed write (a full disk): it logs
+    a warning per message on `foxglove.log_sink_set` until its next flush raises, which the
+    writer turns into TraceWriteError. This lets the first of those warnings through and drops
+    the rest, so a full disk is one line in the log, not one per message."""
+
+    def __init__(self):
+        super().__init__()
+        self.seen = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if "error logging message" not in record.getMessage():
+            return True
+        if self.seen:
+            return False
+        self.seen = True
+        return True
+
+
+logging.getLogger("foxglove.log_sink_set").addFilter(_FirstSinkError())
 
 
 def check_key(topic: str, msg: dict, robot_ids) -> None:
@@ -127,39 +150,55 @@ class TraceWriter:
         self._flush_period = flush_period
         self._last_flush = time.monotonic()
         self._failed: OSError | None = None
-        self._f = open(self.path, "wb")
-        self._mcap = Writer(self._f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        self._mcap.start(profile="", library="distrecon")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        # the Foxglove SDK's writer (Rust: 3-4x less CPU per message than the mcap package's
+        # pure-Python one), on a context of its own so that no other sink sees our channels;
+        # zstd in the writing thread (threads of its own would take the cores the loop needs)
+        self._context = foxglove.Context()
+        try:
+            self._mcap = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._context,
+                                            writer_options=MCAPWriteOptions(
+                                                compression=MCAPCompression.Zstd, chunk_size=CHUNK_SIZE,
+                                                profile="", compression_threads=0))
+        except RuntimeError as exc:  # FoxgloveError: the file cannot be created
+            raise TraceWriteError(errno.EIO, f"{self.path}: {exc}") from None
+        self._schemas: dict[str, foxglove.Schema] = {}
+        self._channels: dict[str, foxglove.Channel] = {}
         self._decoder = schemas.Decoder(robot_ids, limits=limits)
         self._n = 0
         self._last_ns = 0
         self._closed = False
         self._derive = derive
-        self._derived_channels: dict[str, int] = {}
+        self._derived_channels: dict[str, foxglove.Channel] = {}
         self.derive_errors = 0
         self._anchor_ns = 0  # log times: the run's wall-clock start (meta `created`) + the stamp
         self.kept: list[tuple[str, bytes]] | None = [] if keep_bytes > 0 else None
         self._keep_left = keep_bytes
 
-    def _channel(self, topic: str, schema_name: str) -> int:
+    def _channel(self, topic: str, schema_name: str) -> foxglove.Channel:
         key = f"{topic}\0{schema_name}"
         if key not in self._channels:
             if schema_name not in self._schemas:
                 data = json.dumps(schemas.JSON_SCHEMAS.get(schema_name, {"type": "object"})).encode()
-                self._schemas[schema_name] = self._mcap.register_schema(schema_name, "jsonschema", data)
-            self._channels[key] = self._mcap.register_channel("/" + topic, "json", self._schemas[schema_name])
+                self._schemas[schema_name] = foxglove.Schema(name=schema_name, encoding="jsonschema", data=data)
+            self._channels[key] = foxglove.Channel("/" + topic, schema=self._schemas[schema_name],
+                                                   message_encoding="json", context=self._context)
         return self._channels[key]
+
+    def _flush(self) -> None:
+        """End the chunk and write it out; a write that failed since the last flush raises here."""
+        try:
+            self._mcap.flush()
+        except RuntimeError as exc:  # FoxgloveError: the SDK says only what failed, not the errno
+            raise OSError(errno.EIO, str(exc)) from None
 
     def write(self, topic: str, msg: dict) -> None:
         if topic == META_TOPIC:
-            self._mcap.add_metadata("distrecon", {k: (v if isinstance(v, str) else json.dumps(v))
-                                                  for k, v in msg.items() if k != "header"})
+            self._mcap.write_metadata("distrecon", {k: (v if isinstance(v, str) else json.dumps(v))
+                                                    for k, v in msg.items() if k != "header"})
             created = msg.get("created")
             if isinstance(created, (int, float)) and 0 < created < 1e11:
                 self._anchor_ns = int(round(created * 1e9))
-                self._mcap.add_metadata(TIME_METADATA, {
+                self._mcap.write_metadata(TIME_METADATA, {
                     "log_time_epoch": repr(float(created)),
                     "log_time": "UNIX ns: log_time_epoch (the meta record's `created`, the run's wall-clock "
                                 "start) + the message's header stamp (run time, s)"})
@@ -168,13 +207,11 @@ class TraceWriter:
         ns = int(round(stamp * 1e9)) if isinstance(stamp, (int, float)) and stamp >= 0 else self._last_ns
         self._last_ns = max(self._last_ns, ns)
         ns += self._anchor_ns
-        seq = hdr.get("seq", 0)
         if self._failed is not None:
             raise TraceWriteError(self._failed.errno, f"{self.path}: {self._failed.strerror}")
         try:
             data = _json(msg)
-            self._mcap.add_message(self._channel(topic, msg.get("schema", "")), log_time=ns, publish_time=ns,
-                                   data=data, sequence=seq if isinstance(seq, int) and 0 <= seq < 2**32 else 0)
+            self._channel(topic, msg.get("schema", "")).log(data, log_time=ns)
             if self.kept is not None and topic != META_TOPIC:
                 self._keep_left -= len(data) + len(topic)
                 self.kept = self.kept if self._keep_left >= 0 else None  # too big: read the file back
@@ -185,7 +222,7 @@ class TraceWriter:
                 self._write_derived(topic, msg)
             if self._flush_period is not None and time.monotonic() - self._last_flush >= self._flush_period:
                 self._last_flush = time.monotonic()
-                self._mcap.flush()
+                self._flush()
         except OSError as exc:  # ENOSPC, EIO: stop writing; what was flushed stays readable
             self._failed = exc
             raise TraceWriteError(exc.errno or errno.EIO, f"{self.path}: {exc.strerror or exc}") from None
@@ -200,11 +237,12 @@ class TraceWriter:
                               self.path, topic[:80])
             return
         for dtopic, schema, data, log_ns in records:
-            cid = self._derived_channels.get(dtopic)
-            if cid is None:
-                sid = self._mcap.register_schema(schema.name, schema.encoding, schema.data)
-                cid = self._derived_channels[dtopic] = self._mcap.register_channel("/" + dtopic, schema.encoding, sid)
-            self._mcap.add_message(cid, log_time=log_ns, publish_time=log_ns, data=data)
+            channel = self._derived_channels.get(dtopic)
+            if channel is None:
+                channel = self._derived_channels[dtopic] = foxglove.Channel(
+                    "/" + dtopic, schema=foxglove.Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
+                    message_encoding=schema.encoding, context=self._context)
+            channel.log(data, log_time=log_ns)
 
     def write_raw(self, topic: str, payload: bytes) -> None:
         """Wire bytes received on `topic`: written if valid and of the schema its key carries,
@@ -229,14 +267,16 @@ class TraceWriter:
         self._closed = True
         try:
             if self._failed is None:
-                self._mcap.finish()
+                self._flush()
         except OSError as exc:
             self._failed = exc
         finally:
             try:
-                self._f.close()
-            except OSError:
-                pass
+                self._mcap.close()  # the summary and footer (after a failure: what it can)
+            except RuntimeError as exc:
+                self._failed = self._failed or OSError(errno.EIO, str(exc))
+            for channel in [*self._channels.values(), *self._derived_channels.values()]:
+                channel.close()
         if self._failed is not None:
             log.error("%s: the trace could not be finished (%s); it is readable up to its last chunk",
                       self.path, self._failed.strerror or self._failed)
