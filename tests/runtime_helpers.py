@@ -79,8 +79,9 @@ def alive(pid: int) -> bool:
 
 
 def run_bus(manifest: dict) -> ZenohBus:
-    """A peer session joined to a running `up`'s hub, on that run's keys."""
-    return ZenohBus(SessionOptions(connect=(manifest["hub"],)), manifest["run"])
+    """A peer session joined to a running `up`'s hub, on that run's keys (unpacking the
+    channel's batches as the run's processes do)."""
+    return ZenohBus(SessionOptions(connect=(manifest["hub"],), batch=manifest.get("batch", False)), manifest["run"])
 
 
 def wait_for_sim_time(bus: ZenohBus, sim_time: float, timeout: float = 60.0) -> float:

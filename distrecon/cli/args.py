@@ -201,6 +201,9 @@ def session_flags(p) -> None:
     g.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
     g.add_argument("--zenoh-config", default=None, metavar="FILE", help="a Zenoh config file, used as is")
+    g.add_argument("--batch", action="store_true",
+                   help="send and unpack batched messages (up sets it for local simulated runs; never with "
+                        "--zenoh-config: a batch's items would bypass its access control)")
 
 
 def session(args) -> SessionOptions:
@@ -210,7 +213,8 @@ def session(args) -> SessionOptions:
                                  "not with --mode, --listen or --connect")
     mode = args.mode or "peer"
     listen = tuple(args.listen) if args.listen else (("tcp/127.0.0.1:0",) if mode != "client" else ())
-    options = SessionOptions(mode=mode, listen=listen, connect=tuple(args.connect or ()), config_file=args.zenoh_config)
+    options = SessionOptions(mode=mode, listen=listen, connect=tuple(args.connect or ()), config_file=args.zenoh_config,
+                             batch=bool(getattr(args, "batch", False)))
     return options.for_lockstep() if getattr(args, "clock", None) == "lockstep" else options
 
 

@@ -233,20 +233,26 @@ class Up:
         self.ready_at: float | None = None
         self.ended_at: float | None = None
 
+    @property
+    def batch(self) -> bool:
+        """Batched channel deliveries (SessionOptions.batch): local runs, not a deployment's configs."""
+        return self.topology.config_dir is None
+
     def _session_flags(self, name: str) -> list[str]:
         conf = self.topology.config_file(name)
         if conf is not None:
             return ["--zenoh-config", str(conf)]
+        batch = ["--batch"] if self.batch else []
         if self.topology.router:
-            return ["--mode", "client", "--connect", self.hub]
-        return ["--connect", self.hub]
+            return ["--mode", "client", "--connect", self.hub, *batch]
+        return ["--connect", self.hub, *batch]
 
     def _own_session(self) -> SessionOptions:
         conf = self.topology.config_file("up")
         if conf is not None:
             return SessionOptions(config_file=str(conf))
-        own = (SessionOptions(mode="client", listen=(), connect=(self.hub,)) if self.topology.router
-               else SessionOptions(listen=(self.hub,)))
+        own = (SessionOptions(mode="client", listen=(), connect=(self.hub,), batch=self.batch) if self.topology.router
+               else SessionOptions(listen=(self.hub,), batch=self.batch))
         return own.for_lockstep() if self.clock == "lockstep" else own
 
     # --- supervision --------------------------------------------------------------------------
@@ -303,6 +309,7 @@ class Up:
         """DIR/processes.json: the run id, the hub endpoint and every child's PID, so that a user
         (or a test) can reach the run's keys or a process while it runs."""
         manifest = {"run": self.run_id, "hub": self.hub, "router": self.topology.router, "clock": self.clock,
+                    "batch": self.batch,
                     "up_pid": os.getpid(), "processes": {c.name: c.proc.pid for c in self.children}}
         (self.out / "processes.json").write_text(json.dumps(manifest, indent=2) + "\n")
 

@@ -31,6 +31,7 @@ log = logging.getLogger(__name__)
 
 AGENT_WAIT = 2.0  # s of wall time the uplink of a tick waits for a live agent
 JOIN_WAIT = 10.0  # s the channel waits at start for the coordinator and every agent to appear
+DRAIN_MAX = 1000  # realtime: messages routed before the due deliveries go out (under load: one batch)
 REPLAY_TICKS = 100  # closed half ticks kept to say again: a restarted world may resume a few ticks back
 CARRIED = ("robot/*/state", "robot/*/nominal", "robot/*/exchange", "robot/*/cmd", "robot/*/plan", "mesh/**")
 
@@ -63,8 +64,10 @@ class ChannelNode(Node):
         return None if expect is None else self.decode(key, payload, expect)
 
     def _publish_all(self, out) -> None:
-        for key, payload in out:
-            self.bus.publish(key, payload)
+        """Deliveries of one instant, in order: one Batch under `up` (the transport's)."""
+        with self.bus.batch():
+            for key, payload in out:
+                self.bus.publish(key, payload)
 
     def _status(self, stamp: float, final: bool = False) -> None:
         if not (final or self.status_due()):
@@ -175,8 +178,12 @@ class ChannelNode(Node):
             due = queue.next_due()
             now = time.monotonic() - start
             ev = self.next_event(0.05 if due is None else max(0.0, min(0.05, due - now)))
-            if ev is not None and ev[0] == "msg":
-                self.isolated(handle, ev[1], ev[2])
+            for _ in range(DRAIN_MAX):  # route everything waiting, then deliver what is due in one batch
+                if ev is None:
+                    break
+                if ev[0] == "msg":
+                    self.isolated(handle, ev[1], ev[2])
+                ev = self.next_event(0.0)
             self._publish_all(queue.pop_due(time.monotonic() - start))
             self._status(sim_t)
 

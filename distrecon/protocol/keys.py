@@ -137,6 +137,12 @@ def aux_tick(dest: str) -> str:
     return f"{AUX}/{dest}/tick"
 
 
+def aux_batch() -> str:
+    """The key of the channel's batches (schemas.BATCH): the transport unpacks them for every
+    subscription that matches an item's key."""
+    return f"{AUX}/batch"
+
+
 def aux_inbox(dest: str) -> str:
     """The one subscription that receives everything the channel delivers to `dest`, in order."""
     return f"{AUX}/{dest}/**"

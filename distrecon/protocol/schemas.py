@@ -26,6 +26,9 @@ serve). SI units, world frame, yaw in rad. Optional fields are validated when pr
     Inventory/1    an agent's holdings and the creation time of the newest item per origin
     ChannelTick/1  the channel has delivered everything due in a lockstep tick, one direction
     TraceMeta/1    the first record of a trace: the world file and the run's overrides
+    Batch/1        items [[key, payload], ...]: messages the channel delivers at one   channel -> all
+                   instant, each as it would have been published alone (simulated
+                   runs under `up` only: see `encode_batch`)
 
 `Decoder.decode` rejects a wrong schema or major version, wrong types, non-finite numbers,
 unknown robot ids and oversized payloads by raising `Rejected(reason)`; the caller counts the
@@ -68,6 +71,7 @@ EXCHANGE = "distrecon.Exchange/1"
 INVENTORY = "distrecon.Inventory/1"
 CHANNEL_TICK = "distrecon.ChannelTick/1"
 RUN_START = "distrecon.RunStart/1"
+BATCH = "distrecon.Batch/1"
 
 
 class Rejected(ValueError):
@@ -246,6 +250,43 @@ def encode(msg: dict) -> bytes:
     """The wire bytes of a message: plain msgpack (str as str, bytes as bin, floats as float64),
     byte for byte what msgpack-python's packb(use_bin_type=True) writes."""
     return _ENCODER.encode(msg)
+
+
+# --------------------------------------------------------------------------------------------
+# Batches: one Zenoh message for what one sender publishes at one instant. The transport
+# (ZenohBus with `batch` on) sends and unpacks them, so nodes see the messages one by one, in
+# order, as if each had come alone; each item is then decoded and validated like any message.
+# A batch's items bypass per-key access control, so only local simulated runs use them (`up`
+# without a deployment's configs): robots, bridges and deployments never do.
+
+BATCH_MAX_ITEMS = 100_000
+BATCH_MAX_BYTES = 16 * MAX_PAYLOAD
+BATCH_MAX_KEY = 512  # characters of an item's key
+
+
+class _Batch(msgspec.Struct):
+    schema: Literal["distrecon.Batch/1"]
+    items: Annotated[list[tuple[Annotated[str, Meta(max_length=BATCH_MAX_KEY)],
+                                Annotated[bytes, Meta(max_length=MAX_PAYLOAD)]]],
+                     Meta(max_length=BATCH_MAX_ITEMS)]
+
+
+_BATCH_DECODER = msgspec.msgpack.Decoder(_Batch)
+
+
+def encode_batch(items) -> bytes:
+    """The wire bytes of a Batch of (relative key, payload) items, in order."""
+    return _ENCODER.encode({"schema": BATCH, "items": [[k, p] for k, p in items]})
+
+
+def decode_batch(raw: bytes) -> list[tuple[str, bytes]]:
+    """A Batch's items; Rejected (oversized, malformed) for anything else."""
+    if len(raw) > BATCH_MAX_BYTES:
+        raise Rejected("oversized", f"a batch of {len(raw)} bytes > {BATCH_MAX_BYTES}")
+    try:
+        return _BATCH_DECODER.decode(raw).items
+    except Exception as exc:  # noqa: BLE001 - garbage fails in many ways
+        raise Rejected("malformed", f"batch: {type(exc).__name__}") from None
 
 
 # --------------------------------------------------------------------------------------------

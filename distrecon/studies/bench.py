@@ -1,8 +1,10 @@
 """Benchmarks: commands that print JSON. Speed is measured here, never asserted in tests.
 
     distrecon bench loop   control-loop latency (state published -> command applied at the
-                           world) in realtime for N = 5 and 20, the raw Zenoh round trip
-                           measured in the same run, and lockstep speed on patrol5
+                           world) in realtime for N = 5, 20 and 100, the raw Zenoh round trip
+                           measured in the same run (and the latencies as multiples of it),
+                           lockstep speed on patrol5 through `up`, and `distrecon run` as a
+                           whole command on patrol5 (60 s) and scale100 (10 s)
     distrecon bench sim    real-time factor of the PyBullet world for N = 5, 20, 50 robots at
                            240 Hz physics
 """
@@ -109,13 +111,19 @@ def loop(seconds: float = 20.0) -> dict:
                         {"engine": "kinematic", "duration": seconds})
                 world = m["nodes"].get("world", {})
                 coord = m["nodes"].get("coordinator", {})
+                rtt = out["zenoh_round_trip"]["p50_ms"]
+                p50, p99 = world.get("latency_p50_ms"), world.get("latency_p99_ms")
                 out["realtime"][tag] = {
-                    "sim_seconds": m["duration_s"], "latency_p50_ms": world.get("latency_p50_ms"),
-                    "latency_p99_ms": world.get("latency_p99_ms"), "deadline_misses": world.get("deadline_misses", 0),
+                    "sim_seconds": m["duration_s"], "latency_p50_ms": p50,
+                    "latency_p99_ms": p99, "deadline_misses": world.get("deadline_misses", 0),
                     "world_ticks": round(m["duration_s"] * 20), "coordinator_ticks": coord.get("ticks"),
                     "coordinator_wait_ms_p50": coord.get("tick_wait_ms_p50"),
                     "coordinator_compute_ms_p50": coord.get("tick_compute_ms_p50"),
-                    "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"]}
+                    "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"],
+                    "latency_p50_over_round_trip": p50 / rtt if p50 is not None and rtt else None,
+                    "latency_p99_over_round_trip": p99 / rtt if p99 is not None and rtt else None,
+                    "cpu_s": {name: node.get("cpu_s") for name, node in sorted(m["nodes"].items())}}
+                log.info("bench loop: realtime %s: p50 %s ms", tag, p50)
         out["lockstep_patrol5_kinematic"] = {}
         for lean in (False, True):
             m = _up(_variant(WORLDS_DIR / "patrol5.toml", tmp, "lock", lean), tmp / f"lock{lean}", "lockstep",
@@ -123,8 +131,26 @@ def loop(seconds: float = 20.0) -> dict:
             wall = m["run"]["wall_s"]
             out["lockstep_patrol5_kinematic"]["lean" if lean else "shipped"] = {
                 "sim_seconds": m["duration_s"], "wall_seconds": wall,
-                "sim_per_wall": m["duration_s"] / wall if wall else None, "exit_code": m["exit_code"]}
+                "sim_per_wall": m["duration_s"] / wall if wall else None, "exit_code": m["exit_code"],
+                "cpu_s": {name: node.get("cpu_s") for name, node in sorted(m["nodes"].items())}}
+            log.info("bench loop: lockstep %s: %.1fx real time", "lean" if lean else "shipped",
+                     out["lockstep_patrol5_kinematic"]["lean" if lean else "shipped"]["sim_per_wall"] or 0)
+        out["run"] = {"patrol5_kinematic": _run_command("patrol5", tmp / "run5", []),
+                      "scale100_10s": _run_command("scale100", tmp / "run100", ["--duration", "10"])}
     return out
+
+
+def _run_command(world: str, out: Path, extra: list[str]) -> dict:
+    """`distrecon run WORLD --engine kinematic` as a user runs it (a fresh interpreter: imports,
+    the run, the trace, metrics), timed from start to exit."""
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "distrecon", "run", world, "--engine", "kinematic", "--out", str(out),
+                           *extra], capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    sim = json.loads((out / "metrics.json").read_text())["duration_s"] if (out / "metrics.json").exists() else None
+    log.info("bench loop: run %s: %.1f s", world, wall)
+    return {"sim_seconds": sim, "wall_seconds": wall, "sim_per_wall": sim / wall if sim else None,
+            "exit_code": proc.returncode}
 
 
 def sim(seconds: float = 10.0, sizes=(5, 20, 50)) -> dict:

@@ -10,10 +10,11 @@ transport thread: nodes push what they receive into an `Inbox` and handle it in 
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections import Counter, deque
-from typing import Callable, Protocol
+from typing import Callable, ContextManager, Protocol
 
 from distrecon.protocol.keys import kind_label
 
@@ -25,6 +26,11 @@ class Bus(Protocol):
     run: str
 
     def publish(self, key: str, payload: bytes) -> None: ...
+
+    def batch(self) -> ContextManager[None]:
+        """What is published inside the block may go out as one message (ZenohBus); the
+        receivers' handlers see the messages one by one either way."""
+        ...
 
     def subscribe(self, pattern: str, handler: Handler) -> None: ...
 
@@ -78,6 +84,7 @@ class MemoryBus:
         self.raw_subs: list[tuple[str, Callable]] = []
         self.watchers: list[tuple[str, LivelinessHandler]] = []
         self.closed = False
+        self.rejected: Counter[str] = Counter()
 
     def publish(self, key: str, payload: bytes) -> None:
         self.hub.published.append((key, payload))
@@ -88,6 +95,9 @@ class MemoryBus:
 
     def subscribe(self, pattern: str, handler: Handler) -> None:
         self.subs.append((pattern, handler))
+
+    def batch(self) -> ContextManager[None]:
+        return contextlib.nullcontext()  # synchronous delivery: nothing to gain
 
     def token(self, key: str) -> None:
         self._tokens.append(key)

@@ -21,7 +21,9 @@ Zenoh leaves no trace. RUST_LOG (e.g. `zenoh=debug`) chooses more; colours only 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import os
@@ -29,12 +31,14 @@ import re
 import socket
 import sys
 import threading
+from collections import Counter
 
 import zenoh
 
 from distrecon.errors import RunFailure, UsageError
 from distrecon.protocol import keys
-from distrecon.transport.bus import Handler, LivelinessHandler
+from distrecon.protocol import schemas
+from distrecon.transport.bus import Handler, LivelinessHandler, matches
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +81,10 @@ class SessionOptions:
     lease_ms: int = LEASE_MS
     connect_timeout_ms: int = CONNECT_TIMEOUT_MS  # a client gives up opening after this
     block_close_ms: int = BLOCK_CLOSE_MS  # a publisher blocked this long closes its transport
+    # batches (schemas.BATCH): `ZenohBus.batch()` sends what is published inside it as one
+    # message, and this session unpacks the batches it receives. Local simulated runs only
+    # (`up` sets it): a batch's items bypass a deployment's per-key access control
+    batch: bool = False
 
     def for_lockstep(self) -> "SessionOptions":
         """These options with lockstep's patience (LOCKSTEP_LEASE_MS, LOCKSTEP_BLOCK_CLOSE_MS)."""
@@ -84,6 +92,9 @@ class SessionOptions:
 
     def config(self) -> zenoh.Config:
         """The Zenoh config; SessionConfigError for a file or endpoint Zenoh does not accept."""
+        if self.config_file and self.batch:
+            raise SessionConfigError("batched messages are for local simulated runs: a batch's items would "
+                                     "bypass the access control of a Zenoh config file")
         if self.config_file:
             try:
                 conf = zenoh.Config.from_file(str(self.config_file))
@@ -146,6 +157,11 @@ def _callback(fn):
     return zenoh.handlers.Callback(fn, indirect=False)
 
 
+@functools.lru_cache(maxsize=65536)
+def _matches(pattern: str, key: str) -> bool:
+    return matches(pattern, key)
+
+
 class ZenohBus:
     """A `Bus` over one Zenoh session. Use as a context manager: the session is always closed
     (an unclosed session with callback subscribers hangs the interpreter at exit)."""
@@ -168,6 +184,14 @@ class ZenohBus:
         self._keep: list = []  # subscribers and tokens live as long as the bus
         self._lock = threading.Lock()
         self._prefix = keys.absolute(run, "")
+        self._batching = options.batch
+        self._subs: list[tuple[str, Handler]] = []  # what a received batch's items are matched against
+        self._pending = threading.local()  # .items: what `batch()` holds back on this thread
+        self.rejected: Counter[str] = Counter()  # batches refused (malformed, oversized, nested)
+        if self._batching:
+            # not our own batches: the sender has no use for what it delivers to others
+            self._keep.append(self.session.declare_subscriber(self._abs(keys.aux_batch()), _callback(self._on_batch),
+                                                              allowed_origin=zenoh.Locality.REMOTE))
 
     def _abs(self, key: str) -> str:
         return keys.absolute(self.run, key)
@@ -176,6 +200,10 @@ class ZenohBus:
         return keys.relative(self.run, str(key))
 
     def publish(self, key: str, payload: bytes) -> None:
+        pending = getattr(self._pending, "items", None)
+        if pending is not None:
+            pending.append((key, payload))
+            return
         with self._lock:
             pub = self._publishers.get(key)
             if pub is None:
@@ -183,14 +211,62 @@ class ZenohBus:
                 self._publishers[key] = pub
         pub.put(payload)
 
+    @contextlib.contextmanager
+    def batch(self):
+        """What this thread publishes inside the block goes out at its end as one Batch on
+        keys.aux_batch() (a single message as it is; nothing is held back unless the session's
+        `batch` is on). A Zenoh message costs its receiver ~15 us of Python and a thread
+        hand-over ~20 us more whatever its size (docs/performance.md), and a lockstep tick of
+        the channel delivers ~25 at once."""
+        if not self._batching or getattr(self._pending, "items", None) is not None:
+            yield
+            return
+        self._pending.items = []
+        try:
+            yield
+        finally:
+            items, self._pending.items = self._pending.items, None
+            if len(items) == 1:
+                self.publish(*items[0])
+            elif items:
+                for k in range(0, len(items), schemas.BATCH_MAX_ITEMS):
+                    self.publish(keys.aux_batch(), schemas.encode_batch(items[k:k + schemas.BATCH_MAX_ITEMS]))
+
+    def _on_batch(self, sample) -> None:
+        """A received batch: each item to every subscription whose pattern matches its key, in
+        order, as if it had come alone. A batch that does not decode is counted and goes as it
+        is to the subscriptions that match the batch key (a recorder's `**` records the refusal)."""
+        payload = sample.payload.to_bytes()
+        batch_key = keys.aux_batch()
+        try:
+            items = schemas.decode_batch(payload)
+        except schemas.Rejected as exc:
+            self.rejected[f"batch_{exc.reason}"] += 1
+            items = [(batch_key, payload)]
+        else:
+            if any(key == batch_key for key, _ in items):
+                self.rejected["batch_nested"] += 1
+                items = [item for item in items if item[0] != batch_key]
+        for key, data in items:
+            for pattern, handler in self._subs:
+                if _matches(pattern, key):
+                    handler(key, data)
+
     def subscribe(self, pattern: str, handler: Handler) -> None:
         """handler(relative key, payload) runs on Zenoh's receive thread (indirect=False): the
         messages of one sender reach a bus's handlers in the order they were published, across
         all its subscriptions (with the default, each subscription has its own Python thread and
-        a sender's status could overtake its commands). Handlers must be quick: ours enqueue."""
-        def on_sample(sample) -> None:
-            handler(self._rel(sample.key_expr), sample.payload.to_bytes())
+        a sender's status could overtake its commands). Handlers must be quick: ours enqueue.
+        With batches on, a batch's items reach the handlers whose patterns match them."""
+        batch_key = self._abs(keys.aux_batch())
 
+        def on_sample(sample) -> None:
+            key = str(sample.key_expr)
+            if self._batching and key == batch_key:
+                return  # _on_batch hands out its items
+            handler(self._rel(key), sample.payload.to_bytes())
+
+        self._subs.append((pattern, handler))
         self._keep.append(self.session.declare_subscriber(self._abs(pattern), _callback(on_sample)))
 
     def token(self, key: str) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from runtime_helpers import WORLDS, UpRun, alive, run_bus, wait_for_sim_time
 
-from distrecon.protocol import keys
+from distrecon.protocol import keys, schemas
 from distrecon.protocol.trace import open_trace
 
 pytestmark = pytest.mark.slow
@@ -179,7 +179,8 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
     targets = [keys.run_end(), keys.status(), keys.node_status("world"), keys.aux_tick(keys.BASE),
                keys.aux_tick(keys.WORLD),
                # role names where a robot id belongs: the key's robot is never a process
-               keys.cmd("world"), keys.state("recorder"), keys.nominal("coordinator"), keys.beacon("channel")]
+               keys.cmd("world"), keys.state("recorder"), keys.nominal("coordinator"), keys.beacon("channel"),
+               keys.aux_batch()]  # garbage where the channel's batches go: refused by every receiving transport
     for r in robots:
         targets += [keys.state(r), keys.nominal(r), keys.cmd(r), keys.exchange(r), keys.beacon(r),
                     keys.bundle(r, "r1"), keys.delivered(keys.state(r)), keys.delivered(keys.nominal(r)),
@@ -200,6 +201,12 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
                         for payload in garbage(rng, robot):
                             bus.publish(key, payload)
                             sent[key] += 1
+                    # well-formed batches of garbage: each item is refused by its receiver as if it
+                    # had come alone; a batch inside a batch is refused by the transport
+                    items = [(keys.delivered(keys.state(r)), g) for r in robots for g in garbage(rng, r)]
+                    bus.publish(keys.aux_batch(), schemas.encode_batch(
+                        items + [(keys.aux_batch(), schemas.encode_batch(items[:3]))]))
+                    sent[keys.aux_batch()] += 1
                     stop.wait(0.25)
             thread = threading.Thread(target=fuzz, daemon=True)
             thread.start()
@@ -216,6 +223,8 @@ def test_garbage_on_every_key_is_rejected_and_counted(tmp_path):
     assert {"rejected.malformed", "rejected.wrong_version", "rejected.bad_field", "rejected.bad_header",
             "rejected.unknown_robot"} <= set(m["nodes"]["coordinator"])
     assert "rejected.unknown_robot" in m["nodes"]["channel"]  # robot/world/cmd: the channel carries commands
+    for node in ["world", "coordinator", "agents/r1.r5", "recorder"]:  # every transport that unpacks batches
+        assert m["nodes"][node].get("rejected.batch_malformed", 0) > 0 and m["nodes"][node].get("rejected.batch_nested", 0) > 0, node
     for node in m["nodes"].values():  # nothing went wrong inside a handler
         assert not any(k.startswith("handler_error.") for k in node), node
     assert m["rejected_messages"]  # the recorder kept the garbage it saw, and the reader refused it

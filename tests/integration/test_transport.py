@@ -61,3 +61,86 @@ def test_the_session_options_of_each_clock():
 
     assert tx("realtime") == (2000, 5_000_000)
     assert tx("lockstep") == (10_000, 60_000_000)
+
+
+def _pair(batch_reader: bool = True):
+    port, run = free_port(), f"batch-{time.monotonic_ns()}"
+    reader = ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{port}",), batch=batch_reader), run)
+    writer = ZenohBus(SessionOptions(listen=("tcp/127.0.0.1:0",), connect=(f"tcp/127.0.0.1:{port}",), batch=True), run)
+    return reader, writer
+
+
+def _connect(reader, writer, got) -> None:
+    """Until the writer's plain messages reach the reader (subscriptions travel asynchronously)."""
+    while not any(k == "ping" for k, _ in got):
+        writer.publish("ping", b"")
+        time.sleep(0.05)
+    got.clear()
+
+
+def test_a_batch_reaches_each_subscription_item_by_item_in_order():
+    """What the channel publishes inside `batch()` travels as one message; the receiving
+    transport hands each item to every subscription whose pattern matches its key, in the
+    order published, and never the envelope itself, not even to `**`."""
+    from distrecon.protocol import keys
+
+    reader, writer = _pair()
+    with reader, writer:
+        everything, base, done = [], [], threading.Event()
+        reader.subscribe("**", lambda k, p: everything.append((k, p)))
+        reader.subscribe(keys.aux_inbox(keys.BASE), lambda k, p: base.append((k, p)))
+        reader.subscribe("end", lambda k, p: done.set())
+        _connect(reader, writer, everything)
+        sent = [(keys.delivered(keys.state(f"r{i}")), bytes([i])) for i in range(50)]
+        sent.insert(25, (keys.aux_tick(keys.WORLD), b"w"))
+        with writer.batch():
+            for key, payload in sent:
+                writer.publish(key, payload)
+            assert not base  # held back until the block ends
+        writer.publish("end", b"")
+        assert done.wait(10)
+        assert everything[:-1] == sent and everything[-1][0] == "end"
+        assert base == [item for item in sent if item[0].startswith("aux/base/")]
+        assert not reader.rejected
+
+
+def test_a_bad_batch_is_counted_and_recorded_as_it_came():
+    """Garbage on the batch key, and a batch inside a batch: the transport counts them
+    (`rejected`, folded into each node's status), hands the garbage as it is to a `**`
+    subscription (the recorder's, which records the refusal) and drops the nested batch while
+    delivering its other items; a session without batches sees the envelope as any key."""
+    from distrecon.protocol import keys, schemas
+
+    reader, writer = _pair()
+    run = writer.run
+    with reader, writer:
+        plain = ZenohBus(SessionOptions(listen=("tcp/127.0.0.1:0",), connect=reader.options.listen), run)
+        with plain:
+            got, seen_plain, done = [], [], threading.Event()
+            reader.subscribe("**", lambda k, p: (got.append((k, p)), k == "end" and done.set()))
+            plain.subscribe("**", lambda k, p: seen_plain.append(k))
+            while not ("ping" in seen_plain and any(k == "ping" for k, _ in got)):
+                writer.publish("ping", b"")
+                time.sleep(0.05)
+            got.clear()
+            writer.publish(keys.aux_batch(), b"\xc1garbage")
+            inner = schemas.encode_batch([("a", b"1")])
+            writer.publish(keys.aux_batch(), schemas.encode_batch([("b", b"2"), (keys.aux_batch(), inner), ("c", b"3")]))
+            writer.publish("end", b"")
+            assert done.wait(10)
+            assert got == [(keys.aux_batch(), b"\xc1garbage"), ("b", b"2"), ("c", b"3"), ("end", b"")]
+            assert reader.rejected == {"batch_malformed": 1, "batch_nested": 1}
+            deadline = time.monotonic() + 10
+            while "end" not in seen_plain and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert seen_plain.count(keys.aux_batch()) == 2  # no unpacking without `batch`
+
+
+def test_batches_and_a_zenoh_config_file_do_not_go_together(tmp_path):
+    """A deployment's config carries its access control per key; a batch's items would pass it."""
+    from distrecon.transport.zenoh_bus import SessionConfigError
+
+    conf = tmp_path / "z.json5"
+    conf.write_text('{mode: "peer", listen: {endpoints: ["tcp/127.0.0.1:0"]}, scouting: {multicast: {enabled: false}}}')
+    with pytest.raises(SessionConfigError, match="access control"):
+        SessionOptions(config_file=str(conf), batch=True).config()

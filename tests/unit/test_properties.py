@@ -304,3 +304,41 @@ def test_metrics_are_computed_from_a_trace_of_any_accepted_messages(tmp_path_fac
             tw.write_raw(topic, payload)
     m = compute_metrics(open_trace(path))
     assert m["windows_judged"] <= m["windows_satisfied"] + m["windows_judged"]
+
+
+# --- the channel's batches (schemas.encode_batch / decode_batch) ------------------------------
+BATCH_ITEMS = st.lists(st.tuples(st.text(max_size=40), st.binary(max_size=200)), max_size=30)
+
+
+@given(BATCH_ITEMS)
+def test_a_batch_gives_back_its_items_in_order(items):
+    assert schemas.decode_batch(schemas.encode_batch(items)) == items
+
+
+@given(st.one_of(st.binary(max_size=300),
+                 st.builds(lambda obj: msgpack.packb(obj, use_bin_type=True),
+                           st.recursive(st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1), st.text(max_size=20),
+                                                  st.binary(max_size=20), st.floats()),
+                                        lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                                                st.dictionaries(st.text(max_size=8), inner, max_size=4)),
+                                        max_leaves=20)),
+                 st.builds(lambda items: msgpack.packb({"schema": schemas.BATCH, "items": items}, use_bin_type=True),
+                           st.lists(st.lists(st.one_of(st.text(max_size=5), st.binary(max_size=5), st.integers(-2**63, 2**63 - 1)),
+                                             max_size=3), max_size=5))))
+def test_a_batch_decoder_takes_any_bytes_and_refuses_all_but_batches(raw):
+    """Anything on the batch key is either a list of (str, bytes) items within the bounds or
+    refused with a reason: never another exception, never an item of another type."""
+    try:
+        items = schemas.decode_batch(raw)
+    except schemas.Rejected as exc:
+        assert exc.reason in ("malformed", "oversized")
+        return
+    assert len(items) <= schemas.BATCH_MAX_ITEMS
+    assert all(isinstance(k, str) and len(k) <= schemas.BATCH_MAX_KEY and isinstance(p, bytes) for k, p in items)
+
+
+def test_a_batch_beyond_its_bounds_is_refused():
+    with pytest.raises(schemas.Rejected, match="oversized"):
+        schemas.decode_batch(b"\0" * (schemas.BATCH_MAX_BYTES + 1))
+    with pytest.raises(schemas.Rejected, match="malformed"):
+        schemas.decode_batch(schemas.encode_batch([("k" * (schemas.BATCH_MAX_KEY + 1), b"")]))
