@@ -50,9 +50,9 @@ STOP_GRACE = (5.0, 3.0, 2.0)  # s after SIGINT, SIGTERM, SIGKILL
 END_GRACE = 15.0  # s for the processes to exit by themselves after run/end (longer while the recorder writes)
 END_MAX = 120.0  # s after run/end at most, however long a lagging recorder still writes
 EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
-# niceness added in real time to the processes off the loop's path (recorder, agents): with two
-# cores and ten processes a tick's burst of work otherwise shares the cores evenly, and the
-# world -> coordinator -> world path waits behind the trace and the nominals
+# niceness added in real time to the processes off the loop's path (the agents): with two cores
+# a tick's burst of work otherwise shares the cores evenly, and the world -> coordinator ->
+# world path waits behind the nominals of the tick that a plan no longer needs
 OFF_PATH_NICE = 10
 PROGRESS_TIMEOUT = 30.0  # s of wall time a lockstep run may go without its simulation time advancing
 

@@ -90,7 +90,9 @@ class Process:
     resumes: bool = False  # restarted with --resume
     announce_after: tuple[str, ...] = ()  # liveliness names it waits for before declaring its own
     # not on the control loop's path (state -> command): in real time `up` runs it at a lower
-    # CPU priority (launch.up.OFF_PATH_NICE), so that on a loaded host the loop goes first
+    # CPU priority (launch.up.OFF_PATH_NICE), so that on a loaded host the loop goes first. The
+    # agents are (a tick plans from their newest nominal); the recorder is not marked: a trace
+    # that falls behind on a saturated host loses its last messages when the run ends
     off_path: bool = False
 
     @property
@@ -104,7 +106,7 @@ def run_processes(world, without=frozenset(), deployed: bool = False) -> list[Pr
     configs, agents_per_process_for)."""
     after = (RECORDER,)
     # without a world the recorder owns the run: it ends it at its duration (robot bridges never do)
-    out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else (), off_path=True),
+    out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else ()),
            Process(COORDINATOR, "coordinator", restartable=True, resumes=True, announce_after=after)]
     if world.runtime.aux == "channel" and CHANNEL not in without:
         out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))

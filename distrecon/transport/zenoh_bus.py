@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import json
 import logging
 import os
@@ -44,6 +43,7 @@ log = logging.getLogger(__name__)
 
 LEASE_MS = 2000  # a frozen process is declared gone after this (it advertises its own lease)
 CONNECT_TIMEOUT_MS = 30000  # a client retries its router this long at open, then fails loudly
+ROUTES_MAX = 65536  # item keys whose handlers a batching session remembers
 BLOCK_CLOSE_MS = 5000  # Zenoh's: a publisher blocked this long on a full queue closes its transport
 # Lockstep trades the quick verdict on a frozen peer for nothing lost: a transport closes when its
 # peer reads nothing for a lease or a publisher blocks for BLOCK_CLOSE_MS, and what was queued on
@@ -157,10 +157,6 @@ def _callback(fn):
     return zenoh.handlers.Callback(fn, indirect=False)
 
 
-@functools.lru_cache(maxsize=65536)
-def _matches(pattern: str, key: str) -> bool:
-    return matches(pattern, key)
-
 
 class ZenohBus:
     """A `Bus` over one Zenoh session. Use as a context manager: the session is always closed
@@ -186,6 +182,9 @@ class ZenohBus:
         self._prefix = keys.absolute(run, "")
         self._batching = options.batch
         self._subs: list[tuple[str, Handler]] = []  # what a received batch's items are matched against
+        # item key -> the handlers it goes to: a batch carries the same keys tick after tick, and
+        # a process hosting 25 agents has ~50 patterns (bounded: keys of garbage items are many)
+        self._routes: dict[str, list[Handler]] = {}
         self._pending = threading.local()  # .items: what `batch()` holds back on this thread
         self.rejected: Counter[str] = Counter()  # batches refused (malformed, oversized, nested)
         if self._batching:
@@ -247,10 +246,16 @@ class ZenohBus:
             if any(key == batch_key for key, _ in items):
                 self.rejected["batch_nested"] += 1
                 items = [item for item in items if item[0] != batch_key]
+        routes = self._routes
         for key, data in items:
-            for pattern, handler in self._subs:
-                if _matches(pattern, key):
-                    handler(key, data)
+            handlers = routes.get(key)
+            if handlers is None:
+                handlers = [handler for pattern, handler in self._subs if matches(pattern, key)]
+                if len(routes) >= ROUTES_MAX:
+                    routes.clear()
+                routes[key] = handlers
+            for handler in handlers:
+                handler(key, data)
 
     def subscribe(self, pattern: str, handler: Handler) -> None:
         """handler(relative key, payload) runs on Zenoh's receive thread (indirect=False): the
@@ -267,6 +272,7 @@ class ZenohBus:
             handler(self._rel(key), sample.payload.to_bytes())
 
         self._subs.append((pattern, handler))
+        self._routes = {}
         self._keep.append(self.session.declare_subscriber(self._abs(pattern), _callback(on_sample)))
 
     def token(self, key: str) -> None:
