@@ -76,17 +76,18 @@ def _up(world_path: Path, out: Path, clock: str, overrides: dict) -> dict:
     return metrics
 
 
-def _variant(path: Path, out_dir: Path, tag: str, lean: bool) -> Path:
-    """The world as shipped, or lean: no channel process, every agent in one process."""
-    if not lean:
+def _variant(path: Path, out_dir: Path, tag: str, lean: bool, channel: bool = False) -> Path:
+    """The world as shipped, or lean: no channel process, every agent in one process; or with
+    the channel process (a world that ships without one: scale100)."""
+    if not lean and not channel:
         return path
     import tomllib
 
     import tomli_w
 
     data = tomllib.loads(path.read_text())
-    data.setdefault("runtime", {}).update({"aux": "direct", "agents_per_process": 1000})
-    dst = out_dir / f"{tag}-lean.toml"
+    data.setdefault("runtime", {}).update({"aux": "channel"} if channel else {"aux": "direct", "agents_per_process": 1000})
+    dst = out_dir / f"{tag}-{'channel' if channel else 'lean'}.toml"
     dst.write_text(tomli_w.dumps(data))
     if "pybullet" in data and not Path(data["pybullet"].get("robot", "x")).is_absolute():
         data["pybullet"]["robot"] = str(path.parent / data["pybullet"]["robot"])
@@ -105,10 +106,11 @@ def loop(seconds: float = 20.0) -> dict:
         worlds = {5: WORLDS_DIR / "patrol5.toml", 20: gen, 100: WORLDS_DIR / "scale100.toml"}
         out["realtime"] = {}
         for n, path in worlds.items():
-            for lean in ((False,) if n == 100 else (False, True)):  # scale100 ships lean (aux direct)
-                tag = f"N={n} {'lean' if lean else 'shipped'}"
-                m = _up(_variant(path, tmp, f"rt{n}", lean), tmp / f"rt{n}{lean}", "realtime",
-                        {"engine": "kinematic", "duration": seconds})
+            # scale100 ships lean (aux direct): its second cell adds the channel
+            for variant in (("shipped", "channel") if n == 100 else ("shipped", "lean")):
+                tag = f"N={n} {variant}"
+                m = _up(_variant(path, tmp, f"rt{n}", variant == "lean", variant == "channel"), tmp / f"rt{n}{variant}",
+                        "realtime", {"engine": "kinematic", "duration": seconds})
                 world = m["nodes"].get("world", {})
                 coord = m["nodes"].get("coordinator", {})
                 rtt = out["zenoh_round_trip"]["p50_ms"]
