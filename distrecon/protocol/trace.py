@@ -31,6 +31,7 @@ import errno
 import hashlib
 import json
 import logging
+import os
 import time
 import tomllib
 from dataclasses import dataclass
@@ -188,8 +189,27 @@ class TraceWriter:
         """End the chunk and write it out; a write that failed since the last flush raises here."""
         try:
             self._mcap.flush()
-        except RuntimeError as exc:  # FoxgloveError: the SDK says only what failed, not the errno
-            raise OSError(errno.EIO, str(exc)) from None
+        except RuntimeError as exc:  # FoxgloveError: the SDK says what failed, not why
+            code = self._probe_errno()
+            raise OSError(code, f"{os.strerror(code)} ({exc})") from None
+
+    def _probe_errno(self) -> int:
+        """Why writing beside the trace fails now (ENOSPC for a full disk, EDQUOT, EIO...): one
+        block written to a scratch file in its directory and removed; EIO if that works."""
+        probe = self.path.with_name(f".{self.path.name}.probe")
+        try:
+            with open(probe, "wb") as f:
+                f.write(b"\0" * 4096)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as exc:
+            return exc.errno or errno.EIO
+        finally:
+            try:
+                probe.unlink()
+            except OSError:
+                pass
+        return errno.EIO
 
     def write(self, topic: str, msg: dict) -> None:
         if topic == META_TOPIC:
