@@ -11,7 +11,11 @@ the channel never relays garbage. Counters per link are in its node status (and 
   world's states of tick k and every live agent's nominal of tick k are in (an agent that is
   alive but `AGENT_WAIT` late is not waited for), the downlink once the coordinator's status of
   tick k is in;
-* realtime: each message is routed on arrival, and delivered when its delay has passed.
+* realtime: each message is routed on arrival, and delivered when its delay has passed
+  (everything waiting is routed first, so what is due together goes out together).
+
+Under `up` the deliveries of one instant travel as one batch (`ZenohBus.batch`,
+docs/design.md "Batches"); receivers see them one by one, as without.
 """
 
 from __future__ import annotations

@@ -19,7 +19,8 @@ Crash consistency: the writer closes its chunk every FLUSH_PERIOD seconds (and C
 bytes), so a writer killed outright (SIGKILL, power loss) loses at most that much; the reader
 streams the file record by record, needs no footer, and stops at the last complete chunk, marking
 the trace `truncated`. A write that fails (a full disk) raises `TraceWriteError` after closing
-what can be closed.
+what can be closed: at the writer's next flush (the Foxglove SDK's Rust writer, which writes the
+file, reports failures only there), naming the cause (a probe write beside the trace).
 
 Traces of earlier versions (`trace.msgpack`: a msgpack stream of [topic, payload]) are still read.
 """
@@ -38,9 +39,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
+import foxglove
 import msgpack
 import msgspec
-import foxglove
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader

@@ -35,8 +35,7 @@ from collections import Counter
 import zenoh
 
 from distrecon.errors import RunFailure, UsageError
-from distrecon.protocol import keys
-from distrecon.protocol import schemas
+from distrecon.protocol import keys, schemas
 from distrecon.transport.bus import Handler, LivelinessHandler, matches
 
 log = logging.getLogger(__name__)
@@ -155,7 +154,6 @@ def start_zenoh_log(level: str = ZENOH_LOG) -> None:
 
 def _callback(fn):
     return zenoh.handlers.Callback(fn, indirect=False)
-
 
 
 class ZenohBus:
