@@ -70,12 +70,14 @@ def _pair(batch_reader: bool = True):
     return reader, writer
 
 
-def _connect(reader, writer, got) -> None:
-    """Until the writer's plain messages reach the reader (subscriptions travel asynchronously)."""
-    while not any(k == "ping" for k, _ in got):
+def _connect(writer, arrived) -> None:
+    """Ping until arrived() says the pings reach every reader (subscriptions travel
+    asynchronously), for at most 10 s."""
+    deadline = time.monotonic() + 10
+    while not arrived():
+        assert time.monotonic() < deadline, "the sessions did not connect"
         writer.publish("ping", b"")
         time.sleep(0.05)
-    got.clear()
 
 
 def test_a_batch_reaches_each_subscription_item_by_item_in_order():
@@ -90,7 +92,8 @@ def test_a_batch_reaches_each_subscription_item_by_item_in_order():
         reader.subscribe("**", lambda k, p: everything.append((k, p)))
         reader.subscribe(keys.aux_inbox(keys.BASE), lambda k, p: base.append((k, p)))
         reader.subscribe("end", lambda k, p: done.set())
-        _connect(reader, writer, everything)
+        _connect(writer, lambda: ("ping", b"") in everything)
+        everything.clear()
         sent = [(keys.delivered(keys.state(f"r{i}")), bytes([i])) for i in range(50)]
         sent.insert(25, (keys.aux_tick(keys.WORLD), b"w"))
         with writer.batch():
@@ -119,9 +122,7 @@ def test_a_bad_batch_is_counted_and_recorded_as_it_came():
             got, seen_plain, done = [], [], threading.Event()
             reader.subscribe("**", lambda k, p: (got.append((k, p)), k == "end" and done.set()))
             plain.subscribe("**", lambda k, p: seen_plain.append(k))
-            while not ("ping" in seen_plain and any(k == "ping" for k, _ in got)):
-                writer.publish("ping", b"")
-                time.sleep(0.05)
+            _connect(writer, lambda: "ping" in seen_plain and ("ping", b"") in got)
             got.clear()
             writer.publish(keys.aux_batch(), b"\xc1garbage")
             inner = schemas.encode_batch([("a", b"1")])
@@ -131,7 +132,7 @@ def test_a_bad_batch_is_counted_and_recorded_as_it_came():
             assert got == [(keys.aux_batch(), b"\xc1garbage"), ("b", b"2"), ("c", b"3"), ("end", b"")]
             assert reader.rejected == {"batch_malformed": 1, "batch_nested": 1}
             deadline = time.monotonic() + 10
-            while "end" not in seen_plain and time.monotonic() < deadline:
+            while "end" not in seen_plain and time.monotonic() < deadline:  # the plain session's copy
                 time.sleep(0.02)
             assert seen_plain.count(keys.aux_batch()) == 2  # no unpacking without `batch`
 
