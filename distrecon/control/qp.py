@@ -35,6 +35,7 @@ VIOLATION_TOL = 1e-9  # barrier units: a barrier held at 0 to rounding (a capped
 _CODE = {k: i for i, k in enumerate(KINDS)}
 _BARRIER_CODES = np.array([_CODE[k] for k in BARRIER_KINDS])
 _RECOVERY_CODES = np.array([_CODE[k] for k in RECOVERY_KINDS])
+_IS_BARRIER = np.isin(np.arange(len(KINDS)), _BARRIER_CODES)  # row code -> is a barrier row
 
 
 class QPError(RuntimeError):
@@ -157,7 +158,35 @@ class QPProblem:
 
     def validate(self) -> None:
         """Raise QPError unless every array has the right shape and is free of NaN
-        (and of inf where a bound must be finite)."""
+        (and of inf where a bound must be finite). Every tick: a few whole-array checks that
+        imply all of `_check_each`'s (NaN fails every comparison), which runs only when one of
+        them fails, to name the problem (~25 reductions: 0.1 ms of a 0.9 ms tick at N = 5)."""
+        if self._plainly_valid():
+            return
+        self._check_each()
+
+    def _plainly_valid(self) -> bool:
+        """True only if every check of `_check_each` passes (False may still be valid)."""
+        n, m = self.n_vars, self.n_rows
+        if not (self.p_diag.shape == self.q.shape == self.x_l.shape == self.x_u.shape == (n,)
+                and self.h_u.shape == self.row_code.shape == (m,) and self.h_l.shape == (m,)
+                and self.g_row.shape == self.g_col.shape == self.g_val.shape):
+            return False
+        if m and not (0 <= int(self.row_code.min()) and int(self.row_code.max()) < len(KINDS)):
+            return False
+        with np.errstate(invalid="ignore"):
+            ok = (bool(np.isfinite(np.concatenate((self.p_diag, self.q, self.g_val))).all())
+                  and bool((self.p_diag >= 0).all())
+                  and bool((np.concatenate((self.x_l, self.h_l)) <= np.concatenate((self.x_u, self.h_u))).all())
+                  and bool((self.h_l < np.inf).all()) and bool((self.h_u > -np.inf).all())
+                  and bool((self.h_l[_IS_BARRIER[self.row_code]] > -np.inf).all()))
+        if ok and m and len(self.g_row):
+            ok = (0 <= int(self.g_row.min()) and int(self.g_row.max()) < m
+                  and 0 <= int(self.g_col.min()) and int(self.g_col.max()) < n)
+        return ok
+
+    def _check_each(self) -> None:
+        """Each check on its own, raising QPError naming the first that fails."""
         n, m = self.n_vars, self.n_rows
         checks = [
             (self.p_diag.shape == (n,) and self.q.shape == (n,), "cost shapes"),

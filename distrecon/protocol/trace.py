@@ -86,6 +86,10 @@ class _FirstSinkError(logging.Filter):
 
 
 logging.getLogger("foxglove.log_sink_set").addFilter(_FirstSinkError())
+# a trace has one channel per key and schema: mesh deliveries carry beacons and bundles on one key,
+# two channels of one topic (MCAP allows it, Foxglove shows both), which the SDK warns of each time
+logging.getLogger("foxglove.context").addFilter(
+    lambda record: "already exists in this context" not in record.getMessage())
 
 
 def check_key(topic: str, msg: dict, robot_ids) -> None:

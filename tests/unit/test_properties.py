@@ -342,3 +342,29 @@ def test_a_batch_beyond_its_bounds_is_refused():
         schemas.decode_batch(b"\0" * (schemas.BATCH_MAX_BYTES + 1))
     with pytest.raises(schemas.Rejected, match="malformed"):
         schemas.decode_batch(schemas.encode_batch([("k" * (schemas.BATCH_MAX_KEY + 1), b"")]))
+
+
+# --- the QP's validation: the quick whole-array checks never pass what the named checks refuse
+@given(st.integers(0, 11), st.sampled_from([np.nan, np.inf, -np.inf, -1.0, 1e300]), st.integers(0, 10_000),
+       st.integers(-3, 10))
+@settings(max_examples=300, deadline=None)
+def test_the_quick_qp_validation_passes_only_what_every_named_check_passes(which, value, where, code):
+    from distrecon.control import barriers
+    from distrecon.control.qp import QPError, build_qp, cbf_rows
+
+    p = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, 1.5]])
+    pairs = np.array([[0, 1], [0, 2], [1, 2]])
+    rows = [cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), np.array([0.5, 0.2, 0.1]))]
+    prob = build_qp(np.zeros((3, 2)), rows, np.full(6, -1.0), np.full(6, 1.0), 1e4)
+    fields = ["p_diag", "q", "g_val", "h_l", "h_u", "x_l", "x_u", "g_row", "g_col", "row_code", "row_code", "g_row"]
+    arr = getattr(prob, fields[which]).copy()
+    if len(arr):
+        if arr.dtype.kind in "iu":
+            arr[where % len(arr)] = code * 100 if which == 11 else code
+        else:
+            arr[where % len(arr)] = value
+        setattr(prob, fields[which], arr)
+    try:
+        prob._check_each()
+    except QPError:
+        assert not prob._plainly_valid()
