@@ -241,7 +241,7 @@ class Node:
             self.counters[f"inbox_dropped.{kind}"] = n
         for kind, n in self.inbox.superseded_counts().items():  # realtime: stale before they were read
             self.counters[f"inbox_superseded.{kind}"] = n
-        for reason, n in list(getattr(self.bus, "rejected", {}).items()):  # batches the transport refused
+        for reason, n in list(self.bus.rejected.items()):  # batches the transport refused
             self.counters[f"rejected.{reason}"] = n
         self.publish(keys.node_status(self.name),
                      schemas.node_status(self._sender, self.name, self._status_seq, stamp, self.counters, final))

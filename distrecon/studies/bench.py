@@ -76,18 +76,19 @@ def _up(world_path: Path, out: Path, clock: str, overrides: dict) -> dict:
     return metrics
 
 
-def _variant(path: Path, out_dir: Path, tag: str, lean: bool, channel: bool = False) -> Path:
-    """The world as shipped, or lean: no channel process, every agent in one process; or with
-    the channel process (a world that ships without one: scale100)."""
-    if not lean and not channel:
+def _variant(path: Path, out_dir: Path, tag: str, variant: str) -> Path:
+    """The world as shipped; "lean": no channel process, every agent in one process; "channel":
+    with the channel process (for a world that ships without one: scale100)."""
+    if variant == "shipped":
         return path
     import tomllib
 
     import tomli_w
 
     data = tomllib.loads(path.read_text())
-    data.setdefault("runtime", {}).update({"aux": "channel"} if channel else {"aux": "direct", "agents_per_process": 1000})
-    dst = out_dir / f"{tag}-{'channel' if channel else 'lean'}.toml"
+    data.setdefault("runtime", {}).update({"channel": {"aux": "channel"},
+                                           "lean": {"aux": "direct", "agents_per_process": 1000}}[variant])
+    dst = out_dir / f"{tag}-{variant}.toml"
     dst.write_text(tomli_w.dumps(data))
     if "pybullet" in data and not Path(data["pybullet"].get("robot", "x")).is_absolute():
         data["pybullet"]["robot"] = str(path.parent / data["pybullet"]["robot"])
@@ -109,8 +110,8 @@ def loop(seconds: float = 20.0) -> dict:
             # scale100 ships lean (aux direct): its second cell adds the channel
             for variant in (("shipped", "channel") if n == 100 else ("shipped", "lean")):
                 tag = f"N={n} {variant}"
-                m = _up(_variant(path, tmp, f"rt{n}", variant == "lean", variant == "channel"), tmp / f"rt{n}{variant}",
-                        "realtime", {"engine": "kinematic", "duration": seconds})
+                m = _up(_variant(path, tmp, f"rt{n}", variant), tmp / f"rt{n}{variant}", "realtime",
+                        {"engine": "kinematic", "duration": seconds})
                 world = m["nodes"].get("world", {})
                 coord = m["nodes"].get("coordinator", {})
                 rtt = out["zenoh_round_trip"]["p50_ms"]
@@ -124,22 +125,26 @@ def loop(seconds: float = 20.0) -> dict:
                     "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"],
                     "latency_p50_over_round_trip": p50 / rtt if p50 is not None and rtt else None,
                     "latency_p99_over_round_trip": p99 / rtt if p99 is not None and rtt else None,
-                    "cpu_s": {name: node.get("cpu_s") for name, node in sorted(m["nodes"].items())}}
+                    "cpu_s": _cpu(m)}
                 log.info("bench loop: realtime %s: p50 %s ms", tag, p50)
         out["lockstep_patrol5_kinematic"] = {}
-        for lean in (False, True):
-            m = _up(_variant(WORLDS_DIR / "patrol5.toml", tmp, "lock", lean), tmp / f"lock{lean}", "lockstep",
+        for variant in ("shipped", "lean"):
+            m = _up(_variant(WORLDS_DIR / "patrol5.toml", tmp, "lock", variant), tmp / f"lock{variant}", "lockstep",
                     {"engine": "kinematic"})
             wall = m["run"]["wall_s"]
-            out["lockstep_patrol5_kinematic"]["lean" if lean else "shipped"] = {
+            cell = out["lockstep_patrol5_kinematic"][variant] = {
                 "sim_seconds": m["duration_s"], "wall_seconds": wall,
                 "sim_per_wall": m["duration_s"] / wall if wall else None, "exit_code": m["exit_code"],
-                "cpu_s": {name: node.get("cpu_s") for name, node in sorted(m["nodes"].items())}}
-            log.info("bench loop: lockstep %s: %.1fx real time", "lean" if lean else "shipped",
-                     out["lockstep_patrol5_kinematic"]["lean" if lean else "shipped"]["sim_per_wall"] or 0)
+                "cpu_s": _cpu(m)}
+            log.info("bench loop: lockstep %s: %.1fx real time", variant, cell["sim_per_wall"] or 0)
         out["run"] = {"patrol5_kinematic": _run_command("patrol5", tmp / "run5", []),
                       "scale100_10s": _run_command("scale100", tmp / "run100", ["--duration", "10"])}
     return out
+
+
+def _cpu(metrics: dict) -> dict:
+    """CPU seconds by process of a run (its node statuses)."""
+    return {name: node.get("cpu_s") for name, node in sorted(metrics["nodes"].items())}
 
 
 def _run_command(world: str, out: Path, extra: list[str]) -> dict:

@@ -24,6 +24,7 @@ LivelinessHandler = Callable[[str, bool], None]
 
 class Bus(Protocol):
     run: str
+    rejected: Counter[str]  # what the transport itself refused (batches), for the node's status
 
     def publish(self, key: str, payload: bytes) -> None: ...
 
