@@ -81,7 +81,8 @@ def cmd_coordinator(args) -> int:
 
     world, _ = a.load(args)
     with _bus(args) as bus:
-        return node.main(world, bus, _clock(args), resume=args.resume, announce_after=args.announce_after or ())
+        return node.main(world, bus, _clock(args), resume=args.resume, announce_after=args.announce_after or (),
+                         batch_commands=args.batch_commands)
 
 
 def cmd_recorder(args) -> int:
@@ -191,6 +192,9 @@ def add(sub) -> None:
     a.world_arg(p)
     a.clock_flag(p)
     p.add_argument("--resume", action="store_true", help="take up the schedule from the recorder's last status")
+    p.add_argument("--batch-commands", action="store_true",
+                   help="with --batch: send a tick's commands as one batch, for a world process of this run "
+                        "(up sets it when it runs the world; robot bridges get one command each)")
     _process_flags(p)
     p.set_defaults(func=cmd_coordinator)
 

@@ -26,6 +26,8 @@ from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
 
+DRAIN_MAX = 1000  # waiting messages handled (and their answers batched) before the status is looked at
+
 
 @dataclass
 class Hosted:
@@ -134,11 +136,19 @@ class AgentNode(Node):
     def run(self) -> int:
         self.announce()
         stamp = 0.0
-        while not self.stop.is_set():
+        over = False
+        while not (over or self.stop.is_set()):
             ev = self.next_event(0.2)
-            if ev is not None and ev[0] == "msg":
-                if self.isolated(self.on_message, ev[1], ev[2]):
-                    break
+            # what is waiting (a world's batch of states: one for each hosted robot) is answered
+            # together, and what the hosted agents publish goes out as one batch under `up`
+            with self.bus.batch():
+                for _ in range(DRAIN_MAX):
+                    if ev is None:
+                        break
+                    if ev[0] == "msg" and self.isolated(self.on_message, ev[1], ev[2]):
+                        over = True
+                        break
+                    ev = self.next_event(0.0)
             if self.status_due():
                 stamp = self._status_stamp(stamp)
                 self.publish_status(stamp)

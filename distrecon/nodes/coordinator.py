@@ -28,6 +28,7 @@ Both are counted and named in the status record.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections import deque
@@ -54,9 +55,14 @@ DRAIN_MAX = 5000  # messages a realtime coordinator takes in before it looks at 
 
 
 class CoordinatorNode(Node):
-    def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False):
+    def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,
+                 batch_commands: bool = False):
         super().__init__(world, bus, "coordinator", latest=LATEST_VALUE if clock.realtime else frozenset())
         self.resume = resume
+        # a tick's commands and status as one batch (the transport's, when its session batches):
+        # only when every receiver of robot/<id>/cmd is a process of this run, i.e. the world is
+        # its simulator (`up` says so); robot bridges get one command each
+        self.batch_commands = batch_commands
         self.clock = clock
         self.core = CoordinatorCore(world, policy)
         self.policy = self.core.policy
@@ -90,8 +96,7 @@ class CoordinatorNode(Node):
             if (not self.channel and self.clock.kind == "lockstep" and msg["header"]["seq"] == self.core.tick
                     and self.core.answer):
                 self.count("ticks_republished")  # the world repeats a tick we answered: answer again
-                for k, m in self.core.answer:
-                    self.publish(k, m)
+                self._send(self.core.answer)
                 return
             if not self.core.on_state(msg, now):
                 self.count("rejected.old_state")
@@ -114,8 +119,7 @@ class CoordinatorNode(Node):
                     # the channel says a tick again that we answered (it restarted and lost our
                     # answer): say ours again, it is idempotent
                     self.count("ticks_republished")
-                    for k, m in self.core.answer:
-                        self.publish(k, m)
+                    self._send(self.core.answer)
                 self.closed_up = max(self.closed_up, marker["tick"])
         elif kind == "end":
             self.ended = self.decode(key, payload, schemas.RUN_END) is not None
@@ -144,8 +148,7 @@ class CoordinatorNode(Node):
         if missing.any():
             self.count("missing_nominal_ticks")
         self.count("ticks")
-        for key, msg in out:
-            self.publish(key, msg)
+        self._send(out)
         # where a tick's time goes: waiting for its inputs, then computing and publishing
         if first is not None:
             self.timing["wait"].append(started - first)
@@ -155,6 +158,12 @@ class CoordinatorNode(Node):
                 if values:
                     p = p50_p99_ms(values)
                     self.counters[f"tick_{name}_ms_p50"], self.counters[f"tick_{name}_ms_p99"] = p["p50_ms"], p["p99_ms"]
+
+    def _send(self, out) -> None:
+        """A tick's commands and status, in order: one batch if `batch_commands`."""
+        with self.bus.batch() if self.batch_commands else contextlib.nullcontext():
+            for key, msg in out:
+                self.publish(key, msg)
 
     def _direct_lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
         """Is tick core.tick + 1 ready? Returns (ready, nominal missing mask)."""
@@ -333,8 +342,8 @@ class CoordinatorNode(Node):
 
 
 def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,
-         announce_after=()) -> int:
-    node = CoordinatorNode(world, bus, clock, policy, resume)
+         announce_after=(), batch_commands: bool = False) -> int:
+    node = CoordinatorNode(world, bus, clock, policy, resume, batch_commands)
     node.announce_after = list(announce_after)
     node.install_signal_handlers()
     return node.run()

@@ -99,10 +99,14 @@ class WorldNode(Node):
             self.counters[k] = v
 
     def _publish_states(self, k: int, stamp: float) -> None:
+        """Every robot's state of tick k, one message each; under `up` the team's states go out
+        as one batch (the transport's: receivers still see one message per robot). A simulator
+        may: a robot bridge publishes its own robot's alone."""
         poses, vel = self.engine.poses.tolist(), self.engine.velocities.tolist()
-        for i, rid in enumerate(self.world.ids):
-            self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i], self.gate.applied(i),
-                                                              self.gate.heard(i), bool(self.gate.on_local[i])))
+        with self.bus.batch():
+            for i, rid in enumerate(self.world.ids):
+                self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i], self.gate.applied(i),
+                                                                  self.gate.heard(i), bool(self.gate.on_local[i])))
         self.count("states_published", self.world.n)
 
     def _announce_epoch(self, epoch: float) -> None:

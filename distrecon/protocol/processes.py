@@ -105,9 +105,12 @@ def run_processes(world, without=frozenset(), deployed: bool = False) -> list[Pr
     OPTIONAL processes left out; deployed: the agents grouped as `distrecon deploy` wrote their
     configs, agents_per_process_for)."""
     after = (RECORDER,)
+    # --batch-commands: the world is this run's simulator, whose session unpacks batches (a
+    # deployment's sessions never batch; robot bridges get one command each)
     # without a world the recorder owns the run: it ends it at its duration (robot bridges never do)
     out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else ()),
-           Process(COORDINATOR, "coordinator", restartable=True, resumes=True, announce_after=after)]
+           Process(COORDINATOR, "coordinator", () if WORLD in without or deployed else ("--batch-commands",),
+                   restartable=True, resumes=True, announce_after=after)]
     if world.runtime.aux == "channel" and CHANNEL not in without:
         out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))
     for rids in ([] if AGENTS in without else agent_groups(world.ids, agents_per_process_for(world, deployed))):

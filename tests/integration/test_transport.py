@@ -145,3 +145,46 @@ def test_batches_and_a_zenoh_config_file_do_not_go_together(tmp_path):
     conf.write_text('{mode: "peer", listen: {endpoints: ["tcp/127.0.0.1:0"]}, scouting: {multicast: {enabled: false}}}')
     with pytest.raises(SessionConfigError, match="access control"):
         SessionOptions(config_file=str(conf), batch=True).config()
+
+
+def test_a_simulated_world_sends_its_team_states_as_one_batch_under_up():
+    """A world process whose session batches (`up` gives --batch) publishes each tick's states
+    as one message; a batching receiver still gets one robot/<id>/state per robot, in robot
+    order, tick by tick; a session without batches sees only the envelopes. Without --batch
+    (a world for robot bridges' tests, or any other session) it publishes one message each."""
+    import subprocess
+    import sys
+
+    from distrecon.protocol import keys, schemas
+
+    port, run = free_port(), f"teamstates-{time.monotonic_ns()}"
+    reader = ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{port}",), batch=True), run)
+    plain = ZenohBus(SessionOptions(listen=("tcp/127.0.0.1:0",), connect=(f"tcp/127.0.0.1:{port}",)), run)
+    ids = ["r1", "r2", "r3", "r4", "r5"]
+    decoder = schemas.Decoder(ids)
+    with reader, plain:
+        states, envelopes, plain_states = [], [], []
+        reader.subscribe("robot/*/state", lambda k, p: states.append((k, decoder.decode(p)["header"]["seq"])))
+        plain.subscribe(keys.aux_batch(), lambda k, p: envelopes.append(schemas.decode_batch(p)))
+        plain.subscribe("robot/*/state", lambda k, p: plain_states.append(k))
+        world = subprocess.Popen([sys.executable, "-m", "distrecon", "world", "patrol5", "--clock", "realtime",
+                                  "--no-wait", "--set", "engine=kinematic", "--set", "duration=3", "--run", run,
+                                  "--connect", f"tcp/127.0.0.1:{port}", "--batch"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 60
+            while len(envelopes) < 10:  # ticks of states, each one envelope
+                assert time.monotonic() < deadline, "no batches of states from the world"
+                assert world.poll() is None, "the world exited"
+                time.sleep(0.05)  # polling what arrived, with a deadline
+        finally:
+            world.terminate()
+            world.wait(30)
+        assert not plain_states  # only envelopes on the wire
+        ticks = [[key for key, _ in items] for items in envelopes[1:9]]
+        assert all(t == [keys.state(r) for r in ids] for t in ticks)
+        by_tick: dict = {}
+        for key, seq in states:
+            by_tick.setdefault(seq, []).append(key)
+        whole = [seq for seq, got in by_tick.items() if len(got) == len(ids)]
+        assert len(whole) >= 8 and all(by_tick[s] == [keys.state(r) for r in ids] for s in whole)
