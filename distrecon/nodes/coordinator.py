@@ -153,11 +153,14 @@ class CoordinatorNode(Node):
         if first is not None:
             self.timing["wait"].append(started - first)
         self.timing["compute"].append(time.monotonic() - started)
-        if len(self.timing["compute"]) % 20 == 0:
-            for name, values in self.timing.items():
-                if values:
-                    p = p50_p99_ms(values)
-                    self.counters[f"tick_{name}_ms_p50"], self.counters[f"tick_{name}_ms_p99"] = p["p50_ms"], p["p99_ms"]
+        if self.status_due():  # percentiles of up to 2000 ticks: once per status, not per tick
+            self._timing_counters()
+
+    def _timing_counters(self) -> None:
+        for name, values in self.timing.items():
+            if values:
+                p = p50_p99_ms(values)
+                self.counters[f"tick_{name}_ms_p50"], self.counters[f"tick_{name}_ms_p99"] = p["p50_ms"], p["p99_ms"]
 
     def _send(self, out) -> None:
         """A tick's commands and status, in order: one batch if `batch_commands`."""
@@ -270,6 +273,7 @@ class CoordinatorNode(Node):
                     self.compute(k, float(self.core.state_stamp[0]), np.zeros(self.world.n), missing)
                     complete_at = None
             self.publish_status(float(self.core.state_stamp.max()))
+        self._timing_counters()
         self.publish_status(float(self.core.state_stamp.max()), final=True)
         return 0
 

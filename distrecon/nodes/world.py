@@ -31,6 +31,7 @@ Clocks:
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from collections import deque
@@ -48,6 +49,7 @@ from distrecon.world.model import World
 log = logging.getLogger(__name__)
 
 RESUME_SPREAD = 10  # ticks the robots' newest recorded states may lie apart in a resume point
+LATENCY_RECENT = 4000  # samples (200 s at 20 Hz) the world's mid-run latency percentiles cover
 COMMAND_BATCH = 10_000  # commands a realtime world takes in before it looks at its clock again
 LOCAL_WAIT = 2.0  # s of wall time a lockstep tick waits for a live agent's local command (as the channel's AGENT_WAIT)
 
@@ -267,7 +269,7 @@ class WorldNode(Node):
             self.state_sent_at[k] = time.monotonic()
             self.state_sent_at.pop(k - 200, None)
             if self.status_due():
-                self._update_latency_counters()
+                self._update_latency_counters(recent=LATENCY_RECENT)
             self.publish_status(engine_t)
             if time.monotonic() - last_epoch >= 1.0:  # for processes that (re)join the run
                 self._announce_epoch(epoch)
@@ -283,9 +285,12 @@ class WorldNode(Node):
         self._update_latency_counters()
         return True
 
-    def _update_latency_counters(self) -> None:
+    def _update_latency_counters(self, recent: int | None = None) -> None:
+        """latency_p50_ms/p99 over the whole run, or mid-run over the `recent` newest samples
+        (a percentile of 100 000 costs ~7 ms, paid on the tick it is taken)."""
         if self.latency:
-            p = p50_p99_ms(self.latency)
+            values = self.latency if recent is None else itertools.islice(reversed(self.latency), recent)
+            p = p50_p99_ms(values)
             self.counters["latency_p50_ms"], self.counters["latency_p99_ms"] = p["p50_ms"], p["p99_ms"]
             self.counters["latency_samples"] = len(self.latency)
 

@@ -27,3 +27,16 @@ def test_median_and_maximum_are_those_of_each_series_last_window(pushes, window)
     np.testing.assert_array_equal(roll.has(), [bool(v) for v in series])
     roll.clear()
     np.testing.assert_array_equal(roll.median(fallback), fallback)
+
+
+def test_percentiles_of_a_deque_a_generator_and_an_array_agree():
+    from collections import deque
+
+    import numpy as np
+
+    from distrecon.stats import p50_p99_ms
+
+    values = [0.001 * i for i in range(1, 501)]
+    expect = p50_p99_ms(np.array(values))
+    assert p50_p99_ms(deque(values, maxlen=1000)) == expect == p50_p99_ms(v for v in values)
+    assert p50_p99_ms(deque()) == {"p50_ms": None, "p99_ms": None} == p50_p99_ms(iter(()))
