@@ -27,6 +27,8 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
                           aux/agent/<id>/mesh/<from>                   beacons and bundles
                           aux/agent/<id>/plan                          its plan
                           aux/<dest>/tick   ChannelTick: a lockstep half tick is complete
+    aux/batch/<group>     Batch          under `up`: what one process published at one instant,
+                          one batch per `batch_group` (docs/design.md, "Batches")
 
 With `runtime.aux = "direct"` there is no channel and receivers use the plain keys: the real
 radios decide what arrives.
@@ -137,10 +139,76 @@ def aux_tick(dest: str) -> str:
     return f"{AUX}/{dest}/tick"
 
 
-def aux_batch() -> str:
-    """The key of the channel's batches (schemas.BATCH): the transport unpacks them for every
-    subscription that matches an item's key."""
-    return f"{AUX}/batch"
+def aux_batch(group: str | None = None) -> str:
+    """The key of a batch (schemas.BATCH) whose items are of one `batch_group`: aux/batch/<group>.
+    aux/batch itself (no group) reaches every session that unpacks batches. The transport
+    unpacks a batch for every subscription that matches an item's key."""
+    return f"{AUX}/batch" if group is None else f"{AUX}/batch/{group}"
+
+
+def is_batch(relative_key: str) -> bool:
+    return relative_key == f"{AUX}/batch" or relative_key.startswith(f"{AUX}/batch/")
+
+
+@lru_cache(maxsize=KEY_CACHE)
+def batch_group(relative_key: str) -> str | None:
+    """The group whose batch carries a message on this key, None for a key never batched.
+    Groups follow the receivers: what the channel delivers to one receiver (to/base,
+    to/world, to/agent/<id>), and the plain keys by kind (state, cmd, nominal, ..., beacon,
+    bundle, status), so that a session receives only the batches its subscriptions can use
+    (`batch_patterns`): a process decodes no batch that has nothing for it."""
+    parts = relative_key.split("/")
+    if any(_wild(p) for p in parts) or is_batch(relative_key):
+        return None
+    if parts[0] == AUX and len(parts) >= 3:
+        if parts[1] in (BASE, WORLD):
+            return f"to/{parts[1]}"
+        if parts[1] == "agent" and len(parts) >= 4:
+            return f"to/agent/{parts[2]}"
+        return None
+    if parts[0] == "robot" and len(parts) == 3:
+        return parts[2]
+    if parts[0] == "mesh" and kind(relative_key)[0] in ("beacon", "bundle"):
+        return kind(relative_key)[0]
+    if relative_key == status():
+        return "status"
+    return None
+
+
+def _wild(chunk: str) -> bool:
+    return "*" in chunk or "$" in chunk
+
+
+@lru_cache(maxsize=KEY_CACHE)
+def batch_patterns(pattern: str) -> tuple[str, ...]:
+    """The batch keys (expressions) that can carry a message matching subscription `pattern`
+    (`batch_group`), as few as the pattern allows: () for a pattern no batched key matches,
+    aux/batch/** for one that could match anything."""
+    parts = pattern.split("/")
+    head = parts[0]
+    if _wild(head):
+        return (f"{AUX}/batch/**",)
+    if head == AUX:
+        if len(parts) >= 3 and parts[1] in (BASE, WORLD):
+            return (aux_batch(f"to/{parts[1]}"),)
+        if len(parts) >= 4 and parts[1] == "agent" and not _wild(parts[2]):
+            return (aux_batch(f"to/agent/{parts[2]}"),)
+        if len(parts) >= 2 and not _wild(parts[1]) and parts[1] != "agent":
+            return ()  # aux/batch/... (envelopes are never items), or a receiver nobody delivers to
+        return (aux_batch("to/**"),)
+    if head == "robot":
+        if len(parts) == 3 and not _wild(parts[2]):
+            return (aux_batch(parts[2]),)
+        return (aux_batch("*"),)
+    if head == "mesh":
+        if len(parts) == 3 and parts[2] == "beacon":
+            return (aux_batch("beacon"),)
+        if len(parts) == 4 and parts[2] == "to":
+            return (aux_batch("bundle"),)
+        return (aux_batch("beacon"), aux_batch("bundle"))
+    if head == "coord":
+        return (aux_batch("status"),)
+    return ()  # run/, node/, alive/, recorder/...: never batched
 
 
 def aux_inbox(dest: str) -> str:

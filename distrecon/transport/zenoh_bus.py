@@ -185,10 +185,22 @@ class ZenohBus:
         self._routes: dict[str, list[Handler]] = {}
         self._pending = threading.local()  # .items: what `batch()` holds back on this thread
         self.rejected: Counter[str] = Counter()  # batches refused (malformed, oversized, nested)
+        # the batch keys this session listens to (keys.batch_patterns of its subscriptions, and
+        # aux/batch itself), in the order declared: a batch whose key several of them match is
+        # unpacked once, by the first (`_batch_owner`: batch key -> that pattern)
+        self._batch_subs: list[str] = []
+        self._batch_owner: dict[str, str] = {}
         if self._batching:
-            # not our own batches: the sender has no use for what it delivers to others
-            self._keep.append(self.session.declare_subscriber(self._abs(keys.aux_batch()), _callback(self._on_batch),
-                                                              allowed_origin=zenoh.Locality.REMOTE))
+            self._listen_batches(keys.aux_batch())
+
+    def _listen_batches(self, pattern: str) -> None:
+        if pattern in self._batch_subs:
+            return
+        self._batch_subs.append(pattern)
+        # not our own batches: the sender has no use for what it delivers to others
+        self._keep.append(self.session.declare_subscriber(
+            self._abs(pattern), _callback(lambda sample: self._on_batch(sample, pattern)),
+            allowed_origin=zenoh.Locality.REMOTE))
 
     def _abs(self, key: str) -> str:
         return keys.absolute(self.run, key)
@@ -198,9 +210,9 @@ class ZenohBus:
 
     def publish(self, key: str, payload: bytes) -> None:
         pending = getattr(self._pending, "items", None)
-        if pending is not None:
+        if pending is not None and keys.batch_group(key) is not None:
             pending.append((key, payload))
-            return
+            return  # a key never batched (statuses, run/...) goes out at once
         with self._lock:
             pub = self._publishers.get(key)
             if pub is None:
@@ -210,11 +222,15 @@ class ZenohBus:
 
     @contextlib.contextmanager
     def batch(self):
-        """What this thread publishes inside the block goes out at its end as one Batch on
-        keys.aux_batch() (a single message as it is; nothing is held back unless the session's
-        `batch` is on). A Zenoh message costs its receiver ~15 us of Python and a thread
+        """What this thread publishes inside the block goes out at its end as one Batch per
+        `keys.batch_group` on keys.aux_batch(group), in order within each, the groups in the
+        order of their last items: what was published last (the nominal that completes an
+        agent's tick, the status after a tick's commands) still arrives after everything
+        before it. A group of one item goes out as it is; nothing is held back unless the
+        session's `batch` is on. A Zenoh message costs its receiver ~15 us of Python and a thread
         hand-over ~20 us more whatever its size (docs/performance.md), and a lockstep tick of
-        the channel delivers ~25 at once."""
+        the channel delivers ~25 at once; grouped, a process receives only the batches that
+        have something for its subscriptions."""
         if not self._batching or getattr(self._pending, "items", None) is not None:
             yield
             return
@@ -223,27 +239,43 @@ class ZenohBus:
             yield
         finally:
             items, self._pending.items = self._pending.items, None
-            if len(items) == 1:
-                self.publish(*items[0])
-            elif items:
-                for k in range(0, len(items), schemas.BATCH_MAX_ITEMS):
-                    self.publish(keys.aux_batch(), schemas.encode_batch(items[k:k + schemas.BATCH_MAX_ITEMS]))
+            groups: dict[str, list] = {}
+            for key, payload in items:
+                members = groups.pop(keys.batch_group(key), [])  # re-inserted: dict order = order of last items
+                members.append((key, payload))
+                groups[keys.batch_group(key)] = members
+            for group, members in groups.items():
+                if len(members) == 1:
+                    self.publish(*members[0])
+                    continue
+                for k in range(0, len(members), schemas.BATCH_MAX_ITEMS):
+                    self.publish(keys.aux_batch(group), schemas.encode_batch(members[k:k + schemas.BATCH_MAX_ITEMS]))
 
-    def _on_batch(self, sample) -> None:
+    def _on_batch(self, sample, pattern: str) -> None:
         """A received batch: each item to every subscription whose pattern matches its key, in
         order, as if it had come alone. A batch that does not decode is counted and goes as it
-        is to the subscriptions that match the batch key (a recorder's `**` records the refusal)."""
+        is to the subscriptions that match the batch key (a recorder's `**` records the refusal).
+        `pattern`: the batch subscription it came through (only the first that matches its key
+        unpacks it)."""
+        batch_key = self._rel(sample.key_expr)
+        owner = self._batch_owner.get(batch_key)
+        if owner is None:
+            owner = next((p for p in self._batch_subs if matches(p, batch_key)), pattern)
+            if len(self._batch_owner) >= ROUTES_MAX:
+                self._batch_owner.clear()
+            self._batch_owner[batch_key] = owner
+        if owner != pattern:
+            return
         payload = sample.payload.to_bytes()
-        batch_key = keys.aux_batch()
         try:
             items = schemas.decode_batch(payload)
         except schemas.Rejected as exc:
             self.rejected[f"batch_{exc.reason}"] += 1
             items = [(batch_key, payload)]
         else:
-            if any(key == batch_key for key, _ in items):
+            if any(keys.is_batch(key) for key, _ in items):
                 self.rejected["batch_nested"] += 1
-                items = [item for item in items if item[0] != batch_key]
+                items = [item for item in items if not keys.is_batch(item[0])]
         routes = self._routes
         for key, data in items:
             handlers = routes.get(key)
@@ -261,16 +293,20 @@ class ZenohBus:
         all its subscriptions (with the default, each subscription has its own Python thread and
         a sender's status could overtake its commands). Handlers must be quick: ours enqueue.
         With batches on, a batch's items reach the handlers whose patterns match them."""
-        batch_key = self._abs(keys.aux_batch())
+        batches = self._abs(keys.aux_batch())
+        nested = batches + "/"
 
         def on_sample(sample) -> None:
             key = str(sample.key_expr)
-            if self._batching and key == batch_key:
+            if self._batching and (key == batches or key.startswith(nested)):
                 return  # _on_batch hands out its items
             handler(self._rel(key), sample.payload.to_bytes())
 
         self._subs.append((pattern, handler))
         self._routes = {}
+        if self._batching:
+            for batch_pattern in keys.batch_patterns(pattern):
+                self._listen_batches(batch_pattern)
         self._keep.append(self.session.declare_subscriber(self._abs(pattern), _callback(on_sample)))
 
     def token(self, key: str) -> None:

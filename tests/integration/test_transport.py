@@ -81,9 +81,10 @@ def _connect(writer, arrived) -> None:
 
 
 def test_a_batch_reaches_each_subscription_item_by_item_in_order():
-    """What the channel publishes inside `batch()` travels as one message; the receiving
-    transport hands each item to every subscription whose pattern matches its key, in the
-    order published, and never the envelope itself, not even to `**`."""
+    """What the channel publishes inside `batch()` travels as one message per receiver
+    (keys.batch_group); the receiving transport hands each item to every subscription whose
+    pattern matches its key, in the order published, and never the envelope itself, not even
+    to `**`. The groups go out in the order of their last items."""
     from distrecon.protocol import keys
 
     reader, writer = _pair()
@@ -102,8 +103,10 @@ def test_a_batch_reaches_each_subscription_item_by_item_in_order():
             assert not base  # held back until the block ends
         writer.publish("end", b"")
         assert done.wait(10)
-        assert everything[:-1] == sent and everything[-1][0] == "end"
-        assert base == [item for item in sent if item[0].startswith("aux/base/")]
+        to_base = [item for item in sent if item[0].startswith("aux/base/")]
+        # the world's marker alone (published as it is), then base's batch, whose last item came last
+        assert everything == [(keys.aux_tick(keys.WORLD), b"w"), *to_base, ("end", b"")]
+        assert base == to_base
         assert not reader.rejected
 
 
@@ -165,7 +168,7 @@ def test_a_simulated_world_sends_its_team_states_as_one_batch_under_up():
     with reader, plain:
         states, envelopes, plain_states = [], [], []
         reader.subscribe("robot/*/state", lambda k, p: states.append((k, decoder.decode(p)["header"]["seq"])))
-        plain.subscribe(keys.aux_batch(), lambda k, p: envelopes.append(schemas.decode_batch(p)))
+        plain.subscribe(keys.aux_batch() + "/**", lambda k, p: envelopes.append((k, schemas.decode_batch(p))))
         plain.subscribe("robot/*/state", lambda k, p: plain_states.append(k))
         world = subprocess.Popen([sys.executable, "-m", "distrecon", "world", "patrol5", "--clock", "realtime",
                                   "--no-wait", "--set", "engine=kinematic", "--set", "duration=3", "--run", run,
@@ -181,7 +184,8 @@ def test_a_simulated_world_sends_its_team_states_as_one_batch_under_up():
             world.terminate()
             world.wait(30)
         assert not plain_states  # only envelopes on the wire
-        ticks = [[key for key, _ in items] for items in envelopes[1:9]]
+        assert {k for k, _ in envelopes} == {keys.aux_batch("state")}  # the states' group
+        ticks = [[key for key, _ in items] for _, items in envelopes[1:9]]
         assert all(t == [keys.state(r) for r in ids] for t in ticks)
         by_tick: dict = {}
         for key, seq in states:

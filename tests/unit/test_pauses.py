@@ -14,7 +14,7 @@ def test_every_collection_is_timed_and_counted():
         gc.collect(0)
         c = timer.counters()
         assert c["gc_collections"] == 2
-        assert 0 < c["gc_pause_ms_max"] <= c["gc_pause_ms_total"] + 1e-3
+        assert 0 < c["gc_pause_ms_max"] <= c["gc_pause_ms_total"] + 0.05  # rounded to 3 and 1 decimals
         timer.reset()
         assert timer.counters() == {"gc_collections": 0, "gc_pause_ms_max": 0.0, "gc_pause_ms_total": 0.0}
     finally:

@@ -78,3 +78,54 @@ def test_key_expression_matching_and_memory_bus():
     a.close()
     assert got == [("robot/r1/state", b"x")]
     assert seen == [("alive/world", True), ("alive/world", False)]
+
+
+# --- batch groups: a session listens only to the batches its subscriptions can use -----------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_ids = st.sampled_from(["r1", "r2", "r10", "base", "to", "tick"])
+_real_keys = st.one_of(
+    st.builds(keys.state, _ids), st.builds(keys.cmd, _ids), st.builds(keys.nominal, _ids),
+    st.builds(keys.plan, _ids), st.builds(keys.local_cmd, _ids), st.builds(keys.exchange, _ids),
+    st.builds(keys.inventory, _ids), st.builds(keys.beacon, _ids), st.builds(keys.bundle, _ids, _ids),
+    st.builds(lambda k: keys.delivered(k), st.one_of(st.builds(keys.state, _ids), st.builds(keys.cmd, _ids),
+                                                     st.builds(keys.plan, _ids), st.builds(keys.nominal, _ids))),
+    st.builds(keys.mesh_inbox, _ids, _ids), st.sampled_from([keys.aux_tick(d) for d in (keys.BASE, keys.WORLD)]),
+    st.builds(lambda r: keys.aux_tick(keys.agent_dest(r)), _ids),
+    st.sampled_from([keys.status(), keys.run_end(), keys.run_start(), keys.node_status("world"), "alive/world"]))
+_made_up = st.lists(st.sampled_from(["aux", "robot", "mesh", "coord", "agent", "base", "world", "r1", "to", "x"]),
+                    min_size=1, max_size=5).map("/".join)
+
+
+@st.composite
+def _pattern_of(draw, key: str) -> str:
+    """A subscription pattern matching `key`: some chunks made `*`, maybe the tail made `**`."""
+    parts = key.split("/")
+    parts = [("*" if draw(st.booleans()) and draw(st.booleans()) else p) for p in parts]
+    if draw(st.booleans()):
+        cut = draw(st.integers(0, len(parts)))
+        parts = parts[:cut] + ["**"]
+    return "/".join(parts)
+
+
+@settings(max_examples=600, deadline=None)
+@given(st.data(), st.one_of(_real_keys, _made_up))
+def test_every_subscription_that_matches_a_batched_key_listens_to_its_batch(data, key):
+    pattern = data.draw(_pattern_of(key))
+    assert matches(pattern, key)
+    group = keys.batch_group(key)
+    if group is None:
+        return  # never batched: published as it is
+    assert any(matches(q, keys.aux_batch(group)) for q in keys.batch_patterns(pattern)), (pattern, key, group)
+
+
+def test_the_nodes_subscriptions_listen_to_few_batches():
+    assert keys.batch_patterns(keys.aux_inbox(keys.BASE)) == (keys.aux_batch("to/base"),)
+    assert keys.batch_patterns(keys.aux_inbox(keys.agent_dest("r3"))) == (keys.aux_batch("to/agent/r3"),)
+    assert keys.batch_patterns("robot/*/state") == (keys.aux_batch("state"),)
+    assert keys.batch_patterns(keys.run_end()) == () == keys.batch_patterns("node/**")
+    assert keys.batch_patterns("**") == (keys.aux_batch() + "/**",)
+    assert keys.batch_group(keys.node_status("world")) is None and keys.batch_group(keys.run_end()) is None
+    assert keys.batch_group(keys.aux_batch("state")) is None  # an envelope is never an item
