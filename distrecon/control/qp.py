@@ -36,6 +36,7 @@ _CODE = {k: i for i, k in enumerate(KINDS)}
 _BARRIER_CODES = np.array([_CODE[k] for k in BARRIER_KINDS])
 _RECOVERY_CODES = np.array([_CODE[k] for k in RECOVERY_KINDS])
 _IS_BARRIER = np.isin(np.arange(len(KINDS)), _BARRIER_CODES)  # row code -> is a barrier row
+_IS_RECOVERY = np.isin(np.arange(len(KINDS)), _RECOVERY_CODES)  # row code -> may be a recovery row
 
 
 class QPError(RuntimeError):
@@ -227,7 +228,7 @@ class QPProblem:
 
     def recovery_mask(self) -> np.ndarray:
         """(m,) bool: the recovery rows (slacked safety, obstacle and wall rows)."""
-        return (self.slack_of_row >= 0) & np.isin(self.row_code, _RECOVERY_CODES)
+        return (self.slack_of_row >= 0) & _IS_RECOVERY[self.row_code]  # a lookup: np.isin costs ~30 us a tick
 
     def clusters(self) -> list[np.ndarray]:
         """The robots coupled by rows, as connected components (each an array of robot
