@@ -15,7 +15,6 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 
-from distrecon.nodes import pauses
 from distrecon.protocol import keys, processes, schemas
 from distrecon.transport.bus import Bus, Inbox
 from distrecon.world.model import CLOCKS, World
@@ -74,7 +73,6 @@ class Node:
         self._handler_logged = 0
         self._last_status = -float("inf")
         self._sender = processes.sender_of(name)
-        self._gc = pauses.pauses()
         bus.watch(keys.alive("**"), self.inbox.on_liveliness)
 
     # --- transport ----------------------------------------------------------------------------
@@ -86,7 +84,6 @@ class Node:
         no process publishes the first tick before the recorder can hear it."""
         if self.announce_after and not self.wait_for(self.announce_after):
             return  # stopped while waiting
-        pauses.settle()  # what setup built is never walked by the collector again
         for name in self.tokens():
             self.bus.token(keys.alive(name))
 
@@ -240,7 +237,6 @@ class Node:
         self._last_status = now
         self._status_seq += 1
         self.counters["cpu_s"] = time.process_time()  # where a run's CPU goes (metrics.json: nodes)
-        self.counters.update(self._gc.counters())  # the collector's pauses (nodes/pauses.py)
         for kind, n in self.inbox.dropped_counts().items():  # what a bounded inbox had to drop
             self.counters[f"inbox_dropped.{kind}"] = n
         for kind, n in self.inbox.superseded_counts().items():  # realtime: stale before they were read
