@@ -228,7 +228,7 @@ class QPProblem:
 
     def recovery_mask(self) -> np.ndarray:
         """(m,) bool: the recovery rows (slacked safety, obstacle and wall rows)."""
-        return (self.slack_of_row >= 0) & _IS_RECOVERY[self.row_code]  # a lookup: np.isin costs ~30 us a tick
+        return (self.slack_of_row >= 0) & _IS_RECOVERY[self.row_code]  # a lookup: np.isin cost ~20 us a tick
 
     def clusters(self) -> list[np.ndarray]:
         """The robots coupled by rows, as connected components (each an array of robot

@@ -102,8 +102,8 @@ class WorldNode(Node):
 
     def _publish_states(self, k: int, stamp: float) -> None:
         """Every robot's state of tick k, one message each; under `up` the team's states go out
-        as one batch (the transport's: receivers still see one message per robot). A simulator
-        may: a robot bridge publishes its own robot's alone."""
+        as one batch (the transport's: receivers still see one message per robot), which a
+        simulator can do and a robot bridge, publishing its own robot's state, does not."""
         poses, vel = self.engine.poses.tolist(), self.engine.velocities.tolist()
         with self.bus.batch():
             for i, rid in enumerate(self.world.ids):
