@@ -241,9 +241,10 @@ class ZenohBus:
             items, self._pending.items = self._pending.items, None
             groups: dict[str, list] = {}
             for key, payload in items:
-                members = groups.pop(keys.batch_group(key), [])  # re-inserted: dict order = order of last items
+                group = keys.batch_group(key)
+                members = groups.pop(group, [])  # re-inserted: dict order = the order of last items
                 members.append((key, payload))
-                groups[keys.batch_group(key)] = members
+                groups[group] = members
             for group, members in groups.items():
                 if len(members) == 1:
                     self.publish(*members[0])
