@@ -16,6 +16,15 @@ from distrecon.protocol.trace import Trace
 
 
 MAX_NODES = 1000  # processes whose counters are kept (a peer cannot grow this without bound)
+READ_KINDS = frozenset(("state", "local", "nominal", "status", "node_status", "inventory", "end"))  # as published
+
+
+def _read(topic: str, kind: str) -> bool:
+    """The records a Series is made of (the others are not decoded): what was published of
+    READ_KINDS, and of the channel's deliveries only the mesh's (the bundles that arrived)."""
+    if topic.startswith(keys.AUX + "/"):
+        return kind == "mesh"
+    return kind in READ_KINDS
 
 
 class Series:
@@ -38,7 +47,7 @@ class Series:
         self.local_commands: list[tuple[float, int, bool]] = []
         self.ended = False
         self.state_records = 0  # robot/<id>/state messages of the world's robots, repeats included
-        for topic, msg in trace.records():
+        for topic, msg in trace.records(_read):
             kind, robot = keys.kind(topic)
             if topic.startswith(keys.AUX + "/"):
                 if kind == "mesh" and msg["schema"] == schemas.BUNDLE and msg["peer"] in index:

@@ -25,12 +25,13 @@ The next waypoint is taken once p is within the arrive radius. One waypoint mean
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
-from distrecon.control.unicycle import control_points
+from distrecon.control.unicycle import control_point
 from distrecon.world.load import import_callable
 from distrecon.world.model import Patrol, Robot, World
 from distrecon.world.reader import WorldError
@@ -68,11 +69,11 @@ class PatrolRoute:
 
     def step(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """p: (2,) control point (m) -> (u_nom (2,) m/s, target (2,) m)."""
-        if len(self._waypoints) > 1 and np.linalg.norm(self.target - p) <= self.cfg.arrive_radius:
+        if len(self._waypoints) > 1 and math.dist(self.target, p) <= self.cfg.arrive_radius:
             self.target_index = (self.target_index + 1) % len(self._waypoints)
         error = self.target - p
         u = self.cfg.gain * error
-        speed = float(np.linalg.norm(u))
+        speed = math.hypot(*u)
         if speed > self.robot.patrol_speed:
             u *= self.robot.patrol_speed / speed
         return u, self.target.copy()
@@ -87,7 +88,7 @@ class PatrolController:
         self.projection = float(projection)
 
     def step(self, t: float, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        p = control_points(np.asarray(pose, dtype=float).reshape(1, 3), self.projection)[0]
+        p = control_point(pose, self.projection)
         return self.route.step(p)
 
 

@@ -15,6 +15,8 @@ wheels can do, and the final clip in `to_unicycle` is a guard against solver tol
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -58,8 +60,19 @@ def control_points(poses: np.ndarray, l) -> np.ndarray:
     """poses: (N, 3) [x m, y m, yaw rad] -> (N, 2) control points l ahead (m). l: a float or
     (N,) per robot (0 for a single integrator, whose control point is its position)."""
     th = poses[:, 2]
-    l = np.broadcast_to(np.asarray(l, dtype=float), th.shape)[:, None]
-    return poses[:, :2] + l * np.stack([np.cos(th), np.sin(th)], axis=1)
+    l = np.asarray(l, dtype=float)
+    heading = np.empty((len(th), 2))
+    np.cos(th, out=heading[:, 0])
+    np.sin(th, out=heading[:, 1])
+    return poses[:, :2] + (l[:, None] if l.ndim else l) * heading
+
+
+def control_point(pose, l: float) -> np.ndarray:
+    """One robot's control point: pose [x m, y m, yaw rad] (any sequence of 3) -> (2,) m, l (m)
+    ahead. `control_points` for one robot without numpy's per-call overhead (a robot's own
+    agent calls it several times a tick)."""
+    x, y, th = pose
+    return np.array((x + l * math.cos(th), y + l * math.sin(th)))
 
 
 def to_unicycle(u: np.ndarray, yaw: np.ndarray, l: float, track: float, wheel_limit: float) -> np.ndarray:

@@ -30,7 +30,7 @@ import numpy as np
 
 from typing import TYPE_CHECKING
 from distrecon.control.patrol import NominalController, make_nominal, nominal_output
-from distrecon.control.unicycle import control_points
+from distrecon.control.unicycle import control_point
 from distrecon.cores.exchange import DataStore, Exchanger, bundle_size
 from distrecon.cores.world import needs_local
 from distrecon.protocol import keys, schemas
@@ -159,7 +159,7 @@ class AgentCore:
             pose = np.asarray(msg["pose"], dtype=float)
             twist = np.asarray(msg.get("twist") or (0.0, 0.0, 0.0), dtype=float)
             l = self.world.projection if self.world.robots[j].dynamics == "unicycle" else 0.0
-            point = control_points(pose[None, :], l)[0]
+            point = control_point(pose, l)
             age = max(0.0, t - msg["header"]["stamp"])
             out.append(Neighbour(point, control_point_velocity(pose, twist, l), age, bool(msg.get("local")),
                                  float(self.layer.vmax[j])))
@@ -170,14 +170,14 @@ class AgentCore:
         in range yet (one in range is done: dropped from the plan)."""
         from distrecon.control.local import LocalEdge
 
-        me = control_points(np.asarray(pose, float).reshape(1, 3), self.l)[0]
+        me = control_point(pose, self.l)
         best = None
         for j, (tau, tp, point, stamp) in list(self.plan.items()):
             heard = self.heard.get(j)
             if heard is not None and heard["header"]["stamp"] >= stamp:
                 l = self.world.projection if self.world.robots[j].dynamics == "unicycle" else 0.0
-                point = control_points(np.asarray(heard["pose"], float).reshape(1, 3), l)[0]
-            if np.linalg.norm(me - point) <= self.world.comm_radius_ctrl:
+                point = control_point(heard["pose"], l)
+            if math.dist(me, point) <= self.world.comm_radius_ctrl:
                 del self.plan[j]
                 continue
             if tp <= 0.0 or tau > t:
@@ -198,6 +198,6 @@ class AgentCore:
     def _nominal(self, seq: int, t: float, pose) -> tuple[str, dict]:
         """The nominal message of this tick: the controller's step at the state's pose."""
         pose = np.asarray(pose, dtype=float).reshape(3)
-        p = control_points(pose[None, :], self.l)[0]
+        p = control_point(pose, self.l)
         u, target = nominal_output(self.nominal.step(t, pose), p, self.robot_id)
         return keys.nominal(self.robot_id), schemas.nominal(self.robot_id, seq, t, u, target)

@@ -241,6 +241,7 @@ def relative(run: str, key: str) -> str:
 
 
 @lru_cache(maxsize=KEY_CACHE)
+@lru_cache(maxsize=KEY_CACHE)
 def kind(relative_key: str) -> tuple[str, str | None]:
     """('state', 'r1') for 'robot/r1/state' (and for its delivery 'aux/robot/r1/state'),
     ('status', None) for 'coord/status', ('beacon', 'r1') / ('bundle', 'r1') for mesh keys

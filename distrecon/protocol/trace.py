@@ -37,7 +37,7 @@ import time
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
 import foxglove
 import msgpack
@@ -142,7 +142,8 @@ class TraceWriter:
     here: the invalid go to /rejected). Use as a context manager."""
 
     def __init__(self, path: str | Path, robot_ids=(), flush_period: float | None = FLUSH_PERIOD,
-                 limits: schemas.Limits | None = None, derive=None, keep_bytes: int = 0):
+                 limits: schemas.Limits | None = None, derive=None, keep_bytes: int = 0,
+                 compression_threads: int = 0):
         """flush_period: seconds of wall time between forced chunk ends (None: only by size,
         for in-process runs that close the file themselves). keep_bytes: also keep the JSON
         records in memory up to this many bytes (`kept`, None once they did not fit), so that
@@ -150,7 +151,10 @@ class TraceWriter:
         the in-process runner; parsing MCAP in Python costs ~10x decoding the JSON). derive: an object whose
         `on(topic, msg)` returns extra records [(topic, schema, data, log_time_ns)] derived from
         each message written (schema: name, encoding, data; analysis.scene.SceneDeriver, the
-        Foxglove scene channels); written on their own channels, which the reader skips."""
+        Foxglove scene channels); written on their own channels, which the reader skips.
+        compression_threads: threads of the SDK's own compressing full chunks (0: in the thread
+        that writes; a live recorder keeps the cores for the loop, an in-process run, which uses
+        one core, gives the other to the compression)."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._flush_period = flush_period
@@ -158,17 +162,18 @@ class TraceWriter:
         self._failed: OSError | None = None
         # the Foxglove SDK's writer (Rust: 3-4x less CPU per message than the mcap package's
         # pure-Python one), on a context of its own so that no other sink sees our channels;
-        # zstd in the writing thread (threads of its own would take the cores the loop needs)
+        # zstd in the writing thread unless the caller gives it threads
         self._context = foxglove.Context()
         try:
             self._mcap = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._context,
                                             writer_options=MCAPWriteOptions(
                                                 compression=MCAPCompression.Zstd, chunk_size=CHUNK_SIZE,
-                                                profile="", compression_threads=0))
+                                                profile="", compression_threads=compression_threads))
         except RuntimeError as exc:  # FoxgloveError: the file cannot be created
             raise TraceWriteError(errno.EIO, f"{self.path}: {exc}") from None
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, foxglove.Channel] = {}
+        self._logs: dict[tuple[str, str], Callable] = {}  # (topic, schema) -> its channel's log (the SDK's Rust method)
         self._decoder = schemas.Decoder(robot_ids, limits=limits)
         self._n = 0
         self._last_ns = 0
@@ -236,7 +241,11 @@ class TraceWriter:
             raise TraceWriteError(self._failed.errno, f"{self.path}: {self._failed.strerror}")
         try:
             data = _json(msg)
-            self._channel(topic, msg.get("schema", "")).log(data, log_time=ns)
+            schema = msg.get("schema", "")
+            log_to = self._logs.get((topic, schema))
+            if log_to is None:
+                log_to = self._logs[topic, schema] = self._channel(topic, schema).base.log
+            log_to(data, ns)
             if self.kept is not None and topic != META_TOPIC:
                 self._keep_left -= len(data) + len(topic)
                 self.kept = self.kept if self._keep_left >= 0 else None  # too big: read the file back
@@ -324,10 +333,12 @@ class Trace:
     truncated: bool = False  # set by `records`: the file ended without its footer (a killed writer)
     memory: list[tuple[str, bytes]] | None = None  # the JSON records as written (TraceWriter.kept): read instead of the file
 
-    def records(self) -> Iterator[tuple[str, dict]]:
+    def records(self, wanted: Callable[[str, str], bool] | None = None) -> Iterator[tuple[str, dict]]:
         """(topic, message) for every valid record after the meta record; what was rejected at
         recording or fails validation now is counted in `self.rejected` and skipped. Once the
-        iteration ends, `truncated` says whether the file ended early."""
+        iteration ends, `truncated` says whether the file ended early. wanted(topic, kind): only
+        the records it accepts are decoded and given (the others are neither validated nor
+        counted; what was rejected at recording always is)."""
         decoder = schemas.Decoder.for_world(self.world)
         self.rejected = decoder.counts
         mcap = self.memory is not None or _is_mcap(self.path)
@@ -336,14 +347,17 @@ class Trace:
             if topic == META_TOPIC:
                 continue
             try:
-                if not mcap:
-                    msg = schemas.check_kind(keys.kind(topic)[0], decoder.decode(payload))
-                elif topic == REJECTED_TOPIC:
+                if topic == REJECTED_TOPIC and mcap:
                     msg = _from_json(payload)
                     decoder.counts[msg.get("reason", "malformed")] += 1
                     continue
+                kind = keys.kind(topic)[0]
+                if wanted is not None and not wanted(topic, kind):
+                    continue
+                if not mcap:
+                    msg = schemas.check_kind(kind, decoder.decode(payload))
                 else:
-                    msg = schemas.check_kind(keys.kind(topic)[0], decoder.check(_from_json(payload)))
+                    msg = schemas.check_kind(kind, decoder.check(_from_json(payload)))
                 yield topic, msg
             except schemas.Rejected as exc:
                 decoder.reject(exc, f"{self.path}:{topic}")
