@@ -89,7 +89,11 @@ def to_unicycle(u: np.ndarray, yaw: np.ndarray, l: float, track: float, wheel_li
 
 def limit_wheels(v, omega, track: float, wheel_limit: float):
     """(v m/s, omega rad/s), floats or arrays, scaled together (the curvature kept) so that no
-    rim speed |v +- omega track / 2| exceeds wheel_limit (m/s)."""
+    rim speed |v +- omega track / 2| exceeds wheel_limit (m/s). Floats in, floats out."""
+    if isinstance(v, float) and isinstance(omega, float):  # one robot: without numpy's per-call overhead
+        rim = max(abs(v + omega * track / 2), abs(v - omega * track / 2))
+        scale = wheel_limit / max(rim, 1e-300) if rim > wheel_limit else 1.0
+        return v * scale, omega * scale
     v, w = np.asarray(v, dtype=float), np.asarray(omega, dtype=float)
     rim = np.maximum(np.abs(v + w * track / 2), np.abs(v - w * track / 2))
     scale = np.where(rim > wheel_limit, wheel_limit / np.maximum(rim, 1e-300), 1.0)

@@ -127,20 +127,21 @@ class CommandGate:
     def limited(self, i: int, v) -> np.ndarray:
         """Robot i's command (2,) within its limits (counted when it had to be scaled)."""
         v = np.asarray(v, dtype=float)
+        v0, v1 = float(v[0]), float(v[1])  # one robot: floats, not numpy calls
         cap = self.world.robots[i].speed_limit
         if self.modes[i] == "unicycle" and self.world.unicycle is not None:
             u = self.world.unicycle
-            out = np.array(limit_wheels(v[0], v[1], u.track_width, u.wheel_speed_limit), dtype=float)
-            point = float(np.hypot(out[0], u.projection * out[1]))  # the control point's speed: ||(v, l omega)||
+            o0, o1 = limit_wheels(v0, v1, u.track_width, u.wheel_speed_limit)
+            point = math.hypot(o0, u.projection * o1)  # the control point's speed: ||(v, l omega)||
             if point > cap:
-                out *= cap / point  # the curvature kept
+                o0, o1 = o0 * (cap / point), o1 * (cap / point)  # the curvature kept
         else:
-            norm = float(np.hypot(v[0], v[1]))
-            out = v * (cap / norm) if norm > cap else v.copy()
-        if np.abs(out - v).max() <= 1e-9 * (1.0 + np.abs(v).max()):  # within solver tolerance: as sent
+            norm = math.hypot(v0, v1)
+            o0, o1 = (v0 * (cap / norm), v1 * (cap / norm)) if norm > cap else (v0, v1)
+        if max(abs(o0 - v0), abs(o1 - v1)) <= 1e-9 * (1.0 + max(abs(v0), abs(v1))):  # within solver tolerance: as sent
             return v.copy()
         self.counters["commands_limited"] += 1
-        return out
+        return np.array((o0, o1))
 
     def commands(self, now: float) -> np.ndarray:
         """The commands in force at `now`, (N, 2): zero for robots the watchdog stops."""

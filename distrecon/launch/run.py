@@ -61,7 +61,7 @@ def run_trace(world: World, out_dir: str | Path, *, world_text: str, faults_text
                leave=False, mininterval=0.5)
     meta = meta_message(world, world_text, faults_text, overrides, clock="lockstep")
     with TraceWriter(out / TRACE_NAME, ids, flush_period=None, limits=schemas.Limits.for_world(world),
-                     derive=SceneDeriver(world), keep_bytes=KEEP_BYTES, compression_threads=1) as tw:
+                     derive=SceneDeriver(world), keep_bytes=KEEP_BYTES) as tw:
         tw.write("meta", meta)
 
         def publish(key: str, msg: dict) -> None:

@@ -142,8 +142,7 @@ class TraceWriter:
     here: the invalid go to /rejected). Use as a context manager."""
 
     def __init__(self, path: str | Path, robot_ids=(), flush_period: float | None = FLUSH_PERIOD,
-                 limits: schemas.Limits | None = None, derive=None, keep_bytes: int = 0,
-                 compression_threads: int = 0):
+                 limits: schemas.Limits | None = None, derive=None, keep_bytes: int = 0):
         """flush_period: seconds of wall time between forced chunk ends (None: only by size,
         for in-process runs that close the file themselves). keep_bytes: also keep the JSON
         records in memory up to this many bytes (`kept`, None once they did not fit), so that
@@ -151,10 +150,7 @@ class TraceWriter:
         the in-process runner; parsing MCAP in Python costs ~10x decoding the JSON). derive: an object whose
         `on(topic, msg)` returns extra records [(topic, schema, data, log_time_ns)] derived from
         each message written (schema: name, encoding, data; analysis.scene.SceneDeriver, the
-        Foxglove scene channels); written on their own channels, which the reader skips.
-        compression_threads: threads of the SDK's own compressing full chunks (0: in the thread
-        that writes; a live recorder keeps the cores for the loop, an in-process run, which uses
-        one core, gives the other to the compression)."""
+        Foxglove scene channels); written on their own channels, which the reader skips."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._flush_period = flush_period
@@ -162,13 +158,14 @@ class TraceWriter:
         self._failed: OSError | None = None
         # the Foxglove SDK's writer (Rust: 3-4x less CPU per message than the mcap package's
         # pure-Python one), on a context of its own so that no other sink sees our channels;
-        # zstd in the writing thread unless the caller gives it threads
+        # zstd in the writing thread (threads of its own would take the cores the loop needs;
+        # an in-process run was measured no faster with one: the per-message logging dominates)
         self._context = foxglove.Context()
         try:
             self._mcap = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._context,
                                             writer_options=MCAPWriteOptions(
                                                 compression=MCAPCompression.Zstd, chunk_size=CHUNK_SIZE,
-                                                profile="", compression_threads=compression_threads))
+                                                profile="", compression_threads=0))
         except RuntimeError as exc:  # FoxgloveError: the file cannot be created
             raise TraceWriteError(errno.EIO, f"{self.path}: {exc}") from None
         self._schemas: dict[str, foxglove.Schema] = {}
