@@ -25,34 +25,42 @@ class RollingWindows:
     def __init__(self, n: int, window: int):
         self._buf = np.full((n, window), np.nan)
         self._count = np.zeros(n, dtype=np.int64)
+        self._medians: np.ndarray | None = None  # (n,) of the samples as they are (None: pushed since)
+        self._maxima: np.ndarray | None = None
 
     def push(self, i: int, value: float) -> None:
         self._buf[i, self._count[i] % self._buf.shape[1]] = value
         self._count[i] += 1
+        self._medians = self._maxima = None
 
     def has(self) -> np.ndarray:
         """(n,) bool: the series with at least one sample."""
         return self._count > 0
 
     def median(self, fallback: np.ndarray) -> np.ndarray:
-        """(n,) the median of each series' window; fallback[i] where series i has no sample."""
-        out = np.array(fallback, dtype=float, copy=True)
-        has = self.has()
-        if has.any():  # nan (no sample yet) sorts last: the median of the first c of each sorted row
-            ordered = np.sort(self._buf[has], axis=1)
-            c = np.minimum(self._count[has], self._buf.shape[1])
-            lo = np.take_along_axis(ordered, ((c - 1) // 2)[:, None], axis=1)[:, 0]
-            hi = np.take_along_axis(ordered, (c // 2)[:, None], axis=1)[:, 0]
-            out[has] = 0.5 * (lo + hi)
-        return out
+        """(n,) the median of each series' window; fallback[i] where series i has no sample.
+        Computed once per change of the samples (a tick asks several times)."""
+        if self._medians is None:
+            self._medians = np.full(len(self._count), np.nan)
+            has = self.has()
+            if has.any():  # nan (no sample yet) sorts last: the median of the first c of each sorted row
+                ordered = np.sort(self._buf[has], axis=1)
+                c = np.minimum(self._count[has], self._buf.shape[1])
+                lo = np.take_along_axis(ordered, ((c - 1) // 2)[:, None], axis=1)[:, 0]
+                hi = np.take_along_axis(ordered, (c // 2)[:, None], axis=1)[:, 0]
+                self._medians[has] = 0.5 * (lo + hi)
+        return np.where(self.has(), self._medians, np.asarray(fallback, dtype=float))
 
     def maximum(self, fallback: np.ndarray) -> np.ndarray:
-        out = np.array(fallback, dtype=float, copy=True)
-        has = self.has()
-        if has.any():
-            out[has] = np.nanmax(self._buf[has], axis=1)
-        return out
+        """(n,) the largest sample of each series' window; fallback[i] where series i has none."""
+        if self._maxima is None:
+            self._maxima = np.full(len(self._count), np.nan)
+            has = self.has()
+            if has.any():
+                self._maxima[has] = np.nanmax(self._buf[has], axis=1)
+        return np.where(self.has(), self._maxima, np.asarray(fallback, dtype=float))
 
     def clear(self) -> None:
         self._buf[:] = np.nan
         self._count[:] = 0
+        self._medians = self._maxima = None

@@ -184,12 +184,22 @@ def speed_rows(world: World, normals: np.ndarray, poses: np.ndarray, a: np.ndarr
                scale: np.ndarray) -> list[Rows]:
     """The speed polygon ||u_i|| <= a_i (a: (N,) m/s, normals: (sides/2, 2)) and, for the
     unicycles among poses (N, 3), the wheel rhombus with its limit scaled by scale_i."""
+    return polygon_rows(world, normals, a) + wheel_speed_rows(world, poses, is_unicycle, scale)
+
+
+def polygon_rows(world: World, normals: np.ndarray, a: np.ndarray) -> list[Rows]:
+    """The speed polygon ||u_i|| <= a_i (a: (N,) m/s, normals: (sides/2, 2)) when the world
+    bounds speeds by a polygon (a function of a alone: a caller may keep it)."""
+    if world.control.speed_bound != "polygon":
+        return []
+    n, k = len(a), len(normals)
+    face = np.repeat(a * math.cos(math.pi / world.control.polygon_sides), k)
+    return [single_rows("speed", np.repeat(np.arange(n), k), np.tile(normals, (n, 1)), -face, face)]
+
+
+def wheel_speed_rows(world: World, poses: np.ndarray, is_unicycle: np.ndarray, scale: np.ndarray) -> list[Rows]:
+    """The wheel rhombus of the unicycles among poses (N, 3), its limit scaled by scale_i."""
     out = []
-    n = len(poses)
-    if world.control.speed_bound == "polygon":
-        k = len(normals)
-        face = np.repeat(a * math.cos(math.pi / world.control.polygon_sides), k)
-        out.append(single_rows("speed", np.repeat(np.arange(n), k), np.tile(normals, (n, 1)), -face, face))
     if is_unicycle.any():
         u = world.unicycle
         idx = np.flatnonzero(is_unicycle)
@@ -226,6 +236,7 @@ class Controller:
         self.obstacle_cull = np.array([barriers.cull_distance(float(self.vmax.max()), rad, s.gamma, s.class_k)
                                        for rad in self.obstacle_radii])
         self.polygon_normals = polygon_normals(world.control.polygon_sides)
+        self._polygon: tuple[bytes, list[Rows]] | None = None  # the speed polygon's rows for the last limits a
         self.recovery_weight = RECOVERY_WEIGHT * world.control.slack_weight
         self.dense = self.n <= world.control.dense_max_robots
         self.solver = Solver(self.dense)  # keeps PIQP's setup while the row pattern is unchanged
@@ -446,7 +457,11 @@ class Controller:
                              self.world.safety, self.recovery_weight)
 
     def _speed_rows(self, poses: np.ndarray, scale: np.ndarray) -> list[Rows]:
-        return speed_rows(self.world, self.polygon_normals, poses, self.speed_limit * scale, self.is_unicycle, scale)
+        a = self.speed_limit * scale
+        key = a.tobytes()
+        if self._polygon is None or self._polygon[0] != key:  # the same limits tick after tick
+            self._polygon = (key, polygon_rows(self.world, self.polygon_normals, a))
+        return self._polygon[1] + wheel_speed_rows(self.world, poses, self.is_unicycle, scale)
 
     def _variable_bounds(self, p: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
         """Bounds on u (N, 2): the arena walls as linear CBFs on each coordinate of the control

@@ -391,17 +391,17 @@ class Solver:
         """(PIQP status, z, iterations) for a validated problem."""
         m = problem.n_rows
         if self.dense:
-            P = np.diag(problem.p_diag).copy(order="F")
             G = problem.g_dense() if m else None
         else:
-            P = _diag_csc(problem.p_diag)
             G = problem.g_csc() if m else None
-        pattern = (problem.n_vars, m, problem.g_row.tobytes(), problem.g_col.tobytes())
+        # P = diag(p_diag) is a function of the pattern (2 per velocity, 0 per slack): an update keeps it
+        pattern = (problem.n_vars, m, problem.g_row.tobytes(), problem.g_col.tobytes(), problem.p_diag.tobytes())
         hl, hu = (problem.h_l, problem.h_u) if m else (None, None)
         if self._solver is not None and pattern == self._pattern:
             self._solver.update(c=problem.q, G=G, h_l=hl, h_u=hu, x_l=problem.x_l, x_u=problem.x_u)
             self.updates += 1
         else:
+            P = np.diag(problem.p_diag).copy(order="F") if self.dense else _diag_csc(problem.p_diag)
             self._solver = self._new()
             self._solver.setup(P=P, c=problem.q, G=G, h_l=hl, h_u=hu, x_l=problem.x_l, x_u=problem.x_u)
             self._pattern = pattern
@@ -434,8 +434,7 @@ def solve(problem: QPProblem, *, dense: bool, eps_abs: float = 1e-8, eps_rel: fl
     u = z[: 2 * problem.n_robots].reshape(-1, 2)
     slack = np.where(problem.slack_of_row >= 0, z[np.maximum(problem.slack_of_row, 0)], 0.0)
     slack = np.maximum(slack, 0.0)
-    gz = np.zeros(m)
-    np.add.at(gz, problem.g_row, problem.g_val * z[problem.g_col])
+    gz = np.bincount(problem.g_row, weights=problem.g_val * z[problem.g_col], minlength=m)  # G z
     tol = 1e-6 * np.maximum(1.0, np.abs(np.where(np.isfinite(problem.h_l), problem.h_l, 0.0)))
     binding = ((gz - problem.h_l) <= tol) | ((problem.h_u - gz) <= tol)
     return QPSolution(True, name, u, slack, binding, solve_ms, iters, backend)

@@ -15,18 +15,24 @@ samples = st.lists(st.tuples(st.integers(0, 4), st.floats(0.0, 10.0)), max_size=
 def test_median_and_maximum_are_those_of_each_series_last_window(pushes, window):
     roll = RollingWindows(5, window)
     series = [[] for _ in range(5)]
-    for i, value in pushes:
+
+    def check(fallback):
+        median, maximum = roll.median(fallback), roll.maximum(fallback)
+        for i, values in enumerate(series):
+            last = values[-window:]
+            assert median[i] == (np.median(last) if last else fallback[i])
+            assert maximum[i] == (max(last) if last else fallback[i])
+
+    for k, (i, value) in enumerate(pushes):
         roll.push(i, value)
         series[i].append(value)
-    fallback = np.arange(5, dtype=float) - 10.0
-    median, maximum = roll.median(fallback), roll.maximum(fallback)
-    for i, values in enumerate(series):
-        last = values[-window:]
-        assert median[i] == (np.median(last) if last else fallback[i])
-        assert maximum[i] == (max(last) if last else fallback[i])
+        if k % 3 == 0:  # asked between pushes too (and twice, another fallback): nothing kept goes stale
+            check(np.full(5, -1.0))
+    check(np.arange(5, dtype=float) - 10.0)
     np.testing.assert_array_equal(roll.has(), [bool(v) for v in series])
     roll.clear()
-    np.testing.assert_array_equal(roll.median(fallback), fallback)
+    np.testing.assert_array_equal(roll.median(np.arange(5.0)), np.arange(5.0))
+    np.testing.assert_array_equal(roll.maximum(np.arange(5.0)), np.arange(5.0))
 
 
 def test_percentiles_of_a_deque_a_generator_and_an_array_agree():
