@@ -241,3 +241,25 @@ def test_verlet_pairs_and_reused_setups_give_the_fresh_answer():
         assert np.allclose(a.u, b.u, atol=1e-5), k
         poses[:, :2] += 0.05 * a.u
     assert fast.solver.updates > 0 and fast.solver.setups < 40
+
+
+def test_speed_rows_follow_the_speed_scale_from_tick_to_tick():
+    """The controller keeps the speed polygon's rows while the limits stay the same: a scale
+    that changes and changes back gives each tick the rows a fresh controller builds."""
+    from distrecon.control.qp import KINDS
+
+    world = world_from(two_robot_dict(policy="nominal"))
+    poses = np.array([[-2.5, 0.0, 0.0], [2.5, 0.0, 0.0]])
+    kept = Controller(world)
+    speed = KINDS.index("speed")
+    for k, scale in enumerate(([1.0, 1.0], [0.5, 1.0], [0.5, 1.0], [1.0, 0.25], [1.0, 1.0])):
+        t = k * world.control.dt
+        kept.step(t, poses, np.zeros((2, 2)), speed_scale=scale)
+        fresh = Controller(world)
+        fresh.step(t, poses, np.zeros((2, 2)), speed_scale=scale)
+        a, b = kept.last_problem, fresh.last_problem
+        rows = a.row_code == speed
+        assert rows.sum() == 2 * 8  # 16 sides: 8 two-sided rows per robot
+        np.testing.assert_array_equal(a.h_u[rows], b.h_u[b.row_code == speed])
+        np.testing.assert_array_equal(a.h_l[rows], b.h_l[b.row_code == speed])
+        assert a.h_u[rows][:8].max() == pytest.approx(3.0 * scale[0] * np.cos(np.pi / 16))
