@@ -51,7 +51,7 @@ class Link:
 
     def transmit(self, t: float, size: int) -> Fate:
         c = self.cfg
-        u = self.rng.random(6)  # always six draws: a message's fate depends on its index only
+        u = self.rng.random(6).tolist()  # always six draws: a fate depends on its index only; floats compare cheaply
         self.counts["sent"] += 1
         if c.burst is not None:
             b = c.burst
