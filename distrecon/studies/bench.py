@@ -138,7 +138,9 @@ def loop(seconds: float = 20.0) -> dict:
                 "cpu_s": _cpu(m)}
             log.info("bench loop: lockstep %s: %.1fx real time", variant, cell["sim_per_wall"] or 0)
         out["run"] = {"patrol5_kinematic": _run_command("patrol5", tmp / "run5", []),
-                      "scale100_10s": _run_command("scale100", tmp / "run100", ["--duration", "10"])}
+                      "scale100_10s": _run_command("scale100", tmp / "run100", ["--duration", "10"]),
+                      "patrol5_kinematic_in_sweep": _run_warm("patrol5", tmp / "warm5", {}),
+                      "scale100_10s_in_sweep": _run_warm("scale100", tmp / "warm100", {"duration": 10.0})}
     return out
 
 
@@ -158,6 +160,23 @@ def _run_command(world: str, out: Path, extra: list[str]) -> dict:
     log.info("bench loop: run %s: %.1f s", world, wall)
     return {"sim_seconds": sim, "wall_seconds": wall, "sim_per_wall": sim / wall if sim else None,
             "exit_code": proc.returncode}
+
+
+def _run_warm(world: str, out: Path, overrides: dict) -> dict:
+    """One run as a sweep's worker process does it (`studies.pool`): in a process that has
+    imported everything and run once already, timed from the call to its metrics."""
+    from distrecon import load_world
+    from distrecon.launch.run import run
+
+    path = WORLDS_DIR / f"{world}.toml"
+    overrides = {"engine": "kinematic", **overrides}
+    loaded = load_world(path, overrides=overrides)
+    run(loaded, out / "first", world_text=path.read_text(), overrides=overrides)  # imports, caches
+    start = time.perf_counter()
+    metrics = run(loaded, out / "timed", world_text=path.read_text(), overrides=overrides)
+    wall = time.perf_counter() - start
+    log.info("bench loop: run %s in a sweep worker: %.2f s", world, wall)
+    return {"sim_seconds": metrics["duration_s"], "wall_seconds": wall, "sim_per_wall": metrics["duration_s"] / wall}
 
 
 def sim(seconds: float = 10.0, sizes=(5, 20, 50)) -> dict:
