@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -79,8 +80,10 @@ def _j(x: np.ndarray, alpha: float, m: int) -> np.ndarray:
     return alpha * x + ((1.0 - x) ** (1 - m) - 1.0) / (m - 1)
 
 
+@lru_cache(maxsize=256)
 def reconnection_fraction(alpha: float, m: int) -> float:
-    """x* in (0, 1): the ideal trajectory reconnects at s = x* Tp (docs/design.md, section 7)."""
+    """x* in (0, 1): the ideal trajectory reconnects at s = x* Tp (docs/design.md, section 7).
+    A bisection of ~1 ms, once per (alpha, m): every edge check asks for it."""
     lo, hi = 0.0, 1.0 - 1e-12
     for _ in range(200):
         mid = 0.5 * (lo + hi)
@@ -90,26 +93,29 @@ def reconnection_fraction(alpha: float, m: int) -> float:
 
 def _ideal_demand(world: World, kind: str, tp_fixed: float | None, V0: np.ndarray, n_time: int):
     """Demand c mu V^rho (or c mu V, c V^rho) and V along the ideal trajectories from V0 (S,).
-    Returns (V (S, X), demand (S, X), time fraction (X,) of the law's deadline)."""
+    Returns (V (S, X), demand (S, X), time fraction (X,) of the law's deadline).
+
+    Every trajectory is V0 times one shape g(x), so V = V0 g and V^rho = V0^rho g^rho: the
+    powers are taken on the (S,) and (X,) factors and the grids are their outer products."""
     r = world.reconnection
     if kind == "adaptive_ptcbf":
         x = np.linspace(0.0, reconnection_fraction(r.alpha, r.m), n_time, endpoint=False)
         frac = np.clip(1.0 - _j(x, r.alpha, r.m) / (1.0 + r.alpha), 0.0, 1.0)
-        V = V0[:, None] * frac[None, :] ** (1.0 / (1.0 - r.rho))
+        g = frac ** (1.0 / (1.0 - r.rho))
         mu = (1.0 - x) ** (-r.m) + r.alpha
-        return V, r.c * mu[None, :] * V**r.rho, x
+        return np.outer(V0, g), np.outer(V0**r.rho, r.c * mu * g**r.rho), x
     if kind == "ptcbf":
         # V' = -c mu V: V = V0 exp(-c int mu), reaching 0 only as s -> Tp
         x = 1.0 - np.geomspace(1.0, 1e-6, n_time)
         s = x * tp_fixed
         integral = r.alpha * s + tp_fixed / (r.m - 1) * ((1.0 - x) ** (1 - r.m) - 1.0)
-        V = V0[:, None] * np.exp(-r.c * integral)[None, :]
+        g = np.exp(-r.c * integral)
         mu = (1.0 - x) ** (-r.m) + r.alpha
-        return V, r.c * mu[None, :] * V, x
+        return np.outer(V0, g), np.outer(V0, r.c * mu * g), x
     # ftcbf: V^(1-rho) falls linearly to 0 at T_FT; the demand c V^rho falls with it
     x = np.linspace(0.0, 1.0, n_time, endpoint=False)
-    V = V0[:, None] * (1.0 - x)[None, :] ** (1.0 / (1.0 - r.rho))
-    return V, r.c * V**r.rho, x
+    g = (1.0 - x) ** (1.0 / (1.0 - r.rho))
+    return np.outer(V0, g), np.outer(V0**r.rho, r.c * g**r.rho), x
 
 
 def check_edge(world: World, i: int, j: int, n_sep: int = 200, n_time: int = 400) -> EdgeCheck:
