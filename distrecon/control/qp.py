@@ -280,57 +280,48 @@ class QPProblem:
 
 def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarray,
              slack_weight: float) -> QPProblem:
-    """Assemble the joint QP. u_nom: (N, 2) m/s; x_l, x_u: (N, 2) bounds on u (m/s)."""
+    """Assemble the joint QP. u_nom: (N, 2) m/s; x_l, x_u: (N, 2) bounds on u (m/s).
+
+    Variables z = [u_1x, u_1y, ..., u_Nx, u_Ny, s_1, ..., s_S]: one slack per slacked row, in
+    row order. The groups of rows are joined first and G's entries made for all of them at
+    once (a handful of numpy calls per tick, not a dozen per group): for every row its
+    coef_i on u_i, for a pair row its coef_j on u_j, for a slacked row 1 on its slack."""
     u_nom = np.asarray(u_nom, dtype=float)
     n = u_nom.shape[0]
-    rows = [r for r in rows if len(r)]
-    n_slack = sum(len(r) for r in rows if r.slacked)
-    weights = [np.full(len(r), float(slack_weight if r.weight is None else r.weight)) for r in rows if r.slacked]
     nu = 2 * n
-    gr, gc, gv, hl, hu, kinds, tags, robots, slack_of_row = [], [], [], [], [], [], [], [], []
-    row0, s0 = 0, nu
-    for r in rows:
-        k = len(r)
-        idx = row0 + np.arange(k)
-        pair = r.j >= 0
-        for col_off in (0, 1):
-            gr.append(idx)
-            gc.append(2 * r.i + col_off)
-            gv.append(r.coef_i[:, col_off])
-        if np.any(pair):
-            pidx = idx[pair]
-            for col_off in (0, 1):
-                gr.append(pidx)
-                gc.append(2 * r.j[pair] + col_off)
-                gv.append(r.coef_j[pair, col_off])
-        if r.slacked:
-            sidx = s0 + np.arange(k)
-            gr.append(idx)
-            gc.append(sidx)
-            gv.append(np.ones(k))
-            slack_of_row.append(sidx)
-            s0 += k
-        else:
-            slack_of_row.append(np.full(k, -1))
-        hl.append(r.lower)
-        hu.append(r.upper)
-        kinds.append(np.full(k, _CODE[r.kind], dtype=np.int8))
-        tags.append(r.tag if r.tag is not None else np.full(k, -1))
-        robots.append(np.stack([r.i, r.j], axis=1))
-        row0 += k
-
-    def cat(parts, dtype=float, width=None):
-        if parts:
-            return np.concatenate(parts).astype(dtype)
-        return np.zeros((0, width) if width else 0, dtype=dtype)
-
+    rows = [r for r in rows if len(r)]
+    if rows:
+        lengths = [len(r) for r in rows]
+        ri = np.concatenate([r.i for r in rows]).astype(np.int64)
+        rj = np.concatenate([r.j for r in rows]).astype(np.int64)
+        coef_i = np.concatenate([r.coef_i for r in rows]).astype(float).reshape(-1, 2)
+        coef_j = np.concatenate([r.coef_j for r in rows]).astype(float).reshape(-1, 2)
+        h_l = np.concatenate([r.lower for r in rows]).astype(float)
+        h_u = np.concatenate([r.upper for r in rows]).astype(float)
+        code = np.repeat(np.array([_CODE[r.kind] for r in rows], dtype=np.int8), lengths)
+        tag = np.concatenate([r.tag if r.tag is not None else np.full(len(r), -1) for r in rows]).astype(np.int64)
+        slacked = np.repeat(np.array([r.slacked for r in rows], dtype=bool), lengths)
+        weight = np.repeat([float(slack_weight if r.weight is None else r.weight) for r in rows], lengths)
+    else:
+        ri = rj = tag = np.zeros(0, np.int64)
+        coef_i = coef_j = np.zeros((0, 2))
+        h_l = h_u = weight = np.zeros(0)
+        code, slacked = np.zeros(0, np.int8), np.zeros(0, bool)
+    m = len(ri)
+    n_slack = int(slacked.sum())
+    slack_of_row = np.full(m, -1, np.int64)
+    slack_of_row[slacked] = nu + np.arange(n_slack)
+    row = np.arange(m, dtype=np.int64)
+    pair = rj >= 0
+    g_row = np.concatenate([row, row, row[pair], row[pair], row[slacked]])
+    g_col = np.concatenate([2 * ri, 2 * ri + 1, 2 * rj[pair], 2 * rj[pair] + 1, slack_of_row[slacked]])
+    g_val = np.concatenate([coef_i[:, 0], coef_i[:, 1], coef_j[pair, 0], coef_j[pair, 1], np.ones(n_slack)])
     p_diag = np.concatenate([np.full(nu, 2.0), np.zeros(n_slack)])
-    q = np.concatenate([-2.0 * u_nom.reshape(-1), *weights])
+    q = np.concatenate([-2.0 * u_nom.reshape(-1), weight[slacked]])
     xl = np.concatenate([np.asarray(x_l, float).reshape(-1), np.zeros(n_slack)])
     xu = np.concatenate([np.asarray(x_u, float).reshape(-1), np.full(n_slack, np.inf)])
-    return QPProblem(n, n_slack, p_diag, q, cat(gr, np.int64), cat(gc, np.int64), cat(gv),
-                     cat(hl), cat(hu), xl, xu, cat(kinds, np.int8), cat(tags, np.int64),
-                     cat(robots, np.int64, 2).reshape(-1, 2), cat(slack_of_row, np.int64))
+    return QPProblem(n, n_slack, p_diag, q, g_row, g_col, g_val, h_l, h_u, xl, xu, code, tag,
+                     np.stack([ri, rj], axis=1), slack_of_row)
 
 
 @dataclass
