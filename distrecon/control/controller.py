@@ -495,7 +495,7 @@ class Controller:
         counts = problem.count_rows()
         n_edges = len(self.scheduler.edges)
         edge_slack = {"reconnect": np.zeros(n_edges), "hold": np.zeros(n_edges)}
-        if slack is not None:
+        if slack is not None and slack.any():
             for kind in edge_slack:
                 rows = np.flatnonzero((problem.row_code == KINDS.index(kind)) & (problem.row_tag >= 0))
                 edge_slack[kind][problem.row_tag[rows]] = slack[rows]
@@ -509,11 +509,13 @@ class Controller:
             commands = np.where(self.is_unicycle[:, None], uni, u)
         else:
             commands = u.copy()
-        edges = [EdgeReport(e.edge, e.state, float(h[k]), float(e.weight), float(edge_slack["reconnect"][k]),
-                            float(edge_slack["hold"][k]), e.tau, e.tp, e.connected_at)
+        h_e, reconnect_e, hold_e = h.tolist(), edge_slack["reconnect"].tolist(), edge_slack["hold"].tolist()  # floats
+        edges = [EdgeReport(e.edge, e.state, h_e[k], float(e.weight), reconnect_e[k], hold_e[k], e.tau, e.tp, e.connected_at)
                  for k, e in enumerate(self.scheduler.edges)]
-        rr = problem.row_robots[recovery]
-        recovering = sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist()))
+        recovering = []
+        if recovery.any():
+            rr = problem.row_robots[recovery]
+            recovering = sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist()))
         return ControlStep(t=float(t), u=u, commands=commands, status=status, fallback=fallback,
                            solve_ms=solve_ms, assemble_ms=assemble_ms, edges=edges, events=events,
                            rows=counts, hold_edges=[tuple(map(int, e)) for e in hold_pairs],
