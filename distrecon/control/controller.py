@@ -510,8 +510,8 @@ class Controller:
         else:
             commands = u.copy()
         h_e, reconnect_e, hold_e = h.tolist(), edge_slack["reconnect"].tolist(), edge_slack["hold"].tolist()  # floats
-        edges = [EdgeReport(e.edge, e.state, h_e[k], float(e.weight), reconnect_e[k], hold_e[k], e.tau, e.tp, e.connected_at)
-                 for k, e in enumerate(self.scheduler.edges)]
+        edges = [EdgeReport(e.edge, e.state, h_e[k], float(e.weight), reconnect_e[k], hold_e[k], e.tau, e.tp,
+                            e.connected_at) for k, e in enumerate(self.scheduler.edges)]
         recovering = []
         if recovery.any():
             rr = problem.row_robots[recovery]
