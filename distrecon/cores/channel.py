@@ -86,8 +86,8 @@ class LockstepChannel:
         self.dropped = 0
         self.delivered = 0
         self._seen: set = set()
-        self._tree = None
-        self._tree_positions = None
+        self._near: list[list[int]] | None = None  # robot -> robots within R_c, for positions_version
+        self._near_version = None
         self.positions_version = object()
 
     # --- offers -------------------------------------------------------------------------------
@@ -134,21 +134,18 @@ class LockstepChannel:
             self._deliver(self.model.send(direction, i, t, size, self.positions, now=now), keys.delivered(key), payload)
 
     def _within_range(self, i: int) -> list[int]:
-        """Robots within R_c of robot i (a KD-tree over the tick's positions), in index order: a
-        beacon is offered only to them (the others are out of range; nothing to draw)."""
-        if self._tree is None or self._tree_positions is not self.positions_version:
-            known = [k for k, pos in enumerate(self.positions) if pos is not None]
-            if not known:
-                return []
-            from scipy.spatial import cKDTree
-
-            self._tree = (cKDTree(np.array([self.positions[k] for k in known])), known)
-            self._tree_positions = self.positions_version
-        tree, known = self._tree
-        if self.positions[i] is None:
-            return []
-        near = tree.query_ball_point(self.positions[i], self.world.comm_range)
-        return sorted(known[k] for k in near if known[k] != i)
+        """Robots within R_c of robot i, in index order: a beacon is offered only to them (the
+        others are out of range; nothing to draw). Every pair's distance once per change of the
+        positions (N^2 numbers: 10 000 at N = 100, cheaper than a KD-tree built and queried
+        once per beacon); a robot not heard of yet is near no one."""
+        if self._near is None or self._near_version is not self.positions_version:
+            p = np.array([pos if pos is not None else (np.nan, np.nan) for pos in self.positions], dtype=float)
+            d = p[:, None, :] - p[None, :, :]
+            within = np.einsum("ijk,ijk->ij", d, d) <= self.world.comm_range ** 2  # nan: False
+            np.fill_diagonal(within, False)
+            self._near = [np.flatnonzero(row).tolist() for row in within]
+            self._near_version = self.positions_version
+        return self._near[i]
 
     def _deliver(self, fate, key: str, payload: bytes) -> None:
         if not fate.deliveries:

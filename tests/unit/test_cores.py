@@ -117,6 +117,29 @@ def test_the_lockstep_channel_delivers_a_state_when_its_latency_has_passed(patro
     assert delivered == {0: [], 1: [], 2: [keys.delivered(keys.state("r1"))]}  # 100 ms = 2 ticks
 
 
+def test_a_beacon_reaches_only_the_robots_in_range(patrol5):
+    """The mesh offers a beacon to every robot within R_c of its sender (the boundary
+    included) and to no other: not one just beyond, not one not heard of yet."""
+    ch, r = LockstepChannel(patrol5), patrol5.comm_range
+    for rid, x in (("r1", 0.0), ("r2", 0.5 * r), ("r3", r), ("r4", -1.01 * r)):
+        msg = schemas.robot_state(rid, 0, 0.0, [x, 0.0, 0.0], [0, 0, 0])
+        assert ch.offer(keys.state(rid), msg, schemas.encode(msg))
+    for rid in ("r1", "r4", "r5"):
+        beacon = schemas.beacon(rid, 0, 0.0, [0] * patrol5.n)
+        ch.offer(keys.beacon(rid), beacon, schemas.encode(beacon))
+    dt = patrol5.control.dt
+
+    def mesh_deliveries(k):  # the mesh's serialisation delays a delivery to the next close
+        return {key for tick in (k, k + 1) for key, _ in ch.close_up(tick, tick * dt) if "/mesh/" in key}
+
+    assert mesh_deliveries(0) == {keys.mesh_inbox("r2", "r1"), keys.mesh_inbox("r3", "r1")}
+    moved = schemas.robot_state("r4", 2, 2 * dt, [-0.99 * r, 0.0, 0.0], [0, 0, 0])  # now in range of r1
+    ch.offer(keys.state("r4"), moved, schemas.encode(moved))
+    beacon = schemas.beacon("r4", 2, 2 * dt, [0] * patrol5.n)
+    ch.offer(keys.beacon("r4"), beacon, schemas.encode(beacon))
+    assert mesh_deliveries(2) == {keys.mesh_inbox("r1", "r4")}
+
+
 # --- world gate: the watchdog ------------------------------------------------------------------
 
 def test_the_watchdog_stops_a_robot_once_its_last_command_is_too_old(patrol5):
