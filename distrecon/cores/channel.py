@@ -136,8 +136,8 @@ class LockstepChannel:
     def _within_range(self, i: int) -> list[int]:
         """Robots within R_c of robot i, in index order: a beacon is offered only to them (the
         others are out of range; nothing to draw). Every pair's distance once per change of the
-        positions (N^2 numbers: 10 000 at N = 100, cheaper than a KD-tree built and queried
-        once per beacon); a robot not heard of yet is near no one."""
+        positions (N^2 numbers: 10 000 at N = 100, cheaper than the KD-tree built per tick and
+        queried per beacon that it replaced); a robot not heard of yet is near no one."""
         if self._near is None or self._near_version is not self.positions_version:
             p = np.array([pos if pos is not None else (np.nan, np.nan) for pos in self.positions], dtype=float)
             d = p[:, None, :] - p[None, :, :]
