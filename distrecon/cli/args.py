@@ -23,6 +23,8 @@ from distrecon.world.model import AUX_MODES, CLOCKS, ENGINES, RESTART_POLICIES, 
 from distrecon.world.policy import Policy, PolicyError
 from distrecon.world.reader import WorldError
 
+GULP_MAX = 1.0  # s: --gulp longer than this would be a process that lags, not one that waits for a burst
+
 
 # --- types --------------------------------------------------------------------------------------
 def policy(text: str) -> Policy:
@@ -182,6 +184,23 @@ def override_flags(p, policy_flag: bool = True, aux: bool = True, restart: bool 
 def clock_flag(p, help_text: str | None = None) -> None:
     p.add_argument("--clock", choices=CLOCKS, default="lockstep",
                    help=help_text or "lockstep: simulation time, reproducible; realtime: wall clock (default lockstep)")
+
+
+def gulp_flag(p) -> None:
+    p.add_argument("--gulp", type=gulp_seconds, default=0.0, metavar="S",
+                   help="wait S seconds after the first message of a quiet inbox, then handle everything "
+                        "waiting at once (up sets it for processes off the loop's path on its shared host; "
+                        f"0 to {GULP_MAX:g}, default 0)")
+
+
+def gulp_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not 0.0 <= value <= GULP_MAX:
+        raise argparse.ArgumentTypeError(f"{text} s: the gulp must be 0 to {GULP_MAX:g} s")
+    return value
 
 
 def announce_after_flag(p) -> None:

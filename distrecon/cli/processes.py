@@ -73,7 +73,8 @@ def cmd_agent(args) -> int:
     for rid in args.robot:
         a.robot(args, world, rid)
     with _bus(args) as bus:
-        return node.main(world, bus, args.robot, _clock(args), announce_after=args.announce_after or ())
+        return node.main(world, bus, args.robot, _clock(args), announce_after=args.announce_after or (),
+                         gulp=args.gulp)
 
 
 def cmd_coordinator(args) -> int:
@@ -91,7 +92,7 @@ def cmd_recorder(args) -> int:
     world, text = a.load(args)
     with _bus(args) as bus:
         return node.main(world, bus, args.out, text, _clock(args), a.faults_text(args), a.overrides(args),
-                         owns_run=args.owns_run)
+                         owns_run=args.owns_run, gulp=args.gulp)
 
 
 def cmd_channel(args) -> int:
@@ -185,6 +186,7 @@ def add(sub) -> None:
     a.world_arg(p)
     p.add_argument("--robot", required=True, action="append", help="robot id (repeat to host several agents)")
     a.clock_flag(p)
+    a.gulp_flag(p)
     _process_flags(p)
     p.set_defaults(func=cmd_agent)
 
@@ -210,6 +212,7 @@ def add(sub) -> None:
     a.clock_flag(p, "noted in the trace; realtime: serve the run's epoch and end a run nobody ended")
     p.add_argument("--owns-run", action="store_true",
                    help="a run of robot bridges (no world): end it at its duration (up --without world sets it)")
+    a.gulp_flag(p)
     a.override_flags(p)
     a.session_flags(p)
     p.set_defaults(func=cmd_recorder)

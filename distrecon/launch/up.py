@@ -54,6 +54,14 @@ EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
 # a tick's burst of work otherwise shares the cores evenly, and the world -> coordinator ->
 # world path waits behind the nominals of the tick that a plan no longer needs
 OFF_PATH_NICE = 10
+# fractions of dt the processes off the loop's path wait after the first message of a quiet inbox
+# before they handle what has arrived (Node.gather): the tick's burst (states, plan, commands:
+# ~5-15 ms at 20 Hz here) runs first, and they wake once per burst instead of once per message.
+# The recorder in both clocks (it records; nothing waits for it); the agents in real time when a
+# tick plans from their newest nominal (nominal_grace 0) and no local layer takes their commands
+RECORDER_GULP = 0.6
+AGENT_GULP = 0.3
+GULP_CAP = 0.05  # s: a burst lasts milliseconds whatever the control rate
 PROGRESS_TIMEOUT = 30.0  # s of wall time a lockstep run may go without its simulation time advancing
 
 
@@ -167,6 +175,20 @@ class Progress:
                 f"msgs {rec} rejected {rej}")
 
 
+def gulp_of(p: processes.Process, world: World, clock: str, deployed: bool) -> float:
+    """Seconds process p gathers a burst of messages for (`--gulp`, Node.gather): the recorder
+    always, an agent process only in real time on `up`'s shared host, when a tick plans from the
+    newest nominal (runtime.nominal_grace 0: the agents are off the loop's path) and no local
+    layer acts on its commands (they are the robot's own safety path); else 0."""
+    dt = world.control.dt
+    if p.name == processes.RECORDER:
+        return min(GULP_CAP, RECORDER_GULP * dt)
+    if (p.verb == "agent" and clock == "realtime" and not deployed and not world.local.enabled
+            and world.runtime.nominal_grace == 0):
+        return min(GULP_CAP, AGENT_GULP * dt)
+    return 0.0
+
+
 def child_specs(world: World, world_path: str, run: str, session: Callable[[str], list[str]], out: Path,
                 clock: str, overrides: dict, without: frozenset[str] = frozenset(),
                 faults: str | None = None, deployed: bool = False) -> list[Child]:
@@ -182,6 +204,9 @@ def child_specs(world: World, world_path: str, run: str, session: Callable[[str]
         argv = (base + [p.verb, world_path, *p.args, *out_args.get(p.name, ()), "--clock", clock, *after,
                         "--run", run] + session(p.name)
                 + (["--faults", str(Path(faults).resolve())] if faults else []) + to_args(overrides))
+        gulp = gulp_of(p, world, clock, deployed)
+        if gulp:
+            argv += ["--gulp", f"{gulp:g}"]
         specs.append(Child(p.name, argv, out / "logs" / f"{user_of(p.name)}.log", restartable=p.restartable,
                            resume_flag=p.resumes, announces=list(p.liveliness),
                            nice=OFF_PATH_NICE if p.off_path and clock == "realtime" else 0))

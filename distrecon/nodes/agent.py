@@ -139,6 +139,8 @@ class AgentNode(Node):
         over = False
         while not (over or self.stop.is_set()):
             ev = self.next_event(0.2)
+            if ev is not None:
+                self.gather()  # under `up` in real time, off the loop's path: the burst at once
             # what is waiting (a world's batch of states: one for each hosted robot) is answered
             # together, and what the hosted agents publish goes out as one batch under `up`
             with self.bus.batch():
@@ -156,8 +158,9 @@ class AgentNode(Node):
         return 0
 
 
-def main(world: World, bus: Bus, robot_ids, clock: Clock = Clock(), announce_after=()) -> int:
+def main(world: World, bus: Bus, robot_ids, clock: Clock = Clock(), announce_after=(), gulp: float = 0.0) -> int:
     node = AgentNode(world, bus, robot_ids, clock)
+    node.gulp = gulp
     node.announce_after = list(announce_after)
     node.install_signal_handlers()
     return node.run()

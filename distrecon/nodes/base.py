@@ -68,6 +68,7 @@ class Node:
         self.stop = threading.Event()
         self.alive: set[str] = set()  # names of processes whose liveliness token is up
         self.announce_after: list[str] = []  # processes to see alive before announcing this one
+        self.gulp = 0.0  # s to wait after a quiet inbox's first event (`gather`); set by `up` off the loop's path
         self._status_seq = 0
         self._last_handler_log = -math.inf
         self._handler_logged = 0
@@ -150,6 +151,15 @@ class Node:
                     log.warning("%s: process %s is gone (liveliness lost)", self.name, name)
             ev = ("alive", name, ev[2])
         return ev
+
+    def gather(self) -> None:
+        """Off the loop's path on a shared host (`gulp` > 0, set by `up`): after the first event
+        of a quiet inbox, wait `gulp` s (or until stopped) for the rest of the burst, so that the
+        caller takes in all of it at one wake-up, after the loop's critical path (world ->
+        coordinator -> world) has had the cores. A process woken once per message of a tick's
+        burst takes the cores that path needs, and pays for every wake-up (docs/performance.md)."""
+        if self.gulp > 0:
+            self.stop.wait(self.gulp)
 
     def wait_for(self, names, on_message=None, timeout: float | None = None) -> bool:
         """Wait until every process in `names` is alive (True), stop is set or timeout (False).
