@@ -55,7 +55,7 @@ EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
 # world path waits behind the nominals of the tick that a plan no longer needs
 OFF_PATH_NICE = 10
 # fractions of dt the processes off the loop's path wait after the first message of a quiet inbox
-# before they handle what has arrived (Node.gather): the tick's burst (states, plan, commands:
+# before they handle what has arrived (Node.next_burst): the tick's burst (states, plan, commands:
 # ~5-15 ms at 20 Hz here) runs first, and they wake once per burst instead of once per message.
 # The recorder in both clocks (it records; nothing waits for it); the agents in real time when a
 # tick plans from their newest nominal (nominal_grace 0) and no local layer takes their commands

@@ -26,6 +26,7 @@ from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
 
+BURST_OPENS = frozenset({"state"})  # what an agent waits its gulp after (Node.next_burst): a tick's states
 DRAIN_MAX = 1000  # waiting messages handled (and their answers batched) before the status is looked at
 
 
@@ -138,9 +139,9 @@ class AgentNode(Node):
         stamp = 0.0
         over = False
         while not (over or self.stop.is_set()):
-            ev = self.next_event(0.2)
-            if ev is not None:
-                self.gather()  # under `up` in real time, off the loop's path: the burst at once
+            # under `up` in real time, off the loop's path: a world tick's states at once, once the
+            # loop has planned from them (the mesh's messages are answered as they come)
+            ev = self.next_burst(0.2, opens=BURST_OPENS)
             # what is waiting (a world's batch of states: one for each hosted robot) is answered
             # together, and what the hosted agents publish goes out as one batch under `up`
             with self.bus.batch():

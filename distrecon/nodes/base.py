@@ -68,7 +68,7 @@ class Node:
         self.stop = threading.Event()
         self.alive: set[str] = set()  # names of processes whose liveliness token is up
         self.announce_after: list[str] = []  # processes to see alive before announcing this one
-        self.gulp = 0.0  # s to wait after a quiet inbox's first event (`gather`); set by `up` off the loop's path
+        self.gulp = 0.0  # s to wait after a quiet inbox's first event (`next_burst`); set by `up` off the loop's path
         self._status_seq = 0
         self._last_handler_log = -math.inf
         self._handler_logged = 0
@@ -152,14 +152,20 @@ class Node:
             ev = ("alive", name, ev[2])
         return ev
 
-    def gather(self) -> None:
-        """Off the loop's path on a shared host (`gulp` > 0, set by `up`): after the first event
-        of a quiet inbox, wait `gulp` s (or until stopped) for the rest of the burst, so that the
-        caller takes in all of it at one wake-up, after the loop's critical path (world ->
-        coordinator -> world) has had the cores. A process woken once per message of a tick's
-        burst takes the cores that path needs, and pays for every wake-up (docs/performance.md)."""
-        if self.gulp > 0:
+    def next_burst(self, timeout: float | None, opens: frozenset[str] | None = None):
+        """`next_event`; with a gulp (`gulp` > 0, set by `up` for processes off the loop's path
+        on its shared host), when that event is the first of a quiet inbox (and a message on a
+        key of a kind in `opens`, keys.kind; None: any event), it is returned after waiting
+        `gulp` s (or until stopped) for the rest of the burst, so that the caller takes in all of
+        it at one wake-up, after the loop's critical path (world -> coordinator -> world) has had
+        the cores. A process woken once per message of a tick's burst takes the cores that path
+        needs and pays for every wake-up (docs/performance.md). An inbox with events waiting is
+        not waited on: a process that is behind catches up at full speed."""
+        quiet = self.gulp > 0 and self.inbox.empty()
+        ev = self.next_event(timeout)
+        if ev is not None and quiet and (opens is None or (ev[0] == "msg" and keys.kind(ev[1])[0] in opens)):
             self.stop.wait(self.gulp)
+        return ev
 
     def wait_for(self, names, on_message=None, timeout: float | None = None) -> bool:
         """Wait until every process in `names` is alive (True), stop is set or timeout (False).

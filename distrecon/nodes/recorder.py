@@ -10,7 +10,7 @@ faults file and the run's overrides. When the
 world's `run/end` arrives the recorder drains what is still in flight (until 1 s passes without
 a message, at most 30 s), closes the trace and exits. On SIGINT/SIGTERM it writes what it had
 received (at most STOP_DRAIN s) and closes the trace.
-Under `up` it takes in a tick's messages in gulps (`--gulp`, Node.gather): it waits a moment
+Under `up` it takes in a tick's messages in gulps (`--gulp`, Node.next_burst): it waits a moment
 after the first message of a quiet inbox, then records everything waiting at once, off the cores
 while the loop's critical path runs.
 In realtime it serves the run's epoch (t = 0 on its wall clock until a world announces its own
@@ -122,11 +122,9 @@ class RecorderNode(Node):
         end_at = None
         last_msg = time.monotonic()
         try:
-            behind = False  # the last drain stopped at BATCH with more waiting
             while not self.stop.is_set():
-                ev = self.next_event(0.05)
-                if ev is not None and not behind and end_at is None:
-                    self.gather()  # under `up`: the rest of the tick's burst, taken in at one wake-up
+                # under `up`: the rest of a tick's burst, taken in at one wake-up (not once ended)
+                ev = self.next_burst(0.05) if end_at is None else self.next_event(0.05)
                 batch = 0
                 while ev is not None and batch < BATCH:  # what is waiting, then the checks below
                     if ev[0] == "msg":
@@ -136,7 +134,6 @@ class RecorderNode(Node):
                             log.info("recorder: run/end received; draining")
                     batch += 1
                     ev = self.next_event(0.0) if batch < BATCH else None
-                behind = batch >= BATCH
                 now = time.monotonic()
                 reason = self._overdue() if end_at is None else None
                 if reason is not None:

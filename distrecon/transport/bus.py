@@ -224,6 +224,11 @@ class Inbox:
         self._dead += 1
         (self.dropped if counts is None else counts)[kind_label(key)] += 1
 
+    def empty(self) -> bool:
+        """Whether no event is waiting (dropped entries do not count)."""
+        with self._cond:
+            return len(self._events) == self._dead
+
     def dropped_counts(self) -> dict[str, int]:
         """What was dropped so far, by key kind (a copy, safe from any thread)."""
         with self._cond:
