@@ -176,7 +176,7 @@ class Progress:
 
 
 def gulp_of(p: processes.Process, world: World, clock: str, deployed: bool) -> float:
-    """Seconds process p gathers a burst of messages for (`--gulp`, Node.gather): the recorder
+    """Seconds process p gathers a burst of messages for (`--gulp`, Node.next_burst): the recorder
     always, an agent process only in real time on `up`'s shared host, when a tick plans from the
     newest nominal (runtime.nominal_grace 0: the agents are off the loop's path) and no local
     layer acts on its commands (they are the robot's own safety path); else 0."""
