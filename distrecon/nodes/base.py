@@ -16,6 +16,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 from distrecon.protocol import keys, processes, schemas
+from distrecon.stopping import stop_on_signals
 from distrecon.transport.bus import Bus, Inbox
 from distrecon.world.model import CLOCKS, World
 
@@ -263,10 +264,8 @@ class Node:
                      schemas.node_status(self._sender, self.name, self._status_seq, stamp, self.counters, final))
 
     def install_signal_handlers(self) -> None:
-        """SIGINT and SIGTERM set the stop flag: the loop ends, the session is closed, exit 0."""
-        def handler(signum, frame):
-            log.info("%s: %s received, stopping", self.name, signal.Signals(signum).name)
-            self.stop.set()
-
-        signal.signal(signal.SIGINT, handler)
-        signal.signal(signal.SIGTERM, handler)
+        """SIGINT and SIGTERM set the stop flag: the loop ends, the session is closed, exit 0.
+        Set from a thread of its own, never in a signal handler (distrecon.stopping: a handler
+        that takes the event's lock can deadlock on a second signal)."""
+        stop_on_signals(self.stop, lambda signum: log.info("%s: %s received, stopping", self.name,
+                                                            signal.Signals(signum).name))

@@ -8,20 +8,20 @@ Only `studies.bench` starts them (loopback, its own run id); they stop on SIGTER
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 
 import msgpack
 
 from distrecon.protocol import schemas
+from distrecon.stopping import stop_on_signals
 from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus
 
 
 def _pong(hub: str, run: str) -> int:
     """The other end of `zenoh_round_trip`."""
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop_on_signals(stop)
     with ZenohBus(SessionOptions(connect=(hub,)), run) as bus:
         bus.subscribe("ping", lambda key, data: bus.publish("pong", data))
         bus.token("alive/pong")
@@ -32,7 +32,7 @@ def _pong(hub: str, run: str) -> int:
 def _echo(hub: str, run: str) -> int:
     """The other end of `messages`: decodes what arrives, says done once a tick is complete."""
     stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop_on_signals(stop)
     decoder = schemas.Decoder([f"r{i + 1}" for i in range(1000)])
     seen: dict[str, int] = {}
     with ZenohBus(SessionOptions(connect=(hub,)), run) as bus:

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
 import threading
 
 from distrecon.errors import UsageError
+from distrecon.stopping import stop_on_signals
 from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus
 
 log = logging.getLogger(__name__)
@@ -25,8 +25,7 @@ def serve(listen: list[str] | None = None, config_file: str | None = None) -> in
     if json.loads(conf.get_json("mode")) != "router":
         raise UsageError(f"{config_file}: mode is {conf.get_json('mode')}, not router")
     stop = threading.Event()
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: stop.set())
+    stop_on_signals(stop)
     with ZenohBus(options, "router"):
         log.info("zenoh router listening on %s%s; Ctrl-C to stop", ", ".join(json.loads(conf.get_json("listen/endpoints"))),
                  ", access control on" if "true" in conf.get_json("access_control/enabled") else "")

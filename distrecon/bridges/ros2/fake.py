@@ -18,12 +18,12 @@ from __future__ import annotations
 import itertools
 import json
 import logging
-import signal
 import threading
 import time
 
 from distrecon.bridges.ros2 import codec as ros2
 from distrecon.control import unicycle
+from distrecon.stopping import stop_on_signals
 from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
@@ -93,8 +93,7 @@ class FakeRos2Robot:
 
 def main(world: World, bus, robot_id: str, **options) -> int:
     robot = FakeRos2Robot(world, bus, robot_id, **options)
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda *_: robot.stop.set())
+    stop_on_signals(robot.stop)
     log.info("fake ROS 2 robot %s: cmd_vel on %s, odom on %s", robot_id, robot.cmd_topic.key(robot.store),
              robot.odom_topic.key(robot.store))
     return robot.run()
