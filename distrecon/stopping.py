@@ -4,8 +4,9 @@ A Python signal handler runs in the main thread between two bytecodes: also whil
 holds the lock of a `threading.Event` (inside its `set` or `wait`), and a second signal runs a
 second handler inside the first (a process `up` started gets SIGTERM from its parent-death
 setting, which can arrive more than once). A handler that calls `Event.set` then waits for ever
-for the lock the code it interrupted holds: measured, 1 in ~30 runs whose `up` was SIGKILLed
-left a channel or agent process blocked in `Event.set` under a nested handler, an orphan.
+for the lock the code it interrupted holds: measured, runs whose `up` was SIGKILLed sometimes
+left a channel or agent process blocked in `Event.set` under a nested handler, an orphan (2 runs
+in 45); a user's second Ctrl-C could do the same to `up`.
 
 Here the Python-level handler does nothing; the interpreter's C-level handler writes the
 signal's number to a pipe (`signal.set_wakeup_fd`), and a thread of our own reads it and sets
@@ -24,9 +25,9 @@ log = logging.getLogger(__name__)
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-_lock = threading.Lock()  # guards _events and _started (taken in normal code, never in a handler)
-_events: list[tuple[threading.Event, Callable[[int], None] | None]] = []
-_started = False
+_lock = threading.Lock()  # guards _events and _fd (taken in normal code, never in a handler)
+_events: list[tuple[threading.Event, frozenset[int], Callable[[int], None] | None]] = []
+_fd: int | None = None  # the wake-up pipe's write end, once set up
 
 
 def _nothing(signum, frame) -> None:
@@ -41,7 +42,9 @@ def _watch(read_fd: int) -> None:
         with _lock:
             targets = list(_events)
         for signum in data:
-            for event, on_signal in targets:
+            for event, signals, on_signal in targets:
+                if signum not in signals:
+                    continue
                 if on_signal is not None:
                     try:
                         on_signal(signum)
@@ -50,18 +53,29 @@ def _watch(read_fd: int) -> None:
                 event.set()
 
 
-def stop_on_signals(event: threading.Event, on_signal: Callable[[int], None] | None = None) -> None:
-    """Set `event` when the process gets SIGINT or SIGTERM (on_signal(signum) first, e.g. a log
-    line), from a thread of its own. Call from the main thread (Python's rule for signals)."""
-    global _started
+def stop_on_signals(event: threading.Event, on_signal: Callable[[int], None] | None = None,
+                    signals=STOP_SIGNALS) -> Callable[[], None]:
+    """Set `event` when the process gets one of `signals` (on_signal(signum) first, e.g. a log
+    line), from a thread of its own. Call from the main thread (Python's rule for signals).
+    Returns `release`: the event is no longer set, and the handlers this call replaced are
+    put back."""
+    global _fd
+    entry = (event, frozenset(int(s) for s in signals), on_signal)
     with _lock:
-        _events.append((event, on_signal))
-        if _started:
-            return
-        read_fd, write_fd = os.pipe()
-        os.set_blocking(write_fd, False)
-        threading.Thread(target=_watch, args=(read_fd,), name="signals", daemon=True).start()
-        signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
-        for s in STOP_SIGNALS:
-            signal.signal(s, _nothing)
-        _started = True
+        if _fd is None:
+            read_fd, write_fd = os.pipe()
+            os.set_blocking(write_fd, False)
+            threading.Thread(target=_watch, args=(read_fd,), name="signals", daemon=True).start()
+            signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+            _fd = write_fd
+        _events.append(entry)
+    previous = {s: signal.signal(s, _nothing) for s in signals}
+
+    def release() -> None:
+        with _lock:
+            if entry in _events:
+                _events.remove(entry)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+    return release

@@ -38,6 +38,7 @@ from distrecon.protocol import keys, processes, schemas
 from distrecon.launch.supervision import supervised_env
 from distrecon.protocol.processes import user_of
 from distrecon.protocol.trace import LEGACY_NAME, TRACE_NAME, TraceError, open_trace
+from distrecon.stopping import stop_on_signals
 from distrecon.transport.bus import Inbox
 from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus, connect_endpoints, free_port
 from distrecon.world.model import World
@@ -285,7 +286,8 @@ class Up:
         self.out.mkdir(parents=True, exist_ok=True)
         self._clear_earlier_run()
         # SIGHUP too: a closed terminal or ssh session must not leave the children unsupervised
-        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+        # (set from a thread of its own, distrecon.stopping: a held Ctrl-C cannot deadlock a handler)
+        release = stop_on_signals(self.interrupted, signals=(signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
         env = self.env
         try:
             if self.router is not None:  # up's own session is a client: the router comes first
@@ -305,8 +307,7 @@ class Up:
                     self._watch()
         finally:
             self._stop_all()
-            for s, h in old.items():
-                signal.signal(s, h)
+            release()
         return report(self.out, self.supervised(), self.print_report)
 
     def _live_view(self, bus):
@@ -337,9 +338,6 @@ class Up:
                     "batch": self.batch,
                     "up_pid": os.getpid(), "processes": {c.name: c.proc.pid for c in self.children}}
         (self.out / "processes.json").write_text(json.dumps(manifest, indent=2) + "\n")
-
-    def _on_signal(self, signum, frame) -> None:
-        self.interrupted.set()
 
     def _poll_children(self) -> None:
         """A required process that exits is a failure, unless it exits 0 because the run ended

@@ -93,13 +93,15 @@ def test_up_realtime_patrol5(tmp_path):
 
 
 @pytest.mark.realtime
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGHUP], ids=["ctrl-c", "terminal-closed"])
-def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path, signum):
+@pytest.mark.parametrize("signum, times", [(signal.SIGINT, 1), (signal.SIGHUP, 1), (signal.SIGINT, 50)],
+                         ids=["ctrl-c", "terminal-closed", "ctrl-c-held"])
+def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path, signum, times):
     with UpRun("patrol5.toml", tmp_path / "int", "--clock", "realtime") as up:
         manifest = up.manifest()
         with run_bus(manifest) as bus:
             wait_for_sim_time(bus, 3.0)
-        os.kill(up.proc.pid, signum)
+        for _ in range(times):  # a held key repeats: up must not deadlock in its handler
+            os.kill(up.proc.pid, signum)
         code, stdout, stderr = up.wait(timeout=60)
         assert code == 130, stderr
         assert not any(alive(pid) for pid in manifest["processes"].values())

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -40,7 +41,9 @@ def test_a_burst_of_sigterms_stops_every_node_process():
                 except ProcessLookupError:
                     break
             try:
-                assert child.wait(10) == 0
+                # 0, or SIGTERM's own exit: a signal still arriving while the interpreter shuts down
+                # meets its default handler again (Python resets them at exit); either way it stopped
+                assert child.wait(10) in (0, -signal.SIGTERM)
             except subprocess.TimeoutExpired:
                 hung.append(attempt)
         finally:
@@ -48,3 +51,17 @@ def test_a_burst_of_sigterms_stops_every_node_process():
                 child.kill()
                 child.wait(10)
     assert not hung, f"children still running 10 s after a burst of SIGTERMs: attempts {hung}"
+
+
+def test_release_puts_the_handlers_back():
+    from distrecon.stopping import stop_on_signals
+
+    before = signal.getsignal(signal.SIGUSR1)
+    event = threading.Event()
+    release = stop_on_signals(event, signals=(signal.SIGUSR1,))
+    try:
+        os.kill(os.getpid(), signal.SIGUSR1)
+        assert event.wait(10)  # set by the signals thread
+    finally:
+        release()
+    assert signal.getsignal(signal.SIGUSR1) is before
