@@ -67,6 +67,16 @@ def positive_number(text: str) -> float:
     return value
 
 
+def gulp_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= GULP_MAX:
+        raise argparse.ArgumentTypeError(f"expected seconds from 0 to {GULP_MAX:g}, got {text!r}")
+    return value
+
+
 def port(text: str) -> int:
     try:
         value = int(text)
@@ -191,16 +201,6 @@ def gulp_flag(p) -> None:
                    help="wait S seconds after the first message of a quiet inbox, then handle everything "
                         "waiting at once (up sets it for processes off the loop's path on its shared host; "
                         f"0 to {GULP_MAX:g}, default 0)")
-
-
-def gulp_seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not 0.0 <= value <= GULP_MAX:
-        raise argparse.ArgumentTypeError(f"{text} s: the gulp must be 0 to {GULP_MAX:g} s")
-    return value
 
 
 def announce_after_flag(p) -> None:
