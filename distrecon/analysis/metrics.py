@@ -350,7 +350,10 @@ def _local(world, s: Series) -> dict:
 
 def _qp(s: Series, solve_ms: list[float]) -> dict:
     """Solves, times, fallbacks (ticks where some robot was braked, and robot-ticks braked),
-    recoveries (ticks with a violated barrier being recovered, rows by kind) and slack."""
+    recoveries (ticks with a violated barrier being recovered, rows by kind) and slack.
+    `assemble_solve_s`: the controller's assembly of the QP and PIQP's solve, summed over the
+    ticks (s): a lower bound of the controller's time (its input checks, the QP's validation
+    and the tick's report are not in it)."""
     recovery_rows: dict[str, int] = defaultdict(int)
     for m in s.status:
         for kind, count in (m["qp"].get("recovery") or {}).items():
@@ -364,6 +367,7 @@ def _qp(s: Series, solve_ms: list[float]) -> dict:
         "recovery_ticks": sum(1 for m in s.status if m["qp"].get("recovery")),
         "recovery_rows": dict(recovery_rows),
         "slack_ticks": sum(1 for m in s.status if m["qp"].get("slack_total", 0.0) > SLACK_TOL),
+        "assemble_solve_s": sum(m["qp"].get("assemble_ms", 0.0) + m["qp"]["solve_ms"] for m in s.status) / 1e3,
     }
 
 

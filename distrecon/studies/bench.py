@@ -4,7 +4,9 @@
                            world) in realtime for N = 5, 20 and 100, the raw Zenoh round trip
                            measured in the same run (and the latencies as multiples of it),
                            lockstep speed on patrol5 through `up`, and `distrecon run` as a
-                           whole command on patrol5 (60 s) and scale100 (10 s)
+                           whole command on patrol5 (60 s) and scale100 (10 s); then
+                           `floors`: each performance target beside the best this host
+                           allows it, bounded by the loop's own measurements
     distrecon bench sim    real-time factor of the PyBullet world for N = 5, 20, 50 robots at
                            240 Hz physics
 """
@@ -122,6 +124,8 @@ def loop(seconds: float = 20.0) -> dict:
                     "world_ticks": round(m["duration_s"] * 20), "coordinator_ticks": coord.get("ticks"),
                     "coordinator_wait_ms_p50": coord.get("tick_wait_ms_p50"),
                     "coordinator_compute_ms_p50": coord.get("tick_compute_ms_p50"),
+                    "coordinator_compute_ms_p99": coord.get("tick_compute_ms_p99"),
+                    "hops": 2 if variant == "lean" or (n == 100 and variant == "shipped") else 4,
                     "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"],
                     "latency_p50_over_round_trip": p50 / rtt if p50 is not None and rtt else None,
                     "latency_p99_over_round_trip": p99 / rtt if p99 is not None and rtt else None,
@@ -141,7 +145,65 @@ def loop(seconds: float = 20.0) -> dict:
                       "scale100_10s": _run_command("scale100", tmp / "run100", ["--duration", "10"]),
                       "patrol5_kinematic_in_sweep": _run_warm("patrol5", tmp / "warm5", {}),
                       "scale100_10s_in_sweep": _run_warm("scale100", tmp / "warm100", {"duration": 10.0})}
+        out["run"]["imports_seconds"] = _imports_seconds()
+    out["floors"] = floors(out)
     return out
+
+
+# The performance targets for `bench loop`'s cells: (cell path, figure, comparison, target).
+TARGETS = (
+    (("realtime", "N=5 shipped"), "latency_p50_ms", "<=", 2.0),
+    (("realtime", "N=5 shipped"), "latency_p99_ms", "<=", 5.0),
+    (("realtime", "N=20 shipped"), "latency_p99_ms", "<=", 25.0),
+    (("realtime", "N=20 shipped"), "deadline_misses", "<=", 0),
+    (("realtime", "N=100 channel"), "miss_fraction", "<", 0.01),
+    (("lockstep_patrol5_kinematic", "shipped"), "sim_per_wall", ">=", 20.0),
+    (("run", "patrol5_kinematic"), "sim_per_wall", ">=", 100.0),
+    (("run", "scale100_10s"), "sim_per_wall", ">=", 10.0),
+)
+_COMPARE = {"<=": lambda a, b: a <= b, "<": lambda a, b: a < b, ">=": lambda a, b: a >= b}
+
+
+def floors(loop: dict) -> list[dict]:
+    """What this host allows each target at best, from the loop's own measurements (a bound
+    the code of the cell's critical part sets, whatever the rest of the loop costs):
+
+    * a realtime latency cannot be below the coordinator's tick (compute and publish, its
+      status's p50 / p99) plus the hops on the path at the measured one-way wire time (half
+      the round trip; 4 hops through the channel process, 2 without);
+    * lockstep cannot run faster than the team's CPU seconds allow on this host's cores (the
+      sum over its processes over the cores), nor than its busiest process alone;
+    * `run` cannot be faster than a fresh interpreter's imports plus the controller's QP
+      assembly and solves (`qp.assemble_solve_s`, itself a lower bound of the controller).
+
+    Each row: the figure, the target, what was measured, the best the bound allows, and
+    whether the bound leaves the target reachable (None where no bound applies: misses)."""
+    rtt = loop.get("zenoh_round_trip", {})
+    cpus = loop.get("machine", {}).get("cpus") or 1
+    rows = []
+    for path, figure, op, target in TARGETS:
+        cell = loop
+        for part in path:
+            cell = cell.get(part, {}) if isinstance(cell, dict) else {}
+        measured, bound = cell.get(figure), None
+        if figure == "miss_fraction" and cell.get("world_ticks"):
+            measured = cell.get("deadline_misses", 0) / cell["world_ticks"]
+        elif figure in ("latency_p50_ms", "latency_p99_ms"):
+            q = figure[8:11]  # p50 / p99
+            compute, wire = cell.get(f"coordinator_compute_ms_{q}"), rtt.get(f"{q}_ms")
+            if compute is not None and wire is not None:
+                bound = compute + cell.get("hops", 4) * wire / 2
+        elif path[0] == "lockstep_patrol5_kinematic" and cell.get("cpu_s"):
+            cpu = [c for c in cell["cpu_s"].values() if c]
+            if cpu and cell.get("sim_seconds"):
+                bound = cell["sim_seconds"] / max(sum(cpu) / cpus, max(cpu))
+        elif path[0] == "run" and cell.get("assemble_solve_s") is not None and cell.get("sim_seconds"):
+            bound = cell["sim_seconds"] / (loop["run"].get("imports_seconds", 0.0) + cell["assemble_solve_s"])
+        met = None if measured is None else _COMPARE[op](measured, target)
+        reachable = None if bound is None else _COMPARE[op](bound, target)
+        rows.append({"cell": " / ".join(path), "figure": figure, "target": f"{op} {target}", "measured": measured,
+                     "met": met, "bound": bound, "bound_allows_target": reachable})
+    return rows
 
 
 def _cpu(metrics: dict) -> dict:
@@ -156,10 +218,23 @@ def _run_command(world: str, out: Path, extra: list[str]) -> dict:
     proc = subprocess.run([sys.executable, "-m", "distrecon", "run", world, "--engine", "kinematic", "--out", str(out),
                            *extra], capture_output=True, text=True)
     wall = time.perf_counter() - start
-    sim = json.loads((out / "metrics.json").read_text())["duration_s"] if (out / "metrics.json").exists() else None
+    metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
+    sim = metrics.get("duration_s")
     log.info("bench loop: run %s: %.1f s", world, wall)
     return {"sim_seconds": sim, "wall_seconds": wall, "sim_per_wall": sim / wall if sim else None,
-            "exit_code": proc.returncode}
+            "assemble_solve_s": metrics.get("qp", {}).get("assemble_solve_s"), "exit_code": proc.returncode}
+
+
+def _imports_seconds(repeats: int = 3) -> float:
+    """A fresh interpreter importing what `distrecon run` imports, start to exit (the fastest of
+    `repeats`): the part of a `run` command no change to the run itself can remove."""
+    code = "import distrecon.cli.experiments, distrecon.launch.run, distrecon.analysis.metrics"
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], check=True)
+        times.append(time.perf_counter() - start)
+    return min(times)
 
 
 def _run_warm(world: str, out: Path, overrides: dict) -> dict:
@@ -176,7 +251,8 @@ def _run_warm(world: str, out: Path, overrides: dict) -> dict:
     metrics = run(loaded, out / "timed", world_text=path.read_text(), overrides=overrides)
     wall = time.perf_counter() - start
     log.info("bench loop: run %s in a sweep worker: %.2f s", world, wall)
-    return {"sim_seconds": metrics["duration_s"], "wall_seconds": wall, "sim_per_wall": metrics["duration_s"] / wall}
+    return {"sim_seconds": metrics["duration_s"], "wall_seconds": wall, "sim_per_wall": metrics["duration_s"] / wall,
+            "assemble_solve_s": metrics["qp"]["assemble_solve_s"]}
 
 
 def sim(seconds: float = 10.0, sizes=(5, 20, 50)) -> dict:

@@ -3,6 +3,7 @@
 
 import tomllib
 
+import pytest
 from helpers import two_robot_dict
 
 from distrecon.analysis.metrics import compute_metrics
@@ -95,6 +96,7 @@ def test_a_repeated_tick_is_counted_once(tmp_path):
     once = compute_metrics(write_trace(tmp_path / "once", d, gaps))
     twice = compute_metrics(write_trace(tmp_path / "twice", d, gaps, status_copies=2))
     assert once["qp"]["solves"] == twice["qp"]["solves"] == 4
+    assert once["qp"]["assemble_solve_s"] == twice["qp"]["assemble_solve_s"] == pytest.approx(4 * 0.1e-3)
     assert once["windows"] == twice["windows"]
 
 
