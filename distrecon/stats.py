@@ -33,6 +33,14 @@ class RollingWindows:
         self._count[i] += 1
         self._medians = self._maxima = None
 
+    def push_many(self, idx: np.ndarray, values: np.ndarray) -> None:
+        """One sample for each series in idx (distinct indices), values (len(idx),)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        if len(idx):
+            self._buf[idx, self._count[idx] % self._buf.shape[1]] = values
+            self._count[idx] += 1
+            self._medians = self._maxima = None
+
     def has(self) -> np.ndarray:
         """(n,) bool: the series with at least one sample."""
         return self._count > 0
@@ -41,23 +49,36 @@ class RollingWindows:
         """(n,) the median of each series' window; fallback[i] where series i has no sample.
         Computed once per change of the samples (a tick asks several times)."""
         if self._medians is None:
-            self._medians = np.full(len(self._count), np.nan)
-            has = self.has()
-            if has.any():  # nan (no sample yet) sorts last: the median of the first c of each sorted row
-                ordered = np.sort(self._buf[has], axis=1)
-                c = np.minimum(self._count[has], self._buf.shape[1])
-                rows = np.arange(len(c))
-                self._medians[has] = 0.5 * (ordered[rows, (c - 1) // 2] + ordered[rows, c // 2])
-        return np.where(self.has(), self._medians, np.asarray(fallback, dtype=float))
+            w = self._buf.shape[1]
+            if self._count.min() >= w:  # every window full (the steady state): one index for all rows
+                ordered = np.sort(self._buf, axis=1)
+                self._medians = 0.5 * (ordered[:, (w - 1) // 2] + ordered[:, w // 2])
+            else:
+                self._medians = np.full(len(self._count), np.nan)
+                has = self.has()
+                if has.any():  # nan (no sample yet) sorts last: the median of the first c of each sorted row
+                    ordered = np.sort(self._buf[has], axis=1)
+                    c = np.minimum(self._count[has], w)
+                    rows = np.arange(len(c))
+                    self._medians[has] = 0.5 * (ordered[rows, (c - 1) // 2] + ordered[rows, c // 2])
+        return self._or_fallback(self._medians, fallback)
 
     def maximum(self, fallback: np.ndarray) -> np.ndarray:
         """(n,) the largest sample of each series' window; fallback[i] where series i has none."""
         if self._maxima is None:
-            self._maxima = np.full(len(self._count), np.nan)
-            has = self.has()
-            if has.any():
-                self._maxima[has] = np.fmax.reduce(self._buf[has], axis=1)  # skips nan, as nanmax at a third of the cost
-        return np.where(self.has(), self._maxima, np.asarray(fallback, dtype=float))
+            if self._count.min() > 0:
+                self._maxima = np.fmax.reduce(self._buf, axis=1)  # skips nan, as nanmax at a third of the cost
+            else:
+                self._maxima = np.full(len(self._count), np.nan)
+                has = self.has()
+                if has.any():
+                    self._maxima[has] = np.fmax.reduce(self._buf[has], axis=1)
+        return self._or_fallback(self._maxima, fallback)
+
+    def _or_fallback(self, values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+        if self._count.min() > 0:  # every series has samples: the fallback is not needed
+            return values.copy()
+        return np.where(self.has(), values, np.asarray(fallback, dtype=float))
 
     def clear(self) -> None:
         self._buf[:] = np.nan

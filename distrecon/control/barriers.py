@@ -20,33 +20,42 @@ def pair_offsets(p: np.ndarray, pairs: np.ndarray) -> np.ndarray:
     return p[pairs[:, 0]] - p[pairs[:, 1]]
 
 
-def safety_h(p: np.ndarray, pairs: np.ndarray, radius: float) -> np.ndarray:
+def squared_distances(d: np.ndarray) -> np.ndarray:
+    """||d_k||^2 for offsets d (P, 2) m: (P,) m^2."""
+    return np.einsum("ij,ij->i", d, d)
+
+
+# Each function below takes the positions p (N, 2) and the pairs (P, 2); `d`, the pairs'
+# offsets pair_offsets(p, pairs), may be passed instead of recomputing them (the controller
+# computes them once per set of pairs and tick).
+
+def safety_h(p: np.ndarray, pairs: np.ndarray, radius: float, d: np.ndarray | None = None) -> np.ndarray:
     """h_s = ||p_i - p_j||^2 - R_s^2 for every pair, (P,) m^2. >= 0 means safe."""
-    d = pair_offsets(p, pairs)
-    return np.einsum("ij,ij->i", d, d) - radius**2
+    d = pair_offsets(p, pairs) if d is None else d
+    return squared_distances(d) - radius**2
 
 
-def comm_h(p: np.ndarray, pairs: np.ndarray, radius: float) -> np.ndarray:
+def comm_h(p: np.ndarray, pairs: np.ndarray, radius: float, d: np.ndarray | None = None) -> np.ndarray:
     """h_c = R_c^2 - ||p_i - p_j||^2 for every pair, (P,) m^2. >= 0 means in range."""
-    d = pair_offsets(p, pairs)
-    return radius**2 - np.einsum("ij,ij->i", d, d)
+    d = pair_offsets(p, pairs) if d is None else d
+    return radius**2 - squared_distances(d)
 
 
-def safety_grad(p: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def safety_grad(p: np.ndarray, pairs: np.ndarray, d: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(grad_i h_s, grad_j h_s), each (P, 2) m."""
-    d = pair_offsets(p, pairs)
+    d = pair_offsets(p, pairs) if d is None else d
     return 2.0 * d, -2.0 * d
 
 
-def comm_grad(p: np.ndarray, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def comm_grad(p: np.ndarray, pairs: np.ndarray, d: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(grad_i h_c, grad_j h_c), each (P, 2) m."""
-    d = pair_offsets(p, pairs)
+    d = pair_offsets(p, pairs) if d is None else d
     return -2.0 * d, 2.0 * d
 
 
-def comm_h_dot(p: np.ndarray, u: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+def comm_h_dot(p: np.ndarray, u: np.ndarray, pairs: np.ndarray, d: np.ndarray | None = None) -> np.ndarray:
     """dh_c/dt = -2 (p_i - p_j) . (u_i - u_j) under velocities u (N, 2). (P,) m^2/s."""
-    d = pair_offsets(p, pairs)
+    d = pair_offsets(p, pairs) if d is None else d
     du = u[pairs[:, 0]] - u[pairs[:, 1]]
     return -2.0 * np.einsum("ij,ij->i", d, du)
 

@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 from distrecon.control import barriers, unicycle
 from distrecon.control.checks import check_world
 from distrecon.control.laws import ReconnectionLaw
-from distrecon.control.qp import (KINDS, QPError, Rows, Solver, build_qp, cbf_rows, single_rows, solve,
+from distrecon.control.qp import (KINDS, QPAssembler, QPError, Rows, Solver, cbf_rows, single_rows, solve,
                                   split_violated)
 from distrecon.control.scheduler import ACTIVE, CONNECTED, Scheduler
 from distrecon.world.model import World
@@ -125,9 +125,11 @@ def wall_bounds(p: np.ndarray, x: tuple[float, float], y: tuple[float, float], g
     points p (N, 2), kept `margin` (m) inside, gain gamma (1/s): bounds (lo, hi) on u (N, 2, m/s).
     A wall a control point is already beyond would exclude u = 0: that bound is relaxed to admit 0
     and becomes a slacked recovery row (kind "wall", weight recovery_weight) instead."""
-    lo = np.stack([-gamma * (p[:, 0] - x[0] - margin), -gamma * (p[:, 1] - y[0] - margin)], axis=1)
-    hi = np.stack([gamma * (x[1] - margin - p[:, 0]), gamma * (y[1] - margin - p[:, 1])], axis=1)
+    lo = -gamma * ((p - (x[0], y[0])) - margin)
+    hi = gamma * ((x[1] - margin, y[1] - margin) - p)
     rows = []
+    if not ((lo > 0).any() or (hi < 0).any()):  # every control point inside: no recovery row
+        return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
     for bound, sign in ((lo, 1.0), (hi, -1.0)):  # sign * u_axis >= sign * bound
         out = np.argwhere(sign * bound > 0)  # (robot, axis) pairs beyond a wall
         if len(out):
@@ -140,15 +142,17 @@ def wall_bounds(p: np.ndarray, x: tuple[float, float], y: tuple[float, float], g
 
 
 def reconnection_rows(law: ReconnectionLaw, p: np.ndarray, pairs: np.ndarray, h: np.ndarray, t: float,
-                      active: list[int], edges) -> Rows:
+                      active: list[int], edges, d: np.ndarray | None = None) -> Rows:
     """The slacked reconnection rows dh_c + c mu(t - tau) sign(h_c) |h_c|^rho + s >= 0 (paper
     eq. 13-15) of the active edges: p (N, 2) control points (m), pairs (E, 2), h (E,) h_c of every
-    edge, t (s), active indices into pairs, edges[k] carrying tau (s) and tp (s); tagged by edge."""
+    edge, t (s), active indices into pairs, edges[k] carrying tau (s) and tp (s); tagged by edge.
+    d: (E, 2) the edges' offsets p_i - p_j, if the caller has them."""
     idx = np.array(active)
     tau = np.array([edges[k].tau for k in active])
     tp = np.array([edges[k].tp for k in active])
     decay = law.decay(h[idx], t - tau, tp)
-    return cbf_rows("reconnect", pairs[idx], barriers.comm_grad(p, pairs[idx]), decay, slacked=True, tag=idx)
+    grads = barriers.comm_grad(p, pairs[idx], None if d is None else d[idx])
+    return cbf_rows("reconnect", pairs[idx], grads, decay, slacked=True, tag=idx)
 
 
 def polygon_normals(sides: int) -> np.ndarray:
@@ -221,6 +225,7 @@ class Controller:
         self.scheduler = Scheduler(world, self.law, acts=self.policy.schedules)
         self.n = world.n
         self.is_unicycle = np.array(world.unicycle_mask)
+        self.all_unicycles = bool(self.is_unicycle.all())
         self.l = world.projection  # the radii are inflated by 2 l for the whole team
         self.l_robot = np.where(self.is_unicycle, self.l, 0.0)  # (N,) control point offset, m
         self.speed_limit = np.array([r.speed_limit for r in world.robots])  # a_i, (N,) m/s
@@ -240,6 +245,7 @@ class Controller:
         self.recovery_weight = RECOVERY_WEIGHT * world.control.slack_weight
         self.dense = self.n <= world.control.dense_max_robots
         self.solver = Solver(self.dense)  # keeps PIQP's setup while the row pattern is unchanged
+        self.assembler = QPAssembler()  # keeps the problem's structure while it is unchanged
         self._verlet = None  # (positions, radius, pairs) of the last KD-tree query
         self.solves = 0
         self.fallbacks = 0
@@ -280,11 +286,9 @@ class Controller:
         them out of its tree. Default: none.
         """
         poses, u_nom = self._check_inputs(t, poses, u_nom)
-        stale_age = self._seconds(stale_age, "stale_age")
-        delay = self._seconds(delay, "delay")
-        margin = self._seconds(margin, "margin")
+        stale_age, delay, margin = self._seconds(stale_age=stale_age, delay=delay, margin=margin)
         scale = np.ones(self.n) if speed_scale is None else np.asarray(speed_scale, dtype=float).reshape(self.n)
-        if not np.all((scale > 0) & (scale <= 1)):
+        if not (scale.min() > 0 and scale.max() <= 1):  # NaN fails both
             raise ValueError("speed_scale must be in (0, 1]")
         stale = stale_age > 0
         growth = self.vmax * delay + margin  # delay margins: never capped
@@ -296,9 +300,11 @@ class Controller:
 
         sched = self.scheduler
         pairs = sched.pairs
-        h = barriers.comm_h(p, pairs, self.world.comm_radius_ctrl)
-        hdot_nom = barriers.comm_h_dot(p, u_nom, pairs)
-        gap = np.linalg.norm(centres[pairs[:, 0]] - centres[pairs[:, 1]], axis=1)
+        d_edges = barriers.pair_offsets(p, pairs)  # the union edges' offsets, shared by their rows below
+        dist2_edges = barriers.squared_distances(d_edges)
+        h = self.world.comm_radius_ctrl**2 - dist2_edges
+        hdot_nom = barriers.comm_h_dot(p, u_nom, pairs, d_edges)
+        gap = np.sqrt(barriers.squared_distances(barriers.pair_offsets(centres, pairs)))
         live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
         events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released,
                               live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))
@@ -306,7 +312,7 @@ class Controller:
         rows = self._safety_rows(p, growth, stale, stale_growth) + self._obstacle_rows(p, growth)
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
         if reconnect:
-            rows.append(reconnection_rows(self.law, p, pairs, h, t, reconnect, sched.edges))
+            rows.append(reconnection_rows(self.law, p, pairs, h, t, reconnect, sched.edges, d_edges))
         if self.policy.kind == "mccst":
             hold_pairs, hold_tags = self._mccst_tree(p, u_nom), None
             hold_pairs = hold_pairs[~(stale[hold_pairs[:, 0]] | stale[hold_pairs[:, 1]])]
@@ -317,14 +323,15 @@ class Controller:
             hold_pairs, hold_tags = np.zeros((0, 2), np.int64), None
         if len(hold_pairs):
             s = self.world.safety
-            h_hold = barriers.comm_h(p, hold_pairs, self.world.hold_radius_ctrl)
-            rows.append(cbf_rows("hold", hold_pairs, barriers.comm_grad(p, hold_pairs),
+            d_hold = d_edges[hold_tags] if hold_tags is not None else barriers.pair_offsets(p, hold_pairs)
+            h_hold = barriers.comm_h(p, hold_pairs, self.world.hold_radius_ctrl, d_hold)
+            rows.append(cbf_rows("hold", hold_pairs, barriers.comm_grad(p, hold_pairs, d_hold),
                                  barriers.class_k(h_hold, s.gamma, s.class_k), slacked=True, tag=hold_tags))
         rows.extend(self._speed_rows(poses, scale))
         x_l, x_u, walls = self._variable_bounds(p, scale)
         rows.extend(walls)
         x_l[stale], x_u[stale] = 0.0, 0.0
-        problem = build_qp(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
+        problem = self.assembler.build(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
         self.last_problem = problem  # for benchmarks and replay
         assemble_ms = (time.perf_counter() - t0) * 1e3
 
@@ -394,6 +401,8 @@ class Controller:
             raise ValueError(f"poses must have shape ({self.n}, 3), got {poses.shape}")
         if u_nom.shape != (self.n, 2):
             raise ValueError(f"u_nom must have shape ({self.n}, 2), got {u_nom.shape}")
+        if np.isfinite(poses).all() and np.isfinite(u_nom).all():
+            return poses, u_nom
         for name, arr in (("poses", poses), ("u_nom", u_nom)):
             bad = ~np.isfinite(arr).all(axis=1)
             if bad.any():
@@ -401,13 +410,16 @@ class Controller:
                 raise ValueError(f"{name} is not finite for robot(s) {who}")
         return poses, u_nom
 
-    def _seconds(self, value, name: str) -> np.ndarray:
-        if value is None:
-            return np.zeros(self.n)
-        value = np.asarray(value, dtype=float).reshape(self.n)
-        if not np.all(np.isfinite(value)) or np.any(value < 0):
-            raise ValueError(f"{name} must be finite and >= 0 seconds")
-        return value
+    def _seconds(self, **values) -> list[np.ndarray]:
+        """Each of `values` (None: zeros) as an (N,) array, finite and >= 0 (ValueError naming
+        the first that is not); one check for all of them on the way that passes."""
+        out = [np.zeros(self.n) if v is None else np.asarray(v, dtype=float).reshape(self.n) for v in values.values()]
+        every = np.concatenate(out)
+        if not (every.min() >= 0.0 and every.max() < np.inf):  # NaN fails both
+            for name, value in zip(values, out):
+                if not (value.min() >= 0.0 and value.max() < np.inf):
+                    raise ValueError(f"{name} must be finite and >= 0 seconds")
+        return out
 
     def _safety_rows(self, p: np.ndarray, growth: np.ndarray, stale: np.ndarray,
                      stale_growth: np.ndarray) -> list[Rows]:
@@ -420,12 +432,14 @@ class Controller:
             return [cbf_rows("safety", np.zeros((0, 2)), (np.zeros((0, 2)), np.zeros((0, 2))), np.zeros(0))]
         s = self.world.safety
         cull = self.cull_pairs
-        if growth.any() or stale_growth.any():
+        grown = bool(growth.any() or stale_growth.any())
+        if grown:
             cull = barriers.cull_distance(2.0 * float(self.vmax.max()),
                                           self.r_safe + 2.0 * float((growth + stale_growth).max()), s.gamma, s.class_k)
         pairs = self._pairs_within(p, cull)
-        radius = np.full(len(pairs), self.r_safe)
-        if growth.any() or stale_growth.any():
+        radius = self.r_safe
+        if grown:
+            radius = np.full(len(pairs), self.r_safe)
             both = stale[pairs[:, 0]] & stale[pairs[:, 1]]
             pairs, radius = pairs[~both], radius[~both]
             radius = radius + growth[pairs[:, 0]] + growth[pairs[:, 1]]
@@ -434,8 +448,9 @@ class Controller:
             sep = np.linalg.norm(p[pairs[:, 0]] - p[pairs[:, 1]], axis=1)
             reach = stale_growth[pairs[:, 0]] + stale_growth[pairs[:, 1]]
             radius = np.maximum(radius, np.minimum(radius + reach, sep))
-        h = barriers.safety_h(p, pairs, radius)
-        rows = cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), barriers.class_k(h, s.gamma, s.class_k))
+        d = barriers.pair_offsets(p, pairs)
+        h = barriers.safety_h(p, pairs, radius, d)
+        rows = cbf_rows("safety", pairs, barriers.safety_grad(p, pairs, d), barriers.class_k(h, s.gamma, s.class_k))
         return split_violated(rows, h, self.recovery_weight)
 
     def _pairs_within(self, p: np.ndarray, cull: float) -> np.ndarray:
@@ -494,30 +509,33 @@ class Controller:
                 slack, hold_pairs, backend) -> ControlStep:
         counts = problem.count_rows()
         n_edges = len(self.scheduler.edges)
-        edge_slack = {"reconnect": np.zeros(n_edges), "hold": np.zeros(n_edges)}
+        recovery = problem.recovery_mask()
+        reconnect_e = hold_e = [0.0] * n_edges  # per edge, the slack its rows took (floats)
+        slack_total = 0.0  # reconnection and hold
         if slack is not None and slack.any():
+            edge_slack = {"reconnect": np.zeros(n_edges), "hold": np.zeros(n_edges)}
             for kind in edge_slack:
                 rows = np.flatnonzero((problem.row_code == KINDS.index(kind)) & (problem.row_tag >= 0))
                 edge_slack[kind][problem.row_tag[rows]] = slack[rows]
-        recovery = problem.recovery_mask()
-        slack_total = float(slack[~recovery].sum()) if slack is not None else 0.0  # reconnection and hold
+            reconnect_e, hold_e = edge_slack["reconnect"].tolist(), edge_slack["hold"].tolist()
+            slack_total = float(slack[~recovery].sum())
         if slack_total > SLACK_TOL:
             self.slack_ticks += 1
         if self.l:
             uc = self.world.unicycle
             uni = unicycle.to_unicycle(u, poses[:, 2], uc.projection, uc.track_width, uc.wheel_speed_limit)
-            commands = np.where(self.is_unicycle[:, None], uni, u)
+            commands = uni if self.all_unicycles else np.where(self.is_unicycle[:, None], uni, u)
         else:
             commands = u.copy()
-        h_e, reconnect_e, hold_e = h.tolist(), edge_slack["reconnect"].tolist(), edge_slack["hold"].tolist()  # floats
+        h_e = h.tolist()  # floats
         edges = [EdgeReport(e.edge, e.state, h_e[k], float(e.weight), reconnect_e[k], hold_e[k], e.tau, e.tp,
                             e.connected_at) for k, e in enumerate(self.scheduler.edges)]
-        recovering = []
-        if recovery.any():
+        if "recovering" not in problem.memo:  # the structure's: the same for every problem that shares it
             rr = problem.row_robots[recovery]
-            recovering = sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist()))
+            problem.memo["recovering"] = sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist()))
+            problem.memo["recovery_counts"] = problem.count_rows(recovery)
         return ControlStep(t=float(t), u=u, commands=commands, status=status, fallback=fallback,
                            solve_ms=solve_ms, assemble_ms=assemble_ms, edges=edges, events=events,
-                           rows=counts, hold_edges=[tuple(map(int, e)) for e in hold_pairs],
-                           slack_total=slack_total, backend=backend, recovery=problem.count_rows(recovery),
-                           recovering=recovering)
+                           rows=counts, hold_edges=[tuple(e) for e in hold_pairs.tolist()],
+                           slack_total=slack_total, backend=backend, recovery=dict(problem.memo["recovery_counts"]),
+                           recovering=list(problem.memo["recovering"]))

@@ -138,6 +138,9 @@ class QPProblem:
     row_tag: np.ndarray
     row_robots: np.ndarray  # (m, 2) int
     slack_of_row: np.ndarray
+    # what depends only on the structure (the arrays above but q, g_val and the bounds), worked
+    # out once and shared by the problems a QPAssembler builds on the same structure
+    memo: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def row_kind(self) -> list[str]:
@@ -145,9 +148,14 @@ class QPProblem:
 
     def count_rows(self, mask: np.ndarray | None = None) -> dict[str, int]:
         """Rows per kind (where mask is true)."""
+        if mask is None and "counts" in self.memo:
+            return dict(self.memo["counts"])
         codes = self.row_code if mask is None else self.row_code[mask]
         counts = np.bincount(codes, minlength=len(KINDS))
-        return {k: int(c) for k, c in zip(KINDS, counts) if c}
+        out = {k: int(c) for k, c in zip(KINDS, counts) if c}
+        if mask is None:
+            self.memo["counts"] = dict(out)
+        return out
 
     @property
     def n_vars(self) -> int:
@@ -173,18 +181,30 @@ class QPProblem:
                 and self.h_u.shape == self.row_code.shape == (m,) and self.h_l.shape == (m,)
                 and self.g_row.shape == self.g_col.shape == self.g_val.shape):
             return False
+        if "structure_ok" not in self.memo:
+            self.memo["structure_ok"] = self._structure_plainly_valid()
+        if not self.memo["structure_ok"]:
+            return False
+        if "barrier" not in self.memo:
+            self.memo["barrier"] = _IS_BARRIER[self.row_code]
+        with np.errstate(invalid="ignore"):
+            return (bool(np.isfinite(np.concatenate((self.q, self.g_val))).all())
+                    and bool((np.concatenate((self.x_l, self.h_l)) <= np.concatenate((self.x_u, self.h_u))).all())
+                    and bool((self.h_l < np.inf).all()) and bool((self.h_u > -np.inf).all())
+                    and bool((self.h_l[self.memo["barrier"]] > -np.inf).all()))
+
+    def _structure_plainly_valid(self) -> bool:
+        """The checks on what a QPAssembler shares between ticks: row kinds, P, the pattern."""
+        n, m = self.n_vars, self.n_rows
         if m and not (0 <= int(self.row_code.min()) and int(self.row_code.max()) < len(KINDS)):
             return False
         with np.errstate(invalid="ignore"):
-            ok = (bool(np.isfinite(np.concatenate((self.p_diag, self.q, self.g_val))).all())
-                  and bool((self.p_diag >= 0).all())
-                  and bool((np.concatenate((self.x_l, self.h_l)) <= np.concatenate((self.x_u, self.h_u))).all())
-                  and bool((self.h_l < np.inf).all()) and bool((self.h_u > -np.inf).all())
-                  and bool((self.h_l[_IS_BARRIER[self.row_code]] > -np.inf).all()))
-        if ok and m and len(self.g_row):
-            ok = (0 <= int(self.g_row.min()) and int(self.g_row.max()) < m
-                  and 0 <= int(self.g_col.min()) and int(self.g_col.max()) < n)
-        return ok
+            if not (bool(np.isfinite(self.p_diag).all()) and bool((self.p_diag >= 0).all())):
+                return False
+        if m and len(self.g_row):
+            return (0 <= int(self.g_row.min()) and int(self.g_row.max()) < m
+                    and 0 <= int(self.g_col.min()) and int(self.g_col.max()) < n)
+        return True
 
     def _check_each(self) -> None:
         """Each check on its own, raising QPError naming the first that fails."""
@@ -227,8 +247,12 @@ class QPProblem:
                              shape=(self.n_rows, self.n_vars))
 
     def recovery_mask(self) -> np.ndarray:
-        """(m,) bool: the recovery rows (slacked safety, obstacle and wall rows)."""
-        return (self.slack_of_row >= 0) & _IS_RECOVERY[self.row_code]  # a lookup: np.isin cost ~20 us a tick
+        """(m,) bool: the recovery rows (slacked safety, obstacle and wall rows). Read-only."""
+        if "recovery" not in self.memo:
+            mask = (self.slack_of_row >= 0) & _IS_RECOVERY[self.row_code]  # a lookup: np.isin cost ~20 us a tick
+            mask.flags.writeable = False
+            self.memo["recovery"] = mask
+        return self.memo["recovery"]
 
     def clusters(self) -> list[np.ndarray]:
         """The robots coupled by rows, as connected components (each an array of robot
@@ -275,7 +299,7 @@ class QPProblem:
 
     def save(self, path) -> None:
         """Write the problem to an .npz for offline replay."""
-        np.savez(path, **{k: np.asarray(v) for k, v in self.__dict__.items()})
+        np.savez(path, **{k: np.asarray(v) for k, v in self.__dict__.items() if k != "memo"})
 
 
 def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarray,
@@ -286,27 +310,32 @@ def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarr
     row order. The groups of rows are joined first and G's entries made for all of them at
     once (a handful of numpy calls per tick, not a dozen per group): for every row its
     coef_i on u_i, for a pair row its coef_j on u_j, for a slacked row 1 on its slack."""
-    u_nom = np.asarray(u_nom, dtype=float)
-    n = u_nom.shape[0]
-    nu = 2 * n
-    rows = [r for r in rows if len(r)]
-    if rows:
-        lengths = [len(r) for r in rows]
-        ri = np.concatenate([r.i for r in rows]).astype(np.int64)
-        rj = np.concatenate([r.j for r in rows]).astype(np.int64)
-        coef_i = np.concatenate([r.coef_i for r in rows]).astype(float).reshape(-1, 2)
-        coef_j = np.concatenate([r.coef_j for r in rows]).astype(float).reshape(-1, 2)
-        h_l = np.concatenate([r.lower for r in rows]).astype(float)
-        h_u = np.concatenate([r.upper for r in rows]).astype(float)
-        code = np.repeat(np.array([_CODE[r.kind] for r in rows], dtype=np.int8), lengths)
-        tag = np.concatenate([r.tag if r.tag is not None else np.full(len(r), -1) for r in rows]).astype(np.int64)
-        slacked = np.repeat(np.array([r.slacked for r in rows], dtype=bool), lengths)
-        weight = np.repeat([float(slack_weight if r.weight is None else r.weight) for r in rows], lengths)
-    else:
-        ri = rj = tag = np.zeros(0, np.int64)
-        coef_i = coef_j = np.zeros((0, 2))
-        h_l = h_u = weight = np.zeros(0)
-        code, slacked = np.zeros(0, np.int8), np.zeros(0, bool)
+    return QPAssembler().build(u_nom, rows, x_l, x_u, slack_weight)
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """What a problem's rows fix apart from their numbers (see QPAssembler); read-only arrays."""
+
+    n_slack: int
+    p_diag: np.ndarray
+    g_row: np.ndarray
+    g_col: np.ndarray
+    row_code: np.ndarray
+    row_tag: np.ndarray
+    row_robots: np.ndarray
+    slack_of_row: np.ndarray
+    pair: np.ndarray  # (m,) bool, the rows on two robots
+    q_slack: np.ndarray  # (S,) the slacks' weights
+    memo: dict
+
+
+def _structure(nu: int, rows: list[Rows], ri: np.ndarray, rj: np.ndarray, slack_weight: float) -> _Structure:
+    lengths = [len(r) for r in rows]
+    code = np.repeat(np.array([_CODE[r.kind] for r in rows], dtype=np.int8), lengths)
+    tag = np.concatenate([r.tag if r.tag is not None else np.full(len(r), -1) for r in rows]).astype(np.int64)
+    slacked = np.repeat(np.array([r.slacked for r in rows], dtype=bool), lengths)
+    weight = np.repeat([float(slack_weight if r.weight is None else r.weight) for r in rows], lengths)
     m = len(ri)
     n_slack = int(slacked.sum())
     slack_of_row = np.full(m, -1, np.int64)
@@ -315,13 +344,55 @@ def build_qp(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarr
     pair = rj >= 0
     g_row = np.concatenate([row, row, row[pair], row[pair], row[slacked]])
     g_col = np.concatenate([2 * ri, 2 * ri + 1, 2 * rj[pair], 2 * rj[pair] + 1, slack_of_row[slacked]])
-    g_val = np.concatenate([coef_i[:, 0], coef_i[:, 1], coef_j[pair, 0], coef_j[pair, 1], np.ones(n_slack)])
     p_diag = np.concatenate([np.full(nu, 2.0), np.zeros(n_slack)])
-    q = np.concatenate([-2.0 * u_nom.reshape(-1), weight[slacked]])
-    xl = np.concatenate([np.asarray(x_l, float).reshape(-1), np.zeros(n_slack)])
-    xu = np.concatenate([np.asarray(x_u, float).reshape(-1), np.full(n_slack, np.inf)])
-    return QPProblem(n, n_slack, p_diag, q, g_row, g_col, g_val, h_l, h_u, xl, xu, code, tag,
-                     np.stack([ri, rj], axis=1), slack_of_row)
+    arrays = (p_diag, g_row, g_col, code, tag, np.stack([ri, rj], axis=1), slack_of_row, pair, weight[slacked])
+    for a in arrays:
+        a.flags.writeable = False  # shared by the problems of later ticks
+    return _Structure(n_slack, *arrays, memo={})
+
+
+class QPAssembler:
+    """`build_qp` for a caller that builds one problem a tick (the controller). What depends
+    only on the rows' structure (their kinds, robots, slacks, weights and tags: the pattern of
+    G, P, the rows' labels, and the checks and counts on them) is made once per structure and
+    shared, read-only, by the problems of later ticks until the structure changes; at N = 5 it
+    changes on few ticks (the Verlet list keeps the pairs, an edge's state changes rarely).
+    Each tick's numbers (q, G's values, the bounds) are new. The problem is the same, entry
+    for entry, as a fresh `build_qp` makes."""
+
+    def __init__(self):
+        self._key: tuple | None = None
+        self._structure: _Structure | None = None
+
+    def build(self, u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarray,
+              slack_weight: float) -> QPProblem:
+        u_nom = np.asarray(u_nom, dtype=float)
+        n = u_nom.shape[0]
+        nu = 2 * n
+        rows = [r for r in rows if len(r)]
+        if rows:
+            ri = np.concatenate([r.i for r in rows]).astype(np.int64)
+            rj = np.concatenate([r.j for r in rows]).astype(np.int64)
+            coef_i = np.concatenate([r.coef_i for r in rows]).astype(float).reshape(-1, 2)
+            coef_j = np.concatenate([r.coef_j for r in rows]).astype(float).reshape(-1, 2)
+            h_l = np.concatenate([r.lower for r in rows]).astype(float)
+            h_u = np.concatenate([r.upper for r in rows]).astype(float)
+        else:
+            ri = rj = np.zeros(0, np.int64)
+            coef_i = coef_j = np.zeros((0, 2))
+            h_l = h_u = np.zeros(0)
+        key = (nu, float(slack_weight), ri.tobytes(), rj.tobytes(),
+               tuple((r.kind, len(r), r.slacked, r.weight, None if r.tag is None else np.asarray(r.tag).tobytes())
+                     for r in rows))
+        if key != self._key:
+            self._key, self._structure = key, _structure(nu, rows, ri, rj, slack_weight)
+        st = self._structure
+        g_val = np.concatenate([coef_i.T.ravel(), coef_j[st.pair].T.ravel(), np.ones(st.n_slack)])
+        q = np.concatenate([-2.0 * u_nom.reshape(-1), st.q_slack])
+        xl = np.concatenate([np.asarray(x_l, float).reshape(-1), np.zeros(st.n_slack)])
+        xu = np.concatenate([np.asarray(x_u, float).reshape(-1), np.full(st.n_slack, np.inf)])
+        return QPProblem(n, st.n_slack, st.p_diag, q, st.g_row, st.g_col, g_val, h_l, h_u, xl, xu, st.row_code,
+                         st.row_tag, st.row_robots, st.slack_of_row, st.memo)
 
 
 @dataclass
@@ -367,6 +438,7 @@ class Solver:
         self.settings = (eps_abs, eps_rel, max_iter)
         self._solver = None
         self._pattern: tuple | None = None
+        self._arrays: tuple | None = None  # the read-only pattern arrays the pattern was taken from
         self.setups = 0
         self.updates = 0
 
@@ -385,8 +457,11 @@ class Solver:
             G = problem.g_dense() if m else None
         else:
             G = problem.g_csc() if m else None
-        # P = diag(p_diag) is a function of the pattern (2 per velocity, 0 per slack): an update keeps it
-        pattern = (problem.n_vars, m, problem.g_row.tobytes(), problem.g_col.tobytes(), problem.p_diag.tobytes())
+        # P = diag(p_diag) is a function of the pattern (2 per velocity, 0 per slack): an update keeps it;
+        # a QPAssembler's problems of one structure share these very arrays (read-only)
+        arrays = (problem.g_row, problem.g_col, problem.p_diag)
+        same = self._arrays is not None and all(a is b for a, b in zip(arrays, self._arrays))
+        pattern = self._pattern if same else (problem.n_vars, m, *(a.tobytes() for a in arrays))
         hl, hu = (problem.h_l, problem.h_u) if m else (None, None)
         if self._solver is not None and pattern == self._pattern:
             self._solver.update(c=problem.q, G=G, h_l=hl, h_u=hu, x_l=problem.x_l, x_u=problem.x_u)
@@ -397,9 +472,10 @@ class Solver:
             self._solver.setup(P=P, c=problem.q, G=G, h_l=hl, h_u=hu, x_l=problem.x_l, x_u=problem.x_u)
             self._pattern = pattern
             self.setups += 1
+        self._arrays = arrays if all(not a.flags.writeable for a in arrays) else None
         status = self._solver.solve()
         if status != piqp.PIQP_SOLVED:
-            self._solver, self._pattern = None, None  # never update from a failed state
+            self._solver, self._pattern, self._arrays = None, None, None  # never update from a failed state
             return status, np.zeros(0), 0
         result = self._solver.result
         return status, np.asarray(result.x, dtype=float).reshape(-1), int(result.info.iter)

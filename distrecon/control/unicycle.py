@@ -95,7 +95,10 @@ def limit_wheels(v, omega, track: float, wheel_limit: float):
         scale = wheel_limit / max(rim, 1e-300) if rim > wheel_limit else 1.0
         return v * scale, omega * scale
     v, w = np.asarray(v, dtype=float), np.asarray(omega, dtype=float)
-    rim = np.maximum(np.abs(v + w * track / 2), np.abs(v - w * track / 2))
+    half = w * track / 2
+    rim = np.maximum(np.abs(v + half), np.abs(v - half))
+    if not rim.max(initial=0.0) > wheel_limit:  # no rim too fast (or NaN: it stays NaN either way)
+        return v, w
     scale = np.where(rim > wheel_limit, wheel_limit / np.maximum(rim, 1e-300), 1.0)
     return v * scale, w * scale
 

@@ -343,8 +343,7 @@ class CoordinatorCore:
         # a state is stale once it is state_timeout older than its link usually delivers it (the
         # age a robot's new states have when first used: a 500 ms link is slow, not silent)
         new = (self.state_seq >= 0) & (self.state_seq != self._aged_seq)
-        for i in np.flatnonzero(new):
-            self.link_age.push(i, float(max(0.0, state_age[i])))
+        self.link_age.push_many(np.flatnonzero(new), np.fmax(0.0, state_age[new]))
         self._aged_seq = self.state_seq.copy()
         usual = self.link_age.median(np.zeros(len(new)))
         timeout = self.world.runtime.state_timeout + usual

@@ -46,3 +46,20 @@ def test_percentiles_of_a_deque_a_generator_and_an_array_agree():
     expect = p50_p99_ms(np.array(values))
     assert p50_p99_ms(deque(values, maxlen=1000)) == expect == p50_p99_ms(v for v in values)
     assert p50_p99_ms(deque()) == {"p50_ms": None, "p99_ms": None} == p50_p99_ms(iter(()))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.dictionaries(st.integers(0, 4), st.floats(0.0, 10.0), max_size=5), max_size=60),
+       st.integers(1, 9))
+def test_a_batch_of_pushes_is_those_pushes_one_by_one(batches, window):
+    """push_many (one sample for several series at once, as the coordinator takes a tick's
+    states) leaves the windows as the same pushes one at a time."""
+    many, one = RollingWindows(5, window), RollingWindows(5, window)
+    fallback = np.full(5, -1.0)
+    for batch in batches:
+        many.push_many(np.array(list(batch), dtype=np.int64), np.array(list(batch.values()), dtype=float))
+        for i, value in batch.items():
+            one.push(i, value)
+        np.testing.assert_array_equal(many.median(fallback), one.median(fallback))
+        np.testing.assert_array_equal(many.maximum(fallback), one.maximum(fallback))
+        np.testing.assert_array_equal(many.has(), one.has())
