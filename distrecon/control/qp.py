@@ -181,17 +181,18 @@ class QPProblem:
                 and self.h_u.shape == self.row_code.shape == (m,) and self.h_l.shape == (m,)
                 and self.g_row.shape == self.g_col.shape == self.g_val.shape):
             return False
-        if "structure_ok" not in self.memo:
-            self.memo["structure_ok"] = self._structure_plainly_valid()
-        if not self.memo["structure_ok"]:
+        structure = (self.p_diag, self.g_row, self.g_col, self.row_code)
+        checked = self.memo.get("structure_checked")
+        if checked is None or any(a is not b for a, b in zip(structure, checked[0])):  # new, or an array replaced
+            self.memo["structure_checked"] = checked = (structure, self._structure_plainly_valid(),
+                                                        _IS_BARRIER[self.row_code])
+        if not checked[1]:
             return False
-        if "barrier" not in self.memo:
-            self.memo["barrier"] = _IS_BARRIER[self.row_code]
         with np.errstate(invalid="ignore"):
             return (bool(np.isfinite(np.concatenate((self.q, self.g_val))).all())
                     and bool((np.concatenate((self.x_l, self.h_l)) <= np.concatenate((self.x_u, self.h_u))).all())
                     and bool((self.h_l < np.inf).all()) and bool((self.h_u > -np.inf).all())
-                    and bool((self.h_l[self.memo["barrier"]] > -np.inf).all()))
+                    and bool((self.h_l[checked[2]] > -np.inf).all()))
 
     def _structure_plainly_valid(self) -> bool:
         """The checks on what a QPAssembler shares between ticks: row kinds, P, the pattern."""
@@ -333,9 +334,10 @@ class _Structure:
 def _structure(nu: int, rows: list[Rows], ri: np.ndarray, rj: np.ndarray, slack_weight: float) -> _Structure:
     lengths = [len(r) for r in rows]
     code = np.repeat(np.array([_CODE[r.kind] for r in rows], dtype=np.int8), lengths)
-    tag = np.concatenate([r.tag if r.tag is not None else np.full(len(r), -1) for r in rows]).astype(np.int64)
+    tag = np.concatenate([r.tag if r.tag is not None else np.full(len(r), -1) for r in rows] or [np.zeros(0)])
+    tag = tag.astype(np.int64)
     slacked = np.repeat(np.array([r.slacked for r in rows], dtype=bool), lengths)
-    weight = np.repeat([float(slack_weight if r.weight is None else r.weight) for r in rows], lengths)
+    weight = np.repeat(np.array([float(slack_weight if r.weight is None else r.weight) for r in rows]), lengths)
     m = len(ri)
     n_slack = int(slacked.sum())
     slack_of_row = np.full(m, -1, np.int64)

@@ -263,3 +263,60 @@ def test_speed_rows_follow_the_speed_scale_from_tick_to_tick():
         np.testing.assert_array_equal(a.h_u[rows], b.h_u[b.row_code == speed])
         np.testing.assert_array_equal(a.h_l[rows], b.h_l[b.row_code == speed])
         assert a.h_u[rows][:8].max() == pytest.approx(3.0 * scale[0] * np.cos(np.pi / 16))
+
+
+def _fields(problem) -> dict:
+    return {k: v for k, v in problem.__dict__.items() if k != "memo"}
+
+
+def test_the_assembler_builds_what_build_qp_builds_and_shares_only_the_structure():
+    """A QPAssembler's problems, tick after tick with the structure kept, changed and back,
+    are entry for entry those of a fresh build_qp; problems of one structure share its arrays
+    (read-only) and PIQP's setup, and a new structure gets new ones."""
+    from distrecon.control.qp import QPAssembler, Solver, single_rows
+
+    rng = np.random.default_rng(7)
+    pairs = np.array([[0, 1], [0, 2], [1, 2]])
+
+    def rows_of(structure: int) -> list:
+        p = rng.normal(size=(3, 2))
+        rows = [cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), rng.normal(size=3))]
+        if structure >= 1:  # a slacked, tagged group
+            rows.append(cbf_rows("reconnect", pairs[:2], barriers.comm_grad(p, pairs[:2]), rng.normal(size=2),
+                                 slacked=True, tag=np.array([0, 1])))
+        if structure >= 2:  # a single-robot group with a weight of its own
+            rows.append(single_rows("speed", np.array([2]), rng.normal(size=(1, 2)), [-1.0], [1.0]))
+        return rows
+
+    assembler, solver = QPAssembler(), Solver(dense=True)
+    last = None
+    for structure in (0, 0, 1, 1, 1, 2, 0, 0):
+        rows, u_nom = rows_of(structure), rng.normal(size=(3, 2))
+        x_l, x_u = np.full((3, 2), -2.0), np.full((3, 2), 2.0)
+        got, fresh = assembler.build(u_nom, rows, x_l, x_u, 1e4), build_qp(u_nom, rows, x_l, x_u, 1e4)
+        for name, value in _fields(fresh).items():
+            np.testing.assert_array_equal(getattr(got, name), value, err_msg=name)
+        assert got.count_rows() == fresh.count_rows()
+        np.testing.assert_array_equal(got.recovery_mask(), fresh.recovery_mask())
+        got.validate()
+        if last is not None:
+            shared = last[0] == structure
+            assert (got.g_row is last[1].g_row and got.p_diag is last[1].p_diag) is shared
+        assert not got.g_row.flags.writeable and not got.row_code.flags.writeable
+        setups = solver.setups
+        solver.solve(got)
+        assert solver.setups == setups + (last is None or last[0] != structure)
+        last = (structure, got)
+
+
+def test_a_replaced_array_is_checked_again():
+    """The structure's checks are kept for the arrays they were made on: a problem whose
+    pattern is replaced by a bad one is refused, not passed on a kept verdict."""
+    p = np.array([[-1.0, 0.0], [1.0, 0.0]])
+    pairs = np.array([[0, 1]])
+    prob = build_qp(np.zeros((2, 2)), [cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), np.ones(1))],
+                    *FREE, 1e4)
+    prob.validate()
+    prob.g_col = np.array([0, 1, 2, 99])
+    with pytest.raises(QPError, match="pattern indices"):
+        prob.validate()
