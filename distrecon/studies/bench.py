@@ -2,7 +2,8 @@
 
     distrecon bench loop   control-loop latency (state published -> command applied at the
                            world) in realtime for N = 5, 20 and 100, the raw Zenoh round trip
-                           measured in the same run (and the latencies as multiples of it),
+                           measured in the same run, back to back and after 45 ms asleep
+                           (and the latencies as multiples of the first),
                            lockstep speed on patrol5 through `up`, and `distrecon run` as a
                            whole command on patrol5 (60 s) and scale100 (10 s); then
                            `floors`: each performance target beside the best this host
@@ -36,8 +37,9 @@ log = logging.getLogger(__name__)
 
 
 
-def zenoh_round_trip(samples: int = 1000, payload: int = 200) -> dict:
-    """Ping-pong between this process and a child process over loopback peers (s)."""
+def zenoh_round_trip(samples: int = 1000, payload: int = 200, idle: float = 0.0) -> dict:
+    """Ping-pong between this process and a child process over loopback peers (s); with `idle`
+    > 0 both sleep that long (s) before each ping, as a loop's processes do between ticks."""
     port = free_port()
     run = f"bench-{os.getpid()}"
     with ZenohBus(SessionOptions(listen=(f"tcp/127.0.0.1:{port}",)), run) as bus:
@@ -54,6 +56,8 @@ def zenoh_round_trip(samples: int = 1000, payload: int = 200) -> dict:
             times = []
             for k in range(samples + 50):
                 got.clear()
+                if idle > 0:
+                    time.sleep(idle)
                 start = time.perf_counter()
                 bus.publish("ping", data)
                 if not got.wait(5):
@@ -63,7 +67,7 @@ def zenoh_round_trip(samples: int = 1000, payload: int = 200) -> dict:
         finally:
             child.terminate()
             child.wait(10)
-    return {"samples": samples, "payload_bytes": payload, **p50_p99_ms(times)}
+    return {"samples": samples, "payload_bytes": payload, "idle_s": idle, **p50_p99_ms(times)}
 
 
 def _up(world_path: Path, out: Path, clock: str, overrides: dict) -> dict:
@@ -98,10 +102,15 @@ def _variant(path: Path, out_dir: Path, tag: str, variant: str) -> Path:
     return dst
 
 
+IDLE = 0.045  # s: how long the processes on a 20 Hz loop's path sleep between a tick's bursts
+
+
 def loop(seconds: float = 20.0) -> dict:
     """The `bench loop` figures: each as shipped (the channel process, one agent per process)
     and lean (aux direct, all agents in one process)."""
-    out = {"machine": {"cpus": os.cpu_count()}, "zenoh_round_trip": zenoh_round_trip()}
+    out = {"machine": {"cpus": os.cpu_count()}, "zenoh_round_trip": zenoh_round_trip(),
+           # the same after each side slept most of a 20 Hz tick, as the loop's processes do
+           "zenoh_round_trip_after_idle": zenoh_round_trip(300, idle=IDLE)}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         gen = tmp / "patrol20.toml"
@@ -169,8 +178,9 @@ def floors(loop: dict) -> list[dict]:
     the code of the cell's critical part sets, whatever the rest of the loop costs):
 
     * a realtime latency cannot be below the coordinator's tick (compute and publish, its
-      status's p50 / p99) plus the hops on the path at the measured one-way wire time (half
-      the round trip; 4 hops through the channel process, 2 without);
+      status's p50 / p99) plus the hops on the path at the measured one-way wire time between
+      processes that slept as the loop's do (half the round trip after idle, or half the
+      back-to-back one if that was not measured; 4 hops through the channel process, 2 without);
     * lockstep cannot run faster than the team's CPU seconds allow on this host's cores (the
       sum over its processes over the cores), nor than its busiest process alone;
     * `run` cannot be faster than a fresh interpreter's imports plus the controller's QP
@@ -178,7 +188,7 @@ def floors(loop: dict) -> list[dict]:
 
     Each row: the figure, the target, what was measured, the best the bound allows, and
     whether the bound leaves the target reachable (None where no bound applies: misses)."""
-    rtt = loop.get("zenoh_round_trip", {})
+    rtt = loop.get("zenoh_round_trip_after_idle") or loop.get("zenoh_round_trip", {})
     cpus = loop.get("machine", {}).get("cpus") or 1
     rows = []
     for path, figure, op, target in TARGETS:

@@ -9,7 +9,8 @@ def loop_result() -> dict:
     """A `bench loop` result with made-up but consistent cells."""
     return {
         "machine": {"cpus": 2},
-        "zenoh_round_trip": {"p50_ms": 0.3, "p99_ms": 0.8},
+        "zenoh_round_trip": {"p50_ms": 0.1, "p99_ms": 0.2},
+        "zenoh_round_trip_after_idle": {"p50_ms": 0.3, "p99_ms": 0.8},
         "realtime": {
             "N=5 shipped": {"latency_p50_ms": 7.0, "latency_p99_ms": 11.0, "deadline_misses": 0, "world_ticks": 200,
                             "coordinator_compute_ms_p50": 2.0, "coordinator_compute_ms_p99": 3.0, "hops": 4},
@@ -34,7 +35,7 @@ def test_every_target_has_a_row_and_the_bounds_follow_from_the_cells():
     rows = by_figure(floors(loop_result()))
     assert len(rows) == len(TARGETS)
     p50 = rows["realtime / N=5 shipped", "latency_p50_ms"]
-    assert p50["bound"] == pytest.approx(2.0 + 4 * 0.15)  # the tick, then four hops at half the round trip
+    assert p50["bound"] == pytest.approx(2.0 + 4 * 0.15)  # the tick, then four hops at half the idle round trip
     assert (p50["met"], p50["bound_allows_target"]) == (False, False)
     p99 = rows["realtime / N=20 shipped", "latency_p99_ms"]
     assert p99["bound"] == pytest.approx(9.0 + 4 * 0.4) and p99["met"] and p99["bound_allows_target"]
@@ -48,6 +49,13 @@ def test_every_target_has_a_row_and_the_bounds_follow_from_the_cells():
     assert run["bound"] == pytest.approx(60.0 / 1.3) and run["bound_allows_target"] is False
     assert rows["run / scale100_10s", "sim_per_wall"]["bound"] == pytest.approx(10.0)
     assert rows["run / scale100_10s", "sim_per_wall"]["bound_allows_target"] is True
+
+
+def test_without_the_idle_round_trip_the_back_to_back_one_bounds_the_hops():
+    loop = loop_result()
+    del loop["zenoh_round_trip_after_idle"]
+    p50 = by_figure(floors(loop))["realtime / N=5 shipped", "latency_p50_ms"]
+    assert p50["bound"] == pytest.approx(2.0 + 4 * 0.05)
 
 
 def test_the_busiest_process_bounds_lockstep_when_the_cores_do_not():
