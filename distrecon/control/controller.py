@@ -301,8 +301,7 @@ class Controller:
         sched = self.scheduler
         pairs = sched.pairs
         d_edges = barriers.pair_offsets(p, pairs)  # the union edges' offsets, shared by their rows below
-        dist2_edges = barriers.squared_distances(d_edges)
-        h = self.world.comm_radius_ctrl**2 - dist2_edges
+        h = barriers.comm_h(p, pairs, self.world.comm_radius_ctrl, d_edges)
         hdot_nom = barriers.comm_h_dot(p, u_nom, pairs, d_edges)
         gap = np.sqrt(barriers.squared_distances(barriers.pair_offsets(centres, pairs)))
         live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait

@@ -77,7 +77,10 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
         if key in ("qp", "nodes", "rejected_messages"):
             continue
         assert same(m_run[key], m_up[key]), key
-    assert {k: v for k, v in m_run["qp"].items() if "ms" not in k} == {k: v for k, v in m_up["qp"].items() if "ms" not in k}
+    def counts(qp: dict) -> dict:  # the QP's counts; its times (ms, and the seconds summed) differ run to run
+        return {k: v for k, v in qp.items() if not (k.endswith("_ms") or k.endswith("_s"))}
+
+    assert counts(m_run["qp"]) == counts(m_up["qp"])
 
 
 @pytest.mark.realtime
