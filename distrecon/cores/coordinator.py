@@ -292,9 +292,10 @@ class CoordinatorCore:
         for old in [tick for tick in self.sent if tick <= k - KEPT_TICKS]:
             del self.sent[old], self.sent_stamp[old], self.sent_valid[old]
         out = []
+        commands, valid = step.commands.tolist(), valid_until.tolist()  # floats in one call, not 3 N
         for i, rid in enumerate(self.world.ids):
-            out.append((keys.cmd(rid), schemas.command(rid, k, t, self.modes[i], step.commands[i], k,
-                                                       valid_until=float(valid_until[i]), instance=self.instance)))
+            out.append((keys.cmd(rid), schemas.command(rid, k, t, self.modes[i], commands[i], k,
+                                                       valid_until=valid[i], instance=self.instance)))
         if self.world.local.enabled:
             out.extend(self.plans(k, t, poses))
         out.append((keys.status(), schemas.coord_status(

@@ -93,6 +93,11 @@ def _floats(values, n: int | None = None) -> list[float]:
     return out
 
 
+def _rows(rows) -> list[list[float]]:
+    """Rows of numbers as lists of floats; an array's rows through its tolist(), one call for all."""
+    return [_floats(r) for r in (rows.tolist() if hasattr(rows, "tolist") else rows)]
+
+
 def robot_state(robot: str, seq: int, stamp: float, pose, twist, applied=None, heard=None, local: bool = False) -> dict:
     """applied: (tick of the coordinator's command in force or -1, run time it began to act); heard:
     (tick of the newest command that arrived, accepted or not, or -1, run time it arrived); or None.
@@ -218,7 +223,7 @@ def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, 
         "window": None if window is None else {"index": window.index, "start": window.start,
                                                "t_max_trigger": window.t_max_trigger,
                                                "deadline": window.deadline},
-        "u_nom": [_floats(r) for r in u_nom], "u": [_floats(r) for r in step.u],
+        "u_nom": _rows(u_nom), "u": _rows(step.u),
         "qp": {"status": step.status, "fallback": bool(step.fallback), "solve_ms": float(step.solve_ms),
                "assemble_ms": float(step.assemble_ms), "rows": dict(step.rows),
                "slack_total": float(step.slack_total), "backend": step.backend,
