@@ -52,7 +52,7 @@ from scipy.spatial import cKDTree
 from distrecon.control import barriers, unicycle
 from distrecon.control.controller import RECOVERY_WEIGHT, reconnection_rows, wall_bounds
 from distrecon.control.laws import ReconnectionLaw
-from distrecon.control.qp import (QPError, QPProblem, Rows, Solver, build_qp, cbf_rows, single_rows, solve,
+from distrecon.control.qp import (QPAssembler, QPError, QPProblem, Rows, Solver, cbf_rows, single_rows, solve,
                                   split_violated)
 from distrecon.world.model import CLASS_K, Arena, Control, Obstacle
 from distrecon.world.policy import Policy, PolicyError
@@ -283,6 +283,7 @@ class SafetyFilter:
         self.polygon_normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
         self.recovery_weight = RECOVERY_WEIGHT * self.slack_weight
         self._solver: Solver | None = None
+        self._assembler = QPAssembler()  # keeps the problem's structure while it is unchanged
         self.solves = 0
         self.fallbacks = 0
         self.last_problem: QPProblem | None = None  # for replay (QPProblem.save)
@@ -412,7 +413,7 @@ class SafetyFilter:
         rows = self._safety_rows(p) + self._obstacle_rows(p) + list(extra) + self._speed_rows(poses)
         x_l, x_u, walls = self._bounds(p)
         rows += walls
-        problem = build_qp(u_pt, rows, x_l, x_u, self.slack_weight)
+        problem = self._assembler.build(u_pt, rows, x_l, x_u, self.slack_weight)
         self.last_problem = problem
         recovery = problem.recovery_mask()
         rr = problem.row_robots[recovery]

@@ -43,7 +43,7 @@ from distrecon.control import barriers, unicycle
 from distrecon.control.controller import (RECOVERY_WEIGHT, obstacle_rows, polygon_normals, speed_bounds, speed_rows,
                                           wall_bounds)
 from distrecon.control.laws import ReconnectionLaw
-from distrecon.control.qp import QPError, Rows, Solver, build_qp, solve, split_violated
+from distrecon.control.qp import QPAssembler, QPError, Rows, Solver, solve, split_violated
 from distrecon.world.model import World
 
 HALF = 0.5  # a local neighbour's share of a pair's barrier
@@ -126,6 +126,7 @@ class LocalSafety:
         self.law = (ReconnectionLaw.for_policy(policy, r.c, r.rho, r.alpha, r.m, world.control.mu_cap)
                     if policy.schedules else None)
         self.solver = Solver(True)
+        self.assembler = QPAssembler()  # keeps the problem's structure while it is unchanged
         self.solves = 0
         self.fallbacks = 0
 
@@ -170,8 +171,8 @@ class LocalSafety:
             x_l, x_u = np.maximum(x_l, -half), np.minimum(x_u, half)
         if edge is not None and self.law is not None:
             rows.append(self._reconnection_row(p[0], t, edge))
-        problem = build_qp(np.asarray(u_nom, dtype=float).reshape(1, 2), rows, x_l, x_u,
-                           self.world.control.slack_weight)
+        problem = self.assembler.build(np.asarray(u_nom, dtype=float).reshape(1, 2), rows, x_l, x_u,
+                                       self.world.control.slack_weight)
         self.solves += 1
         try:
             sol = solve(problem, dense=True, solver=self.solver)
