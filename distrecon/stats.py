@@ -66,16 +66,14 @@ class RollingWindows:
     def maximum(self, fallback: np.ndarray) -> np.ndarray:
         """(n,) the largest sample of each series' window; fallback[i] where series i has none."""
         if self._maxima is None:
-            if self._count.min() > 0:
-                self._maxima = np.fmax.reduce(self._buf, axis=1)  # skips nan, as nanmax at a third of the cost
-            else:
-                self._maxima = np.full(len(self._count), np.nan)
-                has = self.has()
-                if has.any():
-                    self._maxima[has] = np.fmax.reduce(self._buf[has], axis=1)
+            self._maxima = np.full(len(self._count), np.nan)
+            has = self.has()
+            if has.any():
+                self._maxima[has] = np.fmax.reduce(self._buf[has], axis=1)  # skips nan, as nanmax at a third of the cost
         return self._or_fallback(self._maxima, fallback)
 
     def _or_fallback(self, values: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+        """A copy of values (kept for later calls), fallback where a series has no sample."""
         if self._count.min() > 0:  # every series has samples: the fallback is not needed
             return values.copy()
         return np.where(self.has(), values, np.asarray(fallback, dtype=float))

@@ -134,7 +134,7 @@ def loop(seconds: float = 20.0) -> dict:
                     "coordinator_wait_ms_p50": coord.get("tick_wait_ms_p50"),
                     "coordinator_compute_ms_p50": coord.get("tick_compute_ms_p50"),
                     "coordinator_compute_ms_p99": coord.get("tick_compute_ms_p99"),
-                    "hops": 2 if variant == "lean" or (n == 100 and variant == "shipped") else 4,
+                    "hops": 4 if "channel" in m["nodes"] else 2,  # through the channel process, or direct
                     "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"],
                     "latency_p50_over_round_trip": p50 / rtt if p50 is not None and rtt else None,
                     "latency_p99_over_round_trip": p99 / rtt if p99 is not None and rtt else None,
@@ -199,7 +199,7 @@ def floors(loop: dict) -> list[dict]:
         if figure == "miss_fraction" and cell.get("world_ticks"):
             measured = cell.get("deadline_misses", 0) / cell["world_ticks"]
         elif figure in ("latency_p50_ms", "latency_p99_ms"):
-            q = figure[8:11]  # p50 / p99
+            q = figure.split("_")[1]  # p50 / p99
             compute, wire = cell.get(f"coordinator_compute_ms_{q}"), rtt.get(f"{q}_ms")
             if compute is not None and wire is not None:
                 bound = compute + cell.get("hops", 4) * wire / 2
