@@ -24,7 +24,8 @@ Clocks:
 * realtime: a fixed-rate loop on the monotonic clock; commands are applied as they are taken
   in (every command waiting at once, the engine integrated up to that instant first); late
   ticks are counted as deadline misses; the command latency (state published to command
-  applied) is measured. The world owns the run's clock: t = 0 at its first tick, announced as
+  applied) is measured, over the whole run and without its first STARTUP seconds (every process
+  pays its first ticks there at once, on the same cores: latency_steady_*). The world owns the run's clock: t = 0 at its first tick, announced as
   RunStart (the wall-clock epoch) before the first states and again with every status, so that
   every process ages states and dates commands on the same clock.
 """
@@ -51,6 +52,7 @@ log = logging.getLogger(__name__)
 RESUME_SPREAD = 10  # ticks the robots' newest recorded states may lie apart in a resume point
 LATENCY_RECENT = 4000  # samples (200 s at 20 Hz) the world's mid-run latency percentiles cover
 COMMAND_BATCH = 10_000  # commands a realtime world takes in before it looks at its clock again
+STARTUP = 1.0  # s of run time whose ticks latency_steady_* leave out (the start-up: ~4 ticks of 20-100 ms at N = 20)
 LOCAL_WAIT = 2.0  # s of wall time a lockstep tick waits for a live agent's local command (as the channel's AGENT_WAIT)
 
 
@@ -69,6 +71,7 @@ class WorldNode(Node):
         self.ticks = world.ticks
         self.state_sent_at: dict[int, float] = {}  # realtime: tick -> monotonic publish time
         self.latency: deque = deque(maxlen=100_000)  # s, state published -> command applied
+        self.latency_steady: deque = deque(maxlen=100_000)  # the same for the ticks after STARTUP
         # one subscription for all the channel delivers to us, so its markers come in order
         self.subscribe(keys.aux_inbox(keys.WORLD) if self.channel else "robot/*/cmd")
         self.local = world.local.enabled
@@ -258,6 +261,8 @@ class WorldNode(Node):
                     sent = self.state_sent_at.get(msg["tick"])
                     if sent is not None:
                         self.latency.append(now - sent)
+                        if msg["tick"] * self.dt >= STARTUP:
+                            self.latency_steady.append(now - sent)
             now = time.monotonic()
             self.engine.advance(now - start - engine_t)
             engine_t = now - start
@@ -286,13 +291,15 @@ class WorldNode(Node):
         return True
 
     def _update_latency_counters(self, recent: int | None = None) -> None:
-        """latency_p50_ms/p99 over the whole run, or mid-run over the `recent` newest samples
-        (a percentile of 100 000 costs ~7 ms, paid on the tick it is taken)."""
-        if self.latency:
-            values = self.latency if recent is None else itertools.islice(reversed(self.latency), recent)
-            p = p50_p99_ms(values)
-            self.counters["latency_p50_ms"], self.counters["latency_p99_ms"] = p["p50_ms"], p["p99_ms"]
-            self.counters["latency_samples"] = len(self.latency)
+        """latency_p50_ms/p99 (and latency_steady_*, after STARTUP) over the whole run, or mid-run
+        over the `recent` newest samples (a percentile of 100 000 costs ~7 ms, paid on the tick
+        it is taken)."""
+        for name, samples in (("latency", self.latency), ("latency_steady", self.latency_steady)):
+            if samples:
+                values = samples if recent is None else itertools.islice(reversed(samples), recent)
+                p = p50_p99_ms(values)
+                self.counters[f"{name}_p50_ms"], self.counters[f"{name}_p99_ms"] = p["p50_ms"], p["p99_ms"]
+                self.counters[f"{name}_samples"] = len(samples)
 
 
 def main(world: World, bus: Bus, clock: Clock, require=None, gui: bool = False, resume: bool = False) -> int:

@@ -130,6 +130,9 @@ def loop(seconds: float = 20.0) -> dict:
                 out["realtime"][tag] = {
                     "sim_seconds": m["duration_s"], "latency_p50_ms": p50,
                     "latency_p99_ms": p99, "deadline_misses": world.get("deadline_misses", 0),
+                    # the same without the run's first second (nodes/world.py STARTUP)
+                    "latency_steady_p50_ms": world.get("latency_steady_p50_ms"),
+                    "latency_steady_p99_ms": world.get("latency_steady_p99_ms"),
                     "world_ticks": round(m["duration_s"] * 20), "coordinator_ticks": coord.get("ticks"),
                     "coordinator_wait_ms_p50": coord.get("tick_wait_ms_p50"),
                     "coordinator_compute_ms_p50": coord.get("tick_compute_ms_p50"),
@@ -187,7 +190,9 @@ def floors(loop: dict) -> list[dict]:
       assembly and solves (`qp.assemble_solve_s`, itself a lower bound of the controller).
 
     Each row: the figure, the target, what was measured, the best the bound allows, and
-    whether the bound leaves the target reachable (None where no bound applies: misses)."""
+    whether the bound leaves the target reachable (None where no bound applies: misses). A
+    latency row also gives the figure without the run's first second (`steady`, `steady_met`):
+    the verdict `met` is the whole run's."""
     rtt = loop.get("zenoh_round_trip_after_idle") or loop.get("zenoh_round_trip", {})
     cpus = loop.get("machine", {}).get("cpus") or 1
     rows = []
@@ -195,7 +200,7 @@ def floors(loop: dict) -> list[dict]:
         cell = loop
         for part in path:
             cell = cell.get(part, {}) if isinstance(cell, dict) else {}
-        measured, bound = cell.get(figure), None
+        measured, bound, steady = cell.get(figure), None, {}
         if figure == "miss_fraction" and cell.get("world_ticks"):
             measured = cell.get("deadline_misses", 0) / cell["world_ticks"]
         elif figure in ("latency_p50_ms", "latency_p99_ms"):
@@ -203,6 +208,8 @@ def floors(loop: dict) -> list[dict]:
             compute, wire = cell.get(f"coordinator_compute_ms_{q}"), rtt.get(f"{q}_ms")
             if compute is not None and wire is not None:
                 bound = compute + cell.get("hops", 4) * wire / 2
+            value = cell.get(f"latency_steady_{q}_ms")
+            steady = {"steady": value, "steady_met": None if value is None else _COMPARE[op](value, target)}
         elif path[0] == "lockstep_patrol5_kinematic" and cell.get("cpu_s"):
             cpu = [c for c in cell["cpu_s"].values() if c]
             if cpu and cell.get("sim_seconds"):
@@ -212,7 +219,7 @@ def floors(loop: dict) -> list[dict]:
         met = None if measured is None else _COMPARE[op](measured, target)
         reachable = None if bound is None else _COMPARE[op](bound, target)
         rows.append({"cell": " / ".join(path), "figure": figure, "target": f"{op} {target}", "measured": measured,
-                     "met": met, "bound": bound, "bound_allows_target": reachable})
+                     "met": met, "bound": bound, "bound_allows_target": reachable, **steady})
     return rows
 
 

@@ -93,6 +93,9 @@ def test_up_realtime_patrol5(tmp_path):
     assert m["safety_ok"]
     world = m["nodes"]["world"]
     assert world["latency_samples"] > 1000 and world["latency_p50_ms"] > 0
+    # without the first second: 20 ticks of 5 robots fewer (a few more if a tick was missed)
+    assert 0 < world["latency_samples"] - world["latency_steady_samples"] <= 5 * 30
+    assert 0 < world["latency_steady_p50_ms"] <= world["latency_steady_p99_ms"]
 
 
 @pytest.mark.realtime

@@ -15,6 +15,7 @@ def loop_result() -> dict:
             "N=5 shipped": {"latency_p50_ms": 7.0, "latency_p99_ms": 11.0, "deadline_misses": 0, "world_ticks": 200,
                             "coordinator_compute_ms_p50": 2.0, "coordinator_compute_ms_p99": 3.0, "hops": 4},
             "N=20 shipped": {"latency_p50_ms": 10.0, "latency_p99_ms": 24.0, "deadline_misses": 1, "world_ticks": 200,
+                             "latency_steady_p50_ms": 9.0, "latency_steady_p99_ms": 14.0,
                              "coordinator_compute_ms_p50": 4.0, "coordinator_compute_ms_p99": 9.0, "hops": 4},
             "N=100 channel": {"deadline_misses": 3, "world_ticks": 200},
         },
@@ -39,6 +40,9 @@ def test_every_target_has_a_row_and_the_bounds_follow_from_the_cells():
     assert (p50["met"], p50["bound_allows_target"]) == (False, False)
     p99 = rows["realtime / N=20 shipped", "latency_p99_ms"]
     assert p99["bound"] == pytest.approx(9.0 + 4 * 0.4) and p99["met"] and p99["bound_allows_target"]
+    assert (p99["steady"], p99["steady_met"]) == (14.0, True)  # without the run's first second
+    assert (p50["steady"], p50["steady_met"]) == (None, None)  # a cell without the figure: no verdict
+    assert "steady" not in rows["realtime / N=20 shipped", "deadline_misses"]
     misses = rows["realtime / N=100 channel", "miss_fraction"]
     assert misses["measured"] == pytest.approx(0.015) and misses["met"] is False and misses["bound"] is None
     assert rows["realtime / N=20 shipped", "deadline_misses"]["met"] is False
