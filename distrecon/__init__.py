@@ -10,8 +10,8 @@ The control core needs no processes:
 The package's folders are its layers, each importing only those below it (docs/design.md,
 "Layout"; the rule is checked by import-linter in the tests):
 
-    cli > studies > launch > bridges > nodes > analysis | transport | engines > cores > protocol
-        > control > world
+    cli > studies > launch > bridges > nodes > analysis > transport | engines > cores
+        > protocol | filters > control > world
 """
 
 from __future__ import annotations
