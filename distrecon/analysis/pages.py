@@ -34,7 +34,11 @@ def redraw_compare(out: Path) -> dict:
     from distrecon.analysis.plots import Run, all_figures
     from distrecon.analysis.snapshots import render
 
-    dirs = [out / policy_dir(p) for p in read_json(out / "compare.json")["policies"]]
+    listed = read_json(out / "compare.json")
+    policies = listed.get("policies") if isinstance(listed, dict) else None
+    if not isinstance(policies, list) or not all(isinstance(p, str) for p in policies):
+        raise TraceError(f"{out / 'compare.json'}: not a compare's results (no list of policies)")
+    dirs = [out / policy_dir(p) for p in policies]
     if not dirs:
         raise TraceError(f"{out}: compare.json lists no run that completed")
     runs = [Run.load(d) for d in dirs]
@@ -43,7 +47,7 @@ def redraw_compare(out: Path) -> dict:
     figures = all_figures(runs, out / "figures")
     world = runs[0].trace.world
     for run in runs:
-        end = world.duration
+        end = run.metrics.get("duration_s") or world.duration  # what ran, if a run ended early
         render(run.trace, [0.0, end / 2, end], out / policy_dir(run.label) / "figures")
     metrics = {r.label: r.metrics for r in runs}
     claims = check_claims(metrics)
@@ -123,6 +127,24 @@ def compare_markdown(world: World, metrics: dict, claims, figures, out: Path) ->
 # --- single runs -------------------------------------------------------------------------------------
 
 
+def _run_outcome(m: dict) -> list[str]:
+    """The lines that say how the run went, before its numbers: the outcome (as the summary
+    prints it: an early end, a truncated trace, a broken promise), the processes that did not
+    exit cleanly and the restarts (`up`'s `run` record)."""
+    from distrecon.analysis.metrics import outcome
+
+    lines = [f"**{outcome(m)[1]}**", ""]
+    run = m.get("run") or {}
+    failed = {name: how for name, how in (run.get("processes") or {}).items() if how != "exit code 0"}
+    if failed:
+        lines += ["Processes that did not exit cleanly: " + ", ".join(f"{name} ({how})" for name, how in failed.items())
+                  + ".", ""]
+    if run.get("restarts"):
+        lines += ["Restarted: " + ", ".join(f"{name} {n} time{'s' if n != 1 else ''}"
+                                           for name, n in run["restarts"].items()) + ".", ""]
+    return lines
+
+
 def run_report(run_dir: Path) -> Path:
     """figures/ and report.md for one run directory (what `up` leaves)."""
     from distrecon.analysis.plots import Run, all_figures
@@ -130,8 +152,9 @@ def run_report(run_dir: Path) -> Path:
     run = Run.load(run_dir)
     figures = all_figures([run], run_dir / "figures")
     claims = [c for c in check_claims({run.label: run.metrics}) if c.held is not None]
-    m = run.metrics
-    parts = [f"# Run `{run_dir.name}`: `{run.trace.world.name}` with {run.label}", "", metrics_table({run.label: m})]
+    m = _recomputed(run_dir, run.metrics)  # with up's record of the processes and restarts
+    parts = [f"# Run `{run_dir.name}`: `{run.trace.world.name}` with {run.label}", "", *_run_outcome(m),
+             metrics_table({run.label: m})]
     if claims:
         parts.append(claims_markdown(claims, run.trace.world.name))
     aoi = m.get("age_of_information") or {}
@@ -243,7 +266,8 @@ def summary(metrics: dict) -> str:
                      f"(Tp_max did not cover them)")
     mp = metrics["min_pair_distance"]
     lines.append(f"safety: min pair distance {mp:.3f} m vs R_s {metrics['safety_radius']:.3f} m -> "
-                 f"{'ok' if metrics['safety_ok'] else 'VIOLATED'}" if mp is not None else "safety: single robot")
+                 f"{'ok' if metrics['safety_ok'] else 'VIOLATED'}" if mp is not None
+                 else "safety: single robot" if metrics.get("n_robots", 2) < 2 else "safety: no pair of robots recorded")
     lines.append(f"joint connectivity: {metrics['joint_connectivity_ok']}   windows satisfied: "
                  f"{metrics['windows_satisfied']}/{metrics['windows_judged']}")
     dev, dist = metrics["mean_control_deviation"], metrics["mean_distance_to_target"]

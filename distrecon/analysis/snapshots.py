@@ -46,7 +46,9 @@ def _bar(bc, a, b, width, rgba, z=0.012):
 
 
 def render(trace: Trace, times: list[float], out_dir: str | Path, trail: float = 10.0) -> list[Path]:
-    """Write <out_dir>/snapshot_<t>.png for each time t (s). Returns the paths written."""
+    """Write <out_dir>/snapshot_<t>.png for each time t (s), named by the tick drawn (the first
+    at or after t at which every robot's state is known; times after the trace's end draw its
+    last: a tick asked for twice is drawn once). Returns the paths written."""
     world = trace.world
     s = Series(trace)
     if not len(s.stamps):
@@ -58,11 +60,8 @@ def render(trace: Trace, times: list[float], out_dir: str | Path, trail: float =
     complete = np.flatnonzero(np.isfinite(s.poses).all(axis=(1, 2)))
     if not len(complete):
         raise ValueError(f"{trace.path}: no tick at which every robot's state is known")
-    paths = []
-    for t in times:
-        k = int(complete[min(np.searchsorted(s.stamps[complete], t - 1e-9), len(complete) - 1)])
-        paths.append(_render_one(world, s, k, urdf if urdf.is_file() else None, out, trail))
-    return paths
+    ticks = [int(complete[min(np.searchsorted(s.stamps[complete], t - 1e-9), len(complete) - 1)]) for t in times]
+    return [_render_one(world, s, k, urdf if urdf.is_file() else None, out, trail) for k in dict.fromkeys(ticks)]
 
 
 def _render_one(world, s: Series, k: int, urdf: Path | None, out: Path, trail: float) -> Path:

@@ -284,6 +284,19 @@ def default_out(world: World, suffix: str) -> Path:
     return path
 
 
+def output_dir(path: Path, flag: str = "--out") -> Path:
+    """`path` made (with its parents) to write a run or a study into; UsageError, one line,
+    if it is a file or cannot be made (a parent that is a file, no permission, a read-only or
+    full file system)."""
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{flag} {path}: a file, not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UsageError(f"{flag} {path}: cannot make the directory ({exc.strerror or exc})") from None
+    return path
+
+
 def progress(args) -> bool:
     return not getattr(args, "quiet", False) and sys.stderr.isatty()
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from distrecon.cli import args as a
 from distrecon.errors import RunFailure, UsageError
+from distrecon.world.load import MAX_TIME
 from distrecon.world.model import ENGINES
 
 log = logging.getLogger("distrecon")
@@ -52,9 +53,7 @@ def cmd_run(args) -> int:
     if not feas.ok:
         log.warning("%s: the prescribed-time guarantee does not hold (%s); running anyway",
                     world.source, "; ".join(feas.problems))
-    out = Path(args.out) if args.out else a.default_out(world, "")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: a file, not a directory")
+    out = a.output_dir(Path(args.out) if args.out else a.default_out(world, ""))
     metrics, trace = run_trace(world, out, world_text=text, faults_text=a.faults_text(args),
                                overrides=a.overrides(args), progress=a.progress(args))
     if args.snapshots:
@@ -70,7 +69,7 @@ def cmd_compare(args) -> int:
     from distrecon.studies.compare import compare
 
     a.load(args)  # validate the world (and faults) before starting workers
-    out = Path(args.out)
+    out = a.output_dir(Path(args.out))
     try:
         result = compare(args.world, args.policies, out, faults=args.faults, overrides=a.overrides(args),
                          workers=args.jobs, progress=a.progress(args))
@@ -84,16 +83,21 @@ def cmd_compare(args) -> int:
     return 0
 
 
+SWEEP_MAX_ROBOTS = 1000  # a generated team's union graph is a spanning tree over all N^2 / 2 pairs of homes
+
+
 def cmd_sweep(args) -> int:
     from distrecon.studies.sweep import sweep
 
     a.load(args)
-    if any(n < 2 for n in args.robots) or any(t <= 0 for t in args.windows) or args.configs < 1:
-        raise UsageError("--robots must be >= 2, --windows > 0 s, --configs >= 1")
+    if (any(not 2 <= n <= SWEEP_MAX_ROBOTS for n in args.robots) or args.configs < 1
+            or any(not 0 < t <= MAX_TIME / 2 for t in args.windows)):  # two windows a world
+        raise UsageError(f"--robots must be in [2, {SWEEP_MAX_ROBOTS}], --windows in (0, {MAX_TIME / 2:g}] s, "
+                         f"--configs >= 1")
     varied = [key for key, _ in args.vary or ()]
     if len(set(varied)) < len(varied):
         raise UsageError(f"--vary: a key is given twice ({', '.join(varied)})")
-    out = Path(args.out)
+    out = a.output_dir(Path(args.out))
     result = sweep(args.world, args.robots, args.windows, args.configs, out, engine=args.engine or "kinematic",
                    vary=dict(args.vary or ()), workers=args.jobs, progress=a.progress(args))
     print((out / "report.md").read_text())
@@ -117,7 +121,7 @@ def cmd_tune(args) -> int:
         raise UsageError(f"--simulate {args.simulate}: the number of candidates to run, >= 0")
     if args.margin is not None and args.margin < 1.0:
         raise UsageError(f"--margin {args.margin:g}: must be >= 1 (c = the largest the speed limits allow / margin)")
-    out = Path(args.out) if args.out else a.default_out(world, "-tune")
+    out = a.output_dir(Path(args.out) if args.out else a.default_out(world, "-tune"))
     data = apply_overrides(tomllib.loads(text), a.overrides(args), args.world)
     result = tune(world, data, str(args.world), out, simulate=args.simulate, margin=args.margin,
                   engine=args.engine or "kinematic", workers=args.jobs, progress=a.progress(args))
@@ -168,6 +172,7 @@ def cmd_animate(args) -> int:
     try:
         trace = open_trace(Path(args.run))  # TraceError if it is neither a run directory nor a trace
         out = Path(args.out) if args.out else trace.path.parent / "figures" / "animation.gif"
+        a.output_dir(out.parent, flag=f"--out {out}: its directory")
         result = animate(trace, out, fps=args.fps, speed=args.speed, width_px=args.width, progress=a.progress(args))
     except (TraceError, AnimationError) as exc:
         raise UsageError(str(exc)) from None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import sys
 from pathlib import Path
@@ -17,9 +18,7 @@ def cmd_up(args) -> int:
     from distrecon.launch.up import Topology, Up
 
     world, _ = a.load(args)
-    out = Path(args.out) if args.out else a.default_out(world, f"-{args.clock}")
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: a file, not a directory")
+    out = a.output_dir(Path(args.out) if args.out else a.default_out(world, f"-{args.clock}"))
     if args.listen and not args.router:
         raise UsageError("--listen is the router's endpoint: it needs --router")
     try:
@@ -31,10 +30,11 @@ def cmd_up(args) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     code = up.run()
-    times = args.snapshots if args.snapshots is not None else [0.0, world.duration / 2, world.duration]
     metrics_path = out / "metrics.json"
     if metrics_path.exists() and not args.no_report:
         try:
+            ran = json.loads(metrics_path.read_text()).get("duration_s") or world.duration  # a run ended early: what ran
+            times = args.snapshots if args.snapshots is not None else [0.0, ran / 2, ran]
             if times:
                 snapshots(out, times)
             from distrecon.analysis.pages import run_report
@@ -42,8 +42,6 @@ def cmd_up(args) -> int:
             log.info("report %s", run_report(out))
         except ValueError as exc:
             log.warning("no figures: %s", exc)
-    import json
-
     a.json_result(args, {"exit_code": code, "out": out, "trace": out / "trace.mcap",
                          "metrics": json.loads(metrics_path.read_text()) if metrics_path.exists() else None})
     return code

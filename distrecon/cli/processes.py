@@ -4,6 +4,7 @@ router, bridge, fake-ros2-robot. Each opens its Zenoh session and calls its node
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 from distrecon.cli import args as a
 from distrecon.errors import UsageError
@@ -90,8 +91,9 @@ def cmd_recorder(args) -> int:
     from distrecon.nodes import recorder as node
 
     world, text = a.load(args)
+    out = a.output_dir(Path(args.out))
     with _bus(args) as bus:
-        return node.main(world, bus, args.out, text, _clock(args), a.faults_text(args), a.overrides(args),
+        return node.main(world, bus, out, text, _clock(args), a.faults_text(args), a.overrides(args),
                          owns_run=args.owns_run, gulp=args.gulp)
 
 

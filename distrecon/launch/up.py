@@ -407,7 +407,14 @@ class Up:
             self.decoder.reject(schemas.Rejected("unusable", f"{type(exc).__name__}: {exc}"[:200]), key)
 
     def _wait_ready(self) -> bool:
+        """Every process started here announced itself, and so did those the simulated world
+        waits for that `--without` left to someone else (a channel started on another host):
+        a run that cannot start fails here, naming them, not in the world's first tick."""
         names = {t for c in self.children for t in c.tokens}
+        elsewhere = set() if "world" in self.topology.without else set(processes.world_waits_for(self.world)) - names
+        if elsewhere:
+            log.info("waiting for %s, not started here (--without)", ", ".join(sorted(elsewhere)))
+        names |= elsewhere
         deadline = time.monotonic() + READY_TIMEOUT
         while not names <= self.alive:
             self._drain(0.05)
@@ -415,7 +422,11 @@ class Up:
             if self.failure or self.interrupted.is_set():
                 return False
             if time.monotonic() > deadline:
-                self.failure = f"not ready after {READY_TIMEOUT:.0f} s: {', '.join(sorted(names - self.alive))}"
+                missing = names - self.alive
+                self.failure = f"not ready after {READY_TIMEOUT:.0f} s: {', '.join(sorted(missing))}" + (
+                    " (not started here: --without; start it elsewhere"
+                    + (", or run with --aux direct" if processes.CHANNEL in missing else "") + ")"
+                    if missing & elsewhere else "")
                 return False
         log.info("all %d processes ready", len(names))
         self.ready_at = time.monotonic()

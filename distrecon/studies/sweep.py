@@ -87,8 +87,9 @@ def sweep(world_path: str, robots: list[int], windows: list[float], configs: int
     template = load_world(world_path)
     combos = combinations(vary or {})
     for combo in combos:  # a bad key or value is the user's error, found before the first run
-        parse_world(sweep_world(template, robots[0], windows[0], 0, engine, combo),
-                    source=f"sweep --vary {', '.join(f'{k}={v:g}' for k, v in combo.items())}", check_assets=False)
+        setting = f"sweep --robots {robots[0]} --windows {windows[0]:g}" + (
+            f" --vary {', '.join(f'{k}={v:g}' for k, v in combo.items())}" if combo else "")
+        parse_world(sweep_world(template, robots[0], windows[0], 0, engine, combo), source=setting, check_assets=False)
     settings = [(n, T, combo, c) for n in robots for T in windows for combo in combos for c in range(configs)]
     jobs = [(_sweep_one, to_toml(sweep_world(template, n, T, c, engine, combo)),
              str(out / "runs" / _run_name(n, T, combo, c))) for n, T, combo, c in settings]

@@ -73,6 +73,7 @@ MAX_TIME = 1.0e6  # s: durations and times of a world file (11.6 days)
 MAX_TICKS = 10**8  # control ticks of a run
 MAX_WINDOWS = 10**6  # reconnection windows of a run
 MAX_ROBOTS = 10_000  # robots of a world
+LOCAL_HORIZON_MAX = 60.0  # s: the longest a local command may stand ([local] horizon)
 # "package.module:callable", an attribute path allowed after the colon (as in entry points)
 _IMPORT_PATH = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
 
@@ -324,11 +325,17 @@ def _data(t: _Table) -> DataConfig:
 
 def _local(t: _Table, runtime: Runtime, control) -> LocalLayer:
     """[local]: `after` must leave the agent time to take over before the world's watchdog
-    (runtime.cmd_timeout) stops the robot, and a local command must outlive one control tick."""
+    (runtime.cmd_timeout) stops the robot, and a local command must outlive one control tick
+    (checked where the layer runs: a slow control rate is no error in a world without it)."""
     dt = 1.0 / control.rate
-    lo = LocalLayer(enabled=t.boolean("enabled", False),
+    enabled = t.boolean("enabled", False)
+    if enabled and dt > LOCAL_HORIZON_MAX:
+        raise WorldError(t.source, "control.rate", f"at least 1/{LOCAL_HORIZON_MAX:g} Hz with [local] enabled (a local "
+                         f"command must outlive a control tick, for at most {LOCAL_HORIZON_MAX:g} s)", control.rate)
+    lo = LocalLayer(enabled=enabled,
                     after=t.number("after", 0.2, low=0.0, high=runtime.cmd_timeout, high_open=True),
-                    horizon=t.number("horizon", 0.25, low=dt, high=60.0))
+                    horizon=t.number("horizon", max(0.25, dt) if enabled else 0.25,
+                                     low=dt if enabled else 0.0, low_open=not enabled, high=LOCAL_HORIZON_MAX))
     t.close()
     return lo
 
@@ -615,6 +622,9 @@ def _check_consistency(w: World) -> None:
     src = w.source
     if w.ticks > MAX_TICKS:
         raise WorldError(src, "duration", f"at most {MAX_TICKS} control ticks (duration x control.rate)", w.duration)
+    if w.ticks < 1:  # a run with no control tick would report "complete, safe" having done nothing
+        raise WorldError(src, "duration", f"at least one control tick ({w.control.dt:g} s at control.rate "
+                         f"{w.control.rate:g} Hz)", w.duration)
     if (w.duration - w.reconnection.window.start) / w.reconnection.window.length > MAX_WINDOWS:
         raise WorldError(src, "reconnection.window.length", f"a window length giving at most {MAX_WINDOWS} windows "
                          f"in the run's {w.duration:g} s", w.reconnection.window.length)

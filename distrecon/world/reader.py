@@ -7,6 +7,7 @@ type and range and raises one `WorldError` naming the file, the key and what was
 
 from __future__ import annotations
 
+import difflib
 import math
 from typing import Any
 
@@ -25,8 +26,19 @@ class WorldError(UsageError, ValueError):
         where = f"{source}: {key}" if key else source
         msg = f"{where}: expected {expected}"
         if has_got:
-            msg += f", got {got!r}"
+            msg += f", got {_plain(got)!r}"
         super().__init__(msg)
+
+
+def _plain(value: Any) -> Any:
+    """A value as the user wrote it: numpy scalars (a computed point) as Python numbers, in lists
+    and tuples too, so that a message reads [40.0, 0.0] and not [np.float64(40.0), ...]."""
+    if isinstance(value, (list, tuple)):
+        return type(value)(_plain(v) for v in value)
+    if type(value).__module__ == "numpy":
+        tolist = getattr(value, "tolist", None)  # a scalar's is its Python number, an array's a list
+        return tolist() if callable(tolist) else value
+    return value
 
 
 # --------------------------------------------------------------------------------------------
@@ -56,7 +68,9 @@ class Table:
         self.seen.add(name)
         if name not in self.data:
             if default is ...:
-                self.fail(name, "this required key", has_got=False)
+                near = difflib.get_close_matches(name, [k for k in self.data if isinstance(k, str)], n=1)
+                self.fail(name, "this required key" + (f" (is {self.key(near[0])!r} a misspelling of it?)"
+                                                       if near else ""), has_got=False)
             return default
         return self.data[name]
 

@@ -77,3 +77,9 @@ def test_snapshots_are_rendered_headless(tmp_path):
     img = np.asarray(Image.open(pngs[-1]))
     assert img.shape[0] > 300 and img.shape[1] > 500
     assert len(np.unique(img.reshape(-1, img.shape[2]), axis=0)) > 20  # robots, edges, walls, not a blank
+    # times past the trace's end draw its last tick, once (an early-ended run's middle and end)
+    from distrecon.analysis.snapshots import render
+    from distrecon.protocol.trace import open_trace
+
+    again = render(open_trace(tmp_path), [2.0, 30.0, 60.0], tmp_path / "late")
+    assert [p.name for p in again] == [pngs[-1].name] and len(list((tmp_path / "late").iterdir())) == 1

@@ -244,15 +244,26 @@ def test_report_on_a_folder_of_runs_redraws_each_and_keeps_what_up_recorded(tmp_
 
     world = load_world(WORLDS / "reconnect2.toml", overrides={"duration": 1.0})
     for name in ("a", "b"):
-        run(world, tmp_path / "runs" / name, world_text=(WORLDS / "reconnect2.toml").read_text())
+        run(world, tmp_path / "runs" / name, world_text=(WORLDS / "reconnect2.toml").read_text(),
+            overrides={"duration": 1.0})
     metrics_a = tmp_path / "runs" / "a" / "metrics.json"
-    metrics_a.write_text(json.dumps({**json.loads(metrics_a.read_text()), "run": {"wall_s": 1.5}}))
+    # as up records a run whose agent was killed once and restarted, and whose coordinator died
+    up_record = {"wall_s": 1.5, "processes": {"world": "exit code 0", "coordinator": "killed by SIGKILL"},
+                 "restarts": {"agents/r1.r2": 1}}
+    metrics_a.write_text(json.dumps({**json.loads(metrics_a.read_text()), "run": up_record}))
     before = metrics_a.read_text()
     assert report(tmp_path / "runs") == [tmp_path / "runs" / d / "report.md" for d in ("a", "b")]
     assert metrics_a.read_text() == before
+    # the page says how the run went before its numbers: the outcome, what died, what restarted
+    page_a = (tmp_path / "runs" / "a" / "report.md").read_text().splitlines()
+    assert page_a[2] == "**outcome: complete, safe, every judged window satisfied**"
+    assert "Processes that did not exit cleanly: coordinator (killed by SIGKILL)." in page_a
+    assert "Restarted: agents/r1.r2 1 time." in page_a
+    page_b = (tmp_path / "runs" / "b" / "report.md").read_text()
+    assert "outcome: complete" in page_b and "Restarted" not in page_b and "did not exit" not in page_b
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["a", "b"]
     merged = _recomputed(tmp_path / "runs" / "a", {"windows": []})
-    assert merged["run"] == {"wall_s": 1.5} and merged["windows"] == []
+    assert merged["run"] == up_record and merged["windows"] == []
 
 
 def test_unusable_results_are_one_line_and_exit_2(tmp_path):
@@ -261,11 +272,14 @@ def test_unusable_results_are_one_line_and_exit_2(tmp_path):
 
     (tmp_path / "sweep").mkdir()
     (tmp_path / "sweep" / "sweep.json").write_text("{not json")
+    (tmp_path / "cmp").mkdir()
+    (tmp_path / "cmp" / "compare.json").write_text('{"x": 1}')  # JSON, but not a compare's
     world = load_world(WORLDS / "reconnect2.toml")
     (tmp_path / "died").mkdir()
     with TraceWriter(tmp_path / "died" / "trace.mcap", world.ids) as tw:  # the meta record, then nothing
         tw.write("meta", meta_message(world, (WORLDS / "reconnect2.toml").read_text()))
     cases = [(["report", str(tmp_path / "sweep")], "sweep.json: unreadable"),
+             (["report", str(tmp_path / "cmp")], "compare.json: not a compare's results"),
              (["report", str(tmp_path / "died")], "no robot state recorded"),
              (["report", str(tmp_path / "nowhere")], "not a directory"),
              (["compare", str(WORLDS / "reconnect2.toml"), "--policies", "ptcbf:15,ptcbf:15.0", "--out",

@@ -220,6 +220,11 @@ def test_a_trace_elsewhere_does_not_import_the_nominal_controller():
     (["validate", "patrol5", "--set", "channel.outages=3"], "channel.outages: expected an array"),
     (["validate", "patrol5", "--set", "channel.partitions=1"], "channel.partitions: expected an array"),
     (["validate", "patrol5", "--set", "seed=-1"], "seed: expected an integer in [0,"),
+    (["run", "reconnect2", "--duration", "0.01"], "duration: expected at least one control tick (0.02 s"),
+    (["sweep", "patrol5", "--robots", "100000", "--out", "never-made"], "--robots must be in [2, 1000]"),
+    (["sweep", "patrol5", "--windows", "1e308", "--out", "never-made"], "--windows in (0, 500000] s"),
+    (["validate", "patrol5", "--set", "control.rate=0.001", "--set", "local.enabled=true"],
+     "control.rate: expected at least 1/60 Hz with [local] enabled"),
 ])
 def test_extreme_values_in_files_and_flags_are_one_line_and_exit_2(argv, message, capsys):
     """Values that once gave a traceback, a hang or a 763 MiB allocation (issue 13)."""
@@ -236,3 +241,40 @@ def test_an_out_that_names_a_file_is_one_line(tmp_path, capsys):
     (tmp_path / "afile").write_text("")
     assert main(["run", "reconnect2", "--out", str(tmp_path / "afile")]) == 2
     assert "a file, not a directory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "reconnect2"], ["up", "reconnect2"], ["compare", "reconnect2", "--policies", "adaptive_ptcbf"],
+    ["sweep", "patrol5", "--robots", "3", "--windows", "20", "--configs", "1"], ["tune", "patrol5", "--simulate", "0"],
+    ["recorder", "reconnect2"],
+], ids=lambda argv: argv[0])
+def test_an_out_that_cannot_be_made_is_one_line_and_exit_2(argv, tmp_path, capsys):
+    """A parent that is a file (or no permission, a read-only disk): refused before anything
+    runs, as a usage error (it once ended in NotADirectoryError from mkdir)."""
+    from distrecon.cli import main
+
+    (tmp_path / "afile").write_text("")
+    assert main([*argv, "--out", str(tmp_path / "afile" / "sub")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "cannot make the directory" in err and "Traceback" not in err, err
+
+
+def test_the_local_layers_horizon_is_checked_against_the_tick_only_where_the_layer_runs():
+    """A 3 Hz world without [local] once failed on local.horizon (a default it never set)."""
+    slow = {**patched(), "control": {**patched()["control"], "rate": 3.0}}
+    assert parse_world(slow, source="w.toml", check_assets=False).control.rate == 3.0
+    on = parse_world({**slow, "local": {"enabled": True}}, source="w.toml", check_assets=False)
+    assert on.local.horizon == pytest.approx(1 / 3)  # the default outlives a tick
+    with pytest.raises(WorldError, match=r"local.horizon: expected a number in \[0.333333, 60\], got 0.25"):
+        parse_world({**slow, "local": {"enabled": True, "horizon": 0.25}}, source="w.toml", check_assets=False)
+
+
+def test_a_missing_required_key_names_a_near_miss_and_errors_show_plain_numbers():
+    import numpy as np
+
+    data = patched()
+    data["durration"] = data.pop("duration")
+    with pytest.raises(WorldError, match=r"duration: expected this required key \(is 'durration' a misspelling"):
+        parse_world(data, source="w.toml", check_assets=False)
+    assert str(WorldError("w.toml", "k", "x", [np.float64(40.0), (np.int64(3), np.zeros(2))])) == \
+        "w.toml: k: expected x, got [40.0, (3, [0.0, 0.0])]"
