@@ -47,7 +47,8 @@ def redraw_compare(out: Path) -> dict:
     figures = all_figures(runs, out / "figures")
     world = runs[0].trace.world
     for run in runs:
-        end = run.metrics.get("duration_s") or world.duration  # what ran, if a run ended early
+        end = run.metrics.get("duration_s")  # what ran, if a run ended early
+        end = world.duration if end is None else end
         render(run.trace, [0.0, end / 2, end], out / policy_dir(run.label) / "figures")
     metrics = {r.label: r.metrics for r in runs}
     claims = check_claims(metrics)

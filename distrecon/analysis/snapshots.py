@@ -46,9 +46,9 @@ def _bar(bc, a, b, width, rgba, z=0.012):
 
 
 def render(trace: Trace, times: list[float], out_dir: str | Path, trail: float = 10.0) -> list[Path]:
-    """Write <out_dir>/snapshot_<t>.png for each time t (s), named by the tick drawn (the first
-    at or after t at which every robot's state is known; times after the trace's end draw its
-    last: a tick asked for twice is drawn once). Returns the paths written."""
+    """Write <out_dir>/snapshot_<tttt.tt>s.png for each time t (s), named by the time of the tick
+    drawn: the first at or after t at which every robot's state is known (times past the end:
+    the last such tick; a tick asked for twice is drawn once). Returns the paths written."""
     world = trace.world
     s = Series(trace)
     if not len(s.stamps):

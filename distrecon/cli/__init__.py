@@ -78,6 +78,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("distrecon: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except OSError as exc:  # the system refused a file we write (a full or read-only disk): the run could not be done
+        logging.getLogger("distrecon").debug("the refusal", exc_info=True)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"distrecon: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_FAIL
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -285,15 +286,23 @@ def default_out(world: World, suffix: str) -> Path:
 
 
 def output_dir(path: Path, flag: str = "--out") -> Path:
-    """`path` made (with its parents) to write a run or a study into; UsageError, one line,
-    if it is a file or cannot be made (a parent that is a file, no permission, a read-only or
-    full file system)."""
-    if path.exists() and not path.is_dir():
-        raise UsageError(f"{flag} {path}: a file, not a directory")
+    """`path`, checked before any work as a place to write a run or a study into (it is made
+    later, by what writes it: a command refused after this check leaves nothing behind).
+    UsageError, one line, if it is a file, or the nearest part of it that exists is a file or a
+    directory we may not write in. What only trying can tell (a read-only or full file system)
+    fails when it is made: one line and exit 1 (`cli.main`)."""
     try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"{flag} {path}: cannot make the directory ({exc.strerror or exc})") from None
+        if path.exists() and not path.is_dir():
+            raise UsageError(f"{flag} {path}: a file, not a directory")
+        parent = path
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir():
+            raise UsageError(f"{flag} {path}: cannot make the directory ({parent} is a file)")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise UsageError(f"{flag} {path}: cannot make the directory (no permission to write in {parent})")
+    except OSError as exc:  # a part of the path we may not even look at
+        raise UsageError(f"{flag} {path}: unusable ({exc.strerror or exc})") from None
     return path
 
 

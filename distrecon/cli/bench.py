@@ -53,12 +53,14 @@ def cmd_bench(args) -> int:
 
         result = fault_matrix.latency_sweep(args.latencies, seconds=args.seconds)
     elif args.what == "qp":
+        if args.plot:  # drawn after the benchmark: a path that cannot take it is refused before
+            a.output_dir(Path(args.plot).parent, flag=f"--plot {args.plot}: its directory")
         result = bench.qp(sizes=args.sizes)
-        if args.plot:
-            bench.plot_qp(result, Path(args.plot))
     else:  # messages
         result = bench.messages(sizes=[n for n in args.sizes if n <= 500])
-    print(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2), flush=True)  # the numbers first: a figure that fails cannot lose them
+    if args.what == "qp" and args.plot:
+        bench.plot_qp(result, Path(args.plot))
     return 0
 
 

@@ -122,6 +122,8 @@ def cmd_tune(args) -> int:
     if args.margin is not None and args.margin < 1.0:
         raise UsageError(f"--margin {args.margin:g}: must be >= 1 (c = the largest the speed limits allow / margin)")
     out = a.output_dir(Path(args.out) if args.out else a.default_out(world, "-tune"))
+    if args.write:  # written after the runs: a path that cannot take it is refused before them
+        a.output_dir(Path(args.write).parent, flag=f"--write {args.write}: its directory")
     data = apply_overrides(tomllib.loads(text), a.overrides(args), args.world)
     result = tune(world, data, str(args.world), out, simulate=args.simulate, margin=args.margin,
                   engine=args.engine or "kinematic", workers=args.jobs, progress=a.progress(args))
@@ -172,7 +174,7 @@ def cmd_animate(args) -> int:
     try:
         trace = open_trace(Path(args.run))  # TraceError if it is neither a run directory nor a trace
         out = Path(args.out) if args.out else trace.path.parent / "figures" / "animation.gif"
-        a.output_dir(out.parent, flag=f"--out {out}: its directory")
+        a.output_dir(out.parent, flag=f"--out {out}: its directory" if args.out else "the animation's directory")
         result = animate(trace, out, fps=args.fps, speed=args.speed, width_px=args.width, progress=a.progress(args))
     except (TraceError, AnimationError) as exc:
         raise UsageError(str(exc)) from None

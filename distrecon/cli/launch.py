@@ -33,7 +33,8 @@ def cmd_up(args) -> int:
     metrics_path = out / "metrics.json"
     if metrics_path.exists() and not args.no_report:
         try:
-            ran = json.loads(metrics_path.read_text()).get("duration_s") or world.duration  # a run ended early: what ran
+            ran = json.loads(metrics_path.read_text()).get("duration_s")  # a run that ended early: what ran
+            ran = world.duration if ran is None else ran
             times = args.snapshots if args.snapshots is not None else [0.0, ran / 2, ran]
             if times:
                 snapshots(out, times)
@@ -104,7 +105,8 @@ def add(sub) -> None:
                    help="per-process Zenoh configs DIR/<process>.json5 or DIR/default.json5 (distrecon deploy)")
     g.add_argument("--without", action="append", choices=processes.OPTIONAL,
                    help="do not start this process: world when robot bridges take its place (realtime); "
-                        "agents when they run on the robots (distrecon deploy --agents-on-robots)")
+                        "agents when they run on the robots (distrecon deploy --agents-on-robots); channel when "
+                        "it runs elsewhere (up waits for it, and for agents left out beside a simulated world)")
     g.add_argument("--run", type=keys.run_id, help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
                    "robot bridges must be given the same")
     p.add_argument("--live", nargs="?", type=a.port, const=8765, metavar="PORT",

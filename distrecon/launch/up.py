@@ -5,7 +5,9 @@ child connects to; children listen on loopback too and mesh through gossip. A `T
 otherwise: with `router`, up starts a Zenoh router and every process, up included, is its
 client; with `config_dir`, each process opens its session from DIR/<name>.json5 (or
 DIR/default.json5) as `distrecon deploy` writes them (TLS, credentials, a remote router); with
-`without = {"world"}`, robot bridges on the robots take the world's place. Children run in their own
+`without = {"world"}`, robot bridges on the robots take the world's place (with `"channel"` or
+`"agents"` beside a simulated world, those are started elsewhere: up waits for them as for its
+own, and names them if they never come). Children run in their own
 sessions (process groups), so a Ctrl-C reaches only `up`, which then stops them in order:
 SIGINT, then SIGTERM, then SIGKILL, by PID. Readiness and crashes are seen through liveliness
 tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. Supervision
@@ -422,11 +424,11 @@ class Up:
             if self.failure or self.interrupted.is_set():
                 return False
             if time.monotonic() > deadline:
-                missing = names - self.alive
-                self.failure = f"not ready after {READY_TIMEOUT:.0f} s: {', '.join(sorted(missing))}" + (
-                    " (not started here: --without; start it elsewhere"
-                    + (", or run with --aux direct" if processes.CHANNEL in missing else "") + ")"
-                    if missing & elsewhere else "")
+                ours, theirs = sorted((names - self.alive) - elsewhere), sorted((names - self.alive) & elsewhere)
+                parts = ([", ".join(ours)] if ours else []) + ([
+                    f"{', '.join(theirs)} (not started here: --without; start it elsewhere"
+                    + (", or run with --aux direct" if processes.CHANNEL in theirs else "") + ")"] if theirs else [])
+                self.failure = f"not ready after {READY_TIMEOUT:.0f} s: {'; '.join(parts)}"
                 return False
         log.info("all %d processes ready", len(names))
         self.ready_at = time.monotonic()

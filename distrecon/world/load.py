@@ -622,7 +622,7 @@ def _check_consistency(w: World) -> None:
     src = w.source
     if w.ticks > MAX_TICKS:
         raise WorldError(src, "duration", f"at most {MAX_TICKS} control ticks (duration x control.rate)", w.duration)
-    if w.ticks < 1:  # a run with no control tick would report "complete, safe" having done nothing
+    if w.duration < w.control.dt * (1 - 1e-9):  # a run without a control tick would be "complete, safe", doing nothing
         raise WorldError(src, "duration", f"at least one control tick ({w.control.dt:g} s at control.rate "
                          f"{w.control.rate:g} Hz)", w.duration)
     if (w.duration - w.reconnection.window.start) / w.reconnection.window.length > MAX_WINDOWS:

@@ -68,7 +68,9 @@ class Table:
         self.seen.add(name)
         if name not in self.data:
             if default is ...:
-                near = difflib.get_close_matches(name, [k for k in self.data if isinstance(k, str)], n=1)
+                # a key not read yet (a sibling already read is no misspelling), written close to it
+                near = difflib.get_close_matches(name, [k for k in self.data if isinstance(k, str) and k not in self.seen],
+                                                 n=1, cutoff=0.75)
                 self.fail(name, "this required key" + (f" (is {self.key(near[0])!r} a misspelling of it?)"
                                                        if near else ""), has_got=False)
             return default

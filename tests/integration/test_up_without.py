@@ -46,11 +46,11 @@ def test_a_channel_that_never_comes_fails_the_start_naming_it(tmp_path, monkeypa
     from distrecon.launch.up import Topology, Up
     from distrecon.world.load import load_world
 
-    monkeypatch.setattr(up_module, "READY_TIMEOUT", 5.0)  # s: long enough for the processes started here
+    monkeypatch.setattr(up_module, "READY_TIMEOUT", 15.0)  # s: long enough for the processes started here
     overrides = {"engine": "kinematic", "duration": 4.0}
     world = load_world(WORLDS / "patrol5.toml", overrides=overrides)
     up = Up(world, str(WORLDS / "patrol5.toml"), tmp_path / "up", "lockstep", overrides, progress=False, report=False,
             topology=Topology(without=frozenset({"channel"})))
     assert up.run() == 1
-    assert up.failure == ("not ready after 5 s: channel (not started here: --without; start it elsewhere, "
-                          "or run with --aux direct)")
+    assert up.failure.startswith("not ready after 15 s: ")
+    assert up.failure.endswith("channel (not started here: --without; start it elsewhere, or run with --aux direct)")

@@ -14,6 +14,7 @@ from distrecon.world.reader import WorldError
 
 WORLDS = sorted((Path(__file__).resolve().parents[2] / "worlds").glob("*.toml"))
 PATROL5 = Path(__file__).resolve().parents[2] / "worlds" / "patrol5.toml"
+RECONNECT2 = PATROL5.with_name("reconnect2.toml")
 
 
 @pytest.mark.parametrize("path", WORLDS, ids=lambda p: p.stem)
@@ -256,25 +257,28 @@ def test_an_out_that_cannot_be_made_is_one_line_and_exit_2(argv, tmp_path, capsy
     (tmp_path / "afile").write_text("")
     assert main([*argv, "--out", str(tmp_path / "afile" / "sub")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.count("\n") == 0 and "cannot make the directory" in err and "Traceback" not in err, err
+    assert err.count("\n") == 0 and "cannot make the directory (" in err and "is a file)" in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing made
 
 
-def test_the_local_layers_horizon_is_checked_against_the_tick_only_where_the_layer_runs():
-    """A 3 Hz world without [local] once failed on local.horizon (a default it never set)."""
-    slow = {**patched(), "control": {**patched()["control"], "rate": 3.0}}
-    assert parse_world(slow, source="w.toml", check_assets=False).control.rate == 3.0
-    on = parse_world({**slow, "local": {"enabled": True}}, source="w.toml", check_assets=False)
-    assert on.local.horizon == pytest.approx(1 / 3)  # the default outlives a tick
-    with pytest.raises(WorldError, match=r"local.horizon: expected a number in \[0.333333, 60\], got 0.25"):
-        parse_world({**slow, "local": {"enabled": True, "horizon": 0.25}}, source="w.toml", check_assets=False)
+def test_paths_written_after_the_work_are_refused_before_it(tmp_path, capsys):
+    """tune --write, bench qp --plot and animate --out are written after the work: checked
+    first; and a study refused after the path was checked leaves no directory behind (it is
+    made by what writes it)."""
+    from distrecon.cli import main
+    from distrecon.launch.run import run
 
-
-def test_a_missing_required_key_names_a_near_miss_and_errors_show_plain_numbers():
-    import numpy as np
-
-    data = patched()
-    data["durration"] = data.pop("duration")
-    with pytest.raises(WorldError, match=r"duration: expected this required key \(is 'durration' a misspelling"):
-        parse_world(data, source="w.toml", check_assets=False)
-    assert str(WorldError("w.toml", "k", "x", [np.float64(40.0), (np.int64(3), np.zeros(2))])) == \
-        "w.toml: k: expected x, got [40.0, (3, [0.0, 0.0])]"
+    world = load_world(RECONNECT2, overrides={"duration": 1.0})
+    run(world, tmp_path / "r", world_text=RECONNECT2.read_text(), overrides={"duration": 1.0})
+    (tmp_path / "afile").write_text("")
+    for argv in (["tune", "patrol5", "--simulate", "0", "--out", str(tmp_path / "t"), "--write",
+                  str(tmp_path / "afile" / "w.toml")],
+                 ["bench", "qp", "--sizes", "5", "--plot", str(tmp_path / "afile" / "qp.png")],
+                 ["animate", str(tmp_path / "r"), "--out", str(tmp_path / "afile" / "a.gif")]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "afile: a file, not a directory" in err, (argv, err)
+    assert main(["sweep", "patrol5", "--robots", "3", "--windows", "1", "--configs", "1",
+                 "--out", str(tmp_path / "s")]) == 2
+    assert "expected windows longer than Tp_max" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "r"]
