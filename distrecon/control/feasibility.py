@@ -134,7 +134,8 @@ def check_edge(world: World, i: int, j: int, n_sep: int = 200, n_time: int = 400
     k = np.unravel_index(np.argmin(ratio), ratio.shape)
     return EdgeCheck(edge=(world.ids[i], world.ids[j]), closing_speed=A, worst_ratio=float(ratio[k]),
                      worst_separation=float(d0[k[0]]), worst_fraction=float(x[k[1]]), reach=d_max,
-                     tp_at_reach=law_deadline(world, d_max**2 - R**2), fastest_at_reach=(d_max - R) / A)
+                     tp_at_reach=law_deadline(world, d_max**2 - R**2),
+                     fastest_at_reach=(d_max - R) / A if A > 0 else math.inf)
 
 
 def law_deadline(world: World, h: float) -> float:

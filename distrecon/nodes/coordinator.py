@@ -246,7 +246,7 @@ class CoordinatorNode(Node):
                 log.warning("coordinator: starting without %s", ", ".join(a for a in agents if a not in self.alive))
         complete_at = None  # when the current tick's states were all in
         while not self.stop.is_set() and not self.ended:
-            ev = self.next_event(0.01 if complete_at is not None else 0.05)
+            ev = self.next_event(self._wait(complete_at))
             if ev is not None and ev[0] == "msg":
                 self.isolated(self.on_message, ev[1], ev[2])
             if self.clock.kind == "realtime":
@@ -291,6 +291,20 @@ class CoordinatorNode(Node):
                 return
             if ev[0] == "msg":
                 self.isolated(self.on_message, ev[1], ev[2])
+
+    def _wait(self, complete_at: float | None) -> float:
+        """How long the loop may wait for its next message (s): briefly while a complete tick
+        waits for its nominals; in realtime, no longer than a pending tick's gather deadline (a
+        tick that lost some of its states is computed at that deadline, not skipped when the
+        next tick's first state wakes us: under 30% loss that was every other tick)."""
+        if complete_at is not None:
+            return 0.01
+        if self.clock.kind == "realtime":
+            newest = int(self.core.state_seq.max())
+            first = self.first_rx.get(newest)
+            if first is not None and self.core.tick < newest <= self.last_tick:
+                return min(0.05, max(0.0, first + GATHER * self.world.control.dt - time.monotonic()) + 1e-3)
+        return 0.05
 
     def _realtime_tick(self, complete_at: float | None) -> float | None:
         now = time.monotonic()

@@ -73,6 +73,7 @@ MAX_TIME = 1.0e6  # s: durations and times of a world file (11.6 days)
 MAX_TICKS = 10**8  # control ticks of a run
 MAX_WINDOWS = 10**6  # reconnection windows of a run
 MAX_ROBOTS = 10_000  # robots of a world
+PROJECTION_MIN = 1e-3  # m: the smallest unicycle.projection l
 LOCAL_HORIZON_MAX = 60.0  # s: the longest a local command may stand ([local] horizon)
 # "package.module:callable", an attribute path allowed after the colon (as in entry points)
 _IMPORT_PATH = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
@@ -464,7 +465,9 @@ def _runtime(t: _Table) -> Runtime:
 
 
 def _unicycle(t: _Table) -> Unicycle:
-    u = Unicycle(projection=t.number("projection", low=0.0, low_open=True, high=10.0),
+    # l >= 1 mm: the control point's speed through the wheels is ~ l x the turn rate, which a
+    # vanishing l takes to nothing (a closing speed of 0: no deadline can be promised)
+    u = Unicycle(projection=t.number("projection", low=PROJECTION_MIN, high=10.0),
                  track_width=t.number("track_width", low=0.0, low_open=True, high=10.0),
                  wheel_speed_limit=t.number("wheel_speed_limit", low=0.0, low_open=True, high=1e3))
     t.close()
