@@ -65,7 +65,8 @@ def phi(cfg: Phi, s: float, s_max: float) -> float:
     if cfg.kind == "paper":
         return cfg.gain * s / (s_max - s) + cfg.offset
     mid = cfg.midpoint if cfg.midpoint is not None else 0.5 * s_max
-    ramp = 1.0 / (1.0 + math.exp(-cfg.steepness * (s - mid)))
+    # the logistic; an exponent past 700 (e^700 ~ 1e304) leaves the ramp at 0 either way, without the overflow
+    ramp = 1.0 / (1.0 + math.exp(min(-cfg.steepness * (s - mid), 700.0)))
     return cfg.gain * ramp / (1.0 - s / s_max) + cfg.offset
 
 

@@ -545,7 +545,8 @@ def _reconnection(t: _Table, robots: tuple[Robot, ...], comm_range: float, prese
             t.fail(name, why, has_got=False)
         return ... if reconnects else default
 
-    c = t.number("c", needed("c", DEFAULT_C), low=0.0, low_open=True, high=1e6)
+    # c >= 1e-9: Tp ~ 1 / c, and below that the deadline of a far pair leaves the floats (inf Tp, NaN rows)
+    c = t.number("c", needed("c", DEFAULT_C), low=1e-9, high=1e6)
     rho = t.number("rho", needed("rho", DEFAULT_RHO), low=0.0, high=1.0, low_open=True, high_open=True)
     alpha = t.number("alpha", needed("alpha", DEFAULT_ALPHA), low=0.0, low_open=True, high=1e6)
     m = t.integer("m", DEFAULT_M, low=2, high=64, what="an even integer in [2, 64]")

@@ -6,6 +6,8 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from distrecon.cli import main
 from distrecon.control.checks import check_world
@@ -282,3 +284,54 @@ def test_paths_written_after_the_work_are_refused_before_it(tmp_path, capsys):
                  "--out", str(tmp_path / "s")]) == 2
     assert "expected windows longer than Tp_max" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "r"]
+
+
+def _numeric_keys(path: Path) -> list[str]:
+    """The dotted keys of a world file's numbers (robots' as robots.*.KEY), for --set."""
+    out, data = [], tomllib.loads(path.read_text())
+
+    def walk(node, prefix):
+        for k, v in node.items():
+            key = f"{prefix}{k}"
+            if isinstance(v, dict):
+                walk(v, key + ".")
+            elif isinstance(v, (int, float)) and not isinstance(v, bool):
+                out.append(key)
+    walk({k: v for k, v in data.items() if k != "robots"}, "")
+    walk({k: v for k, v in data["robots"][0].items()}, "robots.*.")
+    return out
+
+
+_EXTREME_KEYS = [(p, k) for p in (PATROL5, RECONNECT2) for k in _numeric_keys(p)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(_EXTREME_KEYS),
+       st.one_of(st.sampled_from([0, -1, 1e-308, 1e308, -1e308, 2**63, 10**30, 1e6, 0.5]),
+                 st.floats(allow_nan=False, allow_infinity=False), st.integers(-2**70, 2**70)))
+def test_any_number_for_any_world_key_is_refused_in_one_line_or_steps(key, value):
+    """Every numeric key of patrol5 and reconnect2 set to any number: the world is refused with
+    a WorldError (a usage error: one line), or it loads, passes validate's analysis and the
+    controller steps it (a sweep once found a projection of 1e-308 dividing by zero in
+    validate, and a logistic phi's exp overflowing in the first tick)."""
+    import warnings
+
+    import numpy as np
+
+    from distrecon.control.controller import Controller
+    from distrecon.control.feasibility import analyse
+    from distrecon.errors import UsageError
+
+    path, name = key
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an extreme gain may overflow inside numpy: NaN rows are refused
+        try:
+            world = load_world(path, overrides={name: value, "engine": "kinematic"})
+            analyse(world)
+            ctrl = Controller(world, world.reconnection.policy)
+        except UsageError:
+            return
+        poses = np.array([r.start for r in world.robots], float)
+        for k in range(2):
+            step = ctrl.step(k * world.control.dt, poses, np.zeros((world.n, 2)))
+            assert np.all(np.isfinite(step.commands))

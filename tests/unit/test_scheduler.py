@@ -29,6 +29,16 @@ def test_phi_blows_up_at_t_max_trigger():
         assert vals[-1] > 1e3 and phi(cfg, 10.0, 10.0) == math.inf
 
 
+def test_a_steep_logistic_phi_is_a_step_not_an_overflow():
+    """steepness up to 1e6 (the key's bound) and a midpoint far from s: exp(1e6 ...) once raised
+    OverflowError in the controller's first tick."""
+    from distrecon.world.model import Phi
+
+    steep = Phi("logistic", 5.0, 0.0, 1e6, 5.0)
+    assert phi(steep, 1.0, 10.0) < 1e-300 and phi(steep, 9.0, 10.0) == pytest.approx(5.0 / 0.1)
+    assert phi(Phi("logistic", 5.0, 0.0, 2.0, 1e6), 1.0, 10.0) < 1e-300
+
+
 def test_very_negative_spatial_term_still_triggers_before_t_max_trigger():
     world, s = make(mode="periodic", length=30.0, t_max_trigger=8.0)
     dt = 0.05
