@@ -188,6 +188,7 @@ def compute_metrics(trace: Trace) -> dict:
         "nodes": s.nodes,
         "reconnection_over_floor": _over_floor(out_windows),
         "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
+        "stale_robots": _stale_robots(world, s),
         # triggers farther apart than the task's reach (control.reach): Tp_max did not cover them
         "triggers_beyond_reach": sum(1 for m in s.status for e in m["events"]
                                      if e.get("kind") == "trigger" and e.get("beyond_reach") is True),
@@ -214,6 +215,21 @@ def compute_metrics(trace: Trace) -> dict:
         # what produced the run (the trace's meta record; empty for traces older than this field)
         "versions": dict(trace.meta.get("versions", {})),
     }
+
+
+def _stale_robots(world, s: Series) -> dict:
+    """Per robot the coordinator planned around without a fresh state (its status's `stale`):
+    seconds (its stale ticks x dt), and the first and last such tick's time (s). A robot whose
+    state stopped (a dead bridge, a robot off the network) is one the trace cannot judge after
+    its last state: the safety verdict is on the states recorded."""
+    out: dict = {}
+    for m in s.status:
+        for rid in m.get("stale") or ():
+            t = m["header"]["stamp"]
+            g = out.setdefault(rid, {"seconds": 0.0, "from_s": t, "to_s": t})
+            g["seconds"] += world.control.dt
+            g["to_s"] = t
+    return out
 
 
 def _states_unrecorded(s: Series) -> int | None:

@@ -128,13 +128,38 @@ def compare_markdown(world: World, metrics: dict, claims, figures, out: Path) ->
 # --- single runs -------------------------------------------------------------------------------------
 
 
+def _faults_seen(m: dict) -> list[str]:
+    """What the links and the robots' silences did to a run, in a line each (nothing for a run
+    without either): the auxiliary layer's drops each way, the world's watchdog stops, and the
+    robots planned around without a fresh state (the safety verdict is on the states recorded)."""
+    lines = []
+    aux = (m.get("links") or {}).get("aux") or {}
+    ways = []
+    for way in ("up", "down"):
+        sent = sum(r.get(way, {}).get("sent", 0) for r in aux.values())
+        dropped = sum(r.get(way, {}).get("dropped", 0) for r in aux.values())
+        if dropped:
+            ways.append(f"{way} {dropped} of {sent} ({100 * dropped / max(sent, 1):.0f}%)")
+    if ways:
+        lines.append("auxiliary layer dropped: " + ", ".join(ways))
+    stops = ((m.get("nodes") or {}).get("world") or {}).get("watchdog_stops")
+    if stops:
+        lines.append(f"watchdog stops (a robot without a valid command stood still): {stops}")
+    stale = m.get("stale_robots") or {}
+    if stale:
+        lines.append("robots planned around without a fresh state (their discs grown; safety is judged on the states "
+                     "recorded): " + ", ".join(f"{rid} {g['seconds']:.1f} s (t = {g['from_s']:.1f}-{g['to_s']:.1f} s)"
+                                               for rid, g in sorted(stale.items())))
+    return lines
+
+
 def _run_outcome(m: dict) -> list[str]:
     """The lines that say how the run went, before its numbers: the outcome (as the summary
     prints it: an early end, a truncated trace, a broken promise), the processes that did not
     exit cleanly and the restarts (`up`'s `run` record)."""
     from distrecon.analysis.metrics import outcome
 
-    lines = [f"**{outcome(m)[1]}**", ""]
+    lines = [f"**{outcome(m)[1]}**", ""] + [f"{line[0].upper()}{line[1:]}.\n" for line in _faults_seen(m)]
     run = m.get("run") or {}
     failed = {name: how for name, how in (run.get("processes") or {}).items() if how != "exit code 0"}
     if failed:
@@ -269,6 +294,7 @@ def summary(metrics: dict) -> str:
     lines.append(f"safety: min pair distance {mp:.3f} m vs R_s {metrics['safety_radius']:.3f} m -> "
                  f"{'ok' if metrics['safety_ok'] else 'VIOLATED'}" if mp is not None
                  else "safety: single robot" if metrics.get("n_robots", 2) < 2 else "safety: no pair of robots recorded")
+    lines += _faults_seen(metrics)
     lines.append(f"joint connectivity: {metrics['joint_connectivity_ok']}   windows satisfied: "
                  f"{metrics['windows_satisfied']}/{metrics['windows_judged']}")
     dev, dist = metrics["mean_control_deviation"], metrics["mean_distance_to_target"]

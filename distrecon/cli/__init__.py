@@ -17,6 +17,7 @@ import contextlib
 import json
 import logging
 import sys
+import time
 
 from distrecon.cli import bench, experiments, launch, processes
 from distrecon.errors import RunFailure, UsageError
@@ -57,8 +58,13 @@ def main(argv: list[str] | None = None) -> int:
     follow_supervisor()  # a process `up` started dies with it
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
-                        format="%(levelname)s %(name)s: %(message)s")
+    if args.verb in processes.VERBS:  # a run's process logs to a file: when, in UTC as Zenoh's lines (hosts agree)
+        logging.Formatter.converter = time.gmtime
+        logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO, datefmt="%Y-%m-%dT%H:%M:%S",
+                            format="%(asctime)s.%(msecs)03dZ %(levelname)s %(name)s: %(message)s")
+    else:
+        logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                            format="%(levelname)s %(name)s: %(message)s")
     as_json = getattr(args, "json", False)
     try:
         # with --json the verb's readable output goes to stderr, its JSON result alone to stdout

@@ -7,6 +7,9 @@ import os
 from pathlib import Path
 
 from distrecon.cli import args as a
+
+# the verbs that run one process of a run (their logs, DIR/logs/<name>.log under up, carry times)
+VERBS = ("world", "agent", "coordinator", "channel", "recorder", "router", "bridge", "fake-ros2-robot")
 from distrecon.errors import UsageError
 
 

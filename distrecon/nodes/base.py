@@ -68,6 +68,7 @@ class Node:
         self.decoder = schemas.Decoder.for_world(world)
         self.stop = threading.Event()
         self.alive: set[str] = set()  # names of processes whose liveliness token is up
+        self.run_over = False  # a run/end went by: processes leaving after it is the run ending
         self.announce_after: list[str] = []  # processes to see alive before announcing this one
         self.gulp = 0.0  # s to wait after a quiet inbox's first event (`next_burst`); set by `up` off the loop's path
         self._status_seq = 0
@@ -142,6 +143,8 @@ class Node:
         """The next ("msg", key, payload) or ("alive", name, bool) event, or None on timeout.
         Liveliness events also update `self.alive`."""
         ev = self.inbox.get(timeout)
+        if ev is not None and ev[0] == "msg" and ev[1] == keys.run_end():
+            self.run_over = True  # from here on, processes leaving is the run's end, not news
         if ev is not None and ev[0] == "alive":
             name = ev[1][len("alive/"):]
             if ev[2]:
@@ -149,7 +152,8 @@ class Node:
             else:
                 self.alive.discard(name)
                 if name != self.name:
-                    log.warning("%s: process %s is gone (liveliness lost)", self.name, name)
+                    log.log(logging.INFO if self.run_over else logging.WARNING,
+                            "%s: process %s is gone (liveliness lost)", self.name, name)
             ev = ("alive", name, ev[2])
         return ev
 

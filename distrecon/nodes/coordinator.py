@@ -73,6 +73,7 @@ class CoordinatorNode(Node):
         self.started = time.monotonic()
         self._last_compute = -float("inf")
         self.first_rx: dict[int, float] = {}  # tick -> when its first state arrived
+        self._stale = np.zeros(world.n, bool)  # the robots the last tick planned around without a fresh state
         self.timing = {"wait": deque(maxlen=2000), "compute": deque(maxlen=2000)}
         if self.channel:  # one subscription for all the channel delivers to us: markers in order
             self.subscribe(keys.aux_inbox(keys.BASE))
@@ -143,8 +144,16 @@ class CoordinatorNode(Node):
             self.count("fallback_robot_ticks", len(step.fallback_robots))
         if step.recovery:
             self.count("recovery_ticks")
-        if (stale_age > 0).any():
+        stale = stale_age > 0
+        if stale.any():
             self.count("stale_state_ticks")
+        for i in np.flatnonzero(stale != self._stale):  # a robot falling silent, or heard again: logged once each
+            if stale[i]:
+                log.warning("coordinator: no fresh state from %s for %.2f s (tick %d): planning around its grown disc",
+                            self.world.ids[i], stale_age[i], k)
+            else:
+                log.info("coordinator: %s is heard again (tick %d)", self.world.ids[i], k)
+        self._stale = stale
         if missing.any():
             self.count("missing_nominal_ticks")
         self.count("ticks")

@@ -121,6 +121,24 @@ def test_drop_counts_match_the_configured_loss_and_repeat_with_the_seed(name, p,
     assert other_seed["links"] != a["links"]
 
 
+def test_the_summary_says_what_the_faults_did(tmp_path):
+    """r3 off the auxiliary layer from 12 s to 17 s: the summary names the drops, the watchdog
+    stop and the robot the coordinator planned around without a fresh state, and when."""
+    proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(PATROL5), "--out", str(tmp_path), "-q",
+                           "--engine", "kinematic", "--faults", "outage5s", "--duration", "20"],
+                          capture_output=True, text=True, timeout=300)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert proc.returncode == expected_code(m) == 0, proc.stderr
+    assert list(m["stale_robots"]) == ["r3"]
+    r3 = m["stale_robots"]["r3"]
+    assert 12.0 <= r3["from_s"] <= 13.0 and 16.5 <= r3["to_s"] <= 17.5 and 3.5 <= r3["seconds"] <= 5.0, r3
+    lines = proc.stdout.splitlines()
+    dropped = next(line for line in lines if line.startswith("auxiliary layer dropped: "))
+    assert "up " in dropped and "down " in dropped
+    assert any(line.startswith("watchdog stops") for line in lines) == bool(m["nodes"]["world"].get("watchdog_stops"))
+    assert any(line.startswith("robots planned around without a fresh state") and "r3 " in line for line in lines)
+
+
 def test_reports_are_honest_when_windows_fail(tmp_path):
     """nominal never reconnects: its windows must be reported unsatisfied, edge by edge."""
     m = run_inprocess(tmp_path, "--policy", "nominal")

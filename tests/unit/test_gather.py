@@ -83,3 +83,22 @@ def test_a_stop_cuts_the_gulp_short():
     finally:
         timer.cancel()
         stopper.cancel()
+
+
+def test_a_process_leaving_is_a_warning_during_the_run_and_news_no_more_after_its_end(caplog):
+    """Every process leaves when a run ends: after a run/end went by that is logged at INFO
+    (each clean run once ended with a WARNING per process in every log); before it, a
+    process lost mid-run stays a warning."""
+    import logging
+
+    node = _node(0.0)
+    node.inbox.on_liveliness("alive/agent/r1", True)
+    node.inbox.on_liveliness("alive/agent/r1", False)
+    node.inbox.on_message("run/end", b"end")
+    node.inbox.on_liveliness("alive/world", False)
+    with caplog.at_level(logging.INFO, logger="distrecon.nodes.base"):
+        while node.next_event(0.0) is not None:
+            pass
+    gone = [(r.levelno, r.getMessage()) for r in caplog.records if "is gone" in r.getMessage()]
+    assert gone == [(logging.WARNING, "recorder: process agent/r1 is gone (liveliness lost)"),
+                    (logging.INFO, "recorder: process world is gone (liveliness lost)")]
