@@ -51,6 +51,7 @@ from distrecon.transport.zenoh_bus import CONNECT_TIMEOUT_MS, LEASE_MS
 from distrecon.world.model import World
 
 ENDPOINT = re.compile(r"(tcp|tls|udp|quic|ws|unixsock-stream)/[A-Za-z0-9_.:\[\]-]+(:\d+)?")  # one endpoint, no spaces
+MANIFEST = ".distrecon-deploy"  # in a deployment's --out: the relative paths it wrote, a line each
 
 
 
@@ -330,9 +331,24 @@ class Deployment:
 
     def write(self, out_dir: Path) -> list[Path]:
         """Write every file, each created with its final mode (a secret is never readable by
-        others, not even for an instant); host directories are 0700."""
+        others, not even for an instant); host directories are 0700. Into a new or empty
+        directory, or over an earlier deployment (its MANIFEST lists what it wrote): the files
+        of the earlier set this one does not write are removed (a config left with an old
+        password works no more); ValueError for any other directory with files in it."""
+        files = self.files()
+        manifest = out_dir / MANIFEST
+        if manifest.is_file():
+            earlier = [rel for rel in manifest.read_text().splitlines() if rel]
+            root = out_dir.resolve()
+            for rel in sorted(set(earlier) - set(files)):
+                path = (out_dir / rel).resolve()
+                if path.is_relative_to(root) and path != root:  # only what lies inside: a manifest is no licence
+                    path.unlink(missing_ok=True)
+        elif out_dir.is_dir() and any(out_dir.iterdir()):
+            raise ValueError(f"{out_dir}: not empty and not an earlier deployment (no {MANIFEST}): deploy writes a "
+                             f"whole set of credentials and configs; give it a new or empty directory")
         written = []
-        for rel, (content, mode) in self.files().items():
+        for rel, (content, mode) in files.items():
             path = out_dir / rel
             path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
             data = content if isinstance(content, bytes) else content.encode()
@@ -341,6 +357,9 @@ class Deployment:
                 os.fchmod(f.fileno(), mode)  # an existing file keeps its old mode through O_CREAT
                 f.write(data)
             written.append(path)
+        fd = os.open(manifest, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write("".join(f"{rel}\n" for rel in files))
         return written
 
 

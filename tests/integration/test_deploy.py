@@ -55,6 +55,28 @@ def test_every_written_config_is_one_zenoh_accepts(tmp_path):
         assert stat.S_IMODE(path.stat().st_mode) == 0o600  # credentials inside
 
 
+def test_deploying_again_replaces_the_earlier_set_and_a_foreign_directory_is_refused(tmp_path):
+    """A second deploy into the same --out (here: the agents moved to the robots) leaves none
+    of the first set's files that it does not write again (the base's agent configs held
+    passwords the new credentials.txt no longer lists); a directory deploy did not write is
+    refused before anything is written into it."""
+    from distrecon.launch.deploy import MANIFEST
+
+    first = deployment(tmp_path)
+    first.write(tmp_path / "out")
+    assert (tmp_path / "out" / "base" / "agent-r1.json5").exists()
+    moved = Deployment(load_world(LAB3), str(LAB3), first.endpoint, install_dir=tmp_path / "out" / "base",
+                       world_text=LAB3.read_text(), insecure=True, agents_on_robots=True)
+    written = moved.write(tmp_path / "out")
+    on_disk = {p for p in (tmp_path / "out").rglob("*") if p.is_file() and p.name != MANIFEST}
+    assert on_disk == set(written) and not (tmp_path / "out" / "base" / "agent-r1.json5").exists()
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("keep")
+    with pytest.raises(ValueError, match="not empty and not an earlier deployment"):
+        first.write(tmp_path / "mine")
+    assert [p.name for p in (tmp_path / "mine").iterdir()] == ["notes.txt"]
+
+
 def test_a_robot_gets_its_own_credentials_and_nothing_else(tmp_path):
     dep = deployment(tmp_path, tls=make_certs(tmp_path / "certs", "127.0.0.1"), endpoint="tls/127.0.0.1:7447")
     dep.write(tmp_path / "out")
