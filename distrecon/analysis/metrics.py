@@ -413,6 +413,9 @@ def _cut_off(world, edge: tuple[str, str], start: float, deadline: float) -> lis
     return out
 
 
+DARK_AT_END = 0.5  # s: a robot stale this close to the run's end was not seen again
+
+
 def outcome(metrics: dict) -> tuple[int, str]:
     """(exit code, one line) of a run that finished: 0 when it reached its duration, stayed safe
     and satisfied every judged window; EXIT_BROKEN_PROMISE otherwise (1 is kept for a process
@@ -439,8 +442,14 @@ def outcome(metrics: dict) -> tuple[int, str]:
         problems.append(f"{len(missed)} of {metrics['windows_judged']} windows missed ({'; '.join(parts)})")
     left = [f"window {w['index']} left {', '.join(w['left_out'])} out" for w in metrics.get("windows", [])
             if w.get("left_out")]  # replan = "window": judged over the robots live at its start
+    # robots still without a fresh state at the end (a dead bridge, a robot off the network):
+    # the trace has not seen where they went, so "safe" is as far as it has seen
+    end = metrics.get("duration_s") or 0.0
+    dark = [f"{rid} from t = {g['from_s']:.1f} s" for rid, g in sorted((metrics.get("stale_robots") or {}).items())
+            if g["to_s"] >= end - DARK_AT_END]
+    safe = f"safe as recorded ({', '.join(dark)} unobserved to the end)" if dark else "safe"
     if not problems:
-        return 0, "outcome: complete, safe, every judged window satisfied" + (
+        return 0, f"outcome: complete, {safe}, every judged window satisfied" + (
             f" (re-planned: {'; '.join(left)}, lost at its start)" if left else "")
     return EXIT_BROKEN_PROMISE, "outcome: " + "; ".join(problems)
 

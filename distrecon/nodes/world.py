@@ -25,9 +25,10 @@ Clocks:
   in (every command waiting at once, the engine integrated up to that instant first); late
   ticks are counted as deadline misses; the command latency (state published to command
   applied) is measured, over the whole run and without its first STARTUP seconds (every process
-  pays its first ticks there at once, on the same cores: latency_steady_*). The world owns the run's clock: t = 0 at its first tick, announced as
-  RunStart (the wall-clock epoch) before the first states and again with every status, so that
-  every process ages states and dates commands on the same clock.
+  pays its first ticks there at once, on the same cores: latency_steady_*). The world owns the
+  run's clock: t = 0 at its first tick, announced as RunStart (the wall-clock epoch) before the
+  first states and again with every status, so that every process ages states and dates
+  commands on the same clock.
 """
 
 from __future__ import annotations

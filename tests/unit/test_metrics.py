@@ -130,3 +130,18 @@ def test_states_the_trace_lacks_are_counted_and_fail_a_lockstep_outcome(tmp_path
     code, line = outcome(dict(lossy, run={"clock": "lockstep"}))
     assert code == 3 and "lacks 3 of the robot states" in line
     assert outcome(dict(lossy, run={"clock": "realtime"}))[0] == outcome(dict(whole, run={"clock": "lockstep"}))[0]
+
+
+def test_a_robot_unobserved_to_the_end_qualifies_the_safety_verdict():
+    """A robot whose states stopped (a dead bridge: its robot drove on, unseen) is safe only as
+    far as the trace has seen; one stale for a while mid-run and heard again is not."""
+    from distrecon.analysis.metrics import outcome
+
+    clean = {"run_complete": True, "safety_ok": True, "windows": [], "duration_s": 32.0}
+    assert outcome(clean) == (0, "outcome: complete, safe, every judged window satisfied")
+    mid = dict(clean, stale_robots={"r3": {"seconds": 4.5, "from_s": 12.5, "to_s": 17.0}})
+    assert outcome(mid) == outcome(clean)
+    dark = dict(clean, stale_robots={"r3": {"seconds": 19.8, "from_s": 12.2, "to_s": 32.0},
+                                     "r1": {"seconds": 0.1, "from_s": 0.9, "to_s": 0.9}})
+    assert outcome(dark) == (0, "outcome: complete, safe as recorded (r3 from t = 12.2 s unobserved to the end), "
+                                "every judged window satisfied")
