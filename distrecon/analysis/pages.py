@@ -179,7 +179,9 @@ def run_report(run_dir: Path) -> Path:
     figures = all_figures([run], run_dir / "figures")
     claims = [c for c in check_claims({run.label: run.metrics}) if c.held is not None]
     m = _recomputed(run_dir, run.metrics)  # with up's record of the processes and restarts
-    parts = [f"# Run `{run_dir.name}`: `{run.trace.world.name}` with {run.label}", "", *_run_outcome(m),
+    run_id = (m.get("run") or {}).get("id")
+    parts = [f"# Run `{run_dir.name}`: `{run.trace.world.name}` with {run.label}"
+             + (f" (run id `{run_id}`)" if run_id and run_id != run_dir.name else ""), "", *_run_outcome(m),
              metrics_table({run.label: m})]
     if claims:
         parts.append(claims_markdown(claims, run.trace.world.name))

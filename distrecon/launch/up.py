@@ -430,7 +430,7 @@ class Up:
                     + (", or run with --aux direct" if processes.CHANNEL in theirs else "") + ")"] if theirs else [])
                 self.failure = f"not ready after {READY_TIMEOUT:.0f} s: {'; '.join(parts)}"
                 return False
-        log.info("all %d processes ready", len(names))
+        log.info("ready: %d liveliness tokens (%d processes started here)", len(names), len(self.children))
         self.ready_at = time.monotonic()
         return True
 
