@@ -49,6 +49,23 @@ def _domain_id(args) -> int:
         raise UsageError(f"{where} {raw!r}: expected a ROS domain id, an integer 0..{codec.DOMAIN_ID_MAX}") from None
 
 
+def _require_dds(args) -> str | None:
+    """For --style dds: Cyclone DDS (the `dds` extra) and the text of --dds-config (None: none
+    given), or a usage error saying what is missing."""
+    if args.style != "dds":
+        return None
+    try:
+        from distrecon.bridges.ros2 import dds  # noqa: F401 - its import is the check
+    except ImportError as exc:
+        raise UsageError(str(exc)) from None
+    if args.dds_config is None:
+        return None
+    try:
+        return Path(args.dds_config).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"--dds-config {args.dds_config}: {exc.strerror or exc}") from None
+
+
 def _frames(args):
     """The frame ids the robot's messages must name (--odom-frame-id, --base-frame, --pose-frame-id)."""
     from distrecon.bridges.ros2 import codec
@@ -120,11 +137,15 @@ def cmd_bridge(args) -> int:
     world, _ = a.load(args)
     a.robot(args, world, args.robot)
     _require_ros2()
-    ros = RosSide(namespace=args.namespace or args.robot, style=args.style, domain=_domain_id(args),
-                  distro=args.ros_distro, cmd_type=args.cmd_type, cmd_topic=args.cmd_topic,
-                  odom_topic=args.odom_topic, pose_topic=args.pose_topic, odom_frame=args.odom_frame,
-                  frames=_frames(args), legacy_attachment=args.legacy_attachment,
-                  connect=tuple(args.ros_connect or ()), mode=args.ros_mode)
+    try:
+        ros = RosSide(namespace=args.namespace or args.robot, style=args.style, domain=_domain_id(args),
+                      distro=args.ros_distro, cmd_type=args.cmd_type, cmd_topic=args.cmd_topic,
+                      odom_topic=args.odom_topic, pose_topic=args.pose_topic, odom_frame=args.odom_frame,
+                      frames=_frames(args), legacy_attachment=args.legacy_attachment,
+                      connect=tuple(args.ros_connect or ()), mode=args.ros_mode, dds_config=_require_dds(args),
+                      robot_wait=args.robot_wait)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     return main(world, args.robot, a.session(args), args.run, ros, epoch=args.epoch, serve=args.serve)
 
 
@@ -134,11 +155,22 @@ def cmd_fake_robot(args) -> int:
     world, _ = a.load(args)
     a.robot(args, world, args.robot)
     _require_ros2()
-    domain, frames = _domain_id(args), _frames(args)  # checked before the session opens
+    domain, frames, dds_config = _domain_id(args), _frames(args), _require_dds(args)  # before the session opens
+    options = dict(namespace=args.namespace or args.robot, style=args.style, domain=domain, distro=args.ros_distro,
+                   cmd_type=args.cmd_type, frames=frames, log_path=args.log)
+    if args.style == "dds":  # a plain DDS participant: no Zenoh
+        from distrecon.bridges.ros2.codec import DdsQos
+        from distrecon.bridges.ros2.dds import DdsBus
+
+        try:
+            bus = DdsBus(domain, dds_config, writer_qos=DdsQos(reliability=args.odom_reliability),
+                         reader_qos=DdsQos(durability=args.cmd_durability))
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        with bus:
+            return fake.main(world, bus, args.robot, **options)
     with _bus(args) as bus:
-        return fake.main(world, bus, args.robot, namespace=args.namespace or args.robot, style=args.style,
-                         domain=domain, distro=args.ros_distro, cmd_type=args.cmd_type, frames=frames,
-                         log_path=args.log)
+        return fake.main(world, bus, args.robot, **options)
 
 
 def _process_flags(p, announce: bool = True) -> None:
@@ -171,8 +203,14 @@ def _ros_flags(p, commands: str) -> None:
                    help="header.frame_id of the robot's nav_msgs/Odometry (default odom)")
 
 
+def _dds_flags(p) -> None:
+    """What the dds style adds: the Cyclone config."""
+    p.add_argument("--dds-config", metavar="FILE",
+                   help="--style dds: a Cyclone DDS config (XML) (default: CYCLONEDDS_URI, else loopback only)")
+
+
 def add(sub) -> None:
-    from distrecon.bridges.ros2.codec import STYLES
+    from distrecon.bridges.ros2.codec import DURABILITIES, RELIABILITIES, STYLES
     from distrecon.transport.router import DEFAULT_LISTEN
 
     p = sub.add_parser("world", help="the world process: simulate the robots, publish states, obey commands")
@@ -229,12 +267,17 @@ def add(sub) -> None:
     p.set_defaults(func=cmd_router)
 
     p = sub.add_parser("bridge", help="a bridge that takes the world's place for one real robot")
-    p.add_argument("kind", choices=("ros2",), help="ros2: a ROS 2 robot over Zenoh (rmw_zenoh or zenoh-bridge-ros2dds)")
+    p.add_argument("kind", choices=("ros2",),
+                   help="ros2: a ROS 2 robot over Zenoh (rmw_zenoh or zenoh-bridge-ros2dds) or DDS")
     a.world_arg(p)
     p.add_argument("--robot", required=True, help="the robot's id in the world file")
     p.add_argument("--namespace", help="the robot's ROS namespace (default: the robot id)")
     p.add_argument("--style", choices=STYLES, default=STYLES[0],
-                   help="rmw_zenoh keys and attachments (default), or zenoh-bridge-ros2dds keys")
+                   help="rmw_zenoh keys and attachments (default), zenoh-bridge-ros2dds keys, or dds: a DDS "
+                        "participant in the robot's domain (Fast DDS, Cyclone DDS; the `dds` extra)")
+    _dds_flags(p)
+    p.add_argument("--robot-wait", type=a.positive_number, default=10.0, metavar="S",
+                   help="--style dds: how long to wait for the robot's topics before failing (default 10 s)")
     _ros_flags(p, "publish commands as")
     p.add_argument("--cmd-topic", default="cmd_vel", help="the commands' topic (default cmd_vel)")
     p.add_argument("--odom-topic", default="odom", help="nav_msgs/Odometry topic (default odom)")
@@ -261,6 +304,12 @@ def add(sub) -> None:
     p.add_argument("--robot", required=True, help="robot id")
     p.add_argument("--namespace", help="ROS namespace (default: the robot id)")
     p.add_argument("--style", choices=STYLES, default=STYLES[0])
+    _dds_flags(p)
+    p.add_argument("--odom-reliability", choices=RELIABILITIES, default=RELIABILITIES[0],
+                   help="--style dds: its odometry publisher's reliability (default reliable, ROS 2's default)")
+    p.add_argument("--cmd-durability", choices=DURABILITIES, default=DURABILITIES[0],
+                   help="--style dds: its cmd_vel subscription's durability (transient_local: a QoS no bridge "
+                        "can match, for tests)")
     _ros_flags(p, "listen for commands as")
     p.add_argument("--log", metavar="FILE", help="append its ground truth to this JSON-lines file")
     a.override_flags(p)

@@ -2,7 +2,8 @@
 
 Each implementation is a parameter: a way to start a process that plays the world for
 worlds/patrol5.toml on a run of ours. The test plays the coordinator over a real Zenoh session.
-A bridge to real robots joins by adding an entry to IMPLEMENTATIONS.
+A bridge to real robots joins by adding an entry to IMPLEMENTATIONS: the ROS 2 bridge does, on
+each of its styles (rmw_zenoh on Jazzy and Humble, and DDS).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Callable
 import msgpack
 import numpy as np
 import pytest
+from dds_helpers import free_domain
 from runtime_helpers import WORLDS
 
 from distrecon.protocol import keys, schemas
@@ -50,16 +52,19 @@ LOCAL = ("--set", "local.enabled=true")  # worlds take their agents' local comma
 BRIDGE_EPOCH = {}  # the epoch the bridges of a clock were given (their run's instance)
 
 
-def ros2_bridges(*ros_flags):
-    """A ROS 2 bridge per robot, each in front of a fake ROS 2 robot speaking rmw_zenoh, both
-    given the same ROS flags (distribution, domain, command type, frame ids)."""
+def ros2_bridges(*ros_flags, fake_flags=(), dds=False):
+    """A ROS 2 bridge per robot, each in front of a fake ROS 2 robot speaking rmw_zenoh (or the
+    ROS flags' style), both given the same ROS flags (distribution, domain, command type, frame
+    ids); fake_flags: the fake robots' alone. dds: both on DDS, in a domain no one else on this
+    host uses (loopback only)."""
     def argv(clock):
         out, epoch = [], f"{time.time():.3f}"  # no recorder here: the run's t = 0 is now
         BRIDGE_EPOCH[clock] = float(epoch)
+        flags = [*ros_flags, "--style", "dds", "--domain-id", str(free_domain())] if dds else list(ros_flags)
         for r in ROBOTS:
-            out.append(["fake-ros2-robot", str(WORLD), "--robot", r, *ros_flags])
+            out.append(["fake-ros2-robot", str(WORLD), "--robot", r, *flags, *fake_flags])
             out.append(["bridge", "ros2", str(WORLD), "--robot", r, "--aux", "direct", "--duration", "3600",
-                        "--epoch", epoch, *LOCAL, *ros_flags])
+                        "--epoch", epoch, *LOCAL, *flags])
         return out
     return argv
 
@@ -74,6 +79,9 @@ IMPLEMENTATIONS = {
     "ros2_bridge": Implementation(ros2_bridges(), [f"bridge/{r}" for r in ROBOTS], lambda robot: f"bridge/{robot}"),
     "ros2_bridge_humble": Implementation(ros2_bridges(*HUMBLE), [f"bridge/{r}" for r in ROBOTS],
                                          lambda robot: f"bridge/{robot}"),
+    # ROS 2 over DDS (Cyclone DDS on both sides), the robots' odometry best effort
+    "ros2_bridge_dds": Implementation(ros2_bridges(fake_flags=("--odom-reliability", "best_effort"), dds=True),
+                                      [f"bridge/{r}" for r in ROBOTS], lambda robot: f"bridge/{robot}"),
 }
 
 

@@ -26,7 +26,12 @@ neither a compromised robot nor a host whose clock jumps forward can end the fle
 ROS 2 side (codec.py): rmw_zenoh keys of Jazzy (type hashes) or Humble (none), in a
 ROS_DOMAIN_ID, with the attachment rmw_zenoh requires (or zenoh-bridge-ros2dds keys), CDR through
 rosbags, rmw_zenoh graph tokens so that ROS 2 tools list the bridge. The ROS network may be
-another Zenoh network than the run's (`--ros-connect`).
+another Zenoh network than the run's (`--ros-connect`). Or DDS itself (style dds, dds.py): the
+bridge is a DDS participant of the robot's domain, the robot's Fast DDS or Cyclone DDS stack
+needs nothing else; before the run it waits (at most `RosSide.robot_wait`) for the robot's
+cmd_vel subscription and measurement publisher to match, and fails in one line naming what
+never appeared, a type name that differs or the QoS policy that cannot be matched. The same
+gate, frame checks, watchdog and local commands on every style: only the ros_bus differs.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ from dataclasses import dataclass, replace
 
 from distrecon.bridges.ros2 import codec as ros2
 from distrecon.cores.world import CommandGate
-from distrecon.errors import UsageError
+from distrecon.errors import RunFailure, UsageError
 from distrecon.nodes.base import Node, RunClock
 from distrecon.protocol import keys, schemas
 from distrecon.stats import p50_p99_ms
@@ -132,6 +137,7 @@ class Ros2Bridge(Node):
         self.published_stamp = -math.inf
         self.latency: deque[float] = deque(maxlen=latency_window)  # s, state published -> command sent on
         self.sent_at: dict[int, float] = {}  # state tick -> monotonic time it was published
+        self._problems_told = 0  # (dds) QoS mismatches of the ros_bus logged so far
         self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot_id))
         if world.local.enabled:  # the robot's own agent (on its computer): its local safety layer
             self.subscribe(keys.local_cmd(robot_id))
@@ -335,12 +341,23 @@ class Ros2Bridge(Node):
         self.publish_status(time.time() - epoch, final=True)
         return 0
 
+    def _report_qos_mismatches(self) -> None:
+        """(dds) A remote endpoint on the robot's topics whose QoS cannot be matched, seen since the
+        robot's own matched: logged once, in one line, and counted (ros_qos_mismatches)."""
+        problems = self.ros_bus.problems()
+        for line in problems[self._problems_told:]:
+            log.error("bridge %s: %s", self.robot_id, line)
+            self.count("ros_qos_mismatches")
+        self._problems_told = len(problems)
+
     def _now(self) -> float:
         """The run's clock (s): this host's wall clock minus the run's epoch."""
         return time.time() - self.epoch
 
     def _tick(self, k: int, t: float) -> None:
         """Tick k at run time t (s): the stream of cmd_vel, the state, the status."""
+        if self.style == "dds":
+            self._report_qos_mismatches()
         for name, value in self.gate.counters.items():
             self.counters[name] = value
         if self.gate.stopped[self.index]:
@@ -366,7 +383,9 @@ class Ros2Bridge(Node):
 @dataclass(frozen=True)
 class RosSide:
     """How the bridge reaches its robot: the robot's ROS names and, when the robot is its own
-    Zenoh network (`connect`), that network's endpoints."""
+    Zenoh network (`connect`), that network's endpoints; for style dds the Cyclone config
+    (`dds_config`, XML; None: CYCLONEDDS_URI, else loopback only) and how long to wait for the
+    robot's topics (`robot_wait`, s)."""
 
     namespace: str
     style: str = "rmw_zenoh"
@@ -381,14 +400,23 @@ class RosSide:
     legacy_attachment: bool = False
     connect: tuple[str, ...] = ()
     mode: str = "client"
+    dds_config: str | None = None
+    robot_wait: float = 10.0  # s
+
+    def __post_init__(self):
+        if self.style == "dds" and self.connect:
+            raise ValueError("--ros-connect is a Zenoh network: the dds style reaches the robot over DDS")
+        if not (math.isfinite(self.robot_wait) and self.robot_wait > 0):
+            raise ValueError(f"--robot-wait {self.robot_wait!r}: expected seconds > 0")
 
 
 def main(world: World, robot_id: str, run_session: SessionOptions, run: str, ros: RosSide,
          epoch: float | None = None, serve: bool = False) -> int:
-    """The bridge process. The robot's side opens first when it is its own network: a
-    (re)started bridge stops its robot before it waits for the run's network (up to the
-    client's connect timeout) and the run's epoch. On the run's network the first stop follows
-    its opening. Bad ROS names or options raise UsageError."""
+    """The bridge process. The robot's side opens first when it is its own network (DDS, or
+    `connect`): a (re)started bridge stops its robot before it waits for the run's network (up
+    to the client's connect timeout) and the run's epoch. On the run's network the first stop
+    follows its opening. Bad ROS names or options raise UsageError; over DDS, a robot whose
+    topics do not match within ros.robot_wait raises RunFailure naming why."""
     with ExitStack() as stack:
         def cmd_vel_on(ros_bus):
             try:
@@ -399,7 +427,16 @@ def main(world: World, robot_id: str, run_session: SessionOptions, run: str, ros
                 raise UsageError(str(exc)) from None
 
         cmd_vel = None
-        if ros.connect:  # the robot's own ROS 2 network
+        if ros.style == "dds":  # the robot's DDS domain
+            from distrecon.bridges.ros2.dds import DdsBus
+
+            try:
+                dds_bus = DdsBus(ros.domain, ros.dds_config)
+            except ValueError as exc:
+                raise UsageError(str(exc)) from None
+            cmd_vel = cmd_vel_on(stack.enter_context(dds_bus))
+            cmd_vel.stop()
+        elif ros.connect:  # the robot's own ROS 2 network
             cmd_vel = cmd_vel_on(stack.enter_context(ZenohBus(
                 SessionOptions(mode=ros.mode, listen=(), connect=ros.connect), "ros", block=False)))
             cmd_vel.stop()
@@ -412,4 +449,12 @@ def main(world: World, robot_id: str, run_session: SessionOptions, run: str, ros
             cmd_vel.stop()
             raise UsageError(str(exc)) from None
         node.install_signal_handlers()
+        if ros.style == "dds":
+            problem = cmd_vel.ros_bus.wait_matched([cmd_vel.key, node.measured.key(node.store)], ros.robot_wait,
+                                                   node.stop)
+            if node.stop.is_set():
+                return 0
+            if problem is not None:
+                raise RunFailure(f"bridge {robot_id}: {problem}")
+            log.info("bridge %s: the robot's topics matched on DDS domain %d", robot_id, ros.domain)
         return node.run(epoch, serve=serve)

@@ -19,6 +19,16 @@ Two ways robots speak ROS 2 over Zenoh:
 * zenoh-bridge-ros2dds: the key is the topic name without its leading slash (`robot1/cmd_vel`),
   no attachment, no type in the key (a wrong type is a CDR the robot cannot decode).
 
+And one way without Zenoh on the robot's side:
+
+* dds (ROS 2 over DDS, Fast DDS or Cyclone DDS, the RMWs of Humble and Jazzy): the bridge is a
+  DDS participant of the robot's ROS_DOMAIN_ID (dds.py). A DDS endpoint is matched on its topic
+  name and its type name, so its key here names both, `<DDS topic>#<DDS type>`:
+  `rt/robot1/cmd_vel#geometry_msgs::msg::dds_::TwistStamped_` (ROS 2 prefixes topics with `rt`;
+  the type names are rosidl's). A publisher of another type reaches no one; dds.py names it. QoS:
+  commands as ROS 2's default (reliable, volatile, keep last 10: COMMAND_QOS); the measurements
+  read best effort (MEASURED_QOS), which matches a reliable and a best-effort publisher alike.
+
 The payload is CDR (little endian, with its 4-byte encapsulation header), encoded and decoded with
 `rosbags` (pure Python), which also computes the RIHS01 type hashes.
 """
@@ -39,7 +49,7 @@ TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
-STYLES = ("rmw_zenoh", "ros2dds")
+STYLES = ("rmw_zenoh", "ros2dds", "dds")
 DISTROS = ("jazzy", "humble")
 CMD_TYPES = {"twist": TWIST, "twist_stamped": TWIST_STAMPED}  # --cmd-type -> ROS type
 # what a distribution's drivers expect on cmd_vel: Jazzy's diff_drive_controller takes only
@@ -124,6 +134,90 @@ def dds_type_name(ros_type: str) -> str:
     return f"{pkg}::{kind}::dds_::{name}_"
 
 
+DDS_TOPIC_PREFIX = "rt"  # ROS 2's prefix of a topic's DDS name (services are rq/rr; none here)
+
+
+def dds_topic_name(name: str) -> str:
+    """/robot1/cmd_vel -> rt/robot1/cmd_vel: a ROS 2 topic's name on DDS."""
+    return f"{DDS_TOPIC_PREFIX}/{name.strip('/')}"
+
+
+def dds_key(topic: str, type_name: str) -> str:
+    """The dds style's key: a DDS topic name and type name (what DDS matches endpoints on)."""
+    return f"{topic}#{type_name}"
+
+
+def split_dds_key(key: str) -> tuple[str, str]:
+    """(DDS topic name, DDS type name) of a dds key; ValueError if it is not one."""
+    topic, sep, type_name = key.partition("#")
+    if not sep or not topic or not type_name:
+        raise ValueError(f"{key!r} is not a DDS key (<topic>#<type>)")
+    return topic, type_name
+
+
+@dataclass(frozen=True)
+class DdsQos:
+    """The QoS of a DDS endpoint, in the policies ROS 2's profiles set.
+
+    reliability: reliable or best_effort; durability: volatile or transient_local; depth: keep
+    last this many samples."""
+
+    reliability: str = "reliable"
+    durability: str = "volatile"
+    depth: int = 10
+
+    def __post_init__(self):
+        if self.reliability not in RELIABILITIES:
+            raise ValueError(f"reliability must be one of {', '.join(RELIABILITIES)}, not {self.reliability!r}")
+        if self.durability not in DURABILITIES:
+            raise ValueError(f"durability must be one of {', '.join(DURABILITIES)}, not {self.durability!r}")
+        if isinstance(self.depth, bool) or not isinstance(self.depth, int) or not 1 <= self.depth <= 10_000:
+            raise ValueError(f"history depth must be an integer 1..10000, not {self.depth!r}")
+
+    def __str__(self) -> str:
+        return f"{self.reliability.replace('_', ' ')}, {self.durability.replace('_', ' ')}, keep last {self.depth}"
+
+
+RELIABILITIES = ("reliable", "best_effort")
+DURABILITIES = ("volatile", "transient_local")
+COMMAND_QOS = DdsQos()  # ROS 2's default profile (rmw_qos_profile_default): what drivers subscribe with
+MEASURED_QOS = DdsQos(reliability="best_effort")  # a best-effort reader matches reliable and best-effort writers
+DDS_MAX_PARTICIPANTS = 32  # per host and domain: the participant indices unicast discovery probes
+
+
+def cyclone_config(interfaces: tuple[str, ...] = ("127.0.0.1",), peers: tuple[str, ...] = ("127.0.0.1",),
+                   multicast: bool = False, max_participants: int = DDS_MAX_PARTICIPANTS) -> str:
+    """A Cyclone DDS configuration (the XML of CYCLONEDDS_URI) for any domain: the network
+    interfaces to use (names such as lo or eth0, or their addresses), multicast off and
+    discovery by unicast to `peers` (addresses or host names), probing participant indices
+    0..max_participants-1 on each. The default is loopback only, for tests and local runs: no
+    traffic leaves 127.0.0.1. ValueError for an empty or odd name."""
+    def checked(values, what):
+        if not values or not all(isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.:%-]+", v) for v in values):
+            raise ValueError(f"{what} {list(values)!r}: expected names or addresses (letters, digits, . : - _)")
+        return values
+
+    def interface(v):
+        kind = "address" if re.fullmatch(r"[0-9.]+|[0-9a-fA-F:]*:[0-9a-fA-F:]*", v) else "name"
+        return f'<NetworkInterface {kind}="{v}"/>'
+
+    if isinstance(max_participants, bool) or not isinstance(max_participants, int) or not 1 <= max_participants <= 120:
+        raise ValueError(f"max_participants must be an integer 1..120, not {max_participants!r}")
+    nics = "".join(interface(v) for v in checked(interfaces, "network interfaces"))
+    peer = "".join(f'<Peer address="{v}"/>' for v in checked(peers, "DDS peers"))
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n'
+            '<CycloneDDS xmlns="https://cdds.io/config"><Domain id="any">'
+            f'<General><Interfaces>{nics}</Interfaces>'
+            f'<AllowMulticast>{"true" if multicast else "false"}</AllowMulticast></General>'
+            f'<Discovery><ParticipantIndex>auto</ParticipantIndex>'
+            f'<MaxAutoParticipantIndex>{max_participants - 1}</MaxAutoParticipantIndex>'
+            f'<Peers>{peer}</Peers></Discovery>'
+            '</Domain></CycloneDDS>\n')
+
+
+LOOPBACK_CYCLONE_CONFIG = cyclone_config()  # the default of a bridge or a fake robot without CYCLONEDDS_URI
+
+
 @dataclass(frozen=True)
 class Topic:
     """A ROS 2 topic as seen on Zenoh."""
@@ -145,6 +239,8 @@ class Topic:
         bare = self.name.strip("/")
         if self.style == "ros2dds":
             return bare
+        if self.style == "dds":
+            return dds_key(dds_topic_name(self.name), dds_type_name(self.ros_type))
         return f"{self.domain}/{bare}/{dds_type_name(self.ros_type)}/{self.type_hash(store)}"
 
 

@@ -11,6 +11,10 @@ odom key (with an attachment), with header.frame_id `frames.odom` and child_fram
 many drivers it has no command timeout of its own: stopping is the bridge's job. With `log`, it
 appends its ground truth in the world frame ({"t": UNIX s, "pose": [x, y, yaw], "cmd": [v, omega]})
 to a JSON-lines file.
+
+Over DDS (style dds) it is a plain DDS participant (its bus a dds.DdsBus, made by the CLI with
+the QoS asked for: its odometry reliable or best effort, its cmd_vel subscription volatile or
+transient local), as a ROS 2 node on Fast DDS or Cyclone DDS is on the wire.
 """
 
 from __future__ import annotations
