@@ -2,7 +2,8 @@
 
 `distrecon validate case2` prints the paper's Tp_max = 7.36 s and t_max_trigger = 22.63 s and
 52.63 s and says the guarantee holds; a lockstep run satisfies both windows, safely, with every
-triggered edge inside its deadline; and beside MCCST the paper's case study 2 claims hold.
+triggered edge inside its deadline (the patrol alone, policy nominal, misses both); and beside
+MCCST the paper's case study 2 claims hold.
 """
 
 import subprocess
@@ -42,11 +43,11 @@ def test_validate_prints_the_papers_numbers_and_the_guarantee_holds():
 
 @pytest.fixture(scope="module")
 def case2_runs(tmp_path_factory):
-    """Lockstep in-process runs of case2 (60 s, ~2 s each): adaptive PT-CBF and MCCST."""
+    """Lockstep in-process runs of case2 (60 s, ~2 s each): adaptive PT-CBF, MCCST and the patrol alone."""
     base = tmp_path_factory.mktemp("case2")
     path = world_path("case2")
     runs = {}
-    for policy in ("adaptive_ptcbf", "mccst"):
+    for policy in ("adaptive_ptcbf", "mccst", "nominal"):
         world = load_world(path, overrides={"reconnection.policy": policy})
         runs[policy] = run(world, base / policy, world_text=path.read_text(),
                            overrides={"reconnection.policy": policy})
@@ -69,13 +70,14 @@ def test_a_lockstep_run_satisfies_both_windows_safely(case2_runs):
                 triggered += 1
                 assert e["triggered_at"] < w["t_max_trigger"] and e["tp"] <= PAPER_TP_MAX + 0.005
                 assert e["within_tp"] is True and not e["slack_used"]
-    assert triggered >= 4  # the reconnection law did the work, not the patrol routes alone
+    assert triggered >= 4  # the reconnection law did the work, not the patrol routes alone:
+    assert not any(w["satisfied"] for w in case2_runs["nominal"]["windows"])  # the patrol alone misses both
     assert m["joint_connectivity_ok"] is True
 
 
 @pytest.mark.slow
 def test_the_case_study_2_claims_hold_beside_mccst(case2_runs):
-    claims = {c.id: c for c in check_claims(case2_runs)}
+    claims = {c.id: c for c in check_claims({p: case2_runs[p] for p in ("adaptive_ptcbf", "mccst")})}
     for cid in ("C2-edges", "C2-deviation", "C2-target", "C2-connected", "C2-stall"):
         assert claims[cid].held is True, (cid, claims[cid].measured, claims[cid].why)
     assert all(c.held is None for cid, c in claims.items() if cid.startswith("C1-"))  # case study 1's need its laws
