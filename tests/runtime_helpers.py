@@ -105,10 +105,11 @@ def wait_for_sim_time(bus: ZenohBus, sim_time: float, timeout: float = 60.0) -> 
 
 
 def expected_code(metrics: dict) -> int:
-    """The exit code `run` and `up` must give a finished run: 0 complete, safe and every judged
-    window satisfied, else 3 (analysis.metrics.outcome)."""
+    """The exit code `run` and `up` must give a finished run: 0 complete, safe, every judged
+    window satisfied and (realtime) real time kept, else 3 (analysis.metrics.outcome)."""
     kept = (metrics["run_complete"] and metrics["safety_ok"] is not False
-            and metrics["windows_satisfied"] == metrics["windows_judged"])
+            and metrics["windows_satisfied"] == metrics["windows_judged"]
+            and (metrics.get("loop") or {}).get("kept_real_time", True))
     return 0 if kept else 3
 
 

@@ -33,7 +33,7 @@ from distrecon.protocol.trace import Trace
 from distrecon.stats import p50_p99_ms
 
 SLACK_TOL = 1e-6  # row units; matches controller.SLACK_TOL
-EXIT_BROKEN_PROMISE = 3  # a run that finished but was not safe, missed a window or ended early
+EXIT_BROKEN_PROMISE = 3  # a run that finished but was not safe, missed a window, ended early or fell behind real time
 SAFETY_TOL = 1e-6  # m: min pair distance may fall this far below R_s (solver tolerance)
 
 
@@ -189,6 +189,9 @@ def compute_metrics(trace: Trace) -> dict:
         "reconnection_over_floor": _over_floor(out_windows),
         "stale_state_ticks": sum(1 for m in s.status if m.get("stale")),
         "stale_robots": _stale_robots(world, s),
+        "unobserved_robots": _unobserved(world, s, run_end),
+        "clock": trace.meta.get("clock"),
+        "loop": _loop(world, s, run_end) if trace.meta.get("clock") == "realtime" else None,
         # triggers farther apart than the task's reach (control.reach): Tp_max did not cover them
         "triggers_beyond_reach": sum(1 for m in s.status for e in m["events"]
                                      if e.get("kind") == "trigger" and e.get("beyond_reach") is True),
@@ -230,6 +233,55 @@ def _stale_robots(world, s: Series) -> dict:
             g["seconds"] += world.control.dt
             g["to_s"] = t
     return out
+
+
+DARK_AT_END = 0.5  # s: a robot whose last recorded state is older than this at the run's end was not seen again
+
+
+def _unobserved(world, s: Series, run_end: float) -> dict:
+    """Per robot the trace did not see to the run's end (a dead bridge, a robot off the
+    network): the stamp of its last recorded state (s; None: never seen). Only what the trace
+    lacks: a robot the coordinator planned around as stale but whose states were recorded is
+    not one (`stale_robots` says that)."""
+    if not len(s.stamps):
+        return {}
+    return {rid: (None if math.isnan(last) else float(last)) for rid, last in zip(world.ids, s.last_state)
+            if math.isnan(last) or last < run_end - DARK_AT_END}
+
+
+def kept_real_time(ticks: int, solved: int, sent: int, expired: int, max_share: float) -> dict:
+    """The realtime verdict, from figures alone: of `ticks` control ticks due, `solved` got a
+    coordinator solution; of `sent` commands (one per robot per solved tick), `expired` reached
+    their robot after their valid_until. The loop kept real time when neither the share of
+    ticks unsolved nor that of commands expired exceeds max_share (runtime.max_unsolved_share)."""
+    unsolved = max(0, ticks - solved) / ticks if ticks > 0 else 0.0
+    expired_share = min(expired, sent) / sent if sent > 0 else 0.0
+    return {"unsolved_share": unsolved, "expired_share": expired_share,
+            "kept_real_time": bool(unsolved <= max_share and expired_share <= max_share)}
+
+
+def _loop(world, s: Series, run_end: float) -> dict:
+    """How the realtime loop kept up: the ticks due up to the run's end (commands for ticks
+    0..K-1, K = (run_end - in flight) / dt: the states of the last ticks were still on the
+    channel's modelled uplink, latency + jitter, when the run ended), those the coordinator
+    solved (its status records), the commands that reached the world or a bridge expired, the
+    watchdog stops, the world's loop latency (state published to command acting, ms), and the
+    verdict (kept_real_time)."""
+    up = world.channel.uplink
+    in_flight = up.latency + up.jitter if world.runtime.aux == "channel" else 0.0
+    due = max(0, int(round((run_end - in_flight) / world.control.dt)))
+    solved = sum(1 for m in s.status if 0 <= m["tick"] < due)
+    gates = [c for name, c in s.nodes.items() if isinstance(c, dict) and (name == "world" or name.startswith("bridge/"))]
+
+    def total(key: str) -> int:
+        return int(sum(c.get(key, 0) for c in gates if isinstance(c.get(key, 0), (int, float))))
+
+    sent, expired = solved * world.n, total("rejected.expired")
+    limit = world.runtime.max_unsolved_share
+    world_counters = s.nodes.get("world") if isinstance(s.nodes.get("world"), dict) else {}
+    return {"ticks": due, "ticks_solved": solved, "commands_sent": sent, "commands_expired": expired,
+            "watchdog_stops": total("watchdog_stops"), "latency_p50_ms": world_counters.get("latency_p50_ms"),
+            "max_unsolved_share": limit, **kept_real_time(due, solved, sent, expired, limit)}
 
 
 def _states_unrecorded(s: Series) -> int | None:
@@ -413,19 +465,20 @@ def _cut_off(world, edge: tuple[str, str], start: float, deadline: float) -> lis
     return out
 
 
-DARK_AT_END = 0.5  # s: a robot stale this close to the run's end was not seen again
-
-
 def outcome(metrics: dict) -> tuple[int, str]:
-    """(exit code, one line) of a run that finished: 0 when it reached its duration, stayed safe
-    and satisfied every judged window; EXIT_BROKEN_PROMISE otherwise (1 is kept for a process
-    that failed, 2 for bad input)."""
+    """(exit code, one line) of a run that finished: 0 when it reached its duration, stayed safe,
+    satisfied every judged window and, in real time, kept real time (`kept_real_time`);
+    EXIT_BROKEN_PROMISE otherwise (1 is kept for a process that failed, 2 for bad input)."""
     problems = []
+    loop = metrics.get("loop") or {}
+    if loop and not loop["kept_real_time"]:
+        problems.append(_not_real_time(loop))
     if not metrics.get("run_complete"):
         problems.append(f"the run ended at {metrics.get('duration_s', 0):.2f} s, before its duration"
                         + (" (the trace is truncated)" if metrics.get("trace_truncated") else ""))
     lost = metrics.get("states_unrecorded") or 0
-    if lost and metrics.get("run", {}).get("clock") == "lockstep":  # realtime: reported, not judged
+    clock = metrics.get("clock") or (metrics.get("run") or {}).get("clock")
+    if lost and clock == "lockstep":  # realtime: reported, not judged
         problems.append(f"the trace lacks {lost} of the robot states the world published (the recorder lost "
                         f"them: see its log)")
     if metrics.get("safety_ok") is False:
@@ -442,16 +495,25 @@ def outcome(metrics: dict) -> tuple[int, str]:
         problems.append(f"{len(missed)} of {metrics['windows_judged']} windows missed ({'; '.join(parts)})")
     left = [f"window {w['index']} left {', '.join(w['left_out'])} out" for w in metrics.get("windows", [])
             if w.get("left_out")]  # replan = "window": judged over the robots live at its start
-    # robots still without a fresh state at the end (a dead bridge, a robot off the network):
+    # robots whose states the trace lacks to the end (a dead bridge, a robot off the network):
     # the trace has not seen where they went, so "safe" is as far as it has seen
-    end = metrics.get("duration_s") or 0.0
-    dark = [f"{rid} from t = {g['from_s']:.1f} s" for rid, g in sorted((metrics.get("stale_robots") or {}).items())
-            if g["to_s"] >= end - DARK_AT_END]
+    dark = [f"{rid} from t = {last:.1f} s" if last is not None else f"{rid} never"
+            for rid, last in sorted((metrics.get("unobserved_robots") or {}).items())]
     safe = f"safe as recorded ({', '.join(dark)} unobserved to the end)" if dark else "safe"
     if not problems:
         return 0, f"outcome: complete, {safe}, every judged window satisfied" + (
             f" (re-planned: {'; '.join(left)}, lost at its start)" if left else "")
     return EXIT_BROKEN_PROMISE, "outcome: " + "; ".join(problems)
+
+
+def _not_real_time(loop: dict) -> str:
+    """The outcome's words for a realtime loop that did not keep real time, with its figures."""
+    latency = loop.get("latency_p50_ms")
+    return (f"the loop did not keep real time: {loop['ticks'] - loop['ticks_solved']} of {loop['ticks']} ticks "
+            f"unsolved ({100 * loop['unsolved_share']:.0f}%), {loop['commands_expired']} of {loop['commands_sent']} "
+            f"commands expired ({100 * loop['expired_share']:.0f}%; at most {100 * loop['max_unsolved_share']:.0f}% "
+            f"each: runtime.max_unsolved_share), {loop['watchdog_stops']} watchdog stops"
+            + (f", loop latency p50 {latency / 1e3:.2f} s" if isinstance(latency, (int, float)) else ""))
 
 
 def _edge_record(name, trig, connected_at, run_end, slack, hold_slack) -> dict:

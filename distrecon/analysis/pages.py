@@ -312,6 +312,13 @@ def summary(metrics: dict) -> str:
         lines.append(f"prediction (realtime): horizon p50 {pr['horizon_p50_s'] * 1e3:.0f} ms, max "
                      f"{pr['horizon_max_s'] * 1e3:.0f} ms; margin max {pr['margin_max_m']:.3f} m; "
                      f"{pr['slowed_ticks']} ticks with a robot slowed")
+    loop = metrics.get("loop")
+    if loop:
+        latency = loop.get("latency_p50_ms")
+        lines.append(f"realtime loop: {loop['ticks_solved']} of {loop['ticks']} ticks solved, "
+                     f"{loop['commands_expired']} of {loop['commands_sent']} commands expired, "
+                     f"{loop['watchdog_stops']} watchdog stops"
+                     + (f", latency p50 {latency:.0f} ms" if isinstance(latency, (int, float)) else ""))
     from distrecon.analysis.metrics import outcome
 
     lines.append(outcome(metrics)[1])

@@ -29,7 +29,7 @@ def _read(topic: str, kind: str) -> bool:
 
 class Series:
     """The trace as arrays: state stamps (T,), poses (T, N, 3), twists (T, N, 3) and centres
-    (T, N, 2) with sample-and-hold, on_local (T, N) bool (the robot executed its agent's local
+    (T, N, 2) with sample-and-hold (last_state (N,): the stamp each robot was last seen at), on_local (T, N) bool (the robot executed its agent's local
     command), targets (T, N, 2) (NaN before a robot's first nominal), the status records and the
     agents' local commands (stamp, robot index, fell back to the brake)."""
 
@@ -72,9 +72,11 @@ class Series:
         n = world.n
         full = np.full((len(self.stamps), n, 7), np.nan)
         last = np.full((n, 7), np.nan)
+        self.last_state = np.full(n, np.nan)  # (N,) s: each robot's newest state stamp (NaN: never seen)
         for k, stamp in enumerate(self.stamps):
             for i, pose_twist in states[stamp].items():
                 last[i] = pose_twist
+                self.last_state[i] = stamp
             full[k] = last
         self.poses = full[:, :, :3]
         self.twists = full[:, :, 3:6]  # world-frame (vx, vy, yaw rate)

@@ -529,6 +529,15 @@ class Supervised:
     wall_s: float | None
     failed_logs: list
 
+    @property
+    def stopped_by(self) -> str:
+        """What ended supervision: "failure" (a process failed or never became ready),
+        "interrupt" (a signal to up), "run_end" (the run's owner announced its end, which
+        says nothing of when: metrics' run_complete judges that from the trace), else "unknown"."""
+        if self.failure:
+            return "failure"
+        return "interrupt" if self.interrupted else "run_end" if self.ended else "unknown"
+
 
 def report(out: Path, sup: Supervised, print_summary: bool = True) -> int:
     """metrics.json from the recorder's trace (with up's own "run" section), the summary, and
@@ -548,7 +557,9 @@ def report(out: Path, sup: Supervised, print_summary: bool = True) -> int:
     except TraceError as exc:
         print(f"distrecon up: no metrics ({exc})", file=sys.stderr)
         return code or 1
-    metrics["run"] = {"id": sup.run_id, "clock": sup.clock, "complete": sup.ended and not sup.failure,
+    # how supervision ended, beside the trace's verdict: whether the run reached its duration is
+    # metrics["run_complete"] alone (from the states recorded), never said here a second time
+    metrics["run"] = {"id": sup.run_id, "clock": sup.clock, "stopped_by": sup.stopped_by,
                       "processes": sup.processes, "restarts": sup.restarts, "wall_s": sup.wall_s}
     write_metrics(out, metrics)
     if print_summary:

@@ -459,7 +459,8 @@ def _runtime(t: _Table) -> Runtime:
                 restart=t.string("restart", "never", choices=RESTART_POLICIES),
                 max_restarts=t.integer("max_restarts", 3, low=0, high=1000),
                 restart_delay=t.number("restart_delay", 0.0, low=0.0, high=3600.0),
-                agents_per_process=t.integer("agents_per_process", None, low=1, high=100_000))
+                agents_per_process=t.integer("agents_per_process", None, low=1, high=100_000),
+                max_unsolved_share=t.number("max_unsolved_share", Runtime.max_unsolved_share, low=0.0, high=1.0))
     t.close()
     return r
 

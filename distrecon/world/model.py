@@ -362,6 +362,11 @@ class Runtime:
     # robots whose agents one process hosts (None: `up` hosts SIM_AGENTS_PER_PROCESS, a deployment
     # one per robot; see agents_per_process_for)
     agents_per_process: int | None = None
+    # realtime: the largest share of the run's ticks the coordinator may leave unsolved, and of
+    # its commands that may reach the world expired, for the run to count as having kept real
+    # time; beyond either, `up` exits 3 (analysis.metrics.kept_real_time). A jittered link skips
+    # ticks too (a newer tick's states came first): patrol5 under latency200 ~10%, latency500 ~20%
+    max_unsolved_share: float = 0.25
 
 
 @dataclass(frozen=True)

@@ -194,7 +194,7 @@ def test_a_run_through_a_router_with_every_process_a_client(tmp_path):
         code, _, err = up.wait(120)
     assert code == 0, err
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert metrics["run"]["complete"] and metrics["safety_ok"]
+    assert metrics["run_complete"] and metrics["safety_ok"]
 
 
 class Intruder:
@@ -361,7 +361,7 @@ def test_tls_with_credentials_and_access_control_refuses_every_role_outside_its_
         nominals += topic == keys.nominal("r1")
     assert commands > 100 and nominals > 100  # the run's own went through
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert metrics["run"]["complete"] and metrics["safety_ok"] and not trace.rejected
+    assert metrics["run_complete"] and metrics["safety_ok"] and not trace.rejected
     assert metrics["nodes"]["world"].get("watchdog_stops", 0) != MARK_TICK
 
 

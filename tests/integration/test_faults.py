@@ -94,7 +94,7 @@ def test_every_fault_file_completes_safely(faults, tmp_path):
         code, _, stderr = up.wait(timeout=600)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert code == expected_code(m), stderr
-    assert m["run"]["complete"] and m["safety_ok"], m["min_pair_distance"]
+    assert m["run_complete"] and m["safety_ok"], m["min_pair_distance"]
     assert m["min_pair_distance"] >= m["safety_radius"]
     world = load_world(PATROL5, faults=faults)
     check_windows_honestly(tmp_path, m)
@@ -170,7 +170,7 @@ def test_a_killed_process_is_restarted_and_the_run_recovers(victim, tmp_path):
     assert code == 0, stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["run"]["restarts"] == {victim: 1}
-    assert m["run"]["complete"] and m["safety_ok"]
+    assert m["run_complete"] and m["safety_ok"]
     assert m["duration_s"] == pytest.approx(40.0)
     assert m["windows"][0]["satisfied"] is True and all(w["satisfied"] is not False for w in m["windows"])
     assert "restarted by up" in (tmp_path / "logs" / f"{victim.replace('/', '-')}.log").read_text()

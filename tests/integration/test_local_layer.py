@@ -81,7 +81,7 @@ def test_a_lost_coordinator_costs_no_safety_and_no_standing_still(tmp_path):
         code, _, stderr = up.wait(timeout=300)
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert code == expected_code(m), stderr
-    assert m["run"]["restarts"] == {"coordinator": 1} and m["run"]["complete"] and m["safety_ok"]
+    assert m["run"]["restarts"] == {"coordinator": 1} and m["run_complete"] and m["safety_ok"]
     lo = m["local"]
     assert all(t >= 3.0 for t in lo["time_local_s"].values()), lo["time_local_s"]
     assert lo["stood_still_total_s"] < 5.0, lo["stood_still_s"]

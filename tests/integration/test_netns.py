@@ -266,5 +266,5 @@ def test_a_robot_cut_off_stops_on_its_watchdog_and_rejoins(network_reason, tmp_p
     assert stop_after_last_cmd <= timeout + 0.02, watchdog  # the bridge's own account agrees
     assert t_rejoin - t_back < 10.0
     assert min_gap >= world.safety.radius, f"robots came {min_gap:.3f} m close (R_s {world.safety.radius} m)"
-    assert metrics["run"]["complete"] and metrics["safety_ok"]
+    assert metrics["run_complete"] and metrics["safety_ok"]
     assert dropped_in > 0  # the lossy robot did lose packets

@@ -54,7 +54,7 @@ def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):
     assert code == 0, stderr
     m_up = json.loads((tmp_path / "up" / "metrics.json").read_text())
     assert all(w["satisfied"] for w in m_up["windows"]) and len(m_up["windows"]) == 2
-    assert m_up["safety_ok"] and m_up["run"]["complete"]
+    assert m_up["safety_ok"] and m_up["run_complete"]
     assert {"world.log", "coordinator.log", "recorder.log", "agents-r1.r5.log"} <= {p.name for p in (tmp_path / "up" / "logs").iterdir()}
     assert "window 1" in stdout
     run_dir = tmp_path / "up"
@@ -112,7 +112,7 @@ def test_ctrl_c_stops_everything_and_keeps_the_record(tmp_path, signum, times):
         assert code == 130, stderr
         assert not any(alive(pid) for pid in manifest["processes"].values())
     m = json.loads((tmp_path / "int" / "metrics.json").read_text())
-    assert 3.0 <= m["duration_s"] < 60.0 and m["run"]["complete"] is False
+    assert 3.0 <= m["duration_s"] < 60.0 and m["run_complete"] is False and m["run"]["stopped_by"] == "interrupt"
     assert m["windows"][0]["satisfied"] is not False  # open, or already satisfied: not judged a failure
 
 

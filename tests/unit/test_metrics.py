@@ -1,6 +1,7 @@
 """Metrics from hand-made traces: the windows are half-open and ground truth decides."""
 
 
+import json
 import tomllib
 
 import pytest
@@ -35,21 +36,25 @@ def toml_text(d: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0, published=None):
+def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0, published=None, r2_until=None,
+                clock=None, solved=lambda k: True, stale=(), world_counters=None):
     """A trace where the pair is `gaps[k]` apart at stamp k dt, with window events.
     status_copies: each tick's status written that often (a coordinator repeating a tick);
-    r2_from: the first tick with a state of r2 (a robot seen late, as in realtime);
-    published: the world's final `states_published` counter (None: no world status)."""
+    r2_from, r2_until: the first and last tick with a state of r2 (a robot seen late, as in
+    realtime; one whose states stopped, as a dead bridge's); published: the world's final
+    `states_published` counter (None: no world status); clock: the recorder's clock (the trace's
+    meta); solved(k): whether tick k has a coordinator status; stale: robots every status
+    lists as planned around without a fresh state; world_counters: more of the world's counters."""
     from distrecon.world.load import parse_world
     text = toml_text(world_dict)
     world = parse_world(tomllib.loads(text), source="hand")
     path.mkdir(parents=True, exist_ok=True)
     with TraceWriter(path / "trace.mcap", ("r1", "r2")) as tw:
-        tw.write("meta", meta_message(world, text))
+        tw.write("meta", meta_message(world, text, **({"clock": clock} if clock else {})))
         for k, gap in enumerate(gaps):
             t = k * dt
             tw.write(keys.state("r1"), schemas.robot_state("r1", k, t, [0, 0, 0], [0, 0, 0]))
-            if k >= r2_from:
+            if k >= r2_from and (r2_until is None or k <= r2_until):
                 tw.write(keys.state("r2"), schemas.robot_state("r2", k, t, [gap, 0, 0], [0, 0, 0]))
             if k == len(gaps) - 1:
                 break  # the final state gets no control tick
@@ -57,15 +62,15 @@ def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0, pub
             if abs(t % 1.0) < 1e-9:
                 events.append({"kind": "window_start", "window": int(t), "t": t, "t_max_trigger": t + 0.5,
                                "deadline": t + 1.0})
-            for _ in range(status_copies):
+            for _ in range(status_copies if solved(k) or events else 0):
                 tw.write(keys.status(), {"schema": schemas.COORD_STATUS,
                                          "header": schemas.header("coordinator", k, t), "tick": k,
                                          "policy": "nominal", "window": None, "u_nom": [[0, 0], [0, 0]],
                                          "u": [[0, 0], [0, 0]], "qp": {"status": "solved", "fallback": False, "solve_ms": 0.1},
-                                         "edges": [], "events": events})
-        if published is not None:
-            tw.write(keys.node_status("world"), schemas.node_status("world", "world", 1, t,
-                                                                   {"states_published": published}, final=True))
+                                         "edges": [], "events": events, **({"stale": list(stale)} if stale else {})})
+        if published is not None or world_counters:
+            counters = dict(world_counters or {}, **({"states_published": published} if published is not None else {}))
+            tw.write(keys.node_status("world"), schemas.node_status("world", "world", 1, t, counters, final=True))
     return open_trace(path)
 
 
@@ -132,16 +137,89 @@ def test_states_the_trace_lacks_are_counted_and_fail_a_lockstep_outcome(tmp_path
     assert outcome(dict(lossy, run={"clock": "realtime"}))[0] == outcome(dict(whole, run={"clock": "lockstep"}))[0]
 
 
-def test_a_robot_unobserved_to_the_end_qualifies_the_safety_verdict():
+def test_a_robot_unobserved_to_the_end_qualifies_the_safety_verdict(tmp_path):
     """A robot whose states stopped (a dead bridge: its robot drove on, unseen) is safe only as
-    far as the trace has seen; one stale for a while mid-run and heard again is not."""
+    far as the trace has seen; one the coordinator planned around as stale to the end (a loop
+    that fell behind) while the trace holds its states is observed: the verdict is plain."""
     from distrecon.analysis.metrics import outcome
 
-    clean = {"run_complete": True, "safety_ok": True, "windows": [], "duration_s": 32.0}
+    d = two_robot_dict(policy="nominal", mode="periodic", length=1.0, t_max_trigger=0.5)
+    d["duration"] = 2.0
+    gaps = [2.0] * 9  # in range: every window satisfied
+    clean = compute_metrics(write_trace(tmp_path / "clean", d, gaps))
     assert outcome(clean) == (0, "outcome: complete, safe, every judged window satisfied")
-    mid = dict(clean, stale_robots={"r3": {"seconds": 4.5, "from_s": 12.5, "to_s": 17.0}})
-    assert outcome(mid) == outcome(clean)
-    dark = dict(clean, stale_robots={"r3": {"seconds": 19.8, "from_s": 12.2, "to_s": 32.0},
-                                     "r1": {"seconds": 0.1, "from_s": 0.9, "to_s": 0.9}})
-    assert outcome(dark) == (0, "outcome: complete, safe as recorded (r3 from t = 12.2 s unobserved to the end), "
+    stale = compute_metrics(write_trace(tmp_path / "stale", d, gaps, stale=("r1", "r2")))
+    assert stale["stale_robots"]["r2"]["to_s"] == 1.75 and stale["unobserved_robots"] == {}
+    assert outcome(stale) == outcome(clean)
+    dark = compute_metrics(write_trace(tmp_path / "dark", d, gaps, r2_until=2))
+    assert dark["unobserved_robots"] == {"r2": 0.5}
+    assert outcome(dark) == (0, "outcome: complete, safe as recorded (r2 from t = 0.5 s unobserved to the end), "
                                 "every judged window satisfied")
+    late = compute_metrics(write_trace(tmp_path / "late", d, gaps, r2_until=6))  # 1.5 s: within DARK_AT_END
+    assert late["unobserved_robots"] == {} and outcome(late) == outcome(clean)
+
+
+@pytest.mark.parametrize("ticks, solved, sent, expired, share, unsolved_share, expired_share, kept", [
+    (300, 300, 1500, 0, 0.25, 0.0, 0.0, True),          # every tick solved, nothing expired
+    (200, 133, 26600, 0, 0.25, 0.335, 0.0, False),      # patrol_world(200) on 2 cores: a third unsolved
+    (100, 75, 375, 0, 0.25, 0.25, 0.0, True),           # at the bound: kept
+    (100, 74, 370, 0, 0.25, 0.26, 0.0, False),          # one tick past it
+    (100, 100, 500, 200, 0.25, 0.0, 0.4, False),        # every tick solved, 40% of the commands expired
+    (100, 100, 500, 900, 0.25, 0.0, 1.0, False),        # a counter beyond what was sent: at most all of it
+    (0, 0, 0, 0, 0.25, 0.0, 0.0, True),                 # nothing due (a run that ended at once)
+    (50, 60, 100, 0, 0.0, 0.0, 0.0, True),              # repeated ticks do not make the share negative
+    (50, 0, 0, 0, 0.9, 1.0, 0.0, False),                # no tick solved at all
+])
+def test_the_real_time_verdict_known_answers(ticks, solved, sent, expired, share, unsolved_share, expired_share,
+                                             kept):
+    from distrecon.analysis.metrics import kept_real_time
+
+    v = kept_real_time(ticks, solved, sent, expired, share)
+    assert v["unsolved_share"] == pytest.approx(unsolved_share) and v["expired_share"] == pytest.approx(expired_share)
+    assert v["kept_real_time"] is kept
+
+
+def test_a_realtime_trace_that_fell_behind_fails_its_outcome_with_the_figures(tmp_path):
+    """Half the ticks unsolved and commands expired: exit 3, and the outcome says so in figures;
+    the same states in lockstep, or with every tick solved, are a pass."""
+    from distrecon.analysis.metrics import outcome
+
+    d = two_robot_dict(policy="nominal", mode="periodic", length=1.0, t_max_trigger=0.5, rate=4.0)
+    d["duration"] = 4.0
+    gaps = [2.0] * 17  # ticks 0..15, dt 0.25 s; in range: every window satisfied
+    behind = compute_metrics(write_trace(tmp_path / "behind", d, gaps, clock="realtime", solved=lambda k: k % 2 == 0,
+                                         world_counters={"rejected.expired": 3, "watchdog_stops": 2,
+                                                         "latency_p50_ms": 1500.0}))
+    loop = behind["loop"]
+    assert (loop["ticks"], loop["ticks_solved"], loop["commands_sent"], loop["commands_expired"]) == (16, 8, 16, 3)
+    assert loop["kept_real_time"] is False and loop["max_unsolved_share"] == 0.25
+    code, line = outcome(behind)
+    assert code == 3
+    assert line == ("outcome: the loop did not keep real time: 8 of 16 ticks unsolved (50%), 3 of 16 commands "
+                    "expired (19%; at most 25% each: runtime.max_unsolved_share), 2 watchdog stops, loop latency "
+                    "p50 1.50 s")
+    kept = compute_metrics(write_trace(tmp_path / "kept", d, gaps, clock="realtime"))
+    assert kept["loop"]["kept_real_time"] is True and outcome(kept)[0] == 0
+    lockstep = compute_metrics(write_trace(tmp_path / "lockstep", d, gaps, clock="lockstep", solved=lambda k: k % 2 == 0))
+    assert lockstep["loop"] is None and outcome(lockstep)[0] == 0
+    d["runtime"] = {"max_unsolved_share": 0.6}  # the world's own bound
+    lenient = compute_metrics(write_trace(tmp_path / "lenient", d, gaps, clock="realtime", solved=lambda k: k % 2 == 0))
+    assert lenient["loop"]["kept_real_time"] is True and outcome(lenient)[0] == 0
+
+
+def test_up_records_how_supervision_ended_beside_the_traces_verdict(tmp_path):
+    """A run/end before the duration: up's record says the run's owner ended it, the trace says
+    the run is not complete, and no field says otherwise (one truth: run_complete)."""
+    from distrecon.launch.up import Supervised, report
+
+    d = two_robot_dict(policy="nominal", mode="periodic", length=1.0, t_max_trigger=0.5)
+    d["duration"] = 2.0
+    write_trace(tmp_path, d, [5.0] * 5)  # states to t = 1.0 s of 2.0
+    sup = Supervised("two-1", "realtime", None, False, True, {"world": "exit code 0"}, {}, 1.0, [])
+    code = report(tmp_path, sup, print_summary=False)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert code == 3 and m["run_complete"] is False and m["duration_s"] == 1.0
+    assert m["run"]["stopped_by"] == "run_end"
+    assert not [k for k in m["run"] if "complete" in k]  # completeness is said once, at the top
+    assert Supervised("x", "realtime", "process world died", False, True, {}, {}, None, []).stopped_by == "failure"
+    assert Supervised("x", "realtime", None, True, False, {}, {}, None, []).stopped_by == "interrupt"
