@@ -49,11 +49,11 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from distrecon.control import barriers, unicycle
-from distrecon.control.controller import RECOVERY_WEIGHT, reconnection_rows, wall_bounds
+from distrecon.control import barriers, rows as R, unicycle
+from distrecon.control.checks import invariance
 from distrecon.control.laws import ReconnectionLaw
-from distrecon.control.qp import (QPAssembler, QPError, QPProblem, Rows, Solver, cbf_rows, single_rows, solve,
-                                  split_violated)
+from distrecon.control.qp import QPAssembler, QPProblem, Rows, Solver
+from distrecon.control.scheduler import ACTIVE, CONNECTED, DONE, WAITING, EdgeStatus, advance
 from distrecon.world.model import CLASS_K, Arena, Control, Obstacle
 from distrecon.world.policy import Policy, PolicyError
 
@@ -62,7 +62,6 @@ log = logging.getLogger(__name__)
 __all__ = ["si_barrier_certificate", "uni_barrier_certificate", "reconnection_filter", "SafetyFilter",
            "ReconnectionFilter", "FilterStatus", "PairStatus", "WAITING", "ACTIVE", "CONNECTED", "DONE"]
 
-WAITING, ACTIVE, CONNECTED, DONE = "waiting", "active", "connected", "done"
 DENSE_MAX_ROBOTS = Control.dense_max_robots  # PIQP dense up to this team size (as the coordinator)
 SMALL_TEAM = 64  # up to this many robots pairs are listed directly, beyond through a KD-tree
 
@@ -250,9 +249,6 @@ class SafetyFilter:
             if min(ax[1] - ax[0], ay[1] - ay[0]) <= 2.0 * self.wall_margin:
                 raise ValueError(f"{fn}: arena must be wider than 2 (R_s / 2 + l) = {2 * self.wall_margin:g} m "
                                  f"in x and y, got {arena!r}")
-        self.obstacle_centres = centres
-        self.obstacle_radii = radii + self.safety_radius / 2 + self.l  # clearance of the control points
-
         # the fastest a control point can go: the speed polygon, and the wheel rhombus
         vmax = math.inf if self.max_speed is None else self.max_speed
         if self.wheels:
@@ -260,28 +256,17 @@ class SafetyFilter:
         self.vmax = vmax
         self.r_safe = self.safety_radius + 2.0 * self.l
         if self.dt is not None:  # discrete-time invariance between calls dt apart (docs/design.md 1.6)
-            if self.class_k == "linear" and self.gamma * self.dt > 1.0:
-                raise ValueError(f"{fn}: gamma must satisfy gamma * dt <= 1 so the safety barrier stays "
-                                 f"invariant between calls (dt = {self.dt:g} s), got {gamma!r}")
-            if self.class_k == "cubic" and math.isfinite(vmax):
-                d_b = barriers.cull_distance(2.0 * vmax, self.r_safe, self.gamma, "cubic")
-                h_b = d_b**2 - self.r_safe**2
-                if self.gamma * h_b**2 * self.dt > 1.0:
-                    raise ValueError(f"{fn}: gamma must satisfy gamma * h^2 * dt <= 1 up to the binding distance "
-                                     f"{d_b:.3g} m so the cubic barrier stays invariant (dt = {self.dt:g} s), "
-                                     f"got {gamma!r}")
-        # walls are linear barriers on each coordinate (the coordinator's choice of gain)
-        if self.class_k == "linear":
-            self.wall_gamma = self.gamma if self.dt is None else min(self.gamma, 1.0 / self.dt)
-        else:
-            self.wall_gamma = 1.0 if self.dt is None else 0.5 / self.dt
-        self.cull_pairs = (barriers.cull_distance(2.0 * vmax, self.r_safe, self.gamma, self.class_k)
-                           if math.isfinite(vmax) else math.inf)
-        self.obstacle_cull = np.array([barriers.cull_distance(vmax, r, self.gamma, self.class_k)
-                                       if math.isfinite(vmax) else math.inf for r in self.obstacle_radii])
-        angles = 2.0 * np.pi * np.arange(self.polygon_sides // 2) / self.polygon_sides
-        self.polygon_normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
-        self.recovery_weight = RECOVERY_WEIGHT * self.slack_weight
+            broken = invariance(self.gamma, self.class_k, self.dt, vmax, self.r_safe)
+            if broken:
+                raise ValueError(f"{fn}: gamma must satisfy {broken} so the safety barrier stays invariant between "
+                                 f"calls (dt = {self.dt:g} s), got {gamma!r}")
+        self.geometry = R.Geometry.build(
+            safety_radius=self.safety_radius, projection=self.l, gamma=self.gamma, class_k=class_k, vmax=vmax,
+            rate=None if self.dt is None else 1.0 / self.dt, arena=self.arena, obstacle_centers=centres,
+            obstacle_radii=radii, speed_bound=None if self.max_speed is None else "polygon",
+            polygon_sides=self.polygon_sides,
+            wheels=(self.l, self.track_width, self.wheel_speed_limit) if self.wheels else None,
+            slack_weight=self.slack_weight)
         self._solver: Solver | None = None
         self._assembler = QPAssembler()  # keeps the problem's structure while it is unchanged
         self.solves = 0
@@ -341,60 +326,20 @@ class SafetyFilter:
 
     # -- rows ---------------------------------------------------------------------------------------
     def _safety_rows(self, p: np.ndarray) -> list[Rows]:
-        n = len(p)
+        """The pairs within the exact cull distance (every pair without a speed bound)."""
+        n, cull = len(p), self.geometry.cull_pairs
         if n < 2:
             return []
-        if n <= SMALL_TEAM:
+        if n <= SMALL_TEAM or not math.isfinite(cull):
             pairs = np.stack(np.triu_indices(n, 1), axis=1).astype(np.int64)
-            if math.isfinite(self.cull_pairs):
+            if math.isfinite(cull):
                 d = p[pairs[:, 0]] - p[pairs[:, 1]]
-                pairs = pairs[np.einsum("ij,ij->i", d, d) <= self.cull_pairs**2]
-        elif math.isfinite(self.cull_pairs):
-            pairs = cKDTree(p).query_pairs(self.cull_pairs, output_type="ndarray").astype(np.int64).reshape(-1, 2)
-            pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+                pairs = pairs[np.einsum("ij,ij->i", d, d) <= cull**2]
         else:
-            pairs = np.stack(np.triu_indices(n, 1), axis=1).astype(np.int64)
-        h = barriers.safety_h(p, pairs, self.r_safe)
-        rows = cbf_rows("safety", pairs, barriers.safety_grad(p, pairs), barriers.class_k(h, self.gamma, self.class_k))
-        return split_violated(rows, h, self.recovery_weight)
-
-    def _obstacle_rows(self, p: np.ndarray) -> list[Rows]:
-        robots, grads, h = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
-        for o, rad, cull in zip(self.obstacle_centres, self.obstacle_radii, self.obstacle_cull):
-            d = p - o
-            dist2 = np.einsum("ij,ij->i", d, d)
-            near = np.flatnonzero(dist2 <= cull**2)
-            robots.append(near)
-            grads.append(2.0 * d[near])
-            h.append(dist2[near] - rad**2)
-        robots_a, h_a = np.concatenate(robots), np.concatenate(h)
-        k = len(robots_a)
-        rows = Rows("obstacle", robots_a, np.full(k, -1), np.concatenate(grads).reshape(-1, 2), np.zeros((k, 2)),
-                    -barriers.class_k(h_a, self.gamma, self.class_k), np.full(k, np.inf))
-        return split_violated(rows, h_a, self.recovery_weight)
-
-    def _speed_rows(self, poses: np.ndarray) -> list[Rows]:
-        n, out = len(poses), []
-        if self.max_speed is not None:
-            k = len(self.polygon_normals)
-            face = self.max_speed * math.cos(math.pi / self.polygon_sides)
-            out.append(single_rows("speed", np.repeat(np.arange(n), k), np.tile(self.polygon_normals, (n, 1)),
-                                   np.full(n * k, -face), np.full(n * k, face)))
-        if self.wheels:
-            coef, which = unicycle.wheel_rows(poses[:, 2], self.l, self.track_width, self.wheel_speed_limit)
-            w = self.wheel_speed_limit
-            out.append(single_rows("wheel", np.arange(n)[which], coef, np.full(len(which), -w),
-                                   np.full(len(which), w)))
-        return out
-
-    def _bounds(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
-        """The arena walls as bounds on u (N, 2), kept `wall_margin` inside; a wall a control
-        point is already beyond becomes a recovery row (the coordinator's rule)."""
-        n = len(p)
-        if self.arena is None:
-            return np.full((n, 2), -np.inf), np.full((n, 2), np.inf), []
-        (x0, x1), (y0, y1) = self.arena
-        return wall_bounds(p, (x0, x1), (y0, y1), self.wall_gamma, self.wall_margin, self.recovery_weight)
+            pairs = cKDTree(p).query_pairs(cull, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+            pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        d = barriers.pair_offsets(p, pairs)
+        return R.safety_rows(self.geometry, pairs, d, barriers.safety_h(p, pairs, self.r_safe, d))
 
     # -- one call -------------------------------------------------------------------------------------
     def __call__(self, x, u_nom) -> tuple[np.ndarray, FilterStatus]:
@@ -410,8 +355,11 @@ class SafetyFilter:
         n = len(poses)
         p = unicycle.control_points(poses, self.l)
         u_pt = self._to_point(poses, u_nom)
-        rows = self._safety_rows(p) + self._obstacle_rows(p) + list(extra) + self._speed_rows(poses)
-        x_l, x_u, walls = self._bounds(p)
+        geo = self.geometry
+        rows = self._safety_rows(p) + R.obstacle_rows(geo, p) + list(extra)
+        rows += R.speed_rows(geo, np.full(n, math.inf if self.max_speed is None else self.max_speed))
+        rows += R.wheel_rows(geo, poses)
+        x_l, x_u, walls = R.bounds(geo, p)
         rows += walls
         problem = self._assembler.build(u_pt, rows, x_l, x_u, self.slack_weight)
         self.last_problem = problem
@@ -440,31 +388,18 @@ class SafetyFilter:
         dense = n <= DENSE_MAX_ROBOTS
         if self._solver is None or self._solver.dense != dense:
             self._solver = Solver(dense)
-        try:
-            sol = solve(problem, dense=dense, solver=self._solver)
-        except QPError as exc:  # inputs are checked: this is a bug, never silent
-            self._failed(f"{exc}")
-            return np.zeros_like(u_nom), status(False, "invalid_problem", None, {}, tuple(range(n)))
-        if sol.ok:
-            return self._to_command(poses, sol.u), status(True, sol.status, sol.slack,
-                                                          problem.count_rows(sol.binding), (), sol.solve_ms)
+        out = R.solve_with_fallback(problem, dense=dense, dense_max=DENSE_MAX_ROBOTS, solver=self._solver)
+        if out.ok:
+            return self._to_command(poses, out.u), status(True, out.status, out.slack,
+                                                          problem.count_rows(out.solution.binding), (), out.solve_ms)
+        if out.error is not None:  # inputs are checked: this is a bug, never silent
+            self._failed(f"{out.error}")
+            return np.zeros_like(u_nom), status(False, out.status, None, {}, out.braked)
         # the joint solve failed: each cluster of coupled robots alone, only failing ones braked
-        u, slack = np.zeros((n, 2)), np.zeros(problem.n_rows)
-        braked: list[int] = []
-        for robots in problem.clusters():
-            try:
-                sub = solve(problem.restrict(robots), dense=len(robots) <= DENSE_MAX_ROBOTS)
-            except QPError:
-                sub = None
-            if sub is None or not sub.ok:
-                braked.extend(int(r) for r in robots)
-                continue
-            u[robots] = sub.u
-            slack[np.flatnonzero(np.isin(problem.row_robots[:, 0], robots))] = sub.slack
-        self._failed(f"QP {sol.status} ({problem.n_rows} rows); braking robots {braked or 'none'}")
-        cmd = self._to_command(poses, u)
-        cmd[braked] = 0.0
-        return cmd, status(not braked, f"{sol.status}: clusters", slack, {}, braked, sol.solve_ms)
+        self._failed(f"QP {out.solution.status} ({problem.n_rows} rows); braking robots {out.braked or 'none'}")
+        cmd = self._to_command(poses, out.u)
+        cmd[out.braked] = 0.0
+        return cmd, status(not out.braked, out.status, out.slack, {}, out.braked, out.solve_ms)
 
     def _failed(self, what: str) -> None:
         self.fallbacks += 1
@@ -548,14 +483,10 @@ def uni_barrier_certificate(safety_radius: float = 0.4, gamma: float = 2.0, proj
 
 
 @dataclass
-class _Edge:
-    pair: tuple[int, int]
-    trigger_time: float
-    state: str = WAITING
-    tau: float | None = None
-    h_tau: float | None = None
-    tp: float | None = None
-    connected_at: float | None = None
+class _Edge(EdgeStatus):
+    """A pair's life cycle (the scheduler's `EdgeStatus`, `scheduler.advance`), with its trigger time (s)."""
+
+    trigger_time: float = 0.0
 
 
 class ReconnectionFilter:
@@ -632,12 +563,13 @@ class ReconnectionFilter:
         pair = self._pair(pair)
         when = _number("reconnection_filter", "trigger time", t, low=None)
         for e in self.edges:
-            if e.pair == pair:
+            if e.edge == pair:
                 if e.state in (ACTIVE, CONNECTED):
                     raise ValueError(f"reconnection_filter: pair {pair} is {e.state}; trigger it again once done")
-                e.trigger_time, e.state, e.tau, e.h_tau, e.tp, e.connected_at = when, WAITING, None, None, None, None
+                e.reset(apart=True)
+                e.trigger_time = when
                 return
-        self.edges.append(_Edge(pair, when))
+        self.edges.append(_Edge(pair, trigger_time=when))
 
     @property
     def pairs(self) -> tuple[PairStatus, ...]:
@@ -645,7 +577,7 @@ class ReconnectionFilter:
         return self._reports(np.full(len(self.edges), np.nan))
 
     def _reports(self, h: np.ndarray) -> tuple[PairStatus, ...]:
-        return tuple(PairStatus(e.pair, e.state, float(h[k]), e.trigger_time, e.tau, e.h_tau, e.tp, e.connected_at)
+        return tuple(PairStatus(e.edge, e.state, float(h[k]), e.trigger_time, e.tau, e.h_tau, e.tp, e.connected_at)
                      for k, e in enumerate(self.edges))
 
     def __call__(self, t: float, x, u_nom) -> tuple[np.ndarray, FilterStatus]:
@@ -661,34 +593,24 @@ class ReconnectionFilter:
         u_nom = s._nominal(u_nom, len(poses))
         n = len(poses)
         for e in self.edges:
-            if max(e.pair) >= n:
-                raise ValueError(f"reconnection_filter: pairs must index the {n} robots of x, got {e.pair}")
+            if max(e.edge) >= n:
+                raise ValueError(f"reconnection_filter: pairs must index the {n} robots of x, got {e.edge}")
         p = unicycle.control_points(poses, s.l)
-        pairs = np.array([e.pair for e in self.edges], dtype=np.int64).reshape(-1, 2)
+        pairs = np.array([e.edge for e in self.edges], dtype=np.int64).reshape(-1, 2)
         h = barriers.comm_h(p, pairs, self.comm_radius_ctrl)
         gap = np.linalg.norm(poses[pairs[:, 0], :2] - poses[pairs[:, 1], :2], axis=1)
         in_range = gap <= self.comm_range
-        for k, e in enumerate(self.edges):  # the life cycle, as the scheduler runs it
-            if e.state == WAITING and t >= e.trigger_time:
-                if in_range[k]:
-                    e.state, e.connected_at = CONNECTED, t
-                else:
-                    e.state, e.tau, e.h_tau = ACTIVE, t, float(h[k])
-                    e.tp = float(self.law.tp(e.h_tau))
-            elif e.state == ACTIVE and in_range[k]:
-                e.state, e.connected_at = CONNECTED, t
-            if e.state == CONNECTED and t >= e.connected_at + self.hold - 1e-9:
-                e.state = DONE
+        for k, e in enumerate(self.edges):  # the scheduler's life cycle, triggered by the pair's time
+            if e.state != WAITING or t >= e.trigger_time:
+                advance(e, t, float(h[k]), bool(in_range[k]), True, self.hold, self.law)
         rows: list[Rows] = []
         active = [k for k, e in enumerate(self.edges) if e.state == ACTIVE]
         if active:
-            rows.append(reconnection_rows(self.law, p, pairs, h, t, active, self.edges))
+            rows.append(R.reconnection_rows(self.law, p, pairs, h, t, active, self.edges))
         held = [k for k, e in enumerate(self.edges) if e.state == CONNECTED]
         if held:
             idx = np.array(held)
-            h_hold = barriers.comm_h(p, pairs[idx], self.hold_radius_ctrl)
-            rows.append(cbf_rows("hold", pairs[idx], barriers.comm_grad(p, pairs[idx]),
-                                 barriers.class_k(h_hold, s.gamma, s.class_k), slacked=True, tag=idx))
+            rows.append(R.hold_rows(s.geometry, p, pairs[idx], self.hold_radius_ctrl, idx))
 
         def pair_rows(problem: QPProblem) -> dict[int, np.ndarray]:
             tagged = np.isin(problem.row_kind, ["reconnect", "hold"]) & (problem.row_tag >= 0)

@@ -15,12 +15,30 @@ Each failure is one `WorldError` naming the file and the key.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from distrecon.control.barriers import cull_distance
 from distrecon.control.unicycle import control_points
 from distrecon.world.model import World
 from distrecon.world.reader import WorldError
+
+
+def invariance(gamma: float, class_k: str, dt: float, vmax: float, r_safe: float) -> str | None:
+    """What a loop of period dt (s) breaks of the safety barrier's discrete-time invariance
+    (docs/design.md 1.6), or None: gamma dt <= 1 for the linear class-K form; for the cubic one
+    gamma h^2 dt <= 1 wherever a row can bind, i.e. up to the cull distance of two robots of
+    speed vmax (m/s; inf: not checked) kept r_safe (m) apart."""
+    if class_k == "linear":
+        return "gamma * dt <= 1" if gamma * dt > 1.0 else None
+    if not math.isfinite(vmax):
+        return None
+    d_b = cull_distance(2.0 * vmax, r_safe, gamma, "cubic")
+    h_b = d_b**2 - r_safe**2
+    if gamma * h_b**2 * dt > 1.0:
+        return f"gamma * h^2 * dt <= 1 up to the binding distance {d_b:.3g} m (h = {h_b:.3g} m^2)"
+    return None
 
 
 def check_world(w: World) -> World:
@@ -68,18 +86,8 @@ def check_world(w: World) -> World:
         a, b = int(i[close][0]), int(j[close][0])
         raise WorldError(src, f"robots[{b}].start", f"a start at least R_s = {w.safety.radius:g} m from "
                          f"{w.robots[a].id}" + (f" (control points {r_safe:g} m)" if l else ""), list(w.robots[b].start))
-    if w.safety.class_k == "linear" and w.safety.gamma * w.control.dt > 1.0:
-        raise WorldError(src, "safety.gamma", "gamma * dt <= 1 so the safety barrier stays invariant between ticks "
+    broken = invariance(w.safety.gamma, w.safety.class_k, w.control.dt, max(r.speed_limit for r in w.robots), r_safe)
+    if broken:
+        raise WorldError(src, "safety.gamma", f"{broken} so the safety barrier stays invariant between ticks "
                          f"(dt = {w.control.dt:g} s)", w.safety.gamma)
-    if w.safety.class_k == "cubic":
-        # a tick keeps h_s >= 0 only if gamma h^2 dt <= 1 wherever a row can bind, i.e. up to
-        # the cull distance of the fastest pair
-        vmax = max(r.speed_limit for r in w.robots)
-        d_b = cull_distance(2.0 * vmax, r_safe, w.safety.gamma, "cubic")
-        h_b = d_b**2 - r_safe**2
-        if w.safety.gamma * h_b**2 * w.control.dt > 1.0:
-            raise WorldError(src, "safety.gamma",
-                             f"gamma * h^2 * dt <= 1 up to the binding distance {d_b:.3g} m (h = {h_b:.3g} m^2) "
-                             f"so the cubic safety barrier stays invariant between ticks (dt = {w.control.dt:g} s)",
-                             w.safety.gamma)
     return w

@@ -31,11 +31,11 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-from distrecon.control import barriers, unicycle
+from distrecon.control import barriers, rows as R, unicycle
 from distrecon.control.checks import check_world
 from distrecon.control.laws import ReconnectionLaw
-from distrecon.control.qp import (KINDS, QPAssembler, QPError, Rows, Solver, cbf_rows, single_rows, solve,
-                                  split_violated)
+from distrecon.control.qp import KINDS, QPAssembler, Rows, Solver
+from distrecon.control.rows import speed_bounds  # noqa: F401 - re-exported (metrics, feasibility)
 from distrecon.control.scheduler import ACTIVE, CONNECTED, Scheduler
 from distrecon.world.model import World
 from distrecon.world.policy import Policy
@@ -43,7 +43,6 @@ from distrecon.world.policy import Policy
 log = logging.getLogger(__name__)
 
 SLACK_TOL = 1e-6  # row units (m^2/s): slack above this counts as used
-RECOVERY_WEIGHT = 100.0  # x control.slack_weight: the penalty of a violated safety, obstacle or wall row
 SKIN = 0.5  # m: the Verlet skin of the safety pair list
 
 
@@ -99,120 +98,6 @@ class ControlStep:
         return [e.edge for e in self.edges if e.state == ACTIVE]
 
 
-def speed_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
-    """Per robot: (largest reachable control-point speed, speed reachable in every direction)
-    under the speed bound and, for unicycles, the wheel rhombus. (N,), (N,) m/s."""
-    c = world.control
-    a = np.array([r.speed_limit for r in world.robots])
-    if c.speed_bound == "box":
-        inscribed = a / math.sqrt(2.0)
-    else:
-        inscribed = a * math.cos(math.pi / c.polygon_sides)
-    vmax = a.copy()
-    if world.unicycle is not None:
-        u = world.unicycle
-        is_uni = np.array(world.unicycle_mask)
-        w_in = unicycle.wheel_inscribed_speed(u.projection, u.track_width, u.wheel_speed_limit)
-        w_max = unicycle.wheel_max_speed(u.projection, u.track_width, u.wheel_speed_limit)
-        inscribed = np.where(is_uni, np.minimum(inscribed, w_in), inscribed)
-        vmax = np.where(is_uni, np.minimum(vmax, w_max), vmax)
-    return vmax, inscribed
-
-
-def wall_bounds(p: np.ndarray, x: tuple[float, float], y: tuple[float, float], gamma: float, margin: float,
-                recovery_weight: float) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
-    """The arena walls [x0, x1] x [y0, y1] (m) as linear CBFs on each coordinate of the control
-    points p (N, 2), kept `margin` (m) inside, gain gamma (1/s): bounds (lo, hi) on u (N, 2, m/s).
-    A wall a control point is already beyond would exclude u = 0: that bound is relaxed to admit 0
-    and becomes a slacked recovery row (kind "wall", weight recovery_weight) instead."""
-    lo = -gamma * ((p - (x[0], y[0])) - margin)
-    hi = gamma * ((x[1] - margin, y[1] - margin) - p)
-    rows = []
-    if not ((lo > 0).any() or (hi < 0).any()):  # every control point inside: no recovery row
-        return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
-    for bound, sign in ((lo, 1.0), (hi, -1.0)):  # sign * u_axis >= sign * bound
-        out = np.argwhere(sign * bound > 0)  # (robot, axis) pairs beyond a wall
-        if len(out):
-            coef = np.zeros((len(out), 2))
-            coef[np.arange(len(out)), out[:, 1]] = sign
-            rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
-                             sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
-                             weight=recovery_weight))
-    return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
-
-
-def reconnection_rows(law: ReconnectionLaw, p: np.ndarray, pairs: np.ndarray, h: np.ndarray, t: float,
-                      active: list[int], edges, d: np.ndarray | None = None) -> Rows:
-    """The slacked reconnection rows dh_c + c mu(t - tau) sign(h_c) |h_c|^rho + s >= 0 (paper
-    eq. 13-15) of the active edges: p (N, 2) control points (m), pairs (E, 2), h (E,) h_c of every
-    edge, t (s), active indices into pairs, edges[k] carrying tau (s) and tp (s); tagged by edge.
-    d: (E, 2) the edges' offsets p_i - p_j, if the caller has them."""
-    idx = np.array(active)
-    tau = np.array([edges[k].tau for k in active])
-    tp = np.array([edges[k].tp for k in active])
-    decay = law.decay(h[idx], t - tau, tp)
-    grads = barriers.comm_grad(p, pairs[idx], None if d is None else d[idx])
-    return cbf_rows("reconnect", pairs[idx], grads, decay, slacked=True, tag=idx)
-
-
-def polygon_normals(sides: int) -> np.ndarray:
-    """(sides / 2, 2) unit normals of a regular polygon's faces, one per pair of opposite faces:
-    ||u|| <= a becomes |n . u| <= a cos(pi / sides) for each."""
-    angles = 2.0 * np.pi * np.arange(sides // 2) / sides
-    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
-
-
-def obstacle_rows(p: np.ndarray, centers: np.ndarray, radii: np.ndarray, culls: np.ndarray, growth: np.ndarray,
-                  safety, recovery_weight: float) -> list[Rows]:
-    """h = ||p_i - o||^2 - (r_o + R_s/2 + l + growth_i)^2 for the control points p (N, 2) within
-    the cull distance of each obstacle o (centers (O, 2), radii (O,) already R_s/2 + l wider,
-    culls (O,) m); growth: (N,) m. A robot inside its grown clearance gets a recovery row."""
-    robots, grads, h = [], [], []
-    for o, rad, cull in zip(centers, radii, culls):
-        d = p - o
-        dist2 = np.einsum("ij,ij->i", d, d)
-        near = np.flatnonzero(dist2 <= (cull + growth) ** 2)
-        robots.append(near)
-        grads.append(2.0 * d[near])
-        h.append(dist2[near] - (rad + growth[near]) ** 2)
-    if not robots:
-        robots, grads, h = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
-    robots_a, h_a = np.concatenate(robots), np.concatenate(h)
-    rows = Rows("obstacle", robots_a, np.full(len(robots_a), -1), np.concatenate(grads).reshape(-1, 2),
-                np.zeros((len(robots_a), 2)), -barriers.class_k(h_a, safety.gamma, safety.class_k),
-                np.full(len(robots_a), np.inf))
-    return split_violated(rows, h_a, recovery_weight)
-
-
-def speed_rows(world: World, normals: np.ndarray, poses: np.ndarray, a: np.ndarray, is_unicycle: np.ndarray,
-               scale: np.ndarray) -> list[Rows]:
-    """The speed polygon ||u_i|| <= a_i (a: (N,) m/s, normals: (sides/2, 2)) and, for the
-    unicycles among poses (N, 3), the wheel rhombus with its limit scaled by scale_i."""
-    return polygon_rows(world, normals, a) + wheel_speed_rows(world, poses, is_unicycle, scale)
-
-
-def polygon_rows(world: World, normals: np.ndarray, a: np.ndarray) -> list[Rows]:
-    """The speed polygon ||u_i|| <= a_i (a: (N,) m/s, normals: (sides/2, 2)) when the world
-    bounds speeds by a polygon (a function of a alone: a caller may keep it)."""
-    if world.control.speed_bound != "polygon":
-        return []
-    n, k = len(a), len(normals)
-    face = np.repeat(a * math.cos(math.pi / world.control.polygon_sides), k)
-    return [single_rows("speed", np.repeat(np.arange(n), k), np.tile(normals, (n, 1)), -face, face)]
-
-
-def wheel_speed_rows(world: World, poses: np.ndarray, is_unicycle: np.ndarray, scale: np.ndarray) -> list[Rows]:
-    """The wheel rhombus of the unicycles among poses (N, 3), its limit scaled by scale_i."""
-    out = []
-    if is_unicycle.any():
-        u = world.unicycle
-        idx = np.flatnonzero(is_unicycle)
-        coef, which = unicycle.wheel_rows(poses[idx, 2], u.projection, u.track_width, u.wheel_speed_limit)
-        w = u.wheel_speed_limit * scale[idx[which]]
-        out.append(single_rows("wheel", idx[which], coef, -w, w))
-    return out
-
-
 class Controller:
     """The coordinator's controller for one world and policy (stateful: the schedule)."""
 
@@ -230,19 +115,10 @@ class Controller:
         self.l_robot = np.where(self.is_unicycle, self.l, 0.0)  # (N,) control point offset, m
         self.speed_limit = np.array([r.speed_limit for r in world.robots])  # a_i, (N,) m/s
         self.vmax, self.v_inscribed = speed_bounds(world)
-        s = world.safety
-        self.r_safe = world.safe_radius_ctrl
-        self.cull_pairs = barriers.cull_distance(2.0 * float(self.vmax.max()), self.r_safe, s.gamma, s.class_k)
-        self.wall = world.wall_margin
-        self.wall_gamma = min(s.gamma, world.control.rate) if s.class_k == "linear" else 0.5 * world.control.rate
-        obs = world.arena.obstacles
-        self.obstacle_centers = np.array([o.center for o in obs], dtype=float).reshape(-1, 2)
-        self.obstacle_radii = np.array([o.radius + world.safety.radius / 2 + self.l for o in obs])
-        self.obstacle_cull = np.array([barriers.cull_distance(float(self.vmax.max()), rad, s.gamma, s.class_k)
-                                       for rad in self.obstacle_radii])
-        self.polygon_normals = polygon_normals(world.control.polygon_sides)
+        self.geometry = R.Geometry.from_world(world)  # radii, gains, clearances and culls, once
+        self.r_safe = self.geometry.r_safe
+        self.cull_pairs = self.geometry.cull_pairs  # settable: a benchmark keeps every pair
         self._polygon: tuple[bytes, list[Rows]] | None = None  # the speed polygon's rows for the last limits a
-        self.recovery_weight = RECOVERY_WEIGHT * world.control.slack_weight
         self.dense = self.n <= world.control.dense_max_robots
         self.solver = Solver(self.dense)  # keeps PIQP's setup while the row pattern is unchanged
         self.assembler = QPAssembler()  # keeps the problem's structure while it is unchanged
@@ -308,10 +184,10 @@ class Controller:
         events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released,
                               live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))
 
-        rows = self._safety_rows(p, growth, stale, stale_growth) + self._obstacle_rows(p, growth)
+        rows = self._safety_rows(p, growth, stale, stale_growth) + R.obstacle_rows(self.geometry, p, growth)
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
         if reconnect:
-            rows.append(reconnection_rows(self.law, p, pairs, h, t, reconnect, sched.edges, d_edges))
+            rows.append(R.reconnection_rows(self.law, p, pairs, h, t, reconnect, sched.edges, d_edges))
         if self.policy.kind == "mccst":
             hold_pairs, hold_tags = self._mccst_tree(p, u_nom), None
             hold_pairs = hold_pairs[~(stale[hold_pairs[:, 0]] | stale[hold_pairs[:, 1]])]
@@ -321,13 +197,10 @@ class Controller:
         else:
             hold_pairs, hold_tags = np.zeros((0, 2), np.int64), None
         if len(hold_pairs):
-            s = self.world.safety
             d_hold = d_edges[hold_tags] if hold_tags is not None else barriers.pair_offsets(p, hold_pairs)
-            h_hold = barriers.comm_h(p, hold_pairs, self.world.hold_radius_ctrl, d_hold)
-            rows.append(cbf_rows("hold", hold_pairs, barriers.comm_grad(p, hold_pairs, d_hold),
-                                 barriers.class_k(h_hold, s.gamma, s.class_k), slacked=True, tag=hold_tags))
+            rows.append(R.hold_rows(self.geometry, p, hold_pairs, self.world.hold_radius_ctrl, hold_tags, d_hold))
         rows.extend(self._speed_rows(poses, scale))
-        x_l, x_u, walls = self._variable_bounds(p, scale)
+        x_l, x_u, walls = R.bounds(self.geometry, p, self.speed_limit * scale)
         rows.extend(walls)
         x_l[stale], x_u[stale] = 0.0, 0.0
         problem = self.assembler.build(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
@@ -335,56 +208,25 @@ class Controller:
         assemble_ms = (time.perf_counter() - t0) * 1e3
 
         self.solves += 1
-        try:
-            sol = solve(problem, dense=self.dense, solver=self.solver)
-        except QPError as exc:
-            log.error("t=%.3f s: %s; commanding zero velocity", t, exc)
-            self.last_failure = exc.problem
-            self.fallbacks += 1
-            step = self._result(t, poses, np.zeros((self.n, 2)), "invalid_problem", True, 0.0,
-                                assemble_ms, h, events, problem, None, hold_pairs, "")
-            step.fallback_robots = list(range(self.n))
+        out = R.solve_with_fallback(problem, dense=self.dense, dense_max=self.world.control.dense_max_robots,
+                                    solver=self.solver)
+        if out.ok:
+            step = self._result(t, poses, out.u, out.status, False, out.solve_ms, assemble_ms, h,
+                                events, problem, out.slack, hold_pairs, out.backend)
+            step.binding = problem.count_rows(out.solution.binding)
             return step
-        if sol.ok:
-            step = self._result(t, poses, sol.u, sol.status, False, sol.solve_ms, assemble_ms, h,
-                                events, problem, sol.slack, hold_pairs, sol.backend)
-            step.binding = problem.count_rows(sol.binding)
-            return step
-        self.last_failure = sol.problem
-        u, slack, braked, clusters, solve_ms = self._solve_by_cluster(problem)
+        self.last_failure = out.failed_problem
         self.fallbacks += 1
-        log.warning("t=%.3f s: QP %s (%d rows); solved its %d clusters alone; braking %s (fallback %d)",
-                    t, sol.status, problem.n_rows, clusters, ", ".join(self.world.ids[i] for i in braked) or "none",
-                    self.fallbacks)
-        status = f"{sol.status}: clusters" + (" (some braked)" if braked else " solved")
-        step = self._result(t, poses, u, status, bool(braked), sol.solve_ms + solve_ms, assemble_ms, h,
-                            events, problem, slack, hold_pairs, sol.backend)
-        step.fallback_robots, step.clusters = braked, clusters
+        if out.error is not None:
+            log.error("t=%.3f s: %s; commanding zero velocity", t, out.error)
+        else:
+            log.warning("t=%.3f s: QP %s (%d rows); solved its %d clusters alone; braking %s (fallback %d)",
+                        t, out.solution.status, problem.n_rows, out.clusters,
+                        ", ".join(self.world.ids[i] for i in out.braked) or "none", self.fallbacks)
+        step = self._result(t, poses, out.u, out.status, out.error is not None or bool(out.braked), out.solve_ms,
+                            assemble_ms, h, events, problem, out.slack, hold_pairs, out.backend)
+        step.fallback_robots, step.clusters = out.braked, out.clusters
         return step
-
-    def _solve_by_cluster(self, problem) -> tuple[np.ndarray, np.ndarray, list[int], int, float]:
-        """After the joint solve failed: each independent cluster of coupled robots solved
-        alone, with a fresh setup. Returns (u (N, 2), slack per row, robots braked (their
-        cluster failed too), number of clusters, ms)."""
-        u = np.zeros((self.n, 2))
-        slack = np.zeros(problem.n_rows)
-        braked: list[int] = []
-        clusters = problem.clusters()
-        start = time.perf_counter()
-        for robots in clusters:
-            sub = problem.restrict(robots)
-            try:
-                sol = solve(sub, dense=len(robots) <= self.world.control.dense_max_robots)
-            except QPError:
-                sol = None
-            if sol is None or not sol.ok:
-                braked.extend(int(r) for r in robots)
-                continue
-            u[robots] = sol.u
-            rr = problem.row_robots
-            rows = np.flatnonzero(np.isin(rr[:, 0], robots))
-            slack[rows] = sol.slack
-        return u, slack, sorted(braked), len(clusters), (time.perf_counter() - start) * 1e3
 
     # ---------------------------------------------------------------------------------------
     def _check_inputs(self, t, poses, u_nom):
@@ -427,14 +269,14 @@ class Controller:
         capped: a pair already inside its grown radius gets a recovery row (split_violated).
         stale_growth: (N,) m a stale robot may have moved, capped at the separation. Pairs of
         two stale robots get no row."""
+        geo = self.geometry
         if self.n < 2:
-            return [cbf_rows("safety", np.zeros((0, 2)), (np.zeros((0, 2)), np.zeros((0, 2))), np.zeros(0))]
-        s = self.world.safety
+            return R.safety_rows(geo, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
         cull = self.cull_pairs
         grown = bool(growth.any() or stale_growth.any())
         if grown:
-            cull = barriers.cull_distance(2.0 * float(self.vmax.max()),
-                                          self.r_safe + 2.0 * float((growth + stale_growth).max()), s.gamma, s.class_k)
+            cull = R.pair_cull(geo.vmax, self.r_safe + 2.0 * float((growth + stale_growth).max()), geo.gamma,
+                               geo.class_k)
         pairs = self._pairs_within(p, cull)
         radius = self.r_safe
         if grown:
@@ -448,9 +290,7 @@ class Controller:
             reach = stale_growth[pairs[:, 0]] + stale_growth[pairs[:, 1]]
             radius = np.maximum(radius, np.minimum(radius + reach, sep))
         d = barriers.pair_offsets(p, pairs)
-        h = barriers.safety_h(p, pairs, radius, d)
-        rows = cbf_rows("safety", pairs, barriers.safety_grad(p, pairs, d), barriers.class_k(h, s.gamma, s.class_k))
-        return split_violated(rows, h, self.recovery_weight)
+        return R.safety_rows(geo, pairs, d, barriers.safety_h(p, pairs, radius, d))
 
     def _pairs_within(self, p: np.ndarray, cull: float) -> np.ndarray:
         """Pairs that may be closer than `cull` (m), in a stable order: a Verlet list. The
@@ -466,29 +306,12 @@ class Controller:
         self._verlet = (p.copy(), cull, pairs)
         return pairs
 
-    def _obstacle_rows(self, p: np.ndarray, growth: np.ndarray) -> list[Rows]:
-        return obstacle_rows(p, self.obstacle_centers, self.obstacle_radii, self.obstacle_cull, growth,
-                             self.world.safety, self.recovery_weight)
-
     def _speed_rows(self, poses: np.ndarray, scale: np.ndarray) -> list[Rows]:
         a = self.speed_limit * scale
         key = a.tobytes()
         if self._polygon is None or self._polygon[0] != key:  # the same limits tick after tick
-            self._polygon = (key, polygon_rows(self.world, self.polygon_normals, a))
-        return self._polygon[1] + wheel_speed_rows(self.world, poses, self.is_unicycle, scale)
-
-    def _variable_bounds(self, p: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
-        """Bounds on u (N, 2): the arena walls as linear CBFs on each coordinate of the control
-        point (kept `wall` inside), intersected with the box speed bound. A wall a control point
-        is already beyond would be a bound that excludes u = 0 (and, far enough out, every u the
-        robot has): it is relaxed to admit 0 and becomes a recovery row instead (kind "wall").
-        Returns (x_l, x_u, wall recovery rows)."""
-        ar = self.world.arena
-        lo, hi, rows = wall_bounds(p, ar.x, ar.y, self.wall_gamma, self.wall, self.recovery_weight)
-        if self.world.control.speed_bound == "box":
-            half = (self.speed_limit * scale)[:, None] / math.sqrt(2.0)
-            lo, hi = np.maximum(lo, -half), np.minimum(hi, half)
-        return lo, hi, rows
+            self._polygon = (key, R.speed_rows(self.geometry, a))
+        return self._polygon[1] + R.wheel_rows(self.geometry, poses, self.is_unicycle, scale)
 
     def _mccst_tree(self, p: np.ndarray, u_nom: np.ndarray) -> np.ndarray:
         """MCCST (Luo, Yi, Sycara 2020): the minimum spanning tree (a forest if the graph is

@@ -39,14 +39,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from distrecon.control import barriers, unicycle
-from distrecon.control.controller import (RECOVERY_WEIGHT, obstacle_rows, polygon_normals, speed_bounds, speed_rows,
-                                          wall_bounds)
+from distrecon.control import rows as R, unicycle
 from distrecon.control.laws import ReconnectionLaw
-from distrecon.control.qp import QPAssembler, QPError, Rows, Solver, solve, split_violated
+from distrecon.control.qp import QPAssembler, Rows, Solver
 from distrecon.world.model import World
-
-HALF = 0.5  # a local neighbour's share of a pair's barrier
 
 
 @dataclass(frozen=True)
@@ -107,20 +103,11 @@ class LocalSafety:
         self.l = world.projection if self.unicycle else 0.0
         self.mode = robot.dynamics
         self.speed_limit = float(robot.speed_limit)
-        self.vmax = speed_bounds(world)[0]  # (N,) every robot's largest control-point speed
-        self.r_safe = world.safe_radius_ctrl
+        self.vmax = R.speed_bounds(world)[0]  # (N,) every robot's largest control-point speed
+        self.geometry = R.Geometry.from_world(world, vmax=self.vmax[me])  # obstacles culled at its own speed
+        self.r_safe = self.geometry.r_safe
         self.dt = world.control.dt
         self.silent = world.runtime.cmd_timeout  # s: a neighbour not heard for longer is a disc
-        s = world.safety
-        self.gamma, self.form = s.gamma, s.class_k
-        self.wall_gamma = min(s.gamma, world.control.rate) if s.class_k == "linear" else 0.5 * world.control.rate
-        self.recovery_weight = RECOVERY_WEIGHT * world.control.slack_weight
-        obs = world.arena.obstacles
-        self.obstacle_centers = np.array([o.center for o in obs], dtype=float).reshape(-1, 2)
-        self.obstacle_radii = np.array([o.radius + s.radius / 2 + world.projection for o in obs])
-        self.obstacle_cull = np.array([barriers.cull_distance(float(self.vmax[me]), rad, s.gamma, s.class_k)
-                                       for rad in self.obstacle_radii])
-        self.normals = polygon_normals(world.control.polygon_sides)
         r = world.reconnection
         policy = r.policy
         self.law = (ReconnectionLaw.for_policy(policy, r.c, r.rho, r.alpha, r.m, world.control.mu_cap)
@@ -144,13 +131,14 @@ class LocalSafety:
         reach = np.array([2.0 * nb.speed * (nb.age + self.dt) for nb in neighbours])
         radius = np.maximum(self.r_safe, np.minimum(self.r_safe + reach, sep))
         h = sep**2 - radius**2
-        share = np.array([HALF if nb.local else 1.0 for nb in neighbours])
-        kappa = barriers.class_k(h, self.gamma, self.form)
-        moving = np.where(share < 1.0, 0.0, 2.0 * np.einsum("ij,ij->i", d, v))  # 2 d^T v_j, central neighbours
+        # the pairs (me = 0, neighbour k + 1), this robot's share of each: half for a neighbour on
+        # its own layer (its velocity left out), all of it with a central neighbour's velocity
+        local = np.array([nb.local for nb in neighbours])
         n = len(neighbours)
-        rows = Rows("safety", np.zeros(n, np.int64), np.full(n, -1), 2.0 * d, np.zeros((n, 2)),
-                    moving - share * kappa, np.full(n, np.inf))
-        return split_violated(rows, h, self.recovery_weight)
+        pairs = np.stack([np.zeros(n, np.int64), np.arange(1, n + 1)], axis=1)
+        fraction = np.concatenate([[1.0], np.where(local, R.HALF, 1.0)])  # by robot: 0 is me
+        partner_u = np.concatenate([np.zeros((1, 2)), np.where(local[:, None], 0.0, v)])
+        return [R.share(r, 0, fraction, partner_u) for r in R.safety_rows(self.geometry, pairs, d, h)]
 
     def step(self, t: float, pose, u_nom, neighbours: list[Neighbour], edge: LocalEdge | None = None) -> LocalStep:
         """The local command at run time t (s) for the robot at pose [x, y, yaw] (3,) with nominal
@@ -158,43 +146,33 @@ class LocalSafety:
         start = time.perf_counter()
         pose = np.asarray(pose, dtype=float).reshape(3)
         p = unicycle.control_points(pose[None, :], self.l)  # (1, 2)
-        rows = self.neighbour_rows(p[0], neighbours)
-        rows += obstacle_rows(p, self.obstacle_centers, self.obstacle_radii, self.obstacle_cull, np.zeros(1),
-                              self.world.safety, self.recovery_weight)
-        rows += speed_rows(self.world, self.normals, pose[None, :], np.array([self.speed_limit]),
-                           np.array([self.unicycle]), np.ones(1))
-        ar = self.world.arena
-        x_l, x_u, walls = wall_bounds(p, ar.x, ar.y, self.wall_gamma, self.world.wall_margin, self.recovery_weight)
+        geo, a = self.geometry, np.array([self.speed_limit])
+        rows = self.neighbour_rows(p[0], neighbours) + R.obstacle_rows(geo, p) + R.speed_rows(geo, a)
+        rows += R.wheel_rows(geo, pose[None, :], np.array([self.unicycle]))
+        x_l, x_u, walls = R.bounds(geo, p, a)
         rows += walls
-        if self.world.control.speed_bound == "box":
-            half = self.speed_limit / math.sqrt(2.0)
-            x_l, x_u = np.maximum(x_l, -half), np.minimum(x_u, half)
         if edge is not None and self.law is not None:
             rows.append(self._reconnection_row(p[0], t, edge))
         problem = self.assembler.build(np.asarray(u_nom, dtype=float).reshape(1, 2), rows, x_l, x_u,
                                        self.world.control.slack_weight)
         self.solves += 1
-        try:
-            sol = solve(problem, dense=True, solver=self.solver)
-        except QPError:
-            sol = None
-        if sol is None or not sol.ok:
+        out = R.solve_with_fallback(problem, dense=True, solver=self.solver, split=False)
+        if not out.ok:  # the robot brakes
             self.fallbacks += 1
-            return LocalStep(np.zeros(2), np.zeros(2), "invalid_problem" if sol is None else sol.status, True,
-                             problem.count_rows(), 0.0, (time.perf_counter() - start) * 1e3)
-        u = sol.u[0]
-        slack = float(sol.slack[problem.row_code == 2].sum())  # KINDS.index("reconnect")
-        return LocalStep(u, self.to_command(u, pose), sol.status, False, problem.count_rows(), slack,
+            return LocalStep(np.zeros(2), np.zeros(2), out.status, True, problem.count_rows(), 0.0,
+                             (time.perf_counter() - start) * 1e3)
+        u = out.u[0]
+        slack = float(out.slack[problem.row_code == 2].sum())  # KINDS.index("reconnect")
+        return LocalStep(u, self.to_command(u, pose), out.status, False, problem.count_rows(), slack,
                          (time.perf_counter() - start) * 1e3)
 
     def _reconnection_row(self, p: np.ndarray, t: float, edge: LocalEdge) -> Rows:
         """The edge's reconnection row toward a partner standing at its last known point: only
         this robot's term of dh_c (the partner's motion is not known), slacked."""
-        d = p - edge.point
-        h = self.world.comm_radius_ctrl**2 - float(d @ d)
-        decay = self.law.decay(np.array([h]), t - edge.tau, np.array([edge.tp]))
-        return Rows("reconnect", np.zeros(1, np.int64), np.full(1, -1), (-2.0 * d).reshape(1, 2), np.zeros((1, 2)),
-                    -np.asarray(decay, float).reshape(1), np.full(1, np.inf), True)
+        d = (p - edge.point).reshape(1, 2)
+        h = np.array([self.world.comm_radius_ctrl**2 - float(d[0] @ d[0])])
+        pair = R.reconnection_rows(self.law, np.stack([p, edge.point]), np.array([[0, 1]]), h, t, [0], [edge], d)
+        return R.share(pair, 0, 1.0)  # the partner's term left out: its motion is not known
 
     def to_command(self, u: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """A control-point velocity (2,) as the robot's command."""

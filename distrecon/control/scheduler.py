@@ -89,6 +89,32 @@ class EdgeStatus:
         self.apart, self.required = apart, required
 
 
+def advance(e: EdgeStatus, t: float, h: float, in_range: bool, trigger: bool, dwell: float,
+            law: ReconnectionLaw | None, released: bool = False) -> list[str]:
+    """One tick of edge e's life cycle at time t (s), the one rule the scheduler and the
+    library's reconnection filter share: a waiting edge in range (and apart first, cyclic mode)
+    is connected without a trigger; else, if `trigger` (the caller's rule: the weight or
+    t_max_trigger, or a trigger time), it becomes active with tau = t, h_tau = h (h_c now, m^2)
+    and Tp = law.tp(h_tau); an active edge in range is connected; a connected edge is done once
+    `released` or `dwell` s after its contact. Returns the transitions made, in order
+    ("connected", "trigger", "done")."""
+    out = []
+    if e.state == WAITING and in_range and e.apart:
+        e.state, e.connected_at = CONNECTED, t
+        out.append("connected")
+    elif e.state == WAITING and trigger:
+        e.state, e.tau, e.h_tau = ACTIVE, t, h
+        e.tp = float(law.tp(h))
+        out.append("trigger")
+    if e.state == ACTIVE and in_range:
+        e.state, e.connected_at = CONNECTED, t
+        out.append("connected")
+    if e.state == CONNECTED and (released or t >= e.connected_at + dwell - 1e-9):
+        e.state = DONE
+        out.append("done")
+    return out
+
+
 @dataclass
 class WindowInfo:
     index: int
@@ -190,33 +216,26 @@ class Scheduler:
         for k, e in enumerate(self.edges):
             e.weight = float(h_dot_nom[k] - self._c_mu0 * abs(h[k]) ** self.world.reconnection.rho + phi_t)
             e.apart = e.apart or not connected[k]
-            if e.state == WAITING and connected[k] and e.apart:
-                self._connect(e, t, events)
-            elif e.state == WAITING and self.acts and (usable is None or usable[k]) and \
-                    ((by_weight := math.isfinite(e.weight) and e.weight > 0 and self._may_trigger(k)) or t + dt > win.t_max_trigger - 1e-9):
-                e.state, e.tau, e.h_tau = ACTIVE, t, float(h[k])
-                e.tp = float(self.law.tp(e.h_tau))
-                events.append({"kind": "trigger", "window": win.index, "edge": list(e.edge), "t": t,
-                               "h": e.h_tau, "tp": e.tp, "weight": e.weight,
-                               "forced": not by_weight, "beyond_reach": -e.h_tau > self._h_reach + 1e-9})
-            if e.state == ACTIVE and connected[k]:
-                self._connect(e, t, events)
+            by_weight = e.state == WAITING and math.isfinite(e.weight) and e.weight > 0 and self._may_trigger(k)
+            trigger = self.acts and (usable is None or usable[k]) and \
+                (by_weight or t + dt > win.t_max_trigger - 1e-9)
             exchanged = released is not None and released[k]
-            if e.state == CONNECTED and (exchanged or t >= e.connected_at + dwell - 1e-9):
-                e.state = DONE
-                events.append({"kind": "done", "window": win.index, "edge": list(e.edge), "t": t,
-                               "by": "exchange" if exchanged else "dwell"})
+            for kind in advance(e, t, float(h[k]), bool(connected[k]), trigger, dwell, self.law, exchanged):
+                event = {"kind": kind, "window": win.index, "edge": list(e.edge), "t": t}
+                if kind == "trigger":
+                    event.update(h=e.h_tau, tp=e.tp, weight=e.weight, forced=not by_weight,
+                                 beyond_reach=-e.h_tau > self._h_reach + 1e-9)
+                elif kind == "connected":
+                    event["triggered"] = e.tau is not None
+                else:
+                    event["by"] = "exchange" if exchanged else "dwell"
+                events.append(event)
         return events
 
     def _may_trigger(self, k: int) -> bool:
         """order = "tree": edge k's weight counts once the edge above it has connected."""
         first = self._before[k]
         return first < 0 or self.edges[first].state in (CONNECTED, DONE)
-
-    def _connect(self, e: EdgeStatus, t: float, events: list[dict]) -> None:
-        e.state, e.connected_at = CONNECTED, t
-        events.append({"kind": "connected", "window": self.window.index, "edge": list(e.edge), "t": t,
-                       "triggered": e.tau is not None})
 
     def restore(self, window: dict | None, edges: list[dict], ids) -> None:
         """Take up a schedule where a CoordStatus record left it (a restarted coordinator):

@@ -14,7 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from distrecon.control import barriers
-from distrecon.control.local import HALF, LocalEdge, LocalSafety, Neighbour
+from distrecon.control.local import LocalEdge, LocalSafety, Neighbour
+from distrecon.control.rows import HALF
 from distrecon.cores.agent import AgentCore
 from distrecon.cores.world import CommandGate, needs_local
 from distrecon.protocol import keys, schemas

@@ -157,7 +157,7 @@ def test_a_failed_joint_solve_brakes_only_the_cluster_that_fails(monkeypatch):
     robots of a cluster that fails again are braked: the rest of the team moves on."""
     from pathlib import Path
 
-    from distrecon.control import controller as controller_module
+    from distrecon.control import rows as rows_module
     from distrecon.control.qp import QPSolution, solve as real_solve
     from distrecon.world.load import load_world
     from distrecon.world.policy import Policy
@@ -175,7 +175,7 @@ def test_a_failed_joint_solve_brakes_only_the_cluster_that_fails(monkeypatch):
                               problem)
         return real_solve(problem, **kw)
 
-    monkeypatch.setattr(controller_module, "solve", flaky)
+    monkeypatch.setattr(rows_module, "solve", flaky)
     step = ctrl.step(0.0, poses, u_nom)
     assert step.fallback and step.fallback_robots == [0, 1] and step.clusters == 4
     assert np.all(step.u[:2] == 0.0)

@@ -1,0 +1,353 @@
+"""The rows of the joint QP, written once: the coordinator's Controller, the local safety layer
+(`control/local.py`) and the library's filters (`distrecon.filters`) build theirs here.
+
+    geo = Geometry.from_world(world)        # or Geometry.build(...) from a filter's arguments
+    rows = safety_rows(geo, pairs, d, h) + obstacle_rows(geo, p) + speed_rows(geo, a) + wheel_rows(geo, poses)
+    x_l, x_u, walls = bounds(geo, p, a)     # the arena walls (and a box speed bound) on u
+    out = solve_with_fallback(problem, dense=..., dense_max=..., solver=...)
+
+Rules of this module: a `Geometry` holds what the rows derive from the world once (R_s + 2 l,
+the walls' gain and margin, the obstacles' clearances and cull distances, the speed polygon's
+normals, the wheel rhombus); every builder is a pure function of it and of the tick's arrays
+(control points p (N, 2) m, poses (N, 3) [x m, y m, yaw rad], speed limits a (N,) m/s) and
+returns `qp.Rows` of the kinds in `qp.KINDS`. Callers choose which pairs get rows (the
+controller's Verlet list, the filter's exact cull, the local layer's neighbours) and what their
+radii are; the rows themselves are made only here.
+
+Shares (decentralised barrier certificates, Wang, Ames, Egerstedt 2017): a pair row
+grad_i h . u_i + grad_j h . u_j >= -b holds whenever each robot keeps its share
+grad_i h . u_i >= -b / 2 (and the same for j). `share(rows, side, fraction, partner_u)` turns
+pair rows into one robot's rows: its term, `fraction` of the demand, and the partner's term
+moved to the bound where the partner's velocity is known. The local layer keeps its rows that
+way for a robot cut off from the base; a coordinator that owns only one end of a pair can do
+the same from the same rows.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from distrecon.control import barriers, unicycle
+from distrecon.control.qp import QPError, QPProblem, QPSolution, Rows, Solver, cbf_rows, single_rows, solve, split_violated
+from distrecon.world.model import World
+
+RECOVERY_WEIGHT = 100.0  # x control.slack_weight: the penalty of a violated safety, obstacle or wall row
+HALF = 0.5  # the share of a pair's demand each robot keeps when both keep theirs
+
+
+# ------------------------------------------------------------------------------------------------
+# The geometry, derived once
+
+
+def speed_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """Per robot: (largest reachable control-point speed, speed reachable in every direction)
+    under the speed bound and, for unicycles, the wheel rhombus. (N,), (N,) m/s."""
+    c = world.control
+    a = np.array([r.speed_limit for r in world.robots])
+    if c.speed_bound == "box":
+        inscribed = a / math.sqrt(2.0)
+    else:
+        inscribed = a * math.cos(math.pi / c.polygon_sides)
+    vmax = a.copy()
+    if world.unicycle is not None:
+        u = world.unicycle
+        is_uni = np.array(world.unicycle_mask)
+        w_in = unicycle.wheel_inscribed_speed(u.projection, u.track_width, u.wheel_speed_limit)
+        w_max = unicycle.wheel_max_speed(u.projection, u.track_width, u.wheel_speed_limit)
+        inscribed = np.where(is_uni, np.minimum(inscribed, w_in), inscribed)
+        vmax = np.where(is_uni, np.minimum(vmax, w_max), vmax)
+    return vmax, inscribed
+
+
+def polygon_normals(sides: int) -> np.ndarray:
+    """(sides / 2, 2) unit normals of a regular polygon's faces, one per pair of opposite faces:
+    ||u|| <= a becomes |n . u| <= a cos(pi / sides) for each."""
+    angles = 2.0 * np.pi * np.arange(sides // 2) / sides
+    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+def wall_gain(gamma: float, class_k: str, rate: float | None) -> float:
+    """The walls' gain (1/s): linear barriers on each coordinate, at the safety gamma (linear
+    form) or 1 (cubic), capped at the loop rate (Hz; None: not known) so a tick cannot
+    overshoot a wall (gamma dt <= 1; 1 / (2 dt) for the cubic form)."""
+    if class_k == "linear":
+        return gamma if rate is None else min(gamma, rate)
+    return 1.0 if rate is None else 0.5 * rate
+
+
+def pair_cull(vmax: float, radius: float, gamma: float, class_k: str) -> float:
+    """The exact cull distance (m) of a pair of robots of speed vmax (m/s; inf: none, nothing
+    is culled) kept `radius` apart (docs/design.md, section 1.1)."""
+    return barriers.cull_distance(2.0 * vmax, radius, gamma, class_k) if math.isfinite(vmax) else math.inf
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """What the rows derive from a world (or a filter's arguments), once.
+
+    r_safe: R_s + 2 l, the control points' safety distance (m); gamma, class_k: the class-K
+    term; vmax: the fastest control point (m/s, inf: unbounded); cull_pairs: the pairs' exact
+    cull distance (m); wall_margin: R_s / 2 + l (m), wall_gamma (1/s), arena ((x0, x1), (y0, y1))
+    m or None; obstacle_centers (O, 2) m, obstacle_radii (O,) m already R_s / 2 + l wider,
+    obstacle_cull (O,) m; speed_bound "polygon", "box" or None, polygon_sides and its normals
+    (sides / 2, 2); wheels (l, track_width, wheel_speed_limit) (m, m, m/s) or None;
+    recovery_weight: the slack weight of a violated barrier's row."""
+
+    r_safe: float
+    gamma: float
+    class_k: str
+    vmax: float
+    cull_pairs: float
+    wall_margin: float
+    wall_gamma: float
+    arena: tuple | None
+    obstacle_centers: np.ndarray
+    obstacle_radii: np.ndarray
+    obstacle_cull: np.ndarray
+    speed_bound: str | None
+    polygon_sides: int
+    normals: np.ndarray = field(repr=False)
+    wheels: tuple[float, float, float] | None
+    recovery_weight: float
+
+    @classmethod
+    def build(cls, *, safety_radius: float, projection: float, gamma: float, class_k: str, vmax: float,
+              rate: float | None, arena, obstacle_centers, obstacle_radii, speed_bound: str | None,
+              polygon_sides: int, wheels: tuple[float, float, float] | None, slack_weight: float) -> "Geometry":
+        """From plain values: R_s (m), l (m), the class-K term, vmax (m/s, inf: unbounded), the
+        loop rate (Hz, None: not known), arena ((x0, x1), (y0, y1)) m or None, obstacle discs
+        (centres (O, 2) m, radii (O,) m as given), the speed bound, the wheels, W."""
+        l = float(projection)
+        r_safe = safety_radius + 2.0 * l
+        radii = np.asarray(obstacle_radii, dtype=float).reshape(-1) + safety_radius / 2 + l
+        cull = np.array([barriers.cull_distance(vmax, r, gamma, class_k) if math.isfinite(vmax) else math.inf
+                         for r in radii])
+        return cls(r_safe, gamma, class_k, vmax, pair_cull(vmax, r_safe, gamma, class_k), safety_radius / 2 + l,
+                   wall_gain(gamma, class_k, rate), arena, np.asarray(obstacle_centers, dtype=float).reshape(-1, 2),
+                   radii, cull, speed_bound, int(polygon_sides), polygon_normals(int(polygon_sides)), wheels,
+                   RECOVERY_WEIGHT * slack_weight)
+
+    @classmethod
+    def from_world(cls, world: World, vmax: float | None = None) -> "Geometry":
+        """A world's geometry; vmax (m/s) the speed the cull distances assume (default: the
+        team's fastest control point; the local layer passes its own robot's)."""
+        obs = world.arena.obstacles
+        u = world.unicycle
+        wheels = ((u.projection, u.track_width, u.wheel_speed_limit)
+                  if u is not None and any(world.unicycle_mask) else None)
+        return cls.build(safety_radius=world.safety.radius, projection=world.projection, gamma=world.safety.gamma,
+                         class_k=world.safety.class_k,
+                         vmax=float(speed_bounds(world)[0].max()) if vmax is None else float(vmax),
+                         rate=world.control.rate, arena=(tuple(world.arena.x), tuple(world.arena.y)),
+                         obstacle_centers=[o.center for o in obs], obstacle_radii=[o.radius for o in obs],
+                         speed_bound=world.control.speed_bound, polygon_sides=world.control.polygon_sides,
+                         wheels=wheels, slack_weight=world.control.slack_weight)
+
+
+# ------------------------------------------------------------------------------------------------
+# One builder per row kind
+
+
+def safety_rows(geo: Geometry, pairs: np.ndarray, d: np.ndarray, h: np.ndarray) -> list[Rows]:
+    """dh_s + kappa(h_s) >= 0 (paper eq. 2) on pairs (P, 2) with offsets d = p_i - p_j (P, 2) m
+    and barrier values h (P,) m^2 (the caller's radii): grad_i = 2 d, grad_j = -2 d. A pair
+    already inside its radius (h < 0) gets a slacked recovery row (`qp.split_violated`)."""
+    rows = cbf_rows("safety", pairs, (2.0 * d, -2.0 * d), barriers.class_k(h, geo.gamma, geo.class_k))
+    return split_violated(rows, h, geo.recovery_weight)
+
+
+def obstacle_rows(geo: Geometry, p: np.ndarray, growth: np.ndarray | None = None) -> list[Rows]:
+    """h = ||p_i - o||^2 - (r_o + R_s/2 + l + growth_i)^2 for the control points p (N, 2) within
+    the cull distance of each obstacle o; growth: (N,) m (default 0). A robot inside its grown
+    clearance gets a recovery row."""
+    growth = np.zeros(len(p)) if growth is None else growth
+    robots, grads, h = [np.zeros(0, np.int64)], [np.zeros((0, 2))], [np.zeros(0)]
+    for o, rad, cull in zip(geo.obstacle_centers, geo.obstacle_radii, geo.obstacle_cull):
+        d = p - o
+        dist2 = np.einsum("ij,ij->i", d, d)
+        near = np.flatnonzero(dist2 <= (cull + growth) ** 2)
+        robots.append(near)
+        grads.append(2.0 * d[near])
+        h.append(dist2[near] - (rad + growth[near]) ** 2)
+    robots_a, h_a = np.concatenate(robots), np.concatenate(h)
+    rows = Rows("obstacle", robots_a, np.full(len(robots_a), -1), np.concatenate(grads).reshape(-1, 2),
+                np.zeros((len(robots_a), 2)), -barriers.class_k(h_a, geo.gamma, geo.class_k),
+                np.full(len(robots_a), np.inf))
+    return split_violated(rows, h_a, geo.recovery_weight)
+
+
+def reconnection_rows(law, p: np.ndarray, pairs: np.ndarray, h: np.ndarray, t: float, active: list[int], edges,
+                      d: np.ndarray | None = None) -> Rows:
+    """The slacked reconnection rows dh_c + c mu(t - tau) sign(h_c) |h_c|^rho + s >= 0 (paper
+    eq. 13-15) of the active edges: p (N, 2) control points (m), pairs (E, 2), h (E,) h_c of every
+    edge, t (s), active indices into pairs, edges[k] carrying tau (s) and tp (s); tagged by edge.
+    d: (E, 2) the edges' offsets p_i - p_j, if the caller has them."""
+    idx = np.array(active)
+    tau = np.array([edges[k].tau for k in active])
+    tp = np.array([edges[k].tp for k in active])
+    decay = law.decay(h[idx], t - tau, tp)
+    grads = barriers.comm_grad(p, pairs[idx], None if d is None else d[idx])
+    return cbf_rows("reconnect", pairs[idx], grads, decay, slacked=True, tag=idx)
+
+
+def hold_rows(geo: Geometry, p: np.ndarray, pairs: np.ndarray, radius: float, tag: np.ndarray | None = None,
+              d: np.ndarray | None = None) -> Rows:
+    """The slacked hold rows dh_c + kappa(h_c) >= 0 of connected pairs (P, 2), h_c on `radius`
+    (m: R_c - 2 l - the hold margin, docs/design.md 1.6); d: their offsets, if known."""
+    h = barriers.comm_h(p, pairs, radius, d)
+    return cbf_rows("hold", pairs, barriers.comm_grad(p, pairs, d), barriers.class_k(h, geo.gamma, geo.class_k),
+                    slacked=True, tag=tag)
+
+
+def speed_rows(geo: Geometry, a: np.ndarray) -> list[Rows]:
+    """The speed polygon ||u_i|| <= a_i (a: (N,) m/s) when the geometry bounds speeds by a
+    polygon (a function of a alone: a caller may keep it); none for a box (`bounds`) or no bound."""
+    if geo.speed_bound != "polygon":
+        return []
+    n, k = len(a), len(geo.normals)
+    face = np.repeat(a * math.cos(math.pi / geo.polygon_sides), k)
+    return [single_rows("speed", np.repeat(np.arange(n), k), np.tile(geo.normals, (n, 1)), -face, face)]
+
+
+def wheel_rows(geo: Geometry, poses: np.ndarray, mask: np.ndarray | None = None,
+               scale: np.ndarray | None = None) -> list[Rows]:
+    """The wheel rhombus |v +- omega b / 2| <= w (docs/design.md 1.5) of the unicycles among
+    poses (N, 3) (mask (N,) bool, default all), the limit scaled by scale_i (default 1)."""
+    if geo.wheels is None or (mask is not None and not mask.any()):
+        return []
+    l, track, limit = geo.wheels
+    idx = np.arange(len(poses)) if mask is None else np.flatnonzero(mask)
+    coef, which = unicycle.wheel_rows(poses[idx, 2], l, track, limit)
+    w = limit * (np.ones(len(idx)) if scale is None else scale[idx])[which]
+    return [single_rows("wheel", idx[which], coef, -w, w)]
+
+
+def wall_bounds(p: np.ndarray, x: tuple[float, float], y: tuple[float, float], gamma: float, margin: float,
+                recovery_weight: float) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
+    """The arena walls [x0, x1] x [y0, y1] (m) as linear CBFs on each coordinate of the control
+    points p (N, 2), kept `margin` (m) inside, gain gamma (1/s): bounds (lo, hi) on u (N, 2, m/s).
+    A wall a control point is already beyond would exclude u = 0: that bound is relaxed to admit 0
+    and becomes a slacked recovery row (kind "wall", weight recovery_weight) instead."""
+    lo = -gamma * ((p - (x[0], y[0])) - margin)
+    hi = gamma * ((x[1] - margin, y[1] - margin) - p)
+    rows = []
+    if not ((lo > 0).any() or (hi < 0).any()):  # every control point inside: no recovery row
+        return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
+    for bound, sign in ((lo, 1.0), (hi, -1.0)):  # sign * u_axis >= sign * bound
+        out = np.argwhere(sign * bound > 0)  # (robot, axis) pairs beyond a wall
+        if len(out):
+            coef = np.zeros((len(out), 2))
+            coef[np.arange(len(out)), out[:, 1]] = sign
+            rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
+                             sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
+                             weight=recovery_weight))
+    return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
+
+
+def bounds(geo: Geometry, p: np.ndarray, a: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
+    """Bounds on u (N, 2) m/s: the arena walls (`wall_bounds`, none without an arena)
+    intersected with the box speed bound |u_x|, |u_y| <= a_i / sqrt 2 (a: (N,) m/s) when the
+    geometry has one. Returns (x_l, x_u, the walls' recovery rows)."""
+    if geo.arena is None:
+        lo, hi, rows = np.full((len(p), 2), -np.inf), np.full((len(p), 2), np.inf), []
+    else:
+        lo, hi, rows = wall_bounds(p, geo.arena[0], geo.arena[1], geo.wall_gamma, geo.wall_margin,
+                                   geo.recovery_weight)
+    if geo.speed_bound == "box":
+        half = a[:, None] / math.sqrt(2.0)
+        lo, hi = np.maximum(lo, -half), np.minimum(hi, half)
+    return lo, hi, rows
+
+
+def share(rows: Rows, side: int = 0, fraction=HALF, partner_u: np.ndarray | None = None) -> Rows:
+    """One robot's share of pair rows coef_i . u_i + coef_j . u_j >= lower: for side 0 the
+    rows of robot i alone, coef_i . u_i >= fraction * lower - coef_j . u_j, with the partner's
+    velocity u_j known (partner_u (N, 2) m/s indexed by robot, or None: the partner's term left
+    out, as when it keeps the rest of the demand itself); side 1 the same for robot j.
+    fraction: a number or (N,) by partner robot. With fraction 1/2 and no partner velocity, the
+    two sides' rows add up to the pair's rows (decentralised barrier certificates). Slack,
+    weight and tags are kept."""
+    me, them = (rows.i, rows.j) if side == 0 else (rows.j, rows.i)
+    coef, coef_other = (rows.coef_i, rows.coef_j) if side == 0 else (rows.coef_j, rows.coef_i)
+    f = fraction if np.ndim(fraction) == 0 else np.asarray(fraction, dtype=float)[them]
+    lower = f * rows.lower
+    if partner_u is not None:
+        lower = lower - np.einsum("ij,ij->i", coef_other, partner_u[them])
+    n = len(me)
+    return Rows(rows.kind, me, np.full(n, -1), coef, np.zeros((n, 2)), lower, rows.upper, rows.slacked,
+                rows.tag, rows.weight)
+
+
+# ------------------------------------------------------------------------------------------------
+# One solve with its fallback
+
+
+@dataclass
+class Outcome:
+    """A solve and, if it failed, its fallback. u: (N, 2) m/s, zero for the `braked` robots
+    (ascending); slack: (m,) per row, None when the problem was refused (QPError); status:
+    the solver's, "invalid_problem", or "<status>: clusters solved" / "(some braked)" after
+    the joint solve failed and each cluster of coupled robots was solved alone (`clusters` of
+    them); solution: the joint solve (None if refused); error: the refusal."""
+
+    u: np.ndarray
+    slack: np.ndarray | None
+    status: str
+    solve_ms: float
+    backend: str
+    braked: list[int]
+    clusters: int = 0
+    solution: QPSolution | None = None
+    error: QPError | None = None
+
+    @property
+    def ok(self) -> bool:
+        """The joint solve succeeded (no fallback)."""
+        return self.solution is not None and self.solution.ok
+
+    @property
+    def failed_problem(self) -> QPProblem | None:
+        """The problem the solver failed on or refused, for replay (None if it solved)."""
+        if self.error is not None:
+            return self.error.problem
+        return None if self.ok else self.solution.problem
+
+
+def solve_with_fallback(problem: QPProblem, *, dense: bool, dense_max: int = 0, solver: Solver | None = None,
+                        split: bool = True) -> Outcome:
+    """Solve `problem` (through `solver` to reuse its setup). A refused problem brakes every
+    robot; a failed joint solve is split into its independent clusters of coupled robots, each
+    solved alone with a fresh setup (dense up to dense_max robots), and only the robots of a
+    cluster that fails too are braked (split=False: every robot is braked, the local layer's
+    rule for its one robot). Logging and counting are the caller's."""
+    n = problem.n_robots
+    try:
+        sol = solve(problem, dense=dense, solver=solver)
+    except QPError as exc:
+        return Outcome(np.zeros((n, 2)), None, "invalid_problem", 0.0, "", list(range(n)), error=exc)
+    if sol.ok:
+        return Outcome(sol.u, sol.slack, sol.status, sol.solve_ms, sol.backend, [], solution=sol)
+    if not split:
+        return Outcome(np.zeros((n, 2)), np.zeros(problem.n_rows), sol.status, sol.solve_ms, sol.backend,
+                       list(range(n)), solution=sol)
+    u, slack = np.zeros((n, 2)), np.zeros(problem.n_rows)
+    braked: list[int] = []
+    clusters = problem.clusters()
+    start = time.perf_counter()
+    for robots in clusters:
+        try:
+            sub = solve(problem.restrict(robots), dense=len(robots) <= dense_max)
+        except QPError:
+            sub = None
+        if sub is None or not sub.ok:
+            braked.extend(int(r) for r in robots)
+            continue
+        u[robots] = sub.u
+        slack[np.flatnonzero(np.isin(problem.row_robots[:, 0], robots))] = sub.slack
+    ms = (time.perf_counter() - start) * 1e3
+    status = f"{sol.status}: clusters" + (" (some braked)" if braked else " solved")
+    return Outcome(u, slack, status, sol.solve_ms + ms, sol.backend, sorted(braked), len(clusters), solution=sol)
