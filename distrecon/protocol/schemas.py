@@ -4,22 +4,17 @@ Every message is a msgpack map with `schema` ("distrecon.<Name>/<major>") and a 
 {robot, seq, stamp}: the sender's robot id (or a role such as "coordinator"), a per-publisher
 sequence number and the stamp in seconds (simulation time in lockstep, the sender's clock in
 realtime: the run's clock, t = wall clock - the run's epoch, which RunStart and the recorder
-serve). SI units, world frame, yaw in rad. Optional fields are validated when present.
+serve). SI units, world frame, yaw in rad.
 
-    RobotState/1   pose [x, y, yaw], twist [vx, vy, yaw rate]           world -> all
-                   optional applied [tick, since]: the command in force
-                   (its tick, -1 for none: stopped) and when it began to act;
-                   heard [tick, at]: the newest command that arrived (accepted
-                   or not) and when
-    Nominal/1      u [ux, uy] control-point velocity, target [x, y]     agent -> coordinator
-    Command/1      mode, v: (vx, vy) for single integrators,             coordinator -> world
-                   (v, omega) for unicycles; tick; optional valid_until:
-                   the run time after which it must not act (s), and instance:
-                   the run's epoch it belongs to (a world of another refuses it)
-    RunStart/1     epoch: the wall-clock time (UNIX s) of the run's t = 0  world (realtime)
+    RobotState/1   a robot's pose and twist, the command in force, the newest heard  world -> all
+    Nominal/1      an agent's control-point velocity and target                agent -> coordinator
+    Command/1      the coordinator's command, its tick, validity and run instance  coordinator -> world
+    LocalCommand/1 an agent's command to its own robot (the local safety layer)  agent -> world
+    Plan/1         a robot's active reconnections, for its agent's local layer   coordinator -> agent
+    RunStart/1     the wall-clock time (UNIX s) of the run's t = 0               world (realtime)
     CoordStatus/1  the tick's decisions: u_nom, u, QP stats, edges, events
     NodeStatus/1   a process's counters (rejections by reason, watchdog stops, ...)
-    RunEnd/1       the world's last word: the run is over after `ticks` ticks
+    RunEnd/1       the run's last word: it is over after `ticks` ticks
     Beacon/1       an agent's holdings, one count per origin robot (mesh)
     Bundle/1       data items [origin, seq, created] for one peer, and their size in bytes (mesh)
     Exchange/1     an agent's contacts: per peer, whether the pair is in sync (auxiliary layer)
@@ -30,11 +25,11 @@ serve). SI units, world frame, yaw in rad. Optional fields are validated when pr
                    instant, each as it would have been published alone (simulated
                    runs under `up` only: see `encode_batch`)
 
-`Decoder.decode` rejects a wrong schema or major version, wrong types, non-finite numbers,
-unknown robot ids and oversized payloads by raising `Rejected(reason)`; the caller counts the
-reason and carries on (see `Decoder.counts`). Each schema is a msgspec Struct (`_structs`):
-types and bounds are checked in C, and the message is returned as it came (a dict). Encoding
-is msgspec's, plain msgpack: a sender needs no msgspec.
+Each message is defined once, as a msgspec Struct (`_structs`: fields in wire order, types,
+bounds, units): the builders (`robot_state(...)`, ...) take their fields, order and types from
+it, `Decoder` validates against it in C (refusing by size and shape before building anything,
+Rejected(reason) counted by the caller), and the JSON schemas a trace declares (`JSON_SCHEMAS`)
+are generated from it. Encoding is msgspec's, plain msgpack: a sender needs no msgspec.
 """
 
 from __future__ import annotations
@@ -45,16 +40,18 @@ import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal, Optional
+from typing import Annotated, Any, Callable, Literal, Optional, Union
 
 import msgspec
 from msgspec import Meta, ValidationError, defstruct
+from msgspec import inspect as mi
 
 from distrecon.protocol.processes import ROLES
+from distrecon.world.model import CLOCKS
 
 log = logging.getLogger(__name__)
 
-MAX_PAYLOAD = 4 * 1024 * 1024  # bytes; a CoordStatus for 1000 robots is ~100 kB
+MAX_PAYLOAD = 4 * 1024 * 1024  # bytes: no message of any kind is longer (a CoordStatus for 1000 robots is ~100 kB)
 
 ROBOT_STATE = "distrecon.RobotState/1"
 NOMINAL = "distrecon.Nominal/1"
@@ -72,6 +69,7 @@ INVENTORY = "distrecon.Inventory/1"
 CHANNEL_TICK = "distrecon.ChannelTick/1"
 RUN_START = "distrecon.RunStart/1"
 BATCH = "distrecon.Batch/1"
+REJECTED = "distrecon.Rejected/1"  # a trace's record of a refused message (trace.REJECTED_TOPIC), never sent
 
 
 class Rejected(ValueError):
@@ -86,48 +84,303 @@ def header(robot: str, seq: int, stamp: float) -> dict:
     return {"robot": robot, "seq": int(seq), "stamp": float(stamp)}
 
 
-def _floats(values, n: int | None = None) -> list[float]:
-    out = [float(v) for v in values]
-    if n is not None and len(out) != n:
-        raise ValueError(f"expected {n} numbers, got {len(out)}")
-    return out
+# --------------------------------------------------------------------------------------------
+# The definition
 
 
-def _rows(rows) -> list[list[float]]:
-    """Rows of numbers as lists of floats; an array's rows through its tolist(), one call for all."""
-    return [_floats(r) for r in (rows.tolist() if hasattr(rows, "tolist") else rows)]
+@dataclass(frozen=True)
+class Limits:
+    """What a decoder accepts beyond types: every number bounded to what is physically or
+    protocol-wise meaningful, so that no accepted value can overflow an int64 array, make a
+    float non-finite downstream, or cost more than its share of a tick. `for_world` gives a
+    world's; the defaults are for tools that read messages of any world.
+
+    n_robots: the length of per-robot lists (None: any up to max_list). max_seq: sequence
+    numbers and ticks. max_time: |stamp| and times inside messages, s. max_position: |x|, |y|,
+    m. max_speed: |velocities| in states, nominals and commands, m/s or rad/s. max_count:
+    data item counts and indices. max_list: list lengths. max_text: string lengths.
+    """
+
+    n_robots: int | None = None
+    max_seq: int = 2**31 - 1
+    max_time: float = 1.0e7
+    max_position: float = 1.0e6
+    max_speed: float = 1.0e3
+    max_count: int = 2**31 - 1
+    max_list: int = 100_000
+    max_text: int = 4096
+    max_counters: int = 10_000
+
+    @classmethod
+    def for_world(cls, world) -> "Limits":
+        """Bounds for `world` (a world.model.World): a run's ticks, time, arena and robots, each
+        with generous headroom (a resumed world, a bridge's clock, a robot off course)."""
+        a = world.arena
+        extent = max(abs(a.x[0]), abs(a.x[1]), abs(a.y[0]), abs(a.y[1]), a.diagonal)
+        items = int(world.duration / world.data.item_period) + 10
+        return cls(n_robots=world.n, max_seq=max(10 * world.ticks, 10**6), max_time=max(10.0 * world.duration, 1e5),
+                   max_position=100.0 * extent + 100.0, max_speed=100.0 * max(r.speed_limit for r in world.robots) + 100.0,
+                   max_count=items, max_list=max(100 * world.n, 10_000),
+                   max_counters=max(10_000, 8 * world.n * world.n))  # the channel counts per mesh pair
+
+
+FINITE = sys.float_info.max  # a bound that only inf and nan exceed
+MODES = ("single_integrator", "unicycle")
+
+
+def _structs(lim: Limits) -> dict[str, type]:
+    """One msgspec Struct per schema, fields in wire order, bounds from `lim`: the messages'
+    definition. A field a Struct does not name is refused; fields with a default are optional
+    (sent only when set, validated when present). Floats accept ints, ints refuse floats and
+    bools, every float is finite."""
+
+    def doc(text: str) -> dict:
+        return {"description": text} if text else {}
+
+    def num(bound: float = FINITE, ge: float | None = None, about: str = ""):
+        return Annotated[float, Meta(ge=-bound if ge is None else ge, le=bound, **doc(about))]
+
+    def vec(*bounds: float, about: str = ""):
+        if len(set(bounds)) == 1:
+            return Annotated[list[num(bounds[0])], Meta(min_length=len(bounds), max_length=len(bounds), **doc(about))]
+        return Annotated[tuple[tuple(num(b) for b in bounds)], Meta(**doc(about))]
+
+    def integer(lo: int, hi: int, about: str = ""):
+        return Annotated[int, Meta(ge=lo, le=hi, **doc(about))]
+
+    def text(n: int = lim.max_text, about: str = ""):
+        return Annotated[str, Meta(max_length=n, **doc(about))]
+
+    def bounded(item, n: int | None = None, about: str = ""):
+        return Annotated[list[item], Meta(max_length=n or lim.max_list, **doc(about))]
+
+    def per_robot(item, about: str = ""):
+        if lim.n_robots is None:
+            return bounded(item, about=about)
+        return Annotated[list[item], Meta(min_length=lim.n_robots, max_length=lim.n_robots, **doc(about))]
+
+    def struct(name: str, fields: list) -> type:
+        return defstruct(name, fields, kw_only=True, forbid_unknown_fields=True)
+
+    pos, t, v = lim.max_position, lim.max_time, lim.max_speed
+    seq, count = integer(0, lim.max_seq), integer(0, lim.max_count)
+    rid = text(64)  # a robot id
+    ids = bounded(rid, lim.n_robots)
+    pair = tuple[rid, rid]  # an edge, by its robots' ids
+    stamp = "s: simulation time in lockstep, the sender's clock in realtime"
+    header = struct("Header", [("robot", text(64, "sender: a robot id or a role")), ("seq", seq),
+                               ("stamp", num(t, about=stamp))])
+    since = tuple[integer(-1, lim.max_seq), num(t)]  # [tick or -1, run time]
+    u2 = vec(v, v, about="(vx, vy) m/s, or (v m/s, omega rad/s) for unicycles")
+    mode = Literal[MODES]
+    maybe = Optional[num()]
+    by_kind = Annotated[dict[text(64), integer(0, 2**40)], Meta(max_length=64)]
+    qp = struct("QP", [
+        ("status", text(64, "the solver's status: solved, or why the tick fell back")), ("fallback", bool),
+        ("solve_ms", num(ge=0.0)), ("assemble_ms", num(), 0.0),
+        ("rows", Annotated[by_kind, Meta(description="the QP's rows, by kind")], {}),
+        ("slack_total", num(), 0.0), ("backend", text(64, "the solver that answered"), ""),
+        ("recovery", Annotated[by_kind, Meta(description="violated barriers being recovered, by kind")], {}),
+        ("recovering", Annotated[ids, Meta(description="robots with a recovery row")], []),
+        ("fallback_robots", Annotated[ids, Meta(description="robots braked because their QP failed")], []),
+        ("clusters", integer(0, lim.max_list, "clusters solved one by one after the joint solve failed"), 0)])
+    edge = struct("EdgeStatus", [
+        ("edge", pair), ("state", text(64)), ("h", num(about="h_c, m^2")), ("weight", maybe, None),
+        ("slack", num(), 0.0), ("hold_slack", num(), 0.0), ("tau", Optional[num(about="trigger time, s")], None),
+        ("tp", Optional[num(about="prescribed time, s")], None), ("connected_at", Optional[num(about="s")], None)])
+    window = struct("Window", [("index", seq), ("start", num(t, about="s")),
+                               ("t_max_trigger", Optional[num(t, about="s")], None), ("deadline", num(t, about="s"))])
+    event = struct("Event", [  # a scheduler event (control.scheduler); fields by kind
+        ("kind", text(64, "window_start, trigger, connected or done")), ("window", Optional[seq], None),
+        ("edge", Optional[pair], None), ("t", Optional[num(t, about="s")], None),
+        ("t_max_trigger", Optional[num(t, about="s")], None), ("deadline", Optional[num(t, about="s")], None),
+        ("required", Optional[bounded(pair)], None), ("lost", Optional[ids], None),
+        ("h", maybe, None), ("tp", maybe, None), ("weight", maybe, None), ("forced", Optional[bool], None),
+        ("beyond_reach", Optional[bool], None), ("by", Optional[text(64)], None),
+        ("triggered", Optional[bool], None)])
+    prediction = struct("Prediction", [
+        ("horizon_max", num(about="s")), ("margin_max", num(about="m")),
+        ("slowed", Annotated[ids, Meta(description="robots whose speed is scaled down")]),
+        ("down_ms", per_robot(num(), "the downlink delay per robot, ms"))])
+    item = tuple[integer(0, (lim.n_robots or lim.max_list) - 1), count, num(t)]  # origin, seq, created
+    counter = Union[integer(-10**15, 10**15), num(1e15)]
+    text_file = text(16 * 1024 * 1024)
+    fields: dict[str, list] = {
+        ROBOT_STATE: [
+            ("pose", vec(pos, pos, 1e6, about="x m, y m, yaw rad (world frame)")),
+            ("twist", vec(v, v, v, about="vx m/s, vy m/s, yaw rate rad/s (world frame)")),
+            ("applied", Annotated[Optional[since], Meta(description="the command in force: its tick (-1: none, "
+                                                                    "stopped) and the run time it began to act, s")], None),
+            ("heard", Annotated[Optional[since], Meta(description="the newest command that arrived, accepted or "
+                                                                  "not: its tick (-1: none) and the run time it arrived, s")], None),
+            ("local", Annotated[bool, Meta(description="executing its agent's local command (sent only when true)")],
+             False)],
+        NOMINAL: [("u", vec(v, v, about="control-point velocity, m/s")), ("target", vec(pos, pos, about="m"))],
+        COMMAND: [("mode", mode), ("v", u2), ("tick", seq),
+                  ("valid_until", Optional[num(t, about="run time after which it must not act, s")], None),
+                  ("instance", Optional[Annotated[float, Meta(gt=0.0, lt=1e10, description=(
+                      "the run instance (its epoch, UNIX s): a world serving another refuses it"))]], None)],
+        LOCAL_COMMAND: [("mode", mode), ("v", u2), ("tick", seq),
+                        ("valid_until", num(t, about="run time after which it must not act, s")),
+                        ("status", text(64, "the local QP's status")),
+                        ("fallback", Annotated[bool, Meta(description="the local QP failed: v is the brake")])],
+        PLAN: [("edges", bounded(struct("PlanEdge", [
+            ("partner", rid), ("tau", num(t, about="trigger time, s")), ("tp", num(t, ge=0.0, about="prescribed time, s")),
+            ("point", vec(pos, pos, about="the partner's control point as last known, m"))]), lim.n_robots))],
+        COORD_STATUS: [("tick", seq), ("policy", text()), ("window", Optional[window]), ("u_nom", per_robot(u2)),
+                       ("u", per_robot(u2)), ("qp", qp), ("edges", bounded(edge)),
+                       ("hold_edges", Annotated[bounded(pair), Meta(description="edges held connected")], []),
+                       ("events", bounded(event)),
+                       ("stale", Annotated[ids, Meta(description="robots planned around without a fresh state")], []),
+                       ("missing_nominal", Annotated[ids, Meta(description="robots with no nominal")], []),
+                       ("prediction", Optional[prediction], None)],
+        TRACE_META: [("world_text", text_file), ("world_source", text()),
+                     ("overrides", Annotated[dict[text(), Any], Meta(max_length=1000, description="dotted world keys")]),
+                     ("created", Optional[Annotated[float, Meta(gt=0.0, lt=1e11, description=(
+                         "the run's wall-clock start, UNIX s"))]], None),
+                     ("versions", Optional[Annotated[dict[text(64), text(200)], Meta(max_length=64, description=(
+                         "distrecon, python and library versions, git revision (protocol.provenance)"))]], None),
+                     ("clock", Optional[Literal[CLOCKS]], None), ("faults_text", Optional[text_file], None)],
+        NODE_STATUS: [("node", text(200)),
+                      ("counters", Annotated[dict[text(200), counter], Meta(max_length=lim.max_counters)]),
+                      ("final", bool)],
+        RUN_END: [("ticks", seq), ("reason", text(64))],
+        BEACON: [("counts", per_robot(count, "items held per origin robot")),
+                 ("pose", Optional[vec(pos, pos, 1e6, about="the sender's pose at the stamp: x m, y m, yaw rad")], None),
+                 ("twist", Optional[vec(v, v, v, about="the sender's twist at the stamp: vx m/s, vy m/s, omega rad/s")],
+                  None),
+                 ("local", Annotated[bool, Meta(description="the sender runs on its local layer")], False)],
+        BUNDLE: [("peer", rid), ("items", bounded(item, about="[origin index, seq, created s]")),
+                 ("size", integer(0, MAX_PAYLOAD * 1024, "bytes"))],
+        EXCHANGE: [("peers", bounded(struct("Peer", [("peer", rid), ("in_sync", bool)]), lim.n_robots))],
+        INVENTORY: [("counts", per_robot(count, "items held per origin robot")),
+                    ("newest", per_robot(num(t), "creation time of the newest item per origin, s; -1 where none"))],
+        CHANNEL_TICK: [("tick", seq), ("direction", Literal["up", "down"]), ("delivered", integer(0, 2**40)),
+                       ("dropped", integer(0, 2**40))],
+        RUN_START: [("epoch", Annotated[float, Meta(gt=1e9, lt=1e10, description="UNIX s of the run's t = 0")]),
+                    ("ticks", seq), ("dt", Annotated[float, Meta(gt=0.0, le=60.0, description="s")])],
+    }
+    return {schema: struct(schema.partition(".")[2].partition("/")[0],
+                           [("schema", Literal[schema]), ("header", header), *f]) for schema, f in fields.items()}
+
+
+def _wire_bound(t) -> float:
+    """The most msgpack bytes a value of type `t` (msgspec.inspect) can take; inf if unbounded.
+    Strings count 4 bytes a character (UTF-8's most), scalars 9, every header 5."""
+    if isinstance(t, mi.Metadata):
+        return _wire_bound(t.type)
+    if isinstance(t, (mi.NoneType, mi.BoolType, mi.IntType, mi.FloatType)):
+        return 9
+    if isinstance(t, mi.StrType):
+        return math.inf if t.max_length is None else 5 + 4 * t.max_length
+    if isinstance(t, mi.LiteralType):
+        return max(5 + 4 * len(str(x)) for x in t.values)
+    if isinstance(t, mi.UnionType):
+        return max(map(_wire_bound, t.types))
+    if isinstance(t, mi.TupleType):
+        return 5 + sum(map(_wire_bound, t.item_types))
+    if isinstance(t, mi.ListType):
+        return math.inf if t.max_length is None else 5 + t.max_length * _wire_bound(t.item_type)
+    if isinstance(t, mi.DictType):
+        return math.inf if t.max_length is None else \
+            5 + t.max_length * (_wire_bound(t.key_type) + _wire_bound(t.value_type))
+    if isinstance(t, mi.StructType):
+        return 5 + sum(5 + len(f.encode_name) + _wire_bound(f.type) for f in t.fields)
+    return math.inf  # Any
+
+
+SCHEMAS = tuple(_structs(Limits()))
+
+# --------------------------------------------------------------------------------------------
+# Builders: a message from its fields, in its Struct's order and types
+
+
+def _items(x):
+    """A list's, a tuple's or an array's items (an array's through one tolist())."""
+    return x if isinstance(x, (list, tuple)) or not hasattr(x, "tolist") else x.tolist()
+
+
+_SCALARS = {mi.FloatType: float, mi.BoolType: bool, mi.IntType: int, mi.StrType: str, mi.LiteralType: str}
+
+
+def _converter(t) -> Callable:
+    """value -> what a field of type `t` (msgspec.inspect) carries on the wire: Python floats,
+    ints and bools (of numpy scalars too), lists (of arrays too, through one tolist()), maps in
+    the order given. A list of fixed length is checked (ValueError)."""
+    if isinstance(t, mi.Metadata):
+        return _converter(t.type)
+    if type(t) in _SCALARS:
+        return _SCALARS[type(t)]
+    if isinstance(t, mi.UnionType):
+        kinds = [x for x in t.types if not isinstance(x, mi.NoneType)]
+        if len(kinds) > 1:  # a counter: int or float, as it is
+            return lambda x: float(x) if isinstance(x, float) else int(x)
+        inner = _converter(kinds[0])
+        return lambda x: None if x is None else inner(x)
+    if isinstance(t, (mi.TupleType, mi.ListType)):
+        items = [_converter(x) for x in getattr(t, "item_types", ())] or [_converter(t.item_type)]
+        n = len(items) if isinstance(t, mi.TupleType) else t.min_length if t.min_length == t.max_length else None
+        if len(set(items)) > 1:  # a tuple of mixed types
+            return lambda x: [c(y) for c, y in zip(items, _items(x), strict=True)]
+        item = items[0]
+
+        def as_list(x):
+            out = list(map(item, x if type(x) is list else _items(x)))
+            if n is not None and len(out) != n:
+                raise ValueError(f"expected {n} items, got {len(out)}")
+            return out
+        return as_list
+    if isinstance(t, mi.DictType):
+        key, value = _converter(t.key_type), _converter(t.value_type)
+        return lambda x: {key(k): value(y) for k, y in x.items()}
+    if isinstance(t, mi.StructType):  # from a map (its keys, in its order) or a tuple (the fields in order)
+        fields = {f.name: _converter(f.type) for f in t.fields}
+        names = list(fields)
+        return lambda x: ({k: None if y is None else fields[k](y) for k, y in x.items()} if isinstance(x, dict)
+                          else {k: fields[k](y) for k, y in zip(names, x, strict=True)})
+    return lambda x: x  # Any
+
+
+_FIELDS = {schema: tuple((f.name, _converter(f.type), f.required) for f in mi.type_info(struct).fields[2:])
+           for schema, struct in _structs(Limits()).items()}  # (name, converter, required) after schema, header
+_NAMES = {schema: frozenset(f[0] for f in fields) for schema, fields in _FIELDS.items()}
+
+
+def message(schema: str, head: dict, **values) -> dict:
+    """A message of `schema` with header `head` (`header(...)`) and the fields given, in the
+    Struct's order and types; an optional field given None is left out (TypeError for a name the
+    schema does not have)."""
+    fields = _FIELDS[schema]
+    msg = {"schema": schema, "header": head}
+    for name, convert, required in fields:
+        value = values.get(name)
+        if value is not None:
+            msg[name] = convert(value)
+        elif required:
+            msg[name] = None
+    if not values.keys() <= _NAMES[schema]:
+        raise TypeError(f"{schema} has no field {', '.join(sorted(values.keys() - _NAMES[schema]))}")
+    return msg
 
 
 def robot_state(robot: str, seq: int, stamp: float, pose, twist, applied=None, heard=None, local: bool = False) -> dict:
     """applied: (tick of the coordinator's command in force or -1, run time it began to act); heard:
     (tick of the newest command that arrived, accepted or not, or -1, run time it arrived); or None.
     local: the robot is executing its agent's local command (the field is sent only then)."""
-    msg = {"schema": ROBOT_STATE, "header": header(robot, seq, stamp),
-           "pose": _floats(pose, 3), "twist": _floats(twist, 3)}
-    if applied is not None:
-        msg["applied"] = [int(applied[0]), float(applied[1])]
-    if heard is not None:
-        msg["heard"] = [int(heard[0]), float(heard[1])]
-    if local:
-        msg["local"] = True
-    return msg
+    return message(ROBOT_STATE, header(robot, seq, stamp), pose=pose, twist=twist, applied=applied, heard=heard,
+                   local=True if local else None)
 
 
 def nominal(robot: str, seq: int, stamp: float, u, target) -> dict:
-    return {"schema": NOMINAL, "header": header(robot, seq, stamp),
-            "u": _floats(u, 2), "target": _floats(target, 2)}
+    return message(NOMINAL, header(robot, seq, stamp), u=u, target=target)
 
 
 def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int, valid_until: float | None = None,
             instance: float | None = None) -> dict:
     """instance: the run instance it belongs to (the run's epoch, UNIX s): a world serving another
     instance of the same run id refuses it."""
-    msg = {"schema": COMMAND, "header": header(robot, seq, stamp), "mode": mode, "v": _floats(v, 2), "tick": int(tick)}
-    if valid_until is not None:
-        msg["valid_until"] = float(valid_until)
-    if instance is not None:
-        msg["instance"] = float(instance)
-    return msg
+    return message(COMMAND, header(robot, seq, stamp), mode=mode, v=v, tick=tick, valid_until=valid_until,
+                   instance=instance)
 
 
 def local_command(robot: str, seq: int, stamp: float, mode: str, v, valid_until: float, status: str,
@@ -135,64 +388,58 @@ def local_command(robot: str, seq: int, stamp: float, mode: str, v, valid_until:
     """An agent's command to its own robot (the local safety layer, control/local.py): acts only
     while no coordinator command is in force, until valid_until (run time, s). status: the local
     QP's; fallback: it failed and v is the brake."""
-    return {"schema": LOCAL_COMMAND, "header": header(robot, seq, stamp), "mode": mode, "v": _floats(v, 2),
-            "tick": int(seq), "valid_until": float(valid_until), "status": str(status)[:64], "fallback": bool(fallback)}
+    return message(LOCAL_COMMAND, header(robot, seq, stamp), mode=mode, v=v, tick=seq, valid_until=valid_until,
+                   status=str(status)[:64], fallback=fallback)
 
 
 def plan(robot: str, seq: int, stamp: float, edges) -> dict:
     """The coordinator's word to robot `robot`'s agent (the local layer): its active reconnections,
     each (partner id, trigger time tau s, prescribed time tp s, the partner's control point [x, y]
     m as the coordinator last knew it). Sent on a change and once a second while any is active."""
-    return {"schema": PLAN, "header": header(robot, seq, stamp),
-            "edges": [{"partner": str(p), "tau": float(tau), "tp": float(tp), "point": _floats(point, 2)}
-                      for p, tau, tp, point in edges]}
+    return message(PLAN, header(robot, seq, stamp), edges=edges)
 
 
 def run_start(seq: int, epoch: float, ticks: int, dt: float) -> dict:
     """The world's first word in realtime: the run's t = 0 on the wall clock (UNIX s)."""
-    return {"schema": RUN_START, "header": header("world", seq, 0.0), "epoch": float(epoch), "ticks": int(ticks),
-            "dt": float(dt)}
+    return message(RUN_START, header("world", seq, 0.0), epoch=epoch, ticks=ticks, dt=dt)
 
 
 def node_status(sender: str, node: str, seq: int, stamp: float, counters: dict, final: bool = False) -> dict:
-    return {"schema": NODE_STATUS, "header": header(sender, seq, stamp), "node": node,
-            "counters": {str(k): (float(v) if isinstance(v, float) else int(v)) for k, v in counters.items()},
-            "final": bool(final)}
+    return message(NODE_STATUS, header(sender, seq, stamp), node=node, counters=counters, final=final)
 
 
 def run_end(seq: int, stamp: float, ticks: int, reason: str = "duration", sender: str = "world") -> dict:
     """The run's end, from its owner (processes.RUN_OWNERS: the world, or the recorder)."""
-    return {"schema": RUN_END, "header": header(sender, seq, stamp), "ticks": int(ticks), "reason": reason}
+    return message(RUN_END, header(sender, seq, stamp), ticks=ticks, reason=reason)
 
 
 def beacon(robot: str, seq: int, stamp: float, counts, pose=None, twist=None, local: bool = False) -> dict:
     """counts: items held per origin; pose [x, y, yaw], twist [vx, vy, omega]: the sender's at the
     stamp, and local: whether it runs on its own local layer (sent when the world has a local
     layer: the neighbours' local QPs need them)."""
-    msg = {"schema": BEACON, "header": header(robot, seq, stamp), "counts": [int(c) for c in counts]}
-    if pose is not None:
-        msg["pose"], msg["twist"], msg["local"] = _floats(pose, 3), _floats(twist, 3), bool(local)
-    return msg
+    sent = pose is not None
+    return message(BEACON, header(robot, seq, stamp), counts=counts, pose=pose, twist=twist if sent else None,
+                   local=bool(local) if sent else None)
 
 
 def bundle(robot: str, seq: int, stamp: float, peer: str, items, size: int) -> dict:
-    return {"schema": BUNDLE, "header": header(robot, seq, stamp), "peer": peer,
-            "items": [[int(o), int(q), float(c)] for o, q, c in items], "size": int(size)}
+    """items: (origin index, seq, created s) of each data item for `peer`; size: their bytes."""
+    return message(BUNDLE, header(robot, seq, stamp), peer=peer, items=items, size=size)
 
 
 def exchange(robot: str, seq: int, stamp: float, in_sync: dict[str, bool]) -> dict:
-    return {"schema": EXCHANGE, "header": header(robot, seq, stamp),
-            "peers": [{"peer": p, "in_sync": bool(v)} for p, v in sorted(in_sync.items())]}
+    return message(EXCHANGE, header(robot, seq, stamp),
+                   peers=[{"peer": p, "in_sync": v} for p, v in sorted(in_sync.items())])
 
 
 def inventory(robot: str, seq: int, stamp: float, counts, newest) -> dict:
-    return {"schema": INVENTORY, "header": header(robot, seq, stamp), "counts": [int(c) for c in counts],
-            "newest": [-1.0 if t is None else float(t) for t in newest]}
+    """newest: the creation time of the newest item per origin (s), None where none (sent as -1)."""
+    return message(INVENTORY, header(robot, seq, stamp), counts=counts, newest=[-1.0 if t is None else t for t in newest])
 
 
 def channel_tick(seq: int, stamp: float, tick: int, direction: str, delivered: int, dropped: int) -> dict:
-    return {"schema": CHANNEL_TICK, "header": header("channel", seq, stamp), "tick": int(tick),
-            "direction": direction, "delivered": int(delivered), "dropped": int(dropped)}
+    return message(CHANNEL_TICK, header("channel", seq, stamp), tick=tick, direction=direction, delivered=delivered,
+                   dropped=dropped)
 
 
 def _finite_or_none(x: float):
@@ -217,28 +464,20 @@ def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, 
             ev["required"] = [pair(e) for e in ev["required"]]
             ev["lost"] = [ids[i] for i in ev.get("lost", [])]
         events.append({k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in ev.items()})
-    return {
-        "schema": COORD_STATUS, "header": header("coordinator", seq, stamp), "tick": int(tick),
-        "policy": policy,
-        "window": None if window is None else {"index": window.index, "start": window.start,
-                                               "t_max_trigger": window.t_max_trigger,
-                                               "deadline": window.deadline},
-        "u_nom": _rows(u_nom), "u": _rows(step.u),
-        "qp": {"status": step.status, "fallback": bool(step.fallback), "solve_ms": float(step.solve_ms),
-               "assemble_ms": float(step.assemble_ms), "rows": dict(step.rows),
-               "slack_total": float(step.slack_total), "backend": step.backend,
-               "recovery": dict(step.recovery), "recovering": [ids[i] for i in step.recovering],
-               "fallback_robots": [ids[i] for i in step.fallback_robots], "clusters": int(step.clusters)},
-        "edges": [{"edge": pair(e.edge), "state": e.state, "h": float(e.h),
-                   "weight": _finite_or_none(e.weight), "slack": float(e.slack),
-                   "hold_slack": float(e.hold_slack), "tau": e.tau, "tp": e.tp, "connected_at": e.connected_at}
-                  for e in step.edges],
-        "hold_edges": [pair(e) for e in step.hold_edges],
-        "events": events,
-        "stale": [ids[i] for i in stale],
-        "missing_nominal": [ids[i] for i in missing_nominal],
-        **({"prediction": prediction} if prediction is not None else {}),
-    }
+    return message(
+        COORD_STATUS, header("coordinator", seq, stamp), tick=tick, policy=policy,
+        window=None if window is None else {"index": window.index, "start": window.start,
+                                            "t_max_trigger": window.t_max_trigger, "deadline": window.deadline},
+        u_nom=u_nom, u=step.u,
+        qp={"status": step.status, "fallback": step.fallback, "solve_ms": step.solve_ms,
+            "assemble_ms": step.assemble_ms, "rows": step.rows, "slack_total": step.slack_total,
+            "backend": step.backend, "recovery": step.recovery, "recovering": [ids[i] for i in step.recovering],
+            "fallback_robots": [ids[i] for i in step.fallback_robots], "clusters": step.clusters},
+        edges=[{"edge": pair(e.edge), "state": e.state, "h": e.h, "weight": _finite_or_none(e.weight), "slack": e.slack,
+                "hold_slack": e.hold_slack, "tau": e.tau, "tp": e.tp, "connected_at": e.connected_at}
+               for e in step.edges],
+        hold_edges=[pair(e) for e in step.hold_edges], events=events, stale=[ids[i] for i in stale],
+        missing_nominal=[ids[i] for i in missing_nominal], prediction=prediction)
 
 
 def _scalar(obj):
@@ -298,140 +537,23 @@ def decode_batch(raw: bytes) -> list[tuple[str, bytes]]:
 # Validation
 
 
-@dataclass(frozen=True)
-class Limits:
-    """What a decoder accepts beyond types: every number bounded to what is physically or
-    protocol-wise meaningful, so that no accepted value can overflow an int64 array, make a
-    float non-finite downstream, or cost more than its share of a tick. `for_world` gives a
-    world's; the defaults are for tools that read messages of any world.
-
-    n_robots: the length of per-robot lists (None: any up to max_list). max_seq: sequence
-    numbers and ticks. max_time: |stamp| and times inside messages, s. max_position: |x|, |y|,
-    m. max_speed: |velocities| in states, nominals and commands, m/s or rad/s. max_count:
-    data item counts and indices. max_list: list lengths. max_text: string lengths.
-    """
-
-    n_robots: int | None = None
-    max_seq: int = 2**31 - 1
-    max_time: float = 1.0e7
-    max_position: float = 1.0e6
-    max_speed: float = 1.0e3
-    max_count: int = 2**31 - 1
-    max_list: int = 100_000
-    max_text: int = 4096
-    max_counters: int = 10_000
-
-    @classmethod
-    def for_world(cls, world) -> "Limits":
-        """Bounds for `world` (a world.model.World): a run's ticks, time, arena and robots, each
-        with generous headroom (a resumed world, a bridge's clock, a robot off course)."""
-        a = world.arena
-        extent = max(abs(a.x[0]), abs(a.x[1]), abs(a.y[0]), abs(a.y[1]), a.diagonal)
-        items = int(world.duration / world.data.item_period) + 10
-        return cls(n_robots=world.n, max_seq=max(10 * world.ticks, 10**6), max_time=max(10.0 * world.duration, 1e5),
-                   max_position=100.0 * extent + 100.0, max_speed=100.0 * max(r.speed_limit for r in world.robots) + 100.0,
-                   max_count=items, max_list=max(100 * world.n, 10_000),
-                   max_counters=max(10_000, 8 * world.n * world.n))  # the channel counts per mesh pair
-
-
-FINITE = sys.float_info.max  # a bound that only inf and nan exceed
-
-
-def _structs(lim: Limits) -> dict[str, type]:
-    """One msgspec Struct per schema, its bounds from `lim`: what `Decoder.check` validates a
-    message against, in C. Fields a Struct does not name are allowed and kept (the decoder
-    returns the message as sent); optional fields (older senders, bridges) are validated when
-    present. Floats accept ints, ints refuse floats and bools, every float is finite."""
-
-    def num(bound: float = FINITE, ge: float | None = None):
-        return Annotated[float, Meta(ge=-bound if ge is None else ge, le=bound)]
-
-    def vec(*bounds: float):
-        if len(set(bounds)) == 1:
-            return Annotated[list[num(bounds[0])], Meta(min_length=len(bounds), max_length=len(bounds))]
-        return tuple[tuple(num(b) for b in bounds)]
-
-    def integer(lo: int, hi: int):
-        return Annotated[int, Meta(ge=lo, le=hi)]
-
-    def text(n: int = lim.max_text):
-        return Annotated[str, Meta(max_length=n)]
-
-    def bounded(item, n: int | None = None):
-        return Annotated[list[item], Meta(max_length=n or lim.max_list)]
-
-    def per_robot(item):
-        if lim.n_robots is None:
-            return bounded(item)
-        return Annotated[list[item], Meta(min_length=lim.n_robots, max_length=lim.n_robots)]
-
-    def struct(name: str, fields: list) -> type:
-        return defstruct(name, fields, kw_only=True)
-
-    pos, t, v = lim.max_position, lim.max_time, lim.max_speed
-    seq, count = integer(0, lim.max_seq), integer(0, lim.max_count)
-    header = struct("Header", [("robot", text(64)), ("seq", seq), ("stamp", num(t))])
-    since = tuple[integer(-1, lim.max_seq), num(t)]  # [tick or -1, run time]
-    u2 = vec(v, v)
-    optional_num = Optional[num()]
-    qp = struct("QP", [("status", text(64)), ("fallback", bool), ("solve_ms", num(ge=0.0)),
-                       ("assemble_ms", num(), 0.0), ("slack_total", num(), 0.0),
-                       ("rows", dict, {}), ("recovery", dict, {})])
-    edge = struct("EdgeStatus", [("edge", tuple[text(), text()]), ("state", text()), ("h", num()),
-                                 ("weight", optional_num, None), ("tau", optional_num, None), ("tp", optional_num, None),
-                                 ("connected_at", optional_num, None), ("slack", num(), 0.0),
-                                 ("hold_slack", num(), 0.0)])
-    window = struct("Window", [("index", seq), ("start", num(t)), ("deadline", num(t)),
-                               ("t_max_trigger", optional_num, None)])
-    event = Annotated[dict[str, Any], Meta(max_length=32)]  # and a text `kind`: Decoder.check
-    item = tuple[integer(0, (lim.n_robots or lim.max_list) - 1), count, num(t)]  # origin, seq, created
-    peer = struct("Peer", [("peer", text(64)), ("in_sync", bool)])
-    counters = Annotated[dict[text(200), num(1e15)], Meta(max_length=lim.max_counters)]
-    versions = Annotated[dict[text(64), text(200)], Meta(max_length=64)]
-    fields: dict[str, list] = {
-        ROBOT_STATE: [("pose", vec(pos, pos, 1e6)), ("twist", vec(v, v, v)),
-                      ("applied", since, None), ("heard", since, None), ("local", bool, False)],
-        NOMINAL: [("u", u2), ("target", vec(pos, pos))],
-        COMMAND: [("mode", Literal["single_integrator", "unicycle"]), ("v", u2), ("tick", seq),
-                  ("valid_until", num(t), None), ("instance", Annotated[float, Meta(gt=0.0, lt=1e10)], None)],
-        LOCAL_COMMAND: [("mode", Literal["single_integrator", "unicycle"]), ("v", u2), ("tick", seq),
-                        ("valid_until", num(t)), ("status", text(64)), ("fallback", bool)],
-        PLAN: [("edges", bounded(struct("PlanEdge", [("partner", text(64)), ("tau", num(t)), ("tp", num(t, ge=0.0)),
-                                                     ("point", vec(pos, pos))]), lim.n_robots))],
-        COORD_STATUS: [("tick", seq), ("policy", text()), ("u_nom", per_robot(u2)), ("u", per_robot(u2)), ("qp", qp),
-                       ("edges", bounded(edge)), ("events", bounded(event)), ("window", Optional[window])],
-        TRACE_META: [("world_text", text(16 * 1024 * 1024)), ("world_source", text()),
-                     ("overrides", Annotated[dict, Meta(max_length=1000)]), ("versions", versions, None)],
-        NODE_STATUS: [("node", text(200)), ("counters", counters), ("final", bool)],
-        RUN_END: [("ticks", seq), ("reason", text(64))],
-        BEACON: [("counts", per_robot(count)), ("pose", Optional[vec(pos, pos, 1e6)], None),
-                 ("twist", Optional[vec(v, v, v)], None), ("local", bool, False)],
-        BUNDLE: [("peer", text(64)), ("items", bounded(item)), ("size", integer(0, MAX_PAYLOAD * 1024))],
-        EXCHANGE: [("peers", bounded(peer, lim.n_robots))],
-        INVENTORY: [("counts", per_robot(count)), ("newest", per_robot(num(t)))],
-        CHANNEL_TICK: [("tick", seq), ("direction", Literal["up", "down"]), ("delivered", integer(0, 2**40)),
-                       ("dropped", integer(0, 2**40))],
-        RUN_START: [("epoch", Annotated[float, Meta(gt=1e9, lt=1e10)]), ("ticks", seq),
-                    ("dt", Annotated[float, Meta(gt=0.0, le=60.0)])],
-    }
-    return {schema: struct(schema.partition(".")[2].partition("/")[0],
-                           [("schema", str), ("header", header), *f]) for schema, f in fields.items()}
-
-
 def _reason(exc: ValidationError) -> str:
-    """The rejection reason of a msgspec validation error: `bad_header`, `missing_field` or
-    `bad_field` (its message names the field or the path, `$.header.seq`)."""
+    """The rejection reason of a msgspec validation error: `bad_header`, `missing_field`,
+    `unknown_field` or `bad_field` (its message names the field or the path, `$.header.seq`)."""
     text = str(exc)
     if "`$.header" in text or text.endswith("field `header`"):
         return "bad_header"
-    return "missing_field" if text.startswith("Object missing required field") else "bad_field"
+    if text.startswith("Object missing required field"):
+        return "missing_field"
+    return "unknown_field" if text.startswith("Object contains unknown field") else "bad_field"
 
 
 def _no_ext(code: int, data: memoryview):
     raise ValueError(f"msgpack extension type {code}")  # no schema carries one
 
 
-SCHEMAS = tuple(_structs(Limits()))
+_Named = defstruct("Named", [("schema", str)])  # any map with a schema name; the rest is skipped, not built
+_NAMED = msgspec.msgpack.Decoder(_Named)
 # the schema every kind of key carries (protocol.keys.kind); mesh deliveries carry either of two
 SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "local": (LOCAL_COMMAND,), "plan": (PLAN,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
                   "end": (RUN_END,), "start": (RUN_START,), "node_status": (NODE_STATUS,), "exchange": (EXCHANGE,),
@@ -449,16 +571,21 @@ def check_kind(kind: str, msg: dict) -> dict:
 
 class Decoder:
     """Decodes and validates messages for one world's robots, counting rejections by reason.
-    limits: the bounds every accepted number keeps (Limits.for_world(world) in the processes)."""
+    limits: the bounds every accepted number keeps (Limits.for_world(world) in the processes);
+    max_bytes[schema]: the most bytes a message of that schema can take within them (at most
+    max_payload), beyond which it is refused unread."""
 
     def __init__(self, robot_ids, *, limits: Limits | None = None, max_payload: int = MAX_PAYLOAD,
                  log_every: float = 5.0):
         self.robot_ids = frozenset(robot_ids)
         self.limits = limits or Limits()
         self._structs = _structs(self.limits)
+        self._typed = {s: msgspec.msgpack.Decoder(struct) for s, struct in self._structs.items()}
         self._known = {s.partition("/")[0] for s in self._structs}
         self._unpack = msgspec.msgpack.Decoder(ext_hook=_no_ext)
         self.max_payload = max_payload
+        self.max_bytes = {s: int(min(max_payload, _wire_bound(mi.type_info(struct))))
+                          for s, struct in self._structs.items()}
         self.counts: Counter[str] = Counter()
         self._log_every = log_every
         self._last_log = -math.inf
@@ -468,14 +595,31 @@ class Decoder:
         return cls(world.ids, limits=Limits.for_world(world), **kwargs)
 
     def decode(self, raw: bytes, expect: str | None = None) -> dict:
-        """Decode raw bytes into a validated message dict; raises Rejected."""
-        if len(raw) > self.max_payload:
-            raise Rejected("oversized", f"{len(raw)} bytes > {self.max_payload}")
+        """Decode raw bytes into a validated message dict (of schema `expect` if given); raises
+        Rejected. Nothing is built before the bounds hold: a payload longer than its schema's
+        max_bytes is refused by its length; its schema name is read (the rest skipped); it is
+        decoded typed (a list over its bound refused at its length); only then built (a dict)."""
+        bound = self.max_bytes.get(expect, self.max_payload)
+        if len(raw) > bound:
+            raise Rejected("oversized", f"{len(raw)} bytes > {bound}" + (f" for a {expect}" if expect else ""))
         try:
-            msg = self._unpack.decode(raw)
+            schema = _NAMED.decode(raw).schema
+        except ValidationError as exc:
+            raise Rejected("wrong_schema" if "`$.schema`" in str(exc) or "field `schema`" in str(exc) else "malformed",
+                           str(exc)[:120]) from None
         except Exception as exc:  # noqa: BLE001 - garbage input fails in many ways (RecursionError too)
             raise Rejected("malformed", type(exc).__name__) from None
-        return self.check(msg, expect)
+        self._struct(schema, expect)
+        if len(raw) > self.max_bytes[schema]:
+            raise Rejected("oversized", f"{len(raw)} bytes > {self.max_bytes[schema]} for a {schema}")
+        try:
+            self._typed[schema].decode(raw)
+            msg = self._unpack.decode(raw)
+        except ValidationError as exc:
+            raise Rejected(_reason(exc), f"{schema}: {str(exc)[:120]}") from None
+        except Exception as exc:  # noqa: BLE001
+            raise Rejected("malformed", type(exc).__name__) from None
+        return self._sent_by_ours(msg)
 
     def check(self, msg: Any, expect: str | None = None) -> dict:
         """msg itself if it is a valid message (of schema `expect` if given); raises Rejected.
@@ -485,21 +629,24 @@ class Decoder:
         schema = msg.get("schema")
         if not isinstance(schema, str):
             raise Rejected("wrong_schema", "no schema name")
+        try:
+            msgspec.convert(msg, self._struct(schema, expect))
+        except ValidationError as exc:
+            raise Rejected(_reason(exc), f"{schema}: {str(exc)[:120]}") from None
+        return self._sent_by_ours(msg)
+
+    def _struct(self, schema: str, expect: str | None) -> type:
         struct = self._structs.get(schema)
         if struct is None:
             raise Rejected("wrong_version" if schema.partition("/")[0] in self._known else "wrong_schema", schema[:80])
         if expect is not None and schema != expect:
-            raise Rejected("wrong_schema", f"{schema}, expected {expect}")
-        try:
-            msgspec.convert(msg, struct)
-        except ValidationError as exc:
-            raise Rejected(_reason(exc), f"{schema}: {str(exc)[:120]}") from None
+            raise Rejected("wrong_schema", f"{schema[:80]}, expected {expect}")
+        return struct
+
+    def _sent_by_ours(self, msg: dict) -> dict:
         robot = msg["header"]["robot"]
-        if schema != TRACE_META and robot not in self.robot_ids and robot not in ROLES:
+        if msg["schema"] != TRACE_META and robot not in self.robot_ids and robot not in ROLES:
             raise Rejected("unknown_robot", robot)
-        if schema == COORD_STATUS and not all(isinstance(ev.get("kind"), str) and len(ev["kind"]) <= self.limits.max_text
-                                              for ev in msg["events"]):
-            raise Rejected("bad_field", f"{schema}.events")
         return msg
 
     def reject(self, exc: Rejected, source: str = "") -> None:
@@ -514,111 +661,39 @@ class Decoder:
 
 # --------------------------------------------------------------------------------------------
 # JSON schemas, declared in traces (MCAP, jsonschema encoding) so that tools such as Foxglove
-# can show every field. They describe the same messages as the validators above.
+# can show every field: generated from the Structs (the bounds of any world: `Limits()`).
 
-def _num_array(n: int | None = None, description: str = "") -> dict:
-    a = {"type": "array", "items": {"type": "number"}}
-    if n is not None:
-        a.update(minItems=n, maxItems=n)
-    if description:
-        a["description"] = description
-    return a
-
-
-_HEADER = {"type": "object", "required": ["robot", "seq", "stamp"], "properties": {
-    "robot": {"type": "string", "description": "sender: a robot id or a role"},
-    "seq": {"type": "integer", "minimum": 0},
-    "stamp": {"type": "number", "description": "s: simulation time in lockstep, the sender's clock in realtime"}}}
+_RejectedRecord = defstruct("Rejected", [
+    ("schema", Literal[REJECTED]), ("topic", str), ("reason", str),
+    ("length", Annotated[int, Meta(description="bytes of the payload")]),
+    ("sha256", Annotated[str, Meta(description="of the whole payload")]),
+    ("payload_base64", Annotated[str, Meta(description="its first bytes (at most 256)")])],
+    kw_only=True, forbid_unknown_fields=True)
 
 
-def _schema(name: str, properties: dict, required: list[str]) -> dict:
-    props = {"schema": {"const": name}, "header": _HEADER, **properties}
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": name, "type": "object",
-            "required": ["schema", "header", *required], "properties": props}
+def _json_schemas(structs: dict[str, type]) -> dict[str, dict]:
+    """One self-contained JSON schema (draft 2020-12) per message: its Struct's, with the
+    definitions it refers to."""
+    refs, defs = msgspec.json.schema_components(list(structs.values()), ref_template="#/$defs/{name}")
+
+    def used(node, out: dict) -> dict:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                if k == "$ref" and (name := v.rpartition("/")[2]) not in out:
+                    out[name] = defs[name]
+                    used(defs[name], out)
+                else:
+                    used(v, out)
+        elif isinstance(node, list):
+            for v in node:
+                used(v, out)
+        return out
+
+    out = {}
+    for name, ref in zip(structs, refs):
+        own = dict(defs[ref["$ref"].rpartition("/")[2]], title=name)
+        out[name] = {"$schema": "https://json-schema.org/draft/2020-12/schema", **own, "$defs": used(own, {})}
+    return out
 
 
-JSON_SCHEMAS: dict[str, dict] = {
-    ROBOT_STATE: _schema(ROBOT_STATE, {"pose": _num_array(3, "x m, y m, yaw rad (world frame)"),
-                                       "twist": _num_array(3, "vx m/s, vy m/s, yaw rate rad/s (world frame)"),
-                                       "applied": _num_array(2, "the command in force: its tick (-1: none, "
-                                                                "stopped) and the run time it began to act, s"),
-                                       "heard": _num_array(2, "the newest command that arrived, accepted or not: "
-                                                              "its tick (-1: none) and the run time it arrived, s"),
-                                       "local": {"type": "boolean", "description": "executing its agent's local "
-                                                                                   "command (sent only when true)"}},
-                         ["pose", "twist"]),
-    NOMINAL: _schema(NOMINAL, {"u": _num_array(2, "control-point velocity, m/s"), "target": _num_array(2, "m")},
-                     ["u", "target"]),
-    COMMAND: _schema(COMMAND, {"mode": {"enum": ["single_integrator", "unicycle"]},
-                               "v": _num_array(2, "(vx, vy) m/s or (v m/s, omega rad/s)"),
-                               "tick": {"type": "integer", "minimum": 0},
-                               "valid_until": {"type": "number", "description": "run time s after which it must "
-                                                                                "not act"}},
-                        ["mode", "v", "tick"]),
-    LOCAL_COMMAND: _schema(LOCAL_COMMAND, {"mode": {"enum": ["single_integrator", "unicycle"]},
-                                           "v": _num_array(2, "(vx, vy) m/s or (v m/s, omega rad/s)"),
-                                           "tick": {"type": "integer", "minimum": 0},
-                                           "valid_until": {"type": "number", "description": "run time s after "
-                                                                                            "which it must not act"},
-                                           "status": {"type": "string", "description": "the local QP's status"},
-                                           "fallback": {"type": "boolean", "description": "the local QP failed: "
-                                                                                          "v is the brake"}},
-                           ["mode", "v", "tick", "valid_until", "status", "fallback"]),
-    PLAN: _schema(PLAN, {"edges": {"type": "array", "items": {
-        "type": "object", "required": ["partner", "tau", "tp", "point"],
-        "properties": {"partner": {"type": "string"}, "tau": {"type": "number", "description": "trigger time, s"},
-                       "tp": {"type": "number", "description": "prescribed time, s"},
-                       "point": _num_array(2, "the partner's control point as last known, m")}}}}, ["edges"]),
-    COORD_STATUS: _schema(COORD_STATUS, {
-        "tick": {"type": "integer"}, "policy": {"type": "string"},
-        "window": {"type": ["object", "null"]},
-        "u_nom": {"type": "array", "items": _num_array(2)}, "u": {"type": "array", "items": _num_array(2)},
-        "qp": {"type": "object", "properties": {"status": {"type": "string"}, "fallback": {"type": "boolean"},
-                                                "solve_ms": {"type": "number"}, "assemble_ms": {"type": "number"},
-                                                "slack_total": {"type": "number"}}},
-        "edges": {"type": "array", "items": {"type": "object"}},
-        "events": {"type": "array", "items": {"type": "object"}},
-        "stale": {"type": "array", "items": {"type": "string"}},
-        "missing_nominal": {"type": "array", "items": {"type": "string"}}},
-        ["tick", "policy", "u_nom", "u", "qp", "edges", "events", "window"]),
-    TRACE_META: _schema(TRACE_META, {"world_text": {"type": "string"}, "world_source": {"type": "string"},
-                                     "overrides": {"type": "object"}, "faults_text": {"type": "string"},
-                                     "versions": {"type": "object", "additionalProperties": {"type": "string"},
-                                                  "description": "distrecon, python and library versions, "
-                                                                 "git revision (protocol.provenance)"}},
-                        ["world_text", "world_source", "overrides"]),
-    NODE_STATUS: _schema(NODE_STATUS, {"node": {"type": "string"},
-                                       "counters": {"type": "object", "additionalProperties": {"type": "number"}},
-                                       "final": {"type": "boolean"}}, ["node", "counters", "final"]),
-    RUN_END: _schema(RUN_END, {"ticks": {"type": "integer", "minimum": 0}, "reason": {"type": "string"}},
-                     ["ticks", "reason"]),
-    BEACON: _schema(BEACON, {"counts": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-                             "pose": _num_array(3, "the sender's pose at the stamp: x m, y m, yaw rad"),
-                             "twist": _num_array(3, "the sender's twist at the stamp: vx m/s, vy m/s, omega rad/s"),
-                             "local": {"type": "boolean", "description": "the sender runs on its local layer"}},
-                    ["counts"]),
-    BUNDLE: _schema(BUNDLE, {"peer": {"type": "string"},
-                             "items": {"type": "array", "items": {"type": "array", "minItems": 3, "maxItems": 3}},
-                             "size": {"type": "integer", "minimum": 0}}, ["peer", "items", "size"]),
-    EXCHANGE: _schema(EXCHANGE, {"peers": {"type": "array", "items": {
-        "type": "object", "required": ["peer", "in_sync"],
-        "properties": {"peer": {"type": "string"}, "in_sync": {"type": "boolean"}}}}}, ["peers"]),
-    INVENTORY: _schema(INVENTORY, {"counts": {"type": "array", "items": {"type": "integer", "minimum": 0}},
-                                   "newest": _num_array(None, "s; -1 where none")}, ["counts", "newest"]),
-    CHANNEL_TICK: _schema(CHANNEL_TICK, {"tick": {"type": "integer", "minimum": 0},
-                                         "direction": {"enum": ["up", "down"]},
-                                         "delivered": {"type": "integer", "minimum": 0},
-                                         "dropped": {"type": "integer", "minimum": 0}},
-                          ["tick", "direction", "delivered", "dropped"]),
-    RUN_START: _schema(RUN_START, {"epoch": {"type": "number", "description": "UNIX s of the run's t = 0"},
-                                   "ticks": {"type": "integer", "minimum": 0}, "dt": {"type": "number"}},
-                       ["epoch", "ticks", "dt"]),
-}
-REJECTED = "distrecon.Rejected/1"
-JSON_SCHEMAS[REJECTED] = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": REJECTED,
-                          "type": "object", "required": ["topic", "reason", "payload_base64"],
-                          "properties": {"topic": {"type": "string"}, "reason": {"type": "string"},
-                                         "length": {"type": "integer", "description": "bytes of the payload"},
-                                         "sha256": {"type": "string", "description": "of the whole payload"},
-                                         "payload_base64": {"type": "string",
-                                                            "description": "its first bytes (at most 256)"}}}
+JSON_SCHEMAS: dict[str, dict] = _json_schemas({**_structs(Limits()), REJECTED: _RejectedRecord})
