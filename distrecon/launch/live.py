@@ -11,6 +11,14 @@ the trace.
 Messages are taken off the bus's receive thread into a bounded queue (the oldest dropped beyond
 QUEUE_LIMIT, counted) and handled by the view's own thread, so a slow viewer never slows the run;
 a message that fails validation is skipped (counted by reason).
+
+The protocol has two names for its WebSocket subprotocol: `foxglove.sdk.v1` (the Foxglove SDK,
+the Foxglove app) and `foxglove.websocket.v1` (the `@foxglove/ws-protocol` library, older
+Foxglove Studio and Lichtblick builds); Foxglove states they carry the same protocol. The SDK's
+server (0.30) accepts only the first and has no option for another, so viewers reach it through
+`SubprotocolRelay`: a WebSocket server (the `websockets` library) on the view's address that
+accepts either name and relays each connection, frame for frame both ways, to the SDK's server
+on an ephemeral port of the same loopback address.
 """
 
 from __future__ import annotations
@@ -32,6 +40,69 @@ log = logging.getLogger(__name__)
 
 QUEUE_LIMIT = 20_000  # messages waiting for the view before the oldest are dropped
 DEFAULT_PORT = 8765  # Foxglove's default
+SDK_SUBPROTOCOL = "foxglove.sdk.v1"  # the only name the SDK's own server accepts
+SUBPROTOCOLS = (SDK_SUBPROTOCOL, "foxglove.websocket.v1")  # the viewer's choice, in this order of preference
+VIEWER_MAX_BYTES = 1 << 20  # a viewer's own messages (subscribe, unsubscribe) are small: a bigger frame closes it
+UPSTREAM_TIMEOUT = 5.0  # s for the relay to open its connection to the SDK's server
+
+
+class SubprotocolRelay:
+    """A WebSocket server on host:port (0: a free port; `port` says which) that accepts a viewer
+    offering either name of the Foxglove WebSocket subprotocol (SUBPROTOCOLS) and, per viewer,
+    opens a connection to the SDK's server on host:upstream with SDK_SUBPROTOCOL and relays
+    every frame unchanged (text as text, binary as binary) both ways until either side closes.
+    A viewer offering neither name gets HTTP 400. Sends block, so a slow viewer holds only its
+    own relay thread back: the SDK's per-client backlog drops its oldest messages, as direct."""
+
+    def __init__(self, host: str, port: int, upstream: int):
+        from websockets.sync.server import serve
+
+        self.counters: Counter[str] = Counter()
+        self.upstream = f"ws://{f'[{host}]' if ':' in host else host}:{upstream}"
+        self.server = serve(self._handle, host, port, subprotocols=list(SUBPROTOCOLS), max_size=VIEWER_MAX_BYTES,
+                            compression=None)
+        self.port = int(self.server.socket.getsockname()[1])
+        self._thread = threading.Thread(target=self.server.serve_forever, name="live-relay", daemon=True)
+        self._thread.start()
+
+    def _handle(self, viewer) -> None:
+        """One viewer's connection (on its own thread, the websockets server's)."""
+        from websockets.exceptions import WebSocketException
+        from websockets.sync.client import connect
+
+        self.counters[f"viewers.{viewer.subprotocol}"] += 1
+        try:
+            sdk = connect(self.upstream, subprotocols=[SDK_SUBPROTOCOL], max_size=None, compression=None,
+                          open_timeout=UPSTREAM_TIMEOUT)
+        except (OSError, TimeoutError, WebSocketException) as exc:
+            self.counters["upstream_failed"] += 1
+            log.warning("live view: the relay cannot reach the Foxglove server at %s (%s); closing a viewer",
+                        self.upstream, exc)
+            viewer.close(1011, "the live view's server is not reachable")
+            return
+        with sdk:
+            down = threading.Thread(target=_pump, args=(sdk, viewer), name="live-relay-down", daemon=True)
+            down.start()
+            _pump(viewer, sdk)
+            down.join(timeout=UPSTREAM_TIMEOUT)
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self._thread.join(timeout=2.0)
+
+
+def _pump(src, dst) -> None:
+    """Every frame of src sent on dst, until either closes; then both are closed."""
+    from websockets.exceptions import ConnectionClosed
+
+    try:
+        for frame in src:  # str: a text frame, bytes: a binary one
+            dst.send(frame)
+    except ConnectionClosed:
+        pass
+    finally:
+        dst.close()
+        src.close()
 
 
 class LiveView:
@@ -47,10 +118,15 @@ class LiveView:
         self.relay_json = relay_json
         self._fg = foxglove
         self.context = foxglove.Context()
-        try:
-            self.server = foxglove.start_server(name=f"distrecon {world.name}", host=host, port=port,
+        try:  # the SDK's server on an ephemeral port; viewers come in through the relay on `port`
+            self.server = foxglove.start_server(name=f"distrecon {world.name}", host=host, port=0,
                                                 context=self.context)
-        except RuntimeError as exc:  # FoxgloveError: the port is taken, the address is not ours
+        except RuntimeError as exc:  # FoxgloveError: the address is not ours
+            raise RunFailure(f"--live {host}:{port}: the Foxglove WebSocket server cannot start ({exc})") from None
+        try:
+            self.relay = SubprotocolRelay(host, port, self.server.port)
+        except OSError as exc:  # the port is taken, the address is not ours
+            self.server.stop()
             raise RunFailure(f"--live {host}:{port}: the Foxglove WebSocket server cannot start ({exc})") from None
         # the scene channels exist (and are advertised) from the start, before any message
         self.channels = {topic: foxglove.Channel("/" + topic, schema=schema, message_encoding=schema.encoding,
@@ -61,11 +137,13 @@ class LiveView:
         self._thread = threading.Thread(target=self._loop, name="live-view", daemon=True)
         self._thread.start()
         bus.subscribe("**", self._on_message)
-        log.info("live view: Foxglove WebSocket on ws://%s:%d", host, self.port)
+        log.info("live view: Foxglove WebSocket on ws://%s:%d (subprotocol %s)", host, self.port,
+                 " or ".join(SUBPROTOCOLS))
 
     @property
     def port(self) -> int:
-        return self.server.port
+        """The port viewers connect to (the relay's)."""
+        return self.relay.port
 
     def _on_message(self, key: str, payload: bytes) -> None:
         """On the bus's receive thread: only enqueue."""
@@ -123,7 +201,9 @@ class LiveView:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
-        self.server.stop()
+        self.relay.close()
+        self.server.stop()  # closes the relay's connections to it, and so the viewers'
+        self.counters.update(self.relay.counters)
 
     def __enter__(self) -> "LiveView":
         return self
