@@ -18,7 +18,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from distrecon.cores.agent import AgentCore
@@ -92,6 +92,28 @@ MESSAGES = {
 }
 
 
+Z2, N = [0.0, 0.0], WORLD.n
+VALID = {  # one message of each schema that a decoder must take: the property test is not vacuous
+    schemas.ROBOT_STATE: schemas.robot_state("r1", 1, 0.05, [1.0, 2.0, 0.5], [0.1, 0.0, 0.0], (0, 0.05), (0, 0.04)),
+    schemas.NOMINAL: schemas.nominal("r1", 1, 0.05, [0.1, 0.2], [1.0, 2.0]),
+    schemas.COMMAND: schemas.command("r1", 1, 0.05, "unicycle", [0.1, 0.2], 1, valid_until=0.3, instance=1.7e9),
+    schemas.BEACON: schemas.beacon("r1", 1, 0.05, [0] * N, [1.0, 2.0, 0.5], [0.1, 0.0, 0.0], local=True),
+    schemas.LOCAL_COMMAND: schemas.local_command("r1", 1, 0.05, "unicycle", Z2, 0.3, "solved", False),
+    schemas.PLAN: schemas.plan("r1", 1, 0.05, [("r2", 0.0, 5.0, [1.0, 1.0])]),
+    schemas.BUNDLE: schemas.bundle("r1", 1, 0.05, "r2", [(0, 1, 0.0)], 100),
+    schemas.EXCHANGE: schemas.exchange("r1", 1, 0.05, {"r2": True}),
+    schemas.INVENTORY: schemas.inventory("r1", 1, 0.05, [1] * N, [0.0] + [None] * (N - 1)),
+    schemas.NODE_STATUS: schemas.node_status("world", "world", 1, 0.05, {"ticks": 3, "cpu_s": 0.1}),
+    schemas.RUN_END: schemas.run_end(1, 10.0, 200),
+    schemas.RUN_START: schemas.run_start(1, 1.7e9, 200, 0.05),
+    schemas.CHANNEL_TICK: schemas.channel_tick(1, 0.05, 1, "up", 5, 0),
+    schemas.COORD_STATUS: {"schema": schemas.COORD_STATUS, "header": schemas.header("coordinator", 1, 0.05),
+                           "tick": 1, "policy": "adaptive_ptcbf", "window": None, "u_nom": [Z2] * N, "u": [Z2] * N,
+                           "qp": {"status": "solved", "fallback": False, "solve_ms": 0.1}, "edges": [],
+                           "events": [{"kind": "done", "window": 0, "edge": ["r1", "r2"], "t": 1.0, "by": "dwell"}]},
+}
+
+
 def encode(msg) -> bytes | None:
     try:
         return msgpack.packb(msg, use_bin_type=True)
@@ -137,8 +159,10 @@ def in_bounds(msg: dict, lim: schemas.Limits) -> None:
 @pytest.mark.parametrize("schema", sorted(MESSAGES))
 def test_a_decoder_accepts_only_what_is_bounded_and_never_raises_anything_else(schema):
     decoder = schemas.Decoder.for_world(WORLD)
+    accepted = []
 
     @CASES
+    @example(VALID[schema])
     @given(MESSAGES[schema])
     def check(msg):
         payload = encode(msg)
@@ -150,8 +174,11 @@ def test_a_decoder_accepts_only_what_is_bounded_and_never_raises_anything_else(s
             return
         in_bounds(out, decoder.limits)
         np.array([out["header"]["seq"]], dtype=np.int64)  # what the cores store it in
+        assert out == msgpack.unpackb(payload)  # as it came
+        accepted.append(out)
 
     check()
+    assert VALID[schema] in accepted  # a decoder that refuses everything fails here
 
 
 @CASES
@@ -264,9 +291,13 @@ def test_the_world_gate_takes_any_accepted_mix_of_central_and_local_commands(cmd
             assert np.allclose(gate.limited(i, u[i]), u[i], atol=1e-9)
 
 
+EXAMPLE_UPLINK = [VALID[schemas.ROBOT_STATE], VALID[schemas.NOMINAL], VALID[schemas.BEACON]]
+
+
 @CASES
 @given(st.lists(st.one_of(MESSAGES[schemas.ROBOT_STATE], MESSAGES[schemas.NOMINAL], MESSAGES[schemas.BEACON],
                           MESSAGES[schemas.BUNDLE], MESSAGES[schemas.COMMAND]), min_size=1, max_size=10))
+@example(EXAMPLE_UPLINK)
 def test_the_channel_takes_any_accepted_message(msgs):
     decoder = schemas.Decoder.for_world(WORLD)
     channel = LockstepChannel(WORLD)
@@ -279,9 +310,16 @@ def test_the_channel_takes_any_accepted_message(msgs):
         rid = out["header"]["robot"]
         key = keys.bundle(rid, str(out["peer"])) if out["schema"] == schemas.BUNDLE else key_of[out["schema"]](rid)
         channel.offer(key, out, schemas.encode(out))
+    delivered = []
+    offered = {schemas.encode(m) for m in (accepted(decoder, m, m["schema"]) for m in msgs) if m is not None}
     for k in range(3):
         for key, payload in channel.close_up(k, 0.05 * k) + channel.close_down(k, 0.05 * k):
-            decoder.decode(payload)  # what the channel delivers decodes
+            kind = keys.kind(key)[0]  # what the channel delivers decodes (Rejected fails the test), on its
+            schemas.check_kind(kind, decoder.decode(payload))  # kind of key, and is what was offered
+            assert kind in ("tick", "mesh") or payload in offered, key
+            delivered.append(kind)
+    if msgs == EXAMPLE_UPLINK:
+        assert {"state", "nominal", "tick"} <= set(delivered), delivered
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
