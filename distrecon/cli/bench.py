@@ -9,6 +9,8 @@ from pathlib import Path
 from distrecon.cli import args as a
 from distrecon.errors import UsageError
 
+QP_SIZES = [5, 20, 100, 500, 1000]  # bench qp's and messages' default team sizes
+
 
 def cmd_bench(args) -> int:
     from distrecon.studies import bench
@@ -55,13 +57,41 @@ def cmd_bench(args) -> int:
     elif args.what == "qp":
         if args.plot:  # drawn after the benchmark: a path that cannot take it is refused before
             a.output_dir(Path(args.plot).parent, flag=f"--plot {args.plot}: its directory")
-        result = bench.qp(sizes=args.sizes)
+        result = bench.qp(sizes=args.sizes or QP_SIZES)
+    elif args.what == "shards":
+        result = _shards(args)
     else:  # messages
-        result = bench.messages(sizes=[n for n in args.sizes if n <= 500])
+        result = bench.messages(sizes=[n for n in args.sizes or QP_SIZES if n <= 500])
     print(json.dumps(result, indent=2), flush=True)  # the numbers first: a figure that fails cannot lose them
     if args.what == "qp" and args.plot:
         bench.plot_qp(result, Path(args.plot))
     return 0
+
+
+def _shards(args) -> dict:
+    """`bench shards`: the input checked before any work (one line, exit 2), progress on stderr."""
+    from distrecon.studies import shards
+
+    sizes, counts = args.sizes or list(shards.SIZES), args.shards or list(shards.SHARDS)
+    if min(sizes) < 2 or max(sizes) > shards.MAX_ROBOTS:
+        raise UsageError(f"bench shards: --sizes must be 2 to {shards.MAX_ROBOTS} robots, got "
+                         f"{min(sizes) if min(sizes) < 2 else max(sizes)}")
+    if min(counts) < 1:
+        raise UsageError(f"bench shards: --shards must be at least 1, got {min(counts)}")
+    if max(counts) > max(sizes):
+        raise UsageError(f"bench shards: --shards {max(counts)} is more than the robots of every size "
+                         f"(largest --sizes {max(sizes)})")
+    if args.ticks is not None and not 1 <= args.ticks <= shards.MAX_TICKS:
+        raise UsageError(f"bench shards: --ticks must be 1 to {shards.MAX_TICKS}, got {args.ticks}")
+
+    def progress(key, c):
+        print(f"{key}: shard tick p50 {c['shard_tick_ms']['p50_ms']:.2f} ms, p99 {c['shard_tick_ms']['p99_ms']:.2f} "
+              f"ms, rows cut {c['rows_cut_p50']}, deviation vs joint "
+              f"{c['deviation']['mean_control_deviation_vs_joint_percent'] or 0:+.1f}%, min pair "
+              f"{c['safety']['min_pair_distance_m']:.3f} m ({c['ticks']} ticks, {c['wall_s']:.1f} s)",
+              file=sys.stderr, flush=True)
+
+    return shards.bench(sizes=sizes, shards=counts, ticks=args.ticks, progress=progress)
 
 
 def _known(what: str, given, known) -> list[str]:
@@ -80,14 +110,21 @@ def add(sub) -> None:
     from distrecon.studies.local_layer import FAULTS as LOCAL_FAULTS
     from distrecon.studies.local_layer import WORLDS as LOCAL_WORLDS
 
-    p.add_argument("what", choices=("loop", "sim", "qp", "messages", "faults", "latency", "local"),
+    p.add_argument("what", choices=("loop", "sim", "qp", "messages", "faults", "latency", "local", "shards"),
                    help="loop: control-loop latency and lockstep speed; sim: PyBullet real-time factor; "
                         "qp: the coordinator's QP against OSQP and CVXOPT (pip install '.[bench]'); "
                         "messages: per-robot against batched messages; faults: the realtime fault matrix "
                         "(worlds x fault files, one run each); latency: the largest aux latency at which patrol5 "
                         "keeps its guarantee; local: the local safety layer against central-only "
-                        "(worlds x faults x clocks, the coordinator lost for 10 s among the faults)")
-    p.add_argument("--sizes", type=a.csv(int), default=[5, 20, 100, 500, 1000], help="team sizes for qp")
+                        "(worlds x faults x clocks, the coordinator lost for 10 s among the faults); shards: the "
+                        "joint QP cut into M sub-team problems against the joint QP (per-shard tick, rows cut, "
+                        "deviation, safety)")
+    p.add_argument("--sizes", type=a.csv(int), help="team sizes (default qp: 5,20,100,500,1000; shards: "
+                   "100,1000,5000,10000)")
+    p.add_argument("--shards", type=a.csv(int), help="shards: sub-team counts M (default 1,2,4,8,16,64; a cell "
+                   "runs only where N / M >= 20)")
+    p.add_argument("--ticks", type=int, help="shards: control ticks per cell (default 20 up to 1,000 robots, "
+                   "fewer above: 20000 / N, at least 3)")
     p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")
     p.add_argument("--seconds", type=float, help="seconds per run (default: loop 20, sim 10, faults and latency "
                    "the world's duration)")

@@ -1,0 +1,257 @@
+"""`distrecon bench shards`: the joint QP cut into M sub-team problems (control/shards.py) on
+patrol scenes of `world.generate.patrol_world(N)`, against the joint QP on the same ticks.
+
+Each cell (N, M) is a closed loop of `ticks` control ticks on the kinematic engine: the
+coordinator's Controller makes the tick's rows (its scheduler, Verlet list and row builders,
+unchanged) and solves the joint QP; the rows are cut into the M shards' problems, each built
+by its own QPAssembler and solved by its own PIQP Solver (setups kept between ticks, as a
+shard process would keep them), one after another in this process, so a shard's figure holds
+on any host; the team then moves with the *sharded* commands. Per cell:
+
+* shard_tick_ms: one shard's measured path, cut + assemble + solve, over every (shard, tick);
+  `shard_cut_ms` is the cut of the shard's rows out of the joint rows, which stands in for a
+  shard process building its own rows (not measured here: the Controller builds the team's);
+  `joint_rows_ms` is what the Controller spends on the whole team's schedule and rows
+  (`assemble_ms`), and `shard_tick_with_rows_estimate_ms` adds the shard's fraction of it (by
+  rows) to the assemble + solve: an estimate, named so.
+* rows_cut: pair rows coupling two shards (each kept as two shares).
+* deviation: the project's control deviation (mean over robots of ||u - u_nom||, m/s) of the
+  sharded and the joint commands on the same ticks and states, and the QP's cost
+  sum ||u - u_nom||^2; in percent above the joint; the boundary robots' (those with a shared
+  row) apart from the interior's.
+* safety: the joint problem's hard rows evaluated at the sharded commands (violations past
+  1e-6 relative), and the least distance between robot centres over the loop against R_s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from distrecon.control import shards as S
+from distrecon.control import unicycle
+from distrecon.control.qp import QPAssembler, Solver, solve
+from distrecon.stats import p50_p99_ms
+from distrecon.world.generate import patrol_world, to_toml
+
+SIZES = (100, 1000, 5000, 10000)
+SHARDS = (1, 2, 4, 8, 16, 64)
+MIN_PER_SHARD = 20  # robots: cells with N / M below this are not run
+MAX_ROBOTS = 20000  # the generator's spanning tree takes N^2 / 2 distances: 1.6 GB at 20,000
+MAX_TICKS = 10000
+ROW_TOL = 1e-6  # relative: a hard row met to the solver's tolerance
+TARGETS = ({"cell": "N=1000 M=8", "figure": "shard_tick_ms.p50_ms", "target": "<= 10"},
+           {"cell": "N=1000 M=8", "figure": "deviation.mean_control_deviation_vs_joint_percent", "target": "<= 5"},
+           {"cell": "N=10000 M=64", "figure": "shard_tick_ms.p50_ms", "target": "<= 15"},
+           {"cell": "every cell", "figure": "safety.min_pair_distance_m", "target": ">= R_s (0 violations)"})
+
+
+def default_ticks(n: int) -> int:
+    """Ticks per cell: 20 up to 1,000 robots, fewer above (the joint QP is ~0.4 s a tick at
+    5,000 robots on this 2-core host, ~1 s at 10,000)."""
+    return max(3, min(20, 20000 // n))
+
+
+class _Recorder(QPAssembler):
+    """The Controller's assembler, keeping the rows of the last tick (what the shards cut)."""
+
+    last: tuple | None = None
+
+    def build(self, u_nom, rows, x_l, x_u, slack_weight):
+        self.last = (np.array(u_nom, dtype=float), list(rows), np.array(x_l, dtype=float),
+                     np.array(x_u, dtype=float), slack_weight)
+        return super().build(u_nom, rows, x_l, x_u, slack_weight)
+
+
+def _world(n: int):
+    from distrecon.world.load import parse_world
+
+    return parse_world(tomllib.loads(to_toml(patrol_world(n, seed=1))), source=f"patrol_world({n}, seed=1)")
+
+
+def _hard_violations(problem, u: np.ndarray) -> int:
+    """Hard rows (and variable bounds) of the joint problem that u (N, 2) breaks."""
+    nu = 2 * problem.n_robots
+    z = np.concatenate([u.reshape(-1), np.zeros(problem.n_slack)])
+    gz = np.bincount(problem.g_row, weights=problem.g_val * z[problem.g_col], minlength=problem.n_rows)
+    hard = problem.slack_of_row < 0
+    lo, hi = problem.h_l[hard], problem.h_u[hard]
+    tol_lo = ROW_TOL * (1.0 + np.abs(np.where(np.isfinite(lo), lo, 0.0)))
+    tol_hi = ROW_TOL * (1.0 + np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+    bad = int(((gz[hard] < lo - tol_lo) | (gz[hard] > hi + tol_hi)).sum())
+    x = z[:nu]
+    bad += int(((x < problem.x_l[:nu] - ROW_TOL) | (x > problem.x_u[:nu] + ROW_TOL)).sum())
+    return bad
+
+
+def _min_pair(xy: np.ndarray) -> float:
+    d, _ = cKDTree(xy).query(xy, k=2)
+    return float(d[:, 1].min())
+
+
+def cell(world, m: int, ticks: int, band: float = S.BAND) -> dict:
+    """One (N, M) cell: `ticks` closed-loop ticks of `world` driven by the sharded commands."""
+    from distrecon.control.controller import Controller
+    from distrecon.control.patrol import team_routes, team_step
+    from distrecon.engines.kinematic import KinematicWorld
+
+    ctrl = Controller(world)
+    ctrl.assembler = rec = _Recorder()
+    sim = KinematicWorld(world)
+    routes = team_routes(world.robots, world.patrol)
+    dt, n, uc = world.control.dt, world.n, world.unicycle
+    dense_max = world.control.dense_max_robots
+    assemblers = [QPAssembler() for _ in range(m)]
+    solvers: list[Solver | None] = [None] * m
+    part = None
+    cut_ms, asm_ms, solve_ms, tick_ms, est_ms, slowest = [], [], [], [], [], []
+    joint_rows_ms, joint_solve_ms = [], []
+    dev_j, dev_s, cost_j, cost_s, boundary_diff, interior_diff = [], [], [], [], [], []
+    rows_cut, rows_total, shard_rows, moved, failures, violations, joint_fail = [], [], [], 0, 0, 0, 0
+    min_pair = _min_pair(sim.poses[:, :2])
+    for k in range(ticks):
+        t = k * dt
+        p = unicycle.control_points(sim.poses, ctrl.l_robot)
+        u_nom, _ = team_step(routes, p)
+        step = ctrl.step(t, sim.poses, u_nom)
+        joint_rows_ms.append(step.assemble_ms)
+        joint_solve_ms.append(step.solve_ms)
+        joint_fail += int(step.fallback)
+        u_joint = step.u
+        nom, rows, x_l, x_u, w = rec.last
+        new = S.partition(p, m, band=band, t=t) if part is None else S.update(part, p, t)
+        if part is not None:
+            moved += int((new.owner != part.owner).sum())
+        part = new
+        total = sum(len(r) for r in rows)
+        rows_total.append(total)
+        rows_cut.append(S.cut_rows(rows, part.owner))
+        u = np.zeros((n, 2))
+        boundary = np.zeros(n, bool)
+        this_tick = []
+        for s in range(m):
+            start = time.perf_counter()
+            sp = S.shard_problem(nom, rows, x_l, x_u, part.owner, s)
+            mid = time.perf_counter()
+            prob = assemblers[s].build(sp.u_nom, sp.rows, sp.x_l, sp.x_u, w)
+            built = time.perf_counter()
+            dense = len(sp.robots) <= dense_max
+            if solvers[s] is None or solvers[s].dense != dense:
+                solvers[s] = Solver(dense)
+            sol = solve(prob, dense=dense, solver=solvers[s])
+            end = time.perf_counter()
+            if sol.ok:
+                u[sp.robots] = sol.u
+            else:
+                failures += 1  # its robots brake (zero velocity), as the controller's fallback does
+            for r in sp.rows:
+                if r.j.size and r.j.max() < 0 and r.kind in ("safety", "reconnect", "hold"):
+                    boundary[sp.robots[r.i]] = True  # a share: its robot is on the cut
+            cut_ms.append((mid - start) * 1e3)
+            asm_ms.append((built - mid) * 1e3)
+            solve_ms.append((end - built) * 1e3)
+            tick_ms.append((end - start) * 1e3)
+            this_tick.append(tick_ms[-1])
+            rows_here = sum(len(r) for r in sp.rows)
+            shard_rows.append(rows_here)
+            est_ms.append((end - mid) * 1e3 + step.assemble_ms * rows_here / max(total, 1))
+        slowest.append(max(this_tick))
+        violations += _hard_violations(ctrl.last_problem, u)
+        dj, ds = np.linalg.norm(u_joint - nom, axis=1), np.linalg.norm(u - nom, axis=1)
+        dev_j.append(float(dj.mean()))
+        dev_s.append(float(ds.mean()))
+        cost_j.append(float((dj**2).sum()))
+        cost_s.append(float((ds**2).sum()))
+        diff = np.linalg.norm(u - u_joint, axis=1)
+        boundary_diff.extend(diff[boundary].tolist())
+        interior_diff.extend(diff[~boundary].tolist())
+        commands = unicycle.to_unicycle(u, sim.poses[:, 2], uc.projection, uc.track_width, uc.wheel_speed_limit)
+        sim.step(commands, dt)
+        min_pair = min(min_pair, _min_pair(sim.poses[:, :2]))
+
+    def pct(a, b):
+        return None if b <= 0 else 100.0 * (a - b) / b
+
+    def stats(v):
+        return {**p50_p99_ms(v, scale=1.0), "samples": len(v)}
+
+    mean_j, mean_s = float(np.mean(dev_j)), float(np.mean(dev_s))
+    counts = part.counts()
+    r_s = world.safety.radius
+    return {
+        "robots_per_shard": {"min": int(counts.min()), "max": int(counts.max())},
+        "ticks": ticks,
+        "shard_tick_ms": stats(tick_ms),
+        "slowest_shard_tick_ms": stats(slowest),
+        "shard_cut_ms": stats(cut_ms),
+        "shard_assemble_ms": stats(asm_ms),
+        "shard_solve_ms": stats(solve_ms),
+        "shard_tick_with_rows_estimate_ms": stats(est_ms),
+        "joint_rows_ms": stats(joint_rows_ms),
+        "joint_solve_ms": stats(joint_solve_ms),
+        "rows_joint_p50": int(np.median(rows_total)),
+        "rows_per_shard_p50": int(np.median(shard_rows)),
+        "rows_cut_p50": int(np.median(rows_cut)),
+        "rows_cut_percent": 100.0 * float(np.median(rows_cut)) / max(float(np.median(rows_total)), 1.0),
+        "robots_changing_shard": moved,
+        "shard_solve_failures": failures,
+        "joint_fallback_ticks": joint_fail,
+        "deviation": {
+            "mean_control_deviation_joint": mean_j, "mean_control_deviation_sharded": mean_s,
+            "mean_control_deviation_vs_joint_percent": pct(mean_s, mean_j),
+            "qp_cost_vs_joint_percent": pct(float(np.sum(cost_s)), float(np.sum(cost_j))),
+            "boundary_robots_mean_command_difference": float(np.mean(boundary_diff)) if boundary_diff else 0.0,
+            "interior_robots_mean_command_difference": float(np.mean(interior_diff)) if interior_diff else 0.0,
+            "boundary_robot_ticks": len(boundary_diff)},
+        "safety": {"joint_hard_rows_broken_by_sharded_commands": violations,
+                   "min_pair_distance_m": min_pair, "safety_radius_m": r_s,
+                   "ok": bool(violations == 0 and min_pair >= r_s - 1e-6 and failures == 0)},
+    }
+
+
+def bench(sizes=SIZES, shards=SHARDS, ticks: int | None = None, band: float = S.BAND, progress=None) -> dict:
+    """Every cell (N, M) with N / M >= MIN_PER_SHARD; `ticks` per cell (None: `default_ticks`).
+    progress(key, cell) is called after each cell."""
+    out = {"machine": {"cpus": __import__("os").cpu_count()},
+           "scene": "world.generate.patrol_world(N, seed=1): unicycles on a jittered 2.2 m grid, kinematic engine",
+           "method": __doc__.split("\n\n", 1)[1].strip(), "band_m": band, "cells": {}, "skipped": {},
+           "targets": [dict(t) for t in TARGETS]}
+    for n in sizes:
+        world = None
+        for m in shards:
+            key = f"N={n} M={m}"
+            if n / m < MIN_PER_SHARD:
+                out["skipped"][key] = f"N / M = {n / m:.1f} < {MIN_PER_SHARD} robots per shard"
+                continue
+            world = world or _world(n)
+            k = ticks or default_ticks(n)
+            start = time.perf_counter()
+            c = out["cells"][key] = cell(world, m, k, band)
+            c["wall_s"] = time.perf_counter() - start
+            if progress:
+                progress(key, c)
+    for t in out["targets"]:
+        t.update(_verdict(out["cells"], t))
+    return out
+
+
+def _verdict(cells: dict, target: dict) -> dict:
+    if target["cell"] == "every cell":
+        if not cells:
+            return {"measured": None, "met": None}
+        worst = min(c["safety"]["min_pair_distance_m"] - c["safety"]["safety_radius_m"] for c in cells.values())
+        return {"measured": {"cells_unsafe": sum(not c["safety"]["ok"] for c in cells.values()),
+                             "least_margin_m": worst},
+                "met": all(c["safety"]["ok"] for c in cells.values())}
+    c = cells.get(target["cell"])
+    if c is None:
+        return {"measured": None, "met": None}
+    value = c
+    for part in target["figure"].split("."):
+        value = value[part]
+    bound = float(target["target"].split()[1])
+    return {"measured": value, "met": None if value is None or not math.isfinite(value) else value <= bound}
