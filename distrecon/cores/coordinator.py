@@ -53,6 +53,7 @@ DOWN_WINDOW = 64  # commands whose measured downlink delay estimates d_i and J_i
 MIN_SPEED_SCALE = 0.2  # a robot is slowed to no less than this fraction of its limits
 KEPT_TICKS = 400  # commands remembered for prediction and delay measurement
 PLAN_PERIOD = 1.0  # s between repeats of an unchanged plan (the local layer: a lost one is said again)
+LINK_PRIOR = 16  # samples of the nominal uplink delay each robot's link-age window starts with (of DOWN_WINDOW)
 
 
 @dataclass
@@ -98,6 +99,10 @@ class CoordinatorCore:
         self.is_unicycle = np.array(world.unicycle_mask)
         self.moving_until = np.full(n, -math.inf)  # when the newest moving command sent to each robot expires
         self.link_age = RollingWindows(n, DOWN_WINDOW)  # each new state's age at first use, s
+        # the age a state of a healthy link has: the world's nominal uplink delay (the channel's
+        # configured latency; 0 without a modelled channel), the prior of `usual_link_age`
+        self.link_prior = world.channel.uplink.latency if world.runtime.aux == "channel" else 0.0
+        self._seed_link_age()
         self.lost = np.zeros(n, bool)  # stale for longer than reconnection.lost_after (stale_and_missing)
         self._aged_seq = np.full(n, -1)
         self.instance: float | None = None  # the run's epoch its commands belong to (realtime, once known)
@@ -181,7 +186,32 @@ class CoordinatorCore:
         it keeps moving_until)."""
         self.sent.clear(), self.sent_stamp.clear(), self.sent_valid.clear()
         self.down.clear(), self.link_age.clear()
+        self._seed_link_age()
         self._down_seen[:] = -1
+
+    def _seed_link_age(self) -> None:
+        """LINK_PRIOR samples of the nominal uplink delay in every robot's link-age window."""
+        every = np.arange(self.world.n)
+        for _ in range(LINK_PRIOR):
+            self.link_age.push_many(every, np.full(self.world.n, self.link_prior))
+
+    def usual_link_age(self) -> np.ndarray:
+        """(N,) s: the age a robot's new states usually have when first used, the allowance of
+        `stale_and_missing` beyond runtime.state_timeout (a 500 ms link is slow, not silent).
+
+        The median of the last DOWN_WINDOW ages, its window seeded with LINK_PRIOR samples of
+        the world's nominal uplink delay (link_prior), and at most link_prior + state_timeout.
+        Why both: a median over its first few samples is whatever they were, and the first
+        states after a backlog are seconds old; taken as the link's usual age, they made the
+        robot fresh for as long as its states stayed that old. The prior means a link has to be
+        slow for more than LINK_PRIOR states (about a second at 20 Hz; with the inbox keeping
+        only the newest state, a burst is a few samples) before its slowness is normal; the
+        bound means no learning, however long, makes a state older than the nominal delay +
+        2 state_timeout fresh: a delay beyond what the world file says its links have, by more
+        than a state timeout, is the link failing, and the robot is planned around (its disc
+        grown) instead of predicted over seconds."""
+        timeout = self.world.runtime.state_timeout
+        return np.minimum(self.link_age.median(np.full(self.world.n, self.link_prior)), self.link_prior + timeout)
 
     def downlink(self, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(d, J) per robot, s: the median measured downlink delay and its jitter (max - median);
@@ -201,7 +231,9 @@ class CoordinatorCore:
         down, jitter = self.downlink(age)
         target = now + down
         poses = self.predict_until(target, down, known if fresh is None else known & fresh)
-        horizon = np.where(known, target - self.state_stamp, 0.0)
+        # a state stamped ahead of the run's clock (a host's clock ahead) predicts from now: never a
+        # negative horizon (it made the margin negative, and the controller refuse the tick)
+        horizon = np.where(known, np.maximum(target - self.state_stamp, 0.0), 0.0)
         moving = self.ctrl.vmax * (jitter + rt.delay_margin)  # m the robot's speed makes uncertain
         model = rt.model_error * horizon
         budget = self.world.safety.radius if rt.margin_budget is None else rt.margin_budget
@@ -333,8 +365,7 @@ class CoordinatorCore:
     def stale_and_missing(self, state_age: np.ndarray, nominal_age: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(stale_age for Controller.step, missing nominal mask): a state is stale, and a nominal
         missing, once older than runtime.state_timeout beyond the age its robot's states usually
-        have when they arrive (the median over the last DOWN_WINDOW), so a slow link is not taken
-        for a silent one.
+        have when they arrive (`usual_link_age`), so a slow link is not taken for a silent one.
 
         A stale robot's disc grows by speed x the time it can have moved since its last state:
         not its whole age, because the world contract stops a robot once its command in force
@@ -346,8 +377,7 @@ class CoordinatorCore:
         new = (self.state_seq >= 0) & (self.state_seq != self._aged_seq)
         self.link_age.push_many(np.flatnonzero(new), np.fmax(0.0, state_age[new]))
         self._aged_seq = self.state_seq.copy()
-        usual = self.link_age.median(np.zeros(len(new)))
-        timeout = self.world.runtime.state_timeout + usual
+        timeout = self.world.runtime.state_timeout + self.usual_link_age()
         stale = state_age > timeout + 1e-9
         self.lost = state_age > timeout + self.world.reconnection.lost_after + 1e-9  # a re-planned window leaves them out
         moving = np.clip(self.moving_until - self.state_stamp, 0.0, None)

@@ -11,10 +11,15 @@ world tick and publishes one `robot/<id>/cmd` per robot and a `coord/status` rec
 * lockstep direct: tick k is computed once the states of tick k of every robot and their
   nominals are in; a nominal that does not come (its agent is gone, or it is `nominal_wait` late)
   is zero, counted. A tick the world re-publishes is answered with the same commands.
-* realtime: a tick is computed as soon as every fresh robot's state of the newest world tick is
-  in (with each robot's newest nominal: `runtime.nominal_grace` s may be given for the same
-  tick's to come, default 0), or GATHER dt after the first of them arrived, at the latest 1.5 dt
-  after the previous one. Ages are
+* realtime: the readiness rule is `cores.ticks.ready` (time passed in): a tick is computed as
+  soon as every fresh robot's state of the team's newest tick is in (with each robot's newest
+  nominal: `runtime.nominal_grace` s may be given for the same tick's to come, default 0), or
+  GATHER dt after the first of them arrived, at the latest OVERDUE dt after the previous one.
+  The team's tick is the median robot's (within TEAM_SPREAD ticks) and never ahead of the
+  run's clock: one robot's counter does not decide it. A state claiming a tick more than
+  `runtime.state_timeout` ahead of the run's clock (`cores.ticks.newest_possible`; without a
+  clock, of the other robots' median; in lockstep, of the next tick) is refused, counted as
+  `rejected.seq_ahead` and logged at a limited rate. Ages are
   on the run's clock (the wall clock minus the run's epoch: the world's RunStart, or for robot
   bridges the recorder's epoch; hosts are expected to be synchronised, and a state stamped in
   the future is counted as `clock_future_states` and warned about), and each tick plans from
@@ -36,6 +41,8 @@ from collections import deque
 import numpy as np
 
 from distrecon.cores.coordinator import CoordinatorCore
+from distrecon.cores import ticks
+from distrecon.cores.ticks import CLOCK_TOLERANCE
 from distrecon.nodes.base import LATEST_VALUE, Clock, Node
 from distrecon.protocol import keys, processes, schemas
 from distrecon.stats import p50_p99_ms
@@ -47,8 +54,7 @@ log = logging.getLogger(__name__)
 
 RESUME_HORIZON = 2.0  # s a resumed coordinator assumes its predecessor's commands may act after a state
 RIVAL_WAIT = 0.3  # s for the liveliness of an existing coordinator to reach us
-CLOCK_TOLERANCE = 0.05  # s a state may seem to come from the future before the clocks are suspected
-GATHER = 0.5  # of dt: how long a realtime tick waits for the rest of its states after the first
+REFUSAL_LOG_PERIOD = 5.0  # s between log lines about refused states (each is counted)
 NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live agent's nominal
 JOIN_WAIT = 10.0  # s a lockstep coordinator waits at start for every agent to appear
 DRAIN_MAX = 5000  # messages a realtime coordinator takes in before it looks at the tick again
@@ -72,6 +78,9 @@ class CoordinatorNode(Node):
         self.ended = False
         self.started = time.monotonic()
         self._last_compute = -float("inf")
+        self.gathering = ticks.Gathering.for_world(world)
+        self._ready = ticks.Readiness(None, None, None, None)  # the realtime rule's last answer
+        self._refused_logged = -float("inf")
         self.first_rx: dict[int, float] = {}  # tick -> when its first state arrived
         self._stale = np.zeros(world.n, bool)  # the robots the last tick planned around without a fresh state
         self.timing = {"wait": deque(maxlen=2000), "compute": deque(maxlen=2000)}
@@ -99,12 +108,7 @@ class CoordinatorNode(Node):
                 self.count("ticks_republished")  # the world repeats a tick we answered: answer again
                 self._send(self.core.answer)
                 return
-            if not self.core.on_state(msg, now):
-                self.count("rejected.old_state")
-            else:
-                self.first_rx.setdefault(msg["header"]["seq"], now)
-                if len(self.first_rx) > 100:
-                    self.first_rx.pop(min(self.first_rx))
+            self._take_state(msg, now)
         elif kind == "nominal":
             msg = self.decode(key, payload, schemas.NOMINAL)
             if msg is not None:
@@ -131,6 +135,38 @@ class CoordinatorNode(Node):
                     log.info("coordinator: the run's epoch is now %.3f (was %.3f)", msg["epoch"], self.epoch)
                     self.core.new_clock()  # a resumed world: what was measured on the old clock is void
                 self.epoch = self.core.instance = msg["epoch"]
+
+    def _take_state(self, msg: dict, now: float) -> bool:
+        """A decoded state into the core, unless its tick is implausibly far ahead (refused,
+        counted as rejected.seq_ahead) or older than the robot's last (rejected.old_state)."""
+        i = self.core.index[msg["header"]["robot"]]
+        seq = msg["header"]["seq"]
+        bound = self._newest_possible(i)
+        if bound is not None and seq > bound:
+            self.count("rejected.seq_ahead")
+            if now - self._refused_logged >= REFUSAL_LOG_PERIOD:
+                self._refused_logged = now
+                log.warning("coordinator: refused a state of %s claiming tick %d, beyond the newest the run allows "
+                            "now (%d): a counter that jumped (%d such states refused so far)", self.world.ids[i], seq,
+                            bound, self.counters["rejected.seq_ahead"])
+            return False
+        if not self.core.on_state(msg, now):
+            self.count("rejected.old_state")
+            return False
+        self.first_rx.setdefault(seq, now)
+        if len(self.first_rx) > 100:
+            self.first_rx.pop(min(self.first_rx))
+        return True
+
+    def _newest_possible(self, i: int) -> int | None:
+        """The newest tick robot i's state may claim now (cores.ticks.newest_possible): by the
+        run's clock in realtime (else by the other robots' newest), by the next tick in lockstep."""
+        dt, lead = self.world.control.dt, self.world.runtime.state_timeout
+        if not self.clock.realtime:
+            return ticks.newest_possible(dt, lead, run_time=(self.core.tick + 1) * dt)
+        if self.epoch is not None:
+            return ticks.newest_possible(dt, lead, run_time=time.time() - self.epoch)
+        return ticks.newest_possible(dt, lead, others=np.delete(self.core.state_seq, i))
 
     # --- the tick -----------------------------------------------------------------------------
     def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None,
@@ -180,7 +216,7 @@ class CoordinatorNode(Node):
     def _direct_lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
         """Is tick core.tick + 1 ready? Returns (ready, nominal missing mask)."""
         k = self.core.tick + 1
-        if not np.all(self.core.state_seq == k):
+        if not np.all(self.core.state_seq >= k):  # a state ahead (accepted: newest_possible) is in
             return False, np.zeros(self.world.n, bool)
         missing = self.core.nominal_seq != k
         if not missing.any():
@@ -196,7 +232,7 @@ class CoordinatorNode(Node):
         the window, the edges triggered, connected or done, and the tick to compute next."""
         states, status = self.resume_point()
         for msg in states.values():
-            self.core.on_state(msg, time.monotonic())
+            self._take_state(msg, time.monotonic())
         # the commands the coordinator before us sent are unknown: a robot may move on them for as
         # long as such a command can be valid (the worst case, until our own commands replace it)
         rt = self.world.runtime
@@ -260,7 +296,7 @@ class CoordinatorNode(Node):
                 self.isolated(self.on_message, ev[1], ev[2])
             if self.clock.kind == "realtime":
                 self._drain()
-                complete_at = self._realtime_tick(complete_at)
+                self.realtime_step()
             elif self.channel:
                 k = self.core.tick + 1
                 if k <= self.last_tick and self.closed_up >= k:
@@ -272,7 +308,7 @@ class CoordinatorNode(Node):
                 k = self.core.tick + 1
                 if k > self.last_tick:
                     continue
-                if complete_at is None and np.all(self.core.state_seq == k):
+                if complete_at is None and np.all(self.core.state_seq >= k):
                     complete_at = time.monotonic()
                 ready, missing = self._direct_lockstep_ready(complete_at)
                 if ready:
@@ -308,21 +344,21 @@ class CoordinatorNode(Node):
         next tick's first state wakes us: under 30% loss that was every other tick)."""
         if complete_at is not None:
             return 0.01
-        if self.clock.kind == "realtime":
-            newest = int(self.core.state_seq.max())
-            first = self.first_rx.get(newest)
-            if first is not None and self.core.tick < newest <= self.last_tick:
-                return min(0.05, max(0.0, first + GATHER * self.world.control.dt - time.monotonic()) + 1e-3)
+        if self.clock.kind == "realtime" and self._ready.wake is not None:
+            return min(0.05, max(0.0, self._ready.wake - time.monotonic()) + 1e-3)
         return 0.05
 
-    def _realtime_tick(self, complete_at: float | None) -> float | None:
-        now = time.monotonic()
+    def realtime_step(self, now: float | None = None) -> int | None:
+        """Realtime: one look at the tick (cores.ticks.ready, now: monotonic s, default the
+        clock's): computes the team's tick if it is ready. Returns the tick computed, or None."""
+        now = time.monotonic() if now is None else now
         dt = self.world.control.dt
         core = self.core
-        newest = int(core.state_seq.max())
-        if newest <= core.tick or newest > self.last_tick:
-            return complete_at
+        if core.state_seq.max() <= core.tick:  # no state newer than the last tick: nothing can be due
+            self._ready = ticks.Readiness(None, None, self._ready.complete_at, None)
+            return None
         self._learn_epoch()
+        run_now = None
         if self.epoch is not None:
             run_now = time.time() - self.epoch
             future = core.state_seq >= 0
@@ -339,33 +375,23 @@ class CoordinatorNode(Node):
         else:
             state_age, nominal_age = core.ages_by_receipt(now, self.started)
         stale_age, missing = core.stale_and_missing(state_age, nominal_age)
-        fresh = stale_age == 0
-        all_in = np.all(core.state_seq[fresh] == newest)
-        if all_in and complete_at is None:
-            complete_at = now
-        nominal_in = np.all(core.nominal_seq[fresh] >= newest)
-        # the nominals are wishes, the states are facts: with nominal_grace = 0 (the default) a
-        # tick plans from each robot's newest nominal (in the steady state the previous tick's)
-        # and the agents' round trip is off the loop's critical path
-        waited = complete_at is not None and now - complete_at >= self.world.runtime.nominal_grace
-        # states of one world tick arrive spread out by the links' jitter: wait for the rest of
-        # them at most GATHER dt after the first (prediction covers what is older), so that each
-        # world tick gets its control tick
-        first = self.first_rx.get(newest)
-        gathered = first is not None and now - first > GATHER * dt
-        overdue = core.tick >= 0 and now - self._last_compute > 1.5 * dt
-        if not ((all_in and (nominal_in or waited)) or gathered or overdue):
-            return complete_at
+        self._ready = ticks.ready(core.state_seq, core.nominal_seq, stale_age == 0, last=core.tick,
+                                  final=self.last_tick, now=now, run_time=run_now, first_rx=self.first_rx,
+                                  complete_at=self._ready.complete_at, last_compute=self._last_compute,
+                                  g=self.gathering)
+        k = self._ready.tick
+        if k is None:
+            return None
         start = time.perf_counter()
-        if self.epoch is not None:
-            self.compute(newest, run_now, stale_age, missing, plan=core.plan_realtime(run_now, fresh=stale_age == 0))
+        if run_now is not None:
+            self.compute(k, run_now, stale_age, missing, plan=core.plan_realtime(run_now, fresh=stale_age == 0))
         else:  # no run clock: the states' ages since receipt, as a margin
-            self.compute(newest, float(core.state_stamp.max()), stale_age, missing,
+            self.compute(k, float(core.state_stamp.max()), stale_age, missing,
                          delay=np.where(stale_age > 0, 0, state_age))
         if time.perf_counter() - start > dt:
             self.count("overruns")
         self._last_compute = now
-        return None
+        return k
 
 
 def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,

@@ -17,6 +17,12 @@ In realtime it serves the run's epoch (t = 0 on its wall clock until a world ann
 with RunStart, then the world's: robot bridges and restarted processes keep it), and ends a
 run of robot bridges at its duration (bridges end only their own participation), and a run whose
 world never ended it END_DEADLINE s after its duration.
+
+It serves the resume point of restarted processes (`recorder/last`): each robot's newest state
+that the run would accept (valid, not older than the robot's last, and not claiming a tick
+beyond the one the run's clock allows, cores.ticks.newest_possible, as the coordinator judges
+it), and the coordinator's newest valid status (judged likewise). What it records is
+everything; what it offers to resume from is never garbage that crossed the wire.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ from collections import Counter
 from pathlib import Path
 
 from distrecon.analysis.scene import SceneDeriver
+from distrecon.cores.ticks import newest_possible
 from distrecon.nodes.base import Clock, Node
 from distrecon.protocol import keys, processes, schemas
 from distrecon.protocol.trace import TRACE_NAME, TraceWriteError, TraceWriter, meta_message
@@ -60,8 +67,10 @@ class RecorderNode(Node):
         self.write_failed: str | None = None
         self.world_announced = False  # a world announced the run's clock: it owns the run, not us
         self.owns_run = owns_run  # a run of robot bridges (up --without world): ours to end
-        self.last_states: dict[str, bytes] = {}  # robot -> its newest RobotState, as published
+        self.last_states: dict[str, bytes] = {}  # robot -> its newest accepted RobotState, as published
+        self.last_seq: dict[str, int] = {}  # robot -> the tick of that state
         self.last_status: bytes | None = None
+        self.status_tick = -1  # the tick of the newest valid coordinator status (lockstep's clock)
         self.subscribe("**")
         self.epoch = time.time()  # the run's t = 0 on the wall clock, for robot bridges
         bus.serve(keys.recorder_last(), self._last)
@@ -84,7 +93,7 @@ class RecorderNode(Node):
         validates); True if it was a valid run/end. A trace that cannot be written (a full
         disk) stops the recorder: `write_failed` says why."""
         try:
-            self.writer.write_raw(key, payload)
+            msg = self.writer.write_raw(key, payload)  # None: refused (recorded on /rejected)
         except TraceWriteError as exc:
             self.write_failed = str(exc)
             self.counters["trace_write_failed"] = 1
@@ -95,15 +104,34 @@ class RecorderNode(Node):
         self.by_kind[keys.kind_label(key)] += 1
         if not key.startswith(keys.AUX + "/"):
             if kind == "state" and robot in self.decoder.robot_ids:
-                self.last_states[robot] = payload  # validated by the resuming process
+                if msg is not None:  # the resume point: valid states only (the run refuses the others)
+                    self._resume_state(robot, msg["header"]["seq"], payload)
             elif kind == "status":
-                self.last_status = payload
+                if msg is not None and self._plausible(msg["tick"], "status") and msg["tick"] >= self.status_tick:
+                    self.last_status, self.status_tick = payload, msg["tick"]
             elif kind == "start":  # the world owns the run's clock: serve its epoch from now on
                 msg = self.decode(key, payload, schemas.RUN_START)
                 if msg is not None:
                     self.epoch, self.world_announced = msg["epoch"], True
         self.counters["recorded"] = self.writer.records - 1
         return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
+
+    def _resume_state(self, robot: str, seq: int, payload: bytes) -> None:
+        """Keep a valid state of `robot` as its resume point if the run would accept it: not
+        older than the one kept, and `_plausible`."""
+        if self._plausible(seq, "state") and seq >= self.last_seq.get(robot, -1):
+            self.last_states[robot], self.last_seq[robot] = payload, seq
+
+    def _plausible(self, tick: int, what: str) -> bool:
+        """Whether a tick is one the run's clock allows now (cores.ticks.newest_possible, as the
+        coordinator judges states): by the recorder's epoch in realtime, by the tick after the
+        newest status in lockstep. A tick beyond is counted as resume_refused.<what>."""
+        dt, lead = self.world.control.dt, self.world.runtime.state_timeout
+        run_time = time.time() - self.epoch if self.clock.realtime else (self.status_tick + 1) * dt
+        if tick > newest_possible(dt, lead, run_time=run_time):
+            self.count(f"resume_refused.{what}")
+            return False
+        return True
 
     def _overdue(self) -> str | None:
         """In realtime, the recorder owns a run of robot bridges (`owns_run`, and no world

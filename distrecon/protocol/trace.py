@@ -275,9 +275,9 @@ class TraceWriter:
                     message_encoding=schema.encoding, context=self._context)
             channel.log(data, log_time=log_ns)
 
-    def write_raw(self, topic: str, payload: bytes) -> None:
-        """Wire bytes received on `topic`: written if valid and of the schema its key carries,
-        else recorded on /rejected."""
+    def write_raw(self, topic: str, payload: bytes) -> dict | None:
+        """Wire bytes received on `topic`: written if valid and of the schema its key carries
+        (returns the message), else recorded on /rejected (returns None)."""
         try:
             msg = schemas.check_kind(keys.kind(topic)[0], self._decoder.decode(payload))
             check_key(topic, msg, self._decoder.robot_ids)
@@ -285,8 +285,9 @@ class TraceWriter:
             self.write(REJECTED_TOPIC, {"schema": schemas.REJECTED, "topic": topic[:200], "reason": exc.reason,
                                         "length": len(payload), "sha256": hashlib.sha256(payload).hexdigest(),
                                         "payload_base64": base64.b64encode(payload[:REJECTED_PREFIX]).decode()})
-            return
+            return None
         self.write(topic, msg)
+        return msg
 
     @property
     def records(self) -> int:

@@ -78,6 +78,62 @@ def test_a_tick_answers_every_robot_and_the_status_last(patrol5):
     assert all(np.all(np.isfinite(m["v"])) for _, m in out[:-1])
 
 
+def _states_aged(core, world, k: int, t: float, age: float) -> tuple[np.ndarray, np.ndarray]:
+    """Every robot's state of tick k arriving `age` s old at run time t; (stale_age, missing)."""
+    for r in world.robots:
+        core.on_state(schemas.robot_state(r.id, k, t - age, [*r.start[:2], 0.0], [0, 0, 0]), received=t)
+    return core.stale_and_missing(*core.ages_by_stamp(t))
+
+
+def test_a_backlog_does_not_make_seconds_old_states_the_links_usual(patrol5):
+    """The first states after a long backlog are seconds old: taken as the link's usual age
+    (the median of one sample), they kept the robot fresh as long as its states stayed that
+    old. A prior of the nominal delay holds the usual age until a link is slow for longer than
+    a burst, and it never exceeds the nominal delay + state_timeout."""
+    core = CoordinatorCore(patrol5)  # a perfect uplink: nominal delay 0
+    stale, _ = _states_aged(core, patrol5, 10, 10.0, 3.0)
+    assert np.all(stale > 0)  # 3 s old on a link whose states are not: stale at once
+    np.testing.assert_allclose(core.usual_link_age(), 0.0)
+    for k in range(11, 111):  # a backlog for 5 s of states: still no normal
+        stale, _ = _states_aged(core, patrol5, k, 10.0 + 0.05 * (k - 10), 3.0)
+    assert np.all(stale > 0)
+    np.testing.assert_allclose(core.usual_link_age(), patrol5.runtime.state_timeout)
+
+
+def test_a_link_slower_than_nominal_becomes_usual_after_more_states_than_a_burst(patrol5):
+    core = CoordinatorCore(patrol5)
+    for k in range(40):  # 0.3 s old, 40 states in a row: the link is slow, not silent
+        _states_aged(core, patrol5, k, 0.05 * k + 1.0, 0.3)
+    np.testing.assert_allclose(core.usual_link_age(), 0.3)
+    stale, _ = _states_aged(core, patrol5, 40, 4.0, 0.7)  # 0.7 < state_timeout 0.5 + 0.3
+    assert not np.any(stale)
+
+
+def test_the_links_usual_age_starts_at_the_worlds_nominal_uplink_delay(patrol5):
+    import dataclasses
+
+    from distrecon.world.model import ChannelConfig
+
+    slow = dataclasses.replace(patrol5, channel=ChannelConfig(uplink=LinkConfig(latency=0.5)))
+    core = CoordinatorCore(slow)
+    np.testing.assert_allclose(core.usual_link_age(), 0.5)
+    stale, _ = _states_aged(core, slow, 3, 3.0, 0.8)  # a 500 ms link's first state: slow, not stale
+    assert not np.any(stale)
+
+
+def test_a_state_stamped_ahead_of_the_runs_clock_plans_with_no_negative_horizon_or_margin(patrol5):
+    """A host whose clock is ahead stamps its states in the run's future: the prediction
+    horizon was then negative, the margin too, and the controller refused the tick (the
+    realtime coordinator died of a ValueError)."""
+    core = CoordinatorCore(patrol5)
+    for r in patrol5.robots:
+        core.on_state(schemas.robot_state(r.id, 20, 11.0, [*r.start[:2], 0.0], [0, 0, 0]), received=0.0)
+    plan = core.plan_realtime(10.0)
+    assert np.all(plan.horizon >= 0.0) and np.all(plan.margin >= 0.0)
+    out = core.step(20, 10.0, np.zeros(patrol5.n), np.zeros(patrol5.n, bool), plan=plan)
+    assert len(out) == patrol5.n + 1
+
+
 # --- links: loss, bursts, delay -----------------------------------------------------------------
 
 def test_gilbert_elliott_loss_is_bursty_with_the_chains_stationary_rate():

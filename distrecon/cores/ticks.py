@@ -1,0 +1,150 @@
+"""The run's ticks, pure: which tick a state may claim, and which tick the realtime
+coordinator computes now. Time is passed in; nothing here reads a clock.
+
+Rules of this module:
+
+* A state of tick k describes its robot at run time k dt: the world and the robot bridges
+  number their ticks by the run's clock (k = floor(t / dt), a late tick skipped, not
+  renumbered). A state that claims a tick more than `lead` s ahead of the run's clock is not a
+  clock offset but a counter that jumped (a restart with another numbering, a bit flip,
+  garbage inside the decoder's bounds): `newest_possible` says where that begins, and the
+  processes refuse such a state and count it. `lead` is runtime.state_timeout: a state older
+  than that is unknown, and one that far in the future cannot be judged either.
+* One robot's counter never decides the team's tick (`ready`): the tick to compute is the
+  newest one a robot's state claims that is within TEAM_SPREAD ticks of the median robot's,
+  and not ahead of the run's clock. A robot ahead of that counts as in (its newest state is
+  at least as new as the tick needs); it does not make the team wait for a tick that no other
+  robot will deliver.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+GATHER = 0.5  # of dt: how long a realtime tick waits for the rest of its states after the first
+OVERDUE = 1.5  # of dt: a realtime tick is computed this long after the previous one at the latest
+TEAM_SPREAD = 2  # ticks a robot's state may lead the median robot's and still set the team's tick (jitter)
+CLOCK_TOLERANCE = 0.05  # s a state may seem to come from the future before the clocks are suspected
+
+
+def newest_possible(dt: float, lead: float, run_time: float | None = None,
+                    others: np.ndarray | None = None) -> int | None:
+    """The newest tick a state may claim now, or None (any: nothing to judge by).
+
+    dt: the tick, s. lead: s a state's tick may lead the run's clock (runtime.state_timeout).
+    run_time: the run's clock now, s (in lockstep the time of the next tick, (k + 1) dt);
+    without it, others: (M,) int, the newest ticks of the other robots (-1: none yet), whose
+    lower median stands for the clock. Returns the tick of run_time + lead (a tick at least)."""
+    lead_ticks = max(1, math.ceil(lead / dt - 1e-9))
+    if run_time is not None:
+        return math.floor(run_time / dt + 1e-9) + lead_ticks
+    if others is None:
+        return None
+    known = np.sort(np.asarray(others)[np.asarray(others) >= 0])
+    if len(known) == 0:
+        return None
+    return int(known[(len(known) - 1) // 2]) + lead_ticks
+
+
+@dataclass(frozen=True)
+class Gathering:
+    """How long a realtime tick waits, s: dt the tick; gather after its first state for the
+    rest of them; grace after its states for the same tick's nominals (runtime.nominal_grace);
+    overdue after the previous computed tick at the latest; tolerance how far ahead of the
+    run's clock a state's tick may seem (hosts' clocks)."""
+
+    dt: float
+    gather: float
+    grace: float
+    overdue: float
+    tolerance: float = CLOCK_TOLERANCE
+
+    @classmethod
+    def for_world(cls, world) -> "Gathering":
+        dt = world.control.dt
+        return cls(dt, GATHER * dt, world.runtime.nominal_grace, OVERDUE * dt)
+
+
+@dataclass(frozen=True)
+class Readiness:
+    """What `ready` decided. tick: the tick to compute now (None: not now); pending: the tick
+    being gathered (None: none newer than the last computed); complete_at: when the pending
+    tick's states were all in (the caller's time base, s; None once computed); wake: when to
+    look again at the latest (s, None: on the next message)."""
+
+    tick: int | None
+    pending: int | None
+    complete_at: float | None
+    wake: float | None
+
+
+def team_tick(seqs: np.ndarray, fresh: np.ndarray, run_time: float | None, g: Gathering) -> int | None:
+    """The newest tick the team is at, None before any state: the newest tick a robot's state
+    claims (seqs (N,) int, -1: none) within TEAM_SPREAD ticks of the fresh robots' lower
+    median (fresh (N,) bool; every known robot if none is fresh), and, with the run's clock
+    (run_time, s), not ahead of it by more than the tolerance."""
+    seqs = np.asarray(seqs)
+    known = seqs >= 0
+    if not known.any():
+        return None
+    pool = np.sort(seqs[known & np.asarray(fresh, bool)])
+    if len(pool) == 0:
+        pool = np.sort(seqs[known])
+    bound = int(pool[(len(pool) - 1) // 2]) + TEAM_SPREAD
+    if run_time is not None:
+        bound = min(bound, math.floor((run_time + g.tolerance) / g.dt + 1e-9))
+    near = seqs[known & (seqs <= bound)]
+    return int(near.max()) if len(near) else bound
+
+
+def ready(seqs: np.ndarray, nominal_seqs: np.ndarray, fresh: np.ndarray, *, last: int, final: int,
+          now: float, run_time: float | None, first_rx: Mapping[int, float], complete_at: float | None,
+          last_compute: float, g: Gathering) -> Readiness:
+    """The realtime readiness rule: which tick to compute now.
+
+    seqs, nominal_seqs: (N,) int, each robot's newest accepted state and nominal tick (-1:
+    none); fresh: (N,) bool, robots whose state is not stale; last: the last computed tick
+    (-1: none); final: the last tick that needs commands; now: the caller's monotonic time, s;
+    run_time: the run's clock now, s (None: unknown); first_rx: tick -> when (monotonic s) its
+    first state arrived; complete_at: as returned by the previous call; last_compute: when
+    (monotonic s) the last tick was computed.
+
+    The pending tick k is `team_tick`. It is computed as soon as every fresh robot has a state
+    of k or newer and either every fresh robot's nominal of k is in or `g.grace` s passed since
+    then; or `g.gather` s after k's first state arrived (prediction covers what is older); or
+    `g.overdue` s after the last computed tick."""
+    k = team_tick(seqs, fresh, run_time, g)
+    if k is None or k <= last or k > final:
+        return Readiness(None, None, complete_at, _clock_wake(seqs, k, now, run_time, g))
+    seqs, fresh = np.asarray(seqs), np.asarray(fresh, bool)
+    all_in = bool(np.all(seqs[fresh] >= k))
+    if all_in and complete_at is None:
+        complete_at = now
+    nominal_in = bool(np.all(np.asarray(nominal_seqs)[fresh] >= k))
+    # the nominals are wishes, the states are facts: with grace = 0 (the default) a tick plans
+    # from each robot's newest nominal (in the steady state the previous tick's)
+    waited = complete_at is not None and now - complete_at >= g.grace
+    first = first_rx.get(k)
+    gathered = first is not None and now - first > g.gather
+    overdue = last >= 0 and now - last_compute > g.overdue
+    if (all_in and (nominal_in or waited)) or gathered or overdue:
+        return Readiness(k, k, None, None)
+    deadlines = [t for t in (None if first is None else first + g.gather,
+                             last_compute + g.overdue if last >= 0 else None,
+                             complete_at + g.grace if complete_at is not None else None,
+                             _clock_wake(seqs, k, now, run_time, g)) if t is not None]
+    return Readiness(None, k, complete_at, min(deadlines, default=None))
+
+
+def _clock_wake(seqs: np.ndarray, k: int | None, now: float, run_time: float | None, g: Gathering) -> float | None:
+    """When (now's time base, s) the run's clock allows tick k + 1, if the clock is what holds
+    the team at k (a state claims a newer tick, and k is the newest the clock allows); else None."""
+    if run_time is None or k is None or int(np.max(seqs)) <= k:
+        return None
+    if k != math.floor((run_time + g.tolerance) / g.dt + 1e-9):
+        return None
+    return now + max(0.0, (k + 1) * g.dt - g.tolerance - run_time)
