@@ -6,24 +6,16 @@ sequence number and the stamp in seconds (simulation time in lockstep, the sende
 realtime: the run's clock, t = wall clock - the run's epoch, which RunStart and the recorder
 serve). SI units, world frame, yaw in rad.
 
-    RobotState/1   a robot's pose and twist, the command in force, the newest heard  world -> all
-    Nominal/1      an agent's control-point velocity and target                agent -> coordinator
-    Command/1      the coordinator's command, its tick, validity and run instance  coordinator -> world
-    LocalCommand/1 an agent's command to its own robot (the local safety layer)  agent -> world
-    Plan/1         a robot's active reconnections, for its agent's local layer   coordinator -> agent
-    RunStart/1     the wall-clock time (UNIX s) of the run's t = 0               world (realtime)
-    CoordStatus/1  the tick's decisions: u_nom, u, QP stats, edges, events
-    NodeStatus/1   a process's counters (rejections by reason, watchdog stops, ...)
-    RunEnd/1       the run's last word: it is over after `ticks` ticks
-    Beacon/1       an agent's holdings, one count per origin robot (mesh)
-    Bundle/1       data items [origin, seq, created] for one peer, and their size in bytes (mesh)
-    Exchange/1     an agent's contacts: per peer, whether the pair is in sync (auxiliary layer)
-    Inventory/1    an agent's holdings and the creation time of the newest item per origin
-    ChannelTick/1  the channel has delivered everything due in a lockstep tick, one direction
-    TraceMeta/1    the first record of a trace: the world file and the run's overrides
-    Batch/1        items [[key, payload], ...]: messages the channel delivers at one   channel -> all
-                   instant, each as it would have been published alone (simulated
-                   runs under `up` only: see `encode_batch`)
+    world -> all           RobotState (a robot's pose, twist, the command in force and the newest
+                           heard), RunStart (realtime: the run's t = 0 on the wall clock), RunEnd
+    coordinator -> world   Command; -> agents: Plan (the local layer); -> all: CoordStatus (a tick's
+                           decisions: u_nom, u, QP stats, edges, events)
+    agent -> coordinator   Nominal, Exchange (per peer, in sync or not); -> world: LocalCommand;
+                           mesh: Beacon (holdings), Bundle (data items), Inventory
+    channel -> all         ChannelTick (a lockstep tick delivered, one direction), Batch (items
+                           [[key, payload], ...] delivered at one instant, simulated runs under
+                           `up` only: see `encode_batch`)
+    every process          NodeStatus (its counters); a trace's first record: TraceMeta
 
 Each message is defined once, as a msgspec Struct (`_structs`: fields in wire order, types,
 bounds, units): the builders (`robot_state(...)`, ...) take their fields, order and types from
@@ -134,131 +126,116 @@ def _structs(lim: Limits) -> dict[str, type]:
     (sent only when set, validated when present). Floats accept ints, ints refuse floats and
     bools, every float is finite."""
 
-    def doc(text: str) -> dict:
-        return {"description": text} if text else {}
+    def doc(tp, text: str):
+        return Annotated[tp, Meta(description=text)]
 
-    def num(bound: float = FINITE, ge: float | None = None, about: str = ""):
-        return Annotated[float, Meta(ge=-bound if ge is None else ge, le=bound, **doc(about))]
+    def num(bound: float = FINITE, ge: float | None = None):
+        return Annotated[float, Meta(ge=-bound if ge is None else ge, le=bound)]
 
-    def vec(*bounds: float, about: str = ""):
+    def vec(*bounds: float):
         if len(set(bounds)) == 1:
-            return Annotated[list[num(bounds[0])], Meta(min_length=len(bounds), max_length=len(bounds), **doc(about))]
-        return Annotated[tuple[tuple(num(b) for b in bounds)], Meta(**doc(about))]
+            return Annotated[list[num(bounds[0])], Meta(min_length=len(bounds), max_length=len(bounds))]
+        return tuple[tuple(num(b) for b in bounds)]
 
-    def integer(lo: int, hi: int, about: str = ""):
-        return Annotated[int, Meta(ge=lo, le=hi, **doc(about))]
+    def integer(lo: int, hi: int):
+        return Annotated[int, Meta(ge=lo, le=hi)]
 
-    def text(n: int = lim.max_text, about: str = ""):
-        return Annotated[str, Meta(max_length=n, **doc(about))]
+    def text(n: int = lim.max_text):
+        return Annotated[str, Meta(max_length=n)]
 
-    def bounded(item, n: int | None = None, about: str = ""):
-        return Annotated[list[item], Meta(max_length=n or lim.max_list, **doc(about))]
+    def bounded(item, n: int | None = None):
+        return Annotated[list[item], Meta(max_length=n or lim.max_list)]
 
-    def per_robot(item, about: str = ""):
-        if lim.n_robots is None:
-            return bounded(item, about=about)
-        return Annotated[list[item], Meta(min_length=lim.n_robots, max_length=lim.n_robots, **doc(about))]
+    def per_robot(item):
+        n = lim.n_robots
+        return bounded(item) if n is None else Annotated[list[item], Meta(min_length=n, max_length=n)]
 
     def struct(name: str, fields: list) -> type:
         return defstruct(name, fields, kw_only=True, forbid_unknown_fields=True)
 
-    pos, t, v = lim.max_position, lim.max_time, lim.max_speed
-    seq, count = integer(0, lim.max_seq), integer(0, lim.max_count)
-    rid = text(64)  # a robot id
-    ids = bounded(rid, lim.n_robots)
-    pair = tuple[rid, rid]  # an edge, by its robots' ids
-    stamp = "s: simulation time in lockstep, the sender's clock in realtime"
-    header = struct("Header", [("robot", text(64, "sender: a robot id or a role")), ("seq", seq),
-                               ("stamp", num(t, about=stamp))])
-    since = tuple[integer(-1, lim.max_seq), num(t)]  # [tick or -1, run time]
-    u2 = vec(v, v, about="(vx, vy) m/s, or (v m/s, omega rad/s) for unicycles")
-    mode = Literal[MODES]
-    maybe = Optional[num()]
-    by_kind = Annotated[dict[text(64), integer(0, 2**40)], Meta(max_length=64)]
+    pos, t, v, secs = lim.max_position, lim.max_time, lim.max_speed, doc(num(lim.max_time), "s")
+    seq, count, rid = integer(0, lim.max_seq), integer(0, lim.max_count), text(64)  # rid: a robot id
+    ids, pair = bounded(rid, lim.n_robots), tuple[rid, rid]  # robots, an edge by its robots' ids
+    header = struct("Header", [("robot", doc(rid, "sender: a robot id or a role")), ("seq", seq), ("stamp", doc(
+        num(t), "s: simulation time in lockstep, the sender's clock in realtime"))])
+    since = Optional[tuple[integer(-1, lim.max_seq), num(t)]]  # [tick or -1, run time]
+    u2 = doc(vec(v, v), "(vx, vy) m/s, or (v m/s, omega rad/s) for unicycles")
+    maybe, mode, by_kind = Optional[num()], Literal[MODES], Annotated[dict[text(64), integer(0, 2**40)], Meta(max_length=64)]
     qp = struct("QP", [
-        ("status", text(64, "the solver's status: solved, or why the tick fell back")), ("fallback", bool),
-        ("solve_ms", num(ge=0.0)), ("assemble_ms", num(), 0.0),
-        ("rows", Annotated[by_kind, Meta(description="the QP's rows, by kind")], {}),
-        ("slack_total", num(), 0.0), ("backend", text(64, "the solver that answered"), ""),
-        ("recovery", Annotated[by_kind, Meta(description="violated barriers being recovered, by kind")], {}),
-        ("recovering", Annotated[ids, Meta(description="robots with a recovery row")], []),
-        ("fallback_robots", Annotated[ids, Meta(description="robots braked because their QP failed")], []),
-        ("clusters", integer(0, lim.max_list, "clusters solved one by one after the joint solve failed"), 0)])
+        ("status", doc(text(64), "the solver's status: solved, or why the tick fell back")), ("fallback", bool),
+        ("solve_ms", num(ge=0.0)), ("assemble_ms", num(), 0.0), ("rows", doc(by_kind, "the QP's rows by kind"), {}),
+        ("slack_total", num(), 0.0), ("backend", doc(text(64), "the solver that answered"), ""),
+        ("recovery", doc(by_kind, "violated barriers being recovered, by kind"), {}),
+        ("recovering", doc(ids, "robots with a recovery row"), []),
+        ("fallback_robots", doc(ids, "robots braked because their QP failed"), []),
+        ("clusters", doc(integer(0, lim.max_list), "clusters solved one by one after the joint solve failed"), 0)])
     edge = struct("EdgeStatus", [
-        ("edge", pair), ("state", text(64)), ("h", num(about="h_c, m^2")), ("weight", maybe, None),
-        ("slack", num(), 0.0), ("hold_slack", num(), 0.0), ("tau", Optional[num(about="trigger time, s")], None),
-        ("tp", Optional[num(about="prescribed time, s")], None), ("connected_at", Optional[num(about="s")], None)])
-    window = struct("Window", [("index", seq), ("start", num(t, about="s")),
-                               ("t_max_trigger", Optional[num(t, about="s")], None), ("deadline", num(t, about="s"))])
-    event = struct("Event", [  # a scheduler event (control.scheduler); fields by kind
-        ("kind", text(64, "window_start, trigger, connected or done")), ("window", Optional[seq], None),
-        ("edge", Optional[pair], None), ("t", Optional[num(t, about="s")], None),
-        ("t_max_trigger", Optional[num(t, about="s")], None), ("deadline", Optional[num(t, about="s")], None),
-        ("required", Optional[bounded(pair)], None), ("lost", Optional[ids], None),
+        ("edge", pair), ("state", text(64)), ("h", doc(num(), "h_c, m^2")), ("weight", maybe, None),
+        ("slack", num(), 0.0), ("hold_slack", num(), 0.0), ("tau", doc(maybe, "trigger time, s"), None),
+        ("tp", doc(maybe, "prescribed time, s"), None), ("connected_at", doc(maybe, "s"), None)])
+    window = struct("Window", [("index", seq), ("start", secs), ("t_max_trigger", Optional[secs], None),
+                               ("deadline", secs)])
+    event = struct("Event", [  # a scheduler event (control.scheduler); its fields by kind
+        ("kind", doc(text(64), "window_start, trigger, connected or done")), ("window", Optional[seq], None),
+        ("edge", Optional[pair], None), ("t", Optional[secs], None), ("t_max_trigger", Optional[secs], None),
+        ("deadline", Optional[secs], None), ("required", Optional[bounded(pair)], None), ("lost", Optional[ids], None),
         ("h", maybe, None), ("tp", maybe, None), ("weight", maybe, None), ("forced", Optional[bool], None),
-        ("beyond_reach", Optional[bool], None), ("by", Optional[text(64)], None),
-        ("triggered", Optional[bool], None)])
+        ("beyond_reach", Optional[bool], None), ("by", Optional[text(64)], None), ("triggered", Optional[bool], None)])
     prediction = struct("Prediction", [
-        ("horizon_max", num(about="s")), ("margin_max", num(about="m")),
-        ("slowed", Annotated[ids, Meta(description="robots whose speed is scaled down")]),
-        ("down_ms", per_robot(num(), "the downlink delay per robot, ms"))])
+        ("horizon_max", doc(num(), "s")), ("margin_max", doc(num(), "m")),
+        ("slowed", doc(ids, "robots whose speed is scaled down")), ("down_ms", doc(per_robot(num()), "per robot"))])
     item = tuple[integer(0, (lim.n_robots or lim.max_list) - 1), count, num(t)]  # origin, seq, created
-    counter = Union[integer(-10**15, 10**15), num(1e15)]
-    text_file = text(16 * 1024 * 1024)
+    text_file, held = text(16 * 1024 * 1024), doc(per_robot(count), "items held per origin robot")
     fields: dict[str, list] = {
         ROBOT_STATE: [
-            ("pose", vec(pos, pos, 1e6, about="x m, y m, yaw rad (world frame)")),
-            ("twist", vec(v, v, v, about="vx m/s, vy m/s, yaw rate rad/s (world frame)")),
-            ("applied", Annotated[Optional[since], Meta(description="the command in force: its tick (-1: none, "
-                                                                    "stopped) and the run time it began to act, s")], None),
-            ("heard", Annotated[Optional[since], Meta(description="the newest command that arrived, accepted or "
-                                                                  "not: its tick (-1: none) and the run time it arrived, s")], None),
-            ("local", Annotated[bool, Meta(description="executing its agent's local command (sent only when true)")],
-             False)],
-        NOMINAL: [("u", vec(v, v, about="control-point velocity, m/s")), ("target", vec(pos, pos, about="m"))],
+            ("pose", doc(vec(pos, pos, 1e6), "x m, y m, yaw rad (world frame)")),
+            ("twist", doc(vec(v, v, v), "vx m/s, vy m/s, yaw rate rad/s (world frame)")),
+            ("applied", doc(since, "the command in force: its tick (-1: none, stopped), the run time it began to act, s"),
+             None),
+            ("heard", doc(since, "the newest command that arrived, accepted or not: its tick (-1: none), the run time "
+                                 "it arrived, s"), None),
+            ("local", doc(bool, "executing its agent's local command (sent only when true)"), False)],
+        NOMINAL: [("u", doc(vec(v, v), "control-point velocity, m/s")), ("target", doc(vec(pos, pos), "m"))],
         COMMAND: [("mode", mode), ("v", u2), ("tick", seq),
-                  ("valid_until", Optional[num(t, about="run time after which it must not act, s")], None),
-                  ("instance", Optional[Annotated[float, Meta(gt=0.0, lt=1e10, description=(
-                      "the run instance (its epoch, UNIX s): a world serving another refuses it"))]], None)],
+                  ("valid_until", doc(Optional[num(t)], "run time after which it must not act, s"), None),
+                  ("instance", doc(Optional[Annotated[float, Meta(gt=0.0, lt=1e10)]],
+                                   "the run instance (its epoch, UNIX s): a world serving another refuses it"), None)],
         LOCAL_COMMAND: [("mode", mode), ("v", u2), ("tick", seq),
-                        ("valid_until", num(t, about="run time after which it must not act, s")),
-                        ("status", text(64, "the local QP's status")),
-                        ("fallback", Annotated[bool, Meta(description="the local QP failed: v is the brake")])],
+                        ("valid_until", doc(num(t), "run time after which it must not act, s")),
+                        ("status", doc(text(64), "the local QP's status")),
+                        ("fallback", doc(bool, "the local QP failed: v is the brake"))],
         PLAN: [("edges", bounded(struct("PlanEdge", [
-            ("partner", rid), ("tau", num(t, about="trigger time, s")), ("tp", num(t, ge=0.0, about="prescribed time, s")),
-            ("point", vec(pos, pos, about="the partner's control point as last known, m"))]), lim.n_robots))],
+            ("partner", rid), ("tau", doc(num(t), "trigger time, s")), ("tp", doc(num(t, ge=0.0), "prescribed time, s")),
+            ("point", doc(vec(pos, pos), "the partner's control point as last known, m"))]), lim.n_robots))],
         COORD_STATUS: [("tick", seq), ("policy", text()), ("window", Optional[window]), ("u_nom", per_robot(u2)),
                        ("u", per_robot(u2)), ("qp", qp), ("edges", bounded(edge)),
-                       ("hold_edges", Annotated[bounded(pair), Meta(description="edges held connected")], []),
-                       ("events", bounded(event)),
-                       ("stale", Annotated[ids, Meta(description="robots planned around without a fresh state")], []),
-                       ("missing_nominal", Annotated[ids, Meta(description="robots with no nominal")], []),
+                       ("hold_edges", doc(bounded(pair), "edges held connected"), []), ("events", bounded(event)),
+                       ("stale", doc(ids, "robots planned around without a fresh state"), []),
+                       ("missing_nominal", doc(ids, "robots with no nominal"), []),
                        ("prediction", Optional[prediction], None)],
         TRACE_META: [("world_text", text_file), ("world_source", text()),
-                     ("overrides", Annotated[dict[text(), Any], Meta(max_length=1000, description="dotted world keys")]),
-                     ("created", Optional[Annotated[float, Meta(gt=0.0, lt=1e11, description=(
-                         "the run's wall-clock start, UNIX s"))]], None),
-                     ("versions", Optional[Annotated[dict[text(64), text(200)], Meta(max_length=64, description=(
-                         "distrecon, python and library versions, git revision (protocol.provenance)"))]], None),
+                     ("overrides", doc(Annotated[dict[text(), Any], Meta(max_length=1000)], "dotted world keys")),
+                     ("created", doc(Optional[Annotated[float, Meta(gt=0.0, lt=1e11)]], "the run's wall-clock start, "
+                                                                                        "UNIX s"), None),
+                     ("versions", doc(Optional[Annotated[dict[text(64), text(200)], Meta(max_length=64)]],
+                                      "distrecon, python and library versions, git revision (protocol.provenance)"), None),
                      ("clock", Optional[Literal[CLOCKS]], None), ("faults_text", Optional[text_file], None)],
-        NODE_STATUS: [("node", text(200)),
-                      ("counters", Annotated[dict[text(200), counter], Meta(max_length=lim.max_counters)]),
-                      ("final", bool)],
+        NODE_STATUS: [("node", text(200)), ("counters", Annotated[dict[text(200), Union[
+            integer(-10**15, 10**15), num(1e15)]], Meta(max_length=lim.max_counters)]), ("final", bool)],
         RUN_END: [("ticks", seq), ("reason", text(64))],
-        BEACON: [("counts", per_robot(count, "items held per origin robot")),
-                 ("pose", Optional[vec(pos, pos, 1e6, about="the sender's pose at the stamp: x m, y m, yaw rad")], None),
-                 ("twist", Optional[vec(v, v, v, about="the sender's twist at the stamp: vx m/s, vy m/s, omega rad/s")],
-                  None),
-                 ("local", Annotated[bool, Meta(description="the sender runs on its local layer")], False)],
-        BUNDLE: [("peer", rid), ("items", bounded(item, about="[origin index, seq, created s]")),
-                 ("size", integer(0, MAX_PAYLOAD * 1024, "bytes"))],
+        BEACON: [("counts", held), ("pose", doc(Optional[vec(pos, pos, 1e6)], "the sender's at the stamp: x m, y m, "
+                                                                                "yaw rad"), None),
+                 ("twist", doc(Optional[vec(v, v, v)], "the sender's at the stamp: vx m/s, vy m/s, omega rad/s"), None),
+                 ("local", doc(bool, "the sender runs on its local layer"), False)],
+        BUNDLE: [("peer", rid), ("items", doc(bounded(item), "[origin index, seq, created s]")),
+                 ("size", doc(integer(0, MAX_PAYLOAD * 1024), "bytes"))],
         EXCHANGE: [("peers", bounded(struct("Peer", [("peer", rid), ("in_sync", bool)]), lim.n_robots))],
-        INVENTORY: [("counts", per_robot(count, "items held per origin robot")),
-                    ("newest", per_robot(num(t), "creation time of the newest item per origin, s; -1 where none"))],
+        INVENTORY: [("counts", held), ("newest", doc(per_robot(num(t)), "the newest item's creation per origin, s; "
+                                                                       "-1 where none"))],
         CHANNEL_TICK: [("tick", seq), ("direction", Literal["up", "down"]), ("delivered", integer(0, 2**40)),
                        ("dropped", integer(0, 2**40))],
-        RUN_START: [("epoch", Annotated[float, Meta(gt=1e9, lt=1e10, description="UNIX s of the run's t = 0")]),
-                    ("ticks", seq), ("dt", Annotated[float, Meta(gt=0.0, le=60.0, description="s")])],
+        RUN_START: [("epoch", doc(Annotated[float, Meta(gt=1e9, lt=1e10)], "UNIX s of the run's t = 0")),
+                    ("ticks", seq), ("dt", doc(Annotated[float, Meta(gt=0.0, le=60.0)], "s"))],
     }
     return {schema: struct(schema.partition(".")[2].partition("/")[0],
                            [("schema", Literal[schema]), ("header", header), *f]) for schema, f in fields.items()}
@@ -289,8 +266,8 @@ def _wire_bound(t) -> float:
     return math.inf  # Any
 
 
-SCHEMAS = tuple(_structs(Limits()))
-
+_ANY_WORLD = _structs(Limits())  # the bounds of tools that read messages of any world
+SCHEMAS = tuple(_ANY_WORLD)
 # --------------------------------------------------------------------------------------------
 # Builders: a message from its fields, in its Struct's order and types
 
@@ -342,14 +319,13 @@ def _converter(t) -> Callable:
 
 
 _FIELDS = {schema: tuple((f.name, _converter(f.type), f.required) for f in mi.type_info(struct).fields[2:])
-           for schema, struct in _structs(Limits()).items()}  # (name, converter, required) after schema, header
+           for schema, struct in _ANY_WORLD.items()}  # (name, converter, required) after schema, header
 _NAMES = {schema: frozenset(f[0] for f in fields) for schema, fields in _FIELDS.items()}
 
 
 def message(schema: str, head: dict, **values) -> dict:
-    """A message of `schema` with header `head` (`header(...)`) and the fields given, in the
-    Struct's order and types; an optional field given None is left out (TypeError for a name the
-    schema does not have)."""
+    """A message of `schema` with header `head` and the fields given, in its Struct's order and
+    types; an optional field given None is left out (TypeError: a name the schema has not)."""
     fields = _FIELDS[schema]
     msg = {"schema": schema, "header": head}
     for name, convert, required in fields:
@@ -663,12 +639,10 @@ class Decoder:
 # JSON schemas, declared in traces (MCAP, jsonschema encoding) so that tools such as Foxglove
 # can show every field: generated from the Structs (the bounds of any world: `Limits()`).
 
-_RejectedRecord = defstruct("Rejected", [
-    ("schema", Literal[REJECTED]), ("topic", str), ("reason", str),
-    ("length", Annotated[int, Meta(description="bytes of the payload")]),
-    ("sha256", Annotated[str, Meta(description="of the whole payload")]),
-    ("payload_base64", Annotated[str, Meta(description="its first bytes (at most 256)")])],
-    kw_only=True, forbid_unknown_fields=True)
+_RejectedRecord = defstruct("Rejected", [  # a trace's /rejected record (protocol.trace)
+    ("schema", Literal[REJECTED]), ("topic", str), ("reason", str), ("length", Annotated[int, Meta(description=(
+        "bytes of the payload"))]), ("sha256", Annotated[str, Meta(description="of the whole payload")]),
+    ("payload_base64", Annotated[str, Meta(description="its first bytes (at most 256)")])], forbid_unknown_fields=True)
 
 
 def _json_schemas(structs: dict[str, type]) -> dict[str, dict]:
@@ -696,4 +670,4 @@ def _json_schemas(structs: dict[str, type]) -> dict[str, dict]:
     return out
 
 
-JSON_SCHEMAS: dict[str, dict] = _json_schemas({**_structs(Limits()), REJECTED: _RejectedRecord})
+JSON_SCHEMAS: dict[str, dict] = _json_schemas({**_ANY_WORLD, REJECTED: _RejectedRecord})
