@@ -3,7 +3,8 @@
 `trace.mcap` is an MCAP file (https://mcap.dev) that standard robotics tools open (Foxglove,
 the mcap CLI): one channel per key (`/robot/r1/state`, `/coord/status`, ...), messages in JSON
 (`message_encoding = "json"`), each channel declaring the JSON schema of its messages
-(`schemas.JSON_SCHEMAS`), log and publish times the run's wall-clock start (the meta record's
+(`schemas.JSON_SCHEMAS`, generated from the message Structs: every field described, no other
+allowed), log and publish times the run's wall-clock start (the meta record's
 `created`, stated in the `distrecon.time` metadata record) plus the messages' stamps, in
 nanoseconds, so timelines read as dates. A writer given a `derive` (the recorder's and the
 in-process runner's: analysis.scene.SceneDeriver) also writes the Foxglove scene channels
