@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Iterable, Sequence
 
 import numpy as np
@@ -319,10 +319,8 @@ class SafetyFilter:
     def _to_command(self, poses: np.ndarray, u: np.ndarray) -> np.ndarray:
         if not self.unicycle:
             return u
-        if self.wheels:
-            return unicycle.to_unicycle(u, poses[:, 2], self.l, self.track_width, self.wheel_speed_limit)
-        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        return np.stack([c * u[:, 0] + s * u[:, 1], (-s * u[:, 0] + c * u[:, 1]) / self.l], axis=1)
+        wheels = (self.track_width, self.wheel_speed_limit) if self.wheels else (0.0, math.inf)  # inf: no clip
+        return unicycle.to_unicycle(u, poses[:, 2], self.l, *wheels)
 
     # -- rows ---------------------------------------------------------------------------------------
     def _safety_rows(self, p: np.ndarray) -> list[Rows]:
@@ -330,14 +328,10 @@ class SafetyFilter:
         n, cull = len(p), self.geometry.cull_pairs
         if n < 2:
             return []
-        if n <= SMALL_TEAM or not math.isfinite(cull):
-            pairs = np.stack(np.triu_indices(n, 1), axis=1).astype(np.int64)
-            if math.isfinite(cull):
-                d = p[pairs[:, 0]] - p[pairs[:, 1]]
-                pairs = pairs[np.einsum("ij,ij->i", d, d) <= cull**2]
+        if math.isfinite(cull):
+            pairs = R.pairs_within(p, cull)
         else:
-            pairs = cKDTree(p).query_pairs(cull, output_type="ndarray").astype(np.int64).reshape(-1, 2)
-            pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+            pairs = np.stack(np.triu_indices(n, 1), axis=1).astype(np.int64)
         d = barriers.pair_offsets(p, pairs)
         return R.safety_rows(self.geometry, pairs, d, barriers.safety_h(p, pairs, self.r_safe, d))
 
@@ -351,7 +345,7 @@ class SafetyFilter:
         return self._filter(poses, u_nom, [])
 
     def _filter(self, poses: np.ndarray, u_nom: np.ndarray, extra: list[Rows],
-                pairs: tuple[PairStatus, ...] = (), pair_rows: dict | None = None) -> tuple[np.ndarray, FilterStatus]:
+                pairs: tuple[PairStatus, ...] = ()) -> tuple[np.ndarray, FilterStatus]:
         n = len(poses)
         p = unicycle.control_points(poses, self.l)
         u_pt = self._to_point(poses, u_nom)
@@ -363,26 +357,25 @@ class SafetyFilter:
         rows += walls
         problem = self._assembler.build(u_pt, rows, x_l, x_u, self.slack_weight)
         self.last_problem = problem
-        recovery = problem.recovery_mask()
-        rr = problem.row_robots[recovery]
-        recovering = tuple(sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist())))
+        recovering = tuple(problem.recovering())
         dist, h_min = _closest(poses[:, :2], self.safety_radius)
 
         def status(ok, name, slack, binding, braked=(), ms=0.0):
-            if pair_rows is not None and slack is not None:
-                tagged = {k: float(slack[rows_k].sum()) for k, rows_k in pair_rows(problem).items()}
-                reports = tuple(_with_slack(ps, tagged.get(k, 0.0)) for k, ps in enumerate(pairs))
+            if pairs and slack is not None:  # each pair's row is tagged by its index
+                by_pair = (problem.tagged_slack(slack, "reconnect", len(pairs))
+                           + problem.tagged_slack(slack, "hold", len(pairs))).tolist()
+                reports = tuple(replace(ps, slack=by_pair[k]) for k, ps in enumerate(pairs))
             else:
                 reports = pairs
             total = 0.0 if slack is None else float(slack.sum())
             return FilterStatus(ok, name, total, dist, h_min, binding, recovering, tuple(braked), reports, ms)
 
         z0 = np.concatenate([u_pt.reshape(-1), np.zeros(problem.n_slack)])
-        gz = _rows_at(problem, z0)
+        gz = problem.rows_at(z0)
         if (np.all(problem.h_l <= gz) and np.all(gz <= problem.h_u) and np.all(problem.x_l <= z0)
                 and np.all(z0 <= problem.x_u)):
             # u_nom meets every row with zero slack: it is the optimum (the cost is 0 there)
-            binding = problem.count_rows(_binding(problem, gz))
+            binding = problem.count_rows(problem.binding_at(gz))
             return u_nom.copy(), status(True, "nominal", np.zeros(problem.n_rows), binding)
         self.solves += 1
         dense = n <= DENSE_MAX_ROBOTS
@@ -407,17 +400,6 @@ class SafetyFilter:
             log.warning("%s: %s (fallback %d)", self.name, what, self.fallbacks)
 
 
-def _rows_at(problem: QPProblem, z: np.ndarray) -> np.ndarray:
-    gz = np.zeros(problem.n_rows)
-    np.add.at(gz, problem.g_row, problem.g_val * z[problem.g_col])
-    return gz
-
-
-def _binding(problem: QPProblem, gz: np.ndarray) -> np.ndarray:
-    tol = 1e-6 * np.maximum(1.0, np.abs(np.where(np.isfinite(problem.h_l), problem.h_l, 0.0)))
-    return ((gz - problem.h_l) <= tol) | ((problem.h_u - gz) <= tol)
-
-
 def _closest(centres: np.ndarray, radius: float) -> tuple[float, float]:
     """(smallest pair distance m, its h_s = d^2 - R_s^2 m^2); (inf, inf) for one robot."""
     n = len(centres)
@@ -429,10 +411,6 @@ def _closest(centres: np.ndarray, radius: float) -> tuple[float, float]:
     else:
         d = float(cKDTree(centres).query(centres, k=2)[0][:, 1].min())
     return d, d * d - radius * radius
-
-
-def _with_slack(ps: PairStatus, slack: float) -> PairStatus:
-    return PairStatus(ps.pair, ps.state, ps.h, ps.trigger_time, ps.tau, ps.h_tau, ps.tp, ps.connected_at, slack)
 
 
 def si_barrier_certificate(safety_radius: float = 0.4, gamma: float = 2.0, max_speed: float | None = None, *,
@@ -611,12 +589,7 @@ class ReconnectionFilter:
         if held:
             idx = np.array(held)
             rows.append(R.hold_rows(s.geometry, p, pairs[idx], self.hold_radius_ctrl, idx))
-
-        def pair_rows(problem: QPProblem) -> dict[int, np.ndarray]:
-            tagged = np.isin(problem.row_kind, ["reconnect", "hold"]) & (problem.row_tag >= 0)
-            return {k: np.flatnonzero(tagged & (problem.row_tag == k)) for k in range(len(self.edges))}
-
-        return s._filter(poses, u_nom, rows, self._reports(h), pair_rows)
+        return s._filter(poses, u_nom, rows, self._reports(h))
 
 
 def reconnection_filter(safety: SafetyFilter, *, comm_range: float, c: float, rho: float, alpha: float, m: int = 2,

@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 from distrecon.control import barriers, rows as R, unicycle
 from distrecon.control.checks import check_world
 from distrecon.control.laws import ReconnectionLaw
-from distrecon.control.qp import KINDS, QPAssembler, Rows, Solver
+from distrecon.control.qp import QPAssembler, Rows, Solver
 from distrecon.control.rows import speed_bounds  # noqa: F401 - re-exported (metrics, feasibility)
 from distrecon.control.scheduler import ACTIVE, CONNECTED, Scheduler
 from distrecon.world.model import World
@@ -91,11 +91,6 @@ class ControlStep:
     recovering: list[int] = field(default_factory=list)  # robots with a recovery row
     fallback_robots: list[int] = field(default_factory=list)  # robots braked because their QP failed
     clusters: int = 0  # clusters solved one by one after the joint solve failed (0: it did not)
-
-    @property
-    def active_edges(self) -> list[tuple[int, int]]:
-        """Edges with a reconnection row this tick."""
-        return [e.edge for e in self.edges if e.state == ACTIVE]
 
 
 class Controller:
@@ -215,7 +210,7 @@ class Controller:
                                 events, problem, out.slack, hold_pairs, out.backend)
             step.binding = problem.count_rows(out.solution.binding)
             return step
-        self.last_failure = out.failed_problem
+        self.last_failure = out.error.problem if out.error is not None else out.solution.problem
         self.fallbacks += 1
         if out.error is not None:
             log.error("t=%.3f s: %s; commanding zero velocity", t, out.error)
@@ -301,8 +296,7 @@ class Controller:
         v = self._verlet
         if v is not None and v[1] >= cull and np.max(np.linalg.norm(p - v[0], axis=1)) <= SKIN / 2:
             return v[2]
-        pairs = cKDTree(p).query_pairs(cull + SKIN, output_type="ndarray").astype(np.int64).reshape(-1, 2)
-        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        pairs = R.pairs_within(p, cull + SKIN)
         self._verlet = (p.copy(), cull, pairs)
         return pairs
 
@@ -335,11 +329,8 @@ class Controller:
         reconnect_e = hold_e = [0.0] * n_edges  # per edge, the slack its rows took (floats)
         slack_total = 0.0  # reconnection and hold
         if slack is not None and slack.any():
-            edge_slack = {"reconnect": np.zeros(n_edges), "hold": np.zeros(n_edges)}
-            for kind in edge_slack:
-                rows = np.flatnonzero((problem.row_code == KINDS.index(kind)) & (problem.row_tag >= 0))
-                edge_slack[kind][problem.row_tag[rows]] = slack[rows]
-            reconnect_e, hold_e = edge_slack["reconnect"].tolist(), edge_slack["hold"].tolist()
+            reconnect_e = problem.tagged_slack(slack, "reconnect", n_edges).tolist()
+            hold_e = problem.tagged_slack(slack, "hold", n_edges).tolist()
             slack_total = float(slack[~recovery].sum())
         if slack_total > SLACK_TOL:
             self.slack_ticks += 1
@@ -352,12 +343,10 @@ class Controller:
         h_e = h.tolist()  # floats
         edges = [EdgeReport(e.edge, e.state, h_e[k], float(e.weight), reconnect_e[k], hold_e[k], e.tau, e.tp,
                             e.connected_at) for k, e in enumerate(self.scheduler.edges)]
-        if "recovering" not in problem.memo:  # the structure's: the same for every problem that shares it
-            rr = problem.row_robots[recovery]
-            problem.memo["recovering"] = sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist()))
+        if "recovery_counts" not in problem.memo:  # the structure's: the same for every problem that shares it
             problem.memo["recovery_counts"] = problem.count_rows(recovery)
         return ControlStep(t=float(t), u=u, commands=commands, status=status, fallback=fallback,
                            solve_ms=solve_ms, assemble_ms=assemble_ms, edges=edges, events=events,
                            rows=counts, hold_edges=[tuple(e) for e in hold_pairs.tolist()],
                            slack_total=slack_total, backend=backend, recovery=dict(problem.memo["recovery_counts"]),
-                           recovering=list(problem.memo["recovering"]))
+                           recovering=list(problem.recovering()))

@@ -4,7 +4,7 @@
     step = layer.step(t, pose, u_nom, neighbours)     # pose (3,), u_nom (2,) m/s
     step.command, step.status, step.fallback          # (2,) in the robot's mode
 
-The same barriers as the joint QP (docs/design.md section 1), on one robot's control point p:
+The joint QP's rows (`control/rows.py`, docs/design.md section 1) on one robot's control point p:
 
     min_u ||u - u_nom||^2 (+ W s)   over u (2,) m/s
     safety, per mesh neighbour j      2 d^T u >= share_j * (2 d^T v_j) - share_j * kappa(h_j),  d = p - q_j
@@ -13,8 +13,8 @@ The same barriers as the joint QP (docs/design.md section 1), on one robot's con
     reconnection (an active edge)     dh_c + c mu(s) sign(h_c) |h_c|^rho + s >= 0 toward the partner's
                                       last known point (slacked, as in the joint QP)
 
-Each neighbour row takes this robot's share of the pair's barrier dh + kappa(h) >= 0, as in
-decentralised barrier certificates:
+Each neighbour row is this robot's share (`rows.share`) of the pair's barrier dh + kappa(h) >= 0,
+as in decentralised barrier certificates:
 
 * a neighbour on its own local layer (its beacon says so) takes the other half: share 1/2 and
   its velocity left out (each side keeps 2 d^T u >= -kappa / 2; a braking neighbour, u = 0,

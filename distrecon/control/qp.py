@@ -247,6 +247,27 @@ class QPProblem:
         return sp.csc_matrix((self.g_val[order], self.g_row[order].astype(np.int64), indptr),
                              shape=(self.n_rows, self.n_vars))
 
+    def rows_at(self, z: np.ndarray) -> np.ndarray:
+        """G z, (m,) in row units, for a decision vector z (n_vars,)."""
+        return np.bincount(self.g_row, weights=self.g_val * z[self.g_col], minlength=self.n_rows).astype(float)
+
+    def binding_at(self, gz: np.ndarray) -> np.ndarray:
+        """(m,) bool: the rows met with equality (within 1e-6, relative) where G z = gz."""
+        tol = 1e-6 * np.maximum(1.0, np.abs(np.where(np.isfinite(self.h_l), self.h_l, 0.0)))
+        return ((gz - self.h_l) <= tol) | ((self.h_u - gz) <= tol)
+
+    def tagged_slack(self, slack: np.ndarray, kind: str, n_tags: int) -> np.ndarray:
+        """(n_tags,) the slack (row units) of the `kind` rows by their tag (an edge's index)."""
+        rows = np.flatnonzero((self.row_code == _CODE[kind]) & (self.row_tag >= 0))
+        return np.bincount(self.row_tag[rows], weights=slack[rows], minlength=n_tags).astype(float)  # int if none
+
+    def recovering(self) -> list[int]:
+        """The robots with a recovery row, ascending (the structure's: memoised)."""
+        if "recovering" not in self.memo:
+            rr = self.row_robots[self.recovery_mask()]
+            self.memo["recovering"] = sorted(set(rr[:, 0].tolist()) | set(rr[rr[:, 1] >= 0, 1].tolist()))
+        return self.memo["recovering"]
+
     def recovery_mask(self) -> np.ndarray:
         """(m,) bool: the recovery rows (slacked safety, obstacle and wall rows). Read-only."""
         if "recovery" not in self.memo:
@@ -503,7 +524,4 @@ def solve(problem: QPProblem, *, dense: bool, eps_abs: float = 1e-8, eps_rel: fl
     u = z[: 2 * problem.n_robots].reshape(-1, 2)
     slack = np.where(problem.slack_of_row >= 0, z[np.maximum(problem.slack_of_row, 0)], 0.0)
     slack = np.maximum(slack, 0.0)
-    gz = np.bincount(problem.g_row, weights=problem.g_val * z[problem.g_col], minlength=m)  # G z
-    tol = 1e-6 * np.maximum(1.0, np.abs(np.where(np.isfinite(problem.h_l), problem.h_l, 0.0)))
-    binding = ((gz - problem.h_l) <= tol) | ((problem.h_u - gz) <= tol)
-    return QPSolution(True, name, u, slack, binding, solve_ms, iters, backend)
+    return QPSolution(True, name, u, slack, problem.binding_at(problem.rows_at(z)), solve_ms, iters, backend)

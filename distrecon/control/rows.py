@@ -6,21 +6,18 @@
     x_l, x_u, walls = bounds(geo, p, a)     # the arena walls (and a box speed bound) on u
     out = solve_with_fallback(problem, dense=..., dense_max=..., solver=...)
 
-Rules of this module: a `Geometry` holds what the rows derive from the world once (R_s + 2 l,
-the walls' gain and margin, the obstacles' clearances and cull distances, the speed polygon's
-normals, the wheel rhombus); every builder is a pure function of it and of the tick's arrays
-(control points p (N, 2) m, poses (N, 3) [x m, y m, yaw rad], speed limits a (N,) m/s) and
-returns `qp.Rows` of the kinds in `qp.KINDS`. Callers choose which pairs get rows (the
-controller's Verlet list, the filter's exact cull, the local layer's neighbours) and what their
-radii are; the rows themselves are made only here.
+Rules: a `Geometry` holds what the rows derive from the world, once; every builder is a pure
+function of it and the tick's arrays (control points p (N, 2) m, poses (N, 3) [x m, y m, yaw
+rad], speed limits a (N,) m/s) returning `qp.Rows`. Callers choose which pairs get rows (the
+controller's Verlet list, the filter's exact cull, the local layer's neighbours) and their
+radii; the rows are made only here.
 
 Shares (decentralised barrier certificates, Wang, Ames, Egerstedt 2017): a pair row
 grad_i h . u_i + grad_j h . u_j >= -b holds whenever each robot keeps its share
-grad_i h . u_i >= -b / 2 (and the same for j). `share(rows, side, fraction, partner_u)` turns
-pair rows into one robot's rows: its term, `fraction` of the demand, and the partner's term
-moved to the bound where the partner's velocity is known. The local layer keeps its rows that
-way for a robot cut off from the base; a coordinator that owns only one end of a pair can do
-the same from the same rows.
+grad_i h . u_i >= -b / 2 (and the same for j). `share` turns pair rows into one robot's: its
+term, a fraction of the demand, the partner's term moved to the bound where its velocity is
+known: the local layer's rows for a robot cut off from the base, and a coordinator's that owns
+only one end of a pair.
 """
 
 from __future__ import annotations
@@ -30,6 +27,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from distrecon.control import barriers, unicycle
 from distrecon.control.qp import QPError, QPProblem, QPSolution, Rows, Solver, cbf_rows, single_rows, solve, split_violated
@@ -70,13 +68,11 @@ def polygon_normals(sides: int) -> np.ndarray:
     return np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
 
-def wall_gain(gamma: float, class_k: str, rate: float | None) -> float:
-    """The walls' gain (1/s): linear barriers on each coordinate, at the safety gamma (linear
-    form) or 1 (cubic), capped at the loop rate (Hz; None: not known) so a tick cannot
-    overshoot a wall (gamma dt <= 1; 1 / (2 dt) for the cubic form)."""
-    if class_k == "linear":
-        return gamma if rate is None else min(gamma, rate)
-    return 1.0 if rate is None else 0.5 * rate
+def pairs_within(p: np.ndarray, radius: float) -> np.ndarray:
+    """(P, 2) int, i < j: the pairs of points p (N, 2) m at most `radius` (m) apart, in
+    lexicographic order (a KD-tree)."""
+    pairs = cKDTree(p).query_pairs(radius, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
 def pair_cull(vmax: float, radius: float, gamma: float, class_k: str) -> float:
@@ -126,8 +122,14 @@ class Geometry:
         radii = np.asarray(obstacle_radii, dtype=float).reshape(-1) + safety_radius / 2 + l
         cull = np.array([barriers.cull_distance(vmax, r, gamma, class_k) if math.isfinite(vmax) else math.inf
                          for r in radii])
+        # the walls: linear barriers at the safety gamma (1 for the cubic form), capped at the
+        # loop rate (Hz, None: not known) so a tick cannot overshoot a wall
+        if class_k == "linear":
+            wall_gamma = gamma if rate is None else min(gamma, rate)
+        else:
+            wall_gamma = 1.0 if rate is None else 0.5 * rate
         return cls(r_safe, gamma, class_k, vmax, pair_cull(vmax, r_safe, gamma, class_k), safety_radius / 2 + l,
-                   wall_gain(gamma, class_k, rate), arena, np.asarray(obstacle_centers, dtype=float).reshape(-1, 2),
+                   wall_gamma, arena, np.asarray(obstacle_centers, dtype=float).reshape(-1, 2),
                    radii, cull, speed_bound, int(polygon_sides), polygon_normals(int(polygon_sides)), wheels,
                    RECOVERY_WEIGHT * slack_weight)
 
@@ -156,7 +158,7 @@ def safety_rows(geo: Geometry, pairs: np.ndarray, d: np.ndarray, h: np.ndarray) 
     """dh_s + kappa(h_s) >= 0 (paper eq. 2) on pairs (P, 2) with offsets d = p_i - p_j (P, 2) m
     and barrier values h (P,) m^2 (the caller's radii): grad_i = 2 d, grad_j = -2 d. A pair
     already inside its radius (h < 0) gets a slacked recovery row (`qp.split_violated`)."""
-    rows = cbf_rows("safety", pairs, (2.0 * d, -2.0 * d), barriers.class_k(h, geo.gamma, geo.class_k))
+    rows = cbf_rows("safety", pairs, barriers.safety_grad(None, pairs, d), barriers.class_k(h, geo.gamma, geo.class_k))
     return split_violated(rows, h, geo.recovery_weight)
 
 
@@ -226,37 +228,30 @@ def wheel_rows(geo: Geometry, poses: np.ndarray, mask: np.ndarray | None = None,
     return [single_rows("wheel", idx[which], coef, -w, w)]
 
 
-def wall_bounds(p: np.ndarray, x: tuple[float, float], y: tuple[float, float], gamma: float, margin: float,
-                recovery_weight: float) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
-    """The arena walls [x0, x1] x [y0, y1] (m) as linear CBFs on each coordinate of the control
-    points p (N, 2), kept `margin` (m) inside, gain gamma (1/s): bounds (lo, hi) on u (N, 2, m/s).
-    A wall a control point is already beyond would exclude u = 0: that bound is relaxed to admit 0
-    and becomes a slacked recovery row (kind "wall", weight recovery_weight) instead."""
-    lo = -gamma * ((p - (x[0], y[0])) - margin)
-    hi = gamma * ((x[1] - margin, y[1] - margin) - p)
-    rows = []
-    if not ((lo > 0).any() or (hi < 0).any()):  # every control point inside: no recovery row
-        return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
-    for bound, sign in ((lo, 1.0), (hi, -1.0)):  # sign * u_axis >= sign * bound
-        out = np.argwhere(sign * bound > 0)  # (robot, axis) pairs beyond a wall
-        if len(out):
-            coef = np.zeros((len(out), 2))
-            coef[np.arange(len(out)), out[:, 1]] = sign
-            rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
-                             sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
-                             weight=recovery_weight))
-    return np.minimum(lo, 0.0), np.maximum(hi, 0.0), rows
-
-
 def bounds(geo: Geometry, p: np.ndarray, a: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
-    """Bounds on u (N, 2) m/s: the arena walls (`wall_bounds`, none without an arena)
-    intersected with the box speed bound |u_x|, |u_y| <= a_i / sqrt 2 (a: (N,) m/s) when the
-    geometry has one. Returns (x_l, x_u, the walls' recovery rows)."""
+    """Bounds (x_l, x_u) on u (N, 2) m/s and the walls' recovery rows: the arena walls as linear
+    CBFs on each coordinate of the control points p (N, 2), kept wall_margin inside at gain
+    wall_gamma (none without an arena), intersected with the box speed bound |u_x|, |u_y| <=
+    a_i / sqrt 2 (a: (N,) m/s) when the geometry has one. A wall a control point is already
+    beyond would exclude u = 0: that bound is relaxed to admit 0 and becomes a slacked recovery
+    row (kind "wall") instead."""
+    rows: list[Rows] = []
     if geo.arena is None:
-        lo, hi, rows = np.full((len(p), 2), -np.inf), np.full((len(p), 2), np.inf), []
+        lo, hi = np.full((len(p), 2), -np.inf), np.full((len(p), 2), np.inf)
     else:
-        lo, hi, rows = wall_bounds(p, geo.arena[0], geo.arena[1], geo.wall_gamma, geo.wall_margin,
-                                   geo.recovery_weight)
+        (x0, x1), (y0, y1) = geo.arena
+        lo = -geo.wall_gamma * ((p - (x0, y0)) - geo.wall_margin)
+        hi = geo.wall_gamma * ((x1 - geo.wall_margin, y1 - geo.wall_margin) - p)
+        if (lo > 0).any() or (hi < 0).any():  # a control point beyond a wall: a recovery row
+            for bound, sign in ((lo, 1.0), (hi, -1.0)):  # sign * u_axis >= sign * bound
+                out = np.argwhere(sign * bound > 0)  # (robot, axis) pairs beyond a wall
+                if len(out):
+                    coef = np.zeros((len(out), 2))
+                    coef[np.arange(len(out)), out[:, 1]] = sign
+                    rows.append(Rows("wall", out[:, 0], np.full(len(out), -1), coef, np.zeros((len(out), 2)),
+                                     sign * bound[out[:, 0], out[:, 1]], np.full(len(out), np.inf), True,
+                                     weight=geo.recovery_weight))
+        lo, hi = np.minimum(lo, 0.0), np.maximum(hi, 0.0)
     if geo.speed_bound == "box":
         half = a[:, None] / math.sqrt(2.0)
         lo, hi = np.maximum(lo, -half), np.minimum(hi, half)
@@ -308,13 +303,6 @@ class Outcome:
     def ok(self) -> bool:
         """The joint solve succeeded (no fallback)."""
         return self.solution is not None and self.solution.ok
-
-    @property
-    def failed_problem(self) -> QPProblem | None:
-        """The problem the solver failed on or refused, for replay (None if it solved)."""
-        if self.error is not None:
-            return self.error.problem
-        return None if self.ok else self.solution.problem
 
 
 def solve_with_fallback(problem: QPProblem, *, dense: bool, dense_max: int = 0, solver: Solver | None = None,

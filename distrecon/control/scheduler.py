@@ -91,13 +91,11 @@ class EdgeStatus:
 
 def advance(e: EdgeStatus, t: float, h: float, in_range: bool, trigger: bool, dwell: float,
             law: ReconnectionLaw | None, released: bool = False) -> list[str]:
-    """One tick of edge e's life cycle at time t (s), the one rule the scheduler and the
-    library's reconnection filter share: a waiting edge in range (and apart first, cyclic mode)
-    is connected without a trigger; else, if `trigger` (the caller's rule: the weight or
-    t_max_trigger, or a trigger time), it becomes active with tau = t, h_tau = h (h_c now, m^2)
-    and Tp = law.tp(h_tau); an active edge in range is connected; a connected edge is done once
-    `released` or `dwell` s after its contact. Returns the transitions made, in order
-    ("connected", "trigger", "done")."""
+    """One tick at time t (s) of edge e's life cycle (the scheduler's and the library's
+    reconnection filter's): waiting and in range (apart first) -> connected; waiting and
+    `trigger` (the caller's rule) -> active, tau = t, h_tau = h (h_c, m^2), Tp = law.tp(h_tau);
+    active and in range -> connected; connected and `released` or `dwell` s on -> done.
+    Returns the transitions made, in order ("connected", "trigger", "done")."""
     out = []
     if e.state == WAITING and in_range and e.apart:
         e.state, e.connected_at = CONNECTED, t
@@ -221,15 +219,11 @@ class Scheduler:
                 (by_weight or t + dt > win.t_max_trigger - 1e-9)
             exchanged = released is not None and released[k]
             for kind in advance(e, t, float(h[k]), bool(connected[k]), trigger, dwell, self.law, exchanged):
-                event = {"kind": kind, "window": win.index, "edge": list(e.edge), "t": t}
-                if kind == "trigger":
-                    event.update(h=e.h_tau, tp=e.tp, weight=e.weight, forced=not by_weight,
-                                 beyond_reach=-e.h_tau > self._h_reach + 1e-9)
-                elif kind == "connected":
-                    event["triggered"] = e.tau is not None
-                else:
-                    event["by"] = "exchange" if exchanged else "dwell"
-                events.append(event)
+                events.append({"kind": kind, "window": win.index, "edge": list(e.edge), "t": t, **(
+                    {"h": e.h_tau, "tp": e.tp, "weight": e.weight, "forced": not by_weight,
+                     "beyond_reach": -e.h_tau > self._h_reach + 1e-9} if kind == "trigger" else
+                    {"triggered": e.tau is not None} if kind == "connected" else
+                    {"by": "exchange" if exchanged else "dwell"})})
         return events
 
     def _may_trigger(self, k: int) -> bool:
@@ -255,6 +249,3 @@ class Scheduler:
                 e.state = WAITING  # an old record without its trigger: let it trigger again
             if e.state == CONNECTED and e.connected_at is None:
                 e.state = DONE
-
-    def in_state(self, state: str) -> list[EdgeStatus]:
-        return [e for e in self.edges if e.state == state]
