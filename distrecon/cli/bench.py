@@ -70,6 +70,7 @@ def cmd_bench(args) -> int:
 
 def _shards(args) -> dict:
     """`bench shards`: the input checked before any work (one line, exit 2), progress on stderr."""
+    from distrecon.control import shards as S
     from distrecon.studies import shards
 
     sizes, counts = args.sizes or list(shards.SIZES), args.shards or list(shards.SHARDS)
@@ -91,7 +92,8 @@ def _shards(args) -> dict:
               f"{c['safety']['min_pair_distance_m']:.3f} m ({c['ticks']} ticks, {c['wall_s']:.1f} s)",
               file=sys.stderr, flush=True)
 
-    return shards.bench(sizes=sizes, shards=counts, ticks=args.ticks, progress=progress)
+    splits = _known("splits", args.split, S.SPLITS) if args.split else ["half"]
+    return shards.bench(sizes=sizes, shards=counts, ticks=args.ticks, splits=splits, progress=progress)
 
 
 def _known(what: str, given, known) -> list[str]:
@@ -123,6 +125,8 @@ def add(sub) -> None:
                    "100,1000,5000,10000)")
     p.add_argument("--shards", type=a.csv(int), help="shards: sub-team counts M (default 1,2,4,8,16,64; a cell "
                    "runs only where N / M >= 20)")
+    p.add_argument("--split", type=a.csv(str), help="shards: how a row across the cut is split, half (the "
+                   "issue's rule, default), nominal (around the nominal velocities), or both: half,nominal")
     p.add_argument("--ticks", type=int, help="shards: control ticks per cell (default 20 up to 1,000 robots, "
                    "fewer above: 20000 / N, at least 3)")
     p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")

@@ -220,12 +220,49 @@ def _take(rows: Rows, mask: np.ndarray) -> Rows:
                 rows.upper[mask], rows.slacked, None if rows.tag is None else rows.tag[mask], rows.weight)
 
 
-def cut_share(rows: Rows, side: int) -> Rows:
-    """The share of pair rows kept by the robot on `side` (0: i, 1: j) when the other robot is
-    in another shard: its own term with half of each bound, a_i . u_i >= b / 2 (and <= upper / 2
-    for a two-sided row), slack and weight kept. The two sides' shares add up to the row."""
-    mine = share(rows, side, HALF)  # rows.py: the one share rule (the local layer's too)
-    return replace(mine, upper=HALF * rows.upper)
+SPLITS = ("half", "nominal")
+
+
+def cut_share(rows: Rows, side: int, u_nom: np.ndarray | None = None) -> Rows:
+    """The share of pair rows a_i . u_i + a_j . u_j >= b (<= upper) kept by the robot on `side`
+    (0: i, 1: j) when the other robot is in another shard; slack and weight kept. The two
+    sides' shares add up to the row, so any u_i, u_j meeting both meet it.
+
+    u_nom None ("half", the issue's rule): its own term with half of each bound,
+    a_i . u_i >= b / 2 (`rows.share`, the local layer's rule).
+    u_nom (N, 2) m/s, the team's nominal velocities ("nominal"): the bound split around the
+    nominal, with t_i = a_i . u_nom_i and r = t_i + t_j - b the nominal's margin (negative: its
+    deficit), b_i = t_i - w_i r, w_i = |a_i|^2 / (|a_i|^2 + |a_j|^2) (1/2 for the pair
+    barriers, where a_j = -a_i), clipped to [min(b, 0), max(b, 0)], and b_j = b - b_i. A row the
+    nominal meets asks neither robot to leave its nominal; one it misses asks each for what the
+    joint QP would ask of it were the row alone (u = u_nom + lambda a, lambda = -r / (|a_i|^2 +
+    |a_j|^2)). The clip keeps both shares between 0 and b: a row that admits u = 0 (a barrier
+    that holds, b <= 0) has shares that admit it too, so a shard's hard rows stay feasible as
+    the joint's do (without it a robot fleeing its neighbour's nominal was asked to move away
+    at all costs: measured, a shard took slack where the joint took none). Both shards must be
+    given the same u_nom of the pair (the neighbour's stamped nominal). A two-sided row is
+    split the same way on each bound (the clip on each bound's own sign)."""
+    if u_nom is None:
+        mine = share(rows, side, HALF)  # rows.py: the one share rule (the local layer's too)
+        return replace(mine, upper=HALF * rows.upper)
+    u_nom = np.asarray(u_nom, dtype=float)
+    ti = np.einsum("ij,ij->i", rows.coef_i, u_nom[rows.i])
+    tj = np.einsum("ij,ij->i", rows.coef_j, u_nom[rows.j])
+    ni, nj = np.einsum("ij,ij->i", rows.coef_i, rows.coef_i), np.einsum("ij,ij->i", rows.coef_j, rows.coef_j)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        wi = np.where(ni + nj > 0, ni / (ni + nj), HALF)
+
+    def split(bound):
+        finite = np.isfinite(bound)
+        b = np.where(finite, bound, 0.0)
+        bi = np.clip(ti - wi * (ti + tj - b), np.minimum(b, 0.0), np.maximum(b, 0.0))
+        return np.where(finite, bi if side == 0 else b - bi, bound)
+
+    me = rows.i if side == 0 else rows.j
+    coef = rows.coef_i if side == 0 else rows.coef_j
+    n = len(me)
+    return Rows(rows.kind, me, np.full(n, -1), coef, np.zeros((n, 2)), split(rows.lower), split(rows.upper),
+                rows.slacked, rows.tag, rows.weight)
 
 
 def _renumber(rows: Rows, local: np.ndarray) -> Rows:
@@ -233,12 +270,14 @@ def _renumber(rows: Rows, local: np.ndarray) -> Rows:
     return replace(rows, i=local[rows.i], j=j)
 
 
-def shard_rows(rows: list[Rows], owner: np.ndarray, shard: int) -> tuple[np.ndarray, list[Rows], int, int]:
+def shard_rows(rows: list[Rows], owner: np.ndarray, shard: int,
+               u_nom: np.ndarray | None = None) -> tuple[np.ndarray, list[Rows], int, int]:
     """Shard `shard`'s rows of a tick's joint rows (`qp.Rows`, global robot indices), with the
     robots' shards owner (N,) int: (its robots ascending, its rows in local indices, rows
     shared across the cut, rows kept whole). Group by group, in the joint order: the rows all
     inside the shard, then the shares of the rows whose i is inside, then of those whose j
-    is; rows with no robot in the shard are not this shard's."""
+    is; rows with no robot in the shard are not this shard's. u_nom: (N, 2) m/s for the
+    "nominal" split of `cut_share` (None: "half")."""
     owner = np.asarray(owner, dtype=np.int64)
     mine = owner == shard
     robots = np.flatnonzero(mine)
@@ -259,7 +298,7 @@ def shard_rows(rows: list[Rows], owner: np.ndarray, shard: int) -> tuple[np.ndar
         parts = [(_take(r, whole), None), (_take(r, in_i & ~in_j), 0), (_take(r, ~in_i & pair & in_j), 1)]
         for part, side in parts:
             if len(part):
-                out.append(_renumber(part if side is None else cut_share(part, side), local))
+                out.append(_renumber(part if side is None else cut_share(part, side, u_nom), local))
                 if side is None:
                     inside += len(part)
                 else:
@@ -268,11 +307,13 @@ def shard_rows(rows: list[Rows], owner: np.ndarray, shard: int) -> tuple[np.ndar
 
 
 def shard_problem(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarray, owner: np.ndarray,
-                  shard: int) -> ShardProblem:
+                  shard: int, split: str = "half") -> ShardProblem:
     """Shard `shard`'s part of one tick: u_nom, x_l, x_u (N, 2) m/s of the whole team, the
-    joint rows, the robots' shards owner (N,). Its QP is `QPAssembler.build(sp.u_nom, sp.rows,
-    sp.x_l, sp.x_u, slack_weight)`."""
-    robots, shard_r, cut, inside = shard_rows(rows, owner, shard)
+    joint rows, the robots' shards owner (N,), how rows across the cut are split (`SPLITS`,
+    `cut_share`). Its QP is `QPAssembler.build(sp.u_nom, sp.rows, sp.x_l, sp.x_u, slack_weight)`."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
+    robots, shard_r, cut, inside = shard_rows(rows, owner, shard, u_nom if split == "nominal" else None)
     pick = lambda a: np.asarray(a, dtype=float).reshape(-1, 2)[robots]  # noqa: E731
     return ShardProblem(int(shard), robots, shard_r, pick(u_nom), pick(x_l), pick(x_u), cut, inside)
 

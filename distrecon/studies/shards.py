@@ -93,8 +93,9 @@ def _min_pair(xy: np.ndarray) -> float:
     return float(d[:, 1].min())
 
 
-def cell(world, m: int, ticks: int, band: float = S.BAND) -> dict:
-    """One (N, M) cell: `ticks` closed-loop ticks of `world` driven by the sharded commands."""
+def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -> dict:
+    """One (N, M) cell: `ticks` closed-loop ticks of `world` driven by the sharded commands,
+    rows across the cut split by `split` (control.shards.cut_share)."""
     from distrecon.control.controller import Controller
     from distrecon.control.patrol import team_routes, team_step
     from distrecon.engines.kinematic import KinematicWorld
@@ -110,6 +111,7 @@ def cell(world, m: int, ticks: int, band: float = S.BAND) -> dict:
     part = None
     cut_ms, asm_ms, solve_ms, tick_ms, est_ms, slowest = [], [], [], [], [], []
     joint_rows_ms, joint_solve_ms = [], []
+    slack_j, slack_s = [], []
     dev_j, dev_s, cost_j, cost_s, boundary_diff, interior_diff = [], [], [], [], [], []
     rows_cut, rows_total, shard_rows, moved, failures, violations, joint_fail = [], [], [], 0, 0, 0, 0
     min_pair = _min_pair(sim.poses[:, :2])
@@ -133,9 +135,10 @@ def cell(world, m: int, ticks: int, band: float = S.BAND) -> dict:
         u = np.zeros((n, 2))
         boundary = np.zeros(n, bool)
         this_tick = []
+        slack_here = 0.0
         for s in range(m):
             start = time.perf_counter()
-            sp = S.shard_problem(nom, rows, x_l, x_u, part.owner, s)
+            sp = S.shard_problem(nom, rows, x_l, x_u, part.owner, s, split)
             mid = time.perf_counter()
             prob = assemblers[s].build(sp.u_nom, sp.rows, sp.x_l, sp.x_u, w)
             built = time.perf_counter()
@@ -146,6 +149,7 @@ def cell(world, m: int, ticks: int, band: float = S.BAND) -> dict:
             end = time.perf_counter()
             if sol.ok:
                 u[sp.robots] = sol.u
+                slack_here += float(sol.slack[~prob.recovery_mask()].sum())
             else:
                 failures += 1  # its robots brake (zero velocity), as the controller's fallback does
             for r in sp.rows:
@@ -160,6 +164,8 @@ def cell(world, m: int, ticks: int, band: float = S.BAND) -> dict:
             shard_rows.append(rows_here)
             est_ms.append((end - mid) * 1e3 + step.assemble_ms * rows_here / max(total, 1))
         slowest.append(max(this_tick))
+        slack_j.append(step.slack_total)
+        slack_s.append(slack_here)
         violations += _hard_violations(ctrl.last_problem, u)
         dj, ds = np.linalg.norm(u_joint - nom, axis=1), np.linalg.norm(u - nom, axis=1)
         dev_j.append(float(dj.mean()))
@@ -206,20 +212,27 @@ def cell(world, m: int, ticks: int, band: float = S.BAND) -> dict:
             "qp_cost_vs_joint_percent": pct(float(np.sum(cost_s)), float(np.sum(cost_j))),
             "boundary_robots_mean_command_difference": float(np.mean(boundary_diff)) if boundary_diff else 0.0,
             "interior_robots_mean_command_difference": float(np.mean(interior_diff)) if interior_diff else 0.0,
-            "boundary_robot_ticks": len(boundary_diff)},
+            "boundary_robot_ticks": len(boundary_diff),
+            # reconnection and hold slack (row units, summed over the ticks): a deviation bought with
+            # slack is a demand not met
+            "slack_joint": float(np.sum(slack_j)), "slack_sharded": float(np.sum(slack_s))},
         "safety": {"joint_hard_rows_broken_by_sharded_commands": violations,
                    "min_pair_distance_m": min_pair, "safety_radius_m": r_s,
                    "ok": bool(violations == 0 and min_pair >= r_s - 1e-6 and failures == 0)},
     }
 
 
-def bench(sizes=SIZES, shards=SHARDS, ticks: int | None = None, band: float = S.BAND, progress=None) -> dict:
-    """Every cell (N, M) with N / M >= MIN_PER_SHARD; `ticks` per cell (None: `default_ticks`).
+def bench(sizes=SIZES, shards=SHARDS, ticks: int | None = None, band: float = S.BAND, splits=("half",),
+          progress=None) -> dict:
+    """Every cell (N, M) with N / M >= MIN_PER_SHARD, once per split of the rows across the cut
+    (`control.shards.SPLITS`; cells keyed "N=... M=..." for "half", "N=... M=... nominal"
+    otherwise); `ticks` per cell (None: `default_ticks`).
     progress(key, cell) is called after each cell."""
     out = {"machine": {"cpus": __import__("os").cpu_count()},
            "scene": "world.generate.patrol_world(N, seed=1): unicycles on a jittered 2.2 m grid, kinematic engine",
-           "method": __doc__.split("\n\n", 1)[1].strip(), "band_m": band, "cells": {}, "skipped": {},
-           "targets": [dict(t) for t in TARGETS]}
+           "method": __doc__.split("\n\n", 1)[1].strip(), "band_m": band, "splits": list(splits), "cells": {}, "skipped": {},
+           "targets": [{**t, "cell": t["cell"] if split == "half" or t["cell"] == "every cell" else f"{t['cell']} {split}"}
+                       for split in splits for t in TARGETS if split == splits[0] or t["cell"] != "every cell"]}
     for n in sizes:
         world = None
         for m in shards:
@@ -229,11 +242,13 @@ def bench(sizes=SIZES, shards=SHARDS, ticks: int | None = None, band: float = S.
                 continue
             world = world or _world(n)
             k = ticks or default_ticks(n)
-            start = time.perf_counter()
-            c = out["cells"][key] = cell(world, m, k, band)
-            c["wall_s"] = time.perf_counter() - start
-            if progress:
-                progress(key, c)
+            for split in splits if m > 1 else ("half",):  # one shard: nothing to split
+                name = key if split == "half" else f"{key} {split}"
+                start = time.perf_counter()
+                c = out["cells"][name] = cell(world, m, k, band, split)
+                c["split"], c["wall_s"] = split, time.perf_counter() - start
+                if progress:
+                    progress(name, c)
     for t in out["targets"]:
         t.update(_verdict(out["cells"], t))
     return out

@@ -102,19 +102,23 @@ def random_rows(rng, n, count, kind="safety", slacked=False, two_sided=False):
                 np.arange(count), 7.0 if slacked else None)
 
 
-@settings(max_examples=80, deadline=None)
-@given(st.integers(0, 2**31 - 1), st.integers(2, 12), st.integers(1, 4), st.booleans(), st.booleans())
-def test_the_two_shares_add_up_to_the_joint_row_for_any_velocities_meeting_them(seed, n, m, slacked, two_sided):
+@settings(max_examples=120, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(2, 12), st.integers(1, 4), st.booleans(), st.booleans(),
+       st.sampled_from(S.SPLITS))
+def test_the_two_shares_add_up_to_the_joint_row_for_any_velocities_meeting_them(seed, n, m, slacked, two_sided,
+                                                                               split):
     """For every cut row: the shares' coefficients are the row's own on each side and their
-    bounds add up to the row's exactly, so any u_i, u_j (and slacks) meeting both shares meet
-    the row: checked on random velocities projected onto the shares."""
+    bounds add up to the row's (exactly for the half split, to rounding for the nominal one),
+    so any u_i, u_j (and slacks) meeting both shares meet the row: checked on random
+    velocities projected onto the shares. A row that admits u = 0 has shares that do too."""
     rng = np.random.default_rng(seed)
     m = min(m, n)
     rows = random_rows(rng, n, 20, "reconnect" if slacked else "safety", slacked, two_sided)
     owner = rng.integers(0, m, n)
+    u_nom = rng.normal(size=(n, 2)) * rng.choice([0.0, 1.0, 100.0]) if split == "nominal" else None
     shares = {}  # (joint row tag, robot) -> (coef, lower, upper, slacked, weight)
     for shard in range(m):
-        robots, out, cut, inside = S.shard_rows([rows], owner, shard)
+        robots, out, cut, inside = S.shard_rows([rows], owner, shard, u_nom)
         for r in out:
             for k in range(len(r)):
                 if r.j[k] < 0:  # a share: its robot in global indices
@@ -125,7 +129,14 @@ def test_the_two_shares_add_up_to_the_joint_row_for_any_velocities_meeting_them(
     for k in cross:
         a, b = shares[(k, int(rows.i[k]))], shares[(k, int(rows.j[k]))]
         assert np.array_equal(a[0], rows.coef_i[k]) and np.array_equal(b[0], rows.coef_j[k])
-        assert a[1] + b[1] == rows.lower[k] and a[2] + b[2] == rows.upper[k]  # halves add up exactly
+        if split == "half":
+            assert a[1] + b[1] == rows.lower[k] and a[2] + b[2] == rows.upper[k]  # halves add up exactly
+        else:
+            assert a[1] + b[1] == pytest.approx(rows.lower[k], rel=1e-12, abs=1e-12)
+            assert not two_sided or a[2] + b[2] == pytest.approx(rows.upper[k], rel=1e-12, abs=1e-12)
+            assert two_sided or a[2] == b[2] == np.inf
+        if rows.lower[k] <= 0:
+            assert a[1] <= 0 and b[1] <= 0  # u = 0 meets both shares of a row it meets
         assert a[3] == b[3] == slacked and a[4] == b[4] == rows.weight
         # velocities meeting both shares (a random u moved onto each share's half-plane)
         for _ in range(5):
@@ -223,8 +234,8 @@ def test_a_sharded_closed_loop_breaks_no_joint_hard_row_and_keeps_r_s():
     from distrecon.studies import shards as study
 
     world = study._world(60)
-    for m in (1, 3):
-        c = study.cell(world, m, ticks=4)
+    for m, split in ((1, "half"), (3, "half"), (3, "nominal")):
+        c = study.cell(world, m, ticks=4, split=split)
         assert c["safety"]["ok"] and c["safety"]["joint_hard_rows_broken_by_sharded_commands"] == 0
         assert c["robots_per_shard"]["max"] - c["robots_per_shard"]["min"] <= 1
         if m == 1:
@@ -238,6 +249,7 @@ def test_a_sharded_closed_loop_breaks_no_joint_hard_row_and_keeps_r_s():
     (["--shards", "0"], "--shards must be at least 1"),
     (["--sizes", "1"], "--sizes must be 2 to"),
     (["--ticks", "0"], "--ticks must be 1 to"),
+    (["--split", "thirds"], "unknown splits thirds"),
 ])
 def test_bad_bench_shards_input_is_one_line_and_exit_2(argv, expected, capsys):
     from distrecon.cli import main
