@@ -255,7 +255,7 @@ def kept_real_time(ticks: int, solved: int, sent: int, expired: int, max_share: 
     their robot after their valid_until. The loop kept real time when neither the share of
     ticks unsolved nor that of commands expired exceeds max_share (runtime.max_unsolved_share)."""
     unsolved = max(0, ticks - solved) / ticks if ticks > 0 else 0.0
-    expired_share = min(expired, sent) / sent if sent > 0 else 0.0
+    expired_share = min(max(expired, 0), sent) / sent if sent > 0 else 0.0  # a counter is any int a peer sent
     return {"unsolved_share": unsolved, "expired_share": expired_share,
             "kept_real_time": bool(unsolved <= max_share and expired_share <= max_share)}
 

@@ -169,6 +169,7 @@ def test_a_robot_unobserved_to_the_end_qualifies_the_safety_verdict(tmp_path):
     (0, 0, 0, 0, 0.25, 0.0, 0.0, True),                 # nothing due (a run that ended at once)
     (50, 60, 100, 0, 0.0, 0.0, 0.0, True),              # repeated ticks do not make the share negative
     (50, 0, 0, 0, 0.9, 1.0, 0.0, False),                # no tick solved at all
+    (100, 100, 500, -10**15, 0.25, 0.0, 0.0, True),     # a negative counter (a peer's) counts as none
 ])
 def test_the_real_time_verdict_known_answers(ticks, solved, sent, expired, share, unsolved_share, expired_share,
                                              kept):
