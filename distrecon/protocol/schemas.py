@@ -90,7 +90,8 @@ class Limits:
     n_robots: the length of per-robot lists (None: any up to max_list). max_seq: sequence
     numbers and ticks. max_time: |stamp| and times inside messages, s. max_position: |x|, |y|,
     m. max_speed: |velocities| in states, nominals and commands, m/s or rad/s. max_count:
-    data item counts and indices. max_list: list lengths. max_text: string lengths.
+    data item counts and indices. max_list: list lengths. max_text: string lengths. max_edges:
+    the union graph's edges (None: any up to max_list), what a tick's edges and events are bounded by.
     """
 
     n_robots: int | None = None
@@ -102,6 +103,7 @@ class Limits:
     max_list: int = 100_000
     max_text: int = 4096
     max_counters: int = 10_000
+    max_edges: int | None = None
 
     @classmethod
     def for_world(cls, world) -> "Limits":
@@ -113,7 +115,8 @@ class Limits:
         return cls(n_robots=world.n, max_seq=max(10 * world.ticks, 10**6), max_time=max(10.0 * world.duration, 1e5),
                    max_position=100.0 * extent + 100.0, max_speed=100.0 * max(r.speed_limit for r in world.robots) + 100.0,
                    max_count=items, max_list=max(100 * world.n, 10_000),
-                   max_counters=max(10_000, 8 * world.n * world.n))  # the channel counts per mesh pair
+                   max_counters=max(10_000, 8 * world.n * world.n),  # the channel counts per mesh pair
+                   max_edges=len(world.union_edges))
 
 
 FINITE = sys.float_info.max  # a bound that only inf and nan exceed
@@ -156,6 +159,8 @@ def _structs(lim: Limits) -> dict[str, type]:
     pos, t, v, secs = lim.max_position, lim.max_time, lim.max_speed, doc(num(lim.max_time), "s")
     seq, count, rid = integer(0, lim.max_seq), integer(0, lim.max_count), text(64)  # rid: a robot id
     ids, pair = bounded(rid, lim.n_robots), tuple[rid, rid]  # robots, an edge by its robots' ids
+    e, n = lim.max_edges, lim.n_robots  # a tick: at most one window_start, a trigger, connected, done per edge
+    (edges, events), pairs = (e, 1 + 3 * e) if e else (None, None), n * (n - 1) // 2 if n and n > 1 else None
     header = struct("Header", [("robot", doc(rid, "sender: a robot id or a role")), ("seq", seq), ("stamp", doc(
         num(t), "s: simulation time in lockstep, the sender's clock in realtime"))])
     since = Optional[tuple[integer(-1, lim.max_seq), num(t)]]  # [tick or -1, run time]
@@ -178,7 +183,7 @@ def _structs(lim: Limits) -> dict[str, type]:
     event = struct("Event", [  # a scheduler event (control.scheduler); its fields by kind
         ("kind", doc(text(64), "window_start, trigger, connected or done")), ("window", Optional[seq], None),
         ("edge", Optional[pair], None), ("t", Optional[secs], None), ("t_max_trigger", Optional[secs], None),
-        ("deadline", Optional[secs], None), ("required", Optional[bounded(pair)], None), ("lost", Optional[ids], None),
+        ("deadline", Optional[secs], None), ("required", Optional[bounded(pair, edges)], None), ("lost", Optional[ids], None),
         ("h", maybe, None), ("tp", maybe, None), ("weight", maybe, None), ("forced", Optional[bool], None),
         ("beyond_reach", Optional[bool], None), ("by", Optional[text(64)], None), ("triggered", Optional[bool], None)])
     prediction = struct("Prediction", [
@@ -208,8 +213,9 @@ def _structs(lim: Limits) -> dict[str, type]:
             ("partner", rid), ("tau", doc(num(t), "trigger time, s")), ("tp", doc(num(t, ge=0.0), "prescribed time, s")),
             ("point", doc(vec(pos, pos), "the partner's control point as last known, m"))]), lim.n_robots))],
         COORD_STATUS: [("tick", seq), ("policy", text()), ("window", Optional[window]), ("u_nom", per_robot(u2)),
-                       ("u", per_robot(u2)), ("qp", qp), ("edges", bounded(edge)),
-                       ("hold_edges", doc(bounded(pair), "edges held connected"), []), ("events", bounded(event)),
+                       ("u", per_robot(u2)), ("qp", qp), ("edges", bounded(edge, edges)),
+                       ("hold_edges", doc(bounded(pair, pairs), "pairs held connected"), []),
+                       ("events", bounded(event, events)),
                        ("stale", doc(ids, "robots planned around without a fresh state"), []),
                        ("missing_nominal", doc(ids, "robots with no nominal"), []),
                        ("prediction", Optional[prediction], None)],
@@ -645,29 +651,11 @@ _RejectedRecord = defstruct("Rejected", [  # a trace's /rejected record (protoco
     ("payload_base64", Annotated[str, Meta(description="its first bytes (at most 256)")])], forbid_unknown_fields=True)
 
 
-def _json_schemas(structs: dict[str, type]) -> dict[str, dict]:
-    """One self-contained JSON schema (draft 2020-12) per message: its Struct's, with the
-    definitions it refers to."""
-    refs, defs = msgspec.json.schema_components(list(structs.values()), ref_template="#/$defs/{name}")
-
-    def used(node, out: dict) -> dict:
-        if isinstance(node, dict):
-            for k, v in node.items():
-                if k == "$ref" and (name := v.rpartition("/")[2]) not in out:
-                    out[name] = defs[name]
-                    used(defs[name], out)
-                else:
-                    used(v, out)
-        elif isinstance(node, list):
-            for v in node:
-                used(v, out)
-        return out
-
-    out = {}
-    for name, ref in zip(structs, refs):
-        own = dict(defs[ref["$ref"].rpartition("/")[2]], title=name)
-        out[name] = {"$schema": "https://json-schema.org/draft/2020-12/schema", **own, "$defs": used(own, {})}
-    return out
+def _json_schema(name: str, struct: type) -> dict:
+    """A message's JSON schema (draft 2020-12): its Struct's, with the definitions it uses."""
+    defs = msgspec.json.schema(struct)["$defs"]
+    own = defs.pop(struct.__name__)
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **own, "title": name, "$defs": defs}
 
 
-JSON_SCHEMAS: dict[str, dict] = _json_schemas({**_ANY_WORLD, REJECTED: _RejectedRecord})
+JSON_SCHEMAS = {name: _json_schema(name, struct) for name, struct in {**_ANY_WORLD, REJECTED: _RejectedRecord}.items()}
