@@ -1,7 +1,7 @@
 """distrecon.filters: the functional safety and reconnection filters, pinned by known answers.
 
 Two robots heading at each other stop at R_s; a nominal that breaks no row comes back unchanged;
-the filter gives the coordinator's own answer (the same rows, the same QP); the reconnection
+the filter gives known answers (closed forms, and PIQP's pinned); the reconnection
 filter meets the prescribed time and its closed form (docs/design.md, section 7); unicycle
 commands respect the wheel limits; bad parameters name themselves.
 """
@@ -11,13 +11,11 @@ import math
 import numpy as np
 import pytest
 
-from distrecon.control.controller import Controller
 from distrecon.control.feasibility import reconnection_fraction
 from distrecon.control.laws import adaptive_tp, ft_bound
 from distrecon.control.unicycle import advance_team
 from distrecon.filters import (ACTIVE, DONE, FilterStatus, reconnection_filter, si_barrier_certificate,
                                uni_barrier_certificate)
-from distrecon.world import from_dict
 
 rng = np.random.default_rng(11)
 L, B, W = 0.1, 0.16, 1.6  # projection, track, wheel limit of the diffbot
@@ -53,64 +51,49 @@ def test_the_nominal_comes_back_unchanged_when_nothing_binds():
     assert np.array_equal(cmd, cmd_nom) and status.status == "nominal"
 
 
-def _world(n, dynamics):
-    """A world built in code with nothing to reconnect: safety rows only."""
-    robots = [{"id": f"r{k}", "start": [-4.0 + 2.0 * k, -3.0, 0.0], "dynamics": dynamics, "speed_limit": 1.0}
-              for k in range(n)]
-    data = {"duration": 10.0, "arena": {"x": [-5.0, 5.0], "y": [-4.0, 4.0],
-                                        "obstacles": [{"center": [0.0, 1.0], "radius": 0.5}]},
-            "communication": {"range": 2.5}, "safety": {"radius": 0.4, "gamma": 2.0}, "control": {"rate": 20.0},
-            "robots": robots}
-    if dynamics == "unicycle":
-        data["unicycle"] = {"projection": L, "track_width": B, "wheel_speed_limit": W}
-    return from_dict(data)
+ARENA, PILLAR = ((-5.0, 5.0), (-4.0, 4.0)), [((0.0, 1.0), 0.5)]
+# r0 and r1 0.6 m apart head-on, r2 1 m below the pillar's centre heading in, r3 0.05 m from the
+# right wall's margin heading out, r4 asking 1.5 sqrt 2 m/s at 45 degrees
+X = np.array([[-2.3, -2.0], [-1.7, -2.0], [0.0, 0.0], [4.75, 2.0], [2.0, -2.5]])
+U_NOM = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [1.0, 0.3], [1.5, 1.5]])
 
 
-def _scene(n):
-    """n robot centres in _world's arena, clear of each other (control points too), of the walls
-    and of the obstacle, crowded enough that rows bind: robot 1 near robot 0, robot 0 near the
-    obstacle."""
-    while True:
-        c = rng.uniform([-4.4, -3.4], [4.4, 3.4], size=(n, 2))
-        a = rng.uniform(0, 2 * np.pi)
-        c[0] = [0.0, 1.0] + (0.5 + 0.2 + 2 * L + 0.1 + rng.uniform(0, 0.3)) * np.array([np.cos(a), np.sin(a)])
-        c[1] = c[0] + rng.uniform(0.7, 1.0) * np.array([np.cos(a + 1.0), np.sin(a + 1.0)])
-        d = np.linalg.norm(c[:, None] - c[None], axis=2) + 9 * np.eye(n)
-        clear = np.linalg.norm(c - [0.0, 1.0], axis=1) >= 0.5 + 0.2 + 2 * L + 0.05
-        inside = np.all(np.abs(c) <= [4.5 - 0.2 - 2 * L, 3.5 - 0.2 - 2 * L], axis=1)
-        if d.min() >= 0.4 + 4 * L + 0.05 and clear.all() and inside.all():
-            return c
+def test_one_row_binding_is_the_projection_onto_it():
+    """No bound but the safety row: the answer is u_nom projected onto the half-space
+    a . u >= b, a = (grad_i h, grad_j h) = (2 d, -2 d), b = -gamma h (closed form)."""
+    safe = si_barrier_certificate(0.4, 2.0)
+    for _ in range(10):
+        x = rng.uniform(-1, 1, size=(2, 2))
+        d = x[0] - x[1]
+        if np.linalg.norm(d) < 0.5:
+            continue
+        u_nom = -2.0 * np.stack([d, -d]) + rng.normal(size=(2, 2))  # towards each other
+        a, b = np.concatenate([2 * d, -2 * d]), -2.0 * (d @ d - 0.16)
+        lam = max(0.0, (b - a @ u_nom.ravel()) / (a @ a))
+        u, status = safe(x, u_nom)
+        np.testing.assert_allclose(u.ravel(), u_nom.ravel() + lam * a, atol=1e-7)
+        assert status.ok and status.binding.get("safety", 0) == (lam > 0)
 
 
-@pytest.mark.parametrize("dynamics", ["single_integrator", "unicycle"])
-def test_the_filter_gives_the_coordinators_answer(dynamics):
-    """The same rows and the same QP as Controller.step, on crowded random scenes (pairs,
-    the obstacle and the walls binding)."""
-    world = _world(5, dynamics)
-    ctrl = Controller(world)
-    uni = dynamics == "unicycle"
-    arena = ((-5.0, 5.0), (-4.0, 4.0))
-    if uni:
-        safe = uni_barrier_certificate(0.4, 2.0, L, 1.0, track_width=B, wheel_speed_limit=W, arena=arena,
-                                       obstacles=[((0.0, 1.0), 0.5)], dt=0.05)
-    else:
-        safe = si_barrier_certificate(0.4, 2.0, 1.0, arena=arena, obstacles=[((0.0, 1.0), 0.5)], dt=0.05)
-    solved = 0
-    for k in range(8):
-        centres = _scene(5)
-        poses = np.column_stack([centres, rng.uniform(-np.pi, np.pi, 5) if uni else np.zeros(5)])
-        u_pt = rng.normal(size=(5, 2))  # control-point velocities, some beyond the speed bound
-        step = ctrl.step(0.05 * k, poses, u_pt)
-        if uni:
-            c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-            cmd_nom = np.column_stack([c * u_pt[:, 0] + s * u_pt[:, 1], (-s * u_pt[:, 0] + c * u_pt[:, 1]) / L])
-            out, status = safe(poses, cmd_nom)
-        else:
-            out, status = safe(centres, u_pt)
-        assert status.ok and not step.fallback
-        assert np.allclose(out, step.commands, atol=1e-5), (k, out, step.commands)
-        solved += status.status == "solved"
-    assert solved >= 4
+def test_the_filter_gives_the_known_answers():
+    """One scene, every kind of row binding once; the answers in closed form: the pair
+    (h = 0.6^2 - 0.4^2, -1.2 (u0x - u1x) >= -2 h: +-1/6 m/s), the pillar (h = 1 - 0.7^2:
+    u_y <= gamma h / 2 = 0.51), the wall (u_x <= gamma (4.8 - 4.75) = 0.1) and the speed
+    polygon (a 12-gon's vertex at 45 degrees: 1 m/s). Unicycles: PIQP's answers, pinned."""
+    si = si_barrier_certificate(0.4, 2.0, 1.0, arena=ARENA, obstacles=PILLAR, dt=0.05)
+    u, status = si(X, U_NOM)
+    known = [[1 / 6, 0.0], [-1 / 6, 0.0], [0.0, 0.51], [0.1, 0.3], [0.5 ** 0.5, 0.5 ** 0.5]]
+    np.testing.assert_allclose(u, known, atol=1e-8)
+    assert status.status == "solved" and status.binding == {"safety": 1, "obstacle": 1, "speed": 2}
+
+    uni = uni_barrier_certificate(0.4, 2.0, L, 1.0, track_width=B, wheel_speed_limit=W, arena=ARENA,
+                                  obstacles=PILLAR, dt=0.05)
+    poses = np.column_stack([X - [[L, 0.0], [-L, 0.0], [0.0, L], [L, 0.0], [0.0, 0.0]],
+                             [0.0, np.pi, np.pi / 2, 0.2, 0.7]])  # the same control points (but r4's)
+    cmd, status = uni(poses, np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 0.5], [1.0, 0.0], [1.5, 9.0]]))
+    piqp = [[0.0, 0.0], [0.0, 0.0], [0.36, 0.5], [-0.054629938618, 2.1378407230], [0.82022222657, 5.7204501465]]
+    np.testing.assert_allclose(cmd, piqp, atol=1e-7)
+    assert status.status == "solved" and status.binding == {"safety": 1, "obstacle": 1, "speed": 2, "wall": 1}
 
 
 def test_a_violated_start_is_recovered_not_refused():
