@@ -1,0 +1,199 @@
+"""ROS 2 over DDS with a real DDS stack (Cyclone DDS) on both sides, over loopback only.
+
+The DDS bus in-process: which publishers and subscriptions the bridge's endpoints match (a
+best-effort reader matches a reliable and a best-effort publisher alike), and the one line it
+gives for each way of not matching (another type name, a QoS policy, nothing there). The
+loopback-only config as Cyclone itself reads it (its own trace). And the done-when run: the
+fake DDS robots and `up lab3 --without world --clock realtime` with one DDS bridge per robot run
+lab3 to its end, safe and every window met, exit 0, with the robots' odometry reliable and then
+best effort; a robot whose type name or QoS cannot be matched fails its bridge in one line.
+
+Every participant runs in a DDS domain no one else on this host uses (dds_helpers.free_domain);
+processes are stopped by their process group, also when a test fails.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from dds_helpers import free_domain
+from runtime_helpers import WORLDS, UpRun, expected_code
+
+from distrecon.bridges.ros2 import codec as ros2
+
+dds = pytest.importorskip("distrecon.bridges.ros2.dds")  # the `dds` extra (in `test`)
+
+LAB3 = WORLDS / "lab3.toml"
+STORE = ros2.typestore()
+CMD = ros2.Topic("/r1/cmd_vel", ros2.TWIST_STAMPED, "dds").key(STORE)
+ODOM = ros2.Topic("/r1/odom", ros2.ODOMETRY, "dds").key(STORE)
+
+
+def wait_for(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while not (value := predicate()):
+        assert time.monotonic() < deadline, what
+        time.sleep(0.01)  # polling with a deadline
+    return value
+
+
+@pytest.mark.parametrize("reliability", ["reliable", "best_effort"])
+def test_the_bridges_reader_matches_a_reliable_or_a_best_effort_odometry_publisher(reliability):
+    got = []
+    domain = free_domain()
+    with dds.DdsBus(domain) as bridge, dds.DdsBus(domain, writer_qos=ros2.DdsQos(reliability=reliability)) as robot:
+        bridge.subscribe_absolute(ODOM, lambda key, payload, att: got.append(ros2.decode_odometry(STORE, payload)))
+        robot.subscribe_absolute(CMD, lambda key, payload, att: None)
+        bridge.publish_absolute(CMD, ros2.encode_twist_stamped(STORE, 0.0, 0.0, time.time()))
+        robot.publish_absolute(ODOM, ros2.encode_odometry(STORE, (0.0, 0.0, 0.0), (0.0, 0.0), time.time()))
+        assert bridge.wait_matched([CMD, ODOM], 10.0) is None
+        for k in range(5):
+            robot.publish_absolute(ODOM, ros2.encode_odometry(STORE, (k, 0.0, 0.0), (0.1, 0.0), 1.7e9 + k))
+        wait_for(lambda: any(m.stamp == 1.7e9 + 4 for m in got), 5.0, "odometry never came")
+        assert not bridge.problems() and not robot.problems()
+
+
+@pytest.mark.parametrize("robot_side,line", [
+    (dict(reader_qos=ros2.DdsQos(durability="transient_local")),
+     "a subscription on rt/r1/cmd_vel (geometry_msgs::msg::dds_::TwistStamped_) requests a DURABILITY this side "
+     "cannot match (this side offers reliable, volatile, keep last 10)"),
+    (dict(cmd_type=ros2.TWIST),
+     "the robot subscribes to rt/r1/cmd_vel as geometry_msgs::msg::dds_::Twist_, this side as "
+     "geometry_msgs::msg::dds_::TwistStamped_"),
+])
+def test_a_robot_the_bridge_cannot_match_is_told_in_one_line_at_once(robot_side, line):
+    domain = free_domain()
+    cmd_type = robot_side.pop("cmd_type", ros2.TWIST_STAMPED)
+    robot_cmd = ros2.Topic("/r1/cmd_vel", cmd_type, "dds").key(STORE)
+    with dds.DdsBus(domain) as bridge, dds.DdsBus(domain, **robot_side) as robot:
+        robot.subscribe_absolute(robot_cmd, lambda key, payload, att: None)
+        robot.publish_absolute(ODOM, ros2.encode_odometry(STORE, (0.0, 0.0, 0.0), (0.0, 0.0), time.time()))
+        bridge.subscribe_absolute(ODOM, lambda key, payload, att: None)
+        bridge.publish_absolute(CMD, ros2.encode_twist_stamped(STORE, 0.0, 0.0, time.time()))
+        t0 = time.monotonic()
+        told = bridge.wait_matched([CMD, ODOM], 20.0)
+        assert told is not None and told.startswith(line) and "\n" not in told, told
+        assert time.monotonic() - t0 < 10.0  # at once, not at the end of the wait
+
+
+def test_a_robot_whose_topics_never_appear_is_named_after_the_bounded_wait():
+    with dds.DdsBus(free_domain()) as bridge:
+        bridge.subscribe_absolute(ODOM, lambda key, payload, att: None)
+        bridge.publish_absolute(CMD, ros2.encode_twist_stamped(STORE, 0.0, 0.0, time.time()))
+        t0 = time.monotonic()
+        told = bridge.wait_matched([CMD, ODOM], 0.5)
+        assert 0.5 <= time.monotonic() - t0 < 2.0
+    assert told.startswith("no subscription of rt/r1/cmd_vel (geometry_msgs::msg::dds_::TwistStamped_); "
+                           "no publisher of rt/r1/odom (nav_msgs::msg::dds_::Odometry_) on DDS domain "), told
+
+
+def test_cyclone_itself_reads_the_loopback_config_as_loopback_only(tmp_path):
+    """Config-level: Cyclone's own trace of the config every test and local run uses selects the
+    loopback interface alone, its own address 127.0.0.1, multicast off, and discovery peers on
+    127.0.0.1 only. (Cyclone binds its receiving sockets to any address; it sends on the
+    selected interface only.)"""
+    trace = tmp_path / "cyclone.log"
+    config = ros2.LOOPBACK_CYCLONE_CONFIG.replace(
+        "</Domain>", f"<Tracing><Category>config,discovery</Category><OutputFile>{trace}</OutputFile></Tracing></Domain>")
+    with dds.DdsBus(free_domain(), config) as bus:
+        bus.publish_absolute(CMD, ros2.encode_twist_stamped(STORE, 0.0, 0.0, time.time()))
+    lines = trace.read_text().splitlines()
+    selected = [line.split("selected interfaces: ")[1] for line in lines if "selected interfaces: " in line]
+    assert len(selected) == 1 and selected[0].startswith("lo ") and "," not in selected[0], selected
+    assert [line.split("ownip: ")[1] for line in lines if "ownip: " in line] == ["udp/127.0.0.1"]
+    assert any("Domain/General/AllowMulticast/#text: false {" in line for line in lines)
+    peers = [line.split("add_peer_address: add ")[1] for line in lines if "add_peer_address: add " in line]
+    assert peers and all(p.startswith("udp/127.0.0.1:") for p in peers), peers
+
+
+# --- the done-when run: lab3 over DDS, in real time -----------------------------------------------
+
+
+class Robots:
+    """Fake DDS robots and their DDS bridges, each in its own process group, stopped by PID."""
+
+    def __init__(self, log_dir: Path):
+        self.log_dir, self.procs = log_dir, {}
+
+    def start(self, name: str, *argv: str) -> subprocess.Popen:
+        with open(self.log_dir / f"{name}.log", "wb") as log:
+            self.procs[name] = subprocess.Popen([sys.executable, "-m", "distrecon", *argv], stdout=log,
+                                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                                start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        return self.procs[name]
+
+    def log(self, name: str) -> str:
+        return (self.log_dir / f"{name}.log").read_text(errors="replace")
+
+    def stop(self) -> None:
+        for sig, grace in ((signal.SIGINT, 8.0), (signal.SIGKILL, 5.0)):
+            running = [p for p in self.procs.values() if p.poll() is None]
+            for p in running:
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + grace
+            for p in running:
+                try:
+                    p.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    pass
+
+
+@pytest.mark.slow
+@pytest.mark.realtime
+@pytest.mark.parametrize("odom_reliability", ["reliable", "best_effort"])
+def test_lab3_runs_to_its_end_in_real_time_with_dds_robots(odom_reliability, tmp_path):
+    domain, run = str(free_domain()), f"dds-lab3-{os.getpid()}-{odom_reliability}"
+    robots = Robots(tmp_path)
+    try:
+        with UpRun("lab3.toml", tmp_path / "run", "--without", "world", "--clock", "realtime", "--run", run,
+                   "--no-report") as up:
+            hub = up.manifest()["hub"]
+            for r in ("r1", "r2", "r3"):
+                robots.start(f"fake-{r}", "fake-ros2-robot", str(LAB3), "--robot", r, "--style", "dds",
+                             "--domain-id", domain, "--odom-reliability", odom_reliability,
+                             "--log", str(tmp_path / f"truth-{r}.jsonl"))
+                robots.start(f"bridge-{r}", "bridge", "ros2", str(LAB3), "--robot", r, "--style", "dds",
+                             "--domain-id", domain, "--run", run, "--connect", hub)
+            code, _, err = up.wait(180)
+    finally:
+        robots.stop()
+    bridges = {r: robots.log(f"bridge-{r}") for r in ("r1", "r2", "r3")}
+    assert code == 0, err[-3000:] + "".join(log[-1500:] for log in bridges.values())
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert expected_code(metrics) == 0 and metrics["safety_ok"] is True
+    assert metrics["windows_judged"] == 2 and metrics["windows_satisfied"] == 2
+    for r, log in bridges.items():
+        assert "the robot's topics matched on DDS domain" in log and "ERROR" not in log, log[-2000:]
+        assert robots.procs[f"bridge-{r}"].returncode == 0
+    moved = [json.loads(line) for line in (tmp_path / "truth-r1.jsonl").read_text().splitlines()[:-1]]
+    assert max(abs(rec["cmd"][0]) for rec in moved) > 0.05  # commands reached the robot over DDS
+
+
+@pytest.mark.parametrize("fake_flags,told", [
+    (("--cmd-type", "twist"), "the robot subscribes to rt/r1/cmd_vel as geometry_msgs::msg::dds_::Twist_"),
+    (("--cmd-durability", "transient_local"), "requests a DURABILITY this side cannot match"),
+])
+def test_a_robot_of_another_type_name_or_qos_fails_its_bridge_in_one_line(fake_flags, told, tmp_path):
+    domain = str(free_domain())
+    robots = Robots(tmp_path)
+    try:
+        robots.start("fake", "fake-ros2-robot", str(LAB3), "--robot", "r1", "--style", "dds", "--domain-id", domain,
+                     *fake_flags)
+        bridge = subprocess.run([sys.executable, "-m", "distrecon", "bridge", "ros2", str(LAB3), "--robot", "r1",
+                                 "--style", "dds", "--domain-id", domain, "--epoch", f"{time.time():.3f}",
+                                 "--robot-wait", "30"], capture_output=True, text=True, timeout=60)
+    finally:
+        robots.stop()
+    errors = [line for line in bridge.stderr.splitlines() if line.startswith("distrecon: ")]
+    assert bridge.returncode == 1 and len(errors) == 1 and told in errors[0], bridge.stderr[-2000:]
+    assert errors[0].startswith("distrecon: bridge r1: ")

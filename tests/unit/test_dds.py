@@ -1,0 +1,192 @@
+"""ROS 2 over DDS, pinned against code we did not write: every message the DDS bridge writes
+(Twist, TwistStamped) or reads (Odometry, PoseStamped) is the same CDR (XCDR1, CDR_LE) whether
+Cyclone DDS serialises it from our DDS types or rosbags from ROS 2's message definitions, for any
+value; ROS 2's names and default QoS; the loopback-only Cyclone config; the DDS bus's handling
+of bytes no type of ours can read."""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from distrecon.bridges.ros2 import codec as ros2
+
+dds_types = pytest.importorskip("distrecon.bridges.ros2.dds_types")  # the `dds` extra (in `test`)
+
+FLOATS = st.floats(allow_nan=False, width=64)  # NaN has no one byte pattern: finite, +-inf, -0.0, subnormals
+SEC = st.integers(-2**31, 2**31 - 1)
+NANOSEC = st.integers(0, 2**32 - 1)
+FRAME = st.text(st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",)), max_size=40)
+
+
+@pytest.fixture(scope="module")
+def store():
+    return ros2.typestore()
+
+
+def rosbags_header(store, sec, nanosec, frame_id):
+    T = store.types
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
+                                    frame_id=frame_id)
+
+
+def dds_header(sec, nanosec, frame_id):
+    return dds_types.Header(stamp=dds_types.Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
+
+
+def test_topic_and_type_names_are_ros_2s_on_dds(store):
+    assert ros2.Topic(ros2.topic_name("ns", "cmd_vel"), ros2.TWIST, "dds").key(store) == \
+        "rt/ns/cmd_vel#geometry_msgs::msg::dds_::Twist_"
+    assert ros2.Topic(ros2.topic_name("a/b", "/odom"), ros2.ODOMETRY, "dds").key(store) == \
+        "rt/odom#nav_msgs::msg::dds_::Odometry_"
+    assert ros2.split_dds_key("rt/r1/odom#nav_msgs::msg::dds_::Odometry_") == ("rt/r1/odom", "nav_msgs::msg::dds_::Odometry_")
+    with pytest.raises(ValueError):
+        ros2.split_dds_key("rt/r1/odom")
+    # every type the bridge puts on a topic has rosidl's DDS name and is final (XCDR1)
+    for ros_type in (ros2.TWIST, ros2.TWIST_STAMPED, ros2.ODOMETRY, ros2.POSE_STAMPED):
+        cls = dds_types.BY_ROS_TYPE[ros_type]
+        assert cls.__idl_typename__ == ros2.dds_type_name(ros_type)
+        assert cls.__idl_annotations__["extensibility"] == "final"
+
+
+def test_the_default_qos_is_ros_2s_and_the_measurements_are_read_best_effort():
+    assert (ros2.COMMAND_QOS.reliability, ros2.COMMAND_QOS.durability, ros2.COMMAND_QOS.depth) == \
+        ("reliable", "volatile", 10)  # rmw_qos_profile_default
+    assert ros2.MEASURED_QOS.reliability == "best_effort" and ros2.MEASURED_QOS.durability == "volatile"
+    assert str(ros2.COMMAND_QOS) == "reliable, volatile, keep last 10"
+    for bad in (dict(reliability="sometimes"), dict(durability="persistent"), dict(depth=0), dict(depth=True)):
+        with pytest.raises(ValueError):
+            ros2.DdsQos(**bad)
+
+
+@settings(max_examples=200, deadline=None)
+@given(v=FLOATS, w=FLOATS, sec=SEC, nanosec=NANOSEC, frame=FRAME)
+def test_commands_are_the_same_cdr_from_cyclone_and_from_rosbags(store, v, w, sec, nanosec, frame):
+    """What the bridge writes: Cyclone's bytes of our DDS types built from the values, rosbags'
+    bytes of the ROS 2 message built from the same values, and the bytes that leave the bridge
+    (rosbags' CDR through our DDS type, as DdsBus.publish_absolute does) are one byte string."""
+    V3, T = dds_types.Vector3, store.types
+    twist = dds_types.Twist(linear=V3(x=v), angular=V3(z=w))
+    reference = bytes(store.serialize_cdr(ros2._twist(store, v, w), ros2.TWIST))
+    assert twist.serialize() == reference == dds_types.Twist.deserialize(reference).serialize()
+    assert reference[:4] == b"\x00\x01\x00\x00"  # CDR_LE: XCDR1, as rmw_cyclonedds and rmw_fastrtps write
+    stamped = dds_types.TwistStamped(header=dds_header(sec, nanosec, frame), twist=twist)
+    ref = T[ros2.TWIST_STAMPED](header=rosbags_header(store, sec, nanosec, frame), twist=ros2._twist(store, v, w))
+    reference = bytes(store.serialize_cdr(ref, ros2.TWIST_STAMPED))
+    assert stamped.serialize() == reference == dds_types.TwistStamped.deserialize(reference).serialize()
+
+
+@settings(max_examples=200, deadline=None)
+@given(pose=st.tuples(FLOATS, FLOATS, FLOATS, FLOATS, FLOATS, FLOATS, FLOATS),
+       twist=st.tuples(FLOATS, FLOATS, FLOATS, FLOATS, FLOATS, FLOATS),
+       covariance=st.lists(FLOATS, min_size=36, max_size=36), sec=SEC, nanosec=NANOSEC, frame=FRAME, child=FRAME)
+def test_measurements_are_the_same_cdr_from_cyclone_and_from_rosbags(store, pose, twist, covariance, sec, nanosec,
+                                                                    frame, child):
+    """What the bridge reads: a robot's Odometry and PoseStamped, any value, are the same bytes
+    from Cyclone and rosbags, and read back through our DDS types unchanged (DdsBus hands the
+    bridge's codec Cyclone's bytes of the sample it received)."""
+    import numpy as np
+
+    T = store.types
+    px, py, pz, qx, qy, qz, qw = pose
+    rb_pose = T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=px, y=py, z=pz),
+                                          orientation=T["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw))
+    V3 = T["geometry_msgs/msg/Vector3"]
+    rb_twist = T[ros2.TWIST](linear=V3(x=twist[0], y=twist[1], z=twist[2]), angular=V3(x=twist[3], y=twist[4],
+                                                                                          z=twist[5]))
+    cov = np.array(covariance, dtype=np.float64)
+    rb = T[ros2.ODOMETRY](header=rosbags_header(store, sec, nanosec, frame), child_frame_id=child,
+                          pose=T["geometry_msgs/msg/PoseWithCovariance"](pose=rb_pose, covariance=cov),
+                          twist=T["geometry_msgs/msg/TwistWithCovariance"](twist=rb_twist, covariance=cov[::-1].copy()))
+    reference = bytes(store.serialize_cdr(rb, ros2.ODOMETRY))
+    d = dds_types
+    dd_pose = d.Pose(position=d.Point(x=px, y=py, z=pz), orientation=d.Quaternion(x=qx, y=qy, z=qz, w=qw))
+    dd_twist = d.Twist(linear=d.Vector3(*twist[:3]), angular=d.Vector3(*twist[3:]))
+    odom = d.Odometry(header=dds_header(sec, nanosec, frame), child_frame_id=child,
+                      pose=d.PoseWithCovariance(pose=dd_pose, covariance=list(covariance)),
+                      twist=d.TwistWithCovariance(twist=dd_twist, covariance=list(covariance[::-1])))
+    assert odom.serialize() == reference == d.Odometry.deserialize(reference).serialize()
+    rb_ps = T[ros2.POSE_STAMPED](header=rosbags_header(store, sec, nanosec, frame), pose=rb_pose)
+    reference = bytes(store.serialize_cdr(rb_ps, ros2.POSE_STAMPED))
+    ps = d.PoseStamped(header=dds_header(sec, nanosec, frame), pose=dd_pose)
+    assert ps.serialize() == reference == d.PoseStamped.deserialize(reference).serialize()
+
+
+def test_the_codecs_messages_cross_the_dds_types_unchanged(store):
+    """The bridge's own messages (codec.py), as the DDS bus carries them, byte for byte."""
+    cases = [(ros2.TWIST, ros2.encode_twist(store, 0.3, -0.2)),
+             (ros2.TWIST_STAMPED, ros2.encode_twist_stamped(store, 0.3, -0.2, 1.7e9 + 0.25, "base_footprint")),
+             (ros2.ODOMETRY, ros2.encode_odometry(store, (1.0, -2.0, 0.5), (0.2, 0.1), 1.7e9, "odom", "base")),
+             (ros2.POSE_STAMPED, ros2.encode_pose_stamped(store, (1.0, -2.0, 0.5), 1.7e9, "world"))]
+    for ros_type, data in cases:
+        assert dds_types.BY_ROS_TYPE[ros_type].deserialize(data).serialize() == data, ros_type
+
+
+@settings(max_examples=300, deadline=None)
+@given(data=st.binary(max_size=800))
+def test_any_bytes_on_a_measurement_topic_are_refused_or_decoded_never_a_crash(store, data):
+    """Whatever a robot's stack sends: our DDS type refuses it (an exception DdsBus counts) or
+    reads a sample that the codec decodes or refuses in turn."""
+    for cls, decode in ((dds_types.Odometry, ros2.decode_odometry), (dds_types.PoseStamped, ros2.decode_pose_stamped)):
+        try:
+            sample = cls.deserialize(b"\x00\x01\x00\x00" + data)
+        except Exception:  # noqa: BLE001 - refused: DdsBus counts it (undecodable) and the bridge rejected.ros_cdr
+            continue
+        m = decode(store, sample.serialize())
+        assert len(m.pose) == 3 and isinstance(m.stamp, float)
+
+
+def test_the_loopback_config_keeps_every_packet_on_127_0_0_1():
+    """The config every test and local run uses (DdsBus's default): the loopback interface
+    only, multicast off, discovery by unicast to 127.0.0.1 only."""
+    ns = {"c": "https://cdds.io/config"}
+    root = ET.fromstring(ros2.LOOPBACK_CYCLONE_CONFIG)
+    general = root.find("c:Domain/c:General", ns)
+    assert [(e.tag.split("}")[1], e.attrib) for e in general.find("c:Interfaces", ns)] == \
+        [("NetworkInterface", {"address": "127.0.0.1"})]
+    assert general.find("c:AllowMulticast", ns).text == "false"
+    assert [p.attrib for p in root.findall("c:Domain/c:Discovery/c:Peers/c:Peer", ns)] == [{"address": "127.0.0.1"}]
+    assert int(root.find("c:Domain/c:Discovery/c:MaxAutoParticipantIndex", ns).text) + 1 == ros2.DDS_MAX_PARTICIPANTS
+
+
+def test_a_robot_hosts_config_names_its_interface_and_peers_and_refuses_odd_names():
+    xml = ros2.cyclone_config(("eth0",), ("10.0.0.1", "base.lan"))
+    assert '<NetworkInterface name="eth0"/>' in xml and '<Peer address="base.lan"/>' in xml
+    assert '<NetworkInterface address="fe80::1"/>' in ros2.cyclone_config(("fe80::1",))
+    for interfaces, peers in ((("eth0\"/><x",), ("a",)), ((), ("a",)), (("lo",), ())):
+        with pytest.raises(ValueError):
+            ros2.cyclone_config(interfaces, peers)
+
+
+def test_bytes_no_type_can_read_are_counted_and_handed_on_as_refused(monkeypatch):
+    """DdsBus's listener: a sample Cyclone cannot deserialise into our type is counted and handed
+    to the bridge as b"" (which it counts as rejected.ros_cdr), and the samples after it still come."""
+    dds = pytest.importorskip("distrecon.bridges.ros2.dds")
+    from dds_helpers import free_domain
+
+    store = ros2.typestore()
+    key = ros2.Topic("/r1/odom", ros2.ODOMETRY, "dds").key(store)
+    got = []
+    with dds.DdsBus(free_domain()) as bus:
+        made = {}
+
+        class Reader:  # stands in for Cyclone's reader: one sample it cannot read, then a good one
+            def __init__(self, participant, topic, qos, listener):
+                made["listener"], self.queue = listener, ["bad", "good"]
+
+            def take(self, N):
+                if not self.queue:
+                    return []
+                if self.queue.pop(0) == "bad":
+                    raise UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte")
+                return [dds_types.Odometry.deserialize(ros2.encode_odometry(store, (0, 0, 0), (0, 0), 1.0))]
+
+        monkeypatch.setattr(dds, "DataReader", Reader)
+        bus.subscribe_absolute(key, lambda k, payload, att: got.append(payload))
+        made["listener"].on_data_available(bus.readers[key])
+        assert bus.undecodable == 1 and got[0] == b"" and ros2.decode_odometry(store, got[1]).stamp == 1.0
+        assert not math.isnan(ros2.decode_odometry(store, got[1]).pose[0])
