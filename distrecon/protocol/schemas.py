@@ -273,9 +273,9 @@ def _wire_bound(t) -> float:
 
 
 _ANY_WORLD = _structs(Limits())  # the bounds of tools that read messages of any world
-SCHEMAS = tuple(_ANY_WORLD)
 # --------------------------------------------------------------------------------------------
-# Builders: a message from its fields, in its Struct's order and types
+# Builders: a message from its fields, in its Struct's order and types (what each field means:
+# its description there)
 
 
 def _items(x):
@@ -346,9 +346,7 @@ def message(schema: str, head: dict, **values) -> dict:
 
 
 def robot_state(robot: str, seq: int, stamp: float, pose, twist, applied=None, heard=None, local: bool = False) -> dict:
-    """applied: (tick of the coordinator's command in force or -1, run time it began to act); heard:
-    (tick of the newest command that arrived, accepted or not, or -1, run time it arrived); or None.
-    local: the robot is executing its agent's local command (the field is sent only then)."""
+    """applied, heard: (tick or -1, run time) or None; local is sent only when true."""
     return message(ROBOT_STATE, header(robot, seq, stamp), pose=pose, twist=twist, applied=applied, heard=heard,
                    local=True if local else None)
 
@@ -359,8 +357,6 @@ def nominal(robot: str, seq: int, stamp: float, u, target) -> dict:
 
 def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int, valid_until: float | None = None,
             instance: float | None = None) -> dict:
-    """instance: the run instance it belongs to (the run's epoch, UNIX s): a world serving another
-    instance of the same run id refuses it."""
     return message(COMMAND, header(robot, seq, stamp), mode=mode, v=v, tick=tick, valid_until=valid_until,
                    instance=instance)
 
@@ -368,16 +364,14 @@ def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int, valid_u
 def local_command(robot: str, seq: int, stamp: float, mode: str, v, valid_until: float, status: str,
                   fallback: bool) -> dict:
     """An agent's command to its own robot (the local safety layer, control/local.py): acts only
-    while no coordinator command is in force, until valid_until (run time, s). status: the local
-    QP's; fallback: it failed and v is the brake."""
+    while no coordinator command is in force."""
     return message(LOCAL_COMMAND, header(robot, seq, stamp), mode=mode, v=v, tick=seq, valid_until=valid_until,
                    status=str(status)[:64], fallback=fallback)
 
 
 def plan(robot: str, seq: int, stamp: float, edges) -> dict:
     """The coordinator's word to robot `robot`'s agent (the local layer): its active reconnections,
-    each (partner id, trigger time tau s, prescribed time tp s, the partner's control point [x, y]
-    m as the coordinator last knew it). Sent on a change and once a second while any is active."""
+    each (partner id, tau, tp, point). Sent on a change and once a second while any is active."""
     return message(PLAN, header(robot, seq, stamp), edges=edges)
 
 
@@ -396,16 +390,14 @@ def run_end(seq: int, stamp: float, ticks: int, reason: str = "duration", sender
 
 
 def beacon(robot: str, seq: int, stamp: float, counts, pose=None, twist=None, local: bool = False) -> dict:
-    """counts: items held per origin; pose [x, y, yaw], twist [vx, vy, omega]: the sender's at the
-    stamp, and local: whether it runs on its own local layer (sent when the world has a local
-    layer: the neighbours' local QPs need them)."""
+    """pose, twist and local are sent when the world has a local layer (the neighbours' local QPs
+    need them)."""
     sent = pose is not None
     return message(BEACON, header(robot, seq, stamp), counts=counts, pose=pose, twist=twist if sent else None,
                    local=bool(local) if sent else None)
 
 
 def bundle(robot: str, seq: int, stamp: float, peer: str, items, size: int) -> dict:
-    """items: (origin index, seq, created s) of each data item for `peer`; size: their bytes."""
     return message(BUNDLE, header(robot, seq, stamp), peer=peer, items=items, size=size)
 
 
@@ -415,7 +407,7 @@ def exchange(robot: str, seq: int, stamp: float, in_sync: dict[str, bool]) -> di
 
 
 def inventory(robot: str, seq: int, stamp: float, counts, newest) -> dict:
-    """newest: the creation time of the newest item per origin (s), None where none (sent as -1)."""
+    """newest: None where none (sent as -1)."""
     return message(INVENTORY, header(robot, seq, stamp), counts=counts, newest=[-1.0 if t is None else t for t in newest])
 
 
@@ -530,6 +522,16 @@ def _reason(exc: ValidationError) -> str:
     return "unknown_field" if text.startswith("Object contains unknown field") else "bad_field"
 
 
+def _valid(read: Callable, raw, schema: str):
+    """read(raw), or Rejected by the reason of its failure."""
+    try:
+        return read(raw)
+    except ValidationError as exc:
+        raise Rejected(_reason(exc), f"{schema}: {str(exc)[:120]}") from None
+    except Exception as exc:  # noqa: BLE001 - garbage input fails in many ways (RecursionError too)
+        raise Rejected("malformed", type(exc).__name__) from None
+
+
 def _no_ext(code: int, data: memoryview):
     raise ValueError(f"msgpack extension type {code}")  # no schema carries one
 
@@ -584,46 +586,34 @@ class Decoder:
         bound = self.max_bytes.get(expect, self.max_payload)
         if len(raw) > bound:
             raise Rejected("oversized", f"{len(raw)} bytes > {bound}" + (f" for a {expect}" if expect else ""))
-        try:
-            schema = _NAMED.decode(raw).schema
-        except ValidationError as exc:
-            raise Rejected("wrong_schema" if "`$.schema`" in str(exc) or "field `schema`" in str(exc) else "malformed",
-                           str(exc)[:120]) from None
-        except Exception as exc:  # noqa: BLE001 - garbage input fails in many ways (RecursionError too)
-            raise Rejected("malformed", type(exc).__name__) from None
-        self._struct(schema, expect)
+        schema, _ = self._named(_NAMED.decode, raw, expect)
         if len(raw) > self.max_bytes[schema]:
             raise Rejected("oversized", f"{len(raw)} bytes > {self.max_bytes[schema]} for a {schema}")
-        try:
-            self._typed[schema].decode(raw)
-            msg = self._unpack.decode(raw)
-        except ValidationError as exc:
-            raise Rejected(_reason(exc), f"{schema}: {str(exc)[:120]}") from None
-        except Exception as exc:  # noqa: BLE001
-            raise Rejected("malformed", type(exc).__name__) from None
-        return self._sent_by_ours(msg)
+        _valid(self._typed[schema].decode, raw, schema)
+        return self._sent_by_ours(_valid(self._unpack.decode, raw, schema))
 
     def check(self, msg: Any, expect: str | None = None) -> dict:
         """msg itself if it is a valid message (of schema `expect` if given); raises Rejected.
         The types and bounds are checked in C (msgspec, `_structs`), the sender here."""
-        if not isinstance(msg, dict):
-            raise Rejected("malformed", "not a map")
-        schema = msg.get("schema")
-        if not isinstance(schema, str):
-            raise Rejected("wrong_schema", "no schema name")
-        try:
-            msgspec.convert(msg, self._struct(schema, expect))
-        except ValidationError as exc:
-            raise Rejected(_reason(exc), f"{schema}: {str(exc)[:120]}") from None
+        schema, struct = self._named(lambda m: msgspec.convert(m, _Named), msg, expect)
+        _valid(lambda m: msgspec.convert(m, struct), msg, schema)
         return self._sent_by_ours(msg)
 
-    def _struct(self, schema: str, expect: str | None) -> type:
+    def _named(self, read: Callable, raw, expect: str | None) -> tuple[str, type]:
+        """The schema name `read` finds in raw, and its Struct; Rejected if it is not a
+        message of a schema of ours (or not of `expect`)."""
+        try:
+            schema = read(raw).schema
+        except ValidationError as exc:  # no map, or no schema name in it
+            raise Rejected("wrong_schema" if "schema`" in str(exc) else "malformed", str(exc)[:120]) from None
+        except Exception as exc:  # noqa: BLE001 - garbage input fails in many ways (RecursionError too)
+            raise Rejected("malformed", type(exc).__name__) from None
         struct = self._structs.get(schema)
         if struct is None:
             raise Rejected("wrong_version" if schema.partition("/")[0] in self._known else "wrong_schema", schema[:80])
         if expect is not None and schema != expect:
             raise Rejected("wrong_schema", f"{schema[:80]}, expected {expect}")
-        return struct
+        return schema, struct
 
     def _sent_by_ours(self, msg: dict) -> dict:
         robot = msg["header"]["robot"]
