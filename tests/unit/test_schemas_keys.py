@@ -36,6 +36,12 @@ def test_valid_messages_round_trip():
                     "pose": [0, 0, 0]}), "missing_field"),
     (msgpack.packb({"schema": schemas.COMMAND, "header": {"robot": "r1", "seq": 1, "stamp": 0.0},
                     "mode": "hover", "v": [0, 0], "tick": 0}), "bad_field"),
+    (msgpack.packb({"schema": schemas.ROBOT_STATE, "header": {"robot": "r1", "seq": 1, "stamp": 0.0},
+                    "pose": [0, 0, 0], "twist": [0, 0, 0], "speed": 1.0}), "unknown_field"),
+    (msgpack.packb({"schema": schemas.ROBOT_STATE, "header": {"robot": "r1", "seq": 1, "stamp": 0.0, "x": 0},
+                    "pose": [0, 0, 0], "twist": [0, 0, 0]}), "bad_header"),
+    (msgpack.packb({"schema": schemas.ROBOT_STATE, "header": {"robot": "r1", "seq": 1, "stamp": 0.0},
+                    "pose": [0, 0, 0], "twist": [0, 0, 0], "pad": "x" * 1000}), "oversized"),
 ])
 def test_rejections_by_reason(payload, reason):
     d = schemas.Decoder(IDS)
