@@ -232,7 +232,7 @@ class CoordinatorCore:
         target = now + down
         poses = self.predict_until(target, down, known if fresh is None else known & fresh)
         # a state stamped ahead of the run's clock (a host's clock ahead) predicts from now: never a
-        # negative horizon (it made the margin negative, and the controller refuse the tick)
+        # negative horizon (it made the margin negative, and the controller refused the tick)
         horizon = np.where(known, np.maximum(target - self.state_stamp, 0.0), 0.0)
         moving = self.ctrl.vmax * (jitter + rt.delay_margin)  # m the robot's speed makes uncertain
         model = rt.model_error * horizon
