@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import sys
 import time
 from collections import Counter
@@ -301,16 +302,15 @@ def _converter(t) -> Callable:
         inner = _converter(kinds[0])
         return lambda x: None if x is None else inner(x)
     if isinstance(t, (mi.TupleType, mi.ListType)):
-        items = [_converter(x) for x in getattr(t, "item_types", ())] or [_converter(t.item_type)]
+        items = [_converter(x) for x in t.item_types] if isinstance(t, mi.TupleType) else [_converter(t.item_type)]
         n = len(items) if isinstance(t, mi.TupleType) else t.min_length if t.min_length == t.max_length else None
-        if len(set(items)) > 1:  # a tuple of mixed types
-            return lambda x: [c(y) for c, y in zip(items, _items(x), strict=True)]
-        item = items[0]
+        one = items[0] if len(set(items)) == 1 else None
 
         def as_list(x):
-            out = list(map(item, x if type(x) is list else _items(x)))
-            if n is not None and len(out) != n:
-                raise ValueError(f"expected {n} items, got {len(out)}")
+            x = x if type(x) is list else _items(x)
+            out = list(map(one, x)) if one else list(map(operator.call, items, x))
+            if n is not None and (len(out) != n or not one and len(x) != n):
+                raise ValueError(f"expected {n} items, got {len(x)}")
             return out
         return as_list
     if isinstance(t, mi.DictType):
@@ -324,8 +324,15 @@ def _converter(t) -> Callable:
     return lambda x: x  # Any
 
 
-_FIELDS = {schema: tuple((f.name, _converter(f.type), f.required) for f in mi.type_info(struct).fields[2:])
-           for schema, struct in _ANY_WORLD.items()}  # (name, converter, required) after schema, header
+def _field(f: mi.Field) -> tuple[str, Callable, bool]:
+    """(name, converter, required) of a message's field (None never reaches an optional one's)."""
+    t = f.type.type if isinstance(f.type, mi.Metadata) else f.type
+    if isinstance(t, mi.UnionType) and len(t.types) == 2 and isinstance(t.types[1], mi.NoneType):
+        t = t.types[0]
+    return f.name, _converter(t), f.required
+
+
+_FIELDS = {schema: tuple(map(_field, mi.type_info(struct).fields[2:])) for schema, struct in _ANY_WORLD.items()}
 _NAMES = {schema: frozenset(f[0] for f in fields) for schema, fields in _FIELDS.items()}
 
 
