@@ -60,6 +60,10 @@ def cmd_bench(args) -> int:
         result = bench.qp(sizes=args.sizes or QP_SIZES)
     elif args.what == "shards":
         result = _shards(args)
+    elif args.what == "ros2":  # the bridge's round trip to its robot, rmw_zenoh against dds
+        from distrecon.bridges.ros2 import roundtrip
+
+        result = roundtrip.measure(a.world_file("lab3"), seconds=args.seconds or 10.0)
     else:  # messages
         result = bench.messages(sizes=[n for n in args.sizes or QP_SIZES if n <= 500])
     print(json.dumps(result, indent=2), flush=True)  # the numbers first: a figure that fails cannot lose them
@@ -112,7 +116,7 @@ def add(sub) -> None:
     from distrecon.studies.local_layer import FAULTS as LOCAL_FAULTS
     from distrecon.studies.local_layer import WORLDS as LOCAL_WORLDS
 
-    p.add_argument("what", choices=("loop", "sim", "qp", "messages", "faults", "latency", "local", "shards"),
+    p.add_argument("what", choices=("loop", "sim", "qp", "messages", "faults", "latency", "local", "shards", "ros2"),
                    help="loop: control-loop latency and lockstep speed; sim: PyBullet real-time factor; "
                         "qp: the coordinator's QP against OSQP and CVXOPT (pip install '.[bench]'); "
                         "messages: per-robot against batched messages; faults: the realtime fault matrix "
@@ -120,7 +124,8 @@ def add(sub) -> None:
                         "keeps its guarantee; local: the local safety layer against central-only "
                         "(worlds x faults x clocks, the coordinator lost for 10 s among the faults); shards: the "
                         "joint QP cut into M sub-team problems against the joint QP (per-shard tick, rows cut, "
-                        "deviation, safety)")
+                        "deviation, safety); ros2: a ROS 2 bridge's round trip to its robot (command -> "
+                        "odometry), rmw_zenoh against dds, interleaved (the `dds` extra)")
     p.add_argument("--sizes", type=a.csv(int), help="team sizes (default qp: 5,20,100,500,1000; shards: "
                    "100,1000,5000,10000)")
     p.add_argument("--shards", type=a.csv(int), help="shards: sub-team counts M (default 1,2,4,8,16,64; a cell "

@@ -157,7 +157,7 @@ def cmd_fake_robot(args) -> int:
     _require_ros2()
     domain, frames, dds_config = _domain_id(args), _frames(args), _require_dds(args)  # before the session opens
     options = dict(namespace=args.namespace or args.robot, style=args.style, domain=domain, distro=args.ros_distro,
-                   cmd_type=args.cmd_type, frames=frames, log_path=args.log)
+                   cmd_type=args.cmd_type, frames=frames, log_path=args.log, echo=args.echo)
     if args.style == "dds":  # a plain DDS participant: no Zenoh
         from distrecon.bridges.ros2.codec import DdsQos
         from distrecon.bridges.ros2.dds import DdsBus
@@ -312,6 +312,8 @@ def add(sub) -> None:
                         "can match, for tests)")
     _ros_flags(p, "listen for commands as")
     p.add_argument("--log", metavar="FILE", help="append its ground truth to this JSON-lines file")
+    p.add_argument("--echo", action="store_true",
+                   help="also answer every command at once with an odometry carrying it (bench ros2)")
     a.override_flags(p)
     a.session_flags(p)
     p.set_defaults(func=cmd_fake_robot)

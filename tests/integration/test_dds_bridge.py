@@ -101,7 +101,8 @@ def test_cyclone_itself_reads_the_loopback_config_as_loopback_only(tmp_path):
     selected interface only.)"""
     trace = tmp_path / "cyclone.log"
     config = ros2.LOOPBACK_CYCLONE_CONFIG.replace(
-        "</Domain>", f"<Tracing><Category>config,discovery</Category><OutputFile>{trace}</OutputFile></Tracing></Domain>")
+        "</Domain>",
+        f"<Tracing><Category>config,discovery</Category><OutputFile>{trace}</OutputFile></Tracing></Domain>")
     with dds.DdsBus(free_domain(), config) as bus:
         bus.publish_absolute(CMD, ros2.encode_twist_stamped(STORE, 0.0, 0.0, time.time()))
     lines = trace.read_text().splitlines()
@@ -197,3 +198,13 @@ def test_a_robot_of_another_type_name_or_qos_fails_its_bridge_in_one_line(fake_f
     errors = [line for line in bridge.stderr.splitlines() if line.startswith("distrecon: ")]
     assert bridge.returncode == 1 and len(errors) == 1 and told in errors[0], bridge.stderr[-2000:]
     assert errors[0].startswith("distrecon: bridge r1: ")
+
+
+def test_the_round_trip_bench_answers_every_command_on_both_styles():
+    """`bench ros2` runs (its numbers are a benchmark's, not judged here): every command of
+    each style comes back as an odometry from the echo robot process."""
+    from distrecon.bridges.ros2 import roundtrip
+
+    result = roundtrip.measure(str(LAB3), seconds=1.0, period=0.02, rounds=1)
+    assert [c["style"] for c in result["rounds"]] == list(roundtrip.STYLES)
+    assert all(c["answered"] == c["commands"] >= 10 for c in result["rounds"]), result

@@ -43,7 +43,8 @@ def test_topic_and_type_names_are_ros_2s_on_dds(store):
         "rt/ns/cmd_vel#geometry_msgs::msg::dds_::Twist_"
     assert ros2.Topic(ros2.topic_name("a/b", "/odom"), ros2.ODOMETRY, "dds").key(store) == \
         "rt/odom#nav_msgs::msg::dds_::Odometry_"
-    assert ros2.split_dds_key("rt/r1/odom#nav_msgs::msg::dds_::Odometry_") == ("rt/r1/odom", "nav_msgs::msg::dds_::Odometry_")
+    assert ros2.split_dds_key("rt/r1/odom#nav_msgs::msg::dds_::Odometry_") == \
+        ("rt/r1/odom", "nav_msgs::msg::dds_::Odometry_")
     with pytest.raises(ValueError):
         ros2.split_dds_key("rt/r1/odom")
     # every type the bridge puts on a topic has rosidl's DDS name and is final (XCDR1)

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import logging
 import os
+import random
+import socket
 import threading
 import time
 from typing import Callable
@@ -49,6 +51,10 @@ POLICY_NAMES = {1: "USER_DATA", 2: "DURABILITY", 3: "PRESENTATION", 4: "DEADLINE
                 20: "TRANSPORT_PRIORITY", 21: "LIFESPAN", 22: "DURABILITY_SERVICE", 23: "PROPERTY",
                 24: "TYPE_CONSISTENCY_ENFORCEMENT", 25: "DATA_REPRESENTATION"}
 MATCH_POLL = 0.05  # s between looks at the match counts while waiting for the robot's endpoints
+
+# the DDSI-RTPS default port mapping (Cyclone's too): a participant of index i in domain d binds
+# the unicast ports PB + DG d + D1 + PG i (discovery) and PB + DG d + D3 + PG i (user data)
+PB, DG, PG, D1, D3 = 7400, 250, 2, 10, 11
 
 _domains: dict[int, Domain] = {}  # domain id -> the process's Domain (one per id, made before any participant)
 _domains_lock = threading.Lock()
@@ -112,7 +118,7 @@ class DdsBus:
             while True:
                 try:
                     samples = reader.take(N=1)
-                except Exception:  # noqa: BLE001 - the robot's bytes, not ours: counted, never raised in Cyclone's thread
+                except Exception:  # noqa: BLE001 - the robot's bytes: counted, never raised in Cyclone's thread
                     self.undecodable += 1
                     callback(key, b"", None)
                     continue
@@ -233,3 +239,30 @@ class DdsBus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def domain_ports(domain: int) -> list[int]:
+    """The unicast ports the participants of a domain bind on a host (indices below
+    codec.DDS_MAX_PARTICIPANTS)."""
+    return [PB + DG * domain + d + PG * i for i in range(ros2.DDS_MAX_PARTICIPANTS) for d in (D1, D3)]
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))  # conflicts with a participant bound to any address too
+        except OSError:
+            return False
+    return True
+
+
+def free_domain(low: int = 100) -> int:
+    """A ROS_DOMAIN_ID in low..232 whose ports no participant on this host has bound, for tests
+    and benchmarks on loopback (others starting at the same time pick another with a high
+    probability). RuntimeError if there is none."""
+    candidates = list(range(low, ros2.DOMAIN_ID_MAX + 1))
+    random.shuffle(candidates)
+    for domain in candidates:
+        if all(_port_free(p) for p in domain_ports(domain)):
+            return domain
+    raise RuntimeError(f"no free DDS domain in {low}..{ros2.DOMAIN_ID_MAX} on this host")

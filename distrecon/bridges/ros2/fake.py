@@ -36,10 +36,11 @@ log = logging.getLogger(__name__)
 class FakeRos2Robot:
     def __init__(self, world: World, bus, robot_id: str, namespace: str, style: str = "rmw_zenoh", domain: int = 0,
                  rate: float = 50.0, log_path: str | None = None, start=None, distro: str = "jazzy",
-                 cmd_type: str | None = None, frames: ros2.Frames | None = None):
+                 cmd_type: str | None = None, frames: ros2.Frames | None = None, echo: bool = False):
         """rate: Hz of the integration and of odometry; cmd_type: twist or twist_stamped (None:
-        the distribution's); frames: its odometry's frame ids (default odom, base_link).
-        ValueError for a bad option."""
+        the distribution's); frames: its odometry's frame ids (default odom, base_link); echo:
+        also answer every command at once with an odometry carrying it (twist = the command),
+        for round-trip benchmarks (roundtrip.py). ValueError for a bad option."""
         ros2.check_domain_id(domain)
         self.store = ros2.typestore(distro)
         self.frames = frames if frames is not None else ros2.Frames()
@@ -57,6 +58,7 @@ class FakeRos2Robot:
         self.seq = itertools.count(1)
         self.dropped_without_attachment = 0
         self.cmds_received = 0  # commands decoded and taken
+        self.echo = echo
         self.log = open(log_path, "a") if log_path else None
         bus.subscribe_absolute(self.cmd_topic.key(self.store), self._on_cmd)
 
@@ -71,6 +73,16 @@ class FakeRos2Robot:
         with self.lock:
             self.cmd = (v, w)
             self.cmds_received += 1
+            pose = ros2.relative(self.odom_origin, self.pose)
+        if self.echo:
+            self._publish_odometry(pose, (v, w))
+
+    def _publish_odometry(self, pose, twist) -> None:
+        """Odometry of pose (x, y, yaw in the odometry frame) and body twist (v, omega), stamped now."""
+        att = ros2.attachment(next(self.seq), self.gid) if self.style == "rmw_zenoh" else None
+        odom = ros2.encode_odometry(self.store, pose, twist, time.time(), frame_id=self.frames.odom,
+                                    child=self.frames.base)
+        self.bus.publish_absolute(self.odom_topic.key(self.store), odom, att)
 
     def run(self) -> int:
         dt = 1.0 / self.rate
@@ -80,11 +92,7 @@ class FakeRos2Robot:
             with self.lock:
                 v, w = self.cmd
             self.pose = [float(c) for c in unicycle.integrate(self.pose, v, w, dt)]
-            t = time.monotonic() - start
-            att = ros2.attachment(next(self.seq), self.gid) if self.style == "rmw_zenoh" else None
-            odom = ros2.encode_odometry(self.store, ros2.relative(self.odom_origin, self.pose), (v, w), time.time(),
-                                        frame_id=self.frames.odom, child=self.frames.base)
-            self.bus.publish_absolute(self.odom_topic.key(self.store), odom, att)
+            self._publish_odometry(ros2.relative(self.odom_origin, self.pose), (v, w))
             if self.log:
                 self.log.write(json.dumps({"t": time.time(), "pose": self.pose, "cmd": [v, w]}) + "\n")
                 self.log.flush()
