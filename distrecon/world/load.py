@@ -7,6 +7,8 @@ the result table by table (`from_dict`), so an override is checked exactly like 
 TOML would give them; dataclasses of `world.model` and numpy values are accepted in their
 place), and `to_dict(world)` its inverse: `from_dict(to_dict(w)) == w`. `parse_world` is the
 older name of `from_dict`.
+A key left out takes its dataclass's default (`Control.polygon_sides`, `Runtime.cmd_timeout`, ...):
+every default is written once, in `world.model`, and read from there.
 Physics checks that need the controller's geometry (starts clear of walls and of each other,
 discrete-time invariance of the safety barrier) live in `control.checks`.
 """
@@ -212,8 +214,8 @@ def _parse(data: dict, *, source: str, default_name: str, check_assets: bool) ->
     top = _Table(source, "", data)
     name = top.string("name", default_name)
     duration = top.number("duration", low=0.0, low_open=True, high=MAX_TIME)
-    seed = top.integer("seed", 0, low=0, high=2**63 - 1)
-    engine = top.string("engine", "kinematic", choices=ENGINES)
+    seed = top.integer("seed", World.seed, low=0, high=2**63 - 1)
+    engine = top.string("engine", World.engine, choices=ENGINES)
 
     arena = _arena(top.table("arena", required=True))
     comm = top.table("communication", required=True)
@@ -269,14 +271,16 @@ def _link(t: _Table) -> LinkConfig:
     burst = None
     if t.has("burst"):
         b = t.table("burst")
-        burst = Burst(p_good_to_bad=_probability(b, "p_good_to_bad", 0.0), p_bad_to_good=_probability(b, "p_bad_to_good", 1.0),
-                      loss_good=_probability(b, "loss_good", 0.0), loss_bad=_probability(b, "loss_bad", 1.0))
+        burst = Burst(**{f: _probability(b, f, getattr(Burst, f))
+                         for f in ("p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad")})
         b.close()
-    bw = t.number("bandwidth", None, low=0.0, low_open=True, high=1e12)
-    link = LinkConfig(latency=t.number("latency", 0.0, low=0.0, high=3600.0),
-                      jitter=t.number("jitter", 0.0, low=0.0, high=3600.0),
-                      loss=_probability(t, "loss", 0.0), duplicate=_probability(t, "duplicate", 0.0),
-                      reorder=_probability(t, "reorder", 0.0), reorder_delay=t.number("reorder_delay", 0.1, low=0.0, high=3600.0),
+    d = LinkConfig
+    bw = t.number("bandwidth", d.bandwidth, low=0.0, low_open=True, high=1e12)
+    link = LinkConfig(latency=t.number("latency", d.latency, low=0.0, high=3600.0),
+                      jitter=t.number("jitter", d.jitter, low=0.0, high=3600.0),
+                      loss=_probability(t, "loss", d.loss), duplicate=_probability(t, "duplicate", d.duplicate),
+                      reorder=_probability(t, "reorder", d.reorder),
+                      reorder_delay=t.number("reorder_delay", d.reorder_delay, low=0.0, high=3600.0),
                       bandwidth=bw, burst=burst)
     t.close()
     return link
@@ -304,22 +308,23 @@ def _channel(t: _Table, ids: list[str]) -> ChannelConfig:
         start, end = _interval(p)
         p.close()
         partitions.append(Partition(tuple(robots), start, end))
-    seed = t.raw("seed", None)
-    c = ChannelConfig(seed=None if seed is None else t.integer("seed", low=0, high=2**63 - 1),
-                      base=t.point("base", t.raw("base", [0.0, 0.0])),  # type: ignore[arg-type]
-                      range=t.number("range", None, low=0.0, low_open=True, high=1e7),
+    d = ChannelConfig
+    c = ChannelConfig(seed=d.seed if t.raw("seed", None) is None else t.integer("seed", low=0, high=2**63 - 1),
+                      base=t.point("base", t.raw("base", list(d.base))),  # type: ignore[arg-type]
+                      range=t.number("range", d.range, low=0.0, low_open=True, high=1e7),
                       uplink=_link(t.table("uplink")), downlink=_link(t.table("downlink")),
                       outages=tuple(outages), partitions=tuple(partitions),
-                      queue_limit=t.integer("queue_limit", 1_000_000, low=1, high=2**40))
+                      queue_limit=t.integer("queue_limit", d.queue_limit, low=1, high=2**40))
     t.close()
     return c
 
 
 def _data(t: _Table) -> DataConfig:
-    d = DataConfig(item_size=t.integer("item_size", 200_000, low=1, high=2**30),
-                   item_period=t.number("item_period", 2.0, low=1e-3, high=MAX_TIME),
-                   mesh_bandwidth=t.number("mesh_bandwidth", 5.0e6, low=0.0, low_open=True, high=1e12),
-                   enabled=t.boolean("enabled", True))
+    d = DataConfig(item_size=t.integer("item_size", DataConfig.item_size, low=1, high=2**30),
+                   item_period=t.number("item_period", DataConfig.item_period, low=1e-3, high=MAX_TIME),
+                   mesh_bandwidth=t.number("mesh_bandwidth", DataConfig.mesh_bandwidth, low=0.0, low_open=True,
+                                           high=1e12),
+                   enabled=t.boolean("enabled", DataConfig.enabled))
     t.close()
     return d
 
@@ -329,13 +334,13 @@ def _local(t: _Table, runtime: Runtime, control) -> LocalLayer:
     (runtime.cmd_timeout) stops the robot, and a local command must outlive one control tick
     (checked where the layer runs: a slow control rate is no error in a world without it)."""
     dt = 1.0 / control.rate
-    enabled = t.boolean("enabled", False)
+    enabled = t.boolean("enabled", LocalLayer.enabled)
     if enabled and dt > LOCAL_HORIZON_MAX:
         raise WorldError(t.source, "control.rate", f"at least 1/{LOCAL_HORIZON_MAX:g} Hz with [local] enabled (a local "
                          f"command must outlive a control tick, for at most {LOCAL_HORIZON_MAX:g} s)", control.rate)
     lo = LocalLayer(enabled=enabled,
-                    after=t.number("after", 0.2, low=0.0, high=runtime.cmd_timeout, high_open=True),
-                    horizon=t.number("horizon", max(0.25, dt) if enabled else 0.25,
+                    after=t.number("after", LocalLayer.after, low=0.0, high=runtime.cmd_timeout, high_open=True),
+                    horizon=t.number("horizon", max(LocalLayer.horizon, dt) if enabled else LocalLayer.horizon,
                                      low=dt if enabled else 0.0, low_open=not enabled, high=LOCAL_HORIZON_MAX))
     t.close()
     return lo
@@ -373,9 +378,11 @@ def load_faults(path: str | Path) -> tuple[dict, str]:
 
 def _pybullet(t: _Table) -> PyBulletOptions:
     o = PyBulletOptions(robot=t.string("robot", PyBulletOptions.robot),
-                        wheel_radius=t.number("wheel_radius", 0.05, low=0.0, low_open=True, high=10.0),
-                        wheel_torque=t.number("wheel_torque", 0.5, low=0.0, low_open=True, high=1e4),
-                        physics_rate=t.number("physics_rate", 240.0, low=1.0, high=10000.0))
+                        wheel_radius=t.number("wheel_radius", PyBulletOptions.wheel_radius, low=0.0, low_open=True,
+                                              high=10.0),
+                        wheel_torque=t.number("wheel_torque", PyBulletOptions.wheel_torque, low=0.0, low_open=True,
+                                              high=1e4),
+                        physics_rate=t.number("physics_rate", PyBulletOptions.physics_rate, low=1.0, high=10000.0))
     t.close()
     return o
 
@@ -423,44 +430,46 @@ def _arena(t: _Table) -> Arena:
 def _safety(t: _Table) -> Safety:
     s = Safety(radius=t.number("radius", low=0.0, low_open=True, high=1e4),
                gamma=t.number("gamma", low=0.0, low_open=True, high=1e6),
-               class_k=t.string("class_k", "linear", choices=CLASS_K))
+               class_k=t.string("class_k", Safety.class_k, choices=CLASS_K))
     t.close()
     return s
 
 
 def _control(t: _Table) -> Control:
+    d = Control
     c = Control(rate=t.number("rate", low=0.0, low_open=True, high=10000.0),
-                speed_bound=t.string("speed_bound", "polygon", choices=SPEED_BOUNDS),
-                polygon_sides=t.integer("polygon_sides", 12, low=4, high=64),
+                speed_bound=t.string("speed_bound", d.speed_bound, choices=SPEED_BOUNDS),
+                polygon_sides=t.integer("polygon_sides", d.polygon_sides, low=4, high=64),
                 # the slack is an exact penalty only while W exceeds the rows' multipliers; these
                 # are O(1) for the worlds' speeds, and W = 0.1 already lets slack in needlessly
-                slack_weight=t.number("slack_weight", 1.0e4, low=100.0, high=1e10),
-                dense_max_robots=t.integer("dense_max_robots", 9, low=0, high=10_000),
-                mu_cap=t.number("mu_cap", 1.0e4, low=2.0, high=1e10))
+                slack_weight=t.number("slack_weight", d.slack_weight, low=100.0, high=1e10),
+                dense_max_robots=t.integer("dense_max_robots", d.dense_max_robots, low=0, high=10_000),
+                mu_cap=t.number("mu_cap", d.mu_cap, low=2.0, high=1e10))
     t.close()
     return c
 
 
 def _patrol(t: _Table) -> Patrol:
-    p = Patrol(gain=t.number("gain", 1.0, low=0.0, low_open=True, high=1e3),
-               arrive_radius=t.number("arrive_radius", 0.15, low=0.0, low_open=True, high=1e4))
+    p = Patrol(gain=t.number("gain", Patrol.gain, low=0.0, low_open=True, high=1e3),
+               arrive_radius=t.number("arrive_radius", Patrol.arrive_radius, low=0.0, low_open=True, high=1e4))
     t.close()
     return p
 
 
 def _runtime(t: _Table) -> Runtime:
-    r = Runtime(cmd_timeout=t.number("cmd_timeout", 0.5, low=0.0, low_open=True, high=3600.0),
-                state_timeout=t.number("state_timeout", 0.5, low=0.0, low_open=True, high=3600.0),
-                aux=t.string("aux", "channel", choices=AUX_MODES),
-                delay_margin=t.number("delay_margin", 0.0, low=0.0, high=60.0),
-                model_error=t.number("model_error", 0.1, low=0.0, high=10.0),
-                margin_budget=t.number("margin_budget", None, low=0.0, low_open=True, high=1e3),
-                nominal_grace=t.number("nominal_grace", 0.0, low=0.0, high=1.0),
-                restart=t.string("restart", "never", choices=RESTART_POLICIES),
-                max_restarts=t.integer("max_restarts", 3, low=0, high=1000),
-                restart_delay=t.number("restart_delay", 0.0, low=0.0, high=3600.0),
-                agents_per_process=t.integer("agents_per_process", None, low=1, high=100_000),
-                max_unsolved_share=t.number("max_unsolved_share", Runtime.max_unsolved_share, low=0.0, high=1.0))
+    d = Runtime
+    r = Runtime(cmd_timeout=t.number("cmd_timeout", d.cmd_timeout, low=0.0, low_open=True, high=3600.0),
+                state_timeout=t.number("state_timeout", d.state_timeout, low=0.0, low_open=True, high=3600.0),
+                aux=t.string("aux", d.aux, choices=AUX_MODES),
+                delay_margin=t.number("delay_margin", d.delay_margin, low=0.0, high=60.0),
+                model_error=t.number("model_error", d.model_error, low=0.0, high=10.0),
+                margin_budget=t.number("margin_budget", d.margin_budget, low=0.0, low_open=True, high=1e3),
+                nominal_grace=t.number("nominal_grace", d.nominal_grace, low=0.0, high=1.0),
+                restart=t.string("restart", d.restart, choices=RESTART_POLICIES),
+                max_restarts=t.integer("max_restarts", d.max_restarts, low=0, high=1000),
+                restart_delay=t.number("restart_delay", d.restart_delay, low=0.0, high=3600.0),
+                agents_per_process=t.integer("agents_per_process", d.agents_per_process, low=1, high=100_000),
+                max_unsolved_share=t.number("max_unsolved_share", d.max_unsolved_share, low=0.0, high=1.0))
     t.close()
     return r
 
@@ -516,7 +525,7 @@ def _reconnection(t: _Table, robots: tuple[Robot, ...], comm_range: float, prese
     except PolicyError as exc:
         t.fail("policy", str(exc), raw_policy)
     raw_edges = t.raw("union_graph", [])
-    replan = t.string("replan", "none", choices=REPLANS)
+    replan = t.string("replan", Reconnection.replan, choices=REPLANS)
     auto = raw_edges == "auto"
     if auto:
         choose = replan_candidates if replan == "window" else auto_union_graph
@@ -560,11 +569,12 @@ def _reconnection(t: _Table, robots: tuple[Robot, ...], comm_range: float, prese
         window = Window(mode="periodic", length=duration)  # one window: the whole run
     phi = _phi(t.table("phi"))
     hold = _hold(t.table("hold"))
-    accept = t.boolean("accept_infeasible", False)
-    reach = t.string("reach", "task", choices=REACHES)
-    margin = t.number("reach_margin", low=0.0, high=1e3) if t.has("reach_margin") else None
-    lost_after = t.number("lost_after", 1.0, low=0.0, high=1e6)
-    order = t.string("order", "weights", choices=ORDERS)
+    d = Reconnection
+    accept = t.boolean("accept_infeasible", d.accept_infeasible)
+    reach = t.string("reach", d.reach, choices=REACHES)
+    margin = t.number("reach_margin", low=0.0, high=1e3) if t.has("reach_margin") else d.reach_margin
+    lost_after = t.number("lost_after", d.lost_after, low=0.0, high=1e6)
+    order = t.string("order", d.order, choices=ORDERS)
     t.close()
     return Reconnection(policy=policy, c=c, rho=rho, alpha=alpha, m=m, union_graph=tuple(edges),
                         window=window, phi=phi, hold=hold, accept_infeasible=accept, reach=reach,
@@ -576,7 +586,7 @@ def _nominal(t: _Table, check_import: bool) -> Nominal:
     """[nominal]: controller = "patrol" (default) or "package.module:callable", and a params
     table for the factory. The import path is checked for form always and imported (the
     callable looked up, not called) when check_import."""
-    spec = t.string("controller", PATROL)
+    spec = t.string("controller", Nominal.controller)
     params = t.raw("params", {})
     if not isinstance(params, dict):
         t.fail("params", "a table of keyword arguments for the controller's factory", params)
@@ -598,26 +608,27 @@ def _nominal(t: _Table, check_import: bool) -> Nominal:
 def _window(t: _Table) -> Window:
     mode = t.string("mode", choices=WINDOW_MODES)
     length = t.number("length", low=0.0, low_open=True, high=MAX_TIME)
-    start = t.number("start", 0.0, low=0.0, high=MAX_TIME)
-    tmax = t.number("t_max_trigger", None, low=0.0, low_open=True, high=length, high_open=True,
+    start = t.number("start", Window.start, low=0.0, high=MAX_TIME)
+    tmax = t.number("t_max_trigger", Window.t_max_trigger, low=0.0, low_open=True, high=length, high_open=True,
                     what=f"seconds after the window start in (0, length = {length:g})")
     t.close()
     return Window(mode=mode, length=length, start=start, t_max_trigger=tmax)
 
 
 def _phi(t: _Table) -> Phi:
-    kind = t.string("kind", "paper", choices=PHI_KINDS)
-    p = Phi(kind=kind, gain=t.number("gain", 0.4, low=0.0, low_open=True, high=1e6),
-            offset=t.number("offset", 1.0, low=-1e12, high=1e12),
-            steepness=t.number("steepness", 2.0, low=0.0, low_open=True, high=1e6),
-            midpoint=t.number("midpoint", None, low=0.0, high=MAX_TIME))
+    p = Phi(kind=t.string("kind", Phi.kind, choices=PHI_KINDS),
+            gain=t.number("gain", Phi.gain, low=0.0, low_open=True, high=1e6),
+            offset=t.number("offset", Phi.offset, low=-1e12, high=1e12),
+            steepness=t.number("steepness", Phi.steepness, low=0.0, low_open=True, high=1e6),
+            midpoint=t.number("midpoint", Phi.midpoint, low=0.0, high=MAX_TIME))
     t.close()
     return p
 
 
 def _hold(t: _Table) -> Hold:
-    h = Hold(dwell=t.number("dwell", 1.0, low=0.0, high=MAX_TIME), margin=t.number("margin", 0.05, low=0.0, high=1e3),
-             release=t.string("release", "dwell", choices=HOLD_RELEASES))
+    h = Hold(dwell=t.number("dwell", Hold.dwell, low=0.0, high=MAX_TIME),
+             margin=t.number("margin", Hold.margin, low=0.0, high=1e3),
+             release=t.string("release", Hold.release, choices=HOLD_RELEASES))
     t.close()
     return h
 

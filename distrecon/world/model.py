@@ -4,7 +4,8 @@ A world file describes one experiment: the arena, the robots and their nominal t
 or a user's controller, `Nominal`), the radios (R_c), the safety barrier (R_s, gamma), the
 reconnection method and its schedule, the control rate, the duration and the seed. Everything
 downstream takes the `World` dataclass; nothing re-reads TOML (`world.load` reads and validates
-the file once). A World is built in code with `world.from_dict` (the same validation as a file);
+the file once, and a key the file leaves out takes its field's default here: every default is
+written once, in these dataclasses). A World is built in code with `world.from_dict` (the same validation as a file);
 `world.to_dict` is its inverse.
 
 Units: metres, seconds, radians, m/s, rad/s, Hz.
@@ -383,7 +384,7 @@ class World:
     reconnection: Reconnection
     patrol: Patrol
     duration: float  # s
-    seed: int
+    seed: int = 0  # of every random draw of the run (the channel's too unless [channel] seed)
     unicycle: Unicycle | None = None
     runtime: Runtime = field(default_factory=Runtime)
     engine: str = "kinematic"
