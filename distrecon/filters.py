@@ -1,8 +1,8 @@
 """Functional safety and reconnection filters: the joint QP of the control core, without a world.
 
 Robotarium users know `create_si_barrier_certificate(...)`; these are the same idea on
-distrecon's control core (the barriers, laws and QP of `distrecon.control`, solved by PIQP
-exactly as the coordinator solves them):
+distrecon's control core (the coordinator's rows, made by `distrecon.control.rows`, solved by
+PIQP as the coordinator solves them):
 
     from distrecon.filters import si_barrier_certificate
     safe = si_barrier_certificate(safety_radius=0.4, gamma=2.0, max_speed=1.0)
@@ -246,14 +246,13 @@ class SafetyFilter:
             c2, r2 = _obstacles(fn, more)
             centres, radii = np.concatenate([centres, c2]), np.concatenate([radii, r2])
             self.arena = (ax, ay)
-            if min(ax[1] - ax[0], ay[1] - ay[0]) <= 2.0 * self.wall_margin:
-                raise ValueError(f"{fn}: arena must be wider than 2 (R_s / 2 + l) = {2 * self.wall_margin:g} m "
-                                 f"in x and y, got {arena!r}")
+            if min(ax[1] - ax[0], ay[1] - ay[0]) <= self.safety_radius + 2.0 * self.l:
+                raise ValueError(f"{fn}: arena must be wider than 2 (R_s / 2 + l) = "
+                                 f"{self.safety_radius + 2.0 * self.l:g} m in x and y, got {arena!r}")
         # the fastest a control point can go: the speed polygon, and the wheel rhombus
         vmax = math.inf if self.max_speed is None else self.max_speed
         if self.wheels:
             vmax = min(vmax, unicycle.wheel_max_speed(self.l, self.track_width, self.wheel_speed_limit))
-        self.vmax = vmax
         self.r_safe = self.safety_radius + 2.0 * self.l
         if self.dt is not None:  # discrete-time invariance between calls dt apart (docs/design.md 1.6)
             broken = invariance(self.gamma, self.class_k, self.dt, vmax, self.r_safe)
@@ -272,11 +271,6 @@ class SafetyFilter:
         self.solves = 0
         self.fallbacks = 0
         self.last_problem: QPProblem | None = None  # for replay (QPProblem.save)
-
-    @property
-    def wall_margin(self) -> float:
-        """How far the control points are kept inside the arena walls: R_s / 2 + l (m)."""
-        return self.safety_radius / 2 + self.l
 
     def __repr__(self) -> str:
         return (f"<{self.name} R_s={self.safety_radius:g} m gamma={self.gamma:g} ({self.class_k}) "

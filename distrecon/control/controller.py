@@ -205,22 +205,20 @@ class Controller:
         self.solves += 1
         out = R.solve_with_fallback(problem, dense=self.dense, dense_max=self.world.control.dense_max_robots,
                                     solver=self.solver)
-        if out.ok:
-            step = self._result(t, poses, out.u, out.status, False, out.solve_ms, assemble_ms, h,
-                                events, problem, out.slack, hold_pairs, out.backend)
-            step.binding = problem.count_rows(out.solution.binding)
-            return step
-        self.last_failure = out.error.problem if out.error is not None else out.solution.problem
-        self.fallbacks += 1
-        if out.error is not None:
-            log.error("t=%.3f s: %s; commanding zero velocity", t, out.error)
-        else:
-            log.warning("t=%.3f s: QP %s (%d rows); solved its %d clusters alone; braking %s (fallback %d)",
-                        t, out.solution.status, problem.n_rows, out.clusters,
-                        ", ".join(self.world.ids[i] for i in out.braked) or "none", self.fallbacks)
+        if not out.ok:
+            self.last_failure = out.error.problem if out.error is not None else out.solution.problem
+            self.fallbacks += 1
+            if out.error is not None:
+                log.error("t=%.3f s: %s; commanding zero velocity", t, out.error)
+            else:
+                log.warning("t=%.3f s: QP %s (%d rows); solved its %d clusters alone; braking %s (fallback %d)",
+                            t, out.solution.status, problem.n_rows, out.clusters,
+                            ", ".join(self.world.ids[i] for i in out.braked) or "none", self.fallbacks)
         step = self._result(t, poses, out.u, out.status, out.error is not None or bool(out.braked), out.solve_ms,
                             assemble_ms, h, events, problem, out.slack, hold_pairs, out.backend)
         step.fallback_robots, step.clusters = out.braked, out.clusters
+        if out.ok:
+            step.binding = problem.count_rows(out.solution.binding)
         return step
 
     # ---------------------------------------------------------------------------------------
@@ -270,8 +268,8 @@ class Controller:
         cull = self.cull_pairs
         grown = bool(growth.any() or stale_growth.any())
         if grown:
-            cull = R.pair_cull(geo.vmax, self.r_safe + 2.0 * float((growth + stale_growth).max()), geo.gamma,
-                               geo.class_k)
+            cull = barriers.cull_distance(2.0 * geo.vmax, self.r_safe + 2.0 * float((growth + stale_growth).max()),
+                                          geo.gamma, geo.class_k)
         pairs = self._pairs_within(p, cull)
         radius = self.r_safe
         if grown:

@@ -119,8 +119,8 @@ class QPProblem:
     """A QP in PIQP's form: min 1/2 z'Pz + q'z  s.t.  h_l <= Gz <= h_u,  x_l <= z <= x_u.
 
     P is diagonal (p_diag); G is given by its explicit pattern (g_row, g_col, g_val), entries
-    kept even where the value is 0. row_kind/row_tag/row_robots label the rows; slack_of_row
-    is the index in z of each row's slack, -1 for hard rows.
+    kept even where the value is 0. row_code (KINDS[code]), row_tag and row_robots label the rows;
+    slack_of_row is the index in z of each row's slack, -1 for hard rows.
     """
 
     n_robots: int
@@ -141,10 +141,6 @@ class QPProblem:
     # what depends only on the structure (the arrays above but q, g_val and the bounds), worked
     # out once and shared by the problems a QPAssembler builds on the same structure
     memo: dict = field(default_factory=dict, repr=False, compare=False)
-
-    @property
-    def row_kind(self) -> list[str]:
-        return [KINDS[c] for c in self.row_code]
 
     def count_rows(self, mask: np.ndarray | None = None) -> dict[str, int]:
         """Rows per kind (where mask is true)."""

@@ -30,7 +30,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from distrecon.control import barriers, unicycle
-from distrecon.control.qp import QPError, QPProblem, QPSolution, Rows, Solver, cbf_rows, single_rows, solve, split_violated
+from distrecon.control.qp import (QPError, QPProblem, QPSolution, Rows, Solver, cbf_rows, single_rows, solve,
+                                  split_violated)
 from distrecon.world.model import World
 
 RECOVERY_WEIGHT = 100.0  # x control.slack_weight: the penalty of a violated safety, obstacle or wall row
@@ -75,12 +76,6 @@ def pairs_within(p: np.ndarray, radius: float) -> np.ndarray:
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
 
 
-def pair_cull(vmax: float, radius: float, gamma: float, class_k: str) -> float:
-    """The exact cull distance (m) of a pair of robots of speed vmax (m/s; inf: none, nothing
-    is culled) kept `radius` apart (docs/design.md, section 1.1)."""
-    return barriers.cull_distance(2.0 * vmax, radius, gamma, class_k) if math.isfinite(vmax) else math.inf
-
-
 @dataclass(frozen=True)
 class Geometry:
     """What the rows derive from a world (or a filter's arguments), once.
@@ -120,18 +115,20 @@ class Geometry:
         l = float(projection)
         r_safe = safety_radius + 2.0 * l
         radii = np.asarray(obstacle_radii, dtype=float).reshape(-1) + safety_radius / 2 + l
-        cull = np.array([barriers.cull_distance(vmax, r, gamma, class_k) if math.isfinite(vmax) else math.inf
-                         for r in radii])
+
+        def cull(v, r):  # the exact cull distance at closing speed v (docs/design.md 1.1); inf: no bound
+            return barriers.cull_distance(v, r, gamma, class_k) if math.isfinite(v) else math.inf
+
         # the walls: linear barriers at the safety gamma (1 for the cubic form), capped at the
         # loop rate (Hz, None: not known) so a tick cannot overshoot a wall
         if class_k == "linear":
             wall_gamma = gamma if rate is None else min(gamma, rate)
         else:
             wall_gamma = 1.0 if rate is None else 0.5 * rate
-        return cls(r_safe, gamma, class_k, vmax, pair_cull(vmax, r_safe, gamma, class_k), safety_radius / 2 + l,
-                   wall_gamma, arena, np.asarray(obstacle_centers, dtype=float).reshape(-1, 2),
-                   radii, cull, speed_bound, int(polygon_sides), polygon_normals(int(polygon_sides)), wheels,
-                   RECOVERY_WEIGHT * slack_weight)
+        return cls(r_safe, gamma, class_k, vmax, cull(2.0 * vmax, r_safe), safety_radius / 2 + l, wall_gamma, arena,
+                   np.asarray(obstacle_centers, dtype=float).reshape(-1, 2), radii,
+                   np.array([cull(vmax, r) for r in radii]), speed_bound, int(polygon_sides),
+                   polygon_normals(int(polygon_sides)), wheels, RECOVERY_WEIGHT * slack_weight)
 
     @classmethod
     def from_world(cls, world: World, vmax: float | None = None) -> "Geometry":
@@ -176,9 +173,8 @@ def obstacle_rows(geo: Geometry, p: np.ndarray, growth: np.ndarray | None = None
         grads.append(2.0 * d[near])
         h.append(dist2[near] - (rad + growth[near]) ** 2)
     robots_a, h_a = np.concatenate(robots), np.concatenate(h)
-    rows = Rows("obstacle", robots_a, np.full(len(robots_a), -1), np.concatenate(grads).reshape(-1, 2),
-                np.zeros((len(robots_a), 2)), -barriers.class_k(h_a, geo.gamma, geo.class_k),
-                np.full(len(robots_a), np.inf))
+    rows = single_rows("obstacle", robots_a, np.concatenate(grads), -barriers.class_k(h_a, geo.gamma, geo.class_k),
+                       np.full(len(robots_a), np.inf))
     return split_violated(rows, h_a, geo.recovery_weight)
 
 
@@ -259,22 +255,23 @@ def bounds(geo: Geometry, p: np.ndarray, a: np.ndarray | None = None) -> tuple[n
 
 
 def share(rows: Rows, side: int = 0, fraction=HALF, partner_u: np.ndarray | None = None) -> Rows:
-    """One robot's share of pair rows coef_i . u_i + coef_j . u_j >= lower: for side 0 the
-    rows of robot i alone, coef_i . u_i >= fraction * lower - coef_j . u_j, with the partner's
-    velocity u_j known (partner_u (N, 2) m/s indexed by robot, or None: the partner's term left
-    out, as when it keeps the rest of the demand itself); side 1 the same for robot j.
+    """One robot's share of pair rows lower <= coef_i . u_i + coef_j . u_j <= upper: for side 0
+    the rows of robot i alone, fraction * (lower, upper) - coef_j . u_j on coef_i . u_i, with
+    the partner's velocity u_j known (partner_u (N, 2) m/s indexed by robot, or None: its term
+    left out, as when it keeps the rest of the demand itself); side 1 the same for robot j.
     fraction: a number or (N,) by partner robot. With fraction 1/2 and no partner velocity, the
     two sides' rows add up to the pair's rows (decentralised barrier certificates). Slack,
     weight and tags are kept."""
     me, them = (rows.i, rows.j) if side == 0 else (rows.j, rows.i)
     coef, coef_other = (rows.coef_i, rows.coef_j) if side == 0 else (rows.coef_j, rows.coef_i)
     f = fraction if np.ndim(fraction) == 0 else np.asarray(fraction, dtype=float)[them]
-    lower = f * rows.lower
+    lower, upper = f * rows.lower, f * rows.upper
     if partner_u is not None:
-        lower = lower - np.einsum("ij,ij->i", coef_other, partner_u[them])
+        known = np.einsum("ij,ij->i", coef_other, partner_u[them])
+        lower, upper = lower - known, upper - known
     n = len(me)
-    return Rows(rows.kind, me, np.full(n, -1), coef, np.zeros((n, 2)), lower, rows.upper, rows.slacked,
-                rows.tag, rows.weight)
+    return Rows(rows.kind, me, np.full(n, -1), coef, np.zeros((n, 2)), lower, upper, rows.slacked, rows.tag,
+                rows.weight)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -117,7 +117,8 @@ def test_a_worlds_geometry_is_derived_once():
     geo = R.Geometry.from_world(world)
     l, s = world.projection, world.safety
     assert geo.r_safe == world.safe_radius_ctrl and geo.wall_margin == world.wall_margin
-    assert geo.wall_gamma == min(s.gamma, world.control.rate) and geo.wheels == (l, 0.16, world.unicycle.wheel_speed_limit)
+    assert geo.wall_gamma == min(s.gamma, world.control.rate)
+    assert geo.wheels == (l, 0.16, world.unicycle.wheel_speed_limit)
     assert geo.vmax == float(R.speed_bounds(world)[0].max()) and geo.recovery_weight == 100 * world.control.slack_weight
     assert geometry(class_k="cubic", gamma=0.5).wall_gamma == 10.0 and geometry(rate=None).wall_gamma == 2.0
     assert geometry(vmax=math.inf).cull_pairs == math.inf and geometry(vmax=math.inf).obstacle_cull[0] == math.inf
@@ -138,12 +139,14 @@ def test_solve_with_fallback_brakes_only_what_fails(monkeypatch):
     def flaky(prob, **kw):
         sol = solve(prob, **kw)
         if prob.n_robots == 4 or -0.6 in prob.q:  # the joint problem, and robots 0-1's cluster
-            return QPSolution(False, "numerics", np.zeros_like(sol.u), sol.slack, sol.binding, 0.1, 0, sol.backend, prob)
+            return QPSolution(False, "numerics", np.zeros_like(sol.u), sol.slack, sol.binding, 0.1, 0, sol.backend,
+                              prob)
         return sol
 
     monkeypatch.setattr(R, "solve", flaky)
     out = R.solve_with_fallback(problem, dense=True, dense_max=9)
-    assert not out.ok and out.braked == [0, 1] and out.clusters == 2 and out.status == "numerics: clusters (some braked)"
+    assert not out.ok and out.braked == [0, 1] and out.clusters == 2
+    assert out.status == "numerics: clusters (some braked)"
     np.testing.assert_allclose(out.u[2:], u_nom[2:], atol=1e-6)
     assert np.all(out.u[:2] == 0.0) and out.solution.status == "numerics"
     out = R.solve_with_fallback(problem, dense=True, split=False)
