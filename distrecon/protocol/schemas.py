@@ -279,11 +279,6 @@ _ANY_WORLD = _structs(Limits())  # the bounds of tools that read messages of any
 # its description there)
 
 
-def _items(x):
-    """A list's, a tuple's or an array's items (an array's through one tolist())."""
-    return x if isinstance(x, (list, tuple)) or not hasattr(x, "tolist") else x.tolist()
-
-
 _SCALARS = {mi.FloatType: float, mi.BoolType: bool, mi.IntType: int, mi.StrType: str, mi.LiteralType: str}
 
 
@@ -307,7 +302,7 @@ def _converter(t) -> Callable:
         one = items[0] if len(set(items)) == 1 else None
 
         def as_list(x):
-            x = x if type(x) is list else _items(x)
+            x = x if type(x) is list or not hasattr(x, "tolist") else x.tolist()  # an array's in one call
             out = list(map(one, x)) if one else list(map(operator.call, items, x))
             if n is not None and (len(out) != n or not one and len(x) != n):
                 raise ValueError(f"expected {n} items, got {len(x)}")
