@@ -65,7 +65,10 @@ def cmd_deploy(args) -> int:
         dep = Deployment(world, str(install_dir / Path(args.world).name), args.router, listen=args.listen, tls=tls,
                          run=args.run, install_dir=install_dir, command=args.command, ros_connect=args.ros_connect,
                          world_text=text, mtls=Path(args.mtls) if args.mtls else None, insecure=args.insecure,
-                         agents_on_robots=args.agents_on_robots)
+                         agents_on_robots=args.agents_on_robots, ros_style=args.ros_style,
+                         ros_domain=args.ros_domain_id,
+                         **({"dds_interfaces": tuple(args.dds_interface)} if args.dds_interface else {}),
+                         **({"dds_peers": tuple(args.dds_peer)} if args.dds_peer else {}))
         written = dep.write(out)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -139,5 +142,17 @@ def add(sub) -> None:
     p.add_argument("--ros-connect", metavar="ENDPOINT", default="tcp/127.0.0.1:7447",
                    help="the robot's own ROS 2 Zenoh router, in the bridge unit (default tcp/127.0.0.1:7447, "
                         "rmw_zenoh's): the run's router admits distrecon's users only")
+    from distrecon.bridges.ros2.codec import STYLES
+
+    p.add_argument("--ros-style", choices=STYLES, default=STYLES[0],
+                   help="how each bridge reaches its robot: rmw_zenoh (default), ros2dds, or dds (the robot's Fast "
+                        "DDS / Cyclone DDS directly; robot-<id>/cyclonedds.xml is written)")
+    p.add_argument("--ros-domain-id", type=int, default=0, metavar="N", help="the robots' ROS_DOMAIN_ID (default 0)")
+    p.add_argument("--dds-interface", action="append", metavar="NAME_OR_ADDRESS",
+                   help="--ros-style dds: an interface DDS may use on the robot (default 127.0.0.1: the robot's "
+                        "ROS 2 nodes on the bridge's computer; repeatable)")
+    p.add_argument("--dds-peer", action="append", metavar="ADDRESS",
+                   help="--ros-style dds: where the robot's ROS 2 participants are, for unicast discovery "
+                        "(default 127.0.0.1; repeatable)")
     a.json_flag(p)
     p.set_defaults(func=cmd_deploy)

@@ -32,6 +32,15 @@ when the world has one (`aux = "channel"`), relays every robot<->base message, c
 included: it is trusted as the coordinator is. Real deployments usually set `aux = "direct"`
 (the real radios are the channel). `operator` is a user for people's tools (watching a run): it
 may read everything and put nothing.
+
+The robot's side of a bridge (`ros_style`): rmw_zenoh (or zenoh-bridge-ros2dds) through the
+robot's own Zenoh router (`ros_connect`), or dds: the bridge a DDS participant of the robot's
+ROS_DOMAIN_ID (`ros_domain`), configured by robot-<id>/cyclonedds.xml (the interfaces DDS may use
+and the unicast peers it discovers, multicast off; by default loopback: the bridge and the
+robot's ROS 2 nodes on the same computer, the ROS graph never on the run's network).
+
+With the agents on the robots the local safety layer is on in the deployment (every unit says
+`--set local.enabled=true`) unless the world file sets `[local] enabled` itself.
 """
 
 from __future__ import annotations
@@ -42,8 +51,11 @@ import re
 import secrets
 import shlex
 import sys
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from distrecon.bridges.ros2 import codec as ros2
 
 from distrecon.protocol import keys, processes
 from distrecon.protocol.processes import user_of
@@ -52,6 +64,8 @@ from distrecon.world.model import World
 
 ENDPOINT = re.compile(r"(tcp|tls|udp|quic|ws|unixsock-stream)/[A-Za-z0-9_.:\[\]-]+(:\d+)?")  # one endpoint, no spaces
 MANIFEST = ".distrecon-deploy"  # in a deployment's --out: the relative paths it wrote, a line each
+ROS_ZENOH_ROUTER = "tcp/127.0.0.1:7447"  # the robot's own ROS 2 Zenoh router (rmw_zenoh's default port)
+CYCLONE_CONFIG = "cyclonedds.xml"  # dds: the robot host's Cyclone DDS config, beside the bridge's
 
 
 
@@ -84,15 +98,28 @@ class Deployment:
     command: str = f"{sys.executable} -m distrecon"  # how a host starts distrecon
     # the robot's own ROS 2 Zenoh router (rmw_zenoh's default port): the ROS graph stays on the
     # robot; the run's router admits only distrecon's users
-    ros_connect: str | None = "tcp/127.0.0.1:7447"
+    ros_connect: str | None = ROS_ZENOH_ROUTER
     passwords: dict[str, str] = field(default_factory=dict)  # user -> password; the others random
     world_text: str | None = None
     mtls: Path | None = None  # a directory of client certificates <user>.pem / <user>.key (make-certs.sh --clients)
     insecure: bool = False  # accept a plain tcp/ router: credentials and commands in the clear
     agents_on_robots: bool = False  # each robot's agent on its robot, beside its bridge (the local layer's place)
+    ros_style: str = "rmw_zenoh"  # how each bridge reaches its robot (codec.STYLES)
+    ros_domain: int = 0  # the robots' ROS_DOMAIN_ID
+    dds_interfaces: tuple[str, ...] = ("127.0.0.1",)  # dds: the interfaces (names or addresses) DDS uses on a robot
+    dds_peers: tuple[str, ...] = ("127.0.0.1",)  # dds: where the robot's ROS 2 participants are (unicast discovery)
 
     def __post_init__(self):
         keys.run_id(self.run)
+        if self.ros_style not in ros2.STYLES:
+            raise ValueError(f"--ros-style must be one of {', '.join(ros2.STYLES)}, not {self.ros_style!r}")
+        ros2.check_domain_id(self.ros_domain)
+        if self.ros_style == "dds":
+            if self.ros_connect not in (None, ROS_ZENOH_ROUTER):
+                raise ValueError(f"--ros-connect {self.ros_connect!r} is a Zenoh router: --ros-style dds reaches the "
+                                 "robot over DDS (--dds-interface, --dds-peer)")
+            object.__setattr__(self, "ros_connect", None)  # rmw_zenoh's router is no part of a DDS robot
+            ros2.cyclone_config(tuple(self.dds_interfaces), tuple(self.dds_peers))  # ValueError for an odd name
         if self.agents_on_robots and self.world.runtime.agents_per_process not in (None, 1):
             raise ValueError("--agents-on-robots runs one agent per robot: the world's runtime.agents_per_process "
                              f"is {self.world.runtime.agents_per_process}")
@@ -206,6 +233,24 @@ class Deployment:
         return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
                 "policies": policies}
 
+    def local_by_default(self) -> bool:
+        """Whether the units turn the local safety layer on: agents on the robots, and the world
+        file (its text) saying nothing of `[local] enabled` (it may say false)."""
+        if not self.agents_on_robots or self.world.local.enabled:
+            return False
+        text = self.world_text
+        if text is None and self.world.source and Path(self.world.source).is_file():
+            text = Path(self.world.source).read_text()
+        try:
+            said = "enabled" in tomllib.loads(text or "").get("local", {})
+        except tomllib.TOMLDecodeError:  # loaded already: cannot happen
+            said = True
+        return not said
+
+    def cyclone_config(self) -> str:
+        """dds: a robot host's Cyclone DDS config (its interfaces and peers, multicast off)."""
+        return ros2.cyclone_config(tuple(self.dds_interfaces), tuple(self.dds_peers), domain=self.ros_domain)
+
     # --- files --------------------------------------------------------------------------------
     def _path(self, name: str) -> str:
         return str(self.install_dir / name)
@@ -267,6 +312,13 @@ class Deployment:
             return systemd_quote(str(d / name))
 
         ros = f" --ros-connect {systemd_quote(self.ros_connect)}" if self.ros_connect else ""
+        if self.ros_style != "rmw_zenoh":
+            ros += f" --style {self.ros_style}"
+        if self.ros_domain or self.ros_style == "dds":
+            ros += f" --domain-id {self.ros_domain}"
+        if self.ros_style == "dds":
+            ros += f" --dds-config {path(CYCLONE_CONFIG)}"
+        local = " --set local.enabled=true" if self.local_by_default() else ""
         common = "[Install]\nWantedBy=multi-user.target\n"
         return {
             "distrecon-router.service": (
@@ -278,7 +330,7 @@ class Deployment:
                 "[Unit]\nDescription=distrecon base station: recorder, coordinator and agents of one run\n"
                 "After=distrecon-router.service\nRequires=distrecon-router.service\n\n[Service]\n"
                 f"ExecStart={cmd} up {world} --without world{' --without agents' if self.agents_on_robots else ''} "
-                f"--clock realtime --run {self.run} "
+                f"--clock realtime --run {self.run}{local} "
                 f"--zenoh-config-dir {systemd_quote(str(d))} -q\n"
                 "# each run in a directory of its own under runs/: <world>-<policy>-realtime, then -2, -3, ...\n"
                 "WorkingDirectory=/var/lib/distrecon\nStateDirectory=distrecon\n"
@@ -288,14 +340,14 @@ class Deployment:
                 "[Unit]\nDescription=distrecon ROS 2 bridge for robot %i\nAfter=network-online.target\n"
                 "Wants=network-online.target\n\n[Service]\n"
                 f"ExecStart={cmd} bridge ros2 {world} --robot %i --run {self.run} "
-                f"--zenoh-config {systemd_quote(str(d), '/bridge-%i.json5')}{ros} --serve\n"
+                f"--zenoh-config {systemd_quote(str(d), '/bridge-%i.json5')}{ros}{local} --serve\n"
                 "# --serve: one run after another, as the base station starts them\n"
                 "Restart=always\nRestartSec=2\nKillSignal=SIGINT\nUser=distrecon\n\n" + common),
             "distrecon-agent@.service": (
                 "[Unit]\nDescription=distrecon agent of robot %i (its task, its data, its local safety layer)\n"
                 "After=network-online.target\nWants=network-online.target\n\n[Service]\n"
                 f"ExecStart={cmd} agent {world} --robot %i --run {self.run} --clock realtime "
-                f"--zenoh-config {systemd_quote(str(d), '/agent-%i.json5')}\n"
+                f"--zenoh-config {systemd_quote(str(d), '/agent-%i.json5')}{local}\n"
                 "Restart=always\nRestartSec=2\nKillSignal=SIGINT\nUser=distrecon\n\n" + common),
         }
 
@@ -318,6 +370,8 @@ class Deployment:
                 out[f"{host}/{Path(self.world_path).name}"] = (self.world_text, 0o644)
             if self.tls:
                 out[f"{host}/tls/ca.pem"] = (Path(self.tls.ca).read_bytes(), 0o644)
+            if host != "base" and self.ros_style == "dds":
+                out[f"{host}/{CYCLONE_CONFIG}"] = (self.cyclone_config(), 0o644)
             names = ["distrecon-router.service", "distrecon-base.service"] if host == "base" \
                 else ["distrecon-bridge@.service"] + (["distrecon-agent@.service"] if on_robot else [])
             for name in names:

@@ -101,7 +101,7 @@ def test_cyclone_itself_reads_the_loopback_config_as_loopback_only(tmp_path):
     selected interface only.)"""
     trace = tmp_path / "cyclone.log"
     config = ros2.LOOPBACK_CYCLONE_CONFIG.replace(
-        "</Domain>",
+        "  </Domain>",
         f"<Tracing><Category>config,discovery</Category><OutputFile>{trace}</OutputFile></Tracing></Domain>")
     with dds.DdsBus(free_domain(), config) as bus:
         bus.publish_absolute(CMD, ros2.encode_twist_stamped(STORE, 0.0, 0.0, time.time()))

@@ -186,12 +186,13 @@ DDS_MAX_PARTICIPANTS = 32  # per host and domain: the participant indices unicas
 
 
 def cyclone_config(interfaces: tuple[str, ...] = ("127.0.0.1",), peers: tuple[str, ...] = ("127.0.0.1",),
-                   multicast: bool = False, max_participants: int = DDS_MAX_PARTICIPANTS) -> str:
-    """A Cyclone DDS configuration (the XML of CYCLONEDDS_URI) for any domain: the network
-    interfaces to use (names such as lo or eth0, or their addresses), multicast off and
-    discovery by unicast to `peers` (addresses or host names), probing participant indices
-    0..max_participants-1 on each. The default is loopback only, for tests and local runs: no
-    traffic leaves 127.0.0.1. ValueError for an empty or odd name."""
+                   multicast: bool = False, max_participants: int = DDS_MAX_PARTICIPANTS,
+                   domain: int | None = None) -> str:
+    """A Cyclone DDS configuration (the XML of CYCLONEDDS_URI): the network interfaces to use
+    (names such as lo or eth0, or their addresses), multicast off and discovery by unicast to
+    `peers` (addresses or host names), probing participant indices 0..max_participants-1 on
+    each; for one ROS_DOMAIN_ID (`domain`) or any. The default is loopback only, for tests and
+    local runs: no traffic leaves 127.0.0.1. ValueError for an empty or odd name."""
     def checked(values, what):
         if not values or not all(isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.:%-]+", v) for v in values):
             raise ValueError(f"{what} {list(values)!r}: expected names or addresses (letters, digits, . : - _)")
@@ -199,20 +200,21 @@ def cyclone_config(interfaces: tuple[str, ...] = ("127.0.0.1",), peers: tuple[st
 
     def interface(v):
         kind = "address" if re.fullmatch(r"[0-9.]+|[0-9a-fA-F:]*:[0-9a-fA-F:]*", v) else "name"
-        return f'<NetworkInterface {kind}="{v}"/>'
+        return f'        <NetworkInterface {kind}="{v}"/>\n'
 
     if isinstance(max_participants, bool) or not isinstance(max_participants, int) or not 1 <= max_participants <= 120:
         raise ValueError(f"max_participants must be an integer 1..120, not {max_participants!r}")
     nics = "".join(interface(v) for v in checked(interfaces, "network interfaces"))
-    peer = "".join(f'<Peer address="{v}"/>' for v in checked(peers, "DDS peers"))
+    peer = "".join(f'        <Peer address="{v}"/>\n' for v in checked(peers, "DDS peers"))
     return ('<?xml version="1.0" encoding="UTF-8"?>\n'
-            '<CycloneDDS xmlns="https://cdds.io/config"><Domain id="any">'
-            f'<General><Interfaces>{nics}</Interfaces>'
-            f'<AllowMulticast>{"true" if multicast else "false"}</AllowMulticast></General>'
-            f'<Discovery><ParticipantIndex>auto</ParticipantIndex>'
-            f'<MaxAutoParticipantIndex>{max_participants - 1}</MaxAutoParticipantIndex>'
-            f'<Peers>{peer}</Peers></Discovery>'
-            '</Domain></CycloneDDS>\n')
+            '<CycloneDDS xmlns="https://cdds.io/config">\n'
+            f'  <Domain id="{"any" if domain is None else check_domain_id(domain)}">\n'
+            f'    <General>\n      <Interfaces>\n{nics}      </Interfaces>\n'
+            f'      <AllowMulticast>{"true" if multicast else "false"}</AllowMulticast>\n    </General>\n'
+            '    <Discovery>\n      <ParticipantIndex>auto</ParticipantIndex>\n'
+            f'      <MaxAutoParticipantIndex>{max_participants - 1}</MaxAutoParticipantIndex>\n'
+            f'      <Peers>\n{peer}      </Peers>\n    </Discovery>\n'
+            '  </Domain>\n</CycloneDDS>\n')
 
 
 LOOPBACK_CYCLONE_CONFIG = cyclone_config()  # the default of a bridge or a fake robot without CYCLONEDDS_URI
