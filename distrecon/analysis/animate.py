@@ -22,12 +22,13 @@ import numpy as np
 from distrecon.analysis.scene import (ACTIVE, CONNECTED, DONE, MISSED, ROBOT_COLOURS, STATE_COLOURS, WAITING,
                                       edge_view, footprint)
 from distrecon.analysis.series import Series
+from distrecon.errors import UsageError
 from distrecon.protocol.trace import Trace
 
 WRITERS = {".gif": "pillow", ".mp4": "ffmpeg"}
 
 
-class AnimationError(ValueError):
+class AnimationError(UsageError, ValueError):
     """The animation cannot be made (an unknown format, no ffmpeg for an MP4, no states)."""
 
 

@@ -1,7 +1,7 @@
 """The `distrecon` command line: argparse only. Each verb parses, calls one function of the
-layer below, and turns the outcome into an exit code; errors in the user's input (a bad world
-file, a bad flag value) print one line and exit with code 2, a run that could not be carried out
-exits 1.
+layer below, and turns the outcome into an exit code; an error distrecon raises on purpose prints
+one line and exits with its class's code (`distrecon.errors`: 2 for the user's input, a bad world
+file or flag value; 1 for a run that could not be carried out).
 
     args.py         argument types, flag groups, loading a world from the arguments
     experiments.py  validate, run, compare, sweep, tune, report, snapshot
@@ -20,9 +20,7 @@ import sys
 import time
 
 from distrecon.cli import bench, experiments, launch, processes
-from distrecon.errors import RunFailure, UsageError
-
-EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+from distrecon.errors import DistreconError, exit_code
 
 
 class _Version(argparse.Action):
@@ -75,20 +73,18 @@ def main(argv: list[str] | None = None) -> int:
 
             print(json.dumps(plain(args.json_result), indent=2, allow_nan=False))
         return code
-    except UsageError as exc:  # WorldError and SessionConfigError are usage errors
-        print(f"distrecon: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except RunFailure as exc:
-        print(f"distrecon: {exc}", file=sys.stderr)
-        return EXIT_FAIL
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         print("distrecon: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except OSError as exc:  # the system refused a file we write (a full or read-only disk): the run could not be done
+        return exit_code(exc)
+    except OSError as exc:  # the system refused a file we write (a full or read-only disk; TraceWriteError too)
         logging.getLogger("distrecon").debug("the refusal", exc_info=True)
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"distrecon: {where}{exc.strerror or exc}", file=sys.stderr)
-        return EXIT_FAIL
+        return exit_code(exc)
+    except DistreconError as exc:  # the code is the class's (errors.py): UsageError 2, RunFailure 1, ...
+        logging.getLogger("distrecon").debug("the error", exc_info=True)
+        print(f"distrecon: {exc}", file=sys.stderr)
+        return exit_code(exc)
 
 
 if __name__ == "__main__":

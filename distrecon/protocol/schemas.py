@@ -39,6 +39,7 @@ import msgspec
 from msgspec import Meta, ValidationError, defstruct
 from msgspec import inspect as mi
 
+from distrecon.errors import DistreconError
 from distrecon.protocol.processes import ROLES
 from distrecon.world.model import CLOCKS
 
@@ -65,7 +66,7 @@ BATCH = "distrecon.Batch/1"
 REJECTED = "distrecon.Rejected/1"  # a trace's record of a refused message (trace.REJECTED_TOPIC), never sent
 
 
-class Rejected(ValueError):
+class Rejected(DistreconError, ValueError):
     """A message that a decoder refused. `reason` is a short label for counting."""
 
     def __init__(self, reason: str, detail: str = ""):

@@ -47,6 +47,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
 
+from distrecon.errors import DistreconError
 from distrecon.protocol import keys, processes, provenance, schemas
 from distrecon.world.load import merge_faults, parse_world
 from distrecon.world.model import World
@@ -106,7 +107,7 @@ def check_key(topic: str, msg: dict, robot_ids) -> None:
         raise schemas.Rejected("unknown_process", topic[:120])
 
 
-class TraceWriteError(OSError):
+class TraceWriteError(DistreconError, OSError):
     """The trace could not be written (a full disk, an I/O error); what was flushed is readable."""
 
 
@@ -415,7 +416,7 @@ def raw_records(path: str | Path, ending: dict | None = None) -> Iterator[tuple[
             log.warning("%s: trace ends in a damaged record (%s); reading stopped there", path, exc)
 
 
-class TraceError(ValueError):
+class TraceError(DistreconError, ValueError):
     pass
 
 

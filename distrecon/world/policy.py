@@ -13,10 +13,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from distrecon.errors import UsageError
+
 KINDS = ("adaptive_ptcbf", "ptcbf", "ftcbf", "mccst", "nominal")
 
 
-class PolicyError(ValueError):
+class PolicyError(UsageError, ValueError):
     pass
 
 
