@@ -27,6 +27,8 @@ import numpy as np
 import piqp
 import scipy.sparse as sp
 
+from distrecon.errors import DistreconError
+
 KINDS = ("safety", "obstacle", "reconnect", "hold", "speed", "wheel", "wall")
 BARRIER_KINDS = ("safety", "obstacle", "reconnect", "hold", "wall")
 # barriers that are hard while they hold and become slacked recovery rows once violated
@@ -39,7 +41,7 @@ _IS_BARRIER = np.isin(np.arange(len(KINDS)), _BARRIER_CODES)  # row code -> is a
 _IS_RECOVERY = np.isin(np.arange(len(KINDS)), _RECOVERY_CODES)  # row code -> may be a recovery row
 
 
-class QPError(RuntimeError):
+class QPError(DistreconError, RuntimeError):
     """A problem that must not reach the solver. Carries it so it can be replayed offline."""
 
     def __init__(self, message: str, problem: "QPProblem"):
