@@ -45,6 +45,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from distrecon.errors import UsageError
+
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -62,7 +64,7 @@ DOMAIN_ID_MAX = 232  # ROS_DOMAIN_ID is 0..232 (ROS 2's documented range)
 TOKEN_QOS = "::,10:,:,:,,"
 
 
-class Ros2Unavailable(RuntimeError):
+class Ros2Unavailable(UsageError, RuntimeError):
     pass
 
 
