@@ -97,7 +97,11 @@ def _shards(args) -> dict:
               file=sys.stderr, flush=True)
 
     splits = _known("splits", args.split, S.SPLITS) if args.split else ["half"]
-    return shards.bench(sizes=sizes, shards=counts, ticks=args.ticks, splits=splits, progress=progress)
+    spacing = shards.SPACING if args.spacing is None else args.spacing
+    if not 1.0 <= spacing <= 100.0:  # below 1 m the generated starts may be closer than R_s
+        raise UsageError(f"bench shards: --spacing must be 1 to 100 m, got {spacing}")
+    return shards.bench(sizes=sizes, shards=counts, ticks=args.ticks, splits=splits, spacing=spacing,
+                        progress=progress)
 
 
 def _known(what: str, given, known) -> list[str]:
@@ -132,6 +136,8 @@ def add(sub) -> None:
                    "runs only where N / M >= 20)")
     p.add_argument("--split", type=a.csv(str), help="shards: how a row across the cut is split, half (the "
                    "issue's rule, default), nominal (around the nominal velocities), or both: half,nominal")
+    p.add_argument("--spacing", type=float, help="shards: the patrol scene's grid of homes, m (default 2.2, the "
+                   "generator's; 1.2 is a crowded scene where the robots' triangles come close)")
     p.add_argument("--ticks", type=int, help="shards: control ticks per cell (default 20 up to 1,000 robots, "
                    "fewer above: 20000 / N, at least 3)")
     p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")

@@ -67,10 +67,14 @@ class _Recorder(QPAssembler):
         return super().build(u_nom, rows, x_l, x_u, slack_weight)
 
 
-def _world(n: int):
+SPACING = 2.2  # m: the generator's default grid of homes
+
+
+def _world(n: int, spacing: float = SPACING):
     from distrecon.world.load import parse_world
 
-    return parse_world(tomllib.loads(to_toml(patrol_world(n, seed=1))), source=f"patrol_world({n}, seed=1)")
+    data = patrol_world(n, seed=1, spacing=spacing)
+    return parse_world(tomllib.loads(to_toml(data)), source=f"patrol_world({n}, seed=1, spacing={spacing})")
 
 
 def _hard_violations(problem, u: np.ndarray) -> int:
@@ -223,13 +227,15 @@ def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -
 
 
 def bench(sizes=SIZES, shards=SHARDS, ticks: int | None = None, band: float = S.BAND, splits=("half",),
-          progress=None) -> dict:
+          spacing: float = SPACING, progress=None) -> dict:
     """Every cell (N, M) with N / M >= MIN_PER_SHARD, once per split of the rows across the cut
     (`control.shards.SPLITS`; cells keyed "N=... M=..." for "half", "N=... M=... nominal"
-    otherwise); `ticks` per cell (None: `default_ticks`).
+    otherwise); `ticks` per cell (None: `default_ticks`); spacing: the grid of homes (m; below
+    the default the robots' patrol triangles, 0.6 m in radius, come closer: a crowded scene).
     progress(key, cell) is called after each cell."""
     out = {"machine": {"cpus": __import__("os").cpu_count()},
-           "scene": "world.generate.patrol_world(N, seed=1): unicycles on a jittered 2.2 m grid, kinematic engine",
+           "scene": f"world.generate.patrol_world(N, seed=1, spacing={spacing}): unicycles on a jittered {spacing} m "
+                    "grid of homes, each patrolling a 0.6 m triangle around its home, kinematic engine",
            "method": __doc__.split("\n\n", 1)[1].strip(), "band_m": band, "splits": list(splits), "cells": {}, "skipped": {},
            "targets": [{**t, "cell": t["cell"] if split == "half" or t["cell"] == "every cell" else f"{t['cell']} {split}"}
                        for split in splits for t in TARGETS if split == splits[0] or t["cell"] != "every cell"]}
@@ -240,7 +246,7 @@ def bench(sizes=SIZES, shards=SHARDS, ticks: int | None = None, band: float = S.
             if n / m < MIN_PER_SHARD:
                 out["skipped"][key] = f"N / M = {n / m:.1f} < {MIN_PER_SHARD} robots per shard"
                 continue
-            world = world or _world(n)
+            world = world or _world(n, spacing)
             k = ticks or default_ticks(n)
             for split in splits if m > 1 else ("half",):  # one shard: nothing to split
                 name = key if split == "half" else f"{key} {split}"
