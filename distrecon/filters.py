@@ -375,18 +375,18 @@ class SafetyFilter:
         dense = n <= DENSE_MAX_ROBOTS
         if self._solver is None or self._solver.dense != dense:
             self._solver = Solver(dense)
-        out = R.solve_with_fallback(problem, dense=dense, dense_max=DENSE_MAX_ROBOTS, solver=self._solver)
-        if out.ok:
-            return self._to_command(poses, out.u), status(True, out.status, out.slack,
-                                                          problem.count_rows(out.solution.binding), (), out.solve_ms)
-        if out.error is not None:  # inputs are checked: this is a bug, never silent
-            self._failed(f"{out.error}")
-            return np.zeros_like(u_nom), status(False, out.status, None, {}, out.braked)
+        sol = R.solve_with_fallback(problem, dense=dense, dense_max=DENSE_MAX_ROBOTS, solver=self._solver)
+        if sol.ok:
+            return self._to_command(poses, sol.u), status(True, sol.status, sol.slack,
+                                                          problem.count_rows(sol.binding), (), sol.solve_ms)
+        if sol.error:  # inputs are checked: this is a bug, never silent
+            self._failed(sol.error)
+            return np.zeros_like(u_nom), status(False, sol.status, None, {}, sol.braked)
         # the joint solve failed: each cluster of coupled robots alone, only failing ones braked
-        self._failed(f"QP {out.solution.status} ({problem.n_rows} rows); braking robots {out.braked or 'none'}")
-        cmd = self._to_command(poses, out.u)
-        cmd[out.braked] = 0.0
-        return cmd, status(not out.braked, out.status, out.slack, {}, out.braked, out.solve_ms)
+        self._failed(f"QP {sol.status} ({problem.n_rows} rows); braking robots {sol.braked or 'none'}")
+        cmd = self._to_command(poses, sol.u)
+        cmd[sol.braked] = 0.0
+        return cmd, status(not sol.braked, sol.status, sol.slack, {}, sol.braked, sol.solve_ms)
 
     def _failed(self, what: str) -> None:
         self.fallbacks += 1

@@ -203,22 +203,22 @@ class Controller:
         assemble_ms = (time.perf_counter() - t0) * 1e3
 
         self.solves += 1
-        out = R.solve_with_fallback(problem, dense=self.dense, dense_max=self.world.control.dense_max_robots,
+        sol = R.solve_with_fallback(problem, dense=self.dense, dense_max=self.world.control.dense_max_robots,
                                     solver=self.solver)
-        if not out.ok:
-            self.last_failure = out.error.problem if out.error is not None else out.solution.problem
+        if not sol.ok:
+            self.last_failure = sol.problem
             self.fallbacks += 1
-            if out.error is not None:
-                log.error("t=%.3f s: %s; commanding zero velocity", t, out.error)
+            if sol.error:
+                log.error("t=%.3f s: %s; commanding zero velocity", t, sol.error)
             else:
-                log.warning("t=%.3f s: QP %s (%d rows); solved its %d clusters alone; braking %s (fallback %d)",
-                            t, out.solution.status, problem.n_rows, out.clusters,
-                            ", ".join(self.world.ids[i] for i in out.braked) or "none", self.fallbacks)
-        step = self._result(t, poses, out.u, out.status, out.error is not None or bool(out.braked), out.solve_ms,
-                            assemble_ms, h, events, problem, out.slack, hold_pairs, out.backend)
-        step.fallback_robots, step.clusters = out.braked, out.clusters
-        if out.ok:
-            step.binding = problem.count_rows(out.solution.binding)
+                log.warning("t=%.3f s: QP %s (%d rows, %d clusters solved alone); braking %s (fallback %d)", t,
+                            sol.status, problem.n_rows, sol.clusters,
+                            ", ".join(self.world.ids[i] for i in sol.braked) or "none", self.fallbacks)
+        step = self._result(t, poses, sol.u, sol.status, bool(sol.braked), sol.solve_ms, assemble_ms, h, events,
+                            problem, sol.slack, hold_pairs, sol.backend)
+        step.fallback_robots, step.clusters = sol.braked, sol.clusters
+        if sol.ok:
+            step.binding = problem.count_rows(sol.binding)
         return step
 
     # ---------------------------------------------------------------------------------------

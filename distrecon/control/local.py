@@ -156,14 +156,14 @@ class LocalSafety:
         problem = self.assembler.build(np.asarray(u_nom, dtype=float).reshape(1, 2), rows, x_l, x_u,
                                        self.world.control.slack_weight)
         self.solves += 1
-        out = R.solve_with_fallback(problem, dense=True, solver=self.solver, split=False)
-        if not out.ok:  # the robot brakes
+        sol = R.solve_with_fallback(problem, dense=True, solver=self.solver, split=False)
+        if not sol.ok:  # the robot brakes
             self.fallbacks += 1
-            return LocalStep(np.zeros(2), np.zeros(2), out.status, True, problem.count_rows(), 0.0,
+            return LocalStep(np.zeros(2), np.zeros(2), sol.status, True, problem.count_rows(), 0.0,
                              (time.perf_counter() - start) * 1e3)
-        u = out.u[0]
-        slack = float(out.slack[problem.row_code == 2].sum())  # KINDS.index("reconnect")
-        return LocalStep(u, self.to_command(u, pose), out.status, False, problem.count_rows(), slack,
+        u = sol.u[0]
+        slack = float(sol.slack[problem.row_code == 2].sum())  # KINDS.index("reconnect")
+        return LocalStep(u, self.to_command(u, pose), sol.status, False, problem.count_rows(), slack,
                          (time.perf_counter() - start) * 1e3)
 
     def _reconnection_row(self, p: np.ndarray, t: float, edge: LocalEdge) -> Rows:

@@ -418,8 +418,11 @@ class QPAssembler:
 
 @dataclass
 class QPSolution:
-    """What one solve returns. u: (N, 2) m/s (zeros when not ok); slack: (m,) per row (0 for
-    hard rows); binding: (m,) bool, rows met with equality; times in ms."""
+    """What one solve returns. u: (N, 2) m/s (zeros when not ok, but for the clusters a
+    fallback solved: `rows.solve_with_fallback`); slack: (m,) per row (0 for hard rows);
+    binding: (m,) bool, rows met with equality; times in ms; problem: kept when not ok, for
+    replay. After a fallback: braked, the robots commanded zero velocity (ascending), clusters,
+    how many were solved alone, error, why the problem was refused (a QPError's message)."""
 
     ok: bool
     status: str
@@ -430,6 +433,9 @@ class QPSolution:
     iterations: int
     backend: str
     problem: QPProblem | None = field(default=None, repr=False)
+    braked: list[int] = field(default_factory=list)
+    clusters: int = 0
+    error: str = ""
 
 
 _STATUS = {

@@ -278,48 +278,24 @@ def share(rows: Rows, side: int = 0, fraction=HALF, partner_u: np.ndarray | None
 # One solve with its fallback
 
 
-@dataclass
-class Outcome:
-    """A solve and, if it failed, its fallback. u: (N, 2) m/s, zero for the `braked` robots
-    (ascending); slack: (m,) per row, None when the problem was refused (QPError); status:
-    the solver's, "invalid_problem", or "<status>: clusters solved" / "(some braked)" after
-    the joint solve failed and each cluster of coupled robots was solved alone (`clusters` of
-    them); solution: the joint solve (None if refused); error: the refusal."""
-
-    u: np.ndarray
-    slack: np.ndarray | None
-    status: str
-    solve_ms: float
-    backend: str
-    braked: list[int]
-    clusters: int = 0
-    solution: QPSolution | None = None
-    error: QPError | None = None
-
-    @property
-    def ok(self) -> bool:
-        """The joint solve succeeded (no fallback)."""
-        return self.solution is not None and self.solution.ok
-
-
 def solve_with_fallback(problem: QPProblem, *, dense: bool, dense_max: int = 0, solver: Solver | None = None,
-                        split: bool = True) -> Outcome:
-    """Solve `problem` (through `solver` to reuse its setup). A refused problem brakes every
-    robot; a failed joint solve is split into its independent clusters of coupled robots, each
-    solved alone with a fresh setup (dense up to dense_max robots), and only the robots of a
-    cluster that fails too are braked (split=False: every robot is braked, the local layer's
-    rule for its one robot). Logging and counting are the caller's."""
-    n = problem.n_robots
+                        split: bool = True) -> QPSolution:
+    """Solve `problem` (through `solver` to reuse its setup). A refused problem (QPError) brakes
+    every robot (status "invalid_problem"); a failed joint solve is split into its independent
+    clusters of coupled robots, each solved alone with a fresh setup (dense up to dense_max
+    robots), and only the robots of a cluster that fails too are braked: status "<the joint
+    status>: clusters solved" or "... (some braked)" (split=False: every robot is braked, the
+    local layer's rule for its one robot). Logging and counting are the caller's."""
+    n, m = problem.n_robots, problem.n_rows
     try:
         sol = solve(problem, dense=dense, solver=solver)
     except QPError as exc:
-        return Outcome(np.zeros((n, 2)), None, "invalid_problem", 0.0, "", list(range(n)), error=exc)
-    if sol.ok:
-        return Outcome(sol.u, sol.slack, sol.status, sol.solve_ms, sol.backend, [], solution=sol)
-    if not split:
-        return Outcome(np.zeros((n, 2)), np.zeros(problem.n_rows), sol.status, sol.solve_ms, sol.backend,
-                       list(range(n)), solution=sol)
-    u, slack = np.zeros((n, 2)), np.zeros(problem.n_rows)
+        return QPSolution(False, "invalid_problem", np.zeros((n, 2)), np.zeros(m), np.zeros(m, bool), 0.0, 0, "",
+                          exc.problem, list(range(n)), error=str(exc))
+    if sol.ok or not split:
+        sol.braked = [] if sol.ok else list(range(n))
+        return sol
+    u, slack = np.zeros((n, 2)), np.zeros(m)
     braked: list[int] = []
     clusters = problem.clusters()
     start = time.perf_counter()
@@ -335,4 +311,5 @@ def solve_with_fallback(problem: QPProblem, *, dense: bool, dense_max: int = 0, 
         slack[np.flatnonzero(np.isin(problem.row_robots[:, 0], robots))] = sub.slack
     ms = (time.perf_counter() - start) * 1e3
     status = f"{sol.status}: clusters" + (" (some braked)" if braked else " solved")
-    return Outcome(u, slack, status, sol.solve_ms + ms, sol.backend, sorted(braked), len(clusters), solution=sol)
+    return QPSolution(False, status, u, slack, sol.binding, sol.solve_ms + ms, sol.iterations, sol.backend,
+                      sol.problem, sorted(braked), len(clusters))

@@ -148,12 +148,13 @@ def test_solve_with_fallback_brakes_only_what_fails(monkeypatch):
     assert not out.ok and out.braked == [0, 1] and out.clusters == 2
     assert out.status == "numerics: clusters (some braked)"
     np.testing.assert_allclose(out.u[2:], u_nom[2:], atol=1e-6)
-    assert np.all(out.u[:2] == 0.0) and out.solution.status == "numerics"
+    assert np.all(out.u[:2] == 0.0) and out.problem is problem
     out = R.solve_with_fallback(problem, dense=True, split=False)
     assert out.braked == [0, 1, 2, 3] and out.status == "numerics" and out.clusters == 0
     problem.h_u[0] = np.nan
     out = R.solve_with_fallback(problem, dense=True, dense_max=9)
-    assert out.status == "invalid_problem" and out.braked == [0, 1, 2, 3] and out.error.problem is problem
+    assert out.status == "invalid_problem" and out.braked == [0, 1, 2, 3] and out.problem is problem
+    assert "NaN-free row bounds" in out.error and not out.slack.any()
 
 
 def test_the_edge_life_cycle_one_tick_at_a_time():
