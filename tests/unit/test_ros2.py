@@ -275,6 +275,12 @@ def test_a_repeated_measurement_does_not_look_fresh(store):
     ("bridge", ["--pose-frame-id", "my world"], {}, "--pose-frame-id 'my world' is not a tf2 frame id"),
     ("fake-ros2-robot", ["--domain-id", "300"], {}, "--domain-id '300': expected a ROS domain id"),
     ("fake-ros2-robot", ["--base-frame", ""], {}, "--base-frame '' is not a tf2 frame id"),
+    ("bridge", ["--style", "dds", "--ros-connect", "tcp/127.0.0.1:7447"], {}, "--ros-connect is a Zenoh network"),
+    ("bridge", ["--style", "dds", "--dds-config", "/nonexistent/c.xml"], {}, "--dds-config /nonexistent/c.xml: No such"),
+    ("bridge", ["--style", "dds", "--dds-config", "deploy/local/peer.json5"], {}, "Cyclone DDS refused its configuration"),
+    ("bridge", ["--style", "dds", "--robot-wait", "0"], {}, "argument --robot-wait: expected a number > 0"),
+    ("fake-ros2-robot", ["--style", "dds", "--odom-reliability", "sometimes"], {}, "--odom-reliability: invalid choice"),
+    ("fake-ros2-robot", ["--style", "dds", "--domain-id", "233"], {}, "--domain-id '233': expected a ROS domain id"),
 ])
 def test_bad_bridge_flags_are_one_line_and_exit_2(verb, flags, env, message, monkeypatch, capsys):
     """In process (the same main() as the command; no session opens for a bad flag)."""
@@ -464,3 +470,32 @@ def test_a_bridge_and_a_fake_robot_agree_in_humble_mode_with_a_domain_and_own_fr
         runner.join(5)
     assert bridge.counters["ros_measurements"] == 1 and not any(k.startswith("rejected.") for k in bridge.counters)
     assert (bridge.latest.frame_id, bridge.latest.child_frame_id) == ("r1/odom", "r1/base_footprint")
+
+
+def test_a_dds_bridge_logs_each_qos_mismatch_of_its_run_once_and_counts_it(store, caplog):
+    """Over DDS a mismatch that appears during the run (someone's transient-local echo of
+    cmd_vel) is one ERROR line each, never repeated, and counted; the run goes on."""
+    import logging
+
+    from distrecon.bridges.ros2.bridge import CmdVel, Ros2Bridge
+    from distrecon.transport.bus import MemoryBus, MemoryHub
+
+    class DdsRecordingBus(RecordingRosBus):
+        def __init__(self, store):
+            super().__init__(store)
+            self.told = []
+
+        def problems(self):
+            return list(self.told)
+
+    world = load_world(WORLDS / "lab3.toml")
+    ros = DdsRecordingBus(store)
+    bridge = Ros2Bridge(world, MemoryBus(MemoryHub()), CmdVel(ros, "r1", "r1", style="dds"), "r1", "r1")
+    assert ros.sent == [] and bridge.measured.key(store) == "rt/r1/odom#nav_msgs::msg::dds_::Odometry_"
+    ros.told.append("a subscription on rt/r1/cmd_vel (...) requests a DURABILITY this side cannot match (...)")
+    with caplog.at_level(logging.ERROR, logger="distrecon.bridges.ros2.bridge"):
+        for k in range(3):
+            bridge._tick(k, k * world.control.dt)
+    assert [r.getMessage() for r in caplog.records] == [f"bridge r1: {ros.told[0]}"]
+    assert bridge.counters["ros_qos_mismatches"] == 1
+    assert ros.sent[-1][0] == "rt/r1/cmd_vel#geometry_msgs::msg::dds_::TwistStamped_"  # the stop stream went on
