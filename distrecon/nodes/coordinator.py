@@ -19,7 +19,8 @@ world tick and publishes one `robot/<id>/cmd` per robot and a `coord/status` rec
   run's clock: one robot's counter does not decide it. A state claiming a tick more than
   `runtime.state_timeout` ahead of the run's clock (`cores.ticks.newest_possible`; without a
   clock, of the other robots' median; in lockstep, of the next tick) is refused, counted as
-  `rejected.seq_ahead` and logged at a limited rate. Ages are
+  `rejected.seq_ahead` and logged at a limited rate, and so is one stamped that far ahead
+  (`rejected.stamp_ahead`: it would pass for fresh until replaced). Ages are
   on the run's clock (the wall clock minus the run's epoch: the world's RunStart, or for robot
   bridges the recorder's epoch; hosts are expected to be synchronised, and a state stamped in
   the future is counted as `clock_future_states` and warned about), and each tick plans from
@@ -137,18 +138,28 @@ class CoordinatorNode(Node):
                 self.epoch = self.core.instance = msg["epoch"]
 
     def _take_state(self, msg: dict, now: float) -> bool:
-        """A decoded state into the core, unless its tick is implausibly far ahead (refused,
-        counted as rejected.seq_ahead) or older than the robot's last (rejected.old_state)."""
+        """A decoded state into the core, unless it claims a tick or a time implausibly far
+        ahead of the run's (refused, counted as rejected.seq_ahead / rejected.stamp_ahead,
+        logged at a limited rate) or is older than the robot's last (rejected.old_state)."""
         i = self.core.index[msg["header"]["robot"]]
-        seq = msg["header"]["seq"]
-        bound = self._newest_possible(i)
-        if bound is not None and seq > bound:
-            self.count("rejected.seq_ahead")
+        seq, stamp = msg["header"]["seq"], msg["header"]["stamp"]
+        run_time = self._run_time()
+        dt, lead = self.world.control.dt, self.world.runtime.state_timeout
+        if run_time is None:  # realtime without a clock yet: the other robots' ticks stand for it
+            bound = ticks.newest_possible(dt, lead, others=np.delete(self.core.state_seq, i))
+        else:
+            bound = ticks.newest_possible(dt, lead, run_time=run_time)
+        reason = ("seq_ahead" if bound is not None and seq > bound else
+                  "stamp_ahead" if run_time is not None and stamp > run_time + lead else None)
+        if reason is not None:
+            self.count(f"rejected.{reason}")
             if now - self._refused_logged >= REFUSAL_LOG_PERIOD:
                 self._refused_logged = now
-                log.warning("coordinator: refused a state of %s claiming tick %d, beyond the newest the run allows "
-                            "now (%d): a counter that jumped (%d such states refused so far)", self.world.ids[i], seq,
-                            bound, self.counters["rejected.seq_ahead"])
+                log.warning("coordinator: refused a state of %s claiming tick %d at t = %.3f s, beyond the newest "
+                            "the run allows now (tick %s, t = %s s): a counter or clock that jumped (%d such states "
+                            "refused so far)", self.world.ids[i], seq, stamp, bound,
+                            "?" if run_time is None else f"{run_time + lead:.3f}",
+                            self.counters["rejected.seq_ahead"] + self.counters["rejected.stamp_ahead"])
             return False
         if not self.core.on_state(msg, now):
             self.count("rejected.old_state")
@@ -158,15 +169,13 @@ class CoordinatorNode(Node):
             self.first_rx.pop(min(self.first_rx))
         return True
 
-    def _newest_possible(self, i: int) -> int | None:
-        """The newest tick robot i's state may claim now (cores.ticks.newest_possible): by the
-        run's clock in realtime (else by the other robots' newest), by the next tick in lockstep."""
-        dt, lead = self.world.control.dt, self.world.runtime.state_timeout
+    def _run_time(self) -> float | None:
+        """The run's time now, s, as a state's tick and stamp are judged by (cores.ticks.
+        newest_possible): the run's clock in realtime (None before it is known), the next tick's
+        time in lockstep."""
         if not self.clock.realtime:
-            return ticks.newest_possible(dt, lead, run_time=(self.core.tick + 1) * dt)
-        if self.epoch is not None:
-            return ticks.newest_possible(dt, lead, run_time=time.time() - self.epoch)
-        return ticks.newest_possible(dt, lead, others=np.delete(self.core.state_seq, i))
+            return (self.core.tick + 1) * self.world.control.dt
+        return None if self.epoch is None else time.time() - self.epoch
 
     # --- the tick -----------------------------------------------------------------------------
     def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None,
@@ -315,7 +324,8 @@ class CoordinatorNode(Node):
                     if missing.any():
                         log.warning("tick %d: no nominal from %s; using zero velocity", k,
                                     ", ".join(self.world.ids[i] for i in np.flatnonzero(missing)))
-                    self.compute(k, float(self.core.state_stamp[0]), np.zeros(self.world.n), missing)
+                    # t_k = k dt (as the world stamps it): not a robot's stamp, which a robot may get wrong
+                    self.compute(k, k * self.world.control.dt, np.zeros(self.world.n), missing)
                     complete_at = None
             self.publish_status(float(self.core.state_stamp.max()))
         self._timing_counters()

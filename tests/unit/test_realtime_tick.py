@@ -160,7 +160,8 @@ def test_a_state_far_ahead_is_refused_counted_logged_once_and_the_team_goes_on(c
     with caplog.at_level(logging.WARNING, logger="distrecon.nodes.coordinator"):
         for _ in range(3):
             node.on_message(*_state("r3", 999_999, _run_time(node), [0.0, 0.0, 0.0]))
-    assert node.counters["rejected.seq_ahead"] == 3
+        node.on_message(*_state("r3", 101, 1e4, [0.0, 0.0, 0.0]))  # a tick that may come, a time that may not
+    assert node.counters["rejected.seq_ahead"] == 3 and node.counters["rejected.stamp_ahead"] == 1
     assert len([r for r in caplog.records if "claiming tick 999999" in r.getMessage()]) == 1
     for k in range(101, 106):
         _tick(node, k)
