@@ -5,18 +5,15 @@
     step.u, step.commands, step.status      # safe velocities, per-robot commands, QP status
 
 Each tick: the scheduler advances the edge life cycle from the control points' h_c and the
-nominal velocities; rows are built for safety (culled exactly with a KD-tree), obstacles,
-active reconnections (the policy's law), holds (connected edges, or MCCST's spanning tree),
-speed bounds and wheel limits; the joint QP is solved; unicycles get (v, omega) through the
-near-identity projection.
+nominal velocities; the rows of `control/rows.py` are built for safety (culled exactly with a
+KD-tree), obstacles, active reconnections (the policy's law), holds (connected edges, or
+MCCST's spanning tree), speed bounds and wheel limits; the joint QP is solved
+(`rows.solve_with_fallback`); unicycles get (v, omega) through the near-identity projection.
 
-No robot can freeze the team. A barrier that holds is a hard row (it admits zero velocity);
-one that is violated — a robot outside the arena or inside a margin because of a delayed or
-glitched state — becomes a slacked *recovery* row with a large penalty, asking for motion back
-toward the safe set as fast as the limits allow. Every hard row then admits u = 0, so the QP
-stays feasible. Should a solve still fail (numerics), the problem is split into its independent
-clusters of coupled robots and each is solved alone; only the robots of a cluster that fails
-are braked (zero velocity), logged and counted.
+No robot can freeze the team: a violated barrier (a delayed or glitched state) is a slacked
+recovery row (`qp.split_violated`), so every hard row admits u = 0 and the QP stays feasible;
+a solve that still fails (numerics) brakes only the robots of a cluster that fails alone,
+logged and counted.
 """
 
 from __future__ import annotations

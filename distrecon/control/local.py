@@ -151,8 +151,11 @@ class LocalSafety:
         rows += R.wheel_rows(geo, pose[None, :], np.array([self.unicycle]))
         x_l, x_u, walls = R.bounds(geo, p, a)
         rows += walls
-        if edge is not None and self.law is not None:
-            rows.append(self._reconnection_row(p[0], t, edge))
+        if edge is not None and self.law is not None:  # toward the partner's last known point: this robot's term alone
+            d = p - edge.point
+            h = np.array([self.world.comm_radius_ctrl**2 - float(d[0] @ d[0])])
+            pair = R.reconnection_rows(self.law, np.stack([p[0], edge.point]), np.array([[0, 1]]), h, t, [0], [edge], d)
+            rows.append(R.share(pair, 0, 1.0))  # the partner's motion is not known
         problem = self.assembler.build(np.asarray(u_nom, dtype=float).reshape(1, 2), rows, x_l, x_u,
                                        self.world.control.slack_weight)
         self.solves += 1
@@ -165,14 +168,6 @@ class LocalSafety:
         slack = float(sol.slack[problem.row_code == 2].sum())  # KINDS.index("reconnect")
         return LocalStep(u, self.to_command(u, pose), sol.status, False, problem.count_rows(), slack,
                          (time.perf_counter() - start) * 1e3)
-
-    def _reconnection_row(self, p: np.ndarray, t: float, edge: LocalEdge) -> Rows:
-        """The edge's reconnection row toward a partner standing at its last known point: only
-        this robot's term of dh_c (the partner's motion is not known), slacked."""
-        d = (p - edge.point).reshape(1, 2)
-        h = np.array([self.world.comm_radius_ctrl**2 - float(d[0] @ d[0])])
-        pair = R.reconnection_rows(self.law, np.stack([p, edge.point]), np.array([[0, 1]]), h, t, [0], [edge], d)
-        return R.share(pair, 0, 1.0)  # the partner's term left out: its motion is not known
 
     def to_command(self, u: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """A control-point velocity (2,) as the robot's command."""

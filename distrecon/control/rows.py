@@ -1,23 +1,16 @@
-"""The rows of the joint QP, written once: the coordinator's Controller, the local safety layer
-(`control/local.py`) and the library's filters (`distrecon.filters`) build theirs here.
+"""The rows of the joint QP, written once, for the Controller, the local safety layer and
+`distrecon.filters` (docs/design.md 1.4):
 
     geo = Geometry.from_world(world)        # or Geometry.build(...) from a filter's arguments
     rows = safety_rows(geo, pairs, d, h) + obstacle_rows(geo, p) + speed_rows(geo, a) + wheel_rows(geo, poses)
     x_l, x_u, walls = bounds(geo, p, a)     # the arena walls (and a box speed bound) on u
-    out = solve_with_fallback(problem, dense=..., dense_max=..., solver=...)
+    sol = solve_with_fallback(problem, dense=..., dense_max=..., solver=...)
 
-Rules: a `Geometry` holds what the rows derive from the world, once; every builder is a pure
+Rules: a `Geometry` holds what the rows derive from the world, once; each builder is a pure
 function of it and the tick's arrays (control points p (N, 2) m, poses (N, 3) [x m, y m, yaw
-rad], speed limits a (N,) m/s) returning `qp.Rows`. Callers choose which pairs get rows (the
-controller's Verlet list, the filter's exact cull, the local layer's neighbours) and their
-radii; the rows are made only here.
-
-Shares (decentralised barrier certificates, Wang, Ames, Egerstedt 2017): a pair row
-grad_i h . u_i + grad_j h . u_j >= -b holds whenever each robot keeps its share
-grad_i h . u_i >= -b / 2 (and the same for j). `share` turns pair rows into one robot's: its
-term, a fraction of the demand, the partner's term moved to the bound where its velocity is
-known: the local layer's rows for a robot cut off from the base, and a coordinator's that owns
-only one end of a pair.
+rad], speed limits a (N,) m/s) returning `qp.Rows`; which pairs get rows, at what radius, is
+the caller's. `share` makes one robot's share of pair rows (decentralised barrier
+certificates, Wang, Ames, Egerstedt 2017): two halves add up to the pair's row.
 """
 
 from __future__ import annotations
@@ -225,12 +218,10 @@ def wheel_rows(geo: Geometry, poses: np.ndarray, mask: np.ndarray | None = None,
 
 
 def bounds(geo: Geometry, p: np.ndarray, a: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, list[Rows]]:
-    """Bounds (x_l, x_u) on u (N, 2) m/s and the walls' recovery rows: the arena walls as linear
-    CBFs on each coordinate of the control points p (N, 2), kept wall_margin inside at gain
-    wall_gamma (none without an arena), intersected with the box speed bound |u_x|, |u_y| <=
-    a_i / sqrt 2 (a: (N,) m/s) when the geometry has one. A wall a control point is already
-    beyond would exclude u = 0: that bound is relaxed to admit 0 and becomes a slacked recovery
-    row (kind "wall") instead."""
+    """Bounds (x_l, x_u) on u (N, 2) m/s and the walls' recovery rows: the arena's walls as
+    linear CBFs on each coordinate of the control points p (N, 2), kept wall_margin inside, and
+    the box speed bound |u_x|, |u_y| <= a_i / sqrt 2 (a: (N,) m/s) if the geometry has one. A
+    wall a point is already beyond is relaxed to admit u = 0 and becomes a recovery row."""
     rows: list[Rows] = []
     if geo.arena is None:
         lo, hi = np.full((len(p), 2), -np.inf), np.full((len(p), 2), np.inf)
@@ -256,12 +247,10 @@ def bounds(geo: Geometry, p: np.ndarray, a: np.ndarray | None = None) -> tuple[n
 
 def share(rows: Rows, side: int = 0, fraction=HALF, partner_u: np.ndarray | None = None) -> Rows:
     """One robot's share of pair rows lower <= coef_i . u_i + coef_j . u_j <= upper: for side 0
-    the rows of robot i alone, fraction * (lower, upper) - coef_j . u_j on coef_i . u_i, with
-    the partner's velocity u_j known (partner_u (N, 2) m/s indexed by robot, or None: its term
-    left out, as when it keeps the rest of the demand itself); side 1 the same for robot j.
-    fraction: a number or (N,) by partner robot. With fraction 1/2 and no partner velocity, the
-    two sides' rows add up to the pair's rows (decentralised barrier certificates). Slack,
-    weight and tags are kept."""
+    robot i's rows fraction * (lower, upper) - coef_j . u_j on coef_i . u_i, the partner's
+    velocity u_j known (partner_u (N, 2) m/s by robot; None: its term left out, the partner
+    keeping the rest itself); side 1 robot j's. fraction: a number or (N,) by partner robot.
+    Two halves without partner velocities add up to the pair's rows; slack, weight, tags kept."""
     me, them = (rows.i, rows.j) if side == 0 else (rows.j, rows.i)
     coef, coef_other = (rows.coef_i, rows.coef_j) if side == 0 else (rows.coef_j, rows.coef_i)
     f = fraction if np.ndim(fraction) == 0 else np.asarray(fraction, dtype=float)[them]
