@@ -356,8 +356,7 @@ class SafetyFilter:
 
         def status(ok, name, slack, binding, braked=(), ms=0.0):
             if pairs and slack is not None:  # each pair's row is tagged by its index
-                by_pair = (problem.tagged_slack(slack, "reconnect", len(pairs))
-                           + problem.tagged_slack(slack, "hold", len(pairs))).tolist()
+                by_pair = problem.tagged_slack(slack, ("reconnect", "hold"), len(pairs)).tolist()
                 reports = tuple(replace(ps, slack=by_pair[k]) for k, ps in enumerate(pairs))
             else:
                 reports = pairs

@@ -30,15 +30,12 @@ def invariance(gamma: float, class_k: str, dt: float, vmax: float, r_safe: float
     (docs/design.md 1.6), or None: gamma dt <= 1 for the linear class-K form; for the cubic one
     gamma h^2 dt <= 1 wherever a row can bind, i.e. up to the cull distance of two robots of
     speed vmax (m/s; inf: not checked) kept r_safe (m) apart."""
-    if class_k == "linear":
-        return "gamma * dt <= 1" if gamma * dt > 1.0 else None
-    if not math.isfinite(vmax):
-        return None
+    if class_k == "linear" or not math.isfinite(vmax):
+        return "gamma * dt <= 1" if class_k == "linear" and gamma * dt > 1.0 else None
     d_b = cull_distance(2.0 * vmax, r_safe, gamma, "cubic")
     h_b = d_b**2 - r_safe**2
-    if gamma * h_b**2 * dt > 1.0:
-        return f"gamma * h^2 * dt <= 1 up to the binding distance {d_b:.3g} m (h = {h_b:.3g} m^2)"
-    return None
+    return (f"gamma * h^2 * dt <= 1 up to the binding distance {d_b:.3g} m (h = {h_b:.3g} m^2)"
+            if gamma * h_b**2 * dt > 1.0 else None)
 
 
 def check_world(w: World) -> World:

@@ -108,7 +108,6 @@ class Controller:
         self.speed_limit = np.array([r.speed_limit for r in world.robots])  # a_i, (N,) m/s
         self.vmax, self.v_inscribed = speed_bounds(world)
         self.geometry = R.Geometry.from_world(world)  # radii, gains, clearances and culls, once
-        self.r_safe = self.geometry.r_safe
         self.cull_pairs = self.geometry.cull_pairs  # settable: a benchmark keeps every pair
         self._polygon: tuple[bytes, list[Rows]] | None = None  # the speed polygon's rows for the last limits a
         self.dense = self.n <= world.control.dense_max_robots
@@ -265,12 +264,12 @@ class Controller:
         cull = self.cull_pairs
         grown = bool(growth.any() or stale_growth.any())
         if grown:
-            cull = barriers.cull_distance(2.0 * geo.vmax, self.r_safe + 2.0 * float((growth + stale_growth).max()),
+            cull = barriers.cull_distance(2.0 * geo.vmax, geo.r_safe + 2.0 * float((growth + stale_growth).max()),
                                           geo.gamma, geo.class_k)
         pairs = self._pairs_within(p, cull)
-        radius = self.r_safe
+        radius = geo.r_safe
         if grown:
-            radius = np.full(len(pairs), self.r_safe)
+            radius = np.full(len(pairs), geo.r_safe)
             both = stale[pairs[:, 0]] & stale[pairs[:, 1]]
             pairs, radius = pairs[~both], radius[~both]
             radius = radius + growth[pairs[:, 0]] + growth[pairs[:, 1]]
@@ -324,14 +323,13 @@ class Controller:
         reconnect_e = hold_e = [0.0] * n_edges  # per edge, the slack its rows took (floats)
         slack_total = 0.0  # reconnection and hold
         if slack is not None and slack.any():
-            reconnect_e = problem.tagged_slack(slack, "reconnect", n_edges).tolist()
-            hold_e = problem.tagged_slack(slack, "hold", n_edges).tolist()
+            reconnect_e = problem.tagged_slack(slack, ("reconnect",), n_edges).tolist()
+            hold_e = problem.tagged_slack(slack, ("hold",), n_edges).tolist()
             slack_total = float(slack[~recovery].sum())
         if slack_total > SLACK_TOL:
             self.slack_ticks += 1
         if self.l:
-            uc = self.world.unicycle
-            uni = unicycle.to_unicycle(u, poses[:, 2], uc.projection, uc.track_width, uc.wheel_speed_limit)
+            uni = unicycle.to_unicycle(u, poses[:, 2], *self.geometry.wheels)  # (l, track, wheel limit)
             commands = uni if self.all_unicycles else np.where(self.is_unicycle[:, None], uni, u)
         else:
             commands = u.copy()

@@ -105,7 +105,6 @@ class LocalSafety:
         self.speed_limit = float(robot.speed_limit)
         self.vmax = R.speed_bounds(world)[0]  # (N,) every robot's largest control-point speed
         self.geometry = R.Geometry.from_world(world, vmax=self.vmax[me])  # obstacles culled at its own speed
-        self.r_safe = self.geometry.r_safe
         self.dt = world.control.dt
         self.silent = world.runtime.cmd_timeout  # s: a neighbour not heard for longer is a disc
         r = world.reconnection
@@ -129,7 +128,8 @@ class LocalSafety:
         d = p[None, :] - q
         sep = np.linalg.norm(d, axis=1)
         reach = np.array([2.0 * nb.speed * (nb.age + self.dt) for nb in neighbours])
-        radius = np.maximum(self.r_safe, np.minimum(self.r_safe + reach, sep))
+        r_safe = self.geometry.r_safe
+        radius = np.maximum(r_safe, np.minimum(r_safe + reach, sep))
         h = sep**2 - radius**2
         # the pairs (me = 0, neighbour k + 1), this robot's share of each: half for a neighbour on
         # its own layer (its velocity left out), all of it with a central neighbour's velocity
@@ -173,5 +173,4 @@ class LocalSafety:
         """A control-point velocity (2,) as the robot's command."""
         if not self.unicycle:
             return u.copy()
-        uc = self.world.unicycle
-        return unicycle.to_unicycle(u[None, :], pose[None, 2], uc.projection, uc.track_width, uc.wheel_speed_limit)[0]
+        return unicycle.to_unicycle(u[None, :], pose[None, 2], *self.geometry.wheels)[0]  # (l, track, wheel limit)

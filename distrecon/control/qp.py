@@ -254,9 +254,9 @@ class QPProblem:
         tol = 1e-6 * np.maximum(1.0, np.abs(np.where(np.isfinite(self.h_l), self.h_l, 0.0)))
         return ((gz - self.h_l) <= tol) | ((self.h_u - gz) <= tol)
 
-    def tagged_slack(self, slack: np.ndarray, kind: str, n_tags: int) -> np.ndarray:
-        """(n_tags,) the slack (row units) of the `kind` rows by their tag (an edge's index)."""
-        rows = np.flatnonzero((self.row_code == _CODE[kind]) & (self.row_tag >= 0))
+    def tagged_slack(self, slack: np.ndarray, kinds: tuple[str, ...], n_tags: int) -> np.ndarray:
+        """(n_tags,) the slack (row units) of the rows of `kinds` by their tag (an edge's index)."""
+        rows = np.flatnonzero(np.isin(self.row_code, [_CODE[k] for k in kinds]) & (self.row_tag >= 0))
         return np.bincount(self.row_tag[rows], weights=slack[rows], minlength=n_tags).astype(float)  # int if none
 
     def recovering(self) -> list[int]:
@@ -419,10 +419,9 @@ class QPAssembler:
 @dataclass
 class QPSolution:
     """What one solve returns. u: (N, 2) m/s (zeros when not ok, but for the clusters a
-    fallback solved: `rows.solve_with_fallback`); slack: (m,) per row (0 for hard rows);
-    binding: (m,) bool, rows met with equality; times in ms; problem: kept when not ok, for
-    replay. After a fallback: braked, the robots commanded zero velocity (ascending), clusters,
-    how many were solved alone, error, why the problem was refused (a QPError's message)."""
+    fallback solved); slack: (m,) per row (0 for hard rows); binding: (m,) bool, rows met with
+    equality; times in ms; problem: kept when not ok, for replay. `rows.solve_with_fallback`
+    adds the robots it braked, the clusters it solved alone, and a refused problem's error."""
 
     ok: bool
     status: str

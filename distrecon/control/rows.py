@@ -102,9 +102,8 @@ class Geometry:
     def build(cls, *, safety_radius: float, projection: float, gamma: float, class_k: str, vmax: float,
               rate: float | None, arena, obstacle_centers, obstacle_radii, speed_bound: str | None,
               polygon_sides: int, wheels: tuple[float, float, float] | None, slack_weight: float) -> "Geometry":
-        """From plain values: R_s (m), l (m), the class-K term, vmax (m/s, inf: unbounded), the
-        loop rate (Hz, None: not known), arena ((x0, x1), (y0, y1)) m or None, obstacle discs
-        (centres (O, 2) m, radii (O,) m as given), the speed bound, the wheels, W."""
+        """From plain values (the fields' units): R_s, l, the loop rate (Hz, None: not known),
+        the obstacles' own radii, W; the rest derived here."""
         l = float(projection)
         r_safe = safety_radius + 2.0 * l
         radii = np.asarray(obstacle_radii, dtype=float).reshape(-1) + safety_radius / 2 + l

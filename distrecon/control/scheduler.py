@@ -91,11 +91,10 @@ class EdgeStatus:
 
 def advance(e: EdgeStatus, t: float, h: float, in_range: bool, trigger: bool, dwell: float,
             law: ReconnectionLaw | None, released: bool = False) -> list[str]:
-    """One tick at time t (s) of edge e's life cycle (the scheduler's and the library's
-    reconnection filter's): waiting and in range (apart first) -> connected; waiting and
-    `trigger` (the caller's rule) -> active, tau = t, h_tau = h (h_c, m^2), Tp = law.tp(h_tau);
-    active and in range -> connected; connected and `released` or `dwell` s on -> done.
-    Returns the transitions made, in order ("connected", "trigger", "done")."""
+    """One tick at time t (s) of edge e's life cycle, the scheduler's and the library filter's:
+    waiting and in range (apart first) -> connected; waiting and `trigger` -> active (tau = t,
+    h_tau = h, h_c in m^2, Tp = law.tp(h_tau)); active and in range -> connected; connected and
+    `released` or `dwell` s on -> done. Returns the transitions, in order."""
     out = []
     if e.state == WAITING and in_range and e.apart:
         e.state, e.connected_at = CONNECTED, t
