@@ -1,4 +1,9 @@
-"""Children that cannot outlive their supervisor.
+"""Children that cannot outlive their supervisor, and what `up` decides when one exits.
+
+`exit_verdict` and `restart_decision` are the supervision loop's decisions as pure functions
+(time passed in, nothing started or read): whether a child's exit fails the run, and whether a
+failed child is restarted, when, and as which restart (runtime.restart, max_restarts,
+restart_delay). `launch.up` acts on what they answer.
 
 `up` starts every process of a run with DISTRECON_SUPERVISOR=<its pid>. A process so started
 asks the kernel (Linux prctl PR_SET_PDEATHSIG) to send it SIGTERM the moment `up` dies, however
@@ -15,11 +20,62 @@ import logging
 import os
 import signal
 import sys
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from distrecon.world.model import Runtime
 
 log = logging.getLogger(__name__)
 
 ENV = "DISTRECON_SUPERVISOR"
 PR_SET_PDEATHSIG = 1
+EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
+
+
+def exit_verdict(returncode: int, ended: bool, first_seen: float, now: float) -> str:
+    """What a required child's exit means: "expected" (exit 0 once the run ended), "wait" (exit 0
+    seen first at `first_seen` less than EARLY_EXIT_GRACE s before `now`, monotonic s: the run's
+    end may reach `up` a moment after the exit it caused), else "failed"."""
+    if returncode == 0:
+        if ended:
+            return "expected"
+        if now - first_seen < EARLY_EXIT_GRACE:
+            return "wait"
+    return "failed"
+
+
+@dataclass(frozen=True)
+class Restart:
+    """Start the child again at `at` (monotonic s; `now` when runtime.restart_delay is 0), as its
+    `count`-th restart."""
+
+    at: float
+    count: int
+
+
+@dataclass(frozen=True)
+class GiveUp:
+    """The child stays dead and the run fails; `reason` says why no restart."""
+
+    reason: str
+
+
+def restart_decision(runtime: "Runtime", restartable: bool, restarts: int, ended: bool,
+                     now: float) -> Restart | GiveUp:
+    """Whether a child that failed is restarted: only under runtime.restart = "on-failure", a
+    restartable process (protocol.processes.Process.restartable), fewer than
+    runtime.max_restarts restarts so far (`restarts`) and a run that has not ended; then after
+    runtime.restart_delay s from `now` (monotonic s)."""
+    if runtime.restart != "on-failure":
+        return GiveUp(f"runtime.restart is {runtime.restart!r}")
+    if not restartable:
+        return GiveUp("not a restartable process")
+    if restarts >= runtime.max_restarts:
+        return GiveUp(f"restarted {restarts} times already (runtime.max_restarts)")
+    if ended:
+        return GiveUp("the run has ended")
+    return Restart(at=now + runtime.restart_delay, count=restarts + 1)
 
 
 def supervised_env(env: dict) -> dict:

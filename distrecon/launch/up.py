@@ -10,8 +10,10 @@ DIR/default.json5) as `distrecon deploy` writes them (TLS, credentials, a remote
 own, and names them if they never come). Children run in their own
 sessions (process groups), so a Ctrl-C reaches only `up`, which then stops them in order:
 SIGINT, then SIGTERM, then SIGKILL, by PID. Readiness and crashes are seen through liveliness
-tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. Supervision
-ends in a `Supervised` record; `report` turns it and the recorder's trace into metrics.json, the
+tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. What to start is
+decided before anything starts (`launch.plan.plan`), whether a death fails the run or is
+restarted by `launch.supervision` (exit_verdict, restart_decision); this module acts on their
+answers. Supervision ends in a `Supervised` record; `report` turns it and the recorder's trace into metrics.json, the
 summary and the exit code, with the same code as `distrecon run`.
 """
 
@@ -30,21 +32,20 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from tqdm import tqdm
 
 from distrecon.analysis.metrics import compute_metrics, outcome, write_metrics
 from distrecon.analysis.pages import summary
+from distrecon.launch.plan import ProcessSpec, plan
+from distrecon.launch.supervision import GiveUp, exit_verdict, restart_decision, supervised_env
 from distrecon.protocol import keys, processes, schemas
-from distrecon.launch.supervision import supervised_env
 from distrecon.protocol.processes import user_of
 from distrecon.protocol.trace import LEGACY_NAME, TRACE_NAME, TraceError, open_trace
 from distrecon.stopping import stop_on_signals
 from distrecon.transport.bus import Inbox
 from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus, connect_endpoints, free_port
 from distrecon.world.model import World
-from distrecon.world.overrides import to_args
 
 log = logging.getLogger(__name__)
 
@@ -52,19 +53,6 @@ READY_TIMEOUT = 60.0  # s for every process to announce itself
 STOP_GRACE = (5.0, 3.0, 2.0)  # s after SIGINT, SIGTERM, SIGKILL
 END_GRACE = 15.0  # s for the processes to exit by themselves after run/end (longer while the recorder writes)
 END_MAX = 120.0  # s after run/end at most, however long a lagging recorder still writes
-EARLY_EXIT_GRACE = 2.0  # s a clean exit may precede our copy of run/end
-# niceness added in real time to the processes off the loop's path (the agents): with two cores
-# a tick's burst of work otherwise shares the cores evenly, and the world -> coordinator ->
-# world path waits behind the nominals of the tick that a plan no longer needs
-OFF_PATH_NICE = 10
-# fractions of dt the processes off the loop's path wait after the first message of a quiet inbox
-# before they handle what has arrived (Node.next_burst): the tick's burst (states, plan, commands:
-# ~5-15 ms at 20 Hz here) runs first, and they wake once per burst instead of once per message.
-# The recorder in both clocks (it records; nothing waits for it); the agents in real time when a
-# tick plans from their newest nominal (nominal_grace 0) and no local layer takes their commands
-RECORDER_GULP = 0.6
-AGENT_GULP = 0.3
-GULP_CAP = 0.05  # s: a burst lasts milliseconds whatever the control rate
 PROGRESS_TIMEOUT = 30.0  # s of wall time a lockstep run may go without its simulation time advancing
 
 
@@ -100,36 +88,36 @@ class Topology:
 
 @dataclass
 class Child:
-    name: str
-    argv: list[str]
-    log_path: Path
-    required: bool = True
+    """A process of the plan (`spec`) and what supervision knows of it: its Popen, whether its
+    exit is expected, its restarts and when the next is due."""
+
+    spec: ProcessSpec
     proc: subprocess.Popen | None = None
     exit_expected: bool = False
-    restartable: bool = False  # may be restarted under runtime.restart = "on-failure"
-    resume_flag: bool = False  # restarted with --resume (world, coordinator)
     restarts: int = 0
     restart_at: float | None = None  # monotonic s: due for its restart (runtime.restart_delay)
-    announces: list[str] | None = None  # its liveliness names (default: [name])
-    nice: int = 0  # added to its CPU niceness once started (Process.off_path in real time)
 
     @property
-    def tokens(self) -> list[str]:
-        return self.announces if self.announces is not None else [self.name]
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def log_path(self) -> Path:
+        return self.spec.log_path
 
     def start(self, env, resume: bool = False) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         logf = open(self.log_path, "ab")
-        argv = self.argv + (["--resume"] if resume and self.resume_flag else [])
+        argv = list(self.spec.argv) + (["--resume"] if resume and self.spec.resumes else [])
         if resume:
             logf.write(f"\n--- restarted by up ({self.restarts}): {' '.join(argv)}\n".encode())
             logf.flush()
         self.proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      start_new_session=True, env=env)
         logf.close()
-        if self.nice:  # before the child starts its threads (they inherit it): Python takes ~0.1 s to get there
+        if self.spec.nice:  # before the child starts its threads (they inherit it): Python takes ~0.1 s to get there
             try:
-                os.setpriority(os.PRIO_PROCESS, self.proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + self.nice)
+                os.setpriority(os.PRIO_PROCESS, self.proc.pid, os.getpriority(os.PRIO_PROCESS, 0) + self.spec.nice)
             except OSError as exc:
                 log.warning("%s: could not lower its CPU priority (%s)", self.name, exc)
 
@@ -178,44 +166,6 @@ class Progress:
                 f"msgs {rec} rejected {rej}")
 
 
-def gulp_of(p: processes.Process, world: World, clock: str, deployed: bool) -> float:
-    """Seconds process p gathers a burst of messages for (`--gulp`, Node.next_burst): the recorder
-    always, an agent process only in real time on `up`'s shared host, when a tick plans from the
-    newest nominal (runtime.nominal_grace 0: the agents are off the loop's path) and no local
-    layer acts on its commands (they are the robot's own safety path); else 0."""
-    dt = world.control.dt
-    if p.name == processes.RECORDER:
-        return min(GULP_CAP, RECORDER_GULP * dt)
-    if (p.verb == "agent" and clock == "realtime" and not deployed and not world.local.enabled
-            and world.runtime.nominal_grace == 0):
-        return min(GULP_CAP, AGENT_GULP * dt)
-    return 0.0
-
-
-def child_specs(world: World, world_path: str, run: str, session: Callable[[str], list[str]], out: Path,
-                clock: str, overrides: dict, without: frozenset[str] = frozenset(),
-                faults: str | None = None, deployed: bool = False) -> list[Child]:
-    """The processes of a run (`processes.run_processes`) as commands; session(name) gives each
-    its Zenoh session flags; the faults file and `overrides` (dotted keys, as --set arguments)
-    go to each, so that every process loads the same world. deployed: the processes of a
-    deployment's configs (`distrecon deploy`: one agent per robot unless the world says)."""
-    base = [sys.executable, "-m", "distrecon"]
-    out_args = {processes.RECORDER: ("--out", str(out))}
-    specs = []
-    for p in processes.run_processes(world, without, deployed):
-        after = [a for name in p.announce_after for a in ("--announce-after", name)]
-        argv = (base + [p.verb, world_path, *p.args, *out_args.get(p.name, ()), "--clock", clock, *after,
-                        "--run", run] + session(p.name)
-                + (["--faults", str(Path(faults).resolve())] if faults else []) + to_args(overrides))
-        gulp = gulp_of(p, world, clock, deployed)
-        if gulp:
-            argv += ["--gulp", f"{gulp:g}"]
-        specs.append(Child(p.name, argv, out / "logs" / f"{user_of(p.name)}.log", restartable=p.restartable,
-                           resume_flag=p.resumes, announces=list(p.liveliness),
-                           nice=OFF_PATH_NICE if p.off_path and clock == "realtime" else 0))
-    return specs
-
-
 class Up:
     def __init__(self, world: World, world_path: str, out: Path, clock: str, overrides: dict,
                  progress: bool = True, report: bool = True, topology: Topology = Topology(),
@@ -231,16 +181,14 @@ class Up:
             self.hub = ", ".join(connect_endpoints(topology.config_file("up"))) or "(peers)"
         else:
             self.hub = topology.listen or f"tcp/127.0.0.1:{free_port()}"
-        self.router: Child | None = None
+        router = None
         if topology.router:
             router_conf = topology.config_file("router")
-            flags = ["--zenoh-config", str(router_conf)] if router_conf else ["--listen", self.hub]
-            self.router = Child(processes.ROUTER, [sys.executable, "-m", "distrecon", "router", *flags],
-                                out / "logs" / "router.log", announces=[])
-        self.children = child_specs(world, world_path, self.run_id, self._session_flags, out, clock, overrides,
-                                    topology.without, faults, deployed=topology.config_dir is not None)
-        if self.router is not None:
-            self.children.insert(0, self.router)
+            router = ["--zenoh-config", str(router_conf)] if router_conf else ["--listen", self.hub]
+        self.children = [Child(spec) for spec in plan(
+            world, world_path, self.run_id, self._session_flags, out, clock, overrides, topology.without,
+            str(Path(faults).resolve()) if faults else None, deployed=topology.config_dir is not None, router=router)]
+        self.router = self.children[0] if router is not None else None
         if topology.config_dir is not None:
             missing = [c.name for c in self.children if topology.config_file(c.name) is None]
             if missing:
@@ -342,8 +290,9 @@ class Up:
         (self.out / "processes.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
     def _poll_children(self) -> None:
-        """A required process that exits is a failure, unless it exits 0 because the run ended
-        (its run/end may reach us a moment after its exit: allow EARLY_EXIT_GRACE)."""
+        """A process that exits is a failure, unless it exits 0 because the run ended (its run/end
+        may reach us a moment after its exit: supervision.exit_verdict), or it is restarted
+        (supervision.restart_decision)."""
         now = time.monotonic()
         for c in self.children:
             if c.restart_at is not None:
@@ -352,29 +301,30 @@ class Up:
                     c.start(self.env, resume=True)
                     self._write_manifest()
                 continue
-            if c.proc.poll() is None or not c.required or c.exit_expected or self.failure:
+            if c.proc.poll() is None or c.exit_expected or self.failure:
                 continue
-            if c.proc.returncode == 0:
-                if self.ended:
-                    c.exit_expected = True
-                    continue
-                first = self._early_exit.setdefault(c.name, now)
-                if now - first < EARLY_EXIT_GRACE:
-                    continue
+            first_seen = self._early_exit.setdefault(c.name, now)  # when up first saw this exit
+            verdict = exit_verdict(c.proc.returncode, self.ended, first_seen, now)
+            if verdict == "expected":
+                c.exit_expected = True
+            if verdict != "failed":
+                continue
             died = f"process {c.name} (pid {c.proc.pid}) died: {c.describe_exit()}"
             rt = self.world.runtime
-            if rt.restart == "on-failure" and c.restartable and c.restarts < rt.max_restarts and not self.ended:
-                c.restarts += 1
-                self._early_exit.pop(c.name, None)  # the new process gets its own grace
-                log.warning("%s; restarting it (%d of %d)%s", died, c.restarts, rt.max_restarts,
-                            f" in {rt.restart_delay:g} s" if rt.restart_delay else "")
-                if rt.restart_delay:
-                    c.restart_at = now + rt.restart_delay
-                else:
-                    c.start(self.env, resume=True)
-                    self._write_manifest()
+            decision = restart_decision(rt, c.spec.restartable, c.restarts, self.ended, now)
+            if isinstance(decision, GiveUp):
+                log.debug("%s: no restart (%s)", c.name, decision.reason)
+                self.failure = died
                 continue
-            self.failure = died
+            c.restarts = decision.count
+            self._early_exit.pop(c.name, None)  # the new process gets its own grace
+            log.warning("%s; restarting it (%d of %d)%s", died, c.restarts, rt.max_restarts,
+                        f" in {rt.restart_delay:g} s" if rt.restart_delay else "")
+            if decision.at > now:
+                c.restart_at = decision.at
+            else:
+                c.start(self.env, resume=True)
+                self._write_manifest()
 
     def _drain(self, timeout: float) -> None:
         ev = self.inbox.get(timeout)
@@ -412,7 +362,7 @@ class Up:
         """Every process started here announced itself, and so did those the simulated world
         waits for that `--without` left to someone else (a channel started on another host):
         a run that cannot start fails here, naming them, not in the world's first tick."""
-        names = {t for c in self.children for t in c.tokens}
+        names = {t for c in self.children for t in c.spec.announces}
         elsewhere = set() if "world" in self.topology.without else set(processes.world_waits_for(self.world)) - names
         if elsewhere:
             log.info("waiting for %s, not started here (--without)", ", ".join(sorted(elsewhere)))

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from distrecon.launch.up import AGENT_GULP, GULP_CAP, OFF_PATH_NICE, RECORDER_GULP, Child, child_specs
+from distrecon.launch.plan import AGENT_GULP, GULP_CAP, OFF_PATH_NICE, RECORDER_GULP, ProcessSpec, plan
+from distrecon.launch.up import Child
 from distrecon.world.load import load_world
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -17,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def _specs(clock: str):
     world = load_world(ROOT / "worlds" / "patrol5.toml")
-    return {c.name: c for c in child_specs(world, "patrol5.toml", "run", lambda name: [], Path("/tmp/x"), clock, {})}
+    return {c.name: c for c in plan(world, "patrol5.toml", "run", lambda name: [], Path("/tmp/x"), clock, {})}
 
 
 def test_in_real_time_the_agents_run_niced_and_the_loop_and_the_recorder_do_not():
@@ -28,7 +29,7 @@ def test_in_real_time_the_agents_run_niced_and_the_loop_and_the_recorder_do_not(
 
 
 def test_a_child_starts_with_its_niceness(tmp_path):
-    child = Child("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path / "sleeper.log", nice=5)
+    child = Child(ProcessSpec("sleeper", (sys.executable, "-c", "import time; time.sleep(60)"), tmp_path / "s.log", nice=5))
     child.start(dict(os.environ))
     try:
         assert os.getpriority(os.PRIO_PROCESS, child.proc.pid) == os.getpriority(os.PRIO_PROCESS, 0) + 5
@@ -40,7 +41,7 @@ def test_a_child_starts_with_its_niceness(tmp_path):
 def _gulps(world, clock: str, deployed: bool = False) -> dict[str, float]:
     """--gulp of each process `up` starts (0: none)."""
     out = {}
-    for c in child_specs(world, "w.toml", "run", lambda name: [], Path("/tmp/x"), clock, {}, deployed=deployed):
+    for c in plan(world, "w.toml", "run", lambda name: [], Path("/tmp/x"), clock, {}, deployed=deployed):
         out[c.name] = float(c.argv[c.argv.index("--gulp") + 1]) if "--gulp" in c.argv else 0.0
     return out
 
