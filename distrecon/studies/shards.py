@@ -10,9 +10,12 @@ on any host; the team then moves with the *sharded* commands. Per cell:
 
 * shard_tick_ms: one shard's measured path, cut + assemble + solve, over every (shard, tick);
   `shard_cut_ms` is the cut of the shard's rows out of the joint rows, which stands in for a
-  shard process building its own rows (not measured here: the Controller builds the team's);
-  `joint_rows_ms` is what the Controller spends on the whole team's schedule and rows
-  (`assemble_ms`), and `shard_tick_with_rows_estimate_ms` adds the shard's fraction of it (by
+  shard process building its own rows. `shard_build_rows_ms` times that building apart (the
+  row builders on the shard's robots and the neighbours within the cull distance of its box:
+  safety, obstacle, speed, wheel and wall rows; the rows are built and counted, not solved),
+  and `shard_tick_with_own_rows_ms` is build + assemble + solve: the whole per-shard path but
+  the schedule. `joint_rows_ms` is what the Controller spends on the whole team's schedule and
+  rows (`assemble_ms`); `shard_tick_with_rows_estimate_ms` adds the shard's fraction of it (by
   rows) to the assemble + solve: an estimate, named so.
 * rows_cut: pair rows coupling two shards (each kept as two shares).
 * deviation: the project's control deviation (mean over robots of ||u - u_nom||, m/s) of the
@@ -32,6 +35,7 @@ import tomllib
 import numpy as np
 from scipy.spatial import cKDTree
 
+from distrecon.control import rows as R
 from distrecon.control import shards as S
 from distrecon.control import unicycle
 from distrecon.control.qp import QPAssembler, Solver, solve
@@ -92,6 +96,32 @@ def _hard_violations(problem, u: np.ndarray) -> int:
     return bad
 
 
+def _own_rows(geo, a_team: np.ndarray, box: np.ndarray, robots: np.ndarray, p: np.ndarray, poses: np.ndarray) -> int:
+    """What a shard process would spend building the rows of its robots (the same row builders
+    as the Controller, `control/rows.py`): the neighbours within the cull distance of its box,
+    a KD-tree over its robots and them, safety rows on the pairs with one of its robots,
+    obstacles, the speed polygon, wheels and walls of its robots. The schedule's rows
+    (reconnection, hold) are left out: they are few and come from the one scheduler. Returns
+    the rows built (they are timed, not solved: the shard solves the rows cut from the joint
+    tick, so that its problem is the joint's exactly)."""
+    from distrecon.control import barriers
+
+    cull = geo.cull_pairs
+    near = ((p >= box[:, 0] - cull) & (p <= box[:, 1] + cull)).all(axis=1)
+    mine = np.zeros(len(p), bool)
+    mine[robots] = True
+    halo = np.flatnonzero(near | mine)
+    q = p[halo]
+    pairs = cKDTree(q).query_pairs(cull, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+    pairs = pairs[mine[halo[pairs[:, 0]]] | mine[halo[pairs[:, 1]]]]
+    d = barriers.pair_offsets(q, pairs)
+    built = R.safety_rows(geo, pairs, d, barriers.safety_h(q, pairs, geo.r_safe, d))
+    a = a_team[robots]
+    built += R.obstacle_rows(geo, p[robots]) + R.speed_rows(geo, a) + R.wheel_rows(geo, poses[robots])
+    built += R.bounds(geo, p[robots], a)[2]
+    return sum(len(r) for r in built)
+
+
 def _min_pair(xy: np.ndarray) -> float:
     d, _ = cKDTree(xy).query(xy, k=2)
     return float(d[:, 1].min())
@@ -110,12 +140,14 @@ def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -
     routes = team_routes(world.robots, world.patrol)
     dt, n, uc = world.control.dt, world.n, world.unicycle
     dense_max = world.control.dense_max_robots
+    geo = R.Geometry.from_world(world)  # what the rows derive from the world, as the Controller's
+    a_team = np.array([r.speed_limit for r in world.robots])  # (N,) m/s
     assemblers = [QPAssembler() for _ in range(m)]
     solvers: list[Solver | None] = [None] * m
     part = None
     cut_ms, asm_ms, solve_ms, tick_ms, est_ms, slowest = [], [], [], [], [], []
     joint_rows_ms, joint_solve_ms = [], []
-    slack_j, slack_s = [], []
+    slack_j, slack_s, own_rows, own_ms, full_ms = [], [], [], [], []
     dev_j, dev_s, cost_j, cost_s, boundary_diff, interior_diff = [], [], [], [], [], []
     rows_cut, rows_total, shard_rows, moved, failures, violations, joint_fail = [], [], [], 0, 0, 0, 0
     min_pair = _min_pair(sim.poses[:, :2])
@@ -151,6 +183,10 @@ def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -
                 solvers[s] = Solver(dense)
             sol = solve(prob, dense=dense, solver=solvers[s])
             end = time.perf_counter()
+            own_start = time.perf_counter()
+            own_rows.append(_own_rows(geo, a_team, part.boxes[s], sp.robots, p, sim.poses))
+            own_ms.append((time.perf_counter() - own_start) * 1e3)
+            full_ms.append(own_ms[-1] + (end - mid) * 1e3)
             if sol.ok:
                 u[sp.robots] = sol.u
                 slack_here += float(sol.slack[~prob.recovery_mask()].sum())
@@ -201,6 +237,9 @@ def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -
         "shard_assemble_ms": stats(asm_ms),
         "shard_solve_ms": stats(solve_ms),
         "shard_tick_with_rows_estimate_ms": stats(est_ms),
+        "shard_build_rows_ms": stats(own_ms),
+        "shard_tick_with_own_rows_ms": stats(full_ms),
+        "shard_own_rows_p50": int(np.median(own_rows)),
         "joint_rows_ms": stats(joint_rows_ms),
         "joint_solve_ms": stats(joint_solve_ms),
         "rows_joint_p50": int(np.median(rows_total)),
