@@ -378,11 +378,9 @@ class SafetyFilter:
         if sol.ok:
             return self._to_command(poses, sol.u), status(True, sol.status, sol.slack,
                                                           problem.count_rows(sol.binding), (), sol.solve_ms)
-        if sol.error:  # inputs are checked: this is a bug, never silent
-            self._failed(sol.error)
-            return np.zeros_like(u_nom), status(False, sol.status, None, {}, sol.braked)
-        # the joint solve failed: each cluster of coupled robots alone, only failing ones braked
-        self._failed(f"QP {sol.status} ({problem.n_rows} rows); braking robots {sol.braked or 'none'}")
+        # refused (inputs are checked: a bug, never silent), or failed: each cluster of coupled
+        # robots was solved alone, and those of a cluster that failed too are braked
+        self._failed(sol.error or f"QP {sol.status} ({problem.n_rows} rows); braking robots {sol.braked or 'none'}")
         cmd = self._to_command(poses, sol.u)
         cmd[sol.braked] = 0.0
         return cmd, status(not sol.braked, sol.status, sol.slack, {}, sol.braked, sol.solve_ms)
@@ -569,8 +567,7 @@ class ReconnectionFilter:
         p = unicycle.control_points(poses, s.l)
         pairs = np.array([e.edge for e in self.edges], dtype=np.int64).reshape(-1, 2)
         h = barriers.comm_h(p, pairs, self.comm_radius_ctrl)
-        gap = np.linalg.norm(poses[pairs[:, 0], :2] - poses[pairs[:, 1], :2], axis=1)
-        in_range = gap <= self.comm_range
+        in_range = np.linalg.norm(poses[pairs[:, 0], :2] - poses[pairs[:, 1], :2], axis=1) <= self.comm_range
         for k, e in enumerate(self.edges):  # the scheduler's life cycle, triggered by the pair's time
             if e.state != WAITING or t >= e.trigger_time:
                 advance(e, t, float(h[k]), bool(in_range[k]), True, self.hold, self.law)

@@ -285,3 +285,35 @@ def test_bad_shapes_are_refused_with_a_hint():
     f = reconnection_filter(safe, comm_range=2.5, c=0.5, rho=0.9, alpha=0.5, pairs=[(0, 4)])
     with pytest.raises(ValueError, match="pairs must index"):
         f(0.0, np.array([[0.0, 0.0], [3.0, 0.0]]), np.zeros((2, 2)))
+
+
+def test_a_refused_or_failed_solve_brakes_and_says_so(monkeypatch, caplog):
+    """The filter's fallback is the coordinator's (rows.solve_with_fallback): a refused problem
+    brakes every robot, a failed joint solve only the cluster that fails alone; logged, counted."""
+    from distrecon.control import rows
+    from distrecon.control.qp import QPError, QPSolution, solve
+
+    safe = si_barrier_certificate(0.4, 2.0, 1.0)
+    x = np.array([[0.0, 0.0], [0.5, 0.0], [5.0, 0.0], [5.6, 0.0]])  # two clusters of two
+    u_nom = np.array([[1.0, 0.0], [-1.0, 0.0], [1.0, 0.0], [-1.0, 0.0]])
+
+    def refuse(problem, **kw):
+        raise QPError("invalid QP (a test); refusing to call the solver", problem)
+
+    monkeypatch.setattr(rows, "solve", refuse)
+    u, status = safe(x, u_nom)
+    assert np.all(u == 0.0) and not status.ok and status.status == "invalid_problem"
+    assert status.braked == (0, 1, 2, 3) and safe.fallbacks == 1 and "a test" in caplog.text
+
+    def flaky(problem, **kw):  # the joint problem, and the cluster of robots 0 and 1 (its row's 2 d_x = -1)
+        sol = solve(problem, **kw)
+        if problem.n_robots == 4 or problem.g_val[0] == -1.0:
+            return QPSolution(False, "numerics", np.zeros_like(sol.u), sol.slack, sol.binding, 0.1, 0, sol.backend,
+                              problem)
+        return sol
+
+    monkeypatch.setattr(rows, "solve", flaky)
+    u, status = safe(x, u_nom)
+    assert not status.ok and status.status == "numerics: clusters (some braked)" and status.braked == (0, 1)
+    np.testing.assert_allclose(u, [[0.0, 0.0], [0.0, 0.0], [1 / 6, 0.0], [-1 / 6, 0.0]], atol=1e-7)
+    assert safe.fallbacks == 2
