@@ -23,7 +23,9 @@ a_i . u_i >= b / 2 (`rows.share`, decentralised barrier certificates), with its 
 weight if it was slacked; shard J keeps a_j . u_j >= b / 2. For any u_i, u_j meeting both
 shares the pair row holds (the shares add up to it), so safety across the cut holds by
 construction whenever each shard's QP is solved. The neighbour's velocity is not a variable
-of shard I. With M = 1 the shard's problem is the joint problem, entry for entry.
+of shard I. With M = 1 the shard's problem is the joint problem, entry for entry. A second
+split ("nominal", `cut_share`) divides b around the nominal velocities instead of in halves,
+clipped so that each share admits u = 0 where the row does; `SPLITS` names both.
 """
 
 from __future__ import annotations

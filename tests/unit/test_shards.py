@@ -266,3 +266,22 @@ def test_a_malformed_shards_list_exits_2():
     with pytest.raises(SystemExit) as info:
         main(["bench", "shards", "--shards", "2,x"])
     assert info.value.code == 2
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(2, 80), st.integers(1, 16), st.integers(0, 2**31 - 1), st.floats(0.0, 5.0),
+       st.floats(0.0, 30.0), st.sampled_from([0.1, 3.0, 1e4]))
+def test_an_update_keeps_every_robot_in_one_shard_and_the_robots_inside_the_band_where_they_were(
+        n, m, seed, band, t, step):
+    m = min(m, n)
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-10, 10, size=(n, 2))
+    part = S.partition(p, m, band=band)
+    q = p + rng.normal(size=(n, 2)) * step
+    new = S.update(part, q, t)
+    assert new.owner.shape == (n,) and new.owner.min() >= 0 and new.owner.max() < m
+    if new.t_cut == part.t_cut:  # no new cuts: hysteresis alone
+        inside = S._inside(part.boxes, part.owner, q, band)
+        assert np.array_equal(new.owner[inside], part.owner[inside])
+        assert np.array_equal(new.owner[~inside], S.locate(part.tree, q)[~inside])
+    assert S.update(new, q, t).owner.tolist() == S.update(new, q.copy(), t).owner.tolist()  # deterministic
