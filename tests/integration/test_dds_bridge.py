@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
-from dds_helpers import free_domain
+from dds_helpers import fastdds_robot, free_domain
 from runtime_helpers import WORLDS, UpRun, expected_code
 
 from distrecon.bridges.ros2 import codec as ros2
@@ -208,3 +208,40 @@ def test_the_round_trip_bench_answers_every_command_on_both_styles():
     result = roundtrip.measure(str(LAB3), seconds=1.0, period=0.02, rounds=1)
     assert [c["style"] for c in result["rounds"]] == list(roundtrip.STYLES)
     assert all(c["answered"] == c["commands"] >= 10 for c in result["rounds"]), result
+
+
+# --- against Fast DDS (eProsima's stack, ROS 2's default RMW): tests/fastdds/fastdds_robot.cpp ----
+
+
+def bridge_against(robot_argv: list[str], domain: int, *flags: str) -> subprocess.CompletedProcess:
+    """A DDS bridge in front of a robot process, for a run long over: it exits 1 after its robot's
+    topics matched (or in one line naming why they did not)."""
+    robot = subprocess.Popen(robot_argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        return subprocess.run([sys.executable, "-m", "distrecon", "bridge", "ros2", str(LAB3), "--robot", "r1",
+                               "--style", "dds", "--domain-id", str(domain), "--robot-wait", "30",
+                               "--epoch", f"{time.time() - 100:.3f}", "--duration", "1", *flags],
+                              capture_output=True, text=True, timeout=60)
+    finally:
+        os.killpg(robot.pid, signal.SIGTERM)
+        robot.wait(10)
+
+
+@pytest.mark.parametrize("qos", ["reliable", "best_effort"])
+def test_the_bridge_matches_a_fast_dds_robot_publishing_reliable_or_best_effort(qos):
+    domain = free_domain()
+    flags = ["--best-effort"] if qos == "best_effort" else []
+    done = bridge_against([str(fastdds_robot()), str(domain), "r1", *flags], domain)
+    assert f"the robot's topics matched on DDS domain {domain}" in done.stderr, done.stderr[-2000:]
+
+
+def test_a_fast_dds_robot_of_another_type_name_fails_its_bridge_in_one_line():
+    domain = free_domain()
+    done = bridge_against([str(fastdds_robot()), str(domain), "r1", "--twist"], domain)
+    errors = [line for line in done.stderr.splitlines() if line.startswith("distrecon: ")]
+    assert done.returncode == 1 and errors == [
+        "distrecon: bridge r1: the robot subscribes to rt/r1/cmd_vel as geometry_msgs::msg::dds_::Twist_, this side "
+        "as geometry_msgs::msg::dds_::TwistStamped_ (DDS matches no other type: --cmd-type, or the robot's message "
+        "type)"], done.stderr[-2000:]
+    done = bridge_against([str(fastdds_robot()), str(domain), "r1", "--twist"], domain, "--cmd-type", "twist")
+    assert f"the robot's topics matched on DDS domain {domain}" in done.stderr, done.stderr[-2000:]

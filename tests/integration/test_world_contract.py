@@ -3,7 +3,8 @@
 Each implementation is a parameter: a way to start a process that plays the world for
 worlds/patrol5.toml on a run of ours. The test plays the coordinator over a real Zenoh session.
 A bridge to real robots joins by adding an entry to IMPLEMENTATIONS: the ROS 2 bridge does, on
-each of its styles (rmw_zenoh on Jazzy and Humble, and DDS).
+each of its styles (rmw_zenoh on Jazzy and Humble, and DDS: in front of Cyclone DDS robots and of
+Fast DDS robots, a DDS stack we did not write).
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ import sys
 import time
 from collections import defaultdict
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import msgpack
 import numpy as np
 import pytest
-from dds_helpers import free_domain
+from dds_helpers import fastdds_robot, free_domain
 from runtime_helpers import WORLDS
 
 from distrecon.protocol import keys, schemas
@@ -69,6 +71,20 @@ def ros2_bridges(*ros_flags, fake_flags=(), dds=False):
     return argv
 
 
+def fastdds_bridges(clock):
+    """A DDS bridge per robot in front of a Fast DDS robot (tests/fastdds: another vendor's DDS
+    stack, ROS 2's default RMW; skipped where it cannot be built)."""
+    robot, domain = str(fastdds_robot()), str(free_domain())
+    epoch = f"{time.time():.3f}"
+    BRIDGE_EPOCH[clock] = float(epoch)
+    out = []
+    for r in ROBOTS:
+        out.append([robot, domain, r])
+        out.append(["bridge", "ros2", str(WORLD), "--robot", r, "--aux", "direct", "--duration", "3600",
+                    "--epoch", epoch, *LOCAL, "--style", "dds", "--domain-id", domain])
+    return out
+
+
 ROBOTS = ["r1", "r2", "r3", "r4", "r5"]
 # Humble's keys (no type hashes), Twist, a ROS_DOMAIN_ID and a robot's own frame names
 HUMBLE = ("--ros-distro", "humble", "--cmd-type", "twist", "--domain-id", "17", "--odom-frame-id", "odom_wheels",
@@ -82,6 +98,8 @@ IMPLEMENTATIONS = {
     # ROS 2 over DDS (Cyclone DDS on both sides), the robots' odometry best effort
     "ros2_bridge_dds": Implementation(ros2_bridges(fake_flags=("--odom-reliability", "best_effort"), dds=True),
                                       [f"bridge/{r}" for r in ROBOTS], lambda robot: f"bridge/{robot}"),
+    "ros2_bridge_fastdds": Implementation(fastdds_bridges, [f"bridge/{r}" for r in ROBOTS],
+                                          lambda robot: f"bridge/{robot}"),
 }
 
 
@@ -108,10 +126,13 @@ class WorldUnderTest:
         self.bus.subscribe(keys.run_start(), self._on_start)
         self.bus.watch(keys.alive("**"), lambda key, up: up and self.up.add(key[len("alive/"):]))
         self.log = open(tmp_path / f"world-{name}-{clock}.log", "w")
-        self.procs = [subprocess.Popen([sys.executable, "-m", "distrecon", *argv, "--run", run,
-                                        "--connect", f"tcp/127.0.0.1:{port}"],
-                                       stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
-                      for argv in argvs]
+        def command(argv):  # a distrecon verb on our hub, or a program of its own (an absolute path)
+            if Path(argv[0]).is_absolute():
+                return argv
+            return [sys.executable, "-m", "distrecon", *argv, "--run", run, "--connect", f"tcp/127.0.0.1:{port}"]
+
+        self.procs = [subprocess.Popen(command(argv), stdout=self.log, stderr=subprocess.STDOUT,
+                                       start_new_session=True) for argv in argvs]
         deadline = time.monotonic() + 60
         try:
             while not set(impl.tokens) <= self.up:
