@@ -6,6 +6,7 @@
     reach.py        how far apart a union edge can be at its trigger: |h_max|, hence Tp_max
     scheduler.py    the spatio-temporal trigger and the edge life cycle per window
     qp.py           build_qp -> QPProblem, Solver / solve -> QPSolution (PIQP)
+    rows.py         every row of the QP, written once (Geometry, a builder per kind, shares, the fallback)
     controller.py   Controller.step: one tick of the joint QP for the whole team
     patrol.py       the nominal patrol task
     feasibility.py  `distrecon validate`: Tp_max, t_max_trigger, row feasibility

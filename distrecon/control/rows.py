@@ -40,10 +40,7 @@ def speed_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
     under the speed bound and, for unicycles, the wheel rhombus. (N,), (N,) m/s."""
     c = world.control
     a = np.array([r.speed_limit for r in world.robots])
-    if c.speed_bound == "box":
-        inscribed = a / math.sqrt(2.0)
-    else:
-        inscribed = a * math.cos(math.pi / c.polygon_sides)
+    inscribed = a / math.sqrt(2.0) if c.speed_bound == "box" else a * math.cos(math.pi / c.polygon_sides)
     vmax = a.copy()
     if world.unicycle is not None:
         u = world.unicycle
@@ -111,12 +108,10 @@ class Geometry:
         def cull(v, r):  # the exact cull distance at closing speed v (docs/design.md 1.1); inf: no bound
             return barriers.cull_distance(v, r, gamma, class_k) if math.isfinite(v) else math.inf
 
-        # the walls: linear barriers at the safety gamma (1 for the cubic form), capped at the
-        # loop rate (Hz, None: not known) so a tick cannot overshoot a wall
-        if class_k == "linear":
-            wall_gamma = gamma if rate is None else min(gamma, rate)
-        else:
-            wall_gamma = 1.0 if rate is None else 0.5 * rate
+        # the walls: linear barriers at the safety gamma (1 for the cubic form), capped by the
+        # loop rate (Hz, None: not known) so that a tick cannot overshoot a wall
+        linear = class_k == "linear"
+        wall_gamma = (gamma if linear else 1.0) if rate is None else (min(gamma, rate) if linear else 0.5 * rate)
         return cls(r_safe, gamma, class_k, vmax, cull(2.0 * vmax, r_safe), safety_radius / 2 + l, wall_gamma, arena,
                    np.asarray(obstacle_centers, dtype=float).reshape(-1, 2), radii,
                    np.array([cull(vmax, r) for r in radii]), speed_bound, int(polygon_sides),
