@@ -2,7 +2,7 @@
 
 It listens to what robots and base publish on the plain keys (states, nominals and exchange
 reports going up; commands coming down; agents' beacons and bundles on the mesh), passes every
-valid message through the link model (channel_model.py: reachability, loss, delay, bandwidth,
+valid message through the link model (cores/links.py: reachability, loss, delay, bandwidth,
 duplication, reordering, outages, partitions, seeded) and delivers what survives on the aux/
 keys the receivers listen to. Invalid messages are refused and counted like everywhere else, so
 the channel never relays garbage. Counters per link are in its node status (and so in the trace).

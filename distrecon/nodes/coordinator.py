@@ -1,5 +1,5 @@
 """The coordinator process: the reconnection scheduler and the joint QP for the whole team
-(coordination.py holds the logic).
+(cores/coordinator.py holds the logic).
 
 It keeps the newest valid state, nominal and exchange report of every robot, as delivered to
 the base (through the channel, or directly with `aux = "direct"`), runs one control tick per

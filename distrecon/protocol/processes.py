@@ -90,7 +90,7 @@ class Process:
     resumes: bool = False  # restarted with --resume
     announce_after: tuple[str, ...] = ()  # liveliness names it waits for before declaring its own
     # not on the control loop's path (state -> command): in real time `up` runs it at a lower
-    # CPU priority (launch.up.OFF_PATH_NICE), so that on a loaded host the loop goes first. The
+    # CPU priority (launch.plan.OFF_PATH_NICE), so that on a loaded host the loop goes first. The
     # agents are (a tick plans from their newest nominal); the recorder is not marked: a trace
     # that falls behind on a saturated host loses its last messages when the run ends
     off_path: bool = False
