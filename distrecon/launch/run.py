@@ -3,9 +3,9 @@
 Each tick k (t = k dt), exactly as the processes do it in lockstep through the channel:
 the world's states; each agent's messages (agent.AgentCore); the channel closes the uplink
 (channel.LockstepChannel: the link model, the mesh); the coordinator's tick
-(coordinator.CoordinatorCore) on what was delivered; the channel closes the downlink; the world
-applies the delivered commands through its gate (world.CommandGate, with the watchdog) and
-advances dt with its engine. Every message goes to the trace, encoded as on the wire, so
+(cores.coordinator.CoordinatorCore) on what was delivered; the channel closes the downlink;
+the world applies the delivered commands through its gate (cores.world.CommandGate, with the
+watchdog) and advances dt with its engine. Every message goes to the trace, encoded as on the wire, so
 `metrics.compute_metrics` serves both, and `run` and `up` give the same trace (a test).
 """
 
