@@ -279,6 +279,7 @@ def test_a_repeated_measurement_does_not_look_fresh(store):
     ("bridge", ["--style", "dds", "--dds-config", "/nonexistent/c.xml"], {}, "--dds-config /nonexistent/c.xml: No such"),
     ("bridge", ["--style", "dds", "--dds-config", "deploy/local/peer.json5"], {}, "Cyclone DDS refused its configuration"),
     ("bridge", ["--style", "dds", "--robot-wait", "0"], {}, "argument --robot-wait: expected a number > 0"),
+    ("bridge", ["--style", "dds"], {"CYCLONEDDS_URI": "file:///nonexistent/c.xml"}, "Cyclone DDS could not join domain 0"),
     ("fake-ros2-robot", ["--style", "dds", "--odom-reliability", "sometimes"], {}, "--odom-reliability: invalid choice"),
     ("fake-ros2-robot", ["--style", "dds", "--domain-id", "233"], {}, "--domain-id '233': expected a ROS domain id"),
 ])

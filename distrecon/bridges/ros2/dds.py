@@ -91,7 +91,11 @@ class DdsBus:
         ros2.check_domain_id(domain)
         _domain(domain, config)
         self.domain, self.writer_qos, self.reader_qos = domain, writer_qos, reader_qos
-        self.participant = DomainParticipant(domain)
+        try:
+            self.participant = DomainParticipant(domain)
+        except DDSException as exc:  # CYCLONEDDS_URI's config, or no interface of it on this host
+            raise ValueError(f"Cyclone DDS could not join domain {domain} (CYCLONEDDS_URI "
+                             f"{os.environ.get('CYCLONEDDS_URI', 'unset')!r}): {exc}") from None
         self.topics: dict[str, Topic] = {}
         self.writers: dict[str, DataWriter] = {}
         self.readers: dict[str, DataReader] = {}
