@@ -7,11 +7,9 @@ The control core needs no processes:
     ctrl = Controller(load_world("worlds/patrol5.toml"))
     step = ctrl.step(t, poses, u_nom)
 
-The package's folders are its layers, each importing only those below it (docs/design.md,
-"Layout"; the rule is checked by import-linter in the tests):
-
-    cli > studies > launch > bridges > nodes > analysis > transport | engines > cores
-        > protocol | filters > control > world
+The package's folders are its layers, each importing only those below it: their order is
+stated once, in pyproject.toml's import-linter contracts (checked by tests/unit/test_layers.py;
+docs/design.md section 5 says what each folder holds).
 """
 
 from __future__ import annotations
