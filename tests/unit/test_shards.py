@@ -285,3 +285,22 @@ def test_an_update_keeps_every_robot_in_one_shard_and_the_robots_inside_the_band
         assert np.array_equal(new.owner[inside], part.owner[inside])
         assert np.array_equal(new.owner[~inside], S.locate(part.tree, q)[~inside])
     assert S.update(new, q, t).owner.tolist() == S.update(new, q.copy(), t).owner.tolist()  # deterministic
+
+
+def test_bench_shards_prints_its_cells_as_json_and_says_what_it_skipped(capsys):
+    import json
+
+    from distrecon.cli import main
+
+    assert main(["bench", "shards", "--sizes", "40", "--shards", "1,2,4", "--ticks", "2", "--split",
+                 "half,nominal"]) == 0
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    assert set(out["cells"]) == {"N=40 M=1", "N=40 M=2", "N=40 M=2 nominal"}
+    assert "N / M = 10.0 < 20" in out["skipped"]["N=40 M=4"]
+    cell = out["cells"]["N=40 M=2"]
+    for key in ("shard_tick_ms", "shard_solve_ms", "shard_build_rows_ms", "shard_tick_with_own_rows_ms"):
+        assert cell[key]["samples"] == 2 * 2 and cell[key]["p50_ms"] > 0
+    assert cell["safety"]["ok"] and cell["rows_cut_p50"] > 0
+    assert next(t for t in out["targets"] if t["cell"] == "every cell")["met"] is True
+    assert "N=40 M=2 nominal: shard tick p50" in captured.err  # progress on stderr
