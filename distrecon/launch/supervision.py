@@ -23,6 +23,8 @@ import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+from distrecon.errors import EXIT_FAIL
+
 if TYPE_CHECKING:
     from distrecon.world.model import Runtime
 
@@ -97,4 +99,4 @@ def follow_supervisor() -> None:
         return
     if str(os.getppid()) != parent:  # up died before we asked
         log.error("the supervisor (pid %s) is gone; exiting", parent)
-        sys.exit(1)
+        sys.exit(EXIT_FAIL)

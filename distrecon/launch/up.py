@@ -37,6 +37,7 @@ from tqdm import tqdm
 
 from distrecon.analysis.metrics import compute_metrics, outcome, write_metrics
 from distrecon.analysis.pages import summary
+from distrecon.errors import EXIT_FAIL, EXIT_INTERRUPTED
 from distrecon.launch.plan import ProcessSpec, plan
 from distrecon.launch.supervision import GiveUp, exit_verdict, restart_decision, supervised_env
 from distrecon.protocol import keys, processes, schemas
@@ -498,15 +499,15 @@ def report(out: Path, sup: Supervised, print_summary: bool = True) -> int:
         print(f"distrecon up: {sup.failure}", file=sys.stderr)
         for path, tail in sup.failed_logs:
             print(f"--- last lines of {path} ---\n{tail}", file=sys.stderr)
-        code = 1
+        code = EXIT_FAIL
     elif sup.interrupted:
         print("distrecon up: interrupted; stopped every process", file=sys.stderr)
-        code = 130
+        code = EXIT_INTERRUPTED
     try:
         metrics = compute_metrics(open_trace(out / TRACE_NAME))
     except TraceError as exc:
         print(f"distrecon up: no metrics ({exc})", file=sys.stderr)
-        return code or 1
+        return code or EXIT_FAIL
     # how supervision ended, beside the trace's verdict: whether the run reached its duration is
     # metrics["run_complete"] alone (from the states recorded), never said here a second time
     metrics["run"] = {"id": sup.run_id, "clock": sup.clock, "stopped_by": sup.stopped_by,
