@@ -320,13 +320,13 @@ def _channel(t: _Table, ids: list[str]) -> ChannelConfig:
 
 
 def _data(t: _Table) -> DataConfig:
-    d = DataConfig(item_size=t.integer("item_size", DataConfig.item_size, low=1, high=2**30),
-                   item_period=t.number("item_period", DataConfig.item_period, low=1e-3, high=MAX_TIME),
-                   mesh_bandwidth=t.number("mesh_bandwidth", DataConfig.mesh_bandwidth, low=0.0, low_open=True,
-                                           high=1e12),
-                   enabled=t.boolean("enabled", DataConfig.enabled))
+    d = DataConfig
+    out = DataConfig(item_size=t.integer("item_size", d.item_size, low=1, high=2**30),
+                     item_period=t.number("item_period", d.item_period, low=1e-3, high=MAX_TIME),
+                     mesh_bandwidth=t.number("mesh_bandwidth", d.mesh_bandwidth, low=0.0, low_open=True, high=1e12),
+                     enabled=t.boolean("enabled", d.enabled))
     t.close()
-    return d
+    return out
 
 
 def _local(t: _Table, runtime: Runtime, control) -> LocalLayer:
@@ -377,12 +377,11 @@ def load_faults(path: str | Path) -> tuple[dict, str]:
 
 
 def _pybullet(t: _Table) -> PyBulletOptions:
-    o = PyBulletOptions(robot=t.string("robot", PyBulletOptions.robot),
-                        wheel_radius=t.number("wheel_radius", PyBulletOptions.wheel_radius, low=0.0, low_open=True,
-                                              high=10.0),
-                        wheel_torque=t.number("wheel_torque", PyBulletOptions.wheel_torque, low=0.0, low_open=True,
-                                              high=1e4),
-                        physics_rate=t.number("physics_rate", PyBulletOptions.physics_rate, low=1.0, high=10000.0))
+    d = PyBulletOptions
+    o = PyBulletOptions(robot=t.string("robot", d.robot),
+                        wheel_radius=t.number("wheel_radius", d.wheel_radius, low=0.0, low_open=True, high=10.0),
+                        wheel_torque=t.number("wheel_torque", d.wheel_torque, low=0.0, low_open=True, high=1e4),
+                        physics_rate=t.number("physics_rate", d.physics_rate, low=1.0, high=10000.0))
     t.close()
     return o
 
