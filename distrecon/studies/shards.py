@@ -17,7 +17,9 @@ on any host; the team then moves with the *sharded* commands. Per cell:
   the schedule. `joint_rows_ms` is what the Controller spends on the whole team's schedule and
   rows (`assemble_ms`); `shard_tick_with_rows_estimate_ms` adds the shard's fraction of it (by
   rows) to the assemble + solve: an estimate, named so.
-* rows_cut: pair rows coupling two shards (each kept as two shares).
+* rows_cut: pair rows coupling two shards (each kept as two shares), by kind too, and the
+  shares met with equality (binding) by kind, summed over shards and ticks: where the cut
+  costs deviation.
 * deviation: the project's control deviation (mean over robots of ||u - u_nom||, m/s) of the
   sharded and the joint commands on the same ticks and states, and the QP's cost
   sum ||u - u_nom||^2; in percent above the joint; the boundary robots' (those with a shared
@@ -38,7 +40,7 @@ from scipy.spatial import cKDTree
 from distrecon.control import rows as R
 from distrecon.control import shards as S
 from distrecon.control import unicycle
-from distrecon.control.qp import QPAssembler, Solver, solve
+from distrecon.control.qp import KINDS, QPAssembler, Solver, solve
 from distrecon.stats import p50_p99_ms
 from distrecon.world.generate import patrol_world, to_toml
 
@@ -48,6 +50,8 @@ MIN_PER_SHARD = 20  # robots: cells with N / M below this are not run
 MAX_ROBOTS = 20000  # the generator's spanning tree takes N^2 / 2 distances: 1.6 GB at 20,000
 MAX_TICKS = 10000
 ROW_TOL = 1e-6  # relative: a hard row met to the solver's tolerance
+PAIR_KINDS = ("safety", "reconnect", "hold")  # the kinds of pair rows: a single-robot row of one is a share
+PAIR_CODES = np.array([KINDS.index(k) for k in PAIR_KINDS])
 TARGETS = ({"cell": "N=1000 M=8", "figure": "shard_tick_ms.p50_ms", "target": "<= 10"},
            {"cell": "N=1000 M=8", "figure": "deviation.mean_control_deviation_vs_joint_percent", "target": "<= 5"},
            {"cell": "N=10000 M=64", "figure": "shard_tick_ms.p50_ms", "target": "<= 15"},
@@ -148,6 +152,8 @@ def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -
     cut_ms, asm_ms, solve_ms, tick_ms, est_ms, slowest = [], [], [], [], [], []
     joint_rows_ms, joint_solve_ms = [], []
     slack_j, slack_s, own_rows, own_ms, full_ms = [], [], [], [], []
+    binding_shares: dict[str, int] = {}  # kind -> shares met with equality, summed over shards and ticks
+    cut_kinds: dict[str, int] = {}  # kind -> rows cut, summed over ticks
     dev_j, dev_s, cost_j, cost_s, boundary_diff, interior_diff = [], [], [], [], [], []
     rows_cut, rows_total, shard_rows, moved, failures, violations, joint_fail = [], [], [], 0, 0, 0, 0
     min_pair = _min_pair(sim.poses[:, :2])
@@ -168,6 +174,9 @@ def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -
         total = sum(len(r) for r in rows)
         rows_total.append(total)
         rows_cut.append(S.cut_rows(rows, part.owner))
+        for r in rows:
+            if len(r) and r.kind in PAIR_KINDS:
+                cut_kinds[r.kind] = cut_kinds.get(r.kind, 0) + S.cut_rows([r], part.owner)
         u = np.zeros((n, 2))
         boundary = np.zeros(n, bool)
         this_tick = []
@@ -190,6 +199,9 @@ def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -
             if sol.ok:
                 u[sp.robots] = sol.u
                 slack_here += float(sol.slack[~prob.recovery_mask()].sum())
+                shares = (prob.row_robots[:, 1] < 0) & np.isin(prob.row_code, PAIR_CODES)
+                for code, count in zip(*np.unique(prob.row_code[shares & sol.binding], return_counts=True)):
+                    binding_shares[KINDS[code]] = binding_shares.get(KINDS[code], 0) + int(count)
             else:
                 failures += 1  # its robots brake (zero velocity), as the controller's fallback does
             for r in sp.rows:
@@ -246,6 +258,8 @@ def cell(world, m: int, ticks: int, band: float = S.BAND, split: str = "half") -
         "rows_per_shard_p50": int(np.median(shard_rows)),
         "rows_cut_p50": int(np.median(rows_cut)),
         "rows_cut_percent": 100.0 * float(np.median(rows_cut)) / max(float(np.median(rows_total)), 1.0),
+        "rows_cut_by_kind": cut_kinds,
+        "binding_shares_by_kind": binding_shares,
         "robots_changing_shard": moved,
         "shard_solve_failures": failures,
         "joint_fallback_ticks": joint_fail,
