@@ -3,7 +3,8 @@ patrol scenes of `world.generate.patrol_world(N)`, against the joint QP on the s
 
 Each cell (N, M) is a closed loop of `ticks` control ticks on the kinematic engine: the
 coordinator's Controller makes the tick's rows (its scheduler, Verlet list and row builders,
-unchanged) and solves the joint QP; the rows are cut into the M shards' problems, each built
+unchanged; taken where it hands them to its QPAssembler, `_Recorder`) and solves the joint
+QP; the rows are cut into the M shards' problems, each built
 by its own QPAssembler and solved by its own PIQP Solver (setups kept between ticks, as a
 shard process would keep them), one after another in this process, so a shard's figure holds
 on any host; the team then moves with the *sharded* commands. Per cell:
