@@ -6,6 +6,7 @@ without CYCLONEDDS_URI; Fast DDS: its transport whitelisted to 127.0.0.1, unicas
 from __future__ import annotations
 
 import atexit
+import os
 import shutil
 import subprocess
 import tempfile
@@ -13,10 +14,13 @@ from pathlib import Path
 
 
 def free_domain() -> int:
-    """A ROS_DOMAIN_ID no participant on this host uses (dds.free_domain)."""
+    """A ROS_DOMAIN_ID no participant on this host uses (dds.free_domain), never one that another
+    pytest-xdist worker of this run may pick (each worker its own residue class)."""
     from distrecon.bridges.ros2.dds import free_domain as free
 
-    return free()
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    return free(share=(int(worker[2:]) % count if worker[2:].isdigit() else 0, count))
 
 
 FASTDDS_ROBOT = Path(__file__).parent / "fastdds" / "fastdds_robot.cpp"

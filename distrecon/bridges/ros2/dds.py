@@ -260,11 +260,13 @@ def _port_free(port: int) -> bool:
     return True
 
 
-def free_domain(low: int = 100) -> int:
+def free_domain(low: int = 100, share: tuple[int, int] = (0, 1)) -> int:
     """A ROS_DOMAIN_ID in low..232 whose ports no participant on this host has bound, for tests
     and benchmarks on loopback (others starting at the same time pick another with a high
-    probability). RuntimeError if there is none."""
-    candidates = list(range(low, ros2.DOMAIN_ID_MAX + 1))
+    probability). share (k, n): only the domains d with d % n == k (n processes that must never
+    pick the same one). RuntimeError if there is none."""
+    k, n = share
+    candidates = [d for d in range(low, ros2.DOMAIN_ID_MAX + 1) if d % n == k]
     random.shuffle(candidates)
     for domain in candidates:
         if all(_port_free(p) for p in domain_ports(domain)):
