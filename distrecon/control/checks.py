@@ -15,8 +15,6 @@ Each failure is one `WorldError` naming the file and the key.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from distrecon.control.barriers import cull_distance
@@ -30,7 +28,7 @@ def invariance(gamma: float, class_k: str, dt: float, vmax: float, r_safe: float
     (docs/design.md 1.6), or None: gamma dt <= 1 for the linear class-K form; for the cubic one
     gamma h^2 dt <= 1 wherever a row can bind, i.e. up to the cull distance of two robots of
     speed vmax (m/s; inf: not checked) kept r_safe (m) apart."""
-    if class_k == "linear" or not math.isfinite(vmax):
+    if class_k == "linear" or not np.isfinite(vmax):
         return "gamma * dt <= 1" if class_k == "linear" and gamma * dt > 1.0 else None
     d_b = cull_distance(2.0 * vmax, r_safe, gamma, "cubic")
     h_b = d_b**2 - r_safe**2

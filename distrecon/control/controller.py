@@ -30,7 +30,6 @@ from scipy.spatial import cKDTree
 
 from distrecon.control import barriers, rows as R, unicycle
 from distrecon.control.checks import check_world
-from distrecon.control.laws import ReconnectionLaw
 from distrecon.control.qp import QPAssembler, Rows, Solver
 from distrecon.control.rows import speed_bounds  # noqa: F401 - re-exported (metrics, feasibility)
 from distrecon.control.scheduler import ACTIVE, CONNECTED, Scheduler
@@ -96,9 +95,7 @@ class Controller:
     def __init__(self, world: World, policy: Policy | None = None):
         self.world = check_world(world)  # WorldError for a world this controller cannot keep safe
         self.policy = policy or world.reconnection.policy
-        r = world.reconnection
-        self.law = (ReconnectionLaw.for_policy(self.policy, r.c, r.rho, r.alpha, r.m, world.control.mu_cap)
-                    if self.policy.schedules else None)
+        self.law = R.reconnection_law(world, self.policy)
         self.scheduler = Scheduler(world, self.law, acts=self.policy.schedules)
         self.n = world.n
         self.is_unicycle = np.array(world.unicycle_mask)
@@ -162,7 +159,6 @@ class Controller:
         stale_growth = self.vmax * stale_age  # where a stale robot may be: capped at the separation
         t0 = time.perf_counter()
         p = unicycle.control_points(poses, self.l_robot)
-        centres = poses[:, :2]
         dt = self.world.control.dt
 
         sched = self.scheduler
@@ -170,7 +166,7 @@ class Controller:
         d_edges = barriers.pair_offsets(p, pairs)  # the union edges' offsets, shared by their rows below
         h = barriers.comm_h(p, pairs, self.world.comm_radius_ctrl, d_edges)
         hdot_nom = barriers.comm_h_dot(p, u_nom, pairs, d_edges)
-        gap = np.sqrt(barriers.squared_distances(barriers.pair_offsets(centres, pairs)))
+        gap = np.sqrt(barriers.squared_distances(barriers.pair_offsets(poses[:, :2], pairs)))
         live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
         events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released,
                               live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))

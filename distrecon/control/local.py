@@ -40,7 +40,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from distrecon.control import rows as R, unicycle
-from distrecon.control.laws import ReconnectionLaw
 from distrecon.control.qp import QPAssembler, Rows, Solver
 from distrecon.world.model import World
 
@@ -107,10 +106,7 @@ class LocalSafety:
         self.geometry = R.Geometry.from_world(world, vmax=self.vmax[me])  # obstacles culled at its own speed
         self.dt = world.control.dt
         self.silent = world.runtime.cmd_timeout  # s: a neighbour not heard for longer is a disc
-        r = world.reconnection
-        policy = r.policy
-        self.law = (ReconnectionLaw.for_policy(policy, r.c, r.rho, r.alpha, r.m, world.control.mu_cap)
-                    if policy.schedules else None)
+        self.law = R.reconnection_law(world)
         self.solver = Solver(True)
         self.assembler = QPAssembler()  # keeps the problem's structure while it is unchanged
         self.solves = 0

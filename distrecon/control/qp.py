@@ -247,7 +247,7 @@ class QPProblem:
 
     def rows_at(self, z: np.ndarray) -> np.ndarray:
         """G z, (m,) in row units, for a decision vector z (n_vars,)."""
-        return np.bincount(self.g_row, weights=self.g_val * z[self.g_col], minlength=self.n_rows).astype(float)
+        return np.bincount(self.g_row, weights=self.g_val * z[self.g_col], minlength=self.n_rows)
 
     def binding_at(self, gz: np.ndarray) -> np.ndarray:
         """(m,) bool: the rows met with equality (within 1e-6, relative) where G z = gz."""
@@ -256,7 +256,8 @@ class QPProblem:
 
     def tagged_slack(self, slack: np.ndarray, kinds: tuple[str, ...], n_tags: int) -> np.ndarray:
         """(n_tags,) the slack (row units) of the rows of `kinds` by their tag (an edge's index)."""
-        rows = np.flatnonzero(np.isin(self.row_code, [_CODE[k] for k in kinds]) & (self.row_tag >= 0))
+        hit = np.logical_or.reduce([self.row_code == _CODE[k] for k in kinds])  # np.isin: ~20 us a tick
+        rows = np.flatnonzero(hit & (self.row_tag >= 0))
         return np.bincount(self.row_tag[rows], weights=slack[rows], minlength=n_tags).astype(float)  # int if none
 
     def recovering(self) -> list[int]:

@@ -23,9 +23,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from distrecon.control import barriers, unicycle
+from distrecon.control.laws import ReconnectionLaw
 from distrecon.control.qp import (QPError, QPProblem, QPSolution, Rows, Solver, cbf_rows, single_rows, solve,
                                   split_violated)
 from distrecon.world.model import World
+from distrecon.world.policy import Policy
 
 RECOVERY_WEIGHT = 100.0  # x control.slack_weight: the penalty of a violated safety, obstacle or wall row
 HALF = 0.5  # the share of a pair's demand each robot keeps when both keep theirs
@@ -50,6 +52,13 @@ def speed_bounds(world: World) -> tuple[np.ndarray, np.ndarray]:
         inscribed = np.where(is_uni, np.minimum(inscribed, w_in), inscribed)
         vmax = np.where(is_uni, np.minimum(vmax, w_max), vmax)
     return vmax, inscribed
+
+
+def reconnection_law(world: World, policy: Policy | None = None) -> ReconnectionLaw | None:
+    """The law of the world's reconnection rows under `policy` (default the world's); None if it has none."""
+    r, policy = world.reconnection, policy or world.reconnection.policy
+    return ReconnectionLaw.for_policy(policy, r.c, r.rho, r.alpha, r.m, world.control.mu_cap) \
+        if policy.schedules else None
 
 
 def polygon_normals(sides: int) -> np.ndarray:

@@ -201,8 +201,7 @@ class Scheduler:
         tree over them).
         Returns the events of this tick.
         """
-        if usable is not None:
-            connected = connected & usable
+        connected = np.asarray(connected, bool) if usable is None else connected & usable
         events: list[dict] = []
         self._roll_window(t, events, live)
         if self.window is None:
@@ -210,19 +209,23 @@ class Scheduler:
         win, dwell = self.window, self.world.reconnection.hold.dwell
         s, s_max = t - win.start, win.t_max_trigger - win.start
         phi_t = phi(self.world.reconnection.phi, s, s_max)
+        rho, forced = self.world.reconnection.rho, t + dt > win.t_max_trigger - 1e-9
+        hs, h_dots, near = np.asarray(h, float).tolist(), np.asarray(h_dot_nom, float).tolist(), connected.tolist()
+        known = [True] * len(hs) if usable is None else np.asarray(usable, bool).tolist()  # lists: cheaper per edge
+        freed = [False] * len(hs) if released is None else np.asarray(released, bool).tolist()
         for k, e in enumerate(self.edges):
-            e.weight = float(h_dot_nom[k] - self._c_mu0 * abs(h[k]) ** self.world.reconnection.rho + phi_t)
-            e.apart = e.apart or not connected[k]
+            e.weight = h_dots[k] - self._c_mu0 * abs(hs[k]) ** rho + phi_t
+            e.apart = e.apart or not near[k]
+            if e.state == DONE:  # until the next window
+                continue
             by_weight = e.state == WAITING and math.isfinite(e.weight) and e.weight > 0 and self._may_trigger(k)
-            trigger = self.acts and (usable is None or usable[k]) and \
-                (by_weight or t + dt > win.t_max_trigger - 1e-9)
-            exchanged = released is not None and released[k]
-            for kind in advance(e, t, float(h[k]), bool(connected[k]), trigger, dwell, self.law, exchanged):
+            trigger = self.acts and known[k] and (by_weight or forced)
+            for kind in advance(e, t, hs[k], near[k], trigger, dwell, self.law, freed[k]):
                 events.append({"kind": kind, "window": win.index, "edge": list(e.edge), "t": t, **(
                     {"h": e.h_tau, "tp": e.tp, "weight": e.weight, "forced": not by_weight,
                      "beyond_reach": -e.h_tau > self._h_reach + 1e-9} if kind == "trigger" else
                     {"triggered": e.tau is not None} if kind == "connected" else
-                    {"by": "exchange" if exchanged else "dwell"})})
+                    {"by": "exchange" if freed[k] else "dwell"})})
         return events
 
     def _may_trigger(self, k: int) -> bool:
