@@ -54,6 +54,33 @@ def test_topic_and_type_names_are_ros_2s_on_dds(store):
         assert cls.__idl_annotations__["extensibility"] == "final"
 
 
+IDL_OF = {"float64": "'float64'", "int32": "'int32'", "uint32": "'uint32'", "string": "<class 'str'>"}
+
+
+def test_every_dds_type_is_the_ros_2_message_definition_field_for_field(store):
+    """What DDS discovery announces of our types (XTypes type information: member names, order
+    and types, a peer checks them): rosbags' ROS 2 message definitions, member for member,
+    nested types by their own DDS types, arrays of their length."""
+    import dataclasses
+    import typing
+
+    from rosbags.typesys.base import Nodetype
+
+    for ros_type, cls in dds_types.BY_ROS_TYPE.items():
+        _, fields = store.fielddefs[ros_type]
+        hints = typing.get_type_hints(cls, include_extras=True)
+        assert [f.name for f in dataclasses.fields(cls)] == [name for name, _ in fields], ros_type
+        for name, (kind, detail) in fields:
+            hint = hints[name]
+            if kind == Nodetype.NAME:  # a nested message
+                assert hint is dds_types.BY_ROS_TYPE[detail], (ros_type, name)
+            elif kind == Nodetype.BASE:
+                assert IDL_OF[detail[0]] in repr(hint), (ros_type, name, hint)
+            else:  # a fixed-size array (covariance)
+                assert kind == Nodetype.ARRAY and detail == ((Nodetype.BASE, ("float64", 0)), 36), (ros_type, name)
+                assert repr(hint).endswith("array[float64, 36]]"), (ros_type, name, hint)
+
+
 def test_the_default_qos_is_ros_2s_and_the_measurements_are_read_best_effort():
     assert (ros2.COMMAND_QOS.reliability, ros2.COMMAND_QOS.durability, ros2.COMMAND_QOS.depth) == \
         ("reliable", "volatile", 10)  # rmw_qos_profile_default
