@@ -51,6 +51,7 @@ POLICY_NAMES = {1: "USER_DATA", 2: "DURABILITY", 3: "PRESENTATION", 4: "DEADLINE
                 20: "TRANSPORT_PRIORITY", 21: "LIFESPAN", 22: "DURABILITY_SERVICE", 23: "PROPERTY",
                 24: "TYPE_CONSISTENCY_ENFORCEMENT", 25: "DATA_REPRESENTATION"}
 MATCH_POLL = 0.05  # s between looks at the match counts while waiting for the robot's endpoints
+TAKES_PER_EVENT = 64  # samples taken per data-available event at most (readers keep 10; the rest: the next event)
 
 # the DDSI-RTPS default port mapping (Cyclone's too): a participant of index i in domain d binds
 # the unicast ports PB + DG d + D1 + PG i (discovery) and PB + DG d + D3 + PG i (user data)
@@ -119,7 +120,7 @@ class DdsBus:
         topic = self._topic(key)
 
         def on_data(reader):
-            while True:
+            for _ in range(TAKES_PER_EVENT):  # bounded: a reader that keeps failing never holds Cyclone's thread
                 try:
                     samples = reader.take(N=1)
                 except Exception:  # noqa: BLE001 - the robot's bytes: counted, never raised in Cyclone's thread
