@@ -43,7 +43,8 @@ def fastdds_robot() -> Path:
         else:
             built = subprocess.run([compiler, "-std=c++17", "-O1", "-o", str(out), str(FASTDDS_ROBOT), "-lfastrtps",
                                     "-lfastcdr"], capture_output=True, text=True, timeout=300)
-            _built["robot"] = out if built.returncode == 0 else f"the Fast DDS robot does not build: {built.stderr[-500:]}"
+            _built["robot"] = (out if built.returncode == 0
+                               else f"the Fast DDS robot does not build: {built.stderr[-500:]}")
     if isinstance(_built["robot"], str):
         pytest.skip(_built["robot"])
     return _built["robot"]
