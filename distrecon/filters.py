@@ -371,10 +371,9 @@ class SafetyFilter:
             binding = problem.count_rows(problem.binding_at(gz))
             return u_nom.copy(), status(True, "nominal", np.zeros(problem.n_rows), binding)
         self.solves += 1
-        dense = n <= DENSE_MAX_ROBOTS
-        if self._solver is None or self._solver.dense != dense:
-            self._solver = Solver(dense)
-        sol = R.solve_with_fallback(problem, dense=dense, dense_max=DENSE_MAX_ROBOTS, solver=self._solver)
+        if self._solver is None or self._solver.dense != (n <= DENSE_MAX_ROBOTS):
+            self._solver = Solver(n <= DENSE_MAX_ROBOTS)
+        sol = R.solve_with_fallback(problem, dense=self._solver.dense, dense_max=DENSE_MAX_ROBOTS, solver=self._solver)
         if sol.ok:
             return self._to_command(poses, sol.u), status(True, sol.status, sol.slack,
                                                           problem.count_rows(sol.binding), (), sol.solve_ms)

@@ -256,8 +256,7 @@ class QPProblem:
 
     def tagged_slack(self, slack: np.ndarray, kinds: tuple[str, ...], n_tags: int) -> np.ndarray:
         """(n_tags,) the slack (row units) of the rows of `kinds` by their tag (an edge's index)."""
-        hit = np.logical_or.reduce([self.row_code == _CODE[k] for k in kinds])  # np.isin: ~20 us a tick
-        rows = np.flatnonzero(hit & (self.row_tag >= 0))
+        rows = np.flatnonzero(np.array([k in kinds for k in KINDS])[self.row_code] & (self.row_tag >= 0))  # no isin
         return np.bincount(self.row_tag[rows], weights=slack[rows], minlength=n_tags).astype(float)  # int if none
 
     def recovering(self) -> list[int]:

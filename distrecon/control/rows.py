@@ -169,8 +169,9 @@ def obstacle_rows(geo: Geometry, p: np.ndarray, growth: np.ndarray | None = None
         grads.append(2.0 * d[near])
         h.append(dist2[near] - (rad + growth[near]) ** 2)
     robots_a, h_a = np.concatenate(robots), np.concatenate(h)
-    rows = single_rows("obstacle", robots_a, np.concatenate(grads), -barriers.class_k(h_a, geo.gamma, geo.class_k),
-                       np.full(len(robots_a), np.inf))
+    k = len(robots_a)
+    rows = Rows("obstacle", robots_a, np.full(k, -1), np.concatenate(grads).reshape(-1, 2), np.zeros((k, 2)),
+                -barriers.class_k(h_a, geo.gamma, geo.class_k), np.full(k, np.inf))
     return split_violated(rows, h_a, geo.recovery_weight)
 
 
@@ -213,10 +214,9 @@ def wheel_rows(geo: Geometry, poses: np.ndarray, mask: np.ndarray | None = None,
     poses (N, 3) (mask (N,) bool, default all), the limit scaled by scale_i (default 1)."""
     if geo.wheels is None or (mask is not None and not mask.any()):
         return []
-    l, track, limit = geo.wheels
     idx = np.arange(len(poses)) if mask is None else np.flatnonzero(mask)
-    coef, which = unicycle.wheel_rows(poses[idx, 2], l, track, limit)
-    w = limit * (np.ones(len(idx)) if scale is None else scale[idx])[which]
+    coef, which = unicycle.wheel_rows(poses[idx, 2], *geo.wheels)  # (l, track, wheel limit)
+    w = geo.wheels[2] * (np.ones(len(idx)) if scale is None else scale[idx])[which]
     return [single_rows("wheel", idx[which], coef, -w, w)]
 
 
