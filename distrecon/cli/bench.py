@@ -16,7 +16,8 @@ def cmd_bench(args) -> int:
     from distrecon.studies import bench
 
     if args.what == "loop":
-        result = bench.loop(seconds=args.seconds or 20.0)
+        cells = bench.DEFAULT_CELLS if args.cells is None else _known("cells", args.cells, bench.CELLS)
+        result = bench.loop(seconds=args.seconds or 20.0, cells=cells)
     elif args.what == "sim":
         result = bench.sim(seconds=args.seconds or 10.0)
     elif args.what == "faults":
@@ -141,6 +142,10 @@ def add(sub) -> None:
     p.add_argument("--ticks", type=int, help="shards: control ticks per cell (default 20 up to 1,000 robots, "
                    "fewer above: 20000 / N, at least 3)")
     p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")
+    from distrecon.studies.bench import CELLS, DEFAULT_CELLS
+
+    p.add_argument("--cells", type=a.csv(str), help=f"loop: the cells to run, of {','.join(CELLS)} (default all "
+                   f"but {','.join(c for c in CELLS if c not in DEFAULT_CELLS)}: lockstep scale1000 through up)")
     p.add_argument("--seconds", type=float, help="seconds per run (default: loop 20, sim 10, faults and latency "
                    "the world's duration)")
     p.add_argument("--worlds", type=a.csv(str),

@@ -7,7 +7,10 @@
                            lockstep speed on patrol5 through `up`, and `distrecon run` as a
                            whole command on patrol5 (60 s) and scale100 (10 s); then
                            `floors`: each performance target beside the best this host
-                           allows it, bounded by the loop's own measurements
+                           allows it, bounded by the loop's own measurements; every run's
+                           cpu_per_robot_tick_ms (all its processes' CPU per robot-tick);
+                           `--cells` picks cells (CELLS), lock1000 (lockstep scale1000
+                           through `up`) only when asked
     distrecon bench sim    real-time factor of the PyBullet world for N = 5, 20, 50 robots at
                            240 Hz physics
 """
@@ -78,7 +81,7 @@ def _up(world_path: Path, out: Path, clock: str, overrides: dict) -> dict:
     up = Up(world, str(world_path), out, clock, overrides, progress=False, report=False)
     code = up.run()
     metrics = json.loads((out / "metrics.json").read_text())
-    metrics["exit_code"] = code
+    metrics["exit_code"], metrics["control_dt"] = code, world.control.dt
     return metrics
 
 
@@ -103,61 +106,95 @@ def _variant(path: Path, out_dir: Path, tag: str, variant: str) -> Path:
 
 
 IDLE = 0.045  # s: how long the processes on a 20 Hz loop's path sleep between a tick's bursts
+LOCK1000_SECONDS = 2.0  # s simulated by the lockstep N = 1,000 cell (40 ticks; ~15 s of wall time here)
+
+# `bench loop`'s cells by name (`--cells`): the round trips; realtime N = 5, 20, 100 as shipped and
+# lean (scale100 ships lean: its second cell adds the channel); lockstep patrol5 through `up` as
+# shipped and lean; lockstep scale1000 through `up` (opt-in: not in DEFAULT_CELLS); `run` as a
+# command and in a sweep's worker, patrol5 and scale100; the interpreter's imports
+REALTIME_CELLS = {"rt5": (5, "shipped"), "rt5-lean": (5, "lean"), "rt20": (20, "shipped"),
+                  "rt20-lean": (20, "lean"), "rt100": (100, "shipped"), "rt100-channel": (100, "channel")}
+LOCKSTEP_CELLS = {"lock5": ("patrol5", "shipped"), "lock5-lean": ("patrol5", "lean"),
+                  "lock1000": ("scale1000", "shipped")}
+RUN_CELLS = ("run5", "run100", "warm5", "warm100", "imports")
+CELLS = ("rtt", *REALTIME_CELLS, *LOCKSTEP_CELLS, *RUN_CELLS)
+DEFAULT_CELLS = tuple(c for c in CELLS if c != "lock1000")
 
 
-def loop(seconds: float = 20.0) -> dict:
-    """The `bench loop` figures: each as shipped (the channel process, one agent per process)
-    and lean (aux direct, all agents in one process)."""
-    out = {"machine": {"cpus": os.cpu_count()}, "zenoh_round_trip": zenoh_round_trip(),
-           # the same after each side slept most of a 20 Hz tick, as the loop's processes do
-           "zenoh_round_trip_after_idle": zenoh_round_trip(300, idle=IDLE)}
+def cpu_per_robot_tick_ms(metrics: dict, dt: float) -> float | None:
+    """CPU of all the run's processes (their statuses' cpu_s) per robot per control tick due, ms:
+    sum(cpu_s) / (n_robots x round(duration_s / dt)); dt the control tick, s. None if a
+    process did not say."""
+    cpu = [node.get("cpu_s") for node in metrics["nodes"].values()]
+    due = metrics["n_robots"] * round(metrics["duration_s"] / dt)
+    if not cpu or any(c is None for c in cpu) or due <= 0:
+        return None
+    return 1e3 * sum(cpu) / due
+
+
+def loop(seconds: float = 20.0, cells=DEFAULT_CELLS) -> dict:
+    """The `bench loop` figures of `cells` (names of CELLS; the default all but lock1000): each
+    as shipped (the channel process, one agent per process) and lean (aux direct, all agents in
+    one process), with `cpu_per_robot_tick_ms` for each run through `up` or `run`."""
+    unknown = [c for c in cells if c not in CELLS]
+    if unknown:
+        raise ValueError(f"unknown bench loop cells {', '.join(unknown)} (known: {', '.join(CELLS)})")
+    out = {"machine": {"cpus": os.cpu_count()}, "cells": list(cells)}
+    if "rtt" in cells:
+        out["zenoh_round_trip"] = zenoh_round_trip()
+        # the same after each side slept most of a 20 Hz tick, as the loop's processes do
+        out["zenoh_round_trip_after_idle"] = zenoh_round_trip(300, idle=IDLE)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         gen = tmp / "patrol20.toml"
         gen.write_text(to_toml(patrol_world(20, seed=1)))
         worlds = {5: WORLDS_DIR / "patrol5.toml", 20: gen, 100: WORLDS_DIR / "scale100.toml"}
-        out["realtime"] = {}
-        for n, path in worlds.items():
-            # scale100 ships lean (aux direct): its second cell adds the channel
-            for variant in (("shipped", "channel") if n == 100 else ("shipped", "lean")):
-                tag = f"N={n} {variant}"
-                m = _up(_variant(path, tmp, f"rt{n}", variant), tmp / f"rt{n}{variant}", "realtime",
-                        {"engine": "kinematic", "duration": seconds})
-                world = m["nodes"].get("world", {})
-                coord = m["nodes"].get("coordinator", {})
-                rtt = out["zenoh_round_trip"]["p50_ms"]
-                p50, p99 = world.get("latency_p50_ms"), world.get("latency_p99_ms")
-                out["realtime"][tag] = {
-                    "sim_seconds": m["duration_s"], "latency_p50_ms": p50,
-                    "latency_p99_ms": p99, "deadline_misses": world.get("deadline_misses", 0),
-                    # the same without the run's first second (nodes/world.py STARTUP)
-                    "latency_steady_p50_ms": world.get("latency_steady_p50_ms"),
-                    "latency_steady_p99_ms": world.get("latency_steady_p99_ms"),
-                    "world_ticks": round(m["duration_s"] * 20), "coordinator_ticks": coord.get("ticks"),
-                    "coordinator_wait_ms_p50": coord.get("tick_wait_ms_p50"),
-                    "coordinator_compute_ms_p50": coord.get("tick_compute_ms_p50"),
-                    "coordinator_compute_ms_p99": coord.get("tick_compute_ms_p99"),
-                    "hops": 4 if "channel" in m["nodes"] else 2,  # through the channel process, or direct
-                    "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"],
-                    "latency_p50_over_round_trip": p50 / rtt if p50 is not None and rtt else None,
-                    "latency_p99_over_round_trip": p99 / rtt if p99 is not None and rtt else None,
-                    "cpu_s": _cpu(m)}
-                log.info("bench loop: realtime %s: p50 %s ms", tag, p50)
-        out["lockstep_patrol5_kinematic"] = {}
-        for variant in ("shipped", "lean"):
-            m = _up(_variant(WORLDS_DIR / "patrol5.toml", tmp, "lock", variant), tmp / f"lock{variant}", "lockstep",
-                    {"engine": "kinematic"})
+        for name, (n, variant) in REALTIME_CELLS.items():
+            if name not in cells:
+                continue
+            tag = f"N={n} {variant}"
+            m = _up(_variant(worlds[n], tmp, f"rt{n}", variant), tmp / f"rt{n}{variant}", "realtime",
+                    {"engine": "kinematic", "duration": seconds})
+            world = m["nodes"].get("world", {})
+            coord = m["nodes"].get("coordinator", {})
+            rtt = out.get("zenoh_round_trip", {}).get("p50_ms")
+            p50, p99 = world.get("latency_p50_ms"), world.get("latency_p99_ms")
+            out.setdefault("realtime", {})[tag] = {
+                "sim_seconds": m["duration_s"], "latency_p50_ms": p50,
+                "latency_p99_ms": p99, "deadline_misses": world.get("deadline_misses", 0),
+                # the same without the run's first second (nodes/world.py STARTUP)
+                "latency_steady_p50_ms": world.get("latency_steady_p50_ms"),
+                "latency_steady_p99_ms": world.get("latency_steady_p99_ms"),
+                "world_ticks": round(m["duration_s"] / m["control_dt"]), "coordinator_ticks": coord.get("ticks"),
+                "coordinator_wait_ms_p50": coord.get("tick_wait_ms_p50"),
+                "coordinator_compute_ms_p50": coord.get("tick_compute_ms_p50"),
+                "coordinator_compute_ms_p99": coord.get("tick_compute_ms_p99"),
+                "hops": 4 if "channel" in m["nodes"] else 2,  # through the channel process, or direct
+                "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"],
+                "latency_p50_over_round_trip": p50 / rtt if p50 is not None and rtt else None,
+                "latency_p99_over_round_trip": p99 / rtt if p99 is not None and rtt else None,
+                "cpu_s": _cpu(m), "cpu_per_robot_tick_ms": cpu_per_robot_tick_ms(m, m["control_dt"])}
+            log.info("bench loop: realtime %s: p50 %s ms", tag, p50)
+        for name, (world_name, variant) in LOCKSTEP_CELLS.items():
+            if name not in cells:
+                continue
+            overrides = {"engine": "kinematic"} if world_name == "patrol5" else {"duration": LOCK1000_SECONDS}
+            m = _up(_variant(WORLDS_DIR / f"{world_name}.toml", tmp, f"lock{world_name}", variant),
+                    tmp / f"lock{world_name}{variant}", "lockstep", overrides)
             wall = m["run"]["wall_s"]
-            cell = out["lockstep_patrol5_kinematic"][variant] = {
-                "sim_seconds": m["duration_s"], "wall_seconds": wall,
+            cell = out.setdefault(f"lockstep_{world_name}_kinematic", {})[variant] = {
+                "sim_seconds": m["duration_s"], "wall_seconds": wall, "robots": m["n_robots"],
                 "sim_per_wall": m["duration_s"] / wall if wall else None, "exit_code": m["exit_code"],
-                "cpu_s": _cpu(m)}
-            log.info("bench loop: lockstep %s: %.1fx real time", variant, cell["sim_per_wall"] or 0)
-        out["run"] = {"patrol5_kinematic": _run_command("patrol5", tmp / "run5", []),
-                      "scale100_10s": _run_command("scale100", tmp / "run100", ["--duration", "10"]),
-                      "patrol5_kinematic_in_sweep": _run_warm("patrol5", tmp / "warm5", {}),
-                      "scale100_10s_in_sweep": _run_warm("scale100", tmp / "warm100", {"duration": 10.0})}
-        out["run"]["imports_seconds"] = _imports_seconds()
+                "cpu_s": _cpu(m), "cpu_per_robot_tick_ms": cpu_per_robot_tick_ms(m, m["control_dt"])}
+            log.info("bench loop: lockstep %s %s: %.2fx real time", world_name, variant, cell["sim_per_wall"] or 0)
+        runs = {"run5": ("patrol5_kinematic", lambda: _run_command("patrol5", tmp / "run5", [])),
+                "run100": ("scale100_10s", lambda: _run_command("scale100", tmp / "run100", ["--duration", "10"])),
+                "warm5": ("patrol5_kinematic_in_sweep", lambda: _run_warm("patrol5", tmp / "warm5", {})),
+                "warm100": ("scale100_10s_in_sweep", lambda: _run_warm("scale100", tmp / "warm100", {"duration": 10.0})),
+                "imports": ("imports_seconds", _imports_seconds)}
+        for name, (key, measure) in runs.items():
+            if name in cells:
+                out.setdefault("run", {})[key] = measure()
     out["floors"] = floors(out)
     return out
 
@@ -231,15 +268,24 @@ def _cpu(metrics: dict) -> dict:
 def _run_command(world: str, out: Path, extra: list[str]) -> dict:
     """`distrecon run WORLD --engine kinematic` as a user runs it (a fresh interpreter: imports,
     the run, the trace, metrics), timed from start to exit."""
+    import resource
+
+    from distrecon import load_world
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "distrecon", "run", world, "--engine", "kinematic", "--out", str(out),
                            *extra], capture_output=True, text=True)
     wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)  # the command's, imports included
     metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() else {}
     sim = metrics.get("duration_s")
+    due = metrics.get("n_robots", 0) * round(sim / load_world(WORLDS_DIR / f"{world}.toml").control.dt) if sim else 0
     log.info("bench loop: run %s: %.1f s", world, wall)
     return {"sim_seconds": sim, "wall_seconds": wall, "sim_per_wall": sim / wall if sim else None,
-            "assemble_solve_s": metrics.get("qp", {}).get("assemble_solve_s"), "exit_code": proc.returncode}
+            "assemble_solve_s": metrics.get("qp", {}).get("assemble_solve_s"), "exit_code": proc.returncode,
+            "cpu_s": cpu, "cpu_per_robot_tick_ms": 1e3 * cpu / due if due else None}
 
 
 def _imports_seconds(repeats: int = 3) -> float:

@@ -73,3 +73,21 @@ def test_missing_cells_give_no_bound_and_no_verdict():
     rows = floors({"machine": {"cpus": 2}})
     assert len(rows) == len(TARGETS)
     assert all(r["measured"] is None and r["met"] is None and r["bound"] is None for r in rows)
+
+
+def test_cpu_per_robot_tick_is_all_processes_cpu_over_robots_times_ticks_due():
+    from distrecon.studies.bench import cpu_per_robot_tick_ms
+
+    m = {"n_robots": 100, "duration_s": 15.0, "nodes": {"world": {"cpu_s": 1.0}, "coordinator": {"cpu_s": 2.0},
+                                                        "recorder": {"cpu_s": 3.0}}}
+    assert cpu_per_robot_tick_ms(m, 0.05) == pytest.approx(1e3 * 6.0 / (100 * 300))
+    m["nodes"]["agents/r1.r25"] = {"ticks_answered": 1}  # a process that did not say: no figure, not a low one
+    assert cpu_per_robot_tick_ms(m, 0.05) is None
+
+
+def test_bench_loop_refuses_an_unknown_cell_before_any_work():
+    from distrecon.studies.bench import DEFAULT_CELLS, loop
+
+    assert "lock1000" not in DEFAULT_CELLS  # opt-in: ~15 s of a 2-core host
+    with pytest.raises(ValueError, match="unknown bench loop cells nope"):
+        loop(cells=("lock5", "nope"))
