@@ -79,6 +79,7 @@ class CoordinatorNode(Node):
         self.ended = False
         self.started = time.monotonic()
         self._last_compute = -float("inf")
+        self._answered_again = -float("inf")  # when a repeated lockstep tick was last answered again
         self.gathering = ticks.Gathering.for_world(world)
         self._ready = ticks.Readiness(None, None, None, None)  # the realtime rule's last answer
         self._refused_logged = -float("inf")
@@ -106,8 +107,12 @@ class CoordinatorNode(Node):
                 return
             if (not self.channel and self.clock.kind == "lockstep" and msg["header"]["seq"] == self.core.tick
                     and self.core.answer):
-                self.count("ticks_republished")  # the world repeats a tick we answered: answer again
-                self._send(self.core.answer)
+                # the world repeats a tick we answered: answer again, once for the team's states
+                # (answering each of N states with N commands buried a 1,000-robot run in N^2)
+                if now - self._answered_again >= self.clock.resend_after / 2:
+                    self._answered_again = now
+                    self.count("ticks_republished")
+                    self._send(self.core.answer)
                 return
             self._take_state(msg, now)
         elif kind == "nominal":

@@ -54,6 +54,12 @@ RESUME_SPREAD = 10  # ticks the robots' newest recorded states may lie apart in 
 LATENCY_RECENT = 4000  # samples (200 s at 20 Hz) the world's mid-run latency percentiles cover
 COMMAND_BATCH = 10_000  # commands a realtime world takes in before it looks at its clock again
 STARTUP = 1.0  # s of run time whose ticks latency_steady_* leave out (the start-up: ~4 ticks of 20-100 ms at N = 20)
+# A lockstep tick whose answer is late is slow more often than lost: its states go out again after
+# the clock's resend_after or RESEND_SLOWER times the last tick's wall time, whichever is longer,
+# and each repeat within a tick waits twice as long, up to RESEND_MAX s. Repeating a 1,000-robot
+# tick every 0.5 s while its answer took longer multiplied the team's work until it stalled.
+RESEND_SLOWER = 3.0
+RESEND_MAX = 4.0  # s
 LOCAL_WAIT = 2.0  # s of wall time a lockstep tick waits for a live agent's local command (as the channel's AGENT_WAIT)
 
 
@@ -159,6 +165,7 @@ class WorldNode(Node):
 
     def _lockstep(self) -> bool:
         n = self.world.n
+        last_tick = 0.0  # s of wall time the previous tick waited for its answer
         for k in range(self.first_tick, self.ticks + 1):
             t = k * self.dt
             self._publish_states(k, t)
@@ -169,6 +176,7 @@ class WorldNode(Node):
             closed = False  # the channel's ChannelTick(down, k)
             local = set(np.flatnonzero(self.gate.needs_local(t)).tolist()) if self.local else set()
             sent = begun = time.monotonic()
+            resend = max(self.clock.resend_after, min(RESEND_MAX, RESEND_SLOWER * last_tick))
             while not (closed if self.channel else len(got) == n) or self._local_waiting(local, begun):
                 if self.stop.is_set():
                     return False
@@ -195,7 +203,7 @@ class WorldNode(Node):
                             got[i] = msg
                     else:
                         self.count("rejected.wrong_tick")
-                elif time.monotonic() - sent > self.clock.resend_after:
+                elif time.monotonic() - sent > resend:
                     log.info("world: tick %d still waits for %s%s; re-publishing its states", k,
                              "the channel" if self.channel else "commands of " + ", ".join(
                                  self.world.ids[i] for i in range(n) if i not in got),
@@ -203,6 +211,8 @@ class WorldNode(Node):
                     self.count("states_republished")
                     self._publish_states(k, t)
                     sent = time.monotonic()
+                    resend = min(RESEND_MAX, 2 * resend)
+            last_tick = time.monotonic() - begun
             commands = self.gate.commands(t)
             self._gate_counters()
             self.engine.step(commands, self.dt)
