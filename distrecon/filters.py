@@ -63,7 +63,7 @@ __all__ = ["si_barrier_certificate", "uni_barrier_certificate", "reconnection_fi
            "ReconnectionFilter", "FilterStatus", "PairStatus", "WAITING", "ACTIVE", "CONNECTED", "DONE"]
 
 DENSE_MAX_ROBOTS = Control.dense_max_robots  # PIQP dense up to this team size (as the coordinator)
-SMALL_TEAM = 64  # up to this many robots pairs are listed directly, beyond through a KD-tree
+SMALL_TEAM = 64  # up to this many robots the closest pair is found directly, beyond through a KD-tree
 
 
 # ------------------------------------------------------------------------------------------------
