@@ -288,8 +288,9 @@ def test_only_the_runs_owner_can_end_it_and_roles_are_not_robots(patrol5):
 
     node = Node(patrol5, MemoryBus(MemoryHub()), "coordinator")
     end = lambda sender: schemas.encode(schemas.run_end(1, 1.0, 10, sender=sender))  # noqa: E731
-    assert node.decode(keys.run_end(), end("world"), schemas.RUN_END) is not None
-    assert node.decode(keys.run_end(), end("recorder"), schemas.RUN_END) is not None
+    for owner in ("world", "recorder"):  # the run's owners: their end is taken, as sent
+        taken = node.decode(keys.run_end(), end(owner), schemas.RUN_END)
+        assert taken["header"] == {"robot": owner, "seq": 1, "stamp": 1.0} and taken["ticks"] == 10
     assert node.decode(keys.run_end(), end("r1"), schemas.RUN_END) is None  # a robot cannot end the run
     assert node.counters["rejected.not_owner"] == 1
     state = schemas.encode(schemas.robot_state("r1", 1, 0.0, [0, 0, 0], [0, 0, 0]))
