@@ -30,6 +30,11 @@ agent must compute local commands (its robot has been commanded once, and its co
 is older than `local.after` or has lapsed): the agent and the world derive it from the same
 numbers, so a lockstep world knows which local commands to wait for. The switches are counted
 (`local_takeovers`, `local_handbacks`) and every state says whether the local command acts.
+
+A world asks the gate, never its arrays: `command(i)` (what acts on robot i), `held(i)` (no
+coordinator command does), `next_deadline(i)` (when that changes with no message arriving: a
+bridge's watchdog fires then, not at its next tick), `watchdog(now)` (the robots whose command it
+just changed) and `robot_state(...)` (the state to publish, with applied, heard and local).
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from collections import Counter
 import numpy as np
 
 from distrecon.control.unicycle import limit_wheels
+from distrecon.protocol import schemas
 from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
@@ -178,3 +184,39 @@ class CommandGate:
         if self.stopped[i]:
             return -1, float(self.since[i])
         return int(self.last_tick[i]), float(self.since[i])
+
+    # --- what a world asks of the gate (nodes/contract.py: the world node and the bridges) -------
+    def command(self, i: int) -> tuple[float, float]:
+        """Robot i's command in force, (2,) as floats (m/s, rad/s or m/s, m/s): the coordinator's,
+        its agent's local one, or zero (stopped)."""
+        return float(self.current[i, 0]), float(self.current[i, 1])
+
+    def held(self, i: int) -> bool:
+        """Whether no coordinator command acts on robot i: it is stopped or on its local command."""
+        return bool(self.stopped[i])
+
+    def next_deadline(self, i: int) -> float:
+        """The run time (s) at which robot i's command in force next changes with no message
+        arriving: while a coordinator command acts, the watchdog's (its arrival plus
+        `runtime.cmd_timeout`, or its `valid_until` if sooner); while the local command acts, its
+        `valid_until`; math.inf when the robot is stopped (only a message moves it). `commands`
+        at a time past it (by its 1e-9 s tolerance) makes the change."""
+        if not self.stopped[i]:
+            return min(float(self.last_rx[i]) + self.world.runtime.cmd_timeout, float(self.valid_until[i]))
+        if self.on_local[i]:
+            return float(self.local_until[i])
+        return math.inf
+
+    def watchdog(self, now: float) -> list[int]:
+        """`commands(now)`, and the robots whose command in force it changed: the watchdog stopped
+        them, their local command took over, or it lapsed (indices, ascending)."""
+        was_stopped, was_local = self.stopped.copy(), self.on_local.copy()
+        self.commands(now)
+        return np.flatnonzero(self.stopped & (~was_stopped | (was_local != self.on_local))).tolist()
+
+    def robot_state(self, i: int, k: int, stamp: float, pose, twist) -> dict:
+        """Robot i's RobotState/1 of tick k at run time `stamp` (s): `pose` (3,) m, m, rad and
+        `twist` (3,) m/s, m/s, rad/s as measured, with what the gate says: `applied`, `heard`
+        and `local` (docs/world-contract.md)."""
+        return schemas.robot_state(self.world.ids[i], k, stamp, pose, twist, self.applied(i), self.heard(i),
+                                   bool(self.on_local[i]))

@@ -500,3 +500,21 @@ def test_a_dds_bridge_logs_each_qos_mismatch_of_its_run_once_and_counts_it(store
     assert [r.getMessage() for r in caplog.records] == [f"bridge r1: {ros.told[0]}"]
     assert bridge.counters["ros_qos_mismatches"] == 1
     assert ros.sent[-1][0] == "rt/r1/cmd_vel#geometry_msgs::msg::dds_::TwistStamped_"  # the stop stream went on
+
+
+def test_a_bridge_sends_the_watchdogs_stop_at_once_and_once(store):
+    """The bridge asks its gate (next_deadline, watchdog) and never reads its arrays: the zero
+    goes on cmd_vel the moment the command's cmd_timeout has passed, not again until it changes."""
+    from distrecon.protocol import keys, schemas
+
+    bridge, ros, world = bridge_on(store)
+    bridge._on_cmd(keys.cmd("r1"), schemas.encode(schemas.command("r1", 1, 0.0, "unicycle", [0.1, 0.2], 1)))
+    assert ros.twists[-1] == pytest.approx((0.1, 0.2)) and not bridge.gate.held(bridge.index)
+    due = bridge.gate.next_deadline(bridge.index)
+    sent = len(ros.twists)
+    bridge._watchdog(due - 1e-3)
+    assert len(ros.twists) == sent
+    bridge._watchdog(due + 1e-3)
+    assert ros.twists[sent:] == [(0.0, 0.0)] and bridge.counters["watchdog_stops"] == 1
+    bridge._watchdog(due + 1.0)
+    assert len(ros.twists) == sent + 1

@@ -47,7 +47,8 @@ from dataclasses import dataclass, replace
 from distrecon.bridges.ros2 import codec as ros2
 from distrecon.cores.world import CommandGate
 from distrecon.errors import RunFailure, UsageError
-from distrecon.nodes.base import Node, RunClock
+from distrecon.nodes.base import RunClock
+from distrecon.nodes.contract import WorldContract
 from distrecon.protocol import keys, schemas
 from distrecon.stats import p50_p99_ms
 from distrecon.transport.bus import Bus
@@ -100,7 +101,7 @@ class CmdVel:
             self.send(0.0, 0.0)
 
 
-class Ros2Bridge(Node):
+class Ros2Bridge(WorldContract):
     def __init__(self, world: World, bus: Bus, cmd_vel: CmdVel, robot_id: str, namespace: str,
                  odom_topic: str = "odom", pose_topic: str | None = None, odom_frame: str = "start",
                  latency_window: int = 2000, frames: ros2.Frames | None = None):
@@ -111,11 +112,10 @@ class Ros2Bridge(Node):
         if world.robots[world.index(robot_id)].dynamics != "unicycle":
             raise ValueError(f"robot {robot_id} is a {world.robots[world.index(robot_id)].dynamics}: the ROS 2 "
                              "bridge drives differential-drive (unicycle) robots with geometry_msgs/Twist(Stamped)")
-        super().__init__(world, bus, f"bridge/{robot_id}")
+        super().__init__(world, bus, f"bridge/{robot_id}", robot=robot_id)  # its robot's commands, local ones too
         self._sender = robot_id
         self.robot_id, self.cmd_vel, self.ros_bus = robot_id, cmd_vel, cmd_vel.ros_bus
         self.store = cmd_vel.store
-        self.gate = CommandGate(world)
         self.epoch = time.time()  # the run's epoch, set by each run (_run); the gate keeps the run's clock
         self.index = world.index(robot_id)
         self.uni = world.unicycle
@@ -138,9 +138,6 @@ class Ros2Bridge(Node):
         self.latency: deque[float] = deque(maxlen=latency_window)  # s, state published -> command sent on
         self.sent_at: dict[int, float] = {}  # state tick -> monotonic time it was published
         self._problems_told = 0  # (dds) QoS mismatches of the ros_bus logged so far
-        self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot_id))
-        if world.local.enabled:  # the robot's own agent (on its computer): its local safety layer
-            self.subscribe(keys.local_cmd(robot_id))
         self.ros_bus.subscribe_absolute(self.measured.key(self.store), self.inbox_ros)
 
     # the ROS side enqueues too: the node's loop is the only thread that acts
@@ -203,29 +200,21 @@ class Ros2Bridge(Node):
             return False
         return True
 
-    def _publish_twist(self, v: float, w: float) -> None:
-        self.cmd_vel.send(v, w)
+    def actuate(self, i: int, v) -> None:
+        """Its robot's command in force, v (2,) = (v m/s, omega rad/s), on cmd_vel now."""
+        self.cmd_vel.send(float(v[0]), float(v[1]))
         self.counters["twists_published"] = self.cmd_vel.sent
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
-        msg = self.decode(key, payload, schemas.COMMAND)
+        """A coordinator's command (or, on robot/<id>/local, the agent's local one), applied on
+        receipt if it acts (`take`: within the wheels' limits, the gate scales)."""
+        msg = self._command(key, payload)
         if msg is None or msg["header"]["robot"] != self.robot_id:
             return
-        if self.gate.offer(msg, self._now()) is not None:  # within the wheels' limits (the gate scales)
-            v, w = self.gate.current[self.index]
-            self._publish_twist(float(v), float(w))  # applied on receipt
+        if self.take(msg, self._now()) is not None and msg["schema"] == schemas.COMMAND:
             sent = self.sent_at.pop(msg["tick"], None)
             if sent is not None:
                 self.latency.append(time.monotonic() - sent)
-
-    def _on_local(self, key: str, payload: bytes) -> None:
-        """The agent's local command: it acts now if no coordinator command is in force."""
-        msg = self.decode(key, payload, schemas.LOCAL_COMMAND)
-        if msg is None or msg["header"]["robot"] != self.robot_id:
-            return
-        if self.gate.offer_local(msg, self._now(), immediate=True) is not None and self.gate.stopped[self.index]:
-            v, w = self.gate.current[self.index]
-            self._publish_twist(float(v), float(w))
 
     def run(self, epoch: float | None = None, serve: bool = False) -> int:
         """Tick k of the run is at wall-clock time epoch + k dt (the recorder's epoch unless
@@ -300,30 +289,20 @@ class Ros2Bridge(Node):
             self.decoder = schemas.Decoder.for_world(self.world)  # its bounds follow the run's length
         epoch = self.epoch = clock.epoch
         self.gate.instance = epoch  # commands of another instance of this run are refused
-        dt, timeout, ticks = self.world.control.dt, self.world.runtime.cmd_timeout, self.world.ticks
+        dt, ticks = self.world.control.dt, self.world.ticks
         k = max(0, math.floor((time.time() - epoch) / dt) + 1)
         log.info("bridge %s: run epoch %.3f, first tick %d of %d", self.robot_id, epoch, k, ticks)
         while not self.stop.is_set() and k <= ticks:
             tick_at = time.monotonic() + (epoch + k * dt - time.time())
-            wake = tick_at
-            if not self.gate.stopped[self.index]:  # the watchdog's next instant, on the run's clock
-                due = min(self.gate.last_rx[self.index] + timeout, self.gate.valid_until[self.index])
-                wake = min(wake, time.monotonic() + due - self._now() + 1e-3)
-            elif self.gate.on_local[self.index]:  # the local command's end
-                wake = min(wake, time.monotonic() + self.gate.local_until[self.index] - self._now() + 1e-3)
+            due = self.gate.next_deadline(self.index)  # the watchdog's next instant, on the run's clock
+            wake = min(tick_at, time.monotonic() + due - self._now() + 1e-3)
             ev = self.next_event(max(0.0, wake - time.monotonic()))
             if ev is not None and ev[0] == "msg":
                 if ev[1] == "\0ros":
                     self.isolated(self._on_ros, ev[2])
-                elif keys.kind(ev[1])[0] == "cmd":
+                else:
                     self.isolated(self._on_cmd, ev[1], ev[2])
-                elif keys.kind(ev[1])[0] == "local":
-                    self.isolated(self._on_local, ev[1], ev[2])
-            was = (bool(self.gate.stopped[self.index]), bool(self.gate.on_local[self.index]))
-            self.gate.commands(self._now())  # the watchdog (or the local layer)
-            if self.gate.stopped[self.index] and was != (True, bool(self.gate.on_local[self.index])):
-                v, w = self.gate.current[self.index]  # zero, or the local command taking over
-                self._publish_twist(float(v), float(w))
+            self._watchdog(self._now())  # zero, or the local command taking over, on cmd_vel at once
             if time.monotonic() < tick_at:
                 continue
             self._tick(k, time.time() - epoch)
@@ -340,6 +319,19 @@ class Ros2Bridge(Node):
             log.info("bridge %s: the run is over at tick %d; this robot's part ends", self.robot_id, ticks)
         self.publish_status(time.time() - epoch, final=True)
         return 0
+
+    def _publish_states(self, k: int, t: float) -> None:
+        """Its robot's state of tick k at run time t (s), from a measurement taken since the last
+        one published (none: nothing, the robot goes stale)."""
+        if self.latest is None or self.latest_rx <= self.published_stamp:
+            return
+        m = self.latest
+        self._publish_state(self.index, k, t, m.pose, m.twist)
+        self.count("states_published")
+        self.published_stamp = self.latest_rx
+        self.sent_at[k] = time.monotonic()
+        while next(iter(self.sent_at)) < k - SENT_AT_KEPT:  # ticks only grow: the oldest first
+            del self.sent_at[next(iter(self.sent_at))]
 
     def _report_qos_mismatches(self) -> None:
         """(dds) A remote endpoint on the robot's topics whose QoS cannot be matched, seen since the
@@ -358,22 +350,10 @@ class Ros2Bridge(Node):
         """Tick k at run time t (s): the stream of cmd_vel, the state, the status."""
         if self.style == "dds":
             self._report_qos_mismatches()
-        for name, value in self.gate.counters.items():
-            self.counters[name] = value
-        if self.gate.stopped[self.index]:
-            v, w = self.gate.current[self.index]  # zero, or the agent's local command
-            self._publish_twist(float(v), float(w))
-        if self.latest is not None and self.latest_rx > self.published_stamp:
-            m = self.latest
-            self.publish(keys.state(self.robot_id), schemas.robot_state(self.robot_id, k, t, m.pose, m.twist,
-                                                                         self.gate.applied(self.index),
-                                                                         self.gate.heard(self.index),
-                                                                         bool(self.gate.on_local[self.index])))
-            self.count("states_published")
-            self.published_stamp = self.latest_rx
-            self.sent_at[k] = time.monotonic()
-            while next(iter(self.sent_at)) < k - SENT_AT_KEPT:  # ticks only grow: the oldest first
-                del self.sent_at[next(iter(self.sent_at))]
+        self._gate_counters()
+        if self.gate.held(self.index):  # the stream drivers expect: zero, or the agent's local command
+            self.actuate(self.index, self.gate.command(self.index))
+        self._publish_states(k, t)
         if self.latency:
             p = p50_p99_ms(self.latency)
             self.counters["latency_p50_ms"], self.counters["latency_p99_ms"] = p["p50_ms"], p["p99_ms"]

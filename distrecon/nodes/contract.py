@@ -1,0 +1,113 @@
+"""The world contract's base (docs/world-contract.md): what every world does, whatever its robots are.
+
+Robotarium's RobotariumABC is the model: the base holds what the contract fixes, an
+implementation only what is its own. Shared here, written once: the command gate
+(cores/world.py: mode, order, run instance, validity, the robots' limits, the watchdog, the
+local commands) and its counters in the node's status; the subscriptions commands arrive on (the
+coordinator's, straight or through the channel, and with `[local]` the agents'); decoding them;
+taking one at once in realtime (it acts the moment it is accepted); a robot's state as the
+contract words it (`applied`, `heard`, `local` from the gate); the watchdog acting the moment it
+changes a robot's command.
+
+What is a world's own (abstract):
+
+* `run()`: its loop and its clock (lockstep or realtime) until its part of the run ends; 0, or
+  1 for a run it could not serve.
+* `_publish_states(k, stamp)`: the states of tick k it owns (a simulator every robot's, from its
+  engine; a bridge its robot's, when a measurement arrived), each through `_publish_state`.
+* `actuate(i, v)`: put robot i's command in force (v: (2,), as the gate holds it, within the
+  robot's limits) into its actuators (an engine's, or a robot's cmd_vel).
+
+Implementations: `nodes.world.WorldNode` (the simulators) and `bridges.ros2.bridge.Ros2Bridge`
+(one real robot, on every ROS 2 style); `tests/integration/test_world_contract.py` runs one
+suite over all of them.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+from distrecon.cores.world import CommandGate
+from distrecon.nodes.base import Node
+from distrecon.protocol import keys, schemas
+from distrecon.transport.bus import Bus
+from distrecon.world.model import World
+
+
+class WorldContract(Node, ABC):
+    def __init__(self, world: World, bus: Bus, name: str, robot: str = "*", latest: frozenset[str] = frozenset()):
+        """robot: whose commands this world takes ("*": every robot's); latest as `Node`'s."""
+        super().__init__(world, bus, name, latest)
+        self.gate = CommandGate(world)
+        # every command is judged and counted (the world contract): none is superseded unread;
+        # one subscription for all the channel delivers to a world, so its markers come in order
+        self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot))
+        if world.local.enabled:  # the robots' own agents: their local safety layer
+            self.subscribe(keys.local_cmd(robot))
+
+    # --- a world's own --------------------------------------------------------------------------
+    @abstractmethod
+    def run(self) -> int:
+        """The world's loop, lockstep or realtime, until its part of the run ends: 0, or 1."""
+
+    @abstractmethod
+    def _publish_states(self, k: int, stamp: float) -> None:
+        """The states of tick k (run time `stamp`, s) that this world owns (`_publish_state`)."""
+
+    @abstractmethod
+    def actuate(self, i: int, v) -> None:
+        """Put robot i's command in force, v (2,) (the gate's: within the robot's limits), into its
+        actuators now."""
+
+    # --- the contract's, shared -----------------------------------------------------------------
+    def _command(self, key: str, payload: bytes) -> dict | None:
+        """A decoded command (a coordinator's or, on a local key, an agent's), or None (refusals
+        are counted)."""
+        kind = keys.kind(key)[0]
+        if kind == "local" and self.world.local.enabled:
+            return self.decode(key, payload, schemas.LOCAL_COMMAND)
+        if kind != "cmd":
+            return None
+        return self.decode(key, payload, schemas.COMMAND)
+
+    def _offer_local(self, msg: dict, now: float, immediate: bool = False) -> int | None:
+        i = self.isolated(self.gate.offer_local, msg, now, immediate)
+        self._gate_counters()
+        return i
+
+    def _offer(self, msg: dict, now: float) -> int | None:
+        i = self.isolated(self.gate.offer, msg, now)
+        self._gate_counters()
+        return i
+
+    def _gate_counters(self) -> None:
+        for k, v in self.gate.counters.items():
+            self.counters[k] = v
+
+    def take(self, msg: dict, now: float) -> int | None:
+        """Realtime: a decoded command (`_command`) taken at run time `now` (s). The gate judges
+        it; an accepted coordinator command acts at once, an accepted local one at once if no
+        coordinator command is in force (`actuate`). Returns the robot's index if the gate
+        accepted it, else None (counted)."""
+        if msg["schema"] == schemas.LOCAL_COMMAND:
+            i = self._offer_local(msg, now, immediate=True)
+            if i is not None and self.gate.held(i):
+                self.actuate(i, self.gate.command(i))
+            return i
+        i = self._offer(msg, now)
+        if i is not None:
+            self.actuate(i, self.gate.command(i))
+        return i
+
+    def _watchdog(self, now: float) -> None:
+        """The watchdog (and the local layer) at run time `now` (s): a robot whose command in
+        force it changed (stopped, handed to its local command, or that one lapsing) gets the new
+        one at once (`actuate`)."""
+        for i in self.gate.watchdog(now):
+            self.actuate(i, self.gate.command(i))
+        self._gate_counters()
+
+    def _publish_state(self, i: int, k: int, stamp: float, pose, twist) -> None:
+        """Robot i's state of tick k: `pose` (3,) m, m, rad and `twist` (3,) m/s, m/s, rad/s, world
+        frame, with what the gate says of its commands (`CommandGate.robot_state`)."""
+        self.publish(keys.state(self.world.ids[i]), self.gate.robot_state(i, k, stamp, pose, twist))
