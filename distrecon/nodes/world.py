@@ -40,9 +40,9 @@ from collections import deque
 
 import numpy as np
 
-from distrecon.cores.world import CommandGate
 from distrecon.engines import make_engine
-from distrecon.nodes.base import Clock, Node
+from distrecon.nodes.base import Clock
+from distrecon.nodes.contract import WorldContract
 from distrecon.protocol import keys, processes, schemas
 from distrecon.stats import p50_p99_ms
 from distrecon.transport.bus import Bus
@@ -63,7 +63,7 @@ RESEND_MAX = 4.0  # s
 LOCAL_WAIT = 2.0  # s of wall time a lockstep tick waits for a live agent's local command (as the channel's AGENT_WAIT)
 
 
-class WorldNode(Node):
+class WorldNode(WorldContract):
     def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None, resume: bool = False):
         # every command is judged and counted (the world contract): none is superseded unread
         super().__init__(world, bus, "world")
@@ -71,7 +71,6 @@ class WorldNode(Node):
         self.first_tick = 0
         self.clock = clock
         self.engine = engine if engine is not None else make_engine(world)
-        self.gate = CommandGate(world)
         self.channel = world.runtime.aux == "channel"
         self.require = set(processes.world_waits_for(world) if require is None else require)
         self.dt = world.control.dt
@@ -79,36 +78,12 @@ class WorldNode(Node):
         self.state_sent_at: dict[int, float] = {}  # realtime: tick -> monotonic publish time
         self.latency: deque = deque(maxlen=100_000)  # s, state published -> command applied
         self.latency_steady: deque = deque(maxlen=100_000)  # the same for the ticks after STARTUP
-        # one subscription for all the channel delivers to us, so its markers come in order
-        self.subscribe(keys.aux_inbox(keys.WORLD) if self.channel else "robot/*/cmd")
-        self.local = world.local.enabled
-        if self.local:
-            self.subscribe(keys.local_cmd("*"))
+        self.local = world.local.enabled  # the gate, and the subscriptions commands arrive on: WorldContract's
 
-    # --- messages -----------------------------------------------------------------------------
-    def _command(self, key: str, payload: bytes) -> dict | None:
-        """A decoded command (a coordinator's or, on a local key, an agent's), or None (refusals
-        are counted)."""
-        kind = keys.kind(key)[0]
-        if kind == "local" and self.local:
-            return self.decode(key, payload, schemas.LOCAL_COMMAND)
-        if kind != "cmd":
-            return None
-        return self.decode(key, payload, schemas.COMMAND)
-
-    def _offer_local(self, msg: dict, now: float, immediate: bool = False) -> int | None:
-        i = self.isolated(self.gate.offer_local, msg, now, immediate)
-        self._gate_counters()
-        return i
-
-    def _offer(self, msg: dict, now: float) -> int | None:
-        i = self.isolated(self.gate.offer, msg, now)
-        self._gate_counters()
-        return i
-
-    def _gate_counters(self) -> None:
-        for k, v in self.gate.counters.items():
-            self.counters[k] = v
+    # --- messages (taking commands through the gate: WorldContract's) --------------------------
+    def actuate(self, i: int, v) -> None:
+        """Robot i executes v (2,) from now on (the engine's)."""
+        self.engine.apply(i, v)
 
     def _publish_states(self, k: int, stamp: float) -> None:
         """Every robot's state of tick k, one message each; under `up` the team's states go out
@@ -116,9 +91,8 @@ class WorldNode(Node):
         simulator can do and a robot bridge, publishing its own robot's state, does not."""
         poses, vel = self.engine.poses.tolist(), self.engine.velocities.tolist()
         with self.bus.batch():
-            for i, rid in enumerate(self.world.ids):
-                self.publish(keys.state(rid), schemas.robot_state(rid, k, stamp, poses[i], vel[i], self.gate.applied(i),
-                                                                  self.gate.heard(i), bool(self.gate.on_local[i])))
+            for i in range(self.world.n):
+                self._publish_state(i, k, stamp, poses[i], vel[i])
         self.count("states_published", self.world.n)
 
     def _announce_epoch(self, epoch: float) -> None:
