@@ -297,7 +297,8 @@ def summary(metrics: dict) -> str:
                  f"{'ok' if metrics['safety_ok'] else 'VIOLATED'}" if mp is not None
                  else "safety: single robot" if metrics.get("n_robots", 2) < 2 else "safety: no pair of robots recorded")
     lines += _faults_seen(metrics)
-    lines.append(f"joint connectivity: {metrics['joint_connectivity_ok']}   windows satisfied: "
+    joint = {True: "ok", False: "NOT MET", None: "not judged"}[metrics["joint_connectivity_ok"]]
+    lines.append(f"joint connectivity: {joint}   windows satisfied: "
                  f"{metrics['windows_satisfied']}/{metrics['windows_judged']}")
     dev, dist = metrics["mean_control_deviation"], metrics["mean_distance_to_target"]
     lines.append(f"mean control deviation {dev:.3f} m/s   mean distance to target {dist:.3f} m"

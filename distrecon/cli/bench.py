@@ -89,6 +89,9 @@ def _shards(args) -> dict:
                          f"(largest --sizes {max(sizes)})")
     if args.ticks is not None and not 1 <= args.ticks <= shards.MAX_TICKS:
         raise UsageError(f"bench shards: --ticks must be 1 to {shards.MAX_TICKS}, got {args.ticks}")
+    if not any(n / m >= shards.MIN_PER_SHARD for n in sizes for m in counts):
+        raise UsageError(f"bench shards: no cell to measure: every --sizes / --shards gives fewer than "
+                         f"{shards.MIN_PER_SHARD} robots per shard")
 
     def progress(key, c):
         print(f"{key}: shard tick p50 {c['shard_tick_ms']['p50_ms']:.2f} ms, p99 {c['shard_tick_ms']['p99_ms']:.2f} "
@@ -135,8 +138,8 @@ def add(sub) -> None:
                    "100,1000,5000,10000)")
     p.add_argument("--shards", type=a.csv(int), help="shards: sub-team counts M (default 1,2,4,8,16,64; a cell "
                    "runs only where N / M >= 20)")
-    p.add_argument("--split", type=a.csv(str), help="shards: how a row across the cut is split, half (the "
-                   "issue's rule, default), nominal (around the nominal velocities), or both: half,nominal")
+    p.add_argument("--split", type=a.csv(str), help="shards: how a row across the cut is split, half (each "
+                   "side keeps half the bound, default), nominal (around the nominal velocities), or both: half,nominal")
     p.add_argument("--spacing", type=float, help="shards: the patrol scene's grid of homes, m (default 2.2, the "
                    "generator's; 1.2 is a crowded scene where the robots' triangles come close)")
     p.add_argument("--ticks", type=int, help="shards: control ticks per cell (default 20 up to 1,000 robots, "

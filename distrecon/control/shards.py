@@ -230,7 +230,7 @@ def cut_share(rows: Rows, side: int, u_nom: np.ndarray | None = None) -> Rows:
     (0: i, 1: j) when the other robot is in another shard; slack and weight kept. The two
     sides' shares add up to the row, so any u_i, u_j meeting both meet it.
 
-    u_nom None ("half", the issue's rule): its own term with half of each bound,
+    u_nom None ("half", the share rule): its own term with half of each bound,
     a_i . u_i >= b / 2 (`rows.share`, the local layer's rule).
     u_nom (N, 2) m/s, the team's nominal velocities ("nominal"): the bound split around the
     nominal, with t_i = a_i . u_nom_i and r = t_i + t_j - b the nominal's margin (negative: its

@@ -251,6 +251,7 @@ def test_a_sharded_closed_loop_breaks_no_joint_hard_row_and_keeps_r_s():
     (["--ticks", "0"], "--ticks must be 1 to"),
     (["--split", "thirds"], "unknown splits thirds"),
     (["--spacing", "nan"], "--spacing must be 1 to 100 m"),
+    (["--sizes", "100", "--shards", "8"], "no cell to measure"),
 ])
 def test_bad_bench_shards_input_is_one_line_and_exit_2(argv, expected, capsys):
     from distrecon.cli import main
