@@ -1,26 +1,8 @@
-"""The world contract's base (docs/world-contract.md): what every world does, whatever its robots are.
-
-Robotarium's RobotariumABC is the model: the base holds what the contract fixes, an
-implementation only what is its own. Shared here, written once: the command gate
-(cores/world.py: mode, order, run instance, validity, the robots' limits, the watchdog, the
-local commands) and its counters in the node's status; the subscriptions commands arrive on (the
-coordinator's, straight or through the channel, and with `[local]` the agents'); decoding them;
-taking one at once in realtime (it acts the moment it is accepted); a robot's state as the
-contract words it (`applied`, `heard`, `local` from the gate); the watchdog acting the moment it
-changes a robot's command.
-
-What is a world's own (abstract):
-
-* `run()`: its loop and its clock (lockstep or realtime) until its part of the run ends; 0, or
-  1 for a run it could not serve.
-* `_publish_states(k, stamp)`: the states of tick k it owns (a simulator every robot's, from its
-  engine; a bridge its robot's, when a measurement arrived), each through `_publish_state`.
-* `actuate(i, v)`: put robot i's command in force (v: (2,), as the gate holds it, within the
-  robot's limits) into its actuators (an engine's, or a robot's cmd_vel).
-
-Implementations: `nodes.world.WorldNode` (the simulators) and `bridges.ros2.bridge.Ros2Bridge`
-(one real robot, on every ROS 2 style); `tests/integration/test_world_contract.py` runs one
-suite over all of them.
+"""The world contract's base (docs/world-contract.md), RobotariumABC's way: what the contract fixes
+is written here once, a world implements only what is its own (the abstract methods: its loop and
+clock, whose states it publishes, how a command reaches a robot). Implementations:
+`nodes.world.WorldNode` (the simulators) and `bridges.ros2.bridge.Ros2Bridge` (one real robot,
+every ROS 2 style); `tests/integration/test_world_contract.py` runs one suite over all of them.
 """
 
 from __future__ import annotations
@@ -35,6 +17,10 @@ from distrecon.world.model import World
 
 
 class WorldContract(Node, ABC):
+    """Shared: the command gate (cores/world.py) and its counters, the subscriptions commands
+    arrive on, decoding them, taking one at once (realtime), the watchdog acting the moment it
+    changes a robot's command, a robot's state as published."""
+
     def __init__(self, world: World, bus: Bus, name: str, robot: str = "*", latest: frozenset[str] = frozenset()):
         """robot: whose commands this world takes ("*": every robot's); latest as `Node`'s."""
         super().__init__(world, bus, name, latest)
