@@ -49,7 +49,7 @@ from distrecon.cores.world import CommandGate
 from distrecon.errors import RunFailure, UsageError
 from distrecon.nodes.base import RunClock
 from distrecon.nodes.contract import WorldContract
-from distrecon.protocol import keys, schemas
+from distrecon.protocol import schemas
 from distrecon.stats import p50_p99_ms
 from distrecon.transport.bus import Bus
 from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus
