@@ -10,6 +10,12 @@ Rules of this module:
   garbage inside the decoder's bounds): `newest_possible` says where that begins, and the
   processes refuse such a state and count it. `lead` is runtime.state_timeout: a state older
   than that is unknown, and one that far in the future cannot be judged either.
+* `refusal` is the one rule by which the run takes or refuses a robot's state: the coordinator
+  (nodes/coordinator.py), the recorder's resume point (nodes/recorder.py) and the trace's
+  reader (analysis/series.py, whose states the metrics use) all ask it, each with the run's
+  clock as it knows it. Beside a tick or stamp too far ahead, it refuses a state older than the
+  robot's last accepted one: by tick (old_state) or by stamp (stamp_behind: stamps are
+  non-decreasing per robot, docs/world-contract.md).
 * One robot's counter never decides the team's tick (`ready`): the tick to compute is the
   newest one a robot's state claims that is within TEAM_SPREAD ticks of the median robot's,
   and not ahead of the run's clock. A robot ahead of that counts as in (its newest state is
@@ -48,6 +54,28 @@ def newest_possible(dt: float, lead: float, run_time: float | None = None,
     if len(known) == 0:
         return None
     return int(known[(len(known) - 1) // 2]) + lead_ticks
+
+
+def refusal(seq: int, stamp: float, dt: float, lead: float, *, run_time: float | None = None,
+            others: np.ndarray | None = None, last_seq: int = -1, last_stamp: float | None = None) -> str | None:
+    """Why the run refuses a robot's state, None if it takes it.
+
+    seq: the state's tick; stamp: its time on the run's clock, s; dt, lead, run_time, others:
+    as `newest_possible` (run_time: the run's clock now as the caller knows it, s; None:
+    unknown); last_seq, last_stamp: the tick and stamp (s) of the robot's last accepted state
+    (-1 / None: none). Returns "seq_ahead" (a tick beyond `newest_possible`), "stamp_ahead" (a
+    time more than lead s, a tick at least, ahead of run_time), "old_state" (a tick older than
+    the last's) or "stamp_behind" (a time older than the last's), in that order."""
+    bound = newest_possible(dt, lead, run_time, others)
+    if bound is not None and seq > bound:
+        return "seq_ahead"
+    if run_time is not None and stamp > run_time + max(lead, dt):
+        return "stamp_ahead"
+    if seq < last_seq:
+        return "old_state"
+    if last_seq >= 0 and last_stamp is not None and stamp < last_stamp:
+        return "stamp_behind"
+    return None
 
 
 @dataclass(frozen=True)
