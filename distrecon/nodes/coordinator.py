@@ -145,17 +145,20 @@ class CoordinatorNode(Node):
     def _take_state(self, msg: dict, now: float) -> bool:
         """A decoded state into the core, unless it claims a tick or a time implausibly far
         ahead of the run's (refused, counted as rejected.seq_ahead / rejected.stamp_ahead,
-        logged at a limited rate) or is older than the robot's last (rejected.old_state)."""
+        logged at a limited rate) or is older than the robot's last by tick or stamp
+        (rejected.old_state / rejected.stamp_behind): the rule is cores.ticks.refusal."""
         i = self.core.index[msg["header"]["robot"]]
         seq, stamp = msg["header"]["seq"], msg["header"]["stamp"]
         run_time = self._run_time()
         dt, lead = self.world.control.dt, self.world.runtime.state_timeout
-        if run_time is None:  # realtime without a clock yet: the other robots' ticks stand for it
-            bound = ticks.newest_possible(dt, lead, others=np.delete(self.core.state_seq, i))
-        else:
-            bound = ticks.newest_possible(dt, lead, run_time=run_time)
-        reason = ("seq_ahead" if bound is not None and seq > bound else
-                  "stamp_ahead" if run_time is not None and stamp > run_time + lead else None)
+        # realtime without a clock yet: the other robots' ticks stand for it
+        others = np.delete(self.core.state_seq, i) if run_time is None else None
+        bound = ticks.newest_possible(dt, lead, run_time, others)
+        reason = ticks.refusal(seq, stamp, dt, lead, run_time=run_time, others=others,
+                               last_seq=int(self.core.state_seq[i]), last_stamp=float(self.core.state_stamp[i]))
+        if reason in ("old_state", "stamp_behind"):
+            self.count(f"rejected.{reason}")
+            return False
         if reason is not None:
             self.count(f"rejected.{reason}")
             if now - self._refused_logged >= REFUSAL_LOG_PERIOD:
