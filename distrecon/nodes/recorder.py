@@ -19,9 +19,9 @@ run of robot bridges at its duration (bridges end only their own participation),
 world never ended it END_DEADLINE s after its duration.
 
 It serves the resume point of restarted processes (`recorder/last`): each robot's newest state
-that the run would accept (valid, not older than the robot's last, and not claiming a tick
-beyond the one the run's clock allows, cores.ticks.newest_possible, as the coordinator judges
-it), and the coordinator's newest valid status (judged likewise). What it records is
+that the run would accept (valid, and taken by cores.ticks.refusal, the coordinator's rule:
+neither a tick nor a stamp beyond what the run's clock allows, nor older than the robot's last
+by tick or stamp), and the coordinator's newest valid status (judged likewise). What it records is
 everything; what it offers to resume from is never garbage that crossed the wire.
 """
 
@@ -33,7 +33,7 @@ from collections import Counter
 from pathlib import Path
 
 from distrecon.analysis.scene import SceneDeriver
-from distrecon.cores.ticks import newest_possible
+from distrecon.cores.ticks import newest_possible, refusal
 from distrecon.nodes.base import Clock, Node
 from distrecon.protocol import keys, processes, schemas
 from distrecon.protocol.trace import TRACE_NAME, TraceWriteError, TraceWriter, meta_message
@@ -69,6 +69,7 @@ class RecorderNode(Node):
         self.owns_run = owns_run  # a run of robot bridges (up --without world): ours to end
         self.last_states: dict[str, bytes] = {}  # robot -> its newest accepted RobotState, as published
         self.last_seq: dict[str, int] = {}  # robot -> the tick of that state
+        self.last_stamp: dict[str, float] = {}  # robot -> its stamp, s
         self.last_status: bytes | None = None
         self.status_tick = -1  # the tick of the newest valid coordinator status (lockstep's clock)
         self.subscribe("**")
@@ -105,7 +106,7 @@ class RecorderNode(Node):
         if not key.startswith(keys.AUX + "/"):
             if kind == "state" and robot in self.decoder.robot_ids:
                 if msg is not None:  # the resume point: valid states only (the run refuses the others)
-                    self._resume_state(robot, msg["header"]["seq"], payload)
+                    self._resume_state(robot, msg["header"]["seq"], msg["header"]["stamp"], payload)
             elif kind == "status":
                 if msg is not None and self._plausible(msg["tick"], "status") and msg["tick"] >= self.status_tick:
                     self.last_status, self.status_tick = payload, msg["tick"]
@@ -116,19 +117,31 @@ class RecorderNode(Node):
         self.counters["recorded"] = self.writer.records - 1
         return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
 
-    def _resume_state(self, robot: str, seq: int, payload: bytes) -> None:
-        """Keep a valid state of `robot` as its resume point if the run would accept it: not
-        older than the one kept, and `_plausible`."""
-        if self._plausible(seq, "state") and seq >= self.last_seq.get(robot, -1):
-            self.last_states[robot], self.last_seq[robot] = payload, seq
+    def _resume_state(self, robot: str, seq: int, stamp: float, payload: bytes) -> None:
+        """Keep a valid state of `robot` as its resume point if the run would accept it
+        (cores.ticks.refusal, judged by `_run_time`, against the one kept); one refused as
+        ahead of the run's clock is counted as resume_refused.state."""
+        dt, lead = self.world.control.dt, self.world.runtime.state_timeout
+        reason = refusal(seq, stamp, dt, lead, run_time=self._run_time(), last_seq=self.last_seq.get(robot, -1),
+                         last_stamp=self.last_stamp.get(robot))
+        if reason is None:
+            self.last_states[robot], self.last_seq[robot], self.last_stamp[robot] = payload, seq, stamp
+        elif reason != "old_state":  # late states are not garbage
+            self.count("resume_refused.state")
+
+    def _run_time(self) -> float:
+        """The run's clock now, s, as the recorder knows it: by its epoch in realtime, the time
+        of the tick after the newest status in lockstep."""
+        if self.clock.realtime:
+            return time.time() - self.epoch
+        return (self.status_tick + 1) * self.world.control.dt
 
     def _plausible(self, tick: int, what: str) -> bool:
         """Whether a tick is one the run's clock allows now (cores.ticks.newest_possible, as the
         coordinator judges states): by the recorder's epoch in realtime, by the tick after the
         newest status in lockstep. A tick beyond is counted as resume_refused.<what>."""
         dt, lead = self.world.control.dt, self.world.runtime.state_timeout
-        run_time = time.time() - self.epoch if self.clock.realtime else (self.status_tick + 1) * dt
-        if tick > newest_possible(dt, lead, run_time=run_time):
+        if tick > newest_possible(dt, lead, run_time=self._run_time()):
             self.count(f"resume_refused.{what}")
             return False
         return True
