@@ -215,6 +215,10 @@ def compute_metrics(trace: Trace) -> dict:
         # the trace ended without its footer (a killed recorder, a full disk): read up to there
         "trace_truncated": bool(getattr(trace, "truncated", False)),
         "states_unrecorded": _states_unrecorded(s),
+        # robot states in the trace the run would refuse (cores.ticks.refusal: a seq or stamp
+        # implausibly far ahead, or older than the robot's last), left out of every figure above
+        "states_refused": sum(s.refused.values()),
+        "states_refused_reasons": dict(sorted(s.refused.items())),
         # what produced the run (the trace's meta record; empty for traces older than this field)
         "versions": dict(trace.meta.get("versions", {})),
     }
@@ -500,10 +504,14 @@ def outcome(metrics: dict) -> tuple[int, str]:
     dark = [f"{rid} from t = {last:.1f} s" if last is not None else f"{rid} never"
             for rid, last in sorted((metrics.get("unobserved_robots") or {}).items())]
     safe = f"safe as recorded ({', '.join(dark)} unobserved to the end)" if dark else "safe"
+    refused = metrics.get("states_refused") or 0
+    left_out = (f"; {refused} robot state{'s' if refused != 1 else ''} of the trace left out, as the run refuses them ("
+                + ", ".join(f"{k} {v}" for k, v in (metrics.get("states_refused_reasons") or {}).items()) + ")"
+                if refused else "")
     if not problems:
         return 0, f"outcome: complete, {safe}, every judged window satisfied" + (
-            f" (re-planned: {'; '.join(left)}, lost at its start)" if left else "")
-    return EXIT_BROKEN_PROMISE, "outcome: " + "; ".join(problems)
+            f" (re-planned: {'; '.join(left)}, lost at its start)" if left else "") + left_out
+    return EXIT_BROKEN_PROMISE, "outcome: " + "; ".join(problems) + left_out
 
 
 def _not_real_time(loop: dict) -> str:

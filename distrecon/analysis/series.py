@@ -3,6 +3,17 @@
 `Series(trace)` holds the world's RobotState stream as (T, N, ...) arrays at the state stamps,
 the coordinator's CoordStatus records (one per tick), the agents' nominals and the processes'
 final counters. Times are simulation seconds.
+
+The states are those the run would take (cores.ticks.refusal, the coordinator's rule): the trace
+keeps every message that was sent, but a state stamped or numbered implausibly far ahead of the
+run, or older than its robot's last, is left out of the arrays and counted (`refused`). The
+trace's clock at a state is the newest stamp of the other robots' states taken before it (the
+recorder wrote them in the order they arrived; a record's MCAP log time is its stamp, so it
+tells nothing more) and of the coordinator's status records: a state is refused as ahead when
+it leads that by more than runtime.state_timeout. Before any of those (and in a one-robot run
+without a coordinator) nothing is judged ahead; a robot gone dark among live ones does not stop
+that clock. Its limit: a robot that goes on alone while every other robot and the coordinator
+fell silent has its later states judged by a clock that stood still, and left out.
 """
 
 from __future__ import annotations
@@ -11,6 +22,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from distrecon.cores.ticks import refusal
 from distrecon.protocol import keys, schemas
 from distrecon.protocol.trace import Trace
 
@@ -25,6 +37,34 @@ def _read(topic: str, kind: str) -> bool:
     if topic.startswith(keys.AUX + "/"):
         return kind == "mesh"
     return kind in READ_KINDS
+
+
+class _Taken:
+    """Which states of a trace the run would take, in record order (cores.ticks.refusal): each
+    robot's last taken tick and stamp, the two newest stamps of all robots (the clock of the
+    others, O(1) per state) and the newest status stamp (the coordinator's clock), s."""
+
+    def __init__(self, n: int, dt: float, lead: float):
+        self.dt, self.lead = dt, lead
+        self.seq = np.full(n, -1)
+        self.stamp = np.full(n, np.nan)
+        self.top: list[tuple[float, int]] = []  # up to 2 (newest stamp, robot), newest first
+        self.status = None  # the newest coordinator status stamp, s (None: none yet)
+
+    def heard(self, stamp: float) -> None:
+        """A coordinator status stamped `stamp` (s) was recorded."""
+        self.status = stamp if self.status is None else max(self.status, stamp)
+
+    def judge(self, i: int, seq: int, stamp: float) -> str | None:
+        """None (and the state is robot i's newest) if the run takes it, else why not."""
+        clock = [t for t, j in self.top if j != i][:1] + ([] if self.status is None else [self.status])
+        reason = refusal(seq, stamp, self.dt, self.lead, run_time=max(clock) if clock else None,
+                         last_seq=int(self.seq[i]), last_stamp=None if self.seq[i] < 0 else float(self.stamp[i]))
+        if reason is None:
+            self.seq[i], self.stamp[i] = seq, stamp
+            top = [(t, j) for t, j in self.top if j != i] + [(stamp, i)]  # a robot's stamps only grow
+            self.top = sorted(top, reverse=True)[:2]
+        return reason
 
 
 class Series:
@@ -47,6 +87,8 @@ class Series:
         self.local_commands: list[tuple[float, int, bool]] = []
         self.ended = False
         self.state_records = 0  # robot/<id>/state messages of the world's robots, repeats included
+        self.refused: dict[str, int] = defaultdict(int)  # states left out, by cores.ticks.refusal's reason
+        taken = _Taken(n_robots, world.control.dt, world.runtime.state_timeout)
         for topic, msg in trace.records(_read):
             kind, robot = keys.kind(topic)
             if topic.startswith(keys.AUX + "/"):
@@ -55,6 +97,10 @@ class Series:
                 continue  # deliveries: the ground truth is what was published
             if kind == "state" and robot in index:
                 self.state_records += 1
+                reason = taken.judge(index[robot], msg["header"]["seq"], msg["header"]["stamp"])
+                if reason is not None:
+                    self.refused[reason] += 1
+                    continue
                 states[msg["header"]["stamp"]][index[robot]] = msg["pose"] + msg["twist"] + [float(msg.get("local", False))]
             elif kind == "local" and robot in index:
                 self.local_commands.append((msg["header"]["stamp"], index[robot], bool(msg["fallback"])))
@@ -62,6 +108,7 @@ class Series:
                 nominals.append((msg["header"]["stamp"], index[robot], msg["target"]))
             elif kind == "status":
                 self.status.append(msg)
+                taken.heard(msg["header"]["stamp"])
             elif kind == "node_status" and len(self.nodes) < MAX_NODES:
                 self.nodes[robot] = msg["counters"]  # filed under the key it came on, not what it says
             elif kind == "inventory" and robot in index and len(msg["newest"]) == n_robots:

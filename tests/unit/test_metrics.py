@@ -37,14 +37,15 @@ def toml_text(d: dict) -> str:
 
 
 def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0, published=None, r2_until=None,
-                clock=None, solved=lambda k: True, stale=(), world_counters=None):
+                clock=None, solved=lambda k: True, stale=(), world_counters=None, extra=None):
     """A trace where the pair is `gaps[k]` apart at stamp k dt, with window events.
     status_copies: each tick's status written that often (a coordinator repeating a tick);
     r2_from, r2_until: the first and last tick with a state of r2 (a robot seen late, as in
     realtime; one whose states stopped, as a dead bridge's); published: the world's final
     `states_published` counter (None: no world status); clock: the recorder's clock (the trace's
     meta); solved(k): whether tick k has a coordinator status; stale: robots every status
-    lists as planned around without a fresh state; world_counters: more of the world's counters."""
+    lists as planned around without a fresh state; world_counters: more of the world's counters;
+    extra(k, t): more (topic, message) records written after tick k's states."""
     from distrecon.world.load import parse_world
     text = toml_text(world_dict)
     world = parse_world(tomllib.loads(text), source="hand")
@@ -56,6 +57,8 @@ def write_trace(path, world_dict, gaps, dt=0.25, status_copies=1, r2_from=0, pub
             tw.write(keys.state("r1"), schemas.robot_state("r1", k, t, [0, 0, 0], [0, 0, 0]))
             if k >= r2_from and (r2_until is None or k <= r2_until):
                 tw.write(keys.state("r2"), schemas.robot_state("r2", k, t, [gap, 0, 0], [0, 0, 0]))
+            for topic, msg in (extra(k, t) if extra else ()):
+                tw.write(topic, msg)
             if k == len(gaps) - 1:
                 break  # the final state gets no control tick
             events = []
@@ -206,6 +209,38 @@ def test_a_realtime_trace_that_fell_behind_fails_its_outcome_with_the_figures(tm
     d["runtime"] = {"max_unsolved_share": 0.6}  # the world's own bound
     lenient = compute_metrics(write_trace(tmp_path / "lenient", d, gaps, clock="realtime", solved=lambda k: k % 2 == 0))
     assert lenient["loop"]["kept_real_time"] is True and outcome(lenient)[0] == 0
+
+
+@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+def test_a_state_the_run_refuses_is_left_out_of_the_metrics_and_counted(tmp_path, clock):
+    """Issue 36: one state of r2 stamped 500 s ahead (its tick plausible), which the coordinator
+    refuses, made a 4 s run's metrics say 504 s, its loop 2016 ticks, r1 unobserved and the
+    outcome exit 3; one of r1 stamped 500 s behind made it 'seen' at t < 0. The trace keeps
+    both; the metrics leave them out by the run's own rule (cores.ticks.refusal) and count them."""
+    from distrecon.analysis.metrics import outcome
+
+    d = two_robot_dict(policy="nominal", mode="periodic", length=1.0, t_max_trigger=0.5, rate=4.0)
+    d["duration"] = 4.0
+    gaps = [2.0] * 17  # ticks 0..15, dt 0.25 s; in range: every window satisfied
+
+    def garbage(k, t):
+        if k == 8:
+            yield keys.state("r2"), schemas.robot_state("r2", k + 1, t + 500.0, [0.1, 0, 0], [0, 0, 0])
+        if k == 10:
+            yield keys.state("r1"), schemas.robot_state("r1", k + 1, t - 500.0, [1.9, 0, 0], [0, 0, 0])
+
+    m = compute_metrics(write_trace(tmp_path, d, gaps, clock=clock, extra=garbage))
+    assert m["duration_s"] == 4.0 and m["run_complete"] is True
+    assert m["states_refused"] == 2 and m["states_refused_reasons"] == {"stamp_ahead": 1, "stamp_behind": 1}
+    assert m["min_pair_distance"] == 2.0 and m["unobserved_robots"] == {}
+    if clock == "realtime":
+        assert m["loop"]["ticks"] == 16 and m["loop"]["kept_real_time"] is True
+    code, line = outcome(m)
+    assert code == 0
+    assert line.endswith("; 2 robot states of the trace left out, as the run refuses them (stamp_ahead 1, "
+                         "stamp_behind 1)"), line
+    clean = compute_metrics(write_trace(tmp_path / "clean", d, gaps, clock=clock))
+    assert clean["states_refused"] == 0 and "left out" not in outcome(clean)[1]
 
 
 def test_up_records_how_supervision_ended_beside_the_traces_verdict(tmp_path):
