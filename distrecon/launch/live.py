@@ -19,6 +19,11 @@ server (0.30) accepts only the first and has no option for another, so viewers r
 `SubprotocolRelay`: a WebSocket server (the `websockets` library) on the view's address that
 accepts either name and relays each connection, frame for frame both ways, to the SDK's server
 on an ephemeral port of the same loopback address.
+
+A viewer never holds the run up: one whose socket takes no frame for VIEWER_SEND_TIMEOUT s (it
+stopped reading) is disconnected, counted (`viewers_dropped_slow`) and logged; closing the view
+gives each viewer CLOSE_TIMEOUT s for its close handshake. `up` stops the run's processes before
+it closes the view, so a viewer that never answers cannot keep robots moving after Ctrl-C.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import socket
 import threading
 import time
 from collections import Counter
@@ -44,6 +50,8 @@ SDK_SUBPROTOCOL = "foxglove.sdk.v1"  # the only name the SDK's own server accept
 SUBPROTOCOLS = (SDK_SUBPROTOCOL, "foxglove.websocket.v1")  # the viewer's choice, in this order of preference
 VIEWER_MAX_BYTES = 1 << 20  # a viewer's own messages (subscribe, unsubscribe) are small: a bigger frame closes it
 UPSTREAM_TIMEOUT = 5.0  # s for the relay to open its connection to the SDK's server
+VIEWER_SEND_TIMEOUT = 2.0  # s a frame may wait for a viewer's socket before that viewer is dropped
+CLOSE_TIMEOUT = 1.0  # s for a closing handshake (websockets' default, 10 s, held up's exit)
 
 
 class SubprotocolRelay:
@@ -51,8 +59,9 @@ class SubprotocolRelay:
     offering either name of the Foxglove WebSocket subprotocol (SUBPROTOCOLS) and, per viewer,
     opens a connection to the SDK's server on host:upstream with SDK_SUBPROTOCOL and relays
     every frame unchanged (text as text, binary as binary) both ways until either side closes.
-    A viewer offering neither name gets HTTP 400. Sends block, so a slow viewer holds only its
-    own relay thread back: the SDK's per-client backlog drops its oldest messages, as direct."""
+    A viewer offering neither name gets HTTP 400. A send to a viewer blocks only that viewer's
+    relay thread (the SDK's per-client backlog drops its oldest messages, as direct), and at most
+    VIEWER_SEND_TIMEOUT s: then the viewer is disconnected (`viewers_dropped_slow`)."""
 
     def __init__(self, host: str, port: int, upstream: int):
         from websockets.sync.server import serve
@@ -60,10 +69,15 @@ class SubprotocolRelay:
         self.counters: Counter[str] = Counter()
         self.upstream = f"ws://{f'[{host}]' if ':' in host else host}:{upstream}"
         self.server = serve(self._handle, host, port, subprotocols=list(SUBPROTOCOLS), max_size=VIEWER_MAX_BYTES,
-                            compression=None)
+                            compression=None, close_timeout=CLOSE_TIMEOUT)
         self.port = int(self.server.socket.getsockname()[1])
+        self._lock = threading.Lock()  # guards _sending
+        self._sending: dict = {}  # viewer connection -> monotonic s its frame under way was handed to it
+        self._closed = threading.Event()
         self._thread = threading.Thread(target=self.server.serve_forever, name="live-relay", daemon=True)
         self._thread.start()
+        self._watchdog = threading.Thread(target=self._watch_sends, name="live-relay-watchdog", daemon=True)
+        self._watchdog.start()
 
     def _handle(self, viewer) -> None:
         """One viewer's connection (on its own thread, the websockets server's)."""
@@ -73,7 +87,7 @@ class SubprotocolRelay:
         self.counters[f"viewers.{viewer.subprotocol}"] += 1
         try:
             sdk = connect(self.upstream, subprotocols=[SDK_SUBPROTOCOL], max_size=None, compression=None,
-                          open_timeout=UPSTREAM_TIMEOUT)
+                          open_timeout=UPSTREAM_TIMEOUT, close_timeout=CLOSE_TIMEOUT)
         except (OSError, TimeoutError, WebSocketException) as exc:
             self.counters["upstream_failed"] += 1
             log.warning("live view: the relay cannot reach the Foxglove server at %s (%s); closing a viewer",
@@ -81,23 +95,65 @@ class SubprotocolRelay:
             viewer.close(1011, "the live view's server is not reachable")
             return
         with sdk:
-            down = threading.Thread(target=_pump, args=(sdk, viewer), name="live-relay-down", daemon=True)
+            down = threading.Thread(target=_pump, args=(sdk, viewer, lambda frame: self._send(viewer, frame)),
+                                    name="live-relay-down", daemon=True)
             down.start()
-            _pump(viewer, sdk)
+            _pump(viewer, sdk, sdk.send)
             down.join(timeout=UPSTREAM_TIMEOUT)
 
+    def _send(self, viewer, frame) -> None:
+        """One frame to a viewer, watched by _watch_sends while it is under way."""
+        with self._lock:
+            self._sending[viewer] = time.monotonic()
+        try:
+            viewer.send(frame)
+        finally:
+            with self._lock:
+                self._sending.pop(viewer, None)
+
+    def _watch_sends(self) -> None:
+        """Disconnects a viewer whose frame has waited VIEWER_SEND_TIMEOUT s for its socket (a
+        viewer that stopped reading): shutting the socket down ends the blocked send with an error,
+        and that viewer's relay with it."""
+        while not self._closed.wait(VIEWER_SEND_TIMEOUT / 4):
+            now = time.monotonic()
+            with self._lock:
+                stuck = [v for v, since in self._sending.items() if now - since > VIEWER_SEND_TIMEOUT]
+            for viewer in stuck:
+                self._drop(viewer, f"it took no frame for {VIEWER_SEND_TIMEOUT:g} s")
+
+    def _drop(self, viewer, why: str) -> None:
+        with self._lock:
+            if self._sending.pop(viewer, None) is None:
+                return  # its send ended meanwhile
+        self.counters["viewers_dropped_slow"] += 1
+        log.warning("live view: disconnecting the viewer at %s: %s (not reading)", viewer.remote_address, why)
+        try:
+            viewer.socket.shutdown(socket.SHUT_RDWR)
+        except OSError:  # already closed
+            pass
+
     def close(self) -> None:
+        """Stop accepting viewers and close those connected: a viewer with a frame still under
+        way cannot take a close frame, so it is disconnected at once; the others get
+        CLOSE_TIMEOUT s for their close handshake."""
+        self._closed.set()
+        with self._lock:
+            stuck = list(self._sending)
+        for viewer in stuck:
+            self._drop(viewer, "the view is closing")
         self.server.shutdown()
         self._thread.join(timeout=2.0)
+        self._watchdog.join(timeout=2.0)
 
 
-def _pump(src, dst) -> None:
-    """Every frame of src sent on dst, until either closes; then both are closed."""
+def _pump(src, dst, send) -> None:
+    """Every frame of src sent on dst (by `send(frame)`), until either closes; then both are closed."""
     from websockets.exceptions import ConnectionClosed
 
     try:
         for frame in src:  # str: a text frame, bytes: a binary one
-            dst.send(frame)
+            send(frame)
     except ConnectionClosed:
         pass
     finally:
@@ -204,6 +260,7 @@ class LiveView:
         self.relay.close()
         self.server.stop()  # closes the relay's connections to it, and so the viewers'
         self.counters.update(self.relay.counters)
+        log.info("live view closed: %s", ", ".join(f"{k} {v}" for k, v in sorted(self.counters.items())) or "nothing shown")
 
     def __enter__(self) -> "LiveView":
         return self

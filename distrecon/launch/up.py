@@ -208,7 +208,8 @@ class Up:
         self._early_exit: dict[str, float] = {}
         self.env = supervised_env(dict(os.environ, PYTHONUNBUFFERED="1"))  # children die with up
         self.ready_at: float | None = None
-        self.ended_at: float | None = None
+        self.ended_at: float | None = None  # monotonic s: the run/end first seen
+        self.stopped_at: float | None = None  # monotonic s: supervision stopped (the end, an interrupt, a failure)
 
     @property
     def batch(self) -> bool:
@@ -244,20 +245,24 @@ class Up:
             if self.router is not None:  # up's own session is a client: the router comes first
                 self.router.start(env)
             with ZenohBus(self._own_session(), self.run_id) as bus, self._live_view(bus):
-                bus.watch(keys.alive("**"), self.inbox.on_liveliness)
-                for pattern in (keys.status(), "node/**", keys.run_end()):
-                    bus.subscribe(pattern, self.inbox.on_message)
-                log.info("run %s: %s %s, %d processes, logs in %s", self.run_id,
-                         "router" if self.topology.router else "hub", self.hub, len(self.children),
-                         self.out / "logs")
-                for child in self.children:
-                    if child.proc is None:
-                        child.start(env)
-                self._write_manifest()
-                if self._wait_ready():
-                    self._watch()
+                try:
+                    bus.watch(keys.alive("**"), self.inbox.on_liveliness)
+                    for pattern in (keys.status(), "node/**", keys.run_end()):
+                        bus.subscribe(pattern, self.inbox.on_message)
+                    log.info("run %s: %s %s, %d processes, logs in %s", self.run_id,
+                             "router" if self.topology.router else "hub", self.hub, len(self.children),
+                             self.out / "logs")
+                    for child in self.children:
+                        if child.proc is None:
+                            child.start(env)
+                    self._write_manifest()
+                    if self._wait_ready():
+                        self._watch()
+                finally:  # the robots stop first: closing a viewer (or up's session) must not keep them moving
+                    self.stopped_at = time.monotonic()  # an interrupt or a failure ends the run's wall time here
+                    self._stop_all(keep=self.router)
         finally:
-            self._stop_all()
+            self._stop_all()  # the router, after up's session (its client) closed; anything left
             release()
         return report(self.out, self.supervised(), self.print_report)
 
@@ -435,11 +440,13 @@ class Up:
                 said.append(f"{c.name}: {lines[-1].split(': ', 1)[-1][:160]}")
         return "; ".join(said) or "no process says what it waits for (see the logs)"
 
-    def _stop_all(self) -> None:
-        """SIGINT, then SIGTERM, then SIGKILL, each to the PIDs still running."""
+    def _stop_all(self, keep: Child | None = None) -> None:
+        """SIGINT, then SIGTERM, then SIGKILL, each to the PIDs still running (but `keep`'s)."""
         for sig, grace in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), STOP_GRACE):
-            running = [c for c in self.children if c.proc is not None and c.proc.poll() is None]
+            running = [c for c in self.children if c.proc is not None and c.proc.poll() is None and c is not keep]
             if not running:
+                if keep is None or keep.proc is None or keep.proc.poll() is not None:
+                    log.debug("every process stopped")
                 return
             for c in running:
                 c.exit_expected = True
@@ -454,20 +461,27 @@ class Up:
                 except subprocess.TimeoutExpired:
                     pass
 
+    def _wall_s(self) -> float | None:
+        """Wall time (s) from every process ready to the run's end: its run/end, else when
+        supervision stopped (an interrupt, a failure); None if the run never became ready."""
+        end = self.ended_at or self.stopped_at
+        return end - self.ready_at if end is not None and self.ready_at is not None else None
+
     def supervised(self) -> "Supervised":
         """What supervision saw, for the report."""
         named = set(re.split(r"[\s,:()]+", self.failure)) if self.failure else set()  # agent/r1 is not agent/r10
         return Supervised(self.run_id, self.clock, self.failure, self.interrupted.is_set(), self.ended,
                           {c.name: c.describe_exit() for c in self.children},
                           {c.name: c.restarts for c in self.children if c.restarts},
-                          (self.ended_at - self.ready_at) if self.ended_at and self.ready_at else None,
+                          self._wall_s(),
                           [(c.log_path, c.tail()) for c in self.children if c.name in named])
 
 
 @dataclass(frozen=True)
 class Supervised:
     """The end of a supervised run: who failed (failure names the process), whether it was
-    interrupted or ended, each process's exit, the restarts, the wall time from ready to end,
+    interrupted or ended, each process's exit, the restarts, the wall time from ready to the end
+    (run/end, or the interrupt or failure that stopped supervision; None if never ready),
     and the log tails of the processes the failure names."""
 
     run_id: str

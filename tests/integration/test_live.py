@@ -4,9 +4,12 @@ the subprotocol `foxglove.sdk.v1` (the Foxglove app's; the `websockets` library 
 official client library `@foxglove/ws-protocol` (npm), which offers `foxglove.websocket.v1` only
 (the SDK's own server answered it HTTP 400)."""
 
+import contextlib
 import json
 import os
 import shutil
+import signal
+import socket
 import subprocess
 import tempfile
 import time
@@ -14,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from runtime_helpers import FoxgloveClient, UpRun
+from runtime_helpers import FoxgloveClient, UpRun, alive, run_bus, wait_for_sim_time
 
 from distrecon.transport.zenoh_bus import free_port
 
@@ -91,3 +94,56 @@ def test_the_official_ws_protocol_client_watches_a_realtime_run(tmp_path):
     assert abs(int(seen["message"]["timestamp_ns"]) / 1e9 - time.time()) < 120  # the run's real time
     assert code == 0, err
 
+
+
+@contextlib.contextmanager
+def stalled_viewer(port: int, deadline: float):
+    """A viewer on 127.0.0.1 that subscribes to every advertised channel, then never reads again
+    (not even the close frame): a receive buffer of 4 KiB, so the relay's sends to it fill up.
+    Its socket is closed on exit."""
+    from websockets.sync.client import connect
+
+    while True:  # the server may still be starting
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.websocket.v1"], max_size=None,
+                         open_timeout=5)
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)  # polling a port that is not open yet, with a deadline
+    with ws:
+        try:
+            ws.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            while True:
+                msg = json.loads(ws.recv(timeout=max(0.01, deadline - time.monotonic())))
+                if msg.get("op") == "advertise" and any(c["topic"] == "/coord/status" for c in msg["channels"]):
+                    break
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": c["id"], "channelId": c["id"]}
+                                                                      for c in msg["channels"]]}))
+            yield ws
+        finally:
+            ws.close_socket()  # no close handshake: it never reads
+
+
+def test_ctrl_c_stops_the_robots_at_once_with_a_viewer_that_stopped_reading(tmp_path):
+    """SIGINT to up while a live viewer has stopped reading: the processes are stopped first, so
+    the world records no state long after the interrupt (it went on 10 s, the relay waiting for the
+    viewer's close handshake before up stopped anyone), and up exits 130 with no process left.
+    The fact checked is simulated time (realtime clock): the trace ends within a few seconds of
+    the interrupt's, not the 10 s of websockets' default close timeout."""
+    port = free_port()
+    with UpRun("patrol5.toml", tmp_path, "--clock", "realtime", "--engine", "kinematic", "--duration", "40",
+               "--no-report", "--live", str(port)) as up:
+        manifest = up.manifest()
+        with stalled_viewer(port, time.monotonic() + 60):
+            with run_bus(manifest) as bus:
+                at_sigint = wait_for_sim_time(bus, 3.0)
+                os.kill(up.proc.pid, signal.SIGINT)
+            code, _, err = up.wait(timeout=120)
+            assert code == 130, err
+            assert not [name for name, pid in manifest["processes"].items() if alive(pid)]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["run"]["stopped_by"] == "interrupt"
+    assert metrics["run"]["wall_s"] > 2.0  # ready to the interrupt: known, not null (it was)
+    assert metrics["duration_s"] < at_sigint + 5.0, (metrics["duration_s"], at_sigint, err[-2000:])
