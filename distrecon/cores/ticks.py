@@ -14,8 +14,8 @@ Rules of this module:
   (nodes/coordinator.py), the recorder's resume point (nodes/recorder.py) and the trace's
   reader (analysis/series.py, whose states the metrics use) all ask it, each with the run's
   clock as it knows it. Beside a tick or stamp too far ahead, it refuses a state older than the
-  robot's last accepted one: by tick (old_state) or by stamp (stamp_behind: stamps are
-  non-decreasing per robot, docs/world-contract.md).
+  robot's last accepted one: by tick (old_state) or by stamp, beyond a tick (stamp_behind:
+  stamps are non-decreasing per robot, docs/world-contract.md).
 * One robot's counter never decides the team's tick (`ready`): the tick to compute is the
   newest one a robot's state claims that is within TEAM_SPREAD ticks of the median robot's,
   and not ahead of the run's clock. A robot ahead of that counts as in (its newest state is
@@ -65,7 +65,9 @@ def refusal(seq: int, stamp: float, dt: float, lead: float, *, run_time: float |
     unknown); last_seq, last_stamp: the tick and stamp (s) of the robot's last accepted state
     (-1 / None: none). Returns "seq_ahead" (a tick beyond `newest_possible`), "stamp_ahead" (a
     time more than lead s, a tick at least, ahead of run_time), "old_state" (a tick older than
-    the last's) or "stamp_behind" (a time older than the last's), in that order."""
+    the last's) or "stamp_behind" (a time more than a tick, dt, older than the last's: a world
+    resumed on a new epoch stamps its resume tick again at k dt, a fraction of a millisecond
+    before its predecessor's measured stamp of it), in that order."""
     bound = newest_possible(dt, lead, run_time, others)
     if bound is not None and seq > bound:
         return "seq_ahead"
@@ -73,7 +75,7 @@ def refusal(seq: int, stamp: float, dt: float, lead: float, *, run_time: float |
         return "stamp_ahead"
     if seq < last_seq:
         return "old_state"
-    if last_seq >= 0 and last_stamp is not None and stamp < last_stamp:
+    if last_seq >= 0 and last_stamp is not None and stamp < last_stamp - dt:
         return "stamp_behind"
     return None
 

@@ -33,6 +33,10 @@ DT, LEAD = 0.05, 0.5  # s: a 20 Hz tick, runtime.state_timeout
     (201, 10.0, dict(run_time=10.0, last_seq=202, last_stamp=9.9), "old_state"),
     (201, -490.0, dict(run_time=10.0, last_seq=200, last_stamp=10.0), "stamp_behind"),
     (200, 10.0, dict(run_time=10.0, last_seq=200, last_stamp=10.0), None),  # a repeat is not older
+    # a world resumed on a new epoch stamps its resume tick again at k dt, just before its
+    # predecessor's measured stamp of it (seen: 2.0001 s after 2.0003 s): within a tick, taken
+    (40, 2.0001, dict(run_time=2.0, last_seq=40, last_stamp=2.0003), None),
+    (41, 2.0 - DT, dict(run_time=2.0, last_seq=40, last_stamp=2.0003), "stamp_behind"),
     (201, 510.0, dict(), None),  # no clock: a stamp cannot be judged ahead
     (999_999, 10.0, dict(others=[200, 200, -1, 199]), "seq_ahead"),
     (999_999, 10.0, dict(others=[-1, -1]), None),  # nothing to judge by
