@@ -11,6 +11,12 @@ in 45); a user's second Ctrl-C could do the same to `up`.
 Here the Python-level handler does nothing; the interpreter's C-level handler writes the
 signal's number to a pipe (`signal.set_wakeup_fd`), and a thread of our own reads it and sets
 the events. One pipe and one thread per process, whatever the number of events.
+
+A process started in the background by a shell without job control (`distrecon up ... &` in a
+script) inherits SIGINT ignored, and Python leaves it so: `kill -INT` then did nothing until
+`up` reached its handlers, and nothing again after them. `take_sigint` gives SIGINT its
+KeyboardInterrupt handler back; `up` calls it first thing, and `stop_on_signals` puts that
+handler back on release, never the inherited SIG_IGN.
 """
 
 from __future__ import annotations
@@ -53,13 +59,23 @@ def _watch(read_fd: int) -> None:
                 event.set()
 
 
+def take_sigint() -> None:
+    """SIGINT raises KeyboardInterrupt again if this process inherited it ignored (a background
+    job of a shell without job control); any other handler is left as it is. Main thread only."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        log.debug("SIGINT was inherited ignored: it interrupts this process again")
+
+
 def stop_on_signals(event: threading.Event, on_signal: Callable[[int], None] | None = None,
                     signals=STOP_SIGNALS) -> Callable[[], None]:
     """Set `event` when the process gets one of `signals` (on_signal(signum) first, e.g. a log
     line), from a thread of its own. Call from the main thread (Python's rule for signals).
     Returns `release`: the event is no longer set, and the handlers this call replaced are
-    put back."""
+    put back (SIGINT's KeyboardInterrupt, if it was ignored: take_sigint)."""
     global _fd
+    if signal.SIGINT in signals:
+        take_sigint()
     entry = (event, frozenset(int(s) for s in signals), on_signal)
     with _lock:
         if _fd is None:

@@ -14,6 +14,9 @@ log = logging.getLogger("distrecon")
 
 
 def cmd_up(args) -> int:
+    from distrecon.stopping import take_sigint
+
+    take_sigint()  # first: a background job of a script inherits SIGINT ignored, and up must stop on it
     from distrecon.cli.experiments import snapshots
     from distrecon.launch.up import Topology, Up
 
