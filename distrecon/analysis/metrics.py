@@ -173,6 +173,7 @@ def compute_metrics(trace: Trace) -> dict:
         "policy": str(trace.policy),
         "n_robots": n,
         "duration_s": run_end,
+        "duration_planned_s": world.duration,  # what the run was configured for (duration_s: what the states reached)
         "windows": out_windows,
         "windows_satisfied": sum(1 for w in out_windows if w["satisfied"]),
         "windows_judged": len(judged),
@@ -478,7 +479,9 @@ def outcome(metrics: dict) -> tuple[int, str]:
     if loop and not loop["kept_real_time"]:
         problems.append(_not_real_time(loop))
     if not metrics.get("run_complete"):
-        problems.append(f"the run ended at {metrics.get('duration_s', 0):.2f} s, before its duration"
+        planned = metrics.get("duration_planned_s")
+        problems.append(f"the run ended at {metrics.get('duration_s', 0):.2f} s"
+                        + (f" of {planned:g} s" if isinstance(planned, (int, float)) else "") + ", before its duration"
                         + (" (the trace is truncated)" if metrics.get("trace_truncated") else ""))
     lost = metrics.get("states_unrecorded") or 0
     clock = metrics.get("clock") or (metrics.get("run") or {}).get("clock")
@@ -518,10 +521,28 @@ def _not_real_time(loop: dict) -> str:
     """The outcome's words for a realtime loop that did not keep real time, with its figures."""
     latency = loop.get("latency_p50_ms")
     return (f"the loop did not keep real time: {loop['ticks'] - loop['ticks_solved']} of {loop['ticks']} ticks "
-            f"unsolved ({100 * loop['unsolved_share']:.0f}%), {loop['commands_expired']} of {loop['commands_sent']} "
-            f"commands expired ({100 * loop['expired_share']:.0f}%; at most {100 * loop['max_unsolved_share']:.0f}% "
+            f"unsolved ({_percent(loop['unsolved_share'])}), {loop['commands_expired']} of {loop['commands_sent']} "
+            f"commands expired ({_percent(loop['expired_share'])}; at most {_percent(loop['max_unsolved_share'])} "
             f"each: runtime.max_unsolved_share), {loop['watchdog_stops']} watchdog stops"
-            + (f", loop latency p50 {latency / 1e3:.2f} s" if isinstance(latency, (int, float)) else ""))
+            + (f", loop latency p50 {_duration_ms(latency)}" if isinstance(latency, (int, float)) else ""))
+
+
+def _percent(share: float) -> str:
+    """A share (0..1) as a percentage that reads 0% only when it is 0 and 100% only when it is
+    1 (a breach of a 0% limit must show): 0.0013 -> "0.13%", 0.25 -> "25%", 0.996 -> "99.6%"."""
+    pct = 100 * share
+    if 0 < pct < 0.01:
+        return "<0.01%"
+    if 0 < pct < 1:
+        return f"{pct:.2g}%"
+    if 99 < pct < 100:
+        return f"{min(pct, 99.9):.1f}%"
+    return f"{pct:.0f}%"
+
+
+def _duration_ms(ms: float) -> str:
+    """A duration given in ms, in ms under 1 s ("3.2 ms"), else in s ("1.25 s")."""
+    return f"{ms:.1f} ms" if ms < 1e3 else f"{ms / 1e3:.2f} s"
 
 
 def _edge_record(name, trig, connected_at, run_end, slack, hold_slack) -> dict:
