@@ -19,10 +19,12 @@ Each keeps its older second base (ValueError, RuntimeError, OSError), so `except
 still catches a WorldError. A class's `exit_code` is what the command line exits with when the
 error ends a verb (`exit_code(exc)`, used by `distrecon.cli.main`): this table is the one place
 they are written. A run that ended but broke a promise (unsafe, a window missed, behind real
-time) is an outcome, not an error: exit 3 (analysis.metrics.EXIT_BROKEN_PROMISE).
+time) is an outcome, not an error: exit 3 (EXIT_BROKEN_PROMISE, which analysis.metrics.outcome
+answers).
 """
 
 EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_BROKEN_PROMISE = 3  # a run that finished but was not safe, missed a window, ended early or fell behind real time
 
 
 class DistreconError(Exception):

@@ -29,11 +29,11 @@ from scipy.spatial import cKDTree
 
 from distrecon.analysis.series import Series
 from distrecon.control.controller import speed_bounds
+from distrecon.errors import EXIT_BROKEN_PROMISE
 from distrecon.protocol.trace import Trace
 from distrecon.stats import p50_p99_ms
 
 SLACK_TOL = 1e-6  # row units; matches controller.SLACK_TOL
-EXIT_BROKEN_PROMISE = 3  # a run that finished but was not safe, missed a window, ended early or fell behind real time
 SAFETY_TOL = 1e-6  # m: min pair distance may fall this far below R_s (solver tolerance)
 
 

@@ -211,7 +211,10 @@ def add(sub) -> None:
     a.json_flag(p)
     p.set_defaults(func=cmd_worlds)
 
-    p = sub.add_parser("run", help="simulate a world in one process")
+    from distrecon.cli.launch import exit_codes
+
+    p = sub.add_parser("run", help="simulate a world in one process",
+                       **exit_codes("the run could not be carried out (a file refused, a solver error)"))
     a.world_arg(p)
     p.add_argument("--out", help="run directory (default runs/<world>-<policy>, numbered -2, -3, ... if taken)")
     a.override_flags(p, aux=False)

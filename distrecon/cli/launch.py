@@ -89,10 +89,28 @@ def cmd_deploy(args) -> int:
     return 0
 
 
+def exit_codes(failed: str) -> dict:
+    """The help epilog of a verb that runs a world (up, run), as add_parser's keywords: its exit
+    codes, from errors.py; `failed` says what exit 1 means for it."""
+    import argparse
+
+    from distrecon.errors import EXIT_BROKEN_PROMISE, EXIT_FAIL, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+
+    return {"formatter_class": argparse.RawDescriptionHelpFormatter, "epilog": "\n".join([
+        "exit codes:",
+        f"  {EXIT_OK:<4}the run completed, stayed safe and satisfied every judged window (realtime: kept real time)",
+        f"  {EXIT_BROKEN_PROMISE:<4}it ended but broke a promise: unsafe, a window missed, ended before its duration,",
+        "      fell behind real time (the summary's outcome line says which)",
+        f"  {EXIT_FAIL:<4}{failed}",
+        f"  {EXIT_USAGE:<4}bad input (a flag, a world file, an override)",
+        f"  {EXIT_INTERRUPTED:<4}interrupted (Ctrl-C, SIGINT or SIGTERM)"])}
+
+
 def add(sub) -> None:
     from distrecon.protocol import keys, processes
 
-    p = sub.add_parser("up", help="start every process of a run over Zenoh, watch it, report")
+    p = sub.add_parser("up", help="start every process of a run over Zenoh, watch it, report",
+                       **exit_codes("a process failed, or never became ready"))
     a.world_arg(p)
     p.add_argument("--out", help="run directory (default runs/<world>-<policy>-<clock>, numbered -2, -3, ... if taken)")
     a.clock_flag(p)
