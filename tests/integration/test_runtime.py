@@ -127,6 +127,8 @@ def test_sigkilled_process_is_reported_by_name(tmp_path):
         assert code == 1
         assert "coordinator" in stderr and "SIGKILL" in stderr and "coordinator.log" in stderr
         assert not any(alive(pid) for pid in manifest["processes"].values())
+    run = json.loads((tmp_path / "kill" / "metrics.json").read_text())["run"]
+    assert run["stopped_by"] == "failure" and run["wall_s"] > 1.0  # ready to the failure: known (it was null)
 
 
 @pytest.mark.realtime
