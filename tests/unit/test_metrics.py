@@ -2,9 +2,13 @@
 
 
 import json
+import math
 import tomllib
+from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from helpers import two_robot_dict
 
 from distrecon.analysis.metrics import compute_metrics
@@ -241,6 +245,39 @@ def test_a_state_the_run_refuses_is_left_out_of_the_metrics_and_counted(tmp_path
                          "stamp_behind 1)"), line
     clean = compute_metrics(write_trace(tmp_path / "clean", d, gaps, clock=clock))
     assert clean["states_refused"] == 0 and "left out" not in outcome(clean)[1]
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(clock=st.sampled_from(["realtime", "lockstep"]),
+       garbage=st.lists(st.tuples(st.integers(0, 15), st.integers(0, 10**6), st.floats(-1e5, 1e5)), max_size=6))
+def test_no_state_the_decoder_accepts_stretches_the_run_or_is_left_out_uncounted(clock, garbage):
+    """States of r2 of any seq and stamp inside the decoder's bounds (Limits.for_world: seq up
+    to 10^6, |stamp| up to 1e5 s) among a clean 4 s trace: the run still lasts 4 s, give or take
+    what the rule lets through (a state at most state_timeout ahead), every state stamped or
+    numbered beyond that is counted as refused, and r1 is observed to the end."""
+    import tempfile
+
+    d = two_robot_dict(policy="nominal", mode="periodic", length=1.0, t_max_trigger=0.5, rate=4.0)
+    d["duration"] = 4.0
+    gaps = [2.0] * 17  # ticks 0..15, dt 0.25 s
+
+    def extra(k, t):
+        for at, seq, stamp in garbage:
+            if at == k:
+                yield keys.state("r2"), schemas.robot_state("r2", seq, stamp, [2.0, 0, 0], [0, 0, 0])
+
+    with tempfile.TemporaryDirectory() as tmp:
+        trace = write_trace(Path(tmp), d, gaps, clock=clock, extra=extra)
+        m = compute_metrics(trace)
+    dt, lead = trace.world.control.dt, trace.world.runtime.state_timeout
+    slack = max(lead, dt) + dt
+    assert 4.0 <= m["duration_s"] <= 4.0 + slack
+    beyond = sum(1 for at, seq, stamp in garbage
+                 if not (at * dt - slack <= stamp <= at * dt + slack) or seq > at + (lead + dt) / dt + 1)
+    assert m["states_refused"] >= beyond
+    if clock == "realtime":
+        assert m["loop"]["ticks"] <= 16 + math.ceil(slack / dt)
+    assert "r1" not in m["unobserved_robots"]
 
 
 def test_up_records_how_supervision_ended_beside_the_traces_verdict(tmp_path):
