@@ -84,7 +84,9 @@ class Node:
         `announce_after` are alive (under `up`: the recorder). A peer's token arrives after the
         subscriptions it declared before it, so once this process sees the recorder, nothing it
         publishes is lost to the trace; and since the world starts only when every token is up,
-        no process publishes the first tick before the recorder can hear it."""
+        no process publishes the first tick before the recorder can hear it. The CPU spent so
+        far (imports, the session, the node's set-up) is counted as cpu_start_s."""
+        self.counters["cpu_start_s"] = time.process_time()  # what cpu_s holds that the run did not cost
         if self.announce_after and not self.wait_for(self.announce_after):
             return  # stopped while waiting
         for name in self.tokens():

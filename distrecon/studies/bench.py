@@ -125,7 +125,18 @@ def cpu_per_robot_tick_ms(metrics: dict, dt: float) -> float | None:
     """CPU of all the run's processes (their statuses' cpu_s) per robot per control tick due, ms:
     sum(cpu_s) / (n_robots x round(duration_s / dt)); dt the control tick, s. None if a
     process did not say."""
-    cpu = [node.get("cpu_s") for node in metrics["nodes"].values()]
+    return _per_robot_tick(metrics, dt, lambda node: node.get("cpu_s"))
+
+
+def cpu_per_robot_tick_after_start_ms(metrics: dict, dt: float) -> float | None:
+    """The same without each process's start-up (imports, session: its status's cpu_start_s),
+    which a short run of a few robots otherwise mostly measures."""
+    return _per_robot_tick(metrics, dt, lambda node: None if node.get("cpu_s") is None or node.get("cpu_start_s") is None
+                           else node["cpu_s"] - node["cpu_start_s"])
+
+
+def _per_robot_tick(metrics: dict, dt: float, cpu_of) -> float | None:
+    cpu = [cpu_of(node) for node in metrics["nodes"].values()]
     due = metrics["n_robots"] * round(metrics["duration_s"] / dt)
     if not cpu or any(c is None for c in cpu) or due <= 0:
         return None
@@ -173,7 +184,8 @@ def loop(seconds: float = 20.0, cells=DEFAULT_CELLS) -> dict:
                 "qp_p50_ms": m["qp"]["p50_ms"], "exit_code": m["exit_code"],
                 "latency_p50_over_round_trip": p50 / rtt if p50 is not None and rtt else None,
                 "latency_p99_over_round_trip": p99 / rtt if p99 is not None and rtt else None,
-                "cpu_s": _cpu(m), "cpu_per_robot_tick_ms": cpu_per_robot_tick_ms(m, m["control_dt"])}
+                "cpu_s": _cpu(m), "cpu_per_robot_tick_ms": cpu_per_robot_tick_ms(m, m["control_dt"]),
+                "cpu_per_robot_tick_after_start_ms": cpu_per_robot_tick_after_start_ms(m, m["control_dt"])}
             log.info("bench loop: realtime %s: p50 %s ms", tag, p50)
         for name, (world_name, variant) in LOCKSTEP_CELLS.items():
             if name not in cells:
@@ -185,7 +197,8 @@ def loop(seconds: float = 20.0, cells=DEFAULT_CELLS) -> dict:
             cell = out.setdefault(f"lockstep_{world_name}_kinematic", {})[variant] = {
                 "sim_seconds": m["duration_s"], "wall_seconds": wall, "robots": m["n_robots"],
                 "sim_per_wall": m["duration_s"] / wall if wall else None, "exit_code": m["exit_code"],
-                "cpu_s": _cpu(m), "cpu_per_robot_tick_ms": cpu_per_robot_tick_ms(m, m["control_dt"])}
+                "cpu_s": _cpu(m), "cpu_per_robot_tick_ms": cpu_per_robot_tick_ms(m, m["control_dt"]),
+                "cpu_per_robot_tick_after_start_ms": cpu_per_robot_tick_after_start_ms(m, m["control_dt"])}
             log.info("bench loop: lockstep %s %s: %.2fx real time", world_name, variant, cell["sim_per_wall"] or 0)
         runs = {"run5": ("patrol5_kinematic", lambda: _run_command("patrol5", tmp / "run5", [])),
                 "run100": ("scale100_10s", lambda: _run_command("scale100", tmp / "run100", ["--duration", "10"])),

@@ -91,3 +91,11 @@ def test_bench_loop_refuses_an_unknown_cell_before_any_work():
     assert "lock1000" not in DEFAULT_CELLS  # opt-in: ~15 s of a 2-core host
     with pytest.raises(ValueError, match="unknown bench loop cells nope"):
         loop(cells=("lock5", "nope"))
+
+
+def test_cpu_per_robot_tick_after_start_leaves_out_each_process_start_up():
+    from distrecon.studies.bench import cpu_per_robot_tick_after_start_ms
+
+    m = {"n_robots": 5, "duration_s": 60.0, "nodes": {"world": {"cpu_s": 1.5, "cpu_start_s": 0.5},
+                                                      "coordinator": {"cpu_s": 2.0, "cpu_start_s": 1.0}}}
+    assert cpu_per_robot_tick_after_start_ms(m, 0.05) == pytest.approx(1e3 * 2.0 / (5 * 1200))
