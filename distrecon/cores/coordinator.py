@@ -108,9 +108,12 @@ class CoordinatorCore:
         self.instance: float | None = None  # the run's epoch its commands belong to (realtime, once known)
 
     # --- inputs: each returns False for a message too old to use ------------------------------
-    def on_state(self, msg: dict, received: float) -> bool:
+    def on_state(self, msg: dict, received: float, judged: bool = False) -> bool:
+        """Take a robot's state unless it is older than the last (False). judged: the caller
+        has asked cores.ticks.refusal, which may set aside a last state the clock shows was
+        implausible, so the state is taken as it is."""
         i = self.index[msg["header"]["robot"]]
-        if msg["header"]["seq"] < self.state_seq[i]:
+        if not judged and msg["header"]["seq"] < self.state_seq[i]:
             return False
         self.poses[i] = msg["pose"]
         self.state_seq[i], self.state_stamp[i], self.state_rx[i] = msg["header"]["seq"], msg["header"]["stamp"], received

@@ -67,12 +67,18 @@ def refusal(seq: int, stamp: float, dt: float, lead: float, *, run_time: float |
     time more than lead s, a tick at least, ahead of run_time), "old_state" (a tick older than
     the last's) or "stamp_behind" (a time more than a tick, dt, older than the last's: a world
     resumed on a new epoch stamps its resume tick again at k dt, a fraction of a millisecond
-    before its predecessor's measured stamp of it), in that order."""
+    before its predecessor's measured stamp of it), in that order. A last state that the clock
+    now shows was ahead (taken when nothing could judge it: a robot's first state before the
+    run's clock or any other robot's) does not stand against this one, so one bad first state
+    cannot refuse a healthy robot's states for the rest of the run."""
     bound = newest_possible(dt, lead, run_time, others)
     if bound is not None and seq > bound:
         return "seq_ahead"
     if run_time is not None and stamp > run_time + max(lead, dt):
         return "stamp_ahead"
+    if last_seq >= 0 and ((bound is not None and last_seq > bound) or (
+            run_time is not None and last_stamp is not None and last_stamp > run_time + max(lead, dt))):
+        last_seq, last_stamp = -1, None  # taken when nothing could judge it; the clock now refuses it
     if seq < last_seq:
         return "old_state"
     if last_seq >= 0 and last_stamp is not None and stamp < last_stamp - dt:

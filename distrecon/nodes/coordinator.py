@@ -165,13 +165,12 @@ class CoordinatorNode(Node):
                 self._refused_logged = now
                 log.warning("coordinator: refused a state of %s claiming tick %d at t = %.3f s, beyond the newest "
                             "the run allows now (tick %s, t = %s s): a counter or clock that jumped (%d such states "
-                            "refused so far)", self.world.ids[i], seq, stamp, bound,
+                            "refused so far; or this host's clock behind the robots': hosts' clocks must agree within "
+                            "runtime.state_timeout)", self.world.ids[i], seq, stamp, bound,
                             "?" if run_time is None else f"{run_time + lead:.3f}",
                             self.counters["rejected.seq_ahead"] + self.counters["rejected.stamp_ahead"])
             return False
-        if not self.core.on_state(msg, now):
-            self.count("rejected.old_state")
-            return False
+        self.core.on_state(msg, now, judged=True)
         self.first_rx.setdefault(seq, now)
         if len(self.first_rx) > 100:
             self.first_rx.pop(min(self.first_rx))

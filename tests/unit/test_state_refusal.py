@@ -98,3 +98,37 @@ def test_the_resume_point_holds_no_state_stamped_far_ahead_or_behind(tmp_path):
         assert recorder.counters["resume_refused.state"] == 2
     finally:
         recorder.writer.close()
+
+
+@pytest.mark.parametrize("last_seq, last_stamp", [(10**6, 10.0), (200, 1e7), (10**6, 1e7)])
+def test_a_last_state_the_clock_now_refuses_does_not_stand_against_the_next(last_seq, last_stamp):
+    # taken when nothing could judge it (a robot's first state before any clock): once the
+    # clock shows it was ahead, the robot's true states are taken again
+    assert refusal(201, 10.05, DT, LEAD, run_time=10.0, last_seq=last_seq, last_stamp=last_stamp) is None
+    assert refusal(201, 10.05, DT, LEAD, others=[200, 199], last_seq=10**6, last_stamp=10.0) is None
+    assert refusal(199, 9.95, DT, LEAD, run_time=10.0, last_seq=200, last_stamp=10.0) == "old_state"  # a true last stands
+
+
+def test_one_bad_first_state_does_not_lose_a_robot_for_the_run():
+    world = load_world(WORLD)
+    world = dataclasses.replace(world, runtime=dataclasses.replace(world.runtime, aux="direct"))
+    node = CoordinatorNode(world, MemoryBus(MemoryHub()), Clock("realtime"))  # no run clock yet
+    node.on_message(*_state("r1", 10**6, 9e4))  # the run's first state: nothing can judge it
+    i = node.core.index["r1"]
+    assert node.core.state_seq[i] == 10**6
+    node.on_message(keys.run_start(), schemas.encode(schemas.run_start(1, time.time() - 10.0, world.ticks,
+                                                                       world.control.dt)))
+    t = time.time() - node.epoch
+    for rid in world.ids:
+        node.on_message(*_state(rid, int(t / world.control.dt), t))
+    assert node.core.state_seq[i] == int(t / world.control.dt) and node.core.state_stamp[i] == pytest.approx(t)
+
+
+def test_the_trace_reader_takes_a_robot_back_after_a_bad_first_state():
+    from distrecon.analysis.series import _Taken
+
+    taken = _Taken(3, DT, LEAD)
+    assert taken.judge(0, 10_000, 500.0) is None  # first of all: nothing to judge by
+    assert taken.judge(1, 1, 0.05) is None and taken.judge(2, 1, 0.05) is None
+    assert [taken.judge(0, k, k * DT) for k in (2, 3)] == [None, None]  # its true states count
+    assert taken.seq[0] == 3 and taken.judge(0, 2, 0.10) == "old_state"
