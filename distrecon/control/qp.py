@@ -55,7 +55,8 @@ class Rows:
 
     i, j: (R,) robot indices (j = -1 for a single-robot row); coef_i, coef_j: (R, 2);
     lower, upper: (R,) (+-inf where one-sided); slacked: one slack per row, costing `weight`
-    per row unit (None: the problem's slack weight).
+    per row unit (None: the problem's slack weight); the slack relaxes the lower bound, so a
+    slacked row is one-sided (upper = +inf: every slacked kind, reconnect, hold and recovery, is).
     kind names the rows in reports: safety, obstacle, reconnect, hold, speed, wheel, wall.
     tag: (R,) int, a caller's label per row (e.g. the union-edge index), -1 if none.
     """

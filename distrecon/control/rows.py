@@ -253,7 +253,10 @@ def share(rows: Rows, side: int = 0, fraction=HALF, partner_u: np.ndarray | None
     robot i's rows fraction * (lower, upper) - coef_j . u_j on coef_i . u_i, the partner's
     velocity u_j known (partner_u (N, 2) m/s by robot; None: its term left out, the partner
     keeping the rest itself); side 1 robot j's. fraction: a number or (N,) by partner robot.
-    Two halves without partner velocities add up to the pair's rows; slack, weight, tags kept."""
+    Two shares imply the pair's rows when their fractions add up to 1 (two halves; or the
+    whole with the partner's velocity known, which holds only while the partner really keeps
+    it); a slacked row (one-sided, Rows) keeps its slack, weight and tags, and the two slacks
+    cost what the joint row's would."""
     me, them = (rows.i, rows.j) if side == 0 else (rows.j, rows.i)
     coef, coef_other = (rows.coef_i, rows.coef_j) if side == 0 else (rows.coef_j, rows.coef_i)
     f = fraction if np.ndim(fraction) == 0 else np.asarray(fraction, dtype=float)[them]

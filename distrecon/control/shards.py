@@ -245,8 +245,7 @@ def cut_share(rows: Rows, side: int, u_nom: np.ndarray | None = None) -> Rows:
     given the same u_nom of the pair (the neighbour's stamped nominal). A two-sided row is
     split the same way on each bound (the clip on each bound's own sign)."""
     if u_nom is None:
-        mine = share(rows, side, HALF)  # rows.py: the one share rule (the local layer's too)
-        return replace(mine, upper=HALF * rows.upper)
+        return share(rows, side, HALF)  # rows.py: the one share rule (the local layer's too)
     u_nom = np.asarray(u_nom, dtype=float)
     ti = np.einsum("ij,ij->i", rows.coef_i, u_nom[rows.i])
     tj = np.einsum("ij,ij->i", rows.coef_j, u_nom[rows.j])

@@ -71,7 +71,7 @@ class SubprotocolRelay:
         self.server = serve(self._handle, host, port, subprotocols=list(SUBPROTOCOLS), max_size=VIEWER_MAX_BYTES,
                             compression=None, close_timeout=CLOSE_TIMEOUT)
         self.port = int(self.server.socket.getsockname()[1])
-        self._lock = threading.Lock()  # guards _sending
+        self._lock = threading.Lock()  # guards _sending and counters (the viewers' threads, the watchdog)
         self._sending: dict = {}  # viewer connection -> monotonic s its frame under way was handed to it
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self.server.serve_forever, name="live-relay", daemon=True)
@@ -84,12 +84,12 @@ class SubprotocolRelay:
         from websockets.exceptions import WebSocketException
         from websockets.sync.client import connect
 
-        self.counters[f"viewers.{viewer.subprotocol}"] += 1
+        self._count(f"viewers.{viewer.subprotocol}")
         try:
             sdk = connect(self.upstream, subprotocols=[SDK_SUBPROTOCOL], max_size=None, compression=None,
                           open_timeout=UPSTREAM_TIMEOUT, close_timeout=CLOSE_TIMEOUT)
         except (OSError, TimeoutError, WebSocketException) as exc:
-            self.counters["upstream_failed"] += 1
+            self._count("upstream_failed")
             log.warning("live view: the relay cannot reach the Foxglove server at %s (%s); closing a viewer",
                         self.upstream, exc)
             viewer.close(1011, "the live view's server is not reachable")
@@ -100,6 +100,10 @@ class SubprotocolRelay:
             down.start()
             _pump(viewer, sdk, sdk.send)
             down.join(timeout=UPSTREAM_TIMEOUT)
+
+    def _count(self, name: str) -> None:
+        with self._lock:
+            self.counters[name] += 1
 
     def _send(self, viewer, frame) -> None:
         """One frame to a viewer, watched by _watch_sends while it is under way."""
@@ -126,7 +130,7 @@ class SubprotocolRelay:
         with self._lock:
             if self._sending.pop(viewer, None) is None:
                 return  # its send ended meanwhile
-        self.counters["viewers_dropped_slow"] += 1
+        self._count("viewers_dropped_slow")
         log.warning("live view: disconnecting the viewer at %s: %s (not reading)", viewer.remote_address, why)
         try:
             viewer.socket.shutdown(socket.SHUT_RDWR)
@@ -154,7 +158,7 @@ def _pump(src, dst, send) -> None:
     try:
         for frame in src:  # str: a text frame, bytes: a binary one
             send(frame)
-    except ConnectionClosed:
+    except (ConnectionClosed, OSError):  # either end closed, or its socket shut down (a dropped viewer)
         pass
     finally:
         dst.close()
