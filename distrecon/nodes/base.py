@@ -266,8 +266,6 @@ class Node:
             self.counters[f"inbox_superseded.{kind}"] = n
         for reason, n in list(self.bus.rejected.items()):  # batches the transport refused
             self.counters[f"rejected.{reason}"] = n
-        for prefix, n in list(getattr(self.bus, "offload_dropped", {}).items()):  # deliveries a slow receiver could not take
-            self.counters[f"offload_dropped.{prefix.rstrip('/').replace('/', '_')}"] = n
         self.publish(keys.node_status(self.name),
                      schemas.node_status(self._sender, self.name, self._status_seq, stamp, self.counters, final))
 

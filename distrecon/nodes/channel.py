@@ -37,7 +37,6 @@ AGENT_WAIT = 2.0  # s of wall time the uplink of a tick waits for a live agent
 JOIN_WAIT = 10.0  # s the channel waits at start for the coordinator and every agent to appear
 DRAIN_MAX = 1000  # realtime: messages routed before the due deliveries go out (under load: one batch)
 REPLAY_TICKS = 100  # closed half ticks kept to say again: a restarted world may resume a few ticks back
-AGENT_DELIVERIES = "to/agent/"  # the batch groups of what the channel delivers to the agents (keys.batch_group)
 CARRIED = ("robot/*/state", "robot/*/nominal", "robot/*/exchange", "robot/*/cmd", "robot/*/plan", "mesh/**")
 
 
@@ -203,9 +202,6 @@ class ChannelNode(Node):
                 log.warning("channel: starting without %s", ", ".join(p for p in peers if p not in self.alive))
             self._lockstep()
         else:
-            # the agents are off the loop's path (niced under `up`): a starved agent process must
-            # not make the channel, hence the world and the coordinator, wait for it (issue 33)
-            self.bus.offload((AGENT_DELIVERIES,))
             self._realtime()
         self._status(0.0, final=True)
         return 0

@@ -25,14 +25,8 @@ LivelinessHandler = Callable[[str, bool], None]
 class Bus(Protocol):
     run: str
     rejected: Counter[str]  # what the transport itself refused (batches), for the node's status
-    offload_dropped: Counter[str]  # offloaded puts dropped when their thread fell behind (`offload`)
 
     def publish(self, key: str, payload: bytes) -> None: ...
-
-    def offload(self, prefixes: tuple[str, ...]) -> None:
-        """Puts of the batch groups starting with `prefixes` no longer wait for a slow receiver
-        in the caller's thread (ZenohBus: a thread of their own, bounded, drops counted)."""
-        ...
 
     def batch(self) -> ContextManager[None]:
         """What is published inside the block may go out as one message (ZenohBus); the
@@ -92,10 +86,6 @@ class MemoryBus:
         self.watchers: list[tuple[str, LivelinessHandler]] = []
         self.closed = False
         self.rejected: Counter[str] = Counter()
-        self.offload_dropped: Counter[str] = Counter()
-
-    def offload(self, prefixes: tuple[str, ...]) -> None:
-        """Synchronous delivery never waits for a receiver: nothing to do."""
 
     def publish(self, key: str, payload: bytes) -> None:
         self.hub.published.append((key, payload))

@@ -30,7 +30,7 @@ import re
 import socket
 import sys
 import threading
-from collections import Counter, deque
+from collections import Counter
 
 import zenoh
 
@@ -43,7 +43,6 @@ log = logging.getLogger(__name__)
 LEASE_MS = 2000  # a frozen process is declared gone after this (it advertises its own lease)
 CONNECT_TIMEOUT_MS = 30000  # a client retries its router this long at open, then fails loudly
 ROUTES_MAX = 65536  # item keys whose handlers a batching session remembers
-OFFLOAD_MAX = 4096  # puts waiting for the offload thread (`ZenohBus.offload`) before the oldest is dropped
 BLOCK_CLOSE_MS = 5000  # Zenoh's: a publisher blocked this long on a full queue closes its transport
 # Lockstep trades the quick verdict on a frozen peer for nothing lost: a transport closes when its
 # peer reads nothing for a lease or a publisher blocks for BLOCK_CLOSE_MS, and what was queued on
@@ -179,7 +178,6 @@ class ZenohBus:
         self._keep: list = []  # subscribers and tokens live as long as the bus
         self._lock = threading.Lock()
         self._prefix = keys.absolute(run, "")
-        self._batch_prefix = keys.aux_batch() + "/"
         self._batching = options.batch
         self._subs: list[tuple[str, Handler]] = []  # what a received batch's items are matched against
         # item key -> the handlers it goes to: a batch carries the same keys tick after tick, and
@@ -192,14 +190,6 @@ class ZenohBus:
         # unpacked once, by the first (`_batch_owner`: batch key -> that pattern)
         self._batch_subs: list[str] = []
         self._batch_owner: dict[str, str] = {}
-        # `offload`: the batch groups whose puts a thread of their own makes, what waits for it,
-        # and what was dropped from it when full (by group prefix, for the node's status)
-        self._offload: tuple[str, ...] = ()
-        self._offq: deque = deque()
-        self._offcond = threading.Condition()
-        self._offthread: threading.Thread | None = None
-        self._closing = False
-        self.offload_dropped: Counter[str] = Counter()
         if self._batching:
             self._listen_batches(keys.aux_batch())
 
@@ -218,52 +208,11 @@ class ZenohBus:
     def _rel(self, key) -> str:
         return keys.relative(self.run, str(key))
 
-    def offload(self, prefixes: tuple[str, ...]) -> None:
-        """Puts of the batch groups starting with one of `prefixes` (keys.batch_group, e.g.
-        "to/agent/") go out from a thread of this bus, not the caller's: a receiver that
-        cannot keep up (a process niced off the loop's path, starved on a loaded host) fills
-        its Zenoh queue, and a blocking put then waits for it. On the loop's path (the
-        realtime channel's deliveries to the agents) that stalled the whole loop for 0.4-2 s
-        in an overloaded run (issue 33). Up to OFFLOAD_MAX puts wait; beyond that the oldest
-        is dropped and counted in `offload_dropped` by prefix. In order within the thread."""
-        self._offload = tuple(prefixes)
-        if self._offload and self._offthread is None:
-            self._offthread = threading.Thread(target=self._offload_loop, name="offload", daemon=True)
-            self._offthread.start()
-
-    def _offloaded(self, key: str) -> str | None:
-        """The offload prefix whose group `key` (an item's key or a batch's) belongs to, or None."""
-        group = key[len(self._batch_prefix):] if key.startswith(self._batch_prefix) else keys.batch_group(key)
-        return next((p for p in self._offload if group is not None and group.startswith(p)), None)
-
-    def _offload_loop(self) -> None:
-        while True:
-            with self._offcond:
-                while not self._offq and not self._closing:
-                    self._offcond.wait()
-                if not self._offq:
-                    return
-                key, payload = self._offq.popleft()
-            self._put(key, payload)
-
     def publish(self, key: str, payload: bytes) -> None:
         pending = getattr(self._pending, "items", None)
         if pending is not None and keys.batch_group(key) is not None:
             pending.append((key, payload))
             return  # a key never batched (statuses, run/...) goes out at once
-        if self._offload:
-            prefix = self._offloaded(key)
-            if prefix is not None:
-                with self._offcond:
-                    if len(self._offq) >= OFFLOAD_MAX:
-                        self._offq.popleft()
-                        self.offload_dropped[prefix] += 1
-                    self._offq.append((key, payload))
-                    self._offcond.notify()
-                return
-        self._put(key, payload)
-
-    def _put(self, key: str, payload: bytes) -> None:
         with self._lock:
             pub = self._publishers.get(key)
             if pub is None:
@@ -408,11 +357,6 @@ class ZenohBus:
         return str(self.session.info.zid())
 
     def close(self) -> None:
-        if self._offthread is not None:  # what waits goes out first (for a second at most)
-            with self._offcond:
-                self._closing = True
-                self._offcond.notify()
-            self._offthread.join(1.0)
         self.session.close()
 
     def __enter__(self) -> "ZenohBus":
