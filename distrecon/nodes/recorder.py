@@ -28,6 +28,7 @@ everything; what it offers to resume from is never garbage that crossed the wire
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -41,6 +42,14 @@ from distrecon.transport.bus import Bus
 from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
+
+# s a thread waits for the GIL before the one holding it must let go (Python's default: 5 ms).
+# Zenoh's receive threads run our callbacks and need the GIL for each; while the recorder's loop
+# works through a backlog, they got it once per 5 ms, ~200 callbacks a second, against ~4,000
+# puts a second from the channel in an overloaded run (100 robots at 40 Hz). The channel's
+# queue towards the recorder filled, its blocking puts waited 0.35-1.1 s, and the whole loop with
+# them (every robot stopped by the world's watchdog; docs/performance.md, issue 33)
+SWITCH_INTERVAL = 0.0002
 
 # after run/end the recorder drains until DRAIN_QUIET s pass without a message, at most DRAIN_MAX
 # s: messages of other senders may arrive after the world's run/end (each link is ordered, the
@@ -228,4 +237,5 @@ def main(world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: Cl
     node = RecorderNode(world, bus, out_dir, world_text, clock, faults_text, overrides, owns_run)
     node.gulp = gulp
     node.install_signal_handlers()
+    sys.setswitchinterval(SWITCH_INTERVAL)
     return node.run()
