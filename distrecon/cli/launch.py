@@ -61,6 +61,9 @@ def cmd_deploy(args) -> int:
     if args.install_dir and not Path(args.install_dir).is_absolute():
         raise UsageError(f"--install-dir must be an absolute path (it goes into the units and configs), "
                          f"not {args.install_dir!r}")
+    if args.ros_style != "dds" and (args.dds_interface or args.dds_peer):
+        raise UsageError(f"--{'dds-interface' if args.dds_interface else 'dds-peer'} configures DDS: it needs "
+                         f"--ros-style dds (not {args.ros_style})")
     out = Path(args.out)
     try:
         tls = TlsFiles(*(Path(p) for p in tls_args)) if all(tls_args) else None
@@ -173,7 +176,8 @@ def add(sub) -> None:
                    help="--ros-style dds: an interface DDS may use on the robot (default 127.0.0.1: the robot's "
                         "ROS 2 nodes on the bridge's computer; repeatable)")
     p.add_argument("--dds-peer", action="append", metavar="ADDRESS",
-                   help="--ros-style dds: where the robot's ROS 2 participants are, for unicast discovery "
+                   help="--ros-style dds: where the robot's ROS 2 participants are, for unicast discovery: an IP "
+                        "address of the interfaces' family, optionally with :port, no host names "
                         "(default 127.0.0.1; repeatable)")
     a.json_flag(p)
     p.set_defaults(func=cmd_deploy)

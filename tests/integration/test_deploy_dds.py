@@ -81,6 +81,27 @@ def test_odd_dds_deploy_options_are_refused(tmp_path, options, message):
         dds_deployment(tmp_path, **options)
 
 
+@pytest.mark.parametrize("flags,message", [
+    (["--ros-style", "dds", "--dds-peer", "not-an-ip"], "DDS peer 'not-an-ip': expected an IP address literal"),
+    (["--ros-style", "dds", "--dds-peer", "no-such-host-qa"], "host names are not resolved"),
+    (["--ros-style", "dds", "--dds-peer", "::1"], "DDS peer '::1' is IPv6, the DDS interfaces IPv4"),
+    (["--ros-style", "dds", "--dds-interface", "::1", "--dds-peer", "127.0.0.1"], "is IPv4, the DDS interfaces IPv6"),
+    (["--ros-style", "rmw_zenoh", "--dds-interface", "eth0"], "--dds-interface configures DDS: it needs --ros-style dds"),
+    (["--dds-peer", "10.0.0.2"], "--dds-peer configures DDS: it needs --ros-style dds (not rmw_zenoh)"),
+    (["--ros-style", "ros2dds", "--dds-peer", "10.0.0.2"], "it needs --ros-style dds (not ros2dds)"),
+])
+def test_deploy_refuses_a_peer_cyclone_would_abort_on_and_dds_flags_without_dds(tmp_path, capsys, flags, message):
+    """Cyclone SIGABRTs on a peer it cannot resolve or of the other family (a crash loop under
+    Restart=always): deploy writes none, in one line, exit 2; a DDS flag of another style is not ignored."""
+    from distrecon.cli import main
+
+    code = main(["deploy", str(LAB3), "--out", str(tmp_path / "out"), "--router", "tcp/127.0.0.1:7447", "--insecure",
+                 "--install-dir", "/etc/distrecon", *flags])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
 def test_agents_on_robots_turn_the_local_layer_on_unless_the_world_file_says(tmp_path):
     units = ("base/systemd/distrecon-base.service", "robot-r1/systemd/distrecon-bridge@.service",
              "robot-r1/systemd/distrecon-agent@.service")

@@ -7,6 +7,7 @@ of bytes no type of ours can read."""
 from __future__ import annotations
 
 import math
+import re
 import xml.etree.ElementTree as ET
 
 import pytest
@@ -182,12 +183,67 @@ def test_the_loopback_config_keeps_every_packet_on_127_0_0_1():
 
 
 def test_a_robot_hosts_config_names_its_interface_and_peers_and_refuses_odd_names():
-    xml = ros2.cyclone_config(("eth0",), ("10.0.0.1", "base.lan"))
-    assert '<NetworkInterface name="eth0"/>' in xml and '<Peer address="base.lan"/>' in xml
-    assert '<NetworkInterface address="fe80::1"/>' in ros2.cyclone_config(("fe80::1",))
-    for interfaces, peers in ((("eth0\"/><x",), ("a",)), ((), ("a",)), (("lo",), ())):
+    xml = ros2.cyclone_config(("eth0",), ("10.0.0.1", "10.0.0.2:7410"))
+    assert '<NetworkInterface name="eth0"/>' in xml and '<Peer address="10.0.0.2:7410"/>' in xml
+    assert '<NetworkInterface address="fe80::1"/>' in ros2.cyclone_config(("fe80::1",), ("::1", "[fe80::2]:7410"))
+    for interfaces, peers in ((("eth0\"/><x",), ("10.0.0.1",)), ((), ("10.0.0.1",)), (("lo",), ())):
         with pytest.raises(ValueError):
             ros2.cyclone_config(interfaces, peers)
+
+
+@pytest.mark.parametrize("interfaces,peer,message", [
+    (("127.0.0.1",), "not-an-ip", "expected an IP address literal"),
+    (("127.0.0.1",), "no-such-host-qa", "host names are not resolved"),
+    (("eth0",), "base.lan", "expected an IP address literal"),
+    (("127.0.0.1",), "::1", "is IPv6, the DDS interfaces IPv4"),
+    (("::1",), "127.0.0.1", "is IPv4, the DDS interfaces IPv6"),
+    (("127.0.0.1",), "127.0.0.1:0", "is not 1..65535"),
+    (("127.0.0.1",), "127.0.0.1:99999", "is not 1..65535"),
+    (("127.0.0.1",), "[127.0.0.1]:7410", "expected an IP address literal"),
+])
+def test_a_peer_cyclone_would_abort_on_is_refused_in_one_line(interfaces, peer, message):
+    """Cyclone SIGABRTs (add_peer_address: unknown address) on a peer it cannot resolve or of
+    another family than its interfaces: an IP literal of the interfaces' family only."""
+    with pytest.raises(ValueError, match=re.escape(message)) as info:
+        ros2.cyclone_config(interfaces, (peer,))
+    assert "\n" not in str(info.value)
+
+
+def _config(body: str) -> str:
+    return f'<CycloneDDS xmlns="https://cdds.io/config">{body}</CycloneDDS>'
+
+
+@pytest.mark.parametrize("text,message", [
+    ("{ not: xml }", "is not XML"),
+    (_config('<Domain id="0"><General/></Domain>'), "has no <Domain> for DDS domain 117 (ids: '0')"),
+    ("<CycloneDDS/>", "has no <Domain> for DDS domain 117 (ids: none)"),
+    (_config('<Domain id="117"><Discovery><Peers><Peer address="not-an-ip"/></Peers></Discovery></Domain>'),
+     "DDS peer 'not-an-ip': expected an IP address literal"),
+    (_config('<Domain id="any"><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces>'
+             '</General><Discovery><Peers><Peer address="::1"/></Peers></Discovery></Domain>'), "is IPv6"),
+])
+def test_a_config_cyclone_would_ignore_or_abort_on_is_refused(text, message):
+    """A <Domain> of another id is silently ignored by Cyclone (its defaults: any interface,
+    multicast on); a bad peer aborts it. Both refused before Cyclone reads the config."""
+    with pytest.raises(ValueError, match=re.escape(message)) as info:
+        ros2.check_cyclone_xml(text, 117)
+    assert "\n" not in str(info.value)
+
+
+def test_a_config_for_the_domain_or_any_passes_and_cyclonedds_uri_is_checked_alike(tmp_path):
+    ros2.check_cyclone_xml(ros2.LOOPBACK_CYCLONE_CONFIG, 117)  # id="any"
+    ros2.check_cyclone_xml(ros2.cyclone_config(domain=117), 117)
+    ros2.check_cyclone_xml("<CycloneDDS><Domain><General/></Domain></CycloneDDS>", 117)  # no id: any
+    other, mine = tmp_path / "other.xml", tmp_path / "mine.xml"
+    other.write_text(ros2.cyclone_config(domain=3))
+    mine.write_text(ros2.cyclone_config(domain=117))
+    ros2.check_cyclone_uri(f"file://{other},{mine}", 117)  # one of the files names the domain
+    with pytest.raises(ValueError, match="has no <Domain> for DDS domain 117"):
+        ros2.check_cyclone_uri(str(other), 117)
+    with pytest.raises(ValueError, match="has no <Domain> for DDS domain 117"):
+        ros2.check_cyclone_uri(ros2.cyclone_config(domain=3), 117)  # inline XML
+    with pytest.raises(ValueError, match="could not join domain 117"):
+        ros2.check_cyclone_uri(f"file://{tmp_path}/missing.xml", 117)
 
 
 def test_bytes_no_type_can_read_are_counted_and_handed_on_as_refused(monkeypatch):

@@ -282,16 +282,39 @@ def test_a_repeated_measurement_does_not_look_fresh(store):
     ("bridge", ["--style", "dds"], {"CYCLONEDDS_URI": "file:///nonexistent/c.xml"}, "Cyclone DDS could not join domain 0"),
     ("fake-ros2-robot", ["--style", "dds", "--odom-reliability", "sometimes"], {}, "--odom-reliability: invalid choice"),
     ("fake-ros2-robot", ["--style", "dds", "--domain-id", "233"], {}, "--domain-id '233': expected a ROS domain id"),
+    # Cyclone SIGABRTs on a peer it cannot resolve, and ignores a <Domain> of another id (its
+    # defaults then: any interface, multicast): both refused before Cyclone reads the config
+    ("bridge", ["--style", "dds", "--domain-id", "117", "--dds-config", "{tmp}/bad-peer.xml"], {},
+     "--dds-config: DDS peer 'not-an-ip': expected an IP address literal"),
+    ("fake-ros2-robot", ["--style", "dds", "--domain-id", "117", "--dds-config", "{tmp}/v6-peer.xml"], {},
+     "DDS peer '::1' is IPv6, the DDS interfaces IPv4"),
+    ("bridge", ["--style", "dds", "--domain-id", "117", "--dds-config", "{tmp}/domain-0.xml"], {},
+     "--dds-config has no <Domain> for DDS domain 117 (ids: '0')"),
+    ("fake-ros2-robot", ["--style", "dds", "--dds-config", "{tmp}/domain-0.xml"], {"ROS_DOMAIN_ID": "117"},
+     "has no <Domain> for DDS domain 117"),
+    ("bridge", ["--style", "dds", "--domain-id", "117"], {"CYCLONEDDS_URI": "file://{tmp}/domain-0.xml"},
+     "CYCLONEDDS_URI's {tmp}/domain-0.xml has no <Domain> for DDS domain 117"),
+    ("fake-ros2-robot", ["--style", "dds", "--domain-id", "117"], {"CYCLONEDDS_URI": "{tmp}/bad-peer.xml"},
+     "DDS peer 'not-an-ip'"),
+    ("bridge", ["--style", "dds", "--domain-id", "117"], {"CYCLONEDDS_URI": "<CycloneDDS><Domain id='0'/></CycloneDDS>"},
+     "CYCLONEDDS_URI's inline XML has no <Domain> for DDS domain 117"),
 ])
-def test_bad_bridge_flags_are_one_line_and_exit_2(verb, flags, env, message, monkeypatch, capsys):
-    """In process (the same main() as the command; no session opens for a bad flag)."""
+def test_bad_bridge_flags_are_one_line_and_exit_2(verb, flags, env, message, monkeypatch, capsys, tmp_path):
+    """In process (the same main() as the command; no session opens for a bad flag). {tmp}: a
+    directory of Cyclone configs: bad-peer.xml, v6-peer.xml (for any domain), domain-0.xml."""
     from distrecon.cli import main
     from runtime_helpers import ROOT
 
+    peer = '<Domain id="any"><Discovery><Peers><Peer address="{}"/></Peers></Discovery></Domain>'
+    for name, body in (("bad-peer", peer.format("not-an-ip")), ("v6-peer", peer.format("::1")),
+                       ("domain-0", '<Domain id="0"><General><AllowMulticast>false</AllowMulticast></General></Domain>')):
+        (tmp_path / f"{name}.xml").write_text(f'<CycloneDDS xmlns="https://cdds.io/config">{body}</CycloneDDS>')
+    flags, message = [f.replace("{tmp}", str(tmp_path)) for f in flags], message.replace("{tmp}", str(tmp_path))
     monkeypatch.chdir(ROOT)
     monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    monkeypatch.delenv("CYCLONEDDS_URI", raising=False)
     for name, value in env.items():
-        monkeypatch.setenv(name, value)
+        monkeypatch.setenv(name, value.replace("{tmp}", str(tmp_path)))
     kind = ["ros2"] if verb == "bridge" else []
     try:
         code = main([verb, *kind, str(WORLDS / "lab3.toml"), "--robot", "r1", "--run", "flags-test", *flags])

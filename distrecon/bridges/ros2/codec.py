@@ -37,10 +37,13 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import ipaddress
 import math
+import os
 import re
 import struct
 import time
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
@@ -187,6 +190,96 @@ MEASURED_QOS = DdsQos(reliability="best_effort")  # a best-effort reader matches
 DDS_MAX_PARTICIPANTS = 32  # per host and domain: the participant indices unicast discovery probes
 
 
+def _ip(text: str) -> ipaddress.IPv4Address | ipaddress.IPv6Address | None:
+    try:
+        return ipaddress.ip_address(text)
+    except ValueError:
+        return None
+
+
+def check_peer(peer: str, version: int = 4) -> str:
+    """peer if it is a Cyclone unicast peer this side can reach: an IP address literal of
+    `version` (4 or 6, the interfaces' family), optionally with a port (a.b.c.d:port,
+    [v6]:port), else ValueError naming why. Cyclone aborts the process (SIGABRT) on a peer it
+    cannot resolve or of another family than its interfaces: refused here, before it sees one."""
+    host, port = peer, None
+    if m := re.fullmatch(r"\[([^\]]*)\](?::(\d+))?", peer):
+        host, port = m.group(1), m.group(2)
+    elif peer.count(":") == 1:
+        host, port = peer.split(":")
+    address = _ip(host)
+    if address is None or (peer.startswith("[") and address.version != 6):
+        raise ValueError(f"DDS peer {peer!r}: expected an IP address literal, optionally with :port "
+                         "(a.b.c.d, a.b.c.d:7410, ::1, [::1]:7410; host names are not resolved)")
+    if port is not None and not (port.isdigit() and 1 <= int(port) <= 65535):
+        raise ValueError(f"DDS peer {peer!r}: port {port!r} is not 1..65535")
+    if address.version != version:
+        raise ValueError(f"DDS peer {peer!r} is IPv{address.version}, the DDS interfaces IPv{version} "
+                         "(Cyclone reaches peers of its interfaces' family only)")
+    return peer
+
+
+def interfaces_version(interfaces) -> int:
+    """6 if any interface is an IPv6 address literal, else 4 (Cyclone's default: udp on IPv4)."""
+    return 6 if any((a := _ip(v)) is not None and a.version == 6 for v in interfaces) else 4
+
+
+def _local(tag) -> str:
+    return tag.rsplit("}", 1)[-1] if isinstance(tag, str) else ""
+
+
+def check_cyclone_xml(text: str, domain: int, where: str = "the Cyclone DDS config") -> None:
+    """Refuse (ValueError, one line) a Cyclone DDS configuration Cyclone would ignore or abort
+    on: not XML, no <Domain> for `domain` (id="any" or absent counts: Cyclone silently falls back
+    to its defaults, any interface and multicast on, for a domain no element names), or a peer
+    check_peer refuses (in the family of that <Domain>'s interfaces or Transport)."""
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        raise ValueError(f"Cyclone DDS refused its configuration for domain {domain}: {where} is not XML ({exc})") from None
+    domains = [e for e in root.iter() if _local(e.tag) == "Domain"]
+    mine = [e for e in domains if e.get("id", "any").strip() in ("any", str(domain))]
+    if not mine:
+        ids = ", ".join(repr(e.get("id", "any")) for e in domains) or "none"
+        raise ValueError(f"{where} has no <Domain> for DDS domain {domain} (ids: {ids}): Cyclone would ignore it "
+                         f"and use its defaults (any interface, multicast); add <Domain id=\"{domain}\"> or id=\"any\"")
+    for element in mine:
+        nics = [e.get("address") or (e.text or "").strip() for e in element.iter()
+                if _local(e.tag) in ("NetworkInterface", "NetworkInterfaceAddress")]
+        transport = "".join((e.text or "").strip() for e in element.iter() if _local(e.tag) == "Transport")
+        version = 6 if transport in ("udp6", "tcp6") else interfaces_version(nics)
+        for peer in (e for e in element.iter() if _local(e.tag) == "Peer"):
+            try:
+                check_peer((peer.get("address") or "").strip(), version)
+            except ValueError as exc:
+                raise ValueError(f"{where}: {exc}") from None
+
+
+def check_cyclone_uri(uri: str, domain: int) -> None:
+    """check_cyclone_xml for CYCLONEDDS_URI's value: inline XML, or a comma-separated list of
+    files (paths or file:// URIs), each read here (ValueError for one that cannot be read);
+    a <Domain> for `domain` must be in one of them."""
+    if uri.lstrip().startswith("<"):
+        return check_cyclone_xml(uri, domain, "CYCLONEDDS_URI's inline XML")
+    found = None
+    for item in (i.strip() for i in uri.split(",") if i.strip()):
+        path = item[len("file://"):] if item.startswith("file://") else item
+        try:
+            text = open(os.path.expandvars(path), encoding="utf-8").read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"Cyclone DDS could not join domain {domain} (CYCLONEDDS_URI {uri!r}): "
+                             f"{path}: {getattr(exc, 'strerror', None) or exc}") from None
+        try:
+            check_cyclone_xml(text, domain, f"CYCLONEDDS_URI's {path}")
+            found = True
+        except ValueError as exc:
+            if "has no <Domain>" not in str(exc):
+                raise
+            found = found or exc
+    if isinstance(found, ValueError):
+        raise found
+
+
 def cyclone_config(interfaces: tuple[str, ...] = ("127.0.0.1",), peers: tuple[str, ...] = ("127.0.0.1",),
                    multicast: bool = False, max_participants: int = DDS_MAX_PARTICIPANTS,
                    domain: int | None = None) -> str:
@@ -194,10 +287,11 @@ def cyclone_config(interfaces: tuple[str, ...] = ("127.0.0.1",), peers: tuple[st
     (names such as lo or eth0, or their addresses), multicast off and discovery by unicast to
     `peers` (addresses or host names), probing participant indices 0..max_participants-1 on
     each; for one ROS_DOMAIN_ID (`domain`) or any. The default is loopback only, for tests and
-    local runs: no traffic leaves 127.0.0.1. ValueError for an empty or odd name."""
+    local runs: no traffic leaves 127.0.0.1. ValueError for an empty or odd name, or a peer
+    check_peer refuses (in the interfaces' family)."""
     def checked(values, what):
-        if not values or not all(isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.:%-]+", v) for v in values):
-            raise ValueError(f"{what} {list(values)!r}: expected names or addresses (letters, digits, . : - _)")
+        if not values or not all(isinstance(v, str) and re.fullmatch(r"[A-Za-z0-9_.:%\[\]-]+", v) for v in values):
+            raise ValueError(f"{what} {list(values)!r}: expected names or addresses (letters, digits, . : - _ [ ])")
         return values
 
     def interface(v):
@@ -207,7 +301,8 @@ def cyclone_config(interfaces: tuple[str, ...] = ("127.0.0.1",), peers: tuple[st
     if isinstance(max_participants, bool) or not isinstance(max_participants, int) or not 1 <= max_participants <= 120:
         raise ValueError(f"max_participants must be an integer 1..120, not {max_participants!r}")
     nics = "".join(interface(v) for v in checked(interfaces, "network interfaces"))
-    peer = "".join(f'        <Peer address="{v}"/>\n' for v in checked(peers, "DDS peers"))
+    version = interfaces_version(checked(interfaces, "network interfaces"))
+    peer = "".join(f'        <Peer address="{check_peer(v, version)}"/>\n' for v in checked(peers, "DDS peers"))
     return ('<?xml version="1.0" encoding="UTF-8"?>\n'
             '<CycloneDDS xmlns="https://cdds.io/config">\n'
             f'  <Domain id="{"any" if domain is None else check_domain_id(domain)}">\n'

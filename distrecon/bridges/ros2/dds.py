@@ -62,10 +62,18 @@ _domains_lock = threading.Lock()
 
 
 def _domain(domain: int, config: str | None) -> None:
-    """Configure this process's DDS domain once: config, else CYCLONEDDS_URI, else loopback."""
+    """Configure this process's DDS domain once: config, else CYCLONEDDS_URI, else loopback.
+    ValueError (one line) for a config Cyclone would ignore (no <Domain> for `domain`) or abort
+    the process on (a peer it cannot resolve): checked here, before Cyclone reads it."""
     with _domains_lock:
-        if domain in _domains or (config is None and os.environ.get("CYCLONEDDS_URI")):
-            return  # configured already, or by Cyclone itself from the environment
+        if domain in _domains:
+            return  # configured already
+        uri = os.environ.get("CYCLONEDDS_URI", "").strip()
+        if config is not None:
+            ros2.check_cyclone_xml(config, domain, "--dds-config")
+        elif uri:
+            ros2.check_cyclone_uri(uri, domain)
+            return  # configured by Cyclone itself from the environment
         try:
             _domains[domain] = Domain(domain, config=config or ros2.LOOPBACK_CYCLONE_CONFIG)
         except DDSException as exc:
