@@ -245,3 +245,30 @@ def test_a_fast_dds_robot_of_another_type_name_fails_its_bridge_in_one_line():
         "type)"], done.stderr[-2000:]
     done = bridge_against([str(fastdds_robot()), str(domain), "r1", "--twist"], domain, "--cmd-type", "twist")
     assert f"the robot's topics matched on DDS domain {domain}" in done.stderr, done.stderr[-2000:]
+
+
+def test_a_bridge_whose_robot_dies_says_so_once_and_counts_it(tmp_path):
+    """SIGKILL the DDS robot mid-run: its endpoints go away when its lease ends (1 s here, in
+    the robot's loopback config: Cyclone's default is 10 s), and the bridge logs one WARNING per
+    topic naming it and the time, counted as robot_lost."""
+    domain = str(free_domain())
+    config = tmp_path / "short-lease.xml"
+    config.write_text(ros2.LOOPBACK_CYCLONE_CONFIG.replace(
+        "<Discovery>", "<Discovery>\n      <LeaseDuration>1s</LeaseDuration>"))
+    robots = Robots(tmp_path)
+    try:
+        fake = robots.start("fake", "fake-ros2-robot", str(LAB3), "--robot", "r1", "--style", "dds", "--domain-id",
+                            domain, "--dds-config", str(config))
+        robots.start("bridge", "bridge", "ros2", str(LAB3), "--robot", "r1", "--style", "dds", "--domain-id", domain,
+                     "--epoch", f"{time.time():.3f}", "--duration", "60", "--robot-wait", "30")
+        wait_for(lambda: "first tick" in robots.log("bridge"), 40.0, "the bridge never started its run")
+        os.kill(fake.pid, signal.SIGKILL)
+        fake.wait(10)
+        went = "the robot's cmd_vel subscription of /r1/cmd_vel and publisher of /r1/odom went away at run time"
+        wait_for(lambda: went in robots.log("bridge"), 20.0,
+                 "the bridge never noticed its robot died: " + robots.log("bridge")[-2000:])
+        assert robots.procs["bridge"].poll() is None  # a lost robot is told, not the bridge's end
+    finally:
+        robots.stop()
+    lost = [line for line in robots.log("bridge").splitlines() if "went away" in line]
+    assert len(lost) == 1 and " WARNING " in lost[0] and " UTC): is the robot up?" in lost[0], lost

@@ -512,6 +512,9 @@ def test_a_dds_bridge_logs_each_qos_mismatch_of_its_run_once_and_counts_it(store
         def problems(self):
             return list(self.told)
 
+        def matched(self, key):
+            return 1
+
     world = load_world(WORLDS / "lab3.toml")
     ros = DdsRecordingBus(store)
     bridge = Ros2Bridge(world, MemoryBus(MemoryHub()), CmdVel(ros, "r1", "r1", style="dds"), "r1", "r1")
@@ -541,3 +544,30 @@ def test_a_bridge_sends_the_watchdogs_stop_at_once_and_once(store):
     assert ros.twists[sent:] == [(0.0, 0.0)] and bridge.counters["watchdog_stops"] == 1
     bridge._watchdog(due + 1.0)
     assert len(ros.twists) == sent + 1
+
+
+def test_a_dds_robot_whose_endpoints_go_away_is_told_once_counted_and_its_return_told(store, caplog):
+    """The bridge's watch of its robot's endpoints (the match counts of its cmd_vel writer and its
+    odometry reader, polled each tick): one WARNING per loss naming the topics and the time,
+    counted as robot_lost; INFO when they are back."""
+    import logging
+
+    bridge, _, _ = bridge_on(store)
+    counts = {}
+    bridge.ros_bus.matched = lambda key: counts.get(key, 0)
+    bridge.epoch = 1.7e9
+    cmd, odom = bridge.cmd_vel.key, bridge.measured.key(bridge.store)
+    with caplog.at_level(logging.INFO, logger="distrecon.bridges.ros2.bridge"):
+        for t, (c, o) in enumerate([(1, 1), (1, 1), (0, 0), (0, 0), (1, 1), (1, 0), (1, 0)]):
+            counts[cmd], counts[odom] = c, o
+            bridge._watch_robot(float(t))
+    told = [(r.levelname, r.getMessage()) for r in caplog.records if "went away" in r.getMessage()
+            or "is back" in r.getMessage()]
+    assert told == [
+        ("WARNING", "bridge r1: the robot's cmd_vel subscription of /r1/cmd_vel and publisher of /r1/odom went away "
+                    "at run time 2.00 s (22:13:22 UTC): is the robot up?"),
+        ("INFO", "bridge r1: the robot's cmd_vel subscription of /r1/cmd_vel and publisher of /r1/odom is back at "
+                 "run time 4.00 s"),
+        ("WARNING", "bridge r1: the robot's publisher of /r1/odom went away at run time 5.00 s (22:13:25 UTC): is "
+                    "the robot up?")], told
+    assert bridge.counters["robot_lost"] == 2

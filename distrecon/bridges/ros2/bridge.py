@@ -138,6 +138,7 @@ class Ros2Bridge(WorldContract):
         self.latency: deque[float] = deque(maxlen=latency_window)  # s, state published -> command sent on
         self.sent_at: dict[int, float] = {}  # state tick -> monotonic time it was published
         self._problems_told = 0  # (dds) QoS mismatches of the ros_bus logged so far
+        self._robot_matched: dict[str, bool] = {}  # (dds) key -> whether its robot endpoint was matched at the last tick
         self.ros_bus.subscribe_absolute(self.measured.key(self.store), self.inbox_ros)
 
     # the ROS side enqueues too: the node's loop is the only thread that acts
@@ -342,6 +343,27 @@ class Ros2Bridge(WorldContract):
             self.count("ros_qos_mismatches")
         self._problems_told = len(problems)
 
+    def _watch_robot(self, t: float) -> None:
+        """(dds) The robot's endpoints, by the match counts of the cmd_vel writer (publication
+        matched) and the measurement reader (subscription matched), polled at each tick (t: run
+        time, s). Endpoints that go away (a robot that died or left: Cyclone drops it when its
+        lease ends) are logged in one WARNING naming their topics and the time, and counted once
+        (robot_lost); their return is logged as INFO."""
+        lost, back = [], []
+        for key, what in ((self.cmd_vel.key, f"cmd_vel subscription of {self.cmd_vel.topic.name}"),
+                          (self.measured.key(self.store), f"publisher of {self.measured.name}")):
+            now = self.ros_bus.matched(key) > 0
+            was = self._robot_matched.get(key)
+            self._robot_matched[key] = now
+            if was is not None and was != now:
+                (back if now else lost).append(what)
+        if lost:
+            self.count("robot_lost")
+            log.warning("bridge %s: the robot's %s went away at run time %.2f s (%s UTC): is the robot up?",
+                        self.robot_id, " and ".join(lost), t, time.strftime("%H:%M:%S", time.gmtime(self.epoch + t)))
+        if back:
+            log.info("bridge %s: the robot's %s is back at run time %.2f s", self.robot_id, " and ".join(back), t)
+
     def _now(self) -> float:
         """The run's clock (s): this host's wall clock minus the run's epoch."""
         return time.time() - self.epoch
@@ -350,6 +372,7 @@ class Ros2Bridge(WorldContract):
         """Tick k at run time t (s): the stream of cmd_vel, the state, the status."""
         if self.style == "dds":
             self._report_qos_mismatches()
+            self._watch_robot(t)
         self._gate_counters()
         if self.gate.held(self.index):  # the stream drivers expect: zero, or the agent's local command
             self.actuate(self.index, self.gate.command(self.index))
