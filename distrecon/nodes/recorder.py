@@ -45,10 +45,10 @@ log = logging.getLogger(__name__)
 
 # s a thread waits for the GIL before the one holding it must let go (Python's default: 5 ms).
 # Zenoh's receive threads run our callbacks and need the GIL for each; while the recorder's loop
-# works through a backlog, they got it once per 5 ms, ~200 callbacks a second, against ~4,000
+# works through a backlog, they got it once per 5 ms, ~200 callbacks a second, against ~4,500
 # puts a second from the channel in an overloaded run (100 robots at 40 Hz). The channel's
 # queue towards the recorder filled, its blocking puts waited 0.35-1.1 s, and the whole loop with
-# them (every robot stopped by the world's watchdog; docs/performance.md, issue 33)
+# them (every robot stopped by the world's watchdog; docs/performance.md, issue 33). Realtime only
 SWITCH_INTERVAL = 0.0002
 
 # after run/end the recorder drains until DRAIN_QUIET s pass without a message, at most DRAIN_MAX
@@ -237,5 +237,6 @@ def main(world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: Cl
     node = RecorderNode(world, bus, out_dir, world_text, clock, faults_text, overrides, owns_run)
     node.gulp = gulp
     node.install_signal_handlers()
-    sys.setswitchinterval(SWITCH_INTERVAL)
+    if clock.realtime:  # in lockstep a full queue only slows the run, and the GIL's hand-overs cost the recorder ~10 %
+        sys.setswitchinterval(SWITCH_INTERVAL)
     return node.run()
