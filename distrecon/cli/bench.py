@@ -150,7 +150,8 @@ def add(sub) -> None:
     p.add_argument("--cells", type=a.csv(str), help=f"loop: the cells to run, of {','.join(CELLS)} (default all "
                    f"but {','.join(c for c in CELLS if c not in DEFAULT_CELLS)}: lockstep scale1000 through up)")
     p.add_argument("--seconds", type=float, help="seconds per run (default: loop 20, sim 10, faults and latency "
-                   "the world's duration)")
+                   "the world's duration); ros2: the total, split over its rounds and styles (default 10: "
+                   "2 rounds x 2 styles of 2.5 s)")
     p.add_argument("--worlds", type=a.csv(str),
                    help=f"faults, local: the matrix's worlds (default faults: {','.join(MATRIX_WORLDS)}; local: "
                         f"{','.join(LOCAL_WORLDS)})")

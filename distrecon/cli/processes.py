@@ -66,6 +66,16 @@ def _require_dds(args) -> str | None:
         raise UsageError(f"--dds-config {args.dds_config}: {exc.strerror or exc}") from None
 
 
+def _namespace(args) -> str:
+    """--namespace as given (checked: '' and a trailing / refused), else the robot id."""
+    from distrecon.bridges.ros2 import codec
+
+    try:
+        return args.robot if args.namespace is None else codec.check_namespace(args.namespace)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
 def _frames(args):
     """The frame ids the robot's messages must name (--odom-frame-id, --base-frame, --pose-frame-id)."""
     from distrecon.bridges.ros2 import codec
@@ -138,7 +148,7 @@ def cmd_bridge(args) -> int:
     a.robot(args, world, args.robot)
     _require_ros2()
     try:
-        ros = RosSide(namespace=args.namespace or args.robot, style=args.style, domain=_domain_id(args),
+        ros = RosSide(namespace=_namespace(args), style=args.style, domain=_domain_id(args),
                       distro=args.ros_distro, cmd_type=args.cmd_type, cmd_topic=args.cmd_topic,
                       odom_topic=args.odom_topic, pose_topic=args.pose_topic, odom_frame=args.odom_frame,
                       frames=_frames(args), legacy_attachment=args.legacy_attachment,
@@ -156,7 +166,7 @@ def cmd_fake_robot(args) -> int:
     a.robot(args, world, args.robot)
     _require_ros2()
     domain, frames, dds_config = _domain_id(args), _frames(args), _require_dds(args)  # before the session opens
-    options = dict(namespace=args.namespace or args.robot, style=args.style, domain=domain, distro=args.ros_distro,
+    options = dict(namespace=_namespace(args), style=args.style, domain=domain, distro=args.ros_distro,
                    cmd_type=args.cmd_type, frames=frames, log_path=args.log, echo=args.echo)
     if args.style == "dds":  # a plain DDS participant: no Zenoh
         from distrecon.bridges.ros2.codec import DdsQos

@@ -272,3 +272,17 @@ def test_a_bridge_whose_robot_dies_says_so_once_and_counts_it(tmp_path):
         robots.stop()
     lost = [line for line in robots.log("bridge").splitlines() if "went away" in line]
     assert len(lost) == 1 and " WARNING " in lost[0] and " UTC): is the robot up?" in lost[0], lost
+
+
+def test_a_bridge_interrupted_while_waiting_for_its_robot_exits_130(tmp_path):
+    robots = Robots(tmp_path)
+    try:
+        bridge = robots.start("bridge", "bridge", "ros2", str(LAB3), "--robot", "r1", "--style", "dds",
+                              "--domain-id", str(free_domain()), "--epoch", f"{time.time():.3f}", "--robot-wait", "60")
+        wait_for(lambda: "waiting up to 60 s for the robot's topics" in robots.log("bridge"), 30.0,
+                 "the bridge never waited for its robot: " + robots.log("bridge")[-2000:])
+        os.kill(bridge.pid, signal.SIGINT)
+        code = bridge.wait(20)
+    finally:
+        robots.stop()
+    assert code == 130, robots.log("bridge")[-2000:]

@@ -282,6 +282,11 @@ def test_a_repeated_measurement_does_not_look_fresh(store):
     ("bridge", ["--style", "dds"], {"CYCLONEDDS_URI": "file:///nonexistent/c.xml"}, "Cyclone DDS could not join domain 0"),
     ("fake-ros2-robot", ["--style", "dds", "--odom-reliability", "sometimes"], {}, "--odom-reliability: invalid choice"),
     ("fake-ros2-robot", ["--style", "dds", "--domain-id", "233"], {}, "--domain-id '233': expected a ROS domain id"),
+    ("bridge", ["--namespace", ""], {}, "--namespace '': use / for the root namespace"),
+    ("fake-ros2-robot", ["--namespace", ""], {}, "--namespace '': use / for the root namespace"),
+    ("bridge", ["--namespace", "/a/b/"], {}, "--namespace '/a/b/': a ROS 2 namespace does not end with / (use '/a/b')"),
+    ("fake-ros2-robot", ["--style", "dds", "--namespace", "a/"], {}, "does not end with / (use 'a')"),
+    ("bridge", ["--style", "dds", "--robot-wait", "1e9"], {}, "--robot-wait 1000000000.0: expected seconds > 0, at most 3600"),
     # Cyclone SIGABRTs on a peer it cannot resolve, and ignores a <Domain> of another id (its
     # defaults then: any interface, multicast): both refused before Cyclone reads the config
     ("bridge", ["--style", "dds", "--domain-id", "117", "--dds-config", "{tmp}/bad-peer.xml"], {},
@@ -571,3 +576,30 @@ def test_a_dds_robot_whose_endpoints_go_away_is_told_once_counted_and_its_return
         ("WARNING", "bridge r1: the robot's publisher of /r1/odom went away at run time 5.00 s (22:13:25 UTC): is "
                     "the robot up?")], told
     assert bridge.counters["robot_lost"] == 2
+
+
+def test_the_root_namespace_is_slash_and_a_namespace_is_checked_once():
+    assert ros2.check_namespace("/") == "/" and ros2.topic_name("/", "cmd_vel") == "/cmd_vel"
+    assert ros2.check_namespace("/a/b") == "/a/b" and ros2.check_namespace("r1") == "r1"
+    for bad in ("", "/a/b/", "r1/"):
+        with pytest.raises(ValueError, match="--namespace"):
+            ros2.check_namespace(bad)
+
+
+def test_the_ros2_bench_pools_every_rounds_samples_per_style(monkeypatch):
+    """by_style.p50_ms is the median of all of a style's round trips, not one round's."""
+    from distrecon.bridges.ros2 import roundtrip
+    from distrecon.stats import p50_p99_ms
+
+    rounds = iter([[0.001] * 5, [0.010] * 20, [0.002] * 5, [0.020] * 5, [0.003] * 20, [0.030] * 5])
+
+    def one(world_path, style, count, period):
+        rtt = next(rounds)
+        return {"style": style, "commands": count, "answered": len(rtt), "lost": 0, **p50_p99_ms(rtt)}, rtt
+
+    monkeypatch.setattr(roundtrip, "_one", one)
+    result = roundtrip.measure("lab3.toml", seconds=1.0, rounds=3)
+    by_style = result["by_style"]
+    assert by_style["rmw_zenoh"]["p50_ms"] == pytest.approx(3.0)  # 20 of its 30 samples: not the rounds' middle 2
+    assert by_style["dds"]["p50_ms"] == pytest.approx(10.0)
+    assert [c["round"] for c in result["rounds"]] == [0, 0, 1, 1, 2, 2]

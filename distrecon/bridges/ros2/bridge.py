@@ -46,7 +46,7 @@ from dataclasses import dataclass, replace
 
 from distrecon.bridges.ros2 import codec as ros2
 from distrecon.cores.world import CommandGate
-from distrecon.errors import RunFailure, UsageError
+from distrecon.errors import EXIT_INTERRUPTED, RunFailure, UsageError
 from distrecon.nodes.base import RunClock
 from distrecon.nodes.contract import WorldContract
 from distrecon.protocol import schemas
@@ -62,6 +62,7 @@ STOP_REPEATS = 3  # a stop is sent this many times: the robot's link may drop on
 SENT_AT_KEPT = 200  # ticks: a command answering an older state is not counted in the latency
 STAMP_RESET = 1.0  # s: a measurement stamped this much before the newest means the robot's clock was reset
 CLOCK_JUMP = 1.0  # s: the wall clock moving this much further than a tick means it was stepped
+ROBOT_WAIT_MAX = 3600.0  # s: --robot-wait at most (a bridge waiting longer waits forever to its unit)
 FRAME_LOG_PERIOD = 10.0  # s: a refused frame_id is logged at most this often (per reason)
 
 
@@ -407,10 +408,11 @@ class RosSide:
     robot_wait: float = 10.0  # s
 
     def __post_init__(self):
+        ros2.check_namespace(self.namespace)
         if self.style == "dds" and self.connect:
             raise ValueError("--ros-connect is a Zenoh network: the dds style reaches the robot over DDS")
-        if not (math.isfinite(self.robot_wait) and self.robot_wait > 0):
-            raise ValueError(f"--robot-wait {self.robot_wait!r}: expected seconds > 0")
+        if not (math.isfinite(self.robot_wait) and 0 < self.robot_wait <= ROBOT_WAIT_MAX):
+            raise ValueError(f"--robot-wait {self.robot_wait!r}: expected seconds > 0, at most {ROBOT_WAIT_MAX:g}")
 
 
 def main(world: World, robot_id: str, run_session: SessionOptions, run: str, ros: RosSide,
@@ -453,10 +455,12 @@ def main(world: World, robot_id: str, run_session: SessionOptions, run: str, ros
             raise UsageError(str(exc)) from None
         node.install_signal_handlers()
         if ros.style == "dds":
+            log.info("bridge %s: waiting up to %g s for the robot's topics on DDS domain %d", robot_id, ros.robot_wait,
+                     ros.domain)
             problem = cmd_vel.ros_bus.wait_matched([cmd_vel.key, node.measured.key(node.store)], ros.robot_wait,
                                                    node.stop)
-            if node.stop.is_set():
-                return 0
+            if node.stop.is_set():  # SIGINT / SIGTERM while waiting for the robot: interrupted, as every verb
+                return EXIT_INTERRUPTED
             if problem is not None:
                 raise RunFailure(f"bridge {robot_id}: {problem}")
             log.info("bridge %s: the robot's topics matched on DDS domain %d", robot_id, ros.domain)

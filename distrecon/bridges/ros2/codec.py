@@ -346,6 +346,17 @@ class Topic:
 _NAME_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 
 
+def check_namespace(namespace: str) -> str:
+    """namespace if ROS 2 takes it as a namespace (`/` the root), else ValueError: '' (which ROS
+    reads as the root, not the robot id) and a trailing slash (which ROS 2 forbids) refused."""
+    if namespace == "":
+        raise ValueError("--namespace '': use / for the root namespace (without --namespace: the robot id)")
+    if len(namespace) > 1 and namespace.endswith("/"):
+        raise ValueError(f"--namespace {namespace!r}: a ROS 2 namespace does not end with / "
+                         f"(use {namespace.rstrip('/') or '/'!r})")
+    return namespace
+
+
 def topic_name(namespace: str, topic: str) -> str:
     """/<namespace>/<topic>, normalised (a topic starting with / is absolute). ValueError for
     a name ROS 2 refuses: tokens of letters, digits and underscores, not starting with a digit,

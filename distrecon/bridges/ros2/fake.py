@@ -42,6 +42,7 @@ class FakeRos2Robot:
         also answer every command at once with an odometry carrying it (twist = the command),
         for round-trip benchmarks (roundtrip.py). ValueError for a bad option."""
         ros2.check_domain_id(domain)
+        ros2.check_namespace(namespace)
         self.store = ros2.typestore(distro)
         self.frames = frames if frames is not None else ros2.Frames()
         self.bus, self.style, self.rate = bus, style, rate

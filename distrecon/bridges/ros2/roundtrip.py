@@ -35,8 +35,9 @@ MATCH_TIMEOUT = 30.0  # s for the robot process to start and its topics to meet 
 V_STEP = 1e-4  # m/s: command k is v = (k + 1) V_STEP, exact through CDR's float64
 
 
-def _one(world_path: str, style: str, count: int, period: float) -> dict:
-    """One style's round trips: `count` commands `period` s apart against a fresh echo robot."""
+def _one(world_path: str, style: str, count: int, period: float) -> tuple[dict, list[float]]:
+    """One style's round trips: `count` commands `period` s apart against a fresh echo robot.
+    Returns the round's JSON cell (ms) and its round trips (s)."""
     store = ros2.typestore()
     answered: dict[float, float] = {}  # v -> monotonic time its odometry came back
     lock = threading.Lock()
@@ -89,7 +90,7 @@ def _one(world_path: str, style: str, count: int, period: float) -> dict:
     if rtt:
         out.update(p50_p99_ms(rtt), p90_ms=float(np.percentile(rtt, 90)) * 1e3, max_ms=max(rtt) * 1e3,
                    mean_ms=float(np.mean(rtt)) * 1e3)
-    return out
+    return out, rtt
 
 
 def _stop(proc: subprocess.Popen) -> None:
@@ -106,12 +107,14 @@ def measure(world_path: str, seconds: float = 10.0, period: float = 0.02, rounds
             styles: tuple[str, ...] = STYLES) -> dict:
     """The round trips of each style, `rounds` rounds interleaved (A B A B), each round
     seconds / (rounds * len(styles)) s of commands `period` s apart. Returns the JSON: per
-    round and pooled per style, in ms."""
+    round, and per style over all its rounds' round trips (`by_style`), in ms."""
     count = max(10, int(seconds / (rounds * len(styles)) / period))
     per_round = []
+    samples: dict[str, list[float]] = {style: [] for style in styles}  # s, every round's
     for r in range(rounds):
         for style in styles:
-            cell = _one(world_path, style, count, period)
+            cell, rtt = _one(world_path, style, count, period)
+            samples[style] += rtt
             cell["round"] = r
             log.info("bench ros2: %s round %d: p50 %.3f ms, p99 %.3f ms, %d lost", style, r, cell.get("p50_ms", -1),
                      cell.get("p99_ms", -1), cell["lost"])
@@ -119,7 +122,7 @@ def measure(world_path: str, seconds: float = 10.0, period: float = 0.02, rounds
     pooled = {}
     for style in styles:
         cells = [c for c in per_round if c["style"] == style and "p50_ms" in c]
-        pooled[style] = {"p50_ms": sorted(c["p50_ms"] for c in cells)[len(cells) // 2] if cells else None,
+        pooled[style] = {"p50_ms": p50_p99_ms(samples[style])["p50_ms"] if samples[style] else None,
                          "worst_p99_ms": max((c["p99_ms"] for c in cells), default=None),
                          "lost": sum(c["lost"] for c in per_round if c["style"] == style)}
     return {"what": "command published -> odometry back, bridge side to an echo robot process, loopback",
