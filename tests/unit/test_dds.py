@@ -234,6 +234,11 @@ def test_a_config_for_the_domain_or_any_passes_and_cyclonedds_uri_is_checked_ali
     ros2.check_cyclone_xml(ros2.LOOPBACK_CYCLONE_CONFIG, 117)  # id="any"
     ros2.check_cyclone_xml(ros2.cyclone_config(domain=117), 117)
     ros2.check_cyclone_xml("<CycloneDDS><Domain><General/></Domain></CycloneDDS>", 117)  # no id: any
+    ros2.check_cyclone_xml("<General><AllowMulticast>false</AllowMulticast></General><Tracing/>", 117)  # shorthand
+    with pytest.raises(ValueError, match="DDS peer 'nohost'"):
+        ros2.check_cyclone_xml('<Discovery><Peers><Peer address="nohost"/></Peers></Discovery>', 117)
+    with pytest.raises(ValueError, match="has no <Domain> for DDS domain 117"):
+        ros2.check_cyclone_xml('<Domain id="3"><General/></Domain>', 117)
     other, mine = tmp_path / "other.xml", tmp_path / "mine.xml"
     other.write_text(ros2.cyclone_config(domain=3))
     mine.write_text(ros2.cyclone_config(domain=117))

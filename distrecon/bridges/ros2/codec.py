@@ -230,13 +230,22 @@ def _local(tag) -> str:
 
 def check_cyclone_xml(text: str, domain: int, where: str = "the Cyclone DDS config") -> None:
     """Refuse (ValueError, one line) a Cyclone DDS configuration Cyclone would ignore or abort
-    on: not XML, no <Domain> for `domain` (id="any" or absent counts: Cyclone silently falls back
+    on (the text of <CycloneDDS>, or Cyclone's shorthand: <Domain> elements, or parts of one such
+    as <General>, which are for any domain): not XML, no <Domain> for `domain` (id="any" or absent counts: Cyclone silently falls back
     to its defaults, any interface and multicast on, for a domain no element names), or a peer
     check_peer refuses (in the family of that <Domain>'s interfaces or Transport)."""
+    body = re.sub(r"\A\s*<\?xml[^>]*\?>", "", text)
     try:
-        root = ET.fromstring(text)
+        root = ET.fromstring(f"<CycloneDDS>{body}</CycloneDDS>")  # Cyclone's shorthand: bare <Domain> or its parts
     except ET.ParseError as exc:
         raise ValueError(f"Cyclone DDS refused its configuration for domain {domain}: {where} is not XML ({exc})") from None
+    if not len(root) or (root.text or "").strip() or any((e.tail or "").strip() for e in root):
+        raise ValueError(f"Cyclone DDS refused its configuration for domain {domain}: {where} is not XML "
+                         "(text outside its elements)")
+    if len(root) == 1 and _local(root[0].tag) == "CycloneDDS":
+        root = root[0]
+    elif not any(_local(e.tag) == "Domain" for e in root):
+        root = ET.fromstring(f"<CycloneDDS><Domain>{body}</Domain></CycloneDDS>")  # parts of a domain: any
     domains = [e for e in root.iter() if _local(e.tag) == "Domain"]
     mine = [e for e in domains if e.get("id", "any").strip() in ("any", str(domain))]
     if not mine:
