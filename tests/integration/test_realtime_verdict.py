@@ -1,7 +1,8 @@
 """A realtime run whose control loop cannot keep real time is not a pass.
 
-Overloaded on purpose: a generated team of 100 robots at 40 Hz on `up`'s shared host (two
-cores here: the coordinator solves about half of its ticks, the loop a tick or more behind).
+Overloaded on purpose: a generated team of 100 robots at 100 Hz, 10,000 robot-ticks a second,
+several times what two cores carry at ~0.25 ms of CPU each (at 40 Hz the loop now keeps up but
+for a few per cent of its ticks, since the recorder no longer starves the channel).
 `up` must exit 3 and the outcome must say what happened, in figures, without calling robots
 "unobserved" whose states the trace holds. Before, such a run (patrol_world(200) at 20 Hz:
 70-80 of 200 ticks solved) exited 0 with "outcome: complete, safe as recorded (r1 ... r200
@@ -21,7 +22,7 @@ def test_an_overloaded_realtime_loop_exits_3_and_says_why(tmp_path):
     from distrecon.world.generate import patrol_world, to_toml
 
     world = tmp_path / "overloaded.toml"
-    world.write_text(to_toml(patrol_world(100, seed=1, rate=40.0)))
+    world.write_text(to_toml(patrol_world(100, seed=1, rate=100.0)))
     with UpRun(str(world), tmp_path / "run", "--clock", "realtime", "--engine", "kinematic", "--duration", "5",
                "--no-report") as up:
         code, stdout, stderr = up.wait(timeout=300)
