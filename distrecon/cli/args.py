@@ -48,6 +48,13 @@ def policies(text: str) -> list[str]:
     return out
 
 
+def shards_flag(p) -> None:
+    """--shards M: the coordinator cut into M sub-team coordinators (docs/design.md, section 8)."""
+    p.add_argument("--shards", type=positive_int, default=1, metavar="M",
+                   help="coordinator shards: the team cut into M sub-teams by position, each solved by its own "
+                        "coordinator (default 1: one coordinator for the whole team; M > 1 needs runtime.aux = direct)")
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)

@@ -55,7 +55,7 @@ def cmd_run(args) -> int:
                     world.source, "; ".join(feas.problems))
     out = a.output_dir(Path(args.out) if args.out else a.default_out(world, ""))
     metrics, trace = run_trace(world, out, world_text=text, faults_text=a.faults_text(args),
-                               overrides=a.overrides(args), progress=a.progress(args))
+                               overrides=a.overrides(args), progress=a.progress(args), shards=args.shards)
     if args.snapshots:
         snapshots(trace, args.snapshots)
     print(summary(metrics))
@@ -221,6 +221,7 @@ def add(sub) -> None:
     a.json_flag(p)
     p.add_argument("--snapshots", type=a.times, metavar="T1,T2,...", help="render top-down snapshots at these times")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    a.shards_flag(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("snapshot", help="render top-down snapshots of a recorded run (headless)")

@@ -28,7 +28,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial import cKDTree
 
-from distrecon.control import barriers, rows as R, unicycle
+from distrecon.control import barriers, rows as R, shards, unicycle
 from distrecon.control.checks import check_world
 from distrecon.control.qp import QPAssembler, Rows, Solver
 from distrecon.control.rows import speed_bounds  # noqa: F401 - re-exported (metrics, feasibility)
@@ -87,6 +87,7 @@ class ControlStep:
     recovering: list[int] = field(default_factory=list)  # robots with a recovery row
     fallback_robots: list[int] = field(default_factory=list)  # robots braked because their QP failed
     clusters: int = 0  # clusters solved one by one after the joint solve failed (0: it did not)
+    shard: dict | None = None  # a shard's step: {robots (n_I,) global indices, cut: shared rows, share_slack}
 
 
 class Controller:
@@ -117,10 +118,37 @@ class Controller:
         self.last_failure = None  # the last QPProblem the solver failed on, for replay
 
     # ---------------------------------------------------------------------------------------
+    def _edges_now(self, poses: np.ndarray, u_nom: np.ndarray, stale: np.ndarray):
+        """The union edges at these poses: (p (N, 2) control points, their offsets (E, 2), h_c
+        (E,) m^2, dh_c along u_nom (E,), the robots' distance (E,) m, live (E,): no stale end)."""
+        p = unicycle.control_points(poses, self.l_robot)
+        pairs = self.scheduler.pairs
+        d_edges = barriers.pair_offsets(p, pairs)  # the union edges' offsets, shared by their rows
+        h = barriers.comm_h(p, pairs, self.world.comm_radius_ctrl, d_edges)
+        hdot_nom = barriers.comm_h_dot(p, u_nom, pairs, d_edges)
+        gap = np.sqrt(barriers.squared_distances(barriers.pair_offsets(poses[:, :2], pairs)))
+        live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
+        return p, d_edges, h, hdot_nom, gap, live
+
+    def decide(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None,
+               released: np.ndarray | None = None, lost: np.ndarray | None = None) -> list[dict]:
+        """The schedule's part of tick t alone: the scheduler advances the edge life cycle (the
+        arguments as `step`'s) and its events are returned. A sharded run's scheduling shard
+        calls it, publishes the decisions, then `step(..., decided=events)`, which solves on
+        them without deciding again; the other shards take the decisions with
+        `Scheduler.restore` and step the same way."""
+        poses, u_nom = self._check_inputs(t, poses, u_nom)
+        (stale_age,) = self._seconds(stale_age=stale_age)
+        _, _, h, hdot_nom, gap, live = self._edges_now(poses, u_nom, stale_age > 0)
+        return self.scheduler.update(t, self.world.control.dt, h, hdot_nom, gap <= self.world.comm_range,
+                                     usable=live, released=released,
+                                     live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))
+
     def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None,
              released: np.ndarray | None = None, delay: np.ndarray | None = None,
              margin: np.ndarray | None = None, speed_scale: np.ndarray | None = None,
-             lost: np.ndarray | None = None) -> ControlStep:
+             lost: np.ndarray | None = None, decided: list[dict] | None = None,
+             owner: np.ndarray | None = None, shard: int = 0, split: str = "half") -> ControlStep:
         """One control tick at time t (s). poses: (N, 3) [x m, y m, yaw rad] (or (N, 2) for a
         team of single integrators); u_nom: (N, 2) nominal control-point velocities, m/s.
 
@@ -148,6 +176,13 @@ class Controller:
         lost: (N,) bool, robots whose state has been stale for longer than
         reconnection.lost_after: a window re-planned at this tick (replan = "window") leaves
         them out of its tree. Default: none.
+
+        decided: this tick's scheduler events when the schedule was decided already (`decide`,
+        or the scheduling shard's decisions taken with `Scheduler.restore`): the scheduler is
+        not advanced again. owner: (N,) int, each robot's shard (sharded runs): only shard
+        `shard`'s robots are solved for, exactly inside the shard and with a share of every row
+        coupling one of them with a robot of another shard (`control.shards`, `split`); the
+        other robots' u and commands are zero, and step.shard says which robots were solved.
         """
         poses, u_nom = self._check_inputs(t, poses, u_nom)
         stale_age, delay, margin = self._seconds(stale_age=stale_age, delay=delay, margin=margin)
@@ -158,18 +193,14 @@ class Controller:
         growth = self.vmax * delay + margin  # delay margins: never capped
         stale_growth = self.vmax * stale_age  # where a stale robot may be: capped at the separation
         t0 = time.perf_counter()
-        p = unicycle.control_points(poses, self.l_robot)
-        dt = self.world.control.dt
-
         sched = self.scheduler
         pairs = sched.pairs
-        d_edges = barriers.pair_offsets(p, pairs)  # the union edges' offsets, shared by their rows below
-        h = barriers.comm_h(p, pairs, self.world.comm_radius_ctrl, d_edges)
-        hdot_nom = barriers.comm_h_dot(p, u_nom, pairs, d_edges)
-        gap = np.sqrt(barriers.squared_distances(barriers.pair_offsets(poses[:, :2], pairs)))
-        live = ~(stale[pairs[:, 0]] | stale[pairs[:, 1]])  # edges with a stale robot wait
-        events = sched.update(t, dt, h, hdot_nom, gap <= self.world.comm_range, usable=live, released=released,
-                              live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))
+        p, d_edges, h, hdot_nom, gap, live = self._edges_now(poses, u_nom, stale)
+        if decided is None:
+            events = sched.update(t, self.world.control.dt, h, hdot_nom, gap <= self.world.comm_range, usable=live,
+                                  released=released, live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))
+        else:
+            events = list(decided)
 
         rows = self._safety_rows(p, growth, stale, stale_growth) + R.obstacle_rows(self.geometry, p, growth)
         reconnect = [k for k, e in enumerate(sched.edges) if e.state == ACTIVE and live[k]] if self.policy.schedules else []
@@ -190,13 +221,24 @@ class Controller:
         x_l, x_u, walls = R.bounds(self.geometry, p, self.speed_limit * scale)
         rows.extend(walls)
         x_l[stale], x_u[stale] = 0.0, 0.0
-        problem = self.assembler.build(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
+        if owner is None:
+            problem = self.assembler.build(u_nom, rows, x_l, x_u, self.world.control.slack_weight)
+            robots, dense, solver = None, self.dense, self.solver
+        else:
+            sp = shards.shard_problem(u_nom, rows, x_l, x_u, owner, shard, split, fixed=stale)
+            problem = self.assembler.build(sp.u_nom, sp.rows, sp.x_l, sp.x_u, self.world.control.slack_weight)
+            robots, dense = sp.robots, len(sp.robots) <= self.world.control.dense_max_robots
+            if self.solver.dense != dense:
+                self.solver = Solver(dense)
+            solver = self.solver
         self.last_problem = problem  # for benchmarks and replay
         assemble_ms = (time.perf_counter() - t0) * 1e3
 
         self.solves += 1
-        sol = R.solve_with_fallback(problem, dense=self.dense, dense_max=self.world.control.dense_max_robots,
-                                    solver=self.solver)
+        sol = R.solve_with_fallback(problem, dense=dense, dense_max=self.world.control.dense_max_robots,
+                                    solver=solver)
+        if robots is not None:  # the shard's solution in the team's indices
+            sol = sol.in_team(robots, self.n)
         if not sol.ok:
             self.last_failure = sol.problem
             self.fallbacks += 1
@@ -211,6 +253,11 @@ class Controller:
         step.fallback_robots, step.clusters = sol.braked, sol.clusters
         if sol.ok:
             step.binding = problem.count_rows(sol.binding)
+        if robots is not None:
+            step.recovering = [int(robots[i]) for i in step.recovering]
+            cross = np.flatnonzero(owner[pairs[:, 0]] != owner[pairs[:, 1]])
+            share_slack = sum(step.edges[k].slack + step.edges[k].hold_slack for k in cross.tolist())
+            step.shard = {"robots": robots, "cut": sp.cut, "share_slack": float(share_slack)}
         return step
 
     # ---------------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ setup); `solve` sets up afresh every time.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import piqp
@@ -436,6 +436,13 @@ class QPSolution:
     braked: list[int] = field(default_factory=list)
     clusters: int = 0
     error: str = ""
+
+    def in_team(self, robots: np.ndarray, n: int) -> "QPSolution":
+        """This solution of a sub-team's problem (robot k of it is robots[k] of a team of n) in
+        the team's indices: u (n, 2), zero for the robots not solved for; braked renumbered."""
+        u = np.zeros((n, 2))
+        u[robots] = self.u
+        return replace(self, u=u, braked=[int(robots[i]) for i in self.braked])
 
 
 _STATUS = {

@@ -225,7 +225,7 @@ def _take(rows: Rows, mask: np.ndarray) -> Rows:
 SPLITS = ("half", "nominal")
 
 
-def cut_share(rows: Rows, side: int, u_nom: np.ndarray | None = None) -> Rows:
+def cut_share(rows: Rows, side: int, u_nom: np.ndarray | None = None, fixed: np.ndarray | None = None) -> Rows:
     """The share of pair rows a_i . u_i + a_j . u_j >= b (<= upper) kept by the robot on `side`
     (0: i, 1: j) when the other robot is in another shard; slack and weight kept. The two
     sides' shares add up to the row, so any u_i, u_j meeting both meet it.
@@ -243,9 +243,15 @@ def cut_share(rows: Rows, side: int, u_nom: np.ndarray | None = None) -> Rows:
     the joint's do (without it a robot fleeing its neighbour's nominal was asked to move away
     at all costs: measured, a shard took slack where the joint took none). Both shards must be
     given the same u_nom of the pair (the neighbour's stamped nominal). A two-sided row is
-    split the same way on each bound (the clip on each bound's own sign)."""
+    split the same way on each bound (the clip on each bound's own sign).
+
+    fixed: (N,) bool, robots whose velocity is fixed at zero (stale, or uncommanded: their
+    shard is gone): a row coupling us with one is ours whole (its term is zero, as in the
+    joint problem, where such a robot's bounds are zero), never a share it cannot keep."""
+    whole = np.zeros(len(rows), bool) if fixed is None else np.asarray(fixed, bool)[rows.j if side == 0 else rows.i]
     if u_nom is None:
-        return share(rows, side, HALF)  # rows.py: the one share rule (the local layer's too)
+        # rows.py: the one share rule (the local layer's too); the whole row where the partner is fixed
+        return share(rows, side, HALF if not whole.any() else np.where(np.asarray(fixed, bool), 1.0, HALF))
     u_nom = np.asarray(u_nom, dtype=float)
     ti = np.einsum("ij,ij->i", rows.coef_i, u_nom[rows.i])
     tj = np.einsum("ij,ij->i", rows.coef_j, u_nom[rows.j])
@@ -257,7 +263,7 @@ def cut_share(rows: Rows, side: int, u_nom: np.ndarray | None = None) -> Rows:
         finite = np.isfinite(bound)
         b = np.where(finite, bound, 0.0)
         bi = np.clip(ti - wi * (ti + tj - b), np.minimum(b, 0.0), np.maximum(b, 0.0))
-        return np.where(finite, bi if side == 0 else b - bi, bound)
+        return np.where(finite & ~whole, bi if side == 0 else b - bi, bound)
 
     me = rows.i if side == 0 else rows.j
     coef = rows.coef_i if side == 0 else rows.coef_j
@@ -271,14 +277,15 @@ def _renumber(rows: Rows, local: np.ndarray) -> Rows:
     return replace(rows, i=local[rows.i], j=j)
 
 
-def shard_rows(rows: list[Rows], owner: np.ndarray, shard: int,
-               u_nom: np.ndarray | None = None) -> tuple[np.ndarray, list[Rows], int, int]:
+def shard_rows(rows: list[Rows], owner: np.ndarray, shard: int, u_nom: np.ndarray | None = None,
+               fixed: np.ndarray | None = None) -> tuple[np.ndarray, list[Rows], int, int]:
     """Shard `shard`'s rows of a tick's joint rows (`qp.Rows`, global robot indices), with the
     robots' shards owner (N,) int: (its robots ascending, its rows in local indices, rows
     shared across the cut, rows kept whole). Group by group, in the joint order: the rows all
     inside the shard, then the shares of the rows whose i is inside, then of those whose j
     is; rows with no robot in the shard are not this shard's. u_nom: (N, 2) m/s for the
-    "nominal" split of `cut_share` (None: "half")."""
+    "nominal" split of `cut_share` (None: "half"); fixed: (N,) bool, robots held at zero
+    (`cut_share`)."""
     owner = np.asarray(owner, dtype=np.int64)
     mine = owner == shard
     robots = np.flatnonzero(mine)
@@ -299,7 +306,7 @@ def shard_rows(rows: list[Rows], owner: np.ndarray, shard: int,
         parts = [(_take(r, whole), None), (_take(r, in_i & ~in_j), 0), (_take(r, ~in_i & pair & in_j), 1)]
         for part, side in parts:
             if len(part):
-                out.append(_renumber(part if side is None else cut_share(part, side, u_nom), local))
+                out.append(_renumber(part if side is None else cut_share(part, side, u_nom, fixed), local))
                 if side is None:
                     inside += len(part)
                 else:
@@ -308,13 +315,13 @@ def shard_rows(rows: list[Rows], owner: np.ndarray, shard: int,
 
 
 def shard_problem(u_nom: np.ndarray, rows: list[Rows], x_l: np.ndarray, x_u: np.ndarray, owner: np.ndarray,
-                  shard: int, split: str = "half") -> ShardProblem:
+                  shard: int, split: str = "half", fixed: np.ndarray | None = None) -> ShardProblem:
     """Shard `shard`'s part of one tick: u_nom, x_l, x_u (N, 2) m/s of the whole team, the
     joint rows, the robots' shards owner (N,), how rows across the cut are split (`SPLITS`,
-    `cut_share`). Its QP is `QPAssembler.build(sp.u_nom, sp.rows, sp.x_l, sp.x_u, slack_weight)`."""
+    `cut_share`), fixed (N,) bool the robots held at zero (their rows are ours whole). Its QP is `QPAssembler.build(sp.u_nom, sp.rows, sp.x_l, sp.x_u, slack_weight)`."""
     if split not in SPLITS:
         raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
-    robots, shard_r, cut, inside = shard_rows(rows, owner, shard, u_nom if split == "nominal" else None)
+    robots, shard_r, cut, inside = shard_rows(rows, owner, shard, u_nom if split == "nominal" else None, fixed)
     pick = lambda a: np.asarray(a, dtype=float).reshape(-1, 2)[robots]  # noqa: E731
     return ShardProblem(int(shard), robots, shard_r, pick(u_nom), pick(x_l), pick(x_u), cut, inside)
 

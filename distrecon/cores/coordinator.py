@@ -31,6 +31,14 @@ QP plans from where the robot will be when the new command acts:
 
 With `hold.release = "exchange"`, a connected edge is released once both of its agents have
 reported, since it connected, that they are in sync with each other.
+
+Shards (`shard`: a cores.sharding.ShardRole, M > 1): the core still knows every robot, but
+commands only its own. The scheduling shard decides a tick first (`decide`: the schedule and
+the partition, control.shards, from the poses it plans from) and publishes the Schedule; every
+other shard takes it (`follow`). `step` then solves the shard's robots (exactly among
+themselves, with a share of every row across the cut) and returns their commands, plans and
+the shard's status on coord/shard/<i>/status (cores.sharding.merge_statuses makes the team's).
+Robots whose shard is gone (`uncommanded`) are planned around as stale: nobody commands them.
 """
 
 from __future__ import annotations
@@ -40,9 +48,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from distrecon.control.controller import Controller
+from distrecon.control import shards
+from distrecon.control.controller import Controller, EdgeReport
 from distrecon.control.scheduler import ACTIVE
 from distrecon.control.unicycle import advance_team, control_points
+from distrecon.cores.sharding import ShardRole
 from distrecon.protocol import keys, schemas
 from distrecon.stats import RollingWindows
 from distrecon.world.model import World
@@ -71,8 +81,9 @@ class Plan:
 
 
 class CoordinatorCore:
-    def __init__(self, world: World, policy: Policy | None = None):
+    def __init__(self, world: World, policy: Policy | None = None, shard: ShardRole | None = None):
         self.world = world
+        self.shard = shard if shard is not None and shard.m > 1 else None  # M = 1: today's coordinator
         self.policy = policy or world.reconnection.policy
         self.ctrl = Controller(world, self.policy)
         n = world.n
@@ -106,6 +117,13 @@ class CoordinatorCore:
         self.lost = np.zeros(n, bool)  # stale for longer than reconnection.lost_after (stale_and_missing)
         self._aged_seq = np.full(n, -1)
         self.instance: float | None = None  # the run's epoch its commands belong to (realtime, once known)
+        self.uncommanded = np.zeros(n, bool)  # robots whose shard is gone: nobody commands them
+        self.decided: tuple[int, list] | None = None  # (tick, events) of the schedule in force
+        self.part = None  # the scheduling shard's partition (control.shards.Partition)
+        self.owner = np.zeros(n, np.int64)  # each robot's shard at the tick decided
+        if self.shard is not None:
+            self.part = shards.partition(control_points(self.poses, self.ctrl.l_robot)[:, :2], self.shard.m)
+            self.owner = np.asarray(self.part.owner)
 
     # --- inputs: each returns False for a message too old to use ------------------------------
     def on_state(self, msg: dict, received: float, judged: bool = False) -> bool:
@@ -319,8 +337,13 @@ class CoordinatorCore:
         # a stale robot is planned around at its last state (its disc grows from there), not where
         # a prediction through commands it may never have received would put it
         poses = self.poses if poses is None else np.where(fresh[:, None], poses, self.poses)
+        sharded = {}
+        if self.shard is not None:
+            decided = self.decided[1] if self.decided is not None and self.decided[0] == k else None
+            sharded = dict(decided=[] if decided is None and not self.shard.scheduling else decided,
+                           owner=self.owner, shard=self.shard.index, split=self.shard.split)
         step = self.ctrl.step(t, poses, u_nom, stale_age, released=released, delay=delay, margin=margin,
-                              speed_scale=scale, lost=self.lost)
+                              speed_scale=scale, lost=self.lost, **sharded)
         self.sent[k], self.sent_stamp[k], self.sent_valid[k] = step.commands.copy(), float(t), valid_until
         moves = np.any(step.commands != 0.0, axis=1)
         self.moving_until[moves] = np.maximum(self.moving_until[moves], valid_until[moves])
@@ -328,22 +351,28 @@ class CoordinatorCore:
             del self.sent[old], self.sent_stamp[old], self.sent_valid[old]
         out = []
         commands, valid = step.commands.tolist(), valid_until.tolist()  # floats in one call, not 3 N
-        for i, rid in enumerate(self.world.ids):
-            out.append((keys.cmd(rid), schemas.command(rid, k, t, self.modes[i], commands[i], k,
-                                                       valid_until=valid[i], instance=self.instance)))
+        ids = self.world.ids
+        mine = range(self.world.n) if self.shard is None else step.shard["robots"].tolist()
+        index = None if self.shard is None else self.shard.index
+        for i in mine:
+            out.append((keys.cmd(ids[i]), schemas.command(ids[i], k, t, self.modes[i], commands[i], k,
+                                                          valid_until=valid[i], instance=self.instance, shard=index)))
         if self.world.local.enabled:
-            out.extend(self.plans(k, t, poses))
-        out.append((keys.status(), schemas.coord_status(
-            k, t, k, str(self.policy), self.ctrl.scheduler.window, u_nom, step, self.world.ids,
+            out.extend(self.plans(k, t, poses, None if self.shard is None else set(mine)))
+        record = None if self.shard is None else {
+            "index": index, "m": self.shard.m, "robots": [ids[i] for i in mine], "cut": step.shard["cut"],
+            "share_slack": step.shard["share_slack"]}
+        out.append((keys.status() if self.shard is None else keys.shard_status(index), schemas.coord_status(
+            k, t, k, str(self.policy), self.ctrl.scheduler.window, u_nom, step, ids,
             stale=np.flatnonzero(stale_age > 0).tolist(), missing_nominal=np.flatnonzero(missing).tolist(),
-            prediction=prediction)))
+            prediction=prediction, shard=record)))
         self.tick, self.answer, self.last_step = k, out, step
         return out
 
-    def plans(self, k: int, t: float, poses: np.ndarray) -> list[tuple[str, dict]]:
+    def plans(self, k: int, t: float, poses: np.ndarray, robots: set[int] | None = None) -> list[tuple[str, dict]]:
         """The Plan messages of tick k (the local layer): robot i's active reconnections, with
         each partner's control point as planned from (poses (N, 3)), sent when they change and
-        once every PLAN_PERIOD s while there are any."""
+        once every PLAN_PERIOD s while there are any; robots: only these (a shard's; None: all)."""
         points = control_points(np.asarray(poses, dtype=float), self.ctrl.l_robot)
         active: dict[int, list] = {i: [] for i in range(self.world.n)}
         for e in self.ctrl.scheduler.edges:
@@ -354,6 +383,8 @@ class CoordinatorCore:
         out = []
         ids = self.world.ids
         for i, edges in active.items():
+            if robots is not None and i not in robots:
+                continue
             key = tuple(sorted((j, tau) for j, tau, _ in edges))
             last = self._plan_sent.get(i)
             if last is not None and last[0] == key and (not key or t - last[1] < PLAN_PERIOD - 1e-9):
@@ -364,6 +395,46 @@ class CoordinatorCore:
             out.append((keys.plan(ids[i]), schemas.plan(ids[i], k, t, [(ids[j], tau, tp, points[j])
                                                                         for j, tau, tp in edges])))
         return out
+
+    # --- shards -------------------------------------------------------------------------------
+    def decide(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray,
+               poses: np.ndarray | None = None) -> tuple[str, dict]:
+        """The scheduling shard's decisions of tick k at time t (s), taken before any shard
+        solves: the partition updated from the control points planned from (poses (N, 3),
+        default the last states; hysteresis, control.shards.update) and the scheduler advanced
+        (`Controller.decide`, with step's inputs). Returns the Schedule to publish; `step(k,
+        ...)` then solves on it."""
+        poses = self.poses if poses is None else np.where((stale_age == 0)[:, None], poses, self.poses)
+        self.part = shards.update(self.part, control_points(poses, self.ctrl.l_robot)[:, :2], t)
+        self.owner = np.asarray(self.part.owner)
+        u_nom = np.where(missing[:, None], 0.0, self.u_nom)
+        released = self.released() if self.world.reconnection.hold.release == "exchange" else None
+        events = self.ctrl.decide(t, poses, u_nom, stale_age, released=released, lost=self.lost)
+        self.decided = (k, events)
+        sched = self.ctrl.scheduler
+        h = self.ctrl._edges_now(poses, u_nom, stale_age > 0)[2].tolist()
+        edges = [EdgeReport(e.edge, e.state, h[j], float(e.weight), tau=e.tau, tp=e.tp, connected_at=e.connected_at)
+                 for j, e in enumerate(sched.edges)]
+        return keys.schedule(), schemas.schedule(k, t, k, sched.window, edges, events, self.owner, self.shard.m,
+                                                 self.world.ids)
+
+    def follow(self, msg: dict) -> int:
+        """Take the scheduling shard's Schedule (a shard that does not schedule): the window,
+        the edges' states and the robots' shards of its tick, which is returned."""
+        self.ctrl.scheduler.restore(msg["window"], msg["edges"], self.world.ids)
+        self.owner = np.asarray(msg["owner"], np.int64)
+        self.decided = (msg["tick"], [])
+        return msg["tick"]
+
+    def with_uncommanded(self, stale_age: np.ndarray, state_age: np.ndarray) -> np.ndarray:
+        """stale_age with the robots nobody commands (`uncommanded`: their shard is gone) made
+        stale: planned around where they may have gone (their state's age and the downlink's
+        delay at their speed bound), held at zero in our QP, their rows with ours ours whole."""
+        if not self.uncommanded.any():
+            return stale_age
+        down = self.downlink(np.maximum(state_age, 0.0))[0]
+        reach = np.maximum(np.maximum(state_age, 0.0) + down, 1e-3)
+        return np.where(self.uncommanded, np.maximum(stale_age, reach), stale_age)
 
     def stale_and_missing(self, state_age: np.ndarray, nominal_age: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(stale_age for Controller.step, missing nominal mask): a state is stale, and a nominal

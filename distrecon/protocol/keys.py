@@ -8,7 +8,9 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
     robot/<id>/nominal    Nominal        agent <id>
     robot/<id>/local      LocalCommand   agent <id>, to its own robot: its local safety layer
     robot/<id>/plan       Plan           coordinator, to agent <id>: its active reconnections (local layer)
-    coord/status          CoordStatus    coordinator
+    coord/status          CoordStatus    coordinator (sharded: the scheduling shard's merge of the shards')
+    coord/schedule        Schedule       the scheduling shard (sharded runs): a tick's decisions
+    coord/shard/<i>/status  CoordStatus  shard i (sharded runs): its own robots' part of a tick
     run/end               RunEnd         world (or every robot bridge), once its run is over
     run/start             RunStart       world (realtime): the run's epoch, before its first states
     recorder/last         queryable: the newest states and status, to resume from
@@ -68,6 +70,16 @@ def nominal(robot: str) -> str:
 
 def status() -> str:
     return "coord/status"
+
+
+def schedule() -> str:
+    """The scheduling shard's decisions (sharded runs), which every shard and the world follow."""
+    return "coord/schedule"
+
+
+def shard_status(shard: int) -> str:
+    """Shard `shard`'s status of a tick (sharded runs), merged into coord/status."""
+    return f"coord/shard/{int(shard)}/status"
 
 
 def recorder_last() -> str:
@@ -265,6 +277,10 @@ def kind(relative_key: str) -> tuple[str, str | None]:
         return parts[2], parts[1]
     if relative_key == status():
         return "status", None
+    if relative_key == schedule():
+        return "schedule", None
+    if len(parts) == 4 and parts[0] == "coord" and parts[1] == "shard" and parts[3] == "status" and parts[2].isdigit():
+        return "shard_status", parts[2]
     if relative_key == run_end():
         return "end", None
     if relative_key == run_start():
@@ -275,7 +291,7 @@ def kind(relative_key: str) -> tuple[str, str | None]:
 
 
 KINDS = ("state", "cmd", "local", "plan", "nominal", "exchange", "inventory", "beacon", "bundle", "mesh", "status", "end", "start",
-         "node_status", "tick")
+         "node_status", "tick", "schedule", "shard_status")
 # kinds whose key names the robot that must have sent the message (the sender, for mesh keys)
 ROBOT_KINDS = ("state", "nominal", "cmd", "local", "plan", "exchange", "inventory", "beacon", "bundle", "mesh")
 

@@ -10,6 +10,9 @@ serve). SI units, world frame, yaw in rad.
                            heard), RunStart (realtime: the run's t = 0 on the wall clock), RunEnd
     coordinator -> world   Command; -> agents: Plan (the local layer); -> all: CoordStatus (a tick's
                            decisions: u_nom, u, QP stats, edges, events)
+    shards (M > 1)         Schedule (the scheduling shard's decisions of a tick: window, edges,
+                           events, the robots' shards), per shard a CoordStatus of its own robots on
+                           coord/shard/<i>/status; the scheduling shard's merge is coord/status
     agent -> coordinator   Nominal, Exchange (per peer, in sync or not); -> world: LocalCommand;
                            mesh: Beacon (holdings), Bundle (data items), Inventory
     channel -> all         ChannelTick (a lockstep tick delivered, one direction), Batch (items
@@ -53,6 +56,7 @@ COMMAND = "distrecon.Command/1"
 LOCAL_COMMAND = "distrecon.LocalCommand/1"
 PLAN = "distrecon.Plan/1"
 COORD_STATUS = "distrecon.CoordStatus/1"
+SCHEDULE = "distrecon.Schedule/1"
 TRACE_META = "distrecon.TraceMeta/1"
 NODE_STATUS = "distrecon.NodeStatus/1"
 RUN_END = "distrecon.RunEnd/1"
@@ -188,6 +192,14 @@ def _structs(lim: Limits) -> dict[str, type]:
         ("deadline", Optional[secs], None), ("required", Optional[bounded(pair, edges)], None), ("lost", Optional[ids], None),
         ("h", maybe, None), ("tp", maybe, None), ("weight", maybe, None), ("forced", Optional[bool], None),
         ("beyond_reach", Optional[bool], None), ("by", Optional[text(64)], None), ("triggered", Optional[bool], None)])
+    shard = struct("Shard", [  # a shard's part of a tick (control.shards), or the merge's
+        ("index", doc(integer(-1, lim.max_list), "the shard (-1: the merge of every shard's status)")),
+        ("m", doc(integer(1, lim.max_list), "shards in the run")),
+        ("robots", doc(ids, "the robots it commanded (the merge: of the shards whose status came)")),
+        ("cut", doc(integer(0, 2**40), "rows shared across the cut (its shares)")),
+        ("share_slack", doc(num(ge=0.0), "slack its shares of reconnection and hold rows took, row units")),
+        ("missing", doc(Optional[bounded(integer(0, lim.max_list))], "the merge: shards whose status did not come"),
+         None)])
     prediction = struct("Prediction", [
         ("horizon_max", doc(num(), "s")), ("margin_max", doc(num(), "m")),
         ("slowed", doc(ids, "robots whose speed is scaled down")), ("down_ms", doc(per_robot(num()), "per robot"))])
@@ -206,7 +218,9 @@ def _structs(lim: Limits) -> dict[str, type]:
         COMMAND: [("mode", mode), ("v", u2), ("tick", seq),
                   ("valid_until", doc(Optional[num(t)], "run time after which it must not act, s"), None),
                   ("instance", doc(Optional[Annotated[float, Meta(gt=0.0, lt=1e10)]],
-                                   "the run instance (its epoch, UNIX s): a world serving another refuses it"), None)],
+                                   "the run instance (its epoch, UNIX s): a world serving another refuses it"), None),
+                  ("shard", doc(Optional[integer(0, lim.max_list)], "the coordinator shard that sent it (sharded runs: "
+                                                                     "a world refuses one not owning the robot)"), None)],
         LOCAL_COMMAND: [("mode", mode), ("v", u2), ("tick", seq),
                         ("valid_until", doc(num(t), "run time after which it must not act, s")),
                         ("status", doc(text(64), "the local QP's status")),
@@ -220,7 +234,11 @@ def _structs(lim: Limits) -> dict[str, type]:
                        ("events", bounded(event, events)),
                        ("stale", doc(ids, "robots planned around without a fresh state"), []),
                        ("missing_nominal", doc(ids, "robots with no nominal"), []),
-                       ("prediction", Optional[prediction], None)],
+                       ("prediction", Optional[prediction], None), ("shard", Optional[shard], None)],
+        SCHEDULE: [("tick", seq), ("window", Optional[window]), ("edges", bounded(edge, edges)),
+                   ("events", bounded(event, events)),
+                   ("owner", doc(per_robot(integer(0, lim.max_list)), "each robot's shard at this tick")),
+                   ("m", doc(integer(1, lim.max_list), "shards in the run"))],
         TRACE_META: [("world_text", text_file), ("world_source", text()),
                      ("overrides", doc(Annotated[dict[text(), Any], Meta(max_length=1000)], "dotted world keys")),
                      ("created", doc(Optional[Annotated[float, Meta(gt=0.0, lt=1e11)]], "the run's wall-clock start, "
@@ -359,9 +377,9 @@ def nominal(robot: str, seq: int, stamp: float, u, target) -> dict:
 
 
 def command(robot: str, seq: int, stamp: float, mode: str, v, tick: int, valid_until: float | None = None,
-            instance: float | None = None) -> dict:
+            instance: float | None = None, shard: int | None = None) -> dict:
     return message(COMMAND, header(robot, seq, stamp), mode=mode, v=v, tick=tick, valid_until=valid_until,
-                   instance=instance)
+                   instance=instance, shard=shard)
 
 
 def local_command(robot: str, seq: int, stamp: float, mode: str, v, valid_until: float, status: str,
@@ -423,28 +441,54 @@ def _finite_or_none(x: float):
     return float(x) if math.isfinite(x) else None
 
 
-def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, step, ids,
-                 stale=(), missing_nominal=(), prediction: dict | None = None) -> dict:
-    """The coordinator's record of one tick. `step` is a controller.ControlStep, `window` a
-    scheduler.WindowInfo or None, ids the robot ids in world order (edges are named by id).
-    prediction (realtime): {horizon_max, margin_max (s, m), slowed: ids, down_ms: per robot}."""
+def window_record(window) -> dict | None:
+    """A scheduler.WindowInfo (or None) as CoordStatus and Schedule carry it."""
+    return None if window is None else {"index": window.index, "start": window.start,
+                                        "t_max_trigger": window.t_max_trigger, "deadline": window.deadline}
+
+
+def event_records(events, ids) -> list[dict]:
+    """Scheduler events (edges by robot index) as messages carry them (by robot id)."""
 
     def pair(e):
         return [ids[e[0]], ids[e[1]]]
 
-    events = []
-    for ev in step.events:
+    out = []
+    for ev in events:
         ev = dict(ev)
         if "edge" in ev:
             ev["edge"] = pair(ev["edge"])
         if "required" in ev:  # window_start with replan = "window"
             ev["required"] = [pair(e) for e in ev["required"]]
             ev["lost"] = [ids[i] for i in ev.get("lost", [])]
-        events.append({k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in ev.items()})
+        out.append({k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in ev.items()})
+    return out
+
+
+def schedule(seq: int, stamp: float, tick: int, window, edges, events, owner, m: int, ids) -> dict:
+    """The scheduling shard's decisions of tick `tick` (sharded runs), which every shard applies:
+    the window (scheduler.WindowInfo or None), each union edge's state (controller.EdgeReport
+    list), the scheduler's events, owner (N,) each robot's shard at this tick, m shards."""
+    return message(SCHEDULE, header("coordinator", seq, stamp), tick=tick, window=window_record(window),
+                   edges=[{"edge": [ids[e.edge[0]], ids[e.edge[1]]], "state": e.state, "h": e.h,
+                           "weight": _finite_or_none(e.weight), "tau": e.tau, "tp": e.tp,
+                           "connected_at": e.connected_at} for e in edges],
+                   events=event_records(events, ids), owner=owner, m=m)
+
+
+def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, step, ids,
+                 stale=(), missing_nominal=(), prediction: dict | None = None, shard: dict | None = None,
+                 sender: str = "coordinator") -> dict:
+    """The coordinator's record of one tick. `step` is a controller.ControlStep, `window` a
+    scheduler.WindowInfo or None, ids the robot ids in world order (edges are named by id).
+    prediction (realtime): {horizon_max, margin_max (s, m), slowed: ids, down_ms: per robot}.
+    shard (sharded runs): {index, m, robots, cut, share_slack} of the shard that sent it."""
+
+    def pair(e):
+        return [ids[e[0]], ids[e[1]]]
+
     return message(
-        COORD_STATUS, header("coordinator", seq, stamp), tick=tick, policy=policy,
-        window=None if window is None else {"index": window.index, "start": window.start,
-                                            "t_max_trigger": window.t_max_trigger, "deadline": window.deadline},
+        COORD_STATUS, header(sender, seq, stamp), tick=tick, policy=policy, window=window_record(window),
         u_nom=u_nom, u=step.u,
         qp={"status": step.status, "fallback": step.fallback, "solve_ms": step.solve_ms,
             "assemble_ms": step.assemble_ms, "rows": step.rows, "slack_total": step.slack_total,
@@ -453,8 +497,9 @@ def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, 
         edges=[{"edge": pair(e.edge), "state": e.state, "h": e.h, "weight": _finite_or_none(e.weight), "slack": e.slack,
                 "hold_slack": e.hold_slack, "tau": e.tau, "tp": e.tp, "connected_at": e.connected_at}
                for e in step.edges],
-        hold_edges=[pair(e) for e in step.hold_edges], events=events, stale=[ids[i] for i in stale],
-        missing_nominal=[ids[i] for i in missing_nominal], prediction=prediction)
+        hold_edges=[pair(e) for e in step.hold_edges], events=event_records(step.events, ids),
+        stale=[ids[i] for i in stale], missing_nominal=[ids[i] for i in missing_nominal], prediction=prediction,
+        shard=shard)
 
 
 def _scalar(obj):
@@ -543,7 +588,7 @@ _Named = defstruct("Named", [("schema", str)])  # any map with a schema name; th
 _NAMED = msgspec.msgpack.Decoder(_Named)
 # the schema every kind of key carries (protocol.keys.kind); mesh deliveries carry either of two
 SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "local": (LOCAL_COMMAND,), "plan": (PLAN,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
-                  "end": (RUN_END,), "start": (RUN_START,), "node_status": (NODE_STATUS,), "exchange": (EXCHANGE,),
+                  "shard_status": (COORD_STATUS,), "schedule": (SCHEDULE,), "end": (RUN_END,), "start": (RUN_START,), "node_status": (NODE_STATUS,), "exchange": (EXCHANGE,),
                   "inventory": (INVENTORY,), "beacon": (BEACON,), "bundle": (BUNDLE,), "mesh": (BEACON, BUNDLE),
                   "tick": (CHANNEL_TICK,)}
 
