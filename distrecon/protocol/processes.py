@@ -35,6 +35,17 @@ RUN_OWNERS = (WORLD, RECORDER)
 OPTIONAL = (WORLD, CHANNEL, AGENTS)
 
 
+def coordinator_name(index: int = 0, m: int = 1) -> str:
+    """The process name of coordinator shard `index` of `m`: "coordinator" for one (today's
+    coordinator), coordinator/<index> for m > 1 (docs/design.md, section 8)."""
+    return COORDINATOR if m == 1 else f"{COORDINATOR}/{index}"
+
+
+def coordinator_names(m: int = 1) -> list[str]:
+    """The process names of a run's m coordinator shards, in shard order."""
+    return [coordinator_name(i, m) for i in range(m)]
+
+
 def agent_name(robot: str) -> str:
     """The liveliness name of robot `robot`'s agent."""
     return f"agent/{robot}"
