@@ -129,5 +129,5 @@ def merge_statuses(statuses: dict[int, dict], m: int, ids, seq: int, stamp: floa
         stale=world_order(stale), missing_nominal=world_order(missing_nominal),
         prediction={"horizon_max": horizon, "margin_max": margin, "slowed": world_order(set(slowed)),
                     "down_ms": down} if predicted else None,
-        shard={"index": -1, "m": m, "robots": by_id, "cut": cut, "share_slack": share_slack,
-               "missing": [k for k in range(m) if k not in statuses] or None})
+        shard=dict({"index": -1, "m": m, "robots": by_id, "cut": cut, "share_slack": share_slack},
+                   **({"missing": gone} if (gone := [k for k in range(m) if k not in statuses]) else {})))

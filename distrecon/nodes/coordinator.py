@@ -30,6 +30,17 @@ world tick and publishes one `robot/<id>/cmd` per robot and a `coord/status` rec
 Stale robots (state older than `runtime.state_timeout`) stay in the QP at their last known
 position, grown by how far they could have moved, commanded zero; missing nominals are zero.
 Both are counted and named in the status record.
+
+Shards (`--shard I/M`, M > 1, runtime.aux = "direct"; docs/design.md, section 8): every shard
+hears every robot and commands its own. Shard 0 schedules: each tick it decides (the schedule
+and the robots' shards, `CoordinatorCore.decide`) and publishes the Schedule before it solves;
+it merges every shard's status of the tick (coord/shard/<i>/status) into coord/status once all
+live shards' are in (in realtime, at the latest two ticks later, with the missing named). A
+shard other than 0 computes a tick when its Schedule is in (lockstep: with the tick's states
+and nominals; realtime: with the newest states it has), and on its own readiness with the last
+schedule while shard 0 is gone. Robots of a shard that is gone (its liveliness) are nobody's:
+the others plan around them as stale and keep every row with them whole; the world's watchdog
+or the local layer takes them, and their shard takes them back when it returns.
 """
 
 from __future__ import annotations
@@ -43,6 +54,7 @@ import numpy as np
 
 from distrecon.cores.coordinator import CoordinatorCore
 from distrecon.cores import ticks
+from distrecon.cores.sharding import SCHEDULING, ShardRole, merge_statuses
 from distrecon.cores.ticks import CLOCK_TOLERANCE
 from distrecon.nodes.base import LATEST_VALUE, Clock, Node
 from distrecon.protocol import keys, processes, schemas
@@ -59,19 +71,24 @@ REFUSAL_LOG_PERIOD = 5.0  # s between log lines about refused states (each is co
 NOMINAL_WAIT = 2.0  # s of wall time a direct lockstep tick waits for a live agent's nominal
 JOIN_WAIT = 10.0  # s a lockstep coordinator waits at start for every agent to appear
 DRAIN_MAX = 5000  # messages a realtime coordinator takes in before it looks at the tick again
+SCHEDULES_KEPT = 8  # Schedules a shard keeps while it has not computed their ticks
+MERGE_LATE = 2  # ticks after which the scheduling shard merges a realtime tick without the shards missing
 
 
 class CoordinatorNode(Node):
     def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,
-                 batch_commands: bool = False):
-        super().__init__(world, bus, "coordinator", latest=LATEST_VALUE if clock.realtime else frozenset())
+                 batch_commands: bool = False, shard: ShardRole | None = None):
+        shard = shard if shard is not None and shard.m > 1 else None
+        name = processes.COORDINATOR if shard is None else processes.coordinator_name(shard.index, shard.m)
+        super().__init__(world, bus, name, latest=LATEST_VALUE if clock.realtime else frozenset())
+        self.shard = shard
         self.resume = resume
         # a tick's commands and status as one batch (the transport's, when its session batches):
         # only when every receiver of robot/<id>/cmd is a process of this run, i.e. the world is
         # its simulator (`up` says so); robot bridges get one command each
         self.batch_commands = batch_commands
         self.clock = clock
-        self.core = CoordinatorCore(world, policy)
+        self.core = CoordinatorCore(world, policy, shard)
         self.policy = self.core.policy
         self.channel = world.runtime.aux == "channel"
         self.last_tick = world.ticks - 1  # the final state needs no command
@@ -93,6 +110,10 @@ class CoordinatorNode(Node):
                 self.subscribe(pattern)
         self.subscribe(keys.run_end())
         self.subscribe(keys.run_start())
+        self.schedules: dict[int, dict] = {}  # a following shard: tick -> the Schedule not yet computed
+        self.pending: dict[int, dict[int, dict]] = {}  # the scheduling shard: tick -> shard -> its status
+        if shard is not None:
+            self.subscribe(keys.shard_status("*") if shard.scheduling else keys.schedule())
         self.epoch: float | None = None  # the run's t = 0 on the wall clock (realtime)
         self._epoch_asked = -float("inf")
         self._clock_warned = -float("inf")
@@ -132,6 +153,20 @@ class CoordinatorNode(Node):
                     self.count("ticks_republished")
                     self._send(self.core.answer)
                 self.closed_up = max(self.closed_up, marker["tick"])
+        elif kind == "schedule" and self.shard is not None:
+            msg = self.decode(key, payload, schemas.SCHEDULE)
+            if msg is not None and self._valid_schedule(msg):
+                self.schedules[msg["tick"]] = msg
+                while len(self.schedules) > SCHEDULES_KEPT:
+                    self.schedules.pop(min(self.schedules))
+        elif kind == "shard_status" and self.shard is not None:
+            msg = self.decode(key, payload, schemas.COORD_STATUS)
+            record = None if msg is None else msg.get("shard")
+            if record is None or record["index"] != int(keys.kind(key)[1]) or record["m"] != self.shard.m:
+                self.count("rejected.shard_status")
+            elif msg["tick"] > self.core.tick - 10 * MERGE_LATE:
+                self.pending.setdefault(msg["tick"], {})[record["index"]] = msg
+                self._merge()
         elif kind == "end":
             self.ended = self.decode(key, payload, schemas.RUN_END) is not None
         elif kind == "start":
@@ -184,11 +219,78 @@ class CoordinatorNode(Node):
             return (self.core.tick + 1) * self.world.control.dt
         return None if self.epoch is None else time.time() - self.epoch
 
+    # --- shards -------------------------------------------------------------------------------
+    def _valid_schedule(self, msg: dict) -> bool:
+        """A Schedule this shard can follow: of this run's number of shards, every owner one of
+        them, not older than the tick computed (else refused and counted)."""
+        if msg["m"] != self.shard.m or max(msg["owner"]) >= self.shard.m:
+            self.count("rejected.schedule_shards")
+            return False
+        if msg["tick"] <= self.core.tick:
+            self.count("rejected.schedule_old")
+            return False
+        return True
+
+    def _gone(self) -> set[int]:
+        """The shards whose liveliness is not up (this one is)."""
+        m = self.shard.m
+        return {j for j in range(m) if j != self.shard.index and processes.coordinator_name(j, m) not in self.alive}
+
+    def _merge(self, late: bool = False) -> None:
+        """The scheduling shard: publish coord/status for every pending tick whose live shards'
+        statuses are all in (late: also for ticks MERGE_LATE behind the one computed, with what
+        came). Ticks go out in order."""
+        gone = self._gone()
+        for k in sorted(self.pending):
+            got = self.pending[k]
+            due = late and k <= self.core.tick - MERGE_LATE
+            if SCHEDULING not in got or not (due or all(j in got or j in gone for j in range(self.shard.m))):
+                if SCHEDULING not in got and k < self.core.tick - 10 * MERGE_LATE:
+                    del self.pending[k]  # a tick this shard never computed: nothing to merge into
+                    continue
+                break
+            del self.pending[k]
+            if len(got) < self.shard.m:
+                self.count("merged_without_shards")
+            self.publish(keys.status(), merge_statuses(got, self.shard.m, self.world.ids, k, got[SCHEDULING]["header"]["stamp"]))
+
+    def _follow_due(self) -> int | None:
+        """A following shard: the newest tick whose Schedule is in and not yet computed."""
+        due = [k for k in self.schedules if k > self.core.tick]
+        return max(due) if due else None
+
+    def _shard_inputs(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses) -> np.ndarray:
+        """Before a shard's tick k at run time t: the robots of gone shards made stale
+        (`CoordinatorCore.with_uncommanded`); the scheduling shard decides and publishes the
+        Schedule, a following shard takes tick k's (or keeps the last). Returns stale_age."""
+        core = self.core
+        gone = self._gone()
+        was = core.uncommanded
+        core.uncommanded = np.isin(core.owner, sorted(gone)) if gone else np.zeros(self.world.n, bool)
+        for j in sorted({int(x) for x in core.owner[core.uncommanded & ~was]}):
+            log.warning("coordinator shard %d: shard %d is gone; planning around its robots as stale", self.shard.index, j)
+        known = core.state_seq >= 0
+        state_age = np.where(known, np.maximum(0.0, t - core.state_stamp), 0.0)
+        stale_age = core.with_uncommanded(stale_age, state_age)
+        if self.shard.scheduling:
+            self.publish(*core.decide(k, t, stale_age, missing, poses))
+        else:
+            schedule = self.schedules.pop(k, None)
+            for old in [j for j in self.schedules if j < k]:
+                del self.schedules[old]
+            if schedule is not None:
+                core.follow(schedule)
+            else:
+                self.count("ticks_without_schedule")
+        return stale_age
+
     # --- the tick -----------------------------------------------------------------------------
     def compute(self, k: int, t: float, stale_age: np.ndarray, missing: np.ndarray, poses=None, delay=None,
                 plan=None) -> None:
         started = time.monotonic()
         first = self.first_rx.pop(k, None)
+        if self.shard is not None:
+            stale_age = self._shard_inputs(k, t, stale_age, missing, plan.poses if plan is not None else poses)
         out = self.core.step(k, t, stale_age, missing, poses, delay, plan)
         step = self.core.last_step
         if step.fallback:
@@ -210,6 +312,9 @@ class CoordinatorNode(Node):
             self.count("missing_nominal_ticks")
         self.count("ticks")
         self._send(out)
+        if self.shard is not None and self.shard.scheduling:
+            self.pending.setdefault(k, {})[SCHEDULING] = out[-1][1]
+            self._merge(late=self.clock.realtime)
         # where a tick's time goes: waiting for its inputs, then computing and publishing
         if first is not None:
             self.timing["wait"].append(started - first)
@@ -234,6 +339,9 @@ class CoordinatorNode(Node):
         k = self.core.tick + 1
         if not np.all(self.core.state_seq >= k):  # a state ahead (accepted: newest_possible) is in
             return False, np.zeros(self.world.n, bool)
+        if (self.shard is not None and not self.shard.scheduling and k not in self.schedules
+                and processes.coordinator_name(SCHEDULING, self.shard.m) in self.alive):
+            return False, np.zeros(self.world.n, bool)  # the scheduling shard's decisions first
         missing = self.core.nominal_seq != k
         if not missing.any():
             return True, missing
@@ -283,9 +391,9 @@ class CoordinatorNode(Node):
         if self.announce_after and not self.wait_for(self.announce_after):
             return False
         deadline = time.monotonic() + RIVAL_WAIT
-        while time.monotonic() < deadline and processes.COORDINATOR not in self.alive:
+        while time.monotonic() < deadline and self.name not in self.alive:
             self.next_event(0.05)
-        return processes.COORDINATOR in self.alive
+        return self.name in self.alive
 
     def run(self) -> int:
         if self._rival():
@@ -312,7 +420,8 @@ class CoordinatorNode(Node):
                 self.isolated(self.on_message, ev[1], ev[2])
             if self.clock.kind == "realtime":
                 self._drain()
-                self.realtime_step()
+                if not self._follow_step():
+                    self.realtime_step()
             elif self.channel:
                 k = self.core.tick + 1
                 if k <= self.last_tick and self.closed_up >= k:
@@ -335,9 +444,40 @@ class CoordinatorNode(Node):
                     self.compute(k, k * self.world.control.dt, np.zeros(self.world.n), missing)
                     complete_at = None
             self.publish_status(float(self.core.state_stamp.max()))
+        if self.shard is not None and self.shard.scheduling:
+            self._merge(late=True)
+            for k in sorted(self.pending):  # the last ticks: with what came
+                if SCHEDULING in self.pending[k]:
+                    self.count("merged_without_shards")
+                    self.publish(keys.status(), merge_statuses(self.pending[k], self.shard.m, self.world.ids, k,
+                                                               self.pending[k][SCHEDULING]["header"]["stamp"]))
+            self.pending.clear()
         self._timing_counters()
         self.publish_status(float(self.core.state_stamp.max()), final=True)
         return 0
+
+    def _follow_step(self) -> bool:
+        """Realtime, a following shard: compute the newest tick whose Schedule is in, with the
+        newest states. False when this shard decides its ticks itself (it schedules, or the
+        scheduling shard is gone): then `realtime_step`."""
+        if self.shard is None or self.shard.scheduling:
+            return False
+        if processes.coordinator_name(SCHEDULING, self.shard.m) not in self.alive:
+            return False
+        k = self._follow_due()
+        if k is None or k > self.last_tick:
+            return True
+        now = time.monotonic()
+        core = self.core
+        self._learn_epoch()
+        if self.epoch is None:
+            return True  # no run clock: the scheduling shard's tick cannot be planned for
+        run_now = time.time() - self.epoch
+        state_age, nominal_age = core.ages_by_stamp(run_now)
+        stale_age, missing = core.stale_and_missing(np.maximum(state_age, 0.0), nominal_age)
+        self.compute(k, run_now, stale_age, missing, plan=core.plan_realtime(run_now, fresh=stale_age == 0))
+        self._last_compute = now
+        return True
 
     def _drain(self) -> None:
         """Realtime: take in everything already waiting before deciding about a tick (at most
@@ -412,8 +552,8 @@ class CoordinatorNode(Node):
 
 
 def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,
-         announce_after=(), batch_commands: bool = False) -> int:
-    node = CoordinatorNode(world, bus, clock, policy, resume, batch_commands)
+         announce_after=(), batch_commands: bool = False, shard: ShardRole | None = None) -> int:
+    node = CoordinatorNode(world, bus, clock, policy, resume, batch_commands, shard)
     node.announce_after = list(announce_after)
     node.install_signal_handlers()
     return node.run()
