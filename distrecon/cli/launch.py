@@ -29,7 +29,7 @@ def cmd_up(args) -> int:
                             config_dir=Path(args.zenoh_config_dir) if args.zenoh_config_dir else None,
                             without=frozenset(args.without or ()))
         up = Up(world, args.world, out, args.clock, a.overrides(args), progress=a.progress(args),
-                topology=topology, run_id=args.run, faults=args.faults, live=args.live)
+                topology=topology, run_id=args.run, faults=args.faults, live=args.live, shards=args.shards)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     code = up.run()
@@ -72,7 +72,7 @@ def cmd_deploy(args) -> int:
                          run=args.run, install_dir=install_dir, command=args.command, ros_connect=args.ros_connect,
                          world_text=text, mtls=Path(args.mtls) if args.mtls else None, insecure=args.insecure,
                          agents_on_robots=args.agents_on_robots, ros_style=args.ros_style,
-                         ros_domain=args.ros_domain_id,
+                         ros_domain=args.ros_domain_id, shards=args.shards,
                          **({"dds_interfaces": tuple(args.dds_interface)} if args.dds_interface else {}),
                          **({"dds_peers": tuple(args.dds_peer)} if args.dds_peer else {}))
         written = dep.write(out)
@@ -139,6 +139,7 @@ def add(sub) -> None:
     p.add_argument("--live", nargs="?", type=a.port, const=8765, metavar="PORT",
                    help="serve the run's channels and 3D scene over the Foxglove WebSocket protocol on "
                         "127.0.0.1:PORT while it runs (default 8765; docs/visualisation.md)")
+    a.shards_flag(p)
     a.json_flag(p)
     p.set_defaults(func=cmd_up)
 
@@ -179,5 +180,6 @@ def add(sub) -> None:
                    help="--ros-style dds: where the robot's ROS 2 participants are, for unicast discovery: an IP "
                         "address of the interfaces' family, optionally with :port, no host names "
                         "(default 127.0.0.1; repeatable)")
+    a.shards_flag(p)
     a.json_flag(p)
     p.set_defaults(func=cmd_deploy)

@@ -92,7 +92,8 @@ def cmd_world(args) -> int:
     from distrecon.protocol import processes
 
     world, _ = a.load(args)
-    require = [] if args.no_wait else processes.world_waits_for(world) + list(args.require or [])
+    shards = _check_sharded(world, args.shards)
+    require = [] if args.no_wait else processes.world_waits_for(world, shards) + list(args.require or [])
     with _bus(args) as bus:
         return node.main(world, bus, _clock(args), require, gui=args.gui, resume=args.resume)
 
@@ -108,13 +109,37 @@ def cmd_agent(args) -> int:
                          gulp=args.gulp)
 
 
+def _check_sharded(world, shards: int) -> int:
+    """shards, if `world` runs with that many coordinator shards (launch.run.check_sharded:
+    UsageError in one line else)."""
+    from distrecon.launch.run import check_sharded
+
+    return check_sharded(world, shards)
+
+
+def _shard(world, text: str | None):
+    """--shard I/M as a ShardRole (None without it, or for 1/1: the one coordinator); a bad
+    value, an index out of range or more shards than robots is a UsageError in one line."""
+    from distrecon.cores.sharding import ShardRole
+
+    if text is None:
+        return None
+    try:
+        role = ShardRole.parse(text, world.n)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    _check_sharded(world, role.m)
+    return role if role.m > 1 else None
+
+
 def cmd_coordinator(args) -> int:
     from distrecon.nodes import coordinator as node
 
     world, _ = a.load(args)
+    shard = _shard(world, args.shard)
     with _bus(args) as bus:
         return node.main(world, bus, _clock(args), resume=args.resume, announce_after=args.announce_after or (),
-                         batch_commands=args.batch_commands)
+                         batch_commands=args.batch_commands, shard=shard)
 
 
 def cmd_recorder(args) -> int:
@@ -230,6 +255,9 @@ def add(sub) -> None:
                    help="also wait for this process before starting (e.g. recorder)")
     p.add_argument("--no-wait", action="store_true", help="start without waiting for the other processes")
     p.add_argument("--gui", action="store_true", help="show the PyBullet GUI (needs a display)")
+    p.add_argument("--shards", type=a.positive_int, default=1, metavar="M",
+                   help="wait for M coordinator shards, coordinator/0 ... (up --shards M sets it; default 1: "
+                        "the one coordinator)")
     p.add_argument("--resume", action="store_true", help="take up a run under way from the recorder's last states")
     a.override_flags(p)
     a.session_flags(p)
@@ -250,6 +278,10 @@ def add(sub) -> None:
     p.add_argument("--batch-commands", action="store_true",
                    help="with --batch: send a tick's commands as one batch, for a world process of this run "
                         "(up sets it when it runs the world; robot bridges get one command each)")
+    p.add_argument("--shard", metavar="I/M",
+                   help="be shard I of M coordinator shards (0 <= I < M <= the robots; M > 1 needs runtime.aux = "
+                        "direct): the sub-team's QP, shard 0 also the schedule (docs/design.md, section 8; up "
+                        "--shards M starts them)")
     _process_flags(p)
     p.set_defaults(func=cmd_coordinator)
 

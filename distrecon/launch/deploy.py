@@ -7,7 +7,7 @@ base station and on the robots, its client. The router is the one place that adm
 control on its ingress), so a robot's processes talk to the base station only through it.
 
 Each process has a user of its own, named like the process (`coordinator`, `agent-r1`,
-`bridge-r1`, ...), and <user>.json5 holds its session: the router's endpoint, its credentials,
+`bridge-r1`, ...; with `shards` = M > 1 a coordinator shard each, `coordinator-0` ...), and <user>.json5 holds its session: the router's endpoint, its credentials,
 the CA that signed the router's certificate. The output has a directory per host, to be copied
 to `install_dir` there: base/ (the router's config, key and credential list, the base
 processes' configs) and robot-<id>/ (that robot's bridge config, the CA, the world file and the
@@ -22,6 +22,11 @@ declare only its own liveliness tokens (`processes()`); only the recorder may an
     agent of <id>   robot/<id>/nominal|exchange|...    bridge-<id>  robot/<id>/state
     channel         aux/**                             recorder     run/end (bridge runs), answers
                                                                     recorder/last|epoch
+    coordinator-<i> robot/*/cmd|plan, coord/shard/<i>/status; coordinator-0 (the scheduling
+                    shard) also coord/schedule and coord/status
+
+The coordinator shards (`shards` = M > 1, docs/design.md section 8) run on the base station,
+started by its unit (`up --shards M`), each with its own user and config.
 
 Ending a run is its owner's right: the world's, or in a run of robot bridges the recorder's (at
 the run's duration); a bridge ends only its own participation.
@@ -57,6 +62,9 @@ from pathlib import Path
 
 from distrecon.bridges.ros2 import codec as ros2
 
+from distrecon.cores.sharding import SCHEDULING
+from distrecon.errors import UsageError
+from distrecon.launch.run import check_sharded
 from distrecon.protocol import keys, processes
 from distrecon.protocol.processes import user_of
 from distrecon.transport.zenoh_bus import CONNECT_TIMEOUT_MS, LEASE_MS
@@ -108,9 +116,14 @@ class Deployment:
     ros_domain: int = 0  # the robots' ROS_DOMAIN_ID
     dds_interfaces: tuple[str, ...] = ("127.0.0.1",)  # dds: the interfaces (names or addresses) DDS uses on a robot
     dds_peers: tuple[str, ...] = ("127.0.0.1",)  # dds: where the robot's ROS 2 participants are (unicast discovery)
+    shards: int = 1  # coordinator shards (M): coordinator-0 ... for M > 1, on the base station
 
     def __post_init__(self):
         keys.run_id(self.run)
+        try:
+            check_sharded(self.world, self.shards)
+        except UsageError as exc:
+            raise ValueError(str(exc)) from None
         if self.ros_style not in ros2.STYLES:
             raise ValueError(f"--ros-style must be one of {', '.join(ros2.STYLES)}, not {self.ros_style!r}")
         ros2.check_domain_id(self.ros_domain)
@@ -164,8 +177,13 @@ class Deployment:
         groups = processes.agent_groups(self.world.ids, processes.agents_per_process_for(self.world, deployed=True))
         return {user_of(processes.agent_process(g)): g for g in groups}
 
+    def coordinators(self) -> list[str]:
+        """The coordinator's process names: coordinator, or its shards coordinator/0 ..."""
+        return processes.coordinator_names(self.shards)
+
     def users(self) -> list[str]:
-        base = ["up", "recorder", "coordinator"] + (["channel"] if self.world.runtime.aux == "channel" else [])
+        base = (["up", "recorder"] + [user_of(c) for c in self.coordinators()]
+                + (["channel"] if self.world.runtime.aux == "channel" else []))
         return base + list(self.agent_users()) + ["world"] + [f"bridge-{r}" for r in self.world.ids] + ["operator"]
 
     # --- access control -----------------------------------------------------------------------
@@ -176,11 +194,20 @@ class Deployment:
         out: dict[str, tuple[list[str], list[str]]] = {
             "up": ([], []),
             "recorder": ([keys.node_status("recorder"), keys.run_end()], ["recorder"]),  # a run nobody ended
-            "coordinator": ([keys.cmd("*"), keys.plan("*"), keys.status(), keys.node_status("coordinator")],
-                            ["coordinator"]),
-            "world": ([keys.state("*"), keys.run_start(), keys.run_end(), keys.node_status("world")], ["world"]),
-            "operator": ([], []),
         }
+        for i, name in enumerate(self.coordinators()):
+            # a shard commands its robots (which they are changes as they move: every robot's key);
+            # the merged coord/status and the Schedule are the scheduling shard's alone
+            puts = [keys.cmd("*"), keys.plan("*")]
+            if self.shards == 1:
+                puts.append(keys.status())
+            else:
+                puts.append(keys.shard_status(i))
+                if i == SCHEDULING:
+                    puts += [keys.schedule(), keys.status()]
+            out[user_of(name)] = (puts + [keys.node_status(name)], [name])
+        out["world"] = ([keys.state("*"), keys.run_start(), keys.run_end(), keys.node_status("world")], ["world"])
+        out["operator"] = ([], [])
         if self.world.runtime.aux == "channel":
             out["channel"] = ([f"{keys.AUX}/**", keys.node_status("channel")], ["channel"])
         for user, rids in self.agent_users().items():
@@ -330,7 +357,7 @@ class Deployment:
                 "[Unit]\nDescription=distrecon base station: recorder, coordinator and agents of one run\n"
                 "After=distrecon-router.service\nRequires=distrecon-router.service\n\n[Service]\n"
                 f"ExecStart={cmd} up {world} --without world{' --without agents' if self.agents_on_robots else ''} "
-                f"--clock realtime --run {self.run}{local} "
+                f"--clock realtime --run {self.run}{local}{f' --shards {self.shards}' if self.shards > 1 else ''} "
                 f"--zenoh-config-dir {systemd_quote(str(d))} -q\n"
                 "# each run in a directory of its own under runs/: <world>-<policy>-realtime, then -2, -3, ...\n"
                 "WorkingDirectory=/var/lib/distrecon\nStateDirectory=distrecon\n"

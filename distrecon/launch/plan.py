@@ -63,19 +63,21 @@ def gulp_of(p: processes.Process, world: World, clock: str, deployed: bool) -> f
 
 def plan(world: World, world_path: str, run: str, session: Callable[[str], list[str]], out: Path,
          clock: str, overrides: dict, without: frozenset[str] = frozenset(), faults: str | None = None,
-         deployed: bool = False, router: list[str] | None = None) -> list[ProcessSpec]:
+         deployed: bool = False, router: list[str] | None = None, shards: int = 1) -> list[ProcessSpec]:
     """The processes of a run (`processes.run_processes`), in the order `up` starts them, as
     commands: session(name) gives each its Zenoh session flags; the faults file (an absolute
     path) and `overrides` (dotted keys, as --set arguments) go to each, so that every process
     loads the same world; logs in out/logs. deployed: the processes of a deployment's configs
     (`distrecon deploy`: one agent per robot unless the world says). router: the flags of a
-    Zenoh router to start first (`distrecon router ...`, no liveliness), or None."""
+    Zenoh router to start first (`distrecon router ...`, no liveliness), or None. shards: the
+    coordinator's M (checked by the caller: launch.run.check_sharded), each shard a process of
+    its own, coordinator/<i> logging to coordinator-<i>.log."""
     base = [sys.executable, "-m", "distrecon"]
     specs = []
     if router is not None:
         specs.append(ProcessSpec(processes.ROUTER, tuple(base + ["router", *router]), out / "logs" / "router.log"))
     out_args = {processes.RECORDER: ("--out", str(out))}
-    for p in processes.run_processes(world, without, deployed):
+    for p in processes.run_processes(world, without, deployed, shards):
         after = [a for name in p.announce_after for a in ("--announce-after", name)]
         argv = (base + [p.verb, world_path, *p.args, *out_args.get(p.name, ()), "--clock", clock, *after,
                         "--run", run] + session(p.name) + (["--faults", faults] if faults else []) + to_args(overrides))

@@ -39,6 +39,7 @@ from distrecon.analysis.metrics import compute_metrics, outcome, write_metrics
 from distrecon.analysis.pages import summary
 from distrecon.errors import EXIT_FAIL, EXIT_INTERRUPTED
 from distrecon.launch.plan import ProcessSpec, plan
+from distrecon.launch.run import check_sharded
 from distrecon.launch.supervision import GiveUp, exit_verdict, restart_decision, supervised_env
 from distrecon.protocol import keys, processes, schemas
 from distrecon.protocol.processes import user_of
@@ -170,9 +171,12 @@ class Progress:
 class Up:
     def __init__(self, world: World, world_path: str, out: Path, clock: str, overrides: dict,
                  progress: bool = True, report: bool = True, topology: Topology = Topology(),
-                 run_id: str | None = None, faults: str | None = None, live: int | None = None):
+                 run_id: str | None = None, faults: str | None = None, live: int | None = None, shards: int = 1):
         if "world" in topology.without and clock != "realtime":
             raise ValueError("without a world process (robot bridges instead) the clock must be realtime")
+        # M coordinator shards (docs/design.md, section 8): checked here, before anything starts
+        # (UsageError in one line: more shards than robots, or M > 1 with the channel process)
+        self.shards = check_sharded(world, shards)
         self.world, self.out, self.clock, self.topology = world, out, clock, topology
         self.live = live  # a port: serve the run over the Foxglove WebSocket protocol (launch.live)
         self.run_id = run_id or f"{world.name}-{secrets.token_hex(4)}"
@@ -188,7 +192,8 @@ class Up:
             router = ["--zenoh-config", str(router_conf)] if router_conf else ["--listen", self.hub]
         self.children = [Child(spec) for spec in plan(
             world, world_path, self.run_id, self._session_flags, out, clock, overrides, topology.without,
-            str(Path(faults).resolve()) if faults else None, deployed=topology.config_dir is not None, router=router)]
+            str(Path(faults).resolve()) if faults else None, deployed=topology.config_dir is not None, router=router,
+            shards=shards)]
         self.router = self.children[0] if router is not None else None
         if topology.config_dir is not None:
             missing = [c.name for c in self.children if topology.config_file(c.name) is None]
@@ -291,7 +296,7 @@ class Up:
         """DIR/processes.json: the run id, the hub endpoint and every child's PID, so that a user
         (or a test) can reach the run's keys or a process while it runs."""
         manifest = {"run": self.run_id, "hub": self.hub, "router": self.topology.router, "clock": self.clock,
-                    "batch": self.batch,
+                    "batch": self.batch, "shards": self.shards,
                     "up_pid": os.getpid(), "processes": {c.name: c.proc.pid for c in self.children}}
         (self.out / "processes.json").write_text(json.dumps(manifest, indent=2) + "\n")
 
@@ -369,7 +374,7 @@ class Up:
         waits for that `--without` left to someone else (a channel started on another host):
         a run that cannot start fails here, naming them, not in the world's first tick."""
         names = {t for c in self.children for t in c.spec.announces}
-        elsewhere = set() if "world" in self.topology.without else set(processes.world_waits_for(self.world)) - names
+        elsewhere = set() if "world" in self.topology.without else set(processes.world_waits_for(self.world, self.shards)) - names
         if elsewhere:
             log.info("waiting for %s, not started here (--without)", ", ".join(sorted(elsewhere)))
         names |= elsewhere

@@ -7,6 +7,8 @@ A process's *name* is its liveliness token (`alive/<name>`), its NodeStatus key
 
     recorder      the trace; serves the run's epoch and the resume point; never restarted
     coordinator   scheduler + joint QP; restarted with --resume (from the recorder's status)
+    coordinator/<i>  shard i of M > 1 (`up --shards M`, args --shard i/M): its sub-team's QP;
+                  shard 0 also schedules and merges coord/status; each restarted as the coordinator
     channel       the auxiliary layer's model (runtime.aux = "channel" only)
     agent/<id>    one robot's agent; `agents/<first>-<last>` hosts several (announcing each)
     world         the simulator; restarted with --resume (from the recorder's states)
@@ -111,17 +113,20 @@ class Process:
         return self.tokens or (self.name,)
 
 
-def run_processes(world, without=frozenset(), deployed: bool = False) -> list[Process]:
+def run_processes(world, without=frozenset(), deployed: bool = False, shards: int = 1) -> list[Process]:
     """The processes of a run of `world`, in the order `up` starts them (`without`: names of
     OPTIONAL processes left out; deployed: the agents grouped as `distrecon deploy` wrote their
-    configs, agents_per_process_for)."""
+    configs, agents_per_process_for; shards: M coordinator shards, coordinator/0 ... with
+    --shard i/M, for M > 1, checked by the caller (launch.run.check_sharded); M = 1 is the one
+    coordinator)."""
     after = (RECORDER,)
     # --batch-commands: the world is this run's simulator, whose session unpacks batches (a
     # deployment's sessions never batch; robot bridges get one command each)
+    batch = () if WORLD in without or deployed else ("--batch-commands",)
     # without a world the recorder owns the run: it ends it at its duration (robot bridges never do)
-    out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else ()),
-           Process(COORDINATOR, "coordinator", () if WORLD in without or deployed else ("--batch-commands",),
-                   restartable=True, resumes=True, announce_after=after)]
+    out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else ())]
+    out += [Process(coordinator_name(i, shards), "coordinator", (("--shard", f"{i}/{shards}") if shards > 1 else ())
+                    + batch, restartable=True, resumes=True, announce_after=after) for i in range(shards)]
     if world.runtime.aux == "channel" and CHANNEL not in without:
         out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))
     for rids in ([] if AGENTS in without else agent_groups(world.ids, agents_per_process_for(world, deployed))):
@@ -129,21 +134,36 @@ def run_processes(world, without=frozenset(), deployed: bool = False) -> list[Pr
                            tokens=tuple(agent_name(r) for r in rids), restartable=True, announce_after=after,
                            off_path=True))
     if WORLD not in without:
-        out.append(Process(WORLD, "world", ("--require", RECORDER), restartable=True, resumes=True))
+        out.append(Process(WORLD, "world", ("--require", RECORDER) + (("--shards", f"{shards}") if shards > 1 else ()),
+                           restartable=True, resumes=True))
     return out
 
 
-def world_waits_for(world) -> list[str]:
-    """The processes a world waits for before its first tick: the coordinator, every agent, and
-    the channel when there is one."""
-    return ([COORDINATOR] + [agent_name(r) for r in world.ids]
+def world_waits_for(world, shards: int = 1) -> list[str]:
+    """The processes a world waits for before its first tick: the coordinator (or its `shards`
+    shards), every agent, and the channel when there is one."""
+    return (coordinator_names(shards) + [agent_name(r) for r in world.ids]
             + ([CHANNEL] if world.runtime.aux == "channel" else []))
 
 
+def shard_of(name: str) -> int | None:
+    """The shard index of a process name coordinator/<i> (i written as `coordinator_name` writes
+    it: no sign, no leading zero), else None."""
+    kind, _, rest = name.partition("/")
+    if kind != COORDINATOR or not (rest.isdigit() and rest.isascii()) or str(int(rest)) != rest:
+        return None
+    return int(rest)
+
+
 def is_process(name: str, robot_ids) -> bool:
-    """Is `name` a process a run of robots `robot_ids` can have (its node status key)?"""
+    """Is `name` a process a run of robots `robot_ids` can have (its node status key)? A
+    coordinator shard coordinator/<i> for any i below the robot count (a team takes at most as
+    many shards as robots)."""
     if name in (RECORDER, COORDINATOR, CHANNEL, WORLD, UP, RUNNER):
         return True
+    shard = shard_of(name)
+    if shard is not None:
+        return shard < len(robot_ids)
     kind, _, rest = name.partition("/")
     if kind in ("agent", "bridge"):
         return rest in robot_ids
@@ -154,6 +174,9 @@ def is_process(name: str, robot_ids) -> bool:
 
 
 def sender_of(process: str) -> str:
-    """The header `robot` a process's own records carry: the robot id for agent/<id>, else
-    its name."""
+    """The header `robot` a process's own records carry: the robot id for agent/<id>, the role
+    for a coordinator shard (coordinator/<i> sends as "coordinator": a header names a robot or
+    a role, ROLES; the key names the shard), else its name."""
+    if shard_of(process) is not None:
+        return COORDINATOR
     return process.split("/")[-1] if process.startswith("agent/") else process
