@@ -112,6 +112,7 @@ class CoordinatorNode(Node):
         self.subscribe(keys.run_start())
         self.schedules: dict[int, dict] = {}  # a following shard: tick -> the Schedule not yet computed
         self.pending: dict[int, dict[int, dict]] = {}  # the scheduling shard: tick -> shard -> its status
+        self.merged = -1  # the newest tick merged into coord/status
         if shard is not None:
             self.subscribe(keys.shard_status("*") if shard.scheduling else keys.schedule())
         self.epoch: float | None = None  # the run's t = 0 on the wall clock (realtime)
@@ -164,7 +165,7 @@ class CoordinatorNode(Node):
             record = None if msg is None else msg.get("shard")
             if record is None or record["index"] != int(keys.kind(key)[1]) or record["m"] != self.shard.m:
                 self.count("rejected.shard_status")
-            elif msg["tick"] > self.core.tick - 10 * MERGE_LATE:
+            elif record["index"] != SCHEDULING and msg["tick"] > self.merged:  # our own comes back too: not again
                 self.pending.setdefault(msg["tick"], {})[record["index"]] = msg
                 self._merge()
         elif kind == "end":
@@ -245,11 +246,12 @@ class CoordinatorNode(Node):
             got = self.pending[k]
             due = late and k <= self.core.tick - MERGE_LATE
             if SCHEDULING not in got or not (due or all(j in got or j in gone for j in range(self.shard.m))):
-                if SCHEDULING not in got and k < self.core.tick - 10 * MERGE_LATE:
-                    del self.pending[k]  # a tick this shard never computed: nothing to merge into
+                if SCHEDULING not in got and k < self.core.tick:
+                    del self.pending[k]  # a tick this shard did not compute (it resumed after it): nothing to merge into
                     continue
                 break
             del self.pending[k]
+            self.merged = max(self.merged, k)
             if len(got) < self.shard.m:
                 self.count("merged_without_shards")
             self.publish(keys.status(), merge_statuses(got, self.shard.m, self.world.ids, k, got[SCHEDULING]["header"]["stamp"]))
@@ -409,6 +411,8 @@ class CoordinatorNode(Node):
         elif self.clock.kind == "lockstep":
             # in lockstep an agent not yet seen would be taken for gone: give them time to appear
             agents = [processes.agent_name(r) for r in self.world.ids]
+            if self.shard is not None:  # and the other shards: one not yet seen would be taken for gone
+                agents += [n for n in processes.coordinator_names(self.shard.m) if n != self.name]
             if not self.wait_for(agents, on_message=self.on_message, timeout=JOIN_WAIT):
                 if self.stop.is_set():
                     return 0
@@ -447,7 +451,7 @@ class CoordinatorNode(Node):
         if self.shard is not None and self.shard.scheduling:
             self._merge(late=True)
             for k in sorted(self.pending):  # the last ticks: with what came
-                if SCHEDULING in self.pending[k]:
+                if SCHEDULING in self.pending[k] and k > self.merged:
                     self.count("merged_without_shards")
                     self.publish(keys.status(), merge_statuses(self.pending[k], self.shard.m, self.world.ids, k,
                                                                self.pending[k][SCHEDULING]["header"]["stamp"]))

@@ -30,7 +30,8 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
                           aux/agent/<id>/plan                          its plan
                           aux/<dest>/tick   ChannelTick: a lockstep half tick is complete
     aux/batch/<group>     Batch          under `up`: what one process published at one instant,
-                          one batch per `batch_group` (docs/design.md, "Batches")
+                          one batch per `batch_group` or per receiving process
+                          (to/<process>: `receiver_group`; docs/design.md, "Batches")
 
 With `runtime.aux = "direct"` there is no channel and receivers use the plain keys: the real
 radios decide what arrives.
@@ -40,6 +41,8 @@ from __future__ import annotations
 
 import re
 from functools import lru_cache
+
+from distrecon.protocol import processes
 
 ROOT = "distrecon"
 KEY_CACHE = 16384  # keys whose kind is remembered: a run has ~10 N^2 at most; made-up keys evict old ones
@@ -77,9 +80,9 @@ def schedule() -> str:
     return "coord/schedule"
 
 
-def shard_status(shard: int) -> str:
-    """Shard `shard`'s status of a tick (sharded runs), merged into coord/status."""
-    return f"coord/shard/{int(shard)}/status"
+def shard_status(shard: int | str) -> str:
+    """Shard `shard`'s status of a tick (sharded runs), merged into coord/status ("*": every shard's)."""
+    return f"coord/shard/{shard if shard == '*' else int(shard)}/status"
 
 
 def recorder_last() -> str:
@@ -167,8 +170,12 @@ def batch_group(relative_key: str) -> str | None:
     """The group whose batch carries a message on this key, None for a key never batched.
     Groups follow the receivers: what the channel delivers to one receiver (to/base,
     to/world, to/agent/<id>), and the plain keys by kind (state, cmd, nominal, ..., beacon,
-    bundle, status), so that a session receives only the batches its subscriptions can use
-    (`batch_patterns`): a process decodes no batch that has nothing for it."""
+    bundle), so that a session receives only the batches its subscriptions can use
+    (`batch_patterns`): a process decodes no batch that has nothing for it. The coordinator's
+    status travels with its commands (group cmd): whoever waits for a tick's commands (the
+    channel, the world) takes the status that closes them, and one message a tick is saved.
+    A sender that knows which process receives a group sends it in that process's group
+    instead (`receiver_group`, `ZenohBus.batch(regroup=...)`)."""
     parts = relative_key.split("/")
     if any(_wild(p) for p in parts) or is_batch(relative_key):
         return None
@@ -183,29 +190,66 @@ def batch_group(relative_key: str) -> str | None:
     if parts[0] == "mesh" and kind(relative_key)[0] in ("beacon", "bundle"):
         return kind(relative_key)[0]
     if relative_key == status():
-        return "status"
+        return "cmd"
     return None
+
+
+# receiving processes that take batches meant for them as a whole (`receiver_group`): the channel
+# (everything an agent process publishes for it at one instant) and an agent process hosting
+# several robots (agents/<first>.<last>, processes.agent_process: what the channel delivers to
+# all of them at one instant)
+CHANNEL, HOSTS = processes.CHANNEL, processes.AGENTS
+
+
+def receiver_group(process: str) -> str:
+    """The batch group of everything one receiving process needs from one sender at one
+    instant: to/<process>, for `CHANNEL` or an agent process (`HOSTS`/<first>.<last>; a
+    one-robot process agent/<id> is its agent's own group, to/agent/<id>). The process takes
+    it on the subscription `aux_inbox(process)` (`batch_patterns`), which nothing is published
+    on plainly; its items keep their own keys and reach the subscriptions that match them.
+    Raises ValueError for a name that is not one such process."""
+    parts = process.split("/")
+    if not (process == CHANNEL or (len(parts) == 2 and parts[0] in (HOSTS, "agent") and parts[1]
+                                   and not _wild(parts[1]))):
+        raise ValueError(f"{process!r} is not a receiving process (channel, agents/<first>.<last>, agent/<id>)")
+    return f"to/{process}"
 
 
 def _wild(chunk: str) -> bool:
     return "*" in chunk or "$" in chunk
 
 
+def matches(pattern: str, key: str) -> bool:
+    """Key-expression match for relative keys with `*` (one chunk) and `**` (any number)."""
+    p, k = pattern.split("/"), key.split("/")
+
+    def go(i: int, j: int) -> bool:
+        if i == len(p):
+            return j == len(k)
+        if p[i] == "**":
+            return any(go(i + 1, jj) for jj in range(j, len(k) + 1))
+        if j == len(k):
+            return False
+        return (p[i] == "*" or p[i] == k[j]) and go(i + 1, j + 1)
+
+    return go(0, 0)
+
+
 @lru_cache(maxsize=KEY_CACHE)
 def batch_patterns(pattern: str) -> tuple[str, ...]:
     """The batch keys (expressions) that can carry a message matching subscription `pattern`
-    (`batch_group`), as few as the pattern allows: () for a pattern no batched key matches,
-    aux/batch/** for one that could match anything."""
+    (`batch_group`, `receiver_group`), as few as the pattern allows: () for a pattern no
+    batched key matches, aux/batch/** for one that could match anything."""
     parts = pattern.split("/")
     head = parts[0]
     if _wild(head):
         return (f"{AUX}/batch/**",)
     if head == AUX:
-        if len(parts) >= 3 and parts[1] in (BASE, WORLD):
+        if len(parts) >= 3 and parts[1] in (BASE, WORLD, CHANNEL):
             return (aux_batch(f"to/{parts[1]}"),)
-        if len(parts) >= 4 and parts[1] == "agent" and not _wild(parts[2]):
-            return (aux_batch(f"to/agent/{parts[2]}"),)
-        if len(parts) >= 2 and not _wild(parts[1]) and parts[1] != "agent":
+        if len(parts) >= 4 and parts[1] in ("agent", HOSTS) and not _wild(parts[2]):
+            return (aux_batch(f"to/{parts[1]}/{parts[2]}"),)
+        if len(parts) >= 2 and not _wild(parts[1]) and parts[1] not in ("agent", HOSTS):
             return ()  # aux/batch/... (envelopes are never items), or a receiver nobody delivers to
         return (aux_batch("to/**"),)
     if head == "robot":
@@ -218,8 +262,8 @@ def batch_patterns(pattern: str) -> tuple[str, ...]:
         if len(parts) == 4 and parts[2] == "to":
             return (aux_batch("bundle"),)
         return (aux_batch("beacon"), aux_batch("bundle"))
-    if head == "coord":
-        return (aux_batch("status"),)
+    if head == "coord":  # the status travels with the commands; the rest of coord/ is never batched
+        return (aux_batch("cmd"),) if matches(pattern, status()) else ()
     return ()  # run/, node/, alive/, recorder/...: never batched
 
 
