@@ -10,6 +10,7 @@ from distrecon.cli import args as a
 from distrecon.errors import UsageError
 
 QP_SIZES = [5, 20, 100, 500, 1000]  # bench qp's and messages' default team sizes
+UP_CELL = "scale1000:4"  # bench shards --up: the issue's end-to-end cell, up scale1000 --shards 4
 
 
 def cmd_bench(args) -> int:
@@ -74,7 +75,50 @@ def cmd_bench(args) -> int:
 
 
 def _shards(args) -> dict:
-    """`bench shards`: the input checked before any work (one line, exit 2), progress on stderr."""
+    """`bench shards`: the input checked before any work (one line, exit 2), progress on stderr.
+    --up: the end-to-end cells too (only they without --sizes or --shards)."""
+    from distrecon.studies import shards
+
+    up = _up_cells(args) if args.up is not None else None
+    result = _shard_table(args) if up is None or args.sizes or args.shards else {}
+    if up is not None:
+        import tempfile
+
+        def progress(key, c):
+            print(f"up {up[0].name} --shards {c['shards']}: exit {c['exit_code']}, wall {c['wall_s'] or 0:.1f} s for "
+                  f"{c['sim_seconds']:.1f} sim s, CPU {c['cpu_total_s']:.1f} s, min pair "
+                  f"{c['safety']['min_pair_distance_m']:.3f} m", file=sys.stderr, flush=True)
+
+        with tempfile.TemporaryDirectory(prefix="bench-shards-") as tmp:
+            result["up"] = shards.end_to_end(up[1], up[2], tmp, seconds=up[3], progress=progress)
+    return result
+
+
+def _up_cells(args):
+    """--up WORLD:M,... and --seconds checked against the world: (world, its path, the Ms, s)."""
+    from distrecon.launch.run import check_sharded
+    from distrecon.studies import shards
+    from distrecon.world import shipped
+    from distrecon.world.load import load_world
+
+    try:
+        name, counts = shards.parse_up(args.up)
+    except ValueError as exc:
+        raise UsageError(f"bench shards: {exc}") from None
+    seconds = shards.UP_SECONDS if args.seconds is None else args.seconds
+    if not 0 < seconds <= 3600:
+        raise UsageError(f"bench shards: --seconds (simulated by each --up run) must be above 0 and at most 3600, "
+                         f"got {args.seconds}")
+    path = a.world_file(name)
+    shipped.world_path(path)  # a missing file: one line naming the shipped worlds
+    world = load_world(path, overrides={"duration": seconds})
+    for m in counts:
+        check_sharded(world, m)
+    return world, path, counts, seconds
+
+
+def _shard_table(args) -> dict:
+    """The per-shard table (shards.bench) of --sizes x --shards."""
     from distrecon.control import shards as S
     from distrecon.studies import shards
 
@@ -144,13 +188,17 @@ def add(sub) -> None:
                    "generator's; 1.2 is a crowded scene where the robots' triangles come close)")
     p.add_argument("--ticks", type=int, help="shards: control ticks per cell (default 20 up to 1,000 robots, "
                    "fewer above: 20000 / N, at least 3)")
+    p.add_argument("--up", nargs="?", const=UP_CELL, metavar="WORLD:M,...",
+                   help=f"shards: also run WORLD through `up --shards M` in lockstep for each M (default {UP_CELL}), "
+                        "--seconds simulated (default 2): wall time, CPU per process, each shard's tick, safety; "
+                        "without --sizes or --shards only these runs")
     p.add_argument("--plot", metavar="PNG", help="qp: also draw the times against team size")
     from distrecon.studies.bench import CELLS, DEFAULT_CELLS
 
     p.add_argument("--cells", type=a.csv(str), help=f"loop: the cells to run, of {','.join(CELLS)} (default all "
                    f"but {','.join(c for c in CELLS if c not in DEFAULT_CELLS)}: lockstep scale1000 through up)")
     p.add_argument("--seconds", type=float, help="seconds per run (default: loop 20, sim 10, faults and latency "
-                   "the world's duration); ros2: the total, split over its rounds and styles (default 10: "
+                   "the world's duration, shards --up 2 simulated); ros2: the total, split over its rounds and styles (default 10: "
                    "2 rounds x 2 styles of 2.5 s)")
     p.add_argument("--worlds", type=a.csv(str),
                    help=f"faults, local: the matrix's worlds (default faults: {','.join(MATRIX_WORLDS)}; local: "

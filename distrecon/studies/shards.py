@@ -27,10 +27,18 @@ on any host; the team then moves with the *sharded* commands. Per cell:
   row) apart from the interior's.
 * safety: the joint problem's hard rows evaluated at the sharded commands (violations past
   1e-6 relative), and the least distance between robot centres over the loop against R_s.
+
+End to end (`end_to_end`, `bench shards --up WORLD:M,...`): the shipped world run through `up
+--shards M` in lockstep (every shard a process of its own, over Zenoh on loopback), for
+`seconds` of simulated time: its wall time from ready to the run's end, the CPU seconds of
+each process (their node statuses' cpu_s, and without their start-up, cpu_start_s), each
+shard's tick compute p50 / p99 (its node status), and safety from the trace (the least pair
+distance against R_s, safety_ok), with the run's exit code and outcome.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import time
 import tomllib
@@ -330,3 +338,70 @@ def _verdict(cells: dict, target: dict) -> dict:
         value = value[part]
     bound = float(target["target"].split()[1])
     return {"measured": value, "met": None if value is None or not math.isfinite(value) else value <= bound}
+
+
+UP_SECONDS = 2.0  # s simulated by an end-to-end cell (40 ticks of scale1000; as bench loop's lock1000)
+
+
+def parse_up(text: str) -> tuple[str, list[int]]:
+    """'WORLD:M1,M2,...' (WORLD a shipped world's name or a path) -> (WORLD, [M1, ...]);
+    ValueError in one line for anything else (the counts are checked against the world by
+    `launch.run.check_sharded`)."""
+    world, sep, counts = str(text).rpartition(":")
+    parts = counts.split(",")
+    if not (sep and world and all(c.strip().isdigit() for c in parts)):
+        raise ValueError(f"--up must be WORLD:M (or WORLD:M1,M2,...), e.g. scale100:2, got {text!r}")
+    return world, [int(c) for c in parts]
+
+
+def end_to_end(world_path, shards, out_dir, seconds: float = UP_SECONDS, progress=None) -> dict:
+    """`up WORLD --shards M` in lockstep for each M of `shards` (a shipped world's path; each
+    M checked first, `launch.run.check_sharded`), `seconds` simulated, runs in out_dir/up-M.
+    Returns {"world", "seconds", "cells": {"M=...": cell}}; progress(key, cell) after each."""
+    from pathlib import Path
+
+    from distrecon.launch.run import check_sharded
+    from distrecon.launch.up import Up
+    from distrecon.world.load import load_world
+
+    overrides = {"duration": seconds}
+    world = load_world(world_path, overrides=overrides)
+    for m in shards:
+        check_sharded(world, m)  # every cell's M before the first runs
+    out = {"world": world.name, "robots": world.n, "seconds": seconds, "clock": "lockstep", "cells": {}}
+    for m in shards:
+        run_dir = Path(out_dir) / f"up-{m}"
+        code = Up(world, str(world_path), run_dir, "lockstep", overrides, progress=False, report=False,
+                  shards=m).run()
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        key = f"M={m}"
+        c = out["cells"][key] = up_cell(metrics, m, code)
+        if progress:
+            progress(key, c)
+    return out
+
+
+def up_cell(metrics: dict, m: int, exit_code: int) -> dict:
+    """An end-to-end cell's figures from its run's metrics.json (`m` shards, `up`'s exit code)."""
+    from distrecon.protocol import processes
+
+    nodes = metrics["nodes"]
+    run = metrics.get("run", {})
+    cpu = {name: node.get("cpu_s") for name, node in sorted(nodes.items())}
+    after = {name: (None if node.get("cpu_s") is None or node.get("cpu_start_s") is None
+                    else node["cpu_s"] - node["cpu_start_s"]) for name, node in sorted(nodes.items())}
+    shards = {name: {"ticks": nodes.get(name, {}).get("ticks"),
+                     "tick_compute_ms_p50": nodes.get(name, {}).get("tick_compute_ms_p50"),
+                     "tick_compute_ms_p99": nodes.get(name, {}).get("tick_compute_ms_p99"),
+                     "cpu_s": cpu.get(name)} for name in processes.coordinator_names(m)}
+    wall = run.get("wall_s")
+    return {"shards": m, "exit_code": exit_code, "stopped_by": run.get("stopped_by"),
+            "run_complete": metrics.get("run_complete"), "sim_seconds": metrics.get("duration_s"),
+            "wall_s": wall, "sim_per_wall": metrics["duration_s"] / wall if wall else None,
+            "cpu_s": cpu, "cpu_after_start_s": after,
+            "cpu_total_s": sum(c for c in cpu.values() if c is not None),
+            "coordinators": shards, "qp": {k: metrics["qp"].get(k) for k in ("p50_ms", "p99_ms", "fallbacks")},
+            "safety": {"min_pair_distance_m": metrics.get("min_pair_distance"),
+                       "safety_radius_m": metrics.get("safety_radius"), "ok": metrics.get("safety_ok")},
+            "mean_control_deviation": metrics.get("mean_control_deviation"),
+            "restarts": run.get("restarts", {})}
