@@ -1,0 +1,108 @@
+"""Coordinator shards end to end: `up --shards M` starts M coordinator processes over real Zenoh
+sessions; lockstep gives the trace `run --shards M` gives; in real time a shard SIGKILLed is a
+lost coordinator for its robots only, restarted, and the run stays safe."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from runtime_helpers import WORLDS, UpRun, alive, run_bus, wait_for_sim_time
+
+from distrecon.protocol import keys
+from distrecon.protocol.trace import open_trace
+
+pytestmark = pytest.mark.slow
+
+# patrol5 without its channel process (shards need runtime.aux = "direct") and with holds released
+# by dwell time: in a direct run the mesh is the real one, so data exchange (and a release by it)
+# depends on when beacons arrive, not on the tick; every control message is then deterministic
+DIRECT = ("--engine", "kinematic", "--set", "runtime.aux=direct", "--set", "reconnection.hold.release=dwell")
+CONTROL = ("state", "cmd", "nominal", "status", "schedule", "shard_status", "plan")
+
+
+def control_messages(path):
+    """{topic: {seq: message}} of the control loop's messages, QP times left out."""
+    out: dict = {}
+    for topic, msg in open_trace(path).records():
+        if keys.kind(topic)[0] not in CONTROL or topic.startswith(keys.AUX + "/"):  # run's deliveries
+            continue
+        msg = dict(msg)
+        if "qp" in msg:
+            msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
+        out.setdefault(topic, {})[msg["header"]["seq"]] = msg
+    return out
+
+
+def same(a, b, tol=1e-9) -> bool:
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and abs(a - b) <= tol
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k], tol) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(same(x, y, tol) for x, y in zip(a, b))
+    return a == b
+
+
+def test_up_lockstep_with_two_shards_gives_the_trace_of_run_with_two_shards(tmp_path):
+    with UpRun("patrol5.toml", tmp_path / "up", *DIRECT, "--shards", "2", "--no-report") as up:
+        code, stdout, stderr = up.wait()
+    assert code == 0, stderr
+    proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(WORLDS / "patrol5.toml"), "--out",
+                           str(tmp_path / "run"), "-q", *DIRECT, "--shards", "2"], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    a, b = control_messages(tmp_path / "run" / "trace.mcap"), control_messages(tmp_path / "up" / "trace.mcap")
+    assert sorted(a) == sorted(b)
+    assert {keys.schedule(), keys.shard_status(0), keys.shard_status(1), keys.status()} <= set(a)
+    for topic in a:
+        assert sorted(a[topic]) == sorted(b[topic]), topic
+        for seq, msg in a[topic].items():
+            other = b[topic][seq]
+            assert same(msg, other), (topic, seq, {k: (v, other.get(k)) for k, v in msg.items()
+                                                   if not same(v, other.get(k))})
+    m = json.loads((tmp_path / "up" / "metrics.json").read_text())
+    assert m["safety_ok"] and m["run_complete"] and all(w["satisfied"] for w in m["windows"])
+    assert {"coordinator/0", "coordinator/1"} <= set(m["nodes"])
+    # every robot had one shard: each command came from the robot's owner at its tick
+    schedules = a[keys.schedule()]
+    ids = [f"r{i}" for i in range(1, 6)]
+    for topic, msgs in a.items():
+        if keys.kind(topic)[0] == "cmd":
+            robot = ids.index(keys.kind(topic)[1])
+            assert all(msg["shard"] == schedules[msg["tick"]]["owner"][robot] for msg in msgs.values())
+    assert all(s["shard"]["missing"] is None if "missing" in s["shard"] else True for s in a[keys.status()].values())
+
+
+def test_bad_shard_counts_are_one_line_and_exit_2(tmp_path):
+    for args, words in ((("--shards", "6"), "takes 1 to 5 shards"),
+                        (("--shards", "2"), "needs runtime.aux")):  # patrol5 as shipped has the channel process
+        proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(WORLDS / "patrol5.toml"), "--out",
+                               str(tmp_path / "bad"), "-q", *args], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and words in proc.stderr, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.realtime
+def test_a_shard_sigkilled_in_real_time_is_restarted_and_the_team_stays_safe(tmp_path):
+    out = tmp_path / "kill"
+    with UpRun("patrol5.toml", out, *DIRECT, "--shards", "2", "--clock", "realtime", "--duration", "14",
+               "--set", "runtime.restart=on-failure", "--no-report") as up:
+        manifest = up.manifest()
+        with run_bus(manifest) as bus:
+            wait_for_sim_time(bus, 3.0)
+            os.kill(manifest["processes"]["coordinator/1"], signal.SIGKILL)
+            wait_for_sim_time(bus, 10.0)  # the scheduling shard kept publishing the team's record
+        code, stdout, stderr = up.wait(timeout=120)
+        assert not any(alive(pid) for pid in up.pids().values())
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["safety_ok"] and m["run_complete"], stderr
+    assert code in (0, 3), stderr  # 3 only if the loop was judged not to keep real time on this host
+    restarted = m["run"].get("restarts") or {}
+    assert restarted.get("coordinator/1", 0) >= 1 or "coordinator/1" in stderr, (m["run"], stderr)
+    counters = m["nodes"]["coordinator/0"]
+    assert counters.get("merged_without_shards", 0) >= 1  # the ticks shard 1 missed were merged without it
+    logs = (out / "logs" / "coordinator-0.log").read_text()
+    assert "shard 1 is gone" in logs
