@@ -503,3 +503,32 @@ def test_agents_on_robots_puts_each_agent_beside_its_bridge(tmp_path):
     assert " agent " in agent_unit and "--robot %i" in agent_unit and "/agent-%i.json5" in agent_unit
     assert keys.plan("*") in dep.processes()["coordinator"][0]
     assert not [p for p in processes.run_processes(world, frozenset({"world", "agents"})) if p.verb == "agent"]
+
+
+def test_sharded_coordinators_get_a_user_each_and_only_their_own_keys(tmp_path):
+    """deploy --shards M: a user and config per shard (coordinator-<i>), on the base station whose
+    unit starts them (up --shards M); every shard commands the robots and puts its own shard
+    status; the Schedule and the merged coord/status are the scheduling shard's alone."""
+    world = load_world(LAB3)
+    dep = Deployment(world, "/etc/distrecon/lab3.toml", "tcp/10.0.0.1:7447", insecure=True, shards=3)
+    assert "coordinator" not in dep.users()
+    files = dep.files()
+    for i in range(3):
+        assert f"base/coordinator-{i}.json5" in files
+        assert f"coordinator-{i}:" in files["base/credentials.txt"][0]
+    assert "base/coordinator.json5" not in files
+    assert " --shards 3 " in files["base/systemd/distrecon-base.service"][0]
+    puts = puts_of(dep.acl())
+    who = lambda key: {u for u, exprs in puts.items() if key in exprs}  # noqa: E731
+    shards = {f"coordinator-{i}" for i in range(3)}
+    assert who("distrecon/lab/robot/*/cmd") == shards and who("distrecon/lab/robot/*/plan") == shards
+    assert who("distrecon/lab/coord/schedule") == {"coordinator-0"} == who("distrecon/lab/coord/status")
+    for i in range(3):
+        assert who(f"distrecon/lab/{keys.shard_status(i)}") == {f"coordinator-{i}"}
+        assert dep.processes()[f"coordinator-{i}"][1] == [f"coordinator/{i}"]  # its liveliness token
+    one = Deployment(world, "/etc/distrecon/lab3.toml", "tcp/10.0.0.1:7447", insecure=True)
+    assert "--shards" not in one.files()["base/systemd/distrecon-base.service"][0]
+    assert one.processes()["coordinator"][0] == [keys.cmd("*"), keys.plan("*"), keys.status(),
+                                                 keys.node_status("coordinator")]
+    with pytest.raises(ValueError, match="a team of 3 robots takes 1 to 3 shards"):
+        Deployment(world, "/etc/distrecon/lab3.toml", "tcp/10.0.0.1:7447", insecure=True, shards=4)

@@ -60,6 +60,22 @@ def test_the_plan_without_a_world_or_channel(patrol5):
     assert [s.name for s in deployed if s.name.startswith("agent")] == [f"agent/r{k}" for k in range(1, 6)]
 
 
+def test_the_plan_of_sharded_coordinators(patrol5):
+    """up --shards M: a process per shard, logged as its user (coordinator-<i>.log), restarted
+    and resumed as the coordinator; M = 1 is the plan of today's run, spec for spec."""
+    direct = load_world(ROOT / "worlds" / "patrol5.toml", overrides={"runtime.aux": "direct"})
+    specs = plan(direct, "w.toml", "r", lambda name: HUB, Path("/o"), "lockstep", {}, shards=2)
+    shards = [s for s in specs if s.name.startswith("coordinator")]
+    assert [(s.name, s.log_path, s.announces) for s in shards] == [
+        ("coordinator/0", Path("/o/logs/coordinator-0.log"), ("coordinator/0",)),
+        ("coordinator/1", Path("/o/logs/coordinator-1.log"), ("coordinator/1",))]
+    assert all(s.restartable and s.resumes for s in shards)
+    assert [s.argv[3:7] for s in shards] == [("coordinator", "w.toml", "--shard", f"{i}/2") for i in range(2)]
+    assert specs[-1].name == "world" and specs[-1].argv[3:9] == ("world", "w.toml", "--require", "recorder", "--shards", "2")
+    assert plan(patrol5, "w.toml", "r", lambda name: HUB, Path("/o"), "lockstep", {}, shards=1) == \
+        plan(patrol5, "w.toml", "r", lambda name: HUB, Path("/o"), "lockstep", {})
+
+
 @pytest.mark.parametrize("returncode,ended,first_seen,now,verdict", [
     (0, True, 10.0, 10.0, "expected"),  # the run ended: a clean exit is the end of it
     (0, False, 10.0, 10.0, "wait"),  # clean, before up saw run/end: it may be on its way
