@@ -357,7 +357,8 @@ def parse_up(text: str) -> tuple[str, list[int]]:
 def end_to_end(world_path, shards, out_dir, seconds: float = UP_SECONDS, progress=None) -> dict:
     """`up WORLD --shards M` in lockstep for each M of `shards` (a shipped world's path; each
     M checked first, `launch.run.check_sharded`), `seconds` simulated, runs in out_dir/up-M.
-    Returns {"world", "seconds", "cells": {"M=...": cell}}; progress(key, cell) after each."""
+    Returns {"world", "seconds", "cells": {"M=...": cell}, "target": safety in every run (and
+    each run complete)}; progress(key, cell) after each."""
     from pathlib import Path
 
     from distrecon.launch.run import check_sharded
@@ -378,6 +379,11 @@ def end_to_end(world_path, shards, out_dir, seconds: float = UP_SECONDS, progres
         c = out["cells"][key] = up_cell(metrics, m, code)
         if progress:
             progress(key, c)
+    cells = out["cells"].values()
+    least = [c["safety"]["min_pair_distance_m"] for c in cells if c["safety"]["min_pair_distance_m"] is not None]
+    out["target"] = {"figure": "safety.min_pair_distance_m", "target": ">= R_s (0 violations) in every run",
+                     "measured": min(least, default=None),
+                     "met": all(c["safety"]["ok"] and c["run_complete"] for c in cells)}
     return out
 
 
