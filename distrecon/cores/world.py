@@ -31,6 +31,29 @@ is older than `local.after` or has lapsed): the agent and the world derive it fr
 numbers, so a lockstep world knows which local commands to wait for. The switches are counted
 (`local_takeovers`, `local_handbacks`) and every state says whether the local command acts.
 
+Shards (M > 1 coordinator shards, docs/design.md section 8): the gate keeps the robots' shards
+by tick from the scheduling shard's Schedules (`on_schedule`, the newest SCHEDULES_KEPT ticks),
+and a command carrying `shard` acts only if that shard owns its robot at the command's tick:
+the assignment in force then is the newest Schedule of that tick or before. Otherwise it is
+refused, `rejected.not_owner`. A command newer than every Schedule known:
+* realtime: judged against the newest assignment known (a following shard goes on with the last
+  Schedule while the scheduling shard is gone); with none known yet, refused as
+  `rejected.unscheduled` (nobody vouches for it; the robot, never commanded, stays stopped);
+* lockstep (`lockstep`): it waits for the Schedule of its tick (`schedule_waits`), per robot and
+  shard the newest tick's (a newer tick takes its place, an older one is refused:
+  `rejected.superseded`; at most WAITING_PER_ROBOT N in all, `rejected.waiting_full` beyond), and is
+  judged when a Schedule of its tick or later comes, at that Schedule's `now` (in lockstep the
+  tick's time, as at its arrival): the outcome is the one of the Schedule arriving first, as the
+  in-process run (launch/run.py) delivers it, so lockstep `up` and `run` agree.
+A sharded command older than every Schedule kept cannot be judged: `rejected.unscheduled`. A
+Schedule is refused and counted (its assignment not taken) when its owner list is not one shard
+per robot (`rejected.schedule_robots`), names a shard outside 0..m-1 (`rejected.schedule_owner`),
+has another m than the Schedules before it (`rejected.schedule_m`), gives a tick already known
+another assignment (`rejected.schedule_conflict`: the first stays) or is older than every one
+kept (`rejected.schedule_old`); an identical repeat counts as `schedules_repeated`. A command
+without `shard` (an unsharded coordinator's, M = 1) is judged as before, Schedules or not; a
+world that gets no Schedule counts none of these.
+
 A world asks the gate, never its arrays: `command(i)` (what acts on robot i), `held(i)` (no
 coordinator command does), `next_deadline(i)` (when that changes with no message arriving: a
 bridge's watchdog fires then, not at its next tick), `watchdog(now)` (the robots whose command it
@@ -39,6 +62,7 @@ just changed) and `robot_state(...)` (the state to publish, with applied, heard 
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 from collections import Counter
@@ -51,6 +75,9 @@ from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
 
+SCHEDULES_KEPT = 64  # ticks of robots' shards the gate keeps (3.2 s at 20 Hz): a command older is unscheduled
+WAITING_PER_ROBOT = 4  # lockstep: sharded commands waiting for their Schedule, at most this many per robot
+
 
 def needs_local(applied, t: float, after: float) -> bool:
     """Whether a robot whose state says `applied` = (tick of the coordinator's command in force or
@@ -62,8 +89,12 @@ def needs_local(applied, t: float, after: float) -> bool:
 
 
 class CommandGate:
-    def __init__(self, world: World):
+    def __init__(self, world: World, lockstep: bool = False):
+        """lockstep: the world's clock is; then a sharded command newer than every Schedule known
+        waits for its own (module docstring), rather than being judged against the newest
+        assignment (realtime)."""
         self.world = world
+        self.lockstep = lockstep
         n = world.n
         self.modes = [r.dynamics for r in world.robots]
         self.index = {rid: i for i, rid in enumerate(world.ids)}
@@ -81,6 +112,13 @@ class CommandGate:
         self.halted = np.ones(n, bool)  # the watchdog holds the robot: no command acts
         self.instance: float | None = None  # the run's epoch, once the world has one (realtime)
         self.counters: Counter[str] = Counter()
+        # shards: tick -> (N,) each robot's shard from the Schedules, their ticks ascending, their m
+        self.owners: dict[int, np.ndarray] = {}
+        self.owner_ticks: list[int] = []
+        self.shards: int | None = None
+        # lockstep: (robot, shard) -> [(arrival, command)] waiting for their Schedule, all of one tick
+        self.waiting: dict[tuple[int, int], list[tuple[int, dict]]] = {}
+        self.n_waiting, self._arrivals = 0, 0
 
     def offer(self, msg: dict, now: float) -> int | None:
         """A decoded Command/1; returns the robot index if it was accepted, else None (counted)."""
@@ -100,10 +138,100 @@ class CommandGate:
         if now > valid_until + 1e-9:
             self.counters["rejected.expired"] += 1
             return None
+        shard = msg.get("shard")
+        if shard is not None and not self._owns(i, msg, shard):
+            return None
         self.current[i] = self.limited(i, msg["v"])
         self.last_rx[i], self.last_tick[i], self.stopped[i] = now, msg["tick"], False
         self.valid_until[i], self.since[i] = valid_until, now
         return i
+
+    # --- shards: who owns a robot at a tick (module docstring) ---------------------------------
+    def on_schedule(self, msg: dict, now: float) -> list[int]:
+        """A decoded Schedule/1: each robot's shard at its tick (refused and counted if it cannot
+        be one, module docstring). Returns the robots whose waiting commands (lockstep) it let act,
+        judged at `now` (run time, s), in the order they were accepted."""
+        tick, m = int(msg["tick"]), int(msg["m"])
+        owner = np.asarray(msg["owner"], dtype=np.int64)
+        if owner.shape != (self.world.n,):
+            self.counters["rejected.schedule_robots"] += 1
+            return []
+        if m < 1 or owner.min() < 0 or owner.max() >= m:
+            self.counters["rejected.schedule_owner"] += 1
+            return []
+        if self.shards is not None and m != self.shards:
+            self.counters["rejected.schedule_m"] += 1
+            return []
+        known = self.owners.get(tick)
+        if known is not None:
+            self.counters["schedules_repeated" if np.array_equal(known, owner) else "rejected.schedule_conflict"] += 1
+            return []
+        if len(self.owner_ticks) >= SCHEDULES_KEPT and tick < self.owner_ticks[0]:
+            self.counters["rejected.schedule_old"] += 1
+            return []
+        owner.flags.writeable = False
+        self.owners[tick], self.shards = owner, m
+        bisect.insort(self.owner_ticks, tick)
+        while len(self.owner_ticks) > SCHEDULES_KEPT:
+            del self.owners[self.owner_ticks.pop(0)]
+        self.counters["schedules"] += 1
+        return self._release(now)
+
+    def owner_at(self, tick: int) -> np.ndarray | None:
+        """(N,) each robot's shard in force at `tick`: the newest Schedule's of that tick or
+        before among those kept; None if none is (the tick is older than every one kept)."""
+        j = bisect.bisect_right(self.owner_ticks, tick)
+        return self.owners[self.owner_ticks[j - 1]] if j else None
+
+    def _owns(self, i: int, msg: dict, shard: int) -> bool:
+        """Whether `shard` may command robot i with msg (a Command carrying it): True, or False
+        with the command refused or (lockstep) waiting, counted (module docstring)."""
+        tick = msg["tick"]
+        if self.owner_ticks and tick <= self.owner_ticks[-1]:
+            owner = self.owner_at(tick)
+        elif self.lockstep:
+            key = (i, int(shard))
+            held = self.waiting.get(key, [])
+            if held and held[0][1]["tick"] > tick:
+                self.counters["rejected.superseded"] += 1  # older than this robot and shard's one waiting
+                return False
+            if self.n_waiting >= WAITING_PER_ROBOT * self.world.n:  # bounded whatever the shards claim
+                self.counters["rejected.waiting_full"] += 1
+                return False
+            if held and held[0][1]["tick"] < tick:
+                self.counters["rejected.superseded"] += len(held)
+                self.n_waiting -= len(held)
+                held = []
+            self._arrivals += 1
+            self.waiting[key] = held + [(self._arrivals, msg)]  # a repeat of its tick waits beside it
+            self.n_waiting += 1
+            self.counters["schedule_waits"] += 1
+            return False
+        else:
+            owner = self.owners[self.owner_ticks[-1]] if self.owner_ticks else None
+        if owner is None:
+            self.counters["rejected.unscheduled"] += 1
+            return False
+        if int(owner[i]) != shard:
+            self.counters["rejected.not_owner"] += 1
+            return False
+        return True
+
+    def _release(self, now: float) -> list[int]:
+        """The waiting commands a Schedule now judges (their tick is at most the newest's), in
+        the order they arrived, offered again at `now`: the robots accepted."""
+        if not self.waiting:
+            return []
+        newest = self.owner_ticks[-1]
+        due = sorted(item for key, held in self.waiting.items() if held[0][1]["tick"] <= newest for item in held)
+        for key in [key for key, held in self.waiting.items() if held[0][1]["tick"] <= newest]:
+            self.n_waiting -= len(self.waiting.pop(key))
+        accepted = []
+        for _, msg in due:
+            i = self.offer(msg, now)
+            if i is not None:
+                accepted.append(i)
+        return accepted
 
     def offer_local(self, msg: dict, now: float, immediate: bool = False) -> int | None:
         """A decoded LocalCommand/1 from robot i's agent; returns i if it was accepted (counted

@@ -70,7 +70,7 @@ def run_trace(world: World, out_dir: str | Path, *, world_text: str, faults_text
     out.mkdir(parents=True, exist_ok=True)
     policy = world.reconnection.policy
     engine = make_engine(world)
-    gate = CommandGate(world)
+    gate = CommandGate(world, lockstep=True)  # the lockstep world's
     channel = LockstepChannel(world)
     cores = [CoordinatorCore(world, policy, ShardRole(i, shards) if shards > 1 else None) for i in range(shards)]
     agents = [AgentCore(world, rid) for rid in world.ids]
@@ -86,6 +86,8 @@ def run_trace(world: World, out_dir: str | Path, *, world_text: str, faults_text
 
         def publish(key: str, msg: dict) -> None:
             tw.write(key, msg)
+            if key == keys.schedule():  # straight to the world, as a world process subscribes to it
+                gate.on_schedule(msg, t)  # t: the tick being computed (run_trace's loop)
             channel.offer(key, msg, schemas.encode(msg))
 
         decoder = schemas.Decoder.for_world(world)

@@ -18,18 +18,21 @@ from distrecon.world.model import World
 
 class WorldContract(Node, ABC):
     """Shared: the command gate (cores/world.py) and its counters, the subscriptions commands
-    arrive on, decoding them, taking one at once (realtime), the watchdog acting the moment it
-    changes a robot's command, a robot's state as published."""
+    (and the shards' Schedules) arrive on, decoding them, taking one at once (realtime), the
+    watchdog acting the moment it changes a robot's command, a robot's state as published."""
 
-    def __init__(self, world: World, bus: Bus, name: str, robot: str = "*", latest: frozenset[str] = frozenset()):
-        """robot: whose commands this world takes ("*": every robot's); latest as `Node`'s."""
+    def __init__(self, world: World, bus: Bus, name: str, robot: str = "*", latest: frozenset[str] = frozenset(),
+                 lockstep: bool = False):
+        """robot: whose commands this world takes ("*": every robot's); latest as `Node`'s;
+        lockstep: the world's clock is (its gate keeps a sharded command waiting for its Schedule)."""
         super().__init__(world, bus, name, latest)
-        self.gate = CommandGate(world)
+        self.gate = CommandGate(world, lockstep=lockstep)
         # every command is judged and counted (the world contract): none is superseded unread;
         # one subscription for all the channel delivers to a world, so its markers come in order
         self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot))
         if world.local.enabled:  # the robots' own agents: their local safety layer
             self.subscribe(keys.local_cmd(robot))
+        self.subscribe(keys.schedule())  # sharded runs: which shard owns which robot, by tick
 
     # --- a world's own --------------------------------------------------------------------------
     @abstractmethod
@@ -47,14 +50,23 @@ class WorldContract(Node, ABC):
 
     # --- the contract's, shared -----------------------------------------------------------------
     def _command(self, key: str, payload: bytes) -> dict | None:
-        """A decoded command (a coordinator's or, on a local key, an agent's), or None (refusals
-        are counted)."""
+        """A decoded command (a coordinator's or, on a local key, an agent's) or, on
+        coord/schedule, a Schedule (`_schedule`); None for anything else (refusals are counted)."""
         kind = keys.kind(key)[0]
         if kind == "local" and self.world.local.enabled:
             return self.decode(key, payload, schemas.LOCAL_COMMAND)
+        if kind == "schedule":
+            return self.decode(key, payload, schemas.SCHEDULE)
         if kind != "cmd":
             return None
         return self.decode(key, payload, schemas.COMMAND)
+
+    def _schedule(self, msg: dict, now: float) -> list[int]:
+        """A decoded Schedule to the gate at run time `now` (s): the robots whose commands it let
+        act (held ones: lockstep; their commands in force are the gate's)."""
+        released = self.isolated(self.gate.on_schedule, msg, now)
+        self._gate_counters()
+        return released or []
 
     def _offer_local(self, msg: dict, now: float, immediate: bool = False) -> int | None:
         i = self.isolated(self.gate.offer_local, msg, now, immediate)
@@ -74,7 +86,12 @@ class WorldContract(Node, ABC):
         """Realtime: a decoded command (`_command`) taken at run time `now` (s). The gate judges
         it; an accepted coordinator command acts at once, an accepted local one at once if no
         coordinator command is in force (`actuate`). Returns the robot's index if the gate
-        accepted it, else None (counted)."""
+        accepted it, else None (counted). A Schedule (`_schedule`): every robot whose command it
+        let act gets it at once; None."""
+        if msg["schema"] == schemas.SCHEDULE:
+            for i in self._schedule(msg, now):
+                self.actuate(i, self.gate.command(i))
+            return None
         if msg["schema"] == schemas.LOCAL_COMMAND:
             i = self._offer_local(msg, now, immediate=True)
             if i is not None and self.gate.held(i):

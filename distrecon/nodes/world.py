@@ -7,6 +7,11 @@ stops a robot whose last valid command is older than `runtime.cmd_timeout` or ha
 undecodable or invalid messages are refused by the decoder. Every state says which command the
 robot is executing (`applied`). After `duration` it publishes `run/end` and exits.
 
+With coordinator shards it also takes the scheduling shard's Schedules (`coord/schedule`): a
+command carrying `shard` acts only if that shard owns its robot at its tick (cores/world.py;
+`rejected.not_owner` otherwise). In lockstep a sharded command that arrives before its tick's
+Schedule waits for it (`schedule_waits`) and counts for the tick once the Schedule lets it act.
+
 With the local safety layer (`[local] enabled`) it also takes each agent's local command
 (`robot/<id>/local`, straight from the agent: the robot's own link, never the channel) and applies
 it while no coordinator command is in force (cores/world.py); every state then says whether it
@@ -66,7 +71,7 @@ LOCAL_WAIT = 2.0  # s of wall time a lockstep tick waits for a live agent's loca
 class WorldNode(WorldContract):
     def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None, resume: bool = False):
         # every command is judged and counted (the world contract): none is superseded unread
-        super().__init__(world, bus, "world")
+        super().__init__(world, bus, "world", lockstep=clock.kind == "lockstep")
         self.resume = resume
         self.first_tick = 0
         self.clock = clock
@@ -163,6 +168,11 @@ class WorldNode(WorldContract):
                     msg = self._command(ev[1], ev[2])
                     if msg is None:
                         continue
+                    if msg["schema"] == schemas.SCHEDULE:  # the waiting commands of tick k it lets act
+                        released = self._schedule(msg, t)
+                        if not self.channel:
+                            got.update((i, msg) for i in released)
+                        continue
                     if msg["schema"] == schemas.LOCAL_COMMAND:
                         if msg["tick"] == k and self._offer_local(msg, t) is not None:
                             local.discard(self.world.index(msg["header"]["robot"]))
@@ -234,6 +244,9 @@ class WorldNode(WorldContract):
                 self.engine.advance(now - start - engine_t)
                 engine_t = now - start
                 for msg in batch:
+                    if msg["schema"] == schemas.SCHEDULE:
+                        self.take(msg, engine_t)
+                        continue
                     if msg["schema"] == schemas.LOCAL_COMMAND:
                         i = self._offer_local(msg, engine_t, immediate=True)
                         if i is not None and self.gate.stopped[i]:

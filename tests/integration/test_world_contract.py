@@ -158,14 +158,20 @@ class WorldUnderTest:
         msg = self.decoder.decode(payload, schemas.NODE_STATUS)
         self.status[msg["node"]].append(msg["counters"])
 
-    def command(self, robot, v, tick=None, mode="unicycle"):
-        """A command; without a tick, the next of an increasing count (a world refuses older ones)."""
+    def command(self, robot, v, tick=None, mode="unicycle", shard=None):
+        """A command (from coordinator shard `shard`: None, the unsharded coordinator); without a
+        tick, the next of an increasing count (a world refuses older ones)."""
         if tick is None:
             self._tick += 1
             tick = self._tick
         # the run instance the world serves (realtime): a command without it, or of another, is refused
         self.bus.publish(keys.cmd(robot), schemas.encode(schemas.command(robot, tick, 0.0, mode, v, tick,
-                                                                         instance=self.epoch)))
+                                                                         instance=self.epoch, shard=shard)))
+
+    def schedule(self, tick, owner):
+        """The scheduling shard's Schedule of `tick`: owner, each robot's shard of 2."""
+        self.bus.publish(keys.schedule(), schemas.encode(schemas.schedule(tick, 0.0, tick, None, [], [], owner, 2,
+                                                                          self.world.ids)))
 
     def latest(self, robot):
         return self.states[robot][-1][1]
@@ -211,10 +217,10 @@ def realtime_world(request, tmp_path_factory):
     assert all(p.returncode in (0, -15) for p in w.procs), "a world must stop cleanly on SIGTERM"
 
 
-def drive(w, robot, v, seconds, rate=20.0):
-    """Send the same command at `rate` Hz for `seconds`."""
+def drive(w, robot, v, seconds, rate=20.0, shard=None):
+    """Send the same command at `rate` Hz for `seconds` (from coordinator shard `shard`)."""
     for _ in range(int(seconds * rate)):
-        w.command(robot, v)
+        w.command(robot, v, shard=shard)
         time.sleep(1.0 / rate)  # a command stream at the control rate
 
 
@@ -325,6 +331,45 @@ def test_a_local_command_acts_only_while_no_coordinator_command_is_in_force(real
         assert time.monotonic() < deadline, "the robot did not stop once the local commands stopped"
         time.sleep(0.01)  # polling with a deadline
     assert w.counter("watchdog_stops", 1, robot="r5") >= 1
+
+
+def test_a_command_from_a_shard_not_owning_its_robot_is_refused_and_counted(realtime_world):
+    """Coordinator shards: a world (or bridge) takes the Schedules, and a command from a shard
+    that does not own the robot at its tick (here, newer than every Schedule: the newest's) is
+    refused and counted; its owner's acts. Commands without a shard (the other tests') are
+    judged as ever."""
+    w = realtime_world
+    w.wait_states("r1", 1)
+    w.schedule(w._tick + 1, [1, 0, 0, 0, 0])  # r1 is shard 1's
+    w.counter("schedules", 1, robot="r1")
+    pose = np.array(w.latest("r1")["pose"])
+    drive(w, "r1", [0.3, 0.0], 0.5, shard=0)
+    assert w.counter("rejected.not_owner", 10, robot="r1") >= 10
+    assert np.linalg.norm(np.array(w.latest("r1")["pose"]) - pose) < 1e-3
+    drive(w, "r1", [0.3, 0.0], 0.5, shard=1)
+    assert np.linalg.norm(np.array(w.latest("r1")["pose"])[:2] - pose[:2]) > 0.05
+
+
+@pytest.mark.parametrize("name", [n for n, impl in IMPLEMENTATIONS.items() if "lockstep" in impl.caps])
+def test_lockstep_waits_for_the_schedule_of_sharded_commands(name, tmp_path):
+    """A lockstep world keeps waiting a tick's sharded commands that arrive before its Schedule (the
+    shards' processes race the scheduling shard's), and goes on once it is in."""
+    w = WorldUnderTest(name, "lockstep", tmp_path)
+    try:
+        for rid in w.world.ids:
+            w.wait_states(rid, 1)
+        for rid in w.world.ids:
+            w.command(rid, [0.2, 0.0], tick=0, shard=0)
+        w.wait_states("r1", 2, timeout=5)  # the tick is re-published: its commands wait
+        assert all(m["header"]["seq"] == 0 for _, m in w.states["r1"])
+        w.schedule(0, [0] * w.world.n)
+        deadline = time.monotonic() + 10
+        while not any(m["header"]["seq"] == 1 for _, m in w.states["r1"]):
+            assert time.monotonic() < deadline, "tick 1 never came"
+            time.sleep(0.02)  # polling with a deadline
+        assert next(m for _, m in w.states["r1"] if m["header"]["seq"] == 1)["applied"][0] == 0  # tick 0's acted
+    finally:
+        w.close()
 
 
 @pytest.mark.parametrize("name", [n for n, impl in IMPLEMENTATIONS.items() if "lockstep" in impl.caps])

@@ -210,8 +210,8 @@ class Ros2Bridge(WorldContract):
     def _on_cmd(self, key: str, payload: bytes) -> None:
         """A coordinator's command (or, on robot/<id>/local, the agent's local one), applied on
         receipt if it acts (`take`: within the wheels' limits, the gate scales)."""
-        msg = self._command(key, payload)
-        if msg is None or msg["header"]["robot"] != self.robot_id:
+        msg = self._command(key, payload)  # or the shards' Schedule (every robot's: `take` feeds the gate)
+        if msg is None or (msg["header"]["robot"] != self.robot_id and msg["schema"] != schemas.SCHEDULE):
             return
         if self.take(msg, self._now()) is not None and msg["schema"] == schemas.COMMAND:
             sent = self.sent_at.pop(msg["tick"], None)
