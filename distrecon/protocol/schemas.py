@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Annotated, Any, Callable, Literal, Optional, Union
 
 import msgspec
+import numpy as np
 from msgspec import Meta, ValidationError, defstruct
 from msgspec import inspect as mi
 
@@ -319,8 +320,12 @@ def _converter(t) -> Callable:
         items = [_converter(x) for x in t.item_types] if isinstance(t, mi.TupleType) else [_converter(t.item_type)]
         n = len(items) if isinstance(t, mi.TupleType) else t.min_length if t.min_length == t.max_length else None
         one = items[0] if len(set(items)) == 1 else None
+        shape = _float_shape(t)
+        shape = shape if shape is not None and len(shape) >= 2 else None  # a flat list converts as fast
 
         def as_list(x):
+            if shape is not None and isinstance(x, np.ndarray) and x.dtype.kind == "f" and _fits(x.shape, shape):
+                return x.tolist()  # Python floats already, nested as the field is: no element to convert
             x = x if type(x) is list or not hasattr(x, "tolist") else x.tolist()  # an array's in one call
             out = list(map(one, x)) if one else list(map(operator.call, items, x))
             if n is not None and (len(out) != n or not one and len(x) != n):
@@ -336,6 +341,26 @@ def _converter(t) -> Callable:
         return lambda x: ({k: None if y is None else fields[k](y) for k, y in x.items()} if isinstance(x, dict)
                           else {k: fields[k](y) for k, y in zip(names, x, strict=True)})
     return lambda x: x  # Any
+
+
+def _float_shape(t) -> tuple | None:
+    """The shape of a field that is floats only, nested lists or tuples of them (None: any
+    length at that level), or None if anything but floats is in it."""
+    if isinstance(t, mi.Metadata):
+        return _float_shape(t.type)
+    if isinstance(t, mi.FloatType):
+        return ()
+    if isinstance(t, mi.TupleType):
+        inner = {_float_shape(x) for x in t.item_types}
+        return None if len(inner) != 1 or None in inner else (len(t.item_types), *inner.pop())
+    if isinstance(t, mi.ListType):
+        inner = _float_shape(t.item_type)
+        return None if inner is None else (t.min_length if t.min_length == t.max_length else None, *inner)
+    return None
+
+
+def _fits(shape: tuple, expected: tuple) -> bool:
+    return len(shape) == len(expected) and all(e is None or e == s for s, e in zip(shape, expected))
 
 
 def _field(f: mi.Field) -> tuple[str, Callable, bool]:
