@@ -118,9 +118,12 @@ class SceneDeriver:
         self.stopped = [False] * world.n  # the world reported the robot stopped (watchdog)
         self.commanded = [False] * world.n
         self.last_scene: float | None = None
-        self.last_t = 0.0  # the newest run time seen (a rejected message has none of its own)
+        self.last_t = 0.0  # the newest stamp of a state or status, s (a rejected message has none of its own)
         self.radius = footprint(world)
         self._static = self._static_entities()
+        self._robots = self._robot_primitives()
+        self._origin = self._pose()  # the world frame's own pose, of every edge line
+        self._colours = {rgba: self._colour(rgba) for rgba in STATE_COLOURS.values()}  # an edge's, by its state
         self.schemas = {TOPIC_TF: fm.FrameTransforms.get_schema(), TOPIC_SCENE: fm.SceneUpdate.get_schema(),
                         TOPIC_LOG: fm.Log.get_schema()}
 
@@ -131,8 +134,8 @@ class SceneDeriver:
             if isinstance(created, (int, float)) and math.isfinite(created):
                 self.epoch = float(created)
             return []
-        if self.epoch is None or topic.startswith(keys.AUX + "/"):
-            return []  # deliveries: the ground truth is what was published
+        if self.epoch is None or not self.wants(topic):
+            return []
         if topic == "rejected":
             return [self._log(self.last_t, "warning", "rejected",
                               f"rejected ({msg.get('reason')}) on {msg.get('topic')} near t = {self.last_t:.2f} s")]
@@ -140,11 +143,23 @@ class SceneDeriver:
         stamp = (msg.get("header") or {}).get("stamp")
         if isinstance(stamp, (int, float)) and math.isfinite(stamp) and stamp > self.last_t:
             self.last_t = float(stamp)
-        if kind == "state" and robot in self.index:
+        if kind == "state":
             return self._state(self.index[robot], msg)
-        if kind == "status" and msg.get("schema") == schemas.COORD_STATUS:
+        if msg.get("schema") == schemas.COORD_STATUS:
             return self._status(msg)
         return []
+
+    def wants(self, topic: str) -> bool:
+        """Whether messages on `topic` can change the scene (`on` ignores the others): the meta
+        record, rejections, the world's robots' states and the coordinator's status, not their
+        deliveries (aux/...: the ground truth is what was published). A writer asks once per
+        topic and gives `on` only these."""
+        if topic in ("meta", "rejected"):
+            return True
+        if topic.startswith(keys.AUX + "/"):
+            return False
+        kind, robot = keys.kind(topic)
+        return (kind == "state" and robot in self.index) or kind == "status"
 
     def _ts(self, t: float):
         total = self.epoch + max(t, 0.0)
@@ -242,15 +257,12 @@ class SceneDeriver:
                      for o in ar.obstacles]
         return [("arena", dict(lines=[walls], cubes=[floor])), ("obstacles", dict(cylinders=obstacles))]
 
-    def _entity(self, ts, eid: str, frame: str = WORLD_FRAME, **prims):
-        return self.fm.SceneEntity(timestamp=ts, frame_id=frame, id=eid, frame_locked=frame != WORLD_FRAME, **prims)
-
-    def _scene(self, t: float, status: dict):
-        fm = self.fm
-        w = self.world
-        ts = self._ts(t)
-        ents = [self._entity(ts, eid, **prims) for eid, prims in self._static]
-        for i, (rid, p) in enumerate(zip(w.ids, self.poses)):
+    def _robot_primitives(self) -> list[dict]:
+        """Each robot's drawing in its own frame (the frame transforms move it): footprint,
+        heading, R_s and R_c discs, its id; the same every update."""
+        fm, w = self.fm, self.world
+        out = []
+        for i, rid in enumerate(w.ids):
             rgb = ROBOT_COLOURS[i % len(ROBOT_COLOURS)]
             body = self._disc(0.0, 0.0, self.radius, 0.1, (*rgb, 1.0))
             heading = fm.ArrowPrimitive(pose=self._pose(0.0, 0.0, 0.11), shaft_length=self.radius * 1.2,
@@ -260,16 +272,27 @@ class SceneDeriver:
             rc = self._disc(0.0, 0.0, w.comm_range, 0.002, (*rgb, 0.06))
             label = fm.TextPrimitive(pose=self._pose(0.0, 0.0, 0.35), billboard=True, font_size=14.0,
                                      scale_invariant=True, color=self._colour((0.1, 0.1, 0.1, 1.0)), text=rid)
-            ents.append(self._entity(ts, f"robot/{rid}", frame=rid, cylinders=[rc, rs, body], arrows=[heading],
-                                     texts=[label]))
+            out.append(dict(cylinders=[rc, rs, body], arrows=[heading], texts=[label]))
+        return out
+
+    def _entity(self, ts, eid: str, frame: str = WORLD_FRAME, **prims):
+        return self.fm.SceneEntity(timestamp=ts, frame_id=frame, id=eid, frame_locked=frame != WORLD_FRAME, **prims)
+
+    def _scene(self, t: float, status: dict):
+        fm = self.fm
+        w = self.world
+        ts = self._ts(t)
+        ents = [self._entity(ts, eid, **prims) for eid, prims in self._static]
+        ents += [self._entity(ts, f"robot/{rid}", frame=rid, **prims) for rid, prims in zip(w.ids, self._robots)]
         lines, texts = [], []
+        origin = self._origin
         for e in edge_view(w, status, t):
             a, b = self.poses[e.i], self.poses[e.j]
             thick = 0.03 if e.state == WAITING else 0.06
-            lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, pose=self._pose(), thickness=thick,
+            lines.append(fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, pose=origin, thickness=thick,
                                           scale_invariant=False,
                                           points=[fm.Point3(x=a[0], y=a[1], z=0.15), fm.Point3(x=b[0], y=b[1], z=0.15)],
-                                          color=self._colour(e.colour)))
+                                          color=self._colours[e.colour]))
             if e.state == ACTIVE and e.h is not None:
                 left = f", {e.time_left:.1f} s to Tp" if e.time_left is not None else ""
                 texts.append(fm.TextPrimitive(pose=self._pose((a[0] + b[0]) / 2, (a[1] + b[1]) / 2, 0.3), billboard=True,

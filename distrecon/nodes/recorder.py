@@ -72,7 +72,8 @@ class RecorderNode(Node):
         self.writer = TraceWriter(self.path, world.ids, limits=schemas.Limits.for_world(world),
                                   derive=SceneDeriver(world))  # + the Foxglove scene channels
         self.writer.write("meta", meta_message(world, world_text, faults_text, overrides, clock=str(clock)))
-        self.by_kind: Counter[str] = Counter()
+        self.by_kind: Counter[str] = Counter()  # messages recorded by key kind (keys.kind_label)
+        self._roles: dict[str, tuple[str, str | None, str | None]] = {}  # key -> what `record` does with it
         self.write_failed: str | None = None
         self.world_announced = False  # a world announced the run's clock: it owns the run, not us
         self.owns_run = owns_run  # a run of robot bridges (up --without world): ours to end
@@ -110,21 +111,41 @@ class RecorderNode(Node):
             log.error("recorder: %s; stopping (the trace is readable up to its last chunk)", exc)
             self.stop.set()
             return False
+        role = self._roles.get(key) or self._role(key)
+        self.by_kind[role[0]] += 1
+        what = role[1]
+        if what is None:
+            return False
+        if what == "state":  # the resume point: valid states only (the run refuses the others)
+            if msg is not None:
+                self._resume_state(role[2], msg["header"]["seq"], msg["header"]["stamp"], payload)
+        elif what == "status":
+            if msg is not None and self._plausible(msg["tick"], "status") and msg["tick"] >= self.status_tick:
+                self.last_status, self.status_tick = payload, msg["tick"]
+        elif what == "start":  # the world owns the run's clock: serve its epoch from now on
+            msg = self.decode(key, payload, schemas.RUN_START)
+            if msg is not None:
+                self.epoch, self.world_announced = msg["epoch"], True
+        elif what == "end":
+            return self.decode(key, payload, schemas.RUN_END) is not None
+        return False
+
+    def _role(self, key: str) -> tuple[str, str | None, str | None]:
+        """What `record` does with a key's messages, worked out once per key: (its kind for
+        counting, keys.kind_label; what it feeds: "state" (a world robot's resume point),
+        "status", "start", "end" (a delivered one too) or None (other deliveries, aux/..., and
+        other kinds feed nothing); the robot)."""
         kind, robot = keys.kind(key)
-        self.by_kind[keys.kind_label(key)] += 1
+        what = "end" if kind == "end" else None  # a run/end is judged (by the node's rules) as it comes
         if not key.startswith(keys.AUX + "/"):
             if kind == "state" and robot in self.decoder.robot_ids:
-                if msg is not None:  # the resume point: valid states only (the run refuses the others)
-                    self._resume_state(robot, msg["header"]["seq"], msg["header"]["stamp"], payload)
-            elif kind == "status":
-                if msg is not None and self._plausible(msg["tick"], "status") and msg["tick"] >= self.status_tick:
-                    self.last_status, self.status_tick = payload, msg["tick"]
-            elif kind == "start":  # the world owns the run's clock: serve its epoch from now on
-                msg = self.decode(key, payload, schemas.RUN_START)
-                if msg is not None:
-                    self.epoch, self.world_announced = msg["epoch"], True
-        self.counters["recorded"] = self.writer.records - 1
-        return kind == "end" and self.decode(key, payload, schemas.RUN_END) is not None
+                what = "state"
+            elif kind in ("status", "start"):
+                what = kind
+        if len(self._roles) >= keys.KEY_CACHE:  # made-up keys evict the run's
+            self._roles.clear()
+        role = self._roles[key] = (keys.kind_label(key), what, robot)
+        return role
 
     def _resume_state(self, robot: str, seq: int, stamp: float, payload: bytes) -> None:
         """Keep a valid state of `robot` as its resume point if the run would accept it
@@ -201,8 +222,7 @@ class RecorderNode(Node):
         finally:
             self._write_waiting()
             self.writer.close()
-            for k, v in self.by_kind.items():
-                self.counters[f"recorded.{k}"] = v
+            self._count_recorded()
             self.publish_status(0.0, final=True)
             log.info("recorder: %d messages in %s", self.writer.records - 1, self.path)
         return 1 if self.write_failed else 0
@@ -226,9 +246,15 @@ class RecorderNode(Node):
     def _status(self, now: float) -> None:
         if not self.status_due():
             return
+        self._count_recorded()
+        self.publish_status(0.0)
+
+    def _count_recorded(self) -> None:
+        """The counters of what was recorded (`recorded`, `recorded.<kind>`), kept per message in
+        the writer and `by_kind`, set before a status says them."""
+        self.counters["recorded"] = self.writer.records - 1  # the meta record is not a message
         for k, v in self.by_kind.items():
             self.counters[f"recorded.{k}"] = v
-        self.publish_status(0.0)
 
 
 def main(world: World, bus: Bus, out_dir: str | Path, world_text: str, clock: Clock = Clock(),

@@ -63,6 +63,9 @@ META_TOPIC = "meta"
 REJECTED_TOPIC = "rejected"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 CHUNK_SIZE = 256 * 1024  # bytes
+# zstd's level for the chunks: 1 took 12-15 % less of the writer's CPU than the SDK's default (3)
+# and made a scale100 trace 4 % smaller (8.55 against 8.91 MB for 30 MB of JSON)
+ZSTD_LEVEL = 1
 FLUSH_PERIOD = 0.2  # s of wall time between forced chunk ends: what a killed recorder can lose
 REJECTED_PREFIX = 256  # bytes of a rejected payload kept in the trace
 TIME_METADATA = "distrecon.time"  # metadata record: what the MCAP log times mean
@@ -94,17 +97,18 @@ logging.getLogger("foxglove.context").addFilter(
     lambda record: "already exists in this context" not in record.getMessage())
 
 
-def check_key(topic: str, msg: dict, robot_ids) -> None:
-    """Rejected unless every robot the key names is the world's and the sender is the one the
-    key names, and a node status comes from a process of the run: the trace's channels (one per
-    topic) stay as many as the run's keys, whatever peers make up."""
+def key_rule(topic: str, robot_ids) -> tuple[str | None, str | None]:
+    """What a key asks of the messages on it: (the refusal its key alone earns, the robot their
+    header must name). A message is rejected unless every robot the key names is the world's
+    (unknown_robot) and its sender is the one the key names (wrong_robot), and a node status
+    comes from a process of the run (unknown_process): the trace's channels (one per topic) stay
+    as many as the run's keys, whatever peers make up."""
     kind, sender = keys.kind(topic)
     if any(r not in robot_ids for r in keys.robots_in(topic)):
-        raise schemas.Rejected("unknown_robot", topic[:120])
-    if sender is not None and kind in keys.ROBOT_KINDS and msg["header"]["robot"] != sender:
-        raise schemas.Rejected("wrong_robot", topic[:120])
+        return "unknown_robot", None
     if kind == "node_status" and not processes.is_process(sender, robot_ids):
-        raise schemas.Rejected("unknown_process", topic[:120])
+        return "unknown_process", None
+    return None, sender if sender is not None and kind in keys.ROBOT_KINDS else None
 
 
 class TraceWriteError(DistreconError, OSError):
@@ -127,16 +131,31 @@ def meta_message(world: World, world_text: str, faults_text: str | None = None, 
 _JSON = msgspec.json.Encoder()  # in C; a non-finite float (only in fields no schema names) becomes null
 
 
-def _json(msg: dict) -> bytes:
-    return _JSON.encode(msg)
-
-
 def _from_json(payload: bytes):
     """A recorded message; ValueError if it is not JSON (msgspec.DecodeError is one)."""
     try:
         return msgspec.json.decode(payload)
     except RecursionError:
         raise ValueError("nested too deeply") from None
+
+
+ROUTES_MAX = keys.KEY_CACHE  # topics whose checks and channels a writer remembers (made-up keys evict them)
+
+
+@dataclass(frozen=True)
+class _Route:
+    """What a topic's messages need, as a writer finds them once per topic: its kind
+    (keys.kind), the schemas a valid message on it may have (schemas.SCHEMA_OF_KIND), the
+    refusal its key alone earns (`key_rule`: unknown_robot, unknown_process; None), the robot
+    whose header it must carry (None: any), whether the scene deriver wants its messages, and
+    its channels' log methods by schema (the SDK's, in Rust)."""
+
+    kind: str
+    schemas: tuple[str, ...]
+    unknown: str | None
+    sender: str | None
+    derive: bool
+    logs: dict[str, Callable]
 
 
 class TraceWriter:
@@ -161,18 +180,19 @@ class TraceWriter:
         # the Foxglove SDK's writer (Rust: 3-4x less CPU per message than the mcap package's
         # pure-Python one), on a context of its own so that no other sink sees our channels;
         # zstd in the writing thread (threads of its own would take the cores the loop needs;
-        # an in-process run was measured no faster with one: the per-message logging dominates)
+        # an in-process run was measured no faster with one: the per-message logging dominates),
+        # at ZSTD_LEVEL
         self._context = foxglove.Context()
         try:
             self._mcap = foxglove.open_mcap(self.path, allow_overwrite=True, context=self._context,
                                             writer_options=MCAPWriteOptions(
-                                                compression=MCAPCompression.Zstd, chunk_size=CHUNK_SIZE,
-                                                profile="", compression_threads=0))
+                                                compression=MCAPCompression.Zstd, compression_level=ZSTD_LEVEL,
+                                                chunk_size=CHUNK_SIZE, profile="", compression_threads=0))
         except RuntimeError as exc:  # FoxgloveError: the file cannot be created
             raise TraceWriteError(errno.EIO, f"{self.path}: {exc}") from None
         self._schemas: dict[str, foxglove.Schema] = {}
         self._channels: dict[str, foxglove.Channel] = {}
-        self._logs: dict[tuple[str, str], Callable] = {}  # (topic, schema) -> its channel's log (the SDK's Rust method)
+        self._routes: dict[str, _Route] = {}  # topic -> what its messages need (`_route`)
         self._decoder = schemas.Decoder(robot_ids, limits=limits)
         self._n = 0
         self._last_ns = 0
@@ -220,6 +240,19 @@ class TraceWriter:
                 pass
         return errno.EIO
 
+    def _route(self, topic: str) -> _Route:
+        """What a topic's messages need, worked out once per topic (`_Route`): a trace has a few
+        keys per robot, and made-up keys (refused) evict the cache at ROUTES_MAX."""
+        kind = keys.kind(topic)[0]
+        unknown, sender = key_rule(topic, self._decoder.robot_ids)
+        wants = getattr(self._derive, "wants", None)  # a deriver without one is given every message
+        derive = self._derive is not None and (wants is None or wants(topic))
+        route = _Route(kind, schemas.SCHEMA_OF_KIND.get(kind, ()), unknown, sender, derive, {})
+        if len(self._routes) >= ROUTES_MAX:
+            self._routes.clear()
+        self._routes[topic] = route
+        return route
+
     def write(self, topic: str, msg: dict) -> None:
         if topic == META_TOPIC:
             self._mcap.write_metadata("distrecon", {k: (v if isinstance(v, str) else json.dumps(v))
@@ -231,19 +264,25 @@ class TraceWriter:
                     "log_time_epoch": repr(float(created)),
                     "log_time": "UNIX ns: log_time_epoch (the meta record's `created`, the run's wall-clock "
                                 "start) + the message's header stamp (run time, s)"})
+        self._log(topic, msg, self._routes.get(topic) or self._route(topic))
+
+    def _log(self, topic: str, msg: dict, route: _Route) -> None:
+        """One JSON record of msg on topic's channel for its schema, and the scene records derived
+        from it; the chunk is closed if FLUSH_PERIOD passed since the last."""
         hdr = msg.get("header") or {}
         stamp = hdr.get("stamp")
         ns = int(round(stamp * 1e9)) if isinstance(stamp, (int, float)) and stamp >= 0 else self._last_ns
-        self._last_ns = max(self._last_ns, ns)
+        if ns > self._last_ns:
+            self._last_ns = ns
         ns += self._anchor_ns
         if self._failed is not None:
             raise TraceWriteError(self._failed.errno, f"{self.path}: {self._failed.strerror}")
         try:
-            data = _json(msg)
+            data = _JSON.encode(msg)
             schema = msg.get("schema", "")
-            log_to = self._logs.get((topic, schema))
+            log_to = route.logs.get(schema)
             if log_to is None:
-                log_to = self._logs[topic, schema] = self._channel(topic, schema).base.log
+                log_to = route.logs[schema] = self._channel(topic, schema).base.log
             log_to(data, ns)
             if self.kept is not None and topic != META_TOPIC:
                 self._keep_left -= len(data) + len(topic)
@@ -251,11 +290,13 @@ class TraceWriter:
                 if self.kept is not None:
                     self.kept.append((topic, data))
             self._n += 1
-            if self._derive is not None:
+            if route.derive:
                 self._write_derived(topic, msg)
-            if self._flush_period is not None and time.monotonic() - self._last_flush >= self._flush_period:
-                self._last_flush = time.monotonic()
-                self._flush()
+            if self._flush_period is not None:
+                now = time.monotonic()
+                if now - self._last_flush >= self._flush_period:
+                    self._last_flush = now
+                    self._flush()
         except OSError as exc:  # ENOSPC, EIO: stop writing; what was flushed stays readable
             self._failed = exc
             raise TraceWriteError(exc.errno or errno.EIO, f"{self.path}: {exc.strerror or exc}") from None
@@ -279,16 +320,24 @@ class TraceWriter:
 
     def write_raw(self, topic: str, payload: bytes) -> dict | None:
         """Wire bytes received on `topic`: written if valid and of the schema its key carries
-        (returns the message), else recorded on /rejected (returns None)."""
+        (returns the message), else recorded on /rejected (returns None). The checks of the key
+        (`key_rule`, and the schemas its kind carries, as `schemas.check_kind`) are the topic's
+        `_Route`, made once per topic; the message's are the decoder's."""
+        route = self._routes.get(topic) or self._route(topic)
         try:
-            msg = schemas.check_kind(keys.kind(topic)[0], self._decoder.decode(payload))
-            check_key(topic, msg, self._decoder.robot_ids)
+            msg = self._decoder.decode(payload)
+            if msg["schema"] not in route.schemas:
+                raise schemas.Rejected("wrong_schema", f"{msg['schema']} on a {route.kind[:32]} key")
+            if route.unknown is not None:
+                raise schemas.Rejected(route.unknown, topic[:120])
+            if route.sender is not None and msg["header"]["robot"] != route.sender:
+                raise schemas.Rejected("wrong_robot", topic[:120])
         except schemas.Rejected as exc:
             self.write(REJECTED_TOPIC, {"schema": schemas.REJECTED, "topic": topic[:200], "reason": exc.reason,
                                         "length": len(payload), "sha256": hashlib.sha256(payload).hexdigest(),
                                         "payload_base64": base64.b64encode(payload[:REJECTED_PREFIX]).decode()})
             return None
-        self.write(topic, msg)
+        self._log(topic, msg, route)
         return msg
 
     @property
