@@ -165,3 +165,29 @@ def test_the_merge_names_the_shards_whose_status_did_not_come():
     u0 = np.zeros((6, 2))
     merged = merge_statuses({0: _status(world, 1, 0, [0, 1, 2], u0)}, 2, world.ids, 1, 0.05)
     assert merged["shard"]["missing"] == [1] and merged["shard"]["robots"] == list(world.ids[:3])
+
+
+def test_a_robot_past_the_band_is_handed_over_between_two_ticks_with_one_command_each_tick():
+    """A robot carried across the cut changes shard at one tick: up to it the old shard alone
+    commands it, from it the new shard alone; never both, never neither."""
+    world, poses, _ = scene(30, seed=5)
+    cores = [CoordinatorCore(world, shard=ShardRole(i, 2)) for i in range(2)]
+    decoder = schemas.Decoder.for_world(world)
+    part = cores[0].part
+    robot = int(np.flatnonzero(part.owner == 0)[0])
+    axis, cut = part.tree[0], part.tree[1]
+    start = poses[robot, axis]
+    senders, dt = [], world.control.dt
+    for k in range(8):
+        t = k * dt
+        if k >= 3:  # carried past the cut and the band (a glitch of the world, as far as shards care)
+            poses[robot, axis] = cut + (S.BAND + 0.5) * (1 if start <= cut else -1)
+        for core in cores:
+            for i, rid in enumerate(world.ids):
+                core.on_state(schemas.robot_state(rid, k, t, poses[i], [0, 0, 0]), t)
+        zero, none = np.zeros(world.n), np.zeros(world.n, bool)
+        cores[1].follow(decoder.decode(schemas.encode(cores[0].decide(k, t, zero, none)[1])))
+        sent = [core.shard.index for core in cores for key, _ in core.step(k, t, zero, none)
+                if key == keys.cmd(world.ids[robot])]
+        senders.append(sent)
+    assert senders[:3] == [[0]] * 3 and senders[3:] == [[1]] * 5
