@@ -665,6 +665,20 @@ class Decoder:
         _valid(self._typed[schema].decode, raw, schema)
         return self._sent_by_ours(_valid(self._unpack.decode, raw, schema))
 
+    def decode_of(self, raw: bytes, carried: tuple[str, ...]) -> dict:
+        """`decode`, for bytes that came on a key carrying the schemas `carried` (SCHEMA_OF_KIND;
+        the trace writer's, which takes every kind): with one, validated straight against it (its
+        `schema` field is a Literal, so what it accepts is of it), one pass fewer; anything
+        else goes through `decode`, which finds why it is refused. The same message, or the
+        same refusal, as `decode`."""
+        if len(carried) == 1 and len(raw) <= self.max_bytes.get(carried[0], -1):
+            try:
+                self._typed[carried[0]].decode(raw)
+            except Exception:  # noqa: BLE001 - refused: `decode` says why
+                return self.decode(raw)
+            return self._sent_by_ours(_valid(self._unpack.decode, raw, carried[0]))
+        return self.decode(raw)
+
     def check(self, msg: Any, expect: str | None = None) -> dict:
         """msg itself if it is a valid message (of schema `expect` if given); raises Rejected.
         The types and bounds are checked in C (msgspec, `_structs`), the sender here."""

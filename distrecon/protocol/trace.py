@@ -325,7 +325,7 @@ class TraceWriter:
         `_Route`, made once per topic; the message's are the decoder's."""
         route = self._routes.get(topic) or self._route(topic)
         try:
-            msg = self._decoder.decode(payload)
+            msg = self._decoder.decode_of(payload, route.schemas)
             if msg["schema"] not in route.schemas:
                 raise schemas.Rejected("wrong_schema", f"{msg['schema']} on a {route.kind[:32]} key")
             if route.unknown is not None:

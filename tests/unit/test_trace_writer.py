@@ -1,6 +1,7 @@
 """The trace writer's per-topic routes (TraceWriter._route: a topic's key checks, channels and
 whether the scene wants it, made once per topic) change what it costs, not what it writes: every
-refusal keeps its reason on a topic seen before, made-up keys keep the writer's memory bounded,
+refusal keeps its reason on a topic seen before (and the decoder's pass for a key's one schema,
+`Decoder.decode_of`, is `decode` to the message and the reason), made-up keys keep the writer's memory bounded,
 and the scene deriver is given only the messages that can change the scene, which draw the same
 scene as every message would."""
 
@@ -8,14 +9,18 @@ import json
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
 
 from distrecon.analysis.scene import SceneDeriver
 from distrecon.launch.run import run
 from distrecon.protocol import keys, schemas, trace
 from distrecon.protocol.trace import TraceWriter, meta_message, open_trace, raw_records
 from distrecon.world.load import load_world
+from test_properties import MESSAGES, VALID, WORLD, encode
 
 WORLDS = Path(__file__).resolve().parents[2] / "worlds"
+CARRIED = sorted(set(schemas.SCHEMA_OF_KIND.values()))  # what each kind of key carries
 
 
 def _state(robot: str, k: int) -> bytes:
@@ -123,3 +128,33 @@ def test_what_the_scene_does_not_want_never_changes_it(patrol):
         assert state() == before
         skipped += 1
     assert skipped > len(records) / 2
+
+
+def _outcome(decode, raw):
+    try:
+        return decode(raw)
+    except schemas.Rejected as exc:
+        return exc.reason
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(encode(VALID[schemas.ROBOT_STATE]), (schemas.ROBOT_STATE,))
+@example(encode(VALID[schemas.ROBOT_STATE]), (schemas.COMMAND,))
+@example(b"\x81\xa6schema\xa6other!", (schemas.NOMINAL,))
+@given(st.one_of(st.one_of(*MESSAGES.values()).map(encode), st.binary(max_size=64),
+                 st.sampled_from(list(VALID.values())).map(encode).map(lambda b: b[:-1])),
+       st.sampled_from(CARRIED))
+def test_decoding_for_a_key_gives_what_decode_gives(raw, carried):
+    decoder = schemas.Decoder.for_world(WORLD)
+    if raw is not None:
+        assert _outcome(lambda r: decoder.decode_of(r, carried), raw) == _outcome(decoder.decode, raw)
+
+
+def test_decoding_every_valid_message_from_anyone_for_any_key_gives_what_decode_gives():
+    decoder = schemas.Decoder.for_world(WORLD)
+    for msg in VALID.values():
+        for sender in [*WORLD.ids, "coordinator", "r0", ""]:
+            raw = encode({**msg, "header": {**msg["header"], "robot": sender}})
+            for carried in CARRIED:
+                assert _outcome(lambda r: decoder.decode_of(r, carried), raw) == _outcome(decoder.decode, raw), \
+                    (msg["schema"], sender, carried)
