@@ -113,6 +113,7 @@ class CoordinatorNode(Node):
         self.schedules: dict[int, dict] = {}  # a following shard: tick -> the Schedule not yet computed
         self.pending: dict[int, dict[int, dict]] = {}  # the scheduling shard: tick -> shard -> its status
         self.merged = -1  # the newest tick merged into coord/status
+        self.schedule_sent: tuple[str, dict] | None = None  # the scheduling shard's last Schedule
         if shard is not None:
             self.subscribe(keys.shard_status("*") if shard.scheduling else keys.schedule())
         self.epoch: float | None = None  # the run's t = 0 on the wall clock (realtime)
@@ -134,7 +135,7 @@ class CoordinatorNode(Node):
                 if now - self._answered_again >= self.clock.resend_after / 2:
                     self._answered_again = now
                     self.count("ticks_republished")
-                    self._send(self.core.answer)
+                    self._answer_again()
                 return
             self._take_state(msg, now)
         elif kind == "nominal":
@@ -152,7 +153,7 @@ class CoordinatorNode(Node):
                     # the channel says a tick again that we answered (it restarted and lost our
                     # answer): say ours again, it is idempotent
                     self.count("ticks_republished")
-                    self._send(self.core.answer)
+                    self._answer_again()
                 self.closed_up = max(self.closed_up, marker["tick"])
         elif kind == "schedule" and self.shard is not None:
             msg = self.decode(key, payload, schemas.SCHEDULE)
@@ -232,6 +233,14 @@ class CoordinatorNode(Node):
             return False
         return True
 
+    def _answer_again(self) -> None:
+        """A tick we answered, said again (a world re-publishing it, a channel restarted): our
+        answer again, idempotent; the scheduling shard's Schedule first (a world that lost it
+        waits for it before it judges the shards' commands)."""
+        if self.schedule_sent is not None and self.schedule_sent[1]["tick"] == self.core.tick:
+            self.publish(*self.schedule_sent)
+        self._send(self.core.answer)
+
     def _gone(self) -> set[int]:
         """The shards whose liveliness is not up (this one is)."""
         m = self.shard.m
@@ -275,7 +284,8 @@ class CoordinatorNode(Node):
         state_age = np.where(known, np.maximum(0.0, t - core.state_stamp), 0.0)
         stale_age = core.with_uncommanded(stale_age, state_age)
         if self.shard.scheduling:
-            self.publish(*core.decide(k, t, stale_age, missing, poses))
+            self.schedule_sent = core.decide(k, t, stale_age, missing, poses)
+            self.publish(*self.schedule_sent)
         else:
             schedule = self.schedules.pop(k, None)
             for old in [j for j in self.schedules if j < k]:
