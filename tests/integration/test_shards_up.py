@@ -89,7 +89,7 @@ def test_bad_shard_counts_are_one_line_and_exit_2(tmp_path):
 def test_a_shard_sigkilled_in_real_time_is_restarted_and_the_team_stays_safe(tmp_path):
     out = tmp_path / "kill"
     with UpRun("patrol5.toml", out, *DIRECT, "--shards", "2", "--clock", "realtime", "--duration", "14",
-               "--set", "runtime.restart=on-failure", "--no-report") as up:
+               "--set", "runtime.restart=on-failure", "--set", "local.enabled=true", "--no-report") as up:
         manifest = up.manifest()
         with run_bus(manifest) as bus:
             wait_for_sim_time(bus, 3.0)
@@ -106,3 +106,9 @@ def test_a_shard_sigkilled_in_real_time_is_restarted_and_the_team_stays_safe(tmp
     assert counters.get("merged_without_shards", 0) >= 1  # the ticks shard 1 missed were merged without it
     logs = (out / "logs" / "coordinator-0.log").read_text()
     assert "shard 1 is gone" in logs
+    # a lost coordinator for its robots only: shard 1's robots went local, shard 0's never did
+    owner = next(msg for topic, msg in open_trace(out / "trace.mcap").records() if topic == keys.schedule())["owner"]
+    local = m["local"]["time_local_s"]
+    ids = sorted(local, key=lambda r: int(r[1:]))
+    assert all(local[r] > 0 for r, o in zip(ids, owner) if o == 1), (owner, local)
+    assert all(local[r] == 0 for r, o in zip(ids, owner) if o == 0), (owner, local)
