@@ -10,7 +10,9 @@ bundles, exchange report, inventory, nominal last). Mesh messages reach it throu
 through the channel it answers the state of tick k only once the channel has closed tick k - 1
 (ChannelTick(up, k - 1)) — and, with the local layer, its downlink too (ChannelTick(down, k - 1):
 the coordinator's plans of tick k - 1 are in) — so it acts on exactly the deliveries of the ticks
-before: a lockstep run stays reproducible.
+before: a lockstep run stays reproducible. Under `up` with the channel, what the hosted agents
+publish at one wake-up goes to the channel as one batch, and what the channel delivers to them
+at one instant comes as one (docs/design.md, "Batches").
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ log = logging.getLogger(__name__)
 
 BURST_OPENS = frozenset({"state"})  # what an agent waits its gulp after (Node.next_burst): a tick's states
 DRAIN_MAX = 1000  # waiting messages handled (and their answers batched) before the status is looked at
+# with the channel, the batch groups of what the agents publish for it (all but their local commands,
+# which go to their own robots; inventories only to the trace): one batch a wake-up, to the channel
+FOR_CHANNEL = ("beacon", "bundle", "exchange", "nominal", "inventory")
 
 
 @dataclass
@@ -61,6 +66,11 @@ class AgentNode(Node):
                     self.subscribe(keys.plan(rid))
         if not self.channel and (world.data.enabled or world.local.enabled):
             self.subscribe("mesh/*/beacon")
+        self.regroup: dict[str, str] = {}
+        if self.channel:
+            self.regroup = dict.fromkeys(FOR_CHANNEL, keys.receiver_group(keys.CHANNEL))
+            if len(robot_ids) > 1:  # the channel's deliveries to all of them in one batch (nodes/channel.py)
+                self.subscribe(keys.aux_inbox(name))
 
     def tokens(self) -> list[str]:
         return [processes.agent_name(rid) for rid in self.hosted]
@@ -137,14 +147,14 @@ class AgentNode(Node):
     def run(self) -> int:
         self.announce()
         stamp = 0.0
-        over = False
+        over = told_channel = False
         while not (over or self.stop.is_set()):
             # under `up` in real time, off the loop's path: a world tick's states at once, once the
             # loop has planned from them (the mesh's messages are answered as they come)
             ev = self.next_burst(0.2, opens=BURST_OPENS)
             # what is waiting (a world's batch of states: one for each hosted robot) is answered
             # together, and what the hosted agents publish goes out as one batch under `up`
-            with self.bus.batch():
+            with self.bus.batch(regroup=self.regroup):
                 for _ in range(DRAIN_MAX):
                     if ev is None:
                         break
@@ -152,9 +162,13 @@ class AgentNode(Node):
                         over = True
                         break
                     ev = self.next_event(0.0)
-            if self.status_due():
+            # a channel that appears (at the start, or restarted) hears at once which robots this
+            # process hosts (its status's name): it sends their deliveries as one batch from then on
+            told = self.channel and processes.CHANNEL in self.alive
+            if self.status_due() or (told and not told_channel):
                 stamp = self._status_stamp(stamp)
-                self.publish_status(stamp)
+                self.publish_status(stamp, force=True)
+            told_channel = told
         self.publish_status(self._status_stamp(stamp), final=True)
         return 0
 

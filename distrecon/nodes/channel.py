@@ -14,8 +14,12 @@ the channel never relays garbage. Counters per link are in its node status (and 
 * realtime: each message is routed on arrival, and delivered when its delay has passed
   (everything waiting is routed first, so what is due together goes out together).
 
-Under `up` the deliveries of one instant travel as one batch (`ZenohBus.batch`,
-docs/design.md "Batches"); receivers see them one by one, as without.
+Under `up` the deliveries of one instant travel as one batch per receiving process
+(`ZenohBus.batch`, docs/design.md "Batches"); receivers see them one by one, as without. The
+deliveries to the agents of one process (its markers, beacons, bundles) go as one batch
+(keys.receiver_group) once that process's status has said which robots it hosts (its name,
+agents/<first>.<last>); until then, one per agent, which it takes too. The agents' processes
+send what they publish for the channel as one batch too (keys.aux_inbox(keys.CHANNEL)).
 """
 
 from __future__ import annotations
@@ -55,21 +59,50 @@ class ChannelNode(Node):
         self.sent_up: dict[int, list] = {}
         self.sent_down: dict[int, list] = {}
         self.ended = False
+        # batch group of an agent's deliveries -> its process's (learnt from that process's status)
+        self.regroup: dict[str, str] = {}
+        self._index = {rid: i for i, rid in enumerate(world.ids)}
         for pattern in CARRIED:
             self.subscribe(pattern)
+        self.subscribe(keys.aux_inbox(keys.CHANNEL))  # the agents' processes' batches for us
         self.subscribe(keys.status())
         self.subscribe(keys.run_end())
+        for host in (keys.HOSTS, "agent"):  # agent processes' statuses: which robots each hosts
+            self.subscribe(keys.node_status(f"{host}/*"))
 
     def _decode(self, key: str, payload: bytes) -> dict | None:
         kind, _ = keys.kind(key)
+        if kind == "node_status":
+            self._learn_host(key, payload)
+            return None
         expect = {"state": schemas.ROBOT_STATE, "nominal": schemas.NOMINAL, "exchange": schemas.EXCHANGE,
                   "cmd": schemas.COMMAND, "plan": schemas.PLAN, "beacon": schemas.BEACON, "bundle": schemas.BUNDLE,
                   "status": schemas.COORD_STATUS, "end": schemas.RUN_END}.get(kind)
         return None if expect is None else self.decode(key, payload, expect)
 
+    def _learn_host(self, key: str, payload: bytes) -> None:
+        """An agent process's status (agents/<first>.<last>, or agent/<id>): from now on, what
+        is delivered to its robots' agents goes out as one batch for the process
+        (keys.receiver_group). The newest process to say it hosts a robot wins (a restarted or
+        regrouped one); a name that is not a run of the world's robots is refused and counted
+        (rejected.unknown_host)."""
+        process = keys.kind(key)[1]
+        if not process.startswith(("agent/", f"{keys.HOSTS}/")) or self.decode(key, payload, schemas.NODE_STATUS) is None:
+            return
+        hosted = process.split("/", 1)[1]
+        first, _, last = (hosted, "", hosted) if process.startswith("agent/") else hosted.partition(".")
+        index = self._index
+        if first not in index or last not in index or index[first] > index[last]:
+            self.count("rejected.unknown_host")
+            return
+        group = keys.receiver_group(process)
+        for rid in self.world.ids[index[first]:index[last] + 1]:
+            self.regroup[keys.batch_group(keys.aux_tick(keys.agent_dest(rid)))] = group
+
     def _publish_all(self, out) -> None:
-        """Deliveries of one instant, in order: one Batch under `up` (the transport's)."""
-        with self.bus.batch():
+        """Deliveries of one instant, in order: one Batch per receiving process under `up`
+        (the transport's)."""
+        with self.bus.batch(regroup=self.regroup):
             for key, payload in out:
                 self.bus.publish(key, payload)
 

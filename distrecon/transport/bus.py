@@ -14,9 +14,9 @@ import contextlib
 import threading
 import time
 from collections import Counter, deque
-from typing import Callable, ContextManager, Protocol
+from typing import Callable, ContextManager, Mapping, Protocol
 
-from distrecon.protocol.keys import kind_label
+from distrecon.protocol.keys import kind_label, matches  # noqa: F401 - matches: the transport's too
 
 Handler = Callable[[str, bytes], None]
 LivelinessHandler = Callable[[str, bool], None]
@@ -28,9 +28,10 @@ class Bus(Protocol):
 
     def publish(self, key: str, payload: bytes) -> None: ...
 
-    def batch(self) -> ContextManager[None]:
+    def batch(self, regroup: Mapping[str, str] | None = None) -> ContextManager[None]:
         """What is published inside the block may go out as one message (ZenohBus); the
-        receivers' handlers see the messages one by one either way."""
+        receivers' handlers see the messages one by one either way. regroup: batch groups
+        merged for a receiving process (keys.receiver_group)."""
         ...
 
     def subscribe(self, pattern: str, handler: Handler) -> None: ...
@@ -58,22 +59,6 @@ class RawBus(Bus, Protocol):
     def zid(self) -> str: ...
 
 
-def matches(pattern: str, key: str) -> bool:
-    """Key-expression match for relative keys with `*` and `**` chunks."""
-    p, k = pattern.split("/"), key.split("/")
-
-    def go(i: int, j: int) -> bool:
-        if i == len(p):
-            return j == len(k)
-        if p[i] == "**":
-            return any(go(i + 1, jj) for jj in range(j, len(k) + 1))
-        if j == len(k):
-            return False
-        return (p[i] == "*" or p[i] == k[j]) and go(i + 1, j + 1)
-
-    return go(0, 0)
-
-
 class MemoryBus:
     """A bus whose messages go to the subscribers of the same `MemoryHub`, synchronously."""
 
@@ -97,7 +82,7 @@ class MemoryBus:
     def subscribe(self, pattern: str, handler: Handler) -> None:
         self.subs.append((pattern, handler))
 
-    def batch(self) -> ContextManager[None]:
+    def batch(self, regroup: Mapping[str, str] | None = None) -> ContextManager[None]:
         return contextlib.nullcontext()  # synchronous delivery: nothing to gain
 
     def token(self, key: str) -> None:

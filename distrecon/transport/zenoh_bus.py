@@ -31,6 +31,7 @@ import socket
 import sys
 import threading
 from collections import Counter
+from typing import Mapping
 
 import zenoh
 
@@ -221,16 +222,22 @@ class ZenohBus:
         pub.put(payload)
 
     @contextlib.contextmanager
-    def batch(self):
+    def batch(self, regroup: Mapping[str, str] | None = None):
         """What this thread publishes inside the block goes out at its end as one Batch per
         `keys.batch_group` on keys.aux_batch(group), in order within each, the groups in the
         order of their last items: what was published last (the nominal that completes an
         agent's tick, the status after a tick's commands) still arrives after everything
         before it. A group of one item goes out as it is; nothing is held back unless the
         session's `batch` is on. A Zenoh message costs its receiver ~15 us of Python and a thread
-        hand-over ~20 us more whatever its size (docs/performance.md), and a lockstep tick of
-        the channel delivers ~25 at once; grouped, a process receives only the batches that
-        have something for its subscriptions."""
+        hand-over ~20 us more whatever its size, and its sender a wake-up of Zenoh's runtime per
+        destination (docs/performance.md), and a lockstep tick of the channel delivers ~25 at
+        once; grouped, a process receives only the batches that have something for its
+        subscriptions.
+
+        regroup: group -> the group it goes out in instead, for a sender that knows which
+        process receives what: `keys.receiver_group(process)`, which that process takes on
+        `keys.aux_inbox(process)` (the channel's deliveries to the five agents of one process:
+        one message, not five). A block inside a block is part of the outer one (its regroup)."""
         if not self._batching or getattr(self._pending, "items", None) is not None:
             yield
             return
@@ -242,6 +249,8 @@ class ZenohBus:
             groups: dict[str, list] = {}
             for key, payload in items:
                 group = keys.batch_group(key)
+                if regroup:
+                    group = regroup.get(group, group)
                 members = groups.pop(group, [])  # re-inserted: dict order = the order of last items
                 members.append((key, payload))
                 groups[group] = members

@@ -110,6 +110,41 @@ def test_a_batch_reaches_each_subscription_item_by_item_in_order():
         assert not reader.rejected
 
 
+def test_a_regrouped_batch_reaches_its_receiving_process_as_one_message():
+    """What a sender regroups for one receiving process (the channel's deliveries to the agents
+    of one process: keys.receiver_group) travels as one message, which that process takes on
+    keys.aux_inbox(process) and hands item by item, in order, to its agents' subscriptions; a
+    session that does not unpack batches sees that one envelope and nothing else."""
+    from distrecon.protocol import keys
+
+    reader, writer = _pair()
+    with reader, writer:
+        plain = ZenohBus(SessionOptions(listen=("tcp/127.0.0.1:0",), connect=reader.options.listen), writer.run)
+        with plain:
+            got, envelopes, pinged = [], [], set()
+            reader_done, plain_done = threading.Event(), threading.Event()
+            for rid in ("r1", "r2"):
+                reader.subscribe(keys.aux_inbox(keys.agent_dest(rid)), lambda k, p: got.append((k, p)))
+            reader.subscribe(keys.aux_inbox("agents/r1.r2"), lambda k, p: got.append(("plain", k)))
+            reader.subscribe("end", lambda k, p: reader_done.set())
+            reader.subscribe("ping", lambda k, p: pinged.add("reader"))
+            plain.subscribe(keys.aux_batch() + "/**", lambda k, p: envelopes.append(k))
+            plain.subscribe("aux/agent/**", lambda k, p: envelopes.append(k))
+            plain.subscribe("end", lambda k, p: plain_done.set())
+            plain.subscribe("ping", lambda k, p: pinged.add("plain"))
+            _connect(writer, lambda: pinged == {"reader", "plain"})  # every subscription above is in
+            sent = [(keys.mesh_inbox(rid, sender), sender.encode()) for rid, sender in (("r1", "r2"), ("r2", "r1"), ("r1", "r3"))]
+            sent += [(keys.aux_tick(keys.agent_dest(rid)), b"m") for rid in ("r1", "r2")]
+            hosts = {f"to/agent/{rid}": keys.receiver_group("agents/r1.r2") for rid in ("r1", "r2")}
+            with writer.batch(regroup=hosts):
+                for key, payload in sent:
+                    writer.publish(key, payload)
+            writer.publish("end", b"")
+            assert reader_done.wait(10) and plain_done.wait(10)
+            assert got == sent
+            assert envelopes == [keys.aux_batch("to/agents/r1.r2")]
+
+
 def test_a_bad_batch_is_counted_and_recorded_as_it_came():
     """Garbage on the batch key, and a batch inside a batch: the transport counts them
     (`rejected`, folded into each node's status), hands the garbage as it is to a `**`

@@ -135,3 +135,32 @@ def test_the_nodes_subscriptions_listen_to_few_batches():
     assert keys.batch_patterns("**") == (keys.aux_batch() + "/**",)
     assert keys.batch_group(keys.node_status("world")) is None and keys.batch_group(keys.run_end()) is None
     assert keys.batch_group(keys.aux_batch("state")) is None  # an envelope is never an item
+
+
+def test_the_coordinators_status_travels_with_its_commands():
+    """One message a tick instead of two: whoever listens to the status listens to the commands'
+    batch; coord/ keys other than the status (a sharded run's) are never batched."""
+    assert keys.batch_group(keys.status()) == keys.batch_group(keys.cmd("r1")) == "cmd"
+    assert keys.batch_patterns(keys.status()) == (keys.aux_batch("cmd"),) == keys.batch_patterns("coord/*")
+    assert keys.batch_patterns("coord/shard/*/status") == () == keys.batch_patterns("coord/schedule")
+
+
+_process_names = st.one_of(st.just(keys.CHANNEL), st.builds(keys.agent_dest, _ids),
+                           st.builds(lambda a, b: f"{keys.HOSTS}/{a}.{b}", _ids, _ids))
+
+
+@settings(max_examples=200, deadline=None)
+@given(_process_names)
+def test_a_receiving_process_listens_to_its_own_batches(process):
+    """What a sender regroups for one process (keys.receiver_group) reaches that process's
+    subscription keys.aux_inbox(process), and no other receiver's inbox."""
+    group = keys.aux_batch(keys.receiver_group(process))
+    assert any(matches(q, group) for q in keys.batch_patterns(keys.aux_inbox(process)))
+    for other in (keys.BASE, keys.WORLD, keys.agent_dest("x9"), f"{keys.HOSTS}/x8.x9"):
+        assert not any(matches(q, group) for q in keys.batch_patterns(keys.aux_inbox(other)))
+
+
+@pytest.mark.parametrize("name", ["world", "agents", "agents/*", "agents/a/b", "agent/", "coordinator", "channel/x"])
+def test_only_receiving_processes_have_a_group(name):
+    with pytest.raises(ValueError):
+        keys.receiver_group(name)
