@@ -73,6 +73,7 @@ def cmd_deploy(args) -> int:
                          world_text=text, mtls=Path(args.mtls) if args.mtls else None, insecure=args.insecure,
                          agents_on_robots=args.agents_on_robots, ros_style=args.ros_style,
                          ros_domain=args.ros_domain_id, shards=args.shards,
+                         shard_hosts=tuple(args.shard_hosts.split(",")) if args.shard_hosts is not None else (),
                          **({"dds_interfaces": tuple(args.dds_interface)} if args.dds_interface else {}),
                          **({"dds_peers": tuple(args.dds_peer)} if args.dds_peer else {}))
         written = dep.write(out)
@@ -80,8 +81,9 @@ def cmd_deploy(args) -> int:
         raise UsageError(str(exc)) from None
     except OSError as exc:  # an unwritable --out, an unreadable key
         raise UsageError(f"{exc.filename or out}: {exc.strerror or exc}") from None
-    log.info("wrote %d files to %s: base/ for the base station, robot-<id>/ for each robot; copy each to %s "
-             "on its host", len(written), out, dep.install_dir)
+    log.info("wrote %d files to %s: base/ for the base station, robot-<id>/ for each robot%s; copy each to %s "
+             "on its host", len(written), out, ", shards-<host>/ for each shard host" if dep.shard_hosts else "",
+             dep.install_dir)
     if not tls:
         log.warning("--insecure: credentials are checked but traffic is not encrypted (deploy/README.md, TLS)")
     if world.runtime.aux == "channel":
@@ -132,8 +134,10 @@ def add(sub) -> None:
                    help="per-process Zenoh configs DIR/<process>.json5 or DIR/default.json5 (distrecon deploy)")
     g.add_argument("--without", action="append", choices=processes.OPTIONAL,
                    help="do not start this process: world when robot bridges take its place (realtime); "
-                        "agents when they run on the robots (distrecon deploy --agents-on-robots); channel when "
-                        "it runs elsewhere (up waits for it, and for agents left out beside a simulated world)")
+                        "agents when they run on the robots (distrecon deploy --agents-on-robots); coordinators "
+                        "when the coordinator or its --shards run on hosts of their own (deploy --shard-hosts; up "
+                        "waits for them); channel when it runs elsewhere (up waits for it, and for agents left out "
+                        "beside a simulated world)")
     g.add_argument("--run", type=keys.run_id, help="run id, the key prefix distrecon/<run>/ (default <world>-<random>); "
                    "robot bridges must be given the same")
     p.add_argument("--live", nargs="?", type=a.port, const=8765, metavar="PORT",
@@ -181,5 +185,10 @@ def add(sub) -> None:
                         "address of the interfaces' family, optionally with :port, no host names "
                         "(default 127.0.0.1; repeatable)")
     a.shards_flag(p)
+    p.add_argument("--shard-hosts", metavar="HOST[,HOST...]",
+                   help="with --shards M: run the coordinator shards on these hosts (at most one per shard), not on "
+                        "the base station: shards-<host>/ gets its shards' configs and units, in contiguous blocks "
+                        "of shard order (shard 0, the scheduling one, on the first); the base unit runs up "
+                        "--without coordinators")
     a.json_flag(p)
     p.set_defaults(func=cmd_deploy)

@@ -7,11 +7,13 @@ base station and on the robots, its client. The router is the one place that adm
 control on its ingress), so a robot's processes talk to the base station only through it.
 
 Each process has a user of its own, named like the process (`coordinator`, `agent-r1`,
-`bridge-r1`, ...; with `shards` = M > 1 a coordinator shard each, `coordinator-0` ...), and <user>.json5 holds its session: the router's endpoint, its credentials,
-the CA that signed the router's certificate. The output has a directory per host, to be copied
-to `install_dir` there: base/ (the router's config, key and credential list, the base
-processes' configs) and robot-<id>/ (that robot's bridge config, the CA, the world file and the
-bridge unit: no one else's password, no key).
+`bridge-r1`, ...; with `shards` = M > 1 a coordinator shard each, `coordinator-0` ...), and
+<user>.json5 holds its session: the router's endpoint, its credentials, the CA that signed the
+router's certificate. The output has a directory per host, to be copied to `install_dir` there:
+base/ (the router's config, key and credential list, the base processes' configs), robot-<id>/
+(that robot's bridge config, the CA, the world file and the bridge unit) and, with `shard_hosts`,
+shards-<host>/ (its coordinator shards' configs and units, the CA, the world file). A host other
+than the base station holds no one else's password and no key.
 `up --zenoh-config-dir base` and the service units pick the configs up by name.
 
 The router's access control denies by default: every user may read the run (subscribe, watch
@@ -26,7 +28,16 @@ declare only its own liveliness tokens (`processes()`); only the recorder may an
                     shard) also coord/schedule and coord/status
 
 The coordinator shards (`shards` = M > 1, docs/design.md section 8) run on the base station,
-started by its unit (`up --shards M`), each with its own user and config.
+started by its unit (`up --shards M`), each with its own user and config; or, with `shard_hosts`
+(host names, at most one per shard), on hosts of their own: the shards are dealt to the hosts in
+contiguous blocks in shard order (`shard_placement`: M = 5 on a, b is a: 0, 1, 2 and b: 3, 4), so
+the scheduling shard 0 is on the first host. Each host gets one unit per shard it runs,
+distrecon-coordinator-<i>.service: the coordinator's command line as `up --shards M` gives it
+(`processes.run_processes`: `--shard i/M --announce-after recorder`, the run, the realtime
+clock, the units' `--set`s) with `--resume` (systemd cannot tell a restart from a first start,
+and a resume with no recorded status is a fresh start), restarted on failure. The base unit
+then says `--without coordinators`: `up` starts and supervises everything but them and waits for
+their liveliness as for its own processes.
 
 Ending a run is its owner's right: the world's, or in a run of robot bridges the recorder's (at
 the run's duration); a bridge ends only its own participation.
@@ -74,6 +85,7 @@ ENDPOINT = re.compile(r"(tcp|tls|udp|quic|ws|unixsock-stream)/[A-Za-z0-9_.:\[\]-
 MANIFEST = ".distrecon-deploy"  # in a deployment's --out: the relative paths it wrote, a line each
 ROS_ZENOH_ROUTER = "tcp/127.0.0.1:7447"  # the robot's own ROS 2 Zenoh router (rmw_zenoh's default port)
 CYCLONE_CONFIG = "cyclonedds.xml"  # dds: the robot host's Cyclone DDS config, beside the bridge's
+HOST_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,62}")  # a shard host, its directory shards-<host>
 
 
 
@@ -117,6 +129,7 @@ class Deployment:
     dds_interfaces: tuple[str, ...] = ("127.0.0.1",)  # dds: the interfaces (names or addresses) DDS uses on a robot
     dds_peers: tuple[str, ...] = ("127.0.0.1",)  # dds: where the robot's ROS 2 participants are (unicast discovery)
     shards: int = 1  # coordinator shards (M): coordinator-0 ... for M > 1, on the base station
+    shard_hosts: tuple[str, ...] = ()  # hosts of the coordinator shards (shards-<host>/), else the base station
 
     def __post_init__(self):
         keys.run_id(self.run)
@@ -124,6 +137,7 @@ class Deployment:
             check_sharded(self.world, self.shards)
         except UsageError as exc:
             raise ValueError(str(exc)) from None
+        self._check_shard_hosts()
         if self.ros_style not in ros2.STYLES:
             raise ValueError(f"--ros-style must be one of {', '.join(ros2.STYLES)}, not {self.ros_style!r}")
         ros2.check_domain_id(self.ros_domain)
@@ -171,7 +185,39 @@ class Deployment:
         fresh = {u: secrets.token_urlsafe(18) for u in self.users() if u not in self.passwords}
         object.__setattr__(self, "passwords", {**self.passwords, **fresh})
 
+    def _check_shard_hosts(self) -> None:
+        """ValueError in one line unless `shard_hosts` are distinct host names (HOST_NAME), at
+        most one per shard, with M > 1 shards."""
+        hosts = tuple(self.shard_hosts)
+        object.__setattr__(self, "shard_hosts", hosts)
+        if not hosts:
+            return
+        if self.shards == 1:
+            raise ValueError(f"--shard-hosts {','.join(hosts)}: places coordinator shards on hosts of their own; "
+                             "it needs --shards M > 1 (one coordinator runs on the base station)")
+        if len(hosts) > self.shards:
+            raise ValueError(f"--shard-hosts: {len(hosts)} hosts for {self.shards} shards; at most one host per shard")
+        for h in hosts:
+            if not isinstance(h, str) or not HOST_NAME.fullmatch(h):
+                raise ValueError(f"--shard-hosts: {h!r} is not a host name (letters, digits, '.', '_', '-', "
+                                 "at most 63, a letter or digit first): it names the host's directory shards-<host>")
+        twice = sorted({h for h in hosts if hosts.count(h) > 1})
+        if twice:
+            raise ValueError(f"--shard-hosts: {', '.join(twice)} given twice")
+
     # --- who is who ---------------------------------------------------------------------------
+    def shard_placement(self) -> dict[str, list[int]]:
+        """Shard host -> the shards it runs, in contiguous blocks of shard order (sizes M // H or
+        M // H + 1, the larger first; the scheduling shard 0 on the first host); {} when the
+        shards run on the base station."""
+        hosts, m = self.shard_hosts, self.shards
+        out, start = {}, 0
+        for k, host in enumerate(hosts):
+            size = m // len(hosts) + (k < m % len(hosts))
+            out[host] = list(range(start, start + size))
+            start += size
+        return out
+
     def agent_users(self) -> dict[str, list[str]]:
         """agent process user -> the robots it hosts."""
         groups = processes.agent_groups(self.world.ids, processes.agents_per_process_for(self.world, deployed=True))
@@ -326,9 +372,32 @@ class Deployment:
             "transport": {"auth": {"usrpwd": {"user": user, "password": self.passwords[user]}}, "link": link},
         }
 
+    def coordinator_unit(self, index: int) -> str:
+        """The systemd unit of coordinator shard `index` on its shard host: the command line
+        `up --shards M` gives the shard (its process table row: verb and args, announce_after;
+        the run, the realtime clock, the units' --set) with its own config and --resume."""
+        (p,) = [p for p in processes.run_processes(self.world, frozenset({processes.WORLD}), deployed=True,
+                                                   shards=self.shards)
+                if p.name == processes.coordinator_name(index, self.shards)]
+        cmd = " ".join(systemd_quote(part) for part in shlex.split(self.command))
+        after = "".join(f" --announce-after {a}" for a in p.announce_after)
+        local = " --set local.enabled=true" if self.local_by_default() else ""
+        conf = systemd_quote(str(self.install_dir / f"{user_of(p.name)}.json5"))
+        return (f"[Unit]\nDescription=distrecon coordinator shard {index} of {self.shards}"
+                f"{' (the scheduling shard)' if index == SCHEDULING else ''}\n"
+                "After=network-online.target\nWants=network-online.target\n\n[Service]\n"
+                f"ExecStart={cmd} {p.verb} {systemd_quote(self.world_path)} {' '.join(p.args)} --clock realtime"
+                f"{after} --run {self.run} --zenoh-config {conf}{local}{' --resume' if p.resumes else ''}\n"
+                "# one run: it waits for the run's recorder, ends with the run; start it for each run, before\n"
+                "# or after the base station's (which waits for it); --resume: systemd cannot tell a restart\n"
+                "# from a first start, and with nothing recorded a resume is a fresh start\n"
+                f"Restart={'on-failure' if p.restartable else 'no'}\nRestartSec=1\nKillSignal=SIGINT\n"
+                "TimeoutStopSec=20\nUser=distrecon\n")
+
     def units(self) -> dict[str, str]:
         """systemd units: the router and the base station's run on the base station, a
-        template bridge unit (distrecon-bridge@r1) on each robot. Every value from the user
+        template bridge unit (distrecon-bridge@r1) on each robot, one unit per coordinator
+        shard on its shard host (`coordinator_unit`). Every value from the user
         (paths, the command, the endpoint) is quoted for systemd (`systemd_quote`), so a path
         holding '%', '$', spaces or quotes stays one argument, read as written."""
         d = self.install_dir
@@ -347,7 +416,11 @@ class Deployment:
             ros += f" --dds-config {path(CYCLONE_CONFIG)}"
         local = " --set local.enabled=true" if self.local_by_default() else ""
         common = "[Install]\nWantedBy=multi-user.target\n"
-        return {
+        without = " --without world" + (" --without agents" if self.agents_on_robots else "") \
+            + (f" --without {processes.COORDINATORS}" if self.shard_hosts else "")
+        shard_units = {f"distrecon-coordinator-{i}.service": self.coordinator_unit(i)
+                       for i in range(self.shards)} if self.shard_hosts else {}
+        return shard_units | {
             "distrecon-router.service": (
                 "[Unit]\nDescription=distrecon Zenoh router (base station)\nAfter=network-online.target\n"
                 "Wants=network-online.target\n\n[Service]\n"
@@ -356,7 +429,7 @@ class Deployment:
             "distrecon-base.service": (
                 "[Unit]\nDescription=distrecon base station: recorder, coordinator and agents of one run\n"
                 "After=distrecon-router.service\nRequires=distrecon-router.service\n\n[Service]\n"
-                f"ExecStart={cmd} up {world} --without world{' --without agents' if self.agents_on_robots else ''} "
+                f"ExecStart={cmd} up {world}{without} "
                 f"--clock realtime --run {self.run}{local}{f' --shards {self.shards}' if self.shards > 1 else ''} "
                 f"--zenoh-config-dir {systemd_quote(str(d))} -q\n"
                 "# each run in a directory of its own under runs/: <world>-<policy>-realtime, then -2, -3, ...\n"
@@ -381,11 +454,17 @@ class Deployment:
     def files(self) -> dict[str, tuple[str | bytes, int]]:
         """Relative path -> (content, file mode), one directory per host: base/ for the base
         station (the router, its credentials and key, the base processes' configs), robot-<id>/
-        for each robot (its bridge's config and the CA only). Secrets are mode 0600."""
+        for each robot (its bridge's config and the CA only), shards-<host>/ for each shard host
+        (its shards' configs and units, the CA). Secrets are mode 0600."""
         out: dict[str, tuple[str | bytes, int]] = {}
         on_robot = {f"agent-{r}": r for r in self.world.ids} if self.agents_on_robots else {}
-        hosts = {"base": [u for u in self.users() if not u.startswith("bridge-") and u not in on_robot]}
+        shard_hosts = {f"shards-{h}": [user_of(processes.coordinator_name(i, self.shards)) for i in shards]
+                       for h, shards in self.shard_placement().items()}
+        elsewhere = {u for users in shard_hosts.values() for u in users}
+        hosts = {"base": [u for u in self.users()
+                          if not u.startswith("bridge-") and u not in on_robot and u not in elsewhere]}
         hosts.update({f"robot-{r}": [f"bridge-{r}"] + ([f"agent-{r}"] if on_robot else []) for r in self.world.ids})
+        hosts.update(shard_hosts)
         units = self.units()
         for host, users in hosts.items():
             for user in users:
@@ -397,10 +476,14 @@ class Deployment:
                 out[f"{host}/{Path(self.world_path).name}"] = (self.world_text, 0o644)
             if self.tls:
                 out[f"{host}/tls/ca.pem"] = (Path(self.tls.ca).read_bytes(), 0o644)
-            if host != "base" and self.ros_style == "dds":
+            if host.startswith("robot-") and self.ros_style == "dds":
                 out[f"{host}/{CYCLONE_CONFIG}"] = (self.cyclone_config(), 0o644)
-            names = ["distrecon-router.service", "distrecon-base.service"] if host == "base" \
-                else ["distrecon-bridge@.service"] + (["distrecon-agent@.service"] if on_robot else [])
+            if host == "base":
+                names = ["distrecon-router.service", "distrecon-base.service"]
+            elif host in shard_hosts:
+                names = [f"distrecon-{user}.service" for user in users]
+            else:
+                names = ["distrecon-bridge@.service"] + (["distrecon-agent@.service"] if on_robot else [])
             for name in names:
                 out[f"{host}/systemd/{name}"] = (units[name], 0o644)
         out["base/router.json5"] = (_json(self.router_config()), 0o600)

@@ -7,7 +7,9 @@ client; with `config_dir`, each process opens its session from DIR/<name>.json5 
 DIR/default.json5) as `distrecon deploy` writes them (TLS, credentials, a remote router); with
 `without = {"world"}`, robot bridges on the robots take the world's place (with `"channel"` or
 `"agents"` beside a simulated world, those are started elsewhere: up waits for them as for its
-own, and names them if they never come). Children run in their own
+own, and names them if they never come; with `"coordinators"` the coordinator or its shards run
+on hosts of their own, `deploy --shard-hosts`, and up waits for them with or without a world).
+Children run in their own
 sessions (process groups), so a Ctrl-C reaches only `up`, which then stops them in order:
 SIGINT, then SIGTERM, then SIGKILL, by PID. Readiness and crashes are seen through liveliness
 tokens and process exits, never sleeps. Each child logs to DIR/logs/<name>.log. What to start is
@@ -65,7 +67,7 @@ class Topology:
     router: bool = False
     listen: str | None = None  # the router's endpoint (default tcp/127.0.0.1:<free port>)
     config_dir: Path | None = None
-    without: frozenset[str] = frozenset()  # processes not started here: "world", "channel"
+    without: frozenset[str] = frozenset()  # processes not started here: processes.OPTIONAL
 
     def __post_init__(self):
         unknown = self.without - set(processes.OPTIONAL)
@@ -209,7 +211,7 @@ class Up:
         self.ended = False
         self.failure: str | None = None
         self.decoder = schemas.Decoder.for_world(world)
-        self.known_nodes = {c.name for c in self.children}
+        self.known_nodes = {c.name for c in self.children} | set(self._elsewhere())
         self._early_exit: dict[str, float] = {}
         self.env = supervised_env(dict(os.environ, PYTHONUNBUFFERED="1"))  # children die with up
         self.ready_at: float | None = None
@@ -369,12 +371,26 @@ class Up:
         except Exception as exc:  # noqa: BLE001 - a status that breaks the progress line is dropped
             self.decoder.reject(schemas.Rejected("unusable", f"{type(exc).__name__}: {exc}"[:200]), key)
 
-    def _wait_ready(self) -> bool:
-        """Every process started here announced itself, and so did those the simulated world
-        waits for that `--without` left to someone else (a channel started on another host):
-        a run that cannot start fails here, naming them, not in the world's first tick."""
+    def _elsewhere(self) -> list[str]:
+        """The liveliness names up waits for but does not start (`--without`): those the
+        simulated world waits for, or without a world the coordinators left out (the run has no
+        commands without them; bridges and agents on robots are not waited for)."""
         names = {t for c in self.children for t in c.spec.announces}
-        elsewhere = set() if "world" in self.topology.without else set(processes.world_waits_for(self.world, self.shards)) - names
+        if processes.WORLD not in self.topology.without:
+            wanted = processes.world_waits_for(self.world, self.shards)
+        elif processes.COORDINATORS in self.topology.without:
+            wanted = processes.coordinator_names(self.shards)
+        else:
+            wanted = []
+        return [n for n in wanted if n not in names]
+
+    def _wait_ready(self) -> bool:
+        """Every process started here announced itself, and so did those `--without` left to
+        someone else that the run waits for (`_elsewhere`: a channel or coordinator shards
+        started on another host): a run that cannot start fails here, naming them, not in the
+        world's first tick."""
+        names = {t for c in self.children for t in c.spec.announces}
+        elsewhere = set(self._elsewhere())
         if elsewhere:
             log.info("waiting for %s, not started here (--without)", ", ".join(sorted(elsewhere)))
         names |= elsewhere

@@ -26,6 +26,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 RECORDER, COORDINATOR, CHANNEL, WORLD, AGENTS = "recorder", "coordinator", "channel", "world", "agents"
+COORDINATORS = "coordinators"  # `up --without coordinators`: the coordinator, or every shard of it
 UP, RUNNER, ROUTER = "up", "runner", "router"
 # names that appear as a message header's sender and are not robot ids (a robot may not be named so)
 ROLES = (COORDINATOR, WORLD, RECORDER, CHANNEL, UP, RUNNER)
@@ -33,8 +34,9 @@ ROLES = (COORDINATOR, WORLD, RECORDER, CHANNEL, UP, RUNNER)
 # ends only its own participation
 RUN_OWNERS = (WORLD, RECORDER)
 # processes `up --without` may leave out (bridges take the world's place; real radios the channel's;
-# agents running on the robots' computers, beside their bridges: the local safety layer's place)
-OPTIONAL = (WORLD, CHANNEL, AGENTS)
+# agents running on the robots' computers, beside their bridges: the local safety layer's place;
+# the coordinator or its shards running on hosts of their own, `deploy --shard-hosts`)
+OPTIONAL = (WORLD, CHANNEL, AGENTS, COORDINATORS)
 
 
 def coordinator_name(index: int = 0, m: int = 1) -> str:
@@ -115,7 +117,8 @@ class Process:
 
 def run_processes(world, without=frozenset(), deployed: bool = False, shards: int = 1) -> list[Process]:
     """The processes of a run of `world`, in the order `up` starts them (`without`: names of
-    OPTIONAL processes left out; deployed: the agents grouped as `distrecon deploy` wrote their
+    OPTIONAL processes left out, "coordinators" the coordinator or all its shards, which the
+    world still waits for: `world_waits_for`, and the world still gets --shards M; deployed: the agents grouped as `distrecon deploy` wrote their
     configs, agents_per_process_for; shards: M coordinator shards, coordinator/0 ... with
     --shard i/M, for M > 1, checked by the caller (launch.run.check_sharded); M = 1 is the one
     coordinator)."""
@@ -126,7 +129,8 @@ def run_processes(world, without=frozenset(), deployed: bool = False, shards: in
     # without a world the recorder owns the run: it ends it at its duration (robot bridges never do)
     out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else ())]
     out += [Process(coordinator_name(i, shards), "coordinator", (("--shard", f"{i}/{shards}") if shards > 1 else ())
-                    + batch, restartable=True, resumes=True, announce_after=after) for i in range(shards)]
+                    + batch, restartable=True, resumes=True, announce_after=after)
+            for i in ([] if COORDINATORS in without else range(shards))]
     if world.runtime.aux == "channel" and CHANNEL not in without:
         out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))
     for rids in ([] if AGENTS in without else agent_groups(world.ids, agents_per_process_for(world, deployed))):

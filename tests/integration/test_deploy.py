@@ -5,6 +5,8 @@ intruder's commands while the run goes on unaffected."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import stat
 import subprocess
 import sys
@@ -384,7 +386,6 @@ def example_files(tmp_path) -> dict[str, str]:
 
 def test_the_shipped_example_is_what_deploy_writes(tmp_path):
     """deploy/example-lab3 must not drift from the generator (DISTRECON_WRITE_EXAMPLE=1 rewrites it)."""
-    import os
 
     files = example_files(tmp_path)
     if os.environ.get("DISTRECON_WRITE_EXAMPLE"):
@@ -532,3 +533,71 @@ def test_sharded_coordinators_get_a_user_each_and_only_their_own_keys(tmp_path):
                                                  keys.node_status("coordinator")]
     with pytest.raises(ValueError, match="a team of 3 robots takes 1 to 3 shards"):
         Deployment(world, "/etc/distrecon/lab3.toml", "tcp/10.0.0.1:7447", insecure=True, shards=4)
+
+
+# --- coordinator shards on hosts of their own (deploy --shards M --shard-hosts H,...) -------------
+
+
+def unit_argv(unit: Path, install_dir: Path, host_dir: Path) -> list[str]:
+    """The command line of a unit's ExecStart, with the install directory read as `host_dir`:
+    each host's directory stands in for its install_dir on one machine (paths plain here)."""
+    import shlex
+
+    (line,) = [ln for ln in unit.read_text().splitlines() if ln.startswith("ExecStart=")]
+    prefix = f"{install_dir}/"
+    return [str(host_dir / a[len(prefix):]) if a.startswith(prefix) else a
+            for a in shlex.split(line[len("ExecStart="):])]
+
+
+@pytest.mark.realtime
+@pytest.mark.slow
+def test_coordinator_shards_on_hosts_of_their_own_join_a_deployed_run(tmp_path):
+    """deploy --shards 3 --shard-hosts a,b over TLS with every user's credentials: the base runs
+    `up --without coordinators` (a simulated world in the robots' place, as for a dry run), the
+    three shards run apart from their own host directories, each from its unit's command line
+    (a: shards 0 and 1, b: shard 2). up starts none of them, waits for them, and the run is
+    complete and safe, each shard commanding its robots."""
+    port = free_port()
+    base = tmp_path / "out" / "base"
+    dep = Deployment(load_world(LAB3), str(base / LAB3.name), f"tls/127.0.0.1:{port}",
+                     tls=make_certs(tmp_path / "certs", "127.0.0.1"), install_dir=base, world_text=LAB3.read_text(),
+                     shards=3, shard_hosts=("a", "b"))
+    dep.write(tmp_path / "out")
+    assert dep.shard_placement() == {"a": [0, 1], "b": [2]}
+    logs = tmp_path / "shard-logs"
+    logs.mkdir()
+    shards: dict[int, subprocess.Popen] = {}
+    with UpRun("lab3.toml", tmp_path / "run", "--router", "--zenoh-config-dir", str(base), "--run", dep.run,
+               "--without", "coordinators", "--shards", "3", "--clock", "realtime", "--duration", "4",
+               "--no-report") as up:
+        try:
+            manifest = up.manifest()
+            for host, indices in dep.shard_placement().items():
+                host_dir = tmp_path / "out" / f"shards-{host}"
+                for i in indices:
+                    argv = unit_argv(host_dir / "systemd" / f"distrecon-coordinator-{i}.service", base, host_dir)
+                    assert argv[argv.index("--zenoh-config") + 1] == str(host_dir / f"coordinator-{i}.json5")
+                    with open(logs / f"coordinator-{i}.log", "w") as log:
+                        shards[i] = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT,
+                                                     stdin=subprocess.DEVNULL, start_new_session=True)
+            code, _, err = up.wait(120)
+            said = "".join(f"\n--- coordinator-{i}\n" + (logs / f"coordinator-{i}.log").read_text()[-1500:]
+                           for i in shards)
+            assert code == 0, err[-3000:] + said
+            assert {i: p.wait(30) for i, p in shards.items()} == {0: 0, 1: 0, 2: 0}, said  # they end with the run
+        finally:
+            for p in shards.values():
+                if p.poll() is None:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait(10)
+    assert not any(name.startswith("coordinator") for name in manifest["processes"])  # none started by up
+    assert "waiting for coordinator/0, coordinator/1, coordinator/2, not started here" in err
+    trace = open_trace(tmp_path / "run")
+    by_shard: dict[int, int] = {}
+    for topic, msg in trace.records():
+        if keys.kind(topic)[0] == "cmd":
+            by_shard[msg["shard"]] = by_shard.get(msg["shard"], 0) + 1
+    assert sorted(by_shard) == [0, 1, 2] and min(by_shard.values()) > 10, by_shard
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["run_complete"] and metrics["safety_ok"] and not trace.rejected
+    assert {f"coordinator/{i}" for i in range(3)} <= set(metrics["nodes"])
