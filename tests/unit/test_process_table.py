@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from distrecon.protocol import processes
 from distrecon.world.load import load_world
 
@@ -74,3 +76,34 @@ def test_a_shard_is_a_process_of_the_run_below_the_robot_count_and_sends_as_the_
 def test_any_name_is_a_shard_or_not_and_a_shard_name_round_trips(name):
     shard = processes.shard_of(name)
     assert shard is None or processes.coordinator_name(shard, shard + 2) == name
+
+
+def test_without_coordinators_up_starts_none_of_them_and_waits_for_every_one(tmp_path):
+    """`up --without coordinators` (deploy --shard-hosts): no coordinator process in the table
+    or in up's plan, the world still told M and waiting for the shards, and up waiting for them
+    (with a simulated world as the world does; without one, for the coordinators alone)."""
+    from distrecon.launch.up import Topology, Up
+
+    world = _world(**{"runtime.aux": "direct"})
+    without = frozenset({processes.COORDINATORS})
+    table = processes.run_processes(world, without, shards=3)
+    assert not [p for p in table if p.verb == "coordinator"]
+    assert [p.name for p in table] == [p.name for p in processes.run_processes(world, shards=3)
+                                       if p.verb != "coordinator"]
+    (world_process,) = [p for p in table if p.name == processes.WORLD]
+    assert world_process.args == ("--require", processes.RECORDER, "--shards", "3")
+    assert not [p for p in processes.run_processes(world, without) if p.verb == "coordinator"]  # M = 1 too
+
+    def up(without, clock="lockstep", shards=3):
+        return Up(world, str(ROOT / "worlds" / "patrol5.toml"), tmp_path / "up", clock, {}, progress=False,
+                  report=False, topology=Topology(without=frozenset(without)), shards=shards)
+
+    sim = up({processes.COORDINATORS})
+    assert not [c for c in sim.children if c.name.startswith(processes.COORDINATOR)]
+    assert sim._elsewhere() == ["coordinator/0", "coordinator/1", "coordinator/2"]
+    robots = up({processes.WORLD, processes.COORDINATORS}, clock="realtime")
+    assert robots._elsewhere() == ["coordinator/0", "coordinator/1", "coordinator/2"]
+    assert up({processes.WORLD}, clock="realtime")._elsewhere() == []  # its own coordinators
+    assert up({processes.COORDINATORS}, shards=1)._elsewhere() == [processes.COORDINATOR]
+    with pytest.raises(ValueError, match="--without takes world or channel or agents or coordinators, not shards"):
+        Topology(without=frozenset({"shards"}))
