@@ -418,6 +418,8 @@ class Deployment:
         common = "[Install]\nWantedBy=multi-user.target\n"
         without = " --without world" + (" --without agents" if self.agents_on_robots else "") \
             + (f" --without {processes.COORDINATORS}" if self.shard_hosts else "")
+        base_does = "recorder and agents (the coordinator shards on their hosts)" if self.shard_hosts \
+            else "recorder, coordinator and agents"
         shard_units = {f"distrecon-coordinator-{i}.service": self.coordinator_unit(i)
                        for i in range(self.shards)} if self.shard_hosts else {}
         return shard_units | {
@@ -427,7 +429,7 @@ class Deployment:
                 f"ExecStart={cmd} router --zenoh-config {path('router.json5')}\nRestart=always\nRestartSec=1\n"
                 f"User=distrecon\n\n{common}"),
             "distrecon-base.service": (
-                "[Unit]\nDescription=distrecon base station: recorder, coordinator and agents of one run\n"
+                f"[Unit]\nDescription=distrecon base station: {base_does} of one run\n"
                 "After=distrecon-router.service\nRequires=distrecon-router.service\n\n[Service]\n"
                 f"ExecStart={cmd} up {world}{without} "
                 f"--clock realtime --run {self.run}{local}{f' --shards {self.shards}' if self.shards > 1 else ''} "

@@ -118,8 +118,8 @@ class Process:
 def run_processes(world, without=frozenset(), deployed: bool = False, shards: int = 1) -> list[Process]:
     """The processes of a run of `world`, in the order `up` starts them (`without`: names of
     OPTIONAL processes left out, "coordinators" the coordinator or all its shards, which the
-    world still waits for: `world_waits_for`, and the world still gets --shards M; deployed: the agents grouped as `distrecon deploy` wrote their
-    configs, agents_per_process_for; shards: M coordinator shards, coordinator/0 ... with
+    world still waits for, `world_waits_for`, and still gets --shards M; deployed: the agents
+    grouped as `distrecon deploy` wrote their configs, agents_per_process_for; shards: M coordinator shards, coordinator/0 ... with
     --shard i/M, for M > 1, checked by the caller (launch.run.check_sharded); M = 1 is the one
     coordinator)."""
     after = (RECORDER,)

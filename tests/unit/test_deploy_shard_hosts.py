@@ -101,9 +101,9 @@ def test_the_shard_unit_runs_the_command_line_up_gives_the_shard_with_resume():
                            (deployment(shards=2, hosts=("x",), agents_on_robots=True, world=load_world(LAB3)),
                             {"local.enabled": True})):  # the units turn the local layer on
         units = dep.units()
-        specs = plan(world, dep.world_path, dep.run, lambda name: ["--zenoh-config", f"{INSTALL}/{user_of(name)}.json5"],
-                     Path("/tmp/out"), "realtime", overrides, frozenset({processes.WORLD}), deployed=True,
-                     shards=dep.shards)
+        session = lambda name: ["--zenoh-config", f"{INSTALL}/{user_of(name)}.json5"]  # noqa: E731
+        specs = plan(world, dep.world_path, dep.run, session, Path("/tmp/out"), "realtime", overrides,
+                     frozenset({processes.WORLD}), deployed=True, shards=dep.shards)
         by_name = {s.name: s for s in specs}
         for i in range(dep.shards):
             unit = units[f"distrecon-coordinator-{i}.service"]
