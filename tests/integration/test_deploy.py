@@ -186,7 +186,9 @@ def test_a_run_through_a_router_with_every_process_a_client(tmp_path):
         manifest = up.manifest()
         assert manifest["router"]
         expected = len(manifest["processes"]) - 1 + 1 + 1  # the children but the router, up, us
-        with ZenohBus(SessionOptions(mode="client", listen=(), connect=(manifest["hub"],)), manifest["run"]) as bus:
+        # batch: a local run's sessions batch (the coordinator's status rides in its commands' batch)
+        with ZenohBus(SessionOptions(mode="client", listen=(), connect=(manifest["hub"],),
+                                     batch=manifest.get("batch", False)), manifest["run"]) as bus:
             wait_for_sim_time(bus, 1.0)
             deadline = time.monotonic() + 20
             while len(sessions := router_sessions(bus.session)) < expected:
