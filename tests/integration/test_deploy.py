@@ -603,3 +603,26 @@ def test_coordinator_shards_on_hosts_of_their_own_join_a_deployed_run(tmp_path):
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["run_complete"] and metrics["safety_ok"] and not trace.rejected
     assert {f"coordinator/{i}" for i in range(3)} <= set(metrics["nodes"])
+
+
+@pytest.mark.slow
+def test_a_base_without_world_waits_for_its_shards_and_names_them_if_they_never_come(tmp_path, monkeypatch):
+    """The base unit's shape (`up --without world --without coordinators --shards 2`, robots'
+    bridges in the world's place) from a deployment's configs, through its router: up starts
+    no coordinator, waits for the shards (it would not wait for bridges), and a run whose
+    shards never come fails at start naming them."""
+    from distrecon.launch import up as up_module
+    from distrecon.launch.up import Topology, Up
+
+    monkeypatch.setattr(up_module, "READY_TIMEOUT", 8.0)  # s: long enough for the processes started here
+    dep = deployment(tmp_path)
+    dep = Deployment(dep.world, dep.world_path, dep.endpoint, install_dir=dep.install_dir, world_text=dep.world_text,
+                     insecure=True, shards=2, shard_hosts=("a",))
+    dep.write(tmp_path / "out")
+    base = tmp_path / "out" / "base"
+    up = Up(dep.world, str(LAB3), tmp_path / "run", "realtime", {}, progress=False, report=False, run_id=dep.run,
+            topology=Topology(router=True, config_dir=base, without=frozenset({"world", "coordinators"})), shards=2)
+    assert [c.name for c in up.children] == ["router", "recorder", "agent/r1", "agent/r2", "agent/r3"]
+    assert up.run() == 1
+    assert up.failure == (f"not ready after 8 s: coordinator/0, coordinator/1 (not started here: --without; "
+                          "start it elsewhere)"), up.failure
