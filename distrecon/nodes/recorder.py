@@ -5,7 +5,8 @@ frame transforms, a 3D scene, events as log messages), derived from the states a
 records.
 
 Every message is validated and written under its relative key (the invalid ones on /rejected,
-with their bytes and the reason); the first record is the TraceMeta of the world file, the
+with their bytes and the reason; what a key asks of its messages and what the recorder does with
+them are worked out once per key, TraceWriter._route and `_role`); the first record is the TraceMeta of the world file, the
 faults file and the run's overrides. When the
 world's `run/end` arrives the recorder drains what is still in flight (until 1 s passes without
 a message, at most 30 s), closes the trace and exits. On SIGINT/SIGTERM it writes what it had
