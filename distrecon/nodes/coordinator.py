@@ -114,6 +114,7 @@ class CoordinatorNode(Node):
         self.pending: dict[int, dict[int, dict]] = {}  # the scheduling shard: tick -> shard -> its status
         self.merged = -1  # the newest tick merged into coord/status
         self.schedule_sent: tuple[str, dict] | None = None  # the scheduling shard's last Schedule
+        self._blocker: int | None = None  # lockstep: the robot whose state of the coming tick was missing last
         if shard is not None:
             self.subscribe(keys.shard_status("*") if shard.scheduling else keys.schedule())
         self.epoch: float | None = None  # the run's t = 0 on the wall clock (realtime)
@@ -346,10 +347,21 @@ class CoordinatorNode(Node):
             for key, msg in out:
                 self.publish(key, msg)
 
+    def _states_in(self, k: int) -> bool:
+        """Has every robot's state of tick k (or a later one) come? Asked after every message of a
+        lockstep tick, so the robot that was missing last time is looked at first: a scan of the
+        team (O(N), 2 N times a tick: at 1,000 robots 9 % of a shard's CPU) only once it came."""
+        seq = self.core.state_seq
+        if self._blocker is not None and seq[self._blocker] < k:
+            return False
+        behind = np.flatnonzero(seq < k)
+        self._blocker = int(behind[-1]) if len(behind) else None  # the last in world order: sent last
+        return self._blocker is None
+
     def _direct_lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
         """Is tick core.tick + 1 ready? Returns (ready, nominal missing mask)."""
         k = self.core.tick + 1
-        if not np.all(self.core.state_seq >= k):  # a state ahead (accepted: newest_possible) is in
+        if not self._states_in(k):  # a state ahead (accepted: newest_possible) is in
             return False, np.zeros(self.world.n, bool)
         if (self.shard is not None and not self.shard.scheduling and k not in self.schedules
                 and processes.coordinator_name(SCHEDULING, self.shard.m) in self.alive):
@@ -447,7 +459,7 @@ class CoordinatorNode(Node):
                 k = self.core.tick + 1
                 if k > self.last_tick:
                     continue
-                if complete_at is None and np.all(self.core.state_seq >= k):
+                if complete_at is None and self._states_in(k):
                     complete_at = time.monotonic()
                 ready, missing = self._direct_lockstep_ready(complete_at)
                 if ready:
