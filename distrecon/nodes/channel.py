@@ -65,7 +65,8 @@ class ChannelNode(Node):
         for pattern in CARRIED:
             self.subscribe(pattern)
         self.subscribe(keys.aux_inbox(keys.CHANNEL))  # the agents' processes' batches for us
-        self.subscribe(keys.status())
+        if not clock.realtime:  # a lockstep downlink closes on the status; in real time it is not ours
+            self.subscribe(keys.status())  # (N = 100: 18 kB a tick, 0.12 ms to decode, for nothing)
         self.subscribe(keys.run_end())
         for host in (keys.HOSTS, "agent"):  # agent processes' statuses: which robots each hosts
             self.subscribe(keys.node_status(f"{host}/*"))
