@@ -16,6 +16,8 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
+import numpy as np
+
 from distrecon.control.shards import SPLITS
 from distrecon.protocol import schemas
 
@@ -77,8 +79,7 @@ def merge_statuses(statuses: dict[int, dict], m: int, ids, seq: int, stamp: floa
     first = statuses[SCHEDULING]
     n = len(ids)
     index = {rid: i for i, rid in enumerate(ids)}
-    u_nom, u = [[0.0, 0.0] for _ in range(n)], [[0.0, 0.0] for _ in range(n)]
-    down = [0.0] * n
+    u_nom, u, down = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n)  # arrays: built into the message in one call
     rows, recovery = Counter(), Counter()
     status, fallback, solve_ms, assemble_ms, slack, clusters = "solved", False, 0.0, 0.0, 0.0, 0
     recovering, braked, stale, missing_nominal, slowed, robots = [], [], set(), set(), [], []
@@ -89,10 +90,9 @@ def merge_statuses(statuses: dict[int, dict], m: int, ids, seq: int, stamp: floa
         mine = [index[r] for r in s["shard"]["robots"]]
         robots.extend(s["shard"]["robots"])
         prediction = s.get("prediction")
-        for i in mine:
-            u_nom[i], u[i] = s["u_nom"][i], s["u"][i]
-            if prediction:
-                down[i] = prediction["down_ms"][i]
+        u_nom[mine], u[mine] = np.asarray(s["u_nom"], float)[mine], np.asarray(s["u"], float)[mine]
+        if prediction:
+            down[mine] = np.asarray(prediction["down_ms"], float)[mine]
         qp = s["qp"]
         if qp["status"] != "solved" and status == "solved":
             status = f"shard {k}: {qp['status']}"

@@ -115,6 +115,7 @@ class CoordinatorNode(Node):
         self.merged = -1  # the newest tick merged into coord/status
         self.schedule_sent: tuple[str, dict] | None = None  # the scheduling shard's last Schedule
         self._blocker: int | None = None  # lockstep: the robot whose state of the coming tick was missing last
+        self._agent_names = [processes.agent_name(r) for r in world.ids]
         if shard is not None:
             self.subscribe(keys.shard_status("*") if shard.scheduling else keys.schedule())
         self.epoch: float | None = None  # the run's t = 0 on the wall clock (realtime)
@@ -369,8 +370,10 @@ class CoordinatorNode(Node):
         missing = self.core.nominal_seq != k
         if not missing.any():
             return True, missing
-        agents_gone = np.array([processes.agent_name(r) not in self.alive for r in self.world.ids])
-        if np.all(~missing | agents_gone):
+        # ready once every robot still without its nominal has lost its agent: asked after every
+        # nominal, so it stops at the first such robot whose agent lives (a scan of the team's
+        # agents per message was a third of a 1,000-robot coordinator's CPU)
+        if not any(self._agent_names[i] in self.alive for i in np.flatnonzero(missing).tolist()):
             return True, missing
         late = waited_since is not None and time.monotonic() - waited_since > NOMINAL_WAIT
         return late, missing
