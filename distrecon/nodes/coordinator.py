@@ -116,6 +116,7 @@ class CoordinatorNode(Node):
         self.schedule_sent: tuple[str, dict] | None = None  # the scheduling shard's last Schedule
         self._blocker: int | None = None  # lockstep: the robot whose state of the coming tick was missing last
         self._agent_names = [processes.agent_name(r) for r in world.ids]
+        self._waiting_on: int | None = None  # lockstep: a robot whose live agent's nominal the tick waits for
         if shard is not None:
             self.subscribe(keys.shard_status("*") if shard.scheduling else keys.schedule())
         self.epoch: float | None = None  # the run's t = 0 on the wall clock (realtime)
@@ -360,23 +361,27 @@ class CoordinatorNode(Node):
         return self._blocker is None
 
     def _direct_lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
-        """Is tick core.tick + 1 ready? Returns (ready, nominal missing mask)."""
+        """Is tick core.tick + 1 ready? Returns (ready, the nominal missing mask; None while not
+        ready for want of a live agent's nominal)."""
         k = self.core.tick + 1
         if not self._states_in(k):  # a state ahead (accepted: newest_possible) is in
             return False, np.zeros(self.world.n, bool)
         if (self.shard is not None and not self.shard.scheduling and k not in self.schedules
                 and processes.coordinator_name(SCHEDULING, self.shard.m) in self.alive):
             return False, np.zeros(self.world.n, bool)  # the scheduling shard's decisions first
+        late = waited_since is not None and time.monotonic() - waited_since > NOMINAL_WAIT
+        w = self._waiting_on
+        if not late and w is not None and self.core.nominal_seq[w] != k and self._agent_names[w] in self.alive:
+            return False, None  # still waiting for the same robot's nominal: no scan of the team
         missing = self.core.nominal_seq != k
         if not missing.any():
             return True, missing
         # ready once every robot still without its nominal has lost its agent: asked after every
         # nominal, so it stops at the first such robot whose agent lives (a scan of the team's
-        # agents per message was a third of a 1,000-robot coordinator's CPU)
-        if not any(self._agent_names[i] in self.alive for i in np.flatnonzero(missing).tolist()):
-            return True, missing
-        late = waited_since is not None and time.monotonic() - waited_since > NOMINAL_WAIT
-        return late, missing
+        # agents per message was a third of a 1,000-robot coordinator's CPU), remembered for next time
+        self._waiting_on = next((i for i in reversed(np.flatnonzero(missing).tolist())
+                                 if self._agent_names[i] in self.alive), None)
+        return self._waiting_on is None or late, missing
 
     def _resume(self) -> None:
         """A restarted coordinator takes up the schedule where the recorded status left it:
@@ -472,7 +477,8 @@ class CoordinatorNode(Node):
                     # t_k = k dt (as the world stamps it): not a robot's stamp, which a robot may get wrong
                     self.compute(k, k * self.world.control.dt, np.zeros(self.world.n), missing)
                     complete_at = None
-            self.publish_status(float(self.core.state_stamp.max()))
+            if self.status_due():  # the newest stamp is a scan of the team: once per status, not per message
+                self.publish_status(float(self.core.state_stamp.max()))
         if self.shard is not None and self.shard.scheduling:
             self._merge(late=True)
             for k in sorted(self.pending):  # the last ticks: with what came
