@@ -72,11 +72,13 @@ def _one(world_path: str, style: str, count: int, period: float) -> tuple[dict, 
                                  start_new_session=True)
         stack.callback(_stop, robot)
         deadline = time.monotonic() + MATCH_TIMEOUT
-        while 0 not in answered:  # the robot's answer to a stop: it is up and matched both ways
+        probe = count + 1  # a speed no measured command has: its echo says the robot hears us
+        while probe not in answered:  # (a robot at rest reports speed 0 before it has heard anything:
+            # with DDS its odometry can match us before our commands match it)
             if time.monotonic() > deadline or robot.poll() is not None:
                 raise RuntimeError(f"bench ros2: the {style} echo robot did not answer within {MATCH_TIMEOUT:g} s")
-            cmd.send(0.0, 0.0)
-            time.sleep(0.05)  # a stop stream until the first answer
+            cmd.send(probe * V_STEP, 0.0)
+            time.sleep(0.05)  # a probe stream until the first answer
         sent: dict[int, float] = {}
         for k in range(1, count + 1):
             sent[k] = time.monotonic()
