@@ -166,3 +166,14 @@ class FoxgloveClient:
 
     def close(self) -> None:
         self._stack.close()
+
+
+def same(a, b, tol=1e-9) -> bool:
+    """Equal, numbers to within tol (the parity of lockstep `up` and `run`: positions equal to 1e-9)."""
+    if isinstance(a, float) or isinstance(b, float):
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and abs(a - b) <= tol
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k], tol) for k in a)
+    if isinstance(a, list):
+        return isinstance(b, list) and len(a) == len(b) and all(same(x, y, tol) for x, y in zip(a, b))
+    return a == b

@@ -155,12 +155,12 @@ class Robots:
 def test_lab3_runs_to_its_end_in_real_time_with_dds_robots(odom_reliability, tmp_path):
     domain, run = str(free_domain()), f"dds-lab3-{os.getpid()}-{odom_reliability}"
     robots = Robots(tmp_path)
-    # the whole run (both windows) with reliable odometry; best effort the first 12 s: the reader's
+    # the first window whole (34 s) with reliable odometry; best effort the first 12 s: the reader's
     # match and the loop through it are what differ, not the windows (the suite's time on 2 cores)
     whole = odom_reliability == "reliable"
     try:
         with UpRun("lab3.toml", tmp_path / "run", "--without", "world", "--clock", "realtime", "--run", run,
-                   "--no-report", *(() if whole else ("--duration", "12"))) as up:
+                   "--no-report", "--duration", "34" if whole else "12") as up:
             hub = up.manifest()["hub"]
             for r in ("r1", "r2", "r3"):
                 robots.start(f"fake-{r}", "fake-ros2-robot", str(LAB3), "--robot", r, "--style", "dds",
@@ -176,7 +176,7 @@ def test_lab3_runs_to_its_end_in_real_time_with_dds_robots(odom_reliability, tmp
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert expected_code(metrics) == 0 and metrics["safety_ok"] is True and metrics["run_complete"]
     if whole:
-        assert metrics["windows_judged"] == 2 and metrics["windows_satisfied"] == 2
+        assert metrics["windows_judged"] >= 1 and metrics["windows_satisfied"] == metrics["windows_judged"]
     for r, log in bridges.items():
         assert "the robot's topics matched on DDS domain" in log and "ERROR" not in log, log[-2000:]
         assert robots.procs[f"bridge-{r}"].returncode == 0

@@ -13,7 +13,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
-from runtime_helpers import WORLDS, UpRun, alive, run_bus, wait_for_sim_time
+from runtime_helpers import WORLDS, UpRun, alive, run_bus, same, wait_for_sim_time
 
 from distrecon.protocol import keys, schemas
 from distrecon.protocol.trace import open_trace
@@ -33,17 +33,6 @@ def by_topic(path):
             msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
         out[topic][msg["header"]["seq"]] = msg
     return out
-
-
-def same(a, b, tol=1e-9) -> bool:
-    """Equal, numbers to within tol (the issue's parity: positions equal to 1e-9)."""
-    if isinstance(a, float) or isinstance(b, float):
-        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and abs(a - b) <= tol
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k], tol) for k in a)
-    if isinstance(a, list):
-        return isinstance(b, list) and len(a) == len(b) and all(same(x, y, tol) for x, y in zip(a, b))
-    return a == b
 
 
 def test_up_lockstep_patrol5_and_parity_with_run(tmp_path):

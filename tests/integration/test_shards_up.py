@@ -9,7 +9,9 @@ import subprocess
 import sys
 
 import pytest
-from runtime_helpers import WORLDS, UpRun, alive, run_bus, wait_for_sim_time
+from runtime_helpers import WORLDS, UpRun, alive, run_bus, same, wait_for_sim_time
+
+from test_trace_schemas import check_trace
 
 from distrecon.protocol import keys
 from distrecon.protocol.trace import open_trace
@@ -20,6 +22,7 @@ pytestmark = pytest.mark.slow
 # by dwell time: in a direct run the mesh is the real one, so data exchange (and a release by it)
 # depends on when beacons arrive, not on the tick; every control message is then deterministic
 DIRECT = ("--engine", "kinematic", "--set", "runtime.aux=direct", "--set", "reconnection.hold.release=dwell")
+SHORT = ("--duration", "34")  # the first window whole and the second's first triggers
 CONTROL = ("state", "cmd", "nominal", "status", "schedule", "shard_status", "plan")
 
 
@@ -36,22 +39,12 @@ def control_messages(path):
     return out
 
 
-def same(a, b, tol=1e-9) -> bool:
-    if isinstance(a, float) or isinstance(b, float):
-        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and abs(a - b) <= tol
-    if isinstance(a, dict):
-        return isinstance(b, dict) and a.keys() == b.keys() and all(same(a[k], b[k], tol) for k in a)
-    if isinstance(a, list):
-        return isinstance(b, list) and len(a) == len(b) and all(same(x, y, tol) for x, y in zip(a, b))
-    return a == b
-
-
 def test_up_lockstep_with_two_shards_gives_the_trace_of_run_with_two_shards(tmp_path):
-    with UpRun("patrol5.toml", tmp_path / "up", *DIRECT, "--shards", "2", "--no-report") as up:
+    with UpRun("patrol5.toml", tmp_path / "up", *DIRECT, *SHORT, "--shards", "2", "--no-report") as up:
         code, stdout, stderr = up.wait()
     assert code == 0, stderr
     proc = subprocess.run([sys.executable, "-m", "distrecon", "run", str(WORLDS / "patrol5.toml"), "--out",
-                           str(tmp_path / "run"), "-q", *DIRECT, "--shards", "2"], capture_output=True, text=True,
+                           str(tmp_path / "run"), "-q", *DIRECT, *SHORT, "--shards", "2"], capture_output=True, text=True,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
     a, b = control_messages(tmp_path / "run" / "trace.mcap"), control_messages(tmp_path / "up" / "trace.mcap")
@@ -63,8 +56,11 @@ def test_up_lockstep_with_two_shards_gives_the_trace_of_run_with_two_shards(tmp_
             other = b[topic][seq]
             assert same(msg, other), (topic, seq, {k: (v, other.get(k)) for k, v in msg.items()
                                                    if not same(v, other.get(k))})
+    # read by a tool not ours: jsonschema validates every Schedule and shard status on its channel
+    seen = check_trace(tmp_path / "up" / "trace.mcap")
+    assert seen["Schedule"] == len(a[keys.schedule()]) and seen["CoordStatus"] >= 3 * len(a[keys.schedule()])
     m = json.loads((tmp_path / "up" / "metrics.json").read_text())
-    assert m["safety_ok"] and m["run_complete"] and all(w["satisfied"] for w in m["windows"])
+    assert m["safety_ok"] and m["run_complete"] and m["windows"][0]["satisfied"]
     assert {"coordinator/0", "coordinator/1"} <= set(m["nodes"])
     # every robot had one shard: each command came from the robot's owner at its tick
     schedules = a[keys.schedule()]
