@@ -416,7 +416,7 @@ class CoordinatorCore:
         edges = [EdgeReport(e.edge, e.state, h[j], float(e.weight), tau=e.tau, tp=e.tp, connected_at=e.connected_at)
                  for j, e in enumerate(sched.edges)]
         return keys.schedule(), schemas.schedule(k, t, k, sched.window, edges, events, self.owner, self.shard.m,
-                                                 self.world.ids)
+                                                 self.world.ids, instance=self.instance)
 
     def follow(self, msg: dict) -> int:
         """Take the scheduling shard's Schedule (a shard that does not schedule): the window,

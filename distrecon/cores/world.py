@@ -50,7 +50,9 @@ Schedule is refused and counted (its assignment not taken) when its owner list i
 per robot (`rejected.schedule_robots`), names a shard outside 0..m-1 (`rejected.schedule_owner`),
 has another m than the Schedules before it (`rejected.schedule_m`), gives a tick already known
 another assignment (`rejected.schedule_conflict`: the first stays) or is older than every one
-kept (`rejected.schedule_old`); an identical repeat counts as `schedules_repeated`. A command
+kept (`rejected.schedule_old`) or, in real time, belongs to another run instance than the
+world's (`rejected.schedule_instance`, as a command's); an identical repeat counts as
+`schedules_repeated`. A command
 without `shard` (an unsharded coordinator's, M = 1) is judged as before, Schedules or not; a
 world that gets no Schedule counts none of these.
 
@@ -151,6 +153,9 @@ class CommandGate:
         """A decoded Schedule/1: each robot's shard at its tick (refused and counted if it cannot
         be one, module docstring). Returns the robots whose waiting commands (lockstep) it let act,
         judged at `now` (run time, s), in the order they were accepted."""
+        if self.instance is not None and msg.get("instance") != self.instance:  # as a command's (offer)
+            self.counters["rejected.schedule_instance"] += 1  # another run's scheduling shard with our id
+            return []
         tick, m = int(msg["tick"]), int(msg["m"])
         owner = np.asarray(msg["owner"], dtype=np.int64)
         if owner.shape != (self.world.n,):

@@ -239,7 +239,9 @@ def _structs(lim: Limits) -> dict[str, type]:
         SCHEDULE: [("tick", seq), ("window", Optional[window]), ("edges", bounded(edge, edges)),
                    ("events", bounded(event, events)),
                    ("owner", doc(per_robot(integer(0, lim.max_list)), "each robot's shard at this tick")),
-                   ("m", doc(integer(1, lim.max_list), "shards in the run"))],
+                   ("m", doc(integer(1, lim.max_list), "shards in the run")),
+                   ("instance", doc(Optional[Annotated[float, Meta(gt=0.0, lt=1e10)]],
+                                    "the run instance (its epoch, UNIX s), as on Command"), None)],
         TRACE_META: [("world_text", text_file), ("world_source", text()),
                      ("overrides", doc(Annotated[dict[text(), Any], Meta(max_length=1000)], "dotted world keys")),
                      ("created", doc(Optional[Annotated[float, Meta(gt=0.0, lt=1e11)]], "the run's wall-clock start, "
@@ -490,15 +492,17 @@ def event_records(events, ids) -> list[dict]:
     return out
 
 
-def schedule(seq: int, stamp: float, tick: int, window, edges, events, owner, m: int, ids) -> dict:
+def schedule(seq: int, stamp: float, tick: int, window, edges, events, owner, m: int, ids,
+             instance: float | None = None) -> dict:
     """The scheduling shard's decisions of tick `tick` (sharded runs), which every shard applies:
     the window (scheduler.WindowInfo or None), each union edge's state (controller.EdgeReport
-    list), the scheduler's events, owner (N,) each robot's shard at this tick, m shards."""
+    list), the scheduler's events, owner (N,) each robot's shard at this tick, m shards;
+    instance: the run's epoch (realtime, once known), by which a world refuses another run's."""
     return message(SCHEDULE, header("coordinator", seq, stamp), tick=tick, window=window_record(window),
                    edges=[{"edge": [ids[e.edge[0]], ids[e.edge[1]]], "state": e.state, "h": e.h,
                            "weight": _finite_or_none(e.weight), "tau": e.tau, "tp": e.tp,
                            "connected_at": e.connected_at} for e in edges],
-                   events=event_records(events, ids), owner=owner, m=m)
+                   events=event_records(events, ids), owner=owner, m=m, instance=instance)
 
 
 def coord_status(seq: int, stamp: float, tick: int, policy: str, window, u_nom, step, ids,

@@ -103,6 +103,20 @@ def test_a_command_acts_only_from_the_shard_owning_its_robot_at_its_tick():
     assert gate.offer(cmd("r1", 10, shard=0), 0.5) == 0 and gate.counters["rejected.not_owner"] == 1
 
 
+def test_a_schedule_of_another_run_instance_is_refused_as_its_commands_are():
+    gate = CommandGate(UNI)
+    gate.instance = 1_800_000_000.0  # realtime: the world's run epoch
+    other = DECODER.check(schemas.schedule(3, 0.15, 3, None, [], [], [1, 1, 1, 1, 1], 2, UNI.ids,
+                                           instance=1_700_000_000.0), schemas.SCHEDULE)
+    assert gate.on_schedule(other, 0.15) == [] and gate.counters["rejected.schedule_instance"] == 1
+    assert gate.on_schedule(schedule(3, [1, 1, 1, 1, 1]), 0.15) == []  # one that says no instance: not ours either
+    assert gate.counters["rejected.schedule_instance"] == 2 and not gate.owners
+    ours = DECODER.check(schemas.schedule(3, 0.15, 3, None, [], [], [1, 1, 1, 1, 1], 2, UNI.ids,
+                                          instance=gate.instance), schemas.SCHEDULE)
+    gate.on_schedule(ours, 0.15)
+    assert gate.counters["schedules"] == 1
+
+
 def test_a_hand_over_moves_the_right_to_command_at_the_schedules_tick():
     gate = CommandGate(UNI)
     gate.on_schedule(schedule(10, [0, 0, 0, 1, 1]), 0.5)
