@@ -20,11 +20,10 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 from dds_helpers import fastdds_robot, free_domain
-from runtime_helpers import WORLDS, UpRun, expected_code
+from runtime_helpers import WORLDS, Processes, UpRun, expected_code
 
 from distrecon.bridges.ros2 import codec as ros2
 
@@ -117,36 +116,11 @@ def test_cyclone_itself_reads_the_loopback_config_as_loopback_only(tmp_path):
 # --- the done-when run: lab3 over DDS, in real time -----------------------------------------------
 
 
-class Robots:
-    """Fake DDS robots and their DDS bridges, each in its own process group, stopped by PID."""
-
-    def __init__(self, log_dir: Path):
-        self.log_dir, self.procs = log_dir, {}
+class Robots(Processes):
+    """Fake DDS robots and their DDS bridges: `distrecon` verbs, each in its own process group."""
 
     def start(self, name: str, *argv: str) -> subprocess.Popen:
-        with open(self.log_dir / f"{name}.log", "wb") as log:
-            self.procs[name] = subprocess.Popen([sys.executable, "-m", "distrecon", *argv], stdout=log,
-                                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                                start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-        return self.procs[name]
-
-    def log(self, name: str) -> str:
-        return (self.log_dir / f"{name}.log").read_text(errors="replace")
-
-    def stop(self) -> None:
-        for sig, grace in ((signal.SIGINT, 8.0), (signal.SIGKILL, 5.0)):
-            running = [p for p in self.procs.values() if p.poll() is None]
-            for p in running:
-                try:
-                    os.killpg(p.pid, sig)
-                except ProcessLookupError:
-                    pass
-            deadline = time.monotonic() + grace
-            for p in running:
-                try:
-                    p.wait(max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
+        return super().start(name, [sys.executable, "-m", "distrecon", *argv])
 
 
 @pytest.mark.slow

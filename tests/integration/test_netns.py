@@ -18,7 +18,6 @@ import json
 import os
 import secrets
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -26,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from runtime_helpers import WORLDS
+from runtime_helpers import WORLDS, Processes
 
 from distrecon.world.load import load_world
 
@@ -103,40 +102,6 @@ def can_make_namespaces() -> str | None:
     finally:
         sh("ip", "netns", "del", probe, check=False)
     return None
-
-
-class Processes:
-    """Processes started here, each in its own process group; stopped by PID at the end."""
-
-    def __init__(self, log_dir: Path):
-        self.log_dir = log_dir
-        self.procs: dict[str, subprocess.Popen] = {}
-
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
-        log = open(self.log_dir / f"{name}.log", "wb")
-        proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True, env=dict(os.environ, PYTHONUNBUFFERED="1"))
-        log.close()
-        self.procs[name] = proc
-        return proc
-
-    def log(self, name: str) -> str:
-        return (self.log_dir / f"{name}.log").read_text(errors="replace")
-
-    def stop(self) -> None:
-        for sig, grace in ((signal.SIGINT, 8.0), (signal.SIGKILL, 5.0)):
-            running = [p for p in self.procs.values() if p.poll() is None]
-            for p in running:
-                try:
-                    os.killpg(p.pid, sig)
-                except ProcessLookupError:
-                    pass
-            deadline = time.monotonic() + grace
-            for p in running:
-                try:
-                    p.wait(max(0.0, deadline - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    pass
 
 
 def truth(path: Path) -> list[dict]:
