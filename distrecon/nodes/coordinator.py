@@ -249,18 +249,20 @@ class CoordinatorNode(Node):
         m = self.shard.m
         return {j for j in range(m) if j != self.shard.index and processes.coordinator_name(j, m) not in self.alive}
 
-    def _merge(self, late: bool = False) -> None:
+    def _merge(self, late: bool = False, final: bool = False) -> None:
         """The scheduling shard: publish coord/status for every pending tick whose live shards'
         statuses are all in (late: also for ticks MERGE_LATE behind the one computed, with what
-        came). Ticks go out in order."""
+        came; final: every tick left, at the run's end). Ticks go out in order."""
         gone = self._gone()
         for k in sorted(self.pending):
             got = self.pending[k]
-            due = late and k <= self.core.tick - MERGE_LATE
-            if SCHEDULING not in got or not (due or all(j in got or j in gone for j in range(self.shard.m))):
-                if SCHEDULING not in got and k < self.core.tick:
+            if SCHEDULING not in got:
+                if final or k < self.core.tick:
                     del self.pending[k]  # a tick this shard did not compute (it resumed after it): nothing to merge into
                     continue
+                break
+            if not (final or (late and k <= self.core.tick - MERGE_LATE)
+                    or all(j in got or j in gone for j in range(self.shard.m))):
                 break
             del self.pending[k]
             self.merged = max(self.merged, k)
@@ -480,13 +482,7 @@ class CoordinatorNode(Node):
             if self.status_due():  # the newest stamp is a scan of the team: once per status, not per message
                 self.publish_status(float(self.core.state_stamp.max()))
         if self.shard is not None and self.shard.scheduling:
-            self._merge(late=True)
-            for k in sorted(self.pending):  # the last ticks: with what came
-                if SCHEDULING in self.pending[k] and k > self.merged:
-                    self.count("merged_without_shards")
-                    self.publish(keys.status(), merge_statuses(self.pending[k], self.shard.m, self.world.ids, k,
-                                                               self.pending[k][SCHEDULING]["header"]["stamp"]))
-            self.pending.clear()
+            self._merge(final=True)  # the last ticks: with what came
         self._timing_counters()
         self.publish_status(float(self.core.state_stamp.max()), final=True)
         return 0
