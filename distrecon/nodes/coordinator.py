@@ -115,6 +115,7 @@ class CoordinatorNode(Node):
         self.merged = -1  # the newest tick merged into coord/status
         self.schedule_sent: tuple[str, dict] | None = None  # the scheduling shard's last Schedule
         self._blocker: int | None = None  # lockstep: the robot whose state of the coming tick was missing last
+        self._states_in_tick = -1  # lockstep: the newest tick whose states were all in
         self._agent_names = [processes.agent_name(r) for r in world.ids]
         self._waiting_on: int | None = None  # lockstep: a robot whose live agent's nominal the tick waits for
         if shard is not None:
@@ -210,6 +211,8 @@ class CoordinatorNode(Node):
                             "?" if run_time is None else f"{run_time + lead:.3f}",
                             self.counters["rejected.seq_ahead"] + self.counters["rejected.stamp_ahead"])
             return False
+        if seq < self.core.state_seq[i]:  # a last state set aside (cores.ticks.refusal): the tick's count again
+            self._states_in_tick = -1
         self.core.on_state(msg, now, judged=True)
         self.first_rx.setdefault(seq, now)
         if len(self.first_rx) > 100:
@@ -355,11 +358,15 @@ class CoordinatorNode(Node):
         """Has every robot's state of tick k (or a later one) come? Asked after every message of a
         lockstep tick, so the robot that was missing last time is looked at first: a scan of the
         team (O(N), 2 N times a tick: at 1,000 robots 9 % of a shard's CPU) only once it came."""
+        if self._states_in_tick == k:  # a robot's newest state never goes back: still all in
+            return True
         seq = self.core.state_seq
         if self._blocker is not None and seq[self._blocker] < k:
             return False
         behind = np.flatnonzero(seq < k)
         self._blocker = int(behind[-1]) if len(behind) else None  # the last in world order: sent last
+        if self._blocker is None:
+            self._states_in_tick = k
         return self._blocker is None
 
     def _direct_lockstep_ready(self, waited_since: float | None) -> tuple[bool, np.ndarray]:
