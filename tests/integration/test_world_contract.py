@@ -169,9 +169,10 @@ class WorldUnderTest:
                                                                          instance=self.epoch, shard=shard)))
 
     def schedule(self, tick, owner):
-        """The scheduling shard's Schedule of `tick`: owner, each robot's shard of 2."""
+        """The scheduling shard's Schedule of `tick`: owner, each robot's shard of 2; of the run
+        instance the world serves, as the commands (realtime: another's is refused)."""
         self.bus.publish(keys.schedule(), schemas.encode(schemas.schedule(tick, 0.0, tick, None, [], [], owner, 2,
-                                                                          self.world.ids)))
+                                                                          self.world.ids, instance=self.epoch)))
 
     def latest(self, robot):
         return self.states[robot][-1][1]
