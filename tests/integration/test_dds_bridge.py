@@ -178,7 +178,6 @@ def test_a_robot_of_another_type_name_or_qos_fails_its_bridge_in_one_line(fake_f
     assert errors[0].startswith("distrecon: bridge r1: ")
 
 
-@pytest.mark.realtime  # a stream of commands 20 ms apart with a 2 s deadline each: not beside another test's load
 def test_the_round_trip_bench_answers_every_command_on_both_styles():
     """`bench ros2` runs (its numbers are a benchmark's, not judged here): every command of
     each style comes back as an odometry from the echo robot process."""

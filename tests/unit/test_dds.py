@@ -279,3 +279,43 @@ def test_bytes_no_type_can_read_are_counted_and_handed_on_as_refused(monkeypatch
         made["listener"].on_data_available(bus.readers[key])
         assert bus.undecodable == 1 and got[0] == b"" and ros2.decode_odometry(store, got[1]).stamp == 1.0
         assert not math.isnan(ros2.decode_odometry(store, got[1]).pose[0])
+
+
+def test_threads_publishing_on_a_new_key_at_once_make_one_writer(monkeypatch):
+    """The first write on a key makes its writer once, whichever threads write at once (a robot's
+    echo writes from Cyclone's listener thread beside its own loop): a second writer would drop
+    the first, and a writer deleted from a listener thread hung Cyclone's receive thread (found:
+    `bench ros2` lost every DDS command after the first, 3 runs in 12, under load)."""
+    import threading
+
+    dds = pytest.importorskip("distrecon.bridges.ros2.dds")
+    from dds_helpers import free_domain
+
+    store = ros2.typestore()
+    key = ros2.Topic("/r1/odom", ros2.ODOMETRY, "dds").key(store)
+    payload = ros2.encode_odometry(store, (0, 0, 0), (0, 0), 1.0)
+    made = []
+    real = dds.DataWriter
+
+    def slow_writer(*args, **kwargs):  # widens the window in which a second thread could make its own
+        made.append(threading.get_ident())
+        threading.Event().wait(0.05)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(dds, "DataWriter", slow_writer)
+    with dds.DdsBus(free_domain()) as bus:
+        start = threading.Barrier(4)
+
+        def write():
+            start.wait()
+            bus.publish_absolute(key, payload)
+
+        threads = [threading.Thread(target=write) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(10)
+        assert len(made) == 1 and list(bus.writers) == [key]
+        bus.subscribe_absolute(key, lambda k, p, a: None)
+        with pytest.raises(ValueError, match="subscribed already"):  # a second reader would replace (delete) the first
+            bus.subscribe_absolute(key, lambda k, p, a: None)

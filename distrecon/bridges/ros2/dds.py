@@ -108,7 +108,8 @@ class DdsBus:
         self.topics: dict[str, Topic] = {}
         self.writers: dict[str, DataWriter] = {}
         self.readers: dict[str, DataReader] = {}
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the QoS problems (Cyclone's listener threads write them)
+        self._entities = threading.RLock()  # get-or-make of topics, writers, readers: one of each per key
         self._problems: list[str] = []  # one line each, in the order seen
         self._told: set[tuple[str, str, str]] = set()  # (key, direction, policy) recorded once
         self.undecodable = 0  # samples Cyclone received that no DDS type of ours could read
@@ -117,15 +118,22 @@ class DdsBus:
     # --- the ros_bus interface ---------------------------------------------------------------------
 
     def publish_absolute(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
-        """Write the CDR `payload` on the key's topic (the writer made on first use)."""
-        writer = self.writers.get(key) or self._writer(key)
+        """Write the CDR `payload` on the key's topic (the writer made on first use, by one
+        thread: a second writer made beside it by another thread, e.g. a robot's echo from
+        Cyclone's listener thread, would drop the first, and deleting a writer from a listener
+        thread deadlocks Cyclone's receive thread)."""
+        writer = self.writers.get(key)
+        if writer is None:
+            with self._entities:
+                writer = self.writers.get(key) or self._writer(key)
         writer.write(writer.data_type.deserialize(payload))
 
     def subscribe_absolute(self, key: str, callback: Callable[[str, bytes, bytes | None], None]) -> None:
         """callback(key, CDR bytes, None) for every sample on the key's topic, from Cyclone's
         thread; a sample our DDS type cannot read is counted (`undecodable`) and handed on as
         b"" (the bridge counts it as CDR it refused)."""
-        topic = self._topic(key)
+        with self._entities:
+            topic = self._topic(key)
 
         def on_data(reader):
             for _ in range(TAKES_PER_EVENT):  # bounded: a reader that keeps failing never holds Cyclone's thread
@@ -140,8 +148,11 @@ class DdsBus:
                 if not isinstance(samples[0], InvalidSample):  # InvalidSample: a writer left (no data)
                     callback(key, samples[0].serialize(), None)
 
-        self.readers[key] = DataReader(self.participant, topic, qos=to_cyclone(self.reader_qos),
-                                       listener=self._listener(key, on_data))
+        with self._entities:
+            if key in self.readers:
+                raise ValueError(f"{key} is subscribed already on this bus")
+            self.readers[key] = DataReader(self.participant, topic, qos=to_cyclone(self.reader_qos),
+                                           listener=self._listener(key, on_data))
 
     def zid(self) -> str:
         return str(self.participant.guid)
