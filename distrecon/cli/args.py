@@ -211,6 +211,12 @@ def gulp_flag(p) -> None:
                         f"0 to {GULP_MAX:g}, default 0)")
 
 
+def team_flag(p) -> None:
+    p.add_argument("--team", action="store_true",
+                   help="send a tick's per-robot messages of a kind as one team message (protocol/team.py), for "
+                        "receivers that are all processes of this run (up sets it with runtime.aux = direct)")
+
+
 def announce_after_flag(p) -> None:
     p.add_argument("--announce-after", action="append", metavar="NAME",
                    help="declare this process alive only once process NAME is (up: recorder, so the trace "

@@ -95,7 +95,7 @@ def cmd_world(args) -> int:
     shards = _check_sharded(world, args.shards)
     require = [] if args.no_wait else processes.world_waits_for(world, shards) + list(args.require or [])
     with _bus(args) as bus:
-        return node.main(world, bus, _clock(args), require, gui=args.gui, resume=args.resume)
+        return node.main(world, bus, _clock(args), require, gui=args.gui, resume=args.resume, team=args.team)
 
 
 def cmd_agent(args) -> int:
@@ -106,7 +106,7 @@ def cmd_agent(args) -> int:
         a.robot(args, world, rid)
     with _bus(args) as bus:
         return node.main(world, bus, args.robot, _clock(args), announce_after=args.announce_after or (),
-                         gulp=args.gulp)
+                         gulp=args.gulp, team=args.team)
 
 
 def _check_sharded(world, shards: int) -> int:
@@ -139,7 +139,7 @@ def cmd_coordinator(args) -> int:
     shard = _shard(world, args.shard)
     with _bus(args) as bus:
         return node.main(world, bus, _clock(args), resume=args.resume, announce_after=args.announce_after or (),
-                         batch_commands=args.batch_commands, shard=shard)
+                         batch_commands=args.batch_commands, shard=shard, team=args.team)
 
 
 def cmd_recorder(args) -> int:
@@ -259,6 +259,7 @@ def add(sub) -> None:
                    help="wait for M coordinator shards, coordinator/0 ... (up --shards M sets it; default 1: "
                         "the one coordinator)")
     p.add_argument("--resume", action="store_true", help="take up a run under way from the recorder's last states")
+    a.team_flag(p)
     a.override_flags(p)
     a.session_flags(p)
     p.set_defaults(func=cmd_world)
@@ -268,6 +269,7 @@ def add(sub) -> None:
     p.add_argument("--robot", required=True, action="append", help="robot id (repeat to host several agents)")
     a.clock_flag(p)
     a.gulp_flag(p)
+    a.team_flag(p)
     _process_flags(p)
     p.set_defaults(func=cmd_agent)
 
@@ -278,6 +280,7 @@ def add(sub) -> None:
     p.add_argument("--batch-commands", action="store_true",
                    help="with --batch: send a tick's commands as one batch, for a world process of this run "
                         "(up sets it when it runs the world; robot bridges get one command each)")
+    a.team_flag(p)
     p.add_argument("--shard", metavar="I/M",
                    help="be shard I of M coordinator shards (0 <= I < M <= the robots; M > 1 needs runtime.aux = "
                         "direct): the sub-team's QP, shard 0 also the schedule (docs/design.md, section 8; up "

@@ -29,6 +29,10 @@ each other. Relative keys (`robot/<id>/state`) are also the topics of a trace.
                           aux/agent/<id>/mesh/<from>                   beacons and bundles
                           aux/agent/<id>/plan                          its plan
                           aux/<dest>/tick   ChannelTick: a lockstep half tick is complete
+    team/state            TeamState      world (a simulator under `up`, aux = "direct"): every
+                          robot's state of a tick in one message (protocol/team.py)
+    team/cmd[/<i>]        TeamCommand    coordinator (shard i): its robots' commands of a tick
+    team/nominal/<first>  TeamNominal    an agent process (named by its first robot): its nominals
     aux/batch/<group>     Batch          under `up`: what one process published at one instant,
                           one batch per `batch_group` or per receiving process
                           (to/<process>: `receiver_group`; docs/design.md, "Batches")
@@ -128,6 +132,22 @@ def bundle(sender: str, peer: str) -> str:
     return f"mesh/{sender}/to/{peer}"
 
 
+def team_state() -> str:
+    """Every robot's state of one tick as one TeamState (a simulator under `up`, protocol/team.py)."""
+    return "team/state"
+
+
+def team_cmd(shard: int | str | None = None) -> str:
+    """A coordinator's commands of one tick as one TeamCommand: team/cmd, or shard i's team/cmd/<i>
+    ("*": a shard's, any)."""
+    return "team/cmd" if shard is None else f"team/cmd/{shard if shard == '*' else int(shard)}"
+
+
+def team_nominal(first: str) -> str:
+    """The nominals of one agent process's robots as one TeamNominal, named by its first robot ("*": any)."""
+    return f"team/nominal/{first}"
+
+
 BASE, WORLD = "base", "world"
 
 
@@ -189,8 +209,10 @@ def batch_group(relative_key: str) -> str | None:
         return parts[2]
     if parts[0] == "mesh" and kind(relative_key)[0] in ("beacon", "bundle"):
         return kind(relative_key)[0]
-    if relative_key == status():
-        return "cmd"
+    if relative_key == status() or (parts[0] == "team" and kind(relative_key)[0] == "team_cmd"):
+        return "cmd"  # a team's commands and the status after them: one message a tick
+    if parts[0] == "team" and kind(relative_key)[0] in ("team_state", "team_nominal"):
+        return kind(relative_key)[0][5:]  # with the robots' own of its kind (the coordinator takes both)
     return None
 
 
@@ -262,6 +284,10 @@ def batch_patterns(pattern: str) -> tuple[str, ...]:
         if len(parts) == 4 and parts[2] == "to":
             return (aux_batch("bundle"),)
         return (aux_batch("beacon"), aux_batch("bundle"))
+    if head == "team":
+        if len(parts) >= 2 and not _wild(parts[1]):
+            return (aux_batch(parts[1]),) if parts[1] in ("state", "cmd", "nominal") else ()
+        return (aux_batch("state"), aux_batch("cmd"), aux_batch("nominal"))
     if head == "coord":  # the status travels with the commands; the rest of coord/ is never batched
         return (aux_batch("cmd"),) if matches(pattern, status()) else ()
     return ()  # run/, node/, alive/, recorder/...: never batched
@@ -329,15 +355,24 @@ def kind(relative_key: str) -> tuple[str, str | None]:
         return "end", None
     if relative_key == run_start():
         return "start", None
+    if parts[0] == "team":
+        if relative_key == team_state():
+            return "team_state", None
+        if parts[1:2] == ["cmd"] and (len(parts) == 2 or (len(parts) == 3 and parts[2].isdigit())):
+            return "team_cmd", parts[2] if len(parts) == 3 else None
+        if len(parts) == 3 and parts[1] == "nominal" and parts[2]:
+            return "team_nominal", parts[2]
     if len(parts) >= 3 and parts[0] == "node" and parts[-1] == "status":
         return "node_status", "/".join(parts[1:-1])
     return relative_key, None
 
 
 KINDS = ("state", "cmd", "local", "plan", "nominal", "exchange", "inventory", "beacon", "bundle", "mesh", "status", "end", "start",
-         "node_status", "tick", "schedule", "shard_status")
-# kinds whose key names the robot that must have sent the message (the sender, for mesh keys)
-ROBOT_KINDS = ("state", "nominal", "cmd", "local", "plan", "exchange", "inventory", "beacon", "bundle", "mesh")
+         "node_status", "tick", "schedule", "shard_status", "team_state", "team_cmd", "team_nominal")
+# kinds whose key names the robot that must have sent the message (the sender, for mesh keys;
+# a TeamNominal's first robot)
+ROBOT_KINDS = ("state", "nominal", "cmd", "local", "plan", "exchange", "inventory", "beacon", "bundle", "mesh",
+               "team_nominal")
 
 
 @lru_cache(maxsize=KEY_CACHE)

@@ -115,6 +115,14 @@ class Process:
         return self.tokens or (self.name,)
 
 
+def team_messages(world, without=frozenset(), deployed: bool = False) -> bool:
+    """Whether a run's world, coordinator(s) and agents send team messages (protocol/team.py):
+    only when `up` starts all three here, undeployed (a deployment's access rules name the
+    per-robot keys), with runtime.aux = "direct" (the channel models each robot's link)."""
+    return (world.runtime.aux == "direct" and not deployed
+            and not ({WORLD, COORDINATORS, AGENTS} & set(without)))
+
+
 def run_processes(world, without=frozenset(), deployed: bool = False, shards: int = 1) -> list[Process]:
     """The processes of a run of `world`, in the order `up` starts them (`without`: names of
     OPTIONAL processes left out, "coordinators" the coordinator or all its shards, which the
@@ -126,19 +134,23 @@ def run_processes(world, without=frozenset(), deployed: bool = False, shards: in
     # --batch-commands: the world is this run's simulator, whose session unpacks batches (a
     # deployment's sessions never batch; robot bridges get one command each)
     batch = () if WORLD in without or deployed else ("--batch-commands",)
+    # --team: the world, the coordinator(s) and the agents send team messages (protocol/team.py)
+    # when every receiver is a process of this run, started here, and no channel splits the link
+    team = ("--team",) if team_messages(world, without, deployed) else ()
     # without a world the recorder owns the run: it ends it at its duration (robot bridges never do)
     out = [Process(RECORDER, "recorder", ("--owns-run",) if WORLD in without else ())]
     out += [Process(coordinator_name(i, shards), "coordinator", (("--shard", f"{i}/{shards}") if shards > 1 else ())
-                    + batch, restartable=True, resumes=True, announce_after=after)
+                    + batch + team, restartable=True, resumes=True, announce_after=after)
             for i in ([] if COORDINATORS in without else range(shards))]
     if world.runtime.aux == "channel" and CHANNEL not in without:
         out.append(Process(CHANNEL, "channel", restartable=True, announce_after=after))
     for rids in ([] if AGENTS in without else agent_groups(world.ids, agents_per_process_for(world, deployed))):
-        out.append(Process(agent_process(rids), "agent", tuple(a for r in rids for a in ("--robot", r)),
+        out.append(Process(agent_process(rids), "agent", tuple(a for r in rids for a in ("--robot", r)) + team,
                            tokens=tuple(agent_name(r) for r in rids), restartable=True, announce_after=after,
                            off_path=True))
     if WORLD not in without:
-        out.append(Process(WORLD, "world", ("--require", RECORDER) + (("--shards", f"{shards}") if shards > 1 else ()),
+        out.append(Process(WORLD, "world", ("--require", RECORDER) + (("--shards", f"{shards}") if shards > 1 else ())
+                           + team,
                            restartable=True, resumes=True))
     return out
 

@@ -8,6 +8,9 @@ serve). SI units, world frame, yaw in rad.
 
     world -> all           RobotState (a robot's pose, twist, the command in force and the newest
                            heard), RunStart (realtime: the run's t = 0 on the wall clock), RunEnd
+    team messages          TeamState, TeamCommand, TeamNominal: what a simulator, a coordinator (or
+                           shard) and an agent process send under `up` with aux = "direct" instead
+                           of a tick's per-robot RobotStates, Commands and Nominals (protocol/team.py)
     coordinator -> world   Command; -> agents: Plan (the local layer); -> all: CoordStatus (a tick's
                            decisions: u_nom, u, QP stats, edges, events)
     shards (M > 1)         Schedule (the scheduling shard's decisions of a tick: window, edges,
@@ -68,6 +71,10 @@ INVENTORY = "distrecon.Inventory/1"
 CHANNEL_TICK = "distrecon.ChannelTick/1"
 RUN_START = "distrecon.RunStart/1"
 BATCH = "distrecon.Batch/1"
+# team messages (protocol/team.py): a tick's per-robot messages of one kind as one, columns per robot
+TEAM_STATE = "distrecon.TeamState/1"
+TEAM_COMMAND = "distrecon.TeamCommand/1"
+TEAM_NOMINAL = "distrecon.TeamNominal/1"
 REJECTED = "distrecon.Rejected/1"  # a trace's record of a refused message (trace.REJECTED_TOPIC), never sent
 
 
@@ -166,6 +173,7 @@ def _structs(lim: Limits) -> dict[str, type]:
     pos, t, v, secs = lim.max_position, lim.max_time, lim.max_speed, doc(num(lim.max_time), "s")
     seq, count, rid = integer(0, lim.max_seq), integer(0, lim.max_count), text(64)  # rid: a robot id
     ids, pair = bounded(rid, lim.n_robots), tuple[rid, rid]  # robots, an edge by its robots' ids
+    robot_index = integer(0, (lim.n_robots or lim.max_list) - 1)
     e, n = lim.max_edges, lim.n_robots  # a tick: at most one window_start, a trigger, connected, done per edge
     (edges, events), pairs = (e, 1 + 3 * e) if e else (None, None), n * (n - 1) // 2 if n and n > 1 else None
     header = struct("Header", [("robot", doc(rid, "sender: a robot id or a role")), ("seq", seq), ("stamp", doc(
@@ -204,7 +212,7 @@ def _structs(lim: Limits) -> dict[str, type]:
     prediction = struct("Prediction", [
         ("horizon_max", doc(num(), "s")), ("margin_max", doc(num(), "m")),
         ("slowed", doc(ids, "robots whose speed is scaled down")), ("down_ms", doc(per_robot(num()), "per robot"))])
-    item = tuple[integer(0, (lim.n_robots or lim.max_list) - 1), count, num(t)]  # origin, seq, created
+    item = tuple[robot_index, count, num(t)]  # origin, seq, created
     text_file, held = text(16 * 1024 * 1024), doc(per_robot(count), "items held per origin robot")
     fields: dict[str, list] = {
         ROBOT_STATE: [
@@ -263,6 +271,24 @@ def _structs(lim: Limits) -> dict[str, type]:
                                                                        "-1 where none"))],
         CHANNEL_TICK: [("tick", seq), ("direction", Literal["up", "down"]), ("delivered", integer(0, 2**40)),
                        ("dropped", integer(0, 2**40))],
+        TEAM_STATE: [
+            ("pose", doc(per_robot(vec(pos, pos, 1e6)), "every robot's RobotState pose, world order")),
+            ("twist", doc(per_robot(vec(v, v, v)), "every robot's RobotState twist")),
+            ("applied", doc(per_robot(tuple[integer(-1, lim.max_seq), num(t)]), "every robot's RobotState applied")),
+            ("heard", doc(per_robot(tuple[integer(-1, lim.max_seq), num(t)]), "every robot's RobotState heard")),
+            ("local", doc(Optional[per_robot(bool)], "every robot's RobotState local (sent when one is true)"),
+             None)],
+        TEAM_COMMAND: [
+            ("robots", doc(bounded(robot_index, lim.n_robots), "the robots commanded, by index in world order")),
+            ("mode", doc(bounded(mode, lim.n_robots), "per robot commanded, as Command's")), ("v", bounded(u2, lim.n_robots)),
+            ("tick", seq), ("valid_until", doc(bounded(num(t), lim.n_robots), "per robot commanded, s")),
+            ("instance", doc(Optional[Annotated[float, Meta(gt=0.0, lt=1e10)]], "as Command's"), None),
+            ("shard", doc(Optional[integer(0, lim.max_list)], "as Command's"), None)],
+        TEAM_NOMINAL: [
+            ("robots", doc(bounded(robot_index, lim.n_robots), "the robots, by index in world order")),
+            ("seq", doc(bounded(seq, lim.n_robots), "each Nominal's header seq")),
+            ("stamp", doc(bounded(num(t), lim.n_robots), "each Nominal's header stamp, s")),
+            ("u", bounded(u2, lim.n_robots)), ("target", bounded(vec(pos, pos), lim.n_robots))],
         RUN_START: [("epoch", doc(Annotated[float, Meta(gt=1e9, lt=1e10)], "UNIX s of the run's t = 0")),
                     ("ticks", seq), ("dt", doc(Annotated[float, Meta(gt=0.0, le=60.0)], "s"))],
     }
@@ -619,7 +645,8 @@ _NAMED = msgspec.msgpack.Decoder(_Named)
 SCHEMA_OF_KIND = {"state": (ROBOT_STATE,), "cmd": (COMMAND,), "local": (LOCAL_COMMAND,), "plan": (PLAN,), "nominal": (NOMINAL,), "status": (COORD_STATUS,),
                   "shard_status": (COORD_STATUS,), "schedule": (SCHEDULE,), "end": (RUN_END,), "start": (RUN_START,), "node_status": (NODE_STATUS,), "exchange": (EXCHANGE,),
                   "inventory": (INVENTORY,), "beacon": (BEACON,), "bundle": (BUNDLE,), "mesh": (BEACON, BUNDLE),
-                  "tick": (CHANNEL_TICK,)}
+                  "tick": (CHANNEL_TICK,), "team_state": (TEAM_STATE,), "team_cmd": (TEAM_COMMAND,),
+                  "team_nominal": (TEAM_NOMINAL,)}
 
 
 def check_kind(kind: str, msg: dict) -> dict:
@@ -628,6 +655,22 @@ def check_kind(kind: str, msg: dict) -> dict:
     if msg["schema"] not in SCHEMA_OF_KIND.get(kind, ()):
         raise Rejected("wrong_schema", f"{msg['schema']} on a {kind[:32]} key")
     return msg
+
+
+# a team message's columns (protocol/team.py): one entry per robot each, so of one length; robots unique
+_TEAM_COLUMNS = {TEAM_STATE: ("pose", "twist", "applied", "heard", "local"),
+                 TEAM_COMMAND: ("robots", "mode", "v", "valid_until"),
+                 TEAM_NOMINAL: ("robots", "seq", "stamp", "u", "target")}
+
+
+def _team_shape(msg: dict, columns: tuple[str, ...]) -> None:
+    """Rejected("team_shape") unless the columns present are of one length and no robot twice."""
+    lengths = {len(msg[c]) for c in columns if msg.get(c) is not None}
+    if len(lengths) > 1:
+        raise Rejected("team_shape", f"{msg['schema']}: columns of lengths {sorted(lengths)}")
+    robots = msg.get("robots")
+    if robots is not None and len(set(robots)) != len(robots):
+        raise Rejected("team_shape", f"{msg['schema']}: a robot twice")
 
 
 class Decoder:
@@ -710,6 +753,9 @@ class Decoder:
         robot = msg["header"]["robot"]
         if msg["schema"] != TRACE_META and robot not in self.robot_ids and robot not in ROLES:
             raise Rejected("unknown_robot", robot)
+        columns = _TEAM_COLUMNS.get(msg["schema"])
+        if columns is not None:
+            _team_shape(msg, columns)
         return msg
 
     def reject(self, exc: Rejected, source: str = "") -> None:
