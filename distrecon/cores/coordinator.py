@@ -53,7 +53,8 @@ from distrecon.control.controller import Controller, EdgeReport
 from distrecon.control.scheduler import ACTIVE
 from distrecon.control.unicycle import advance_team, control_points
 from distrecon.cores.sharding import ShardRole
-from distrecon.protocol import keys, schemas
+from distrecon.protocol import keys, schemas, team
+from distrecon.protocol.processes import COORDINATOR
 from distrecon.stats import RollingWindows
 from distrecon.world.model import World
 from distrecon.world.policy import Policy
@@ -81,8 +82,12 @@ class Plan:
 
 
 class CoordinatorCore:
-    def __init__(self, world: World, policy: Policy | None = None, shard: ShardRole | None = None):
+    def __init__(self, world: World, policy: Policy | None = None, shard: ShardRole | None = None,
+                 team_commands: bool = False):
+        """team_commands: a tick's commands as one TeamCommand (protocol/team.py) instead of one
+        Command per robot."""
         self.world = world
+        self.team_commands = team_commands
         self.shard = shard if shard is not None and shard.m > 1 else None  # M = 1: today's coordinator
         self.policy = policy or world.reconnection.policy
         self.ctrl = Controller(world, self.policy)
@@ -145,6 +150,24 @@ class CoordinatorCore:
             self._down_seen[i] = heard[0]
         return True
 
+    def on_states(self, taken: np.ndarray, seq: int, stamp: float, poses: np.ndarray, applied: np.ndarray,
+                  heard: np.ndarray, received: float) -> None:
+        """The states of one tick at once (a TeamState, protocol/team.py), as `on_state` takes
+        each, for the robots `taken` (M,) indices the caller judged (cores.ticks.refusal):
+        tick seq, stamp s; poses (N, 3); applied, heard (N, 2) [tick, run time s] of every robot."""
+        self.poses[taken] = poses[taken]
+        self.state_seq[taken], self.state_stamp[taken], self.state_rx[taken] = seq, stamp, received
+        self.applied[taken] = applied[taken, 0]
+        h = heard[taken, 0].astype(np.int64)  # a team state always says what was heard (tick -1: nothing)
+        new = (h >= 0) & (h != self._down_seen[taken])
+        for tick in np.unique(h[new]).tolist():
+            sent = self.sent_stamp.get(tick)
+            if sent is not None:
+                mine = new & (h == tick)
+                who = taken[mine]
+                self.down.push_many(who, np.maximum(0.0, heard[who, 1] - sent))
+                self._down_seen[who] = tick
+
     def on_nominal(self, msg: dict, received: float) -> bool:
         i = self.index[msg["header"]["robot"]]
         if msg["header"]["seq"] < self.nominal_seq[i]:
@@ -153,6 +176,16 @@ class CoordinatorCore:
         self.nominal_seq[i], self.nominal_stamp[i], self.nominal_rx[i] = (msg["header"]["seq"], msg["header"]["stamp"],
                                                                            received)
         return True
+
+    def on_nominals(self, robots: np.ndarray, seqs: np.ndarray, stamps: np.ndarray, u: np.ndarray,
+                    received: float) -> None:
+        """Nominals of several robots at once (a TeamNominal), as `on_nominal` takes each:
+        robots (K,) distinct indices, seqs (K,), stamps (K,) s, u (K, 2); one older than the
+        robot's last is left out."""
+        newer = seqs >= self.nominal_seq[robots]
+        i = robots[newer]
+        self.u_nom[i] = u[newer]
+        self.nominal_seq[i], self.nominal_stamp[i], self.nominal_rx[i] = seqs[newer], stamps[newer], received
 
     def on_exchange(self, msg: dict) -> None:
         i = self.index[msg["header"]["robot"]]
@@ -354,9 +387,15 @@ class CoordinatorCore:
         ids = self.world.ids
         mine = range(self.world.n) if self.shard is None else step.shard["robots"].tolist()
         index = None if self.shard is None else self.shard.index
-        for i in mine:
-            out.append((keys.cmd(ids[i]), schemas.command(ids[i], k, t, self.modes[i], commands[i], k,
-                                                          valid_until=valid[i], instance=self.instance, shard=index)))
+        if self.team_commands:
+            robots = list(mine)
+            out.append((keys.team_cmd(index), team.team_command(
+                COORDINATOR, k, t, robots, [self.modes[i] for i in robots], step.commands[robots],
+                valid_until[robots], instance=self.instance, shard=index)))
+        else:
+            for i in mine:
+                out.append((keys.cmd(ids[i]), schemas.command(ids[i], k, t, self.modes[i], commands[i], k,
+                                                              valid_until=valid[i], instance=self.instance, shard=index)))
         if self.world.local.enabled:
             out.extend(self.plans(k, t, poses, None if self.shard is None else set(mine)))
         record = None if self.shard is None else {

@@ -86,6 +86,33 @@ def refusal(seq: int, stamp: float, dt: float, lead: float, *, run_time: float |
     return None
 
 
+REFUSALS = ("seq_ahead", "stamp_ahead", "old_state", "stamp_behind")  # `refusals`' codes 1..4
+
+
+def refusals(seq: int, stamp: float, dt: float, lead: float, run_time: float, last_seq: np.ndarray,
+             last_stamp: np.ndarray) -> np.ndarray:
+    """`refusal` for one tick's states of every robot at once (a TeamState: one seq and one
+    stamp, s), with the run's clock known (run_time, s): last_seq (N,) int and last_stamp (N,) s
+    of each robot's last accepted state (-1: none). Returns (N,) int8: 0 where the state is
+    taken, else 1 + the index of its reason in REFUSALS; robot i's code is `refusal`'s answer
+    for it."""
+    out = np.zeros(len(last_seq), np.int8)
+    bound = newest_possible(dt, lead, run_time)
+    if seq > bound:
+        out[:] = 1
+        return out
+    if stamp > run_time + max(lead, dt):
+        out[:] = 2
+        return out
+    last_seq = np.asarray(last_seq)
+    set_aside = (last_seq >= 0) & ((last_seq > bound) | (np.asarray(last_stamp) > run_time + max(lead, dt)))
+    last = np.where(set_aside, -1, last_seq)
+    old = seq < last
+    out[old] = 3
+    out[~old & (last >= 0) & (stamp < np.asarray(last_stamp) - dt)] = 4
+    return out
+
+
 @dataclass(frozen=True)
 class Gathering:
     """How long a realtime tick waits, s: dt the tick; gather after its first state for the

@@ -25,7 +25,7 @@ log = logging.getLogger(__name__)
 STATUS_PERIOD = 1.0  # s of wall time between NodeStatus messages
 # kinds of key whose newest message supersedes a waiting one in a realtime consumer of many robots'
 # (the coordinator, agents): never commands, which the world judges and counts one by one
-LATEST_VALUE = frozenset({"state", "nominal", "exchange", "inventory", "beacon"})
+LATEST_VALUE = frozenset({"state", "nominal", "exchange", "inventory", "beacon", "team_state", "team_nominal"})
 # kinds of key that name the robot whose message it must be (the sender, for mesh keys)
 
 

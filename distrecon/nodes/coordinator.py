@@ -57,7 +57,7 @@ from distrecon.cores import ticks
 from distrecon.cores.sharding import SCHEDULING, ShardRole, merge_statuses
 from distrecon.cores.ticks import CLOCK_TOLERANCE
 from distrecon.nodes.base import LATEST_VALUE, Clock, Node
-from distrecon.protocol import keys, processes, schemas
+from distrecon.protocol import keys, processes, schemas, team
 from distrecon.stats import p50_p99_ms
 from distrecon.transport.bus import Bus
 from distrecon.world.model import World
@@ -77,7 +77,9 @@ MERGE_LATE = 2  # ticks after which the scheduling shard merges a realtime tick 
 
 class CoordinatorNode(Node):
     def __init__(self, world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,
-                 batch_commands: bool = False, shard: ShardRole | None = None):
+                 batch_commands: bool = False, shard: ShardRole | None = None, team: bool = False):
+        """team: send a tick's commands as one TeamCommand (protocol/team.py; up sets it when every
+        receiver is a process of this run and no channel is in the loop)."""
         shard = shard if shard is not None and shard.m > 1 else None
         name = processes.COORDINATOR if shard is None else processes.coordinator_name(shard.index, shard.m)
         super().__init__(world, bus, name, latest=LATEST_VALUE if clock.realtime else frozenset())
@@ -88,7 +90,7 @@ class CoordinatorNode(Node):
         # its simulator (`up` says so); robot bridges get one command each
         self.batch_commands = batch_commands
         self.clock = clock
-        self.core = CoordinatorCore(world, policy, shard)
+        self.core = CoordinatorCore(world, policy, shard, team_commands=team and world.runtime.aux == "direct")
         self.policy = self.core.policy
         self.channel = world.runtime.aux == "channel"
         self.last_tick = world.ticks - 1  # the final state needs no command
@@ -106,7 +108,8 @@ class CoordinatorNode(Node):
         if self.channel:  # one subscription for all the channel delivers to us: markers in order
             self.subscribe(keys.aux_inbox(keys.BASE))
         else:
-            for pattern in ("robot/*/state", "robot/*/nominal", "robot/*/exchange"):
+            for pattern in ("robot/*/state", "robot/*/nominal", "robot/*/exchange", keys.team_state(),
+                            keys.team_nominal("*")):
                 self.subscribe(pattern)
         self.subscribe(keys.run_end())
         self.subscribe(keys.run_start())
@@ -128,8 +131,8 @@ class CoordinatorNode(Node):
     def on_message(self, key: str, payload: bytes) -> None:
         kind, _ = keys.kind(key)
         now = time.monotonic()
-        if kind == "state":
-            msg = self.decode(key, payload, schemas.ROBOT_STATE)
+        if kind in ("state", "team_state"):
+            msg = self.decode(key, payload, schemas.ROBOT_STATE if kind == "state" else schemas.TEAM_STATE)
             if msg is None:
                 return
             if (not self.channel and self.clock.kind == "lockstep" and msg["header"]["seq"] == self.core.tick
@@ -141,11 +144,19 @@ class CoordinatorNode(Node):
                     self.count("ticks_republished")
                     self._answer_again()
                 return
-            self._take_state(msg, now)
+            if kind == "state":
+                self._take_state(msg, now)
+            else:
+                self._take_team_state(msg, now)
         elif kind == "nominal":
             msg = self.decode(key, payload, schemas.NOMINAL)
             if msg is not None:
                 self.core.on_nominal(msg, now)
+        elif kind == "team_nominal":
+            msg = self.decode(key, payload, schemas.TEAM_NOMINAL)
+            if msg is not None:
+                self.core.on_nominals(np.asarray(msg["robots"], np.int64), np.asarray(msg["seq"], np.int64),
+                                      np.asarray(msg["stamp"], float), np.asarray(msg["u"], float).reshape(-1, 2), now)
         elif kind == "exchange":
             msg = self.decode(key, payload, schemas.EXCHANGE)
             if msg is not None:
@@ -218,6 +229,35 @@ class CoordinatorNode(Node):
         if len(self.first_rx) > 100:
             self.first_rx.pop(min(self.first_rx))
         return True
+
+    def _take_team_state(self, msg: dict, now: float) -> None:
+        """A decoded TeamState (protocol/team.py): every robot's state of one tick, each judged by
+        `_take_state`'s rule and taken as it would take it, at once (cores.ticks.refusals); before
+        the run's clock is known, robot by robot (each is judged against the others' ticks)."""
+        run_time = self._run_time()
+        if run_time is None:
+            for i, rid in enumerate(self.world.ids):
+                self._take_state(team.state_of(msg, i, rid), now)
+            return
+        seq, stamp = msg["header"]["seq"], msg["header"]["stamp"]
+        dt, lead = self.world.control.dt, self.world.runtime.state_timeout
+        codes = ticks.refusals(seq, stamp, dt, lead, run_time, self.core.state_seq, self.core.state_stamp)
+        for code, n in zip(*np.unique(codes[codes > 0], return_counts=True)):
+            self.count(f"rejected.{ticks.REFUSALS[code - 1]}", int(n))
+        if codes.max(initial=0) in (1, 2) and now - self._refused_logged >= REFUSAL_LOG_PERIOD:
+            self._refused_logged = now
+            log.warning("coordinator: refused the team's states claiming tick %d at t = %.3f s, beyond the newest the "
+                        "run allows now (t = %.3f s): a counter or clock that jumped", seq, stamp, run_time + lead)
+        taken = np.flatnonzero(codes == 0)
+        if not len(taken):
+            return
+        if (seq < self.core.state_seq[taken]).any():  # a last state set aside: the tick's count again
+            self._states_in_tick = -1
+        self.core.on_states(taken, seq, stamp, np.asarray(msg["pose"], float), np.asarray(msg["applied"], float),
+                            np.asarray(msg["heard"], float), now)
+        self.first_rx.setdefault(seq, now)
+        if len(self.first_rx) > 100:
+            self.first_rx.pop(min(self.first_rx))
 
     def _run_time(self) -> float | None:
         """The run's time now, s, as a state's tick and stamp are judged by (cores.ticks.
@@ -590,8 +630,8 @@ class CoordinatorNode(Node):
 
 
 def main(world: World, bus: Bus, clock: Clock, policy: Policy | None = None, resume: bool = False,
-         announce_after=(), batch_commands: bool = False, shard: ShardRole | None = None) -> int:
-    node = CoordinatorNode(world, bus, clock, policy, resume, batch_commands, shard)
+         announce_after=(), batch_commands: bool = False, shard: ShardRole | None = None, team: bool = False) -> int:
+    node = CoordinatorNode(world, bus, clock, policy, resume, batch_commands, shard, team)
     node.announce_after = list(announce_after)
     node.install_signal_handlers()
     return node.run()
