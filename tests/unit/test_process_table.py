@@ -49,11 +49,11 @@ def test_m_shards_are_m_coordinator_processes_restarted_as_the_coordinator():
     table = processes.run_processes(world, shards=3)
     coordinators = [p for p in table if p.verb == "coordinator"]
     assert [p.name for p in coordinators] == ["coordinator/0", "coordinator/1", "coordinator/2"]
-    assert [p.args for p in coordinators] == [("--shard", f"{i}/3", "--batch-commands") for i in range(3)]
+    assert [p.args for p in coordinators] == [("--shard", f"{i}/3", "--batch-commands", "--team") for i in range(3)]
     assert all(p.restartable and p.resumes and p.announce_after == (processes.RECORDER,) for p in coordinators)
     assert processes.COORDINATOR not in [p.name for p in table]
     (world_process,) = [p for p in table if p.name == processes.WORLD]
-    assert world_process.args == ("--require", processes.RECORDER, "--shards", "3")  # it waits for the shards
+    assert world_process.args == ("--require", processes.RECORDER, "--shards", "3", "--team")  # it waits for the shards
     assert processes.world_waits_for(world, 3)[:3] == ["coordinator/0", "coordinator/1", "coordinator/2"]
     assert processes.COORDINATOR not in processes.world_waits_for(world, 3)
     deployed = [p for p in processes.run_processes(world, frozenset({processes.WORLD}), shards=2)
@@ -107,3 +107,16 @@ def test_without_coordinators_up_starts_none_of_them_and_waits_for_every_one(tmp
     assert up({processes.COORDINATORS}, shards=1)._elsewhere() == [processes.COORDINATOR]
     with pytest.raises(ValueError, match="--without takes world or channel or agents or coordinators, not shards"):
         Topology(without=frozenset({"shards"}))
+
+
+def test_team_messages_only_when_up_runs_world_coordinator_and_agents_without_a_channel():
+    """--team (protocol/team.py) goes to the world, the coordinator(s) and every agent process, all
+    or none: with aux = direct and all three started here, undeployed; never with the channel."""
+    direct = _world(**{"runtime.aux": "direct"})
+    flagged = {p.verb for p in processes.run_processes(direct) if "--team" in p.args}
+    assert flagged == {"world", "coordinator", "agent"}
+    assert all("--team" in p.args for p in processes.run_processes(direct) if p.verb == "agent")
+    for world, without, deployed in ((_world(), frozenset(), False), (direct, frozenset(), True),
+                                     (direct, frozenset({processes.WORLD}), False),
+                                     (direct, frozenset({processes.COORDINATORS}), False)):
+        assert not any("--team" in p.args for p in processes.run_processes(world, without, deployed))
