@@ -13,6 +13,12 @@ the coordinator's plans of tick k - 1 are in) — so it acts on exactly the deli
 before: a lockstep run stays reproducible. Under `up` with the channel, what the hosted agents
 publish at one wake-up goes to the channel as one batch, and what the channel delivers to them
 at one instant comes as one (docs/design.md, "Batches").
+
+Team messages (protocol/team.py): a TeamState (`team/state`) is taken at all times, decoded once,
+each hosted robot's row handled as its RobotState alone would be (hosted robots in world order).
+With `team` on (`--team`, set by `up` with aux = "direct"), the Nominals the hosted agents produce
+at one wake-up go out as one TeamNominal (`team/nominal/<its first robot>`) at its end instead of
+one each on robot/<id>/nominal; everything else they publish is unchanged.
 """
 
 from __future__ import annotations
@@ -22,13 +28,13 @@ from dataclasses import dataclass
 
 from distrecon.cores.agent import AgentCore
 from distrecon.nodes.base import LATEST_VALUE, Clock, Node
-from distrecon.protocol import keys, processes, schemas
+from distrecon.protocol import keys, processes, schemas, team
 from distrecon.transport.bus import Bus
 from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
 
-BURST_OPENS = frozenset({"state"})  # what an agent waits its gulp after (Node.next_burst): a tick's states
+BURST_OPENS = frozenset({"state", "team_state"})  # what an agent waits its gulp after (Node.next_burst): states
 DRAIN_MAX = 1000  # waiting messages handled (and their answers batched) before the status is looked at
 # with the channel, the batch groups of what the agents publish for it (all but their local commands,
 # which go to their own robots; inventories only to the trace): one batch a wake-up, to the channel
@@ -46,15 +52,21 @@ class Hosted:
 
 
 class AgentNode(Node):
-    def __init__(self, world: World, bus: Bus, robot_ids, clock: Clock = Clock()):
+    def __init__(self, world: World, bus: Bus, robot_ids, clock: Clock = Clock(), team: bool = False):
+        """team: send the hosted agents' Nominals of one wake-up as one TeamNominal (`run`)."""
         robot_ids = [robot_ids] if isinstance(robot_ids, str) else list(robot_ids)
         self.hosted = {rid: Hosted(AgentCore(world, rid)) for rid in robot_ids}
         name = processes.agent_process(robot_ids)
-        super().__init__(world, bus, name, latest=LATEST_VALUE if clock.realtime else frozenset())
+        # in real time a newer TeamState supersedes a waiting one, as a robot's newer state does
+        super().__init__(world, bus, name, latest=LATEST_VALUE | {"team_state"} if clock.realtime else frozenset())
+        self.team = team
+        self._nominals: dict[str, dict] | None = None  # with team on, during a drain: robot -> its newest Nominal
+        self._in_world_order = sorted(self.hosted.values(), key=lambda h: h.core.me)
         self._sender = robot_ids[0]  # node statuses name a robot of the process
         self.channel = world.runtime.aux == "channel"
         self.lockstep = not clock.realtime
         self.subscribe(keys.run_end())
+        self.subscribe(keys.team_state())  # with the channel the world sends none: harmless
         for rid in robot_ids:
             self.subscribe(keys.state(rid))
             if self.channel:  # one subscription for all the channel delivers to it: markers in order
@@ -83,6 +95,8 @@ class AgentNode(Node):
         kind, robot = keys.kind(key)
         if kind in ("state", "plan"):
             return [self.hosted[robot]] if robot in self.hosted else []
+        if kind == "team_state":  # every hosted robot has a row
+            return self._in_world_order
         if kind == "bundle":
             return [self.hosted[parts[3]]] if parts[3] in self.hosted else []
         if kind == "beacon":  # direct mode: every hosted agent hears every beacon
@@ -99,7 +113,7 @@ class AgentNode(Node):
         if not receivers:
             return False
         msg = self.decode(key, payload, {"tick": schemas.CHANNEL_TICK, "state": schemas.ROBOT_STATE,
-                                         "plan": schemas.PLAN}.get(kind))
+                                         "plan": schemas.PLAN, "team_state": schemas.TEAM_STATE}.get(kind))
         if msg is None:
             return False
         for h in receivers:
@@ -115,6 +129,8 @@ class AgentNode(Node):
                 h.core.on_plan(msg)
             elif kind == "state":
                 h.waiting = msg
+            elif kind == "team_state":  # its row: the RobotState it stands for
+                h.waiting = team.state_of(msg, h.core.me, h.core.robot_id)
             if h.waiting is not None and self._may_answer(h, h.waiting):
                 self._answer(h, h.waiting)
                 h.waiting = None
@@ -131,8 +147,32 @@ class AgentNode(Node):
 
     def _answer(self, h: Hosted, state: dict) -> None:
         for key, msg in h.core.step(state):
-            self.publish(key, msg)
+            if self._nominals is not None and keys.kind(key)[0] == "nominal":
+                self._keep_nominal(msg)
+            else:
+                self.publish(key, msg)
         self.count("ticks_answered")
+
+    def _keep_nominal(self, msg: dict) -> None:
+        """Keep a Nominal for the drain's TeamNominal: a robot's newest (by seq; a later one of
+        the same seq replaces it too) at the place of its first of the drain."""
+        rid = msg["header"]["robot"]
+        old = self._nominals.get(rid)
+        if old is None or msg["header"]["seq"] >= old["header"]["seq"]:
+            self._nominals[rid] = msg
+
+    def _publish_team_nominal(self) -> None:
+        """The kept Nominals (K of them) as one TeamNominal on team/nominal/<its first robot>
+        (the first hosted robot whenever it answered); nothing when none was kept."""
+        kept = list(self._nominals.values())
+        self._nominals = {}
+        if not kept:
+            return
+        robots = [self.hosted[m["header"]["robot"]].core.me for m in kept]
+        msg = team.team_nominal(robots, self.world.ids, [m["header"]["seq"] for m in kept],
+                                [m["header"]["stamp"] for m in kept], [m["u"] for m in kept],
+                                [m["target"] for m in kept])
+        self.publish(keys.team_nominal(self.world.ids[robots[0]]), msg)
 
     def _status_stamp(self, stamp: float) -> float:
         """The newest tick answered, as a stamp (s), with the counters that are sums over agents."""
@@ -155,6 +195,7 @@ class AgentNode(Node):
             # what is waiting (a world's batch of states: one for each hosted robot) is answered
             # together, and what the hosted agents publish goes out as one batch under `up`
             with self.bus.batch(regroup=self.regroup):
+                self._nominals = {} if self.team else None  # with team on, the drain's Nominals: one TeamNominal
                 for _ in range(DRAIN_MAX):
                     if ev is None:
                         break
@@ -162,6 +203,9 @@ class AgentNode(Node):
                         over = True
                         break
                     ev = self.next_event(0.0)
+                if self.team:
+                    self._publish_team_nominal()
+                self._nominals = None
             # a channel that appears (at the start, or restarted) hears at once which robots this
             # process hosts (its status's name): it sends their deliveries as one batch from then on
             told = self.channel and processes.CHANNEL in self.alive
@@ -173,8 +217,9 @@ class AgentNode(Node):
         return 0
 
 
-def main(world: World, bus: Bus, robot_ids, clock: Clock = Clock(), announce_after=(), gulp: float = 0.0) -> int:
-    node = AgentNode(world, bus, robot_ids, clock)
+def main(world: World, bus: Bus, robot_ids, clock: Clock = Clock(), announce_after=(), gulp: float = 0.0,
+         team: bool = False) -> int:
+    node = AgentNode(world, bus, robot_ids, clock, team=team)
     node.gulp = gulp
     node.announce_after = list(announce_after)
     node.install_signal_handlers()
