@@ -47,7 +47,7 @@ from msgspec import Meta, ValidationError, defstruct
 from msgspec import inspect as mi
 
 from distrecon.errors import DistreconError
-from distrecon.protocol.processes import ROLES
+from distrecon.protocol.processes import COORDINATOR, ROLES, WORLD
 from distrecon.world.model import CLOCKS
 
 log = logging.getLogger(__name__)
@@ -663,8 +663,15 @@ _TEAM_COLUMNS = {TEAM_STATE: ("pose", "twist", "applied", "heard", "local"),
                  TEAM_NOMINAL: ("robots", "seq", "stamp", "u", "target")}
 
 
+_TEAM_SENDERS = {TEAM_STATE: WORLD, TEAM_COMMAND: COORDINATOR}  # a TeamNominal's: its key's robot
+
+
 def _team_shape(msg: dict, columns: tuple[str, ...]) -> None:
-    """Rejected("team_shape") unless the columns present are of one length and no robot twice."""
+    """Rejected("team_shape") unless the columns present are of one length and no robot twice;
+    Rejected("wrong_robot") for a TeamState not from the world, a TeamCommand not from a coordinator."""
+    sender = _TEAM_SENDERS.get(msg["schema"])
+    if sender is not None and msg["header"]["robot"] != sender:
+        raise Rejected("wrong_robot", f"{msg['schema']} from {msg['header']['robot'][:64]}")
     lengths = {len(msg[c]) for c in columns if msg.get(c) is not None}
     if len(lengths) > 1:
         raise Rejected("team_shape", f"{msg['schema']}: columns of lengths {sorted(lengths)}")
