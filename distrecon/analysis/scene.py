@@ -145,21 +145,23 @@ class SceneDeriver:
             self.last_t = float(stamp)
         if kind == "state":
             return self._state(self.index[robot], msg)
+        if kind == "team_state":
+            return self._team_state(msg)
         if msg.get("schema") == schemas.COORD_STATUS:
             return self._status(msg)
         return []
 
     def wants(self, topic: str) -> bool:
         """Whether messages on `topic` can change the scene (`on` ignores the others): the meta
-        record, rejections, the world's robots' states and the coordinator's status, not their
-        deliveries (aux/...: the ground truth is what was published). A writer asks once per
-        topic and gives `on` only these."""
+        record, rejections, the world's robots' states (per robot or as a TeamState) and the
+        coordinator's status, not their deliveries (aux/...: the ground truth is what was
+        published). A writer asks once per topic and gives `on` only these."""
         if topic in ("meta", "rejected"):
             return True
         if topic.startswith(keys.AUX + "/"):
             return False
         kind, robot = keys.kind(topic)
-        return (kind == "state" and robot in self.index) or kind == "status"
+        return (kind == "state" and robot in self.index) or kind in ("status", "team_state")
 
     def _ts(self, t: float):
         total = self.epoch + max(t, 0.0)
@@ -187,6 +189,23 @@ class SceneDeriver:
         elif self.commanded[i] and not self.stopped[i]:
             self.stopped[i] = True
             out.append(self._log(t, "warning", "world", f"watchdog stop: {self.world.ids[i]} stopped at t = {t:.2f} s"))
+        return out
+
+    def _team_state(self, msg: dict) -> list:
+        """A TeamState (protocol/team.py): every robot's `_state` of its tick, in world order,
+        from its columns (pose (N, 3), applied (N, 2)); [] for one not of the world's team."""
+        poses, applied = msg["pose"], msg["applied"]
+        if len(poses) != len(self.poses):
+            return []
+        self.poses = list(poses)
+        t = msg["header"]["stamp"]
+        out = []
+        for i, (tick, _) in enumerate(applied):
+            if tick >= 0:
+                self.commanded[i], self.stopped[i] = True, False
+            elif self.commanded[i] and not self.stopped[i]:
+                self.stopped[i] = True
+                out.append(self._log(t, "warning", "world", f"watchdog stop: {self.world.ids[i]} stopped at t = {t:.2f} s"))
         return out
 
     def _status(self, msg: dict) -> list:

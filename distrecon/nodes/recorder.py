@@ -23,7 +23,10 @@ It serves the resume point of restarted processes (`recorder/last`): each robot'
 that the run would accept (valid, and taken by cores.ticks.refusal, the coordinator's rule:
 neither a tick nor a stamp beyond what the run's clock allows, nor older than the robot's last
 by tick or stamp), and the coordinator's newest valid status (judged likewise). What it records is
-everything; what it offers to resume from is never garbage that crossed the wire.
+everything; what it offers to resume from is never garbage that crossed the wire. A world's
+TeamState (protocol/team.py) stands for every robot's state of its tick: the newest it takes
+(judged by the same rule, once for the team) is kept as it came, and its rows are made only when
+the resume point is asked for, where each robot's newest state of either form stands.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ from pathlib import Path
 from distrecon.analysis.scene import SceneDeriver
 from distrecon.cores.ticks import newest_possible, refusal
 from distrecon.nodes.base import Clock, Node
-from distrecon.protocol import keys, processes, schemas
+from distrecon.protocol import keys, processes, schemas, team
 from distrecon.protocol.trace import TRACE_NAME, TraceWriteError, TraceWriter, meta_message
 from distrecon.transport.bus import Bus
 from distrecon.world.model import World
@@ -81,6 +84,9 @@ class RecorderNode(Node):
         self.last_states: dict[str, bytes] = {}  # robot -> its newest accepted RobotState, as published
         self.last_seq: dict[str, int] = {}  # robot -> the tick of that state
         self.last_stamp: dict[str, float] = {}  # robot -> its stamp, s
+        self.team_state: dict | None = None  # the newest accepted TeamState (decoded): every world robot's state
+        self.team_seq = -1  # its tick
+        self.team_stamp: float | None = None  # its stamp, s
         self.last_status: bytes | None = None
         self.status_tick = -1  # the tick of the newest valid coordinator status (lockstep's clock)
         self.subscribe("**")
@@ -95,10 +101,28 @@ class RecorderNode(Node):
 
     def _last(self) -> bytes:
         """What a restarted process resumes from: the newest state of every robot and the
-        coordinator's newest status record (payloads as published)."""
+        coordinator's newest status record (payloads as published; a robot's row of the newest
+        TeamState as its RobotState, `_team_rows`)."""
         import msgpack
 
-        return msgpack.packb({"states": dict(self.last_states), "status": self.last_status}, use_bin_type=True)
+        return msgpack.packb({"states": self._team_rows(dict(self.last_states)), "status": self.last_status},
+                             use_bin_type=True)
+
+    def _team_rows(self, states: dict[str, bytes]) -> dict[str, bytes]:
+        """states (robot -> its newest RobotState payload) with the newest TeamState's row of
+        each world robot (team.state_of, encoded) where it is the robot's newest: a robot
+        without a RobotState kept, or whose kept one the row would have followed by the run's
+        rule (cores.ticks.refusal, the row judged against it as `_resume_state` judges)."""
+        if self.team_state is None:
+            return states
+        dt, lead = self.world.control.dt, self.world.runtime.state_timeout
+        run_time = self._run_time()
+        for i, robot in enumerate(self.world.ids):
+            seq = self.last_seq.get(robot, -1)
+            if seq < 0 or refusal(self.team_seq, self.team_stamp, dt, lead, run_time=run_time, last_seq=seq,
+                                  last_stamp=self.last_stamp.get(robot)) is None:
+                states[robot] = schemas.encode(team.state_of(self.team_state, i, robot))
+        return states
 
     def record(self, key: str, payload: bytes) -> bool:
         """Write one message, valid or not (the trace keeps what crossed the wire; its reader
@@ -120,6 +144,9 @@ class RecorderNode(Node):
         if what == "state":  # the resume point: valid states only (the run refuses the others)
             if msg is not None:
                 self._resume_state(role[2], msg["header"]["seq"], msg["header"]["stamp"], payload)
+        elif what == "team_state":  # every robot's: kept whole, made into states when asked (`_team_rows`)
+            if msg is not None:
+                self._resume_team(msg)
         elif what == "status":
             if msg is not None and self._plausible(msg["tick"], "status") and msg["tick"] >= self.status_tick:
                 self.last_status, self.status_tick = payload, msg["tick"]
@@ -134,14 +161,14 @@ class RecorderNode(Node):
     def _role(self, key: str) -> tuple[str, str | None, str | None]:
         """What `record` does with a key's messages, worked out once per key: (its kind for
         counting, keys.kind_label; what it feeds: "state" (a world robot's resume point),
-        "status", "start", "end" (a delivered one too) or None (other deliveries, aux/..., and
-        other kinds feed nothing); the robot)."""
+        "team_state" (every robot's), "status", "start", "end" (a delivered one too) or None
+        (other deliveries, aux/..., and other kinds feed nothing); the robot)."""
         kind, robot = keys.kind(key)
         what = "end" if kind == "end" else None  # a run/end is judged (by the node's rules) as it comes
         if not key.startswith(keys.AUX + "/"):
             if kind == "state" and robot in self.decoder.robot_ids:
                 what = "state"
-            elif kind in ("status", "start"):
+            elif kind in ("status", "start", "team_state"):
                 what = kind
         if len(self._roles) >= keys.KEY_CACHE:  # made-up keys evict the run's
             self._roles.clear()
@@ -159,6 +186,25 @@ class RecorderNode(Node):
             self.last_states[robot], self.last_seq[robot], self.last_stamp[robot] = payload, seq, stamp
         elif reason != "old_state":  # late states are not garbage
             self.count("resume_refused.state")
+
+    def _resume_team(self, msg: dict) -> None:
+        """Keep a valid TeamState as every robot's resume point if the run would accept its
+        states (`_resume_state`'s rule, judged once: its rows share its tick and stamp, against
+        the TeamState kept); one refused as ahead of the run's clock is counted as
+        resume_refused.state once per robot, as its per-robot states would be, and so is one
+        not of the world's team (team.rows refuses it: team_shape)."""
+        n = self.world.n
+        if len(msg["pose"]) != n:
+            self.count("resume_refused.state", n)
+            return
+        seq, stamp = msg["header"]["seq"], msg["header"]["stamp"]
+        dt, lead = self.world.control.dt, self.world.runtime.state_timeout
+        reason = refusal(seq, stamp, dt, lead, run_time=self._run_time(), last_seq=self.team_seq,
+                         last_stamp=self.team_stamp)
+        if reason is None:
+            self.team_state, self.team_seq, self.team_stamp = msg, seq, stamp
+        elif reason != "old_state":
+            self.count("resume_refused.state", n)
 
     def _run_time(self) -> float:
         """The run's clock now, s, as the recorder knows it: by its epoch in realtime, the time

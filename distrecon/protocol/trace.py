@@ -48,7 +48,7 @@ from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
 
 from distrecon.errors import DistreconError
-from distrecon.protocol import keys, processes, provenance, schemas
+from distrecon.protocol import keys, processes, provenance, schemas, team
 from distrecon.world.load import merge_faults, parse_world
 from distrecon.world.model import World
 from distrecon.world.overrides import FLAGS
@@ -387,11 +387,15 @@ class Trace:
         recording or fails validation now is counted in `self.rejected` and skipped. Once the
         iteration ends, `truncated` says whether the file ended early. wanted(topic, kind): only
         the records it accepts are decoded and given (the others are neither validated nor
-        counted; what was rejected at recording always is)."""
+        counted; what was rejected at recording always is). A team record (protocol/team.py) is
+        given as the per-robot records it stands for (team.rows, in its order), each judged by
+        `wanted` under its own topic and kind; one that fails validation, or does not fit the
+        world (team_shape), is counted and gives none."""
         decoder = schemas.Decoder.for_world(self.world)
         self.rejected = decoder.counts
         mcap = self.memory is not None or _is_mcap(self.path)
         ending: dict = {}
+        rows_wanted: dict[str, frozenset[str]] = {}  # [aux prefix +] team kind -> the row topics `wanted` takes
         for topic, payload in (self.memory if self.memory is not None else raw_records(self.path, ending)):
             if topic == META_TOPIC:
                 continue
@@ -401,18 +405,46 @@ class Trace:
                     decoder.counts[msg.get("reason", "malformed")] += 1
                     continue
                 kind = keys.kind(topic)[0]
-                if wanted is not None and not wanted(topic, kind):
+                is_team = kind in team.TEAM_KINDS
+                if is_team:  # its rows' keys keep a delivery's aux/<dest>/
+                    prefix = topic[:topic.index("team/")]
+                if is_team and wanted is not None:
+                    taken = rows_wanted.get(prefix + kind)
+                    if taken is None:
+                        taken = rows_wanted[prefix + kind] = self._rows_wanted(kind, prefix, wanted)
+                    if not taken:
+                        continue
+                elif wanted is not None and not wanted(topic, kind):
                     continue
                 if not mcap:
                     msg = schemas.check_kind(kind, decoder.decode(payload))
                 else:
                     msg = schemas.check_kind(kind, decoder.check(_from_json(payload)))
-                yield topic, msg
+                if not is_team:
+                    yield topic, msg
+                    continue
+                for row_topic, row in team.rows(kind, msg, self.world.ids):  # Rejected team_shape: none given
+                    row_topic = prefix + row_topic
+                    if wanted is None or row_topic in taken:
+                        yield row_topic, row
             except schemas.Rejected as exc:
                 decoder.reject(exc, f"{self.path}:{topic}")
             except ValueError:
                 decoder.counts["malformed"] += 1
         self.truncated = bool(ending.get("truncated"))
+
+    def _rows_wanted(self, kind: str, prefix: str, wanted: Callable[[str, str], bool]) -> frozenset[str]:
+        """The topics of a team kind's possible rows (team.rows: every world robot's state,
+        command or nominal key, after `prefix`) that wanted(topic, kind) takes, asked once per
+        records() call and team kind: a team record none of whose rows could be wanted is not
+        decoded."""
+        row_kind, key_of = _TEAM_ROWS[kind]
+        return frozenset(t for t in (prefix + key_of(r) for r in self.world.ids) if wanted(t, row_kind))
+
+
+# a team kind's rows (team.rows): their kind (keys.kind) and key
+_TEAM_ROWS = {"team_state": ("state", keys.state), "team_cmd": ("cmd", keys.cmd),
+              "team_nominal": ("nominal", keys.nominal)}
 
 
 def _is_mcap(path: Path) -> bool:
