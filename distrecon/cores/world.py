@@ -59,7 +59,8 @@ world that gets no Schedule counts none of these.
 A world asks the gate, never its arrays: `command(i)` (what acts on robot i), `held(i)` (no
 coordinator command does), `next_deadline(i)` (when that changes with no message arriving: a
 bridge's watchdog fires then, not at its next tick), `watchdog(now)` (the robots whose command it
-just changed) and `robot_state(...)` (the state to publish, with applied, heard and local).
+just changed) and `robot_state(...)` (the state to publish, with applied, heard and local), or
+`team_state(...)` (every robot's, as one TeamState: protocol/team.py).
 """
 
 from __future__ import annotations
@@ -72,7 +73,7 @@ from collections import Counter
 import numpy as np
 
 from distrecon.control.unicycle import limit_wheels
-from distrecon.protocol import schemas
+from distrecon.protocol import schemas, team
 from distrecon.world.model import World
 
 log = logging.getLogger(__name__)
@@ -353,3 +354,10 @@ class CommandGate:
         and `local` (docs/world-contract.md)."""
         return schemas.robot_state(self.world.ids[i], k, stamp, pose, twist, self.applied(i), self.heard(i),
                                    bool(self.on_local[i]))
+
+    def team_state(self, k: int, stamp: float, poses, twists) -> dict:
+        """Every robot's state of tick k at run time `stamp` (s) as one TeamState/1: `poses` (N, 3)
+        m, m, rad and `twists` (N, 3) m/s, m/s, rad/s, world order, with the gate's columns; row i
+        of it (`team.rows`) is `robot_state(i, k, stamp, poses[i], twists[i])`."""
+        applied = (np.where(self.stopped, -1, self.last_tick), self.since)
+        return team.team_state(k, stamp, poses, twists, applied, (self.heard_tick, self.heard_at), self.on_local)

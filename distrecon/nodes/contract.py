@@ -11,7 +11,7 @@ from abc import ABC, abstractmethod
 
 from distrecon.cores.world import CommandGate
 from distrecon.nodes.base import Node
-from distrecon.protocol import keys, schemas
+from distrecon.protocol import keys, schemas, team
 from distrecon.transport.bus import Bus
 from distrecon.world.model import World
 
@@ -27,9 +27,15 @@ class WorldContract(Node, ABC):
         lockstep: the world's clock is (its gate keeps a sharded command waiting for its Schedule)."""
         super().__init__(world, bus, name, latest)
         self.gate = CommandGate(world, lockstep=lockstep)
+        self.commanded = robot  # whose commands this world takes ("*": every robot's)
         # every command is judged and counted (the world contract): none is superseded unread;
         # one subscription for all the channel delivers to a world, so its markers come in order
-        self.subscribe(keys.aux_inbox(keys.WORLD) if world.runtime.aux == "channel" else keys.cmd(robot))
+        if world.runtime.aux == "channel":
+            self.subscribe(keys.aux_inbox(keys.WORLD))
+        else:  # a coordinator's commands one by one, or a tick's as one TeamCommand (protocol/team.py)
+            self.subscribe(keys.cmd(robot))
+            self.subscribe(keys.team_cmd())
+            self.subscribe(keys.team_cmd("*"))
         if world.local.enabled:  # the robots' own agents: their local safety layer
             self.subscribe(keys.local_cmd(robot))
         self.subscribe(keys.schedule())  # sharded runs: which shard owns which robot, by tick
@@ -49,17 +55,37 @@ class WorldContract(Node, ABC):
         actuators now."""
 
     # --- the contract's, shared -----------------------------------------------------------------
-    def _command(self, key: str, payload: bytes) -> dict | None:
-        """A decoded command (a coordinator's or, on a local key, an agent's) or, on
-        coord/schedule, a Schedule (`_schedule`); None for anything else (refusals are counted)."""
+    def _commands(self, key: str, payload: bytes) -> list[dict]:
+        """The decoded commands a message brings (a coordinator's or, on a local key, an agent's),
+        in order, or on coord/schedule its Schedule (`_schedule`); [] for anything else
+        (refusals are counted). A TeamCommand is decoded once and brings its rows, each the
+        Command it stands for (`team.rows`), only this world's robot's if it has one."""
         kind = keys.kind(key)[0]
+        if kind == "team_cmd":
+            return self._team_commands(key, payload)
         if kind == "local" and self.world.local.enabled:
-            return self.decode(key, payload, schemas.LOCAL_COMMAND)
-        if kind == "schedule":
-            return self.decode(key, payload, schemas.SCHEDULE)
-        if kind != "cmd":
-            return None
-        return self.decode(key, payload, schemas.COMMAND)
+            msg = self.decode(key, payload, schemas.LOCAL_COMMAND)
+        elif kind == "schedule":
+            msg = self.decode(key, payload, schemas.SCHEDULE)
+        elif kind == "cmd":
+            msg = self.decode(key, payload, schemas.COMMAND)
+        else:
+            return []
+        return [] if msg is None else [msg]
+
+    def _team_commands(self, key: str, payload: bytes) -> list[dict]:
+        """A TeamCommand's Commands (`_commands`); one whose robots are not the world's is refused
+        and counted as a decoder's refusal is (rejected.team_shape): none of it acts."""
+        msg = self.decode(key, payload, schemas.TEAM_COMMAND)
+        if msg is None:
+            return []
+        try:
+            rows = team.rows("team_cmd", msg, self.world.ids)
+        except schemas.Rejected as exc:
+            self.decoder.reject(exc, key)
+            self.counters[f"rejected.{exc.reason}"] += 1
+            return []
+        return [cmd for _, cmd in rows if self.commanded in ("*", cmd["header"]["robot"])]  # a bridge: its robot's
 
     def _schedule(self, msg: dict, now: float) -> list[int]:
         """A decoded Schedule to the gate at run time `now` (s): the robots whose commands it let
@@ -83,7 +109,7 @@ class WorldContract(Node, ABC):
             self.counters[k] = v
 
     def take(self, msg: dict, now: float) -> int | None:
-        """Realtime: a decoded command (`_command`) taken at run time `now` (s). The gate judges
+        """Realtime: a decoded command (`_commands`) taken at run time `now` (s). The gate judges
         it; an accepted coordinator command acts at once, an accepted local one at once if no
         coordinator command is in force (`actuate`). Returns the robot's index if the gate
         accepted it, else None (counted). A Schedule (`_schedule`): every robot whose command it

@@ -7,6 +7,11 @@ stops a robot whose last valid command is older than `runtime.cmd_timeout` or ha
 undecodable or invalid messages are refused by the decoder. Every state says which command the
 robot is executing (`applied`). After `duration` it publishes `run/end` and exits.
 
+Team messages (protocol/team.py): with `team` (`up --team`) it publishes a tick's states as one
+TeamState on `team/state` instead. Whatever `team`, it takes a coordinator's TeamCommands
+(`team/cmd`, `team/cmd/<shard>`; not through the channel): each row is judged and counted
+exactly as the Command it stands for, arriving alone, in the message's order.
+
 With coordinator shards it also takes the scheduling shard's Schedules (`coord/schedule`): a
 command carrying `shard` acts only if that shard owns its robot at its tick (cores/world.py;
 `rejected.not_owner` otherwise). In lockstep a sharded command that arrives before its tick's
@@ -69,10 +74,14 @@ LOCAL_WAIT = 2.0  # s of wall time a lockstep tick waits for a live agent's loca
 
 
 class WorldNode(WorldContract):
-    def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None, resume: bool = False):
+    def __init__(self, world: World, bus: Bus, clock: Clock, require=None, engine=None, resume: bool = False,
+                 team: bool = False):
+        """team: publish a tick's states as one TeamState (`up --team`, protocol/team.py), not one
+        RobotState per robot."""
         # every command is judged and counted (the world contract): none is superseded unread
         super().__init__(world, bus, "world", lockstep=clock.kind == "lockstep")
         self.resume = resume
+        self.team = team
         self.first_tick = 0
         self.clock = clock
         self.engine = engine if engine is not None else make_engine(world)
@@ -91,9 +100,14 @@ class WorldNode(WorldContract):
         self.engine.apply(i, v)
 
     def _publish_states(self, k: int, stamp: float) -> None:
-        """Every robot's state of tick k, one message each; under `up` the team's states go out
-        as one batch (the transport's: receivers still see one message per robot), which a
+        """Every robot's state of tick k: with `team` one TeamState standing for them all
+        (`CommandGate.team_state`), else one message each; under `up` the team's states then go
+        out as one batch (the transport's: receivers still see one message per robot), which a
         simulator can do and a robot bridge, publishing its own robot's state, does not."""
+        if self.team:
+            self.publish(keys.team_state(), self.gate.team_state(k, stamp, self.engine.poses, self.engine.velocities))
+            self.count("states_published", self.world.n)
+            return
         poses, vel = self.engine.poses.tolist(), self.engine.velocities.tolist()
         with self.bus.batch():
             for i in range(self.world.n):
@@ -165,28 +179,8 @@ class WorldNode(WorldContract):
                         marker = self.decode(ev[1], ev[2], schemas.CHANNEL_TICK)
                         closed = closed or (marker is not None and marker["direction"] == "down" and marker["tick"] == k)
                         continue
-                    msg = self._command(ev[1], ev[2])
-                    if msg is None:
-                        continue
-                    if msg["schema"] == schemas.SCHEDULE:  # the waiting commands of tick k it lets act
-                        released = self._schedule(msg, t)
-                        if not self.channel:
-                            got.update((i, msg) for i in released)
-                        continue
-                    if msg["schema"] == schemas.LOCAL_COMMAND:
-                        if msg["tick"] == k and self._offer_local(msg, t) is not None:
-                            local.discard(self.world.index(msg["header"]["robot"]))
-                        elif msg["tick"] != k:
-                            self.count("rejected.local_wrong_tick")
-                        continue
-                    if self.channel:
-                        self._offer(msg, t)  # whatever the channel delivers, of any tick
-                    elif msg["tick"] == k:
-                        i = self._offer(msg, t)
-                        if i is not None:
-                            got[i] = msg
-                    else:
-                        self.count("rejected.wrong_tick")
+                    for msg in self._commands(ev[1], ev[2]):  # a TeamCommand's: each as if alone
+                        self._lockstep_take(msg, k, t, got, local)
                 elif time.monotonic() - sent > resend:
                     log.info("world: tick %d still waits for %s%s; re-publishing its states", k,
                              "the channel" if self.channel else "commands of " + ", ".join(
@@ -201,6 +195,30 @@ class WorldNode(WorldContract):
             self._gate_counters()
             self.engine.step(commands, self.dt)
         return True
+
+    def _lockstep_take(self, msg: dict, k: int, t: float, got: dict[int, dict], local: set[int]) -> None:
+        """Lockstep tick k (run time t, s): a decoded command (`_commands`) or Schedule to the gate.
+        got: the robots whose command of tick k acted (without a channel), and local: those whose
+        local command of tick k is still due, updated."""
+        if msg["schema"] == schemas.SCHEDULE:  # the waiting commands of tick k it lets act
+            released = self._schedule(msg, t)
+            if not self.channel:
+                got.update((i, msg) for i in released)
+            return
+        if msg["schema"] == schemas.LOCAL_COMMAND:
+            if msg["tick"] == k and self._offer_local(msg, t) is not None:
+                local.discard(self.world.index(msg["header"]["robot"]))
+            elif msg["tick"] != k:
+                self.count("rejected.local_wrong_tick")
+            return
+        if self.channel:
+            self._offer(msg, t)  # whatever the channel delivers, of any tick
+        elif msg["tick"] == k:
+            i = self._offer(msg, t)
+            if i is not None:
+                got[i] = msg
+        else:
+            self.count("rejected.wrong_tick")
 
     def _local_waiting(self, local: set[int], begun: float) -> bool:
         """Whether a local command of this tick is still due: from a robot in `local` whose agent
@@ -234,9 +252,7 @@ class WorldNode(WorldContract):
                 batch = []  # the commands waiting now: the engine integrates to this instant once
                 while ev is not None and len(batch) < COMMAND_BATCH:
                     if ev[0] == "msg":
-                        msg = self._command(ev[1], ev[2])
-                        if msg is not None:
-                            batch.append(msg)
+                        batch.extend(self._commands(ev[1], ev[2]))  # a TeamCommand's: each as if alone
                     ev = self.next_event(0.0) if len(batch) < COMMAND_BATCH else None
                 if not batch:
                     continue
@@ -244,23 +260,7 @@ class WorldNode(WorldContract):
                 self.engine.advance(now - start - engine_t)
                 engine_t = now - start
                 for msg in batch:
-                    if msg["schema"] == schemas.SCHEDULE:
-                        self.take(msg, engine_t)
-                        continue
-                    if msg["schema"] == schemas.LOCAL_COMMAND:
-                        i = self._offer_local(msg, engine_t, immediate=True)
-                        if i is not None and self.gate.stopped[i]:
-                            self.engine.apply(i, self.gate.current[i])
-                        continue
-                    i = self._offer(msg, engine_t)
-                    if i is None:
-                        continue
-                    self.engine.apply(i, self.gate.current[i])
-                    sent = self.state_sent_at.get(msg["tick"])
-                    if sent is not None:
-                        self.latency.append(now - sent)
-                        if msg["tick"] * self.dt >= STARTUP:
-                            self.latency_steady.append(now - sent)
+                    self._realtime_take(msg, engine_t, now)
             now = time.monotonic()
             self.engine.advance(now - start - engine_t)
             engine_t = now - start
@@ -288,6 +288,27 @@ class WorldNode(WorldContract):
         self._update_latency_counters()
         return True
 
+    def _realtime_take(self, msg: dict, engine_t: float, now: float) -> None:
+        """Realtime: a decoded command (`_commands`) or Schedule taken at run time `engine_t` (s),
+        in force at once if it acts; a coordinator command's latency sampled (monotonic `now`)."""
+        if msg["schema"] == schemas.SCHEDULE:
+            self.take(msg, engine_t)
+            return
+        if msg["schema"] == schemas.LOCAL_COMMAND:
+            i = self._offer_local(msg, engine_t, immediate=True)
+            if i is not None and self.gate.stopped[i]:
+                self.engine.apply(i, self.gate.current[i])
+            return
+        i = self._offer(msg, engine_t)
+        if i is None:
+            return
+        self.engine.apply(i, self.gate.current[i])
+        sent = self.state_sent_at.get(msg["tick"])
+        if sent is not None:
+            self.latency.append(now - sent)
+            if msg["tick"] * self.dt >= STARTUP:
+                self.latency_steady.append(now - sent)
+
     def _update_latency_counters(self, recent: int | None = None) -> None:
         """latency_p50_ms/p99 (and latency_steady_*, after STARTUP) over the whole run, or mid-run
         over the `recent` newest samples (a percentile of 100 000 costs ~7 ms, paid on the tick
@@ -300,10 +321,11 @@ class WorldNode(WorldContract):
                 self.counters[f"{name}_samples"] = len(samples)
 
 
-def main(world: World, bus: Bus, clock: Clock, require=None, gui: bool = False, resume: bool = False) -> int:
+def main(world: World, bus: Bus, clock: Clock, require=None, gui: bool = False, resume: bool = False,
+         team: bool = False) -> int:
     engine = make_engine(world, gui=gui)
     try:
-        node = WorldNode(world, bus, clock, require, engine=engine, resume=resume)
+        node = WorldNode(world, bus, clock, require, engine=engine, resume=resume, team=team)
         node.install_signal_handlers()
         return node.run()
     finally:

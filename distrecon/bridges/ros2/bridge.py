@@ -208,15 +208,16 @@ class Ros2Bridge(WorldContract):
         self.counters["twists_published"] = self.cmd_vel.sent
 
     def _on_cmd(self, key: str, payload: bytes) -> None:
-        """A coordinator's command (or, on robot/<id>/local, the agent's local one), applied on
-        receipt if it acts (`take`: within the wheels' limits, the gate scales)."""
-        msg = self._command(key, payload)  # or the shards' Schedule (every robot's: `take` feeds the gate)
-        if msg is None or (msg["header"]["robot"] != self.robot_id and msg["schema"] != schemas.SCHEDULE):
-            return
-        if self.take(msg, self._now()) is not None and msg["schema"] == schemas.COMMAND:
-            sent = self.sent_at.pop(msg["tick"], None)
-            if sent is not None:
-                self.latency.append(time.monotonic() - sent)
+        """A coordinator's command (its robot's row of a TeamCommand, or on robot/<id>/local the
+        agent's local one), applied on receipt if it acts (`take`: within the wheels' limits, the
+        gate scales)."""
+        for msg in self._commands(key, payload):  # or the shards' Schedule (every robot's: `take` feeds the gate)
+            if msg["header"]["robot"] != self.robot_id and msg["schema"] != schemas.SCHEDULE:
+                continue
+            if self.take(msg, self._now()) is not None and msg["schema"] == schemas.COMMAND:
+                sent = self.sent_at.pop(msg["tick"], None)
+                if sent is not None:
+                    self.latency.append(time.monotonic() - sent)
 
     def run(self, epoch: float | None = None, serve: bool = False) -> int:
         """Tick k of the run is at wall-clock time epoch + k dt (the recorder's epoch unless
