@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from distrecon.protocol import keys, schemas
+from distrecon.protocol.trace import open_trace
 from distrecon.transport.zenoh_bus import SessionOptions, ZenohBus
 
 ROOT = Path(__file__).parent.parent
@@ -211,3 +212,24 @@ class Processes:
                     p.wait(max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     pass
+
+
+# patrol5 without its channel process (shards need runtime.aux = "direct") and with holds released
+# by dwell time: in a direct run the mesh is the real one, so data exchange (and a release by it)
+# depends on when beacons arrive, not on the tick; every control message is then deterministic
+DIRECT = ("--engine", "kinematic", "--set", "runtime.aux=direct", "--set", "reconnection.hold.release=dwell")
+SHORT = ("--duration", "34")  # the first window whole and the second's first triggers
+CONTROL = ("state", "cmd", "nominal", "status", "schedule", "shard_status", "plan")
+
+
+def control_messages(path):
+    """{topic: {seq: message}} of the control loop's messages, QP times left out."""
+    out: dict = {}
+    for topic, msg in open_trace(path).records():
+        if keys.kind(topic)[0] not in CONTROL or topic.startswith(keys.AUX + "/"):  # run's deliveries
+            continue
+        msg = dict(msg)
+        if "qp" in msg:
+            msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
+        out.setdefault(topic, {})[msg["header"]["seq"]] = msg
+    return out

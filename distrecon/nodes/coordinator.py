@@ -73,6 +73,7 @@ JOIN_WAIT = 10.0  # s a lockstep coordinator waits at start for every agent to a
 DRAIN_MAX = 5000  # messages a realtime coordinator takes in before it looks at the tick again
 SCHEDULES_KEPT = 8  # Schedules a shard keeps while it has not computed their ticks
 MERGE_LATE = 2  # ticks after which the scheduling shard merges a realtime tick without the shards missing
+FINAL_MERGE_WAIT = 2.0  # s the scheduling shard waits at the run's end for the last ticks' shard statuses
 
 
 class CoordinatorNode(Node):
@@ -313,6 +314,19 @@ class CoordinatorNode(Node):
                 self.count("merged_without_shards")
             self.publish(keys.status(), merge_statuses(got, self.shard.m, self.world.ids, k, got[SCHEDULING]["header"]["stamp"]))
 
+    def _await_last_statuses(self) -> None:
+        """The scheduling shard at the run's end: the other shards' statuses of its last ticks
+        come from other senders than the run's end, so they may come after it; they are awaited
+        (merged as they complete) for at most FINAL_MERGE_WAIT s while their shards live."""
+        deadline = time.monotonic() + FINAL_MERGE_WAIT
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            self._merge()
+            if not any(SCHEDULING in got for got in self.pending.values()):
+                return
+            ev = self.next_event(0.05)
+            if ev is not None and ev[0] == "msg":
+                self.isolated(self.on_message, ev[1], ev[2])
+
     def _follow_due(self) -> int | None:
         """A following shard: the newest tick whose Schedule is in and not yet computed."""
         due = [k for k in self.schedules if k > self.core.tick]
@@ -529,6 +543,7 @@ class CoordinatorNode(Node):
             if self.status_due():  # the newest stamp is a scan of the team: once per status, not per message
                 self.publish_status(float(self.core.state_stamp.max()))
         if self.shard is not None and self.shard.scheduling:
+            self._await_last_statuses()
             self._merge(final=True)  # the last ticks: with what came
         self._timing_counters()
         self.publish_status(float(self.core.state_stamp.max()), final=True)

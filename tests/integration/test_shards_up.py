@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 import pytest
-from runtime_helpers import WORLDS, UpRun, alive, run_bus, same, wait_for_sim_time
+from runtime_helpers import DIRECT, SHORT, WORLDS, UpRun, alive, control_messages, run_bus, same, wait_for_sim_time
 
 from test_trace_schemas import check_trace
 
@@ -17,27 +17,6 @@ from distrecon.protocol import keys
 from distrecon.protocol.trace import open_trace
 
 pytestmark = pytest.mark.slow
-
-# patrol5 without its channel process (shards need runtime.aux = "direct") and with holds released
-# by dwell time: in a direct run the mesh is the real one, so data exchange (and a release by it)
-# depends on when beacons arrive, not on the tick; every control message is then deterministic
-DIRECT = ("--engine", "kinematic", "--set", "runtime.aux=direct", "--set", "reconnection.hold.release=dwell")
-SHORT = ("--duration", "34")  # the first window whole and the second's first triggers
-CONTROL = ("state", "cmd", "nominal", "status", "schedule", "shard_status", "plan")
-
-
-def control_messages(path):
-    """{topic: {seq: message}} of the control loop's messages, QP times left out."""
-    out: dict = {}
-    for topic, msg in open_trace(path).records():
-        if keys.kind(topic)[0] not in CONTROL or topic.startswith(keys.AUX + "/"):  # run's deliveries
-            continue
-        msg = dict(msg)
-        if "qp" in msg:
-            msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
-        out.setdefault(topic, {})[msg["header"]["seq"]] = msg
-    return out
-
 
 def test_up_lockstep_with_two_shards_gives_the_trace_of_run_with_two_shards(tmp_path):
     with UpRun("patrol5.toml", tmp_path / "up", *DIRECT, *SHORT, "--shards", "2", "--no-report") as up:
