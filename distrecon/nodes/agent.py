@@ -57,8 +57,7 @@ class AgentNode(Node):
         robot_ids = [robot_ids] if isinstance(robot_ids, str) else list(robot_ids)
         self.hosted = {rid: Hosted(AgentCore(world, rid)) for rid in robot_ids}
         name = processes.agent_process(robot_ids)
-        # in real time a newer TeamState supersedes a waiting one, as a robot's newer state does
-        super().__init__(world, bus, name, latest=LATEST_VALUE | {"team_state"} if clock.realtime else frozenset())
+        super().__init__(world, bus, name, latest=LATEST_VALUE if clock.realtime else frozenset())
         self.team = team
         self._nominals: dict[str, dict] | None = None  # with team on, during a drain: robot -> its newest Nominal
         self._in_world_order = sorted(self.hosted.values(), key=lambda h: h.core.me)
