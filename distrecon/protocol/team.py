@@ -97,3 +97,5 @@ def _indices(robots: Sequence[int], ids: Sequence[str]) -> None:
 
 
 TEAM_KINDS = ("team_state", "team_cmd", "team_nominal")
+# a team kind's rows (`rows`): their key kind (keys.kind) and the key of a robot's row
+ROWS = {"team_state": ("state", keys.state), "team_cmd": ("cmd", keys.cmd), "team_nominal": ("nominal", keys.nominal)}

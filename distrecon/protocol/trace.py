@@ -438,13 +438,9 @@ class Trace:
         command or nominal key, after `prefix`) that wanted(topic, kind) takes, asked once per
         records() call and team kind: a team record none of whose rows could be wanted is not
         decoded."""
-        row_kind, key_of = _TEAM_ROWS[kind]
+        row_kind, key_of = team.ROWS[kind]
         return frozenset(t for t in (prefix + key_of(r) for r in self.world.ids) if wanted(t, row_kind))
 
-
-# a team kind's rows (team.rows): their kind (keys.kind) and key
-_TEAM_ROWS = {"team_state": ("state", keys.state), "team_cmd": ("cmd", keys.cmd),
-              "team_nominal": ("nominal", keys.nominal)}
 
 
 def _is_mcap(path: Path) -> bool:
