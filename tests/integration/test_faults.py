@@ -158,10 +158,13 @@ def test_information_flows_across_the_team(tmp_path):
     assert exchanged
 
 
-@pytest.mark.parametrize("victim", ["coordinator", "world", "agents/r1.r5", "channel"])
-def test_a_killed_process_is_restarted_and_the_run_recovers(victim, tmp_path):
+@pytest.mark.parametrize("victim, aux", [("coordinator", "channel"), ("world", "channel"), ("agents/r1.r5", "channel"),
+                                         ("channel", "channel"), ("coordinator", "direct"), ("world", "direct")])
+def test_a_killed_process_is_restarted_and_the_run_recovers(victim, aux, tmp_path):
+    """aux = direct: the run's messages are team messages, and a restarted world resumes from the
+    recorder's newest TeamState, a restarted coordinator from its rows."""
     with UpRun("patrol5.toml", tmp_path, "--restart", "on-failure", "--no-report", "--duration", "40",
-               "--engine", "kinematic") as up:
+               "--engine", "kinematic", "--set", f"runtime.aux={aux}") as up:
         manifest = up.manifest()
         with run_bus(manifest) as bus:
             wait_for_sim_time(bus, 15.0, timeout=120)
