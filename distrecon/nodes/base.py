@@ -116,9 +116,13 @@ class Node:
                 raise schemas.Rejected("wrong_robot", f"{msg['header']['robot']} on {key[:120]}")
             return msg
         except schemas.Rejected as exc:
-            self.decoder.reject(exc, key)
-            self.counters[f"rejected.{exc.reason}"] += 1
+            self.refused(exc, key)
             return None
+
+    def refused(self, exc: schemas.Rejected, key: str) -> None:
+        """Count a message refused on `key` as rejected.<reason> (logged at a limited rate)."""
+        self.decoder.reject(exc, key)
+        self.counters[f"rejected.{exc.reason}"] += 1
 
     def isolated(self, handler, *args):
         """handler(*args) for one message, isolated: an exception it raises is caught, counted

@@ -82,8 +82,7 @@ class WorldContract(Node, ABC):
         try:
             rows = team.rows("team_cmd", msg, self.world.ids)
         except schemas.Rejected as exc:
-            self.decoder.reject(exc, key)
-            self.counters[f"rejected.{exc.reason}"] += 1
+            self.refused(exc, key)
             return []
         return [cmd for _, cmd in rows if self.commanded in ("*", cmd["header"]["robot"])]  # a bridge: its robot's
 
