@@ -131,18 +131,20 @@ class Controller:
         return p, d_edges, h, hdot_nom, gap, live
 
     def decide(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None,
-               released: np.ndarray | None = None, lost: np.ndarray | None = None) -> list[dict]:
+               released: np.ndarray | None = None, lost: np.ndarray | None = None) -> tuple[list[dict], np.ndarray]:
         """The schedule's part of tick t alone: the scheduler advances the edge life cycle (the
-        arguments as `step`'s) and its events are returned. A sharded run's scheduling shard
+        arguments as `step`'s); returns its events and the union edges' h_c (E,) m^2 at these
+        poses (what a Schedule reports of each edge). A sharded run's scheduling shard
         calls it, publishes the decisions, then `step(..., decided=events)`, which solves on
         them without deciding again; the other shards take the decisions with
         `Scheduler.restore` and step the same way."""
         poses, u_nom = self._check_inputs(t, poses, u_nom)
         (stale_age,) = self._seconds(stale_age=stale_age)
         _, _, h, hdot_nom, gap, live = self._edges_now(poses, u_nom, stale_age > 0)
-        return self.scheduler.update(t, self.world.control.dt, h, hdot_nom, gap <= self.world.comm_range,
-                                     usable=live, released=released,
-                                     live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))
+        events = self.scheduler.update(t, self.world.control.dt, h, hdot_nom, gap <= self.world.comm_range,
+                                       usable=live, released=released,
+                                       live=None if lost is None else ~np.asarray(lost, bool).reshape(self.n))
+        return events, h
 
     def step(self, t: float, poses: np.ndarray, u_nom: np.ndarray, stale_age: np.ndarray | None = None,
              released: np.ndarray | None = None, delay: np.ndarray | None = None,

@@ -448,10 +448,10 @@ class CoordinatorCore:
         self.owner = np.asarray(self.part.owner)
         u_nom = np.where(missing[:, None], 0.0, self.u_nom)
         released = self.released() if self.world.reconnection.hold.release == "exchange" else None
-        events = self.ctrl.decide(t, poses, u_nom, stale_age, released=released, lost=self.lost)
+        events, h = self.ctrl.decide(t, poses, u_nom, stale_age, released=released, lost=self.lost)
         self.decided = (k, events)
         sched = self.ctrl.scheduler
-        h = self.ctrl._edges_now(poses, u_nom, stale_age > 0)[2].tolist()
+        h = h.tolist()
         edges = [EdgeReport(e.edge, e.state, h[j], float(e.weight), tau=e.tau, tp=e.tp, connected_at=e.connected_at)
                  for j, e in enumerate(sched.edges)]
         return keys.schedule(), schemas.schedule(k, t, k, sched.window, edges, events, self.owner, self.shard.m,

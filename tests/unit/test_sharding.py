@@ -35,7 +35,7 @@ def test_deciding_then_stepping_on_the_decisions_is_the_same_step():
     for k in range(6):
         t = k * world.control.dt
         sa = a.step(t, poses, u_nom)
-        events = b.decide(t, poses, u_nom)
+        events, _ = b.decide(t, poses, u_nom)
         sb = b.step(t, poses, u_nom, decided=events)
         assert np.array_equal(sa.u, sb.u) and sa.events == sb.events
         assert [(e.state, e.tau, e.tp) for e in sa.edges] == [(e.state, e.tau, e.tp) for e in sb.edges]
