@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from distrecon.cores.coordinator import CoordinatorCore
 from distrecon.cores.world import CommandGate
@@ -103,3 +105,39 @@ def test_a_team_command_stands_for_the_cores_per_robot_commands():
     untimed = [(k, {**m, "qp": {f: v for f, v in m["qp"].items() if not f.endswith("_ms")}}) for k, m in rest]
     assert [(k, {**m, "qp": {f: v for f, v in m["qp"].items() if not f.endswith("_ms")}})
             for k, m in a if not k.endswith("/cmd")] == untimed  # the status, its solver's times aside
+
+
+N = WORLD.n
+TICK = st.integers(-1, 3000)
+STAMP = st.floats(-1e5, 1e5, allow_nan=False)
+SINCE = st.tuples(TICK, STAMP)
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data(), clock=st.sampled_from(["lockstep", "realtime"]), known_clock=st.booleans())
+def test_any_valid_team_state_is_taken_as_its_rows_would_be(data, clock, known_clock):
+    """Arbitrary decoder-valid TeamStates (ticks, stamps and heard/applied pairs anywhere in their
+    bounds, out of order, ahead of the clock): never a crash, and the coordinator ends exactly as
+    one given each TeamState's rows as RobotStates (team.rows), tick for tick."""
+    one, whole = (CoordinatorNode(WORLD, MemoryBus(MemoryHub()), Clock(clock)) for _ in range(2))
+    run_time = data.draw(st.floats(0.0, 100.0), label="run time") if known_clock else None
+    tick = data.draw(st.integers(-1, 50), label="tick")
+    for node in (one, whole):
+        node.epoch = node.core.instance = None if run_time is None else 1.7e9
+        if clock == "realtime":  # the run's clock, the same for both whenever they judge
+            node._run_time = lambda: run_time
+        node.core.sent_stamp.update({k: 0.05 * k for k in range(0, 3000, 7)})
+        node.core.tick = tick
+    for _ in range(data.draw(st.integers(1, 4), label="messages")):
+        seq, stamp = data.draw(st.integers(0, 3000)), data.draw(STAMP)
+        pairs = [data.draw(st.lists(SINCE, min_size=N, max_size=N)) for _ in range(2)]
+        poses = np.array(data.draw(st.lists(st.tuples(*[st.floats(-100, 100)] * 3), min_size=N, max_size=N)))
+        msg = team.team_state(seq, stamp, poses, np.zeros((N, 3)), pairs[0], pairs[1])
+        payload = schemas.encode(msg)
+        whole.on_message(keys.team_state(), payload)
+        for key, row in team.rows("team_state", schemas.Decoder.for_world(WORLD).decode(payload), WORLD.ids):
+            one.on_message(key, schemas.encode(row))
+    for name in CORE_FIELDS:
+        assert np.array_equal(getattr(one.core, name), getattr(whole.core, name)), name
+    assert not any(k.startswith("handler_error") for k in whole.counters)
+    assert {k: v for k, v in one.counters.items()} == {k: v for k, v in whole.counters.items()}
