@@ -33,16 +33,22 @@ from distrecon.protocol import keys, schemas
 
 def team_state(seq: int, stamp: float, poses, twists, applied, heard, local=None) -> dict:
     """Every robot's state of tick `seq` at run time `stamp` (s): poses (N, 3) m, m, rad; twists
-    (N, 3) m/s, m/s, rad/s (world frame); applied, heard (N, 2) [tick or -1, run time s] as
-    RobotState's; local (N,) bool or None (sent only when one is true)."""
+    (N, 3) m/s, m/s, rad/s (world frame); applied, heard: N [tick or -1, run time s] pairs as
+    RobotState's, or their two columns (`_since`); local (N,) bool or None (sent only when one is
+    true)."""
     local = None if local is None or not np.any(local) else [bool(x) for x in local]
     return schemas.message(schemas.TEAM_STATE, schemas.header("world", seq, stamp), pose=poses, twist=twists,
                            applied=_since(applied), heard=_since(heard), local=local)
 
 
 def _since(pairs) -> list:
-    """[[tick, run time], ...] from (N, 2) columns (ints and floats as the wire wants them)."""
-    ticks, times = (pairs[0], pairs[1]) if isinstance(pairs, tuple) else (np.asarray(pairs)[:, 0], np.asarray(pairs)[:, 1])
+    """[[tick, run time], ...] (ints and floats as the wire wants them) from N [tick, time] pairs,
+    or from two columns (ticks (N,), times (N,)) given as a tuple of two numpy arrays."""
+    if isinstance(pairs, tuple) and len(pairs) == 2 and all(isinstance(c, np.ndarray) for c in pairs):
+        ticks, times = pairs
+    else:
+        table = np.asarray(pairs, float).reshape(-1, 2)
+        ticks, times = table[:, 0], table[:, 1]
     return [[k, t] for k, t in zip(np.asarray(ticks, dtype=np.int64).tolist(), np.asarray(times, float).tolist())]
 
 
