@@ -44,16 +44,18 @@ def newest_possible(dt: float, lead: float, run_time: float | None = None,
     dt: the tick, s. lead: s a state's tick may lead the run's clock (runtime.state_timeout).
     run_time: the run's clock now, s (in lockstep the time of the next tick, (k + 1) dt);
     without it, others: (M,) int, the newest ticks of the other robots (-1: none yet), whose
-    lower median stands for the clock. Returns the tick of run_time + lead (a tick at least)."""
+    lower median stands for the clock, a robot not heard of yet counting as unbounded: until
+    half of them are known nothing judges (one robot's first state, a tick behind the team's,
+    would otherwise refuse every other robot's states as ahead of it). Returns the tick of
+    run_time + lead (a tick at least)."""
     lead_ticks = max(1, math.ceil(lead / dt - 1e-9))
     if run_time is not None:
         return math.floor(run_time / dt + 1e-9) + lead_ticks
-    if others is None:
+    if others is None or len(others) == 0:
         return None
-    known = np.sort(np.asarray(others)[np.asarray(others) >= 0])
-    if len(known) == 0:
-        return None
-    return int(known[(len(known) - 1) // 2]) + lead_ticks
+    others = np.asarray(others)
+    median = np.sort(np.where(others >= 0, others, np.iinfo(np.int64).max))[(len(others) - 1) // 2]
+    return None if median == np.iinfo(np.int64).max else int(median) + lead_ticks
 
 
 def refusal(seq: int, stamp: float, dt: float, lead: float, *, run_time: float | None = None,

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from distrecon.cores.ticks import TEAM_SPREAD, Gathering, newest_possible, ready, team_tick
@@ -107,6 +107,8 @@ def test_the_newest_possible_tick_leads_the_runs_clock_by_the_state_timeout():
     assert newest_possible(0.05, 0.01, run_time=1.0) == 21  # at least one tick
     assert newest_possible(0.05, 0.5, others=np.array([5, 9, -1, 7])) == 17  # no clock: the others' lower median
     assert newest_possible(0.05, 0.5, others=np.array([-1, -1])) is None
+    assert newest_possible(0.05, 0.5, others=np.array([0, -1, -1, -1])) is None  # one robot is not the team's clock
+    assert newest_possible(0.05, 0.5, others=np.array([0, 150, -1, -1])) == 160  # half known: their upper one + 10
     assert newest_possible(0.05, 0.5) is None
 
 
@@ -176,6 +178,7 @@ FIRST = 150  # the team's first tick in the property test (the run's clock is at
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@example(clock=False, liar=0, garbage=[(0, True, 0, 11.0)])  # found in CI: one first state of tick 0 stopped the team
 @given(clock=st.booleans(), liar=st.integers(0, 4),
        garbage=st.lists(st.tuples(st.integers(0, 19), st.booleans(), st.integers(0, MAX_SEQ),
                                   st.floats(-1e5, 1e5)), max_size=10))
