@@ -233,3 +233,15 @@ def control_messages(path):
             msg["qp"] = {k: v for k, v in msg["qp"].items() if not k.endswith("_ms")}
         out.setdefault(topic, {})[msg["header"]["seq"]] = msg
     return out
+
+
+def assert_same_messages(a: dict, b: dict) -> None:
+    """Two {topic: {seq: message}} (`control_messages`) hold the same messages, numbers to 1e-9
+    (`same`); a difference names its topic, tick and fields."""
+    assert sorted(a) == sorted(b), sorted(set(a) ^ set(b))
+    for topic in a:
+        assert sorted(a[topic]) == sorted(b[topic]), topic
+        for seq, msg in a[topic].items():
+            other = b[topic][seq]
+            assert same(msg, other), (topic, seq, {k: (v, other.get(k)) for k, v in msg.items()
+                                                   if not same(v, other.get(k))})

@@ -9,7 +9,8 @@ import subprocess
 import sys
 
 import pytest
-from runtime_helpers import DIRECT, SHORT, WORLDS, UpRun, alive, control_messages, run_bus, same, wait_for_sim_time
+from runtime_helpers import (DIRECT, SHORT, WORLDS, UpRun, alive, assert_same_messages, control_messages, run_bus,
+                             wait_for_sim_time)
 
 from test_trace_schemas import check_trace
 
@@ -27,14 +28,8 @@ def test_up_lockstep_with_two_shards_gives_the_trace_of_run_with_two_shards(tmp_
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
     a, b = control_messages(tmp_path / "run" / "trace.mcap"), control_messages(tmp_path / "up" / "trace.mcap")
-    assert sorted(a) == sorted(b)
+    assert_same_messages(a, b)
     assert {keys.schedule(), keys.shard_status(0), keys.shard_status(1), keys.status()} <= set(a)
-    for topic in a:
-        assert sorted(a[topic]) == sorted(b[topic]), topic
-        for seq, msg in a[topic].items():
-            other = b[topic][seq]
-            assert same(msg, other), (topic, seq, {k: (v, other.get(k)) for k, v in msg.items()
-                                                   if not same(v, other.get(k))})
     # read by a tool not ours: jsonschema validates every Schedule and shard status on its channel
     seen = check_trace(tmp_path / "up" / "trace.mcap")
     assert seen["Schedule"] == len(a[keys.schedule()]) and seen["CoordStatus"] >= 3 * len(a[keys.schedule()])

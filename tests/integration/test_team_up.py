@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 import pytest
-from runtime_helpers import DIRECT, SHORT, WORLDS, UpRun, control_messages, same
+from runtime_helpers import DIRECT, SHORT, WORLDS, UpRun, assert_same_messages, control_messages, same
 
 from test_trace_schemas import check_trace
 
@@ -32,13 +32,8 @@ def test_up_with_team_messages_gives_the_trace_of_run(tmp_path):
     assert kinds["team_state"] == ticks + 1 and kinds["team_cmd"] == ticks and kinds["team_nominal"] >= ticks
     assert kinds["state"] == kinds["cmd"] == kinds["nominal"] == 0
     a, b = control_messages(tmp_path / "run" / "trace.mcap"), control_messages(tmp_path / "up" / "trace.mcap")
-    assert sorted(a) == sorted(b) and keys.state("r1") in a and keys.cmd("r5") in a and keys.nominal("r3") in a
-    for topic in a:
-        assert sorted(a[topic]) == sorted(b[topic]), topic
-        for seq, msg in a[topic].items():
-            other = b[topic][seq]
-            assert same(msg, other), (topic, seq, {k: (v, other.get(k)) for k, v in msg.items()
-                                                   if not same(v, other.get(k))})
+    assert_same_messages(a, b)
+    assert keys.state("r1") in a and keys.cmd("r5") in a and keys.nominal("r3") in a
     m_up, m_run = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("up", "run"))
     assert m_up["safety_ok"] and m_up["run_complete"] and m_up["windows"][0]["satisfied"]
     for key in ("safety_ok", "min_pair_distance", "windows", "windows_judged", "windows_satisfied"):
