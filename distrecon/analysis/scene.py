@@ -180,16 +180,7 @@ class SceneDeriver:
     def _state(self, i: int, msg: dict) -> list:
         self.poses[i] = msg["pose"]
         applied = msg.get("applied")
-        if applied is None:
-            return []
-        t = msg["header"]["stamp"]
-        out = []
-        if applied[0] >= 0:
-            self.commanded[i], self.stopped[i] = True, False
-        elif self.commanded[i] and not self.stopped[i]:
-            self.stopped[i] = True
-            out.append(self._log(t, "warning", "world", f"watchdog stop: {self.world.ids[i]} stopped at t = {t:.2f} s"))
-        return out
+        return [] if applied is None else self._applied(i, applied[0], msg["header"]["stamp"])
 
     def _team_state(self, msg: dict) -> list:
         """A TeamState (protocol/team.py): every robot's `_state` of its tick, in world order,
@@ -199,14 +190,17 @@ class SceneDeriver:
             return []
         self.poses = list(poses)
         t = msg["header"]["stamp"]
-        out = []
-        for i, (tick, _) in enumerate(applied):
-            if tick >= 0:
-                self.commanded[i], self.stopped[i] = True, False
-            elif self.commanded[i] and not self.stopped[i]:
-                self.stopped[i] = True
-                out.append(self._log(t, "warning", "world", f"watchdog stop: {self.world.ids[i]} stopped at t = {t:.2f} s"))
-        return out
+        return [record for i, (tick, _) in enumerate(applied) for record in self._applied(i, tick, t)]
+
+    def _applied(self, i: int, tick: int, t: float) -> list:
+        """Robot i's command in force at its state's stamp t (s): `tick`, -1 when stopped; a
+        watchdog stop of a robot that was commanded is one warning record."""
+        if tick >= 0:
+            self.commanded[i], self.stopped[i] = True, False
+        elif self.commanded[i] and not self.stopped[i]:
+            self.stopped[i] = True
+            return [self._log(t, "warning", "world", f"watchdog stop: {self.world.ids[i]} stopped at t = {t:.2f} s")]
+        return []
 
     def _status(self, msg: dict) -> list:
         t = msg["header"]["stamp"]
