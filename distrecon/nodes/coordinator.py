@@ -226,10 +226,14 @@ class CoordinatorNode(Node):
         if seq < self.core.state_seq[i]:  # a last state set aside (cores.ticks.refusal): the tick's count again
             self._states_in_tick = -1
         self.core.on_state(msg, now, judged=True)
+        self._arrived(seq, now)
+        return True
+
+    def _arrived(self, seq: int, now: float) -> None:
+        """A state of tick `seq` was taken at monotonic `now`: the tick's first arrival, for its wait."""
         self.first_rx.setdefault(seq, now)
         if len(self.first_rx) > 100:
             self.first_rx.pop(min(self.first_rx))
-        return True
 
     def _take_team_state(self, msg: dict, now: float) -> None:
         """A decoded TeamState (protocol/team.py): every robot's state of one tick, each judged by
@@ -256,9 +260,7 @@ class CoordinatorNode(Node):
             self._states_in_tick = -1
         self.core.on_states(taken, seq, stamp, np.asarray(msg["pose"], float), np.asarray(msg["applied"], float),
                             np.asarray(msg["heard"], float), now)
-        self.first_rx.setdefault(seq, now)
-        if len(self.first_rx) > 100:
-            self.first_rx.pop(min(self.first_rx))
+        self._arrived(seq, now)
 
     def _run_time(self) -> float | None:
         """The run's time now, s, as a state's tick and stamp are judged by (cores.ticks.
